@@ -1,0 +1,39 @@
+//! Subcommands. Each parses its arguments with clap and prints RON.
+
+mod sim;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "repro", version, about = "Bit-exact reproduction of the AGMR paper's experiments")]
+pub struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Roll out a fixed policy in the simulator and print trajectory statistics and hash.
+    Sim(sim::SimArgs),
+    /// Measure throughput.
+    #[command(subcommand)]
+    Bench(BenchCmd),
+}
+
+#[derive(Subcommand)]
+enum BenchCmd {
+    /// Control steps per second of the simulator: one env on one thread, and E envs on T threads.
+    Sim(sim::BenchSimArgs),
+}
+
+/// Threads to use: the flag, or every core.
+pub fn threads(flag: Option<usize>) -> usize {
+    flag.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1)
+}
+
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.cmd {
+        Cmd::Sim(a) => sim::sim(a),
+        Cmd::Bench(BenchCmd::Sim(a)) => sim::bench(a),
+    }
+}

@@ -1,0 +1,201 @@
+//! `repro sim` and `repro bench sim`.
+
+use agmr_repro::env::{EnvBuilder, VecEnvBuilder, ACT_DIM};
+use agmr_repro::hash::Hasher;
+use agmr_repro::robot::RobotAsset;
+use agmr_repro::seed::SeedKey;
+use agmr_repro::terrain::{Terrain, TerrainKind, TerrainParams};
+use anyhow::Context;
+use clap::{Args, ValueEnum};
+use rand::Rng;
+use serde::Serialize;
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum Policy {
+    /// All-zero actions: hold the standing pose.
+    Zero,
+    /// Actions drawn U(-1, 1) per dimension and step from the stream `sim/policy`.
+    Random,
+}
+
+#[derive(Args)]
+pub struct SimArgs {
+    #[arg(long, value_enum)]
+    terrain: TerrainKind,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Control steps of the vector env (episodes end and reset inside).
+    #[arg(long, default_value_t = 400)]
+    steps: u64,
+    #[arg(long, value_enum, default_value = "zero")]
+    policy: Policy,
+    #[arg(long, default_value_t = 1)]
+    envs: usize,
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Zero PD gains: a passive robot (it collapses).
+    #[arg(long)]
+    passive: bool,
+    /// Robot asset file (default: the embedded assets/anymal.ron).
+    #[arg(long)]
+    asset: Option<PathBuf>,
+    /// Terrain parameter file (default: the embedded assets/terrains.ron).
+    #[arg(long)]
+    terrain_params: Option<PathBuf>,
+}
+
+#[derive(Serialize)]
+struct SimReport {
+    terrain: String,
+    seed: u64,
+    policy: String,
+    envs: usize,
+    steps: u64,
+    /// SHA-256 of every env's observation, reward and done at every step (env order).
+    hash: String,
+    falls: u64,
+    episodes_ended: u64,
+    mean_vx: f64,
+    mean_reward: f64,
+    min_base_height: f32,
+    max_base_height: f32,
+}
+
+pub fn env_builder(kind: TerrainKind, seed: &SeedKey, asset: Option<&PathBuf>, params: Option<&PathBuf>) -> anyhow::Result<EnvBuilder> {
+    let asset = match asset {
+        Some(p) => RobotAsset::load(p)?,
+        None => RobotAsset::default_asset(),
+    };
+    let params = match params {
+        Some(p) => TerrainParams::load(p)?,
+        None => TerrainParams::default_params(),
+    };
+    let terrain = Terrain::build(kind, &params, &seed.child("terrain"), asset.friction);
+    Ok(EnvBuilder::new(kind, &seed.child("terrain")).asset(asset).terrain(terrain))
+}
+
+pub fn sim(a: SimArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(a.envs > 0, "--envs must be positive");
+    anyhow::ensure!(a.steps > 0, "--steps must be positive");
+    let root = SeedKey::root(a.seed);
+    let builder = env_builder(a.terrain, &root, a.asset.as_ref(), a.terrain_params.as_ref())?;
+    let mut venv = VecEnvBuilder::new(builder, a.envs, root.child("sim")).threads(super::threads(a.threads)).build()?;
+    if a.passive {
+        for e in venv.envs_mut() {
+            e.set_pd(0.0, 0.0);
+        }
+    }
+    let mut rng = root.stream("sim/policy");
+    let mut h = Hasher::new();
+    let obs = venv.reset_all()?;
+    h.f32s(&obs);
+    let (mut falls, mut ended, mut vx_sum, mut r_sum) = (0u64, 0u64, 0f64, 0f64);
+    let (mut hmin, mut hmax) = (f32::INFINITY, f32::NEG_INFINITY);
+    let mut actions = vec![0.0f32; a.envs * ACT_DIM];
+    for t in 0..a.steps {
+        if let Policy::Random = a.policy {
+            for x in &mut actions {
+                *x = 2.0 * rng.gen::<f32>() - 1.0;
+            }
+        }
+        let b = venv.step(&actions).with_context(|| format!("sim stage, control step {t}"))?;
+        h.f32s(&b.obs).f32s(&b.reward);
+        for i in 0..a.envs {
+            h.bool(b.done[i]);
+            falls += b.fell[i] as u64;
+            ended += b.done[i] as u64;
+            vx_sum += b.vx[i] as f64;
+            r_sum += b.reward[i] as f64;
+            hmin = hmin.min(b.info[i].base_height);
+            hmax = hmax.max(b.info[i].base_height);
+        }
+    }
+    let n = (a.steps * a.envs as u64) as f64;
+    let report = SimReport {
+        terrain: a.terrain.to_string(),
+        seed: a.seed,
+        policy: match a.policy {
+            Policy::Zero => "zero",
+            Policy::Random => "random",
+        }
+        .into(),
+        envs: a.envs,
+        steps: a.steps,
+        hash: h.finish(),
+        falls,
+        episodes_ended: ended,
+        mean_vx: vx_sum / n,
+        mean_reward: r_sum / n,
+        min_base_height: hmin,
+        max_base_height: hmax,
+    };
+    println!("{}", ron::ser::to_string_pretty(&report, ron::ser::PrettyConfig::default())?);
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct BenchSimArgs {
+    #[arg(long, value_enum, default_value = "flat")]
+    terrain: TerrainKind,
+    /// Threads of the multi-env measurement (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Envs of the multi-env measurement (default: 4 per thread).
+    #[arg(long)]
+    envs: Option<usize>,
+    /// Control steps per env and measurement.
+    #[arg(long, default_value_t = 2000)]
+    steps: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+/// A walking-like open-loop action: a trot rhythm on the hip and knee
+/// flexion joints, diagonal legs in phase, 2 Hz, amplitude 0.5.
+fn trot(t: usize, env: usize, out: &mut [f32]) {
+    let phase = 2.0 * std::f32::consts::PI * 2.0 * (t as f32 * 0.01) + env as f32 * 0.1;
+    for leg in 0..4 {
+        let s = if leg == 0 || leg == 3 { 1.0 } else { -1.0 };
+        let w = s * libm::sinf(phase);
+        out[3 * leg] = 0.0;
+        out[3 * leg + 1] = 0.5 * w;
+        out[3 * leg + 2] = -0.5 * w;
+    }
+}
+
+fn measure(builder: &EnvBuilder, envs: usize, threads: usize, steps: usize, seed: &SeedKey) -> anyhow::Result<f64> {
+    let mut venv = VecEnvBuilder::new(builder.clone(), envs, seed.child("bench")).threads(threads).build()?;
+    venv.reset_all()?;
+    let mut actions = vec![0.0f32; envs * ACT_DIM];
+    let start = Instant::now();
+    for t in 0..steps {
+        for (i, a) in actions.chunks_mut(ACT_DIM).enumerate() {
+            trot(t, i, a);
+        }
+        venv.step(&actions)?;
+    }
+    Ok((envs * steps) as f64 / start.elapsed().as_secs_f64())
+}
+
+pub fn bench(a: BenchSimArgs) -> anyhow::Result<()> {
+    let threads = super::threads(a.threads);
+    let envs = a.envs.unwrap_or(4 * threads);
+    let root = SeedKey::root(a.seed);
+    let builder = env_builder(a.terrain, &root, None, None)?;
+    let one = measure(&builder, 1, 1, a.steps, &root)?;
+    let many_1t = measure(&builder, envs, 1, a.steps / 2, &root)?;
+    let many = measure(&builder, envs, threads, a.steps / 2, &root)?;
+    println!("(");
+    println!("    terrain: \"{}\",", a.terrain);
+    println!("    control_steps_per_s: {one:.0},");
+    println!("    physics_steps_per_s: {:.0},", 4.0 * one);
+    println!("    envs: {envs},");
+    println!("    threads: {threads},");
+    println!("    control_steps_per_s_envs_1_thread: {many_1t:.0},");
+    println!("    control_steps_per_s_envs_threads: {many:.0},");
+    println!("    speedup: {:.2},", many / many_1t);
+    println!(")");
+    Ok(())
+}

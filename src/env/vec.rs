@@ -1,0 +1,139 @@
+//! N environments stepped over a thread pool. Each env is stepped by exactly
+//! one task and results are gathered in env order, so the bits are the same
+//! for any thread count. Ended episodes are reset at once with the env's next
+//! episode seed, derived from the run's seed tree (`env/<i>`, `episode/<k>`).
+
+use super::{Env, EnvBuilder, EnvError, StepInfo, ACT_DIM, OBS_DIM};
+use crate::seed::SeedKey;
+use rayon::prelude::*;
+
+/// The result of stepping all envs, in env order.
+#[derive(Clone, Debug, Default)]
+pub struct StepBatch {
+    /// len*34: next observation (after the auto-reset where done).
+    pub obs: Vec<f32>,
+    /// Env reward (without any fall penalty, which is the learner's business).
+    pub reward: Vec<f32>,
+    pub done: Vec<bool>,
+    pub fell: Vec<bool>,
+    /// len*34: the observation at the step's end, before any auto-reset.
+    pub terminal_obs: Vec<f32>,
+    pub vx: Vec<f32>,
+    /// Per-env step details.
+    pub info: Vec<StepInfo>,
+}
+
+pub struct VecEnvBuilder {
+    env: EnvBuilder,
+    num_envs: usize,
+    threads: usize,
+    seed: SeedKey,
+}
+
+impl VecEnvBuilder {
+    pub fn new(env: EnvBuilder, num_envs: usize, seed: SeedKey) -> Self {
+        Self { env, num_envs, threads: 1, seed }
+    }
+
+    pub fn threads(mut self, threads: usize) -> Self {
+        self.threads = threads.max(1);
+        self
+    }
+
+    pub fn build(self) -> anyhow::Result<VecEnv> {
+        anyhow::ensure!(self.num_envs > 0, "the number of envs must be positive");
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(self.threads).build()?;
+        let envs = (0..self.num_envs).map(|_| self.env.build()).collect();
+        Ok(VecEnv {
+            envs,
+            episodes: vec![0; self.num_envs],
+            keys: (0..self.num_envs).map(|i| self.seed.child(&format!("env/{i}"))).collect(),
+            pool,
+        })
+    }
+}
+
+pub struct VecEnv {
+    envs: Vec<Env>,
+    /// Episodes started so far, per env (indexes the episode seeds).
+    episodes: Vec<u64>,
+    keys: Vec<SeedKey>,
+    pool: rayon::ThreadPool,
+}
+
+impl VecEnv {
+    pub fn len(&self) -> usize {
+        self.envs.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.envs.is_empty()
+    }
+
+    pub fn envs_mut(&mut self) -> &mut [Env] {
+        &mut self.envs
+    }
+
+    /// Runs `f` on the pool (so that other work can share its threads).
+    pub fn install<R: Send>(&self, f: impl FnOnce() -> R + Send) -> R {
+        self.pool.install(f)
+    }
+
+    /// The seed of env `i`'s episode `k`.
+    pub fn episode_seed(&self, i: usize, k: u64) -> u64 {
+        self.keys[i].derive_u64(&format!("episode/{k}"))
+    }
+
+    /// Resets every env to a fresh episode; returns raw observations, len*34.
+    pub fn reset_all(&mut self) -> anyhow::Result<Vec<f32>> {
+        let seeds: Vec<u64> = (0..self.len()).map(|i| self.episode_seed(i, self.episodes[i])).collect();
+        for e in &mut self.episodes {
+            *e += 1;
+        }
+        let obs = self.map_envs(seeds, |e, s| e.reset(s));
+        Ok(obs.concat())
+    }
+
+    /// Applies `f` to every env with its own input, in parallel on the pool
+    /// (inline when it has one thread: no hand-off between threads), and
+    /// returns the results in env order.
+    fn map_envs<I: Send, R: Send>(&mut self, inputs: Vec<I>, f: impl Fn(&mut Env, I) -> R + Sync) -> Vec<R> {
+        let envs = &mut self.envs;
+        if self.pool.current_num_threads() == 1 {
+            return envs.iter_mut().zip(inputs).map(|(e, i)| f(e, i)).collect();
+        }
+        self.pool.install(|| envs.par_iter_mut().zip(inputs).map(|(e, i)| f(e, i)).collect())
+    }
+
+    /// Steps every env with its action (len*12); ended episodes are reset.
+    pub fn step(&mut self, actions: &[f32]) -> anyhow::Result<StepBatch> {
+        let n = self.len();
+        anyhow::ensure!(actions.len() == n * ACT_DIM, "expected {} action values, got {}", n * ACT_DIM, actions.len());
+        let seeds: Vec<u64> = (0..n).map(|i| self.episode_seed(i, self.episodes[i])).collect();
+        let work: Vec<(&[f32], u64)> = actions.chunks(ACT_DIM).zip(seeds).collect();
+        let results = self.map_envs(work, |env, (a, seed)| -> Result<_, EnvError> {
+            let s = env.step(a)?;
+            let next = if s.done { Some(env.reset(seed)) } else { None };
+            Ok((s, next))
+        });
+        let mut b = StepBatch {
+            obs: Vec::with_capacity(n * OBS_DIM),
+            terminal_obs: Vec::with_capacity(n * OBS_DIM),
+            ..Default::default()
+        };
+        for (i, r) in results.into_iter().enumerate() {
+            let (s, next) = r.map_err(|e| anyhow::anyhow!("env {i} (episode {}): {e}", self.episodes[i]))?;
+            if next.is_some() {
+                self.episodes[i] += 1;
+            }
+            b.obs.extend_from_slice(next.as_ref().unwrap_or(&s.obs));
+            b.terminal_obs.extend_from_slice(&s.obs);
+            b.reward.push(s.reward);
+            b.done.push(s.done);
+            b.fell.push(s.info.fell);
+            b.vx.push(s.info.vx);
+            b.info.push(s.info);
+        }
+        Ok(b)
+    }
+}

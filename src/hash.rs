@@ -1,0 +1,101 @@
+//! Canonical hashing. Every trajectory and artifact is hashed with SHA-256;
+//! f32 data by its little-endian bits, with -0.0 mapped to +0.0 and every NaN
+//! to the one quiet NaN 0x7fc00000, so that equal values always hash equal.
+
+use sha2::{Digest, Sha256};
+use std::path::Path;
+
+/// Lower-case hex of bytes.
+pub fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// The canonical bits of an f32.
+#[inline]
+pub fn canonical_bits(x: f32) -> u32 {
+    if x.is_nan() {
+        0x7fc0_0000
+    } else if x == 0.0 {
+        0
+    } else {
+        x.to_bits()
+    }
+}
+
+/// A streaming SHA-256 over canonicalised values.
+#[derive(Clone, Default)]
+pub struct Hasher(Sha256);
+
+impl Hasher {
+    pub fn new() -> Self {
+        Self(Sha256::new())
+    }
+    pub fn f32s(&mut self, xs: &[f32]) -> &mut Self {
+        for &x in xs {
+            self.0.update(canonical_bits(x).to_le_bytes());
+        }
+        self
+    }
+    pub fn f32(&mut self, x: f32) -> &mut Self {
+        self.f32s(&[x])
+    }
+    pub fn u64(&mut self, x: u64) -> &mut Self {
+        self.0.update(x.to_le_bytes());
+        self
+    }
+    pub fn bool(&mut self, b: bool) -> &mut Self {
+        self.0.update([b as u8]);
+        self
+    }
+    pub fn bytes(&mut self, b: &[u8]) -> &mut Self {
+        self.0.update((b.len() as u64).to_le_bytes());
+        self.0.update(b);
+        self
+    }
+    pub fn finish(self) -> String {
+        hex(&self.0.finalize())
+    }
+}
+
+/// SHA-256 of raw bytes, hex.
+pub fn sha256_bytes(b: &[u8]) -> String {
+    hex(&Sha256::digest(b))
+}
+
+/// SHA-256 of a file's bytes, hex; the error names the file.
+pub fn sha256_file(path: &Path) -> anyhow::Result<String> {
+    let b = std::fs::read(path)
+        .map_err(|e| anyhow::anyhow!("cannot read {}: {e}", path.display()))?;
+    Ok(sha256_bytes(&b))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn zero_and_nan_are_canonical() {
+        let mut a = Hasher::new();
+        a.f32s(&[0.0, f32::NAN]);
+        let mut b = Hasher::new();
+        b.f32s(&[-0.0, f32::from_bits(0xffff_ffff)]);
+        assert_eq!(a.finish(), b.finish());
+    }
+
+    #[test]
+    fn values_matter() {
+        let mut a = Hasher::new();
+        a.f32(1.0);
+        let mut b = Hasher::new();
+        b.f32(1.0000001);
+        assert_ne!(a.finish(), b.finish());
+    }
+
+    #[test]
+    fn sha256_known_vector() {
+        assert_eq!(
+            sha256_bytes(b"abc"),
+            "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+        );
+    }
+}

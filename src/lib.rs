@@ -1,0 +1,13 @@
+//! agmr-repro: a bit-exact reproduction of the AGMR paper's experiments.
+//!
+//! The modules follow the pipeline: robot and terrain -> environment ->
+//! networks and PPO -> attacks -> defence -> evaluation -> specs and reports.
+
+pub mod hash;
+pub mod seed;
+pub mod robot;
+pub mod terrain;
+pub mod env;
+pub mod ronfile;
+pub mod nn;
+pub mod rl;

@@ -1,0 +1,14 @@
+//! `repro`: the command line of agmr-repro. Every subcommand that computes
+//! takes `--threads` (default: all cores) and `--seed`.
+
+mod cli;
+
+use clap::Parser;
+
+fn main() {
+    let args = cli::Cli::parse();
+    if let Err(e) = cli::run(args) {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}

@@ -1,0 +1,186 @@
+//! Safetensors files of named tensors, each with a `sha256sum`-style sidecar
+//! `<file>.sha256` ("<hex>  <file name>\n"). Names follow PyTorch so that
+//! `torch.nn.Linear` weights load directly (`actor.0.weight` [out, in],
+//! `actor.0.bias`, ..., `std`, `obs_mean`, `obs_var`). Loading checks the
+//! sidecar first, then names and shapes, and every failure is an error that
+//! names the file (never a panic). Writes are atomic: temp file + rename,
+//! data before sidecar.
+//!
+//! The header is deterministic: safetensors orders tensors by dtype then
+//! name, and we put at most one `__metadata__` entry (key `agmr`), so equal
+//! contents give equal bytes and equal hashes.
+
+use super::mlp::Param;
+use anyhow::{anyhow, bail, Context, Result};
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+
+/// Tensor data of the two element types we store.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Data {
+    F32(Vec<f32>),
+    F64(Vec<f64>),
+}
+
+/// One named tensor.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Named {
+    pub name: String,
+    pub shape: Vec<usize>,
+    pub data: Data,
+}
+
+impl Named {
+    pub fn f32(name: impl Into<String>, shape: Vec<usize>, v: Vec<f32>) -> Self {
+        Named { name: name.into(), shape, data: Data::F32(v) }
+    }
+    pub fn f64(name: impl Into<String>, shape: Vec<usize>, v: Vec<f64>) -> Self {
+        Named { name: name.into(), shape, data: Data::F64(v) }
+    }
+    pub fn from_param(p: &Param) -> Self {
+        Named::f32(p.name.clone(), p.shape.clone(), p.values())
+    }
+}
+
+/// A loaded file: tensors by name and the `agmr` metadata string, if any.
+#[derive(Clone, Debug, Default)]
+pub struct Loaded {
+    pub path: PathBuf,
+    pub tensors: BTreeMap<String, Named>,
+    pub meta: Option<String>,
+}
+
+impl Loaded {
+    /// The f32 tensor `name` with exactly `shape`.
+    pub fn f32(&self, name: &str, shape: &[usize]) -> Result<&[f32]> {
+        let t = self.get(name, shape)?;
+        match &t.data {
+            Data::F32(v) => Ok(v),
+            _ => bail!("{}: tensor {name} is not F32", self.path.display()),
+        }
+    }
+    /// The f64 tensor `name` with exactly `shape`.
+    pub fn f64(&self, name: &str, shape: &[usize]) -> Result<&[f64]> {
+        let t = self.get(name, shape)?;
+        match &t.data {
+            Data::F64(v) => Ok(v),
+            _ => bail!("{}: tensor {name} is not F64", self.path.display()),
+        }
+    }
+    fn get(&self, name: &str, shape: &[usize]) -> Result<&Named> {
+        let t = self
+            .tensors
+            .get(name)
+            .ok_or_else(|| anyhow!("{}: no tensor named {name}", self.path.display()))?;
+        if t.shape != shape {
+            bail!("{}: tensor {name} has shape {:?}, expected {:?}", self.path.display(), t.shape, shape);
+        }
+        Ok(t)
+    }
+    /// Copies the values of every parameter from the tensor of the same name.
+    pub fn into_params(&self, params: &mut [&mut Param]) -> Result<()> {
+        for p in params.iter_mut() {
+            let v = self.f32(&p.name, &p.shape)?.to_vec();
+            p.set(&v);
+        }
+        Ok(())
+    }
+}
+
+/// Path of the sidecar of `path`.
+pub fn sha_path(path: &Path) -> PathBuf {
+    let mut s = path.as_os_str().to_owned();
+    s.push(".sha256");
+    PathBuf::from(s)
+}
+
+/// Writes `bytes` to `path` atomically (temp file in the same folder, fsync, rename).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    use std::io::Write;
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = PathBuf::from(tmp);
+    let mut f = std::fs::File::create(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
+    f.write_all(bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
+    f.sync_all().with_context(|| format!("cannot sync {}", tmp.display()))?;
+    drop(f);
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot rename {} to {}", tmp.display(), path.display()))?;
+    Ok(())
+}
+
+/// The bytes of a safetensors file holding `tensors` (and `meta`).
+pub fn to_bytes(tensors: &[Named], meta: Option<&str>) -> Result<Vec<u8>> {
+    let mut raw: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::with_capacity(tensors.len());
+    for t in tensors {
+        let n: usize = t.shape.iter().product();
+        let (dt, bytes, len) = match &t.data {
+            Data::F32(v) => (Dtype::F32, v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>(), v.len()),
+            Data::F64(v) => (Dtype::F64, v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>(), v.len()),
+        };
+        if n != len {
+            bail!("tensor {} has {len} values but shape {:?}", t.name, t.shape);
+        }
+        raw.push((t.name.clone(), dt, t.shape.clone(), bytes));
+    }
+    let mut views = Vec::with_capacity(raw.len());
+    for (name, dt, shape, bytes) in &raw {
+        views.push((name.clone(), TensorView::new(*dt, shape.clone(), bytes).map_err(|e| anyhow!("{e:?}"))?));
+    }
+    let info = meta.map(|m| HashMap::from([("agmr".to_string(), m.to_string())]));
+    safetensors::serialize(views, &info).map_err(|e| anyhow!("safetensors serialisation failed: {e:?}"))
+}
+
+/// Saves `tensors` to `path` with its `.sha256` sidecar; returns the hex hash.
+pub fn save(path: &Path, tensors: &[Named], meta: Option<&str>) -> Result<String> {
+    let bytes = to_bytes(tensors, meta).with_context(|| format!("while saving {}", path.display()))?;
+    let hex = crate::hash::sha256_bytes(&bytes);
+    write_atomic(path, &bytes)?;
+    let fname = path.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    write_atomic(&sha_path(path), format!("{hex}  {fname}\n").as_bytes())?;
+    Ok(hex)
+}
+
+/// Saves parameters (PyTorch names and shapes) plus `extra` tensors.
+pub fn save_params(path: &Path, params: &[&Param], extra: &[Named]) -> Result<String> {
+    let mut all: Vec<Named> = params.iter().map(|p| Named::from_param(p)).collect();
+    all.extend_from_slice(extra);
+    save(path, &all, None)
+}
+
+/// Loads `path`, checking it against its `.sha256` sidecar first.
+pub fn load(path: &Path) -> Result<Loaded> {
+    let sp = sha_path(path);
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let side = std::fs::read_to_string(&sp)
+        .with_context(|| format!("cannot read the checksum file {} of {}", sp.display(), path.display()))?;
+    let want = side.split_whitespace().next().unwrap_or("").to_ascii_lowercase();
+    let got = crate::hash::sha256_bytes(&bytes);
+    if want != got {
+        bail!(
+            "{} is corrupt or was changed: its sha256 is {got}, but {} says {want}",
+            path.display(),
+            sp.display()
+        );
+    }
+    from_bytes(path, &bytes)
+}
+
+/// Parses safetensors bytes (`path` only names them in errors).
+pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<Loaded> {
+    let st = SafeTensors::deserialize(bytes).map_err(|e| anyhow!("{} is not a valid safetensors file: {e:?}", path.display()))?;
+    let (_, md) = SafeTensors::read_metadata(bytes).map_err(|e| anyhow!("{}: bad header: {e:?}", path.display()))?;
+    let meta = md.metadata().as_ref().and_then(|m| m.get("agmr").cloned());
+    let mut tensors = BTreeMap::new();
+    for (name, view) in st.tensors() {
+        let shape = view.shape().to_vec();
+        let d = view.data();
+        let data = match view.dtype() {
+            Dtype::F32 => Data::F32(d.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect()),
+            Dtype::F64 => Data::F64(d.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect()),
+            other => bail!("{}: tensor {name} has unsupported dtype {other:?}", path.display()),
+        };
+        tensors.insert(name.clone(), Named { name, shape, data });
+    }
+    Ok(Loaded { path: path.to_path_buf(), tensors, meta })
+}

@@ -1,0 +1,337 @@
+//! Multi-layer perceptrons of our [`ops::linear`] layers, and the Gaussian
+//! policy head.
+//!
+//! Initialisation follows raisimGymTorch's `MLP` (algo/ppo/module.py), which
+//! the paper's victim was trained with: every weight matrix orthogonal with
+//! gain sqrt(2) — the output layer too (raisim uses sqrt(2) everywhere; the
+//! CleanRL choice of 0.01 for the actor head and 1.0 for the critic head is
+//! available through [`MlpBuilder::out_gain`] but not our default) — and
+//! biases left at PyTorch's `nn.Linear` default, U(-1/sqrt(in), 1/sqrt(in)).
+//! Orthogonalisation is PyTorch's `orthogonal_`: a row-major [out, in] matrix
+//! of StandardNormal f64 draws from a seeded ChaCha stream (portable per the
+//! notes), transposed when out < in, QR by nalgebra's Householder (no gemm,
+//! so no `matrixmultiply` dispatch), Q's columns multiplied by sign(diag R).
+//!
+//! Parameter names are PyTorch `nn.Sequential` names: linear layer l of an
+//! MLP named `actor` has `actor.{2l}.weight` [out, in] and `actor.{2l}.bias`.
+
+use super::ops;
+use super::{dev, Dev, Mat, Vec1};
+use dfdx::prelude::*;
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+
+/// An activation function.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Act {
+    Identity,
+    /// LeakyReLU with this negative slope (PyTorch's default 0.01).
+    LeakyRelu(f32),
+    Tanh,
+    Sigmoid,
+}
+
+impl Act {
+    fn apply<T: Tape<f32, Dev>>(self, x: Mat<T>) -> Mat<T> {
+        match self {
+            Act::Identity => x,
+            Act::LeakyRelu(s) => ops::leaky_relu(x, s),
+            Act::Tanh => ops::tanh(x),
+            Act::Sigmoid => ops::sigmoid(x),
+        }
+    }
+}
+
+/// One named parameter, stored flat; `shape` is its PyTorch shape.
+#[derive(Clone, Debug)]
+pub struct Param {
+    pub name: String,
+    pub shape: Vec<usize>,
+    pub t: Vec1,
+}
+
+impl Param {
+    pub fn new(name: impl Into<String>, shape: Vec<usize>, data: Vec<f32>) -> Self {
+        let n: usize = shape.iter().product();
+        assert_eq!(n, data.len(), "parameter data does not match its shape");
+        Param { name: name.into(), shape, t: dev().tensor_from_vec(data, (n,)) }
+    }
+    pub fn len(&self) -> usize {
+        self.t.shape().0
+    }
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// The values (a copy).
+    pub fn values(&self) -> Vec<f32> {
+        self.t.as_vec()
+    }
+    /// Overwrites the values in place (the tensor keeps its id, so gradients
+    /// of later passes are still found under it).
+    pub fn set(&mut self, v: &[f32]) {
+        assert_eq!(v.len(), self.len(), "parameter {}: wrong length", self.name);
+        self.t.copy_from(v);
+    }
+}
+
+/// A fully connected layer: `y = x W^T + b`.
+#[derive(Clone, Debug)]
+pub struct Linear {
+    pub in_dim: usize,
+    pub out_dim: usize,
+    pub w: Param,
+    pub b: Param,
+}
+
+/// An MLP: linear layers with `hidden_act` between them and `out_act` after
+/// the last one.
+#[derive(Clone, Debug)]
+pub struct Mlp {
+    pub name: String,
+    pub layers: Vec<Linear>,
+    pub hidden_act: Act,
+    pub out_act: Act,
+}
+
+/// Builder for [`Mlp`]; defaults are raisimGymTorch's (LeakyReLU 0.01,
+/// gain sqrt(2) on every layer, PyTorch default biases, identity output).
+#[derive(Clone, Debug)]
+pub struct MlpBuilder {
+    name: String,
+    input: usize,
+    hidden: Vec<usize>,
+    output: usize,
+    hidden_act: Act,
+    out_act: Act,
+    hidden_gain: f64,
+    out_gain: f64,
+    zero_bias: bool,
+}
+
+impl MlpBuilder {
+    /// An MLP named `name` (the parameter-name prefix) from `input` to `output`.
+    pub fn new(name: &str, input: usize, output: usize) -> Self {
+        MlpBuilder {
+            name: name.to_string(),
+            input,
+            hidden: vec![],
+            output,
+            hidden_act: Act::LeakyRelu(0.01),
+            out_act: Act::Identity,
+            hidden_gain: std::f64::consts::SQRT_2,
+            out_gain: std::f64::consts::SQRT_2,
+            zero_bias: false,
+        }
+    }
+    /// Hidden layer widths, input side first.
+    pub fn hidden(mut self, h: &[usize]) -> Self {
+        self.hidden = h.to_vec();
+        self
+    }
+    pub fn hidden_act(mut self, a: Act) -> Self {
+        self.hidden_act = a;
+        self
+    }
+    pub fn out_act(mut self, a: Act) -> Self {
+        self.out_act = a;
+        self
+    }
+    pub fn hidden_gain(mut self, g: f64) -> Self {
+        self.hidden_gain = g;
+        self
+    }
+    pub fn out_gain(mut self, g: f64) -> Self {
+        self.out_gain = g;
+        self
+    }
+    /// Zero biases instead of PyTorch's default uniform ones (CleanRL style).
+    pub fn zero_bias(mut self, z: bool) -> Self {
+        self.zero_bias = z;
+        self
+    }
+    /// Draws the weights from `rng` (layer by layer: weight then bias).
+    pub fn build(self, rng: &mut ChaCha8Rng) -> Mlp {
+        let mut dims = vec![self.input];
+        dims.extend(&self.hidden);
+        dims.push(self.output);
+        let nl = dims.len() - 1;
+        let mut layers = Vec::with_capacity(nl);
+        for l in 0..nl {
+            let (i, o) = (dims[l], dims[l + 1]);
+            let gain = if l + 1 == nl { self.out_gain } else { self.hidden_gain };
+            let w = orthogonal(o, i, gain, rng);
+            let bound = 1.0 / (i as f64).sqrt();
+            let b: Vec<f32> = (0..o)
+                .map(|_| {
+                    let u: f64 = rng.gen::<f64>();
+                    if self.zero_bias {
+                        0.0
+                    } else {
+                        ((2.0 * u - 1.0) * bound) as f32
+                    }
+                })
+                .collect();
+            layers.push(Linear {
+                in_dim: i,
+                out_dim: o,
+                w: Param::new(format!("{}.{}.weight", self.name, 2 * l), vec![o, i], w),
+                b: Param::new(format!("{}.{}.bias", self.name, 2 * l), vec![o], b),
+            });
+        }
+        Mlp { name: self.name, layers, hidden_act: self.hidden_act, out_act: self.out_act }
+    }
+}
+
+/// PyTorch's `nn.init.orthogonal_` for a [rows, cols] weight, row-major f32.
+pub fn orthogonal(rows: usize, cols: usize, gain: f64, rng: &mut ChaCha8Rng) -> Vec<f32> {
+    use nalgebra::DMatrix;
+    let draws: Vec<f64> = (0..rows * cols).map(|_| rng.sample::<f64, _>(StandardNormal)).collect();
+    let mut a = DMatrix::from_row_slice(rows, cols, &draws);
+    let wide = rows < cols;
+    if wide {
+        a = a.transpose();
+    }
+    let qr = a.qr();
+    let r = qr.r();
+    let mut q = qr.q(); // (max x min)
+    for c in 0..q.ncols() {
+        let d = r[(c, c)];
+        let s = if d > 0.0 {
+            1.0
+        } else if d < 0.0 {
+            -1.0
+        } else {
+            0.0
+        };
+        for rr in 0..q.nrows() {
+            q[(rr, c)] *= s;
+        }
+    }
+    if wide {
+        q = q.transpose();
+    }
+    assert_eq!((q.nrows(), q.ncols()), (rows, cols));
+    let mut out = Vec::with_capacity(rows * cols);
+    for rr in 0..rows {
+        for c in 0..cols {
+            out.push((q[(rr, c)] * gain) as f32);
+        }
+    }
+    out
+}
+
+impl Mlp {
+    pub fn input_dim(&self) -> usize {
+        self.layers[0].in_dim
+    }
+    pub fn output_dim(&self) -> usize {
+        self.layers.last().unwrap().out_dim
+    }
+
+    /// Forward pass on `x: [B, in]`. With `input_grad` the first layer also
+    /// passes gradients back to `x` (for attacks); otherwise that product is
+    /// skipped.
+    pub fn forward<T: Tape<f32, Dev>>(&self, x: Mat<T>, input_grad: bool) -> Mat<T> {
+        let n = self.layers.len();
+        let mut h = x;
+        for (l, lin) in self.layers.iter().enumerate() {
+            h = ops::linear(h, &lin.w.t, &lin.b.t, lin.out_dim, l > 0 || input_grad);
+            h = if l + 1 < n { self.hidden_act.apply(h) } else { self.out_act.apply(h) };
+        }
+        h
+    }
+
+    /// Forward pass without a tape on row-major `x` (`batch` rows).
+    pub fn infer(&self, x: &[f32], batch: usize) -> Vec<f32> {
+        assert_eq!(x.len(), batch * self.input_dim(), "{}: input has the wrong length", self.name);
+        let t: Mat = dev().tensor_from_vec(x.to_vec(), (batch, self.input_dim()));
+        self.forward(t, false).as_vec()
+    }
+
+    /// The vector-Jacobian product `d(sum_ij out_grad[i,j] * y[i,j]) / dx`,
+    /// i.e. the gradient of a loss w.r.t. the input given dLoss/dOutput.
+    pub fn input_grad(&self, x: &[f32], batch: usize, out_grad: &[f32]) -> Vec<f32> {
+        assert_eq!(out_grad.len(), batch * self.output_dim());
+        let xt: Mat = dev().tensor_from_vec(x.to_vec(), (batch, self.input_dim()));
+        let g: Mat = dev().tensor_from_vec(out_grad.to_vec(), (batch, self.output_dim()));
+        let y = self.forward(xt.leaky_trace(), true);
+        let loss = (y * g).sum::<(), _>();
+        let mut grads = loss.backward();
+        ops::grad_of(&mut grads, &xt)
+    }
+
+    /// The parameters in a fixed order (layer by layer, weight then bias).
+    pub fn params(&self) -> Vec<&Param> {
+        self.layers.iter().flat_map(|l| [&l.w, &l.b]).collect()
+    }
+    pub fn params_mut(&mut self) -> Vec<&mut Param> {
+        self.layers.iter_mut().flat_map(|l| [&mut l.w, &mut l.b]).collect()
+    }
+}
+
+/// A diagonal Gaussian policy with a state-independent std parameter, as
+/// raisimGymTorch's `MultivariateGaussianDiagonalCovariance`: the parameter
+/// is the std itself (named `std`, init 1.0); a floor is applied by clamping
+/// the parameter after each update ([`GaussianPolicy::enforce_min_std`]).
+#[derive(Clone, Debug)]
+pub struct GaussianPolicy {
+    pub mean: Mlp,
+    pub std: Param,
+}
+
+/// 0.5 * ln(2 pi), as f32 (the constant raisim's sampler uses).
+pub const HALF_LN_2PI: f32 = 0.918_938_5;
+
+impl GaussianPolicy {
+    pub fn new(mean: Mlp, init_std: f32) -> Self {
+        let d = mean.output_dim();
+        GaussianPolicy { mean, std: Param::new("std", vec![d], vec![init_std; d]) }
+    }
+    pub fn act_dim(&self) -> usize {
+        self.mean.output_dim()
+    }
+    /// `std = max(std, floor)` element-wise.
+    pub fn enforce_min_std(&mut self, floor: f32) {
+        let v: Vec<f32> = self.std.values().iter().map(|&s| s.max(floor)).collect();
+        self.std.set(&v);
+    }
+
+    /// Log-probability of `actions: [B, A]` given means `mu: [B, A]`,
+    /// differentiable w.r.t. `mu` and the std parameter:
+    /// `sum_j -(a-mu)^2 / (2 std^2) - ln std - 0.5 ln(2 pi)`.
+    pub fn log_prob<T: Tape<f32, Dev>>(&self, mu: Mat<T>, actions: &Mat) -> Tensor<(usize,), f32, Dev, T> {
+        let (b, a) = *mu.shape();
+        // Two views of the std parameter, each with a fresh tape of mu's kind:
+        // both send their gradients to the parameter's id. ln(std) is taken
+        // on the [A] parameter (libm), then broadcast over the batch.
+        let std_b = self.std.t.retaped::<T>().broadcast_like::<_, dfdx::shapes::Axis<0>>(&(b, a));
+        let ln_std_b = ops::ln(self.std.t.retaped::<T>()).broadcast_like::<_, dfdx::shapes::Axis<0>>(&(b, a));
+        // (mu - a)^2 == (a - mu)^2; mu goes first because the tape rides on the left operand.
+        let z = (mu - actions.clone()) / std_b;
+        let per = z.square() * (-0.5f32) - ln_std_b - HALF_LN_2PI;
+        per.sum::<(usize,), dfdx::shapes::Axis<1>>()
+    }
+
+    /// Entropy of the distribution (no tape): `sum_j 0.5 + 0.5 ln(2 pi) + ln std`.
+    pub fn entropy(&self) -> f32 {
+        let mut e = 0.0f32;
+        for s in self.std.values() {
+            e = e + (0.5 + HALF_LN_2PI + libm::logf(s));
+        }
+        e
+    }
+
+    /// All parameters: the mean network's, then `std`.
+    pub fn params(&self) -> Vec<&Param> {
+        let mut p = self.mean.params();
+        p.push(&self.std);
+        p
+    }
+    pub fn params_mut(&mut self) -> Vec<&mut Param> {
+        let mut p = self.mean.params_mut();
+        p.push(&mut self.std);
+        p
+    }
+}

@@ -1,0 +1,151 @@
+//! Our differentiable ops, plugged into dfdx's tape through its public API
+//! (`split_tape`, `Tape::add_backward_op`, `Gradients::get_or_alloc_mut`,
+//! `ghost`). They exist because dfdx's versions are not portable: its matmul
+//! dispatches to FMA kernels at run time, and its exp/ln/sigmoid/tanh call
+//! std, whose f64 versions differ between CPUs. Here every matmul goes
+//! through [`kernel`] and every transcendental through `libm`.
+//!
+//! Inputs must be contiguous tensors (everything dfdx ops return is; only an
+//! explicit broadcast is not), since gradients are written by physical index.
+
+use super::kernel::{self, Init, Lhs};
+use super::{Dev, Mat, Vec1};
+use dfdx::prelude::*;
+
+/// `g[i] = g[i] + d[i]` (gradient accumulation; separate add, fixed order).
+fn add_into(g: &mut [f32], d: &[f32]) {
+    assert_eq!(g.len(), d.len(), "gradient length mismatch");
+    for (g, d) in g.iter_mut().zip(d) {
+        *g = *g + *d;
+    }
+}
+
+/// Transpose of a row-major `rows x cols` matrix.
+pub fn transpose(a: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    assert_eq!(a.len(), rows * cols);
+    let mut t = vec![0.0; a.len()];
+    for r in 0..rows {
+        for c in 0..cols {
+            t[c * rows + r] = a[r * cols + c];
+        }
+    }
+    t
+}
+
+/// `y = x W^T + b` with `x: [B, in]`, `w` the flat PyTorch-layout weight
+/// `[out, in]`, `b: [out]`. Gradients flow to `w`, `b` and (when
+/// `input_grad`) to `x`. Every output element is summed in k order (see
+/// [`kernel`]); backward: `dW = gy^T x` summed over the batch in row order,
+/// `db` = column sums in row order, `dx = gy W` summed in output order.
+pub fn linear<T: Tape<f32, Dev>>(x: Mat<T>, w: &Vec1, b: &Vec1, out_dim: usize, input_grad: bool) -> Mat<T> {
+    let (bsz, in_dim) = *x.shape();
+    assert_eq!(w.shape().0, out_dim * in_dim, "linear: weight is not [{out_dim}, {in_dim}]");
+    assert_eq!(b.shape().0, out_dim, "linear: bias is not [{out_dim}]");
+    let xv = x.as_vec();
+    let wv = w.as_vec();
+    let wt = transpose(&wv, out_dim, in_dim);
+    let bv = b.as_vec();
+    let mut y = vec![0.0f32; bsz * out_dim];
+    kernel::matmul(bsz, in_dim, out_dim, Lhs { data: &xv, rs: in_dim, cs: 1 }, &wt, Init::Row(&bv), &mut y);
+    let dev = x.device().clone();
+    let (x, mut tape) = x.split_tape();
+    let out = dev.tensor_from_vec(y, (bsz, out_dim));
+    if T::OWNS_TAPE {
+        let (xg, wg, bg, og) = (x.ghost(), w.ghost(), b.ghost(), out.ghost());
+        tape.add_backward_op(move |grads| {
+            let gy: Vec<f32> = grads.get_or_alloc_mut(&og)?.to_vec();
+            let dw = weight_grad(bsz, in_dim, out_dim, &xv, &gy);
+            add_into(grads.get_or_alloc_mut(&wg)?, &dw);
+            kernel::col_sums_into(bsz, out_dim, &gy, grads.get_or_alloc_mut(&bg)?);
+            if input_grad {
+                let mut dx = vec![0.0f32; bsz * in_dim];
+                kernel::matmul(bsz, out_dim, in_dim, Lhs { data: &gy, rs: out_dim, cs: 1 }, &wv, Init::Zero, &mut dx);
+                add_into(grads.get_or_alloc_mut(&xg)?, &dx);
+            }
+            Ok(())
+        });
+    }
+    out.put_tape(tape)
+}
+
+/// `dW[o, i] = sum_b gy[b, o] * x[b, i]` (b in order), returned as
+/// [out, in]. The kernel vectorises over its output columns, so the product
+/// is taken in whichever orientation has the wider rows (the transposed one,
+/// `dW^T = x^T gy`, when out > in) and transposed after; `gy*x` and `x*gy`
+/// are the same IEEE product, so both orientations give the same bits.
+pub fn weight_grad(bsz: usize, in_dim: usize, out_dim: usize, x: &[f32], gy: &[f32]) -> Vec<f32> {
+    let mut dw = vec![0.0f32; out_dim * in_dim];
+    if out_dim > in_dim {
+        kernel::matmul(in_dim, bsz, out_dim, Lhs { data: x, rs: 1, cs: in_dim }, gy, Init::Zero, &mut dw);
+        transpose(&dw, in_dim, out_dim)
+    } else {
+        kernel::matmul(out_dim, bsz, in_dim, Lhs { data: gy, rs: 1, cs: out_dim }, x, Init::Zero, &mut dw);
+        dw
+    }
+}
+
+/// An element-wise op `y = f(x)` with derivative `df(x, y)`.
+fn unary<S: Shape, T: Tape<f32, Dev>>(
+    x: Tensor<S, f32, Dev, T>,
+    f: fn(f32) -> f32,
+    df: fn(f32, f32) -> f32,
+) -> Tensor<S, f32, Dev, T> {
+    let xv = x.as_vec();
+    let yv: Vec<f32> = xv.iter().map(|&v| f(v)).collect();
+    let dev = x.device().clone();
+    let shape = *x.shape();
+    let (x, mut tape) = x.split_tape();
+    if T::OWNS_TAPE {
+        let y2 = yv.clone();
+        let out = dev.tensor_from_vec(yv, shape);
+        let (xg, og) = (x.ghost(), out.ghost());
+        tape.add_backward_op(move |grads| {
+            let gy: Vec<f32> = grads.get_or_alloc_mut(&og)?.to_vec();
+            let gx = grads.get_or_alloc_mut(&xg)?;
+            assert_eq!(gx.len(), gy.len(), "element-wise op on a non-contiguous tensor");
+            for i in 0..gy.len() {
+                gx[i] = gx[i] + df(xv[i], y2[i]) * gy[i];
+            }
+            Ok(())
+        });
+        out.put_tape(tape)
+    } else {
+        dev.tensor_from_vec(yv, shape).put_tape(tape)
+    }
+}
+
+/// `exp` via `libm::expf`.
+pub fn exp<S: Shape, T: Tape<f32, Dev>>(x: Tensor<S, f32, Dev, T>) -> Tensor<S, f32, Dev, T> {
+    unary(x, libm::expf, |_, y| y)
+}
+
+/// Natural log via `libm::logf`.
+pub fn ln<S: Shape, T: Tape<f32, Dev>>(x: Tensor<S, f32, Dev, T>) -> Tensor<S, f32, Dev, T> {
+    unary(x, libm::logf, |x, _| 1.0 / x)
+}
+
+/// `tanh` via `libm::tanhf`.
+pub fn tanh<S: Shape, T: Tape<f32, Dev>>(x: Tensor<S, f32, Dev, T>) -> Tensor<S, f32, Dev, T> {
+    unary(x, libm::tanhf, |_, y| 1.0 - y * y)
+}
+
+/// The logistic sigmoid `1 / (1 + exp(-x))` via `libm::expf`.
+pub fn sigmoid<S: Shape, T: Tape<f32, Dev>>(x: Tensor<S, f32, Dev, T>) -> Tensor<S, f32, Dev, T> {
+    unary(x, sigmoid_f32, |_, y| y * (1.0 - y))
+}
+
+/// The scalar sigmoid used everywhere (libm, no std).
+pub fn sigmoid_f32(x: f32) -> f32 {
+    1.0 / (1.0 + libm::expf(-x))
+}
+
+/// LeakyReLU `max(0, x) + slope * min(0, x)`; dfdx's prelu has no CPU
+/// dispatch, so it is used as is.
+pub fn leaky_relu<S: Shape, T: Tape<f32, Dev>>(x: Tensor<S, f32, Dev, T>, slope: f32) -> Tensor<S, f32, Dev, T> {
+    x.prelu(slope)
+}
+
+/// Reads a gradient as a plain vector (zeros if the tensor got none).
+pub fn grad_of<S: Shape, T>(grads: &mut Gradients<f32, Dev>, t: &Tensor<S, f32, Dev, T>) -> Vec<f32> {
+    grads.get_or_alloc_mut(t).expect("cpu allocation cannot fail").to_vec()
+}

@@ -1,0 +1,1 @@
+//! Reinforcement learning: PPO as raisimGymTorch does it.

@@ -1,0 +1,266 @@
+//! The robot as data: the asset schema (`assets/anymal.ron`), its validation,
+//! and (in `build`) its construction in a rapier world.
+
+pub mod build;
+
+pub use build::{Robot, RobotBuilder, LEG_NAMES, ROBOT_GROUP, TERRAIN_GROUP};
+
+use crate::ronfile::{self, DataError, Parsed};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+pub type V3 = (f32, f32, f32);
+
+/// The embedded default robot, so the binary runs without the assets folder.
+pub const DEFAULT_ASSET: &str = include_str!("../../assets/anymal.ron");
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+#[serde(rename = "Robot")]
+pub struct RobotAsset {
+    pub name: String,
+    pub base: Base,
+    pub leg: Leg,
+    pub legs: Vec<LegPlacement>,
+    /// Height of the base origin above the ground at reset.
+    pub base_height: f32,
+    pub pd: Pd,
+    /// |tau| is clamped to this (N m).
+    pub torque_limit: f32,
+    /// Documented joint speed limit (rad/s); not enforced by the physics (RaiSim's example does not either).
+    pub velocity_limit: f32,
+    /// PD target = standing angle + action_scale * action.
+    pub action_scale: f32,
+    pub friction: f32,
+    pub restitution: f32,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Base {
+    pub mass: f32,
+    pub com: V3,
+    pub inertia: V3,
+    pub box_half_extents: V3,
+    pub box_offset: V3,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Link {
+    /// Position of this link's joint in the parent link's frame.
+    pub joint_offset: V3,
+    pub axis: V3,
+    pub mass: f32,
+    pub com: V3,
+    /// Principal moments about the centre of mass, axes aligned with the link frame.
+    pub inertia: V3,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Cylinder {
+    pub radius: f32,
+    pub length: f32,
+    pub offset: V3,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Leg {
+    pub hip: Link,
+    pub thigh: Link,
+    pub shank: Link,
+    pub thigh_cylinder: Cylinder,
+    pub foot_radius: f32,
+    pub foot_offset: V3,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LegPlacement {
+    pub name: String,
+    pub x_sign: f32,
+    pub y_sign: f32,
+    /// Standing joint angles (HAA, HFE, KFE).
+    pub standing: V3,
+}
+
+#[derive(Clone, Copy, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Pd {
+    pub kp: f32,
+    pub kd: f32,
+}
+
+impl RobotAsset {
+    /// The embedded default asset.
+    pub fn default_asset() -> Self {
+        Self::parse(Path::new("assets/anymal.ron (embedded)"), DEFAULT_ASSET.to_string())
+            .expect("the embedded robot asset is valid")
+    }
+
+    /// Reads and validates an asset file.
+    pub fn load(file: &Path) -> Result<Self, DataError> {
+        let parsed = ronfile::load::<RobotAsset>(file)?;
+        validate(&parsed)?;
+        Ok(parsed.value)
+    }
+
+    /// Parses and validates asset text (`file` names it in errors).
+    pub fn parse(file: &Path, text: String) -> Result<Self, DataError> {
+        let parsed = ronfile::parse::<RobotAsset>(file, text)?;
+        validate(&parsed)?;
+        Ok(parsed.value)
+    }
+
+    /// The 12 standing joint angles in leg order (LF, RF, LH, RH) x (HAA, HFE, KFE).
+    pub fn standing(&self) -> [f32; 12] {
+        let mut q = [0.0; 12];
+        for (i, l) in self.legs.iter().enumerate() {
+            q[3 * i..3 * i + 3].copy_from_slice(&[l.standing.0, l.standing.1, l.standing.2]);
+        }
+        q
+    }
+
+    pub fn total_mass(&self) -> f32 {
+        let l = &self.leg;
+        self.base.mass + 4.0 * (l.hip.mass + l.thigh.mass + l.shank.mass)
+    }
+}
+
+fn finite3(v: V3) -> bool {
+    v.0.is_finite() && v.1.is_finite() && v.2.is_finite()
+}
+
+/// Semantic checks; each error is located at the offending field.
+fn validate(p: &Parsed<RobotAsset>) -> Result<(), DataError> {
+    let a = &p.value;
+    let positive = |path: &[&str], x: f32| -> Result<(), DataError> {
+        if x.is_finite() && x > 0.0 {
+            Ok(())
+        } else {
+            Err(p.error_at(path, format!("`{}` must be a positive number, got {x}", path.last().unwrap())))
+        }
+    };
+    let inertia = |path: &[&str], i: V3| -> Result<(), DataError> {
+        let ok = finite3(i)
+            && i.0 > 0.0
+            && i.1 > 0.0
+            && i.2 > 0.0
+            && i.0 + i.1 >= i.2
+            && i.1 + i.2 >= i.0
+            && i.0 + i.2 >= i.1;
+        if ok {
+            Ok(())
+        } else {
+            Err(p.error_at(path, format!("inertia {i:?} is not physical (moments must be positive and obey the triangle inequality)")))
+        }
+    };
+    positive(&["base", "mass"], a.base.mass)?;
+    inertia(&["base", "inertia"], a.base.inertia)?;
+    let h = a.base.box_half_extents;
+    for x in [h.0, h.1, h.2] {
+        positive(&["base", "box_half_extents"], x)?;
+    }
+    for (name, link) in [("hip", &a.leg.hip), ("thigh", &a.leg.thigh), ("shank", &a.leg.shank)] {
+        positive(&["leg", name, "mass"], link.mass)?;
+        inertia(&["leg", name, "inertia"], link.inertia)?;
+        let (x, y, z) = link.axis;
+        let n = (x * x + y * y + z * z).sqrt();
+        if !finite3(link.axis) || (n - 1.0).abs() > 1e-4 {
+            return Err(p.error_at(&["leg", name, "axis"], format!("joint axis {:?} must be a unit vector", link.axis)));
+        }
+        if !finite3(link.joint_offset) || !finite3(link.com) {
+            return Err(p.error_at(&["leg", name], "offsets must be finite"));
+        }
+    }
+    positive(&["leg", "thigh_cylinder", "radius"], a.leg.thigh_cylinder.radius)?;
+    positive(&["leg", "thigh_cylinder", "length"], a.leg.thigh_cylinder.length)?;
+    positive(&["leg", "foot_radius"], a.leg.foot_radius)?;
+    if a.legs.len() != 4 {
+        return Err(p.error_at(&["legs"], format!("a quadruped has 4 legs, the asset lists {}", a.legs.len())));
+    }
+    for (i, (l, want)) in a.legs.iter().zip(LEG_NAMES).enumerate() {
+        if l.name != want {
+            return Err(p.error_at(&["legs"], format!("leg {i} must be {want} (order LF, RF, LH, RH), got {:?}", l.name)));
+        }
+        let key = |k: &'static str| -> Vec<&str> {
+            let mut v = vec!["legs"];
+            v.extend(std::iter::repeat("name").take(i + 1));
+            v.push(k);
+            v
+        };
+        for (k, s) in [("x_sign", l.x_sign), ("y_sign", l.y_sign)] {
+            if s != 1.0 && s != -1.0 {
+                return Err(p.error_at(&key(k), format!("`{k}` of {} must be 1.0 or -1.0, got {s}", l.name)));
+            }
+        }
+        if !finite3(l.standing) {
+            return Err(p.error_at(&key("standing"), "standing angles must be finite"));
+        }
+    }
+    for (i, (l, want)) in a.legs.iter().zip([(1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)]).enumerate() {
+        if (l.x_sign, l.y_sign) != want {
+            return Err(p.error_at(&["legs"], format!("leg {i} ({}) has signs ({}, {}), expected {want:?}", l.name, l.x_sign, l.y_sign)));
+        }
+    }
+    positive(&["base_height"], a.base_height)?;
+    positive(&["pd", "kp"], a.pd.kp)?;
+    if !(a.pd.kd.is_finite() && a.pd.kd >= 0.0) {
+        return Err(p.error_at(&["pd", "kd"], "`kd` must be >= 0"));
+    }
+    positive(&["torque_limit"], a.torque_limit)?;
+    positive(&["velocity_limit"], a.velocity_limit)?;
+    positive(&["action_scale"], a.action_scale)?;
+    if !(a.friction.is_finite() && a.friction >= 0.0) {
+        return Err(p.error_at(&["friction"], "`friction` must be >= 0"));
+    }
+    if !(0.0..=1.0).contains(&a.restitution) {
+        return Err(p.error_at(&["restitution"], "`restitution` must lie in [0, 1]"));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_asset_is_valid_and_weighs_what_the_notes_say() {
+        let a = RobotAsset::default_asset();
+        assert!((a.total_mass() - 30.4).abs() < 0.1, "{}", a.total_mass());
+    }
+
+    #[test]
+    fn bad_mass_is_located() {
+        let text = DEFAULT_ASSET.replace("mass: 1.63", "mass: -1.63");
+        let e = RobotAsset::parse(Path::new("x.ron"), text).unwrap_err().to_string();
+        assert!(e.starts_with("x.ron:"), "{e}");
+        assert!(e.contains("mass") && e.contains("positive"), "{e}");
+        let line: usize = e.split(':').nth(1).unwrap().parse().unwrap();
+        assert_eq!(DEFAULT_ASSET.lines().nth(line - 1).unwrap().trim_start().split(':').next(), Some("mass"));
+        assert!(DEFAULT_ASSET.lines().nth(line - 1).unwrap().contains("1.63"));
+    }
+
+    #[test]
+    fn unknown_field_and_syntax_errors_are_located() {
+        let e = RobotAsset::parse(Path::new("x.ron"), DEFAULT_ASSET.replace("base_height:", "base_heigth:"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("base_heigth"), "{e}");
+        let e = RobotAsset::parse(Path::new("x.ron"), DEFAULT_ASSET.replace("kp: 50.0,", "kp: 50.0,,")).unwrap_err();
+        assert!(e.pos.is_some(), "{e}");
+    }
+
+    #[test]
+    fn wrong_leg_count_and_bad_axis_are_rejected() {
+        let t = DEFAULT_ASSET.replace(
+            "        LegPlacement(name: \"RH\", x_sign: -1.0, y_sign: -1.0, standing: (-0.03, -0.4, 0.8)),\n",
+            "",
+        );
+        assert!(RobotAsset::parse(Path::new("x.ron"), t).unwrap_err().to_string().contains("4 legs"));
+        let t = DEFAULT_ASSET.replace("axis: (1.0, 0.0, 0.0)", "axis: (1.0, 1.0, 0.0)");
+        assert!(RobotAsset::parse(Path::new("x.ron"), t).unwrap_err().to_string().contains("unit vector"));
+    }
+}

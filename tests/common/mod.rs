@@ -1,0 +1,83 @@
+//! Shared helpers of the integration tests: running a program natively and as
+//! "another machine" under `qemu-x86_64 -cpu Nehalem` (SSE4.2, no AVX, no FMA).
+//! A missing qemu is a test failure, never a skip: CI installs `qemu-user`.
+#![allow(dead_code)]
+
+use std::path::PathBuf;
+use std::process::Command;
+
+/// The CPU model that plays "another machine".
+pub const OTHER_CPU: &str = "Nehalem";
+
+/// Path of qemu-x86_64; panics with an actionable message if it is missing.
+pub fn qemu() -> PathBuf {
+    for dir in std::env::var("PATH").unwrap_or_default().split(':') {
+        let p = PathBuf::from(dir).join("qemu-x86_64");
+        if p.is_file() {
+            return p;
+        }
+    }
+    panic!("qemu-x86_64 not found: install the Debian package qemu-user (.ci/run does)");
+}
+
+/// Runs `program args` natively or under qemu with the other CPU model and
+/// returns stdout; panics with stderr if it fails.
+pub fn run(program: &std::path::Path, args: &[&str], under_qemu: bool) -> String {
+    let mut cmd = if under_qemu {
+        let mut c = Command::new(qemu());
+        c.arg("-cpu").arg(OTHER_CPU).arg(program);
+        c
+    } else {
+        Command::new(program)
+    };
+    cmd.args(args);
+    let out = cmd.output().expect("failed to start program");
+    assert!(
+        out.status.success(),
+        "{} {:?} (qemu: {under_qemu}) failed: {}\n{}",
+        program.display(),
+        args,
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).expect("stdout is not UTF-8")
+}
+
+/// Runs one test of the current test binary (by exact name, with `--ignored`)
+/// natively or under qemu and returns the value of its `HASH=` line.
+pub fn self_test_hash(test: &str, under_qemu: bool) -> String {
+    let exe = std::env::current_exe().unwrap();
+    let out = run(
+        &exe,
+        &[test, "--exact", "--ignored", "--nocapture", "--test-threads", "1"],
+        under_qemu,
+    );
+    out.lines()
+        .find_map(|l| l.strip_prefix("HASH="))
+        .unwrap_or_else(|| panic!("no HASH= line from {test}:\n{out}"))
+        .trim()
+        .to_string()
+}
+
+/// The `repro` binary built for this test run.
+pub fn repro() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_repro"))
+}
+
+/// The same binary built with the other profile (debug <-> release), built on
+/// demand with cargo so that debug and release can be compared.
+pub fn repro_other_profile() -> PathBuf {
+    let this = repro();
+    let profile_dir = this.parent().unwrap();
+    let is_release = profile_dir.ends_with("release");
+    let target = profile_dir.parent().unwrap();
+    let mut cmd = Command::new(env!("CARGO"));
+    cmd.args(["build", "--bin", "repro", "--quiet"]);
+    if !is_release {
+        cmd.arg("--release");
+    }
+    cmd.env("CARGO_TARGET_DIR", target);
+    let st = cmd.status().expect("cargo build failed to start");
+    assert!(st.success(), "building the other profile failed");
+    target.join(if is_release { "debug" } else { "release" }).join("repro")
+}
