@@ -18,6 +18,8 @@ pub enum Policy {
     Zero,
     /// Actions drawn U(-1, 1) per dimension and step from the stream `sim/policy`.
     Random,
+    /// The open-loop trot rhythm of `repro bench sim` (walking-like actions).
+    Trot,
 }
 
 #[derive(Args)]
@@ -95,10 +97,10 @@ pub fn sim(a: SimArgs) -> anyhow::Result<()> {
     let (mut hmin, mut hmax) = (f32::INFINITY, f32::NEG_INFINITY);
     let mut actions = vec![0.0f32; a.envs * ACT_DIM];
     for t in 0..a.steps {
-        if let Policy::Random = a.policy {
-            for x in &mut actions {
-                *x = 2.0 * rng.gen::<f32>() - 1.0;
-            }
+        match a.policy {
+            Policy::Zero => {}
+            Policy::Random => actions.iter_mut().for_each(|x| *x = 2.0 * rng.gen::<f32>() - 1.0),
+            Policy::Trot => actions.chunks_mut(ACT_DIM).enumerate().for_each(|(i, x)| trot(t as usize, i, x)),
         }
         let b = venv.step(&actions).with_context(|| format!("sim stage, control step {t}"))?;
         h.f32s(&b.obs).f32s(&b.reward);
@@ -119,6 +121,7 @@ pub fn sim(a: SimArgs) -> anyhow::Result<()> {
         policy: match a.policy {
             Policy::Zero => "zero",
             Policy::Random => "random",
+            Policy::Trot => "trot",
         }
         .into(),
         envs: a.envs,

@@ -1,1 +1,46 @@
-//! Reinforcement learning: PPO as raisimGymTorch does it.
+//! Reinforcement learning: PPO as raisimGymTorch does it (algo/ppo/ppo.py,
+//! storage.py, VectorizedEnvironment.hpp), laid out like CleanRL's
+//! ppo_continuous_action.py. The learner talks to environments only through
+//! [`Rollout`], so tests can use a toy env and [`vecenv`] wires in ours.
+
+pub mod checkpoint;
+pub mod gae;
+pub mod normaliser;
+pub mod ppo;
+pub mod train;
+pub mod vecenv;
+
+/// What the learner needs from a vector of environments.
+pub trait Rollout {
+    /// Number of environments.
+    fn num_envs(&self) -> usize;
+    /// Observation size per env.
+    fn obs_dim(&self) -> usize;
+    /// Action size per env.
+    fn act_dim(&self) -> usize;
+    /// Resets every env to a fresh episode; raw observations, num_envs*obs_dim.
+    fn reset_all(&mut self) -> anyhow::Result<Vec<f32>>;
+    /// Steps every env (actions num_envs*act_dim); ended envs auto-reset.
+    fn step(&mut self, actions: &[f32]) -> anyhow::Result<Transition>;
+    /// The envs' own random state (e.g. episode counters), for checkpoints.
+    fn save_state(&self) -> Vec<u64>;
+    /// Restores what [`Rollout::save_state`] returned.
+    fn restore_state(&mut self, state: &[u64]) -> anyhow::Result<()>;
+}
+
+/// One step of all envs, in env order (the same fields as `env::StepBatch`).
+#[derive(Clone, Debug, Default)]
+pub struct Transition {
+    /// Next observation (after the auto-reset where done).
+    pub obs: Vec<f32>,
+    /// Env reward, without the learner's fall penalty.
+    pub reward: Vec<f32>,
+    /// The episode ended (fall or time limit).
+    pub done: Vec<bool>,
+    /// It ended by a fall.
+    pub fell: Vec<bool>,
+    /// Observation at the end of the step, before any auto-reset.
+    pub terminal_obs: Vec<f32>,
+    /// Forward velocity in the base frame.
+    pub vx: Vec<f32>,
+}
