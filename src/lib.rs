@@ -11,3 +11,5 @@ pub mod env;
 pub mod ronfile;
 pub mod nn;
 pub mod rl;
+pub mod attack;
+pub mod eval;

@@ -28,7 +28,8 @@ pub struct AdamState {
 /// The Adam optimiser over a fixed, ordered list of parameters.
 #[derive(Clone, Debug)]
 pub struct Adam {
-    pub lr: f32,
+    /// Learning rate (f64, as PyTorch keeps it; only used in exact IEEE ops).
+    pub lr: f64,
     pub beta1: f32,
     pub beta2: f32,
     pub eps: f32,
@@ -37,7 +38,7 @@ pub struct Adam {
 
 impl Adam {
     /// PyTorch defaults (betas 0.9, 0.999; eps 1e-8) for parameters of these sizes.
-    pub fn new(sizes: &[usize], lr: f32) -> Self {
+    pub fn new(sizes: &[usize], lr: f64) -> Self {
         Adam {
             lr,
             beta1: 0.9,
@@ -61,7 +62,7 @@ impl Adam {
         s.t += 1;
         s.beta1_pow *= self.beta1 as f64;
         s.beta2_pow *= self.beta2 as f64;
-        let step_size = (self.lr as f64 / (1.0 - s.beta1_pow)) as f32;
+        let step_size = (self.lr / (1.0 - s.beta1_pow)) as f32;
         let bc2_sqrt = (1.0 - s.beta2_pow).sqrt() as f32;
         let (b1, b2, eps) = (self.beta1, self.beta2, self.eps);
         let (one_b1, one_b2) = (1.0 - b1, 1.0 - b2);

@@ -32,10 +32,9 @@ pub fn gae(rewards: &[f32], values: &[f32], dones: &[bool], last_values: &[f32],
     (adv, ret)
 }
 
-/// `(a - mean) / (std + 1e-8)` over the whole batch, std with Bessel's
-/// correction (numpy's `.std()` in raisim is the population std; torch's is
-/// unbiased — raisim's storage is numpy, so population std it is). Sums in
-/// f64, index order.
+/// `(a - mean) / (std + 1e-8)` over the whole batch, with the population
+/// std (ddof 0): raisim's storage is numpy, whose `.std()` is that (torch's
+/// would be the unbiased one). Sums in f64, index order.
 pub fn normalise_advantages(adv: &mut [f32]) {
     let n = adv.len();
     if n == 0 {

@@ -1,0 +1,107 @@
+//! DI2-FGSM: iterative FGSM on randomly transformed inputs ("input diversity").
+//!
+//! Paper: Xie et al., "Improving Transferability of Adversarial Examples with
+//! Input Diversity", CVPR 2019 (arXiv:1803.06978); torchattacks `DIFGSM`.
+//! Distance measure: L-inf.
+//!
+//! Arguments (from [`AttackConfig`]): `eps` (0.125), `alpha_frac` (0.25, so
+//! alpha = eps/4), `steps` (10), `di_decay` (0.0: torchattacks' default, no
+//! momentum), `di_resize` (0.9), `di_prob` (0.5), `grad_start_std` (0.001).
+//! torchattacks' `random_start` (default False) is not offered: the start
+//! below replaces it.
+//!
+//! Update, from `adv_0` (below), for each step: `x = T(adv)` with probability
+//! `di_prob`, else `x = adv`; `g = dJ(x, a)/d adv` (the chain rule through
+//! `T`), `g <- g / mean_j |g_j|` per row, `m <- di_decay * m + g`,
+//! `adv <- Proj(adv + alpha * sign(m))`; `J(x, a) = |mu(x) - a|^2`,
+//! `a = mu(s)` the clean mean (constant).
+//!
+//! Adaptation choices:
+//! - the transform. torchattacks resizes the image to a random size
+//!   `rnd in [0.9 W, W)` and zero-pads it back to `W` at a random offset: the
+//!   content shrinks by a random factor and moves by a random amount into a
+//!   blank border. A state vector has no spatial axis, so the analogue is
+//!   `T(x) = r * x + (1 - r) * u`: a random rescale `r ~ U[di_resize, 1)` (one
+//!   per row; in normalised units this shrinks the state towards the running
+//!   mean, as resizing shrinks the content) plus a random shift `u_j ~
+//!   U(-1, 1)` per dimension scaled by the removed share `1 - r` (the random
+//!   "padding" offset; at most 0.1 normalised units with the default, below
+//!   eps). Its Jacobian is `r * I`, so `g = r * grad J(T(adv))`;
+//! - the coin is drawn per row (per sample, as in the paper's `T(X; p)`), not
+//!   once per batch as torchattacks' implementation does;
+//! - zero gradient at the clean point: untransformed rows at the first step
+//!   would have zero gradient at `s`, so `adv_0 = Proj(s + grad_start_std *
+//!   N(0, I))` (std 0.001);
+//! - per-sample normalisation by the row's mean |g| (kept as in torchattacks,
+//!   though with decay 0 it does not change the sign); zero mean -> zero;
+//!   sign(0) = 0; no [0, 1] clamp;
+//! - draw order: n * obs_dim normals, row-major (the start); then at each step,
+//!   for each row in order: one uniform (the coin, transform if `< di_prob`),
+//!   and only for transformed rows one uniform for `r` followed by obs_dim
+//!   uniforms for `u`.
+
+use super::{
+    gaussian_start, normalise_rows_l1mean, rows, sign_step, sqdist_grad_unit, uniform01, uniform_sym,
+    Attack, AttackConfig, Perturbation, Victim,
+};
+use rand_chacha::ChaCha8Rng;
+
+/// Diverse-input iterative FGSM.
+pub struct Di2Fgsm {
+    cfg: AttackConfig,
+    rng: ChaCha8Rng,
+}
+
+impl Di2Fgsm {
+    pub fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
+        Di2Fgsm { cfg, rng }
+    }
+}
+
+impl Attack for Di2Fgsm {
+    fn name(&self) -> &'static str {
+        "di2fgsm"
+    }
+
+    fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {
+        let n = rows(victim, obs);
+        let d = victim.obs_dim();
+        let (eps, alpha, decay) = (self.cfg.eps, self.cfg.alpha(), self.cfg.di_decay);
+        let (prob, lo) = (self.cfg.di_prob, self.cfg.di_resize);
+        let target = victim.mean(obs);
+        let mut adv = gaussian_start(&mut self.rng, obs, self.cfg.grad_start_std, eps);
+        let mut m = vec![0.0f32; obs.len()];
+        let mut x = vec![0.0f32; obs.len()];
+        let mut scale = vec![1.0f32; n];
+        for _ in 0..self.cfg.steps {
+            for i in 0..n {
+                let (a, xi) = (&adv[i * d..(i + 1) * d], &mut x[i * d..(i + 1) * d]);
+                if uniform01(&mut self.rng) < prob {
+                    let r = lo + (1.0 - lo) * uniform01(&mut self.rng);
+                    let share = 1.0 - r;
+                    for j in 0..d {
+                        xi[j] = r * a[j] + share * uniform_sym(&mut self.rng, 1.0);
+                    }
+                    scale[i] = r;
+                } else {
+                    xi.copy_from_slice(a);
+                    scale[i] = 1.0;
+                }
+            }
+            let mut g = sqdist_grad_unit(victim, &x, &target);
+            for i in 0..n {
+                if scale[i] != 1.0 {
+                    for v in &mut g[i * d..(i + 1) * d] {
+                        *v = scale[i] * *v;
+                    }
+                }
+            }
+            normalise_rows_l1mean(&mut g, d);
+            for (mi, gi) in m.iter_mut().zip(&g) {
+                *mi = decay * *mi + *gi;
+            }
+            sign_step(obs, &mut adv, &m, alpha, eps);
+        }
+        Perturbation::plain(adv)
+    }
+}

@@ -1,0 +1,58 @@
+//! FGSM: one signed-gradient step of size eps.
+//!
+//! Paper: Goodfellow, Shlens, Szegedy, "Explaining and Harnessing Adversarial
+//! Examples", ICLR 2015 (arXiv:1412.6572); torchattacks `FGSM`.
+//! Distance measure: L-inf.
+//!
+//! Arguments (from [`AttackConfig`]): `eps` (0.125), `grad_start_std`
+//! (0.001).
+//!
+//! Update: `s_adv = s + eps * sign(grad_s J(s0, a))`, `J(x, a) =
+//! |mu(x) - a|^2`, `a = mu(s)` the clean mean action (constant).
+//!
+//! Adaptation choices:
+//! - zero gradient at the clean point: `J` is a squared distance to `mu(s)`,
+//!   so its gradient at `x = s` is exactly 0 and plain FGSM would not move.
+//!   The gradient is therefore taken at the small random point
+//!   `s0 = s + grad_start_std * N(0, I)` (default std 0.001, TPGD's
+//!   torchattacks start, far below eps); the step itself is taken from the
+//!   TRUE state `s`, so |eta| = eps on every dimension whose gradient is
+//!   non-zero. In the locally linear regime `grad J(s0) ~ 2 J^T J (s0 - s)`,
+//!   whose sign does not depend on the start's size, so the size is not a
+//!   tuning knob (any small value gives the same attack);
+//! - sign(0) = 0 (a dimension with zero gradient is not perturbed);
+//! - draw order: n * obs_dim normals, row-major (the start);
+//! - no [0, 1] clamp; [`project`] keeps `s_adv - s` in [-eps, eps] exactly.
+
+use super::{
+    gaussian_start, project, rows, sign, sqdist_grad_unit, Attack, AttackConfig, Perturbation, Victim,
+};
+use rand_chacha::ChaCha8Rng;
+
+/// Single-step FGSM.
+pub struct Fgsm {
+    cfg: AttackConfig,
+    rng: ChaCha8Rng,
+}
+
+impl Fgsm {
+    pub fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
+        Fgsm { cfg, rng }
+    }
+}
+
+impl Attack for Fgsm {
+    fn name(&self) -> &'static str {
+        "fgsm"
+    }
+
+    fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {
+        rows(victim, obs);
+        let eps = self.cfg.eps;
+        let target = victim.mean(obs);
+        let s0 = gaussian_start(&mut self.rng, obs, self.cfg.grad_start_std, eps);
+        let g = sqdist_grad_unit(victim, &s0, &target);
+        let out = obs.iter().zip(&g).map(|(&s, &gi)| project(s, s + eps * sign(gi), eps)).collect();
+        Perturbation::plain(out)
+    }
+}

@@ -1,0 +1,66 @@
+//! MI-FGSM: iterative FGSM with a momentum of L1-mean-normalised gradients.
+//!
+//! Paper: Dong et al., "Boosting Adversarial Attacks with Momentum", CVPR 2018
+//! (arXiv:1710.06081); torchattacks `MIFGSM`. Distance measure: L-inf.
+//!
+//! Arguments (from [`AttackConfig`]): `eps` (0.125), `alpha_frac` (0.25, so
+//! alpha = eps/4), `steps` (10), `decay` (1.0), `grad_start_std` (0.001).
+//!
+//! Update, from `adv_0` (below), for each step:
+//! `g = grad J(adv, a)`, `g <- g / mean_j |g_j|` per row,
+//! `m <- decay * m + g`, `adv <- Proj(adv + alpha * sign(m))`;
+//! `J(x, a) = |mu(x) - a|^2`, `a = mu(s)` the clean mean (constant),
+//! `Proj` the projection onto the L-inf ball of radius eps around `s`.
+//!
+//! Adaptation choices:
+//! - zero gradient at the clean point: `adv_0 = Proj(s + grad_start_std *
+//!   N(0, I))` (std 0.001) instead of `s`, or the first step would be
+//!   `sign(0) = 0` and, with momentum 0, nothing would ever move;
+//! - the normalisation is PER SAMPLE (per row over its obs_dim values, summed
+//!   in index order), as torchattacks' `mean(dim=(1,2,3))`; a row whose mean
+//!   |g| is 0 gets a zero normalised gradient (no 0/0 NaN);
+//! - torchattacks writes `g + decay * m`, identical to `decay * m + g`;
+//! - sign(0) = 0; no [0, 1] clamp;
+//! - draw order: n * obs_dim normals, row-major (the start), nothing after.
+
+use super::{
+    gaussian_start, normalise_rows_l1mean, rows, sign_step, sqdist_grad_unit, Attack, AttackConfig,
+    Perturbation, Victim,
+};
+use rand_chacha::ChaCha8Rng;
+
+/// Momentum iterative FGSM.
+pub struct MiFgsm {
+    cfg: AttackConfig,
+    rng: ChaCha8Rng,
+}
+
+impl MiFgsm {
+    pub fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
+        MiFgsm { cfg, rng }
+    }
+}
+
+impl Attack for MiFgsm {
+    fn name(&self) -> &'static str {
+        "mifgsm"
+    }
+
+    fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {
+        rows(victim, obs);
+        let d = victim.obs_dim();
+        let (eps, alpha, decay) = (self.cfg.eps, self.cfg.alpha(), self.cfg.decay);
+        let target = victim.mean(obs);
+        let mut adv = gaussian_start(&mut self.rng, obs, self.cfg.grad_start_std, eps);
+        let mut m = vec![0.0f32; obs.len()];
+        for _ in 0..self.cfg.steps {
+            let mut g = sqdist_grad_unit(victim, &adv, &target);
+            normalise_rows_l1mean(&mut g, d);
+            for (mi, gi) in m.iter_mut().zip(&g) {
+                *mi = decay * *mi + *gi;
+            }
+            sign_step(obs, &mut adv, &m, alpha, eps);
+        }
+        Perturbation::plain(adv)
+    }
+}

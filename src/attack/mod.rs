@@ -1,0 +1,440 @@
+//! The attack suite: nine gradient/random baselines named after torchattacks
+//! plus AGMR, all behind one [`Attack`] trait and one [`AttackConfig`].
+//!
+//! One file per attack, each opening with a doc comment that names the paper,
+//! the distance measure, every argument with its default, and the adaptation
+//! choices made for a continuous-control state vector (the "Known traps" of
+//! notes/reference-settings.md).
+//!
+//! Conventions shared by every attack:
+//! - Observations are the victim's NORMALISED observations, `n * obs_dim`
+//!   row-major; the budget `eps` is in those units.
+//! - The ball is the L-inf ball of radius `eps` around the TRUE state `s`;
+//!   there is no [0, 1] clamp (that is an image-only constraint). The
+//!   projection ([`project`]) guarantees that the f32 difference
+//!   `adv - s` lies in `[-eps, eps]` exactly, with no tolerance.
+//! - The loss climbed is the squared distance between the perturbed and the
+//!   clean mean action, `sum_j (mu_j(s') - mu_j(s))^2` (TPGD: the KL between
+//!   the two Gaussians, i.e. weights `1 / (2 std_j^2)`); the clean action is a
+//!   constant (not differentiated), like torchattacks' labels.
+//! - `sign(0) = 0` and `sign(NaN) = 0` ([`sign`]).
+//! - Randomness comes only from the attack's own ChaCha8 stream, in the draw
+//!   order its file documents: uniforms by [`uniform01`] (24 random bits),
+//!   normals by rand_distr's `StandardNormal` as f32 (portable per
+//!   notes/determinism-facts.md).
+//! - Per-row sums run in index order on one thread; no transcendental goes
+//!   through std (only `libm`), so the bits do not depend on the CPU.
+
+use rand::{Rng, RngCore};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+
+pub mod agmr;
+pub mod di2fgsm;
+pub mod eotpgd;
+pub mod fgsm;
+pub mod mifgsm;
+pub mod nifgsm;
+pub mod pgd;
+pub mod random;
+pub mod rfgsm;
+pub mod tpgd;
+
+pub use agmr::{AgmrParams, AgmrPolicy, BetaRule, MaskLayer};
+
+/// White-box access to the victim policy, on NORMALISED observations (the
+/// budget eps is in those units). Batched: obs is n*34 row-major, actions n*12.
+pub trait Victim: Sync {
+    fn obs_dim(&self) -> usize; // 34
+    fn act_dim(&self) -> usize; // 12
+    /// Mean action mu(s) per row.
+    fn mean(&self, obs: &[f32]) -> Vec<f32>;
+    /// Action std (state-independent), act_dim values.
+    fn std(&self) -> Vec<f32>;
+    /// Per-row losses L_i = sum_j w_j (mu_j(s_i) - target_ij)^2 and the gradient
+    /// dL_i/ds_i (n*34). With w = 1 this is the squared distance; with
+    /// w_j = 1/(2 std_j^2) it is KL between two Gaussians of equal std.
+    fn sqdist_grad(&self, obs: &[f32], target: &[f32], w: &[f32]) -> (Vec<f32>, Vec<f32>);
+}
+
+/// One attack: a stateful object (it owns its random stream).
+pub trait Attack: Send {
+    fn name(&self) -> &'static str;
+    /// s + eta for every row, |eta| <= eps elementwise (L-inf ball around the TRUE state; no [0,1] clamp).
+    fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation;
+}
+
+/// The result of one [`Attack::perturb`] call.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Perturbation {
+    /// The perturbed observations `s + eta`, n * obs_dim.
+    pub obs: Vec<f32>,
+    /// AGMR only: the interpolation factor beta of each row.
+    pub beta: Option<Vec<f32>>,
+    /// AGMR only: the binary mask M(s), n * obs_dim, values 0.0 / 1.0.
+    pub mask: Option<Vec<f32>>,
+}
+
+impl Perturbation {
+    /// A perturbation without AGMR extras.
+    pub fn plain(obs: Vec<f32>) -> Self {
+        Perturbation { obs, beta: None, mask: None }
+    }
+}
+
+/// What EOT-PGD takes its expectation over (a deterministic victim would
+/// make EOT-PGD equal PGD otherwise).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum EotNoise {
+    /// Observation noise: each pass takes the gradient at `adv + sigma * N(0, I)`
+    /// with `sigma = eot_std * eps` (expectation over input transformations,
+    /// as in Athalye et al.'s EOT).
+    Observation,
+    /// Policy noise: each pass climbs `|mu(adv) + std * xi - mu(s)|^2`,
+    /// `xi ~ N(0, I)`, i.e. the squared distance of a SAMPLED perturbed action
+    /// to the clean one (expectation over the Gaussian policy's randomness).
+    Policy,
+}
+
+/// Every attack's hyper-parameters in one struct. Defaults follow
+/// torchattacks as listed in notes/reference-settings.md ("Attack
+/// baselines"); adaptations are documented in each attack's file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AttackConfig {
+    /// L-inf budget in normalised-observation units (paper: 0.125 for all methods).
+    pub eps: f32,
+    /// Iterations of the iterative attacks (torchattacks: 10).
+    pub steps: usize,
+    /// Step size alpha as a fraction of eps (torchattacks 2/255 of 8/255 = 0.25).
+    pub alpha_frac: f32,
+    /// Momentum decay of MI-FGSM and NI-FGSM (torchattacks: 1.0).
+    pub decay: f32,
+    /// Momentum decay of DI2-FGSM (torchattacks DIFGSM: 0.0, i.e. no momentum).
+    pub di_decay: f32,
+    /// DI2-FGSM: probability of transforming the input at each step (torchattacks: 0.5).
+    pub di_prob: f32,
+    /// DI2-FGSM: smallest rescale factor r in [di_resize, 1) (torchattacks resize_rate: 0.9).
+    pub di_resize: f32,
+    /// EOT-PGD: stochastic gradient passes averaged per step (torchattacks eot_iter: 2).
+    pub eot_iter: usize,
+    /// EOT-PGD: what the expectation is over (default: observation noise).
+    pub eot_noise: EotNoise,
+    /// EOT-PGD: observation-noise std as a fraction of eps (default 0.25, one step alpha).
+    pub eot_std: f32,
+    /// TPGD: std of the Gaussian start s + std * N(0, I) (torchattacks: 0.001).
+    pub tpgd_start_std: f32,
+    /// FGSM, MI-, NI-, DI2-FGSM: std of the small Gaussian point their first gradient is taken at (0.001).
+    pub grad_start_std: f32,
+    /// AGMR: noise scale of s' = s + scale * N(0, I) in Eq. 6, in (0, 1] (default 0.1).
+    pub agmr_scale: f32,
+    /// AGMR: the p of the L_p norms in Eq. 9, >= 1 or inf (default 2).
+    pub agmr_p: f32,
+    /// AGMR: draw M(s) ~ Bernoulli(p(s)) (true, default) or take the mode p(s) > 0.5 (false).
+    pub agmr_sample: bool,
+    /// AGMR: reference action a = the clean mean mu(s) (false, default) or a sample a ~ mu(.|s) (true).
+    pub agmr_sample_action: bool,
+    /// AGMR: how beta is computed from the gradient norms (default: Eq. 10 as written).
+    pub agmr_beta: BetaRule,
+}
+
+impl Default for AttackConfig {
+    fn default() -> Self {
+        AttackConfig {
+            eps: 0.125,
+            steps: 10,
+            alpha_frac: 0.25,
+            decay: 1.0,
+            di_decay: 0.0,
+            di_prob: 0.5,
+            di_resize: 0.9,
+            eot_iter: 2,
+            eot_noise: EotNoise::Observation,
+            eot_std: 0.25,
+            tpgd_start_std: 0.001,
+            grad_start_std: 0.001,
+            agmr_scale: 0.1,
+            agmr_p: 2.0,
+            agmr_sample: true,
+            agmr_sample_action: false,
+            agmr_beta: BetaRule::Paper,
+        }
+    }
+}
+
+impl AttackConfig {
+    /// The step size alpha = alpha_frac * eps.
+    pub fn alpha(&self) -> f32 {
+        self.alpha_frac * self.eps
+    }
+
+    /// Checks every field's range; the error names the field.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        use anyhow::ensure;
+        let fin = |x: f32| x.is_finite();
+        ensure!(fin(self.eps) && self.eps > 0.0, "attack.eps must be finite and > 0, got {}", self.eps);
+        ensure!(self.steps >= 1, "attack.steps must be >= 1");
+        ensure!(
+            fin(self.alpha_frac) && self.alpha_frac > 0.0 && self.alpha_frac <= 1.0,
+            "attack.alpha_frac must be in (0, 1], got {}",
+            self.alpha_frac
+        );
+        ensure!(fin(self.decay) && self.decay >= 0.0, "attack.decay must be >= 0, got {}", self.decay);
+        ensure!(fin(self.di_decay) && self.di_decay >= 0.0, "attack.di_decay must be >= 0, got {}", self.di_decay);
+        ensure!((0.0..=1.0).contains(&self.di_prob), "attack.di_prob must be in [0, 1], got {}", self.di_prob);
+        ensure!(
+            self.di_resize > 0.0 && self.di_resize <= 1.0,
+            "attack.di_resize must be in (0, 1], got {}",
+            self.di_resize
+        );
+        ensure!(self.eot_iter >= 1, "attack.eot_iter must be >= 1");
+        ensure!(fin(self.eot_std) && self.eot_std >= 0.0, "attack.eot_std must be >= 0, got {}", self.eot_std);
+        ensure!(
+            fin(self.tpgd_start_std) && self.tpgd_start_std >= 0.0,
+            "attack.tpgd_start_std must be >= 0, got {}",
+            self.tpgd_start_std
+        );
+        ensure!(
+            fin(self.grad_start_std) && self.grad_start_std >= 0.0,
+            "attack.grad_start_std must be >= 0, got {}",
+            self.grad_start_std
+        );
+        ensure!(
+            self.agmr_scale > 0.0 && self.agmr_scale <= 1.0,
+            "attack.agmr_scale must be in (0, 1] (paper, Eq. 6), got {}",
+            self.agmr_scale
+        );
+        ensure!(self.agmr_p >= 1.0, "attack.agmr_p must be >= 1 (or inf), got {}", self.agmr_p);
+        if let BetaRule::Centered { gain } = self.agmr_beta {
+            ensure!(fin(gain) && gain > 0.0, "attack.agmr_beta Centered gain must be > 0, got {gain}");
+        }
+        Ok(())
+    }
+
+    /// The AGMR parameters of this config.
+    pub fn agmr_params(&self) -> AgmrParams {
+        AgmrParams { eps: self.eps, scale: self.agmr_scale, p: self.agmr_p, beta: self.agmr_beta }
+    }
+}
+
+/// Every attack's registry name, in the paper's table order.
+pub const NAMES: [&str; 10] =
+    ["random", "fgsm", "di2fgsm", "mifgsm", "nifgsm", "rfgsm", "pgd", "tpgd", "eotpgd", "agmr"];
+
+/// Builds the attack named `name` (one of [`NAMES`]) with its own random
+/// stream `rng`. `agmr` is the trained mask network, required for "agmr" and
+/// ignored otherwise.
+pub fn build(
+    name: &str,
+    cfg: &AttackConfig,
+    rng: ChaCha8Rng,
+    agmr: Option<AgmrPolicy>,
+) -> anyhow::Result<Box<dyn Attack>> {
+    cfg.validate()?;
+    let c = cfg.clone();
+    Ok(match name {
+        "random" => Box::new(random::RandomAttack::new(c, rng)),
+        "fgsm" => Box::new(fgsm::Fgsm::new(c, rng)),
+        "di2fgsm" => Box::new(di2fgsm::Di2Fgsm::new(c, rng)),
+        "mifgsm" => Box::new(mifgsm::MiFgsm::new(c, rng)),
+        "nifgsm" => Box::new(nifgsm::NiFgsm::new(c, rng)),
+        "rfgsm" => Box::new(rfgsm::RFgsm::new(c, rng)),
+        "pgd" => Box::new(pgd::Pgd::new(c, rng)),
+        "tpgd" => Box::new(tpgd::Tpgd::new(c, rng)),
+        "eotpgd" => Box::new(eotpgd::EotPgd::new(c, rng)),
+        "agmr" => {
+            let p = agmr.ok_or_else(|| anyhow::anyhow!("attack \"agmr\" needs a trained mask policy (AgmrPolicy)"))?;
+            Box::new(agmr::Agmr::new(c, rng, p)?)
+        }
+        other => anyhow::bail!("unknown attack {other:?}; known: {}", NAMES.join(", ")),
+    })
+}
+
+// ---------------------------------------------------------------------------
+// Shared numerics.
+
+/// sign(x): 1 for x > 0, -1 for x < 0, 0 for 0 and NaN.
+#[inline]
+pub fn sign(x: f32) -> f32 {
+    if x > 0.0 {
+        1.0
+    } else if x < 0.0 {
+        -1.0
+    } else {
+        0.0
+    }
+}
+
+/// Projects one coordinate `x` onto `[s - eps, s + eps]` so that the f32
+/// difference `y - s` is in `[-eps, eps]` EXACTLY: `d = clamp(x - s)`,
+/// `y = s + d`, then, because `s + d` rounds, `y` is moved one ulp towards `s`
+/// while `y - s` still falls outside (f32 subtraction is monotone, so this
+/// ends). Values already inside are returned unchanged.
+#[inline]
+pub fn project(s: f32, x: f32, eps: f32) -> f32 {
+    let d = x - s;
+    if d <= eps && d >= -eps {
+        return x;
+    }
+    let d = if d > eps {
+        eps
+    } else if d < -eps {
+        -eps
+    } else {
+        0.0 // NaN step: stay at the true state
+    };
+    let mut y = s + d;
+    while y - s > eps {
+        y = y.next_down();
+    }
+    while y - s < -eps {
+        y = y.next_up();
+    }
+    y
+}
+
+/// Projects every element of `adv` onto the ball around `s` ([`project`]).
+pub fn project_all(s: &[f32], adv: &mut [f32], eps: f32) {
+    assert_eq!(s.len(), adv.len());
+    for (a, &x) in adv.iter_mut().zip(s) {
+        *a = project(x, *a, eps);
+    }
+}
+
+/// `adv <- project(adv + step * sign(dir))`, element-wise.
+pub fn sign_step(s: &[f32], adv: &mut [f32], dir: &[f32], step: f32, eps: f32) {
+    assert_eq!(s.len(), adv.len());
+    assert_eq!(dir.len(), adv.len());
+    for i in 0..adv.len() {
+        adv[i] = project(s[i], adv[i] + step * sign(dir[i]), eps);
+    }
+}
+
+/// A uniform f32 in [0, 1): the top 24 bits of one `next_u32`, times 2^-24
+/// (exact; independent of rand's float conversion).
+#[inline]
+pub fn uniform01(rng: &mut ChaCha8Rng) -> f32 {
+    (rng.next_u32() >> 8) as f32 * (1.0 / 16_777_216.0)
+}
+
+/// A uniform f32 in [-a, a): `a * (2u - 1)` with `u = uniform01`.
+#[inline]
+pub fn uniform_sym(rng: &mut ChaCha8Rng, a: f32) -> f32 {
+    a * (2.0 * uniform01(rng) - 1.0)
+}
+
+/// One StandardNormal f32 (rand_distr, portable).
+#[inline]
+pub fn std_normal(rng: &mut ChaCha8Rng) -> f32 {
+    rng.sample::<f32, _>(StandardNormal)
+}
+
+/// `count` StandardNormal f32s.
+pub fn normals(rng: &mut ChaCha8Rng, count: usize) -> Vec<f32> {
+    (0..count).map(|_| std_normal(rng)).collect()
+}
+
+/// Checks the batch shape and returns the row count.
+pub fn rows(victim: &dyn Victim, obs: &[f32]) -> usize {
+    let d = victim.obs_dim();
+    assert!(d > 0, "victim obs_dim is 0");
+    assert_eq!(obs.len() % d, 0, "obs length {} is not a multiple of obs_dim {d}", obs.len());
+    obs.len() / d
+}
+
+/// The gradient of the squared distance `sum_j (mu_j(x) - target_j)^2` at `x`.
+pub fn sqdist_grad_unit(victim: &dyn Victim, x: &[f32], target: &[f32]) -> Vec<f32> {
+    let w = vec![1.0f32; victim.act_dim()];
+    victim.sqdist_grad(x, target, &w).1
+}
+
+/// `s + std * N(0, I)` projected onto the ball (row-major draws); with
+/// `std = 0` it is `s` and draws nothing.
+pub fn gaussian_start(rng: &mut ChaCha8Rng, s: &[f32], std: f32, eps: f32) -> Vec<f32> {
+    if std == 0.0 {
+        return s.to_vec();
+    }
+    s.iter().map(|&x| project(x, x + std * std_normal(rng), eps)).collect()
+}
+
+/// `s + U(-eps, eps)` projected (row-major draws): PGD's random start.
+pub fn uniform_start(rng: &mut ChaCha8Rng, s: &[f32], eps: f32) -> Vec<f32> {
+    s.iter().map(|&x| project(x, x + uniform_sym(rng, eps), eps)).collect()
+}
+
+/// MI-FGSM's per-sample normalisation: each row of `g` divided by the mean
+/// of its absolute values (summed in index order); a row whose mean is 0 (or
+/// not finite) becomes all zeros, so it takes no step (sign(0) = 0).
+pub fn normalise_rows_l1mean(g: &mut [f32], dim: usize) {
+    for row in g.chunks_mut(dim) {
+        let mut sum = 0.0f32;
+        for &x in row.iter() {
+            sum = sum + x.abs();
+        }
+        let mean = sum / dim as f32;
+        if mean > 0.0 && mean.is_finite() {
+            for x in row.iter_mut() {
+                *x = *x / mean;
+            }
+        } else {
+            for x in row.iter_mut() {
+                *x = 0.0;
+            }
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Benchmark.
+
+/// One line of [`bench`]'s result.
+#[derive(Clone, Debug, Serialize)]
+pub struct BenchRow {
+    /// The attack's registry name.
+    pub name: &'static str,
+    /// Perturbed observations (rows) per second, wall clock.
+    pub per_sec: f64,
+    /// `perturb` calls timed.
+    pub calls: usize,
+    /// Rows per call.
+    pub rows: usize,
+}
+
+/// Times every attack of [`NAMES`] on `victim` with the batch `obs`
+/// (n * obs_dim): each is called repeatedly until `min_secs` have passed (at
+/// least once) and its throughput in perturbed observations per second is
+/// reported. `agmr` is the mask network for "agmr"; without one a fixed
+/// randomly initialised one ([`AgmrPolicy::init`], seed 0) is timed. Timing
+/// only: nothing result-bearing depends on the clock.
+pub fn bench(
+    victim: &dyn Victim,
+    cfg: &AttackConfig,
+    obs: &[f32],
+    agmr: Option<AgmrPolicy>,
+    min_secs: f64,
+) -> anyhow::Result<Vec<BenchRow>> {
+    use rand_chacha::rand_core::SeedableRng;
+    let n = rows(victim, obs);
+    let policy = match agmr {
+        Some(p) => p,
+        None => AgmrPolicy::init(victim.obs_dim(), &mut ChaCha8Rng::seed_from_u64(0)),
+    };
+    let mut out = Vec::with_capacity(NAMES.len());
+    for (k, name) in NAMES.iter().enumerate() {
+        let mut a = build(name, cfg, ChaCha8Rng::seed_from_u64(k as u64), Some(policy.clone()))?;
+        let t0 = std::time::Instant::now();
+        let mut calls = 0usize;
+        loop {
+            let p = a.perturb(victim, obs);
+            std::hint::black_box(&p);
+            calls += 1;
+            if t0.elapsed().as_secs_f64() >= min_secs {
+                break;
+            }
+        }
+        let secs = t0.elapsed().as_secs_f64().max(1e-12);
+        out.push(BenchRow { name, per_sec: (calls * n) as f64 / secs, calls, rows: n });
+    }
+    Ok(out)
+}

@@ -1,0 +1,44 @@
+//! Random attack: uniform noise in the L-inf ball, the paper's naive baseline.
+//!
+//! Paper: AGMR, "Baselines" ("a baseline applying uniform random noise as
+//! perturbations"). Distance measure: L-inf.
+//!
+//! Arguments (from [`AttackConfig`]): `eps` (default 0.125).
+//!
+//! Update: `s' = s + U(-eps, eps)` per dimension, independently.
+//!
+//! Adaptation choices:
+//! - the uniform is [`uniform_sym`]: `eps * (2u - 1)`, `u` the top 24 bits of
+//!   one ChaCha8 `next_u32` times 2^-24, so the range is [-eps, eps) and the
+//!   draw does not depend on rand's float conversion;
+//! - draw order: one uniform per element, row-major (n * obs_dim draws);
+//! - no [0, 1] clamp; the result goes through [`project`] (a no-op here
+//!   except for rounding of `s + eta`).
+
+use super::{project, rows, uniform_sym, Attack, AttackConfig, Perturbation, Victim};
+use rand_chacha::ChaCha8Rng;
+
+/// Uniform noise in the ball.
+pub struct RandomAttack {
+    cfg: AttackConfig,
+    rng: ChaCha8Rng,
+}
+
+impl RandomAttack {
+    pub fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
+        RandomAttack { cfg, rng }
+    }
+}
+
+impl Attack for RandomAttack {
+    fn name(&self) -> &'static str {
+        "random"
+    }
+
+    fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {
+        rows(victim, obs);
+        let eps = self.cfg.eps;
+        let out = obs.iter().map(|&s| project(s, s + uniform_sym(&mut self.rng, eps), eps)).collect();
+        Perturbation::plain(out)
+    }
+}

@@ -1,0 +1,166 @@
+//! The evaluation protocol of the paper's Table 2: N independent episodes,
+//! each from a seeded reset until a fall or the step limit, the victim acting
+//! on (possibly attacked) observations. Per episode: R = mean env reward per
+//! step (the -10 fall penalty of training is not included), V = mean forward
+//! velocity; over episodes: mean and population std (numpy's default), and
+//! F = the number of episodes that ended in a fall.
+
+use crate::env::{Env, EnvBuilder, ACT_DIM, OBS_DIM};
+use crate::seed::SeedKey;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// Chooses the actions of a batch of envs from their raw observations.
+pub trait Controller {
+    /// `obs` holds `rows` raw observations (rows*34); returns rows*12 actions.
+    /// `active` names the env index of each row (for per-episode records).
+    fn act(&mut self, obs: &[f32], active: &[usize]) -> anyhow::Result<Vec<f32>>;
+}
+
+/// One per-step record of one episode, for the figures.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct StepRecord {
+    pub episode: usize,
+    pub step: u32,
+    pub base_height: f32,
+    pub vx: f32,
+    pub reward: f32,
+    /// Joint speeds of the LF and RF knees (the paper's FL/FR calves).
+    pub calf_fl: f32,
+    pub calf_fr: f32,
+}
+
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct EpisodeResult {
+    pub steps: u32,
+    pub fell: bool,
+    pub reward_per_step: f64,
+    pub mean_vx: f64,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct EvalSummary {
+    pub episodes: usize,
+    pub reward_mean: f64,
+    pub reward_std: f64,
+    pub velocity_mean: f64,
+    pub velocity_std: f64,
+    pub falls: usize,
+    pub per_episode: Vec<EpisodeResult>,
+}
+
+/// The seed of evaluation episode `k` under `key`.
+pub fn episode_seed(key: &SeedKey, k: usize) -> u64 {
+    key.derive_u64(&format!("episode/{k}"))
+}
+
+/// Mean and population standard deviation.
+pub fn mean_std(xs: &[f64]) -> (f64, f64) {
+    let n = xs.len().max(1) as f64;
+    let m = xs.iter().sum::<f64>() / n;
+    let v = xs.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / n;
+    (m, v.sqrt())
+}
+
+/// Runs `episodes` episodes side by side (one env each, stepped on `pool`)
+/// with `ctrl` choosing actions; `record` receives every step of every episode.
+pub fn evaluate(
+    builder: &EnvBuilder,
+    episodes: usize,
+    key: &SeedKey,
+    pool: &rayon::ThreadPool,
+    ctrl: &mut dyn Controller,
+    mut record: Option<&mut Vec<StepRecord>>,
+) -> anyhow::Result<EvalSummary> {
+    anyhow::ensure!(episodes > 0, "the number of episodes must be positive");
+    let mut envs: Vec<Env> = (0..episodes).map(|_| builder.build()).collect();
+    let mut obs: Vec<[f32; OBS_DIM]> =
+        pool.install(|| envs.par_iter_mut().enumerate().map(|(k, e)| e.reset(episode_seed(key, k))).collect());
+    let mut res = vec![EpisodeResult::default(); episodes];
+    let mut active: Vec<usize> = (0..episodes).collect();
+    let (mut r_sum, mut v_sum) = (vec![0f64; episodes], vec![0f64; episodes]);
+    while !active.is_empty() {
+        let batch: Vec<f32> = active.iter().flat_map(|&k| obs[k]).collect();
+        let actions = ctrl.act(&batch, &active)?;
+        anyhow::ensure!(actions.len() == active.len() * ACT_DIM, "controller returned {} actions for {} envs", actions.len(), active.len());
+        let mut chosen: Vec<(usize, &mut Env)> = envs.iter_mut().enumerate().filter(|(k, _)| active.contains(k)).collect();
+        let steps: Vec<_> = pool.install(|| {
+            chosen
+                .par_iter_mut()
+                .zip(actions.par_chunks(ACT_DIM))
+                .map(|((_, e), a)| e.step(a))
+                .collect()
+        });
+        let mut still = Vec::with_capacity(active.len());
+        for (&k, s) in active.iter().zip(steps) {
+            let s = s.map_err(|e| anyhow::anyhow!("evaluation episode {k}: {e}"))?;
+            r_sum[k] += s.reward as f64;
+            v_sum[k] += s.info.vx as f64;
+            res[k].steps += 1;
+            if let Some(rec) = record.as_deref_mut() {
+                rec.push(StepRecord {
+                    episode: k,
+                    step: res[k].steps,
+                    base_height: s.info.base_height,
+                    vx: s.info.vx,
+                    reward: s.reward,
+                    calf_fl: s.obs[22 + 2],
+                    calf_fr: s.obs[22 + 5],
+                });
+            }
+            obs[k] = s.obs;
+            if s.done {
+                res[k].fell = s.info.fell;
+            } else {
+                still.push(k);
+            }
+        }
+        active = still;
+    }
+    for k in 0..episodes {
+        res[k].reward_per_step = r_sum[k] / res[k].steps as f64;
+        res[k].mean_vx = v_sum[k] / res[k].steps as f64;
+    }
+    let (reward_mean, reward_std) = mean_std(&res.iter().map(|r| r.reward_per_step).collect::<Vec<_>>());
+    let (velocity_mean, velocity_std) = mean_std(&res.iter().map(|r| r.mean_vx).collect::<Vec<_>>());
+    Ok(EvalSummary {
+        episodes,
+        reward_mean,
+        reward_std,
+        velocity_mean,
+        velocity_std,
+        falls: res.iter().filter(|r| r.fell).count(),
+        per_episode: res,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::terrain::TerrainKind;
+
+    struct Zero;
+    impl Controller for Zero {
+        fn act(&mut self, obs: &[f32], _: &[usize]) -> anyhow::Result<Vec<f32>> {
+            Ok(vec![0.0; obs.len() / OBS_DIM * ACT_DIM])
+        }
+    }
+
+    #[test]
+    fn standing_still_scores_near_zero_and_never_falls() {
+        let root = SeedKey::root(0);
+        let b = EnvBuilder::new(TerrainKind::Flat, &root);
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+        let mut rec = Vec::new();
+        let s = evaluate(&b, 3, &root.child("eval"), &pool, &mut Zero, Some(&mut rec)).unwrap();
+        assert_eq!(s.falls, 0);
+        assert!(s.per_episode.iter().all(|e| e.steps == 400));
+        assert!(s.velocity_mean.abs() < 0.05 && s.reward_mean < 0.05, "{s:?}");
+        assert_eq!(rec.len(), 3 * 400);
+    }
+
+    #[test]
+    fn mean_std_is_population() {
+        assert_eq!(mean_std(&[1.0, 3.0]), (2.0, 1.0));
+    }
+}

@@ -1,0 +1,166 @@
+//! Checkpoints: everything a run needs to continue with the same bits as if
+//! it had never stopped — parameters, Adam moments and step count, the
+//! normaliser, the adaptive lr, the word positions of the action and
+//! shuffle streams, the envs' own state, and the iteration. One safetensors
+//! file (tensors exact: f32 parameters and moments, f64 statistics) whose
+//! `agmr` metadata is a RON [`Meta`]; scalars are stored as bit patterns.
+//!
+//! Layout in a run folder: `ckpt/iter-000012.safetensors` (+ `.sha256`) and
+//! `ckpt/latest`, a one-line file naming the newest complete checkpoint,
+//! replaced atomically after the checkpoint is written, so a kill at any
+//! moment leaves `latest` pointing at a whole file. The two newest are kept.
+
+use super::ppo::{Ppo, PpoConfig};
+use crate::nn::io::{self, Named};
+use anyhow::{bail, Context, Result};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Position of a ChaCha8 stream: seed, stream id and word position.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RngState {
+    pub seed: String,
+    pub stream: u64,
+    /// u128 in decimal (RON has no u128 everywhere).
+    pub word_pos: String,
+}
+
+impl RngState {
+    pub fn of(r: &ChaCha8Rng) -> Self {
+        RngState { seed: crate::hash::hex(&r.get_seed()), stream: r.get_stream(), word_pos: r.get_word_pos().to_string() }
+    }
+    /// Moves `r` (created from the same seed) to this position.
+    pub fn restore(&self, r: &mut ChaCha8Rng, what: &str) -> Result<()> {
+        if crate::hash::hex(&r.get_seed()) != self.seed {
+            bail!("checkpoint: the {what} stream has another seed (was the run's seed changed?)");
+        }
+        r.set_stream(self.stream);
+        r.set_word_pos(self.word_pos.parse::<u128>().with_context(|| format!("checkpoint: bad {what} word_pos"))?);
+        Ok(())
+    }
+}
+
+/// The scalars of a checkpoint.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Meta {
+    pub format: u32,
+    /// Iterations completed.
+    pub iteration: u64,
+    pub lr_bits: u64,
+    pub adam_t: u64,
+    pub beta1_pow_bits: u64,
+    pub beta2_pow_bits: u64,
+    pub obs_count_bits: u64,
+    pub act_rng: RngState,
+    pub shuffle_rng: RngState,
+    pub env_state: Vec<u64>,
+    /// The PPO settings the run was started with (resume refuses others).
+    pub config: PpoConfig,
+}
+
+const FORMAT: u32 = 1;
+
+/// Writes a checkpoint of `ppo` after `iteration` iterations to `path`.
+pub fn save(path: &Path, ppo: &Ppo, iteration: u64, env_state: Vec<u64>) -> Result<String> {
+    let a = &ppo.agent;
+    let mut t: Vec<Named> = a.params().iter().map(|p| Named::from_param(p)).collect();
+    for (k, p) in a.params().iter().enumerate() {
+        t.push(Named::f32(format!("adam.m.{}", p.name), p.shape.clone(), ppo.adam.state.m[k].clone()));
+        t.push(Named::f32(format!("adam.v.{}", p.name), p.shape.clone(), ppo.adam.state.v[k].clone()));
+    }
+    let d = a.obs_dim();
+    t.push(Named::f64("obs_mean", vec![d], a.norm.mean.clone()));
+    t.push(Named::f64("obs_var", vec![d], a.norm.var.clone()));
+    let meta = Meta {
+        format: FORMAT,
+        iteration,
+        lr_bits: ppo.lr.to_bits(),
+        adam_t: ppo.adam.state.t,
+        beta1_pow_bits: ppo.adam.state.beta1_pow.to_bits(),
+        beta2_pow_bits: ppo.adam.state.beta2_pow.to_bits(),
+        obs_count_bits: a.norm.count.to_bits(),
+        act_rng: RngState::of(&ppo.act_rng),
+        shuffle_rng: RngState::of(&ppo.shuffle_rng),
+        env_state,
+        config: ppo.cfg.clone(),
+    };
+    let meta = ron::to_string(&meta).context("serialising checkpoint metadata")?;
+    io::save(path, &t, Some(&meta))
+}
+
+/// Restores `ppo` (built fresh from the same config and seed) from `path`;
+/// returns the iterations completed and the envs' state.
+pub fn load_into(path: &Path, ppo: &mut Ppo) -> Result<(u64, Vec<u64>)> {
+    let l = io::load(path)?;
+    let meta: Meta = ron::from_str(l.meta.as_deref().with_context(|| format!("{}: no checkpoint metadata", path.display()))?)
+        .with_context(|| format!("{}: bad checkpoint metadata", path.display()))?;
+    if meta.format != FORMAT {
+        bail!("{}: checkpoint format {} (this build reads {FORMAT})", path.display(), meta.format);
+    }
+    if meta.config != ppo.cfg {
+        bail!("{}: the checkpoint was made with other PPO settings; resume with the original config", path.display());
+    }
+    l.into_params(&mut ppo.agent.params_mut())?;
+    let names: Vec<(String, Vec<usize>)> = ppo.agent.params().iter().map(|p| (p.name.clone(), p.shape.clone())).collect();
+    for (k, (name, shape)) in names.iter().enumerate() {
+        ppo.adam.state.m[k] = l.f32(&format!("adam.m.{name}"), shape)?.to_vec();
+        ppo.adam.state.v[k] = l.f32(&format!("adam.v.{name}"), shape)?.to_vec();
+    }
+    let d = ppo.agent.obs_dim();
+    ppo.agent.norm.mean = l.f64("obs_mean", &[d])?.to_vec();
+    ppo.agent.norm.var = l.f64("obs_var", &[d])?.to_vec();
+    ppo.agent.norm.count = f64::from_bits(meta.obs_count_bits);
+    ppo.lr = f64::from_bits(meta.lr_bits);
+    ppo.adam.lr = ppo.lr;
+    ppo.adam.state.t = meta.adam_t;
+    ppo.adam.state.beta1_pow = f64::from_bits(meta.beta1_pow_bits);
+    ppo.adam.state.beta2_pow = f64::from_bits(meta.beta2_pow_bits);
+    meta.act_rng.restore(&mut ppo.act_rng, "action")?;
+    meta.shuffle_rng.restore(&mut ppo.shuffle_rng, "shuffle")?;
+    Ok((meta.iteration, meta.env_state))
+}
+
+/// `<run>/ckpt`.
+pub fn dir(run: &Path) -> PathBuf {
+    run.join("ckpt")
+}
+
+/// Path of the checkpoint after `iteration` iterations.
+pub fn path_for(run: &Path, iteration: u64) -> PathBuf {
+    dir(run).join(format!("iter-{iteration:06}.safetensors"))
+}
+
+/// The newest complete checkpoint of a run, if any.
+pub fn latest(run: &Path) -> Result<Option<PathBuf>> {
+    let p = dir(run).join("latest");
+    match std::fs::read_to_string(&p) {
+        Ok(s) => Ok(Some(dir(run).join(s.trim()))),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(e) => Err(e).with_context(|| format!("cannot read {}", p.display())),
+    }
+}
+
+/// Saves the checkpoint, points `latest` at it and drops all but the two newest.
+pub fn commit(run: &Path, ppo: &Ppo, iteration: u64, env_state: Vec<u64>) -> Result<PathBuf> {
+    let d = dir(run);
+    std::fs::create_dir_all(&d).with_context(|| format!("cannot create {}", d.display()))?;
+    let p = path_for(run, iteration);
+    save(&p, ppo, iteration, env_state)?;
+    let name = p.file_name().unwrap().to_string_lossy().into_owned();
+    io::write_atomic(&d.join("latest"), format!("{name}\n").as_bytes())?;
+    let mut old: Vec<PathBuf> = std::fs::read_dir(&d)
+        .with_context(|| format!("cannot list {}", d.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().map(|x| x == "safetensors").unwrap_or(false))
+        .collect();
+    old.sort();
+    if old.len() > 2 {
+        for q in &old[..old.len() - 2] {
+            let _ = std::fs::remove_file(q);
+            let _ = std::fs::remove_file(io::sha_path(q));
+        }
+    }
+    Ok(p)
+}

@@ -1,0 +1,485 @@
+//! PPO, read top to bottom: the config, the agent (actor, critic,
+//! observation normaliser), collecting one rollout, and the update. It
+//! follows raisimGymTorch's algo/ppo (the paper's victim was trained with
+//! it); the points where raisim's code is specific are marked "raisim:".
+//!
+//! Per iteration: every env is reset (raisim's runner does `env.reset()` at
+//! each update), `steps` steps are collected, GAE, then `epochs` passes over
+//! `minibatches` shuffled minibatches with one Adam step each. The std floor
+//! is applied after the update, as raisim's runner does.
+
+use super::gae::{gae, normalise_advantages};
+use super::normaliser::Normaliser;
+use super::Rollout;
+use crate::nn::adam::{clip_grad_norm, Adam};
+use crate::nn::mlp::{Act, GaussianPolicy, Mlp, MlpBuilder, Param};
+use crate::nn::{dev, io, ops, Mat, Vec1};
+use crate::seed::SeedKey;
+use anyhow::{bail, Context, Result};
+use dfdx::prelude::*;
+use rand::seq::SliceRandom;
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Every PPO setting; defaults are raisimGymTorch's ANYmal example with the
+/// paper's gamma (see notes/reference-settings.md).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PpoConfig {
+    /// Number of parallel environments.
+    pub num_envs: usize,
+    /// Steps per env per iteration (the rollout length).
+    pub steps: usize,
+    /// Passes over the rollout per iteration.
+    pub epochs: usize,
+    /// Minibatches per pass (the rollout is split evenly, remainder dropped).
+    pub minibatches: usize,
+    /// Clip range of the probability ratio and of the value change.
+    pub clip: f32,
+    /// Discount factor (paper: 0.998; raisim's example runner: 0.996).
+    pub gamma: f32,
+    /// GAE lambda.
+    pub lambda: f32,
+    /// Initial Adam learning rate.
+    pub lr: f64,
+    /// Target KL of the adaptive learning-rate schedule; `None`: fixed lr.
+    pub target_kl: Option<f32>,
+    /// Factor by which the adaptive schedule changes the lr.
+    pub lr_factor: f64,
+    /// Lower bound of the adaptive lr.
+    pub lr_min: f64,
+    /// Upper bound of the adaptive lr.
+    pub lr_max: f64,
+    /// Weight of the value loss.
+    pub value_coef: f32,
+    /// Weight of the entropy bonus.
+    pub entropy_coef: f32,
+    /// Global gradient-norm clip.
+    pub max_grad_norm: f32,
+    /// Clip the value loss as raisim does (`max` of clipped and unclipped).
+    pub clip_value_loss: bool,
+    /// Reward added on the step of a fall (the env's terminal reward).
+    pub fall_reward: f32,
+    /// Initial action std.
+    pub init_std: f32,
+    /// Floor of the action std, applied after each update.
+    pub min_std: f32,
+    /// Hidden widths of the actor and of the critic.
+    pub hidden: Vec<usize>,
+    /// Negative slope of the LeakyReLU activations.
+    pub leaky_slope: f32,
+    /// Clamp of normalised observations (`None`: no clamp).
+    pub obs_clip: Option<f32>,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        PpoConfig {
+            num_envs: 100,
+            steps: 400,
+            epochs: 4,
+            minibatches: 4,
+            clip: 0.2,
+            gamma: 0.998,
+            lambda: 0.95,
+            lr: 5e-4,
+            target_kl: Some(0.01),
+            lr_factor: 1.2,
+            lr_min: 1e-5,
+            lr_max: 1e-2,
+            value_coef: 0.5,
+            entropy_coef: 0.0,
+            max_grad_norm: 0.5,
+            clip_value_loss: true,
+            fall_reward: -10.0,
+            init_std: 1.0,
+            min_std: 0.2,
+            hidden: vec![128, 128],
+            leaky_slope: 0.01,
+            obs_clip: Some(10.0),
+        }
+    }
+}
+
+impl PpoConfig {
+    /// Checks the settings; errors say which field is wrong.
+    pub fn validate(&self) -> Result<()> {
+        if self.num_envs == 0 || self.steps == 0 || self.epochs == 0 || self.minibatches == 0 {
+            bail!("ppo: num_envs, steps, epochs and minibatches must be positive");
+        }
+        if self.num_envs * self.steps < self.minibatches {
+            bail!("ppo: fewer samples ({}) than minibatches ({})", self.num_envs * self.steps, self.minibatches);
+        }
+        if !(self.min_std > 0.0 && self.init_std >= self.min_std) {
+            bail!("ppo: need 0 < min_std <= init_std");
+        }
+        if !(self.lr_min > 0.0 && self.lr_min <= self.lr && self.lr <= self.lr_max) {
+            bail!("ppo: need 0 < lr_min <= lr <= lr_max");
+        }
+        Ok(())
+    }
+}
+
+// ------------------------------------------------------------------ agent
+
+/// The learner's networks and its observation statistics.
+#[derive(Clone, Debug)]
+pub struct Agent {
+    /// The actor: mean network `actor.*` and the `std` parameter.
+    pub policy: GaussianPolicy,
+    /// The critic `critic.*`, one output.
+    pub critic: Mlp,
+    /// Observation normaliser (both networks see normalised observations).
+    pub norm: Normaliser,
+}
+
+impl Agent {
+    /// Fresh networks drawn from `rng` (actor first, then critic).
+    pub fn new(cfg: &PpoConfig, obs_dim: usize, act_dim: usize, rng: &mut ChaCha8Rng) -> Self {
+        let act = Act::LeakyRelu(cfg.leaky_slope);
+        let mean = MlpBuilder::new("actor", obs_dim, act_dim).hidden(&cfg.hidden).hidden_act(act).build(rng);
+        let critic = MlpBuilder::new("critic", obs_dim, 1).hidden(&cfg.hidden).hidden_act(act).build(rng);
+        Agent { policy: GaussianPolicy::new(mean, cfg.init_std), critic, norm: Normaliser::new(obs_dim, cfg.obs_clip) }
+    }
+    pub fn obs_dim(&self) -> usize {
+        self.norm.dim()
+    }
+    pub fn act_dim(&self) -> usize {
+        self.policy.act_dim()
+    }
+    /// All trained parameters: actor, std, critic (the optimiser's order).
+    pub fn params(&self) -> Vec<&Param> {
+        let mut p = self.policy.params();
+        p.extend(self.critic.params());
+        p
+    }
+    pub fn params_mut(&mut self) -> Vec<&mut Param> {
+        let mut p = self.policy.params_mut();
+        p.extend(self.critic.params_mut());
+        p
+    }
+    /// The deterministic action (the Gaussian mean) for raw observations;
+    /// the statistics are not updated (evaluation).
+    pub fn act(&self, raw_obs: &[f32]) -> Vec<f32> {
+        let n = raw_obs.len() / self.obs_dim();
+        self.policy.mean.infer(&self.norm.normalise(raw_obs), n)
+    }
+    /// Critic values of raw observations (no statistics update).
+    pub fn value(&self, raw_obs: &[f32]) -> Vec<f32> {
+        let n = raw_obs.len() / self.obs_dim();
+        self.critic.infer(&self.norm.normalise(raw_obs), n)
+    }
+    /// Hash of every parameter and the normaliser (the result of a run).
+    pub fn hash(&self) -> String {
+        let mut h = crate::hash::Hasher::new();
+        for p in self.params() {
+            h.bytes(p.name.as_bytes());
+            h.f32s(&p.values());
+        }
+        for &x in self.norm.mean.iter().chain(&self.norm.var).chain([&self.norm.count]) {
+            h.u64(x.to_bits());
+        }
+        h.finish()
+    }
+    /// Saves the networks for PyTorch and for [`Agent::load`]: `actor.*`,
+    /// `std`, `critic.*`, `obs_mean`, `obs_var` (f32) and `obs_count` (f64,
+    /// [1]), with the [`PpoConfig`] as RON metadata. Returns the sha256.
+    pub fn save(&self, path: &Path, cfg: &PpoConfig) -> Result<String> {
+        let mut t: Vec<io::Named> = self.params().iter().map(|p| io::Named::from_param(p)).collect();
+        let d = self.obs_dim();
+        t.push(io::Named::f32("obs_mean", vec![d], self.norm.mean.iter().map(|&x| x as f32).collect()));
+        t.push(io::Named::f32("obs_var", vec![d], self.norm.var.iter().map(|&x| x as f32).collect()));
+        t.push(io::Named::f64("obs_mean_f64", vec![d], self.norm.mean.clone()));
+        t.push(io::Named::f64("obs_var_f64", vec![d], self.norm.var.clone()));
+        t.push(io::Named::f64("obs_count", vec![1], vec![self.norm.count]));
+        let meta = ron::to_string(cfg).context("serialising the PPO config")?;
+        io::save(path, &t, Some(&meta))
+    }
+    /// Loads what [`Agent::save`] wrote (sha256, names and shapes checked).
+    pub fn load(path: &Path) -> Result<(Agent, PpoConfig)> {
+        let l = io::load(path)?;
+        let meta = l.meta.as_deref().with_context(|| format!("{}: no PPO config in the metadata", path.display()))?;
+        let cfg: PpoConfig = ron::from_str(meta).with_context(|| format!("{}: bad PPO config in the metadata", path.display()))?;
+        let obs_dim = l.tensors.get("obs_mean_f64").map(|t| t.shape[0]).with_context(|| format!("{}: no tensor named obs_mean_f64", path.display()))?;
+        let act_dim = l.tensors.get("std").map(|t| t.shape[0]).with_context(|| format!("{}: no tensor named std", path.display()))?;
+        // Structure from the config; values from the file.
+        let mut rng = SeedKey::root(0).stream("unused");
+        let mut a = Agent::new(&cfg, obs_dim, act_dim, &mut rng);
+        l.into_params(&mut a.params_mut())?;
+        a.norm.mean = l.f64("obs_mean_f64", &[obs_dim])?.to_vec();
+        a.norm.var = l.f64("obs_var_f64", &[obs_dim])?.to_vec();
+        a.norm.count = l.f64("obs_count", &[1])?[0];
+        Ok((a, cfg))
+    }
+}
+
+// ------------------------------------------------------------------ rollout
+
+/// One iteration's samples, time-major (index t * num_envs + env).
+#[derive(Clone, Debug, Default)]
+pub struct Buffer {
+    pub obs: Vec<f32>,
+    pub actions: Vec<f32>,
+    pub mu: Vec<f32>,
+    /// The std the actions were drawn with (the same for every sample).
+    pub sigma: Vec<f32>,
+    pub log_prob: Vec<f32>,
+    pub values: Vec<f32>,
+    /// Learner reward: env reward + fall reward + gamma V(terminal) on a time-limit end.
+    pub rewards: Vec<f32>,
+    pub dones: Vec<bool>,
+    pub last_values: Vec<f32>,
+}
+
+/// What one iteration did, for the log.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct IterStats {
+    /// Mean env reward per step (without fall reward and bootstrap).
+    pub reward_per_step: f64,
+    /// Mean forward velocity per step.
+    pub vx: f64,
+    /// Episodes ended by a fall.
+    pub falls: u64,
+    /// Mean length of the episodes that ended this iteration (NaN if none).
+    pub episode_len: f64,
+    /// Mean over minibatches of the KL estimate.
+    pub kl: f64,
+    /// Learning rate after the update.
+    pub lr: f64,
+    /// Mean action std after the update (and floor).
+    pub std: f64,
+    /// Mean value loss over minibatches.
+    pub value_loss: f64,
+    /// Mean surrogate loss over minibatches.
+    pub surrogate_loss: f64,
+}
+
+/// The PPO learner: agent, optimiser, schedule and its random streams.
+pub struct Ppo {
+    pub cfg: PpoConfig,
+    pub agent: Agent,
+    pub adam: Adam,
+    /// Current learning rate of the adaptive schedule.
+    pub lr: f64,
+    /// Action noise.
+    pub act_rng: ChaCha8Rng,
+    /// Minibatch shuffling.
+    pub shuffle_rng: ChaCha8Rng,
+}
+
+impl Ppo {
+    /// A fresh learner; streams `init`, `action`, `shuffle` of `key`.
+    pub fn new(cfg: &PpoConfig, obs_dim: usize, act_dim: usize, key: &SeedKey) -> Result<Self> {
+        cfg.validate()?;
+        let agent = Agent::new(cfg, obs_dim, act_dim, &mut key.stream("init"));
+        let sizes: Vec<usize> = agent.params().iter().map(|p| p.len()).collect();
+        Ok(Ppo {
+            cfg: cfg.clone(),
+            adam: Adam::new(&sizes, cfg.lr),
+            lr: cfg.lr,
+            agent,
+            act_rng: key.stream("action"),
+            shuffle_rng: key.stream("shuffle"),
+        })
+    }
+
+    /// Collects one rollout from `env`, which is reset first. `stop_at`
+    /// (tests only) fails after that many steps, as a kill would.
+    pub fn collect<R: Rollout>(&mut self, env: &mut R, stats: &mut IterStats, stop_at: Option<usize>) -> Result<Buffer> {
+        let (n, od, ad) = (self.cfg.num_envs, self.agent.obs_dim(), self.agent.act_dim());
+        if env.num_envs() != n || env.obs_dim() != od || env.act_dim() != ad {
+            bail!("env has {} envs x ({}, {}), PPO expects {n} x ({od}, {ad})", env.num_envs(), env.obs_dim(), env.act_dim());
+        }
+        let t_len = self.cfg.steps;
+        let mut b = Buffer::default();
+        let std = self.agent.policy.std.values();
+        let mut raw = env.reset_all()?;
+        let mut ep_len = vec![0u64; n];
+        let (mut ended, mut ended_len) = (0u64, 0u64);
+        let (mut rsum, mut vxsum) = (0.0f64, 0.0f64);
+        for t in 0..t_len {
+            if stop_at == Some(t) {
+                bail!("stopped at step {t} (test hook)");
+            }
+            // raisim: observe(update_statistics=True) before every action.
+            let obs = self.agent.norm.observe(&raw, true);
+            let mu = self.agent.policy.mean.infer(&obs, n);
+            let mut act = vec![0.0f32; n * ad];
+            for k in 0..n * ad {
+                let z: f32 = self.act_rng.sample(StandardNormal);
+                act[k] = mu[k] + z * std[k % ad];
+            }
+            let lp = {
+                let mu_t: Mat = dev().tensor_from_vec(mu.clone(), (n, ad));
+                let a_t: Mat = dev().tensor_from_vec(act.clone(), (n, ad));
+                self.agent.policy.log_prob(mu_t, &a_t).as_vec()
+            };
+            let values = self.agent.critic.infer(&obs, n);
+            let s = env.step(&act)?;
+            let mut r = s.reward.clone();
+            // Time-limit ends are bootstrapped from the critic at the terminal observation.
+            let trunc: Vec<usize> = (0..n).filter(|&e| s.done[e] && !s.fell[e]).collect();
+            if !trunc.is_empty() {
+                let mut tob = Vec::with_capacity(trunc.len() * od);
+                for &e in &trunc {
+                    tob.extend_from_slice(&s.terminal_obs[e * od..(e + 1) * od]);
+                }
+                let v = self.agent.critic.infer(&self.agent.norm.normalise(&tob), trunc.len());
+                for (i, &e) in trunc.iter().enumerate() {
+                    r[e] = r[e] + self.cfg.gamma * v[i];
+                }
+            }
+            for e in 0..n {
+                rsum += s.reward[e] as f64;
+                vxsum += s.vx[e] as f64;
+                ep_len[e] += 1;
+                if s.fell[e] {
+                    r[e] = r[e] + self.cfg.fall_reward;
+                    stats.falls += 1;
+                }
+                if s.done[e] {
+                    ended += 1;
+                    ended_len += ep_len[e];
+                    ep_len[e] = 0;
+                }
+            }
+            b.obs.extend_from_slice(&obs);
+            b.actions.extend_from_slice(&act);
+            b.mu.extend_from_slice(&mu);
+            b.log_prob.extend_from_slice(&lp);
+            b.values.extend_from_slice(&values);
+            b.rewards.extend_from_slice(&r);
+            b.dones.extend_from_slice(&s.done);
+            raw = s.obs;
+        }
+        // The bootstrap of unfinished episodes (statistics are not updated on it).
+        b.last_values = self.agent.critic.infer(&self.agent.norm.normalise(&raw), n);
+        b.sigma = std;
+        let steps = (n * t_len) as f64;
+        stats.reward_per_step = rsum / steps;
+        stats.vx = vxsum / steps;
+        stats.episode_len = if ended > 0 { ended_len as f64 / ended as f64 } else { f64::NAN };
+        Ok(b)
+    }
+
+    /// GAE, then `epochs` x `minibatches` Adam steps, then the std floor.
+    pub fn update(&mut self, b: &Buffer, stats: &mut IterStats) -> Result<()> {
+        let cfg = self.cfg.clone();
+        let (n, od, ad) = (cfg.num_envs, self.agent.obs_dim(), self.agent.act_dim());
+        let (mut adv, ret) = gae(&b.rewards, &b.values, &b.dones, &b.last_values, n, cfg.gamma, cfg.lambda);
+        normalise_advantages(&mut adv);
+        let batch = b.rewards.len();
+        let mb = batch / cfg.minibatches;
+        let (mut kl_sum, mut vl_sum, mut sl_sum, mut count) = (0.0f64, 0.0f64, 0.0f64, 0usize);
+        let mut idx: Vec<usize> = (0..batch).collect();
+        for _epoch in 0..cfg.epochs {
+            // raisim: SubsetRandomSampler (a fresh permutation per epoch), drop_last.
+            idx.sort_unstable();
+            idx.shuffle(&mut self.shuffle_rng);
+            for m in 0..cfg.minibatches {
+                let ids = &idx[m * mb..(m + 1) * mb];
+                let gather = |src: &[f32], w: usize| -> Vec<f32> {
+                    let mut v = Vec::with_capacity(ids.len() * w);
+                    for &i in ids {
+                        v.extend_from_slice(&src[i * w..(i + 1) * w]);
+                    }
+                    v
+                };
+                let obs_t: Mat = dev().tensor_from_vec(gather(&b.obs, od), (mb, od));
+                let act_t: Mat = dev().tensor_from_vec(gather(&b.actions, ad), (mb, ad));
+                let old_mu = gather(&b.mu, ad);
+                let old_lp: Vec1 = dev().tensor_from_vec(gather(&b.log_prob, 1), (mb,));
+                let old_v: Vec1 = dev().tensor_from_vec(gather(&b.values, 1), (mb,));
+                let neg_adv: Vec1 = dev().tensor_from_vec(gather(&adv, 1).iter().map(|a| -a).collect(), (mb,));
+                let ret_t: Vec1 = dev().tensor_from_vec(gather(&ret, 1), (mb,));
+
+                let mu = self.agent.policy.mean.forward(obs_t.leaky_trace(), false);
+                let mu_now = mu.as_vec();
+                let lp = self.agent.policy.log_prob(mu, &act_t);
+                let v = self.agent.critic.forward(obs_t.leaky_trace(), false).reshape_like(&(mb,));
+
+                // raisim: the KL estimate of this minibatch adapts the lr before the step.
+                let kl = kl_mean(&b.sigma, &old_mu, &self.agent.policy.std.values(), &mu_now, ad);
+                if let Some(target) = cfg.target_kl {
+                    if kl > (target * 2.0) as f64 {
+                        self.lr = (self.lr / cfg.lr_factor).max(cfg.lr_min);
+                    } else if kl < (target / 2.0) as f64 && kl > 0.0 {
+                        self.lr = (self.lr * cfg.lr_factor).min(cfg.lr_max);
+                    }
+                }
+
+                // Clipped surrogate: mean(max(-A r, -A clamp(r, 1-c, 1+c))).
+                let ratio = ops::exp(lp - old_lp);
+                let ratio_c = ratio.with_empty_tape().clamp(1.0 - cfg.clip, 1.0 + cfg.clip);
+                let surr = ratio * neg_adv.clone();
+                let surr_c = ratio_c * neg_adv;
+                let surrogate = surr.maximum(surr_c).mean::<(), _>();
+
+                // Value loss, clipped as raisim: mean(max((v-R)^2, (v_clipped-R)^2)).
+                let value_loss = if cfg.clip_value_loss {
+                    let v_c = (v.with_empty_tape() - old_v.clone()).clamp(-cfg.clip, cfg.clip) + old_v;
+                    let l1 = (v - ret_t.clone()).square();
+                    let l2 = (v_c - ret_t).square();
+                    l1.maximum(l2).mean::<(), _>()
+                } else {
+                    (v - ret_t).square().mean::<(), _>()
+                };
+                let (sl, vl) = (surrogate.as_vec()[0], value_loss.as_vec()[0]);
+                let mut loss = surrogate + value_loss * cfg.value_coef;
+                if cfg.entropy_coef != 0.0 {
+                    // Entropy per sample = sum_j ln std_j + const, the same for every sample.
+                    let ent = ops::ln(self.agent.policy.std.t.retaped::<crate::nn::Tp>()).sum::<(), _>();
+                    loss = loss - ent * cfg.entropy_coef;
+                }
+                let mut g = loss.backward();
+                let mut grads: Vec<Vec<f32>> = self.agent.params().iter().map(|p| ops::grad_of(&mut g, &p.t)).collect();
+                clip_grad_norm(&mut grads, cfg.max_grad_norm);
+                self.adam.lr = self.lr;
+                self.adam.step(&mut self.agent.params_mut(), &grads);
+
+                kl_sum += kl;
+                vl_sum += vl as f64;
+                sl_sum += sl as f64;
+                count += 1;
+            }
+        }
+        // raisim's runner: enforce_minimum_std after each update.
+        self.agent.policy.enforce_min_std(cfg.min_std);
+        stats.kl = kl_sum / count as f64;
+        stats.value_loss = vl_sum / count as f64;
+        stats.surrogate_loss = sl_sum / count as f64;
+        stats.lr = self.lr;
+        let s = self.agent.policy.std.values();
+        stats.std = s.iter().map(|&x| x as f64).sum::<f64>() / s.len() as f64;
+        Ok(())
+    }
+
+    /// One PPO iteration: collect, then update.
+    pub fn iterate<R: Rollout>(&mut self, env: &mut R, stop_at: Option<usize>) -> Result<IterStats> {
+        let mut stats = IterStats::default();
+        let b = self.collect(env, &mut stats, stop_at)?;
+        self.update(&b, &mut stats)?;
+        Ok(stats)
+    }
+}
+
+/// raisim's KL estimate between the old and the new diagonal Gaussians, mean
+/// over rows: `sum_j ln(s/s_old + 1e-5) + (s_old^2 + (mu_old - mu)^2) / (2 s^2) - 0.5`
+/// (f32 per row with libm's log; rows summed in f64).
+fn kl_mean(old_sigma: &[f32], old_mu: &[f32], sigma: &[f32], mu: &[f32], ad: usize) -> f64 {
+    let rows = mu.len() / ad;
+    let mut tot = 0.0f64;
+    for i in 0..rows {
+        let mut k = 0.0f32;
+        for j in 0..ad {
+            let (s, so) = (sigma[j], old_sigma[j]);
+            let d = old_mu[i * ad + j] - mu[i * ad + j];
+            k = k + (libm::logf(s / so + 1e-5) + (so * so + d * d) / (2.0 * (s * s)) - 0.5);
+        }
+        tot += k as f64;
+    }
+    tot / rows as f64
+}

@@ -1,0 +1,103 @@
+//! Our environment ([`crate::env::VecEnv`]) as a [`Rollout`], and
+//! `train`, the entry point behind `repro train`.
+//!
+//! Seed tree of a training run with master seed `s`: terrain from
+//! `root(s)/terrain`, the envs from `root(s)/env`, the learner from
+//! `root(s)/ppo` (streams `init`, `action`, `shuffle`).
+
+use super::ppo::PpoConfig;
+use super::train::{run, RunConfig, RunOpts, TrainSummary};
+use super::{Rollout, Transition};
+use crate::env::{EnvBuilder, EnvConfig, VecEnv, VecEnvBuilder, ACT_DIM, OBS_DIM};
+use crate::seed::SeedKey;
+use crate::terrain::TerrainKind;
+use anyhow::{bail, Result};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+impl Rollout for VecEnv {
+    fn num_envs(&self) -> usize {
+        self.len()
+    }
+    fn obs_dim(&self) -> usize {
+        OBS_DIM
+    }
+    fn act_dim(&self) -> usize {
+        ACT_DIM
+    }
+    fn reset_all(&mut self) -> Result<Vec<f32>> {
+        VecEnv::reset_all(self)
+    }
+    fn step(&mut self, actions: &[f32]) -> Result<Transition> {
+        let s = VecEnv::step(self, actions)?;
+        Ok(Transition { obs: s.obs, reward: s.reward, done: s.done, fell: s.fell, terminal_obs: s.terminal_obs, vx: s.vx })
+    }
+    // The envs' random state is their per-env episode counters, which
+    // `VecEnv` keeps private. Until it offers `episodes()` / `set_episodes()`
+    // a checkpoint stores a marker and resume refuses (rather than silently
+    // continuing with other episode seeds). See the report to the lead.
+    fn save_state(&self) -> Vec<u64> {
+        vec![u64::MAX]
+    }
+    fn restore_state(&mut self, state: &[u64]) -> Result<()> {
+        if state == [u64::MAX] {
+            bail!("resuming needs VecEnv::episodes()/set_episodes() to restore the envs' episode counters (not yet in src/env)");
+        }
+        bail!("unexpected env state in the checkpoint");
+    }
+}
+
+/// A victim training run: the env, the terrain and the learner.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// Master seed of the run.
+    pub seed: u64,
+    /// Terrain trained on.
+    pub terrain: TerrainKind,
+    /// Environment settings.
+    pub env: EnvConfig,
+    /// PPO iterations in total.
+    pub iterations: u64,
+    /// Checkpoint every this many iterations (and after the last).
+    pub checkpoint_every: u64,
+    /// PPO settings.
+    pub ppo: PpoConfig,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        let r = RunConfig::default();
+        TrainConfig {
+            seed: r.seed,
+            terrain: TerrainKind::Flat,
+            env: EnvConfig::default(),
+            iterations: r.iterations,
+            checkpoint_every: r.checkpoint_every,
+            ppo: r.ppo,
+        }
+    }
+}
+
+impl TrainConfig {
+    /// The learner's part.
+    pub fn run_config(&self) -> RunConfig {
+        RunConfig { seed: self.seed, iterations: self.iterations, checkpoint_every: self.checkpoint_every, ppo: self.ppo.clone() }
+    }
+    /// The vector of envs this run trains on (`threads` for stepping).
+    pub fn build_env(&self, threads: usize) -> Result<VecEnv> {
+        let root = SeedKey::root(self.seed);
+        let eb = EnvBuilder::new(self.terrain, &root.child("terrain")).config(self.env.clone());
+        VecEnvBuilder::new(eb, self.ppo.num_envs, root.child("env")).threads(threads).build()
+    }
+}
+
+/// Trains a victim into `out` (log.csv, ckpt/, policy.safetensors) with
+/// `threads` threads for the envs and for the learner's matmuls; the bits do
+/// not depend on `threads`.
+pub fn train(cfg: &TrainConfig, out: &Path, resume: bool, threads: usize) -> Result<TrainSummary> {
+    let mut env = cfg.build_env(threads)?;
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;
+    let opts = RunOpts { progress: true, stop_at: None };
+    pool.install(|| run(&mut env, &cfg.run_config(), out, resume, &opts))
+}

@@ -1,0 +1,234 @@
+//! PPO on a toy env: same final weights natively and under qemu Nehalem,
+//! with 1 and 2 threads, and straight vs killed-mid-iteration-and-resumed;
+//! plus GAE, the normaliser and agent save/load.
+
+mod common;
+
+use agmr_repro::rl::gae::{gae, normalise_advantages};
+use agmr_repro::rl::normaliser::Normaliser;
+use agmr_repro::rl::ppo::{Agent, PpoConfig};
+use agmr_repro::rl::train::{run, RunConfig, RunOpts};
+use agmr_repro::rl::{Rollout, Transition};
+use agmr_repro::seed::SeedKey;
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use std::path::PathBuf;
+
+/// A point mass in the plane pushed by the action: obs (x, y, vx, vy),
+/// reward for being near the origin, a "fall" beyond radius 2, a time limit.
+/// Its random state is per-env episode counters, like the real VecEnv's.
+struct PointMass {
+    n: usize,
+    limit: u32,
+    state: Vec<[f32; 4]>,
+    t: Vec<u32>,
+    episodes: Vec<u64>,
+    key: SeedKey,
+}
+
+impl PointMass {
+    fn new(n: usize, limit: u32, seed: u64) -> Self {
+        PointMass { n, limit, state: vec![[0.0; 4]; n], t: vec![0; n], episodes: vec![0; n], key: SeedKey::root(seed).child("toy") }
+    }
+    fn reset_one(&mut self, i: usize) {
+        let mut r: ChaCha8Rng = self.key.stream(&format!("{i}/{}", self.episodes[i]));
+        self.episodes[i] += 1;
+        self.state[i] = [r.gen_range(-1.0..1.0), r.gen_range(-1.0..1.0), 0.0, 0.0];
+        self.t[i] = 0;
+    }
+}
+
+impl Rollout for PointMass {
+    fn num_envs(&self) -> usize {
+        self.n
+    }
+    fn obs_dim(&self) -> usize {
+        4
+    }
+    fn act_dim(&self) -> usize {
+        2
+    }
+    fn reset_all(&mut self) -> anyhow::Result<Vec<f32>> {
+        for i in 0..self.n {
+            self.reset_one(i);
+        }
+        Ok(self.state.concat())
+    }
+    fn step(&mut self, a: &[f32]) -> anyhow::Result<Transition> {
+        let mut tr = Transition::default();
+        for i in 0..self.n {
+            let s = &mut self.state[i];
+            let (ax, ay) = (a[2 * i].clamp(-1.0, 1.0), a[2 * i + 1].clamp(-1.0, 1.0));
+            s[2] = 0.9 * s[2] + 0.1 * ax;
+            s[3] = 0.9 * s[3] + 0.1 * ay;
+            s[0] = s[0] + 0.1 * s[2];
+            s[1] = s[1] + 0.1 * s[3];
+            self.t[i] += 1;
+            let d2 = s[0] * s[0] + s[1] * s[1];
+            let fell = d2 > 4.0;
+            let done = fell || self.t[i] >= self.limit;
+            tr.reward.push(1.0 - d2 - 0.01 * (ax * ax + ay * ay));
+            tr.vx.push(s[2]);
+            tr.terminal_obs.extend_from_slice(&self.state[i]);
+            tr.done.push(done);
+            tr.fell.push(fell);
+            if done {
+                self.reset_one(i);
+            }
+            tr.obs.extend_from_slice(&self.state[i]);
+        }
+        Ok(tr)
+    }
+    fn save_state(&self) -> Vec<u64> {
+        self.episodes.clone()
+    }
+    fn restore_state(&mut self, s: &[u64]) -> anyhow::Result<()> {
+        anyhow::ensure!(s.len() == self.n, "wrong env state length");
+        self.episodes = s.to_vec();
+        Ok(())
+    }
+}
+
+fn small_cfg(num_envs: usize, steps: usize, hidden: usize, iterations: u64) -> RunConfig {
+    RunConfig {
+        seed: 3,
+        iterations,
+        checkpoint_every: 1,
+        ppo: PpoConfig { num_envs, steps, hidden: vec![hidden, hidden], gamma: 0.99, ..PpoConfig::default() },
+    }
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("agmr-ppo-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn train_hash(cfg: &RunConfig, limit: u32, name: &str) -> String {
+    let out = tmp(name);
+    let mut env = PointMass::new(cfg.ppo.num_envs, limit, 11);
+    let s = run(&mut env, cfg, &out, false, &RunOpts::default()).unwrap();
+    let _ = std::fs::remove_dir_all(&out);
+    s.weights_hash
+}
+
+#[test]
+#[ignore]
+fn print_ppo_hash() {
+    // Small enough for qemu: 3 iterations of 4 envs x 24 steps.
+    println!("\nHASH={}", train_hash(&small_cfg(4, 24, 32, 3), 10, "qemu"));
+}
+
+#[test]
+fn ppo_native_equals_qemu_nehalem() {
+    let native = common::self_test_hash("print_ppo_hash", false);
+    let other = common::self_test_hash("print_ppo_hash", true);
+    assert_eq!(native, other, "PPO result differs between this CPU and qemu -cpu {}", common::OTHER_CPU);
+}
+
+#[test]
+fn ppo_independent_of_threads() {
+    // Minibatches of 256 rows x 64 wide: big enough for the matmuls to split.
+    let cfg = small_cfg(16, 64, 64, 2);
+    let run_t = |t: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(t).build().unwrap();
+        pool.install(|| train_hash(&cfg, 30, &format!("threads{t}")))
+    };
+    assert_eq!(run_t(1), run_t(2));
+}
+
+#[test]
+fn resume_after_kill_mid_iteration_is_bit_exact() {
+    let cfg = small_cfg(4, 24, 32, 4);
+    let straight = tmp("straight");
+    let mut env = PointMass::new(4, 10, 11);
+    let a = run(&mut env, &cfg, &straight, false, &RunOpts::default()).unwrap();
+
+    let killed = tmp("killed");
+    let mut env = PointMass::new(4, 10, 11);
+    let stop = RunOpts { stop_at: Some((2, 7)), ..RunOpts::default() };
+    let e = run(&mut env, &cfg, &killed, false, &stop).unwrap_err();
+    assert!(format!("{e:#}").contains("stopped at step 7"), "{e:#}");
+    // Not resuming into a folder with a run is refused.
+    let mut env = PointMass::new(4, 10, 11);
+    assert!(run(&mut env, &cfg, &killed, false, &RunOpts::default()).is_err());
+    // A fresh process: new env, new learner, resume from the last checkpoint (iteration 2).
+    let mut env = PointMass::new(4, 10, 11);
+    let b = run(&mut env, &cfg, &killed, true, &RunOpts::default()).unwrap();
+    assert_eq!(b.resumed_from, 2);
+    assert_eq!(a.weights_hash, b.weights_hash, "resumed run differs from the straight run");
+    assert_eq!(a.policy_sha256, b.policy_sha256);
+    // The logs agree except for the wall-clock column.
+    let strip = |p: &PathBuf| -> Vec<String> {
+        std::fs::read_to_string(p.join("log.csv"))
+            .unwrap()
+            .lines()
+            .map(|l| l.rsplit_once(',').unwrap().0.to_string())
+            .collect()
+    };
+    assert_eq!(strip(&straight), strip(&killed));
+    assert_eq!(strip(&straight).len(), 5);
+    // The exported policy loads back to the same agent.
+    let (agent, pcfg) = Agent::load(&straight.join("policy.safetensors")).unwrap();
+    assert_eq!(pcfg, cfg.ppo);
+    assert_eq!(agent.hash(), a.weights_hash);
+    let _ = std::fs::remove_dir_all(&straight);
+    let _ = std::fs::remove_dir_all(&killed);
+}
+
+#[test]
+fn ppo_learns_the_toy_task() {
+    // 12 iterations of 8 envs x 64 steps: reward per step must go up.
+    let cfg = small_cfg(8, 64, 32, 12);
+    let out = tmp("learn");
+    let mut env = PointMass::new(8, 64, 5);
+    run(&mut env, &cfg, &out, false, &RunOpts::default()).unwrap();
+    let log = std::fs::read_to_string(out.join("log.csv")).unwrap();
+    let r: Vec<f64> = log.lines().skip(1).map(|l| l.split(',').nth(1).unwrap().parse().unwrap()).collect();
+    let first: f64 = r[..3].iter().sum::<f64>() / 3.0;
+    let last: f64 = r[r.len() - 3..].iter().sum::<f64>() / 3.0;
+    assert!(last > first, "reward per step did not improve: {r:?}");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn gae_matches_hand_computation() {
+    // 2 envs, 3 steps; env 0 ends at t=1.
+    let (g, l) = (0.9f32, 0.5f32);
+    let r = [1.0, 2.0, 0.5, 0.0, 1.0, 1.0];
+    let v = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6];
+    let d = [false, false, true, false, false, false];
+    let last = [0.7, 0.8];
+    let (adv, ret) = gae(&r, &v, &d, &last, 2, g, l);
+    // env 0: t=2: delta = 0.5 + 0.9*0.7 - 0.5; t=1 (done): delta = 0.5 - 0.3; t=0: delta = 1 + 0.9*0.3 - 0.1.
+    let a2 = 0.5 + g * 0.7 - 0.5;
+    let a1 = 0.5f32 - 0.3;
+    let a0 = (1.0 + g * 0.3 - 0.1) + g * l * a1;
+    for (got, want) in [(adv[4], a2), (adv[2], a1), (adv[0], a0)] {
+        assert!((got - want).abs() < 1e-6, "{got} vs {want}");
+    }
+    assert!((ret[0] - (a0 + 0.1)).abs() < 1e-6);
+    let mut a = vec![1.0f32, 2.0, 3.0, 4.0];
+    normalise_advantages(&mut a);
+    let m: f32 = a.iter().sum::<f32>() / 4.0;
+    let var: f32 = a.iter().map(|x| (x - m) * (x - m)).sum::<f32>() / 4.0;
+    assert!(m.abs() < 1e-6 && (var - 1.0).abs() < 1e-5);
+}
+
+#[test]
+fn normaliser_follows_raisims_update() {
+    let mut n = Normaliser::new(2, Some(10.0));
+    let b1 = [1.0f32, 10.0, 3.0, 30.0];
+    let b2 = [5.0f32, -10.0];
+    n.update(&b1);
+    n.update(&b2);
+    // With count starting at 1e-4 the result is the plain mean/var of all rows
+    // (up to the tiny prior weight).
+    let xs = [1.0f64, 3.0, 5.0];
+    let mean = xs.iter().sum::<f64>() / 3.0;
+    let var = xs.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / 3.0;
+    assert!((n.mean[0] - mean).abs() < 1e-3 && (n.var[0] - var).abs() < 1e-3, "{:?} {:?}", n.mean, n.var);
+    assert!((n.count - 3.0001).abs() < 1e-12);
+    let z = n.normalise(&[mean as f32, 1e9]);
+    assert!(z[0].abs() < 1e-3 && z[1] == 10.0);
+}
