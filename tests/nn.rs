@@ -35,7 +35,7 @@ fn kernel_matches_f64_reference_and_all_isas_agree() {
     if std::is_x86_feature_detected!("avx512f") {
         isas.push(Isa::Avx512);
     }
-    for &(m, k, n) in &[(1, 1, 1), (5, 7, 19), (9, 34, 128), (13, 128, 12), (4, 3, 1), (67, 65, 130), (3, 200, 73)] {
+    for &(m, k, n) in &[(1, 1, 1), (5, 7, 19), (9, 34, 128), (13, 128, 12), (4, 3, 1), (67, 65, 130), (3, 200, 73), (5, 600, 21), (9, 513, 70)] {
         let a = randn(&mut r, m * k, 1.0);
         let b = randn(&mut r, k * n, 1.0);
         let bias = randn(&mut r, n, 1.0);
@@ -339,7 +339,12 @@ fn train_hash_native_equals_qemu_nehalem() {
     let other = common::self_test_hash("print_train_hash", true);
     assert_eq!(native, other, "trained weights differ between this CPU and qemu -cpu {}", common::OTHER_CPU);
     assert_eq!(native, train_hash(64, 30));
+    // Pinned (the same in debug and release builds): a change here is a
+    // change of the numerics and must be deliberate.
+    assert_eq!(native, TRAIN_HASH);
 }
+
+const TRAIN_HASH: &str = "08cf97a43fd50854a34605b78d9d56839a9444463ac072910d92e4071b8352d8";
 
 #[test]
 fn train_hash_independent_of_threads() {

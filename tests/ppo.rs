@@ -124,6 +124,27 @@ fn ppo_native_equals_qemu_nehalem() {
     let native = common::self_test_hash("print_ppo_hash", false);
     let other = common::self_test_hash("print_ppo_hash", true);
     assert_eq!(native, other, "PPO result differs between this CPU and qemu -cpu {}", common::OTHER_CPU);
+    // Pinned (the same in debug and release builds): a change here is a
+    // change of the numerics and must be deliberate.
+    assert_eq!(native, PPO_HASH);
+}
+
+const PPO_HASH: &str = "2e9f66086361668781f2421a1cbf7a2e9980591a82f564a6a5863b3c23f1f4d9";
+
+#[test]
+fn trains_on_the_real_env() {
+    // A smoke test of the VecEnv wiring: 1 iteration of 2 envs x 20 steps.
+    use agmr_repro::rl::vecenv::{train, TrainConfig};
+    let mut cfg = TrainConfig { iterations: 1, ..TrainConfig::default() };
+    cfg.ppo.num_envs = 2;
+    cfg.ppo.steps = 20;
+    let out = tmp("vecenv");
+    let s = train(&cfg, &out, false, 1).unwrap();
+    assert_eq!(s.iterations, 1);
+    assert!(out.join("policy.safetensors.sha256").is_file());
+    let log = std::fs::read_to_string(out.join("log.csv")).unwrap();
+    assert_eq!(log.lines().count(), 2, "{log}");
+    let _ = std::fs::remove_dir_all(&out);
 }
 
 #[test]
@@ -200,8 +221,8 @@ fn gae_matches_hand_computation() {
     let d = [false, false, true, false, false, false];
     let last = [0.7, 0.8];
     let (adv, ret) = gae(&r, &v, &d, &last, 2, g, l);
-    // env 0: t=2: delta = 0.5 + 0.9*0.7 - 0.5; t=1 (done): delta = 0.5 - 0.3; t=0: delta = 1 + 0.9*0.3 - 0.1.
-    let a2 = 0.5 + g * 0.7 - 0.5;
+    // Time-major (k = t*2 + e). env 0: t=2: delta = 1 + 0.9*0.7 - 0.5; t=1 (done): 0.5 - 0.3; t=0: 1 + 0.9*0.3 - 0.1.
+    let a2 = 1.0 + g * 0.7 - 0.5;
     let a1 = 0.5f32 - 0.3;
     let a0 = (1.0 + g * 0.3 - 0.1) + g * l * a1;
     for (got, want) in [(adv[4], a2), (adv[2], a1), (adv[0], a0)] {
@@ -231,4 +252,20 @@ fn normaliser_follows_raisims_update() {
     assert!((n.count - 3.0001).abs() < 1e-12);
     let z = n.normalise(&[mean as f32, 1e9]);
     assert!(z[0].abs() < 1e-3 && z[1] == 10.0);
+}
+
+/// Learner cost at the paper's batch (100 envs x 400 steps, 2x128) on the toy
+/// env, whose own cost is negligible:
+/// `cargo test --release --test ppo learner_speed -- --ignored --nocapture`
+#[test]
+#[ignore]
+fn learner_speed() {
+    let mut cfg = small_cfg(100, 400, 128, 2);
+    cfg.ppo.gamma = 0.998;
+    let out = tmp("speed");
+    let mut env = PointMass::new(100, 400, 1);
+    let t = std::time::Instant::now();
+    run(&mut env, &cfg, &out, false, &RunOpts::default()).unwrap();
+    println!("{:.2} s per iteration (threads: {})", t.elapsed().as_secs_f64() / 2.0, rayon::current_num_threads());
+    let _ = std::fs::remove_dir_all(&out);
 }

@@ -1,6 +1,7 @@
 //! Subcommands. Each parses its arguments with clap and prints RON.
 
 mod sim;
+mod train;
 
 use clap::{Parser, Subcommand};
 
@@ -15,6 +16,10 @@ pub struct Cli {
 enum Cmd {
     /// Roll out a fixed policy in the simulator and print trajectory statistics and hash.
     Sim(sim::SimArgs),
+    /// Train a PPO victim (checkpoints, CSV log, bit-exact --resume).
+    Train(train::TrainArgs),
+    /// Evaluate a victim: R, V, F over seeded episodes.
+    Eval(train::EvalArgs),
     /// Measure throughput.
     #[command(subcommand)]
     Bench(BenchCmd),
@@ -34,6 +39,8 @@ pub fn threads(flag: Option<usize>) -> usize {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.cmd {
         Cmd::Sim(a) => sim::sim(a),
+        Cmd::Train(a) => train::train_cmd(a),
+        Cmd::Eval(a) => train::eval_cmd(a),
         Cmd::Bench(BenchCmd::Sim(a)) => sim::bench(a),
     }
 }

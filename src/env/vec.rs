@@ -79,6 +79,25 @@ impl VecEnv {
         self.pool.install(f)
     }
 
+    /// Episodes started so far, per env: with the seed tree, the whole random
+    /// state of the vector (what a checkpoint must keep).
+    pub fn episodes(&self) -> &[u64] {
+        &self.episodes
+    }
+
+    /// Restores episode counters saved by [`VecEnv::episodes`]; the envs must
+    /// then be reset (`reset_all`) before stepping, as at an iteration start.
+    pub fn set_episodes(&mut self, episodes: &[u64]) -> anyhow::Result<()> {
+        anyhow::ensure!(
+            episodes.len() == self.len(),
+            "saved env state has {} episode counters, the vector has {} envs",
+            episodes.len(),
+            self.len()
+        );
+        self.episodes.copy_from_slice(episodes);
+        Ok(())
+    }
+
     /// The seed of env `i`'s episode `k`.
     pub fn episode_seed(&self, i: usize, k: u64) -> u64 {
         self.keys[i].derive_u64(&format!("episode/{k}"))

@@ -11,7 +11,7 @@ use super::{Rollout, Transition};
 use crate::env::{EnvBuilder, EnvConfig, VecEnv, VecEnvBuilder, ACT_DIM, OBS_DIM};
 use crate::seed::SeedKey;
 use crate::terrain::TerrainKind;
-use anyhow::{bail, Result};
+use anyhow::Result;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -32,18 +32,13 @@ impl Rollout for VecEnv {
         let s = VecEnv::step(self, actions)?;
         Ok(Transition { obs: s.obs, reward: s.reward, done: s.done, fell: s.fell, terminal_obs: s.terminal_obs, vx: s.vx })
     }
-    // The envs' random state is their per-env episode counters, which
-    // `VecEnv` keeps private. Until it offers `episodes()` / `set_episodes()`
-    // a checkpoint stores a marker and resume refuses (rather than silently
-    // continuing with other episode seeds). See the report to the lead.
+    // The envs' random state is their per-env episode counters (episode
+    // seeds come from the seed tree); every iteration starts with reset_all.
     fn save_state(&self) -> Vec<u64> {
-        vec![u64::MAX]
+        self.episodes().to_vec()
     }
     fn restore_state(&mut self, state: &[u64]) -> Result<()> {
-        if state == [u64::MAX] {
-            bail!("resuming needs VecEnv::episodes()/set_episodes() to restore the envs' episode counters (not yet in src/env)");
-        }
-        bail!("unexpected env state in the checkpoint");
+        self.set_episodes(state)
     }
 }
 
