@@ -5,6 +5,8 @@
 //! hand-written backprop, defined here so that these tests do not depend on
 //! the real policy.
 
+#![allow(clippy::assign_op_pattern, clippy::needless_range_loop)]
+
 mod common;
 
 use agmr_repro::attack::agmr::{

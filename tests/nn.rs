@@ -2,6 +2,8 @@
 //! training loop whose weights hash the same natively, under qemu (Nehalem:
 //! no AVX, no FMA) and with 1 or 2 threads, and safetensors I/O.
 
+#![allow(clippy::assign_op_pattern)] // the written-out order is the point
+
 mod common;
 
 use agmr_repro::hash::Hasher;

@@ -2,6 +2,8 @@
 //! with 1 and 2 threads, and straight vs killed-mid-iteration-and-resumed;
 //! plus GAE, the normaliser and agent save/load.
 
+#![allow(clippy::assign_op_pattern)] // the written-out order is the point
+
 mod common;
 
 use agmr_repro::rl::gae::{gae, normalise_advantages};

@@ -15,6 +15,7 @@
 //! - `gc = |M g|_p / |M|_p`, `gr = |(1 - M) g|_p / |1 - M|_p` (Eq. 9);
 //! - `beta = sigmoid(gc / (gc + gr))` (Eq. 10);
 //! - `M_soft = beta M + (1 - beta)(1 - M)`, `eta = eps * M_soft * sign(g)`.
+//!
 //! The adversary's action (whose log-probability PPO uses) is the mask `M`;
 //! given `M` and the noise draw, `eta` is a deterministic function.
 //!
@@ -113,9 +114,9 @@ pub struct AgmrParams {
 pub struct MaskLayer {
     pub in_dim: usize,
     pub out_dim: usize,
-    /// [out_dim, in_dim], row-major.
+    /// `[out_dim, in_dim]`, row-major.
     pub w: Vec<f32>,
-    /// [out_dim].
+    /// `[out_dim]`.
     pub b: Vec<f32>,
 }
 

@@ -24,6 +24,11 @@
 //!   notes/determinism-facts.md).
 //! - Per-row sums run in index order on one thread; no transcendental goes
 //!   through std (only `libm`), so the bits do not depend on the CPU.
+//!
+//! Sums are written `acc = acc + x * y` on purpose: one rounded multiply, one
+//! rounded add, in a visible order (hence the clippy allowances).
+
+#![allow(clippy::assign_op_pattern, clippy::needless_range_loop)]
 
 use rand::{Rng, RngCore};
 use rand_chacha::ChaCha8Rng;
@@ -61,7 +66,7 @@ pub trait Victim: Sync {
 /// One attack: a stateful object (it owns its random stream).
 pub trait Attack: Send {
     fn name(&self) -> &'static str;
-    /// s + eta for every row, |eta| <= eps elementwise (L-inf ball around the TRUE state; no [0,1] clamp).
+    /// s + eta for every row, |eta| <= eps elementwise (L-inf ball around the TRUE state; no `[0, 1]` clamp).
     fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation;
 }
 
@@ -388,7 +393,7 @@ pub fn normalise_rows_l1mean(g: &mut [f32], dim: usize) {
 // ---------------------------------------------------------------------------
 // Benchmark.
 
-/// One line of [`bench`]'s result.
+/// One line of [`bench()`]'s result.
 #[derive(Clone, Debug, Serialize)]
 pub struct BenchRow {
     /// The attack's registry name.

@@ -66,7 +66,7 @@ impl Param {
     }
     /// The values (a copy).
     pub fn values(&self) -> Vec<f32> {
-        self.t.as_vec()
+        ops::data(&self.t)
     }
     /// Overwrites the values in place (the tensor keeps its id, so gradients
     /// of later passes are still found under it).
@@ -247,7 +247,7 @@ impl Mlp {
     pub fn infer(&self, x: &[f32], batch: usize) -> Vec<f32> {
         assert_eq!(x.len(), batch * self.input_dim(), "{}: input has the wrong length", self.name);
         let t: Mat = dev().tensor_from_vec(x.to_vec(), (batch, self.input_dim()));
-        self.forward(t, false).as_vec()
+        ops::data(&self.forward(t, false))
     }
 
     /// The vector-Jacobian product `d(sum_ij out_grad[i,j] * y[i,j]) / dx`,

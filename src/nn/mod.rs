@@ -5,9 +5,13 @@
 //! the CPU, the thread count or the build profile (notes/determinism-facts.md):
 //! matmuls through [`kernel`] (fixed k order, no FMA), transcendentals through
 //! the `libm` crate ([`ops`]), and only dfdx element-wise / reduction ops that
-//! have no CPU dispatch (add, mul, sub, div, square, clamp, maximum, prelu,
+//! have no CPU dispatch (add, mul, sub, div, square, clamp, maximum,
 //! sum, mean, broadcast). dfdx's own matmul, exp, ln, sigmoid and tanh are
-//! never used.
+//! never used; LeakyReLU is ours too (dfdx's prelu is slow).
+
+// `acc = acc + a * b` is written out on purpose: it shows the one fixed
+// order of every result-bearing sum.
+#![allow(clippy::assign_op_pattern)]
 
 pub mod adam;
 pub mod bench;

@@ -12,6 +12,16 @@ use super::kernel::{self, Init, Lhs};
 use super::{Dev, Mat, Vec1};
 use dfdx::prelude::*;
 
+/// The values of a contiguous tensor (a physical copy; dfdx's `as_vec`
+/// walks an index per element and cost 15% of a PPO update). Debug builds
+/// check it against `as_vec`, which catches a broadcast or permuted input.
+pub fn data<S: Shape, T>(t: &Tensor<S, f32, Dev, T>) -> Vec<f32> {
+    let mut v = vec![0.0f32; t.shape().num_elements()];
+    t.copy_into(&mut v);
+    debug_assert!(v == t.as_vec() || v.iter().any(|x| x.is_nan()), "ops: input tensor is not contiguous");
+    v
+}
+
 /// `g[i] = g[i] + d[i]` (gradient accumulation; separate add, fixed order).
 fn add_into(g: &mut [f32], d: &[f32]) {
     assert_eq!(g.len(), d.len(), "gradient length mismatch");
@@ -41,10 +51,10 @@ pub fn linear<T: Tape<f32, Dev>>(x: Mat<T>, w: &Vec1, b: &Vec1, out_dim: usize, 
     let (bsz, in_dim) = *x.shape();
     assert_eq!(w.shape().0, out_dim * in_dim, "linear: weight is not [{out_dim}, {in_dim}]");
     assert_eq!(b.shape().0, out_dim, "linear: bias is not [{out_dim}]");
-    let xv = x.as_vec();
-    let wv = w.as_vec();
+    let xv = data(&x);
+    let wv = data(w);
     let wt = transpose(&wv, out_dim, in_dim);
-    let bv = b.as_vec();
+    let bv = data(b);
     let mut y = vec![0.0f32; bsz * out_dim];
     kernel::matmul(bsz, in_dim, out_dim, Lhs { data: &xv, rs: in_dim, cs: 1 }, &wt, Init::Row(&bv), &mut y);
     let dev = x.device().clone();
@@ -87,10 +97,10 @@ pub fn weight_grad(bsz: usize, in_dim: usize, out_dim: usize, x: &[f32], gy: &[f
 /// An element-wise op `y = f(x)` with derivative `df(x, y)`.
 fn unary<S: Shape, T: Tape<f32, Dev>>(
     x: Tensor<S, f32, Dev, T>,
-    f: fn(f32) -> f32,
-    df: fn(f32, f32) -> f32,
+    f: impl Fn(f32) -> f32,
+    df: impl Fn(f32, f32) -> f32 + 'static,
 ) -> Tensor<S, f32, Dev, T> {
-    let xv = x.as_vec();
+    let xv = data(&x);
     let yv: Vec<f32> = xv.iter().map(|&v| f(v)).collect();
     let dev = x.device().clone();
     let shape = *x.shape();
@@ -139,10 +149,11 @@ pub fn sigmoid_f32(x: f32) -> f32 {
     1.0 / (1.0 + libm::expf(-x))
 }
 
-/// LeakyReLU `max(0, x) + slope * min(0, x)`; dfdx's prelu has no CPU
-/// dispatch, so it is used as is.
+/// LeakyReLU as PyTorch: `x > 0 ? x : slope * x`, gradient `x > 0 ? 1 : slope`.
+/// Our own because dfdx's prelu (built from compare + choose) cost a third of
+/// a PPO update.
 pub fn leaky_relu<S: Shape, T: Tape<f32, Dev>>(x: Tensor<S, f32, Dev, T>, slope: f32) -> Tensor<S, f32, Dev, T> {
-    x.prelu(slope)
+    unary(x, move |v| if v > 0.0 { v } else { slope * v }, move |v, _| if v > 0.0 { 1.0 } else { slope })
 }
 
 /// Reads a gradient as a plain vector (zeros if the tensor got none).

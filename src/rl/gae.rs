@@ -10,7 +10,7 @@
 /// Returns (advantages, returns), both T*N.
 pub fn gae(rewards: &[f32], values: &[f32], dones: &[bool], last_values: &[f32], n: usize, gamma: f32, lambda: f32) -> (Vec<f32>, Vec<f32>) {
     let len = rewards.len();
-    assert!(n > 0 && len % n == 0 && values.len() == len && dones.len() == len && last_values.len() == n);
+    assert!(n > 0 && len.is_multiple_of(n) && values.len() == len && dones.len() == len && last_values.len() == n);
     let t_len = len / n;
     let mut adv = vec![0.0f32; len];
     let mut ret = vec![0.0f32; len];

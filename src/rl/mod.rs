@@ -3,6 +3,10 @@
 //! ppo_continuous_action.py. The learner talks to environments only through
 //! [`Rollout`], so tests can use a toy env and [`vecenv`] wires in ours.
 
+// `acc = acc + a * b` is written out on purpose: it shows the one fixed
+// order of every result-bearing sum.
+#![allow(clippy::assign_op_pattern)]
+
 pub mod checkpoint;
 pub mod gae;
 pub mod normaliser;

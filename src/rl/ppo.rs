@@ -315,7 +315,7 @@ impl Ppo {
             let lp = {
                 let mu_t: Mat = dev().tensor_from_vec(mu.clone(), (n, ad));
                 let a_t: Mat = dev().tensor_from_vec(act.clone(), (n, ad));
-                self.agent.policy.log_prob(mu_t, &a_t).as_vec()
+                ops::data(&self.agent.policy.log_prob(mu_t, &a_t))
             };
             let values = self.agent.critic.infer(&obs, n);
             let s = env.step(&act)?;
@@ -397,7 +397,7 @@ impl Ppo {
                 let ret_t: Vec1 = dev().tensor_from_vec(gather(&ret, 1), (mb,));
 
                 let mu = self.agent.policy.mean.forward(obs_t.leaky_trace(), false);
-                let mu_now = mu.as_vec();
+                let mu_now = ops::data(&mu);
                 let lp = self.agent.policy.log_prob(mu, &act_t);
                 let v = self.agent.critic.forward(obs_t.leaky_trace(), false).reshape_like(&(mb,));
 
