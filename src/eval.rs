@@ -164,3 +164,107 @@ mod tests {
         assert_eq!(mean_std(&[1.0, 3.0]), (2.0, 1.0));
     }
 }
+
+/// Per-step attack data of one row (one episode's step), for `--record`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AttackRecord {
+    pub episode: usize,
+    pub step: u32,
+    /// |eta| per observation dimension (normalised units).
+    pub eta_abs: Vec<f32>,
+    /// AGMR's interpolation factor (None for other attacks).
+    pub beta: Option<f32>,
+    /// AGMR's binary mask (None for other attacks).
+    pub mask: Option<Vec<f32>>,
+}
+
+/// The victim acting with its deterministic mean on its normalised
+/// observation, perturbed by `attack` when there is one. The attack's budget
+/// is in normalised units (the units the victim's network sees).
+pub struct Attacked<'a> {
+    pub agent: &'a crate::rl::ppo::Agent,
+    pub attack: Option<Box<dyn crate::attack::Attack>>,
+    /// The largest |eta_i| applied so far.
+    pub max_abs_perturbation: f32,
+    /// Per-step records when `Some`.
+    pub records: Option<Vec<AttackRecord>>,
+    steps: Vec<u32>,
+}
+
+impl<'a> Attacked<'a> {
+    pub fn new(agent: &'a crate::rl::ppo::Agent, attack: Option<Box<dyn crate::attack::Attack>>, record: bool) -> Self {
+        Self { agent, attack, max_abs_perturbation: 0.0, records: record.then(Vec::new), steps: Vec::new() }
+    }
+}
+
+impl Controller for Attacked<'_> {
+    fn act(&mut self, obs: &[f32], active: &[usize]) -> anyhow::Result<Vec<f32>> {
+        let clean = self.agent.norm.normalise(obs);
+        let Some(attack) = self.attack.as_mut() else {
+            return Ok(self.agent.policy.mean.infer(&clean, active.len()));
+        };
+        let p = attack.perturb(&self.agent.policy, &clean);
+        anyhow::ensure!(p.obs.len() == clean.len(), "attack {} returned {} values for {}", attack.name(), p.obs.len(), clean.len());
+        let d = OBS_DIM;
+        for (row, &k) in active.iter().enumerate() {
+            let eta: Vec<f32> = (0..d).map(|j| (p.obs[row * d + j] - clean[row * d + j]).abs()).collect();
+            let m = eta.iter().cloned().fold(0.0f32, f32::max);
+            anyhow::ensure!(m.is_finite(), "attack {} produced a non-finite perturbation", attack.name());
+            self.max_abs_perturbation = self.max_abs_perturbation.max(m);
+            if let Some(rec) = self.records.as_mut() {
+                if self.steps.len() <= k {
+                    self.steps.resize(k + 1, 0);
+                }
+                self.steps[k] += 1;
+                rec.push(AttackRecord {
+                    episode: k,
+                    step: self.steps[k],
+                    eta_abs: eta,
+                    beta: p.beta.as_ref().map(|b| b[row]),
+                    mask: p.mask.as_ref().map(|m| m[row * d..(row + 1) * d].to_vec()),
+                });
+            }
+        }
+        Ok(self.agent.policy.mean.infer(&p.obs, active.len()))
+    }
+}
+
+/// Writes the per-step records of an evaluation as CSV (one row per episode
+/// step): the gait data of Fig. 4 and the perturbation data of Fig. 1.
+pub fn write_records_csv(path: &std::path::Path, steps: &[StepRecord], attack: &[AttackRecord]) -> anyhow::Result<()> {
+    use std::fmt::Write;
+    let mut s = String::from("episode,step,base_height,vx,reward,calf_fl,calf_fr,beta");
+    for name in crate::env::OBS_NAMES {
+        write!(s, ",eta_{name}")?;
+    }
+    for name in crate::env::OBS_NAMES {
+        write!(s, ",mask_{name}")?;
+    }
+    s.push('\n');
+    let by_key: std::collections::BTreeMap<(usize, u32), &AttackRecord> = attack.iter().map(|r| ((r.episode, r.step), r)).collect();
+    for r in steps {
+        write!(s, "{},{},{},{},{},{},{}", r.episode, r.step, r.base_height, r.vx, r.reward, r.calf_fl, r.calf_fr)?;
+        let a = by_key.get(&(r.episode, r.step));
+        match a.and_then(|a| a.beta) {
+            Some(b) => write!(s, ",{b}")?,
+            None => s.push(','),
+        }
+        for j in 0..OBS_DIM {
+            match a {
+                Some(a) => write!(s, ",{}", a.eta_abs[j])?,
+                None => s.push_str(",0"),
+            }
+        }
+        for j in 0..OBS_DIM {
+            match a.and_then(|a| a.mask.as_ref()) {
+                Some(m) => write!(s, ",{}", m[j])?,
+                None => s.push(','),
+            }
+        }
+        s.push('\n');
+    }
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
+    std::fs::write(path, s).map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))
+}

@@ -45,6 +45,7 @@ pub mod pgd;
 pub mod random;
 pub mod rfgsm;
 pub mod tpgd;
+pub mod victim;
 
 pub use agmr::{AgmrParams, AgmrPolicy, BetaRule, MaskLayer};
 

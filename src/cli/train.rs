@@ -1,7 +1,9 @@
 //! `repro train` and `repro eval`.
 
-use agmr_repro::eval::{self, Controller};
+use agmr_repro::attack::{self, AttackConfig};
+use agmr_repro::eval::{self, Attacked};
 use agmr_repro::env::EnvBuilder;
+use agmr_repro::rl::checkpoint;
 use agmr_repro::rl::ppo::Agent;
 use agmr_repro::rl::vecenv::{train, TrainConfig};
 use agmr_repro::seed::SeedKey;
@@ -73,27 +75,56 @@ pub struct EvalArgs {
     seed: u64,
     #[arg(long)]
     threads: Option<usize>,
+    /// none, or one of the attacks: random fgsm di2fgsm mifgsm nifgsm rfgsm pgd tpgd eotpgd agmr.
+    #[arg(long, default_value = "none")]
+    attack: String,
+    /// Trained AGMR adversary (safetensors from `repro train-adversary`); needed by --attack agmr.
+    #[arg(long)]
+    adversary: Option<PathBuf>,
+    /// L-inf budget in normalised-observation units.
+    #[arg(long, default_value_t = 0.125)]
+    eps: f32,
+    /// Write per-step data (gait, |eta| per dimension, beta, mask) as DIR/records.csv.
+    #[arg(long)]
+    record: Option<PathBuf>,
 }
 
-/// The victim's deterministic (mean) action on clean observations.
-struct Clean<'a>(&'a Agent);
-
-impl Controller for Clean<'_> {
-    fn act(&mut self, obs: &[f32], _: &[usize]) -> anyhow::Result<Vec<f32>> {
-        Ok(self.0.act(obs))
-    }
+/// A victim from a policy file, or from a training checkpoint (`ckpt/iter-*.safetensors`).
+pub fn load_victim(path: &std::path::Path) -> anyhow::Result<Agent> {
+    Agent::load(path)
+        .map(|(a, _)| a)
+        .or_else(|e| checkpoint::load_agent(path).map_err(|e2| anyhow::anyhow!("{e:#}; as a checkpoint: {e2:#}")))
+        .with_context(|| format!("loading the victim {}", path.display()))
 }
 
 pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
-    let (agent, _) = Agent::load(&a.victim).with_context(|| format!("loading the victim {}", a.victim.display()))?;
+    let agent = load_victim(&a.victim)?;
     let root = SeedKey::root(a.seed);
     let builder = EnvBuilder::new(a.terrain, &root.child("terrain"));
     let pool = rayon::ThreadPoolBuilder::new().num_threads(super::threads(a.threads)).build()?;
-    let s = eval::evaluate(&builder, a.episodes, &root.child("eval"), &pool, &mut Clean(&agent), None)
+    let attack = if a.attack == "none" {
+        None
+    } else {
+        let cfg = AttackConfig { eps: a.eps, ..AttackConfig::default() };
+        let policy = match (&a.adversary, a.attack.as_str()) {
+            (Some(p), "agmr") => anyhow::bail!("loading {} : AGMR adversary loading is not wired yet", p.display()),
+            (None, "agmr") => anyhow::bail!("--attack agmr needs --adversary FILE (a trained AGMR mask network)"),
+            _ => None,
+        };
+        Some(attack::build(&a.attack, &cfg, root.child("attack").stream(&a.attack), policy)?)
+    };
+    let mut ctrl = Attacked::new(&agent, attack, a.record.is_some());
+    let mut steps = Vec::new();
+    let s = eval::evaluate(&builder, a.episodes, &root.child("eval"), &pool, &mut ctrl, a.record.as_ref().map(|_| &mut steps))
         .context("evaluation stage")?;
+    if let Some(dir) = &a.record {
+        eval::write_records_csv(&dir.join("records.csv"), &steps, ctrl.records.as_deref().unwrap_or(&[]))?;
+    }
     println!("(");
     println!("    terrain: \"{}\",", a.terrain);
-    println!("    attack: \"none\",");
+    println!("    attack: \"{}\",", a.attack);
+    println!("    eps: {},", a.eps);
+    println!("    max_abs_perturbation: {},", ctrl.max_abs_perturbation);
     println!("    episodes: {},", s.episodes);
     println!("    reward_mean: {:.6},", s.reward_mean);
     println!("    reward_std: {:.6},", s.reward_std);

@@ -164,3 +164,20 @@ pub fn commit(run: &Path, ppo: &Ppo, iteration: u64, env_state: Vec<u64>) -> Res
     }
     Ok(p)
 }
+
+/// The agent (networks and normaliser) of a checkpoint, e.g. to evaluate a
+/// run while it trains.
+pub fn load_agent(path: &Path) -> Result<crate::rl::ppo::Agent> {
+    let l = io::load(path)?;
+    let meta: Meta = ron::from_str(l.meta.as_deref().with_context(|| format!("{}: no checkpoint metadata", path.display()))?)
+        .with_context(|| format!("{}: bad checkpoint metadata", path.display()))?;
+    let obs_dim = l.tensors.get("obs_mean").map(|t| t.shape[0]).with_context(|| format!("{}: no tensor named obs_mean", path.display()))?;
+    let act_dim = l.tensors.get("std").map(|t| t.shape[0]).with_context(|| format!("{}: no tensor named std", path.display()))?;
+    let mut rng = crate::seed::SeedKey::root(0).stream("unused");
+    let mut a = crate::rl::ppo::Agent::new(&meta.config, obs_dim, act_dim, &mut rng);
+    l.into_params(&mut a.params_mut())?;
+    a.norm.mean = l.f64("obs_mean", &[obs_dim])?.to_vec();
+    a.norm.var = l.f64("obs_var", &[obs_dim])?.to_vec();
+    a.norm.count = f64::from_bits(meta.obs_count_bits);
+    Ok(a)
+}
