@@ -1,5 +1,6 @@
 //! Subcommands. Each parses its arguments with clap and prints RON.
 
+mod bench;
 mod sim;
 mod train;
 
@@ -29,6 +30,10 @@ enum Cmd {
 enum BenchCmd {
     /// Control steps per second of the simulator: one env on one thread, and E envs on T threads.
     Sim(sim::BenchSimArgs),
+    /// GFLOP/s of our portable matmul vs dfdx's gemm path on the network's shapes (one thread).
+    Nn(bench::BenchNnArgs),
+    /// Perturbations per second of every attack against a 2x128 victim.
+    Attacks(bench::BenchAttacksArgs),
 }
 
 /// Threads to use: the flag, or every core.
@@ -42,5 +47,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Cmd::Train(a) => train::train_cmd(a),
         Cmd::Eval(a) => train::eval_cmd(a),
         Cmd::Bench(BenchCmd::Sim(a)) => sim::bench(a),
+        Cmd::Bench(BenchCmd::Nn(a)) => bench::nn(a),
+        Cmd::Bench(BenchCmd::Attacks(a)) => bench::attacks(a),
     }
 }
