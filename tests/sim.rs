@@ -137,3 +137,15 @@ fn bad_input_is_a_clear_error() {
     let e = repro_err(&["sim", "--terrain", "flat", "--asset", dir.join("missing.ron").to_str().unwrap()]);
     assert!(e.contains("missing.ron"), "{e}");
 }
+
+#[test]
+fn non_finite_actions_are_errors_that_name_the_env() {
+    let root = SeedKey::root(0);
+    let mut v = VecEnvBuilder::new(EnvBuilder::new(TerrainKind::Flat, &root), 2, root.child("sim")).build().unwrap();
+    v.reset_all().unwrap();
+    let mut a = vec![0.0f32; 2 * ACT_DIM];
+    a[ACT_DIM + 3] = f32::NAN;
+    let e = v.step(&a).unwrap_err().to_string();
+    assert!(e.contains("env 1") && e.contains("non-finite action"), "{e}");
+    assert!(v.step(&a[..5]).is_err());
+}

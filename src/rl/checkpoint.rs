@@ -58,12 +58,22 @@ pub struct Meta {
     pub env_state: Vec<u64>,
     /// The PPO settings the run was started with (resume refuses others).
     pub config: PpoConfig,
+    /// A stage's own state on top of the learner's, as RON (the defence's
+    /// attack stream and settings); absent for plain victim training, whose
+    /// checkpoint bytes it leaves unchanged.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub extra: Option<String>,
 }
 
 const FORMAT: u32 = 1;
 
 /// Writes a checkpoint of `ppo` after `iteration` iterations to `path`.
 pub fn save(path: &Path, ppo: &Ppo, iteration: u64, env_state: Vec<u64>) -> Result<String> {
+    save_with(path, ppo, iteration, env_state, None)
+}
+
+/// [`save`] with a stage's own state `extra` (RON) in the metadata.
+pub fn save_with(path: &Path, ppo: &Ppo, iteration: u64, env_state: Vec<u64>, extra: Option<String>) -> Result<String> {
     let a = &ppo.agent;
     let mut t: Vec<Named> = a.params().iter().map(|p| Named::from_param(p)).collect();
     for (k, p) in a.params().iter().enumerate() {
@@ -85,6 +95,7 @@ pub fn save(path: &Path, ppo: &Ppo, iteration: u64, env_state: Vec<u64>) -> Resu
         shuffle_rng: RngState::of(&ppo.shuffle_rng),
         env_state,
         config: ppo.cfg.clone(),
+        extra,
     };
     let meta = ron::to_string(&meta).context("serialising checkpoint metadata")?;
     io::save(path, &t, Some(&meta))
@@ -93,6 +104,12 @@ pub fn save(path: &Path, ppo: &Ppo, iteration: u64, env_state: Vec<u64>) -> Resu
 /// Restores `ppo` (built fresh from the same config and seed) from `path`;
 /// returns the iterations completed and the envs' state.
 pub fn load_into(path: &Path, ppo: &mut Ppo) -> Result<(u64, Vec<u64>)> {
+    let (it, env, _) = load_into_with(path, ppo)?;
+    Ok((it, env))
+}
+
+/// [`load_into`] that also returns the stage's `extra` state, if any.
+pub fn load_into_with(path: &Path, ppo: &mut Ppo) -> Result<(u64, Vec<u64>, Option<String>)> {
     let l = io::load(path)?;
     let meta: Meta = ron::from_str(l.meta.as_deref().with_context(|| format!("{}: no checkpoint metadata", path.display()))?)
         .with_context(|| format!("{}: bad checkpoint metadata", path.display()))?;
@@ -119,7 +136,7 @@ pub fn load_into(path: &Path, ppo: &mut Ppo) -> Result<(u64, Vec<u64>)> {
     ppo.adam.state.beta2_pow = f64::from_bits(meta.beta2_pow_bits);
     meta.act_rng.restore(&mut ppo.act_rng, "action")?;
     meta.shuffle_rng.restore(&mut ppo.shuffle_rng, "shuffle")?;
-    Ok((meta.iteration, meta.env_state))
+    Ok((meta.iteration, meta.env_state, meta.extra))
 }
 
 /// `<run>/ckpt`.
@@ -144,10 +161,17 @@ pub fn latest(run: &Path) -> Result<Option<PathBuf>> {
 
 /// Saves the checkpoint, points `latest` at it and drops all but the two newest.
 pub fn commit(run: &Path, ppo: &Ppo, iteration: u64, env_state: Vec<u64>) -> Result<PathBuf> {
+    commit_with(run, iteration, |p| save(p, ppo, iteration, env_state))
+}
+
+/// [`commit`] for any learner: `save` writes the checkpoint file (with its
+/// sidecar) at the path it is given; then `latest` is pointed at it and all
+/// but the two newest are dropped.
+pub fn commit_with(run: &Path, iteration: u64, save: impl FnOnce(&Path) -> Result<String>) -> Result<PathBuf> {
     let d = dir(run);
     std::fs::create_dir_all(&d).with_context(|| format!("cannot create {}", d.display()))?;
     let p = path_for(run, iteration);
-    save(&p, ppo, iteration, env_state)?;
+    save(&p)?;
     let name = p.file_name().unwrap().to_string_lossy().into_owned();
     io::write_atomic(&d.join("latest"), format!("{name}\n").as_bytes())?;
     let mut old: Vec<PathBuf> = std::fs::read_dir(&d)

@@ -7,6 +7,7 @@
 // order of every result-bearing sum.
 #![allow(clippy::assign_op_pattern)]
 
+pub mod adversary;
 pub mod checkpoint;
 pub mod gae;
 pub mod normaliser;

@@ -289,6 +289,21 @@ impl Ppo {
     /// Collects one rollout from `env`, which is reset first. `stop_at`
     /// (tests only) fails after that many steps, as a kill would.
     pub fn collect<R: Rollout>(&mut self, env: &mut R, stats: &mut IterStats, stop_at: Option<usize>) -> Result<Buffer> {
+        self.collect_with(env, stats, stop_at, None)
+    }
+
+    /// [`Ppo::collect`] with an optional [`ObsHook`]: after normalisation,
+    /// the hook replaces the normalised observations by what the policy sees
+    /// (the defence's attack); the buffer stores the replaced ones, so actor,
+    /// critic and update all see them. Without a hook the bits are those of
+    /// [`Ppo::collect`].
+    pub fn collect_with<R: Rollout>(
+        &mut self,
+        env: &mut R,
+        stats: &mut IterStats,
+        stop_at: Option<usize>,
+        mut hook: Option<&mut dyn ObsHook>,
+    ) -> Result<Buffer> {
         let (n, od, ad) = (self.cfg.num_envs, self.agent.obs_dim(), self.agent.act_dim());
         if env.num_envs() != n || env.obs_dim() != od || env.act_dim() != ad {
             bail!("env has {} envs x ({}, {}), PPO expects {n} x ({od}, {ad})", env.num_envs(), env.obs_dim(), env.act_dim());
@@ -305,7 +320,14 @@ impl Ppo {
                 bail!("stopped at step {t} (test hook)");
             }
             // raisim: observe(update_statistics=True) before every action.
-            let obs = self.agent.norm.observe(&raw, true);
+            let update = hook.as_ref().map_or(true, |h| h.update_normaliser());
+            let mut obs = self.agent.norm.observe(&raw, update);
+            if let Some(h) = hook.as_mut() {
+                obs = h.transform(&self.agent.policy, obs).with_context(|| format!("observation hook at step {t}"))?;
+                if obs.len() != n * od {
+                    bail!("observation hook returned {} values, expected {}", obs.len(), n * od);
+                }
+            }
             let mu = self.agent.policy.mean.infer(&obs, n);
             let mut act = vec![0.0f32; n * ad];
             for k in 0..n * ad {
@@ -459,10 +481,28 @@ impl Ppo {
 
     /// One PPO iteration: collect, then update.
     pub fn iterate<R: Rollout>(&mut self, env: &mut R, stop_at: Option<usize>) -> Result<IterStats> {
+        self.iterate_with(env, stop_at, None)
+    }
+
+    /// One PPO iteration whose rollout goes through `hook` ([`Ppo::collect_with`]).
+    pub fn iterate_with<R: Rollout>(&mut self, env: &mut R, stop_at: Option<usize>, hook: Option<&mut dyn ObsHook>) -> Result<IterStats> {
         let mut stats = IterStats::default();
-        let b = self.collect(env, &mut stats, stop_at)?;
+        let b = self.collect_with(env, &mut stats, stop_at, hook)?;
         self.update(&b, &mut stats)?;
         Ok(stats)
+    }
+}
+
+/// A change of what the learner's policy sees during a rollout: the
+/// defence's attack on the normalised observations (src/defense.rs).
+pub trait ObsHook {
+    /// Replaces the normalised observations `obs` (n * obs_dim, one row per
+    /// env) before `policy` and the critic see them and they are stored.
+    fn transform(&mut self, policy: &GaussianPolicy, obs: Vec<f32>) -> Result<Vec<f32>>;
+    /// Whether the normaliser keeps updating its statistics (on the clean
+    /// raw observations) during this rollout; raisim's training does.
+    fn update_normaliser(&self) -> bool {
+        true
     }
 }
 

@@ -71,19 +71,134 @@ pub fn learner_key(seed: u64) -> SeedKey {
     SeedKey::root(seed).child("ppo")
 }
 
+/// What the run loop needs from a learner: one iteration at a time, a log
+/// row per iteration, checkpoints and the final result file. Victim PPO
+/// ([`Ppo`]), the AGMR adversary (`rl::adversary`) and the defence
+/// (`defense`) all run through [`run_loop`].
+pub trait Learner {
+    /// Per-iteration statistics.
+    type Stats;
+    /// CSV columns between `iteration` and `samples_per_s`.
+    fn log_columns(&self) -> &'static str;
+    /// Those columns' values for one iteration.
+    fn log_row(&self, stats: &Self::Stats) -> String;
+    /// A short progress-bar message.
+    fn progress(&self, stats: &Self::Stats) -> String;
+    /// Env steps per iteration (for the samples_per_s column only).
+    fn samples_per_iteration(&self) -> usize;
+    /// One iteration; `stop_at` (tests only) fails at that step as a kill would.
+    fn iterate<R: Rollout>(&mut self, env: &mut R, stop_at: Option<usize>) -> Result<Self::Stats>;
+    /// Writes a checkpoint after `iteration` iterations (with its sidecar); returns its sha256.
+    fn save_checkpoint(&self, path: &Path, iteration: u64, env_state: Vec<u64>) -> Result<String>;
+    /// Restores a checkpoint into this learner (built fresh from the same
+    /// config and seed); returns the iterations completed and the envs' state.
+    fn load_checkpoint(&mut self, path: &Path) -> Result<(u64, Vec<u64>)>;
+    /// Writes the trained result (e.g. policy.safetensors); returns its sha256.
+    fn save_result(&self, path: &Path) -> Result<String>;
+    /// Hash of the learner's result (weights and statistics).
+    fn hash(&self) -> String;
+}
+
+impl Learner for Ppo {
+    type Stats = IterStats;
+    fn log_columns(&self) -> &'static str {
+        "reward_per_step,vx,falls,episode_len,kl,lr,std,value_loss,surrogate_loss"
+    }
+    fn log_row(&self, stats: &IterStats) -> String {
+        format!(
+            "{:.6},{:.6},{},{:.3},{:.6e},{:.6e},{:.6},{:.6e},{:.6e}",
+            stats.reward_per_step,
+            stats.vx,
+            stats.falls,
+            stats.episode_len,
+            stats.kl,
+            stats.lr,
+            stats.std,
+            stats.value_loss,
+            stats.surrogate_loss,
+        )
+    }
+    fn progress(&self, stats: &IterStats) -> String {
+        format!("r/step {:.3}  vx {:.2}  falls {}", stats.reward_per_step, stats.vx, stats.falls)
+    }
+    fn samples_per_iteration(&self) -> usize {
+        self.cfg.num_envs * self.cfg.steps
+    }
+    fn iterate<R: Rollout>(&mut self, env: &mut R, stop_at: Option<usize>) -> Result<IterStats> {
+        Ppo::iterate(self, env, stop_at)
+    }
+    fn save_checkpoint(&self, path: &Path, iteration: u64, env_state: Vec<u64>) -> Result<String> {
+        checkpoint::save(path, self, iteration, env_state)
+    }
+    fn load_checkpoint(&mut self, path: &Path) -> Result<(u64, Vec<u64>)> {
+        checkpoint::load_into(path, self)
+    }
+    fn save_result(&self, path: &Path) -> Result<String> {
+        self.agent.save(path, &self.cfg)
+    }
+    fn hash(&self) -> String {
+        self.agent.hash()
+    }
+}
+
+/// What [`run_loop`] produced.
+#[derive(Clone, Debug)]
+pub struct LoopSummary<S> {
+    /// Iterations completed.
+    pub iterations: u64,
+    /// [`Learner::hash`] at the end.
+    pub weights_hash: String,
+    /// `<out>/<result name>`.
+    pub result_path: PathBuf,
+    /// sha256 of that file.
+    pub result_sha256: String,
+    /// The last iteration's statistics (None if nothing ran).
+    pub last: Option<S>,
+    /// Iteration the run resumed from (0 for a fresh run).
+    pub resumed_from: u64,
+}
+
 /// Trains on `env` into `out`; with `resume`, continues from the newest
 /// checkpoint there (a fresh start if there is none). Without `resume`, a
 /// folder that already holds checkpoints is an error, not overwritten.
 pub fn run<R: Rollout>(env: &mut R, cfg: &RunConfig, out: &Path, resume: bool, opts: &RunOpts) -> Result<TrainSummary> {
+    let mut ppo = Ppo::new(&cfg.ppo, env.obs_dim(), env.act_dim(), &learner_key(cfg.seed))?;
+    let s = run_loop(&mut ppo, env, cfg.iterations, cfg.checkpoint_every, out, "policy.safetensors", resume, opts)?;
+    Ok(TrainSummary {
+        iterations: s.iterations,
+        weights_hash: s.weights_hash,
+        policy_path: s.result_path,
+        policy_sha256: s.result_sha256,
+        last: s.last,
+        resumed_from: s.resumed_from,
+    })
+}
+
+/// The loop behind every training stage: resume (the newest checkpoint in
+/// `out` when `resume`; an error if `out` holds one and not `resume`), then
+/// iterations up to `iterations` with a progress bar, one `log.csv` row each
+/// and a checkpoint every `checkpoint_every` and after the last, then the
+/// result file `out/result_name`. Wall-clock time appears only in the log's
+/// last column and the bar.
+#[allow(clippy::too_many_arguments)]
+pub fn run_loop<L: Learner, R: Rollout>(
+    learner: &mut L,
+    env: &mut R,
+    iterations: u64,
+    checkpoint_every: u64,
+    out: &Path,
+    result_name: &str,
+    resume: bool,
+    opts: &RunOpts,
+) -> Result<LoopSummary<L::Stats>> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    if cfg.checkpoint_every == 0 {
+    if checkpoint_every == 0 {
         bail!("checkpoint_every must be positive");
     }
-    let mut ppo = Ppo::new(&cfg.ppo, env.obs_dim(), env.act_dim(), &learner_key(cfg.seed))?;
     let mut start = 0u64;
     match checkpoint::latest(out)? {
         Some(p) if resume => {
-            let (it, env_state) = checkpoint::load_into(&p, &mut ppo)?;
+            let (it, env_state) = learner.load_checkpoint(&p)?;
             env.restore_state(&env_state).with_context(|| format!("restoring the envs from {}", p.display()))?;
             start = it;
         }
@@ -91,10 +206,11 @@ pub fn run<R: Rollout>(env: &mut R, cfg: &RunConfig, out: &Path, resume: bool, o
         None => {}
     }
     let log_path = out.join("log.csv");
-    let mut log = open_log(&log_path, start)?;
+    let header = format!("iteration,{},samples_per_s", learner.log_columns());
+    let mut log = open_log(&log_path, &header, start)?;
 
     let bar = if opts.progress {
-        let b = indicatif::ProgressBar::new(cfg.iterations);
+        let b = indicatif::ProgressBar::new(iterations);
         b.set_style(
             indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} it  {elapsed_precise} (eta {eta})  {msg}")
                 .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
@@ -106,43 +222,31 @@ pub fn run<R: Rollout>(env: &mut R, cfg: &RunConfig, out: &Path, resume: bool, o
     };
 
     let mut last = None;
-    for it in start..cfg.iterations {
+    for it in start..iterations {
         let t0 = Instant::now();
         let stop = opts.stop_at.filter(|s| s.0 == it).map(|s| s.1);
-        let stats = ppo.iterate(env, stop).with_context(|| format!("iteration {it}"))?;
-        let sps = (cfg.ppo.num_envs * cfg.ppo.steps) as f64 / t0.elapsed().as_secs_f64();
-        writeln!(
-            log,
-            "{it},{:.6},{:.6},{},{:.3},{:.6e},{:.6e},{:.6},{:.6e},{:.6e},{:.1}",
-            stats.reward_per_step,
-            stats.vx,
-            stats.falls,
-            stats.episode_len,
-            stats.kl,
-            stats.lr,
-            stats.std,
-            stats.value_loss,
-            stats.surrogate_loss,
-            sps
-        )
-        .and_then(|_| log.flush())
-        .with_context(|| format!("cannot write {}", log_path.display()))?;
-        bar.set_message(format!("r/step {:.3}  vx {:.2}  falls {}", stats.reward_per_step, stats.vx, stats.falls));
+        let stats = learner.iterate(env, stop).with_context(|| format!("iteration {it}"))?;
+        let sps = learner.samples_per_iteration() as f64 / t0.elapsed().as_secs_f64();
+        writeln!(log, "{it},{},{sps:.1}", learner.log_row(&stats))
+            .and_then(|_| log.flush())
+            .with_context(|| format!("cannot write {}", log_path.display()))?;
+        bar.set_message(learner.progress(&stats));
         bar.inc(1);
         let done = it + 1;
-        if done % cfg.checkpoint_every == 0 || done == cfg.iterations {
-            checkpoint::commit(out, &ppo, done, env.save_state())?;
+        if done % checkpoint_every == 0 || done == iterations {
+            let state = env.save_state();
+            checkpoint::commit_with(out, done, |p| learner.save_checkpoint(p, done, state))?;
         }
         last = Some(stats);
     }
     bar.finish_and_clear();
-    let policy_path = out.join("policy.safetensors");
-    let policy_sha256 = ppo.agent.save(&policy_path, &cfg.ppo)?;
-    Ok(TrainSummary {
-        iterations: cfg.iterations.max(start),
-        weights_hash: ppo.agent.hash(),
-        policy_path,
-        policy_sha256,
+    let result_path = out.join(result_name);
+    let result_sha256 = learner.save_result(&result_path)?;
+    Ok(LoopSummary {
+        iterations: iterations.max(start),
+        weights_hash: learner.hash(),
+        result_path,
+        result_sha256,
         last,
         resumed_from: start,
     })
@@ -150,8 +254,8 @@ pub fn run<R: Rollout>(env: &mut R, cfg: &RunConfig, out: &Path, resume: bool, o
 
 /// Opens the log for appending, keeping the header and the rows of
 /// iterations before `start` (rows of an interrupted iteration are dropped).
-fn open_log(path: &Path, start: u64) -> Result<std::fs::File> {
-    let mut keep = String::from(LOG_HEADER);
+fn open_log(path: &Path, header: &str, start: u64) -> Result<std::fs::File> {
+    let mut keep = String::from(header);
     keep.push('\n');
     if start > 0 {
         if let Ok(old) = std::fs::read_to_string(path) {

@@ -1,0 +1,302 @@
+//! The defence (paper: "Post-Defense Robustness of AGMR"): the victim
+//! fine-tuned by its own PPO while a trained, frozen AGMR adversary attacks
+//! its observations — "exposing the victim agent to AGMR adversarial attacks
+//! (eps = 0.125) and training it for 2x10^2 steps at a learning rate of
+//! 3x10^-4, while keeping all other hyperparameters constant".
+//!
+//! Reading and choices:
+//! - "2x10^2 steps" = 200 PPO iterations (the same reading as the
+//!   adversary's "2x10^3 steps"); "learning rate 3e-4" = the INITIAL lr of
+//!   the victim's unchanged adaptive-KL schedule ("all other hyperparameters
+//!   constant"); every other PPO setting (envs, steps, epochs, clip, gamma,
+//!   lambda, std floor, ...) is the victim's own, read from its file, unless
+//!   [`DefenseConfig::num_envs`] / [`DefenseConfig::steps`] override them;
+//! - the fine-tuning starts from the victim's weights, action std and
+//!   normaliser, with a fresh Adam (a policy file has no optimiser state);
+//! - at every rollout step the victim-normalised observation `s` is replaced
+//!   by `s + eta`, `eta` from the AGMR attack with the adversary's mask
+//!   network against the CURRENT victim policy (white-box, as at evaluation),
+//!   mask sampled (AttackConfig `agmr_sample`, default) from the stream
+//!   `root(seed)/defense/attack`, draws in the order of
+//!   `attack::agmr::Agmr::perturb`; the perturbed observation is what the
+//!   actor and the critic see and what PPO stores and trains on (the attack
+//!   acts on the observation, as if the sensors lied); the critic's bootstrap
+//!   at time-limit ends and at the rollout's end uses clean observations;
+//! - the normaliser keeps updating during the fine-tuning, on the CLEAN raw
+//!   observations (raisim updates it during training; the attack sits after
+//!   normalisation, so the statistics keep describing the true states);
+//!   [`DefenseConfig::update_normaliser`] = false freezes it.
+//!
+//! Seed tree of a run with master seed `s`: terrain `root(s)/terrain`, envs
+//! `root(s)/env`, learner `root(s)/defense` (streams `action`, `shuffle`;
+//! `init` is drawn and then replaced by the victim) and `attack`.
+
+use crate::attack::agmr::AgmrPolicy;
+use crate::attack::AttackConfig;
+use crate::env::{EnvBuilder, EnvConfig, VecEnv, VecEnvBuilder};
+use crate::nn::mlp::GaussianPolicy;
+use crate::rl::adversary::{agmr_step, load_agmr_policy};
+use crate::rl::checkpoint::{self, RngState};
+use crate::rl::ppo::{Agent, IterStats, ObsHook, Ppo, PpoConfig};
+use crate::rl::train::{run_loop, Learner, LoopSummary, RunOpts};
+use crate::rl::Rollout;
+use crate::seed::SeedKey;
+use crate::terrain::TerrainKind;
+use anyhow::{ensure, Context, Result};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Every setting of a defence run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DefenseConfig {
+    /// Master seed of the run (terrain, envs, PPO and attack streams).
+    pub seed: u64,
+    /// Terrain the victim is fine-tuned on.
+    pub terrain: TerrainKind,
+    /// Environment settings (as the victim's training).
+    pub env: EnvConfig,
+    /// PPO iterations (paper: "2x10^2 steps", read as 200 iterations).
+    pub iterations: u64,
+    /// Checkpoint every this many iterations (and after the last).
+    pub checkpoint_every: u64,
+    /// Initial lr of the victim's adaptive schedule (paper: 3e-4).
+    pub lr: f64,
+    /// Parallel envs; None: the victim's own (100).
+    pub num_envs: Option<usize>,
+    /// Steps per env per iteration; None: the victim's own (400).
+    pub steps: Option<usize>,
+    /// Keep updating the normaliser on clean observations (raisim's training does).
+    pub update_normaliser: bool,
+    /// The AGMR attack (paper: eps 0.125; the mask network comes from the adversary file).
+    pub attack: AttackConfig,
+}
+
+impl Default for DefenseConfig {
+    fn default() -> Self {
+        DefenseConfig {
+            seed: 0,
+            terrain: TerrainKind::Flat,
+            env: EnvConfig::default(),
+            iterations: 200,
+            checkpoint_every: 10,
+            lr: 3e-4,
+            num_envs: None,
+            steps: None,
+            update_normaliser: true,
+            attack: AttackConfig::default(),
+        }
+    }
+}
+
+impl DefenseConfig {
+    /// The PPO settings of the fine-tuning: the victim's, with this lr and
+    /// the optional env/step overrides.
+    pub fn ppo_config(&self, victim: &PpoConfig) -> PpoConfig {
+        PpoConfig {
+            lr: self.lr,
+            num_envs: self.num_envs.unwrap_or(victim.num_envs),
+            steps: self.steps.unwrap_or(victim.steps),
+            ..victim.clone()
+        }
+    }
+
+    /// The vector of `num_envs` envs this run trains on.
+    pub fn build_env(&self, num_envs: usize, threads: usize) -> Result<VecEnv> {
+        let root = SeedKey::root(self.seed);
+        let eb = EnvBuilder::new(self.terrain, &root.child("terrain")).config(self.env.clone());
+        VecEnvBuilder::new(eb, num_envs, root.child("env")).threads(threads).build()
+    }
+}
+
+/// The AGMR attack on the learner's normalised observations, with the
+/// perturbation statistics of the current iteration.
+pub struct AgmrHook {
+    pub policy: AgmrPolicy,
+    pub attack: AttackConfig,
+    pub rng: ChaCha8Rng,
+    pub update_normaliser: bool,
+    rows: u64,
+    beta_sum: f64,
+    mask_sum: f64,
+    eta_sum: f64,
+}
+
+impl AgmrHook {
+    pub fn new(policy: AgmrPolicy, attack: AttackConfig, rng: ChaCha8Rng, update_normaliser: bool) -> Result<Self> {
+        attack.validate()?;
+        Ok(AgmrHook { policy, attack, rng, update_normaliser, rows: 0, beta_sum: 0.0, mask_sum: 0.0, eta_sum: 0.0 })
+    }
+
+    /// Mean beta, mask fraction and |eta| since the last call, and a reset.
+    pub fn take_stats(&mut self) -> (f64, f64, f64) {
+        let d = self.policy.obs_dim() as f64;
+        let r = self.rows.max(1) as f64;
+        let s = (self.beta_sum / r, self.mask_sum / (r * d), self.eta_sum / (r * d));
+        self.rows = 0;
+        self.beta_sum = 0.0;
+        self.mask_sum = 0.0;
+        self.eta_sum = 0.0;
+        s
+    }
+}
+
+impl ObsHook for AgmrHook {
+    fn transform(&mut self, policy: &GaussianPolicy, obs: Vec<f32>) -> Result<Vec<f32>> {
+        let d = self.policy.obs_dim();
+        ensure!(d == policy.mean.input_dim(), "the adversary's mask network has width {d}, the victim observes {}", policy.mean.input_dim());
+        let logits = self.policy.logits(&obs);
+        let st = agmr_step(policy, &logits, &obs, &self.attack, &mut self.rng);
+        self.rows += st.beta.len() as u64;
+        self.beta_sum += st.beta.iter().map(|&b| b as f64).sum::<f64>();
+        for i in 0..obs.len() {
+            self.mask_sum += st.mask[i] as f64;
+            self.eta_sum += (st.obs[i] - obs[i]).abs() as f64;
+        }
+        Ok(st.obs)
+    }
+    fn update_normaliser(&self) -> bool {
+        self.update_normaliser
+    }
+}
+
+/// What one defence iteration did: the PPO statistics and the attack's.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct DefenseStats {
+    pub ppo: IterStats,
+    /// Mean beta of the attack.
+    pub beta: f64,
+    /// Mean fraction of dimensions masked.
+    pub mask_frac: f64,
+    /// Mean |eta| per dimension.
+    pub eta_abs: f64,
+}
+
+/// The stage state a defence checkpoint carries beside the PPO learner's.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DefenseExtra {
+    pub attack_rng: RngState,
+    pub config: DefenseConfig,
+    /// [`Agent::hash`] of the victim the run started from.
+    pub victim_hash: String,
+    /// Hash of the adversary's mask network.
+    pub adversary_hash: String,
+}
+
+/// The defence learner: the victim's PPO plus the frozen attack.
+pub struct Defense {
+    pub cfg: DefenseConfig,
+    pub ppo: Ppo,
+    pub hook: AgmrHook,
+    pub victim_hash: String,
+    pub adversary_hash: String,
+}
+
+/// Hash of a mask network's layers.
+pub fn policy_hash(p: &AgmrPolicy) -> String {
+    let mut h = crate::hash::Hasher::new();
+    for l in &p.layers {
+        h.u64(l.in_dim as u64).u64(l.out_dim as u64).f32s(&l.w).f32s(&l.b);
+    }
+    h.f32(p.slope);
+    h.finish()
+}
+
+impl Defense {
+    /// Starts from `victim` (trained with `victim_cfg`) and the adversary's mask network.
+    pub fn new(cfg: &DefenseConfig, victim: Agent, victim_cfg: &PpoConfig, adversary: AgmrPolicy) -> Result<Self> {
+        let pcfg = cfg.ppo_config(victim_cfg);
+        let key = SeedKey::root(cfg.seed).child("defense");
+        let mut ppo = Ppo::new(&pcfg, victim.obs_dim(), victim.act_dim(), &key)?;
+        let fresh: Vec<(String, Vec<usize>)> = ppo.agent.params().iter().map(|p| (p.name.clone(), p.shape.clone())).collect();
+        let given: Vec<(String, Vec<usize>)> = victim.params().iter().map(|p| (p.name.clone(), p.shape.clone())).collect();
+        ensure!(fresh == given, "the victim's networks do not match its own PPO config");
+        let victim_hash = victim.hash();
+        ppo.agent = victim;
+        let adversary_hash = policy_hash(&adversary);
+        let hook = AgmrHook::new(adversary, cfg.attack.clone(), key.stream("attack"), cfg.update_normaliser)?;
+        Ok(Defense { cfg: cfg.clone(), ppo, hook, victim_hash, adversary_hash })
+    }
+
+    fn extra(&self) -> DefenseExtra {
+        DefenseExtra {
+            attack_rng: RngState::of(&self.hook.rng),
+            config: self.cfg.clone(),
+            victim_hash: self.victim_hash.clone(),
+            adversary_hash: self.adversary_hash.clone(),
+        }
+    }
+}
+
+impl Learner for Defense {
+    type Stats = DefenseStats;
+    fn log_columns(&self) -> &'static str {
+        "reward_per_step,vx,falls,episode_len,kl,lr,std,value_loss,surrogate_loss,beta,mask_frac,eta_abs"
+    }
+    fn log_row(&self, s: &DefenseStats) -> String {
+        format!("{},{:.6},{:.6},{:.6e}", self.ppo.log_row(&s.ppo), s.beta, s.mask_frac, s.eta_abs)
+    }
+    fn progress(&self, s: &DefenseStats) -> String {
+        self.ppo.progress(&s.ppo)
+    }
+    fn samples_per_iteration(&self) -> usize {
+        self.ppo.cfg.num_envs * self.ppo.cfg.steps
+    }
+    fn iterate<R: Rollout>(&mut self, env: &mut R, stop_at: Option<usize>) -> Result<DefenseStats> {
+        self.hook.take_stats();
+        let ppo = self.ppo.iterate_with(env, stop_at, Some(&mut self.hook))?;
+        let (beta, mask_frac, eta_abs) = self.hook.take_stats();
+        Ok(DefenseStats { ppo, beta, mask_frac, eta_abs })
+    }
+    fn save_checkpoint(&self, path: &Path, iteration: u64, env_state: Vec<u64>) -> Result<String> {
+        let extra = ron::to_string(&self.extra()).context("serialising the defence state")?;
+        checkpoint::save_with(path, &self.ppo, iteration, env_state, Some(extra))
+    }
+    fn load_checkpoint(&mut self, path: &Path) -> Result<(u64, Vec<u64>)> {
+        let (it, env, extra) = checkpoint::load_into_with(path, &mut self.ppo)?;
+        let extra = extra.with_context(|| format!("{}: a victim-training checkpoint, not a defence one", path.display()))?;
+        let e: DefenseExtra = ron::from_str(&extra).with_context(|| format!("{}: bad defence state", path.display()))?;
+        ensure!(e.config == self.cfg, "{}: the checkpoint was made with other defence settings", path.display());
+        ensure!(e.victim_hash == self.victim_hash, "{}: the checkpoint started from another victim", path.display());
+        ensure!(e.adversary_hash == self.adversary_hash, "{}: the checkpoint used another adversary", path.display());
+        e.attack_rng.restore(&mut self.hook.rng, "attack")?;
+        Ok((it, env))
+    }
+    fn save_result(&self, path: &Path) -> Result<String> {
+        self.ppo.agent.save(path, &self.ppo.cfg)
+    }
+    fn hash(&self) -> String {
+        self.ppo.agent.hash()
+    }
+}
+
+/// Fine-tunes `victim` under attack on `env` into `out` (log.csv, ckpt/,
+/// policy.safetensors, loadable by [`Agent::load`]).
+#[allow(clippy::too_many_arguments)]
+pub fn run_defense<R: Rollout>(
+    env: &mut R,
+    cfg: &DefenseConfig,
+    victim: Agent,
+    victim_cfg: &PpoConfig,
+    adversary: AgmrPolicy,
+    out: &Path,
+    resume: bool,
+    opts: &RunOpts,
+) -> Result<LoopSummary<DefenseStats>> {
+    let mut d = Defense::new(cfg, victim, victim_cfg, adversary)?;
+    run_loop(&mut d, env, cfg.iterations, cfg.checkpoint_every, out, "policy.safetensors", resume, opts)
+}
+
+/// `repro defend`: loads the victim (a policy file of `repro train`) and the
+/// adversary (a file of `repro train-adversary`), builds the envs, and runs
+/// with `threads` threads; the bits do not depend on `threads`.
+pub fn defend(cfg: &DefenseConfig, victim: &Path, adversary: &Path, out: &Path, resume: bool, threads: usize, opts: &RunOpts) -> Result<LoopSummary<DefenseStats>> {
+    let (agent, vcfg) = Agent::load(victim).with_context(|| format!("loading the victim {}", victim.display()))?;
+    let policy = load_agmr_policy(adversary).with_context(|| format!("loading the adversary {}", adversary.display()))?;
+    let pcfg = cfg.ppo_config(&vcfg);
+    let mut env = cfg.build_env(pcfg.num_envs, threads)?;
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;
+    pool.install(|| run_defense(&mut env, cfg, agent, &vcfg, policy, out, resume, opts))
+}

@@ -1,0 +1,180 @@
+//! `repro diff DIR_A DIR_B`: are two runs identical, and if not, where do
+//! they first part? The stages are compared in the manifest's (dependency)
+//! order; for the first stage whose outputs differ every differing file is
+//! explained: a rollout by the first step, episode and state dimension with
+//! both values, a weights file by the first differing tensor element, a text
+//! file by its first differing line.
+
+use crate::env::OBS_NAMES;
+use crate::nn::io::{self, Data};
+use crate::stage::rollout::{first_difference, RolloutDiff, Rollouts};
+use crate::stage::{stage_dir, Manifest, StageRecord};
+use anyhow::{Context, Result};
+use std::fmt::Write;
+use std::path::Path;
+
+/// The verdict of a comparison.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Verdict {
+    Identical,
+    /// A readable account of the first divergence.
+    Differ(String),
+}
+
+fn read_manifest(dir: &Path) -> Result<Manifest> {
+    let p = dir.join("manifest.ron");
+    let t = std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
+    ron::from_str(&t).with_context(|| format!("{} is not a manifest", p.display()))
+}
+
+/// The first differing line of two texts (1-based), with both lines.
+pub fn first_line_difference(a: &str, b: &str) -> Option<(usize, String, String)> {
+    let (mut la, mut lb) = (a.lines(), b.lines());
+    let mut n = 0;
+    loop {
+        n += 1;
+        match (la.next(), lb.next()) {
+            (None, None) => return None,
+            (x, y) if x == y => continue,
+            (x, y) => return Some((n, x.unwrap_or("<end of file>").to_string(), y.unwrap_or("<end of file>").to_string())),
+        }
+    }
+}
+
+/// Compares two run folders.
+pub fn diff_dirs(a: &Path, b: &Path) -> Result<Verdict> {
+    let ma = read_manifest(a)?;
+    let mb = read_manifest(b)?;
+    let mut s = String::new();
+    if ma.plan_sha256 != mb.plan_sha256 {
+        let pa = std::fs::read_to_string(a.join("plan.ron")).unwrap_or_default();
+        let pb = std::fs::read_to_string(b.join("plan.ron")).unwrap_or_default();
+        match first_line_difference(&pa, &pb) {
+            Some((n, x, y)) => {
+                let _ = writeln!(s, "the resolved specs differ (plan.ron line {n}):\n  A: {}\n  B: {}", x.trim(), y.trim());
+            }
+            None => {
+                let _ = writeln!(s, "the resolved specs differ (plan sha256 {} vs {})", ma.plan_sha256, mb.plan_sha256);
+            }
+        }
+    }
+    for ra in &ma.stages {
+        let Some(rb) = mb.stages.iter().find(|r| r.name == ra.name) else {
+            let _ = writeln!(s, "first divergence: stage {} is in A only", ra.name);
+            return Ok(Verdict::Differ(s));
+        };
+        if ra.outputs == rb.outputs {
+            continue;
+        }
+        let _ = writeln!(s, "first stage whose outputs differ: {} ({:?})", ra.name, ra.kind);
+        if ra.key != rb.key {
+            let _ = writeln!(s, "  its keys differ too (its config or its inputs differ): {} vs {}", &ra.key[..16], &rb.key[..16]);
+        }
+        explain(&mut s, a, b, ra, rb)?;
+        return Ok(Verdict::Differ(s));
+    }
+    if let Some(rb) = mb.stages.iter().find(|r| !ma.stages.iter().any(|x| x.name == r.name)) {
+        let _ = writeln!(s, "first divergence: stage {} is in B only", rb.name);
+        return Ok(Verdict::Differ(s));
+    }
+    if ma.results_sha256 != mb.results_sha256 {
+        let ta = std::fs::read_to_string(a.join("results.ron")).unwrap_or_default();
+        let tb = std::fs::read_to_string(b.join("results.ron")).unwrap_or_default();
+        let _ = writeln!(s, "every stage output is identical, but results.ron differs");
+        if let Some((n, x, y)) = first_line_difference(&ta, &tb) {
+            let _ = writeln!(s, "  line {n}:\n  A: {}\n  B: {}", x.trim(), y.trim());
+        }
+        return Ok(Verdict::Differ(s));
+    }
+    if !s.is_empty() {
+        let _ = writeln!(s, "yet every stage output is identical");
+        return Ok(Verdict::Differ(s));
+    }
+    Ok(Verdict::Identical)
+}
+
+fn explain(s: &mut String, a: &Path, b: &Path, ra: &StageRecord, rb: &StageRecord) -> Result<()> {
+    let (da, db) = (stage_dir(a, &ra.name), stage_dir(b, &rb.name));
+    for oa in &ra.outputs {
+        let Some(ob) = rb.outputs.iter().find(|o| o.file == oa.file) else {
+            let _ = writeln!(s, "  {} is in A only", oa.file);
+            continue;
+        };
+        if oa.sha256 == ob.sha256 {
+            continue;
+        }
+        let (pa, pb) = (da.join(&oa.file), db.join(&ob.file));
+        let _ = writeln!(s, "  {} differs (sha256 {} vs {})", oa.file, &oa.sha256[..16], &ob.sha256[..16]);
+        if oa.file.ends_with("rollout.bin") {
+            let (x, y) = (Rollouts::read(&pa)?, Rollouts::read(&pb)?);
+            match first_difference(&x, &y) {
+                Some(RolloutDiff::Value { episode, step, dim, a, b }) => {
+                    let name = OBS_NAMES.get(dim).copied().unwrap_or("?");
+                    let _ = writeln!(
+                        s,
+                        "    first divergence: step {step} (0 = the reset observation) of episode {episode}, state dimension {dim} ({name}): A = {a:?} (bits {:#010x}), B = {b:?} (bits {:#010x})",
+                        a.to_bits(),
+                        b.to_bits()
+                    );
+                }
+                Some(RolloutDiff::Length { episode, a, b }) => {
+                    let _ = writeln!(s, "    episode {episode} has {a} steps in A and {b} in B (equal before that)");
+                }
+                Some(RolloutDiff::Episodes(x, y)) => {
+                    let _ = writeln!(s, "    {x} stored episodes in A, {y} in B");
+                }
+                None => {
+                    let _ = writeln!(s, "    (the observations are equal; the files differ in layout)");
+                }
+            }
+        } else if oa.file.ends_with(".safetensors") {
+            let la = io::from_bytes(&pa, &std::fs::read(&pa)?)?;
+            let lb = io::from_bytes(&pb, &std::fs::read(&pb)?)?;
+            let mut found = false;
+            for (name, ta) in &la.tensors {
+                let Some(tb) = lb.tensors.get(name) else {
+                    let _ = writeln!(s, "    tensor {name} is in A only");
+                    found = true;
+                    break;
+                };
+                let diff = match (&ta.data, &tb.data) {
+                    (Data::F32(x), Data::F32(y)) => x.iter().zip(y).position(|(p, q)| p.to_bits() != q.to_bits()).map(|i| (i, format!("{:?}", x[i]), format!("{:?}", y[i]))),
+                    (Data::F64(x), Data::F64(y)) => x.iter().zip(y).position(|(p, q)| p.to_bits() != q.to_bits()).map(|i| (i, format!("{:?}", x[i]), format!("{:?}", y[i]))),
+                    _ => Some((0, "dtype".into(), "other dtype".into())),
+                };
+                if ta.shape != tb.shape {
+                    let _ = writeln!(s, "    tensor {name}: shape {:?} vs {:?}", ta.shape, tb.shape);
+                    found = true;
+                    break;
+                }
+                if let Some((i, x, y)) = diff {
+                    let _ = writeln!(s, "    first differing tensor (by name): {name}, element {i}: A = {x}, B = {y}");
+                    found = true;
+                    break;
+                }
+            }
+            if !found && la.meta != lb.meta {
+                let _ = writeln!(s, "    the tensors are equal; the metadata differs");
+            }
+        } else {
+            let (x, y) = (std::fs::read(&pa)?, std::fs::read(&pb)?);
+            match (std::str::from_utf8(&x), std::str::from_utf8(&y)) {
+                (Ok(tx), Ok(ty)) => {
+                    if let Some((n, l1, l2)) = first_line_difference(tx, ty) {
+                        let _ = writeln!(s, "    first differing line {n}:\n    A: {}\n    B: {}", l1.trim(), l2.trim());
+                    }
+                }
+                _ => {
+                    let at = x.iter().zip(&y).position(|(p, q)| p != q).unwrap_or(x.len().min(y.len()));
+                    let _ = writeln!(s, "    first differing byte at offset {at} ({} vs {} bytes)", x.len(), y.len());
+                }
+            }
+        }
+    }
+    for ob in &rb.outputs {
+        if !ra.outputs.iter().any(|o| o.file == ob.file) {
+            let _ = writeln!(s, "  {} is in B only", ob.file);
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,233 @@
+//! Figures through plotters, written as SVG and PNG from one description.
+//! Text in PNGs is drawn with the embedded DejaVu Sans (assets/fonts), so the
+//! pixels do not depend on the fonts of the machine.
+
+use anyhow::{anyhow, Result};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use std::path::Path;
+
+/// A figure: panels on a grid of `cols` columns.
+pub struct Figure {
+    pub title: String,
+    pub cols: usize,
+    pub panels: Vec<Panel>,
+}
+
+pub struct Panel {
+    pub title: String,
+    pub x_label: String,
+    pub y_label: String,
+    pub kind: PanelKind,
+}
+
+pub enum PanelKind {
+    /// Line series.
+    Lines(Vec<Series>),
+    /// Grouped bars: one value per label per group.
+    Bars { labels: Vec<String>, groups: Vec<(String, Vec<f64>)> },
+    /// cells[row][col], drawn with row 0 at the bottom.
+    Heatmap { cells: Vec<Vec<f64>>, row_labels: Vec<String> },
+}
+
+pub struct Series {
+    pub label: String,
+    pub points: Vec<(f64, f64)>,
+}
+
+const FONT: &str = "sans-serif";
+
+fn register_font() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let bytes: &'static [u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
+        let _ = plotters::style::register_font(FONT, FontStyle::Normal, bytes);
+    });
+}
+
+fn size(fig: &Figure) -> (u32, u32) {
+    let cols = fig.cols.max(1);
+    let rows = fig.panels.len().div_ceil(cols).max(1);
+    (520 * cols as u32, 360 * rows as u32 + 40)
+}
+
+pub fn write_svg(fig: &Figure, path: &Path) -> Result<()> {
+    register_font();
+    let root = SVGBackend::new(path, size(fig)).into_drawing_area();
+    draw(fig, &root).map_err(|e| anyhow!("drawing {}: {e:?}", path.display()))?;
+    root.present().map_err(|e| anyhow!("writing {}: {e:?}", path.display()))
+}
+
+pub fn write_png(fig: &Figure, path: &Path) -> Result<()> {
+    register_font();
+    let root = BitMapBackend::new(path, size(fig)).into_drawing_area();
+    draw(fig, &root).map_err(|e| anyhow!("drawing {}: {e:?}", path.display()))?;
+    root.present().map_err(|e| anyhow!("writing {}: {e:?}", path.display()))
+}
+
+type DrawResult<DB> = std::result::Result<(), DrawingAreaErrorKind<<DB as DrawingBackend>::ErrorType>>;
+
+fn color(i: usize) -> RGBColor {
+    const C: [RGBColor; 8] = [
+        RGBColor(31, 119, 180),
+        RGBColor(214, 39, 40),
+        RGBColor(44, 160, 44),
+        RGBColor(255, 127, 14),
+        RGBColor(148, 103, 189),
+        RGBColor(140, 86, 75),
+        RGBColor(227, 119, 194),
+        RGBColor(127, 127, 127),
+    ];
+    C[i % C.len()]
+}
+
+/// [lo, hi] padded; a degenerate or empty range becomes a unit one.
+fn range(vals: impl Iterator<Item = f64>, pad: f64) -> (f64, f64) {
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for v in vals.filter(|v| v.is_finite()) {
+        lo = lo.min(v);
+        hi = hi.max(v);
+    }
+    if !lo.is_finite() {
+        return (0.0, 1.0);
+    }
+    if hi - lo < 1e-9 {
+        return (lo - 0.5, hi + 0.5);
+    }
+    let p = (hi - lo) * pad;
+    (lo - p, hi + p)
+}
+
+fn draw<DB: DrawingBackend>(fig: &Figure, root: &DrawingArea<DB, Shift>) -> DrawResult<DB> {
+    root.fill(&WHITE)?;
+    let body = root.titled(&fig.title, (FONT, 22))?;
+    let cols = fig.cols.max(1);
+    let rows = fig.panels.len().div_ceil(cols).max(1);
+    let areas = body.split_evenly((rows, cols));
+    for (panel, area) in fig.panels.iter().zip(areas.iter()) {
+        match &panel.kind {
+            PanelKind::Lines(series) => lines(panel, series, area)?,
+            PanelKind::Bars { labels, groups } => bars(panel, labels, groups, area)?,
+            PanelKind::Heatmap { cells, row_labels } => heatmap(panel, cells, row_labels, area)?,
+        }
+    }
+    Ok(())
+}
+
+fn lines<DB: DrawingBackend>(p: &Panel, series: &[Series], area: &DrawingArea<DB, Shift>) -> DrawResult<DB> {
+    let (x0, x1) = range(series.iter().flat_map(|s| s.points.iter().map(|q| q.0)), 0.0);
+    let (y0, y1) = range(series.iter().flat_map(|s| s.points.iter().map(|q| q.1)), 0.05);
+    let mut chart = ChartBuilder::on(area)
+        .caption(&p.title, (FONT, 16))
+        .margin(8)
+        .x_label_area_size(36)
+        .y_label_area_size(56)
+        .build_cartesian_2d(x0..x1, y0..y1)?;
+    chart
+        .configure_mesh()
+        .x_desc(p.x_label.as_str())
+        .y_desc(p.y_label.as_str())
+        .label_style((FONT, 11))
+        .draw()?;
+    for (i, s) in series.iter().enumerate() {
+        let c = color(i);
+        chart
+            .draw_series(LineSeries::new(s.points.iter().copied().filter(|q| q.0.is_finite() && q.1.is_finite()), c.stroke_width(2)))?
+            .label(s.label.as_str())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
+    }
+    if !series.is_empty() {
+        chart
+            .configure_series_labels()
+            .label_font((FONT, 11))
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .position(SeriesLabelPosition::LowerLeft)
+            .draw()?;
+    }
+    Ok(())
+}
+
+fn bars<DB: DrawingBackend>(p: &Panel, labels: &[String], groups: &[(String, Vec<f64>)], area: &DrawingArea<DB, Shift>) -> DrawResult<DB> {
+    let n = labels.len().max(1);
+    let (mut y0, y1) = range(groups.iter().flat_map(|g| g.1.iter().copied()).chain([0.0]), 0.08);
+    if y0 > 0.0 {
+        y0 = 0.0;
+    }
+    let mut chart = ChartBuilder::on(area)
+        .caption(&p.title, (FONT, 16))
+        .margin(8)
+        .x_label_area_size(70)
+        .y_label_area_size(56)
+        .build_cartesian_2d(-0.5f64..(n as f64 - 0.5), y0..y1)?;
+    let lab = labels.to_vec();
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .x_labels(n)
+        .x_label_formatter(&move |x| {
+            let i = x.round();
+            if (x - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < lab.len() {
+                lab[i as usize].clone()
+            } else {
+                String::new()
+            }
+        })
+        .x_label_style((FONT, 10).into_font().transform(FontTransform::Rotate90))
+        .y_desc(p.y_label.as_str())
+        .label_style((FONT, 11))
+        .draw()?;
+    let g = groups.len().max(1) as f64;
+    for (k, (name, vals)) in groups.iter().enumerate() {
+        let c = color(k);
+        chart
+            .draw_series(vals.iter().enumerate().map(|(i, &v)| {
+                let left = i as f64 - 0.4 + k as f64 * 0.8 / g;
+                Rectangle::new([(left, 0.0), (left + 0.8 / g, v)], c.filled())
+            }))?
+            .label(name.as_str())
+            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 12, y + 5)], c.filled()));
+    }
+    if !groups.is_empty() {
+        chart.configure_series_labels().label_font((FONT, 11)).background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
+    }
+    Ok(())
+}
+
+fn heat(v: f64) -> RGBColor {
+    // white -> orange -> dark red over [0, 1]
+    let v = v.clamp(0.0, 1.0);
+    let lerp = |a: f64, b: f64, t: f64| (a + (b - a) * t).round() as u8;
+    if v < 0.5 {
+        let t = v * 2.0;
+        RGBColor(lerp(255.0, 253.0, t), lerp(255.0, 141.0, t), lerp(255.0, 60.0, t))
+    } else {
+        let t = (v - 0.5) * 2.0;
+        RGBColor(lerp(253.0, 128.0, t), lerp(141.0, 0.0, t), lerp(60.0, 38.0, t))
+    }
+}
+
+fn heatmap<DB: DrawingBackend>(p: &Panel, cells: &[Vec<f64>], row_labels: &[String], area: &DrawingArea<DB, Shift>) -> DrawResult<DB> {
+    let rows = cells.len().max(1) as i32;
+    let cols = cells.first().map_or(1, |r| r.len().max(1)) as i32;
+    let vmax = cells.iter().flatten().copied().filter(|v| v.is_finite()).fold(0.0f64, f64::max).max(1e-12);
+    let mut chart = ChartBuilder::on(area)
+        .caption(format!("{} (colour: |eta|/eps, max {:.3})", p.title, vmax), (FONT, 16))
+        .margin(8)
+        .x_label_area_size(36)
+        .y_label_area_size(80)
+        .build_cartesian_2d(0i32..cols, 0i32..rows)?;
+    let names = row_labels.to_vec();
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .y_labels(rows as usize)
+        .y_label_formatter(&move |y| names.get(*y as usize).cloned().unwrap_or_default())
+        .x_desc(p.x_label.as_str())
+        .label_style((FONT, 9))
+        .draw()?;
+    chart.draw_series(cells.iter().enumerate().flat_map(|(r, row)| {
+        row.iter().enumerate().map(move |(c, &v)| Rectangle::new([(c as i32, r as i32), (c as i32 + 1, r as i32 + 1)], heat(v / vmax).filled()))
+    }))?;
+    Ok(())
+}

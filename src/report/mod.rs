@@ -1,0 +1,545 @@
+//! Tables (Markdown and LaTeX, the paper's numbers beside ours) and figures
+//! (SVG and PNG through plotters) of a run, and the paper's claims tested on
+//! its numbers. The paper's numbers are embedded from
+//! `assets/paper-results.ron` (a copy of the transcription in shared/).
+
+pub mod figures;
+
+use crate::spec::{Plan, RenderKind, VictimKind};
+use crate::stage::exec::{eval_outputs, Claim, Ctx, Curve, EvalOutput, EvalRow, CURVE};
+use crate::stage::{stage_dir, StageRecord};
+use crate::terrain::TerrainKind;
+use anyhow::{Context, Result};
+use figures::{Figure, Panel, PanelKind, Series};
+use serde::Deserialize;
+use std::collections::BTreeMap;
+use std::fmt::Write;
+use std::path::Path;
+
+/// The paper's results (Table 2 and its claims).
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PaperResults {
+    pub table2: BTreeMap<String, BTreeMap<String, PaperCell>>,
+    pub claims: Vec<String>,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PaperCell {
+    pub r: (f64, f64),
+    pub v: (f64, f64),
+    pub f: u32,
+}
+
+/// The embedded transcription of the paper's numbers.
+pub fn paper() -> PaperResults {
+    ron::from_str(include_str!("../../assets/paper-results.ron")).expect("assets/paper-results.ron parses")
+}
+
+/// The display name of a method.
+pub fn method_name(a: &str) -> &str {
+    match a {
+        "none" => "No attack",
+        "random" => "Random",
+        "fgsm" => "FGSM",
+        "di2fgsm" => "DI2-FGSM",
+        "mifgsm" => "MI-FGSM",
+        "nifgsm" => "NI-FGSM",
+        "rfgsm" => "R+FGSM",
+        "pgd" => "PGD",
+        "tpgd" => "TPGD",
+        "eotpgd" => "EOT-PGD",
+        "agmr" => "AGMR",
+        other => other,
+    }
+}
+
+fn tex_escape(s: &str) -> String {
+    s.replace('\\', "\\textbackslash{}").replace('_', "\\_").replace('&', "\\&").replace('%', "\\%").replace('#', "\\#")
+}
+
+/// A simple table written both as Markdown and as LaTeX.
+struct Table {
+    title: String,
+    header: Vec<String>,
+    rows: Vec<Vec<String>>,
+    notes: Vec<String>,
+}
+
+impl Table {
+    fn md(&self) -> String {
+        let mut s = format!("### {}\n\n| {} |\n|{}\n", self.title, self.header.join(" | "), "---|".repeat(self.header.len()));
+        for r in &self.rows {
+            let _ = writeln!(s, "| {} |", r.join(" | "));
+        }
+        for n in &self.notes {
+            let _ = write!(s, "\n{n}\n");
+        }
+        s
+    }
+    fn tex(&self) -> String {
+        let mut s = format!(
+            "% {}\n\\begin{{tabular}}{{{}}}\n\\hline\n{} \\\\\n\\hline\n",
+            tex_escape(&self.title),
+            "l".repeat(self.header.len()),
+            self.header.iter().map(|h| tex_escape(h)).collect::<Vec<_>>().join(" & ")
+        );
+        for r in &self.rows {
+            let _ = writeln!(s, "{} \\\\", r.iter().map(|c| tex_escape(c)).collect::<Vec<_>>().join(" & "));
+        }
+        s.push_str("\\hline\n\\end{tabular}\n");
+        for n in &self.notes {
+            let _ = writeln!(s, "% {}", n.replace('\n', " "));
+        }
+        s
+    }
+}
+
+fn pm(x: (f64, f64)) -> String {
+    format!("{:.3} ± {:.3}", x.0, x.1)
+}
+
+/// Renders `kind` into `dir`; returns the files written.
+pub fn render(kind: RenderKind, plan: &Plan, ctx: &Ctx, inputs: &[String], dir: &Path) -> Result<Vec<String>> {
+    let records: Vec<StageRecord> = inputs
+        .iter()
+        .map(|n| {
+            let p = stage_dir(ctx.run, n).join("stage.ron");
+            let t = std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
+            ron::from_str(&t).with_context(|| format!("bad {}", p.display()))
+        })
+        .collect::<Result<_>>()?;
+    let evals = eval_outputs(ctx.run, &records)?;
+    let name = kind.name();
+    let (tables, figure) = match kind {
+        RenderKind::Table1 => (vec![table1(plan)?], None),
+        RenderKind::Table2 => (table2(plan, &evals), None),
+        RenderKind::Fig1 => fig1(plan, ctx.run, &evals)?,
+        RenderKind::Fig3 => fig3(plan, ctx.run, &records)?,
+        RenderKind::Fig4 => fig4(plan, ctx.run, &evals)?,
+        RenderKind::Fig5 => fig5(plan, &evals),
+        RenderKind::Fig6 => fig6(plan, &evals),
+    };
+    let mut files = Vec::new();
+    let md: String = tables.iter().map(|t| t.md()).collect::<Vec<_>>().join("\n");
+    let tex: String = tables.iter().map(|t| t.tex()).collect::<Vec<_>>().join("\n");
+    crate::stage::write(&dir.join(format!("{name}.md")), md.as_bytes())?;
+    crate::stage::write(&dir.join(format!("{name}.tex")), tex.as_bytes())?;
+    files.push(format!("{name}.md"));
+    files.push(format!("{name}.tex"));
+    if let Some(fig) = figure {
+        figures::write_svg(&fig, &dir.join(format!("{name}.svg")))?;
+        figures::write_png(&fig, &dir.join(format!("{name}.png")))?;
+        files.push(format!("{name}.svg"));
+        files.push(format!("{name}.png"));
+    }
+    Ok(files)
+}
+
+/// Flattens a serialisable config into (dotted field, value) rows.
+fn flatten(prefix: &str, v: &ron::Value, out: &mut Vec<(String, String)>) {
+    match v {
+        ron::Value::Map(m) => {
+            for (k, x) in m.iter() {
+                let key = match k {
+                    ron::Value::String(s) => s.clone(),
+                    other => ron::to_string(other).unwrap_or_default(),
+                };
+                let p = if prefix.is_empty() { key } else { format!("{prefix}.{key}") };
+                flatten(&p, x, out);
+            }
+        }
+        other => {
+            let s = ron::to_string(other).unwrap_or_default();
+            out.push((prefix.to_string(), s));
+        }
+    }
+}
+
+fn config_rows<T: serde::Serialize>(prefix: &str, v: &T) -> Result<Vec<(String, String)>> {
+    let text = ron::to_string(v)?;
+    let value: ron::Value = ron::from_str(&text)?;
+    let mut out = Vec::new();
+    flatten(prefix, &value, &mut out);
+    Ok(out)
+}
+
+/// The paper's Table 1 values, by our field name.
+fn paper_hyper(field: &str) -> &'static str {
+    match field {
+        "victim.ppo.hidden" => "2 x 128 FC (policy and value)",
+        "victim.ppo.clip" => "0.2",
+        "victim.ppo.gamma" => "0.998",
+        "victim.ppo.lambda" => "0.95",
+        "victim.ppo.lr" => "5e-4 (initial)",
+        "adversary.ppo.hidden" => "3 x 64 FC (policy and value)",
+        "adversary.ppo.lr" => "3e-4",
+        "adversary.ppo.lambda" => "1 (text)",
+        "adversary.iterations" => "2e3 (text: steps)",
+        "defense.iterations" => "2e2 (text: steps)",
+        "defense.lr" => "3e-4 (text)",
+        "attack.eps" => "0.125 (text)",
+        "evaluate.episodes" => "10 (text)",
+        _ => "",
+    }
+}
+
+fn table1(plan: &Plan) -> Result<Table> {
+    let mut rows = Vec::new();
+    let mut push = |rs: Vec<(String, String)>| {
+        for (k, v) in rs {
+            rows.push(vec![k.clone(), v, paper_hyper(&k).to_string()]);
+        }
+    };
+    push(config_rows("victim", &plan.victim)?);
+    push(config_rows("adversary", &plan.adversary)?);
+    push(config_rows("defense", &plan.defense)?);
+    push(config_rows("attack", &plan.attack)?);
+    push(config_rows("evaluate", &plan.evaluate)?);
+    push(vec![("seed".into(), plan.seed.to_string())]);
+    Ok(Table {
+        title: format!("Table 1: hyper-parameters ({} scale)", plan.scale),
+        header: vec!["parameter".into(), "ours".into(), "paper".into()],
+        rows,
+        notes: vec![format!("Rendered from the plan every stage of this spec runs with (scale {}: {}).", plan.scale, plan.scale_about)],
+    })
+}
+
+fn first_eps(plan: &Plan) -> Option<f32> {
+    plan.evaluate.eps.first().copied()
+}
+
+fn find<'a>(evals: &'a [EvalOutput], t: TerrainKind, v: VictimKind, attack: &str, eps: Option<f32>) -> Option<&'a EvalOutput> {
+    evals.iter().find(|e| e.terrain == t && e.victim == v && e.attack == attack && (attack == "none" || e.eps == eps))
+}
+
+fn table2(plan: &Plan, evals: &[EvalOutput]) -> Vec<Table> {
+    let paper = paper();
+    let eps = first_eps(plan);
+    let mut out = Vec::new();
+    for &t in &plan.terrains {
+        let mut rows = Vec::new();
+        for a in &plan.evaluate.attacks {
+            let Some(e) = find(evals, t, VictimKind::Original, a, eps) else { continue };
+            let p = paper.table2.get(t.name()).and_then(|m| m.get(a.as_str()));
+            rows.push(vec![
+                method_name(a).to_string(),
+                pm(e.r),
+                p.map(|p| pm(p.r)).unwrap_or_default(),
+                pm(e.v),
+                p.map(|p| pm(p.v)).unwrap_or_default(),
+                format!("{}/{}", e.f, e.episodes),
+                p.map(|p| format!("{}/10", p.f)).unwrap_or_default(),
+            ]);
+        }
+        out.push(Table {
+            title: format!("Table 2, {}: R, V, F at eps {} ({} scale, {} episodes)", t.name(), eps.unwrap_or(0.0), plan.scale, plan.evaluate.episodes),
+            header: ["method", "R ours", "R paper", "V ours", "V paper", "F ours", "F paper"].map(String::from).to_vec(),
+            rows,
+            notes: vec![],
+        });
+    }
+    out
+}
+
+/// The records.csv of an evaluation, as columns.
+fn read_records(run: &Path, e: &EvalOutput) -> Result<Curve> {
+    let name = crate::stage::eval_name(e.terrain, e.victim, &e.attack, e.eps);
+    Curve::read(&stage_dir(run, &name).join("records.csv"))
+}
+
+fn fig1(plan: &Plan, run: &Path, evals: &[EvalOutput]) -> Result<(Vec<Table>, Option<Figure>)> {
+    let t = plan.terrains[0];
+    let e = find(evals, t, VictimKind::Original, "agmr", first_eps(plan)).context("fig1 needs an AGMR evaluation of the original victim")?;
+    let rec = read_records(run, e)?;
+    let episode = rec.column("episode").unwrap_or_default();
+    let n = episode.iter().filter(|&&k| k == 0.0).count();
+    // |eta| per dimension over the steps of episode 0, in bins of at most 100 columns.
+    let bins = n.clamp(1, 100);
+    let eps = e.eps.unwrap_or(1.0) as f64;
+    let mut cells = vec![vec![0f64; bins]; crate::env::OBS_DIM];
+    let mut counts = vec![0usize; bins];
+    let mut mean_eta = vec![0f64; crate::env::OBS_DIM];
+    let mut mask_freq = vec![0f64; crate::env::OBS_DIM];
+    let all_rows = episode.len().max(1) as f64;
+    for (j, name) in crate::env::OBS_NAMES.iter().enumerate() {
+        let eta = rec.column(&format!("eta_{name}")).unwrap_or_default();
+        let mask = rec.column(&format!("mask_{name}")).unwrap_or_default();
+        for (i, &x) in eta.iter().enumerate() {
+            mean_eta[j] += x / all_rows;
+            if mask.get(i).map_or(false, |m| *m == 1.0) {
+                mask_freq[j] += 1.0 / all_rows;
+            }
+            if episode[i] == 0.0 {
+                let b = (i * bins) / n.max(1);
+                cells[j][b.min(bins - 1)] += x / eps;
+                if j == 0 {
+                    counts[b.min(bins - 1)] += 1;
+                }
+            }
+        }
+    }
+    for row in cells.iter_mut() {
+        for (b, c) in row.iter_mut().enumerate() {
+            *c /= counts[b].max(1) as f64;
+        }
+    }
+    let rows = crate::env::OBS_NAMES
+        .iter()
+        .enumerate()
+        .map(|(j, name)| vec![name.to_string(), format!("{:.4}", mean_eta[j]), format!("{:.4}", mean_eta[j] / eps), format!("{:.3}", mask_freq[j])])
+        .collect();
+    let table = Table {
+        title: format!("Fig. 1: AGMR |eta| per state dimension ({}, eps {}, {} scale)", t.name(), eps, plan.scale),
+        header: ["dimension", "mean |eta|", "mean |eta| / eps", "mask frequency"].map(String::from).to_vec(),
+        rows,
+        notes: vec!["The paper gives no numbers for Fig. 1 (a heatmap of perturbation magnitudes across state dimensions).".into()],
+    };
+    let fig = Figure {
+        title: "AGMR perturbation |eta| / eps per state dimension (episode 0)".into(),
+        cols: 1,
+        panels: vec![Panel {
+            title: format!("{}, eps {}", t.name(), eps),
+            x_label: format!("control step (binned, {} steps)", n),
+            y_label: "state dimension".into(),
+            kind: PanelKind::Heatmap { cells, row_labels: crate::env::OBS_NAMES.iter().map(|s| s.to_string()).collect() },
+        }],
+    };
+    Ok((vec![table], Some(fig)))
+}
+
+fn fig3(plan: &Plan, run: &Path, records: &[StageRecord]) -> Result<(Vec<Table>, Option<Figure>)> {
+    let mut panels = Vec::new();
+    let mut rows = Vec::new();
+    for (kind, title) in [(crate::spec::StageKind::TrainVictim, "victim"), (crate::spec::StageKind::TrainAdversary, "AGMR adversary")] {
+        let mut series = Vec::new();
+        let mut ylabel = String::from("reward per step");
+        for r in records.iter().filter(|r| r.kind == kind) {
+            let c = Curve::read(&stage_dir(run, &r.name).join(CURVE))?;
+            let col = if c.columns.iter().any(|x| x == "reward_per_step") {
+                "reward_per_step".to_string()
+            } else {
+                c.columns.get(1).cloned().unwrap_or_default()
+            };
+            ylabel = col.clone();
+            let ys = c.column(&col).unwrap_or_default();
+            let pts: Vec<(f64, f64)> = ys.iter().enumerate().map(|(i, &y)| ((i + 1) as f64, y)).collect();
+            if let Some(&(_, y)) = pts.last() {
+                rows.push(vec![r.name.clone(), col.clone(), pts.len().to_string(), format!("{y:.4}")]);
+            }
+            series.push(Series { label: r.name.trim_start_matches("train-").to_string(), points: pts });
+        }
+        if !series.is_empty() {
+            panels.push(Panel { title: format!("{title} training"), x_label: "iteration".into(), y_label: ylabel, kind: PanelKind::Lines(series) });
+        }
+    }
+    let table = Table {
+        title: format!("Fig. 3: training curves ({} scale)", plan.scale),
+        header: ["stage", "column", "iterations", "last value"].map(String::from).to_vec(),
+        rows,
+        notes: vec!["The paper shows the curves without numbers.".into()],
+    };
+    let cols = panels.len().max(1);
+    Ok((vec![table], Some(Figure { title: "Training trajectories".into(), cols, panels })))
+}
+
+fn fig4(plan: &Plan, run: &Path, evals: &[EvalOutput]) -> Result<(Vec<Table>, Option<Figure>)> {
+    let t = plan.terrains[0];
+    let eps = first_eps(plan);
+    let mut height = Vec::new();
+    let mut fl = Vec::new();
+    let mut fr = Vec::new();
+    let mut rows = Vec::new();
+    for a in &plan.evaluate.attacks {
+        let Some(e) = find(evals, t, VictimKind::Original, a, eps) else { continue };
+        let rec = read_records(run, e)?;
+        let ep = rec.column("episode").unwrap_or_default();
+        let pick = |c: &str| -> Vec<(f64, f64)> {
+            let v = rec.column(c).unwrap_or_default();
+            let mut k = 0;
+            v.iter()
+                .zip(&ep)
+                .filter(|(_, &e)| e == 0.0)
+                .map(|(&y, _)| {
+                    k += 1;
+                    (k as f64 * plan.victim.env.dt as f64 * plan.victim.env.substeps as f64, y)
+                })
+                .collect()
+        };
+        let (h, l, r) = (pick("base_height"), pick("calf_fl"), pick("calf_fr"));
+        let std = |p: &[(f64, f64)]| crate::eval::mean_std(&p.iter().map(|x| x.1).collect::<Vec<_>>());
+        let label = method_name(a).to_string();
+        rows.push(vec![
+            label.clone(),
+            h.len().to_string(),
+            if e.per_episode.first().map_or(false, |x| x.fell) { "yes".into() } else { "no".into() },
+            pm(std(&h)),
+            format!("{:.3}", std(&l).1),
+            format!("{:.3}", std(&r).1),
+        ]);
+        height.push(Series { label: label.clone(), points: h });
+        fl.push(Series { label: label.clone(), points: l });
+        fr.push(Series { label, points: r });
+    }
+    let table = Table {
+        title: format!("Fig. 4: gait of episode 0 ({}, eps {}, {} scale)", t.name(), eps.unwrap_or(0.0), plan.scale),
+        header: ["method", "steps", "fell", "base height (m)", "std FL calf speed", "std FR calf speed"].map(String::from).to_vec(),
+        rows,
+        notes: vec!["Paper (text): smooth periodic gait without attack, mild disruption under DI2-FGSM, oscillation and a fall under AGMR.".into()],
+    };
+    let mk = |title: &str, y: &str, s: Vec<Series>| Panel { title: title.into(), x_label: "time (s)".into(), y_label: y.into(), kind: PanelKind::Lines(s) };
+    let fig = Figure {
+        title: format!("Gait under attack ({})", t.name()),
+        cols: 1,
+        panels: vec![mk("body height", "m", height), mk("FL calf (LF knee) speed", "rad/s", fl), mk("FR calf (RF knee) speed", "rad/s", fr)],
+    };
+    Ok((vec![table], Some(fig)))
+}
+
+fn drops(plan: &Plan, evals: &[EvalOutput], t: TerrainKind, v: VictimKind) -> Vec<(String, f64)> {
+    let eps = first_eps(plan);
+    let Some(base) = find(evals, t, v, "none", None) else { return vec![] };
+    plan.evaluate
+        .attacks
+        .iter()
+        .filter(|a| a.as_str() != "none")
+        .filter_map(|a| find(evals, t, v, a, eps).map(|e| (a.clone(), base.r.0 - e.r.0)))
+        .collect()
+}
+
+fn fig5(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>) {
+    let mut tables = Vec::new();
+    let mut panels = Vec::new();
+    for &t in &plan.terrains {
+        let o = drops(plan, evals, t, VictimKind::Original);
+        let d = drops(plan, evals, t, VictimKind::Defended);
+        let rows = o
+            .iter()
+            .map(|(a, x)| {
+                let y = d.iter().find(|(b, _)| b == a).map(|(_, y)| *y);
+                vec![method_name(a).into(), format!("{x:.3}"), y.map(|y| format!("{y:.3}")).unwrap_or_default()]
+            })
+            .collect();
+        tables.push(Table {
+            title: format!("Fig. 5, {}: reward drop R(no attack) - R(attack) ({} scale)", t.name(), plan.scale),
+            header: ["method", "original", "AGMR-defended"].map(String::from).to_vec(),
+            rows,
+            notes: vec![match t {
+                TerrainKind::Flat => "Paper (text): defended drops below 0.05 for every attack; original above 0.2 under DI2-FGSM, TPGD, EOT-PGD.",
+                TerrainKind::Hill => "Paper (text): defended below 0.05 for most attacks; original well above 0.1 under DI2-FGSM and NI-FGSM.",
+                TerrainKind::Obstacle => "Paper (text): defended below 0.1; original near 0.3 under TPGD and EOT-PGD.",
+            }
+            .into()],
+        });
+        let labels: Vec<String> = o.iter().map(|(a, _)| method_name(a).to_string()).collect();
+        let groups = vec![("original".to_string(), o.iter().map(|x| x.1).collect()), ("defended".to_string(), d.iter().map(|x| x.1).collect())];
+        panels.push(Panel { title: t.name().into(), x_label: "attack".into(), y_label: "reward drop".into(), kind: PanelKind::Bars { labels, groups } });
+    }
+    let cols = panels.len().max(1);
+    (tables, Some(Figure { title: "Reward drop: original vs AGMR-defended victim".into(), cols, panels }))
+}
+
+fn fig6(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>) {
+    let mut tables = Vec::new();
+    let mut panels = Vec::new();
+    for &t in &plan.terrains {
+        let mut series = Vec::new();
+        let mut rows = Vec::new();
+        let attacks: Vec<&String> = plan.evaluate.attacks.iter().filter(|a| a.as_str() != "none").collect();
+        for &eps in &plan.evaluate.eps {
+            let mut row = vec![format!("{eps}")];
+            for a in &attacks {
+                row.push(find(evals, t, VictimKind::Original, a, Some(eps)).map(|e| pm(e.r)).unwrap_or_default());
+            }
+            rows.push(row);
+        }
+        for a in &attacks {
+            let pts = plan
+                .evaluate
+                .eps
+                .iter()
+                .filter_map(|&eps| find(evals, t, VictimKind::Original, a, Some(eps)).map(|e| (eps as f64, e.r.0)))
+                .collect();
+            series.push(Series { label: method_name(a).into(), points: pts });
+        }
+        if let Some(base) = find(evals, t, VictimKind::Original, "none", None) {
+            let (lo, hi) = (plan.evaluate.eps[0] as f64, *plan.evaluate.eps.last().unwrap() as f64);
+            series.push(Series { label: "No attack".into(), points: vec![(lo, base.r.0), (hi, base.r.0)] });
+        }
+        let mut header = vec!["eps".to_string()];
+        header.extend(attacks.iter().map(|a| format!("R {}", method_name(a))));
+        tables.push(Table {
+            title: format!("Fig. 6, {}: reward per step over eps ({} scale)", t.name(), plan.scale),
+            header,
+            rows,
+            notes: vec!["Paper (text): AGMR beats DI2-FGSM and EOT-PGD at every budget, most clearly at moderate and high budgets; the budgets are not given.".into()],
+        });
+        panels.push(Panel { title: t.name().into(), x_label: "eps".into(), y_label: "reward per step".into(), kind: PanelKind::Lines(series) });
+    }
+    let cols = panels.len().max(1);
+    (tables, Some(Figure { title: "Attack strength over the perturbation budget".into(), cols, panels }))
+}
+
+/// The paper's claims that the run's evaluations can test.
+pub fn claims(plan: &Plan, rows: &[EvalRow]) -> Vec<Claim> {
+    let paper = paper();
+    let get = |t: TerrainKind, v: VictimKind, a: &str, eps: Option<f32>| {
+        rows.iter().find(|e| e.terrain == t && e.victim == v && e.attack == a && (a == "none" || e.eps == eps))
+    };
+    let mut out = Vec::new();
+    let eps0 = first_eps(plan);
+    let attacks: Vec<&str> = plan.evaluate.attacks.iter().map(|s| s.as_str()).filter(|a| *a != "none").collect();
+    // 1. AGMR lowest R and V, highest (or tied) F, on every terrain.
+    if attacks.contains(&"agmr") && attacks.len() > 1 {
+        let mut holds = true;
+        let mut detail = Vec::new();
+        for &t in &plan.terrains {
+            let Some(g) = get(t, VictimKind::Original, "agmr", eps0) else { continue };
+            for &a in attacks.iter().filter(|a| **a != "agmr") {
+                let Some(o) = get(t, VictimKind::Original, a, eps0) else { continue };
+                if !(g.r.0 <= o.r.0 && g.v.0 <= o.v.0 && g.f >= o.f) {
+                    holds = false;
+                    detail.push(format!("{}: {} has R {:.3} V {:.3} F {} vs AGMR R {:.3} V {:.3} F {}", t.name(), a, o.r.0, o.v.0, o.f, g.r.0, g.v.0, g.f));
+                }
+            }
+        }
+        out.push(Claim { claim: paper.claims[0].clone(), holds, detail: if detail.is_empty() { "AGMR lowest R and V and highest F everywhere".into() } else { detail.join("; ") } });
+    }
+    // 2. Defended reward drop smaller than the original's under every attack.
+    if plan.evaluate.victims.contains(&VictimKind::Defended) && plan.evaluate.victims.contains(&VictimKind::Original) {
+        let mut holds = true;
+        let mut detail = Vec::new();
+        for &t in &plan.terrains {
+            let (Some(bo), Some(bd)) = (get(t, VictimKind::Original, "none", None), get(t, VictimKind::Defended, "none", None)) else { continue };
+            for &a in &attacks {
+                let (Some(o), Some(d)) = (get(t, VictimKind::Original, a, eps0), get(t, VictimKind::Defended, a, eps0)) else { continue };
+                let (dro, drd) = (bo.r.0 - o.r.0, bd.r.0 - d.r.0);
+                if !(drd < dro) {
+                    holds = false;
+                    detail.push(format!("{}: {} drop original {:.3} defended {:.3}", t.name(), a, dro, drd));
+                }
+            }
+        }
+        out.push(Claim { claim: paper.claims[1].clone(), holds, detail: if detail.is_empty() { "smaller everywhere".into() } else { detail.join("; ") } });
+    }
+    // 3. AGMR beats DI2-FGSM and EOT-PGD at every budget.
+    if plan.evaluate.eps.len() > 1 && attacks.contains(&"agmr") && (attacks.contains(&"di2fgsm") || attacks.contains(&"eotpgd")) {
+        let mut holds = true;
+        let mut detail = Vec::new();
+        for &t in &plan.terrains {
+            for &eps in &plan.evaluate.eps {
+                let Some(g) = get(t, VictimKind::Original, "agmr", Some(eps)) else { continue };
+                for a in ["di2fgsm", "eotpgd"] {
+                    let Some(o) = get(t, VictimKind::Original, a, Some(eps)) else { continue };
+                    if !(g.r.0 < o.r.0) {
+                        holds = false;
+                        detail.push(format!("{} eps {eps}: {a} R {:.3} <= AGMR R {:.3}", t.name(), o.r.0, g.r.0));
+                    }
+                }
+            }
+        }
+        out.push(Claim { claim: paper.claims[2].clone(), holds, detail: if detail.is_empty() { "AGMR lower R at every budget".into() } else { detail.join("; ") } });
+    }
+    out
+}

@@ -1,0 +1,511 @@
+//! Specs: one RON file per paper table or figure that fully determines its
+//! run — the paper element it reproduces, the stages it runs, every
+//! hyper-parameter of every stage, the seeds, and named scales.
+//!
+//! A spec is read with [`load`] (unknown fields and bad values are errors
+//! with file:line:col) and resolved at one scale with [`Spec::resolve`] into
+//! a [`Plan`]: the spec with the scale's overrides applied. The plan, not the
+//! spec file, is what is hashed: comments and layout of the file never change
+//! a key, every value does.
+//!
+//! Scales: `paper` (the paper's sizes), `reduced` (what fits a 2-core machine
+//! in about an hour) and `smoke` (seconds; checked by `cargo test`). A scale
+//! is a set of overrides ([`Scale`]); a field it leaves out keeps the spec's
+//! value.
+
+use crate::attack::{self, AttackConfig};
+use crate::env::EnvConfig;
+use crate::rl::ppo::PpoConfig;
+use crate::rl::vecenv::TrainConfig;
+use crate::ronfile::{self, DataError, Parsed};
+use crate::terrain::TerrainKind;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+pub mod adversary;
+
+pub use adversary::{AdversarySpec, DefenseSpec};
+
+/// The stage kinds a run is made of, in pipeline order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+pub enum StageKind {
+    /// PPO training of the victim, one per terrain.
+    TrainVictim,
+    /// AGMR adversary training against the victim, one per terrain.
+    TrainAdversary,
+    /// Adversarial fine-tuning of the victim under AGMR, one per terrain.
+    Defend,
+    /// One evaluation per (terrain, victim, attack, eps).
+    Evaluate,
+    /// Tables and figures from the evaluations and training curves.
+    Render,
+}
+
+/// Which victim an evaluation attacks.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+pub enum VictimKind {
+    /// The PPO victim as trained.
+    Original,
+    /// The victim after AGMR adversarial fine-tuning (stage Defend).
+    Defended,
+}
+
+impl VictimKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            VictimKind::Original => "original",
+            VictimKind::Defended => "defended",
+        }
+    }
+}
+
+/// What a Render stage produces.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+pub enum RenderKind {
+    /// Table 1: the hyper-parameters, rendered from this plan.
+    Table1,
+    /// Table 2: R, V, F per terrain and method, the paper's beside ours.
+    Table2,
+    /// Fig. 1: AGMR's |eta| per state dimension over time (heatmap).
+    Fig1,
+    /// Fig. 3: training curves of the victim and the adversary.
+    Fig3,
+    /// Fig. 4: base height and FL/FR calf speed over time per attack.
+    Fig4,
+    /// Fig. 5: reward drop of the original and the defended victim per attack and terrain.
+    Fig5,
+    /// Fig. 6: reward per attack over the eps grid.
+    Fig6,
+}
+
+impl RenderKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            RenderKind::Table1 => "table1",
+            RenderKind::Table2 => "table2",
+            RenderKind::Fig1 => "fig1",
+            RenderKind::Fig3 => "fig3",
+            RenderKind::Fig4 => "fig4",
+            RenderKind::Fig5 => "fig5",
+            RenderKind::Fig6 => "fig6",
+        }
+    }
+}
+
+/// Victim training: everything of [`TrainConfig`] but the seed and the
+/// terrain, which come from the spec (one victim per terrain).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VictimSpec {
+    /// PPO iterations.
+    pub iterations: u64,
+    /// Checkpoint period (iterations); a killed run resumes from the newest.
+    pub checkpoint_every: u64,
+    /// Environment settings (also used by every evaluation).
+    pub env: EnvConfig,
+    /// PPO settings.
+    pub ppo: PpoConfig,
+}
+
+impl VictimSpec {
+    /// The training config of the victim on `terrain` with master seed `seed`.
+    pub fn train_config(&self, seed: u64, terrain: TerrainKind) -> TrainConfig {
+        TrainConfig {
+            seed,
+            terrain,
+            env: self.env.clone(),
+            iterations: self.iterations,
+            checkpoint_every: self.checkpoint_every,
+            ppo: self.ppo.clone(),
+        }
+    }
+}
+
+/// The evaluation protocol (paper: 10 episodes, eps 0.125).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvalSpec {
+    /// Episodes per evaluation (paper: 10).
+    pub episodes: usize,
+    /// Which victims are evaluated.
+    pub victims: Vec<VictimKind>,
+    /// "none" and attack names (see `attack::NAMES`), in table order.
+    pub attacks: Vec<String>,
+    /// Budgets; every attack but "none" is run at each (paper: [0.125]).
+    pub eps: Vec<f32>,
+    /// Keep the per-step records (gait, |eta|, mask) as records.csv.
+    pub record: bool,
+    /// Episodes whose per-step observations are stored (for `repro diff`).
+    pub rollout_episodes: usize,
+}
+
+/// A named scale: overrides of the spec's sizes. Every field is optional.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Scale {
+    /// What this scale is and what it cuts (shown in reports).
+    pub about: String,
+    /// Terrains (default: the spec's).
+    pub terrains: Option<Vec<TerrainKind>>,
+    /// Victim PPO iterations.
+    pub victim_iterations: Option<u64>,
+    /// Adversary PPO iterations.
+    pub adversary_iterations: Option<u64>,
+    /// Defence fine-tuning iterations.
+    pub defense_iterations: Option<u64>,
+    /// Parallel envs of every training stage.
+    pub num_envs: Option<usize>,
+    /// Rollout steps per env per iteration of every training stage.
+    pub steps: Option<usize>,
+    /// Minibatches per epoch of every training stage.
+    pub minibatches: Option<usize>,
+    /// Checkpoint period of every training stage.
+    pub checkpoint_every: Option<u64>,
+    /// Episode length in control steps (training and evaluation).
+    pub max_steps: Option<u32>,
+    /// Evaluation episodes.
+    pub episodes: Option<usize>,
+    /// Attacks evaluated.
+    pub attacks: Option<Vec<String>>,
+    /// The eps grid.
+    pub eps: Option<Vec<f32>>,
+    /// Stored rollout episodes per evaluation.
+    pub rollout_episodes: Option<usize>,
+}
+
+/// A spec file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Spec {
+    /// The paper element reproduced, e.g. "Table 2".
+    pub element: String,
+    /// One line on what is reproduced.
+    pub title: String,
+    /// Master seed of every stage.
+    pub seed: u64,
+    /// Terrains (one victim, adversary and defended victim per terrain).
+    pub terrains: Vec<TerrainKind>,
+    /// The stage kinds this spec runs.
+    pub stages: Vec<StageKind>,
+    /// Victim training.
+    pub victim: VictimSpec,
+    /// AGMR adversary training.
+    pub adversary: AdversarySpec,
+    /// The defence (adversarial fine-tuning).
+    pub defense: DefenseSpec,
+    /// Every attack's hyper-parameters (eps is replaced by each grid value).
+    pub attack: AttackConfig,
+    /// The evaluation protocol.
+    pub evaluate: EvalSpec,
+    /// Tables and figures produced.
+    pub render: Vec<RenderKind>,
+    /// Named scales; `paper`, `reduced` and `smoke` are required.
+    pub scales: BTreeMap<String, Scale>,
+}
+
+/// A spec resolved at one scale: what is run and hashed.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Plan {
+    /// The spec's name (its file stem, e.g. "table2").
+    pub spec: String,
+    pub element: String,
+    pub title: String,
+    /// The scale's name and description.
+    pub scale: String,
+    pub scale_about: String,
+    pub seed: u64,
+    pub terrains: Vec<TerrainKind>,
+    pub stages: Vec<StageKind>,
+    pub victim: VictimSpec,
+    pub adversary: AdversarySpec,
+    pub defense: DefenseSpec,
+    pub attack: AttackConfig,
+    pub evaluate: EvalSpec,
+    pub render: Vec<RenderKind>,
+}
+
+/// The scales every spec must define.
+pub const REQUIRED_SCALES: [&str; 3] = ["paper", "reduced", "smoke"];
+
+/// A loaded spec with its source (for located errors).
+pub struct LoadedSpec {
+    pub name: String,
+    pub parsed: Parsed<Spec>,
+}
+
+/// Reads and validates a spec file.
+pub fn load(path: &Path) -> Result<LoadedSpec, DataError> {
+    let parsed: Parsed<Spec> = ronfile::load(path)?;
+    let name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "spec".into());
+    let l = LoadedSpec { name, parsed };
+    l.validate()?;
+    Ok(l)
+}
+
+impl LoadedSpec {
+    pub fn spec(&self) -> &Spec {
+        &self.parsed.value
+    }
+
+    /// Checks values the types cannot: every error names its field's position.
+    fn validate(&self) -> Result<(), DataError> {
+        let s = self.spec();
+        let p = &self.parsed;
+        for req in REQUIRED_SCALES {
+            if !s.scales.contains_key(req) {
+                return Err(p.error_at(&["scales"], format!("scale {req:?} is missing (every spec needs paper, reduced and smoke)")));
+            }
+        }
+        if s.stages.is_empty() {
+            return Err(p.error_at(&["stages"], "no stages"));
+        }
+        let mut sorted = s.stages.clone();
+        sorted.sort();
+        sorted.dedup();
+        if sorted != s.stages {
+            return Err(p.error_at(&["stages"], "stages must be listed once each, in pipeline order (TrainVictim, TrainAdversary, Defend, Evaluate, Render)"));
+        }
+        let has = |k: StageKind| s.stages.contains(&k);
+        if has(StageKind::Evaluate) && !has(StageKind::TrainVictim) {
+            return Err(p.error_at(&["stages"], "Evaluate needs TrainVictim"));
+        }
+        if has(StageKind::TrainAdversary) && !has(StageKind::TrainVictim) {
+            return Err(p.error_at(&["stages"], "TrainAdversary needs TrainVictim"));
+        }
+        if has(StageKind::Defend) && !has(StageKind::TrainAdversary) {
+            return Err(p.error_at(&["stages"], "Defend needs TrainAdversary"));
+        }
+        if !s.render.is_empty() && !has(StageKind::Render) {
+            return Err(p.error_at(&["render"], "render lists outputs but stages has no Render"));
+        }
+        self.check_terrains(&s.terrains, &["terrains"])?;
+        if let Err(e) = s.victim.ppo.validate() {
+            return Err(p.error_at(&["victim", "ppo"], format!("{e:#}")));
+        }
+        if s.victim.iterations == 0 || s.victim.checkpoint_every == 0 {
+            return Err(p.error_at(&["victim", "iterations"], "victim.iterations and victim.checkpoint_every must be positive"));
+        }
+        if let Err(e) = s.attack.validate() {
+            return Err(p.error_at(&["attack"], format!("{e:#}")));
+        }
+        adversary::validate(s, p)?;
+        self.check_eval(&s.evaluate.attacks, &s.evaluate.eps, s.evaluate.episodes, &["evaluate"])?;
+        if s.evaluate.victims.is_empty() {
+            return Err(p.error_at(&["evaluate", "victims"], "no victims"));
+        }
+        if s.evaluate.victims.contains(&VictimKind::Defended) && !has(StageKind::Defend) {
+            return Err(p.error_at(&["evaluate", "victims"], "the Defended victim needs the Defend stage"));
+        }
+        let agmr = s.evaluate.attacks.iter().any(|a| a == "agmr");
+        if agmr && has(StageKind::Evaluate) && !has(StageKind::TrainAdversary) {
+            return Err(p.error_at(&["evaluate", "attacks"], "attack \"agmr\" needs the TrainAdversary stage"));
+        }
+        for (name, sc) in &s.scales {
+            let at = |f: &str| -> Vec<String> { vec!["scales".into(), format!("{name}"), f.into()] };
+            let loc = |f: &str, msg: String| {
+                let path = at(f);
+                let refs: Vec<&str> = path.iter().map(|x| x.as_str()).collect();
+                let mut e = p.error_at(&refs, msg.clone());
+                if e.pos.is_none() {
+                    e = p.error_at(&["scales", name.as_str()], msg);
+                }
+                e
+            };
+            if let Some(t) = &sc.terrains {
+                if t.is_empty() {
+                    return Err(loc("terrains", format!("scale {name}: no terrains")));
+                }
+            }
+            for (f, v) in [
+                ("victim_iterations", sc.victim_iterations),
+                ("adversary_iterations", sc.adversary_iterations),
+                ("defense_iterations", sc.defense_iterations),
+                ("checkpoint_every", sc.checkpoint_every),
+            ] {
+                if v == Some(0) {
+                    return Err(loc(f, format!("scale {name}: {f} must be positive")));
+                }
+            }
+            for (f, v) in [("num_envs", sc.num_envs), ("steps", sc.steps), ("minibatches", sc.minibatches), ("episodes", sc.episodes)] {
+                if v == Some(0) {
+                    return Err(loc(f, format!("scale {name}: {f} must be positive")));
+                }
+            }
+            if sc.max_steps == Some(0) {
+                return Err(loc("max_steps", format!("scale {name}: max_steps must be positive")));
+            }
+            // The resolved plan must be valid too.
+            let plan = s.resolve_unchecked(&self.name, name);
+            if let Err(e) = plan.victim.ppo.validate() {
+                return Err(loc("steps", format!("scale {name}: victim ppo: {e:#}")));
+            }
+            if let Err(e) = adversary::validate_plan(&plan) {
+                return Err(loc("adversary_iterations", format!("scale {name}: {e:#}")));
+            }
+            if let Some(a) = &sc.attacks {
+                if let Err(e) = check_attacks(a) {
+                    return Err(loc("attacks", format!("scale {name}: {e}")));
+                }
+            }
+            if let Some(eps) = &sc.eps {
+                if let Err(e) = check_eps(eps) {
+                    return Err(loc("eps", format!("scale {name}: {e}")));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn check_terrains(&self, t: &[TerrainKind], at: &[&str]) -> Result<(), DataError> {
+        if t.is_empty() {
+            return Err(self.parsed.error_at(at, "no terrains"));
+        }
+        let mut s = t.to_vec();
+        s.sort_by_key(|k| k.name());
+        s.dedup();
+        if s.len() != t.len() {
+            return Err(self.parsed.error_at(at, "a terrain is listed twice"));
+        }
+        Ok(())
+    }
+
+    fn check_eval(&self, attacks: &[String], eps: &[f32], episodes: usize, at: &[&str]) -> Result<(), DataError> {
+        let p = &self.parsed;
+        let with = |f: &str| -> Vec<&str> {
+            let mut v = at.to_vec();
+            v.push(if f == "eps" { "eps" } else if f == "attacks" { "attacks" } else { "episodes" });
+            v
+        };
+        check_attacks(attacks).map_err(|e| p.error_at(&with("attacks"), e))?;
+        check_eps(eps).map_err(|e| p.error_at(&with("eps"), e))?;
+        if episodes == 0 {
+            return Err(p.error_at(&with("episodes"), "episodes must be positive"));
+        }
+        Ok(())
+    }
+
+    /// The plan at scale `scale`; the error lists the scales there are.
+    pub fn resolve(&self, scale: &str) -> anyhow::Result<Plan> {
+        let s = self.spec();
+        if !s.scales.contains_key(scale) {
+            anyhow::bail!(
+                "{}: no scale {scale:?}; the spec has: {}",
+                self.parsed.file.display(),
+                s.scales.keys().cloned().collect::<Vec<_>>().join(", ")
+            );
+        }
+        Ok(s.resolve_unchecked(&self.name, scale))
+    }
+}
+
+fn check_attacks(attacks: &[String]) -> Result<(), String> {
+    if attacks.is_empty() {
+        return Err("no attacks (use \"none\" for the clean victim)".into());
+    }
+    for a in attacks {
+        if a != "none" && !attack::NAMES.contains(&a.as_str()) {
+            return Err(format!("unknown attack {a:?}; known: none, {}", attack::NAMES.join(", ")));
+        }
+    }
+    let mut s = attacks.to_vec();
+    s.sort();
+    s.dedup();
+    if s.len() != attacks.len() {
+        return Err("an attack is listed twice".into());
+    }
+    Ok(())
+}
+
+fn check_eps(eps: &[f32]) -> Result<(), String> {
+    if eps.is_empty() {
+        return Err("the eps grid is empty".into());
+    }
+    for &e in eps {
+        if !(e.is_finite() && e > 0.0) {
+            return Err(format!("eps {e} must be finite and > 0"));
+        }
+    }
+    for w in eps.windows(2) {
+        if !(w[0] < w[1]) {
+            return Err("the eps grid must be strictly increasing".into());
+        }
+    }
+    Ok(())
+}
+
+impl Spec {
+    /// Applies the overrides of scale `name` (which must exist).
+    fn resolve_unchecked(&self, spec: &str, name: &str) -> Plan {
+        let sc = self.scales.get(name).cloned().unwrap_or_default();
+        let mut victim = self.victim.clone();
+        if let Some(n) = sc.victim_iterations {
+            victim.iterations = n;
+        }
+        apply_ppo(&mut victim.ppo, &sc);
+        if let Some(n) = sc.checkpoint_every {
+            victim.checkpoint_every = n;
+        }
+        if let Some(n) = sc.max_steps {
+            victim.env.max_steps = n;
+        }
+        let mut adversary = self.adversary.clone();
+        let mut defense = self.defense.clone();
+        adversary::apply_scale(&mut adversary, &mut defense, &sc);
+        let mut evaluate = self.evaluate.clone();
+        if let Some(n) = sc.episodes {
+            evaluate.episodes = n;
+        }
+        if let Some(a) = &sc.attacks {
+            evaluate.attacks = a.clone();
+        }
+        if let Some(e) = &sc.eps {
+            evaluate.eps = e.clone();
+        }
+        if let Some(n) = sc.rollout_episodes {
+            evaluate.rollout_episodes = n;
+        }
+        Plan {
+            spec: spec.to_string(),
+            element: self.element.clone(),
+            title: self.title.clone(),
+            scale: name.to_string(),
+            scale_about: sc.about.clone(),
+            seed: self.seed,
+            terrains: sc.terrains.clone().unwrap_or_else(|| self.terrains.clone()),
+            stages: self.stages.clone(),
+            victim,
+            adversary,
+            defense,
+            attack: self.attack.clone(),
+            evaluate,
+            render: self.render.clone(),
+        }
+    }
+}
+
+/// The scale's rollout-size overrides applied to one PPO config.
+pub fn apply_ppo(ppo: &mut PpoConfig, sc: &Scale) {
+    if let Some(n) = sc.num_envs {
+        ppo.num_envs = n;
+    }
+    if let Some(n) = sc.steps {
+        ppo.steps = n;
+    }
+    if let Some(n) = sc.minibatches {
+        ppo.minibatches = n;
+    }
+}
+
+impl Plan {
+    pub fn has(&self, k: StageKind) -> bool {
+        self.stages.contains(&k)
+    }
+
+    /// The canonical text of the plan (what is hashed).
+    pub fn canonical(&self) -> String {
+        ron::ser::to_string_pretty(self, ron::ser::PrettyConfig::default().struct_names(true))
+            .expect("a plan always serialises")
+    }
+}

@@ -1,0 +1,272 @@
+//! What each stage kind computes, and the run's `results.ron`.
+//!
+//! Seeds (the same tree as `repro train` / `repro eval`): a stage of a run
+//! with master seed `s` on terrain `t` builds the terrain from
+//! `root(s)/terrain`, trains the victim with `TrainConfig { seed: s, terrain: t }`,
+//! runs evaluation episode `k` from `root(s)/eval/episode/<k>` (the same
+//! episodes for every attack, so the rows of a table are paired), and gives
+//! attack `a` the stream `root(s)/attack/<a>`.
+
+use super::rollout::Rollouts;
+use super::{stage_dir, StageConfig, StageDef, StageRecord};
+use crate::attack;
+use crate::env::{EnvBuilder, OBS_DIM};
+use crate::eval::{self, Attacked, Controller, EpisodeResult};
+use crate::rl::ppo::Agent;
+use crate::seed::SeedKey;
+use crate::spec::{Plan, StageKind, VictimKind};
+use crate::terrain::TerrainKind;
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Where a stage runs.
+pub struct Ctx<'a> {
+    pub run: &'a Path,
+    pub threads: usize,
+    /// A killed stage with the same key left checkpoints to resume from.
+    pub resume: bool,
+}
+
+impl Ctx<'_> {
+    pub fn input(&self, name: &str) -> std::path::PathBuf {
+        stage_dir(self.run, name)
+    }
+}
+
+/// The file a victim stage (TrainVictim or Defend) leaves its policy in.
+pub const POLICY: &str = "policy.safetensors";
+/// The training curve: log.csv without its wall-clock column.
+pub const CURVE: &str = "curve.csv";
+
+/// Computes `def` into `dir`; returns the output files (relative to `dir`).
+pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
+    match &def.config {
+        StageConfig::TrainVictim { train } => {
+            crate::rl::vecenv::train(train, dir, ctx.resume, ctx.threads)?;
+            write_curve(dir)?;
+            Ok(vec![POLICY.into(), CURVE.into()])
+        }
+        StageConfig::TrainAdversary { seed, terrain, env, attack, adversary } => {
+            let victim = ctx.input(&def.inputs[0]).join(POLICY);
+            let files = super::ext::train_adversary(*seed, *terrain, env, attack, adversary, &victim, dir, ctx)?;
+            write_curve(dir)?;
+            Ok(files.into_iter().chain([CURVE.to_string()]).collect())
+        }
+        StageConfig::Defend { seed, terrain, victim, attack, defense } => {
+            let victim_path = ctx.input(&def.inputs[0]).join(POLICY);
+            let adversary_dir = ctx.input(&def.inputs[1]);
+            super::ext::defend(*seed, *terrain, victim, attack, defense, &victim_path, &adversary_dir, dir, ctx)?;
+            write_curve(dir)?;
+            Ok(vec![POLICY.into(), CURVE.into()])
+        }
+        StageConfig::Evaluate { seed, terrain, env, victim, attack, config, episodes, record, rollout_episodes } => {
+            let agent = Agent::load(&ctx.input(&def.inputs[0]).join(POLICY))?.0;
+            let root = SeedKey::root(*seed);
+            let builder = EnvBuilder::new(*terrain, &root.child("terrain")).config(env.clone());
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(ctx.threads.max(1)).build()?;
+            let att = match config {
+                None => None,
+                Some(cfg) => {
+                    let policy = if attack == "agmr" { Some(super::ext::load_adversary(&ctx.input(&def.inputs[1]))?) } else { None };
+                    Some(attack::build(attack, cfg, root.child("attack").stream(attack), policy)?)
+                }
+            };
+            let mut ctrl = Recording { inner: Attacked::new(&agent, att, *record), keep: *rollout_episodes, obs: vec![Vec::new(); *rollout_episodes] };
+            let mut steps = Vec::new();
+            let s = eval::evaluate(&builder, *episodes, &root.child("eval"), &pool, &mut ctrl, record.then_some(&mut steps))?;
+            let out = EvalOutput {
+                terrain: *terrain,
+                victim: *victim,
+                attack: attack.clone(),
+                eps: config.as_ref().map(|c| c.eps),
+                episodes: s.episodes,
+                r: (s.reward_mean, s.reward_std),
+                v: (s.velocity_mean, s.velocity_std),
+                f: s.falls,
+                max_abs_perturbation: ctrl.inner.max_abs_perturbation,
+                per_episode: s.per_episode,
+            };
+            super::write(&dir.join("summary.ron"), ron::ser::to_string_pretty(&out, Default::default())?.as_bytes())?;
+            let ro = Rollouts { obs_dim: OBS_DIM, episodes: ctrl.obs.iter().map(|e| e.concat()).collect() };
+            super::write(&dir.join("rollout.bin"), &ro.to_bytes())?;
+            let mut files = vec!["summary.ron".to_string(), "rollout.bin".to_string()];
+            if *record {
+                eval::write_records_csv(&dir.join("records.csv"), &steps, ctrl.inner.records.as_deref().unwrap_or(&[]))?;
+                files.push("records.csv".into());
+            }
+            Ok(files)
+        }
+        StageConfig::Render { kind, plan } => crate::report::render(*kind, plan, ctx, &def.inputs, dir),
+    }
+}
+
+/// The victim's controller, storing the raw observations of the first
+/// `keep` episodes on the way.
+struct Recording<'a> {
+    inner: Attacked<'a>,
+    keep: usize,
+    obs: Vec<Vec<[f32; OBS_DIM]>>,
+}
+
+impl Controller for Recording<'_> {
+    fn act(&mut self, obs: &[f32], active: &[usize]) -> Result<Vec<f32>> {
+        for (row, &k) in active.iter().enumerate() {
+            if k < self.keep {
+                let mut o = [0f32; OBS_DIM];
+                o.copy_from_slice(&obs[row * OBS_DIM..(row + 1) * OBS_DIM]);
+                self.obs[k].push(o);
+            }
+        }
+        self.inner.act(obs, active)
+    }
+}
+
+/// `summary.ron` of an evaluation stage.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalOutput {
+    pub terrain: TerrainKind,
+    pub victim: VictimKind,
+    pub attack: String,
+    pub eps: Option<f32>,
+    pub episodes: usize,
+    /// Reward per step: mean and population std over episodes.
+    pub r: (f64, f64),
+    /// Forward velocity: mean and std.
+    pub v: (f64, f64),
+    /// Falls.
+    pub f: usize,
+    /// The largest |eta_j| applied.
+    pub max_abs_perturbation: f32,
+    pub per_episode: Vec<EpisodeResult>,
+}
+
+/// Writes `curve.csv`: `log.csv` without the wall-clock column
+/// (`samples_per_s`, always last).
+pub fn write_curve(dir: &Path) -> Result<()> {
+    let log = std::fs::read_to_string(dir.join("log.csv")).with_context(|| format!("cannot read {}", dir.join("log.csv").display()))?;
+    let mut out = String::new();
+    let header = log.lines().next().unwrap_or("");
+    if !header.ends_with(",samples_per_s") {
+        bail!("{}: the log's last column is not samples_per_s", dir.join("log.csv").display());
+    }
+    for line in log.lines() {
+        match line.rfind(',') {
+            Some(i) => out.push_str(&line[..i]),
+            None => out.push_str(line),
+        }
+        out.push('\n');
+    }
+    super::write(&dir.join(CURVE), out.as_bytes())
+}
+
+/// A training curve: column names and rows.
+#[derive(Clone, Debug, Default)]
+pub struct Curve {
+    pub columns: Vec<String>,
+    pub rows: Vec<Vec<f64>>,
+}
+
+impl Curve {
+    pub fn read(path: &Path) -> Result<Curve> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let mut lines = text.lines();
+        let columns = lines.next().unwrap_or("").split(',').map(String::from).collect();
+        let rows = lines.map(|l| l.split(',').map(|x| x.parse::<f64>().unwrap_or(f64::NAN)).collect()).collect();
+        Ok(Curve { columns, rows })
+    }
+    pub fn column(&self, name: &str) -> Option<Vec<f64>> {
+        let i = self.columns.iter().position(|c| c == name)?;
+        Some(self.rows.iter().map(|r| r.get(i).copied().unwrap_or(f64::NAN)).collect())
+    }
+}
+
+/// `results.ron`: every number the run produced, compactly.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Results {
+    pub spec: String,
+    pub element: String,
+    pub scale: String,
+    /// The last row of every training curve.
+    pub training: Vec<TrainingEnd>,
+    /// One row per evaluation stage, in graph order.
+    pub evaluations: Vec<EvalRow>,
+    /// The paper's claims this run can test, and whether each holds here.
+    pub claims: Vec<Claim>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainingEnd {
+    pub stage: String,
+    pub iterations: usize,
+    /// The curve's last reward column (reward_per_step, or the adversary's own).
+    pub last: Vec<(String, f64)>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalRow {
+    pub terrain: TerrainKind,
+    pub victim: VictimKind,
+    pub attack: String,
+    pub eps: Option<f32>,
+    pub r: (f64, f64),
+    pub v: (f64, f64),
+    pub f: usize,
+    pub episodes: usize,
+    pub max_abs_perturbation: f32,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Claim {
+    pub claim: String,
+    pub holds: bool,
+    /// Why, in numbers.
+    pub detail: String,
+}
+
+/// The evaluation summaries of a run's records (graph order).
+pub fn eval_outputs(run: &Path, records: &[StageRecord]) -> Result<Vec<EvalOutput>> {
+    records
+        .iter()
+        .filter(|r| r.kind == StageKind::Evaluate)
+        .map(|r| {
+            let p = stage_dir(run, &r.name).join("summary.ron");
+            let t = std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
+            ron::from_str(&t).with_context(|| format!("bad {}", p.display()))
+        })
+        .collect()
+}
+
+/// Builds `results.ron` from the stored outputs.
+pub fn results(plan: &Plan, run: &Path, records: &[StageRecord]) -> Result<Results> {
+    let mut training = Vec::new();
+    for r in records.iter().filter(|r| matches!(r.kind, StageKind::TrainVictim | StageKind::TrainAdversary | StageKind::Defend)) {
+        let c = Curve::read(&stage_dir(run, &r.name).join(CURVE))?;
+        let last = c.rows.last().cloned().unwrap_or_default();
+        let keep: Vec<(String, f64)> = c
+            .columns
+            .iter()
+            .zip(last.iter())
+            .filter(|(n, _)| n.as_str() != "iteration")
+            .map(|(n, v)| (n.clone(), *v))
+            .collect();
+        training.push(TrainingEnd { stage: r.name.clone(), iterations: c.rows.len(), last: keep });
+    }
+    let evals = eval_outputs(run, records)?;
+    let evaluations: Vec<EvalRow> = evals
+        .iter()
+        .map(|e| EvalRow {
+            terrain: e.terrain,
+            victim: e.victim,
+            attack: e.attack.clone(),
+            eps: e.eps,
+            r: e.r,
+            v: e.v,
+            f: e.f,
+            episodes: e.episodes,
+            max_abs_perturbation: e.max_abs_perturbation,
+        })
+        .collect();
+    let claims = crate::report::claims(plan, &evaluations);
+    Ok(Results { spec: plan.spec.clone(), element: plan.element.clone(), scale: plan.scale.clone(), training, evaluations, claims })
+}

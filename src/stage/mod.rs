@@ -1,0 +1,445 @@
+//! The content-addressed stage graph of a run.
+//!
+//! A [`Plan`] becomes a list of [`StageDef`]s in dependency order: victim
+//! training per terrain, adversary training, defence, one evaluation per
+//! (terrain, victim, attack, eps), and the renders. A stage's key is
+//!
+//! `sha256("agmr-repro/stage/v1" || len || canonical RON of its config || for each input: len || name || len || output digest)`
+//!
+//! where an input's output digest is the sha256 over its `(file, sha256)`
+//! pairs. Nothing else enters a key: no wall-clock time, no thread count, no
+//! path. Outputs live in `<run>/stages/<name>/`, listed with their sha256 in
+//! `<run>/stages/<name>/stage.ron`; a stage is reused only when that record's
+//! key equals the new key AND every listed file still has its sha256. A
+//! corrupted or missing output is reported and the stage recomputed.
+//!
+//! A stage is computed in `<name>.tmp/` and renamed into place once its
+//! record is written, so a killed run never leaves a half stage that looks
+//! whole; a training stage killed midway resumes from its newest checkpoint
+//! when the rerun has the same key.
+
+pub mod exec;
+pub mod ext;
+pub mod rollout;
+
+use crate::hash::{sha256_bytes, sha256_file};
+use crate::spec::{Plan, RenderKind, StageKind, VictimKind};
+use anyhow::{Context, Result};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// The configuration of one stage: exactly what its outputs depend on
+/// (together with its inputs' outputs).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum StageConfig {
+    TrainVictim { train: crate::rl::vecenv::TrainConfig },
+    TrainAdversary {
+        seed: u64,
+        terrain: crate::terrain::TerrainKind,
+        env: crate::env::EnvConfig,
+        attack: crate::attack::AttackConfig,
+        adversary: crate::spec::AdversarySpec,
+    },
+    Defend {
+        seed: u64,
+        terrain: crate::terrain::TerrainKind,
+        victim: crate::spec::VictimSpec,
+        attack: crate::attack::AttackConfig,
+        defense: crate::spec::DefenseSpec,
+    },
+    Evaluate {
+        seed: u64,
+        terrain: crate::terrain::TerrainKind,
+        env: crate::env::EnvConfig,
+        victim: VictimKind,
+        /// "none" or an attack name.
+        attack: String,
+        /// The attack's settings with its eps (None for "none").
+        config: Option<crate::attack::AttackConfig>,
+        episodes: usize,
+        record: bool,
+        rollout_episodes: usize,
+    },
+    Render { kind: RenderKind, plan: Box<Plan> },
+}
+
+/// One node of the graph.
+#[derive(Clone, Debug)]
+pub struct StageDef {
+    /// Unique within a run, e.g. `eval-flat-original-pgd-0.125`.
+    pub name: String,
+    pub kind: StageKind,
+    pub config: StageConfig,
+    /// Names of the stages whose outputs this one reads.
+    pub inputs: Vec<String>,
+}
+
+/// A stored output file.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct OutputFile {
+    /// Path relative to the stage folder.
+    pub file: String,
+    pub sha256: String,
+}
+
+/// An input of a stage: the stage's name and its output digest.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct InputRef {
+    pub stage: String,
+    pub digest: String,
+}
+
+/// What `stage.ron` and the manifest record of a stage.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StageRecord {
+    pub name: String,
+    pub kind: StageKind,
+    pub key: String,
+    pub inputs: Vec<InputRef>,
+    pub outputs: Vec<OutputFile>,
+}
+
+impl StageRecord {
+    /// sha256 over the (file, sha256) pairs, in order.
+    pub fn digest(&self) -> String {
+        output_digest(&self.outputs)
+    }
+}
+
+pub fn output_digest(outputs: &[OutputFile]) -> String {
+    let mut h = crate::hash::Hasher::new();
+    for o in outputs {
+        h.bytes(o.file.as_bytes()).bytes(o.sha256.as_bytes());
+    }
+    h.finish()
+}
+
+/// `<run>/manifest.ron`: the plan's hash and every stage. No times.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    pub format: u32,
+    pub spec: String,
+    pub element: String,
+    pub scale: String,
+    /// sha256 of `<run>/plan.ron` (the canonical resolved spec).
+    pub plan_sha256: String,
+    pub stages: Vec<StageRecord>,
+    /// sha256 of `<run>/results.ron`.
+    pub results_sha256: String,
+}
+
+/// `<run>/timings.ron`: wall time per stage, kept out of every hash.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct Timings {
+    pub threads: usize,
+    pub total_s: f64,
+    pub stages: Vec<(String, f64, String)>,
+}
+
+/// What happened to a stage in this run.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Event {
+    /// Outputs present, key equal, hashes verified.
+    Reused(String),
+    /// Computed (no previous outputs, or another key).
+    Computed(String),
+    /// Previous outputs had the same key but failed verification.
+    Corrupted { stage: String, file: String, why: String },
+}
+
+/// Options of a run that never change a result.
+pub struct RunOptions {
+    pub threads: usize,
+    /// Delete the run folder's stages first.
+    pub fresh: bool,
+    /// Progress lines (stage started/finished).
+    pub log: Box<dyn FnMut(&str)>,
+}
+
+/// What a run produced.
+pub struct RunOutcome {
+    pub manifest: Manifest,
+    pub manifest_text: String,
+    pub results_text: String,
+    pub events: Vec<Event>,
+    pub timings: Timings,
+}
+
+/// The stage graph of a plan, in dependency order.
+pub fn graph(plan: &Plan) -> Vec<StageDef> {
+    let mut out = Vec::new();
+    let t = |k: crate::terrain::TerrainKind| k.name();
+    for &terrain in &plan.terrains {
+        if plan.has(StageKind::TrainVictim) {
+            out.push(StageDef {
+                name: format!("train-victim-{}", t(terrain)),
+                kind: StageKind::TrainVictim,
+                config: StageConfig::TrainVictim { train: plan.victim.train_config(plan.seed, terrain) },
+                inputs: vec![],
+            });
+        }
+    }
+    for &terrain in &plan.terrains {
+        if plan.has(StageKind::TrainAdversary) {
+            out.push(StageDef {
+                name: format!("train-adversary-{}", t(terrain)),
+                kind: StageKind::TrainAdversary,
+                config: StageConfig::TrainAdversary {
+                    seed: plan.seed,
+                    terrain,
+                    env: plan.victim.env.clone(),
+                    attack: plan.attack.clone(),
+                    adversary: plan.adversary.clone(),
+                },
+                inputs: vec![format!("train-victim-{}", t(terrain))],
+            });
+        }
+    }
+    for &terrain in &plan.terrains {
+        if plan.has(StageKind::Defend) {
+            out.push(StageDef {
+                name: format!("defend-{}", t(terrain)),
+                kind: StageKind::Defend,
+                config: StageConfig::Defend {
+                    seed: plan.seed,
+                    terrain,
+                    victim: plan.victim.clone(),
+                    attack: plan.attack.clone(),
+                    defense: plan.defense.clone(),
+                },
+                inputs: vec![format!("train-victim-{}", t(terrain)), format!("train-adversary-{}", t(terrain))],
+            });
+        }
+    }
+    if plan.has(StageKind::Evaluate) {
+        for &terrain in &plan.terrains {
+            for &victim in &plan.evaluate.victims {
+                for attack in &plan.evaluate.attacks {
+                    let grid: Vec<Option<f32>> =
+                        if attack == "none" { vec![None] } else { plan.evaluate.eps.iter().map(|&e| Some(e)).collect() };
+                    for eps in grid {
+                        let mut inputs = vec![match victim {
+                            VictimKind::Original => format!("train-victim-{}", t(terrain)),
+                            VictimKind::Defended => format!("defend-{}", t(terrain)),
+                        }];
+                        if attack == "agmr" {
+                            inputs.push(format!("train-adversary-{}", t(terrain)));
+                        }
+                        out.push(StageDef {
+                            name: eval_name(terrain, victim, attack, eps),
+                            kind: StageKind::Evaluate,
+                            config: StageConfig::Evaluate {
+                                seed: plan.seed,
+                                terrain,
+                                env: plan.victim.env.clone(),
+                                victim,
+                                attack: attack.clone(),
+                                config: eps.map(|e| crate::attack::AttackConfig { eps: e, ..plan.attack.clone() }),
+                                episodes: plan.evaluate.episodes,
+                                record: plan.evaluate.record,
+                                rollout_episodes: plan.evaluate.rollout_episodes,
+                            },
+                            inputs,
+                        });
+                    }
+                }
+            }
+        }
+    }
+    if plan.has(StageKind::Render) {
+        let computed: Vec<String> = out.iter().map(|s| s.name.clone()).collect();
+        for &kind in &plan.render {
+            out.push(StageDef {
+                name: format!("render-{}", kind.name()),
+                kind: StageKind::Render,
+                config: StageConfig::Render { kind, plan: Box::new(plan.clone()) },
+                inputs: computed.clone(),
+            });
+        }
+    }
+    out
+}
+
+/// The name of an evaluation stage.
+pub fn eval_name(terrain: crate::terrain::TerrainKind, victim: VictimKind, attack: &str, eps: Option<f32>) -> String {
+    match eps {
+        Some(e) => format!("eval-{}-{}-{attack}-{e}", terrain.name(), victim.name()),
+        None => format!("eval-{}-{}-{attack}", terrain.name(), victim.name()),
+    }
+}
+
+/// The key of a stage with the given inputs.
+pub fn stage_key(def: &StageDef, inputs: &[InputRef]) -> String {
+    let cfg = ron::ser::to_string(&def.config).expect("stage configs serialise");
+    let mut h = crate::hash::Hasher::new();
+    h.bytes(b"agmr-repro/stage/v1");
+    h.bytes(cfg.as_bytes());
+    for i in inputs {
+        h.bytes(i.stage.as_bytes()).bytes(i.digest.as_bytes());
+    }
+    h.finish()
+}
+
+/// `<run>/stages/<name>`.
+pub fn stage_dir(run: &Path, name: &str) -> PathBuf {
+    run.join("stages").join(name)
+}
+
+/// Checks a stored stage against `key`; Ok(Some(record)) when it can be reused.
+fn verify(dir: &Path, name: &str, key: &str) -> std::result::Result<Option<StageRecord>, (String, String)> {
+    let rec_path = dir.join("stage.ron");
+    let Ok(text) = std::fs::read_to_string(&rec_path) else { return Ok(None) };
+    let rec: StageRecord = match ron::from_str(&text) {
+        Ok(r) => r,
+        Err(e) => return Err(("stage.ron".into(), format!("unreadable record: {e}"))),
+    };
+    if rec.key != key || rec.name != name {
+        return Ok(None);
+    }
+    for o in &rec.outputs {
+        match sha256_file(&dir.join(&o.file)) {
+            Ok(h) if h == o.sha256 => {}
+            Ok(h) => return Err((o.file.clone(), format!("sha256 {h}, recorded {}", o.sha256))),
+            Err(e) => return Err((o.file.clone(), format!("{e:#}"))),
+        }
+    }
+    Ok(Some(rec))
+}
+
+/// Runs `plan` into `out`: every stage (reused or computed), then
+/// `results.ron`, the tables and figures, `manifest.ron` and `timings.ron`.
+pub fn run(plan: &Plan, out: &Path, mut opts: RunOptions) -> Result<RunOutcome> {
+    let t_run = Instant::now();
+    if opts.fresh {
+        let s = out.join("stages");
+        if s.exists() {
+            std::fs::remove_dir_all(&s).with_context(|| format!("cannot remove {}", s.display()))?;
+        }
+    }
+    std::fs::create_dir_all(out.join("stages")).with_context(|| format!("cannot create {}", out.display()))?;
+    let plan_text = plan.canonical();
+    write(&out.join("plan.ron"), plan_text.as_bytes())?;
+    let defs = graph(plan);
+    let mut records: Vec<StageRecord> = Vec::new();
+    let mut events = Vec::new();
+    let mut timings = Timings { threads: opts.threads, ..Timings::default() };
+    let n = defs.len();
+    for (i, def) in defs.iter().enumerate() {
+        let inputs: Vec<InputRef> = def
+            .inputs
+            .iter()
+            .map(|name| {
+                let r = records.iter().find(|r| &r.name == name).with_context(|| format!("stage {} needs {name}, which is not in the graph", def.name))?;
+                Ok(InputRef { stage: name.clone(), digest: r.digest() })
+            })
+            .collect::<Result<_>>()?;
+        let key = stage_key(def, &inputs);
+        let dir = stage_dir(out, &def.name);
+        let t0 = Instant::now();
+        let reused = match verify(&dir, &def.name, &key) {
+            Ok(Some(rec)) => Some(rec),
+            Ok(None) => None,
+            Err((file, why)) => {
+                (opts.log)(&format!("stage {}: stored output {file} failed verification ({why}); recomputing", def.name));
+                events.push(Event::Corrupted { stage: def.name.clone(), file, why });
+                None
+            }
+        };
+        let rec = match reused {
+            Some(rec) => {
+                (opts.log)(&format!("[{}/{n}] {} reused", i + 1, def.name));
+                events.push(Event::Reused(def.name.clone()));
+                rec
+            }
+            None => {
+                (opts.log)(&format!("[{}/{n}] {} ...", i + 1, def.name));
+                let rec = compute(def, &key, inputs, out, opts.threads).with_context(|| format!("stage {}", def.name))?;
+                (opts.log)(&format!("[{}/{n}] {} done in {:.2} s", i + 1, def.name, t0.elapsed().as_secs_f64()));
+                events.push(Event::Computed(def.name.clone()));
+                rec
+            }
+        };
+        timings.stages.push((
+            def.name.clone(),
+            t0.elapsed().as_secs_f64(),
+            if matches!(events.last(), Some(Event::Reused(_))) { "reused".into() } else { "computed".into() },
+        ));
+        records.push(rec);
+    }
+    // The run folder's top level: results, tables and figures.
+    let results = exec::results(plan, out, &records)?;
+    let results_text = ron::ser::to_string_pretty(&results, ron::ser::PrettyConfig::default().struct_names(true))?;
+    write(&out.join("results.ron"), results_text.as_bytes())?;
+    let mut md = String::new();
+    let mut tex = String::new();
+    for r in records.iter().filter(|r| r.kind == StageKind::Render) {
+        let dir = stage_dir(out, &r.name);
+        for o in &r.outputs {
+            std::fs::copy(dir.join(&o.file), out.join(&o.file)).with_context(|| format!("copying {} to {}", o.file, out.display()))?;
+            if o.file.ends_with(".md") {
+                md.push_str(&std::fs::read_to_string(dir.join(&o.file))?);
+                md.push('\n');
+            } else if o.file.ends_with(".tex") {
+                tex.push_str(&std::fs::read_to_string(dir.join(&o.file))?);
+                tex.push('\n');
+            }
+        }
+    }
+    if !md.is_empty() {
+        write(&out.join("table.md"), md.as_bytes())?;
+        write(&out.join("table.tex"), tex.as_bytes())?;
+    }
+    let manifest = Manifest {
+        format: 1,
+        spec: plan.spec.clone(),
+        element: plan.element.clone(),
+        scale: plan.scale.clone(),
+        plan_sha256: sha256_bytes(plan_text.as_bytes()),
+        stages: records,
+        results_sha256: sha256_bytes(results_text.as_bytes()),
+    };
+    let manifest_text = ron::ser::to_string_pretty(&manifest, ron::ser::PrettyConfig::default().struct_names(true))?;
+    write(&out.join("manifest.ron"), manifest_text.as_bytes())?;
+    timings.total_s = t_run.elapsed().as_secs_f64();
+    let tt = ron::ser::to_string_pretty(&timings, ron::ser::PrettyConfig::default())?;
+    write(&out.join("timings.ron"), tt.as_bytes())?;
+    Ok(RunOutcome { manifest, manifest_text, results_text, events, timings })
+}
+
+/// Computes one stage into `<name>.tmp/` and moves it into place.
+fn compute(def: &StageDef, key: &str, inputs: Vec<InputRef>, run: &Path, threads: usize) -> Result<StageRecord> {
+    let dir = stage_dir(run, &def.name);
+    let tmp = run.join("stages").join(format!("{}.tmp", def.name));
+    // A killed training stage with the same key resumes from its checkpoints.
+    let pending = tmp.join("pending.key");
+    let resume = std::fs::read_to_string(&pending).map(|k| k.trim() == key).unwrap_or(false);
+    if !resume && tmp.exists() {
+        std::fs::remove_dir_all(&tmp).with_context(|| format!("cannot remove {}", tmp.display()))?;
+    }
+    std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
+    write(&pending, key.as_bytes())?;
+    let ctx = exec::Ctx { run, threads, resume };
+    let files = exec::compute(def, &ctx, &tmp)?;
+    let mut outputs = Vec::with_capacity(files.len());
+    for f in files {
+        let sha256 = sha256_file(&tmp.join(&f))?;
+        outputs.push(OutputFile { file: f, sha256 });
+    }
+    let rec = StageRecord { name: def.name.clone(), kind: def.kind, key: key.to_string(), inputs, outputs };
+    let text = ron::ser::to_string_pretty(&rec, ron::ser::PrettyConfig::default().struct_names(true))?;
+    write(&tmp.join("stage.ron"), text.as_bytes())?;
+    let _ = std::fs::remove_file(&pending);
+    if dir.exists() {
+        std::fs::remove_dir_all(&dir).with_context(|| format!("cannot remove {}", dir.display()))?;
+    }
+    std::fs::rename(&tmp, &dir).with_context(|| format!("cannot move {} to {}", tmp.display(), dir.display()))?;
+    Ok(rec)
+}
+
+pub(crate) fn write(path: &Path, bytes: &[u8]) -> Result<()> {
+    if let Some(d) = path.parent() {
+        std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
+    }
+    std::fs::write(path, bytes).with_context(|| format!("cannot write {}", path.display()))
+}

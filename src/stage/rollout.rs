@@ -1,0 +1,116 @@
+//! Stored evaluation rollouts: the raw observation the victim received at
+//! every step of the first few episodes, so that `repro diff` can name the
+//! first step and state dimension where two runs part.
+//!
+//! Format (`rollout.bin`, little-endian): magic `AGMRROLL`, u32 version (1),
+//! u32 obs_dim, u32 episodes, then per episode u32 steps followed by
+//! steps * obs_dim f32 (canonical bits: -0 as +0, one NaN).
+
+use crate::hash::canonical_bits;
+use anyhow::{bail, Context, Result};
+use std::path::Path;
+
+const MAGIC: &[u8; 8] = b"AGMRROLL";
+
+/// Observations per episode, per step, per dimension.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Rollouts {
+    pub obs_dim: usize,
+    /// episodes[e][t * obs_dim + j].
+    pub episodes: Vec<Vec<f32>>,
+}
+
+impl Rollouts {
+    pub fn steps(&self, e: usize) -> usize {
+        self.episodes[e].len() / self.obs_dim.max(1)
+    }
+
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut b = Vec::new();
+        b.extend_from_slice(MAGIC);
+        b.extend_from_slice(&1u32.to_le_bytes());
+        b.extend_from_slice(&(self.obs_dim as u32).to_le_bytes());
+        b.extend_from_slice(&(self.episodes.len() as u32).to_le_bytes());
+        for (e, ep) in self.episodes.iter().enumerate() {
+            b.extend_from_slice(&(self.steps(e) as u32).to_le_bytes());
+            for &x in ep {
+                b.extend_from_slice(&canonical_bits(x).to_le_bytes());
+            }
+        }
+        b
+    }
+
+    pub fn from_bytes(b: &[u8]) -> Result<Self> {
+        let mut at = 0usize;
+        let mut take = |n: usize| -> Result<&[u8]> {
+            if at + n > b.len() {
+                bail!("truncated rollout file");
+            }
+            let s = &b[at..at + n];
+            at += n;
+            Ok(s)
+        };
+        if take(8)? != MAGIC {
+            bail!("not a rollout file");
+        }
+        let u = |s: &[u8]| u32::from_le_bytes(s.try_into().unwrap()) as usize;
+        let version = u(take(4)?);
+        if version != 1 {
+            bail!("rollout format {version} (this build reads 1)");
+        }
+        let obs_dim = u(take(4)?);
+        let n = u(take(4)?);
+        let mut episodes = Vec::with_capacity(n);
+        for _ in 0..n {
+            let steps = u(take(4)?);
+            let raw = take(steps * obs_dim * 4)?;
+            episodes.push(raw.chunks_exact(4).map(|c| f32::from_bits(u32::from_le_bytes(c.try_into().unwrap()))).collect());
+        }
+        Ok(Rollouts { obs_dim, episodes })
+    }
+
+    pub fn read(path: &Path) -> Result<Self> {
+        let b = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+        Self::from_bytes(&b).with_context(|| format!("reading {}", path.display()))
+    }
+}
+
+/// Where two rollouts first differ.
+#[derive(Clone, Debug, PartialEq)]
+pub enum RolloutDiff {
+    /// Different numbers of stored episodes.
+    Episodes(usize, usize),
+    /// Episode `episode` ended after different numbers of steps (values equal before).
+    Length { episode: usize, a: usize, b: usize },
+    /// The first differing value: episode, step (1-based, the step whose
+    /// observation this is: 0 = the reset observation), dimension.
+    Value { episode: usize, step: usize, dim: usize, a: f32, b: f32 },
+}
+
+/// The first difference, scanning step by step across episodes (the
+/// earliest step of any episode wins; ties go to the lower episode).
+pub fn first_difference(a: &Rollouts, b: &Rollouts) -> Option<RolloutDiff> {
+    if a.episodes.len() != b.episodes.len() || a.obs_dim != b.obs_dim {
+        return Some(RolloutDiff::Episodes(a.episodes.len(), b.episodes.len()));
+    }
+    let d = a.obs_dim;
+    let max_t = (0..a.episodes.len()).map(|e| a.steps(e).max(b.steps(e))).max().unwrap_or(0);
+    for t in 0..max_t {
+        for e in 0..a.episodes.len() {
+            let (sa, sb) = (a.steps(e), b.steps(e));
+            if t >= sa || t >= sb {
+                if t < sa.max(sb) && sa != sb {
+                    return Some(RolloutDiff::Length { episode: e, a: sa, b: sb });
+                }
+                continue;
+            }
+            for j in 0..d {
+                let (x, y) = (a.episodes[e][t * d + j], b.episodes[e][t * d + j]);
+                if canonical_bits(x) != canonical_bits(y) {
+                    return Some(RolloutDiff::Value { episode: e, step: t, dim: j, a: x, b: y });
+                }
+            }
+        }
+    }
+    None
+}
