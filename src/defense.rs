@@ -31,6 +31,8 @@
 //! `root(s)/env`, learner `root(s)/defense` (streams `action`, `shuffle`;
 //! `init` is drawn and then replaced by the victim) and `attack`.
 
+#![allow(clippy::needless_range_loop)] // index loops show the fixed order
+
 use crate::attack::agmr::AgmrPolicy;
 use crate::attack::AttackConfig;
 use crate::env::{EnvBuilder, EnvConfig, VecEnv, VecEnvBuilder};
@@ -100,6 +102,11 @@ impl DefenseConfig {
             steps: self.steps.unwrap_or(victim.steps),
             ..victim.clone()
         }
+    }
+
+    /// The settings a resume must match: all but `iterations` and `checkpoint_every`.
+    pub fn resumable(&self) -> Self {
+        DefenseConfig { iterations: 0, checkpoint_every: 0, ..self.clone() }
     }
 
     /// The vector of `num_envs` envs this run trains on.
@@ -258,7 +265,11 @@ impl Learner for Defense {
         let (it, env, extra) = checkpoint::load_into_with(path, &mut self.ppo)?;
         let extra = extra.with_context(|| format!("{}: a victim-training checkpoint, not a defence one", path.display()))?;
         let e: DefenseExtra = ron::from_str(&extra).with_context(|| format!("{}: bad defence state", path.display()))?;
-        ensure!(e.config == self.cfg, "{}: the checkpoint was made with other defence settings", path.display());
+        ensure!(
+            e.config.resumable() == self.cfg.resumable(),
+            "{}: the checkpoint was made with other defence settings (only iterations and checkpoint_every may change)",
+            path.display()
+        );
         ensure!(e.victim_hash == self.victim_hash, "{}: the checkpoint started from another victim", path.display());
         ensure!(e.adversary_hash == self.adversary_hash, "{}: the checkpoint used another adversary", path.display());
         e.attack_rng.restore(&mut self.hook.rng, "attack")?;

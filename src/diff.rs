@@ -8,6 +8,7 @@
 use crate::env::OBS_NAMES;
 use crate::nn::io::{self, Data};
 use crate::stage::rollout::{first_difference, RolloutDiff, Rollouts};
+use crate::spec::StageKind;
 use crate::stage::{stage_dir, Manifest, StageRecord};
 use anyhow::{Context, Result};
 use std::fmt::Write;
@@ -71,6 +72,25 @@ pub fn diff_dirs(a: &Path, b: &Path) -> Result<Verdict> {
             let _ = writeln!(s, "  its keys differ too (its config or its inputs differ): {} vs {}", &ra.key[..16], &rb.key[..16]);
         }
         explain(&mut s, a, b, ra, rb)?;
+        // Every later stage that differs, and the first differing rollout.
+        let later: Vec<(&StageRecord, &StageRecord)> = ma
+            .stages
+            .iter()
+            .skip_while(|r| r.name != ra.name)
+            .skip(1)
+            .filter_map(|x| mb.stages.iter().find(|y| y.name == x.name).map(|y| (x, y)))
+            .filter(|(x, y)| x.outputs != y.outputs)
+            .collect();
+        if ra.kind != StageKind::Evaluate {
+            if let Some((x, y)) = later.iter().find(|(x, _)| x.kind == StageKind::Evaluate) {
+                let _ = writeln!(s, "first evaluation whose outputs differ: {}", x.name);
+                explain(&mut s, a, b, x, y)?;
+            }
+        }
+        if !later.is_empty() {
+            let names: Vec<&str> = later.iter().map(|(x, _)| x.name.as_str()).collect();
+            let _ = writeln!(s, "{} later stage(s) differ as well: {}", names.len(), names.join(", "));
+        }
         return Ok(Verdict::Differ(s));
     }
     if let Some(rb) = mb.stages.iter().find(|r| !ma.stages.iter().any(|x| x.name == r.name)) {

@@ -1,6 +1,8 @@
 //! Subcommands. Each parses its arguments with clap and prints RON.
 
+mod adversary;
 mod bench;
+mod run;
 mod sim;
 mod train;
 
@@ -21,6 +23,14 @@ enum Cmd {
     Train(train::TrainArgs),
     /// Evaluate a victim: R, V, F over seeded episodes.
     Eval(train::EvalArgs),
+    /// Train the AGMR adversary against a frozen victim (checkpoints, CSV log, bit-exact --resume).
+    TrainAdversary(adversary::TrainAdversaryArgs),
+    /// Fine-tune a victim under a trained AGMR adversary's attack (the paper's defence).
+    Defend(adversary::DefendArgs),
+    /// Run a spec (specs/*.ron): every stage, content-addressed, into a run folder.
+    Run(run::RunArgs),
+    /// Compare two run folders: "identical", or the first divergence.
+    Diff(run::DiffArgs),
     /// Measure throughput.
     #[command(subcommand)]
     Bench(BenchCmd),
@@ -46,6 +56,10 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Cmd::Sim(a) => sim::sim(a),
         Cmd::Train(a) => train::train_cmd(a),
         Cmd::Eval(a) => train::eval_cmd(a),
+        Cmd::TrainAdversary(a) => adversary::train_adversary_cmd(a),
+        Cmd::Defend(a) => adversary::defend_cmd(a),
+        Cmd::Run(a) => run::run_cmd(a),
+        Cmd::Diff(a) => run::diff_cmd(a),
         Cmd::Bench(BenchCmd::Sim(a)) => sim::bench(a),
         Cmd::Bench(BenchCmd::Nn(a)) => bench::nn(a),
         Cmd::Bench(BenchCmd::Attacks(a)) => bench::attacks(a),

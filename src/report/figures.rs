@@ -48,7 +48,7 @@ fn register_font() {
 fn size(fig: &Figure) -> (u32, u32) {
     let cols = fig.cols.max(1);
     let rows = fig.panels.len().div_ceil(cols).max(1);
-    (520 * cols as u32, 360 * rows as u32 + 40)
+    (640 * cols as u32, 400 * rows as u32 + 40)
 }
 
 pub fn write_svg(fig: &Figure, path: &Path) -> Result<()> {

@@ -266,16 +266,18 @@ fn fig1(plan: &Plan, run: &Path, evals: &[EvalOutput]) -> Result<(Vec<Table>, Op
     for (j, name) in crate::env::OBS_NAMES.iter().enumerate() {
         let eta = rec.column(&format!("eta_{name}")).unwrap_or_default();
         let mask = rec.column(&format!("mask_{name}")).unwrap_or_default();
+        let mut k = 0usize; // index of the row within episode 0
         for (i, &x) in eta.iter().enumerate() {
             mean_eta[j] += x / all_rows;
             if mask.get(i).map_or(false, |m| *m == 1.0) {
                 mask_freq[j] += 1.0 / all_rows;
             }
             if episode[i] == 0.0 {
-                let b = (i * bins) / n.max(1);
-                cells[j][b.min(bins - 1)] += x / eps;
+                let b = ((k * bins) / n.max(1)).min(bins - 1);
+                k += 1;
+                cells[j][b] += x / eps;
                 if j == 0 {
-                    counts[b.min(bins - 1)] += 1;
+                    counts[b] += 1;
                 }
             }
         }
@@ -297,7 +299,7 @@ fn fig1(plan: &Plan, run: &Path, evals: &[EvalOutput]) -> Result<(Vec<Table>, Op
         notes: vec!["The paper gives no numbers for Fig. 1 (a heatmap of perturbation magnitudes across state dimensions).".into()],
     };
     let fig = Figure {
-        title: "AGMR perturbation |eta| / eps per state dimension (episode 0)".into(),
+        title: "AGMR |eta| / eps per state dimension".into(),
         cols: 1,
         panels: vec![Panel {
             title: format!("{}, eps {}", t.name(), eps),

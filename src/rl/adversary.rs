@@ -45,6 +45,8 @@
 //! `root(s)/env`, learner `root(s)/adversary` with streams `init` (mask then
 //! value network), `attack`, `victim`, `shuffle`.
 
+#![allow(clippy::needless_range_loop)] // index loops show the fixed order
+
 use super::checkpoint::RngState;
 use super::gae::{gae, normalise_advantages};
 use super::ppo::Agent;
@@ -166,6 +168,12 @@ impl AdversaryConfig {
         ensure!((0.0..=1.0).contains(&self.gamma) && (0.0..=1.0).contains(&self.lambda), "adversary: gamma and lambda must be in [0, 1]");
         ensure!(self.attack.agmr_sample, "adversary.attack.agmr_sample must be true: PPO trains on sampled masks");
         self.attack.validate()
+    }
+
+    /// The settings a resume must match: all but `iterations` and
+    /// `checkpoint_every` (a run may be extended, as victim training may).
+    pub fn resumable(&self) -> Self {
+        AdversaryConfig { iterations: 0, checkpoint_every: 0, ..self.clone() }
     }
 
     /// The vector of envs this run trains on (`threads` for stepping).
@@ -672,7 +680,11 @@ pub fn load_checkpoint(path: &Path, a: &mut Adversary) -> Result<(u64, Vec<u64>)
     let meta: AdversaryCheckpoint = ron::from_str(l.meta.as_deref().with_context(|| format!("{}: no checkpoint metadata", path.display()))?)
         .with_context(|| format!("{}: bad adversary checkpoint metadata", path.display()))?;
     ensure!(meta.format == CKPT_FORMAT, "{}: adversary checkpoint format {} (this build reads {CKPT_FORMAT})", path.display(), meta.format);
-    ensure!(meta.config == a.cfg, "{}: the checkpoint was made with other adversary settings; resume with the original ones", path.display());
+    ensure!(
+        meta.config.resumable() == a.cfg.resumable(),
+        "{}: the checkpoint was made with other adversary settings; resume with the original ones (only iterations and checkpoint_every may change)",
+        path.display()
+    );
     ensure!(meta.victim_hash == a.victim_hash, "{}: the checkpoint attacks another victim (hash {}, given {})", path.display(), meta.victim_hash, a.victim_hash);
     l.into_params(&mut a.params_mut())?;
     let names: Vec<(String, Vec<usize>)> = a.params().iter().map(|p| (p.name.clone(), p.shape.clone())).collect();

@@ -320,7 +320,7 @@ impl Ppo {
                 bail!("stopped at step {t} (test hook)");
             }
             // raisim: observe(update_statistics=True) before every action.
-            let update = hook.as_ref().map_or(true, |h| h.update_normaliser());
+            let update = hook.as_ref().is_none_or(|h| h.update_normaliser());
             let mut obs = self.agent.norm.observe(&raw, update);
             if let Some(h) = hook.as_mut() {
                 obs = h.transform(&self.agent.policy, obs).with_context(|| format!("observation hook at step {t}"))?;

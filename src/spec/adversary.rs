@@ -1,44 +1,113 @@
-//! The adversary and defence parts of a spec: how many iterations, and the
-//! learners' settings. The stage code hands these to `rl::adversary` and
-//! `defense` (the AGMR trainer and the adversarial fine-tuning).
+//! The adversary and defence parts of a spec. They hold every field of
+//! `rl::adversary::AdversaryConfig` and `defense::DefenseConfig` except the
+//! seed, the terrain, the env settings and the attack, which the spec gives
+//! once for all stages (the spec's `seed`, each terrain, `victim.env` and
+//! `attack`). The conversions list every field, so a new field of those
+//! configs is a compile error here until the spec carries it.
 
-use super::{apply_ppo, Plan, Scale, Spec};
-use crate::rl::ppo::PpoConfig;
+use super::{Plan, Scale, Spec};
+use crate::attack::AttackConfig;
+use crate::defense::DefenseConfig;
+use crate::env::EnvConfig;
+use crate::rl::adversary::{AdversaryConfig, VictimAction};
 use crate::ronfile::{DataError, Parsed};
+use crate::terrain::TerrainKind;
 use serde::{Deserialize, Serialize};
 
 /// AGMR adversary training (paper: 2e3 iterations, 3 x 64 mask and value
-/// networks, lr 3e-4, GAE lambda 1).
+/// networks, lr 3e-4, GAE lambda 1). Fields as `AdversaryConfig`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AdversarySpec {
-    /// PPO iterations of the adversary.
     pub iterations: u64,
-    /// Checkpoint period (iterations).
     pub checkpoint_every: u64,
-    /// The adversary's PPO settings (rollout sizes, lr, lambda, networks).
-    pub ppo: PpoConfig,
+    pub num_envs: usize,
+    pub steps: usize,
+    pub epochs: usize,
+    pub minibatches: usize,
+    pub clip: f32,
+    pub gamma: f32,
+    pub lambda: f32,
+    pub lr: f64,
+    pub max_grad_norm: f32,
+    pub hidden: Vec<usize>,
+    pub leaky_slope: f32,
+    pub mask_out_gain: f64,
+    pub value_out_gain: f64,
+    pub fall_reward: f32,
+    pub victim_action: VictimAction,
 }
 
-/// The defence: the victim fine-tuned under AGMR (paper: 200 iterations at
-/// lr 3e-4, everything else as victim training).
+impl AdversarySpec {
+    /// The trainer's config for one terrain.
+    pub fn config(&self, seed: u64, terrain: TerrainKind, env: &EnvConfig, attack: &AttackConfig) -> AdversaryConfig {
+        AdversaryConfig {
+            seed,
+            terrain,
+            env: env.clone(),
+            iterations: self.iterations,
+            checkpoint_every: self.checkpoint_every,
+            num_envs: self.num_envs,
+            steps: self.steps,
+            epochs: self.epochs,
+            minibatches: self.minibatches,
+            clip: self.clip,
+            gamma: self.gamma,
+            lambda: self.lambda,
+            lr: self.lr,
+            max_grad_norm: self.max_grad_norm,
+            hidden: self.hidden.clone(),
+            leaky_slope: self.leaky_slope,
+            mask_out_gain: self.mask_out_gain,
+            value_out_gain: self.value_out_gain,
+            fall_reward: self.fall_reward,
+            victim_action: self.victim_action,
+            attack: attack.clone(),
+        }
+    }
+}
+
+/// The defence (paper: 200 iterations at lr 3e-4, everything else as the
+/// victim's training). Fields as `DefenseConfig`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DefenseSpec {
-    /// Fine-tuning iterations.
     pub iterations: u64,
-    /// Checkpoint period (iterations).
     pub checkpoint_every: u64,
-    /// The fine-tuning learning rate (initial lr of the adaptive schedule).
+    /// Initial lr of the victim's adaptive schedule.
     pub lr: f64,
+    /// Parallel envs; None: the victim's.
+    pub num_envs: Option<usize>,
+    /// Steps per env per iteration; None: the victim's.
+    pub steps: Option<usize>,
+    pub update_normaliser: bool,
+}
+
+impl DefenseSpec {
+    /// The defence's config for one terrain.
+    pub fn config(&self, seed: u64, terrain: TerrainKind, env: &EnvConfig, attack: &AttackConfig) -> DefenseConfig {
+        DefenseConfig {
+            seed,
+            terrain,
+            env: env.clone(),
+            iterations: self.iterations,
+            checkpoint_every: self.checkpoint_every,
+            lr: self.lr,
+            num_envs: self.num_envs,
+            steps: self.steps,
+            update_normaliser: self.update_normaliser,
+            attack: attack.clone(),
+        }
+    }
 }
 
 pub(super) fn validate(s: &Spec, p: &Parsed<Spec>) -> Result<(), DataError> {
-    if let Err(e) = s.adversary.ppo.validate() {
-        return Err(p.error_at(&["adversary", "ppo"], format!("{e:#}")));
+    let t = s.terrains.first().copied().unwrap_or(TerrainKind::Flat);
+    if let Err(e) = s.adversary.config(s.seed, t, &s.victim.env, &s.attack).validate() {
+        return Err(p.error_at(&["adversary"], format!("{e:#}")));
     }
-    if s.adversary.iterations == 0 || s.adversary.checkpoint_every == 0 {
-        return Err(p.error_at(&["adversary", "iterations"], "adversary.iterations and checkpoint_every must be positive"));
+    if s.adversary.iterations == 0 {
+        return Err(p.error_at(&["adversary", "iterations"], "adversary.iterations must be positive"));
     }
     if s.defense.iterations == 0 || s.defense.checkpoint_every == 0 {
         return Err(p.error_at(&["defense", "iterations"], "defense.iterations and checkpoint_every must be positive"));
@@ -50,7 +119,10 @@ pub(super) fn validate(s: &Spec, p: &Parsed<Spec>) -> Result<(), DataError> {
 }
 
 pub(super) fn validate_plan(plan: &Plan) -> anyhow::Result<()> {
-    plan.adversary.ppo.validate()
+    let t = plan.terrains.first().copied().unwrap_or(TerrainKind::Flat);
+    plan.adversary.config(plan.seed, t, &plan.victim.env, &plan.attack).validate()?;
+    let d = plan.defense.config(plan.seed, t, &plan.victim.env, &plan.attack);
+    d.ppo_config(&plan.victim.ppo).validate()
 }
 
 pub(super) fn apply_scale(adv: &mut AdversarySpec, def: &mut DefenseSpec, sc: &Scale) {
@@ -64,5 +136,15 @@ pub(super) fn apply_scale(adv: &mut AdversarySpec, def: &mut DefenseSpec, sc: &S
         adv.checkpoint_every = n;
         def.checkpoint_every = n;
     }
-    apply_ppo(&mut adv.ppo, sc);
+    if let Some(n) = sc.num_envs {
+        adv.num_envs = n;
+        def.num_envs = Some(n);
+    }
+    if let Some(n) = sc.steps {
+        adv.steps = n;
+        def.steps = Some(n);
+    }
+    if let Some(n) = sc.minibatches {
+        adv.minibatches = n;
+    }
 }

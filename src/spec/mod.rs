@@ -182,6 +182,8 @@ pub struct Spec {
     pub element: String,
     /// One line on what is reproduced.
     pub title: String,
+    /// The scale `repro run` uses without `--scale`.
+    pub default_scale: String,
     /// Master seed of every stage.
     pub seed: u64,
     /// Terrains (one victim, adversary and defended victim per terrain).
@@ -257,6 +259,9 @@ impl LoadedSpec {
             if !s.scales.contains_key(req) {
                 return Err(p.error_at(&["scales"], format!("scale {req:?} is missing (every spec needs paper, reduced and smoke)")));
             }
+        }
+        if !s.scales.contains_key(&s.default_scale) {
+            return Err(p.error_at(&["default_scale"], format!("default_scale {:?} is not one of the spec's scales", s.default_scale)));
         }
         if s.stages.is_empty() {
             return Err(p.error_at(&["stages"], "no stages"));

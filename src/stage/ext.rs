@@ -1,50 +1,61 @@
 //! The stages built on the AGMR adversary trainer (`rl::adversary`) and the
-//! defence (`defense`). Until those exist in this build, these stages fail
-//! with a clear error rather than produce anything.
+//! defence (`defense`).
 
 use super::exec::Ctx;
 use crate::attack::{AgmrPolicy, AttackConfig};
 use crate::env::EnvConfig;
+use crate::rl::ppo::Agent;
+use crate::rl::train::RunOpts;
 use crate::spec::{AdversarySpec, DefenseSpec, VictimSpec};
 use crate::terrain::TerrainKind;
-use anyhow::{bail, Result};
+use anyhow::{Context, Result};
 use std::path::Path;
 
-const MISSING: &str = "not available in this build: the AGMR adversary trainer (src/rl/adversary.rs) and the defence (src/defense.rs) are not wired into the stage graph yet";
+/// The file a TrainAdversary stage leaves the trained adversary in.
+pub const ADVERSARY: &str = "adversary.safetensors";
 
-/// Trains the AGMR adversary against the victim at `victim` into `dir`
-/// (log.csv and its result file); returns the result files.
-#[allow(clippy::too_many_arguments)]
-pub fn train_adversary(
-    _seed: u64,
-    _terrain: TerrainKind,
-    _env: &EnvConfig,
-    _attack: &AttackConfig,
-    _adversary: &AdversarySpec,
-    _victim: &Path,
-    _dir: &Path,
-    _ctx: &Ctx,
-) -> Result<Vec<String>> {
-    bail!("stage TrainAdversary is {MISSING}")
+fn opts() -> RunOpts {
+    RunOpts { progress: true, stop_at: None }
 }
 
-/// Fine-tunes the victim under AGMR into `dir` (log.csv, policy.safetensors).
+/// Trains the AGMR adversary against the victim at `victim` into `dir`
+/// (log.csv, ckpt/, adversary.safetensors); returns the result files.
+#[allow(clippy::too_many_arguments)]
+pub fn train_adversary(
+    seed: u64,
+    terrain: TerrainKind,
+    env: &EnvConfig,
+    attack: &AttackConfig,
+    adversary: &AdversarySpec,
+    victim: &Path,
+    dir: &Path,
+    ctx: &Ctx,
+) -> Result<Vec<String>> {
+    let agent = Agent::load(victim).with_context(|| format!("loading the victim {}", victim.display()))?.0;
+    let cfg = adversary.config(seed, terrain, env, attack);
+    crate::rl::adversary::train_adversary(&cfg, agent, dir, ctx.resume, ctx.threads, &opts())?;
+    Ok(vec![ADVERSARY.into()])
+}
+
+/// Fine-tunes the victim under AGMR into `dir` (log.csv, ckpt/, policy.safetensors).
 #[allow(clippy::too_many_arguments)]
 pub fn defend(
-    _seed: u64,
-    _terrain: TerrainKind,
-    _victim: &VictimSpec,
-    _attack: &AttackConfig,
-    _defense: &DefenseSpec,
-    _victim_path: &Path,
-    _adversary_dir: &Path,
-    _dir: &Path,
-    _ctx: &Ctx,
+    seed: u64,
+    terrain: TerrainKind,
+    victim: &VictimSpec,
+    attack: &AttackConfig,
+    defense: &DefenseSpec,
+    victim_path: &Path,
+    adversary_dir: &Path,
+    dir: &Path,
+    ctx: &Ctx,
 ) -> Result<()> {
-    bail!("stage Defend is {MISSING}")
+    let cfg = defense.config(seed, terrain, &victim.env, attack);
+    crate::defense::defend(&cfg, victim_path, &adversary_dir.join(ADVERSARY), dir, ctx.resume, ctx.threads, &opts())?;
+    Ok(())
 }
 
 /// The trained mask network of a TrainAdversary stage folder.
-pub fn load_adversary(_dir: &Path) -> Result<AgmrPolicy> {
-    bail!("attack agmr in an evaluation stage is {MISSING}")
+pub fn load_adversary(dir: &Path) -> Result<AgmrPolicy> {
+    crate::rl::adversary::load_agmr_policy(&dir.join(ADVERSARY))
 }

@@ -4,7 +4,7 @@
 //! training per terrain, adversary training, defence, one evaluation per
 //! (terrain, victim, attack, eps), and the renders. A stage's key is
 //!
-//! `sha256("agmr-repro/stage/v1" || len || canonical RON of its config || for each input: len || name || len || output digest)`
+//! `sha256("agmr-repro/stage/v1" || CODE_VERSION || len || canonical RON of its config || for each input: len || name || len || output digest)`
 //!
 //! where an input's output digest is the sha256 over its `(file, sha256)`
 //! pairs. Nothing else enters a key: no wall-clock time, no thread count, no
@@ -269,11 +269,18 @@ pub fn eval_name(terrain: crate::terrain::TerrainKind, victim: VictimKind, attac
     }
 }
 
+/// The version of the result-bearing code, part of every key: bump it when
+/// a change of the code (not of a spec) changes any stage's outputs, so that
+/// stored stages of older code are never reused. (`cargo test` catches a
+/// forgotten bump: the golden manifests then differ.)
+pub const CODE_VERSION: u32 = 1;
+
 /// The key of a stage with the given inputs.
 pub fn stage_key(def: &StageDef, inputs: &[InputRef]) -> String {
     let cfg = ron::ser::to_string(&def.config).expect("stage configs serialise");
     let mut h = crate::hash::Hasher::new();
     h.bytes(b"agmr-repro/stage/v1");
+    h.u64(CODE_VERSION as u64);
     h.bytes(cfg.as_bytes());
     for i in inputs {
         h.bytes(i.stage.as_bytes()).bytes(i.digest.as_bytes());
@@ -437,7 +444,7 @@ fn compute(def: &StageDef, key: &str, inputs: Vec<InputRef>, run: &Path, threads
     Ok(rec)
 }
 
-pub(crate) fn write(path: &Path, bytes: &[u8]) -> Result<()> {
+pub fn write(path: &Path, bytes: &[u8]) -> Result<()> {
     if let Some(d) = path.parent() {
         std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
     }

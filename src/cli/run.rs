@@ -1,0 +1,140 @@
+//! `repro run SPEC` and `repro diff DIR_A DIR_B`.
+
+use agmr_repro::diff::{diff_dirs, Verdict};
+use agmr_repro::spec;
+use agmr_repro::stage::{self, Event, RunOptions};
+use anyhow::{bail, Context};
+use clap::Args;
+use std::path::{Path, PathBuf};
+
+#[derive(Args)]
+pub struct RunArgs {
+    /// The spec file (e.g. specs/smoke.ron).
+    spec: PathBuf,
+    /// Scale: paper, reduced, smoke (default: the spec's default_scale).
+    #[arg(long)]
+    scale: Option<String>,
+    /// Run folder (default: runs/<spec>-<scale>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Threads (default: all cores); results do not depend on it.
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Recompute every stage (delete the run folder's stages first).
+    #[arg(long)]
+    fresh: bool,
+    /// Compare manifest and results with golden/<spec>.<scale>.*.snap; non-zero exit on any difference.
+    #[arg(long)]
+    check: bool,
+    /// Write this run's manifest and results as the golden files of this spec and scale.
+    #[arg(long, conflicts_with = "check")]
+    bless: bool,
+    /// No progress lines.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+/// golden/ beside the specs folder the spec lives in.
+pub fn golden_dir(spec: &Path) -> PathBuf {
+    let dir = spec.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    dir.join("..").join("golden")
+}
+
+/// `golden/<spec>.<scale>.<what>.snap`, the name insta gives `assert_snapshot!("<spec>.<scale>.<what>", ..)`.
+pub fn golden_path(spec: &Path, name: &str, scale: &str, what: &str) -> PathBuf {
+    golden_dir(spec).join(format!("{name}.{scale}.{what}.snap"))
+}
+
+/// The content of an insta snapshot file (after its metadata header).
+pub fn snapshot_body(text: &str) -> String {
+    let mut parts = text.splitn(3, "---\n");
+    let (_, _, body) = (parts.next(), parts.next(), parts.next());
+    body.unwrap_or(text).trim_end().to_string()
+}
+
+fn snapshot_file(body: &str, expr: &str) -> String {
+    format!("---\nsource: repro run --bless\nexpression: {expr}\n---\n{}\n", body.trim_end())
+}
+
+pub fn run_cmd(a: RunArgs) -> anyhow::Result<()> {
+    let loaded = spec::load(&a.spec)?;
+    let scale = a.scale.clone().unwrap_or_else(|| loaded.spec().default_scale.clone());
+    let plan = loaded.resolve(&scale)?;
+    let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(format!("{}-{scale}", loaded.name)));
+    let threads = super::threads(a.threads);
+    let quiet = a.quiet;
+    let opts = RunOptions {
+        threads,
+        fresh: a.fresh,
+        log: Box::new(move |m: &str| {
+            if !quiet {
+                eprintln!("{m}");
+            }
+        }),
+    };
+    eprintln!("repro run {} --scale {scale} -> {} ({threads} threads)", a.spec.display(), out.display());
+    let o = stage::run(&plan, &out, opts)?;
+    for e in &o.events {
+        if let Event::Corrupted { stage, file, why } = e {
+            eprintln!("warning: stage {stage}: stored {file} failed verification ({why}); it was recomputed");
+        }
+    }
+    let reused = o.events.iter().filter(|e| matches!(e, Event::Reused(_))).count();
+    println!("(");
+    println!("    spec: {:?},", loaded.name);
+    println!("    scale: {scale:?},");
+    println!("    out: {:?},", out.display().to_string());
+    println!("    stages: {}, reused: {reused},", o.manifest.stages.len());
+    println!("    manifest_sha256: {:?},", agmr_repro::hash::sha256_bytes(o.manifest_text.as_bytes()));
+    println!("    results_sha256: {:?},", o.manifest.results_sha256);
+    println!("    wall_s: {:.2},", o.timings.total_s);
+    println!(")");
+    let golden_m = golden_path(&a.spec, &loaded.name, &scale, "manifest");
+    let golden_r = golden_path(&a.spec, &loaded.name, &scale, "results");
+    if a.bless {
+        stage::write(&golden_m, snapshot_file(&o.manifest_text, "manifest").as_bytes())?;
+        stage::write(&golden_r, snapshot_file(&o.results_text, "results").as_bytes())?;
+        let t = golden_path(&a.spec, &loaded.name, &scale, "timings").with_extension("ron");
+        std::fs::copy(out.join("timings.ron"), &t).with_context(|| format!("cannot write {}", t.display()))?;
+        eprintln!("blessed {} and {}", golden_m.display(), golden_r.display());
+    }
+    if a.check {
+        let mut report = String::new();
+        for (path, ours, what) in [(&golden_m, &o.manifest_text, "manifest"), (&golden_r, &o.results_text, "results")] {
+            let want = std::fs::read_to_string(path)
+                .with_context(|| format!("--check: no golden {what} for spec {} at scale {scale} ({})", loaded.name, path.display()))?;
+            let want = snapshot_body(&want);
+            let ours = ours.trim_end();
+            if want != ours {
+                let d = similar::TextDiff::from_lines(want.as_str(), ours);
+                report.push_str(&format!("{what} differs from {} (- golden, + this run):\n", path.display()));
+                report.push_str(&d.unified_diff().context_radius(2).to_string());
+            }
+        }
+        if !report.is_empty() {
+            bail!("--check failed for {} at scale {scale}:\n{report}", loaded.name);
+        }
+        eprintln!("check: manifest and results equal the golden files of {} at scale {scale}", loaded.name);
+    }
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct DiffArgs {
+    a: PathBuf,
+    b: PathBuf,
+}
+
+/// Prints "identical" (exit 0) or the first divergence (exit 1).
+pub fn diff_cmd(a: DiffArgs) -> anyhow::Result<()> {
+    match diff_dirs(&a.a, &a.b)? {
+        Verdict::Identical => {
+            println!("identical");
+            Ok(())
+        }
+        Verdict::Differ(s) => {
+            print!("{s}");
+            std::process::exit(1);
+        }
+    }
+}

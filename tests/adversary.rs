@@ -1,0 +1,418 @@
+//! The AGMR adversary's training and the defence: the same bits with 1 and
+//! 2 threads, natively and under qemu Nehalem, straight and killed-then-
+//! resumed; the mask network equal bit for bit in its training form (src/nn
+//! Mlp) and its attack form (AgmrPolicy); the training-time attack equal to
+//! the evaluation-time one; the PPO ratio exactly 1 before the first update.
+
+#![allow(clippy::assign_op_pattern)]
+
+mod common;
+
+use agmr_repro::attack::agmr::{bernoulli_log_prob, AgmrPolicy};
+use agmr_repro::attack::{self, AttackConfig};
+use agmr_repro::defense::{defend, run_defense, DefenseConfig};
+use agmr_repro::env::EnvConfig;
+use agmr_repro::nn::dev;
+use agmr_repro::nn::mlp::Mlp;
+use agmr_repro::nn::Mat;
+use agmr_repro::rl::adversary::{
+    agmr_step, bernoulli_log_prob_t, load_agmr_policy, mlp_to_agmr_policy, run_adversary, train_adversary, Adversary,
+    AdversaryConfig, AdversaryStats,
+};
+use agmr_repro::rl::ppo::{Agent, ObsHook, Ppo, PpoConfig};
+use agmr_repro::rl::train::RunOpts;
+use agmr_repro::rl::{Rollout, Transition};
+use agmr_repro::seed::SeedKey;
+use agmr_repro::nn::mlp::GaussianPolicy;
+use dfdx::prelude::*;
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use std::path::{Path, PathBuf};
+
+// ------------------------------------------------------------------ helpers
+
+/// The point mass of tests/ppo.rs: obs (x, y, vx, vy), reward for staying
+/// near the origin, a "fall" beyond radius 2, a time limit.
+struct PointMass {
+    n: usize,
+    limit: u32,
+    state: Vec<[f32; 4]>,
+    t: Vec<u32>,
+    episodes: Vec<u64>,
+    key: SeedKey,
+}
+
+impl PointMass {
+    fn new(n: usize, limit: u32, seed: u64) -> Self {
+        PointMass { n, limit, state: vec![[0.0; 4]; n], t: vec![0; n], episodes: vec![0; n], key: SeedKey::root(seed).child("toy") }
+    }
+    fn reset_one(&mut self, i: usize) {
+        let mut r: ChaCha8Rng = self.key.stream(&format!("{i}/{}", self.episodes[i]));
+        self.episodes[i] += 1;
+        self.state[i] = [r.gen_range(-1.0..1.0), r.gen_range(-1.0..1.0), 0.0, 0.0];
+        self.t[i] = 0;
+    }
+}
+
+impl Rollout for PointMass {
+    fn num_envs(&self) -> usize {
+        self.n
+    }
+    fn obs_dim(&self) -> usize {
+        4
+    }
+    fn act_dim(&self) -> usize {
+        2
+    }
+    fn reset_all(&mut self) -> anyhow::Result<Vec<f32>> {
+        for i in 0..self.n {
+            self.reset_one(i);
+        }
+        Ok(self.state.concat())
+    }
+    fn step(&mut self, a: &[f32]) -> anyhow::Result<Transition> {
+        let mut tr = Transition::default();
+        for i in 0..self.n {
+            let s = &mut self.state[i];
+            let (ax, ay) = (a[2 * i].clamp(-1.0, 1.0), a[2 * i + 1].clamp(-1.0, 1.0));
+            s[2] = 0.9 * s[2] + 0.1 * ax;
+            s[3] = 0.9 * s[3] + 0.1 * ay;
+            s[0] = s[0] + 0.1 * s[2];
+            s[1] = s[1] + 0.1 * s[3];
+            self.t[i] += 1;
+            let d2 = s[0] * s[0] + s[1] * s[1];
+            let fell = d2 > 4.0;
+            let done = fell || self.t[i] >= self.limit;
+            tr.reward.push(1.0 - d2 - 0.01 * (ax * ax + ay * ay));
+            tr.vx.push(s[2]);
+            tr.terminal_obs.extend_from_slice(&self.state[i]);
+            tr.done.push(done);
+            tr.fell.push(fell);
+            if done {
+                self.reset_one(i);
+            }
+            tr.obs.extend_from_slice(&self.state[i]);
+        }
+        Ok(tr)
+    }
+    fn save_state(&self) -> Vec<u64> {
+        self.episodes.clone()
+    }
+    fn restore_state(&mut self, s: &[u64]) -> anyhow::Result<()> {
+        anyhow::ensure!(s.len() == self.n, "wrong env state length");
+        self.episodes = s.to_vec();
+        Ok(())
+    }
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("agmr-adv-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// A small untrained victim with a non-trivial normaliser.
+fn victim(obs_dim: usize, act_dim: usize, seed: u64) -> (Agent, PpoConfig) {
+    let cfg = PpoConfig { hidden: vec![32, 32], ..PpoConfig::default() };
+    let mut a = Agent::new(&cfg, obs_dim, act_dim, &mut SeedKey::root(seed).stream("victim"));
+    let mut r = SeedKey::root(seed).stream("norm");
+    let batch: Vec<f32> = (0..8 * obs_dim).map(|k| r.gen_range(-1.0f32..1.0) * (1 + k % 3) as f32 + 0.1).collect();
+    a.norm.update(&batch);
+    (a, cfg)
+}
+
+/// Adversary settings for the toy env.
+fn toy_cfg(envs: usize, steps: usize, iterations: u64) -> AdversaryConfig {
+    AdversaryConfig { num_envs: envs, steps, iterations, checkpoint_every: 1, gamma: 0.99, ..AdversaryConfig::default() }
+}
+
+/// Adversary settings for the real env: short episodes so time-limit ends occur.
+fn real_cfg(envs: usize, steps: usize, iterations: u64) -> AdversaryConfig {
+    AdversaryConfig {
+        num_envs: envs,
+        steps,
+        iterations,
+        checkpoint_every: 1,
+        env: EnvConfig { max_steps: 15, ..EnvConfig::default() },
+        ..AdversaryConfig::default()
+    }
+}
+
+fn strip_log(dir: &Path) -> Vec<String> {
+    std::fs::read_to_string(dir.join("log.csv")).unwrap().lines().map(|l| l.rsplit_once(',').unwrap().0.to_string()).collect()
+}
+
+fn mask_mlp(seed: u64, d: usize) -> Mlp {
+    let (v, _) = victim(d, 2, seed);
+    Adversary::new(&AdversaryConfig { mask_out_gain: 1.4, ..AdversaryConfig::default() }, v, &SeedKey::root(seed)).unwrap().mask
+}
+
+// ------------------------------------------------------------------ numerics
+
+#[test]
+fn mask_probs_of_mlp_and_agmr_policy_are_identical() {
+    let d = 34;
+    let mlp = mask_mlp(5, d);
+    let pol = mlp_to_agmr_policy(&mlp).unwrap();
+    let mut r = SeedKey::root(1).stream("x");
+    let n = 257;
+    let x: Vec<f32> = (0..n * d).map(|_| r.gen_range(-4.0f32..4.0)).collect();
+    let z = mlp.infer(&x, n);
+    let zp = pol.logits(&x);
+    assert_eq!(z.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), zp.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+    let p_mlp: Vec<u32> = z.iter().map(|&v| agmr_repro::attack::agmr::sigmoid(v).to_bits()).collect();
+    let p_pol: Vec<u32> = pol.probs(&x).iter().map(|v| v.to_bits()).collect();
+    assert_eq!(p_mlp, p_pol);
+    // Logits are not trivially 0 or saturated.
+    assert!(z.iter().any(|&v| v > 0.5) && z.iter().any(|&v| v < -0.5), "{:?}", &z[..8]);
+}
+
+#[test]
+fn log_prob_op_matches_the_rollout_formula_and_its_gradient() {
+    let (b, d) = (5, 7);
+    let mut r = SeedKey::root(2).stream("lp");
+    let z: Vec<f32> = (0..b * d).map(|_| r.gen_range(-6.0f32..6.0)).collect();
+    let m: Vec<f32> = (0..b * d).map(|_| if r.gen_bool(0.5) { 1.0 } else { 0.0 }).collect();
+    let zt: Mat = dev().tensor_from_vec(z.clone(), (b, d));
+    let lp = bernoulli_log_prob_t(zt.leaky_trace(), &m);
+    assert_eq!(lp.as_vec(), bernoulli_log_prob(&z, &m, d), "forward must be the rollout's formula bit for bit");
+    let g = lp.sum::<(), _>().backward();
+    let gz = g.get(&zt).as_vec();
+    for k in 0..b * d {
+        let h = 1e-2f32;
+        let (mut zp, mut zm) = (z.clone(), z.clone());
+        zp[k] += h;
+        zm[k] -= h;
+        let i = k / d;
+        let fd = (bernoulli_log_prob(&zp, &m, d)[i] as f64 - bernoulli_log_prob(&zm, &m, d)[i] as f64) / (2.0 * h as f64);
+        assert!((fd - gz[k] as f64).abs() < 2e-3, "k {k}: fd {fd} vs {}", gz[k]);
+    }
+}
+
+#[test]
+fn training_attack_equals_the_evaluation_attack() {
+    // The rollout's AGMR step and attack::build("agmr").perturb with the same
+    // stream and network give the same bits (mask, beta and s + eta).
+    let (v, _) = victim(34, 12, 3);
+    let mlp = mask_mlp(4, 34);
+    let pol = mlp_to_agmr_policy(&mlp).unwrap();
+    let mut r = SeedKey::root(9).stream("obs");
+    let n = 6;
+    let s: Vec<f32> = (0..n * 34).map(|_| r.gen_range(-2.0f32..2.0)).collect();
+    for sample_action in [false, true] {
+        let cfg = AttackConfig { agmr_sample_action: sample_action, ..AttackConfig::default() };
+        let rng = SeedKey::root(10).stream("attack");
+        let mut a = attack::build("agmr", &cfg, rng.clone(), Some(pol.clone())).unwrap();
+        let p = a.perturb(&v.policy, &s);
+        let st = agmr_step(&v.policy, &mlp.infer(&s, n), &s, &cfg, &mut rng.clone());
+        assert_eq!(p.obs, st.obs);
+        assert_eq!(p.mask.unwrap(), st.mask);
+        assert_eq!(p.beta.unwrap(), st.beta);
+        assert!(st.obs.iter().zip(&s).any(|(a, b)| a != b));
+    }
+}
+
+#[test]
+fn ppo_ratio_is_exactly_one_before_the_first_update() {
+    let (v, _) = victim(4, 2, 1);
+    let cfg = toy_cfg(3, 12, 1);
+    let mut a = Adversary::new(&cfg, v, &SeedKey::root(1)).unwrap();
+    let mut env = PointMass::new(3, 10, 2);
+    let mut st = AdversaryStats::default();
+    let b = a.collect(&mut env, &mut st, None).unwrap();
+    let rows = b.log_prob.len();
+    let x: Mat = dev().tensor_from_vec(b.obs.clone(), (rows, 4));
+    let lp = bernoulli_log_prob_t(a.mask.forward(x.leaky_trace(), false), &b.masks);
+    assert_eq!(lp.as_vec(), b.log_prob);
+    assert!(st.mask_frac > 0.0 && st.mask_frac < 1.0 && st.beta >= 0.5, "{st:?}");
+}
+
+// ------------------------------------------------------------------ determinism: adversary
+
+fn toy_adversary_hash(envs: usize, steps: usize, iterations: u64, name: &str) -> String {
+    let (v, _) = victim(4, 2, 7);
+    let out = tmp(name);
+    let mut env = PointMass::new(envs, 10, 11);
+    let s = run_adversary(&mut env, &toy_cfg(envs, steps, iterations), v, &out, false, &RunOpts::default()).unwrap();
+    let _ = std::fs::remove_dir_all(&out);
+    s.weights_hash
+}
+
+fn toy_defense_hash(envs: usize, steps: usize, iterations: u64, name: &str) -> String {
+    let (v, mut vcfg) = victim(4, 2, 7);
+    vcfg.num_envs = envs;
+    vcfg.steps = steps;
+    vcfg.gamma = 0.99;
+    let pol = AgmrPolicy::init(4, &mut SeedKey::root(8).stream("mask"));
+    let out = tmp(name);
+    let mut env = PointMass::new(envs, 10, 11);
+    let cfg = DefenseConfig { iterations, checkpoint_every: 1, ..DefenseConfig::default() };
+    let s = run_defense(&mut env, &cfg, v, &vcfg, pol, &out, false, &RunOpts::default()).unwrap();
+    let _ = std::fs::remove_dir_all(&out);
+    s.weights_hash
+}
+
+#[test]
+#[ignore]
+fn print_adversary_hash() {
+    // Small enough for qemu: 2 iterations of 4 envs x 24 steps, each stage.
+    let a = toy_adversary_hash(4, 24, 2, "qemu-adv");
+    let d = toy_defense_hash(4, 24, 2, "qemu-def");
+    println!("\nHASH={a}-{d}");
+}
+
+#[test]
+fn adversary_and_defense_native_equal_qemu_nehalem() {
+    let native = common::self_test_hash("print_adversary_hash", false);
+    let other = common::self_test_hash("print_adversary_hash", true);
+    assert_eq!(native, other, "adversary/defence results differ between this CPU and qemu -cpu {}", common::OTHER_CPU);
+    // Pinned (the same in debug and release builds): a change here is a
+    // change of the numerics and must be deliberate.
+    assert_eq!(native, ADV_HASH);
+}
+
+const ADV_HASH: &str = "ea1a3b6bb7e66aa11fb23d9490648bdc61cfc8dcbafc57e5b456cc12250d9d4d-1eeff9cbfd8709c1015b8fb596de6f638544c837fbaafe62c8f823a490acb0a3";
+
+#[test]
+fn adversary_independent_of_threads_on_the_real_env() {
+    let (v, _) = victim(34, 12, 3);
+    let cfg = real_cfg(4, 20, 2);
+    let run_t = |t: usize| {
+        let out = tmp(&format!("threads{t}"));
+        let s = train_adversary(&cfg, v.clone(), &out, false, t, &RunOpts::default()).unwrap();
+        let log = strip_log(&out);
+        let _ = std::fs::remove_dir_all(&out);
+        (s.weights_hash, s.result_sha256, log)
+    };
+    let (a, b) = (run_t(1), run_t(2));
+    assert_eq!(a, b);
+    assert_eq!(a.2.len(), 3);
+}
+
+#[test]
+fn adversary_resume_after_kill_is_bit_exact() {
+    let (v, _) = victim(34, 12, 3);
+    let cfg = real_cfg(2, 20, 3);
+    let straight = tmp("adv-straight");
+    let a = train_adversary(&cfg, v.clone(), &straight, false, 1, &RunOpts::default()).unwrap();
+    let killed = tmp("adv-killed");
+    let stop = RunOpts { stop_at: Some((2, 7)), ..RunOpts::default() };
+    let e = train_adversary(&cfg, v.clone(), &killed, false, 1, &stop).unwrap_err();
+    assert!(format!("{e:#}").contains("stopped at step 7"), "{e:#}");
+    assert!(train_adversary(&cfg, v.clone(), &killed, false, 1, &RunOpts::default()).is_err(), "a folder with a run must not be overwritten");
+    // Another victim is refused on resume.
+    let (other, _) = victim(34, 12, 4);
+    assert!(train_adversary(&cfg, other, &killed, true, 1, &RunOpts::default()).is_err());
+    let b = train_adversary(&cfg, v, &killed, true, 1, &RunOpts::default()).unwrap();
+    assert_eq!(b.resumed_from, 2);
+    assert_eq!(a.weights_hash, b.weights_hash, "resumed adversary differs from the straight run");
+    assert_eq!(a.result_sha256, b.result_sha256);
+    assert_eq!(strip_log(&straight), strip_log(&killed));
+    let _ = std::fs::remove_dir_all(&straight);
+    let _ = std::fs::remove_dir_all(&killed);
+}
+
+// ------------------------------------------------------------------ determinism: defence
+
+/// A hook that changes nothing must leave PPO's bits alone.
+struct Identity;
+impl ObsHook for Identity {
+    fn transform(&mut self, _: &GaussianPolicy, obs: Vec<f32>) -> anyhow::Result<Vec<f32>> {
+        Ok(obs)
+    }
+}
+
+#[test]
+fn identity_hook_keeps_ppo_bits() {
+    let cfg = PpoConfig { num_envs: 3, steps: 16, hidden: vec![16, 16], ..PpoConfig::default() };
+    let key = SeedKey::root(5);
+    let mut a = Ppo::new(&cfg, 4, 2, &key).unwrap();
+    let mut b = Ppo::new(&cfg, 4, 2, &key).unwrap();
+    let sa = a.iterate(&mut PointMass::new(3, 10, 1), None).unwrap();
+    let sb = b.iterate_with(&mut PointMass::new(3, 10, 1), None, Some(&mut Identity)).unwrap();
+    assert_eq!(a.agent.hash(), b.agent.hash());
+    assert_eq!(sa, sb);
+}
+
+fn real_defense(out: &Path, threads: usize, resume: bool, opts: &RunOpts) -> anyhow::Result<agmr_repro::rl::train::LoopSummary<agmr_repro::defense::DefenseStats>> {
+    let (v, vcfg) = victim(34, 12, 3);
+    let pol = AgmrPolicy::init(34, &mut SeedKey::root(8).stream("mask"));
+    let cfg = DefenseConfig {
+        iterations: 3,
+        checkpoint_every: 1,
+        num_envs: Some(2),
+        steps: Some(20),
+        env: EnvConfig { max_steps: 15, ..EnvConfig::default() },
+        ..DefenseConfig::default()
+    };
+    let mut env = cfg.build_env(2, threads)?;
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
+    pool.install(|| run_defense(&mut env, &cfg, v, &vcfg, pol, out, resume, opts))
+}
+
+#[test]
+fn defense_threads_and_resume_are_bit_exact() {
+    let straight = tmp("def-straight");
+    let a = real_defense(&straight, 1, false, &RunOpts::default()).unwrap();
+    let two = tmp("def-two");
+    let t2 = real_defense(&two, 2, false, &RunOpts::default()).unwrap();
+    assert_eq!(a.weights_hash, t2.weights_hash, "defence differs with 2 threads");
+    assert_eq!(strip_log(&straight), strip_log(&two));
+    let killed = tmp("def-killed");
+    let e = real_defense(&killed, 1, false, &RunOpts { stop_at: Some((1, 5)), ..RunOpts::default() }).unwrap_err();
+    assert!(format!("{e:#}").contains("stopped at step 5"), "{e:#}");
+    let b = real_defense(&killed, 1, true, &RunOpts::default()).unwrap();
+    assert_eq!(b.resumed_from, 1);
+    assert_eq!(a.weights_hash, b.weights_hash, "resumed defence differs from the straight run");
+    assert_eq!(a.result_sha256, b.result_sha256);
+    assert_eq!(strip_log(&straight), strip_log(&killed));
+    // The attack acted: beta and |eta| are logged and positive.
+    let log = std::fs::read_to_string(straight.join("log.csv")).unwrap();
+    let header: Vec<&str> = log.lines().next().unwrap().split(',').collect();
+    let row: Vec<&str> = log.lines().nth(1).unwrap().split(',').collect();
+    let col = |name: &str| row[header.iter().position(|h| *h == name).unwrap()].parse::<f64>().unwrap();
+    assert!(col("beta") >= 0.5 && col("eta_abs") > 0.0, "{log}");
+    // The result loads as a victim.
+    let (agent, pcfg) = Agent::load(&straight.join("policy.safetensors")).unwrap();
+    assert_eq!(agent.hash(), a.weights_hash);
+    assert_eq!(pcfg.lr, 3e-4);
+    for d in [straight, two, killed] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+// ------------------------------------------------------------------ files, end to end
+
+#[test]
+fn victim_adversary_defense_pipeline_through_files() {
+    use agmr_repro::rl::vecenv::{train, TrainConfig};
+    let root = tmp("pipeline");
+    // A tiny victim: 1 iteration of 2 envs x 20 steps.
+    let mut tc = TrainConfig { iterations: 1, ..TrainConfig::default() };
+    tc.ppo.num_envs = 2;
+    tc.ppo.steps = 20;
+    tc.ppo.hidden = vec![32, 32];
+    let vs = train(&tc, &root.join("victim"), false, 1).unwrap();
+    let (victim, _) = Agent::load(&vs.policy_path).unwrap();
+    // The adversary: 1 iteration; its file loads into the attack's AgmrPolicy.
+    let acfg = real_cfg(2, 20, 1);
+    let adv_out = root.join("adversary");
+    let s = train_adversary(&acfg, victim, &adv_out, false, 1, &RunOpts::default()).unwrap();
+    let pol = load_agmr_policy(&s.result_path).unwrap();
+    let l = agmr_repro::nn::io::load(&s.result_path).unwrap();
+    for name in ["mask.0.weight", "mask.6.bias", "value.0.weight", "value.6.bias"] {
+        assert!(l.tensors.contains_key(name), "{name} missing");
+    }
+    assert_eq!(pol.layers.len(), 4);
+    assert_eq!((pol.layers[0].in_dim, pol.layers[0].out_dim, pol.layers[3].out_dim), (34, 64, 34));
+    // The same probabilities as the trained Mlp (rebuilt from the checkpoint).
+    let ck = agmr_repro::rl::checkpoint::latest(&adv_out).unwrap().unwrap();
+    assert_eq!(load_agmr_policy(&ck).unwrap(), pol);
+    // The defence: 1 iteration from the files.
+    let dcfg = DefenseConfig { iterations: 1, num_envs: Some(2), steps: Some(20), ..DefenseConfig::default() };
+    let d = defend(&dcfg, &vs.policy_path, &s.result_path, &root.join("defend"), false, 1, &RunOpts::default()).unwrap();
+    let (def, pcfg) = Agent::load(&d.result_path).unwrap();
+    assert_eq!(def.hash(), d.weights_hash);
+    assert_eq!((pcfg.num_envs, pcfg.steps, pcfg.lr, pcfg.hidden.clone()), (2, 20, 3e-4, vec![32, 32]));
+    let _ = std::fs::remove_dir_all(&root);
+}

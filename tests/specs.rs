@@ -1,0 +1,261 @@
+//! The spec harness: every spec at smoke scale against its golden manifest
+//! and results (insta snapshots in golden/), determinism across thread
+//! counts, `repro diff`, cache verification, and spec errors.
+//!
+//! Goldens are updated deliberately: `INSTA_UPDATE=always cargo test --release --test specs`
+//! (or `cargo insta review`), after checking that the change is wanted.
+
+mod common;
+
+use agmr_repro::spec;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn spec_path(name: &str) -> PathBuf {
+    root().join("specs").join(format!("{name}.ron"))
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("agmr-specs-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn repro(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_repro")).args(args).output().expect("repro runs")
+}
+
+fn run_spec(spec: &Path, out: &Path, threads: usize, extra: &[&str]) -> Output {
+    let t = threads.to_string();
+    let mut args = vec!["run", spec.to_str().unwrap(), "--scale", "smoke", "--out", out.to_str().unwrap(), "--threads", &t, "-q"];
+    args.extend_from_slice(extra);
+    let o = repro(&args);
+    assert!(o.status.success(), "repro run {} failed:\n{}", spec.display(), String::from_utf8_lossy(&o.stderr));
+    o
+}
+
+fn read(p: &Path) -> String {
+    std::fs::read_to_string(p).unwrap_or_else(|e| panic!("cannot read {}: {e}", p.display()))
+}
+
+const SPECS: [&str; 8] = ["table1", "table2", "fig1", "fig3", "fig4", "fig5", "fig6", "smoke"];
+
+#[test]
+fn every_spec_matches_its_smoke_golden() {
+    for name in SPECS {
+        let out = tmp(&format!("golden-{name}"));
+        run_spec(&spec_path(name), &out, 2, &[]);
+        insta::with_settings!({ snapshot_path => root().join("golden"), prepend_module_to_snapshot => false, omit_expression => true }, {
+            insta::assert_snapshot!(format!("{name}.smoke.manifest"), read(&out.join("manifest.ron")));
+            insta::assert_snapshot!(format!("{name}.smoke.results"), read(&out.join("results.ron")));
+        });
+        // Figures as SVG and PNG, tables as Markdown and LaTeX.
+        assert!(out.join("table.md").exists() && out.join("table.tex").exists(), "{name}: no table");
+        if name.starts_with("fig") {
+            for ext in ["svg", "png"] {
+                let f = out.join(format!("{name}.{ext}"));
+                assert!(std::fs::metadata(&f).map(|m| m.len() > 1000).unwrap_or(false), "{name}: no {}", f.display());
+            }
+        }
+        let _ = std::fs::remove_dir_all(&out);
+    }
+}
+
+#[test]
+fn manifests_do_not_depend_on_threads_and_diff_says_identical() {
+    let (a, b) = (tmp("threads-1"), tmp("threads-2"));
+    run_spec(&spec_path("smoke"), &a, 1, &[]);
+    run_spec(&spec_path("smoke"), &b, 2, &[]);
+    assert_eq!(read(&a.join("manifest.ron")), read(&b.join("manifest.ron")));
+    assert_eq!(read(&a.join("results.ron")), read(&b.join("results.ron")));
+    let d = repro(&["diff", a.to_str().unwrap(), b.to_str().unwrap()]);
+    assert!(d.status.success());
+    assert_eq!(String::from_utf8_lossy(&d.stdout).trim(), "identical");
+    // The committed golden passes --check (the README's reviewer path).
+    let c = repro(&["run", spec_path("smoke").to_str().unwrap(), "--out", b.to_str().unwrap(), "--threads", "2", "-q", "--check"]);
+    assert!(c.status.success(), "--check failed:\n{}", String::from_utf8_lossy(&c.stderr));
+}
+
+/// A copy of specs/smoke.ron with `from` replaced (once) by `to`, in its own specs/ folder.
+fn modified_smoke(dir: &Path, from: &str, to: &str) -> PathBuf {
+    let text = read(&spec_path("smoke"));
+    assert!(text.contains(from), "specs/smoke.ron has no {from:?}");
+    let specs = dir.join("specs");
+    std::fs::create_dir_all(&specs).unwrap();
+    let p = specs.join("smoke.ron");
+    std::fs::write(&p, text.replacen(from, to, 1)).unwrap();
+    p
+}
+
+#[test]
+fn a_changed_hyper_parameter_changes_the_result_and_diff_names_the_first_divergence() {
+    let base = tmp("change-base");
+    run_spec(&spec_path("smoke"), &base, 2, &[]);
+
+    // A victim PPO setting: the first stage to differ is the victim's training.
+    let d1 = tmp("change-clip");
+    let s1 = modified_smoke(&d1, "clip: 0.2,", "clip: 0.25,");
+    let out1 = d1.join("run");
+    run_spec(&s1, &out1, 2, &[]);
+    assert_ne!(read(&base.join("results.ron")), read(&out1.join("results.ron")), "changing victim.ppo.clip left results.ron unchanged");
+    let d = repro(&["diff", base.to_str().unwrap(), out1.to_str().unwrap()]);
+    assert_eq!(d.status.code(), Some(1));
+    let text = String::from_utf8_lossy(&d.stdout);
+    assert!(text.contains("clip: 0.2") && text.contains("clip: 0.25"), "diff does not name the spec value:\n{text}");
+    assert!(text.contains("first stage whose outputs differ: train-victim-flat"), "{text}");
+    assert!(text.contains("first differing tensor"), "{text}");
+
+    // --check against the original golden fails with a readable diff.
+    let golden = d1.join("golden");
+    std::fs::create_dir_all(&golden).unwrap();
+    for w in ["manifest", "results"] {
+        std::fs::copy(root().join("golden").join(format!("smoke.smoke.{w}.snap")), golden.join(format!("smoke.smoke.{w}.snap"))).unwrap();
+    }
+    let c = repro(&["run", s1.to_str().unwrap(), "--out", out1.to_str().unwrap(), "-q", "--check"]);
+    assert!(!c.status.success(), "--check passed on a changed spec");
+    let err = String::from_utf8_lossy(&c.stderr);
+    assert!(err.contains("--check failed") && err.contains("- golden, + this run") && err.contains("\n-") && err.contains("\n+"), "{err}");
+
+    // An FGSM setting: the adversary's file records it (metadata only), and
+    // the FGSM evaluations change; diff names the first step and state
+    // dimension of the first differing rollout.
+    let d2 = tmp("change-attack");
+    let s2 = modified_smoke(&d2, "grad_start_std: 0.001,", "grad_start_std: 0.01,");
+    let out2 = d2.join("run");
+    run_spec(&s2, &out2, 2, &[]);
+    let d = repro(&["diff", base.to_str().unwrap(), out2.to_str().unwrap()]);
+    assert_eq!(d.status.code(), Some(1));
+    let text = String::from_utf8_lossy(&d.stdout);
+    assert!(text.contains("first stage whose outputs differ: train-adversary-flat") && text.contains("the metadata differs"), "{text}");
+    assert!(text.contains("first evaluation whose outputs differ: eval-flat-original-fgsm-0.125"), "{text}");
+    assert!(text.contains("rollout.bin differs") && text.contains("state dimension") && text.contains("A = ") && text.contains("B = "), "{text}");
+    for d in [base, d1, d2] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+#[test]
+fn a_corrupted_stage_output_is_detected_and_recomputed() {
+    let out = tmp("corrupt");
+    run_spec(&spec_path("smoke"), &out, 2, &[]);
+    let manifest = read(&out.join("manifest.ron"));
+    // A second run reuses every stage.
+    let o = run_spec(&spec_path("smoke"), &out, 2, &[]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("stages: 11, reused: 11"), "{stdout}");
+    // Flip one byte of the victim's weights and of an evaluation summary.
+    for f in ["stages/train-victim-flat/policy.safetensors", "stages/eval-flat-defended-agmr-0.125/summary.ron"] {
+        let p = out.join(f);
+        let mut b = std::fs::read(&p).unwrap();
+        let i = b.len() - 3;
+        b[i] ^= 0x01;
+        std::fs::write(&p, b).unwrap();
+    }
+    let o = run_spec(&spec_path("smoke"), &out, 2, &[]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("stage train-victim-flat: stored policy.safetensors failed verification"), "{err}");
+    assert!(err.contains("stage eval-flat-defended-agmr-0.125: stored summary.ron failed verification"), "{err}");
+    assert_eq!(read(&out.join("manifest.ron")), manifest, "the recomputed run differs");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// Runs `repro run` on `text` as a spec file; returns (exit code, stderr).
+fn bad_spec(name: &str, text: &str) -> (Option<i32>, String) {
+    let d = tmp(&format!("bad-{name}"));
+    let p = d.join(format!("{name}.ron"));
+    std::fs::write(&p, text).unwrap();
+    let o = repro(&["run", p.to_str().unwrap(), "--out", d.join("run").to_str().unwrap(), "-q"]);
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(!err.contains("panicked"), "{err}");
+    (o.status.code(), err)
+}
+
+#[test]
+fn malformed_specs_are_errors_with_file_line_col() {
+    let good = read(&spec_path("smoke"));
+    let line_of = |needle: &str| good[..good.find(needle).unwrap()].matches('\n').count() + 1;
+    // An unknown field.
+    let (code, err) = bad_spec("unknown", &good.replacen("        clip: 0.2,", "        clip: 0.2,\n        clipp: 0.3,", 1));
+    assert_eq!(code, Some(1));
+    let l = line_of("        clip: 0.2,") + 1;
+    assert!(err.contains(&format!("unknown.ron:{l}:")) && err.contains("clipp"), "{err}");
+    // A syntax error.
+    let (code, err) = bad_spec("syntax", &good.replacen("seed: 0,", "seed: 0,,", 1));
+    assert_eq!(code, Some(1));
+    assert!(err.contains(&format!("syntax.ron:{}:", line_of("seed: 0,"))), "{err}");
+    // A bad value, located at its field.
+    let (code, err) = bad_spec("value", &good.replacen("eps: [0.125]", "eps: [0.125, 0.1]", 1));
+    assert_eq!(code, Some(1));
+    assert!(err.contains(&format!("value.ron:{}:", line_of("eps: [0.125]"))) && err.contains("increasing"), "{err}");
+    // An unknown attack.
+    let (code, err) = bad_spec("attack", &good.replacen("\"fgsm\"", "\"fgsmm\"", 1));
+    assert_eq!(code, Some(1));
+    assert!(err.contains("attack.ron:") && err.contains("unknown attack \"fgsmm\""), "{err}");
+    // A scale that does not exist.
+    let o = repro(&["run", spec_path("smoke").to_str().unwrap(), "--scale", "huge", "--out", tmp("noscale").to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no scale \"huge\""));
+}
+
+/// Table 1 is rendered from the same configuration the other specs run with.
+#[test]
+fn every_spec_uses_table1s_hyper_parameters() {
+    let t1 = spec::load(&spec_path("table1")).unwrap();
+    for scale in spec::REQUIRED_SCALES {
+        let base = t1.resolve(scale).unwrap();
+        for name in SPECS {
+            let l = spec::load(&spec_path(name)).unwrap();
+            let p = l.resolve(scale).unwrap();
+            assert_eq!(p.victim, base.victim, "{name} at {scale}: victim differs from table1's");
+            assert_eq!(p.adversary, base.adversary, "{name} at {scale}: adversary differs from table1's");
+            assert_eq!(p.defense, base.defense, "{name} at {scale}: defense differs from table1's");
+            assert_eq!(p.attack, base.attack, "{name} at {scale}: attack differs from table1's");
+            assert_eq!(p.seed, base.seed, "{name} at {scale}: seed differs from table1's");
+        }
+    }
+}
+
+/// The smoke manifest of another machine (qemu -cpu Nehalem: no AVX, no FMA)
+/// and of the other build profile (debug <-> release) equals the native one.
+#[test]
+fn smoke_manifest_same_on_nehalem_and_in_the_other_profile() {
+    let native = tmp("cpu-native");
+    run_spec(&spec_path("smoke"), &native, 2, &[]);
+    let want = read(&native.join("manifest.ron"));
+    let q = tmp("cpu-nehalem");
+    let spec = spec_path("smoke");
+    common::run(&common::repro(), &["--version"], true);
+    common::run(&common::repro(), &["run", spec.to_str().unwrap(), "--scale", "smoke", "--out", q.to_str().unwrap(), "--threads", "2", "-q"], true);
+    assert_eq!(read(&q.join("manifest.ron")), want, "native vs qemu -cpu {}", common::OTHER_CPU);
+    let other = common::repro_other_profile();
+    let p = tmp("cpu-profile");
+    common::run(&other, &["run", spec.to_str().unwrap(), "--scale", "smoke", "--out", p.to_str().unwrap(), "--threads", "1", "-q"], false);
+    assert_eq!(read(&p.join("manifest.ron")), want, "debug vs release");
+    let d = repro(&["diff", native.to_str().unwrap(), q.to_str().unwrap()]);
+    assert_eq!(String::from_utf8_lossy(&d.stdout).trim(), "identical");
+    for d in [native, q, p] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+/// The resolved plan of every spec at every scale, by sha256: a change of any
+/// spec value, at any scale, fails here until the golden is updated.
+#[test]
+fn every_plan_at_every_scale_matches_its_golden_hash() {
+    let mut lines = String::new();
+    for name in SPECS {
+        let l = spec::load(&spec_path(name)).unwrap();
+        for scale in l.spec().scales.keys() {
+            let plan = l.resolve(scale).unwrap();
+            lines.push_str(&format!("{name} {scale} {}\n", agmr_repro::hash::sha256_bytes(plan.canonical().as_bytes())));
+        }
+    }
+    insta::with_settings!({ snapshot_path => root().join("golden"), prepend_module_to_snapshot => false, omit_expression => true }, {
+        insta::assert_snapshot!("plans", lines);
+    });
+}
