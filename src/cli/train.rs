@@ -3,9 +3,10 @@
 use agmr_repro::attack::{self, AttackConfig};
 use agmr_repro::eval::{self, Attacked};
 use agmr_repro::env::EnvBuilder;
+use agmr_repro::rl::adversary::load_agmr_policy;
 use agmr_repro::rl::checkpoint;
 use agmr_repro::rl::ppo::Agent;
-use agmr_repro::rl::vecenv::{train, TrainConfig};
+use agmr_repro::rl::vecenv::{train_from, TrainConfig};
 use agmr_repro::seed::SeedKey;
 use agmr_repro::terrain::TerrainKind;
 use anyhow::Context;
@@ -35,6 +36,9 @@ pub struct TrainArgs {
     checkpoint_every: Option<u64>,
     #[arg(long)]
     threads: Option<usize>,
+    /// Start from these weights and normaliser (policy file or checkpoint) instead of a fresh init.
+    #[arg(long)]
+    init: Option<PathBuf>,
 }
 
 pub fn train_cmd(a: TrainArgs) -> anyhow::Result<()> {
@@ -51,7 +55,16 @@ pub fn train_cmd(a: TrainArgs) -> anyhow::Result<()> {
     if let Some(n) = a.checkpoint_every {
         cfg.checkpoint_every = n;
     }
-    let s = train(&cfg, &a.out, a.resume, super::threads(a.threads)).context("training stage")?;
+    let init = match &a.init {
+        Some(p) => {
+            let sha = agmr_repro::hash::sha256_file(p)?;
+            std::fs::create_dir_all(&a.out)?;
+            std::fs::write(a.out.join("init.ron"), format!("(file: {:?}, sha256: \"{sha}\")\n", p.display().to_string()))?;
+            Some(load_victim(p)?)
+        }
+        None => None,
+    };
+    let s = train_from(&cfg, init.as_ref(), &a.out, a.resume, super::threads(a.threads)).context("training stage")?;
     println!("(");
     println!("    iterations: {},", s.iterations);
     println!("    resumed_from: {},", s.resumed_from);
@@ -107,7 +120,7 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
     } else {
         let cfg = AttackConfig { eps: a.eps, ..AttackConfig::default() };
         let policy = match (&a.adversary, a.attack.as_str()) {
-            (Some(p), "agmr") => anyhow::bail!("loading {} : AGMR adversary loading is not wired yet", p.display()),
+            (Some(p), "agmr") => Some(load_agmr_policy(p).with_context(|| format!("loading the adversary {}", p.display()))?),
             (None, "agmr") => anyhow::bail!("--attack agmr needs --adversary FILE (a trained AGMR mask network)"),
             _ => None,
         };

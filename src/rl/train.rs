@@ -162,7 +162,21 @@ pub struct LoopSummary<S> {
 /// checkpoint there (a fresh start if there is none). Without `resume`, a
 /// folder that already holds checkpoints is an error, not overwritten.
 pub fn run<R: Rollout>(env: &mut R, cfg: &RunConfig, out: &Path, resume: bool, opts: &RunOpts) -> Result<TrainSummary> {
+    run_from(env, cfg, None, out, resume, opts)
+}
+
+/// [`run`], starting from the weights and normaliser of `init` instead of a
+/// fresh initialisation (a fresh optimiser either way); a resumed run takes
+/// everything from its checkpoint.
+pub fn run_from<R: Rollout>(env: &mut R, cfg: &RunConfig, init: Option<&super::ppo::Agent>, out: &Path, resume: bool, opts: &RunOpts) -> Result<TrainSummary> {
     let mut ppo = Ppo::new(&cfg.ppo, env.obs_dim(), env.act_dim(), &learner_key(cfg.seed))?;
+    if let Some(a) = init {
+        let names = |ps: Vec<&crate::nn::mlp::Param>| ps.iter().map(|p| (p.name.clone(), p.shape.clone())).collect::<Vec<_>>();
+        if names(a.params()) != names(ppo.agent.params()) {
+            bail!("the initial weights do not match the PPO config's network shapes");
+        }
+        ppo.agent = a.clone();
+    }
     let s = run_loop(&mut ppo, env, cfg.iterations, cfg.checkpoint_every, out, "policy.safetensors", resume, opts)?;
     Ok(TrainSummary {
         iterations: s.iterations,

@@ -6,7 +6,7 @@
 //! `root(s)/ppo` (streams `init`, `action`, `shuffle`).
 
 use super::ppo::PpoConfig;
-use super::train::{run, RunConfig, RunOpts, TrainSummary};
+use super::train::{run_from, RunConfig, RunOpts, TrainSummary};
 use super::{Rollout, Transition};
 use crate::env::{EnvBuilder, EnvConfig, VecEnv, VecEnvBuilder, ACT_DIM, OBS_DIM};
 use crate::seed::SeedKey;
@@ -91,8 +91,14 @@ impl TrainConfig {
 /// `threads` threads for the envs and for the learner's matmuls; the bits do
 /// not depend on `threads`.
 pub fn train(cfg: &TrainConfig, out: &Path, resume: bool, threads: usize) -> Result<TrainSummary> {
+    train_from(cfg, None, out, resume, threads)
+}
+
+/// [`train`] starting from the weights and normaliser of `init` (e.g. the
+/// flat victim as the start of the hill and obstacle victims).
+pub fn train_from(cfg: &TrainConfig, init: Option<&super::ppo::Agent>, out: &Path, resume: bool, threads: usize) -> Result<TrainSummary> {
     let mut env = cfg.build_env(threads)?;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;
     let opts = RunOpts { progress: true, stop_at: None };
-    pool.install(|| run(&mut env, &cfg.run_config(), out, resume, &opts))
+    pool.install(|| run_from(&mut env, &cfg.run_config(), init, out, resume, &opts))
 }
