@@ -31,6 +31,8 @@ enum Cmd {
     Run(run::RunArgs),
     /// Compare two run folders: "identical", or the first divergence.
     Diff(run::DiffArgs),
+    /// Write the policy of a training checkpoint as a victim file.
+    Export(train::ExportArgs),
     /// Measure throughput.
     #[command(subcommand)]
     Bench(BenchCmd),
@@ -56,6 +58,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Cmd::Sim(a) => sim::sim(a),
         Cmd::Train(a) => train::train_cmd(a),
         Cmd::Eval(a) => train::eval_cmd(a),
+        Cmd::Export(a) => train::export_cmd(a),
         Cmd::TrainAdversary(a) => adversary::train_adversary_cmd(a),
         Cmd::Defend(a) => adversary::defend_cmd(a),
         Cmd::Run(a) => run::run_cmd(a),

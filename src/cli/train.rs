@@ -104,8 +104,12 @@ pub struct EvalArgs {
 
 /// A victim from a policy file, or from a training checkpoint (`ckpt/iter-*.safetensors`).
 pub fn load_victim(path: &std::path::Path) -> anyhow::Result<Agent> {
+    load_victim_config(path).map(|(a, _)| a)
+}
+
+/// [`load_victim`] with the PPO settings it was trained with.
+pub fn load_victim_config(path: &std::path::Path) -> anyhow::Result<(Agent, agmr_repro::rl::ppo::PpoConfig)> {
     Agent::load(path)
-        .map(|(a, _)| a)
         .or_else(|e| checkpoint::load_agent(path).map_err(|e2| anyhow::anyhow!("{e:#}; as a checkpoint: {e2:#}")))
         .with_context(|| format!("loading the victim {}", path.display()))
 }
@@ -145,5 +149,26 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
     println!("    velocity_std: {:.6},", s.velocity_std);
     println!("    falls: {},", s.falls);
     println!(")");
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct ExportArgs {
+    /// A training checkpoint (`ckpt/iter-*.safetensors`) or policy file.
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// The policy file to write (safetensors + .sha256).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// Writes the policy of a checkpoint as a victim file.
+pub fn export_cmd(a: ExportArgs) -> anyhow::Result<()> {
+    let (agent, cfg) = load_victim_config(&a.checkpoint)?;
+    if let Some(dir) = a.out.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
+    let sha = agent.save(&a.out, &cfg)?;
+    println!("(policy: {:?}, sha256: \"{sha}\", weights_hash: \"{}\")", a.out.display().to_string(), agent.hash());
     Ok(())
 }

@@ -191,7 +191,7 @@ pub fn commit_with(run: &Path, iteration: u64, save: impl FnOnce(&Path) -> Resul
 
 /// The agent (networks and normaliser) of a checkpoint, e.g. to evaluate a
 /// run while it trains.
-pub fn load_agent(path: &Path) -> Result<crate::rl::ppo::Agent> {
+pub fn load_agent(path: &Path) -> Result<(crate::rl::ppo::Agent, PpoConfig)> {
     let l = io::load(path)?;
     let meta: Meta = ron::from_str(l.meta.as_deref().with_context(|| format!("{}: no checkpoint metadata", path.display()))?)
         .with_context(|| format!("{}: bad checkpoint metadata", path.display()))?;
@@ -203,5 +203,5 @@ pub fn load_agent(path: &Path) -> Result<crate::rl::ppo::Agent> {
     a.norm.mean = l.f64("obs_mean", &[obs_dim])?.to_vec();
     a.norm.var = l.f64("obs_var", &[obs_dim])?.to_vec();
     a.norm.count = f64::from_bits(meta.obs_count_bits);
-    Ok(a)
+    Ok((a, meta.config))
 }
