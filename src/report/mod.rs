@@ -269,7 +269,7 @@ fn fig1(plan: &Plan, run: &Path, evals: &[EvalOutput]) -> Result<(Vec<Table>, Op
         let mut k = 0usize; // index of the row within episode 0
         for (i, &x) in eta.iter().enumerate() {
             mean_eta[j] += x / all_rows;
-            if mask.get(i).map_or(false, |m| *m == 1.0) {
+            if mask.get(i) == Some(&1.0) {
                 mask_freq[j] += 1.0 / all_rows;
             }
             if episode[i] == 0.0 {
@@ -375,7 +375,7 @@ fn fig4(plan: &Plan, run: &Path, evals: &[EvalOutput]) -> Result<(Vec<Table>, Op
         rows.push(vec![
             label.clone(),
             h.len().to_string(),
-            if e.per_episode.first().map_or(false, |x| x.fell) { "yes".into() } else { "no".into() },
+            if e.per_episode.first().is_some_and(|x| x.fell) { "yes".into() } else { "no".into() },
             pm(std(&h)),
             format!("{:.3}", std(&l).1),
             format!("{:.3}", std(&r).1),
@@ -517,7 +517,7 @@ pub fn claims(plan: &Plan, rows: &[EvalRow]) -> Vec<Claim> {
             for &a in &attacks {
                 let (Some(o), Some(d)) = (get(t, VictimKind::Original, a, eps0), get(t, VictimKind::Defended, a, eps0)) else { continue };
                 let (dro, drd) = (bo.r.0 - o.r.0, bd.r.0 - d.r.0);
-                if !(drd < dro) {
+                if drd >= dro || drd.is_nan() || dro.is_nan() {
                     holds = false;
                     detail.push(format!("{}: {} drop original {:.3} defended {:.3}", t.name(), a, dro, drd));
                 }
@@ -534,7 +534,7 @@ pub fn claims(plan: &Plan, rows: &[EvalRow]) -> Vec<Claim> {
                 let Some(g) = get(t, VictimKind::Original, "agmr", Some(eps)) else { continue };
                 for a in ["di2fgsm", "eotpgd"] {
                     let Some(o) = get(t, VictimKind::Original, a, Some(eps)) else { continue };
-                    if !(g.r.0 < o.r.0) {
+                    if g.r.0 >= o.r.0 || g.r.0.is_nan() || o.r.0.is_nan() {
                         holds = false;
                         detail.push(format!("{} eps {eps}: {a} R {:.3} <= AGMR R {:.3}", t.name(), o.r.0, g.r.0));
                     }

@@ -433,7 +433,7 @@ fn check_eps(eps: &[f32]) -> Result<(), String> {
         }
     }
     for w in eps.windows(2) {
-        if !(w[0] < w[1]) {
+        if w[0] >= w[1] {
             return Err("the eps grid must be strictly increasing".into());
         }
     }
