@@ -43,6 +43,26 @@ fn read(p: &Path) -> String {
     std::fs::read_to_string(p).unwrap_or_else(|e| panic!("cannot read {}: {e}", p.display()))
 }
 
+/// A stage whose key is unchanged must have unchanged outputs: otherwise
+/// result-bearing code changed without a bump of `stage::CODE_VERSION`, and
+/// stored stages of the old code would be reused by `repro run`.
+fn check_code_version(name: &str, manifest: &str) {
+    let golden = root().join("golden").join(format!("{name}.smoke.manifest.snap"));
+    let Ok(text) = std::fs::read_to_string(&golden) else { return };
+    let body = text.splitn(3, "---\n").nth(2).unwrap_or("");
+    let Ok(old) = ron::from_str::<agmr_repro::stage::Manifest>(body) else { return };
+    let new: agmr_repro::stage::Manifest = ron::from_str(manifest).unwrap();
+    for o in &old.stages {
+        if let Some(n) = new.stages.iter().find(|n| n.key == o.key) {
+            assert_eq!(
+                n.outputs, o.outputs,
+                "{name}: stage {} has the golden key but other outputs: the code changed its results; bump agmr_repro::stage::CODE_VERSION, then update the goldens",
+                o.name
+            );
+        }
+    }
+}
+
 const SPECS: [&str; 8] = ["table1", "table2", "fig1", "fig3", "fig4", "fig5", "fig6", "smoke"];
 
 #[test]
@@ -50,6 +70,7 @@ fn every_spec_matches_its_smoke_golden() {
     for name in SPECS {
         let out = tmp(&format!("golden-{name}"));
         run_spec(&spec_path(name), &out, 2, &[]);
+        check_code_version(name, &read(&out.join("manifest.ron")));
         insta::with_settings!({ snapshot_path => root().join("golden"), prepend_module_to_snapshot => false, omit_expression => true }, {
             insta::assert_snapshot!(format!("{name}.smoke.manifest"), read(&out.join("manifest.ron")));
             insta::assert_snapshot!(format!("{name}.smoke.results"), read(&out.join("results.ron")));

@@ -173,9 +173,9 @@ fn paper_hyper(field: &str) -> &'static str {
         "victim.ppo.gamma" => "0.998",
         "victim.ppo.lambda" => "0.95",
         "victim.ppo.lr" => "5e-4 (initial)",
-        "adversary.ppo.hidden" => "3 x 64 FC (policy and value)",
-        "adversary.ppo.lr" => "3e-4",
-        "adversary.ppo.lambda" => "1 (text)",
+        "adversary.hidden" => "3 x 64 FC (policy and value)",
+        "adversary.lr" => "3e-4",
+        "adversary.lambda" => "1 (text)",
         "adversary.iterations" => "2e3 (text: steps)",
         "defense.iterations" => "2e2 (text: steps)",
         "defense.lr" => "3e-4 (text)",
@@ -319,11 +319,12 @@ fn fig3(plan: &Plan, run: &Path, records: &[StageRecord]) -> Result<(Vec<Table>,
         let mut ylabel = String::from("reward per step");
         for r in records.iter().filter(|r| r.kind == kind) {
             let c = Curve::read(&stage_dir(run, &r.name).join(CURVE))?;
-            let col = if c.columns.iter().any(|x| x == "reward_per_step") {
-                "reward_per_step".to_string()
-            } else {
-                c.columns.get(1).cloned().unwrap_or_default()
-            };
+            // The victim's reward per step; the adversary's own reward.
+            let col = ["reward_per_step", "adv_reward_per_step"]
+                .iter()
+                .find(|n| c.columns.iter().any(|x| x == *n))
+                .map(|n| n.to_string())
+                .unwrap_or_else(|| c.columns.get(1).cloned().unwrap_or_default());
             ylabel = col.clone();
             let ys = c.column(&col).unwrap_or_default();
             let pts: Vec<(f64, f64)> = ys.iter().enumerate().map(|(i, &y)| ((i + 1) as f64, y)).collect();
