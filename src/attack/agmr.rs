@@ -1,6 +1,6 @@
 //! AGMR: Adaptive Gradient-Masked Reinforcement attack (the paper's method).
 //!
-//! Paper: /work/shared/paper/agmr-paper.tex, Methodology, Eq. 6-10 and
+//! Paper: the AGMR paper (Zhang et al.), Methodology, Eq. 6-10 and
 //! Algorithm 1. Distance measure: L-inf (`|eta_j| <= eps`; in fact
 //! `|eta_j| <= sigmoid(1) * eps ~ 0.731 eps`).
 //!
