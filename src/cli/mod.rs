@@ -6,7 +6,9 @@ mod run;
 mod sim;
 mod train;
 
-use clap::{Parser, Subcommand};
+use agmr_repro::terrain::TerrainKind;
+use clap::{Args, Parser, Subcommand};
+use std::path::{Path, PathBuf};
 
 #[derive(Parser)]
 #[command(name = "repro", version, about = "Bit-exact reproduction of the AGMR paper's experiments")]
@@ -51,6 +53,46 @@ enum BenchCmd {
 /// Threads to use: the flag, or every core.
 pub fn threads(flag: Option<usize>) -> usize {
     flag.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1)
+}
+
+/// The arguments every training stage takes (`train`, `train-adversary`,
+/// `defend`). The help of `--iterations`, `--envs` and `--steps` and the
+/// default of `--out` differ per stage: each command sets them with
+/// `#[command(mut_arg(..))]`.
+#[derive(Args)]
+pub struct RunArgs {
+    #[arg(long, value_enum)]
+    terrain: TerrainKind,
+    #[arg(long)]
+    iterations: Option<u64>,
+    #[arg(long)]
+    envs: Option<usize>,
+    #[arg(long)]
+    steps: Option<usize>,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    // Its default comes from the command (`mut_arg`), which also makes it optional.
+    #[arg(long)]
+    out: PathBuf,
+    /// Continue from the newest checkpoint in --out.
+    #[arg(long)]
+    resume: bool,
+    #[arg(long)]
+    checkpoint_every: Option<u64>,
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+/// Prints the RON summary of a training stage; `result` is the key of the
+/// file it wrote (`policy` or `adversary`).
+fn print_run_summary(iterations: u64, resumed_from: u64, weights_hash: &str, result: &str, path: &Path, sha256: &str) {
+    println!("(");
+    println!("    iterations: {iterations},");
+    println!("    resumed_from: {resumed_from},");
+    println!("    weights_hash: \"{weights_hash}\",");
+    println!("    {result}: \"{}\",", path.display());
+    println!("    {result}_sha256: \"{sha256}\",");
+    println!(")");
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {

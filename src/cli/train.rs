@@ -14,64 +14,45 @@ use clap::Args;
 use std::path::PathBuf;
 
 #[derive(Args)]
+#[command(
+    mut_arg("envs", |a| a.help("Parallel environments (default: the PPO config's 100)")),
+    mut_arg("steps", |a| a.help("Steps per env per iteration (default 400)")),
+    mut_arg("out", |a| a.required(false).default_value("runs/train")),
+)]
 pub struct TrainArgs {
-    #[arg(long, value_enum)]
-    terrain: TerrainKind,
-    #[arg(long)]
-    iterations: Option<u64>,
-    /// Parallel environments (default: the PPO config's 100).
-    #[arg(long)]
-    envs: Option<usize>,
-    /// Steps per env per iteration (default 400).
-    #[arg(long)]
-    steps: Option<usize>,
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    #[arg(long, default_value = "runs/train")]
-    out: PathBuf,
-    /// Continue from the newest checkpoint in --out.
-    #[arg(long)]
-    resume: bool,
-    #[arg(long)]
-    checkpoint_every: Option<u64>,
-    #[arg(long)]
-    threads: Option<usize>,
+    #[command(flatten)]
+    run: super::RunArgs,
     /// Start from these weights and normaliser (policy file or checkpoint) instead of a fresh init.
     #[arg(long)]
     init: Option<PathBuf>,
 }
 
 pub fn train_cmd(a: TrainArgs) -> anyhow::Result<()> {
-    let mut cfg = TrainConfig { seed: a.seed, terrain: a.terrain, ..TrainConfig::default() };
-    if let Some(n) = a.iterations {
+    let r = &a.run;
+    let mut cfg = TrainConfig { seed: r.seed, terrain: r.terrain, ..TrainConfig::default() };
+    if let Some(n) = r.iterations {
         cfg.iterations = n;
     }
-    if let Some(n) = a.envs {
+    if let Some(n) = r.envs {
         cfg.ppo.num_envs = n;
     }
-    if let Some(n) = a.steps {
+    if let Some(n) = r.steps {
         cfg.ppo.steps = n;
     }
-    if let Some(n) = a.checkpoint_every {
+    if let Some(n) = r.checkpoint_every {
         cfg.checkpoint_every = n;
     }
     let init = match &a.init {
         Some(p) => {
             let sha = agmr_repro::hash::sha256_file(p)?;
-            std::fs::create_dir_all(&a.out)?;
-            std::fs::write(a.out.join("init.ron"), format!("(file: {:?}, sha256: \"{sha}\")\n", p.display().to_string()))?;
+            std::fs::create_dir_all(&r.out)?;
+            std::fs::write(r.out.join("init.ron"), format!("(file: {:?}, sha256: \"{sha}\")\n", p.display().to_string()))?;
             Some(load_victim(p)?)
         }
         None => None,
     };
-    let s = train_from(&cfg, init.as_ref(), &a.out, a.resume, super::threads(a.threads)).context("training stage")?;
-    println!("(");
-    println!("    iterations: {},", s.iterations);
-    println!("    resumed_from: {},", s.resumed_from);
-    println!("    weights_hash: \"{}\",", s.weights_hash);
-    println!("    policy: \"{}\",", s.policy_path.display());
-    println!("    policy_sha256: \"{}\",", s.policy_sha256);
-    println!(")");
+    let s = train_from(&cfg, init.as_ref(), &r.out, r.resume, super::threads(r.threads)).context("training stage")?;
+    super::print_run_summary(s.iterations, s.resumed_from, &s.weights_hash, "policy", &s.policy_path, &s.policy_sha256);
     Ok(())
 }
 

@@ -33,19 +33,6 @@ pub trait Rollout {
     fn restore_state(&mut self, state: &[u64]) -> anyhow::Result<()>;
 }
 
-/// One step of all envs, in env order (the same fields as `env::StepBatch`).
-#[derive(Clone, Debug, Default)]
-pub struct Transition {
-    /// Next observation (after the auto-reset where done).
-    pub obs: Vec<f32>,
-    /// Env reward, without the learner's fall penalty.
-    pub reward: Vec<f32>,
-    /// The episode ended (fall or time limit).
-    pub done: Vec<bool>,
-    /// It ended by a fall.
-    pub fell: Vec<bool>,
-    /// Observation at the end of the step, before any auto-reset.
-    pub terminal_obs: Vec<f32>,
-    /// Forward velocity in the base frame.
-    pub vx: Vec<f32>,
-}
+/// One step of all envs, in env order: the simulator's batch (a [`Rollout`]
+/// other than [`crate::env::VecEnv`], such as a test env, leaves `info` empty).
+pub type Transition = crate::env::StepBatch;

@@ -29,8 +29,7 @@ impl Rollout for VecEnv {
         VecEnv::reset_all(self)
     }
     fn step(&mut self, actions: &[f32]) -> Result<Transition> {
-        let s = VecEnv::step(self, actions)?;
-        Ok(Transition { obs: s.obs, reward: s.reward, done: s.done, fell: s.fell, terminal_obs: s.terminal_obs, vx: s.vx })
+        VecEnv::step(self, actions)
     }
     // The envs' random state is their per-env episode counters (episode
     // seeds come from the seed tree); every iteration starts with reset_all.

@@ -3,6 +3,8 @@
 //! A missing qemu is a test failure, never a skip: CI installs `qemu-user`.
 #![allow(dead_code)]
 
+pub mod toy;
+
 use std::path::PathBuf;
 use std::process::Command;
 
