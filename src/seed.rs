@@ -61,10 +61,9 @@ mod tests {
 
     #[test]
     fn derivation_is_pinned() {
-        // Pinned so that a change of the derivation cannot go unnoticed.
+        // The documented derivation, recomputed independently (Python hashlib):
+        // sha256(sha256("agmr-repro/seed/v1" || 0u64 LE) || 0x00 || "env").
         let k = SeedKey::root(0).child("env");
-        let hex: String = k.0[..8].iter().map(|b| format!("{b:02x}")).collect();
-        assert_eq!(hex.len(), 16);
-        assert_eq!(hex, crate::hash::hex(&k.0)[..16]);
+        assert_eq!(&crate::hash::hex(&k.0)[..16], "4031f8c6a7d8c6d9");
     }
 }
