@@ -128,7 +128,7 @@ fn bad_input_is_a_clear_error() {
     let good = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/anymal.ron")).unwrap();
     std::fs::write(&bad, good.replace("kp: 50.0", "kp: \"fifty\"")).unwrap();
     let e = repro_err(&["sim", "--terrain", "flat", "--asset", bad.to_str().unwrap()]);
-    assert!(e.contains("bad.ron:") && e.contains("kp") == e.contains("kp"), "{e}");
+    assert!(e.contains("bad.ron:") && e.contains("Expected float"), "{e}");
     let line = good.lines().position(|l| l.contains("kp: 50.0")).unwrap() + 1;
     assert!(e.contains(&format!("bad.ron:{line}:")), "{e}");
     std::fs::write(&bad, good.replace("foot_radius: 0.035", "foot_radius: 0.0")).unwrap();
