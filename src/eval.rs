@@ -78,19 +78,16 @@ pub fn evaluate(
         pool.install(|| envs.par_iter_mut().enumerate().map(|(k, e)| e.reset(episode_seed(key, k))).collect());
     let mut res = vec![EpisodeResult::default(); episodes];
     let mut active: Vec<usize> = (0..episodes).collect();
+    let mut ended = vec![false; episodes];
     let (mut r_sum, mut v_sum) = (vec![0f64; episodes], vec![0f64; episodes]);
     while !active.is_empty() {
         let batch: Vec<f32> = active.iter().flat_map(|&k| obs[k]).collect();
         let actions = ctrl.act(&batch, &active)?;
         anyhow::ensure!(actions.len() == active.len() * ACT_DIM, "controller returned {} actions for {} envs", actions.len(), active.len());
-        let mut chosen: Vec<(usize, &mut Env)> = envs.iter_mut().enumerate().filter(|(k, _)| active.contains(k)).collect();
-        let steps: Vec<_> = pool.install(|| {
-            chosen
-                .par_iter_mut()
-                .zip(actions.par_chunks(ACT_DIM))
-                .map(|((_, e), a)| e.step(a))
-                .collect()
-        });
+        // `active` is increasing, so the running envs come out in its order.
+        let mut running: Vec<&mut Env> = envs.iter_mut().enumerate().filter(|(k, _)| !ended[*k]).map(|(_, e)| e).collect();
+        let steps: Vec<_> =
+            pool.install(|| running.par_iter_mut().zip(actions.par_chunks(ACT_DIM)).map(|(e, a)| e.step(a)).collect());
         let mut still = Vec::with_capacity(active.len());
         for (&k, s) in active.iter().zip(steps) {
             let s = s.map_err(|e| anyhow::anyhow!("evaluation episode {k}: {e}"))?;
@@ -111,6 +108,7 @@ pub fn evaluate(
             obs[k] = s.obs;
             if s.done {
                 res[k].fell = s.info.fell;
+                ended[k] = true;
             } else {
                 still.push(k);
             }

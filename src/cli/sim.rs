@@ -1,6 +1,7 @@
 //! `repro sim` and `repro bench sim`.
 
-use agmr_repro::env::{EnvBuilder, VecEnvBuilder, ACT_DIM};
+use agmr_repro::env::{EnvBuilder, EnvConfig, VecEnvBuilder, ACT_DIM};
+use std::sync::Arc;
 use agmr_repro::hash::Hasher;
 use agmr_repro::robot::RobotAsset;
 use agmr_repro::seed::SeedKey;
@@ -75,7 +76,7 @@ pub fn env_builder(kind: TerrainKind, seed: &SeedKey, asset: Option<&PathBuf>, p
         None => TerrainParams::default_params(),
     };
     let terrain = Terrain::build(kind, &params, &seed.child("terrain"), asset.friction);
-    Ok(EnvBuilder::new(kind, &seed.child("terrain")).asset(asset).terrain(terrain))
+    Ok(EnvBuilder { asset: Arc::new(asset), terrain: Arc::new(terrain), config: EnvConfig::default() })
 }
 
 pub fn sim(a: SimArgs) -> anyhow::Result<()> {

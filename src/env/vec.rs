@@ -100,7 +100,7 @@ impl VecEnv {
 
     /// The seed of env `i`'s episode `k`.
     pub fn episode_seed(&self, i: usize, k: u64) -> u64 {
-        self.keys[i].derive_u64(&format!("episode/{k}"))
+        seed_of(&self.keys[i], k)
     }
 
     /// Resets every env to a fresh episode; returns raw observations, len*34.
@@ -128,11 +128,12 @@ impl VecEnv {
     pub fn step(&mut self, actions: &[f32]) -> anyhow::Result<StepBatch> {
         let n = self.len();
         anyhow::ensure!(actions.len() == n * ACT_DIM, "expected {} action values, got {}", n * ACT_DIM, actions.len());
-        let seeds: Vec<u64> = (0..n).map(|i| self.episode_seed(i, self.episodes[i])).collect();
-        let work: Vec<(&[f32], u64)> = actions.chunks(ACT_DIM).zip(seeds).collect();
-        let results = self.map_envs(work, |env, (a, seed)| -> Result<_, EnvError> {
+        // The next episode's seed is derived (a sha256) only for envs that end.
+        let work: Vec<(&[f32], SeedKey, u64)> =
+            actions.chunks(ACT_DIM).zip(&self.keys).zip(&self.episodes).map(|((a, k), &e)| (a, *k, e)).collect();
+        let results = self.map_envs(work, |env, (a, key, episode)| -> Result<_, EnvError> {
             let s = env.step(a)?;
-            let next = if s.done { Some(env.reset(seed)) } else { None };
+            let next = if s.done { Some(env.reset(seed_of(&key, episode))) } else { None };
             Ok((s, next))
         });
         let mut b = StepBatch {
@@ -155,4 +156,9 @@ impl VecEnv {
         }
         Ok(b)
     }
+}
+
+/// The reset seed of episode `k` of the env whose key is `key`.
+fn seed_of(key: &SeedKey, k: u64) -> u64 {
+    key.derive_u64(&format!("episode/{k}"))
 }

@@ -127,14 +127,14 @@ fn validate(p: &Parsed<TerrainParams>) -> Result<(), DataError> {
         (&["obstacle", "x_max"], o.x_max > o.x_min && (o.x_max - o.x_min) / o.spacing < 1000.0, "need x_min < x_max and under 1000 rows"),
         (&["obstacle", "x_min"], o.x_min - 0.5 * o.size > 0.5, "the start cell must stay free (x_min - size/2 > 0.5)"),
     ];
+    let finite = [h.length, h.width, h.resolution, h.amplitude, h.frequency, h.lacunarity, h.gain, h.flat_radius]
+        .iter()
+        .chain([o.spacing, o.size, o.height_min, o.height_max, o.x_min, o.x_max, o.half_width].iter())
+        .all(|x| x.is_finite());
+    if !finite {
+        return Err(p.error_at(&[], "terrain parameters must be finite numbers"));
+    }
     for (path, ok, msg) in checks {
-        let finite = [h.length, h.width, h.resolution, h.amplitude, h.frequency, h.lacunarity, h.gain, h.flat_radius]
-            .iter()
-            .chain([o.spacing, o.size, o.height_min, o.height_max, o.x_min, o.x_max, o.half_width].iter())
-            .all(|x| x.is_finite());
-        if !finite {
-            return Err(p.error_at(&[], "terrain parameters must be finite numbers"));
-        }
         if !ok {
             return Err(p.error_at(path, format!("`{}` {msg}", path.last().unwrap())));
         }
