@@ -232,7 +232,13 @@ fn every_spec_uses_table1s_hyper_parameters() {
         for name in SPECS {
             let l = spec::load(&spec_path(name)).unwrap();
             let p = l.resolve(scale).unwrap();
-            assert_eq!(p.victim, base.victim, "{name} at {scale}: victim differs from table1's");
+            // Victim training settings matter only where the victims are trained.
+            if p.has(spec::StageKind::TrainVictim) && p.victim_files.is_none() {
+                assert_eq!(p.victim, base.victim, "{name} at {scale}: victim differs from table1's");
+            } else {
+                assert_eq!(p.victim.env, base.victim.env, "{name} at {scale}: env differs from table1's");
+                assert_eq!(p.victim.ppo, base.victim.ppo, "{name} at {scale}: victim PPO differs from table1's");
+            }
             assert_eq!(p.adversary, base.adversary, "{name} at {scale}: adversary differs from table1's");
             assert_eq!(p.defense, base.defense, "{name} at {scale}: defense differs from table1's");
             assert_eq!(p.attack, base.attack, "{name} at {scale}: attack differs from table1's");
@@ -279,4 +285,65 @@ fn every_plan_at_every_scale_matches_its_golden_hash() {
     insta::with_settings!({ snapshot_path => root().join("golden"), prepend_module_to_snapshot => false, omit_expression => true }, {
         insta::assert_snapshot!("plans", lines);
     });
+}
+
+/// A scale's `victim_files` replaces victim training by the committed file,
+/// checked by its sha256: the run uses exactly those bytes, and refuses a
+/// changed file (naming the stage and the file) or a spec that leaves a
+/// terrain out (naming the spec's line).
+#[test]
+fn a_committed_victim_is_imported_by_its_sha256() {
+    let d = tmp("import");
+    let assets = d.join("assets");
+    std::fs::create_dir_all(&assets).unwrap();
+    let victim = assets.join("flat.safetensors");
+    std::fs::copy(root().join("assets/victims/flat.safetensors"), &victim).unwrap();
+    let sha = agmr_repro::hash::sha256_file(&victim).unwrap();
+    let from = "max_steps: Some(40), episodes: Some(2), rollout_episodes: Some(1),";
+    let entry = format!("{from}\n            victim_files: Some([(terrain: flat, file: \"../assets/flat.safetensors\", sha256: \"{sha}\")]),");
+    let spec = modified_smoke(&d, from, &entry);
+    let out = d.join("run");
+    run_spec(&spec, &out, 2, &[]);
+    let m: agmr_repro::stage::Manifest = ron::from_str(&read(&out.join("manifest.ron"))).unwrap();
+    assert!(m.stages.iter().all(|s| s.name != "train-victim-flat"), "the victim was trained anyway");
+    let imp = m.stages.iter().find(|s| s.name == "import-victim-flat").expect("an import stage");
+    assert_eq!(imp.outputs[0].sha256, sha, "the imported policy is not the committed file");
+    // Every stage that needs the victim reads the imported one.
+    for s in m.stages.iter().filter(|s| s.name.starts_with("train-adversary") || s.name.starts_with("defend") || s.name.contains("-original-")) {
+        assert_eq!(s.inputs[0].stage, "import-victim-flat", "{} reads {}", s.name, s.inputs[0].stage);
+    }
+    // The committed victim walks: the clean evaluation has no fall in 40 steps.
+    let clean: agmr_repro::stage::exec::EvalOutput = ron::from_str(&read(&out.join("stages/eval-flat-original-none/summary.ron"))).unwrap();
+    assert_eq!(clean.f, 0);
+
+    // A changed file is refused, by stage and file.
+    let mut b = std::fs::read(&victim).unwrap();
+    let i = b.len() - 5;
+    b[i] ^= 0x01;
+    std::fs::write(&victim, b).unwrap();
+    let o = repro(&["run", spec.to_str().unwrap(), "--scale", "smoke", "--out", out.to_str().unwrap(), "-q", "--fresh"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("stage import-victim-flat") && err.contains("flat.safetensors has sha256") && err.contains("refusing a changed victim"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+
+    // A terrain without a file is a located spec error.
+    let text = read(&spec).replace(&format!("Some([(terrain: flat, file: \"../assets/flat.safetensors\", sha256: \"{sha}\")])"), "Some([])");
+    let (code, err) = bad_spec("nofile", &text);
+    assert_eq!(code, Some(1));
+    assert!(err.contains("nofile.ron:") && err.contains("no file for terrain flat"), "{err}");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// The committed victims were trained with the specs' victim settings (the
+/// paper scale: 100 envs x 400 steps), so a spec that imports them runs its
+/// defence and evaluations with the settings the victims learnt under.
+#[test]
+fn committed_victims_were_trained_with_the_specs_settings() {
+    let plan = spec::load(&spec_path("table2")).unwrap().resolve("paper").unwrap();
+    for t in ["flat", "hill", "obstacle"] {
+        let (_, cfg) = agmr_repro::rl::ppo::Agent::load(&root().join(format!("assets/victims/{t}.safetensors"))).unwrap();
+        assert_eq!(cfg, plan.victim.ppo, "assets/victims/{t}.safetensors was trained with other PPO settings than specs/table2.ron");
+    }
+    assert_eq!(plan.victim.env, agmr_repro::env::EnvConfig::default(), "the committed victims were trained with EnvConfig::default()");
 }

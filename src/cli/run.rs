@@ -63,8 +63,10 @@ pub fn run_cmd(a: RunArgs) -> anyhow::Result<()> {
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(format!("{}-{scale}", loaded.name)));
     let threads = super::threads(a.threads);
     let quiet = a.quiet;
+    let base = a.spec.parent().map(Path::to_path_buf).unwrap_or_default();
     let opts = RunOptions {
         threads,
+        base,
         fresh: a.fresh,
         log: Box::new(move |m: &str| {
             if !quiet {

@@ -134,8 +134,13 @@ pub fn to_bytes(tensors: &[Named], meta: Option<&str>) -> Result<Vec<u8>> {
 /// Saves `tensors` to `path` with its `.sha256` sidecar; returns the hex hash.
 pub fn save(path: &Path, tensors: &[Named], meta: Option<&str>) -> Result<String> {
     let bytes = to_bytes(tensors, meta).with_context(|| format!("while saving {}", path.display()))?;
-    let hex = crate::hash::sha256_bytes(&bytes);
-    write_atomic(path, &bytes)?;
+    save_bytes(path, &bytes)
+}
+
+/// Writes a serialised file to `path` with its `.sha256` sidecar; returns the hex hash.
+pub fn save_bytes(path: &Path, bytes: &[u8]) -> Result<String> {
+    let hex = crate::hash::sha256_bytes(bytes);
+    write_atomic(path, bytes)?;
     let fname = path.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
     write_atomic(&sha_path(path), format!("{hex}  {fname}\n").as_bytes())?;
     Ok(hex)

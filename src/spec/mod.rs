@@ -32,6 +32,9 @@ pub use adversary::{AdversarySpec, DefenseSpec};
 pub enum StageKind {
     /// PPO training of the victim, one per terrain.
     TrainVictim,
+    /// A committed victim file instead of training (a scale's
+    /// `victim_files`); never listed in a spec's `stages`.
+    ImportVictim,
     /// AGMR adversary training against the victim, one per terrain.
     TrainAdversary,
     /// Adversarial fine-tuning of the victim under AGMR, one per terrain.
@@ -172,6 +175,21 @@ pub struct Scale {
     pub eps: Option<Vec<f32>>,
     /// Stored rollout episodes per evaluation.
     pub rollout_episodes: Option<usize>,
+    /// Committed victims to use instead of training them (one per terrain
+    /// of the scale): the TrainVictim stages become ImportVictim stages.
+    pub victim_files: Option<Vec<VictimFile>>,
+}
+
+/// A committed victim policy, addressed by its content: the run refuses a
+/// file whose sha256 is not the one written here.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VictimFile {
+    pub terrain: TerrainKind,
+    /// Path relative to the spec file's folder, e.g. "../assets/victims/flat.safetensors".
+    pub file: String,
+    /// Its sha256 (hex), as in the `.sha256` file beside it.
+    pub sha256: String,
 }
 
 /// A spec file.
@@ -226,6 +244,9 @@ pub struct Plan {
     pub attack: AttackConfig,
     pub evaluate: EvalSpec,
     pub render: Vec<RenderKind>,
+    /// Committed victims replacing victim training (absent: train them).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub victim_files: Option<Vec<VictimFile>>,
 }
 
 /// The scales every spec must define.
@@ -265,6 +286,9 @@ impl LoadedSpec {
         }
         if s.stages.is_empty() {
             return Err(p.error_at(&["stages"], "no stages"));
+        }
+        if s.stages.contains(&StageKind::ImportVictim) {
+            return Err(p.error_at(&["stages"], "ImportVictim is not listed in stages: list TrainVictim and give a scale victim_files"));
         }
         let mut sorted = s.stages.clone();
         sorted.sort();
@@ -340,6 +364,12 @@ impl LoadedSpec {
             }
             if sc.max_steps == Some(0) {
                 return Err(loc("max_steps", format!("scale {name}: max_steps must be positive")));
+            }
+            if let Some(files) = &sc.victim_files {
+                let terrains = sc.terrains.as_ref().unwrap_or(&s.terrains);
+                if let Err(e) = check_victim_files(files, terrains, has(StageKind::TrainVictim)) {
+                    return Err(loc("victim_files", format!("scale {name}: victim_files: {e}")));
+                }
             }
             // The resolved plan must be valid too.
             let plan = s.resolve_unchecked(&self.name, name);
@@ -423,6 +453,32 @@ fn check_attacks(attacks: &[String]) -> Result<(), String> {
     Ok(())
 }
 
+/// One well-formed entry per terrain of the scale, for a spec that has victims.
+fn check_victim_files(files: &[VictimFile], terrains: &[TerrainKind], trains_victims: bool) -> Result<(), String> {
+    if !trains_victims {
+        return Err("the spec has no TrainVictim stage to replace".into());
+    }
+    for f in files {
+        if !terrains.contains(&f.terrain) {
+            return Err(format!("terrain {} is not one of the scale's terrains", f.terrain.name()));
+        }
+        if f.sha256.len() != 64 || !f.sha256.bytes().all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b)) {
+            return Err(format!("{}: sha256 must be 64 lowercase hex digits", f.file));
+        }
+        if f.file.is_empty() || Path::new(&f.file).is_absolute() {
+            return Err(format!("{:?}: give a path relative to the spec's folder", f.file));
+        }
+    }
+    for t in terrains {
+        match files.iter().filter(|f| f.terrain == *t).count() {
+            1 => {}
+            0 => return Err(format!("no file for terrain {}", t.name())),
+            _ => return Err(format!("terrain {} is listed twice", t.name())),
+        }
+    }
+    Ok(())
+}
+
 fn check_eps(eps: &[f32]) -> Result<(), String> {
     if eps.is_empty() {
         return Err("the eps grid is empty".into());
@@ -486,6 +542,7 @@ impl Spec {
             attack: self.attack.clone(),
             evaluate,
             render: self.render.clone(),
+            victim_files: sc.victim_files.clone(),
         }
     }
 }
@@ -506,6 +563,11 @@ pub fn apply_ppo(ppo: &mut PpoConfig, sc: &Scale) {
 impl Plan {
     pub fn has(&self, k: StageKind) -> bool {
         self.stages.contains(&k)
+    }
+
+    /// The committed victim that replaces training on `terrain`, if any.
+    pub fn victim_file(&self, terrain: TerrainKind) -> Option<&VictimFile> {
+        self.victim_files.as_ref()?.iter().find(|f| f.terrain == terrain)
     }
 
     /// The canonical text of the plan (what is hashed).

@@ -23,6 +23,8 @@ use std::path::Path;
 /// Where a stage runs.
 pub struct Ctx<'a> {
     pub run: &'a Path,
+    /// The spec's folder (committed victim paths are relative to it).
+    pub base: &'a Path,
     pub threads: usize,
     /// A killed stage with the same key left checkpoints to resume from.
     pub resume: bool,
@@ -46,6 +48,10 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
             crate::rl::vecenv::train(train, dir, ctx.resume, ctx.threads)?;
             write_curve(dir)?;
             Ok(vec![POLICY.into(), CURVE.into()])
+        }
+        StageConfig::ImportVictim { victim } => {
+            import_victim(victim, ctx.base, dir)?;
+            Ok(vec![POLICY.into()])
         }
         StageConfig::TrainAdversary { seed, terrain, env, attack, adversary } => {
             let victim = ctx.input(&def.inputs[0]).join(POLICY);
@@ -99,6 +105,21 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
         }
         StageConfig::Render { kind, plan } => crate::report::render(*kind, plan, ctx, &def.inputs, dir),
     }
+}
+
+/// Copies a committed victim into `dir` after checking its sha256 and that
+/// it loads as a policy.
+fn import_victim(v: &crate::spec::VictimFile, base: &Path, dir: &Path) -> Result<()> {
+    let src = base.join(&v.file);
+    let bytes = std::fs::read(&src).with_context(|| format!("victim_files: cannot read {}", src.display()))?;
+    let got = crate::hash::sha256_bytes(&bytes);
+    if got != v.sha256 {
+        bail!("victim_files: {} has sha256 {got}, the spec says {}; refusing a changed victim", src.display(), v.sha256);
+    }
+    let dst = dir.join(POLICY);
+    crate::nn::io::save_bytes(&dst, &bytes)?;
+    Agent::load(&dst).with_context(|| format!("victim_files: {} is not a victim policy", src.display()))?;
+    Ok(())
 }
 
 /// The victim's controller, storing the raw observations of the first

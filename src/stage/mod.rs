@@ -34,6 +34,8 @@ use std::time::Instant;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum StageConfig {
     TrainVictim { train: crate::rl::vecenv::TrainConfig },
+    /// A committed victim, copied in after its sha256 is checked.
+    ImportVictim { victim: crate::spec::VictimFile },
     TrainAdversary {
         seed: u64,
         terrain: crate::terrain::TerrainKind,
@@ -151,6 +153,8 @@ pub enum Event {
 /// Options of a run that never change a result.
 pub struct RunOptions {
     pub threads: usize,
+    /// The spec file's folder: `victim_files` paths are relative to it.
+    pub base: PathBuf,
     /// Delete the run folder's stages first.
     pub fresh: bool,
     /// Progress lines (stage started/finished).
@@ -172,12 +176,11 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
     let t = |k: crate::terrain::TerrainKind| k.name();
     for &terrain in &plan.terrains {
         if plan.has(StageKind::TrainVictim) {
-            out.push(StageDef {
-                name: format!("train-victim-{}", t(terrain)),
-                kind: StageKind::TrainVictim,
-                config: StageConfig::TrainVictim { train: plan.victim.train_config(plan.seed, terrain) },
-                inputs: vec![],
-            });
+            let (kind, config) = match plan.victim_file(terrain) {
+                Some(f) => (StageKind::ImportVictim, StageConfig::ImportVictim { victim: f.clone() }),
+                None => (StageKind::TrainVictim, StageConfig::TrainVictim { train: plan.victim.train_config(plan.seed, terrain) }),
+            };
+            out.push(StageDef { name: victim_stage(plan, terrain), kind, config, inputs: vec![] });
         }
     }
     for &terrain in &plan.terrains {
@@ -192,7 +195,7 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
                     attack: plan.attack.clone(),
                     adversary: plan.adversary.clone(),
                 },
-                inputs: vec![format!("train-victim-{}", t(terrain))],
+                inputs: vec![victim_stage(plan, terrain)],
             });
         }
     }
@@ -208,7 +211,7 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
                     attack: plan.attack.clone(),
                     defense: plan.defense.clone(),
                 },
-                inputs: vec![format!("train-victim-{}", t(terrain)), format!("train-adversary-{}", t(terrain))],
+                inputs: vec![victim_stage(plan, terrain), format!("train-adversary-{}", t(terrain))],
             });
         }
     }
@@ -220,7 +223,7 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
                         if attack == "none" { vec![None] } else { plan.evaluate.eps.iter().map(|&e| Some(e)).collect() };
                     for eps in grid {
                         let mut inputs = vec![match victim {
-                            VictimKind::Original => format!("train-victim-{}", t(terrain)),
+                            VictimKind::Original => victim_stage(plan, terrain),
                             VictimKind::Defended => format!("defend-{}", t(terrain)),
                         }];
                         if attack == "agmr" {
@@ -259,6 +262,14 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
         }
     }
     out
+}
+
+/// The name of the stage that provides the original victim on `terrain`.
+pub fn victim_stage(plan: &Plan, terrain: crate::terrain::TerrainKind) -> String {
+    match plan.victim_file(terrain) {
+        Some(_) => format!("import-victim-{}", terrain.name()),
+        None => format!("train-victim-{}", terrain.name()),
+    }
 }
 
 /// The name of an evaluation stage.
@@ -361,7 +372,7 @@ pub fn run(plan: &Plan, out: &Path, mut opts: RunOptions) -> Result<RunOutcome> 
             }
             None => {
                 (opts.log)(&format!("[{}/{n}] {} ...", i + 1, def.name));
-                let rec = compute(def, &key, inputs, out, opts.threads).with_context(|| format!("stage {}", def.name))?;
+                let rec = compute(def, &key, inputs, out, &opts).with_context(|| format!("stage {}", def.name))?;
                 (opts.log)(&format!("[{}/{n}] {} done in {:.2} s", i + 1, def.name, t0.elapsed().as_secs_f64()));
                 events.push(Event::Computed(def.name.clone()));
                 rec
@@ -415,7 +426,7 @@ pub fn run(plan: &Plan, out: &Path, mut opts: RunOptions) -> Result<RunOutcome> 
 }
 
 /// Computes one stage into `<name>.tmp/` and moves it into place.
-fn compute(def: &StageDef, key: &str, inputs: Vec<InputRef>, run: &Path, threads: usize) -> Result<StageRecord> {
+fn compute(def: &StageDef, key: &str, inputs: Vec<InputRef>, run: &Path, opts: &RunOptions) -> Result<StageRecord> {
     let dir = stage_dir(run, &def.name);
     let tmp = run.join("stages").join(format!("{}.tmp", def.name));
     // A killed training stage with the same key resumes from its checkpoints.
@@ -426,7 +437,7 @@ fn compute(def: &StageDef, key: &str, inputs: Vec<InputRef>, run: &Path, threads
     }
     std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
     write(&pending, key.as_bytes())?;
-    let ctx = exec::Ctx { run, threads, resume };
+    let ctx = exec::Ctx { run, base: &opts.base, threads: opts.threads, resume };
     let files = exec::compute(def, &ctx, &tmp)?;
     let mut outputs = Vec::with_capacity(files.len());
     for f in files {
