@@ -342,3 +342,39 @@ fn victim_adversary_defense_pipeline_through_files() {
     assert_eq!((pcfg.num_envs, pcfg.steps, pcfg.lr, pcfg.hidden.clone()), (2, 20, 3e-4, vec![32, 32]));
     let _ = std::fs::remove_dir_all(&root);
 }
+
+/// Beta per step of `repro eval --attack agmr --record`.
+fn recorded_betas(adversary: &Path, dir: &Path) -> Vec<f32> {
+    let victim = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/victims/flat.safetensors");
+    let rec = dir.join("rec");
+    let args = ["eval", "--victim", victim.to_str().unwrap(), "--terrain", "flat", "--attack", "agmr", "--adversary", adversary.to_str().unwrap(), "--episodes", "1", "--threads", "1", "--record", rec.to_str().unwrap()];
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_repro")).args(args).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = std::fs::read_to_string(rec.join("records.csv")).unwrap();
+    let mut lines = text.lines();
+    let col = lines.next().unwrap().split(',').position(|c| c == "beta").expect("a beta column");
+    lines.map(|l| l.split(',').nth(col).unwrap().parse().unwrap()).collect()
+}
+
+/// `repro train-adversary --agmr-beta-gain` trains under the centred beta
+/// rule, and `repro eval` attacks with the rule the adversary was trained
+/// with (its metadata), not the default: betas below 1/2 appear, which
+/// Eq. 10 as written can never give. The committed Eq. 10 adversary keeps
+/// every beta in [1/2, sigmoid(1)].
+#[test]
+fn eval_attacks_with_the_beta_rule_the_adversary_was_trained_with() {
+    let d = tmp("beta-rule");
+    let victim = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/victims/flat.safetensors");
+    let out = d.join("adv");
+    let args = ["train-adversary", "--victim", victim.to_str().unwrap(), "--terrain", "flat", "--iterations", "1", "--envs", "2", "--steps", "8", "--threads", "1", "--agmr-beta-gain", "8", "--out", out.to_str().unwrap()];
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_repro")).args(args).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let centred = recorded_betas(&out.join("adversary.safetensors"), &d.join("centred"));
+    assert_eq!(centred.len(), 400);
+    assert!(centred.iter().any(|&b| b < 0.5), "no beta below 1/2 under the centred rule");
+    let committed = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/adversaries/training/flat/iter-000170.safetensors");
+    let paper = recorded_betas(&committed, &d.join("paper"));
+    let hi = 1.0 / (1.0 + (-1.0f32).exp());
+    assert!(paper.iter().all(|&b| (0.5..=hi + 1e-6).contains(&b)), "an Eq. 10 beta outside [0.5, {hi}]");
+    let _ = std::fs::remove_dir_all(&d);
+}

@@ -18,6 +18,10 @@ pub struct TrainAdversaryArgs {
     /// Victim weights (policy.safetensors of `repro train`, or one of its checkpoints).
     #[arg(long)]
     victim: PathBuf,
+    /// Not the paper: beta = sigmoid(G (r - 1/2)) instead of Eq. 10's
+    /// sigmoid(r) (which keeps beta in [0.5, 0.731]); default: Eq. 10 as written.
+    #[arg(long, value_name = "G")]
+    agmr_beta_gain: Option<f32>,
     #[command(flatten)]
     run: super::RunArgs,
 }
@@ -36,6 +40,9 @@ pub fn train_adversary_cmd(a: TrainAdversaryArgs) -> anyhow::Result<()> {
     }
     if let Some(n) = r.checkpoint_every {
         cfg.checkpoint_every = n;
+    }
+    if let Some(gain) = a.agmr_beta_gain {
+        cfg.attack.agmr_beta = agmr_repro::attack::agmr::BetaRule::Centered { gain };
     }
     let victim = super::train::load_victim(&a.victim)?;
     let opts = RunOpts { progress: true, stop_at: None };

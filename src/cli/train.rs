@@ -3,7 +3,7 @@
 use agmr_repro::attack::{self, AttackConfig};
 use agmr_repro::eval::{self, Attacked};
 use agmr_repro::env::EnvBuilder;
-use agmr_repro::rl::adversary::load_agmr_policy;
+use agmr_repro::rl::adversary::load_agmr_policy_config;
 use agmr_repro::rl::checkpoint;
 use agmr_repro::rl::ppo::Agent;
 use agmr_repro::rl::vecenv::{train_from, TrainConfig};
@@ -103,9 +103,17 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
     let attack = if a.attack == "none" {
         None
     } else {
-        let cfg = AttackConfig { eps: a.eps, ..AttackConfig::default() };
+        let mut cfg = AttackConfig { eps: a.eps, ..AttackConfig::default() };
         let policy = match (&a.adversary, a.attack.as_str()) {
-            (Some(p), "agmr") => Some(load_agmr_policy(p).with_context(|| format!("loading the adversary {}", p.display()))?),
+            (Some(p), "agmr") => {
+                let (policy, trained) = load_agmr_policy_config(p).with_context(|| format!("loading the adversary {}", p.display()))?;
+                // AGMR attacks with the settings its mask was trained under
+                // (noise scale, p, beta rule, ...); only the budget is ours.
+                if let Some(t) = trained {
+                    cfg = AttackConfig { eps: a.eps, ..t.attack };
+                }
+                Some(policy)
+            }
             (None, "agmr") => anyhow::bail!("--attack agmr needs --adversary FILE (a trained AGMR mask network)"),
             _ => None,
         };

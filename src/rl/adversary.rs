@@ -719,17 +719,17 @@ pub fn mlp_to_agmr_policy(m: &Mlp) -> Result<AgmrPolicy> {
 /// [`AgmrPolicy`]: tensors `mask.0.weight`, `mask.0.bias`, `mask.2.weight`,
 /// ... in order; the LeakyReLU slope from the file's config (default 0.01).
 pub fn load_agmr_policy(path: &Path) -> Result<AgmrPolicy> {
+    load_agmr_policy_config(path).map(|(p, _)| p)
+}
+
+/// [`load_agmr_policy`] with the settings the adversary was trained with
+/// (from its metadata; None for a file without them).
+pub fn load_agmr_policy_config(path: &Path) -> Result<(AgmrPolicy, Option<AdversaryConfig>)> {
     let l = io::load(path)?;
-    let slope = l
-        .meta
-        .as_deref()
-        .and_then(|m| {
-            ron::from_str::<AdversaryMeta>(m)
-                .map(|x| x.config.leaky_slope)
-                .or_else(|_| ron::from_str::<AdversaryCheckpoint>(m).map(|x| x.config.leaky_slope))
-                .ok()
-        })
-        .unwrap_or(agmr::LEAKY_SLOPE);
+    let cfg = l.meta.as_deref().and_then(|m| {
+        ron::from_str::<AdversaryMeta>(m).map(|x| x.config).or_else(|_| ron::from_str::<AdversaryCheckpoint>(m).map(|x| x.config)).ok()
+    });
+    let slope = cfg.as_ref().map(|c| c.leaky_slope).unwrap_or(agmr::LEAKY_SLOPE);
     let mut layers = Vec::new();
     for k in (0..).step_by(2) {
         let wn = format!("mask.{k}.weight");
@@ -741,7 +741,8 @@ pub fn load_agmr_policy(path: &Path) -> Result<AgmrPolicy> {
         layers.push(MaskLayer { in_dim: i, out_dim: o, w, b });
     }
     ensure!(!layers.is_empty(), "{}: no tensor named mask.0.weight (not an adversary file)", path.display());
-    AgmrPolicy::new(layers, slope).with_context(|| format!("{}: bad mask network", path.display()))
+    let policy = AgmrPolicy::new(layers, slope).with_context(|| format!("{}: bad mask network", path.display()))?;
+    Ok((policy, cfg))
 }
 
 // ------------------------------------------------------------------ entry points
