@@ -1,7 +1,7 @@
 //! The content-addressed stage graph of a run.
 //!
 //! A [`Plan`] becomes a list of [`StageDef`]s in dependency order: victim
-//! training per terrain, adversary training, defence, one evaluation per
+//! training (or the import of a committed victim) per terrain, adversary training, defence, one evaluation per
 //! (terrain, victim, attack, eps), and the renders. A stage's key is
 //!
 //! `sha256("agmr-repro/stage/v1" || CODE_VERSION || len || canonical RON of its config || for each input: len || name || len || output digest)`
