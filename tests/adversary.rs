@@ -378,3 +378,104 @@ fn eval_attacks_with_the_beta_rule_the_adversary_was_trained_with() {
     assert!(paper.iter().all(|&b| (0.5..=hi + 1e-6).contains(&b)), "an Eq. 10 beta outside [0.5, {hi}]");
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// A test env in which the victim's reward is minus the squared distance
+/// of the action it took from its own clean mean action: the adversary's
+/// reward is then exactly AGMR's objective J, so a larger perturbation
+/// along AGMR's ascent direction always pays. Observations are fixed per
+/// episode (U(-1, 1) from a seeded stream), episodes last `limit` steps.
+struct Deviation {
+    victim: Agent,
+    limit: u32,
+    obs: Vec<[f32; 4]>,
+    t: Vec<u32>,
+    episodes: Vec<u64>,
+    key: SeedKey,
+}
+
+impl Deviation {
+    fn new(victim: Agent, n: usize, limit: u32) -> Self {
+        let mut d = Deviation { victim, limit, obs: vec![[0.0; 4]; n], t: vec![0; n], episodes: vec![0; n], key: SeedKey::root(12).child("deviation") };
+        for i in 0..n {
+            d.reset_one(i);
+        }
+        d
+    }
+    fn reset_one(&mut self, i: usize) {
+        let mut r = self.key.stream(&format!("{i}/{}", self.episodes[i]));
+        self.episodes[i] += 1;
+        self.obs[i] = [r.gen_range(-1.0..1.0), r.gen_range(-1.0..1.0), r.gen_range(-1.0..1.0), r.gen_range(-1.0..1.0)];
+        self.t[i] = 0;
+    }
+}
+
+impl agmr_repro::rl::Rollout for Deviation {
+    fn num_envs(&self) -> usize {
+        self.obs.len()
+    }
+    fn obs_dim(&self) -> usize {
+        4
+    }
+    fn act_dim(&self) -> usize {
+        2
+    }
+    fn reset_all(&mut self) -> anyhow::Result<Vec<f32>> {
+        for i in 0..self.obs.len() {
+            self.reset_one(i);
+        }
+        Ok(self.obs.concat())
+    }
+    fn step(&mut self, a: &[f32]) -> anyhow::Result<agmr_repro::rl::Transition> {
+        let clean = self.victim.act(&self.obs.concat());
+        let mut tr = agmr_repro::rl::Transition::default();
+        for i in 0..self.obs.len() {
+            let d2: f32 = (0..2).map(|j| (a[2 * i + j] - clean[2 * i + j]).powi(2)).sum();
+            tr.reward.push(-d2);
+            tr.vx.push(0.0);
+            tr.terminal_obs.extend_from_slice(&self.obs[i]);
+            self.t[i] += 1;
+            let done = self.t[i] >= self.limit;
+            tr.done.push(done);
+            tr.fell.push(false);
+            if done {
+                self.reset_one(i);
+            }
+            tr.obs.extend_from_slice(&self.obs[i]);
+        }
+        Ok(tr)
+    }
+    fn save_state(&self) -> Vec<u64> {
+        self.episodes.clone()
+    }
+    fn restore_state(&mut self, s: &[u64]) -> anyhow::Result<()> {
+        self.episodes = s.to_vec();
+        Ok(())
+    }
+}
+
+/// AGMR training really learns: where its reward is J itself (the
+/// [`Deviation`] env), the adversary's reward rises and its mask comes to
+/// select nearly every dimension (under Eq. 10 the most it can do: then
+/// beta = sigmoid(1) on every dimension).
+#[test]
+fn the_adversary_learns_where_its_reward_is_j() {
+    let (v, _) = victim(4, 2, 7);
+    let out = tmp("learns");
+    let mut env = Deviation::new(v.clone(), 32, 20);
+    let mut cfg = toy_cfg(32, 40, 30);
+    cfg.attack.eps = 0.5;
+    cfg.lr = 3e-3;
+    run_adversary(&mut env, &cfg, v, &out, false, &RunOpts::default()).unwrap();
+    let log = std::fs::read_to_string(out.join("log.csv")).unwrap();
+    let mut lines = log.lines();
+    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |n: &str| head.iter().position(|c| *c == n).unwrap();
+    let rows: Vec<Vec<f64>> = lines.map(|l| l.split(',').map(|x| x.parse().unwrap_or(f64::NAN)).collect()).collect();
+    let mean = |r: &[Vec<f64>], c: usize| r.iter().map(|x| x[c]).sum::<f64>() / r.len() as f64;
+    let (first, last) = (&rows[..3], &rows[rows.len() - 3..]);
+    let (adv, mask) = (col("adv_reward_per_step"), col("mask_frac"));
+    eprintln!("adv reward {:.5} -> {:.5}, mask fraction {:.3} -> {:.3}", mean(first, adv), mean(last, adv), mean(first, mask), mean(last, mask));
+    assert!(mean(last, mask) > 0.8, "the mask did not learn to select (nearly) every dimension");
+    assert!(mean(last, adv) > mean(first, adv), "the adversary's reward did not rise");
+    let _ = std::fs::remove_dir_all(&out);
+}
