@@ -493,14 +493,18 @@ pub fn claims(plan: &Plan, rows: &[EvalRow]) -> Vec<Claim> {
     let mut out = Vec::new();
     let eps0 = first_eps(plan);
     let attacks: Vec<&str> = plan.evaluate.attacks.iter().map(|s| s.as_str()).filter(|a| *a != "none").collect();
-    // 1. AGMR lowest R and V, highest (or tied) F, on every terrain.
-    if attacks.contains(&"agmr") && attacks.len() > 1 {
+    // 1. Table 2's claim: AGMR lowest R and V, highest (or tied) F, on every
+    // terrain, among all ten methods at the spec's budget (attack.eps). A run
+    // with fewer methods or without that budget cannot test it.
+    let all_methods = crate::attack::NAMES.iter().all(|a| attacks.contains(a));
+    let eps_t2 = plan.evaluate.eps.iter().copied().find(|&e| e == plan.attack.eps);
+    if all_methods && eps_t2.is_some() {
         let mut holds = true;
         let mut detail = Vec::new();
         for &t in &plan.terrains {
-            let Some(g) = get(t, VictimKind::Original, "agmr", eps0) else { continue };
+            let Some(g) = get(t, VictimKind::Original, "agmr", eps_t2) else { continue };
             for &a in attacks.iter().filter(|a| **a != "agmr") {
-                let Some(o) = get(t, VictimKind::Original, a, eps0) else { continue };
+                let Some(o) = get(t, VictimKind::Original, a, eps_t2) else { continue };
                 if !(g.r.0 <= o.r.0 && g.v.0 <= o.v.0 && g.f >= o.f) {
                     holds = false;
                     detail.push(format!("{}: {} has R {:.3} V {:.3} F {} vs AGMR R {:.3} V {:.3} F {}", t.name(), a, o.r.0, o.v.0, o.f, g.r.0, g.v.0, g.f));
