@@ -347,3 +347,29 @@ fn committed_victims_were_trained_with_the_specs_settings() {
     }
     assert_eq!(plan.victim.env, agmr_repro::env::EnvConfig::default(), "the committed victims were trained with EnvConfig::default()");
 }
+
+/// `repro run --reuse OTHER_RUN` takes verified stages with matching keys
+/// from another run folder instead of recomputing them, and passes over a
+/// stage there that fails verification: the manifest equals a run from
+/// scratch either way.
+#[test]
+fn reuse_takes_verified_stages_from_another_run() {
+    let a = tmp("reuse-a");
+    run_spec(&spec_path("smoke"), &a, 2, &[]);
+    let want = read(&a.join("manifest.ron"));
+    // Corrupt one evaluation in A: B must recompute it, not copy it.
+    let bad = a.join("stages/eval-flat-original-fgsm-0.125/summary.ron");
+    std::fs::write(&bad, read(&bad).replacen("episodes", "episodez", 1)).unwrap();
+    let b = tmp("reuse-b");
+    let o = run_spec(&spec_path("smoke"), &b, 2, &["--reuse", a.to_str().unwrap()]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("stages: 11, reused: 10"), "{stdout}");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("warning: stage eval-flat-original-fgsm-0.125: summary.ron in") && err.contains("not reused"), "{err}");
+    assert_eq!(read(&b.join("manifest.ron")), want, "a run with reused stages differs from one from scratch");
+    let t = read(&b.join("timings.ron"));
+    assert!(t.contains("(\"eval-flat-original-fgsm-0.125\"") && t.matches("\"computed\"").count() == 1, "{t}");
+    for d in [a, b] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}

@@ -29,6 +29,11 @@ pub struct RunArgs {
     /// Write this run's manifest and results as the golden files of this spec and scale.
     #[arg(long, conflicts_with = "check")]
     bless: bool,
+    /// Another run folder whose stored stages may stand in for this run's:
+    /// a stage is taken from it only when its key matches and every file
+    /// still has its sha256 (repeatable).
+    #[arg(long, value_name = "RUN_DIR")]
+    reuse: Vec<PathBuf>,
     /// No progress lines.
     #[arg(long, short)]
     quiet: bool,
@@ -67,6 +72,7 @@ pub fn run_cmd(a: RunArgs) -> anyhow::Result<()> {
     let opts = RunOptions {
         threads,
         base,
+        reuse: a.reuse.clone(),
         fresh: a.fresh,
         log: Box::new(move |m: &str| {
             if !quiet {
@@ -77,11 +83,15 @@ pub fn run_cmd(a: RunArgs) -> anyhow::Result<()> {
     eprintln!("repro run {} --scale {scale} -> {} ({threads} threads)", a.spec.display(), out.display());
     let o = stage::run(&plan, &out, opts)?;
     for e in &o.events {
-        if let Event::Corrupted { stage, file, why } = e {
-            eprintln!("warning: stage {stage}: stored {file} failed verification ({why}); it was recomputed");
+        match e {
+            Event::Corrupted { stage, file, why } => eprintln!("warning: stage {stage}: stored {file} failed verification ({why}); it was recomputed"),
+            Event::Rejected { stage, from, file, why } => {
+                eprintln!("warning: stage {stage}: {file} in {} failed verification ({why}); not reused", from.display())
+            }
+            _ => {}
         }
     }
-    let reused = o.events.iter().filter(|e| matches!(e, Event::Reused(_))).count();
+    let reused = o.events.iter().filter(|e| matches!(e, Event::Reused(_) | Event::Copied { .. })).count();
     println!("(");
     println!("    spec: {:?},", loaded.name);
     println!("    scale: {scale:?},");

@@ -148,6 +148,11 @@ pub enum Event {
     Computed(String),
     /// Previous outputs had the same key but failed verification.
     Corrupted { stage: String, file: String, why: String },
+    /// Taken, verified, from another run folder (`RunOptions::reuse`).
+    Copied { stage: String, from: PathBuf },
+    /// Another run folder had this stage with the same key, but it failed
+    /// verification there, so it was not taken.
+    Rejected { stage: String, from: PathBuf, file: String, why: String },
 }
 
 /// Options of a run that never change a result.
@@ -155,6 +160,9 @@ pub struct RunOptions {
     pub threads: usize,
     /// The spec file's folder: `victim_files` paths are relative to it.
     pub base: PathBuf,
+    /// Other run folders whose verified stages with the same key are copied
+    /// in instead of being recomputed.
+    pub reuse: Vec<PathBuf>,
     /// Delete the run folder's stages first.
     pub fresh: bool,
     /// Progress lines (stage started/finished).
@@ -364,13 +372,22 @@ pub fn run(plan: &Plan, out: &Path, mut opts: RunOptions) -> Result<RunOutcome> 
                 None
             }
         };
-        let rec = match reused {
-            Some(rec) => {
+        let copied = match reused {
+            Some(_) => None,
+            None => copy_from(&opts.reuse, &dir, &def.name, &key, &mut events)?,
+        };
+        let rec = match (reused, copied) {
+            (Some(rec), _) => {
                 (opts.log)(&format!("[{}/{n}] {} reused", i + 1, def.name));
                 events.push(Event::Reused(def.name.clone()));
                 rec
             }
-            None => {
+            (None, Some((rec, from))) => {
+                (opts.log)(&format!("[{}/{n}] {} reused from {}", i + 1, def.name, from.display()));
+                events.push(Event::Copied { stage: def.name.clone(), from });
+                rec
+            }
+            (None, None) => {
                 (opts.log)(&format!("[{}/{n}] {} ...", i + 1, def.name));
                 let rec = compute(def, &key, inputs, out, &opts).with_context(|| format!("stage {}", def.name))?;
                 (opts.log)(&format!("[{}/{n}] {} done in {:.2} s", i + 1, def.name, t0.elapsed().as_secs_f64()));
@@ -381,7 +398,7 @@ pub fn run(plan: &Plan, out: &Path, mut opts: RunOptions) -> Result<RunOutcome> 
         timings.stages.push((
             def.name.clone(),
             t0.elapsed().as_secs_f64(),
-            if matches!(events.last(), Some(Event::Reused(_))) { "reused".into() } else { "computed".into() },
+            if matches!(events.last(), Some(Event::Reused(_) | Event::Copied { .. })) { "reused".into() } else { "computed".into() },
         ));
         records.push(rec);
     }
@@ -423,6 +440,48 @@ pub fn run(plan: &Plan, out: &Path, mut opts: RunOptions) -> Result<RunOutcome> 
     let tt = ron::ser::to_string_pretty(&timings, ron::ser::PrettyConfig::default())?;
     write(&out.join("timings.ron"), tt.as_bytes())?;
     Ok(RunOutcome { manifest, manifest_text, results_text, events, timings })
+}
+
+/// The first of `runs` holding a verified stage `name` with `key`, copied
+/// to `dir` (through `<name>.copy`, so a killed copy never looks whole). A
+/// stage there that fails verification is passed over (an [`Event::Rejected`]).
+fn copy_from(runs: &[PathBuf], dir: &Path, name: &str, key: &str, events: &mut Vec<Event>) -> Result<Option<(StageRecord, PathBuf)>> {
+    for r in runs {
+        let src = stage_dir(r, name);
+        let rec = match verify(&src, name, key) {
+            Ok(Some(rec)) => rec,
+            Ok(None) => continue,
+            Err((file, why)) => {
+                events.push(Event::Rejected { stage: name.to_string(), from: r.clone(), file, why });
+                continue;
+            }
+        };
+        // Not with_extension: stage names contain dots (eps values).
+        let tmp = dir.with_file_name(format!("{name}.copy"));
+        for d in [&tmp, &dir.to_path_buf()] {
+            if d.exists() {
+                std::fs::remove_dir_all(d).with_context(|| format!("cannot remove {}", d.display()))?;
+            }
+        }
+        copy_dir(&src, &tmp)?;
+        std::fs::rename(&tmp, dir).with_context(|| format!("cannot move {} to {}", tmp.display(), dir.display()))?;
+        return Ok(Some((rec, r.clone())));
+    }
+    Ok(None)
+}
+
+fn copy_dir(src: &Path, dst: &Path) -> Result<()> {
+    std::fs::create_dir_all(dst).with_context(|| format!("cannot create {}", dst.display()))?;
+    for e in std::fs::read_dir(src).with_context(|| format!("cannot read {}", src.display()))? {
+        let e = e?;
+        let to = dst.join(e.file_name());
+        if e.file_type()?.is_dir() {
+            copy_dir(&e.path(), &to)?;
+        } else {
+            std::fs::copy(e.path(), &to).with_context(|| format!("cannot copy {} to {}", e.path().display(), to.display()))?;
+        }
+    }
+    Ok(())
 }
 
 /// Computes one stage into `<name>.tmp/` and moves it into place.
