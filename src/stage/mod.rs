@@ -1,8 +1,9 @@
 //! The content-addressed stage graph of a run.
 //!
 //! A [`Plan`] becomes a list of [`StageDef`]s in dependency order: victim
-//! training (or the import of a committed victim) per terrain, adversary training, defence, one evaluation per
-//! (terrain, victim, attack, eps), and the renders. A stage's key is
+//! training (or the import of a committed victim) per terrain, adversary
+//! training, defence, one evaluation per (terrain, victim, attack, eps), and
+//! the renders. A stage's key is
 //!
 //! `sha256("agmr-repro/stage/v1" || CODE_VERSION || len || canonical RON of its config || for each input: len || name || len || output digest)`
 //!
@@ -11,7 +12,9 @@
 //! path. Outputs live in `<run>/stages/<name>/`, listed with their sha256 in
 //! `<run>/stages/<name>/stage.ron`; a stage is reused only when that record's
 //! key equals the new key AND every listed file still has its sha256. A
-//! corrupted or missing output is reported and the stage recomputed.
+//! corrupted or missing output is reported and the stage recomputed. Under
+//! the same rule a stage may be taken from another run folder
+//! ([`RunOptions::reuse`], `repro run --reuse`).
 //!
 //! A stage is computed in `<name>.tmp/` and renamed into place once its
 //! record is written, so a killed run never leaves a half stage that looks
