@@ -187,7 +187,7 @@ fn validate(p: &Parsed<RobotAsset>) -> Result<(), DataError> {
         }
         let key = |k: &'static str| -> Vec<&str> {
             let mut v = vec!["legs"];
-            v.extend(std::iter::repeat("name").take(i + 1));
+            v.extend(std::iter::repeat_n("name", i + 1));
             v.push(k);
             v
         };
