@@ -372,7 +372,8 @@ fn eval_attacks_with_the_beta_rule_the_adversary_was_trained_with() {
     let centred = recorded_betas(&out.join("adversary.safetensors"), &d.join("centred"));
     assert_eq!(centred.len(), 400);
     assert!(centred.iter().any(|&b| b < 0.5), "no beta below 1/2 under the centred rule");
-    let committed = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/adversaries/training/flat/iter-000170.safetensors");
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/adversaries/training/flat");
+    let committed = dir.join(std::fs::read_to_string(dir.join("latest")).unwrap().trim());
     let paper = recorded_betas(&committed, &d.join("paper"));
     let hi = 1.0 / (1.0 + (-1.0f32).exp());
     assert!(paper.iter().all(|&b| (0.5..=hi + 1e-6).contains(&b)), "an Eq. 10 beta outside [0.5, {hi}]");
