@@ -461,7 +461,7 @@ fn copy_from(runs: &[PathBuf], dir: &Path, name: &str, key: &str, events: &mut V
         };
         // Not with_extension: stage names contain dots (eps values).
         let tmp = dir.with_file_name(format!("{name}.copy"));
-        for d in [&tmp, &dir.to_path_buf()] {
+        for d in [tmp.as_path(), dir] {
             if d.exists() {
                 std::fs::remove_dir_all(d).with_context(|| format!("cannot remove {}", d.display()))?;
             }
