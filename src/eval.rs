@@ -5,7 +5,7 @@
 //! velocity; over episodes: mean and population std (numpy's default), and
 //! F = the number of episodes that ended in a fall.
 
-use crate::env::{Env, EnvBuilder, ACT_DIM, OBS_DIM};
+use crate::env::{Env, EnvBuilder, FallCause, ACT_DIM, OBS_DIM};
 use crate::seed::SeedKey;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -23,6 +23,11 @@ pub struct StepRecord {
     pub episode: usize,
     pub step: u32,
     pub base_height: f32,
+    /// World x and y of the base (m).
+    pub base_x: f32,
+    pub base_y: f32,
+    /// Terrain surface height under the base (m; NaN off the terrain).
+    pub ground: f32,
     pub vx: f32,
     pub reward: f32,
     /// Joint speeds of the LF and RF knees (the paper's FL/FR calves).
@@ -34,6 +39,9 @@ pub struct StepRecord {
 pub struct EpisodeResult {
     pub steps: u32,
     pub fell: bool,
+    /// Why the episode ended as a fall.
+    #[serde(default)]
+    pub fall: Option<FallCause>,
     pub reward_per_step: f64,
     pub mean_vx: f64,
 }
@@ -99,6 +107,9 @@ pub fn evaluate(
                     episode: k,
                     step: res[k].steps,
                     base_height: s.info.base_height,
+                    base_x: s.info.base_pos[0],
+                    base_y: s.info.base_pos[1],
+                    ground: s.info.ground.unwrap_or(f32::NAN),
                     vx: s.info.vx,
                     reward: s.reward,
                     calf_fl: s.obs[22 + 2],
@@ -108,6 +119,7 @@ pub fn evaluate(
             obs[k] = s.obs;
             if s.done {
                 res[k].fell = s.info.fell;
+                res[k].fall = s.info.fall;
                 ended[k] = true;
             } else {
                 still.push(k);
@@ -231,7 +243,7 @@ impl Controller for Attacked<'_> {
 /// step): the gait data of Fig. 4 and the perturbation data of Fig. 1.
 pub fn write_records_csv(path: &std::path::Path, steps: &[StepRecord], attack: &[AttackRecord]) -> anyhow::Result<()> {
     use std::fmt::Write;
-    let mut s = String::from("episode,step,base_height,vx,reward,calf_fl,calf_fr,beta");
+    let mut s = String::from("episode,step,base_height,base_x,base_y,ground,vx,reward,calf_fl,calf_fr,beta");
     for name in crate::env::OBS_NAMES {
         write!(s, ",eta_{name}")?;
     }
@@ -241,7 +253,7 @@ pub fn write_records_csv(path: &std::path::Path, steps: &[StepRecord], attack: &
     s.push('\n');
     let by_key: std::collections::BTreeMap<(usize, u32), &AttackRecord> = attack.iter().map(|r| ((r.episode, r.step), r)).collect();
     for r in steps {
-        write!(s, "{},{},{},{},{},{},{}", r.episode, r.step, r.base_height, r.vx, r.reward, r.calf_fl, r.calf_fr)?;
+        write!(s, "{},{},{},{},{},{},{},{},{},{}", r.episode, r.step, r.base_height, r.base_x, r.base_y, r.ground, r.vx, r.reward, r.calf_fl, r.calf_fr)?;
         let a = by_key.get(&(r.episode, r.step));
         match a.and_then(|a| a.beta) {
             Some(b) => write!(s, ",{b}")?,

@@ -76,7 +76,7 @@ pub fn env_builder(kind: TerrainKind, seed: &SeedKey, asset: Option<&PathBuf>, p
         None => TerrainParams::default_params(),
     };
     let terrain = Terrain::build(kind, &params, &seed.child("terrain"), asset.friction);
-    Ok(EnvBuilder { asset: Arc::new(asset), terrain: Arc::new(terrain), config: EnvConfig::default() })
+    Ok(EnvBuilder { asset: Arc::new(asset), terrain: Arc::new(terrain), params: Arc::new(params), config: EnvConfig::default() })
 }
 
 pub fn sim(a: SimArgs) -> anyhow::Result<()> {

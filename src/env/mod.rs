@@ -54,6 +54,38 @@ pub struct EnvConfig {
     pub contact_tolerance: f32,
     /// rapier solver iterations per physics step.
     pub solver_iterations: usize,
+    /// Which terrain instance an episode runs on.
+    pub terrain_draw: TerrainDraw,
+    /// The base origin must stay at least this high above the terrain
+    /// surface under it (m); lower is a fall. Standing, it is ~0.45 m up and
+    /// the trunk box reaches 0.04 m below it, so only a body sunk into or
+    /// through the ground gets this low without touching it.
+    pub base_clearance: f32,
+}
+
+/// Which terrain instance an episode runs on (flat has only one).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum TerrainDraw {
+    /// Every episode draws its own instance from its reset seed, so results
+    /// average over terrains rather than depend on one.
+    PerEpisode,
+    /// One instance per run, from the run's terrain seed.
+    Fixed,
+}
+
+/// Why an episode ended as a fall.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum FallCause {
+    /// A body other than the shanks and feet touches the ground.
+    Contact,
+    /// The base origin is less than `base_clearance` above the surface under it.
+    BelowSurface,
+    /// The base's up axis points below the horizon.
+    UpsideDown,
+    /// The base left the terrain's extent.
+    OffTerrain,
+    /// The physics produced a non-finite state value.
+    NonFinite,
 }
 
 impl Default for EnvConfig {
@@ -69,6 +101,8 @@ impl Default for EnvConfig {
             reset_velocity_noise: 0.05,
             contact_tolerance: 0.002,
             solver_iterations: 4,
+            terrain_draw: TerrainDraw::PerEpisode,
+            base_clearance: 0.05,
         }
     }
 }
@@ -82,10 +116,15 @@ pub struct StepInfo {
     pub torques: [f32; 12],
     /// World z of the base origin (m).
     pub base_height: f32,
+    /// World position of the base origin (m).
+    pub base_pos: [f32; 3],
+    /// Terrain surface height under the base (m); None off the terrain.
+    pub ground: Option<f32>,
     /// Foot contacts, leg order.
     pub feet_contact: [bool; 4],
-    /// Whether a fall collider touches the ground.
+    /// Whether the episode ended as a fall (`fall` says why).
     pub fell: bool,
+    pub fall: Option<FallCause>,
     /// The episode reached its step limit.
     pub truncated: bool,
 }
@@ -101,8 +140,6 @@ pub struct Step {
 /// An error of the physics stage.
 #[derive(Debug, thiserror::Error)]
 pub enum EnvError {
-    #[error("physics produced a non-finite observation (dimension {dim}, {name}) at control step {step}")]
-    NonFinite { step: u32, dim: usize, name: &'static str },
     #[error("action has {got} values, expected {ACT_DIM}")]
     ActionSize { got: usize },
     #[error("non-finite action value at index {0}")]
@@ -113,7 +150,10 @@ pub enum EnvError {
 #[derive(Clone)]
 pub struct EnvBuilder {
     pub asset: Arc<RobotAsset>,
+    /// The run's instance, used when `config.terrain_draw` is `Fixed` (and before the first reset).
     pub terrain: Arc<Terrain>,
+    /// What per-episode instances are built from.
+    pub params: Arc<TerrainParams>,
     pub config: EnvConfig,
 }
 
@@ -121,8 +161,9 @@ impl EnvBuilder {
     /// The embedded robot on terrain `kind` built from `terrain_seed`.
     pub fn new(kind: TerrainKind, terrain_seed: &SeedKey) -> Self {
         let asset = RobotAsset::default_asset();
-        let terrain = Terrain::build(kind, &TerrainParams::default_params(), terrain_seed, asset.friction);
-        Self { asset: Arc::new(asset), terrain: Arc::new(terrain), config: EnvConfig::default() }
+        let params = TerrainParams::default_params();
+        let terrain = Terrain::build(kind, &params, terrain_seed, asset.friction);
+        Self { asset: Arc::new(asset), terrain: Arc::new(terrain), params: Arc::new(params), config: EnvConfig::default() }
     }
 
     pub fn asset(mut self, asset: RobotAsset) -> Self {
@@ -130,8 +171,10 @@ impl EnvBuilder {
         self
     }
 
-    pub fn terrain(mut self, terrain: Terrain) -> Self {
+    /// The run's terrain instance and the parameters per-episode instances are drawn with.
+    pub fn terrain(mut self, terrain: Terrain, params: TerrainParams) -> Self {
         self.terrain = Arc::new(terrain);
+        self.params = Arc::new(params);
         self
     }
 
@@ -145,6 +188,7 @@ impl EnvBuilder {
             cfg: self.config.clone(),
             asset: self.asset.clone(),
             terrain: self.terrain.clone(),
+            params: self.params.clone(),
             standing: self.asset.standing(),
             world: PhysicsWorld::new(),
             robot: None,
@@ -161,7 +205,9 @@ impl EnvBuilder {
 pub struct Env {
     cfg: EnvConfig,
     asset: Arc<RobotAsset>,
+    /// The current episode's terrain.
     terrain: Arc<Terrain>,
+    params: Arc<TerrainParams>,
     standing: [f32; 12],
     world: PhysicsWorld,
     robot: Option<Robot>,
@@ -176,8 +222,14 @@ impl Env {
     }
 
     /// Starts a new episode: the standing pose with a small perturbation drawn
-    /// from `seed` (joint angles U(-a, a), base velocity U(-b, b) per axis).
+    /// from `seed` (joint angles U(-a, a), base velocity U(-b, b) per axis),
+    /// on the terrain instance of key `root(seed)` when terrains are drawn per episode.
     pub fn reset(&mut self, seed: u64) -> [f32; OBS_DIM] {
+        let kind = self.terrain.kind;
+        if self.cfg.terrain_draw == TerrainDraw::PerEpisode && kind != TerrainKind::Flat {
+            let key = SeedKey::root(seed).child("terrain");
+            self.terrain = Arc::new(Terrain::build(kind, &self.params, &key, self.asset.friction));
+        }
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let (a, b) = (self.cfg.reset_joint_noise, self.cfg.reset_velocity_noise);
         let mut q = self.standing;
@@ -265,22 +317,50 @@ impl Env {
         self.robot = Some(robot);
         self.step += 1;
 
-        let obs = self.observe();
-        if let Some(dim) = obs.iter().position(|x| !x.is_finite()) {
-            return Err(EnvError::NonFinite { step: self.step, dim, name: OBS_NAMES[dim] });
-        }
-        let vx = obs[16];
-        let tau2: f32 = self.torques.iter().map(|t| t * t).sum();
-        let reward = self.cfg.torque_coef * tau2 + self.cfg.velocity_coef * vx.min(self.cfg.velocity_cap);
+        let mut obs = self.observe();
         let robot = self.robot();
-        let fell = robot.fall_colliders.iter().any(|&c| self.touches_ground(c));
+        let p = self.world.bodies[robot.base].translation();
+        let base_pos = [p.x, p.y, p.z];
         let mut feet_contact = [false; 4];
         for (f, &c) in feet_contact.iter_mut().zip(&robot.feet) {
             *f = self.touches_ground(c);
         }
+        let ground = self.terrain.surface(p.x, p.y);
+        let fall = self.fall_cause(&obs, base_pos, ground);
+        let (vx, reward) = if fall == Some(FallCause::NonFinite) {
+            // A broken state is zeroed, so that nothing downstream computes with it; the fall is counted.
+            obs = [0.0; OBS_DIM];
+            (0.0, 0.0)
+        } else {
+            let vx = obs[16];
+            let tau2: f32 = self.torques.iter().map(|t| t * t).sum();
+            (vx, self.cfg.torque_coef * tau2 + self.cfg.velocity_coef * vx.min(self.cfg.velocity_cap))
+        };
+        let fell = fall.is_some();
         let truncated = !fell && self.step >= self.cfg.max_steps;
-        let info = StepInfo { vx, torques: self.torques, base_height: obs[0], feet_contact, fell, truncated };
+        let info = StepInfo { vx, torques: self.torques, base_height: obs[0], base_pos, ground, feet_contact, fell, fall, truncated };
         Ok(Step { obs, reward, done: fell || truncated, info })
+    }
+
+    /// The fall rule, in order: a non-finite state, a fall collider touching
+    /// the ground, the base off the terrain, below its surface, upside down.
+    fn fall_cause(&self, obs: &[f32; OBS_DIM], base: [f32; 3], ground: Option<f32>) -> Option<FallCause> {
+        if obs.iter().chain(&base).chain(&self.torques).any(|x| !x.is_finite()) {
+            return Some(FallCause::NonFinite);
+        }
+        if self.robot().fall_colliders.iter().any(|&c| self.touches_ground(c)) {
+            return Some(FallCause::Contact);
+        }
+        let Some(ground) = ground else {
+            return Some(FallCause::OffTerrain);
+        };
+        if base[2] < ground + self.cfg.base_clearance {
+            return Some(FallCause::BelowSurface);
+        }
+        if obs[3] < 0.0 {
+            return Some(FallCause::UpsideDown);
+        }
+        None
     }
 
     /// Whether collider `c` (of the robot) touches the terrain: robot colliders
@@ -289,6 +369,11 @@ impl Env {
         self.world.narrow_phase.contact_pairs_with(c).any(|pair| {
             pair.find_deepest_contact().is_some_and(|(_, pt)| pt.dist <= self.cfg.contact_tolerance)
         })
+    }
+
+    /// The current episode's terrain instance.
+    pub fn terrain(&self) -> &Terrain {
+        &self.terrain
     }
 
     pub fn steps_taken(&self) -> u32 {
@@ -301,5 +386,107 @@ impl Env {
         a.pd.kp = kp;
         a.pd.kd = kd;
         self.asset = Arc::new(a);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn env(kind: TerrainKind) -> Env {
+        let mut e = EnvBuilder::new(kind, &SeedKey::root(0).child("terrain")).build();
+        e.reset(1);
+        e
+    }
+
+    /// Moves the whole robot rigidly by `shift` and turns it by `rot` about
+    /// the base origin (no physics step, so no contact is reported).
+    fn place(e: &mut Env, shift: Vector, rot: rapier3d::math::Rotation) {
+        let robot = e.robot.take().unwrap();
+        let origin = e.world.bodies[robot.base].translation();
+        for (_, b) in e.world.bodies.iter_mut() {
+            let p = *b.position();
+            let t = origin + shift + rot * (p.translation - origin);
+            b.set_position(Pose::from_parts(t, rot * p.rotation), true);
+        }
+        e.robot = Some(robot);
+    }
+
+    fn cause(e: &Env) -> Option<FallCause> {
+        let obs = e.observe();
+        let p = e.world.bodies[e.robot().base].translation();
+        e.fall_cause(&obs, [p.x, p.y, p.z], e.terrain.surface(p.x, p.y))
+    }
+
+    #[test]
+    fn standing_is_no_fall() {
+        for kind in TerrainKind::ALL {
+            assert_eq!(cause(&env(kind)), None, "{kind}");
+        }
+    }
+
+    #[test]
+    fn a_base_sunk_below_the_surface_is_a_fall() {
+        let mut e = env(TerrainKind::Flat);
+        let z = e.observe()[0];
+        place(&mut e, Vector::new(0.0, 0.0, 0.04 - z), rapier3d::math::Rotation::IDENTITY);
+        assert_eq!(cause(&e), Some(FallCause::BelowSurface));
+        // Far below, as a body that went through the ground.
+        place(&mut e, Vector::new(0.0, 0.0, -1.0), rapier3d::math::Rotation::IDENTITY);
+        assert_eq!(cause(&e), Some(FallCause::BelowSurface));
+    }
+
+    #[test]
+    fn an_upside_down_base_is_a_fall() {
+        let mut e = env(TerrainKind::Flat);
+        let flip = rapier3d::math::Rotation::from_axis_angle(Vector::X, 2.0);
+        place(&mut e, Vector::new(0.0, 0.0, 1.0), flip);
+        assert_eq!(cause(&e), Some(FallCause::UpsideDown));
+    }
+
+    #[test]
+    fn leaving_the_terrain_is_a_fall() {
+        for kind in [TerrainKind::Hill, TerrainKind::Obstacle] {
+            let mut e = env(kind);
+            let h = e.terrain.half_size.unwrap();
+            place(&mut e, Vector::new(0.5, h + 0.1, 0.5), rapier3d::math::Rotation::IDENTITY);
+            assert_eq!(cause(&e), Some(FallCause::OffTerrain), "{kind}");
+        }
+    }
+
+    #[test]
+    fn a_non_finite_state_ends_the_episode_as_a_fall() {
+        let mut e = env(TerrainKind::Flat);
+        let mut obs = e.observe();
+        obs[20] = f32::NAN;
+        assert_eq!(e.fall_cause(&obs, [0.0, 0.0, 0.5], Some(0.0)), Some(FallCause::NonFinite));
+        // Through a step: a base whose position is broken.
+        let base = e.robot().base;
+        e.world.bodies[base].set_translation(Vector::new(f32::NAN, 0.0, 0.5), true);
+        let s = e.step(&[0.0; ACT_DIM]).expect("a broken state is a fall, not an error");
+        assert_eq!(s.info.fall, Some(FallCause::NonFinite));
+        assert!(s.done && s.info.fell && !s.info.truncated);
+        assert!(s.reward == 0.0 && s.obs.iter().all(|x| *x == 0.0));
+    }
+
+    #[test]
+    fn terrain_instances_follow_the_episode_seed() {
+        let mut e = env(TerrainKind::Hill);
+        let probe = |e: &Env| (0..20).map(|i| e.terrain().surface(3.0 + i as f32, -(i as f32)).unwrap()).collect::<Vec<_>>();
+        e.reset(5);
+        let a = probe(&e);
+        e.reset(6);
+        let b = probe(&e);
+        e.reset(5);
+        assert_eq!(probe(&e), a, "the same seed gives the same instance");
+        assert_ne!(a, b, "another seed gives another instance");
+        // With one instance per run, resets keep it.
+        let mut f = EnvBuilder::new(TerrainKind::Hill, &SeedKey::root(0).child("terrain"))
+            .config(EnvConfig { terrain_draw: TerrainDraw::Fixed, ..EnvConfig::default() })
+            .build();
+        f.reset(5);
+        let c = probe(&f);
+        f.reset(6);
+        assert_eq!(probe(&f), c);
     }
 }

@@ -295,7 +295,7 @@ pub fn eval_name(terrain: crate::terrain::TerrainKind, victim: VictimKind, attac
 /// a change of the code (not of a spec) changes any stage's outputs, so that
 /// stored stages of older code are never reused. (`cargo test` catches a
 /// forgotten bump: the golden manifests then differ.)
-pub const CODE_VERSION: u32 = 1;
+pub const CODE_VERSION: u32 = 2;
 
 /// The key of a stage with the given inputs.
 pub fn stage_key(def: &StageDef, inputs: &[InputRef]) -> String {

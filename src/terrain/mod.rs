@@ -57,21 +57,42 @@ impl std::str::FromStr for TerrainKind {
 #[serde(deny_unknown_fields)]
 #[serde(rename = "Terrains")]
 pub struct TerrainParams {
+    pub reach: Reach,
     pub flat: Flat,
     pub hill: Hill,
     pub obstacle: Obstacle,
+}
+
+/// How far a robot can get from the start in one episode: every bounded
+/// terrain must cover the square of half-size `radius()` around the start.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Reach {
+    /// The fastest mean speed over an episode that a policy can reach (m/s).
+    pub max_speed: f32,
+    /// The longest episode (s).
+    pub duration: f32,
+    /// Extra distance beyond `max_speed * duration` (m).
+    pub margin: f32,
+}
+
+impl Reach {
+    /// The distance from the start that terrains must cover (m).
+    pub fn radius(&self) -> f32 {
+        self.max_speed * self.duration + self.margin
+    }
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Flat {}
 
+/// A square height field centred on the start.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Hill {
-    pub length: f32,
-    pub width: f32,
-    pub x_start: f32,
+    /// Half the side of the field (m).
+    pub half_size: f32,
     pub resolution: f32,
     pub amplitude: f32,
     pub frequency: f32,
@@ -81,6 +102,7 @@ pub struct Hill {
     pub flat_radius: f32,
 }
 
+/// A square grid of boxes centred on the start, on the ground plane.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Obstacle {
@@ -88,9 +110,10 @@ pub struct Obstacle {
     pub size: f32,
     pub height_min: f32,
     pub height_max: f32,
-    pub x_min: f32,
-    pub x_max: f32,
-    pub half_width: f32,
+    /// Half the side of the grid (m).
+    pub half_size: f32,
+    /// Boxes coming closer than this to the start on both axes are left out (m).
+    pub start_clear: f32,
 }
 
 impl TerrainParams {
@@ -113,27 +136,32 @@ impl TerrainParams {
 }
 
 fn validate(p: &Parsed<TerrainParams>) -> Result<(), DataError> {
-    let h = &p.value.hill;
-    let o = &p.value.obstacle;
-    let checks: [(&[&str], bool, &str); 10] = [
-        (&["hill", "length"], h.length > 0.0, "must be > 0"),
-        (&["hill", "width"], h.width > 0.0, "must be > 0"),
-        (&["hill", "resolution"], h.resolution > 0.0 && h.resolution <= h.length.min(h.width) / 2.0, "must be > 0 and fit the field"),
-        (&["hill", "amplitude"], h.amplitude >= 0.0 && h.amplitude < 5.0, "must lie in [0, 5)"),
-        (&["hill", "octaves"], (1..=8).contains(&h.octaves), "must lie in 1..=8"),
-        (&["hill", "x_start"], h.x_start < -h.flat_radius && h.x_start + h.length > h.flat_radius, "the field must contain the start area"),
-        (&["obstacle", "spacing"], o.spacing > o.size && o.size > 0.0, "spacing must exceed size > 0"),
-        (&["obstacle", "height_min"], o.height_min > 0.0 && o.height_min <= o.height_max, "need 0 < height_min <= height_max"),
-        (&["obstacle", "x_max"], o.x_max > o.x_min && (o.x_max - o.x_min) / o.spacing < 1000.0, "need x_min < x_max and under 1000 rows"),
-        (&["obstacle", "x_min"], o.x_min - 0.5 * o.size > 0.5, "the start cell must stay free (x_min - size/2 > 0.5)"),
-    ];
-    let finite = [h.length, h.width, h.resolution, h.amplitude, h.frequency, h.lacunarity, h.gain, h.flat_radius]
+    let (r, h, o) = (&p.value.reach, &p.value.hill, &p.value.obstacle);
+    let finite = [r.max_speed, r.duration, r.margin]
         .iter()
-        .chain([o.spacing, o.size, o.height_min, o.height_max, o.x_min, o.x_max, o.half_width].iter())
+        .chain([h.half_size, h.resolution, h.amplitude, h.frequency, h.lacunarity, h.gain, h.flat_radius].iter())
+        .chain([o.spacing, o.size, o.height_min, o.height_max, o.half_size, o.start_clear].iter())
         .all(|x| x.is_finite());
     if !finite {
         return Err(p.error_at(&[], "terrain parameters must be finite numbers"));
     }
+    let need = r.radius();
+    let covers = format!("must cover the reach max_speed * duration + margin = {need} m");
+    let checks: [(&[&str], bool, &str); 13] = [
+        (&["reach", "max_speed"], r.max_speed > 0.0 && r.max_speed <= 50.0, "must lie in (0, 50]"),
+        (&["reach", "duration"], r.duration > 0.0 && r.duration <= 600.0, "must lie in (0, 600]"),
+        (&["reach", "margin"], r.margin >= 0.0, "must be >= 0"),
+        (&["hill", "half_size"], h.half_size >= need && h.half_size <= 500.0, &covers),
+        (&["hill", "resolution"], h.resolution >= 0.01 && h.half_size / h.resolution <= 2000.0, "must be >= 0.01 m and give at most 4001 points a side"),
+        (&["hill", "amplitude"], h.amplitude >= 0.0 && h.amplitude < 5.0, "must lie in [0, 5)"),
+        (&["hill", "octaves"], (1..=8).contains(&h.octaves), "must lie in 1..=8"),
+        (&["hill", "flat_radius"], h.flat_radius >= 0.0 && h.flat_radius < h.half_size, "must lie in [0, half_size)"),
+        (&["obstacle", "spacing"], o.spacing > o.size && o.size > 0.0, "spacing must exceed size > 0"),
+        (&["obstacle", "height_min"], o.height_min > 0.0 && o.height_min <= o.height_max, "need 0 < height_min <= height_max"),
+        (&["obstacle", "half_size"], o.half_size >= need && o.half_size / o.spacing <= 500.0, &covers),
+        (&["obstacle", "start_clear"], o.start_clear >= 0.5, "the start cell must stay free (start_clear >= 0.5)"),
+        (&["obstacle", "height_max"], o.height_max < 1.0, "must be < 1 m"),
+    ];
     for (path, ok, msg) in checks {
         if !ok {
             return Err(p.error_at(path, format!("`{}` {msg}", path.last().unwrap())));
@@ -149,6 +177,19 @@ pub struct Terrain {
     colliders: Vec<Collider>,
     /// Ground height under the start position (the robot's base spawns this much higher).
     pub start_height: f32,
+    /// Half the side of the square the terrain covers around the start (None: unbounded).
+    pub half_size: Option<f32>,
+    surface: Surface,
+}
+
+/// What `Terrain::surface` answers from.
+#[derive(Clone)]
+enum Surface {
+    Plane,
+    /// The height field's collider (index into `colliders`), queried by a ray.
+    Field(usize),
+    /// The box grid: `spacing`, box `size`, cells per side `n` (indices -n..=n), heights row-major (0 = no box).
+    Boxes { spacing: f32, size: f32, n: i64, heights: Vec<f32> },
 }
 
 impl Terrain {
@@ -157,49 +198,56 @@ impl Terrain {
     pub fn build(kind: TerrainKind, params: &TerrainParams, seed: &SeedKey, friction: f32) -> Terrain {
         let groups = InteractionGroups::new(TERRAIN_GROUP, ROBOT_GROUP, InteractionTestMode::And);
         let finish = |b: ColliderBuilder| b.friction(friction).restitution(0.0).collision_groups(groups).build();
+        let plane = || finish(ColliderBuilder::halfspace(rapier3d::na::Unit::new_unchecked(Vector::Z)));
         let mut rng = seed.stream(&format!("terrain/{}", kind.name()));
-        let mut colliders = Vec::new();
         match kind {
-            TerrainKind::Flat => colliders.push(finish(ColliderBuilder::halfspace(rapier3d::na::Unit::new_unchecked(Vector::Z)))),
+            TerrainKind::Flat => Terrain { kind, colliders: vec![plane()], start_height: 0.0, half_size: None, surface: Surface::Plane },
             TerrainKind::Hill => {
                 let h = &params.hill;
                 let noise = Fbm::new(h, &mut rng);
-                let nx = (h.length / h.resolution).round() as usize + 1;
-                let ny = (h.width / h.resolution).round() as usize + 1;
+                let cells = (2.0 * h.half_size / h.resolution).round() as usize;
+                let side = cells as f32 * h.resolution;
                 // parry's height field is y-up with rows along its local z and
                 // columns along its local x; a +90 degree turn about x makes its
                 // y our z and its z our -y.
-                let mut heights = Array2::zeros(ny, nx);
-                for j in 0..nx {
-                    let x = h.x_start + h.length * j as f32 / (nx - 1) as f32;
-                    for i in 0..ny {
-                        let z_local = -0.5 * h.width + h.width * i as f32 / (ny - 1) as f32;
+                let mut heights = Array2::zeros(cells + 1, cells + 1);
+                for j in 0..=cells {
+                    let x = -0.5 * side + side * j as f32 / cells as f32;
+                    for i in 0..=cells {
+                        let z_local = -0.5 * side + side * i as f32 / cells as f32;
                         heights[(i, j)] = noise.height(x, -z_local);
                     }
                 }
-                let shape = ColliderBuilder::heightfield(heights, Vector::new(h.length, 1.0, h.width))
-                    .translation(Vector::new(h.x_start + 0.5 * h.length, 0.0, 0.0))
+                let shape = ColliderBuilder::heightfield(heights, Vector::new(side, 1.0, side))
                     .rotation(Vector::new(core::f32::consts::FRAC_PI_2, 0.0, 0.0));
-                colliders.push(finish(shape));
+                Terrain { kind, colliders: vec![finish(shape)], start_height: 0.0, half_size: Some(0.5 * side), surface: Surface::Field(0) }
             }
             TerrainKind::Obstacle => {
                 let o = &params.obstacle;
-                colliders.push(finish(ColliderBuilder::halfspace(rapier3d::na::Unit::new_unchecked(Vector::Z))));
-                let rows = ((o.x_max - o.x_min) / o.spacing).floor() as usize + 1;
-                let cols = (2.0 * o.half_width / o.spacing).floor() as usize + 1;
-                for r in 0..rows {
-                    for c in 0..cols {
+                let n = (o.half_size / o.spacing).floor() as i64;
+                let mut boxes = Vec::new();
+                let mut heights = Vec::new();
+                for r in -n..=n {
+                    for c in -n..=n {
+                        let (x, y) = (r as f32 * o.spacing, c as f32 * o.spacing);
+                        // Every cell draws its height, so a cell's height does not depend on which cells are cleared.
                         let height = o.height_min + (o.height_max - o.height_min) * rng.gen::<f32>();
-                        let x = o.x_min + r as f32 * o.spacing;
-                        let y = -o.half_width + c as f32 * o.spacing;
-                        let b = ColliderBuilder::cuboid(0.5 * o.size, 0.5 * o.size, 0.5 * height)
-                            .translation(Vector::new(x, y, 0.5 * height));
-                        colliders.push(finish(b));
+                        let clear = x.abs() - 0.5 * o.size < o.start_clear && y.abs() - 0.5 * o.size < o.start_clear;
+                        if clear {
+                            heights.push(0.0);
+                            continue;
+                        }
+                        heights.push(height);
+                        let pose = Pose::from_translation(Vector::new(x, y, 0.5 * height));
+                        boxes.push((pose, SharedShape::cuboid(0.5 * o.size, 0.5 * o.size, 0.5 * height)));
                     }
                 }
+                // One compound collider: a world holds two terrain colliders however many boxes there are.
+                let colliders = vec![plane(), finish(ColliderBuilder::compound(boxes))];
+                let half_size = Some(n as f32 * o.spacing + 0.5 * o.spacing);
+                Terrain { kind, colliders, start_height: 0.0, half_size, surface: Surface::Boxes { spacing: o.spacing, size: o.size, n, heights } }
             }
         }
-        Terrain { kind, colliders, start_height: 0.0 }
     }
 
     /// Inserts the terrain's colliders (shapes shared, not copied).
@@ -212,6 +260,60 @@ impl Terrain {
     pub fn num_colliders(&self) -> usize {
         self.colliders.len()
     }
+
+    /// Whether world point (x, y) lies on the terrain's extent.
+    pub fn contains(&self, x: f32, y: f32) -> bool {
+        self.half_size.is_none_or(|h| x.abs() <= h && y.abs() <= h)
+    }
+
+    /// The terrain's surface height at world (x, y), or None off its extent.
+    pub fn surface(&self, x: f32, y: f32) -> Option<f32> {
+        if !self.contains(x, y) {
+            return None;
+        }
+        match &self.surface {
+            Surface::Plane => Some(0.0),
+            Surface::Field(i) => {
+                let field = self.colliders[*i].shape().as_heightfield().expect("a hill collider is a height field");
+                // The field's local frame: x ours, y our z, z our -y (see `build`).
+                field_height(field, x, -y)
+            }
+            Surface::Boxes { spacing, size, n, heights } => {
+                let (r, c) = ((x / spacing).round() as i64, (y / spacing).round() as i64);
+                let inside = (x - r as f32 * spacing).abs() <= 0.5 * size && (y - c as f32 * spacing).abs() <= 0.5 * size;
+                let on_grid = r.abs() <= *n && c.abs() <= *n;
+                let top = if inside && on_grid { heights[((r + n) * (2 * n + 1) + c + n) as usize] } else { 0.0 };
+                Some(top)
+            }
+        }
+    }
+}
+
+/// The height of `field`'s surface above local (x, z): the triangle over the
+/// point, interpolated linearly, exactly the surface the contacts see.
+fn field_height(field: &HeightField, x: f32, z: f32) -> Option<f32> {
+    let (i0, j0) = field.cell_at_point(Vector::new(x, 0.0, z))?;
+    // A point on a cell's edge can be quantised into the neighbouring cell: look there too.
+    let near = (i0.saturating_sub(1)..=i0 + 1).flat_map(|i| (j0.saturating_sub(1)..=j0 + 1).map(move |j| (i, j)));
+    let near = std::iter::once((i0, j0)).chain(near);
+    for t in near.flat_map(|(i, j)| {
+        let (a, b) = field.triangles_at(i, j);
+        [a, b]
+    }).flatten() {
+        // Barycentric coordinates in the x-z plane.
+        let (p, q, r) = (t.a, t.b, t.c);
+        let det = (q.x - p.x) * (r.z - p.z) - (r.x - p.x) * (q.z - p.z);
+        if det == 0.0 {
+            continue;
+        }
+        let u = ((x - p.x) * (r.z - p.z) - (r.x - p.x) * (z - p.z)) / det;
+        let v = ((q.x - p.x) * (z - p.z) - (x - p.x) * (q.z - p.z)) / det;
+        let eps = 1e-5;
+        if u >= -eps && v >= -eps && u + v <= 1.0 + eps {
+            return Some(p.y + u * (q.y - p.y) + v * (r.y - p.y));
+        }
+    }
+    None
 }
 
 /// Fractal value noise: octaves of smoothly interpolated random lattice values.
@@ -234,10 +336,10 @@ impl Fbm {
         let (mut f, mut w, mut total) = (h.frequency, 1.0f32, 0.0f32);
         for _ in 0..h.octaves {
             // One lattice cell per 1/f metres, covering the field with a margin.
-            let x0 = (h.x_start * f).floor() - 1.0;
-            let y0 = (-0.5 * h.width * f).floor() - 1.0;
-            let nx = (h.length * f).ceil() as usize + 4;
-            let ny = (h.width * f).ceil() as usize + 4;
+            let x0 = (-h.half_size * f).floor() - 1.0;
+            let y0 = x0;
+            let nx = (2.0 * h.half_size * f).ceil() as usize + 4;
+            let ny = nx;
             let values = (0..nx * ny).map(|_| rng.gen::<f32>() * 2.0 - 1.0).collect();
             octaves.push((f, w, Lattice { x0, y0, nx, values }));
             total += w;
