@@ -489,4 +489,34 @@ mod tests {
         f.reset(6);
         assert_eq!(probe(&f), c);
     }
+
+    #[test]
+    fn a_robot_thrown_at_the_ground_never_passes_through_it() {
+        // Dropped from 1 m above the surface at 8 m/s down and 4 m/s forward
+        // (far harder than any gait's footfall), no collider of the robot gets
+        // through the surface under it. Continuous collision detection would
+        // not change this: a foot moves 2 cm per physics step at this speed,
+        // less than its 3.5 cm radius, so nothing can skip the surface.
+        for kind in TerrainKind::ALL {
+            for (x, y) in [(3.0, 2.0), (-7.5, 11.0), (14.2, -6.3), (20.0, 20.0)] {
+                let mut e = env(kind);
+                let z = e.terrain.surface(x, y).unwrap();
+                let base_z = e.observe()[0];
+                place(&mut e, Vector::new(x, y, z + 1.0 - base_z + 0.5), rapier3d::math::Rotation::IDENTITY);
+                for (_, b) in e.world.bodies.iter_mut() {
+                    b.set_linvel(Vector::new(4.0, 0.0, -8.0), true);
+                }
+                for step in 0..60 {
+                    e.step(&[0.0; ACT_DIM]).unwrap();
+                    for (_, c) in e.world.colliders.iter().filter(|(_, c)| c.parent().is_some()) {
+                        let p = c.position().translation;
+                        let ground = e.terrain.surface(p.x, p.y).unwrap();
+                        let top = c.compute_aabb().maxs.z;
+                        // A hard landing presses a foot a few mm in (measured: at most 4.5 mm); through is more.
+                        assert!(p.z > ground - 0.01 && top > ground, "{kind} at ({x}, {y}), step {step}: a collider centre at {p:?} (top {top}) under the surface {ground}");
+                    }
+                }
+            }
+        }
+    }
 }
