@@ -14,6 +14,7 @@ pub mod rl;
 pub mod attack;
 pub mod defense;
 pub mod eval;
+pub mod stats;
 pub mod spec;
 pub mod stage;
 pub mod report;
