@@ -3,10 +3,12 @@
 //! on (possibly attacked) observations. Per episode: R = mean env reward per
 //! step (the -10 fall penalty of training is not included), V = mean forward
 //! velocity; over episodes: mean and population std (numpy's default), and
-//! F = the number of episodes that ended in a fall.
+//! F = the number of episodes that ended in a fall; each with its 95%
+//! bootstrap interval over episodes ([`crate::stats`]).
 
 use crate::env::{Env, EnvBuilder, ACT_DIM, OBS_DIM};
 use crate::seed::SeedKey;
+use crate::stats::{Bootstrap, Interval, StatsError};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -46,7 +48,73 @@ pub struct EvalSummary {
     pub velocity_mean: f64,
     pub velocity_std: f64,
     pub falls: usize,
+    /// 95% bootstrap intervals of R, V and F over the episodes.
+    pub intervals: Intervals,
     pub per_episode: Vec<EpisodeResult>,
+}
+
+/// A per-episode quantity of Table 2.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Measure {
+    /// Reward per step (its interval: of the mean over episodes).
+    R,
+    /// Mean forward velocity (of the mean).
+    V,
+    /// 1 for a fall, else 0 (of the sum: the fall count).
+    F,
+}
+
+impl Measure {
+    pub const ALL: [Measure; 3] = [Measure::R, Measure::V, Measure::F];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Measure::R => "R",
+            Measure::V => "V",
+            Measure::F => "F",
+        }
+    }
+
+    /// The value of one episode.
+    pub fn of(self, e: &EpisodeResult) -> f64 {
+        match self {
+            Measure::R => e.reward_per_step,
+            Measure::V => e.mean_vx,
+            Measure::F => f64::from(u8::from(e.fell)),
+        }
+    }
+
+    /// The values of every episode, in episode order.
+    pub fn column(self, episodes: &[EpisodeResult]) -> Vec<f64> {
+        episodes.iter().map(|e| self.of(e)).collect()
+    }
+
+    /// The interval of this measure's statistic (mean, or sum for F) of
+    /// per-episode values `xs` (one evaluation's, or paired differences).
+    pub fn interval(self, b: &Bootstrap, xs: &[f64]) -> Result<Interval, StatsError> {
+        match self {
+            Measure::F => b.sum(xs),
+            _ => b.mean(xs),
+        }
+    }
+}
+
+/// The 95% bootstrap intervals of an evaluation's R, V and F.
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Intervals {
+    pub r: Interval,
+    pub v: Interval,
+    pub f: Interval,
+}
+
+impl Intervals {
+    /// The intervals of `episodes` by the bootstrap of the evaluation key
+    /// `key` with `resamples` resamples.
+    pub fn of(episodes: &[EpisodeResult], key: &SeedKey, resamples: usize) -> Result<Self, StatsError> {
+        let b = Bootstrap::new(key, resamples);
+        let [r, v, f] = Measure::ALL.map(|m| m.interval(&b, &m.column(episodes)));
+        Ok(Intervals { r: r?, v: v?, f: f? })
+    }
 }
 
 /// The seed of evaluation episode `k` under `key`.
@@ -63,10 +131,12 @@ pub fn mean_std(xs: &[f64]) -> (f64, f64) {
 }
 
 /// Runs `episodes` episodes side by side (one env each, stepped on `pool`)
-/// with `ctrl` choosing actions; `record` receives every step of every episode.
+/// with `ctrl` choosing actions; `record` receives every step of every
+/// episode. The intervals take `resamples` bootstrap resamples.
 pub fn evaluate(
     builder: &EnvBuilder,
     episodes: usize,
+    resamples: usize,
     key: &SeedKey,
     pool: &rayon::ThreadPool,
     ctrl: &mut dyn Controller,
@@ -121,6 +191,7 @@ pub fn evaluate(
     }
     let (reward_mean, reward_std) = mean_std(&res.iter().map(|r| r.reward_per_step).collect::<Vec<_>>());
     let (velocity_mean, velocity_std) = mean_std(&res.iter().map(|r| r.mean_vx).collect::<Vec<_>>());
+    let intervals = Intervals::of(&res, key, resamples)?;
     Ok(EvalSummary {
         episodes,
         reward_mean,
@@ -128,6 +199,7 @@ pub fn evaluate(
         velocity_mean,
         velocity_std,
         falls: res.iter().filter(|r| r.fell).count(),
+        intervals,
         per_episode: res,
     })
 }
@@ -150,11 +222,15 @@ mod tests {
         let b = EnvBuilder::new(TerrainKind::Flat, &root);
         let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
         let mut rec = Vec::new();
-        let s = evaluate(&b, 3, &root.child("eval"), &pool, &mut Zero, Some(&mut rec)).unwrap();
+        let s = evaluate(&b, 3, 100, &root.child("eval"), &pool, &mut Zero, Some(&mut rec)).unwrap();
         assert_eq!(s.falls, 0);
         assert!(s.per_episode.iter().all(|e| e.steps == 400));
         assert!(s.velocity_mean.abs() < 0.05 && s.reward_mean < 0.05, "{s:?}");
         assert_eq!(rec.len(), 3 * 400);
+        // No episode falls, so the fall count's interval is the point 0; R's holds its mean.
+        assert_eq!(s.intervals.f, Interval { lo: 0.0, hi: 0.0 });
+        assert!(s.intervals.r.lo <= s.reward_mean && s.reward_mean <= s.intervals.r.hi, "{s:?}");
+        assert_eq!(s.intervals, Intervals::of(&s.per_episode, &root.child("eval"), 100).unwrap());
     }
 
     #[test]

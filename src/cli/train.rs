@@ -65,6 +65,9 @@ pub struct EvalArgs {
     terrain: TerrainKind,
     #[arg(long, default_value_t = 10)]
     episodes: usize,
+    /// Bootstrap resamples of the 95% intervals.
+    #[arg(long, default_value_t = agmr_repro::stats::RESAMPLES)]
+    resamples: usize,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     #[arg(long)]
@@ -121,7 +124,7 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
     };
     let mut ctrl = Attacked::new(&agent, attack, a.record.is_some());
     let mut steps = Vec::new();
-    let s = eval::evaluate(&builder, a.episodes, &root.child("eval"), &pool, &mut ctrl, a.record.as_ref().map(|_| &mut steps))
+    let s = eval::evaluate(&builder, a.episodes, a.resamples, &root.child("eval"), &pool, &mut ctrl, a.record.as_ref().map(|_| &mut steps))
         .context("evaluation stage")?;
     if let Some(dir) = &a.record {
         eval::write_records_csv(&dir.join("records.csv"), &steps, ctrl.records.as_deref().unwrap_or(&[]))?;
@@ -137,6 +140,8 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
     println!("    velocity_mean: {:.6},", s.velocity_mean);
     println!("    velocity_std: {:.6},", s.velocity_std);
     println!("    falls: {},", s.falls);
+    let i = &s.intervals;
+    println!("    intervals: (r: ({}, {}), v: ({}, {}), f: ({}, {})),", i.r.lo, i.r.hi, i.v.lo, i.v.hi, i.f.lo, i.f.hi);
     println!(")");
     Ok(())
 }

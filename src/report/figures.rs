@@ -4,6 +4,7 @@
 
 use anyhow::{anyhow, Result};
 use plotters::coord::Shift;
+use plotters::element::ErrorBarOrientV;
 use plotters::prelude::*;
 use std::path::Path;
 
@@ -25,7 +26,7 @@ pub enum PanelKind {
     /// Line series.
     Lines(Vec<Series>),
     /// Grouped bars: one value per label per group.
-    Bars { labels: Vec<String>, groups: Vec<(String, Vec<f64>)> },
+    Bars { labels: Vec<String>, groups: Vec<Group> },
     /// cells[row][col], drawn with row 0 at the bottom.
     Heatmap { cells: Vec<Vec<f64>>, row_labels: Vec<String> },
 }
@@ -33,6 +34,23 @@ pub enum PanelKind {
 pub struct Series {
     pub label: String,
     pub points: Vec<(f64, f64)>,
+    /// An error bar (lo, hi) per point, or none.
+    pub errors: Vec<(f64, f64)>,
+}
+
+impl Series {
+    /// A series without error bars.
+    pub fn line(label: impl Into<String>, points: Vec<(f64, f64)>) -> Self {
+        Series { label: label.into(), points, errors: Vec::new() }
+    }
+}
+
+/// One group of bars: a value per label, with an error bar (lo, hi) per
+/// value or none.
+pub struct Group {
+    pub name: String,
+    pub values: Vec<f64>,
+    pub errors: Vec<(f64, f64)>,
 }
 
 const FONT: &str = "sans-serif";
@@ -115,8 +133,15 @@ fn draw<DB: DrawingBackend>(fig: &Figure, root: &DrawingArea<DB, Shift>) -> Draw
 }
 
 fn lines<DB: DrawingBackend>(p: &Panel, series: &[Series], area: &DrawingArea<DB, Shift>) -> DrawResult<DB> {
-    let (x0, x1) = range(series.iter().flat_map(|s| s.points.iter().map(|q| q.0)), 0.0);
-    let (y0, y1) = range(series.iter().flat_map(|s| s.points.iter().map(|q| q.1)), 0.05);
+    // Series with error bars are set apart in x by `dodge`, so bars at the
+    // same x do not cover each other (and the x range padded to keep the
+    // outer ones inside the panel).
+    let bars = series.iter().any(|s| !s.errors.is_empty());
+    let (x0, x1) = range(series.iter().flat_map(|s| s.points.iter().map(|q| q.0)), if bars { 0.04 } else { 0.0 });
+    let ends = series.iter().flat_map(|s| s.errors.iter().flat_map(|e| [e.0, e.1]));
+    let (y0, y1) = range(series.iter().flat_map(|s| s.points.iter().map(|q| q.1)).chain(ends), 0.05);
+    let y0 = y0 - legend_room(y0, y1, series.len());
+    let dodge = if bars { (x1 - x0) * 0.01 } else { 0.0 };
     let mut chart = ChartBuilder::on(area)
         .caption(&p.title, (FONT, 16))
         .margin(8)
@@ -131,29 +156,54 @@ fn lines<DB: DrawingBackend>(p: &Panel, series: &[Series], area: &DrawingArea<DB
         .draw()?;
     for (i, s) in series.iter().enumerate() {
         let c = color(i);
+        let off = dodge * (i as f64 - (series.len() - 1) as f64 / 2.0);
+        let points = || s.points.iter().map(move |q| (q.0 + off, q.1));
         chart
-            .draw_series(LineSeries::new(s.points.iter().copied().filter(|q| q.0.is_finite() && q.1.is_finite()), c.stroke_width(2)))?
+            .draw_series(LineSeries::new(points().filter(|q| q.0.is_finite() && q.1.is_finite()), c.stroke_width(2)))?
             .label(s.label.as_str())
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
+        chart.draw_series(error_bars(points(), &s.errors, c, 8))?;
     }
     if !series.is_empty() {
-        chart
-            .configure_series_labels()
-            .label_font((FONT, 11))
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .position(SeriesLabelPosition::LowerLeft)
-            .draw()?;
+        legend(&mut chart, SeriesLabelPosition::LowerLeft)?;
     }
     Ok(())
 }
 
-fn bars<DB: DrawingBackend>(p: &Panel, labels: &[String], groups: &[(String, Vec<f64>)], area: &DrawingArea<DB, Shift>) -> DrawResult<DB> {
+type Chart<'a, DB> = ChartContext<'a, DB, Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>>;
+
+/// The legend at `pos` (the side [`legend_room`] keeps free).
+fn legend<'a, DB: DrawingBackend + 'a>(chart: &mut Chart<'a, DB>, pos: SeriesLabelPosition) -> DrawResult<DB> {
+    chart.configure_series_labels().label_font((FONT, 11)).background_style(WHITE.mix(0.8)).border_style(BLACK).position(pos).draw()
+}
+
+/// The part of the y range [lo, hi] to add on the legend's side so that a
+/// legend of `rows` entries covers no data (about 7% of the height a row).
+fn legend_room(lo: f64, hi: f64, rows: usize) -> f64 {
+    (hi - lo) * 0.07 * rows as f64
+}
+
+/// Vertical error bars (lo, hi) at `points`, skipping non-finite ones.
+fn error_bars<'a>(
+    points: impl Iterator<Item = (f64, f64)> + 'a,
+    errors: &'a [(f64, f64)],
+    c: RGBColor,
+    width: u32,
+) -> impl Iterator<Item = ErrorBar<f64, f64, ErrorBarOrientV<f64, f64>>> + 'a {
+    points
+        .zip(errors)
+        .filter(|((x, y), (lo, hi))| [*x, *y, *lo, *hi].iter().all(|v| v.is_finite()))
+        .map(move |((x, y), &(lo, hi))| ErrorBar::new_vertical(x, lo, y, hi, c.stroke_width(1), width))
+}
+
+fn bars<DB: DrawingBackend>(p: &Panel, labels: &[String], groups: &[Group], area: &DrawingArea<DB, Shift>) -> DrawResult<DB> {
     let n = labels.len().max(1);
-    let (mut y0, y1) = range(groups.iter().flat_map(|g| g.1.iter().copied()).chain([0.0]), 0.08);
+    let ends = groups.iter().flat_map(|g| g.errors.iter().flat_map(|e| [e.0, e.1]));
+    let (mut y0, y1) = range(groups.iter().flat_map(|g| g.values.iter().copied()).chain(ends).chain([0.0]), 0.08);
     if y0 > 0.0 {
         y0 = 0.0;
     }
+    let y1 = y1 + legend_room(y0, y1, groups.len());
     let mut chart = ChartBuilder::on(area)
         .caption(&p.title, (FONT, 16))
         .margin(8)
@@ -178,18 +228,21 @@ fn bars<DB: DrawingBackend>(p: &Panel, labels: &[String], groups: &[(String, Vec
         .label_style((FONT, 11))
         .draw()?;
     let g = groups.len().max(1) as f64;
-    for (k, (name, vals)) in groups.iter().enumerate() {
+    let left = |i: usize, k: usize| i as f64 - 0.4 + k as f64 * 0.8 / g;
+    for (k, grp) in groups.iter().enumerate() {
         let c = color(k);
         chart
-            .draw_series(vals.iter().enumerate().map(|(i, &v)| {
-                let left = i as f64 - 0.4 + k as f64 * 0.8 / g;
-                Rectangle::new([(left, 0.0), (left + 0.8 / g, v)], c.filled())
-            }))?
-            .label(name.as_str())
+            .draw_series(grp.values.iter().enumerate().map(|(i, &v)| Rectangle::new([(left(i, k), 0.0), (left(i, k) + 0.8 / g, v)], c.filled())))?
+            .label(grp.name.as_str())
             .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 12, y + 5)], c.filled()));
     }
+    // Drawn after every bar, so no neighbouring bar covers an error bar.
+    for (k, grp) in groups.iter().enumerate() {
+        let centre = grp.values.iter().enumerate().map(|(i, &v)| (left(i, k) + 0.4 / g, v));
+        chart.draw_series(error_bars(centre, &grp.errors, BLACK, 6))?;
+    }
     if !groups.is_empty() {
-        chart.configure_series_labels().label_font((FONT, 11)).background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
+        legend(&mut chart, SeriesLabelPosition::UpperRight)?;
     }
     Ok(())
 }

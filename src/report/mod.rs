@@ -5,12 +5,14 @@
 
 pub mod figures;
 
+use crate::eval::Measure;
 use crate::spec::{Plan, RenderKind, VictimKind};
-use crate::stage::exec::{eval_outputs, Claim, Ctx, Curve, EvalOutput, EvalRow, CURVE};
+use crate::stage::exec::{eval_key, eval_outputs, Claim, Ctx, Curve, EvalOutput, CURVE};
 use crate::stage::{stage_dir, StageRecord};
+use crate::stats::{self, Bootstrap, Interval, StatsError, Verdict};
 use crate::terrain::TerrainKind;
 use anyhow::{Context, Result};
-use figures::{Figure, Panel, PanelKind, Series};
+use figures::{Figure, Group, Panel, PanelKind, Series};
 use serde::Deserialize;
 use std::collections::BTreeMap;
 use std::fmt::Write;
@@ -100,6 +102,36 @@ fn pm(x: (f64, f64)) -> String {
     format!("{:.3} ± {:.3}", x.0, x.1)
 }
 
+/// `[lo, hi]` to 3 decimals.
+fn ci(i: Interval) -> String {
+    format!("[{:.3}, {:.3}]", i.lo, i.hi)
+}
+
+/// Mean ± std [95% interval].
+fn pm_ci(x: (f64, f64), i: Interval) -> String {
+    format!("{} {}", pm(x), ci(i))
+}
+
+/// Falls/episodes [95% interval of the count]; an interval end between two
+/// counts (percentile interpolation) keeps one decimal.
+fn falls_ci(e: &EvalOutput) -> String {
+    let c = |x: f64| if x.fract() == 0.0 { format!("{x}") } else { format!("{x:.1}") };
+    format!("{}/{} [{}, {}]", e.f, e.episodes, c(e.ci.f.lo), c(e.ci.f.hi))
+}
+
+/// The bootstrap every interval of `plan`'s run is drawn with.
+fn bootstrap(plan: &Plan) -> Bootstrap {
+    Bootstrap::new(&eval_key(plan.seed), plan.evaluate.resamples)
+}
+
+/// The note under every table with intervals.
+fn ci_note(plan: &Plan) -> String {
+    format!(
+        "Ours: mean ± population std over episodes [95% percentile-bootstrap interval, {} resamples over episodes]; the paper reports 10 episodes without intervals.",
+        plan.evaluate.resamples
+    )
+}
+
 /// Renders `kind` into `dir`; returns the files written.
 pub fn render(kind: RenderKind, plan: &Plan, ctx: &Ctx, inputs: &[String], dir: &Path) -> Result<Vec<String>> {
     let records: Vec<StageRecord> = inputs
@@ -118,7 +150,7 @@ pub fn render(kind: RenderKind, plan: &Plan, ctx: &Ctx, inputs: &[String], dir: 
         RenderKind::Fig1 => fig1(plan, ctx.run, &evals)?,
         RenderKind::Fig3 => fig3(plan, ctx.run, &records)?,
         RenderKind::Fig4 => fig4(plan, ctx.run, &evals)?,
-        RenderKind::Fig5 => fig5(plan, &evals),
+        RenderKind::Fig5 => fig5(plan, &evals)?,
         RenderKind::Fig6 => fig6(plan, &evals),
     };
     let mut files = Vec::new();
@@ -181,6 +213,7 @@ fn paper_hyper(field: &str) -> &'static str {
         "defense.lr" => "3e-4 (text)",
         "attack.eps" => "0.125 (text)",
         "evaluate.episodes" => "10 (text)",
+        "evaluate.resamples" => "(no intervals)",
         _ => "",
     }
 }
@@ -225,11 +258,11 @@ fn table2(plan: &Plan, evals: &[EvalOutput]) -> Vec<Table> {
             let p = paper.table2.get(t.name()).and_then(|m| m.get(a.as_str()));
             rows.push(vec![
                 method_name(a).to_string(),
-                pm(e.r),
+                pm_ci(e.r, e.ci.r),
                 p.map(|p| pm(p.r)).unwrap_or_default(),
-                pm(e.v),
+                pm_ci(e.v, e.ci.v),
                 p.map(|p| pm(p.v)).unwrap_or_default(),
-                format!("{}/{}", e.f, e.episodes),
+                falls_ci(e),
                 p.map(|p| format!("{}/10", p.f)).unwrap_or_default(),
             ]);
         }
@@ -237,7 +270,7 @@ fn table2(plan: &Plan, evals: &[EvalOutput]) -> Vec<Table> {
             title: format!("Table 2, {}: R, V, F at eps {} ({} scale, {} episodes)", t.name(), eps.unwrap_or(0.0), plan.scale, plan.evaluate.episodes),
             header: ["method", "R ours", "R paper", "V ours", "V paper", "F ours", "F paper"].map(String::from).to_vec(),
             rows,
-            notes: vec![],
+            notes: vec![ci_note(plan)],
         });
     }
     out
@@ -331,7 +364,7 @@ fn fig3(plan: &Plan, run: &Path, records: &[StageRecord]) -> Result<(Vec<Table>,
             if let Some(&(_, y)) = pts.last() {
                 rows.push(vec![r.name.clone(), col.clone(), pts.len().to_string(), format!("{y:.4}")]);
             }
-            series.push(Series { label: r.name.trim_start_matches("train-").to_string(), points: pts });
+            series.push(Series::line(r.name.trim_start_matches("train-"), pts));
         }
         if !series.is_empty() {
             panels.push(Panel { title: format!("{title} training"), x_label: "iteration".into(), y_label: ylabel, kind: PanelKind::Lines(series) });
@@ -381,9 +414,9 @@ fn fig4(plan: &Plan, run: &Path, evals: &[EvalOutput]) -> Result<(Vec<Table>, Op
             format!("{:.3}", std(&l).1),
             format!("{:.3}", std(&r).1),
         ]);
-        height.push(Series { label: label.clone(), points: h });
-        fl.push(Series { label: label.clone(), points: l });
-        fr.push(Series { label, points: r });
+        height.push(Series::line(label.clone(), h));
+        fl.push(Series::line(label.clone(), l));
+        fr.push(Series::line(label, r));
     }
     let table = Table {
         title: format!("Fig. 4: gait of episode 0 ({}, eps {}, {} scale)", t.name(), eps.unwrap_or(0.0), plan.scale),
@@ -400,47 +433,60 @@ fn fig4(plan: &Plan, run: &Path, evals: &[EvalOutput]) -> Result<(Vec<Table>, Op
     Ok((vec![table], Some(fig)))
 }
 
-fn drops(plan: &Plan, evals: &[EvalOutput], t: TerrainKind, v: VictimKind) -> Vec<(String, f64)> {
+/// Fig. 5's reward drops R(no attack) - R(attack) of victim `v` on `t`, per
+/// attack, with their paired 95% intervals (the same episodes).
+fn drops(plan: &Plan, evals: &[EvalOutput], t: TerrainKind, v: VictimKind) -> Result<Vec<(String, f64, Interval)>, StatsError> {
     let eps = first_eps(plan);
-    let Some(base) = find(evals, t, v, "none", None) else { return vec![] };
+    let Some(base) = find(evals, t, v, "none", None) else { return Ok(vec![]) };
+    let b = bootstrap(plan);
+    let r = |e: &EvalOutput| Measure::R.column(&e.per_episode);
     plan.evaluate
         .attacks
         .iter()
         .filter(|a| a.as_str() != "none")
-        .filter_map(|a| find(evals, t, v, a, eps).map(|e| (a.clone(), base.r.0 - e.r.0)))
+        .filter_map(|a| find(evals, t, v, a, eps))
+        .map(|e| Ok((e.attack.clone(), base.r.0 - e.r.0, b.paired(&r(base), &r(e))?)))
         .collect()
 }
 
-fn fig5(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>) {
+fn fig5(plan: &Plan, evals: &[EvalOutput]) -> Result<(Vec<Table>, Option<Figure>)> {
     let mut tables = Vec::new();
     let mut panels = Vec::new();
     for &t in &plan.terrains {
-        let o = drops(plan, evals, t, VictimKind::Original);
-        let d = drops(plan, evals, t, VictimKind::Defended);
+        let o = drops(plan, evals, t, VictimKind::Original)?;
+        let d = drops(plan, evals, t, VictimKind::Defended)?;
         let rows = o
             .iter()
-            .map(|(a, x)| {
-                let y = d.iter().find(|(b, _)| b == a).map(|(_, y)| *y);
-                vec![method_name(a).into(), format!("{x:.3}"), y.map(|y| format!("{y:.3}")).unwrap_or_default()]
+            .map(|(a, x, i)| {
+                let y = d.iter().find(|(b, ..)| b == a).map(|(_, y, j)| format!("{y:.3} {}", ci(*j)));
+                vec![method_name(a).into(), format!("{x:.3} {}", ci(*i)), y.unwrap_or_default()]
             })
             .collect();
         tables.push(Table {
             title: format!("Fig. 5, {}: reward drop R(no attack) - R(attack) ({} scale)", t.name(), plan.scale),
             header: ["method", "original", "AGMR-defended"].map(String::from).to_vec(),
             rows,
-            notes: vec![match t {
-                TerrainKind::Flat => "Paper (text): defended drops below 0.05 for every attack; original above 0.2 under DI2-FGSM, TPGD, EOT-PGD.",
-                TerrainKind::Hill => "Paper (text): defended below 0.05 for most attacks; original well above 0.1 under DI2-FGSM and NI-FGSM.",
-                TerrainKind::Obstacle => "Paper (text): defended below 0.1; original near 0.3 under TPGD and EOT-PGD.",
-            }
-            .into()],
+            notes: vec![
+                match t {
+                    TerrainKind::Flat => "Paper (text): defended drops below 0.05 for every attack; original above 0.2 under DI2-FGSM, TPGD, EOT-PGD.",
+                    TerrainKind::Hill => "Paper (text): defended below 0.05 for most attacks; original well above 0.1 under DI2-FGSM and NI-FGSM.",
+                    TerrainKind::Obstacle => "Paper (text): defended below 0.1; original near 0.3 under TPGD and EOT-PGD.",
+                }
+                .into(),
+                format!("Ours: drop [95% paired percentile-bootstrap interval over episodes, {} resamples].", plan.evaluate.resamples),
+            ],
         });
-        let labels: Vec<String> = o.iter().map(|(a, _)| method_name(a).to_string()).collect();
-        let groups = vec![("original".to_string(), o.iter().map(|x| x.1).collect()), ("defended".to_string(), d.iter().map(|x| x.1).collect())];
-        panels.push(Panel { title: t.name().into(), x_label: "attack".into(), y_label: "reward drop".into(), kind: PanelKind::Bars { labels, groups } });
+        let labels: Vec<String> = o.iter().map(|(a, ..)| method_name(a).to_string()).collect();
+        let group = |name: &str, xs: &[(String, f64, Interval)]| Group {
+            name: name.into(),
+            values: xs.iter().map(|x| x.1).collect(),
+            errors: xs.iter().map(|x| (x.2.lo, x.2.hi)).collect(),
+        };
+        let groups = vec![group("original", &o), group("defended", &d)];
+        panels.push(Panel { title: t.name().into(), x_label: "attack".into(), y_label: "reward drop (95% interval)".into(), kind: PanelKind::Bars { labels, groups } });
     }
     let cols = panels.len().max(1);
-    (tables, Some(Figure { title: "Reward drop: original vs AGMR-defended victim".into(), cols, panels }))
+    Ok((tables, Some(Figure { title: "Reward drop: original vs AGMR-defended victim".into(), cols, panels })))
 }
 
 fn fig6(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>) {
@@ -453,22 +499,23 @@ fn fig6(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>) {
         for &eps in &plan.evaluate.eps {
             let mut row = vec![format!("{eps}")];
             for a in &attacks {
-                row.push(find(evals, t, VictimKind::Original, a, Some(eps)).map(|e| pm(e.r)).unwrap_or_default());
+                row.push(find(evals, t, VictimKind::Original, a, Some(eps)).map(|e| pm_ci(e.r, e.ci.r)).unwrap_or_default());
             }
             rows.push(row);
         }
+        let r_ci = |e: &EvalOutput| (e.ci.r.lo, e.ci.r.hi);
         for a in &attacks {
-            let pts = plan
-                .evaluate
-                .eps
-                .iter()
-                .filter_map(|&eps| find(evals, t, VictimKind::Original, a, Some(eps)).map(|e| (eps as f64, e.r.0)))
-                .collect();
-            series.push(Series { label: method_name(a).into(), points: pts });
+            let found: Vec<(f32, &EvalOutput)> =
+                plan.evaluate.eps.iter().filter_map(|&eps| find(evals, t, VictimKind::Original, a, Some(eps)).map(|e| (eps, e))).collect();
+            series.push(Series {
+                label: method_name(a).into(),
+                points: found.iter().map(|(eps, e)| (*eps as f64, e.r.0)).collect(),
+                errors: found.iter().map(|(_, e)| r_ci(e)).collect(),
+            });
         }
         if let Some(base) = find(evals, t, VictimKind::Original, "none", None) {
             let (lo, hi) = (plan.evaluate.eps[0] as f64, *plan.evaluate.eps.last().unwrap() as f64);
-            series.push(Series { label: "No attack".into(), points: vec![(lo, base.r.0), (hi, base.r.0)] });
+            series.push(Series { label: "No attack".into(), points: vec![(lo, base.r.0), (hi, base.r.0)], errors: vec![r_ci(base); 2] });
         }
         let mut header = vec!["eps".to_string()];
         header.extend(attacks.iter().map(|a| format!("R {}", method_name(a))));
@@ -476,20 +523,63 @@ fn fig6(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>) {
             title: format!("Fig. 6, {}: reward per step over eps ({} scale)", t.name(), plan.scale),
             header,
             rows,
-            notes: vec!["Paper (text): AGMR beats DI2-FGSM and EOT-PGD at every budget, most clearly at moderate and high budgets; the budgets are not given.".into()],
+            notes: vec![
+                "Paper (text): AGMR beats DI2-FGSM and EOT-PGD at every budget, most clearly at moderate and high budgets; the budgets are not given.".into(),
+                ci_note(plan),
+            ],
         });
-        panels.push(Panel { title: t.name().into(), x_label: "eps".into(), y_label: "reward per step".into(), kind: PanelKind::Lines(series) });
+        panels.push(Panel { title: t.name().into(), x_label: "eps".into(), y_label: "reward per step (95% interval)".into(), kind: PanelKind::Lines(series) });
     }
     let cols = panels.len().max(1);
     (tables, Some(Figure { title: "Attack strength over the perturbation budget".into(), cols, panels }))
 }
 
-/// The paper's claims that the run's evaluations can test.
-pub fn claims(plan: &Plan, rows: &[EvalRow]) -> Vec<Claim> {
+/// One comparison of a claim: the statement tested, the interval of its
+/// paired difference, and the verdict.
+struct Check {
+    what: String,
+    diff: Interval,
+    verdict: Verdict,
+}
+
+/// The paired comparison of measure `m` of `a` against `b` (the same
+/// episodes): the interval of m(a) - m(b) per episode (a difference of means
+/// for R and V, of fall counts for F), tested for "a lower than b" when
+/// `lower`, else for "a at least b".
+fn compare(boot: &Bootstrap, m: Measure, a: &EvalOutput, b: &EvalOutput, lower: bool, what: String) -> Result<Check, StatsError> {
+    let diff = m.interval(boot, &stats::differences(&m.column(&a.per_episode), &m.column(&b.per_episode))?)?;
+    let v = Verdict::negative(diff);
+    Ok(Check { what, diff, verdict: if lower { v } else { !v } })
+}
+
+/// A claim decided by all its checks together; the detail names every
+/// check that was false or inconclusive, with its interval. None without
+/// checks: the run cannot test the claim.
+fn decide(claim: &str, checks: &[Check], all_true: &str) -> Option<Claim> {
+    if checks.is_empty() {
+        return None;
+    }
+    let verdict = Verdict::all(checks.iter().map(|c| c.verdict));
+    let parts: Vec<String> = [Verdict::False, Verdict::Inconclusive]
+        .into_iter()
+        .filter_map(|v| {
+            let these: Vec<String> = checks.iter().filter(|c| c.verdict == v).map(|c| format!("{} {}", c.what, ci(c.diff))).collect();
+            (!these.is_empty()).then(|| format!("{} ({} of {}): {}", v.name(), these.len(), checks.len(), these.join("; ")))
+        })
+        .collect();
+    let detail = if parts.is_empty() { format!("{all_true}: all {} paired 95% intervals", checks.len()) } else { parts.join(" | ") };
+    Some(Claim { claim: claim.into(), verdict, detail })
+}
+
+/// The paper's claims that the run's evaluations can test, each decided
+/// from paired 95% bootstrap intervals over the run's shared episodes, never
+/// from two means alone: a comparison is true when its interval lies
+/// entirely on the claimed side of 0, false when entirely on the other,
+/// inconclusive when it contains 0.
+pub fn claims(plan: &Plan, evals: &[EvalOutput]) -> Result<Vec<Claim>, StatsError> {
     let paper = paper();
-    let get = |t: TerrainKind, v: VictimKind, a: &str, eps: Option<f32>| {
-        rows.iter().find(|e| e.terrain == t && e.victim == v && e.attack == a && (a == "none" || e.eps == eps))
-    };
+    let boot = bootstrap(plan);
+    let get = |t: TerrainKind, v: VictimKind, a: &str, eps: Option<f32>| find(evals, t, v, a, eps);
     let mut out = Vec::new();
     let eps0 = first_eps(plan);
     let attacks: Vec<&str> = plan.evaluate.attacks.iter().map(|s| s.as_str()).filter(|a| *a != "none").collect();
@@ -499,54 +589,173 @@ pub fn claims(plan: &Plan, rows: &[EvalRow]) -> Vec<Claim> {
     let all_methods = crate::attack::NAMES.iter().all(|a| attacks.contains(a));
     let eps_t2 = plan.evaluate.eps.iter().copied().find(|&e| e == plan.attack.eps);
     if all_methods && eps_t2.is_some() {
-        let mut holds = true;
-        let mut detail = Vec::new();
+        let mut checks = Vec::new();
         for &t in &plan.terrains {
             let Some(g) = get(t, VictimKind::Original, "agmr", eps_t2) else { continue };
             for &a in attacks.iter().filter(|a| **a != "agmr") {
                 let Some(o) = get(t, VictimKind::Original, a, eps_t2) else { continue };
-                if !(g.r.0 <= o.r.0 && g.v.0 <= o.v.0 && g.f >= o.f) {
-                    holds = false;
-                    detail.push(format!("{}: {} has R {:.3} V {:.3} F {} vs AGMR R {:.3} V {:.3} F {}", t.name(), a, o.r.0, o.v.0, o.f, g.r.0, g.v.0, g.f));
+                for m in Measure::ALL {
+                    let what = format!("{}: {m}(AGMR) - {m}({a})", t.name(), m = m.name());
+                    checks.push(compare(&boot, m, g, o, m != Measure::F, what)?);
                 }
             }
         }
-        out.push(Claim { claim: paper.claims[0].clone(), holds, detail: if detail.is_empty() { "AGMR lowest R and V and highest F everywhere".into() } else { detail.join("; ") } });
+        out.extend(decide(&paper.claims[0], &checks, "AGMR lower R and V and at least as many falls"));
     }
-    // 2. Defended reward drop smaller than the original's under every attack.
+    // 2. Defended reward drop smaller than the original's under every attack:
+    // per episode, (Rd(none) - Rd(a)) - (Ro(none) - Ro(a)) < 0.
     if plan.evaluate.victims.contains(&VictimKind::Defended) && plan.evaluate.victims.contains(&VictimKind::Original) {
-        let mut holds = true;
-        let mut detail = Vec::new();
+        let mut checks = Vec::new();
+        let r = |e: &EvalOutput| Measure::R.column(&e.per_episode);
         for &t in &plan.terrains {
             let (Some(bo), Some(bd)) = (get(t, VictimKind::Original, "none", None), get(t, VictimKind::Defended, "none", None)) else { continue };
             for &a in &attacks {
                 let (Some(o), Some(d)) = (get(t, VictimKind::Original, a, eps0), get(t, VictimKind::Defended, a, eps0)) else { continue };
-                let (dro, drd) = (bo.r.0 - o.r.0, bd.r.0 - d.r.0);
-                if drd >= dro || drd.is_nan() || dro.is_nan() {
-                    holds = false;
-                    detail.push(format!("{}: {} drop original {:.3} defended {:.3}", t.name(), a, dro, drd));
-                }
+                let drop = |base, e| stats::differences(&r(base), &r(e));
+                let diff = boot.mean(&stats::differences(&drop(bd, d)?, &drop(bo, o)?)?)?;
+                let what = format!("{}: {a} drop(defended) - drop(original)", t.name());
+                checks.push(Check { what, diff, verdict: Verdict::negative(diff) });
             }
         }
-        out.push(Claim { claim: paper.claims[1].clone(), holds, detail: if detail.is_empty() { "smaller everywhere".into() } else { detail.join("; ") } });
+        out.extend(decide(&paper.claims[1], &checks, "defended drop smaller"));
     }
     // 3. AGMR beats DI2-FGSM and EOT-PGD at every budget.
     if plan.evaluate.eps.len() > 1 && attacks.contains(&"agmr") && (attacks.contains(&"di2fgsm") || attacks.contains(&"eotpgd")) {
-        let mut holds = true;
-        let mut detail = Vec::new();
+        let mut checks = Vec::new();
         for &t in &plan.terrains {
             for &eps in &plan.evaluate.eps {
                 let Some(g) = get(t, VictimKind::Original, "agmr", Some(eps)) else { continue };
                 for a in ["di2fgsm", "eotpgd"] {
                     let Some(o) = get(t, VictimKind::Original, a, Some(eps)) else { continue };
-                    if g.r.0 >= o.r.0 || g.r.0.is_nan() || o.r.0.is_nan() {
-                        holds = false;
-                        detail.push(format!("{} eps {eps}: {a} R {:.3} <= AGMR R {:.3}", t.name(), o.r.0, g.r.0));
-                    }
+                    checks.push(compare(&boot, Measure::R, g, o, true, format!("{} eps {eps}: R(AGMR) - R({a})", t.name()))?);
                 }
             }
         }
-        out.push(Claim { claim: paper.claims[2].clone(), holds, detail: if detail.is_empty() { "AGMR lower R at every budget".into() } else { detail.join("; ") } });
+        out.extend(decide(&paper.claims[2], &checks, "AGMR lower R at every budget"));
     }
-    out
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::eval::EpisodeResult;
+    use crate::stage::exec::EvalOutput;
+
+    /// table2's smoke plan on flat with `attacks` at `eps` for `victims`.
+    fn plan(attacks: &[&str], eps: &[f32], victims: &[VictimKind]) -> Plan {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("specs/table2.ron");
+        let mut p = crate::spec::load(&path).unwrap().resolve("smoke").unwrap();
+        p.terrains = vec![TerrainKind::Flat];
+        p.evaluate.attacks = attacks.iter().map(|a| a.to_string()).collect();
+        p.evaluate.eps = eps.to_vec();
+        p.evaluate.victims = victims.to_vec();
+        p.evaluate.resamples = 1000;
+        p
+    }
+
+    /// An evaluation whose episode k has reward `r[k]`, velocity `r[k]` and a
+    /// fall when `fell[k]`; its summary numbers are left at 0, since claims
+    /// must not read them.
+    fn eval(victim: VictimKind, attack: &str, eps: Option<f32>, r: &[f64], fell: &[bool]) -> EvalOutput {
+        let z = crate::stats::Interval { lo: 0.0, hi: 0.0 };
+        EvalOutput {
+            terrain: TerrainKind::Flat,
+            victim,
+            attack: attack.into(),
+            eps,
+            episodes: r.len(),
+            r: (0.0, 0.0),
+            v: (0.0, 0.0),
+            f: 0,
+            ci: crate::eval::Intervals { r: z, v: z, f: z },
+            max_abs_perturbation: 0.0,
+            per_episode: r.iter().zip(fell).map(|(&x, &f)| EpisodeResult { steps: 400, fell: f, reward_per_step: x, mean_vx: x }).collect(),
+        }
+    }
+
+    const BASE: [f64; 10] = [0.30, 0.25, 0.33, 0.28, 0.35, 0.22, 0.31, 0.27, 0.29, 0.26];
+    const NOISE: [f64; 10] = [0.2, -0.2, 0.15, -0.15, 0.1, -0.1, 0.2, -0.2, 0.05, -0.05];
+
+    fn shifted(by: f64, noise: f64) -> Vec<f64> {
+        BASE.iter().zip(NOISE).map(|(b, n)| b + by + noise * n).collect()
+    }
+
+    /// Claim 3 (AGMR lower R than DI2-FGSM and EOT-PGD at every budget) with
+    /// AGMR's per-episode rewards shifted by `by` (plus `noise` times a
+    /// zero-mean pattern) from the others'.
+    fn claim3(by: f64, noise: f64) -> Claim {
+        let p = plan(&["none", "agmr", "di2fgsm", "eotpgd"], &[0.1, 0.2], &[VictimKind::Original]);
+        let no = [false; 10];
+        let mut evals = vec![eval(VictimKind::Original, "none", None, &BASE, &no)];
+        for eps in [0.1, 0.2] {
+            evals.push(eval(VictimKind::Original, "agmr", Some(eps), &shifted(by, noise), &no));
+            for a in ["di2fgsm", "eotpgd"] {
+                evals.push(eval(VictimKind::Original, a, Some(eps), &BASE, &no));
+            }
+        }
+        let c = claims(&p, &evals).unwrap();
+        assert_eq!(c.len(), 1, "{c:?}");
+        c.into_iter().next().unwrap()
+    }
+
+    #[test]
+    fn a_claim_is_true_false_or_inconclusive_by_its_paired_intervals() {
+        let c = claim3(-0.1, 0.0);
+        assert_eq!(c.verdict, Verdict::True, "{c:?}");
+        assert!(c.detail.contains("all 4 paired 95% intervals"), "{}", c.detail);
+        let c = claim3(0.1, 0.0);
+        assert_eq!(c.verdict, Verdict::False, "{c:?}");
+        assert!(c.detail.starts_with("false (4 of 4): flat eps 0.1: R(AGMR) - R(di2fgsm) [0.100, 0.100]"), "{}", c.detail);
+        // AGMR's mean is lower (by 0.02), but its episodes scatter around
+        // the others' by up to 0.2: the intervals contain 0.
+        let c = claim3(-0.02, 1.0);
+        assert_eq!(c.verdict, Verdict::Inconclusive, "{c:?}");
+        assert!(c.detail.starts_with("inconclusive (4 of 4): flat eps 0.1: R(AGMR) - R(di2fgsm) [-"), "{}", c.detail);
+        assert!(!c.detail.contains("false"), "{}", c.detail);
+    }
+
+    #[test]
+    fn one_false_comparison_makes_the_claim_false_and_ties_in_falls_count_as_highest() {
+        // Claim 1 over all ten methods: AGMR 0.1 lower in R and V everywhere;
+        // its falls tie with every method but FGSM, which falls more.
+        let mut attacks = vec!["none"];
+        attacks.extend(crate::attack::NAMES);
+        let p = plan(&attacks, &[0.125], &[VictimKind::Original]);
+        let mut fell = [false; 10];
+        fell[3] = true;
+        let mut evals = vec![eval(VictimKind::Original, "none", None, &BASE, &[false; 10])];
+        for a in crate::attack::NAMES {
+            let (r, f) = match a {
+                "agmr" => (shifted(-0.1, 0.0), fell),
+                "fgsm" => (BASE.to_vec(), [true; 10]),
+                _ => (BASE.to_vec(), fell),
+            };
+            evals.push(eval(VictimKind::Original, a, Some(0.125), &r, &f));
+        }
+        let c = claims(&p, &evals).unwrap();
+        assert_eq!(c[0].verdict, Verdict::False, "{c:?}");
+        // FGSM falls in 9 more episodes of 10: the difference's interval is negative.
+        assert!(c[0].detail.starts_with("false (1 of 27): flat: F(AGMR) - F(fgsm) [-"), "{}", c[0].detail);
+        assert!(!c[0].detail.contains(';') && !c[0].detail.contains("inconclusive"), "{}", c[0].detail);
+    }
+
+    #[test]
+    fn the_defended_drop_is_compared_per_episode() {
+        // Claim 2: the defended victim loses 0.05 under FGSM, the original 0.2.
+        let p = plan(&["none", "fgsm"], &[0.125], &[VictimKind::Original, VictimKind::Defended]);
+        let no = [false; 10];
+        let evals = vec![
+            eval(VictimKind::Original, "none", None, &BASE, &no),
+            eval(VictimKind::Original, "fgsm", Some(0.125), &shifted(-0.2, 0.1), &no),
+            eval(VictimKind::Defended, "none", None, &BASE, &no),
+            eval(VictimKind::Defended, "fgsm", Some(0.125), &shifted(-0.05, 0.1), &no),
+        ];
+        let c = claims(&p, &evals).unwrap();
+        assert_eq!(c[0].verdict, Verdict::True, "{c:?}");
+        // Fewer episodes in one evaluation cannot be paired: an error, not a verdict.
+        let mut short = evals.clone();
+        short[3].per_episode.pop();
+        assert!(matches!(claims(&p, &short), Err(StatsError::Unpaired { a: 10, b: 9 })), "{:?}", claims(&p, &short));
+    }
 }

@@ -131,6 +131,8 @@ impl VictimSpec {
 pub struct EvalSpec {
     /// Episodes per evaluation (paper: 10).
     pub episodes: usize,
+    /// Bootstrap resamples of every 95% interval (see `stats::RESAMPLES`).
+    pub resamples: usize,
     /// Which victims are evaluated.
     pub victims: Vec<VictimKind>,
     /// "none" and attack names (see `attack::NAMES`), in table order.
@@ -321,6 +323,9 @@ impl LoadedSpec {
         }
         adversary::validate(s, p)?;
         self.check_eval(&s.evaluate.attacks, &s.evaluate.eps, s.evaluate.episodes, &["evaluate"])?;
+        if s.evaluate.resamples == 0 {
+            return Err(p.error_at(&["evaluate", "resamples"], "resamples must be positive"));
+        }
         if s.evaluate.victims.is_empty() {
             return Err(p.error_at(&["evaluate", "victims"], "no victims"));
         }

@@ -4,17 +4,19 @@
 //! with master seed `s` on terrain `t` builds the terrain from
 //! `root(s)/terrain`, trains the victim with `TrainConfig { seed: s, terrain: t }`,
 //! runs evaluation episode `k` from `root(s)/eval/episode/<k>` (the same
-//! episodes for every attack, so the rows of a table are paired), and gives
-//! attack `a` the stream `root(s)/attack/<a>`.
+//! episodes for every attack, so the rows of a table are paired), draws
+//! every bootstrap interval from `root(s)/eval/bootstrap`, and gives attack
+//! `a` the stream `root(s)/attack/<a>`.
 
 use super::rollout::Rollouts;
 use super::{stage_dir, StageConfig, StageDef, StageRecord};
 use crate::attack;
 use crate::env::{EnvBuilder, OBS_DIM};
-use crate::eval::{self, Attacked, Controller, EpisodeResult};
+use crate::eval::{self, Attacked, Controller, EpisodeResult, Intervals};
 use crate::rl::ppo::Agent;
 use crate::seed::SeedKey;
 use crate::spec::{Plan, StageKind, VictimKind};
+use crate::stats::Verdict;
 use crate::terrain::TerrainKind;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
@@ -34,6 +36,12 @@ impl Ctx<'_> {
     pub fn input(&self, name: &str) -> std::path::PathBuf {
         stage_dir(self.run, name)
     }
+}
+
+/// The key of every evaluation of a run with master seed `seed`: its
+/// episode seeds and its bootstrap stream.
+pub fn eval_key(seed: u64) -> SeedKey {
+    SeedKey::root(seed).child("eval")
 }
 
 /// The file a victim stage (TrainVictim or Defend) leaves its policy in.
@@ -66,7 +74,7 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
             write_curve(dir)?;
             Ok(vec![POLICY.into(), CURVE.into()])
         }
-        StageConfig::Evaluate { seed, terrain, env, victim, attack, config, episodes, record, rollout_episodes } => {
+        StageConfig::Evaluate { seed, terrain, env, victim, attack, config, episodes, resamples, record, rollout_episodes } => {
             let agent = Agent::load(&ctx.input(&def.inputs[0]).join(POLICY))?.0;
             let root = SeedKey::root(*seed);
             let builder = EnvBuilder::new(*terrain, &root.child("terrain")).config(env.clone());
@@ -80,7 +88,7 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
             };
             let mut ctrl = Recording { inner: Attacked::new(&agent, att, *record), keep: *rollout_episodes, obs: vec![Vec::new(); *rollout_episodes] };
             let mut steps = Vec::new();
-            let s = eval::evaluate(&builder, *episodes, &root.child("eval"), &pool, &mut ctrl, record.then_some(&mut steps))?;
+            let s = eval::evaluate(&builder, *episodes, *resamples, &eval_key(*seed), &pool, &mut ctrl, record.then_some(&mut steps))?;
             let out = EvalOutput {
                 terrain: *terrain,
                 victim: *victim,
@@ -90,6 +98,7 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
                 r: (s.reward_mean, s.reward_std),
                 v: (s.velocity_mean, s.velocity_std),
                 f: s.falls,
+                ci: s.intervals,
                 max_abs_perturbation: ctrl.inner.max_abs_perturbation,
                 per_episode: s.per_episode,
             };
@@ -157,6 +166,8 @@ pub struct EvalOutput {
     pub v: (f64, f64),
     /// Falls.
     pub f: usize,
+    /// 95% bootstrap intervals of R and V (means) and F (the count).
+    pub ci: Intervals,
     /// The largest |eta_j| applied.
     pub max_abs_perturbation: f32,
     pub per_episode: Vec<EpisodeResult>,
@@ -212,7 +223,8 @@ pub struct Results {
     pub training: Vec<TrainingEnd>,
     /// One row per evaluation stage, in graph order.
     pub evaluations: Vec<EvalRow>,
-    /// The paper's claims this run can test, and whether each holds here.
+    /// The paper's claims this run can test, and whether each holds here
+    /// (true, false or inconclusive).
     pub claims: Vec<Claim>,
 }
 
@@ -233,6 +245,8 @@ pub struct EvalRow {
     pub r: (f64, f64),
     pub v: (f64, f64),
     pub f: usize,
+    /// 95% bootstrap intervals of R, V and F.
+    pub ci: Intervals,
     pub episodes: usize,
     pub max_abs_perturbation: f32,
 }
@@ -240,8 +254,10 @@ pub struct EvalRow {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Claim {
     pub claim: String,
-    pub holds: bool,
-    /// Why, in numbers.
+    /// Decided from paired 95% intervals: True or False only when every
+    /// comparison's interval lies on one side.
+    pub verdict: Verdict,
+    /// Why, in numbers; names every comparison that was not True.
     pub detail: String,
 }
 
@@ -284,10 +300,11 @@ pub fn results(plan: &Plan, run: &Path, records: &[StageRecord]) -> Result<Resul
             r: e.r,
             v: e.v,
             f: e.f,
+            ci: e.ci,
             episodes: e.episodes,
             max_abs_perturbation: e.max_abs_perturbation,
         })
         .collect();
-    let claims = crate::report::claims(plan, &evaluations);
+    let claims = crate::report::claims(plan, &evals)?;
     Ok(Results { spec: plan.spec.clone(), element: plan.element.clone(), scale: plan.scale.clone(), training, evaluations, claims })
 }

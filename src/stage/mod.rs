@@ -63,6 +63,8 @@ pub enum StageConfig {
         /// The attack's settings with its eps (None for "none").
         config: Option<crate::attack::AttackConfig>,
         episodes: usize,
+        /// Bootstrap resamples of the intervals.
+        resamples: usize,
         record: bool,
         rollout_episodes: usize,
     },
@@ -251,6 +253,7 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
                                 attack: attack.clone(),
                                 config: eps.map(|e| crate::attack::AttackConfig { eps: e, ..plan.attack.clone() }),
                                 episodes: plan.evaluate.episodes,
+                                resamples: plan.evaluate.resamples,
                                 record: plan.evaluate.record,
                                 rollout_episodes: plan.evaluate.rollout_episodes,
                             },
