@@ -210,14 +210,10 @@ impl Terrain {
                 // parry's height field is y-up with rows along its local z and
                 // columns along its local x; a +90 degree turn about x makes its
                 // y our z and its z our -y.
+                let xs: Vec<f32> = (0..=cells).map(|j| -0.5 * side + side * j as f32 / cells as f32).collect();
+                let ys: Vec<f32> = (0..=cells).map(|i| -(-0.5 * side + side * i as f32 / cells as f32)).collect();
                 let mut heights = Array2::zeros(cells + 1, cells + 1);
-                for j in 0..=cells {
-                    let x = -0.5 * side + side * j as f32 / cells as f32;
-                    for i in 0..=cells {
-                        let z_local = -0.5 * side + side * i as f32 / cells as f32;
-                        heights[(i, j)] = noise.height(x, -z_local);
-                    }
-                }
+                noise.grid(&xs, &ys, |i, j, z| heights[(i, j)] = z);
                 let shape = ColliderBuilder::heightfield(heights, Vector::new(side, 1.0, side))
                     .rotation(Vector::new(core::f32::consts::FRAC_PI_2, 0.0, 0.0));
                 Terrain { kind, colliders: vec![finish(shape)], start_height: 0.0, half_size: Some(0.5 * side), surface: Surface::Field(0) }
@@ -352,23 +348,44 @@ impl Fbm {
         Fbm { octaves, amplitude: h.amplitude, flat_radius: h.flat_radius }
     }
 
-    fn height(&self, x: f32, y: f32) -> f32 {
-        let mut s = 0.0;
-        for (f, w, lat) in &self.octaves {
-            s += w * lat.sample(x * f, y * f);
+    /// The height at every (xs[j], ys[i]), passed to `put(i, j, height)`.
+    /// A reset draws a new field, so this is on the training's hot path: the
+    /// lattice cell and weight along each axis are computed once per octave
+    /// and coordinate, not once per point (the same f32 operations, so the
+    /// same bits as evaluating each point on its own).
+    fn grid(&self, xs: &[f32], ys: &[f32], mut put: impl FnMut(usize, usize, f32)) {
+        let axes: Vec<(Vec<(usize, f32)>, Vec<(usize, f32)>)> = self
+            .octaves
+            .iter()
+            .map(|(f, _, lat)| (xs.iter().map(|x| axis(x * f, lat.x0)).collect(), ys.iter().map(|y| axis(y * f, lat.y0)).collect()))
+            .collect();
+        // Beyond 3 flat radii the blend is exactly 1.
+        let far = 9.0 * self.flat_radius * self.flat_radius;
+        for (j, &x) in xs.iter().enumerate() {
+            for (i, &y) in ys.iter().enumerate() {
+                let mut s = 0.0;
+                for ((_, w, lat), (ax, ay)) in self.octaves.iter().zip(&axes) {
+                    s += w * lat.at(ax[j], ay[i]);
+                }
+                let r2 = x * x + y * y;
+                // Blend to zero near the start so every episode starts on level ground.
+                let blend = if r2 > far { 1.0 } else { smoothstep((r2.sqrt() - self.flat_radius) / self.flat_radius.max(1e-6)) };
+                put(i, j, self.amplitude * s * blend);
+            }
         }
-        // Blend to zero near the start so every episode starts on level ground.
-        let r = (x * x + y * y).sqrt();
-        let blend = smoothstep((r - self.flat_radius) / self.flat_radius.max(1e-6));
-        self.amplitude * s * blend
     }
 }
 
+/// The lattice cell index and the smoothed weight of coordinate `u` on an
+/// axis whose lattice starts at `u0`.
+fn axis(u: f32, u0: f32) -> (usize, f32) {
+    let fu = (u - u0).floor();
+    (fu as usize, smoothstep(u - u0 - fu))
+}
+
 impl Lattice {
-    fn sample(&self, u: f32, v: f32) -> f32 {
-        let (fu, fv) = ((u - self.x0).floor(), (v - self.y0).floor());
-        let (i, j) = (fu as usize, fv as usize);
-        let (tu, tv) = (smoothstep(u - self.x0 - fu), smoothstep(v - self.y0 - fv));
+    /// Bilinear interpolation of the smoothed weights `(i, tu)`, `(j, tv)` (see `axis`).
+    fn at(&self, (i, tu): (usize, f32), (j, tv): (usize, f32)) -> f32 {
         let at = |i: usize, j: usize| self.values[j * self.nx + i];
         let a = at(i, j) + (at(i + 1, j) - at(i, j)) * tu;
         let b = at(i, j + 1) + (at(i + 1, j + 1) - at(i, j + 1)) * tu;
