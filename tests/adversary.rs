@@ -318,7 +318,7 @@ fn victim_adversary_defense_pipeline_through_files() {
     tc.ppo.num_envs = 2;
     tc.ppo.steps = 20;
     tc.ppo.hidden = vec![32, 32];
-    let vs = train(&tc, &root.join("victim"), false, 1).unwrap();
+    let vs = train(&tc, &root.join("victim"), false, 1, &Default::default()).unwrap();
     let (victim, _) = Agent::load(&vs.policy_path).unwrap();
     // The adversary: 1 iteration; its file loads into the attack's AgmrPolicy.
     let acfg = real_cfg(2, 20, 1);

@@ -64,7 +64,7 @@ fn trains_on_the_real_env() {
     cfg.ppo.num_envs = 2;
     cfg.ppo.steps = 20;
     let out = tmp("vecenv");
-    let s = train(&cfg, &out, false, 1).unwrap();
+    let s = train(&cfg, &out, false, 1, &Default::default()).unwrap();
     assert_eq!(s.iterations, 1);
     assert!(out.join("policy.safetensors.sha256").is_file());
     let log = std::fs::read_to_string(out.join("log.csv")).unwrap();

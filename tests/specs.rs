@@ -373,3 +373,49 @@ fn reuse_takes_verified_stages_from_another_run() {
         let _ = std::fs::remove_dir_all(d);
     }
 }
+
+#[test]
+fn a_run_without_a_terminal_prints_progress_lines_and_quiet_silences_them() {
+    let out = tmp("progress");
+    // stderr is a pipe here, as in a log file, CI or a batch job.
+    let o = repro(&["run", spec_path("smoke").to_str().unwrap(), "--scale", "smoke", "--out", out.to_str().unwrap(), "--threads", "1"]);
+    assert!(o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    for it in ["iteration 1/2", "iteration 2/2"] {
+        let line = err.lines().find(|l| l.contains(it)).unwrap_or_else(|| panic!("no progress line {it:?} in:\n{err}"));
+        assert!(line.contains("samples/s") && line.contains("elapsed") && line.contains("left ~"), "{line}");
+    }
+    let quiet = tmp("progress-quiet");
+    let o = run_spec(&spec_path("smoke"), &quiet, 1, &[]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!err.contains("iteration 1/2") && !err.contains("[1/"), "--quiet printed:\n{err}");
+}
+
+#[test]
+fn a_run_estimated_past_an_hour_says_so_at_its_start_with_the_scale_that_fits() {
+    use std::io::{BufRead, BufReader};
+    let out = tmp("long");
+    // table2 at its default (paper) scale: read its first lines, then stop it.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_repro"))
+        .args(["run", spec_path("table2").to_str().unwrap(), "--out", out.to_str().unwrap(), "--threads", "1"])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = Vec::new();
+    for line in BufReader::new(child.stderr.take().unwrap()).lines() {
+        let line = line.unwrap();
+        let first_stage = line.starts_with("[1/");
+        lines.push(line);
+        if first_stage {
+            break;
+        }
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let text = lines.join("\n");
+    assert!(text.contains("warning: the paper scale is estimated at") && (text.contains(" h ") || text.contains("days")), "{text}");
+    assert!(text.contains("`--scale reduced` takes about") && text.contains("min"), "{text}");
+    // A smoke run says nothing of the kind.
+    let o = repro(&["run", spec_path("smoke").to_str().unwrap(), "--scale", "smoke", "--out", tmp("short").to_str().unwrap()]);
+    assert!(!String::from_utf8_lossy(&o.stderr).contains("warning: the"));
+}

@@ -2,7 +2,7 @@
 
 use agmr_repro::diff::{diff_dirs, Verdict};
 use agmr_repro::spec;
-use agmr_repro::stage::{self, Event, RunOptions};
+use agmr_repro::stage::{self, estimate, Event, RunOptions};
 use anyhow::{bail, Context};
 use clap::Args;
 use std::path::{Path, PathBuf};
@@ -61,6 +61,30 @@ fn snapshot_file(body: &str, expr: &str) -> String {
     format!("---\nsource: repro run --bless\nexpression: {expr}\n---\n{}\n", body.trim_end())
 }
 
+/// Says so before a run whose estimated time passes an hour, naming the
+/// spec's largest scale that fits in one.
+fn warn_if_long(loaded: &spec::LoadedSpec, scale: &str, plan: &spec::Plan, threads: usize) -> anyhow::Result<()> {
+    let est = estimate::total(&stage::graph(plan), threads);
+    if est <= 3600.0 {
+        return Ok(());
+    }
+    let mut fits: Option<(f64, String)> = None;
+    for name in loaded.spec().scales.keys().filter(|n| n.as_str() != scale) {
+        let s = estimate::total(&stage::graph(&loaded.resolve(name)?), threads);
+        if s <= 3600.0 && fits.as_ref().is_none_or(|(best, _)| s > *best) {
+            fits = Some((s, name.clone()));
+        }
+    }
+    eprintln!(
+        "warning: the {scale} scale is estimated at {} on a 2-core machine with {threads} threads (stages already stored are not recomputed).",
+        estimate::human(est)
+    );
+    if let Some((s, name)) = fits {
+        eprintln!("         `--scale {name}` takes about {}. Interrupted runs resume where they stopped.", estimate::human(s));
+    }
+    Ok(())
+}
+
 pub fn run_cmd(a: RunArgs) -> anyhow::Result<()> {
     let loaded = spec::load(&a.spec)?;
     let scale = a.scale.clone().unwrap_or_else(|| loaded.spec().default_scale.clone());
@@ -74,6 +98,7 @@ pub fn run_cmd(a: RunArgs) -> anyhow::Result<()> {
         base,
         reuse: a.reuse.clone(),
         fresh: a.fresh,
+        progress: !quiet,
         log: Box::new(move |m: &str| {
             if !quiet {
                 eprintln!("{m}");
@@ -81,6 +106,7 @@ pub fn run_cmd(a: RunArgs) -> anyhow::Result<()> {
         }),
     };
     eprintln!("repro run {} --scale {scale} -> {} ({threads} threads)", a.spec.display(), out.display());
+    warn_if_long(&loaded, &scale, &plan, threads)?;
     let o = stage::run(&plan, &out, opts)?;
     for e in &o.events {
         match e {

@@ -15,7 +15,7 @@ use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 /// The learner's part of a training run (the env's part lives with the env).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -223,18 +223,7 @@ pub fn run_loop<L: Learner, R: Rollout>(
     let header = format!("iteration,{},samples_per_s", learner.log_columns());
     let mut log = open_log(&log_path, &header, start)?;
 
-    let bar = if opts.progress {
-        let b = indicatif::ProgressBar::new(iterations);
-        b.set_style(
-            indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} it  {elapsed_precise} (eta {eta})  {msg}")
-                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-        );
-        b.set_position(start);
-        b
-    } else {
-        indicatif::ProgressBar::hidden()
-    };
-
+    let mut progress = Progress::new(opts.progress, start, iterations);
     let mut last = None;
     for it in start..iterations {
         let t0 = Instant::now();
@@ -244,16 +233,15 @@ pub fn run_loop<L: Learner, R: Rollout>(
         writeln!(log, "{it},{},{sps:.1}", learner.log_row(&stats))
             .and_then(|_| log.flush())
             .with_context(|| format!("cannot write {}", log_path.display()))?;
-        bar.set_message(learner.progress(&stats));
-        bar.inc(1);
         let done = it + 1;
+        progress.update(done, sps, &learner.progress(&stats));
         if done % checkpoint_every == 0 || done == iterations {
             let state = env.save_state();
             checkpoint::commit_with(out, done, |p| learner.save_checkpoint(p, done, state))?;
         }
         last = Some(stats);
     }
-    bar.finish_and_clear();
+    progress.finish();
     let result_path = out.join(result_name);
     let result_sha256 = learner.save_result(&result_path)?;
     Ok(LoopSummary {
@@ -264,6 +252,79 @@ pub fn run_loop<L: Learner, R: Rollout>(
         last,
         resumed_from: start,
     })
+}
+
+/// How often a training loop whose stderr is not a terminal prints a progress line.
+const LINE_EVERY: Duration = Duration::from_secs(30);
+
+/// Progress of a training loop on stderr: indicatif's bar on a terminal;
+/// elsewhere (a log file, CI, a batch job) a line after the first iteration,
+/// then every [`LINE_EVERY`], and after the last.
+enum Progress {
+    Hidden,
+    Bar(indicatif::ProgressBar),
+    Lines { start: u64, total: u64, t0: Instant, last: Instant },
+}
+
+impl Progress {
+    fn new(show: bool, start: u64, total: u64) -> Self {
+        use std::io::IsTerminal;
+        if !show {
+            return Progress::Hidden;
+        }
+        if !std::io::stderr().is_terminal() {
+            let now = Instant::now();
+            return Progress::Lines { start, total, t0: now, last: now };
+        }
+        let b = indicatif::ProgressBar::new(total);
+        b.set_style(
+            indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} it  {elapsed_precise} (eta {eta})  {msg}")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        b.set_position(start);
+        Progress::Bar(b)
+    }
+
+    /// `done` iterations are finished, the last at `sps` samples/s.
+    fn update(&mut self, done: u64, sps: f64, msg: &str) {
+        match self {
+            Progress::Hidden => {}
+            Progress::Bar(b) => {
+                b.set_message(msg.to_string());
+                b.set_position(done);
+            }
+            Progress::Lines { start, total, t0, last } => {
+                let first = done == *start + 1;
+                if !(first || done == *total || last.elapsed() >= LINE_EVERY) {
+                    return;
+                }
+                *last = Instant::now();
+                let elapsed = t0.elapsed().as_secs_f64();
+                let left = elapsed / (done - *start) as f64 * (*total - done) as f64;
+                eprintln!(
+                    "  iteration {done}/{total}  {sps:.0} samples/s  elapsed {}  left ~{}  {msg}",
+                    human_duration(elapsed),
+                    human_duration(left)
+                );
+            }
+        }
+    }
+
+    fn finish(self) {
+        if let Progress::Bar(b) = self {
+            b.finish_and_clear();
+        }
+    }
+}
+
+/// "42 s", "17 min", "3.2 h", "4.5 days".
+pub fn human_duration(s: f64) -> String {
+    match s {
+        s if s < 90.0 => format!("{s:.0} s"),
+        s if s < 5400.0 => format!("{:.0} min", s / 60.0),
+        s if s < 48.0 * 3600.0 => format!("{:.1} h", s / 3600.0),
+        s => format!("{:.1} days", s / 86400.0),
+    }
 }
 
 /// Opens the log for appending, keeping the header and the rows of

@@ -89,15 +89,21 @@ impl TrainConfig {
 /// Trains a victim into `out` (log.csv, ckpt/, policy.safetensors) with
 /// `threads` threads for the envs and for the learner's matmuls; the bits do
 /// not depend on `threads`.
-pub fn train(cfg: &TrainConfig, out: &Path, resume: bool, threads: usize) -> Result<TrainSummary> {
-    train_from(cfg, None, out, resume, threads)
+pub fn train(cfg: &TrainConfig, out: &Path, resume: bool, threads: usize, opts: &RunOpts) -> Result<TrainSummary> {
+    train_from(cfg, None, out, resume, threads, opts)
 }
 
 /// [`train`] starting from the weights and normaliser of `init` (e.g. the
 /// flat victim as the start of the hill and obstacle victims).
-pub fn train_from(cfg: &TrainConfig, init: Option<&super::ppo::Agent>, out: &Path, resume: bool, threads: usize) -> Result<TrainSummary> {
+pub fn train_from(
+    cfg: &TrainConfig,
+    init: Option<&super::ppo::Agent>,
+    out: &Path,
+    resume: bool,
+    threads: usize,
+    opts: &RunOpts,
+) -> Result<TrainSummary> {
     let mut env = cfg.build_env(threads)?;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;
-    let opts = RunOpts { progress: true, stop_at: None };
-    pool.install(|| run_from(&mut env, &cfg.run_config(), init, out, resume, &opts))
+    pool.install(|| run_from(&mut env, &cfg.run_config(), init, out, resume, opts))
 }

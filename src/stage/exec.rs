@@ -30,6 +30,8 @@ pub struct Ctx<'a> {
     pub threads: usize,
     /// A killed stage with the same key left checkpoints to resume from.
     pub resume: bool,
+    /// Report training progress.
+    pub progress: bool,
 }
 
 impl Ctx<'_> {
@@ -53,7 +55,7 @@ pub const CURVE: &str = "curve.csv";
 pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
     match &def.config {
         StageConfig::TrainVictim { train } => {
-            crate::rl::vecenv::train(train, dir, ctx.resume, ctx.threads)?;
+            crate::rl::vecenv::train(train, dir, ctx.resume, ctx.threads, &super::ext::opts(ctx))?;
             write_curve(dir)?;
             Ok(vec![POLICY.into(), CURVE.into()])
         }

@@ -14,8 +14,8 @@ use std::path::Path;
 /// The file a TrainAdversary stage leaves the trained adversary in.
 pub const ADVERSARY: &str = "adversary.safetensors";
 
-fn opts() -> RunOpts {
-    RunOpts { progress: true, stop_at: None }
+pub fn opts(ctx: &Ctx) -> RunOpts {
+    RunOpts { progress: ctx.progress, stop_at: None }
 }
 
 /// Trains the AGMR adversary against the victim at `victim` into `dir`
@@ -33,7 +33,7 @@ pub fn train_adversary(
 ) -> Result<Vec<String>> {
     let agent = Agent::load(victim).with_context(|| format!("loading the victim {}", victim.display()))?.0;
     let cfg = adversary.config(seed, terrain, env, attack);
-    crate::rl::adversary::train_adversary(&cfg, agent, dir, ctx.resume, ctx.threads, &opts())?;
+    crate::rl::adversary::train_adversary(&cfg, agent, dir, ctx.resume, ctx.threads, &opts(ctx))?;
     Ok(vec![ADVERSARY.into()])
 }
 
@@ -51,7 +51,7 @@ pub fn defend(
     ctx: &Ctx,
 ) -> Result<()> {
     let cfg = defense.config(seed, terrain, &victim.env, attack);
-    crate::defense::defend(&cfg, victim_path, &adversary_dir.join(ADVERSARY), dir, ctx.resume, ctx.threads, &opts())?;
+    crate::defense::defend(&cfg, victim_path, &adversary_dir.join(ADVERSARY), dir, ctx.resume, ctx.threads, &opts(ctx))?;
     Ok(())
 }
 

@@ -21,6 +21,7 @@
 //! whole; a training stage killed midway resumes from its newest checkpoint
 //! when the rerun has the same key.
 
+pub mod estimate;
 pub mod exec;
 pub mod ext;
 pub mod rollout;
@@ -172,6 +173,8 @@ pub struct RunOptions {
     pub fresh: bool,
     /// Progress lines (stage started/finished).
     pub log: Box<dyn FnMut(&str)>,
+    /// Report the progress of training stages (a bar on a terminal, else a line at a steady interval).
+    pub progress: bool,
 }
 
 /// What a run produced.
@@ -502,7 +505,7 @@ fn compute(def: &StageDef, key: &str, inputs: Vec<InputRef>, run: &Path, opts: &
     }
     std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
     write(&pending, key.as_bytes())?;
-    let ctx = exec::Ctx { run, base: &opts.base, threads: opts.threads, resume };
+    let ctx = exec::Ctx { run, base: &opts.base, threads: opts.threads, resume, progress: opts.progress };
     let files = exec::compute(def, &ctx, &tmp)?;
     let mut outputs = Vec::with_capacity(files.len());
     for f in files {
