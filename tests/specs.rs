@@ -419,3 +419,32 @@ fn a_run_estimated_past_an_hour_says_so_at_its_start_with_the_scale_that_fits() 
     let o = repro(&["run", spec_path("smoke").to_str().unwrap(), "--scale", "smoke", "--out", tmp("short").to_str().unwrap()]);
     assert!(!String::from_utf8_lossy(&o.stderr).contains("warning: the"));
 }
+
+#[test]
+fn plan_lists_each_stage_with_its_standing_and_estimate_and_writes_nothing() {
+    let out = tmp("plan").join("run");
+    let smoke = spec_path("smoke");
+    let plan = |extra: &[&str]| {
+        let mut args = vec!["run", smoke.to_str().unwrap(), "--scale", "smoke", "--out", out.to_str().unwrap(), "--plan"];
+        args.extend_from_slice(extra);
+        let o = repro(&args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8_lossy(&o.stdout).to_string()
+    };
+    let before = plan(&[]);
+    assert!(!out.exists(), "--plan created the run folder");
+    let stages = spec::load(&spec_path("smoke")).unwrap().resolve("smoke").map(|p| agmr_repro::stage::graph(&p)).unwrap();
+    for d in &stages {
+        let line = before.lines().find(|l| l.split_whitespace().next() == Some(&d.name)).unwrap_or_else(|| panic!("{} not listed:\n{before}", d.name));
+        assert!(line.contains("to run"), "{line}");
+    }
+    assert!(before.contains(&format!("{} stages, 0 stored", stages.len())), "{before}");
+    run_spec(&spec_path("smoke"), &out, 2, &[]);
+    let after = plan(&[]);
+    assert!(after.contains(&format!("{} stages, {} stored; to run: about 0 s", stages.len(), stages.len())), "{after}");
+    // Another folder sees the stored stages through --reuse.
+    let other = tmp("plan-other").join("run");
+    let o = repro(&["run", spec_path("smoke").to_str().unwrap(), "--scale", "smoke", "--out", other.to_str().unwrap(), "--plan", "--reuse", out.to_str().unwrap()]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.lines().skip(2).take(stages.len()).all(|l| l.contains(&format!("in {}", out.display()))), "{text}");
+}

@@ -37,6 +37,10 @@ pub struct RunArgs {
     /// No progress lines.
     #[arg(long, short)]
     quiet: bool,
+    /// List the stages the run would compute or reuse, each with an
+    /// estimate of its wall time here, and the total; run nothing.
+    #[arg(long, conflicts_with_all = ["check", "bless", "fresh"])]
+    plan: bool,
 }
 
 /// golden/ beside the specs folder the spec lives in.
@@ -85,6 +89,35 @@ fn warn_if_long(loaded: &spec::LoadedSpec, scale: &str, plan: &spec::Plan, threa
     Ok(())
 }
 
+/// `--plan`: every stage with where it stands and its estimated wall time.
+fn print_plan(spec: &Path, scale: &str, plan: &spec::Plan, out: &Path, reuse: &[PathBuf], threads: usize) {
+    let rows = stage::standing(plan, out, reuse);
+    let width = rows.iter().map(|(d, _)| d.name.len()).max().unwrap_or(5);
+    println!("plan of repro run {} --scale {scale} --out {} ({threads} threads)", spec.display(), out.display());
+    println!("{:<width$}  {:<10}  estimate", "stage", "status");
+    let (mut todo, mut all) = (0.0, 0.0);
+    for (def, at) in &rows {
+        let est = estimate::seconds(def, threads);
+        all += est;
+        let status = match at {
+            stage::Standing::Stored => "stored".to_string(),
+            stage::Standing::In(dir) => format!("in {}", dir.display()),
+            stage::Standing::ToRun => {
+                todo += est;
+                "to run".to_string()
+            }
+        };
+        println!("{:<width$}  {status:<10}  {}", def.name, estimate::human(est));
+    }
+    let stored = rows.iter().filter(|(_, at)| *at != stage::Standing::ToRun).count();
+    println!(
+        "{} stages, {stored} stored; to run: about {} (all from scratch: {}), estimated from rates measured on a 2-core machine",
+        rows.len(),
+        estimate::human(todo),
+        estimate::human(all)
+    );
+}
+
 pub fn run_cmd(a: RunArgs) -> anyhow::Result<()> {
     let loaded = spec::load(&a.spec)?;
     let scale = a.scale.clone().unwrap_or_else(|| loaded.spec().default_scale.clone());
@@ -105,6 +138,10 @@ pub fn run_cmd(a: RunArgs) -> anyhow::Result<()> {
             }
         }),
     };
+    if a.plan {
+        print_plan(&a.spec, &scale, &plan, &out, &a.reuse, threads);
+        return Ok(());
+    }
     eprintln!("repro run {} --scale {scale} -> {} ({threads} threads)", a.spec.display(), out.display());
     warn_if_long(&loaded, &scale, &plan, threads)?;
     let o = stage::run(&plan, &out, opts)?;

@@ -342,6 +342,46 @@ fn verify(dir: &Path, name: &str, key: &str) -> std::result::Result<Option<Stage
     Ok(Some(rec))
 }
 
+/// Where a stage of a plan stands before a run.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Standing {
+    /// Stored in the run folder with its key and every sha256 verified.
+    Stored,
+    /// Stored with its key in this other run folder (`--reuse`).
+    In(PathBuf),
+    /// To be computed (or its inputs are, so its key is not known yet).
+    ToRun,
+}
+
+/// What `run` would do with each stage of `plan` into `out` (reusing
+/// `reuse`), without writing anything: the stages whose inputs are all
+/// stored get their keys and are looked up; the others are to run.
+pub fn standing(plan: &Plan, out: &Path, reuse: &[PathBuf]) -> Vec<(StageDef, Standing)> {
+    let mut records: Vec<StageRecord> = Vec::new();
+    let mut rows = Vec::new();
+    for def in graph(plan) {
+        let inputs: Option<Vec<InputRef>> = def
+            .inputs
+            .iter()
+            .map(|name| records.iter().find(|r| &r.name == name).map(|r| InputRef { stage: name.clone(), digest: r.digest() }))
+            .collect();
+        let mut at = Standing::ToRun;
+        if let Some(inputs) = inputs {
+            let key = stage_key(&def, &inputs);
+            let places = std::iter::once(out).chain(reuse.iter().map(PathBuf::as_path));
+            for (i, run) in places.enumerate() {
+                if let Ok(Some(rec)) = verify(&stage_dir(run, &def.name), &def.name, &key) {
+                    records.push(rec);
+                    at = if i == 0 { Standing::Stored } else { Standing::In(run.to_path_buf()) };
+                    break;
+                }
+            }
+        }
+        rows.push((def, at));
+    }
+    rows
+}
+
 /// Runs `plan` into `out`: every stage (reused or computed), then
 /// `results.ron`, the tables and figures, `manifest.ron` and `timings.ron`.
 pub fn run(plan: &Plan, out: &Path, mut opts: RunOptions) -> Result<RunOutcome> {
