@@ -8,40 +8,8 @@
 mod common;
 
 use agmr_repro::spec;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn spec_path(name: &str) -> PathBuf {
-    root().join("specs").join(format!("{name}.ron"))
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("agmr-specs-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn repro(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_repro")).args(args).output().expect("repro runs")
-}
-
-fn run_spec(spec: &Path, out: &Path, threads: usize, extra: &[&str]) -> Output {
-    let t = threads.to_string();
-    let mut args = vec!["run", spec.to_str().unwrap(), "--scale", "smoke", "--out", out.to_str().unwrap(), "--threads", &t, "-q"];
-    args.extend_from_slice(extra);
-    let o = repro(&args);
-    assert!(o.status.success(), "repro run {} failed:\n{}", spec.display(), String::from_utf8_lossy(&o.stderr));
-    o
-}
-
-fn read(p: &Path) -> String {
-    std::fs::read_to_string(p).unwrap_or_else(|e| panic!("cannot read {}: {e}", p.display()))
-}
+use common::runs::{modified_smoke, read, repro, root, run_spec, spec_path, tmp};
 
 /// A stage whose key is unchanged must have unchanged outputs: otherwise
 /// result-bearing code changed without a bump of `stage::CODE_VERSION`, and
@@ -100,17 +68,6 @@ fn manifests_do_not_depend_on_threads_and_diff_says_identical() {
     // The committed golden passes --check (the README's reviewer path).
     let c = repro(&["run", spec_path("smoke").to_str().unwrap(), "--out", b.to_str().unwrap(), "--threads", "2", "-q", "--check"]);
     assert!(c.status.success(), "--check failed:\n{}", String::from_utf8_lossy(&c.stderr));
-}
-
-/// A copy of specs/smoke.ron with `from` replaced (once) by `to`, in its own specs/ folder.
-fn modified_smoke(dir: &Path, from: &str, to: &str) -> PathBuf {
-    let text = read(&spec_path("smoke"));
-    assert!(text.contains(from), "specs/smoke.ron has no {from:?}");
-    let specs = dir.join("specs");
-    std::fs::create_dir_all(&specs).unwrap();
-    let p = specs.join("smoke.ron");
-    std::fs::write(&p, text.replacen(from, to, 1)).unwrap();
-    p
 }
 
 #[test]
@@ -202,24 +159,24 @@ fn malformed_specs_are_errors_with_file_line_col() {
     let line_of = |needle: &str| good[..good.find(needle).unwrap()].matches('\n').count() + 1;
     // An unknown field.
     let (code, err) = bad_spec("unknown", &good.replacen("        clip: 0.2,", "        clip: 0.2,\n        clipp: 0.3,", 1));
-    assert_eq!(code, Some(1));
+    assert_eq!(code, Some(2));
     let l = line_of("        clip: 0.2,") + 1;
     assert!(err.contains(&format!("unknown.ron:{l}:")) && err.contains("clipp"), "{err}");
     // A syntax error.
     let (code, err) = bad_spec("syntax", &good.replacen("seed: 0,", "seed: 0,,", 1));
-    assert_eq!(code, Some(1));
+    assert_eq!(code, Some(2));
     assert!(err.contains(&format!("syntax.ron:{}:", line_of("seed: 0,"))), "{err}");
     // A bad value, located at its field.
     let (code, err) = bad_spec("value", &good.replacen("eps: [0.125]", "eps: [0.125, 0.1]", 1));
-    assert_eq!(code, Some(1));
+    assert_eq!(code, Some(2));
     assert!(err.contains(&format!("value.ron:{}:", line_of("eps: [0.125]"))) && err.contains("increasing"), "{err}");
     // An unknown attack.
     let (code, err) = bad_spec("attack", &good.replacen("\"fgsm\"", "\"fgsmm\"", 1));
-    assert_eq!(code, Some(1));
+    assert_eq!(code, Some(2));
     assert!(err.contains("attack.ron:") && err.contains("unknown attack \"fgsmm\""), "{err}");
     // A scale that does not exist.
     let o = repro(&["run", spec_path("smoke").to_str().unwrap(), "--scale", "huge", "--out", tmp("noscale").to_str().unwrap()]);
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("no scale \"huge\""));
 }
 
@@ -323,14 +280,14 @@ fn a_committed_victim_is_imported_by_its_sha256() {
     std::fs::write(&victim, b).unwrap();
     let o = repro(&["run", spec.to_str().unwrap(), "--scale", "smoke", "--out", out.to_str().unwrap(), "-q", "--fresh"]);
     let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.contains("stage import-victim-flat") && err.contains("flat.safetensors has sha256") && err.contains("refusing a changed victim"), "{err}");
     assert!(!err.contains("panicked"), "{err}");
 
     // A terrain without a file is a located spec error.
     let text = read(&spec).replace(&format!("Some([(terrain: flat, file: \"../assets/flat.safetensors\", sha256: \"{sha}\")])"), "Some([])");
     let (code, err) = bad_spec("nofile", &text);
-    assert_eq!(code, Some(1));
+    assert_eq!(code, Some(2));
     assert!(err.contains("nofile.ron:") && err.contains("no file for terrain flat"), "{err}");
     let _ = std::fs::remove_dir_all(&d);
 }

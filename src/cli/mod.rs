@@ -95,18 +95,21 @@ fn print_run_summary(iterations: u64, resumed_from: u64, weights_hash: &str, res
     println!(")");
 }
 
-pub fn run(cli: Cli) -> anyhow::Result<()> {
+/// Runs the command; Ok holds the exit code (0, or 1 for a negative answer:
+/// runs that differ, a failed `--check`); an error exits 2 (`main`).
+pub fn run(cli: Cli) -> anyhow::Result<i32> {
+    let done = |r: anyhow::Result<()>| r.map(|()| 0);
     match cli.cmd {
-        Cmd::Sim(a) => sim::sim(a),
-        Cmd::Train(a) => train::train_cmd(a),
-        Cmd::Eval(a) => train::eval_cmd(a),
-        Cmd::Export(a) => train::export_cmd(a),
-        Cmd::TrainAdversary(a) => adversary::train_adversary_cmd(a),
-        Cmd::Defend(a) => adversary::defend_cmd(a),
+        Cmd::Sim(a) => done(sim::sim(a)),
+        Cmd::Train(a) => done(train::train_cmd(a)),
+        Cmd::Eval(a) => done(train::eval_cmd(a)),
+        Cmd::Export(a) => done(train::export_cmd(a)),
+        Cmd::TrainAdversary(a) => done(adversary::train_adversary_cmd(a)),
+        Cmd::Defend(a) => done(adversary::defend_cmd(a)),
         Cmd::Run(a) => run::run_cmd(a),
         Cmd::Diff(a) => run::diff_cmd(a),
-        Cmd::Bench(BenchCmd::Sim(a)) => sim::bench(a),
-        Cmd::Bench(BenchCmd::Nn(a)) => bench::nn(a),
-        Cmd::Bench(BenchCmd::Attacks(a)) => bench::attacks(a),
+        Cmd::Bench(BenchCmd::Sim(a)) => done(sim::bench(a)),
+        Cmd::Bench(BenchCmd::Nn(a)) => done(bench::nn(a)),
+        Cmd::Bench(BenchCmd::Attacks(a)) => done(bench::attacks(a)),
     }
 }

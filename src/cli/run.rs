@@ -3,7 +3,7 @@
 use agmr_repro::diff::{diff_dirs, Verdict};
 use agmr_repro::spec;
 use agmr_repro::stage::{self, Event, RunOptions};
-use anyhow::{bail, Context};
+use anyhow::Context;
 use clap::Args;
 use std::path::{Path, PathBuf};
 
@@ -61,7 +61,8 @@ fn snapshot_file(body: &str, expr: &str) -> String {
     format!("---\nsource: repro run --bless\nexpression: {expr}\n---\n{}\n", body.trim_end())
 }
 
-pub fn run_cmd(a: RunArgs) -> anyhow::Result<()> {
+/// 0 on success, 1 when `--check` finds a difference.
+pub fn run_cmd(a: RunArgs) -> anyhow::Result<i32> {
     let loaded = spec::load(&a.spec)?;
     let scale = a.scale.clone().unwrap_or_else(|| loaded.spec().default_scale.clone());
     let plan = loaded.resolve(&scale)?;
@@ -124,11 +125,12 @@ pub fn run_cmd(a: RunArgs) -> anyhow::Result<()> {
             }
         }
         if !report.is_empty() {
-            bail!("--check failed for {} at scale {scale}:\n{report}", loaded.name);
+            eprintln!("--check failed for {} at scale {scale}:\n{report}", loaded.name);
+            return Ok(1);
         }
         eprintln!("check: manifest and results equal the golden files of {} at scale {scale}", loaded.name);
     }
-    Ok(())
+    Ok(0)
 }
 
 #[derive(Args)]
@@ -138,15 +140,15 @@ pub struct DiffArgs {
 }
 
 /// Prints "identical" (exit 0) or the first divergence (exit 1).
-pub fn diff_cmd(a: DiffArgs) -> anyhow::Result<()> {
+pub fn diff_cmd(a: DiffArgs) -> anyhow::Result<i32> {
     match diff_dirs(&a.a, &a.b)? {
         Verdict::Identical => {
             println!("identical");
-            Ok(())
+            Ok(0)
         }
         Verdict::Differ(s) => {
             print!("{s}");
-            std::process::exit(1);
+            Ok(1)
         }
     }
 }

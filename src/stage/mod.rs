@@ -16,13 +16,17 @@
 //! the same rule a stage may be taken from another run folder
 //! ([`RunOptions::reuse`], `repro run --reuse`).
 //!
-//! A stage is computed in `<name>.tmp/` and renamed into place once its
-//! record is written, so a killed run never leaves a half stage that looks
-//! whole; a training stage killed midway resumes from its newest checkpoint
-//! when the rerun has the same key.
+//! A run holds the folder's lock ([`lock::RunLock`]) from start to end: one
+//! writer per run folder. A stage is computed in `<name>.tmp-<pid>/` (a
+//! folder of this process alone) and renamed into place once its record is
+//! written, so a killed run never leaves a half stage that looks whole; a
+//! training stage killed midway resumes from its newest checkpoint when the
+//! rerun has the same key (the rerun, holding the lock, adopts the dead
+//! run's temporary folder).
 
 pub mod exec;
 pub mod ext;
+pub mod lock;
 pub mod rollout;
 
 use crate::hash::{sha256_bytes, sha256_file};
@@ -340,6 +344,7 @@ fn verify(dir: &Path, name: &str, key: &str) -> std::result::Result<Option<Stage
 /// `results.ron`, the tables and figures, `manifest.ron` and `timings.ron`.
 pub fn run(plan: &Plan, out: &Path, mut opts: RunOptions) -> Result<RunOutcome> {
     let t_run = Instant::now();
+    let _lock = lock::RunLock::acquire(out)?;
     if opts.fresh {
         let s = out.join("stages");
         if s.exists() {
@@ -460,7 +465,7 @@ fn copy_from(runs: &[PathBuf], dir: &Path, name: &str, key: &str, events: &mut V
             }
         };
         // Not with_extension: stage names contain dots (eps values).
-        let tmp = dir.with_file_name(format!("{name}.copy"));
+        let tmp = dir.with_file_name(format!("{name}.copy-{}", std::process::id()));
         for d in [tmp.as_path(), dir] {
             if d.exists() {
                 std::fs::remove_dir_all(d).with_context(|| format!("cannot remove {}", d.display()))?;
@@ -487,16 +492,13 @@ fn copy_dir(src: &Path, dst: &Path) -> Result<()> {
     Ok(())
 }
 
-/// Computes one stage into `<name>.tmp/` and moves it into place.
+/// Computes one stage into `<name>.tmp-<pid>/` and moves it into place.
 fn compute(def: &StageDef, key: &str, inputs: Vec<InputRef>, run: &Path, opts: &RunOptions) -> Result<StageRecord> {
     let dir = stage_dir(run, &def.name);
-    let tmp = run.join("stages").join(format!("{}.tmp", def.name));
-    // A killed training stage with the same key resumes from its checkpoints.
+    let tmp = run.join("stages").join(format!("{}.tmp-{}", def.name, std::process::id()));
     let pending = tmp.join("pending.key");
-    let resume = std::fs::read_to_string(&pending).map(|k| k.trim() == key).unwrap_or(false);
-    if !resume && tmp.exists() {
-        std::fs::remove_dir_all(&tmp).with_context(|| format!("cannot remove {}", tmp.display()))?;
-    }
+    // A killed training stage with the same key resumes from its checkpoints.
+    let resume = adopt_leftovers(&run.join("stages"), &def.name, key, &tmp)?;
     std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
     write(&pending, key.as_bytes())?;
     let ctx = exec::Ctx { run, base: &opts.base, threads: opts.threads, resume };
@@ -515,6 +517,39 @@ fn compute(def: &StageDef, key: &str, inputs: Vec<InputRef>, run: &Path, opts: &
     }
     std::fs::rename(&tmp, &dir).with_context(|| format!("cannot move {} to {}", tmp.display(), dir.display()))?;
     Ok(rec)
+}
+
+/// The temporary folders of stage `name` that killed runs left in `stages`
+/// (`<name>.tmp-<pid>`, and `<name>.tmp` of older versions). The caller
+/// holds the run's lock, so no live process writes them. The first one whose
+/// pending key is `key` becomes `tmp` (true: resume from it); the others are
+/// removed when they carry this program's marks (a `pending.key` or a
+/// `stage.ron`), and left alone otherwise.
+fn adopt_leftovers(stages: &Path, name: &str, key: &str, tmp: &Path) -> Result<bool> {
+    let mut resume = false;
+    let Ok(entries) = std::fs::read_dir(stages) else { return Ok(false) };
+    for e in entries.flatten() {
+        let file_name = e.file_name();
+        let Some(n) = file_name.to_str() else { continue };
+        let Some(rest) = n.strip_prefix(name).and_then(|r| r.strip_prefix(".tmp")) else { continue };
+        if !(rest.is_empty() || rest.strip_prefix('-').is_some_and(|p| !p.is_empty() && p.bytes().all(|b| b.is_ascii_digit()))) {
+            continue;
+        }
+        let old = e.path();
+        if !e.file_type().is_ok_and(|t| t.is_dir()) {
+            continue;
+        }
+        let pending = std::fs::read_to_string(old.join("pending.key")).ok();
+        if !resume && pending.as_deref().map(str::trim) == Some(key) {
+            if old != tmp {
+                std::fs::rename(&old, tmp).with_context(|| format!("cannot move {} to {}", old.display(), tmp.display()))?;
+            }
+            resume = true;
+        } else if pending.is_some() || old.join("stage.ron").is_file() {
+            std::fs::remove_dir_all(&old).with_context(|| format!("cannot remove {}", old.display()))?;
+        }
+    }
+    Ok(resume)
 }
 
 pub fn write(path: &Path, bytes: &[u8]) -> Result<()> {

@@ -3,6 +3,7 @@
 //! A missing qemu is a test failure, never a skip: CI installs `qemu-user`.
 #![allow(dead_code)]
 
+pub mod runs;
 pub mod toy;
 
 use std::path::PathBuf;
