@@ -1,5 +1,9 @@
 //! `repro diff DIR_A DIR_B`: are two runs identical, and if not, where do
-//! they first part? The stages are compared in the manifest's (dependency)
+//! they first part? Each side is first checked against its own records
+//! ([`crate::stage::verify::check_run`]: every listed file rehashed, every
+//! `stage.ron` compared with the manifest, files the run did not write
+//! named), so a deleted, edited or truncated file is reported by stage and
+//! path even where the two manifests agree. Then The stages are compared in the manifest's (dependency)
 //! order; for the first stage whose outputs differ every differing file is
 //! explained: a rollout by the first step, episode and state dimension with
 //! both values, a weights file by the first differing tensor element, a text
@@ -9,8 +13,9 @@ use crate::env::OBS_NAMES;
 use crate::nn::io::{self, Data};
 use crate::stage::rollout::{first_difference, RolloutDiff, Rollouts};
 use crate::spec::StageKind;
+use crate::stage::verify::check_run;
 use crate::stage::{stage_dir, Manifest, StageRecord};
-use anyhow::{Context, Result};
+use anyhow::Result;
 use std::fmt::Write;
 use std::path::Path;
 
@@ -20,12 +25,6 @@ pub enum Verdict {
     Identical,
     /// A readable account of the first divergence.
     Differ(String),
-}
-
-fn read_manifest(dir: &Path) -> Result<Manifest> {
-    let p = dir.join("manifest.ron");
-    let t = std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
-    ron::from_str(&t).with_context(|| format!("{} is not a manifest", p.display()))
 }
 
 /// The first differing line of two texts (1-based), with both lines.
@@ -44,9 +43,18 @@ pub fn first_line_difference(a: &str, b: &str) -> Option<(usize, String, String)
 
 /// Compares two run folders.
 pub fn diff_dirs(a: &Path, b: &Path) -> Result<Verdict> {
-    let ma = read_manifest(a)?;
-    let mb = read_manifest(b)?;
+    let (ca, cb) = (check_run(a)?, check_run(b)?);
     let mut s = String::new();
+    for (side, dir, c) in [("A", a, &ca), ("B", b, &cb)] {
+        if !c.problems.is_empty() {
+            let _ = writeln!(s, "{side} ({}) does not match its own records ({} problem(s)):", dir.display(), c.problems.len());
+            for p in &c.problems {
+                let _ = writeln!(s, "  {p}");
+            }
+        }
+    }
+    let damaged = !s.is_empty();
+    let (ma, mb): (Manifest, Manifest) = (ca.manifest, cb.manifest);
     if ma.plan_sha256 != mb.plan_sha256 {
         let pa = std::fs::read_to_string(a.join("plan.ron")).unwrap_or_default();
         let pb = std::fs::read_to_string(b.join("plan.ron")).unwrap_or_default();
@@ -71,7 +79,7 @@ pub fn diff_dirs(a: &Path, b: &Path) -> Result<Verdict> {
         if ra.key != rb.key {
             let _ = writeln!(s, "  its keys differ too (its config or its inputs differ): {} vs {}", &ra.key[..16], &rb.key[..16]);
         }
-        explain(&mut s, a, b, ra, rb)?;
+        explain_or_say(&mut s, a, b, ra, rb);
         // Every later stage that differs, and the first differing rollout.
         let later: Vec<(&StageRecord, &StageRecord)> = ma
             .stages
@@ -84,7 +92,7 @@ pub fn diff_dirs(a: &Path, b: &Path) -> Result<Verdict> {
         if ra.kind != StageKind::Evaluate {
             if let Some((x, y)) = later.iter().find(|(x, _)| x.kind == StageKind::Evaluate) {
                 let _ = writeln!(s, "first evaluation whose outputs differ: {}", x.name);
-                explain(&mut s, a, b, x, y)?;
+                explain_or_say(&mut s, a, b, x, y);
             }
         }
         if !later.is_empty() {
@@ -106,11 +114,21 @@ pub fn diff_dirs(a: &Path, b: &Path) -> Result<Verdict> {
         }
         return Ok(Verdict::Differ(s));
     }
+    if damaged {
+        return Ok(Verdict::Differ(s));
+    }
     if !s.is_empty() {
         let _ = writeln!(s, "yet every stage output is identical");
         return Ok(Verdict::Differ(s));
     }
     Ok(Verdict::Identical)
+}
+
+/// [`explain`], or why the files cannot be compared (one side damaged).
+fn explain_or_say(s: &mut String, a: &Path, b: &Path, ra: &StageRecord, rb: &StageRecord) {
+    if let Err(e) = explain(s, a, b, ra, rb) {
+        let _ = writeln!(s, "  (cannot show how they differ: {e:#})");
+    }
 }
 
 fn explain(s: &mut String, a: &Path, b: &Path, ra: &StageRecord, rb: &StageRecord) -> Result<()> {

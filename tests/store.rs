@@ -95,3 +95,93 @@ fn a_second_writer_is_refused_and_the_folder_stays_valid() {
         let _ = std::fs::remove_dir_all(x);
     }
 }
+
+/// A copy of a run folder (files and folders only).
+fn copy_run(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        if e.file_type().unwrap().is_dir() {
+            copy_run(&e.path(), &to.join(e.file_name()));
+        } else {
+            std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+        }
+    }
+}
+
+fn flip_byte(p: &Path) {
+    let mut b = std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    let i = b.len() / 2;
+    b[i] ^= 0x01;
+    std::fs::write(p, b).unwrap();
+}
+
+/// `repro diff` rehashes every listed file on both sides: a deleted, edited,
+/// truncated or extra file is a difference (exit 1) named by stage and path,
+/// though the two manifests are equal; a folder that is not a run is an
+/// error (exit 2).
+#[test]
+fn diff_rehashes_every_file_on_both_sides() {
+    let a = tmp("diff-a");
+    run_spec(&spec_path("smoke"), &a, 2, &[]);
+    let d = tmp("diff-cases");
+    type Tamper = fn(&Path);
+    let cases: [(&str, Tamper, &[&str]); 11] = [
+        ("every-stage-deleted", |r| {
+            for e in std::fs::read_dir(r.join("stages")).unwrap() {
+                std::fs::remove_dir_all(e.unwrap().path()).unwrap();
+            }
+        }, &["stage train-victim-flat: stages/train-victim-flat: missing", "stage render-fig5: stages/render-fig5: missing"]),
+        ("one-output-deleted", |r| std::fs::remove_file(r.join("stages/eval-flat-original-none/summary.ron")).unwrap(),
+            &["stage eval-flat-original-none: stages/eval-flat-original-none/summary.ron: missing"]),
+        ("results-edited", |r| flip_byte(&r.join("results.ron")), &["results.ron: altered"]),
+        ("plan-edited", |r| flip_byte(&r.join("plan.ron")), &["plan.ron: altered"]),
+        ("figure-edited", |r| flip_byte(&r.join("fig5.svg")), &["fig5.svg: altered"]),
+        ("stage-figure-edited", |r| flip_byte(&r.join("stages/render-fig5/fig5.svg")), &["stage render-fig5: stages/render-fig5/fig5.svg: altered"]),
+        ("policy-edited", |r| flip_byte(&r.join("stages/train-victim-flat/policy.safetensors")),
+            &["stage train-victim-flat: stages/train-victim-flat/policy.safetensors: altered"]),
+        ("png-truncated", |r| {
+            let p = r.join("fig5.png");
+            let n = std::fs::metadata(&p).unwrap().len();
+            std::fs::OpenOptions::new().write(true).open(&p).unwrap().set_len(n / 2).unwrap();
+        }, &["fig5.png: altered"]),
+        ("table-edited", |r| std::fs::write(r.join("table.md"), "| R |\n| 0.971 |\n").unwrap(), &["table.md: altered"]),
+        ("extra-files", |r| {
+            std::fs::write(r.join("stages/eval-flat-original-none/notes.txt"), "x").unwrap();
+            std::fs::write(r.join("fig9.png"), "x").unwrap();
+        }, &["stage eval-flat-original-none: stages/eval-flat-original-none/notes.txt: extra", "fig9.png: extra"]),
+        ("output-and-record-edited", |r| {
+            let s = r.join("stages/eval-flat-original-none");
+            let old = agmr_repro::hash::sha256_file(&s.join("summary.ron")).unwrap();
+            let t = read(&s.join("summary.ron")).replacen("f: ", "f: 1", 1);
+            std::fs::write(s.join("summary.ron"), &t).unwrap();
+            let rec = read(&s.join("stage.ron")).replace(&old, &agmr_repro::hash::sha256_bytes(t.as_bytes()));
+            std::fs::write(s.join("stage.ron"), rec).unwrap();
+        }, &["stage eval-flat-original-none: stages/eval-flat-original-none/stage.ron: differs from the manifest", "summary.ron: altered"]),
+    ];
+    for (name, tamper, want) in cases {
+        let b = d.join(name);
+        copy_run(&a, &b);
+        let same = repro(&["diff", a.to_str().unwrap(), b.to_str().unwrap()]);
+        assert_eq!(same.status.code(), Some(0), "{name}: a copy is not identical:\n{}", text(&same));
+        tamper(&b);
+        for (x, y, side) in [(&a, &b, "B ("), (&b, &a, "A (")] {
+            let o = repro(&["diff", x.to_str().unwrap(), y.to_str().unwrap()]);
+            let out = text(&o);
+            assert_eq!(o.status.code(), Some(1), "{name}: {out}");
+            assert!(out.contains(side) && out.contains("does not match its own records"), "{name}: {out}");
+            for w in want {
+                assert!(out.contains(w), "{name}: no {w:?} in:\n{out}");
+            }
+        }
+    }
+    // Errors: no folder, a folder that is no run.
+    for (x, why) in [(d.join("nothing"), "no such folder"), (d.clone(), "manifest.ron")] {
+        let o = repro(&["diff", a.to_str().unwrap(), x.to_str().unwrap()]);
+        assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+        assert!(text(&o).contains("not a run folder") && text(&o).contains(why), "{}", text(&o));
+    }
+    for x in [a, d] {
+        let _ = std::fs::remove_dir_all(x);
+    }
+}

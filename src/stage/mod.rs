@@ -28,6 +28,7 @@ pub mod exec;
 pub mod ext;
 pub mod lock;
 pub mod rollout;
+pub mod verify;
 
 use crate::hash::{sha256_bytes, sha256_file};
 use crate::spec::{Plan, RenderKind, StageKind, VictimKind};
