@@ -185,3 +185,63 @@ fn diff_rehashes_every_file_on_both_sides() {
         let _ = std::fs::remove_dir_all(x);
     }
 }
+
+/// A stage is reused only when its outputs are regular files inside its
+/// folder with the sha256 its record and the run's manifest give them: an
+/// output edited together with its stage.ron, a `..` output path, and an
+/// output replaced by a symbolic link are recomputed in place and not taken
+/// through --reuse.
+#[test]
+fn a_stage_is_reused_only_with_confined_outputs_matching_the_manifest() {
+    let clean = tmp("confine-clean");
+    run_spec(&spec_path("smoke"), &clean, 2, &[]);
+    let want = read(&clean.join("manifest.ron"));
+    let stage = "eval-flat-original-none";
+    // (case, tamper, what the warning says)
+    type Tamper = fn(&Path);
+    let cases: [(&str, Tamper, &str); 3] = [
+        ("record-edited", |r| {
+            let s = r.join("stages/eval-flat-original-none");
+            let old = agmr_repro::hash::sha256_file(&s.join("summary.ron")).unwrap();
+            let t = read(&s.join("summary.ron")).replacen("r: (", "r: (0.971", 1);
+            std::fs::write(s.join("summary.ron"), &t).unwrap();
+            let rec = read(&s.join("stage.ron")).replace(&old, &agmr_repro::hash::sha256_bytes(t.as_bytes()));
+            std::fs::write(s.join("stage.ron"), rec).unwrap();
+        }, "not the ones manifest.ron lists"),
+        ("path-leaves", |r| {
+            let s = r.join("stages/eval-flat-original-none");
+            let outside = r.parent().unwrap().join("outside.bin");
+            std::fs::copy(s.join("rollout.bin"), &outside).unwrap();
+            let rec = read(&s.join("stage.ron")).replace("\"rollout.bin\"", "\"../../../outside.bin\"");
+            std::fs::write(s.join("stage.ron"), rec).unwrap();
+            // Without a manifest only the path rule can catch it.
+            std::fs::remove_file(r.join("manifest.ron")).unwrap();
+        }, "leaves the stage folder"),
+        ("symlink", |r| {
+            let s = r.join("stages/eval-flat-original-none");
+            let outside = r.parent().unwrap().join("outside-summary.ron");
+            std::fs::rename(s.join("summary.ron"), &outside).unwrap();
+            std::os::unix::fs::symlink(&outside, s.join("summary.ron")).unwrap();
+        }, "is a symbolic link"),
+    ];
+    for (name, tamper, why) in cases {
+        let d = tmp(&format!("confine-{name}"));
+        let (a, b) = (d.join("a"), d.join("b"));
+        copy_run(&clean, &a);
+        tamper(&a);
+        // Through --reuse: passed over, recomputed.
+        let o = run_spec(&spec_path("smoke"), &b, 2, &["--reuse", a.to_str().unwrap()]);
+        let out = text(&o);
+        assert!(out.contains("stages: 11, reused: 10"), "{name}: {out}");
+        assert!(out.contains(&format!("warning: stage {stage}")) && out.contains(why) && out.contains("not reused"), "{name}: {out}");
+        assert_eq!(read(&b.join("manifest.ron")), want, "{name}: --reuse");
+        // In place: recomputed.
+        let o = run_spec(&spec_path("smoke"), &a, 2, &[]);
+        let out = text(&o);
+        assert!(out.contains("stages: 11, reused: 10"), "{name}: {out}");
+        assert!(out.contains(&format!("warning: stage {stage}: stored")) && out.contains(why), "{name}: {out}");
+        assert_eq!(read(&a.join("manifest.ron")), want, "{name}: in place");
+        let _ = std::fs::remove_dir_all(&d);
+    }
+    let _ = std::fs::remove_dir_all(&clean);
+}

@@ -320,10 +320,23 @@ pub fn stage_dir(run: &Path, name: &str) -> PathBuf {
     run.join("stages").join(name)
 }
 
-/// Checks a stored stage against `key`; Ok(Some(record)) when it can be reused.
+/// Checks a stored stage against `key`; Ok(Some(record)) when it can be
+/// reused. Its record and outputs must be regular files inside the stage
+/// folder (no `..`, no absolute path, no symbolic link), every output must
+/// have its recorded sha256, and where the run folder's `manifest.ron` lists
+/// the stage with this key it must list the same outputs: an output edited
+/// together with its `stage.ron` is caught there, unless the manifest was
+/// edited too, which only re-execution (`repro audit`) can catch.
 fn verify(dir: &Path, name: &str, key: &str) -> std::result::Result<Option<StageRecord>, (String, String)> {
     let rec_path = dir.join("stage.ron");
-    let Ok(text) = std::fs::read_to_string(&rec_path) else { return Ok(None) };
+    if !dir.is_dir() || std::fs::symlink_metadata(dir).is_ok_and(|m| m.file_type().is_symlink()) {
+        return Ok(None);
+    }
+    let Ok(m) = std::fs::symlink_metadata(&rec_path) else { return Ok(None) };
+    if !m.file_type().is_file() {
+        return Err(("stage.ron".into(), "not a regular file".into()));
+    }
+    let text = verify::read_record(&rec_path, verify::MAX_RECORD_BYTES).map_err(|e| ("stage.ron".to_string(), e))?;
     let rec: StageRecord = match ron::from_str(&text) {
         Ok(r) => r,
         Err(e) => return Err(("stage.ron".into(), format!("unreadable record: {e}"))),
@@ -332,10 +345,14 @@ fn verify(dir: &Path, name: &str, key: &str) -> std::result::Result<Option<Stage
         return Ok(None);
     }
     for o in &rec.outputs {
-        match sha256_file(&dir.join(&o.file)) {
-            Ok(h) if h == o.sha256 => {}
-            Ok(h) => return Err((o.file.clone(), format!("sha256 {h}, recorded {}", o.sha256))),
-            Err(e) => return Err((o.file.clone(), format!("{e:#}"))),
+        verify::check_output(dir, o).map_err(|e| (o.file.clone(), e))?;
+    }
+    let run = dir.parent().and_then(Path::parent).unwrap_or(Path::new("."));
+    if let Ok(m) = verify::read_manifest(run) {
+        if let Some(listed) = m.stages.iter().find(|r| r.name == name && r.key == key) {
+            if listed.outputs != rec.outputs {
+                return Err(("stage.ron".into(), "its outputs are not the ones manifest.ron lists for this key (edited?)".into()));
+            }
         }
     }
     Ok(Some(rec))
