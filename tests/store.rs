@@ -235,7 +235,15 @@ fn a_stage_is_reused_only_with_confined_outputs_matching_the_manifest() {
         assert!(out.contains("stages: 11, reused: 10"), "{name}: {out}");
         assert!(out.contains(&format!("warning: stage {stage}")) && out.contains(why) && out.contains("not reused"), "{name}: {out}");
         assert_eq!(read(&b.join("manifest.ron")), want, "{name}: --reuse");
-        // In place: recomputed.
+        // In place: recomputed. A record that no longer lists rollout.bin
+        // leaves it unlisted: the run will not delete it and stops, naming it.
+        if name == "path-leaves" {
+            let o = repro(&run_args(&spec_path("smoke"), &a, "2"));
+            assert_eq!(o.status.code(), Some(2), "{name}: {}", text(&o));
+            assert!(text(&o).contains("did not write: rollout.bin"), "{name}: {}", text(&o));
+            assert!(d.join("outside.bin").is_file());
+            std::fs::remove_file(a.join("stages/eval-flat-original-none/rollout.bin")).unwrap();
+        }
         let o = run_spec(&spec_path("smoke"), &a, 2, &[]);
         let out = text(&o);
         assert!(out.contains("stages: 11, reused: 10"), "{name}: {out}");
@@ -244,4 +252,52 @@ fn a_stage_is_reused_only_with_confined_outputs_matching_the_manifest() {
         let _ = std::fs::remove_dir_all(&d);
     }
     let _ = std::fs::remove_dir_all(&clean);
+}
+
+/// No data loss: `--out` refuses a non-empty folder that is no run folder;
+/// `--fresh` and the recomputation of a stage remove only what the run wrote
+/// and listed, and stop, naming the file, where a stage folder holds another.
+#[test]
+fn a_run_removes_only_what_it_wrote() {
+    let d = tmp("keep");
+    // A folder of the user's.
+    let user = d.join("mine");
+    std::fs::create_dir_all(&user).unwrap();
+    std::fs::write(user.join("plan.ron"), "my plan").unwrap();
+    let o = repro(&run_args(&spec_path("smoke"), &user, "2"));
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("is not empty and is not a run folder"), "{}", text(&o));
+    assert_eq!(common::runs::list(&user), ["plan.ron"], "the user's folder was written to");
+    assert_eq!(read(&user.join("plan.ron")), "my plan");
+    // A run folder with a file of the user's in a stage folder and a folder of the user's in stages/.
+    let run = d.join("run");
+    run_spec(&spec_path("smoke"), &run, 2, &[]);
+    let want = read(&run.join("manifest.ron"));
+    let note = run.join("stages/eval-flat-original-none/note.txt");
+    std::fs::write(&note, "keep me").unwrap();
+    std::fs::create_dir_all(run.join("stages/my-notes")).unwrap();
+    std::fs::write(run.join("stages/my-notes/a.txt"), "keep me too").unwrap();
+    let o = repro(&run_args(&spec_path("smoke"), &run, "2").into_iter().chain(["--fresh"]).collect::<Vec<_>>());
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("eval-flat-original-none/note.txt") && text(&o).contains("nothing was removed"), "{}", text(&o));
+    assert!(run.join("stages/train-victim-flat/stage.ron").is_file(), "--fresh removed stages before refusing");
+    // Recomputing a corrupted stage must not take the user's file with it.
+    flip_byte(&run.join("stages/eval-flat-original-none/summary.ron"));
+    let o = repro(&run_args(&spec_path("smoke"), &run, "2"));
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("note.txt"), "{}", text(&o));
+    assert_eq!(read(&note), "keep me");
+    // Moved away, --fresh recomputes every stage and leaves the user's folder.
+    std::fs::remove_file(&note).unwrap();
+    let o = run_spec(&spec_path("smoke"), &run, 2, &["--fresh"]);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("stages: 11, reused: 0"), "{}", text(&o));
+    assert_eq!(read(&run.join("stages/my-notes/a.txt")), "keep me too");
+    assert_eq!(read(&run.join("manifest.ron")), want);
+    // --reuse of a folder that does not exist, or is no run, is an error naming the flag.
+    for r in [d.join("nothing"), user.clone()] {
+        let o = repro(&run_args(&spec_path("smoke"), &run, "2").into_iter().chain(["--reuse", r.to_str().unwrap()]).collect::<Vec<_>>());
+        assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+        assert!(text(&o).contains(&format!("--reuse {}", r.display())), "{}", text(&o));
+    }
+    let _ = std::fs::remove_dir_all(&d);
 }

@@ -3,7 +3,7 @@
 use agmr_repro::diff::{diff_dirs, Verdict};
 use agmr_repro::spec;
 use agmr_repro::stage::{self, Event, RunOptions};
-use anyhow::Context;
+use anyhow::{bail, Context};
 use clap::Args;
 use std::path::{Path, PathBuf};
 
@@ -14,13 +14,14 @@ pub struct RunArgs {
     /// Scale: paper, reduced, smoke (default: the spec's default_scale).
     #[arg(long)]
     scale: Option<String>,
-    /// Run folder (default: runs/<spec>-<scale>).
+    /// Run folder (default: runs/<spec>-<scale>): new, empty, or a run folder; one run at a time.
     #[arg(long)]
     out: Option<PathBuf>,
     /// Threads (default: all cores); results do not depend on it.
     #[arg(long)]
     threads: Option<usize>,
-    /// Recompute every stage (delete the run folder's stages first).
+    /// Recompute every stage (first delete the stage folders this program
+    /// wrote; a folder holding another file stops the run, naming it).
     #[arg(long)]
     fresh: bool,
     /// Compare manifest and results with golden/<spec>.<scale>.*.snap; non-zero exit on any difference.
@@ -70,6 +71,14 @@ pub fn run_cmd(a: RunArgs) -> anyhow::Result<i32> {
     let threads = super::threads(a.threads);
     let quiet = a.quiet;
     let base = a.spec.parent().map(Path::to_path_buf).unwrap_or_default();
+    for r in &a.reuse {
+        if !r.is_dir() {
+            bail!("--reuse {}: no such folder", r.display());
+        }
+        if !stage::clean::is_run_folder(r) {
+            bail!("--reuse {}: not a run folder (no manifest.ron, plan.ron or repro.lock of a run)", r.display());
+        }
+    }
     let opts = RunOptions {
         threads,
         base,

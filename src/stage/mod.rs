@@ -24,6 +24,7 @@
 //! rerun has the same key (the rerun, holding the lock, adopts the dead
 //! run's temporary folder).
 
+pub mod clean;
 pub mod exec;
 pub mod ext;
 pub mod lock;
@@ -171,7 +172,8 @@ pub struct RunOptions {
     /// Other run folders whose verified stages with the same key are copied
     /// in instead of being recomputed.
     pub reuse: Vec<PathBuf>,
-    /// Delete the run folder's stages first.
+    /// Delete the run folder's stages first (only what this program wrote:
+    /// [`clean::fresh`]).
     pub fresh: bool,
     /// Progress lines (stage started/finished).
     pub log: Box<dyn FnMut(&str)>,
@@ -362,12 +364,10 @@ fn verify(dir: &Path, name: &str, key: &str) -> std::result::Result<Option<Stage
 /// `results.ron`, the tables and figures, `manifest.ron` and `timings.ron`.
 pub fn run(plan: &Plan, out: &Path, mut opts: RunOptions) -> Result<RunOutcome> {
     let t_run = Instant::now();
+    clean::check_out_folder(out)?;
     let _lock = lock::RunLock::acquire(out)?;
     if opts.fresh {
-        let s = out.join("stages");
-        if s.exists() {
-            std::fs::remove_dir_all(&s).with_context(|| format!("cannot remove {}", s.display()))?;
-        }
+        clean::fresh(&out.join("stages"))?;
     }
     std::fs::create_dir_all(out.join("stages")).with_context(|| format!("cannot create {}", out.display()))?;
     let plan_text = plan.canonical();
@@ -484,11 +484,10 @@ fn copy_from(runs: &[PathBuf], dir: &Path, name: &str, key: &str, events: &mut V
         };
         // Not with_extension: stage names contain dots (eps values).
         let tmp = dir.with_file_name(format!("{name}.copy-{}", std::process::id()));
-        for d in [tmp.as_path(), dir] {
-            if d.exists() {
-                std::fs::remove_dir_all(d).with_context(|| format!("cannot remove {}", d.display()))?;
-            }
+        if tmp.exists() {
+            std::fs::remove_dir_all(&tmp).with_context(|| format!("cannot remove {}", tmp.display()))?;
         }
+        clean::remove_stage(dir)?;
         copy_dir(&src, &tmp)?;
         std::fs::rename(&tmp, dir).with_context(|| format!("cannot move {} to {}", tmp.display(), dir.display()))?;
         return Ok(Some((rec, r.clone())));
@@ -515,6 +514,8 @@ fn compute(def: &StageDef, key: &str, inputs: Vec<InputRef>, run: &Path, opts: &
     let dir = stage_dir(run, &def.name);
     let tmp = run.join("stages").join(format!("{}.tmp-{}", def.name, std::process::id()));
     let pending = tmp.join("pending.key");
+    // The outputs of another key, or corrupted ones; never a file of the user's.
+    clean::remove_stage(&dir)?;
     // A killed training stage with the same key resumes from its checkpoints.
     let resume = adopt_leftovers(&run.join("stages"), &def.name, key, &tmp)?;
     std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
@@ -530,9 +531,6 @@ fn compute(def: &StageDef, key: &str, inputs: Vec<InputRef>, run: &Path, opts: &
     let text = ron::ser::to_string_pretty(&rec, ron::ser::PrettyConfig::default().struct_names(true))?;
     write(&tmp.join("stage.ron"), text.as_bytes())?;
     let _ = std::fs::remove_file(&pending);
-    if dir.exists() {
-        std::fs::remove_dir_all(&dir).with_context(|| format!("cannot remove {}", dir.display()))?;
-    }
     std::fs::rename(&tmp, &dir).with_context(|| format!("cannot move {} to {}", tmp.display(), dir.display()))?;
     Ok(rec)
 }
