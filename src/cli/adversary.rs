@@ -16,11 +16,11 @@ use std::path::PathBuf;
 )]
 pub struct TrainAdversaryArgs {
     /// Victim weights (policy.safetensors of `repro train`, or one of its checkpoints).
-    #[arg(long)]
+    #[arg(long, value_parser = super::bounds::weights_file)]
     victim: PathBuf,
     /// Not the paper: beta = sigmoid(G (r - 1/2)) instead of Eq. 10's
     /// sigmoid(r) (which keeps beta in [0.5, 0.731]); default: Eq. 10 as written.
-    #[arg(long, value_name = "G")]
+    #[arg(long, value_name = "G", value_parser = super::bounds::finite)]
     agmr_beta_gain: Option<f32>,
     #[command(flatten)]
     run: super::RunArgs,
@@ -41,6 +41,7 @@ pub fn train_adversary_cmd(a: TrainAdversaryArgs) -> anyhow::Result<()> {
     if let Some(n) = r.checkpoint_every {
         cfg.checkpoint_every = n;
     }
+    r.check(cfg.num_envs, cfg.steps)?;
     if let Some(gain) = a.agmr_beta_gain {
         cfg.attack.agmr_beta = agmr_repro::attack::agmr::BetaRule::Centered { gain };
     }
@@ -60,10 +61,10 @@ pub fn train_adversary_cmd(a: TrainAdversaryArgs) -> anyhow::Result<()> {
 )]
 pub struct DefendArgs {
     /// Victim weights (policy.safetensors of `repro train`).
-    #[arg(long)]
+    #[arg(long, value_parser = super::bounds::weights_file)]
     victim: PathBuf,
     /// Trained adversary (adversary.safetensors of `repro train-adversary`).
-    #[arg(long)]
+    #[arg(long, value_parser = super::bounds::weights_file)]
     adversary: PathBuf,
     #[command(flatten)]
     run: super::RunArgs,
@@ -71,6 +72,7 @@ pub struct DefendArgs {
 
 pub fn defend_cmd(a: DefendArgs) -> anyhow::Result<()> {
     let r = &a.run;
+    r.check(r.envs.unwrap_or(1), r.steps.unwrap_or(1))?;
     let mut cfg = DefenseConfig { seed: r.seed, terrain: r.terrain, num_envs: r.envs, steps: r.steps, ..DefenseConfig::default() };
     if let Some(n) = r.iterations {
         cfg.iterations = n;

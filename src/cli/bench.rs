@@ -12,10 +12,10 @@ use std::path::PathBuf;
 #[derive(Args)]
 pub struct BenchNnArgs {
     /// Batch rows of the benchmarked products.
-    #[arg(long, default_value_t = 4096)]
+    #[arg(long, default_value_t = 4096, value_parser = super::bounds::rows())]
     batch: usize,
     /// Seconds per measurement.
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = 0.5, value_parser = super::bounds::seconds)]
     secs: f64,
 }
 
@@ -31,14 +31,14 @@ pub fn nn(a: BenchNnArgs) -> anyhow::Result<()> {
 #[derive(Args)]
 pub struct BenchAttacksArgs {
     /// Victim weights; default: a freshly initialised 2x128 policy (same cost).
-    #[arg(long)]
+    #[arg(long, value_parser = super::bounds::weights_file)]
     victim: Option<PathBuf>,
     /// Rows per perturb call (the paper's evaluation batch is 10 episodes).
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = 100, value_parser = super::bounds::rows())]
     rows: usize,
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = 0.5, value_parser = super::bounds::seconds)]
     secs: f64,
-    #[arg(long)]
+    #[arg(long, value_parser = super::bounds::threads())]
     threads: Option<usize>,
 }
 

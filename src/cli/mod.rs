@@ -2,6 +2,7 @@
 
 mod adversary;
 mod bench;
+mod bounds;
 mod run;
 mod sim;
 mod train;
@@ -50,9 +51,22 @@ enum BenchCmd {
     Attacks(bench::BenchAttacksArgs),
 }
 
-/// Threads to use: the flag, or every core.
+/// Threads to use: the flag, or every core (at most `limits::MAX_THREADS`).
 pub fn threads(flag: Option<usize>) -> usize {
-    flag.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1)
+    let max = agmr_repro::spec::limits::MAX_THREADS;
+    flag.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).clamp(1, max)
+}
+
+impl RunArgs {
+    /// The samples per iteration of `--envs` x `--steps` (each within its
+    /// own bound) must be within `limits::MAX_SAMPLES` too.
+    fn check(&self, envs: usize, steps: usize) -> anyhow::Result<()> {
+        let max = agmr_repro::spec::limits::MAX_SAMPLES;
+        if envs.checked_mul(steps).is_none_or(|n| n > max) {
+            anyhow::bail!("--envs {envs} x --steps {steps} is more than the {max} samples an iteration may have");
+        }
+        Ok(())
+    }
 }
 
 /// The arguments every training stage takes (`train`, `train-adversary`,
@@ -63,11 +77,11 @@ pub fn threads(flag: Option<usize>) -> usize {
 pub struct RunArgs {
     #[arg(long, value_enum)]
     terrain: TerrainKind,
-    #[arg(long)]
+    #[arg(long, value_parser = bounds::iterations())]
     iterations: Option<u64>,
-    #[arg(long)]
+    #[arg(long, value_parser = bounds::envs())]
     envs: Option<usize>,
-    #[arg(long)]
+    #[arg(long, value_parser = bounds::steps())]
     steps: Option<usize>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -77,9 +91,9 @@ pub struct RunArgs {
     /// Continue from the newest checkpoint in --out.
     #[arg(long)]
     resume: bool,
-    #[arg(long)]
+    #[arg(long, value_parser = bounds::iterations())]
     checkpoint_every: Option<u64>,
-    #[arg(long)]
+    #[arg(long, value_parser = bounds::threads())]
     threads: Option<usize>,
 }
 

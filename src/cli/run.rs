@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 #[derive(Args)]
 pub struct RunArgs {
     /// The spec file (e.g. specs/smoke.ron).
+    #[arg(value_parser = super::bounds::data_file)]
     spec: PathBuf,
     /// Scale: paper, reduced, smoke (default: the spec's default_scale).
     #[arg(long)]
@@ -18,7 +19,7 @@ pub struct RunArgs {
     #[arg(long)]
     out: Option<PathBuf>,
     /// Threads (default: all cores); results do not depend on it.
-    #[arg(long)]
+    #[arg(long, value_parser = super::bounds::threads())]
     threads: Option<usize>,
     /// Recompute every stage (first delete the stage folders this program
     /// wrote; a folder holding another file stops the run, naming it).

@@ -30,22 +30,22 @@ pub struct SimArgs {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Control steps of the vector env (episodes end and reset inside).
-    #[arg(long, default_value_t = 400)]
+    #[arg(long, default_value_t = 400, value_parser = super::bounds::sim_steps::<u64>())]
     steps: u64,
     #[arg(long, value_enum, default_value = "zero")]
     policy: Policy,
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = super::bounds::envs())]
     envs: usize,
-    #[arg(long)]
+    #[arg(long, value_parser = super::bounds::threads())]
     threads: Option<usize>,
     /// Zero PD gains: a passive robot (it collapses).
     #[arg(long)]
     passive: bool,
     /// Robot asset file (default: the embedded assets/anymal.ron).
-    #[arg(long)]
+    #[arg(long, value_parser = super::bounds::data_file)]
     asset: Option<PathBuf>,
     /// Terrain parameter file (default: the embedded assets/terrains.ron).
-    #[arg(long)]
+    #[arg(long, value_parser = super::bounds::data_file)]
     terrain_params: Option<PathBuf>,
 }
 
@@ -144,13 +144,13 @@ pub struct BenchSimArgs {
     #[arg(long, value_enum, default_value = "flat")]
     terrain: TerrainKind,
     /// Threads of the multi-env measurement (default: all cores).
-    #[arg(long)]
+    #[arg(long, value_parser = super::bounds::threads())]
     threads: Option<usize>,
     /// Envs of the multi-env measurement (default: 4 per thread).
-    #[arg(long)]
+    #[arg(long, value_parser = super::bounds::envs())]
     envs: Option<usize>,
     /// Control steps per env and measurement.
-    #[arg(long, default_value_t = 2000)]
+    #[arg(long, default_value_t = 2000, value_parser = super::bounds::sim_steps::<usize>())]
     steps: usize,
     #[arg(long, default_value_t = 0)]
     seed: u64,

@@ -23,7 +23,7 @@ pub struct TrainArgs {
     #[command(flatten)]
     run: super::RunArgs,
     /// Start from these weights and normaliser (policy file or checkpoint) instead of a fresh init.
-    #[arg(long)]
+    #[arg(long, value_parser = super::bounds::weights_file)]
     init: Option<PathBuf>,
 }
 
@@ -42,6 +42,7 @@ pub fn train_cmd(a: TrainArgs) -> anyhow::Result<()> {
     if let Some(n) = r.checkpoint_every {
         cfg.checkpoint_every = n;
     }
+    r.check(cfg.ppo.num_envs, cfg.ppo.steps)?;
     let init = match &a.init {
         Some(p) => {
             let sha = agmr_repro::hash::sha256_file(p)?;
@@ -59,24 +60,24 @@ pub fn train_cmd(a: TrainArgs) -> anyhow::Result<()> {
 #[derive(Args)]
 pub struct EvalArgs {
     /// Victim weights (safetensors written by `repro train`).
-    #[arg(long)]
+    #[arg(long, value_parser = super::bounds::weights_file)]
     victim: PathBuf,
     #[arg(long, value_enum)]
     terrain: TerrainKind,
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 10, value_parser = super::bounds::episodes())]
     episodes: usize,
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    #[arg(long)]
+    #[arg(long, value_parser = super::bounds::threads())]
     threads: Option<usize>,
     /// none, or one of the attacks: random fgsm di2fgsm mifgsm nifgsm rfgsm pgd tpgd eotpgd agmr.
     #[arg(long, default_value = "none")]
     attack: String,
     /// Trained AGMR adversary (safetensors from `repro train-adversary`); needed by --attack agmr.
-    #[arg(long)]
+    #[arg(long, value_parser = super::bounds::weights_file)]
     adversary: Option<PathBuf>,
     /// L-inf budget in normalised-observation units.
-    #[arg(long, default_value_t = 0.125)]
+    #[arg(long, default_value_t = 0.125, value_parser = super::bounds::budget)]
     eps: f32,
     /// Write per-step data (gait, |eta| per dimension, beta, mask) as DIR/records.csv.
     #[arg(long)]
@@ -144,7 +145,7 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
 #[derive(Args)]
 pub struct ExportArgs {
     /// A training checkpoint (`ckpt/iter-*.safetensors`) or policy file.
-    #[arg(long)]
+    #[arg(long, value_parser = super::bounds::weights_file)]
     checkpoint: PathBuf,
     /// The policy file to write (safetensors + .sha256).
     #[arg(long)]

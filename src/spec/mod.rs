@@ -24,6 +24,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 pub mod adversary;
+pub mod limits;
 
 pub use adversary::{AdversarySpec, DefenseSpec};
 
@@ -276,6 +277,12 @@ impl LoadedSpec {
     fn validate(&self) -> Result<(), DataError> {
         let s = self.spec();
         let p = &self.parsed;
+        // Sizes first: nothing below may allocate or multiply an unchecked one.
+        for (scale, plan) in limits::plans(s, &self.name) {
+            if let Err(b) = limits::check_plan(&plan) {
+                return Err(self.locate(scale.as_deref(), b));
+            }
+        }
         for req in REQUIRED_SCALES {
             if !s.scales.contains_key(req) {
                 return Err(p.error_at(&["scales"], format!("scale {req:?} is missing (every spec needs paper, reduced and smoke)")));
@@ -393,6 +400,19 @@ impl LoadedSpec {
         Ok(())
     }
 
+    /// A limit error at the field it names: the scale's override of it when
+    /// `scale` sets one, else the spec's field, else the scale.
+    fn locate(&self, scale: Option<&str>, b: limits::Bad) -> DataError {
+        let p = &self.parsed;
+        let Some(name) = scale else { return p.error_at(&b.field, b.msg) };
+        let sc = &self.spec().scales[name];
+        let msg = format!("scale {name}: {}", b.msg);
+        match limits::scale_field(&b.field).filter(|f| limits::scale_sets(sc, f)) {
+            Some(f) => p.error_at(&["scales", name, f], msg),
+            None => p.error_at(&["scales", name], msg),
+        }
+    }
+
     fn check_terrains(&self, t: &[TerrainKind], at: &[&str]) -> Result<(), DataError> {
         if t.is_empty() {
             return Err(self.parsed.error_at(at, "no terrains"));
@@ -468,6 +488,9 @@ fn check_victim_files(files: &[VictimFile], terrains: &[TerrainKind], trains_vic
         if f.file.is_empty() || Path::new(&f.file).is_absolute() {
             return Err(format!("{:?}: give a path relative to the spec's folder", f.file));
         }
+        if !within_project(&f.file) {
+            return Err(format!("{:?} leaves the spec's project (the folder above the spec's folder, which holds specs/, golden/ and assets/)", f.file));
+        }
     }
     for t in terrains {
         match files.iter().filter(|f| f.terrain == *t).count() {
@@ -477,6 +500,25 @@ fn check_victim_files(files: &[VictimFile], terrains: &[TerrainKind], trains_vic
         }
     }
     Ok(())
+}
+
+/// Whether `file`, relative to the spec's folder, stays inside the folder
+/// above it (the project: specs/, golden/, assets/), read lexically; the
+/// import checks the real path too (symbolic links).
+pub fn within_project(file: &str) -> bool {
+    let mut depth: i64 = 1;
+    for c in Path::new(file).components() {
+        match c {
+            std::path::Component::Normal(_) => depth += 1,
+            std::path::Component::CurDir => {}
+            std::path::Component::ParentDir => depth -= 1,
+            _ => return false,
+        }
+        if depth < 0 {
+            return false;
+        }
+    }
+    true
 }
 
 fn check_eps(eps: &[f32]) -> Result<(), String> {
@@ -498,7 +540,7 @@ fn check_eps(eps: &[f32]) -> Result<(), String> {
 
 impl Spec {
     /// Applies the overrides of scale `name` (which must exist).
-    fn resolve_unchecked(&self, spec: &str, name: &str) -> Plan {
+    pub(crate) fn resolve_unchecked(&self, spec: &str, name: &str) -> Plan {
         let sc = self.scales.get(name).cloned().unwrap_or_default();
         let mut victim = self.victim.clone();
         if let Some(n) = sc.victim_iterations {

@@ -111,7 +111,14 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
 /// it loads as a policy.
 fn import_victim(v: &crate::spec::VictimFile, base: &Path, dir: &Path) -> Result<()> {
     let src = base.join(&v.file);
-    let bytes = std::fs::read(&src).with_context(|| format!("victim_files: cannot read {}", src.display()))?;
+    // The real path (symbolic links resolved) must stay in the spec's project too.
+    let project = base.join("..").canonicalize().with_context(|| format!("victim_files: cannot resolve {}", base.join("..").display()))?;
+    let real = src.canonicalize().with_context(|| format!("victim_files: cannot read {}", src.display()))?;
+    if !real.starts_with(&project) {
+        bail!("victim_files: {} is {}, outside the spec's project {}", src.display(), real.display(), project.display());
+    }
+    let bytes = crate::ronfile::read_input(&real, crate::spec::limits::MAX_WEIGHTS_BYTES)
+        .map_err(|e| anyhow::anyhow!("victim_files: {}: {e}", src.display()))?;
     let got = crate::hash::sha256_bytes(&bytes);
     if got != v.sha256 {
         bail!("victim_files: {} has sha256 {got}, the spec says {}; refusing a changed victim", src.display(), v.sha256);

@@ -1,0 +1,155 @@
+//! Bounded, validated input: every bad spec value, input file and flag below
+//! is an error (exit 2) that names the spec's file:line:col or the flag —
+//! never a panic (exit 101), an abort on allocation (134) or a hang.
+
+mod common;
+
+use common::runs::{read, repro, spec_path, text, tmp};
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+/// (case, text in specs/smoke.ron, its replacement, words of the message).
+/// The error must point at the line of the replacement (a `//` comment of
+/// the original is kept after it).
+const SPEC_CASES: &[(&str, &str, &str, &str)] = &[
+    ("envs_max", "num_envs: 100,              // raisimGymTorch", "num_envs: 18446744073709551615,", "victim.ppo.num_envs"),
+    ("envs_1e9", "num_envs: 100,              // raisimGymTorch", "num_envs: 1000000000,", "out of bounds (1 to 4096)"),
+    ("steps_big", "steps: 400,                 // 100 x 400", "steps: 1000000,", "victim.ppo.steps"),
+    ("samples", "steps: 400,                 // 100 x 400", "steps: 100000,", "samples an iteration may have"),
+    ("hidden_wide", "hidden: [128, 128],", "hidden: [1000000000, 128],", "victim.ppo.hidden"),
+    ("hidden_zero", "hidden: [128, 128],", "hidden: [128, 0],", "victim.ppo.hidden"),
+    ("hidden_none", "hidden: [128, 128],", "hidden: [],", "0 layers"),
+    ("epochs", "epochs: 4,", "epochs: 0,", "victim.ppo.epochs"),
+    ("iterations", "iterations: 3000,", "iterations: 18446744073709551615,", "victim.iterations"),
+    ("dt_nan", "dt: 0.0025,", "dt: NaN,", "victim.env.dt"),
+    ("dt_negative", "dt: 0.0025,", "dt: -0.0025,", "victim.env.dt"),
+    ("dt_inf", "dt: 0.0025,", "dt: inf,", "victim.env.dt"),
+    ("substeps", "substeps: 4,", "substeps: 0,", "victim.env.substeps"),
+    ("solver", "solver_iterations: 4,", "solver_iterations: 0,", "victim.env.solver_iterations"),
+    ("max_steps", "max_steps: 400,", "max_steps: 0,", "victim.env.max_steps"),
+    ("joint_noise", "reset_joint_noise: 0.05,", "reset_joint_noise: -1.0,", "victim.env.reset_joint_noise"),
+    ("tolerance", "contact_tolerance: 0.002,", "contact_tolerance: NaN,", "victim.env.contact_tolerance"),
+    ("torque", "torque_coef: -4e-5,", "torque_coef: -inf,", "victim.env.torque_coef"),
+    ("clearance", "base_clearance: 0.05,", "base_clearance: NaN,", "victim.env.base_clearance"),
+    ("gamma", "gamma: 0.998,               // paper", "gamma: 2.0,", "victim.ppo.gamma"),
+    ("clip", "clip: 0.2,                  // paper", "clip: NaN,", "victim.ppo.clip"),
+    ("obs_clip", "obs_clip: Some(10.0),", "obs_clip: Some(NaN),", "victim.ppo.obs_clip"),
+    ("grad_norm", "max_grad_norm: 0.5,\n            clip_value_loss", "max_grad_norm: -1.0,\n            clip_value_loss", "victim.ppo.max_grad_norm"),
+    ("adv_iterations", "iterations: 2000,", "iterations: 18446744073709551615,", "adversary.iterations"),
+    ("adv_hidden", "hidden: [64, 64, 64],", "hidden: [64, 1000000, 64],", "adversary.hidden"),
+    ("adv_envs", "num_envs: 100,\n        steps: 400,", "num_envs: 1000000000,\n        steps: 400,", "adversary.num_envs"),
+    ("def_iterations", "iterations: 200, ", "iterations: 10000000000, ", "defense.iterations"),
+    ("def_envs", "num_envs: None,", "num_envs: Some(1000000000),", "defense.num_envs"),
+    ("attack_steps", "steps: 10,", "steps: 1000000000,", "attack.steps"),
+    ("eot_iter", "eot_iter: 2,", "eot_iter: 1000000000,", "attack.eot_iter"),
+    ("episodes", "episodes: 10, ", "episodes: 18446744073709551615, ", "evaluate.episodes"),
+    ("rollout", "rollout_episodes: 1, ", "rollout_episodes: 11, ", "more than the 10 episodes"),
+    ("scale_envs", "num_envs: Some(4),", "num_envs: Some(1000000000),", "scale smoke: victim.ppo.num_envs"),
+    ("scale_episodes", "episodes: Some(2),", "episodes: Some(18446744073709551615),", "scale smoke: evaluate.episodes"),
+    ("scale_steps", "steps: Some(32),", "steps: Some(100000000),", "scale smoke: victim.ppo.steps"),
+    ("scale_iterations", "victim_iterations: Some(2),", "victim_iterations: Some(18446744073709551615),", "scale smoke: victim.iterations"),
+    ("scale_max_steps", "max_steps: Some(40),", "max_steps: Some(4000000000),", "scale smoke: victim.env.max_steps"),
+    (
+        "victim_outside",
+        "max_steps: Some(40),",
+        "victim_files: Some([(terrain: flat, file: \"../../../etc/passwd\", sha256: \"8b8691c6eba53b702f6bbd63b3b5087fc04fe6982cb8825c5023c6f7a16349f0\")]), max_steps: Some(40),",
+        "leaves the spec's project",
+    ),
+];
+
+/// Runs `repro ARGS` with a time limit; returns (exit code, output).
+fn run_bounded(args: &[&str]) -> (Option<i32>, String) {
+    let mut child = std::process::Command::new(common::repro())
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if t0.elapsed() > Duration::from_secs(20) {
+            let _ = child.kill();
+            panic!("repro {args:?} hangs");
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let o = child.wait_with_output().unwrap();
+    (o.status.code(), text(&o))
+}
+
+fn assert_usage_error(case: &str, code: Option<i32>, out: &str, want: &[&str]) {
+    assert!(!out.contains("panicked") && code != Some(101) && code != Some(134), "{case}: crashed ({code:?}):\n{out}");
+    assert_eq!(code, Some(2), "{case}: exit {code:?}:\n{out}");
+    for w in want {
+        assert!(out.contains(w), "{case}: no {w:?} in:\n{out}");
+    }
+}
+
+#[test]
+fn bad_inputs_are_errors_naming_the_file_line_or_flag() {
+    let d = tmp("inputs");
+    let good = read(&spec_path("smoke"));
+    let mut n = 0;
+    for (case, from, to, what) in SPEC_CASES {
+        assert!(good.contains(from), "{case}: specs/smoke.ron has no {from:?}");
+        // A comment that makes `from` unique stays a comment.
+        let to = &match from.find("//") {
+            Some(i) => format!("{to} {}", &from[i..]),
+            None => to.to_string(),
+        };
+        let text = good.replacen(from, to, 1);
+        let line = text[..text.find(to).unwrap()].matches('\n').count() + 1;
+        let p = d.join(format!("{case}.ron"));
+        std::fs::write(&p, &text).unwrap();
+        let out = d.join(format!("run-{case}"));
+        let (code, msg) = run_bounded(&["run", p.to_str().unwrap(), "--scale", "smoke", "--out", out.to_str().unwrap(), "-q"]);
+        assert_usage_error(case, code, &msg, &[&format!("{case}.ron:{line}:"), what]);
+        assert!(!out.exists(), "{case}: a rejected spec created its run folder");
+        n += 1;
+    }
+    // Files that are no spec: a device, a FIFO, a folder, one too large.
+    let fifo = d.join("fifo.ron");
+    assert!(std::process::Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+    let big = d.join("big.ron");
+    std::fs::write(&big, " ".repeat(2 << 20)).unwrap();
+    for (case, f, what) in [("device", Path::new("/dev/zero"), "not a regular file"), ("fifo", &fifo, "not a regular file"), ("folder", &d, "not a regular file"), ("big", &big, "more than the 1048576")] {
+        let (code, msg) = run_bounded(&["run", f.to_str().unwrap(), "--out", d.join("run-file").to_str().unwrap(), "-q"]);
+        assert_usage_error(case, code, &msg, &[f.to_str().unwrap(), what]);
+        n += 1;
+    }
+    // Flags.
+    let victim = common::runs::root().join("assets/victims/flat.safetensors");
+    let v = victim.to_str().unwrap();
+    let smoke = spec_path("smoke");
+    let s = smoke.to_str().unwrap();
+    let o = d.join("flag-out");
+    let o = o.to_str().unwrap();
+    let flags: &[(&str, &[&str], &str)] = &[
+        ("train_envs", &["train", "--terrain", "flat", "--envs", "1000000000000", "--out", o], "--envs"),
+        ("train_envs_zero", &["train", "--terrain", "flat", "--envs", "0", "--out", o], "--envs"),
+        ("train_steps", &["train", "--terrain", "flat", "--steps", "1000000000", "--out", o], "--steps"),
+        ("train_samples", &["train", "--terrain", "flat", "--envs", "4096", "--steps", "100000", "--out", o], "--envs 4096 x --steps 100000"),
+        ("train_iterations", &["train", "--terrain", "flat", "--iterations", "0", "--out", o], "--iterations"),
+        ("train_threads", &["train", "--terrain", "flat", "--threads", "100000", "--out", o], "--threads"),
+        ("eval_episodes_float", &["eval", "--victim", v, "--terrain", "flat", "--episodes", "1e12"], "--episodes"),
+        ("eval_episodes_max", &["eval", "--victim", v, "--terrain", "flat", "--episodes", "18446744073709551615"], "--episodes"),
+        ("eval_eps_nan", &["eval", "--victim", v, "--terrain", "flat", "--eps", "NaN"], "--eps"),
+        ("eval_victim_device", &["eval", "--victim", "/dev/zero", "--terrain", "flat"], "--victim"),
+        ("eval_victim_missing", &["eval", "--victim", "/nonexistent.safetensors", "--terrain", "flat"], "--victim"),
+        ("run_threads", &["run", s, "--threads", "100000", "--out", o], "--threads"),
+        ("run_threads_zero", &["run", s, "--threads", "0", "--out", o], "--threads"),
+        ("sim_envs", &["sim", "--terrain", "flat", "--envs", "1000000000"], "--envs"),
+        ("sim_steps", &["sim", "--terrain", "flat", "--steps", "18446744073709551615"], "--steps"),
+        ("bench_batch", &["bench", "nn", "--batch", "0"], "--batch"),
+        ("bench_secs", &["bench", "nn", "--secs", "inf"], "--secs"),
+        ("adversary_gain", &["train-adversary", "--victim", v, "--terrain", "flat", "--agmr-beta-gain", "NaN", "--out", o], "--agmr-beta-gain"),
+    ];
+    for (case, args, flag) in flags {
+        let (code, msg) = run_bounded(args);
+        assert_usage_error(case, code, &msg, &[flag]);
+        n += 1;
+    }
+    assert!(!Path::new(o).exists(), "a rejected command wrote {o}");
+    assert!(n >= 30, "only {n} bad inputs");
+    let _ = std::fs::remove_dir_all(&d);
+}
