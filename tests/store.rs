@@ -301,3 +301,115 @@ fn a_run_removes_only_what_it_wrote() {
     }
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// Replaces `old` by `new` in the run's text files that record hashes.
+fn rewrite_records(run: &Path, stage: &str, old: &str, new: &str) {
+    for f in [run.join("manifest.ron"), run.join("stages").join(stage).join("stage.ron")] {
+        std::fs::write(&f, read(&f).replace(old, new)).unwrap();
+    }
+}
+
+/// A forgery the records cannot reveal: `file` of `stage` replaced by
+/// `bytes` with its stage.ron (and sidecar) to match, the manifest deleted,
+/// and the run repeated so that every later stage, results.ron and the
+/// manifest are recomputed from the forged file.
+fn forge(run: &Path, stage: &str, file: &str, bytes: &[u8]) {
+    let dir = run.join("stages").join(stage);
+    let old = agmr_repro::hash::sha256_file(&dir.join(file)).unwrap();
+    let new = agmr_repro::hash::sha256_bytes(bytes);
+    std::fs::write(dir.join(file), bytes).unwrap();
+    let sidecar = dir.join(format!("{file}.sha256"));
+    if sidecar.exists() {
+        std::fs::write(&sidecar, format!("{new}  {file}\n")).unwrap();
+    }
+    rewrite_records(run, stage, &old, &new);
+    std::fs::remove_file(run.join("manifest.ron")).unwrap();
+    run_spec(&spec_path("smoke"), run, 2, &[]);
+    let (code, out) = {
+        let o = repro(&["diff", run.to_str().unwrap(), run.to_str().unwrap()]);
+        (o.status.code(), text(&o))
+    };
+    assert_eq!(code, Some(0), "the forged run is not consistent: {out}");
+}
+
+fn audit(run: &Path, extra: &[&str]) -> (Option<i32>, String) {
+    let mut args = vec!["audit", run.to_str().unwrap(), "--threads", "2"];
+    args.extend_from_slice(extra);
+    let o = repro(&args);
+    (o.status.code(), text(&o))
+}
+
+/// `repro audit` passes a clean run and catches what the records alone
+/// cannot: an output edited together with its stage.ron and the manifest
+/// (re-execution), a policy replaced consistently (the evaluations that read
+/// it, and the training stage with --stage), a stage of older code, a
+/// deleted stage and an edited results.ron.
+#[test]
+fn audit_re_executes_and_catches_consistent_tampering() {
+    let clean = tmp("audit-clean");
+    run_spec(&spec_path("smoke"), &clean, 2, &[]);
+    let (code, out) = audit(&clean, &[]);
+    assert_eq!(code, Some(0), "{out}");
+    assert!(out.contains("eval-flat-original-fgsm-0.125") && out.contains("recomputed-identical") && out.contains("0 tampered, 0 stale"), "{out}");
+    assert!(out.contains("train-victim-flat") && out.contains(" verified"), "{out}");
+    let d = tmp("audit-cases");
+    // An evaluation summary with a better R, carried consistently into
+    // Table 2: only re-execution can tell.
+    let a = d.join("summary");
+    copy_run(&clean, &a);
+    let s = a.join("stages/eval-flat-original-fgsm-0.125/summary.ron");
+    let t = read(&s);
+    let (i, j) = (t.find("r: (").unwrap() + 4, t.find("),\n    v:").unwrap());
+    let mean_end = i + t[i..j].find(',').unwrap();
+    forge(&a, "eval-flat-original-fgsm-0.125", "summary.ron", format!("{}0.971{}", &t[..i], &t[mean_end..]).as_bytes());
+    assert!(read(&a.join("results.ron")).contains("r: (0.971"), "the forged R did not reach the results");
+    let (code, out) = audit(&a, &[]);
+    assert_eq!(code, Some(1), "{out}");
+    assert!(out.contains("eval-flat-original-fgsm-0.125") && out.contains("tampered: re-executed, summary.ron has sha256"), "{out}");
+    // The victim's policy replaced, every later stage computed from it: the
+    // default audit (evaluations and renders) cannot tell, re-training it can.
+    let b = d.join("policy");
+    copy_run(&clean, &b);
+    forge(&b, "train-victim-flat", "policy.safetensors", &std::fs::read(clean.join("stages/defend-flat/policy.safetensors")).unwrap());
+    let (code, out) = audit(&b, &[]);
+    assert_eq!(code, Some(0), "{out}");
+    let (code, out) = audit(&b, &["--stage", "train-victim-flat"]);
+    assert_eq!(code, Some(1), "{out}");
+    assert!(out.contains("train-victim-flat") && out.contains("tampered: re-executed, policy.safetensors"), "{out}");
+    // A record whose inputs are not its inputs' outputs.
+    let r = d.join("inputs");
+    copy_run(&clean, &r);
+    let p = r.join("stages/train-victim-flat/policy.safetensors");
+    let (old, other) = (agmr_repro::hash::sha256_file(&p).unwrap(), std::fs::read(clean.join("stages/defend-flat/policy.safetensors")).unwrap());
+    std::fs::write(&p, &other).unwrap();
+    rewrite_records(&r, "train-victim-flat", &old, &agmr_repro::hash::sha256_bytes(&other));
+    let (code, out) = audit(&r, &[]);
+    assert_eq!(code, Some(1), "{out}");
+    assert!(out.contains("eval-flat-original-none") && out.contains("tampered: its recorded inputs are not its inputs' outputs"), "{out}");
+    // A stage keyed by the previous code version.
+    let c = d.join("stale");
+    copy_run(&clean, &c);
+    let plan: agmr_repro::spec::Plan = ron::from_str(&read(&c.join("plan.ron"))).unwrap();
+    let m: agmr_repro::stage::Manifest = ron::from_str(&read(&c.join("manifest.ron"))).unwrap();
+    let def = agmr_repro::stage::graph(&plan).into_iter().find(|s| s.name == "eval-flat-original-none").unwrap();
+    let rec = m.stages.iter().find(|s| s.name == def.name).unwrap();
+    let v = agmr_repro::stage::CODE_VERSION - 1;
+    rewrite_records(&c, &def.name, &rec.key, &agmr_repro::stage::stage_key_of_version(&def, &rec.inputs, v));
+    let (code, out) = audit(&c, &[]);
+    assert_eq!(code, Some(1), "{out}");
+    assert!(out.contains(&format!("stale code version (keyed by code version {v}")), "{out}");
+    // A deleted stage and an edited results.ron.
+    let e = d.join("deleted");
+    copy_run(&clean, &e);
+    std::fs::remove_dir_all(e.join("stages/render-fig5")).unwrap();
+    flip_byte(&e.join("results.ron"));
+    let (code, out) = audit(&e, &[]);
+    assert_eq!(code, Some(1), "{out}");
+    assert!(out.contains("render-fig5") && out.contains("tampered: stages/render-fig5: missing") && out.contains("results.ron: altered"), "{out}");
+    // No run: an error.
+    let (code, out) = audit(&d.join("nothing"), &[]);
+    assert_eq!(code, Some(2), "{out}");
+    for x in [clean, d] {
+        let _ = std::fs::remove_dir_all(x);
+    }
+}

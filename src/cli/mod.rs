@@ -34,6 +34,8 @@ enum Cmd {
     Run(run::RunArgs),
     /// Compare two run folders: "identical", or the first divergence.
     Diff(run::DiffArgs),
+    /// Audit a run folder: every sha256, every stage key, and evaluation and render stages re-executed bit for bit.
+    Audit(run::AuditArgs),
     /// Write the policy of a training checkpoint as a victim file.
     Export(train::ExportArgs),
     /// Measure throughput.
@@ -122,6 +124,7 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
         Cmd::Defend(a) => done(adversary::defend_cmd(a)),
         Cmd::Run(a) => run::run_cmd(a),
         Cmd::Diff(a) => run::diff_cmd(a),
+        Cmd::Audit(a) => run::audit_cmd(a),
         Cmd::Bench(BenchCmd::Sim(a)) => done(sim::bench(a)),
         Cmd::Bench(BenchCmd::Nn(a)) => done(bench::nn(a)),
         Cmd::Bench(BenchCmd::Attacks(a)) => done(bench::attacks(a)),

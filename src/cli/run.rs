@@ -1,4 +1,4 @@
-//! `repro run SPEC` and `repro diff DIR_A DIR_B`.
+//! `repro run SPEC`, `repro diff DIR_A DIR_B` and `repro audit RUN_DIR`.
 
 use agmr_repro::diff::{diff_dirs, Verdict};
 use agmr_repro::spec;
@@ -161,4 +161,48 @@ pub fn diff_cmd(a: DiffArgs) -> anyhow::Result<i32> {
             Ok(1)
         }
     }
+}
+
+#[derive(Args)]
+pub struct AuditArgs {
+    /// The run folder.
+    dir: PathBuf,
+    /// Re-execute every stage, training included (as long as the run took).
+    #[arg(long, conflicts_with = "stage")]
+    all: bool,
+    /// Re-execute only this stage.
+    #[arg(long, value_name = "NAME")]
+    stage: Option<String>,
+    /// Threads (default: all cores); results do not depend on it.
+    #[arg(long, value_parser = super::bounds::threads())]
+    threads: Option<usize>,
+}
+
+/// Prints a verdict per stage; exit 0 when every one holds, 1 otherwise.
+pub fn audit_cmd(a: AuditArgs) -> anyhow::Result<i32> {
+    use agmr_repro::stage::audit::{audit, Scope, Verdict};
+    let scope = match (&a.stage, a.all) {
+        (Some(n), _) => Scope::Stage(n.clone()),
+        (None, true) => Scope::All,
+        (None, false) => Scope::Default,
+    };
+    let t0 = std::time::Instant::now();
+    let r = audit(&a.dir, &scope, super::threads(a.threads), &mut |l: &str| println!("{l}"))?;
+    for p in &r.top {
+        println!("{p}");
+    }
+    println!("{:<40} {}", "results.ron", r.results);
+    let count = |f: &dyn Fn(&Verdict) -> bool| r.stages.iter().filter(|s| f(&s.verdict)).count();
+    println!(
+        "audit of {}: {} stages: {} verified, {} recomputed-identical, {} tampered, {} stale code version; {} other problem(s); {:.1} s",
+        a.dir.display(),
+        r.stages.len(),
+        count(&|v| *v == Verdict::Verified),
+        count(&|v| *v == Verdict::RecomputedIdentical),
+        count(&|v| matches!(v, Verdict::Tampered(_))),
+        count(&|v| matches!(v, Verdict::StaleCode(_))),
+        r.top.len() + usize::from(!r.results.ok()),
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(if r.ok() { 0 } else { 1 })
 }

@@ -24,6 +24,7 @@
 //! rerun has the same key (the rerun, holding the lock, adopts the dead
 //! run's temporary folder).
 
+pub mod audit;
 pub mod clean;
 pub mod exec;
 pub mod ext;
@@ -306,10 +307,16 @@ pub const CODE_VERSION: u32 = 2;
 
 /// The key of a stage with the given inputs.
 pub fn stage_key(def: &StageDef, inputs: &[InputRef]) -> String {
+    stage_key_of_version(def, inputs, CODE_VERSION)
+}
+
+/// The key the code of version `code_version` gave the stage (for telling a
+/// stage of older code from a tampered one).
+pub fn stage_key_of_version(def: &StageDef, inputs: &[InputRef], code_version: u32) -> String {
     let cfg = ron::ser::to_string(&def.config).expect("stage configs serialise");
     let mut h = crate::hash::Hasher::new();
     h.bytes(b"agmr-repro/stage/v1");
-    h.u64(CODE_VERSION as u64);
+    h.u64(code_version as u64);
     h.bytes(cfg.as_bytes());
     for i in inputs {
         h.bytes(i.stage.as_bytes()).bytes(i.digest.as_bytes());

@@ -1,0 +1,191 @@
+//! `repro audit RUN_DIR`: does a run folder hold what this code computes?
+//!
+//! 1. Every file is checked against the records ([`verify::check_run`]).
+//! 2. Every stage key is recomputed from `plan.ron`, the code version and
+//!    the inputs' output digests; a key of an older code version is told
+//!    apart from a tampered one.
+//! 3. Stages are re-executed in a scratch folder (their inputs read from the
+//!    run) and their outputs compared bit for bit with the recorded ones:
+//!    every evaluation and render stage by default, every stage with `all`,
+//!    or one named stage. An imported victim is checked against the sha256
+//!    the plan gives it. `results.ron` is derived again from the outputs.
+//!
+//! What re-execution of evaluations and renders cannot catch: a training
+//! output (a policy) replaced consistently in every record; `all` re-trains
+//! and catches that too.
+
+use super::exec::{self, Ctx};
+use super::verify::{self, Problem};
+use super::{graph, stage_key, stage_key_of_version, InputRef, OutputFile, StageRecord, CODE_VERSION};
+use crate::hash::sha256_bytes;
+use crate::spec::{Plan, StageKind};
+use anyhow::{bail, Context, Result};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// The verdict on one stage.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Verdict {
+    /// Files, record and key check; not re-executed.
+    Verified,
+    /// Re-executed: every output identical, bit for bit.
+    RecomputedIdentical,
+    /// A file, record, key or re-executed output disagrees.
+    Tampered(String),
+    /// The recorded key is that of an older code version.
+    StaleCode(u32),
+}
+
+impl Verdict {
+    pub fn ok(&self) -> bool {
+        matches!(self, Verdict::Verified | Verdict::RecomputedIdentical)
+    }
+}
+
+impl std::fmt::Display for Verdict {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Verdict::Verified => write!(f, "verified"),
+            Verdict::RecomputedIdentical => write!(f, "recomputed-identical"),
+            Verdict::Tampered(why) => write!(f, "tampered: {why}"),
+            Verdict::StaleCode(v) => write!(f, "stale code version (keyed by code version {v}; this code is {CODE_VERSION})"),
+        }
+    }
+}
+
+/// Which stages are re-executed.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Scope {
+    /// Evaluations and renders.
+    Default,
+    /// Every stage, training included.
+    All,
+    /// One stage by name.
+    Stage(String),
+}
+
+pub struct StageAudit {
+    pub name: String,
+    pub kind: StageKind,
+    pub verdict: Verdict,
+    pub secs: f64,
+}
+
+pub struct AuditReport {
+    /// Problems outside the stages (plan, results, top-level copies).
+    pub top: Vec<Problem>,
+    /// `results.ron` derived again from the stage outputs.
+    pub results: Verdict,
+    pub stages: Vec<StageAudit>,
+}
+
+impl AuditReport {
+    pub fn ok(&self) -> bool {
+        self.top.is_empty() && self.results.ok() && self.stages.iter().all(|s| s.verdict.ok())
+    }
+}
+
+/// Audits `run`, re-executing the stages of `scope` on `threads` threads;
+/// `log` gets a line per stage as it is judged.
+pub fn audit(run: &Path, scope: &Scope, threads: usize, log: &mut dyn FnMut(&str)) -> Result<AuditReport> {
+    let check = verify::check_run(run)?;
+    let manifest = check.manifest;
+    let plan_text = verify::read_record(&run.join("plan.ron"), verify::MAX_RECORD_BYTES).map_err(|e| anyhow::anyhow!("{}: {e}", run.join("plan.ron").display()))?;
+    let plan: Plan = ron::from_str(&plan_text).with_context(|| format!("{} is not a plan", run.join("plan.ron").display()))?;
+    let defs = graph(&plan);
+    if let Scope::Stage(n) = scope {
+        if !defs.iter().any(|d| &d.name == n) {
+            bail!("--stage {n}: no such stage in this run (it has: {})", defs.iter().map(|d| d.name.as_str()).collect::<Vec<_>>().join(", "));
+        }
+    }
+    let mut top: Vec<Problem> = check.problems.iter().filter(|p| p.stage.is_none()).cloned().collect();
+    let names = |v: &mut dyn Iterator<Item = String>| v.collect::<Vec<_>>();
+    let (planned, recorded) = (names(&mut defs.iter().map(|d| d.name.clone())), names(&mut manifest.stages.iter().map(|r| r.name.clone())));
+    if planned != recorded {
+        top.push(Problem { stage: None, path: "manifest.ron".into(), what: format!("its stages are not those plan.ron gives: {recorded:?}, planned {planned:?}") });
+    }
+    let scratch = scratch_dir();
+    let mut stages = Vec::new();
+    for def in &defs {
+        let t0 = Instant::now();
+        let Some(rec) = manifest.stages.iter().find(|r| r.name == def.name) else { continue };
+        let problems: Vec<&Problem> = check.problems.iter().filter(|p| p.stage.as_deref() == Some(def.name.as_str())).collect();
+        let inputs: Vec<InputRef> = def
+            .inputs
+            .iter()
+            .map(|n| InputRef { stage: n.clone(), digest: manifest.stages.iter().find(|r| &r.name == n).map(StageRecord::digest).unwrap_or_default() })
+            .collect();
+        let run_it = match scope {
+            Scope::Default => matches!(def.kind, StageKind::Evaluate | StageKind::Render),
+            Scope::All => true,
+            Scope::Stage(n) => *n == def.name,
+        };
+        let verdict = if let Some(p) = problems.first() {
+            Verdict::Tampered(format!("{}: {}{}", p.path, p.what, if problems.len() > 1 { format!(" (and {} more)", problems.len() - 1) } else { String::new() }))
+        } else if rec.inputs != inputs {
+            Verdict::Tampered("its recorded inputs are not its inputs' outputs".into())
+        } else if rec.key != stage_key(def, &inputs) {
+            match (0..CODE_VERSION).rev().find(|&v| stage_key_of_version(def, &inputs, v) == rec.key) {
+                Some(v) => Verdict::StaleCode(v),
+                None => Verdict::Tampered("its key is not the key of its config and inputs".into()),
+            }
+        } else if def.kind == StageKind::ImportVictim {
+            let want = plan.victim_files.iter().flatten().find(|f| format!("import-victim-{}", f.terrain.name()) == def.name);
+            match (want, rec.outputs.iter().find(|o| o.file == exec::POLICY)) {
+                (Some(w), Some(o)) if w.sha256 == o.sha256 => Verdict::Verified,
+                _ => Verdict::Tampered("the imported policy is not the committed victim the plan names".into()),
+            }
+        } else if run_it {
+            let dir = scratch.join(&def.name);
+            let _ = std::fs::remove_dir_all(&dir);
+            std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+            let ctx = Ctx { run, base: run, threads, resume: false };
+            let files = exec::compute(def, &ctx, &dir).with_context(|| format!("re-executing stage {}", def.name))?;
+            let mut got = Vec::new();
+            for f in files {
+                got.push(OutputFile { sha256: crate::hash::sha256_file(&dir.join(&f))?, file: f });
+            }
+            let _ = std::fs::remove_dir_all(&dir);
+            compare(&got, &rec.outputs)
+        } else {
+            Verdict::Verified
+        };
+        log(&format!("{:<40} {verdict} ({:.2} s)", def.name, t0.elapsed().as_secs_f64()));
+        stages.push(StageAudit { name: def.name.clone(), kind: def.kind, verdict, secs: t0.elapsed().as_secs_f64() });
+    }
+    let _ = std::fs::remove_dir_all(&scratch);
+    let results = match exec::results(&plan, run, &manifest.stages) {
+        Ok(r) => {
+            let text = ron::ser::to_string_pretty(&r, ron::ser::PrettyConfig::default().struct_names(true))?;
+            if sha256_bytes(text.as_bytes()) == manifest.results_sha256 {
+                Verdict::RecomputedIdentical
+            } else {
+                Verdict::Tampered("derived again from the stage outputs, it differs from the recorded one".into())
+            }
+        }
+        Err(e) => Verdict::Tampered(format!("cannot be derived again: {e:#}")),
+    };
+    Ok(AuditReport { top, results, stages })
+}
+
+/// Re-executed outputs against the recorded ones.
+fn compare(got: &[OutputFile], want: &[OutputFile]) -> Verdict {
+    for w in want {
+        match got.iter().find(|g| g.file == w.file) {
+            None => return Verdict::Tampered(format!("re-executed, it does not write {}", w.file)),
+            Some(g) if g.sha256 != w.sha256 => {
+                return Verdict::Tampered(format!("re-executed, {} has sha256 {}, recorded {}", w.file, &g.sha256[..16], &w.sha256[..16]))
+            }
+            Some(_) => {}
+        }
+    }
+    match got.iter().find(|g| !want.iter().any(|w| w.file == g.file)) {
+        Some(g) => Verdict::Tampered(format!("re-executed, it writes {}, which the record does not list", g.file)),
+        None => Verdict::RecomputedIdentical,
+    }
+}
+
+/// Where re-executed stages are computed (removed afterwards).
+pub fn scratch_dir() -> PathBuf {
+    std::env::temp_dir().join(format!("agmr-audit-{}", std::process::id()))
+}
