@@ -413,3 +413,28 @@ fn audit_re_executes_and_catches_consistent_tampering() {
         let _ = std::fs::remove_dir_all(x);
     }
 }
+
+/// Each run writes platform.ron (CPU, ISA, OS, rustc, crates, git) outside
+/// every hash: runs from other machines are still identical, and diff shows
+/// both records.
+#[test]
+fn the_platform_record_is_beside_the_run_outside_every_hash() {
+    let a = tmp("platform-a");
+    run_spec(&spec_path("smoke"), &a, 2, &[]);
+    let p = read(&a.join("platform.ron"));
+    for f in ["cpu:", "isa:", "os:", "rustc: \"rustc ", "rapier3d", "git_commit:", "git_dirty:"] {
+        assert!(p.contains(f), "platform.ron has no {f}:\n{p}");
+    }
+    assert!(!read(&a.join("manifest.ron")).contains("platform"), "the manifest lists the platform record");
+    let b = tmp("platform-b");
+    copy_run(&a, &b);
+    std::fs::write(b.join("platform.ron"), p.replacen("cpu: \"", "cpu: \"Another CPU, ", 1)).unwrap();
+    let o = repro(&["diff", a.to_str().unwrap(), b.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    assert_eq!(String::from_utf8_lossy(&o.stdout).trim(), "identical");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("the runs come from different machines") && err.contains("Another CPU"), "{err}");
+    for x in [a, b] {
+        let _ = std::fs::remove_dir_all(x);
+    }
+}

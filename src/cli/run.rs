@@ -151,7 +151,14 @@ pub struct DiffArgs {
 
 /// Prints "identical" (exit 0) or the first divergence (exit 1).
 pub fn diff_cmd(a: DiffArgs) -> anyhow::Result<i32> {
-    match diff_dirs(&a.a, &a.b)? {
+    use agmr_repro::stage::platform::Platform;
+    let verdict = diff_dirs(&a.a, &a.b)?;
+    if let (Some(pa), Some(pb)) = (Platform::read(&a.a), Platform::read(&a.b)) {
+        if pa.other_machine(&pb) {
+            eprintln!("the runs come from different machines:\n  A: {pa:?}\n  B: {pb:?}");
+        }
+    }
+    match verdict {
         Verdict::Identical => {
             println!("identical");
             Ok(0)

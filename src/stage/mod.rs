@@ -29,6 +29,7 @@ pub mod clean;
 pub mod exec;
 pub mod ext;
 pub mod lock;
+pub mod platform;
 pub mod rollout;
 pub mod verify;
 
@@ -472,6 +473,7 @@ pub fn run(plan: &Plan, out: &Path, mut opts: RunOptions) -> Result<RunOutcome> 
     timings.total_s = t_run.elapsed().as_secs_f64();
     let tt = ron::ser::to_string_pretty(&timings, ron::ser::PrettyConfig::default())?;
     write(&out.join("timings.ron"), tt.as_bytes())?;
+    platform::Platform::here().write(out)?;
     Ok(RunOutcome { manifest, manifest_text, results_text, events, timings })
 }
 

@@ -3,7 +3,7 @@
 //! is compared with the manifest, and files the run did not write are named.
 //!
 //! What a run folder holds: `manifest.ron`, `plan.ron`, `results.ron`,
-//! `timings.ron` and `repro.lock`; the render stages' outputs, copied to the
+//! `timings.ron`, `platform.ron` and `repro.lock`; the render stages' outputs, copied to the
 //! top level, with `table.md` / `table.tex` (their Markdown and LaTeX outputs
 //! joined); `stages/<name>/` per stage with `stage.ron`, the listed outputs
 //! and a training stage's scratch ([`is_scratch`]: `log.csv`, `ckpt/`,
@@ -18,7 +18,8 @@ use std::path::{Component, Path, PathBuf};
 pub const MAX_RECORD_BYTES: u64 = 16 << 20;
 
 /// The files of a run folder's top level that are not render outputs.
-pub const TOP_LEVEL: [&str; 7] = ["manifest.ron", "plan.ron", "results.ron", "timings.ron", "table.md", "table.tex", super::lock::LOCK_FILE];
+pub const TOP_LEVEL: [&str; 8] =
+    ["manifest.ron", "plan.ron", "results.ron", "timings.ron", "table.md", "table.tex", super::lock::LOCK_FILE, super::platform::PLATFORM_FILE];
 
 /// A run folder that cannot be checked at all.
 #[derive(Debug, thiserror::Error)]

@@ -1,0 +1,104 @@
+//! `<run>/platform.ron`: the machine and build a run came from — CPU model
+//! and ISA features, OS, rustc and crate versions, the source tree's git
+//! commit and dirty state. It is written beside the run and kept out of
+//! every hash and record: the results must not depend on it, and `repro
+//! diff` shows both records when two runs come from different machines.
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+pub const PLATFORM_FILE: &str = "platform.ron";
+
+/// The crates whose versions are recorded (from Cargo.lock at build time).
+const CRATES: [&str; 8] = ["rapier3d", "parry3d", "nalgebra", "dfdx", "rand_chacha", "ron", "sha2", "plotters"];
+
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Platform {
+    pub cpu: String,
+    /// The SIMD features the CPU reports (x86-64: sse4.2, avx, avx2, fma, avx512f).
+    pub isa: Vec<String>,
+    pub os: String,
+    pub rustc: String,
+    pub agmr_repro: String,
+    pub crates: Vec<(String, String)>,
+    /// `git rev-parse HEAD` of the source tree the binary was built from, read when the run ran.
+    pub git_commit: String,
+    /// Whether that tree had uncommitted changes to tracked files then.
+    pub git_dirty: Option<bool>,
+}
+
+impl Platform {
+    /// This machine and build.
+    pub fn here() -> Platform {
+        let cpu = std::fs::read_to_string("/proc/cpuinfo")
+            .ok()
+            .and_then(|t| t.lines().find(|l| l.starts_with("model name")).and_then(|l| l.split_once(':')).map(|(_, v)| v.trim().to_string()))
+            .unwrap_or_else(|| "unknown".into());
+        let os_release = std::fs::read_to_string("/etc/os-release")
+            .ok()
+            .and_then(|t| t.lines().find_map(|l| l.strip_prefix("PRETTY_NAME=")).map(|v| v.trim_matches('"').to_string()));
+        let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease").ok().map(|s| s.trim().to_string());
+        let os = [Some(format!("{} {}", std::env::consts::OS, std::env::consts::ARCH)), os_release, kernel].into_iter().flatten().collect::<Vec<_>>().join(", ");
+        let src = env!("CARGO_MANIFEST_DIR");
+        let git = |args: &[&str]| {
+            std::process::Command::new("git").arg("-C").arg(src).args(args).output().ok().filter(|o| o.status.success()).map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+        };
+        Platform {
+            cpu,
+            isa: isa(),
+            os,
+            rustc: env!("AGMR_RUSTC_VERSION").to_string(),
+            agmr_repro: env!("CARGO_PKG_VERSION").to_string(),
+            crates: crate_versions(include_str!("../../Cargo.lock")),
+            git_commit: git(&["rev-parse", "HEAD"]).unwrap_or_else(|| "unknown".into()),
+            git_dirty: git(&["status", "--porcelain", "--untracked-files=no"]).map(|s| !s.is_empty()),
+        }
+    }
+
+    /// Whether two records describe different machines (CPU, ISA or OS).
+    pub fn other_machine(&self, o: &Platform) -> bool {
+        (&self.cpu, &self.isa, &self.os) != (&o.cpu, &o.isa, &o.os)
+    }
+
+    pub fn write(&self, run: &Path) -> anyhow::Result<()> {
+        let text = ron::ser::to_string_pretty(self, ron::ser::PrettyConfig::default())?;
+        super::write(&run.join(PLATFORM_FILE), text.as_bytes())
+    }
+
+    /// The record of a run, if it has a readable one.
+    pub fn read(run: &Path) -> Option<Platform> {
+        let t = super::verify::read_record(&run.join(PLATFORM_FILE), 1 << 16).ok()?;
+        ron::from_str(&t).ok()
+    }
+}
+
+#[allow(unreachable_code)]
+fn isa() -> Vec<String> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let mut v = Vec::new();
+        macro_rules! f {
+            ($($n:tt),*) => { $( if std::arch::is_x86_feature_detected!($n) { v.push($n.to_string()); } )* };
+        }
+        f!("sse4.2", "avx", "avx2", "fma", "avx512f");
+        return v;
+    }
+    Vec::new()
+}
+
+/// `(name, version)` of [`CRATES`] in a Cargo.lock.
+fn crate_versions(lock: &str) -> Vec<(String, String)> {
+    let mut out = Vec::new();
+    let mut name = None;
+    for l in lock.lines() {
+        if let Some(n) = l.strip_prefix("name = ") {
+            name = Some(n.trim_matches('"').to_string());
+        } else if let (Some(v), Some(n)) = (l.strip_prefix("version = "), name.take()) {
+            if CRATES.contains(&n.as_str()) {
+                out.push((n, v.trim_matches('"').to_string()));
+            }
+        }
+    }
+    out.sort();
+    out
+}
