@@ -43,7 +43,18 @@ pub fn first_line_difference(a: &str, b: &str) -> Option<(usize, String, String)
 
 /// Compares two run folders.
 pub fn diff_dirs(a: &Path, b: &Path) -> Result<Verdict> {
+    diff_dirs_noting(a, b, &mut |_| {})
+}
+
+/// [`diff_dirs`], telling `note` of what does not make the runs differ:
+/// stage folders a manifest does not list (left by runs of other plans).
+pub fn diff_dirs_noting(a: &Path, b: &Path, note: &mut dyn FnMut(&str)) -> Result<Verdict> {
     let (ca, cb) = (check_run(a)?, check_run(b)?);
+    for (side, c) in [("A", &ca), ("B", &cb)] {
+        if !c.unlisted_stages.is_empty() {
+            note(&format!("{side} has stage folders its manifest does not list (not compared): {}", c.unlisted_stages.join(", ")));
+        }
+    }
     let mut s = String::new();
     for (side, dir, c) in [("A", a, &ca), ("B", b, &cb)] {
         if !c.problems.is_empty() {

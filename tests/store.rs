@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::runs::{modified_smoke, read, repro, run_args, run_spec, spec_path, text, tmp};
+use common::runs::{modified_smoke, read, remove, repro, run_args, run_spec, spec_path, text, tmp};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -91,9 +91,7 @@ fn a_second_writer_is_refused_and_the_folder_stays_valid() {
     assert!(String::from_utf8_lossy(&b.stderr).contains(&format!("pid: {}", std::process::id())), "{}", text(&b));
     drop(held);
     assert_eq!(read(&clean.join("manifest.ron")), want);
-    for x in [clean, d] {
-        let _ = std::fs::remove_dir_all(x);
-    }
+    remove([clean, d]);
 }
 
 /// A copy of a run folder (files and folders only).
@@ -175,15 +173,20 @@ fn diff_rehashes_every_file_on_both_sides() {
             }
         }
     }
+    // A stage folder of another plan is named, but is no difference.
+    let c = d.join("other-plan");
+    copy_run(&a, &c);
+    copy_run(&a.join("stages/eval-flat-original-none"), &c.join("stages/eval-flat-original-pgd-0.25"));
+    let o = repro(&["diff", a.to_str().unwrap(), c.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("note: B has stage folders its manifest does not list (not compared): eval-flat-original-pgd-0.25"), "{}", text(&o));
     // Errors: no folder, a folder that is no run.
     for (x, why) in [(d.join("nothing"), "no such folder"), (d.clone(), "manifest.ron")] {
         let o = repro(&["diff", a.to_str().unwrap(), x.to_str().unwrap()]);
         assert_eq!(o.status.code(), Some(2), "{}", text(&o));
         assert!(text(&o).contains("not a run folder") && text(&o).contains(why), "{}", text(&o));
     }
-    for x in [a, d] {
-        let _ = std::fs::remove_dir_all(x);
-    }
+    remove([a, d]);
 }
 
 /// A stage is reused only when its outputs are regular files inside its
@@ -409,9 +412,7 @@ fn audit_re_executes_and_catches_consistent_tampering() {
     // No run: an error.
     let (code, out) = audit(&d.join("nothing"), &[]);
     assert_eq!(code, Some(2), "{out}");
-    for x in [clean, d] {
-        let _ = std::fs::remove_dir_all(x);
-    }
+    remove([clean, d]);
 }
 
 /// Each run writes platform.ron (CPU, ISA, OS, rustc, crates, git) outside
@@ -434,7 +435,5 @@ fn the_platform_record_is_beside_the_run_outside_every_hash() {
     assert_eq!(String::from_utf8_lossy(&o.stdout).trim(), "identical");
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("the runs come from different machines") && err.contains("Another CPU"), "{err}");
-    for x in [a, b] {
-        let _ = std::fs::remove_dir_all(x);
-    }
+    remove([a, b]);
 }

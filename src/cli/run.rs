@@ -1,6 +1,6 @@
 //! `repro run SPEC`, `repro diff DIR_A DIR_B` and `repro audit RUN_DIR`.
 
-use agmr_repro::diff::{diff_dirs, Verdict};
+use agmr_repro::diff::{diff_dirs_noting, Verdict};
 use agmr_repro::spec;
 use agmr_repro::stage::{self, Event, RunOptions};
 use anyhow::{bail, Context};
@@ -152,7 +152,7 @@ pub struct DiffArgs {
 /// Prints "identical" (exit 0) or the first divergence (exit 1).
 pub fn diff_cmd(a: DiffArgs) -> anyhow::Result<i32> {
     use agmr_repro::stage::platform::Platform;
-    let verdict = diff_dirs(&a.a, &a.b)?;
+    let verdict = diff_dirs_noting(&a.a, &a.b, &mut |n: &str| eprintln!("note: {n}"))?;
     if let (Some(pa), Some(pb)) = (Platform::read(&a.a), Platform::read(&a.b)) {
         if pa.other_machine(&pb) {
             eprintln!("the runs come from different machines:\n  A: {pa:?}\n  B: {pb:?}");

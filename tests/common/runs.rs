@@ -65,3 +65,10 @@ pub fn list(dir: &Path) -> Vec<String> {
     v.sort();
     v
 }
+
+/// Removes the scratch folders of a test.
+pub fn remove<P: AsRef<Path>>(dirs: impl IntoIterator<Item = P>) {
+    for d in dirs {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
