@@ -153,3 +153,25 @@ fn bad_inputs_are_errors_naming_the_file_line_or_flag() {
     assert!(n >= 30, "only {n} bad inputs");
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// A committed victim reached through a symbolic link that leaves the
+/// spec's project is refused, naming the stage and the real path; a
+/// `victim_files` path that leaves it lexically is a located spec error.
+#[test]
+fn victim_files_stay_in_the_specs_project() {
+    let d = tmp("victim-link");
+    let outside = tmp("victim-outside");
+    let real = outside.join("flat.safetensors");
+    std::fs::copy(common::runs::root().join("assets/victims/flat.safetensors"), &real).unwrap();
+    let sha = agmr_repro::hash::sha256_file(&real).unwrap();
+    std::fs::create_dir_all(d.join("assets")).unwrap();
+    std::os::unix::fs::symlink(&real, d.join("assets/flat.safetensors")).unwrap();
+    let from = "max_steps: Some(40), episodes: Some(2), rollout_episodes: Some(1),";
+    for (file, want) in [("../assets/flat.safetensors", "outside the spec's project"), ("../../assets/flat.safetensors", "leaves the spec's project")] {
+        let entry = format!("{from}\n            victim_files: Some([(terrain: flat, file: \"{file}\", sha256: \"{sha}\")]),");
+        let spec = common::runs::modified_smoke(&d, from, &entry);
+        let (c, out) = run_bounded(&["run", spec.to_str().unwrap(), "--scale", "smoke", "--out", d.join("run").to_str().unwrap(), "-q"]);
+        assert_usage_error(file, c, &out, &[want]);
+    }
+    common::runs::remove([d, outside]);
+}
