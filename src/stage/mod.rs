@@ -545,7 +545,8 @@ fn compute(def: &StageDef, key: &str, inputs: Vec<InputRef>, run: &Path, opts: &
 }
 
 /// The temporary folders of stage `name` that killed runs left in `stages`
-/// (`<name>.tmp-<pid>`, and `<name>.tmp` of older versions). The caller
+/// (`<name>.tmp-<pid>`, `<name>.copy-<pid>`, and `<name>.tmp` of older
+/// versions). The caller
 /// holds the run's lock, so no live process writes them. The first one whose
 /// pending key is `key` becomes `tmp` (true: resume from it); the others are
 /// removed when they carry this program's marks (a `pending.key` or a
@@ -556,8 +557,7 @@ fn adopt_leftovers(stages: &Path, name: &str, key: &str, tmp: &Path) -> Result<b
     for e in entries.flatten() {
         let file_name = e.file_name();
         let Some(n) = file_name.to_str() else { continue };
-        let Some(rest) = n.strip_prefix(name).and_then(|r| r.strip_prefix(".tmp")) else { continue };
-        if !(rest.is_empty() || rest.strip_prefix('-').is_some_and(|p| !p.is_empty() && p.bytes().all(|b| b.is_ascii_digit()))) {
+        if !n.strip_prefix(name).is_some_and(|rest| [".tmp", ".copy-"].iter().any(|p| rest.starts_with(p)) && clean::is_temporary(rest)) {
             continue;
         }
         let old = e.path();
