@@ -437,3 +437,17 @@ fn the_platform_record_is_beside_the_run_outside_every_hash() {
     assert!(err.contains("the runs come from different machines") && err.contains("Another CPU"), "{err}");
     remove([a, b]);
 }
+
+/// A folder a run is writing is not audited.
+#[test]
+fn audit_refuses_a_folder_being_written() {
+    let a = tmp("audit-busy");
+    run_spec(&spec_path("smoke"), &a, 2, &[]);
+    let held = agmr_repro::stage::lock::RunLock::acquire(&a).unwrap();
+    let (code, out) = audit(&a, &[]);
+    assert_eq!(code, Some(2), "{out}");
+    assert!(out.contains("is in use by another run") && out.contains(&format!("pid: {}", std::process::id())), "{out}");
+    drop(held);
+    assert_eq!(audit(&a, &[]).0, Some(0));
+    remove([a]);
+}

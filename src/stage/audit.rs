@@ -89,6 +89,13 @@ impl AuditReport {
 /// `log` gets a line per stage as it is judged.
 pub fn audit(run: &Path, scope: &Scope, threads: usize, log: &mut dyn FnMut(&str)) -> Result<AuditReport> {
     let check = verify::check_run(run)?;
+    // No run may write the folder while it is audited; a folder the auditor
+    // cannot write (a reviewer's read-only copy) is audited without the lock.
+    let _lock = match super::lock::RunLock::acquire(run) {
+        Ok(l) => Some(l),
+        Err(e @ super::lock::LockError::Busy { .. }) => return Err(e.into()),
+        Err(super::lock::LockError::Io { .. }) => None,
+    };
     let manifest = check.manifest;
     let plan_text = verify::read_record(&run.join("plan.ron"), verify::MAX_RECORD_BYTES).map_err(|e| anyhow::anyhow!("{}: {e}", run.join("plan.ron").display()))?;
     let plan: Plan = ron::from_str(&plan_text).with_context(|| format!("{} is not a plan", run.join("plan.ron").display()))?;
