@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::runs::{read, repro, spec_path, text, tmp};
+use common::runs::{read, spec_path, text, tmp};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
