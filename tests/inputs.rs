@@ -172,6 +172,11 @@ fn victim_files_stay_in_the_specs_project() {
         let spec = common::runs::modified_smoke(&d, from, &entry);
         let (c, out) = run_bounded(&["run", spec.to_str().unwrap(), "--scale", "smoke", "--out", d.join("run").to_str().unwrap(), "-q"]);
         assert_usage_error(file, c, &out, &[want]);
+        // The refused import leaves no temporary folder behind.
+        if let Ok(entries) = std::fs::read_dir(d.join("run/stages")) {
+            let left: Vec<_> = entries.map(|e| e.unwrap().file_name()).collect();
+            assert!(left.is_empty(), "{file}: left {left:?}");
+        }
     }
     common::runs::remove([d, outside]);
 }

@@ -530,7 +530,17 @@ fn compute(def: &StageDef, key: &str, inputs: Vec<InputRef>, run: &Path, opts: &
     std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
     write(&pending, key.as_bytes())?;
     let ctx = exec::Ctx { run, base: &opts.base, threads: opts.threads, resume };
-    let files = exec::compute(def, &ctx, &tmp)?;
+    let files = match exec::compute(def, &ctx, &tmp) {
+        Ok(f) => f,
+        Err(e) => {
+            // A training stage keeps its checkpoints to resume from; any other
+            // failed stage leaves nothing behind.
+            if !matches!(def.kind, StageKind::TrainVictim | StageKind::TrainAdversary | StageKind::Defend) {
+                let _ = std::fs::remove_dir_all(&tmp);
+            }
+            return Err(e);
+        }
+    };
     let mut outputs = Vec::with_capacity(files.len());
     for f in files {
         let sha256 = sha256_file(&tmp.join(&f))?;
