@@ -445,7 +445,8 @@ pub fn run(plan: &Plan, out: &Path, mut opts: RunOptions) -> Result<RunOutcome> 
     for r in records.iter().filter(|r| r.kind == StageKind::Render) {
         let dir = stage_dir(out, &r.name);
         for o in &r.outputs {
-            std::fs::copy(dir.join(&o.file), out.join(&o.file)).with_context(|| format!("copying {} to {}", o.file, out.display()))?;
+            let bytes = std::fs::read(dir.join(&o.file)).with_context(|| format!("copying {} to {}", o.file, out.display()))?;
+            write(&out.join(&o.file), &bytes)?;
             if o.file.ends_with(".md") {
                 md.push_str(&std::fs::read_to_string(dir.join(&o.file))?);
                 md.push('\n');
@@ -587,9 +588,20 @@ fn adopt_leftovers(stages: &Path, name: &str, key: &str, tmp: &Path) -> Result<b
     Ok(resume)
 }
 
+/// Writes `bytes` to `path` whole or not at all: into `<path>.tmp-<pid>`,
+/// then renamed over it, so a full disk or a kill never leaves a truncated
+/// file under the real name (and a symbolic link there is replaced, not
+/// followed).
 pub fn write(path: &Path, bytes: &[u8]) -> Result<()> {
     if let Some(d) = path.parent() {
         std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
     }
-    std::fs::write(path, bytes).with_context(|| format!("cannot write {}", path.display()))
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(format!(".tmp-{}", std::process::id()));
+    let tmp = PathBuf::from(tmp);
+    if let Err(e) = std::fs::write(&tmp, bytes) {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e).with_context(|| format!("cannot write {}", path.display()));
+    }
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))
 }
