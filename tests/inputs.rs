@@ -44,6 +44,7 @@ const SPEC_CASES: &[(&str, &str, &str, &str)] = &[
     ("eot_iter", "eot_iter: 2,", "eot_iter: 1000000000,", "attack.eot_iter"),
     ("episodes", "episodes: 10, ", "episodes: 18446744073709551615, ", "evaluate.episodes"),
     ("rollout", "rollout_episodes: 1, ", "rollout_episodes: 11, ", "more than the 10 episodes"),
+    ("resamples", "resamples: 2000,", "resamples: 18446744073709551615,", "evaluate.resamples"),
     ("scale_envs", "num_envs: Some(4),", "num_envs: Some(1000000000),", "scale smoke: victim.ppo.num_envs"),
     ("scale_episodes", "episodes: Some(2),", "episodes: Some(18446744073709551615),", "scale smoke: evaluate.episodes"),
     ("scale_steps", "steps: Some(32),", "steps: Some(100000000),", "scale smoke: victim.ppo.steps"),

@@ -6,6 +6,7 @@ use agmr_repro::env::EnvBuilder;
 use agmr_repro::rl::adversary::load_agmr_policy_config;
 use agmr_repro::rl::checkpoint;
 use agmr_repro::rl::ppo::Agent;
+use agmr_repro::rl::train::RunOpts;
 use agmr_repro::rl::vecenv::{train_from, TrainConfig};
 use agmr_repro::seed::SeedKey;
 use agmr_repro::terrain::TerrainKind;
@@ -52,7 +53,7 @@ pub fn train_cmd(a: TrainArgs) -> anyhow::Result<()> {
         }
         None => None,
     };
-    let s = train_from(&cfg, init.as_ref(), &r.out, r.resume, super::threads(r.threads)).context("training stage")?;
+    let s = train_from(&cfg, init.as_ref(), &r.out, r.resume, super::threads(r.threads), &RunOpts { progress: true, stop_at: None }).context("training stage")?;
     super::print_run_summary(s.iterations, s.resumed_from, &s.weights_hash, "policy", &s.policy_path, &s.policy_sha256);
     Ok(())
 }
@@ -66,6 +67,9 @@ pub struct EvalArgs {
     terrain: TerrainKind,
     #[arg(long, default_value_t = 10, value_parser = super::bounds::episodes())]
     episodes: usize,
+    /// Bootstrap resamples of the 95% intervals.
+    #[arg(long, default_value_t = agmr_repro::stats::RESAMPLES)]
+    resamples: usize,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     #[arg(long, value_parser = super::bounds::threads())]
@@ -122,7 +126,7 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
     };
     let mut ctrl = Attacked::new(&agent, attack, a.record.is_some());
     let mut steps = Vec::new();
-    let s = eval::evaluate(&builder, a.episodes, &root.child("eval"), &pool, &mut ctrl, a.record.as_ref().map(|_| &mut steps))
+    let s = eval::evaluate(&builder, a.episodes, a.resamples, &root.child("eval"), &pool, &mut ctrl, a.record.as_ref().map(|_| &mut steps))
         .context("evaluation stage")?;
     if let Some(dir) = &a.record {
         eval::write_records_csv(&dir.join("records.csv"), &steps, ctrl.records.as_deref().unwrap_or(&[]))?;
@@ -138,6 +142,8 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
     println!("    velocity_mean: {:.6},", s.velocity_mean);
     println!("    velocity_std: {:.6},", s.velocity_std);
     println!("    falls: {},", s.falls);
+    let i = &s.intervals;
+    println!("    intervals: (r: ({}, {}), v: ({}, {}), f: ({}, {})),", i.r.lo, i.r.hi, i.v.lo, i.v.hi, i.f.lo, i.f.hi);
     println!(")");
     Ok(())
 }

@@ -21,6 +21,7 @@
 //! | stored rollout steps (rollout_episodes x max_steps) | [`MAX_ROLLOUT_STEPS`] |
 //! | attack iterations (`steps`, `eot_iter`)     | [`MAX_ATTACK_STEPS`] |
 //! | eps grid values                             | [`MAX_GRID`] |
+//! | bootstrap resamples (`evaluate.resamples`)  | [`MAX_RESAMPLES`] |
 //! | physics substeps, solver iterations         | [`MAX_SUBSTEPS`], [`MAX_SOLVER_ITERATIONS`] |
 //! | threads (`--threads`)                       | [`MAX_THREADS`] |
 //! | a spec or data file                         | [`crate::ronfile::MAX_DATA_BYTES`] |
@@ -43,6 +44,8 @@ pub const MAX_EPISODES: usize = 100_000;
 pub const MAX_ROLLOUT_STEPS: usize = 1 << 20;
 pub const MAX_ATTACK_STEPS: usize = 10_000;
 pub const MAX_GRID: usize = 64;
+/// Bootstrap resamples of an interval (`evaluate.resamples`; default 2000).
+pub const MAX_RESAMPLES: usize = 1_000_000;
 pub const MAX_SUBSTEPS: u32 = 1000;
 pub const MAX_SOLVER_ITERATIONS: usize = 1000;
 pub const MAX_THREADS: usize = 1024;
@@ -192,6 +195,7 @@ pub fn check_plan(p: &Plan) -> Check {
     }
     let e = &p.evaluate;
     count(&["evaluate", "episodes"], e.episodes, MAX_EPISODES)?;
+    count(&["evaluate", "resamples"], e.resamples, MAX_RESAMPLES)?;
     if e.rollout_episodes > e.episodes {
         return Err(bad(&["evaluate", "rollout_episodes"], format!("rollout_episodes = {} is more than the {} episodes", e.rollout_episodes, e.episodes)));
     }

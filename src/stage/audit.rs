@@ -146,7 +146,7 @@ pub fn audit(run: &Path, scope: &Scope, threads: usize, log: &mut dyn FnMut(&str
             let dir = scratch.join(&def.name);
             let _ = std::fs::remove_dir_all(&dir);
             std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
-            let ctx = Ctx { run, base: run, threads, resume: false };
+            let ctx = Ctx { run, base: run, threads, resume: false, progress: false };
             let files = exec::compute(def, &ctx, &dir).with_context(|| format!("re-executing stage {}", def.name))?;
             let mut got = Vec::new();
             for f in files {

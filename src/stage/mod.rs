@@ -26,6 +26,7 @@
 
 pub mod audit;
 pub mod clean;
+pub mod estimate;
 pub mod exec;
 pub mod ext;
 pub mod lock;
@@ -71,6 +72,8 @@ pub enum StageConfig {
         /// The attack's settings with its eps (None for "none").
         config: Option<crate::attack::AttackConfig>,
         episodes: usize,
+        /// Bootstrap resamples of the intervals.
+        resamples: usize,
         record: bool,
         rollout_episodes: usize,
     },
@@ -179,6 +182,8 @@ pub struct RunOptions {
     pub fresh: bool,
     /// Progress lines (stage started/finished).
     pub log: Box<dyn FnMut(&str)>,
+    /// Report the progress of training stages (a bar on a terminal, else a line at a steady interval).
+    pub progress: bool,
 }
 
 /// What a run produced.
@@ -260,6 +265,7 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
                                 attack: attack.clone(),
                                 config: eps.map(|e| crate::attack::AttackConfig { eps: e, ..plan.attack.clone() }),
                                 episodes: plan.evaluate.episodes,
+                                resamples: plan.evaluate.resamples,
                                 record: plan.evaluate.record,
                                 rollout_episodes: plan.evaluate.rollout_episodes,
                             },
@@ -530,7 +536,7 @@ fn compute(def: &StageDef, key: &str, inputs: Vec<InputRef>, run: &Path, opts: &
     let resume = adopt_leftovers(&run.join("stages"), &def.name, key, &tmp)?;
     std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
     write(&pending, key.as_bytes())?;
-    let ctx = exec::Ctx { run, base: &opts.base, threads: opts.threads, resume };
+    let ctx = exec::Ctx { run, base: &opts.base, threads: opts.threads, resume, progress: opts.progress };
     let files = match exec::compute(def, &ctx, &tmp) {
         Ok(f) => f,
         Err(e) => {
