@@ -114,17 +114,14 @@ fn flip_byte(p: &Path) {
     std::fs::write(p, b).unwrap();
 }
 
-/// `repro diff` rehashes every listed file on both sides: a deleted, edited,
-/// truncated or extra file is a difference (exit 1) named by stage and path,
-/// though the two manifests are equal; a folder that is not a run is an
-/// error (exit 2).
-#[test]
-fn diff_rehashes_every_file_on_both_sides() {
-    let a = tmp("diff-a");
-    run_spec(&spec_path("smoke"), &a, 2, &[]);
-    let d = tmp("diff-cases");
-    type Tamper = fn(&Path);
-    let cases: [(&str, Tamper, &[&str]); 11] = [
+/// How a run folder is damaged: (case, what is done to the folder, the
+/// words that report it).
+type Damage = (&'static str, fn(&Path), &'static [&'static str]);
+
+/// Deleted, edited, truncated and extra files, and an output edited with its stage.ron.
+#[rustfmt::skip]
+fn damages() -> [Damage; 11] {
+    [
         ("every-stage-deleted", |r| {
             for e in std::fs::read_dir(r.join("stages")).unwrap() {
                 std::fs::remove_dir_all(e.unwrap().path()).unwrap();
@@ -156,8 +153,19 @@ fn diff_rehashes_every_file_on_both_sides() {
             let rec = read(&s.join("stage.ron")).replace(&old, &agmr_repro::hash::sha256_bytes(t.as_bytes()));
             std::fs::write(s.join("stage.ron"), rec).unwrap();
         }, &["stage eval-flat-original-none: stages/eval-flat-original-none/stage.ron: differs from the manifest", "summary.ron: altered"]),
-    ];
-    for (name, tamper, want) in cases {
+    ]
+}
+
+/// `repro diff` rehashes every listed file on both sides: a deleted, edited,
+/// truncated or extra file is a difference (exit 1) named by stage and path,
+/// though the two manifests are equal; a folder that is not a run is an
+/// error (exit 2).
+#[test]
+fn diff_rehashes_every_file_on_both_sides() {
+    let a = tmp("diff-a");
+    run_spec(&spec_path("smoke"), &a, 2, &[]);
+    let d = tmp("diff-cases");
+    for (name, tamper, want) in damages() {
         let b = d.join(name);
         copy_run(&a, &b);
         let same = repro(&["diff", a.to_str().unwrap(), b.to_str().unwrap()]);
@@ -409,6 +417,18 @@ fn audit_re_executes_and_catches_consistent_tampering() {
     let (code, out) = audit(&e, &[]);
     assert_eq!(code, Some(1), "{out}");
     assert!(out.contains("render-fig5") && out.contains("tampered: stages/render-fig5: missing") && out.contains("results.ron: altered"), "{out}");
+    // Every damage repro diff reports, repro audit reports too.
+    for (name, tamper, want) in damages() {
+        let x = d.join(format!("damage-{name}"));
+        copy_run(&clean, &x);
+        tamper(&x);
+        let (code, out) = audit(&x, &[]);
+        assert_eq!(code, Some(1), "{name}: {out}");
+        assert!(out.contains("tampered") || out.contains("altered") || out.contains("extra"), "{name}: {out}");
+        for w in want.iter().filter(|w| !w.starts_with("stage ")) {
+            assert!(out.contains(w), "{name}: no {w:?} in:\n{out}");
+        }
+    }
     // No run: an error.
     let (code, out) = audit(&d.join("nothing"), &[]);
     assert_eq!(code, Some(2), "{out}");

@@ -98,14 +98,31 @@ pub fn audit(run: &Path, scope: &Scope, threads: usize, log: &mut dyn FnMut(&str
     };
     let manifest = check.manifest;
     let plan_text = verify::read_record(&run.join("plan.ron"), verify::MAX_RECORD_BYTES).map_err(|e| anyhow::anyhow!("{}: {e}", run.join("plan.ron").display()))?;
-    let plan: Plan = ron::from_str(&plan_text).with_context(|| format!("{} is not a plan", run.join("plan.ron").display()))?;
+    let mut top: Vec<Problem> = check.problems.iter().filter(|p| p.stage.is_none()).cloned().collect();
+    // Every file problem of a stage, in one verdict.
+    let stage_problem = |name: &str| {
+        let mine: Vec<String> = check.problems.iter().filter(|p| p.stage.as_deref() == Some(name)).map(|p| format!("{}: {}", p.path, p.what)).collect();
+        (!mine.is_empty()).then(|| mine.join("; "))
+    };
+    let plan: Plan = match ron::from_str(&plan_text) {
+        Ok(p) => p,
+        Err(e) => {
+            // Without the plan no key can be recomputed and nothing re-executed.
+            top.push(Problem { stage: None, path: "plan.ron".into(), what: format!("not a plan ({e}): no key recomputed, no stage re-executed") });
+            let stages = manifest
+                .stages
+                .iter()
+                .map(|r| StageAudit { name: r.name.clone(), kind: r.kind, verdict: stage_problem(&r.name).map_or(Verdict::Verified, Verdict::Tampered), secs: 0.0 })
+                .collect();
+            return Ok(AuditReport { top, results: Verdict::Tampered("not derived again (no plan)".into()), stages });
+        }
+    };
     let defs = graph(&plan);
     if let Scope::Stage(n) = scope {
         if !defs.iter().any(|d| &d.name == n) {
             bail!("--stage {n}: no such stage in this run (it has: {})", defs.iter().map(|d| d.name.as_str()).collect::<Vec<_>>().join(", "));
         }
     }
-    let mut top: Vec<Problem> = check.problems.iter().filter(|p| p.stage.is_none()).cloned().collect();
     let names = |v: &mut dyn Iterator<Item = String>| v.collect::<Vec<_>>();
     let (planned, recorded) = (names(&mut defs.iter().map(|d| d.name.clone())), names(&mut manifest.stages.iter().map(|r| r.name.clone())));
     if planned != recorded {
@@ -116,7 +133,6 @@ pub fn audit(run: &Path, scope: &Scope, threads: usize, log: &mut dyn FnMut(&str
     for def in &defs {
         let t0 = Instant::now();
         let Some(rec) = manifest.stages.iter().find(|r| r.name == def.name) else { continue };
-        let problems: Vec<&Problem> = check.problems.iter().filter(|p| p.stage.as_deref() == Some(def.name.as_str())).collect();
         let inputs: Vec<InputRef> = def
             .inputs
             .iter()
@@ -127,8 +143,8 @@ pub fn audit(run: &Path, scope: &Scope, threads: usize, log: &mut dyn FnMut(&str
             Scope::All => true,
             Scope::Stage(n) => *n == def.name,
         };
-        let verdict = if let Some(p) = problems.first() {
-            Verdict::Tampered(format!("{}: {}{}", p.path, p.what, if problems.len() > 1 { format!(" (and {} more)", problems.len() - 1) } else { String::new() }))
+        let verdict = if let Some(why) = stage_problem(&def.name) {
+            Verdict::Tampered(why)
         } else if rec.inputs != inputs {
             Verdict::Tampered("its recorded inputs are not its inputs' outputs".into())
         } else if rec.key != stage_key(def, &inputs) {
@@ -143,17 +159,23 @@ pub fn audit(run: &Path, scope: &Scope, threads: usize, log: &mut dyn FnMut(&str
                 _ => Verdict::Tampered("the imported policy is not the committed victim the plan names".into()),
             }
         } else if run_it {
-            let dir = scratch.join(&def.name);
-            let _ = std::fs::remove_dir_all(&dir);
-            std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
-            let ctx = Ctx { run, base: run, threads, resume: false, progress: false };
-            let files = exec::compute(def, &ctx, &dir).with_context(|| format!("re-executing stage {}", def.name))?;
-            let mut got = Vec::new();
-            for f in files {
-                got.push(OutputFile { sha256: crate::hash::sha256_file(&dir.join(&f))?, file: f });
+            let failed: Vec<&str> = def
+                .inputs
+                .iter()
+                .filter(|n| stages.iter().any(|s: &StageAudit| &s.name == *n && !s.verdict.ok()))
+                .map(String::as_str)
+                .collect();
+            if failed.is_empty() {
+                let dir = scratch.join(&def.name);
+                let got = re_execute(def, run, threads, &dir);
+                let _ = std::fs::remove_dir_all(&dir);
+                match got {
+                    Ok(got) => compare(&got, &rec.outputs),
+                    Err(e) => Verdict::Tampered(format!("re-execution failed: {e:#}")),
+                }
+            } else {
+                Verdict::Tampered(format!("not re-executed: its input {} failed the audit", failed.join(", ")))
             }
-            let _ = std::fs::remove_dir_all(&dir);
-            compare(&got, &rec.outputs)
         } else {
             Verdict::Verified
         };
@@ -173,6 +195,18 @@ pub fn audit(run: &Path, scope: &Scope, threads: usize, log: &mut dyn FnMut(&str
         Err(e) => Verdict::Tampered(format!("cannot be derived again: {e:#}")),
     };
     Ok(AuditReport { top, results, stages })
+}
+
+/// Computes `def` into `dir` from the run's inputs; the files and their sha256.
+fn re_execute(def: &super::StageDef, run: &Path, threads: usize, dir: &Path) -> Result<Vec<OutputFile>> {
+    let _ = std::fs::remove_dir_all(dir);
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let ctx = Ctx { run, base: run, threads, resume: false, progress: false };
+    let mut got = Vec::new();
+    for f in exec::compute(def, &ctx, dir)? {
+        got.push(OutputFile { sha256: crate::hash::sha256_file(&dir.join(&f))?, file: f });
+    }
+    Ok(got)
 }
 
 /// Re-executed outputs against the recorded ones.
