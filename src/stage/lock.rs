@@ -21,7 +21,7 @@ const MAX_HOLDER_BYTES: u64 = 4096;
 #[derive(Debug, thiserror::Error)]
 pub enum LockError {
     /// Another process holds the lock.
-    #[error("run folder {} is in use by another run (its lock {}: {holder}); wait for it to finish or choose another --out", dir.display(), lock.display())]
+    #[error("run folder {} is in use by another run (its lock {}: {holder}); wait for it to finish, or use another folder", dir.display(), lock.display())]
     Busy { dir: PathBuf, lock: PathBuf, holder: String },
     #[error("cannot lock {}: {source}", lock.display())]
     Io { lock: PathBuf, source: std::io::Error },
