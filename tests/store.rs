@@ -471,3 +471,35 @@ fn audit_refuses_a_folder_being_written() {
     assert_eq!(audit(&a, &[]).0, Some(0));
     remove([a]);
 }
+
+/// A training stage a killed run left in its temporary folder (another,
+/// dead process's `<stage>.tmp-<pid>`) is adopted by the next run and
+/// resumed from its checkpoints, with the same result.
+#[test]
+fn a_killed_runs_training_is_resumed_from_its_temporary_folder() {
+    let clean = tmp("resume-clean");
+    run_spec(&spec_path("smoke"), &clean, 2, &[]);
+    let want = read(&clean.join("manifest.ron"));
+    let a = tmp("resume-a");
+    copy_run(&clean, &a);
+    // As a run killed after the victim's last checkpoint leaves it.
+    let stage = a.join("stages/train-victim-flat");
+    let left = a.join("stages/train-victim-flat.tmp-4000000");
+    let rec: agmr_repro::stage::StageRecord = ron::from_str(&read(&stage.join("stage.ron"))).unwrap();
+    std::fs::rename(&stage, &left).unwrap();
+    for f in ["stage.ron", "curve.csv", "policy.safetensors", "policy.safetensors.sha256"] {
+        std::fs::remove_file(left.join(f)).unwrap();
+    }
+    std::fs::write(left.join("pending.key"), &rec.key).unwrap();
+    std::fs::remove_file(a.join("manifest.ron")).unwrap();
+    // The last checkpoint, dated long ago: resumed from, it is not written again.
+    let then = std::time::UNIX_EPOCH + Duration::from_secs(1_000_000_000);
+    std::fs::File::options().write(true).open(left.join("ckpt/iter-000002.safetensors")).unwrap().set_modified(then).unwrap();
+    let o = run_spec(&spec_path("smoke"), &a, 2, &[]);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("stages: 11, reused: 10"), "{}", text(&o));
+    let ckpt = std::fs::metadata(a.join("stages/train-victim-flat/ckpt/iter-000002.safetensors")).unwrap();
+    assert_eq!(ckpt.modified().unwrap(), then, "the victim was trained again instead of resumed");
+    assert_eq!(read(&a.join("manifest.ron")), want, "the resumed run differs");
+    assert!(leftovers(&a).is_empty(), "{:?}", leftovers(&a));
+    remove([clean, a]);
+}
