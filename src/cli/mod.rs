@@ -2,6 +2,7 @@
 
 mod adversary;
 mod bench;
+mod bounds;
 mod run;
 mod sim;
 mod train;
@@ -33,6 +34,8 @@ enum Cmd {
     Run(run::RunArgs),
     /// Compare two run folders: "identical", or the first divergence.
     Diff(run::DiffArgs),
+    /// Audit a run folder: every sha256, every stage key, and evaluation and render stages re-executed bit for bit.
+    Audit(run::AuditArgs),
     /// Write the policy of a training checkpoint as a victim file.
     Export(train::ExportArgs),
     /// Measure throughput.
@@ -50,9 +53,22 @@ enum BenchCmd {
     Attacks(bench::BenchAttacksArgs),
 }
 
-/// Threads to use: the flag, or every core.
+/// Threads to use: the flag, or every core (at most `limits::MAX_THREADS`).
 pub fn threads(flag: Option<usize>) -> usize {
-    flag.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1)
+    let max = agmr_repro::spec::limits::MAX_THREADS;
+    flag.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).clamp(1, max)
+}
+
+impl RunArgs {
+    /// The samples per iteration of `--envs` x `--steps` (each within its
+    /// own bound) must be within `limits::MAX_SAMPLES` too.
+    fn check(&self, envs: usize, steps: usize) -> anyhow::Result<()> {
+        let max = agmr_repro::spec::limits::MAX_SAMPLES;
+        if envs.checked_mul(steps).is_none_or(|n| n > max) {
+            anyhow::bail!("--envs {envs} x --steps {steps} is more than the {max} samples an iteration may have");
+        }
+        Ok(())
+    }
 }
 
 /// The arguments every training stage takes (`train`, `train-adversary`,
@@ -63,11 +79,11 @@ pub fn threads(flag: Option<usize>) -> usize {
 pub struct RunArgs {
     #[arg(long, value_enum)]
     terrain: TerrainKind,
-    #[arg(long)]
+    #[arg(long, value_parser = bounds::iterations())]
     iterations: Option<u64>,
-    #[arg(long)]
+    #[arg(long, value_parser = bounds::envs())]
     envs: Option<usize>,
-    #[arg(long)]
+    #[arg(long, value_parser = bounds::steps())]
     steps: Option<usize>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -77,9 +93,9 @@ pub struct RunArgs {
     /// Continue from the newest checkpoint in --out.
     #[arg(long)]
     resume: bool,
-    #[arg(long)]
+    #[arg(long, value_parser = bounds::iterations())]
     checkpoint_every: Option<u64>,
-    #[arg(long)]
+    #[arg(long, value_parser = bounds::threads())]
     threads: Option<usize>,
 }
 
@@ -95,18 +111,22 @@ fn print_run_summary(iterations: u64, resumed_from: u64, weights_hash: &str, res
     println!(")");
 }
 
-pub fn run(cli: Cli) -> anyhow::Result<()> {
+/// Runs the command; Ok holds the exit code (0, or 1 for a negative answer:
+/// runs that differ, a failed `--check`); an error exits 2 (`main`).
+pub fn run(cli: Cli) -> anyhow::Result<i32> {
+    let done = |r: anyhow::Result<()>| r.map(|()| 0);
     match cli.cmd {
-        Cmd::Sim(a) => sim::sim(a),
-        Cmd::Train(a) => train::train_cmd(a),
-        Cmd::Eval(a) => train::eval_cmd(a),
-        Cmd::Export(a) => train::export_cmd(a),
-        Cmd::TrainAdversary(a) => adversary::train_adversary_cmd(a),
-        Cmd::Defend(a) => adversary::defend_cmd(a),
+        Cmd::Sim(a) => done(sim::sim(a)),
+        Cmd::Train(a) => done(train::train_cmd(a)),
+        Cmd::Eval(a) => done(train::eval_cmd(a)),
+        Cmd::Export(a) => done(train::export_cmd(a)),
+        Cmd::TrainAdversary(a) => done(adversary::train_adversary_cmd(a)),
+        Cmd::Defend(a) => done(adversary::defend_cmd(a)),
         Cmd::Run(a) => run::run_cmd(a),
         Cmd::Diff(a) => run::diff_cmd(a),
-        Cmd::Bench(BenchCmd::Sim(a)) => sim::bench(a),
-        Cmd::Bench(BenchCmd::Nn(a)) => bench::nn(a),
-        Cmd::Bench(BenchCmd::Attacks(a)) => bench::attacks(a),
+        Cmd::Audit(a) => run::audit_cmd(a),
+        Cmd::Bench(BenchCmd::Sim(a)) => done(sim::bench(a)),
+        Cmd::Bench(BenchCmd::Nn(a)) => done(bench::nn(a)),
+        Cmd::Bench(BenchCmd::Attacks(a)) => done(bench::attacks(a)),
     }
 }

@@ -1,6 +1,6 @@
-//! `repro run SPEC` and `repro diff DIR_A DIR_B`.
+//! `repro run SPEC`, `repro diff DIR_A DIR_B` and `repro audit RUN_DIR`.
 
-use agmr_repro::diff::{diff_dirs, Verdict};
+use agmr_repro::diff::{diff_dirs_noting, Verdict};
 use agmr_repro::spec;
 use agmr_repro::stage::{self, estimate, Event, RunOptions};
 use anyhow::{bail, Context};
@@ -10,17 +10,19 @@ use std::path::{Path, PathBuf};
 #[derive(Args)]
 pub struct RunArgs {
     /// The spec file (e.g. specs/smoke.ron).
+    #[arg(value_parser = super::bounds::data_file)]
     spec: PathBuf,
     /// Scale: paper, reduced, smoke (default: the spec's default_scale).
     #[arg(long)]
     scale: Option<String>,
-    /// Run folder (default: runs/<spec>-<scale>).
+    /// Run folder (default: runs/<spec>-<scale>): new, empty, or a run folder; one run at a time.
     #[arg(long)]
     out: Option<PathBuf>,
     /// Threads (default: all cores); results do not depend on it.
-    #[arg(long)]
+    #[arg(long, value_parser = super::bounds::threads())]
     threads: Option<usize>,
-    /// Recompute every stage (delete the run folder's stages first).
+    /// Recompute every stage (first delete the stage folders this program
+    /// wrote; a folder holding another file stops the run, naming it).
     #[arg(long)]
     fresh: bool,
     /// Compare manifest and results with golden/<spec>.<scale>.*.snap; non-zero exit on any difference.
@@ -118,7 +120,8 @@ fn print_plan(spec: &Path, scale: &str, plan: &spec::Plan, out: &Path, reuse: &[
     );
 }
 
-pub fn run_cmd(a: RunArgs) -> anyhow::Result<()> {
+/// 0 on success, 1 when `--check` finds a difference.
+pub fn run_cmd(a: RunArgs) -> anyhow::Result<i32> {
     let loaded = spec::load(&a.spec)?;
     let scale = a.scale.clone().unwrap_or_else(|| loaded.spec().default_scale.clone());
     let plan = loaded.resolve(&scale)?;
@@ -126,6 +129,14 @@ pub fn run_cmd(a: RunArgs) -> anyhow::Result<()> {
     let threads = super::threads(a.threads);
     let quiet = a.quiet;
     let base = a.spec.parent().map(Path::to_path_buf).unwrap_or_default();
+    for r in &a.reuse {
+        if !r.is_dir() {
+            bail!("--reuse {}: no such folder", r.display());
+        }
+        if !stage::clean::is_run_folder(r) {
+            bail!("--reuse {}: not a run folder (no manifest.ron, plan.ron or repro.lock of a run)", r.display());
+        }
+    }
     let opts = RunOptions {
         threads,
         base,
@@ -140,7 +151,7 @@ pub fn run_cmd(a: RunArgs) -> anyhow::Result<()> {
     };
     if a.plan {
         print_plan(&a.spec, &scale, &plan, &out, &a.reuse, threads);
-        return Ok(());
+        return Ok(0);
     }
     eprintln!("repro run {} --scale {scale} -> {} ({threads} threads)", a.spec.display(), out.display());
     warn_if_long(&loaded, &scale, &plan, threads)?;
@@ -187,11 +198,12 @@ pub fn run_cmd(a: RunArgs) -> anyhow::Result<()> {
             }
         }
         if !report.is_empty() {
-            bail!("--check failed for {} at scale {scale}:\n{report}", loaded.name);
+            eprintln!("--check failed for {} at scale {scale}:\n{report}", loaded.name);
+            return Ok(1);
         }
         eprintln!("check: manifest and results equal the golden files of {} at scale {scale}", loaded.name);
     }
-    Ok(())
+    Ok(0)
 }
 
 #[derive(Args)]
@@ -201,15 +213,66 @@ pub struct DiffArgs {
 }
 
 /// Prints "identical" (exit 0) or the first divergence (exit 1).
-pub fn diff_cmd(a: DiffArgs) -> anyhow::Result<()> {
-    match diff_dirs(&a.a, &a.b)? {
+pub fn diff_cmd(a: DiffArgs) -> anyhow::Result<i32> {
+    use agmr_repro::stage::platform::Platform;
+    let verdict = diff_dirs_noting(&a.a, &a.b, &mut |n: &str| eprintln!("note: {n}"))?;
+    if let (Some(pa), Some(pb)) = (Platform::read(&a.a), Platform::read(&a.b)) {
+        if pa.other_machine(&pb) {
+            eprintln!("the runs come from different machines:\n  A: {pa:?}\n  B: {pb:?}");
+        }
+    }
+    match verdict {
         Verdict::Identical => {
             println!("identical");
-            Ok(())
+            Ok(0)
         }
         Verdict::Differ(s) => {
             print!("{s}");
-            std::process::exit(1);
+            Ok(1)
         }
     }
+}
+
+#[derive(Args)]
+pub struct AuditArgs {
+    /// The run folder.
+    dir: PathBuf,
+    /// Re-execute every stage, training included (as long as the run took).
+    #[arg(long, conflicts_with = "stage")]
+    all: bool,
+    /// Re-execute only this stage.
+    #[arg(long, value_name = "NAME")]
+    stage: Option<String>,
+    /// Threads (default: all cores); results do not depend on it.
+    #[arg(long, value_parser = super::bounds::threads())]
+    threads: Option<usize>,
+}
+
+/// Prints a verdict per stage; exit 0 when every one holds, 1 otherwise.
+pub fn audit_cmd(a: AuditArgs) -> anyhow::Result<i32> {
+    use agmr_repro::stage::audit::{audit, Scope, Verdict};
+    let scope = match (&a.stage, a.all) {
+        (Some(n), _) => Scope::Stage(n.clone()),
+        (None, true) => Scope::All,
+        (None, false) => Scope::Default,
+    };
+    let t0 = std::time::Instant::now();
+    let r = audit(&a.dir, &scope, super::threads(a.threads), &mut |l: &str| println!("{l}"))?;
+    for p in &r.top {
+        println!("{p}");
+    }
+    println!("{:<40} {}", "results.ron", r.results);
+    let count = |f: &dyn Fn(&Verdict) -> bool| r.stages.iter().filter(|s| f(&s.verdict)).count();
+    println!(
+        "audit of {}: {} stages: {} verified, {} recomputed-identical, {} tampered, {} stale code version; {} other problem(s); {:.1} s",
+        a.dir.display(),
+        r.stages.len(),
+        count(&|v| *v == Verdict::Verified),
+        count(&|v| *v == Verdict::RecomputedIdentical),
+        count(&|v| matches!(v, Verdict::Tampered(_))),
+        count(&|v| matches!(v, Verdict::StaleCode(_))),
+        r.top.len() + usize::from(!r.results.ok()),
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(if r.ok() { 0 } else { 1 })
 }

@@ -16,15 +16,23 @@
 //! the same rule a stage may be taken from another run folder
 //! ([`RunOptions::reuse`], `repro run --reuse`).
 //!
-//! A stage is computed in `<name>.tmp/` and renamed into place once its
-//! record is written, so a killed run never leaves a half stage that looks
-//! whole; a training stage killed midway resumes from its newest checkpoint
-//! when the rerun has the same key.
+//! A run holds the folder's lock ([`lock::RunLock`]) from start to end: one
+//! writer per run folder. A stage is computed in `<name>.tmp-<pid>/` (a
+//! folder of this process alone) and renamed into place once its record is
+//! written, so a killed run never leaves a half stage that looks whole; a
+//! training stage killed midway resumes from its newest checkpoint when the
+//! rerun has the same key (the rerun, holding the lock, adopts the dead
+//! run's temporary folder).
 
+pub mod audit;
+pub mod clean;
 pub mod estimate;
 pub mod exec;
 pub mod ext;
+pub mod lock;
+pub mod platform;
 pub mod rollout;
+pub mod verify;
 
 use crate::hash::{sha256_bytes, sha256_file};
 use crate::spec::{Plan, RenderKind, StageKind, VictimKind};
@@ -169,7 +177,8 @@ pub struct RunOptions {
     /// Other run folders whose verified stages with the same key are copied
     /// in instead of being recomputed.
     pub reuse: Vec<PathBuf>,
-    /// Delete the run folder's stages first.
+    /// Delete the run folder's stages first (only what this program wrote:
+    /// [`clean::fresh`]).
     pub fresh: bool,
     /// Progress lines (stage started/finished).
     pub log: Box<dyn FnMut(&str)>,
@@ -305,10 +314,16 @@ pub const CODE_VERSION: u32 = 2;
 
 /// The key of a stage with the given inputs.
 pub fn stage_key(def: &StageDef, inputs: &[InputRef]) -> String {
+    stage_key_of_version(def, inputs, CODE_VERSION)
+}
+
+/// The key the code of version `code_version` gave the stage (for telling a
+/// stage of older code from a tampered one).
+pub fn stage_key_of_version(def: &StageDef, inputs: &[InputRef], code_version: u32) -> String {
     let cfg = ron::ser::to_string(&def.config).expect("stage configs serialise");
     let mut h = crate::hash::Hasher::new();
     h.bytes(b"agmr-repro/stage/v1");
-    h.u64(CODE_VERSION as u64);
+    h.u64(code_version as u64);
     h.bytes(cfg.as_bytes());
     for i in inputs {
         h.bytes(i.stage.as_bytes()).bytes(i.digest.as_bytes());
@@ -321,10 +336,23 @@ pub fn stage_dir(run: &Path, name: &str) -> PathBuf {
     run.join("stages").join(name)
 }
 
-/// Checks a stored stage against `key`; Ok(Some(record)) when it can be reused.
+/// Checks a stored stage against `key`; Ok(Some(record)) when it can be
+/// reused. Its record and outputs must be regular files inside the stage
+/// folder (no `..`, no absolute path, no symbolic link), every output must
+/// have its recorded sha256, and where the run folder's `manifest.ron` lists
+/// the stage with this key it must list the same outputs: an output edited
+/// together with its `stage.ron` is caught there, unless the manifest was
+/// edited too, which only re-execution (`repro audit`) can catch.
 fn verify(dir: &Path, name: &str, key: &str) -> std::result::Result<Option<StageRecord>, (String, String)> {
     let rec_path = dir.join("stage.ron");
-    let Ok(text) = std::fs::read_to_string(&rec_path) else { return Ok(None) };
+    if !dir.is_dir() || std::fs::symlink_metadata(dir).is_ok_and(|m| m.file_type().is_symlink()) {
+        return Ok(None);
+    }
+    let Ok(m) = std::fs::symlink_metadata(&rec_path) else { return Ok(None) };
+    if !m.file_type().is_file() {
+        return Err(("stage.ron".into(), "not a regular file".into()));
+    }
+    let text = verify::read_record(&rec_path, verify::MAX_RECORD_BYTES).map_err(|e| ("stage.ron".to_string(), e))?;
     let rec: StageRecord = match ron::from_str(&text) {
         Ok(r) => r,
         Err(e) => return Err(("stage.ron".into(), format!("unreadable record: {e}"))),
@@ -333,10 +361,14 @@ fn verify(dir: &Path, name: &str, key: &str) -> std::result::Result<Option<Stage
         return Ok(None);
     }
     for o in &rec.outputs {
-        match sha256_file(&dir.join(&o.file)) {
-            Ok(h) if h == o.sha256 => {}
-            Ok(h) => return Err((o.file.clone(), format!("sha256 {h}, recorded {}", o.sha256))),
-            Err(e) => return Err((o.file.clone(), format!("{e:#}"))),
+        verify::check_output(dir, o).map_err(|e| (o.file.clone(), e))?;
+    }
+    let run = dir.parent().and_then(Path::parent).unwrap_or(Path::new("."));
+    if let Ok(m) = verify::read_manifest(run) {
+        if let Some(listed) = m.stages.iter().find(|r| r.name == name && r.key == key) {
+            if listed.outputs != rec.outputs {
+                return Err(("stage.ron".into(), "its outputs are not the ones manifest.ron lists for this key (edited?)".into()));
+            }
         }
     }
     Ok(Some(rec))
@@ -386,11 +418,10 @@ pub fn standing(plan: &Plan, out: &Path, reuse: &[PathBuf]) -> Vec<(StageDef, St
 /// `results.ron`, the tables and figures, `manifest.ron` and `timings.ron`.
 pub fn run(plan: &Plan, out: &Path, mut opts: RunOptions) -> Result<RunOutcome> {
     let t_run = Instant::now();
+    clean::check_out_folder(out)?;
+    let _lock = lock::RunLock::acquire(out)?;
     if opts.fresh {
-        let s = out.join("stages");
-        if s.exists() {
-            std::fs::remove_dir_all(&s).with_context(|| format!("cannot remove {}", s.display()))?;
-        }
+        clean::fresh(&out.join("stages"))?;
     }
     std::fs::create_dir_all(out.join("stages")).with_context(|| format!("cannot create {}", out.display()))?;
     let plan_text = plan.canonical();
@@ -460,7 +491,8 @@ pub fn run(plan: &Plan, out: &Path, mut opts: RunOptions) -> Result<RunOutcome> 
     for r in records.iter().filter(|r| r.kind == StageKind::Render) {
         let dir = stage_dir(out, &r.name);
         for o in &r.outputs {
-            std::fs::copy(dir.join(&o.file), out.join(&o.file)).with_context(|| format!("copying {} to {}", o.file, out.display()))?;
+            let bytes = std::fs::read(dir.join(&o.file)).with_context(|| format!("copying {} to {}", o.file, out.display()))?;
+            write(&out.join(&o.file), &bytes)?;
             if o.file.ends_with(".md") {
                 md.push_str(&std::fs::read_to_string(dir.join(&o.file))?);
                 md.push('\n');
@@ -488,6 +520,7 @@ pub fn run(plan: &Plan, out: &Path, mut opts: RunOptions) -> Result<RunOutcome> 
     timings.total_s = t_run.elapsed().as_secs_f64();
     let tt = ron::ser::to_string_pretty(&timings, ron::ser::PrettyConfig::default())?;
     write(&out.join("timings.ron"), tt.as_bytes())?;
+    platform::Platform::here().write(out)?;
     Ok(RunOutcome { manifest, manifest_text, results_text, events, timings })
 }
 
@@ -506,12 +539,11 @@ fn copy_from(runs: &[PathBuf], dir: &Path, name: &str, key: &str, events: &mut V
             }
         };
         // Not with_extension: stage names contain dots (eps values).
-        let tmp = dir.with_file_name(format!("{name}.copy"));
-        for d in [tmp.as_path(), dir] {
-            if d.exists() {
-                std::fs::remove_dir_all(d).with_context(|| format!("cannot remove {}", d.display()))?;
-            }
+        let tmp = dir.with_file_name(format!("{name}.copy-{}", std::process::id()));
+        if tmp.exists() {
+            std::fs::remove_dir_all(&tmp).with_context(|| format!("cannot remove {}", tmp.display()))?;
         }
+        clean::remove_stage(dir)?;
         copy_dir(&src, &tmp)?;
         std::fs::rename(&tmp, dir).with_context(|| format!("cannot move {} to {}", tmp.display(), dir.display()))?;
         return Ok(Some((rec, r.clone())));
@@ -533,20 +565,29 @@ fn copy_dir(src: &Path, dst: &Path) -> Result<()> {
     Ok(())
 }
 
-/// Computes one stage into `<name>.tmp/` and moves it into place.
+/// Computes one stage into `<name>.tmp-<pid>/` and moves it into place.
 fn compute(def: &StageDef, key: &str, inputs: Vec<InputRef>, run: &Path, opts: &RunOptions) -> Result<StageRecord> {
     let dir = stage_dir(run, &def.name);
-    let tmp = run.join("stages").join(format!("{}.tmp", def.name));
-    // A killed training stage with the same key resumes from its checkpoints.
+    let tmp = run.join("stages").join(format!("{}.tmp-{}", def.name, std::process::id()));
     let pending = tmp.join("pending.key");
-    let resume = std::fs::read_to_string(&pending).map(|k| k.trim() == key).unwrap_or(false);
-    if !resume && tmp.exists() {
-        std::fs::remove_dir_all(&tmp).with_context(|| format!("cannot remove {}", tmp.display()))?;
-    }
+    // The outputs of another key, or corrupted ones; never a file of the user's.
+    clean::remove_stage(&dir)?;
+    // A killed training stage with the same key resumes from its checkpoints.
+    let resume = adopt_leftovers(&run.join("stages"), &def.name, key, &tmp)?;
     std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
     write(&pending, key.as_bytes())?;
     let ctx = exec::Ctx { run, base: &opts.base, threads: opts.threads, resume, progress: opts.progress };
-    let files = exec::compute(def, &ctx, &tmp)?;
+    let files = match exec::compute(def, &ctx, &tmp) {
+        Ok(f) => f,
+        Err(e) => {
+            // A training stage keeps its checkpoints to resume from; any other
+            // failed stage leaves nothing behind.
+            if !matches!(def.kind, StageKind::TrainVictim | StageKind::TrainAdversary | StageKind::Defend) {
+                let _ = std::fs::remove_dir_all(&tmp);
+            }
+            return Err(e);
+        }
+    };
     let mut outputs = Vec::with_capacity(files.len());
     for f in files {
         let sha256 = sha256_file(&tmp.join(&f))?;
@@ -556,16 +597,57 @@ fn compute(def: &StageDef, key: &str, inputs: Vec<InputRef>, run: &Path, opts: &
     let text = ron::ser::to_string_pretty(&rec, ron::ser::PrettyConfig::default().struct_names(true))?;
     write(&tmp.join("stage.ron"), text.as_bytes())?;
     let _ = std::fs::remove_file(&pending);
-    if dir.exists() {
-        std::fs::remove_dir_all(&dir).with_context(|| format!("cannot remove {}", dir.display()))?;
-    }
     std::fs::rename(&tmp, &dir).with_context(|| format!("cannot move {} to {}", tmp.display(), dir.display()))?;
     Ok(rec)
 }
 
+/// The temporary folders of stage `name` that killed runs left in `stages`
+/// (`<name>.tmp-<pid>`, `<name>.copy-<pid>`, and `<name>.tmp` of older
+/// versions). The caller
+/// holds the run's lock, so no live process writes them. The first one whose
+/// pending key is `key` becomes `tmp` (true: resume from it); the others are
+/// removed when they carry this program's marks (a `pending.key` or a
+/// `stage.ron`), and left alone otherwise.
+fn adopt_leftovers(stages: &Path, name: &str, key: &str, tmp: &Path) -> Result<bool> {
+    let mut resume = false;
+    let Ok(entries) = std::fs::read_dir(stages) else { return Ok(false) };
+    for e in entries.flatten() {
+        let file_name = e.file_name();
+        let Some(n) = file_name.to_str() else { continue };
+        if !n.strip_prefix(name).is_some_and(|rest| [".tmp", ".copy-"].iter().any(|p| rest.starts_with(p)) && clean::is_temporary(rest)) {
+            continue;
+        }
+        let old = e.path();
+        if !e.file_type().is_ok_and(|t| t.is_dir()) {
+            continue;
+        }
+        let pending = std::fs::read_to_string(old.join("pending.key")).ok();
+        if !resume && pending.as_deref().map(str::trim) == Some(key) {
+            if old != tmp {
+                std::fs::rename(&old, tmp).with_context(|| format!("cannot move {} to {}", old.display(), tmp.display()))?;
+            }
+            resume = true;
+        } else if pending.is_some() || old.join("stage.ron").is_file() {
+            std::fs::remove_dir_all(&old).with_context(|| format!("cannot remove {}", old.display()))?;
+        }
+    }
+    Ok(resume)
+}
+
+/// Writes `bytes` to `path` whole or not at all: into `<path>.tmp-<pid>`,
+/// then renamed over it, so a full disk or a kill never leaves a truncated
+/// file under the real name (and a symbolic link there is replaced, not
+/// followed).
 pub fn write(path: &Path, bytes: &[u8]) -> Result<()> {
     if let Some(d) = path.parent() {
         std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
     }
-    std::fs::write(path, bytes).with_context(|| format!("cannot write {}", path.display()))
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(format!(".tmp-{}", std::process::id()));
+    let tmp = PathBuf::from(tmp);
+    if let Err(e) = std::fs::write(&tmp, bytes) {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e).with_context(|| format!("cannot write {}", path.display()));
+    }
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))
 }
