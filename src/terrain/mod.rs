@@ -354,7 +354,7 @@ impl Fbm {
     /// and coordinate, not once per point (the same f32 operations, so the
     /// same bits as evaluating each point on its own).
     fn grid(&self, xs: &[f32], ys: &[f32], mut put: impl FnMut(usize, usize, f32)) {
-        let axes: Vec<(Vec<(usize, f32)>, Vec<(usize, f32)>)> = self
+        let axes: Vec<(Vec<Axis>, Vec<Axis>)> = self
             .octaves
             .iter()
             .map(|(f, _, lat)| (xs.iter().map(|x| axis(x * f, lat.x0)).collect(), ys.iter().map(|y| axis(y * f, lat.y0)).collect()))
@@ -376,16 +376,19 @@ impl Fbm {
     }
 }
 
+/// A coordinate's lattice cell index and smoothed weight along one axis.
+type Axis = (usize, f32);
+
 /// The lattice cell index and the smoothed weight of coordinate `u` on an
 /// axis whose lattice starts at `u0`.
-fn axis(u: f32, u0: f32) -> (usize, f32) {
+fn axis(u: f32, u0: f32) -> Axis {
     let fu = (u - u0).floor();
     (fu as usize, smoothstep(u - u0 - fu))
 }
 
 impl Lattice {
     /// Bilinear interpolation of the smoothed weights `(i, tu)`, `(j, tv)` (see `axis`).
-    fn at(&self, (i, tu): (usize, f32), (j, tv): (usize, f32)) -> f32 {
+    fn at(&self, (i, tu): Axis, (j, tv): Axis) -> f32 {
         let at = |i: usize, j: usize| self.values[j * self.nx + i];
         let a = at(i, j) + (at(i + 1, j) - at(i, j)) * tu;
         let b = at(i, j + 1) + (at(i + 1, j + 1) - at(i, j + 1)) * tu;
