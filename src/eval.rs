@@ -188,7 +188,7 @@ pub fn evaluate(
             }
             obs[k] = s.obs;
             if s.done {
-                res[k].fell = s.info.fell;
+                res[k].fell = s.info.fell();
                 res[k].fall = s.info.fall;
                 ended[k] = true;
             } else {

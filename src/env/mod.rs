@@ -122,11 +122,17 @@ pub struct StepInfo {
     pub ground: Option<f32>,
     /// Foot contacts, leg order.
     pub feet_contact: [bool; 4],
-    /// Whether the episode ended as a fall (`fall` says why).
-    pub fell: bool,
+    /// Why the episode ended as a fall; None when it did not.
     pub fall: Option<FallCause>,
     /// The episode reached its step limit.
     pub truncated: bool,
+}
+
+impl StepInfo {
+    /// Whether the episode ended as a fall.
+    pub fn fell(&self) -> bool {
+        self.fall.is_some()
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -338,7 +344,7 @@ impl Env {
         };
         let fell = fall.is_some();
         let truncated = !fell && self.step >= self.cfg.max_steps;
-        let info = StepInfo { vx, torques: self.torques, base_height: obs[0], base_pos, ground, feet_contact, fell, fall, truncated };
+        let info = StepInfo { vx, torques: self.torques, base_height: obs[0], base_pos, ground, feet_contact, fall, truncated };
         Ok(Step { obs, reward, done: fell || truncated, info })
     }
 
@@ -465,7 +471,7 @@ mod tests {
         e.world.bodies[base].set_translation(Vector::new(f32::NAN, 0.0, 0.5), true);
         let s = e.step(&[0.0; ACT_DIM]).expect("a broken state is a fall, not an error");
         assert_eq!(s.info.fall, Some(FallCause::NonFinite));
-        assert!(s.done && s.info.fell && !s.info.truncated);
+        assert!(s.done && s.info.fell() && !s.info.truncated);
         assert!(s.reward == 0.0 && s.obs.iter().all(|x| *x == 0.0));
     }
 

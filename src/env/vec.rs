@@ -150,7 +150,7 @@ impl VecEnv {
             b.terminal_obs.extend_from_slice(&s.obs);
             b.reward.push(s.reward);
             b.done.push(s.done);
-            b.fell.push(s.info.fell);
+            b.fell.push(s.info.fell());
             b.vx.push(s.info.vx);
             b.info.push(s.info);
         }

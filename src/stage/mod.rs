@@ -634,20 +634,13 @@ fn adopt_leftovers(stages: &Path, name: &str, key: &str, tmp: &Path) -> Result<b
     Ok(resume)
 }
 
-/// Writes `bytes` to `path` whole or not at all: into `<path>.tmp-<pid>`,
-/// then renamed over it, so a full disk or a kill never leaves a truncated
-/// file under the real name (and a symbolic link there is replaced, not
-/// followed).
+/// Writes `bytes` to `path` whole or not at all, creating its folder
+/// ([`crate::nn::io::write_atomic`]: a full disk or a kill never leaves a
+/// truncated file under the real name, and a symbolic link there is
+/// replaced, not followed).
 pub fn write(path: &Path, bytes: &[u8]) -> Result<()> {
     if let Some(d) = path.parent() {
         std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
     }
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(format!(".tmp-{}", std::process::id()));
-    let tmp = PathBuf::from(tmp);
-    if let Err(e) = std::fs::write(&tmp, bytes) {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(e).with_context(|| format!("cannot write {}", path.display()));
-    }
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))
+    crate::nn::io::write_atomic(path, bytes)
 }
