@@ -57,19 +57,37 @@ fn ppo_native_equals_qemu_nehalem() {
 const PPO_HASH: &str = "2e9f66086361668781f2421a1cbf7a2e9980591a82f564a6a5863b3c23f1f4d9";
 
 #[test]
-fn trains_on_the_real_env() {
-    // A smoke test of the VecEnv wiring: 1 iteration of 2 envs x 20 steps.
+fn trains_on_the_real_env_keeps_snapshots_and_logs_torque_outside_the_curve() {
+    // A smoke test of the VecEnv wiring: 3 iterations of 2 envs x 20 steps.
     use agmr_repro::rl::vecenv::{train, TrainConfig};
-    let mut cfg = TrainConfig { iterations: 1, ..TrainConfig::default() };
+    let mut cfg = TrainConfig { iterations: 3, checkpoint_every: 10, ..TrainConfig::default() };
     cfg.ppo.num_envs = 2;
     cfg.ppo.steps = 20;
     let out = tmp("vecenv");
-    let s = train(&cfg, &out, false, 1, &Default::default()).unwrap();
-    assert_eq!(s.iterations, 1);
+    let s = train(&cfg, &out, false, 1, &RunOpts { snapshots: vec![1], ..RunOpts::default() }).unwrap();
+    assert_eq!(s.iterations, 3);
     assert!(out.join("policy.safetensors.sha256").is_file());
+    // The snapshot after iteration 1 is kept beside the rolling checkpoints,
+    // and keeping it changes nothing.
+    assert!(out.join("snapshots/iter-000001.safetensors").is_file());
+    assert!(out.join("snapshots/iter-000001.safetensors.sha256").is_file());
+    let plain = tmp("vecenv-plain");
+    assert_eq!(train(&cfg, &plain, false, 1, &RunOpts::default()).unwrap().policy_sha256, s.policy_sha256);
+    assert!(!plain.join("snapshots").exists());
+    // log.csv has the torque RMS of the rollouts; curve.csv leaves it and the
+    // wall-clock column out.
     let log = std::fs::read_to_string(out.join("log.csv")).unwrap();
-    assert_eq!(log.lines().count(), 2, "{log}");
+    assert_eq!(log.lines().count(), 4, "{log}");
+    let header: Vec<&str> = log.lines().next().unwrap().split(',').collect();
+    assert_eq!(header[header.len() - 2..], ["torque_rms", "samples_per_s"]);
+    let tau: f64 = log.lines().nth(1).unwrap().split(',').nth(header.len() - 2).unwrap().parse().unwrap();
+    assert!(tau > 1.0 && tau < 80.0, "torque RMS {tau} N m");
+    agmr_repro::stage::exec::write_curve(&out).unwrap();
+    let curve = std::fs::read_to_string(out.join("curve.csv")).unwrap();
+    assert!(curve.starts_with("iteration,reward_per_step,vx,falls,episode_len,kl,lr,std,value_loss,surrogate_loss\n"), "{curve}");
+    assert_eq!(curve.lines().nth(1).unwrap().split(',').count(), header.len() - 2);
     let _ = std::fs::remove_dir_all(&out);
+    let _ = std::fs::remove_dir_all(&plain);
 }
 
 #[test]

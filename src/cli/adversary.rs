@@ -2,7 +2,6 @@
 
 use agmr_repro::defense::{defend, DefenseConfig};
 use agmr_repro::rl::adversary::{train_adversary, AdversaryConfig};
-use agmr_repro::rl::train::RunOpts;
 use anyhow::Context;
 use clap::Args;
 use std::path::PathBuf;
@@ -46,7 +45,7 @@ pub fn train_adversary_cmd(a: TrainAdversaryArgs) -> anyhow::Result<()> {
         cfg.attack.agmr_beta = agmr_repro::attack::agmr::BetaRule::Centered { gain };
     }
     let victim = super::train::load_victim(&a.victim)?;
-    let opts = RunOpts { progress: true, stop_at: None };
+    let opts = r.opts();
     let s = train_adversary(&cfg, victim, &r.out, r.resume, super::threads(r.threads), &opts).context("adversary training stage")?;
     super::print_run_summary(s.iterations, s.resumed_from, &s.weights_hash, "adversary", &s.result_path, &s.result_sha256);
     Ok(())
@@ -80,7 +79,7 @@ pub fn defend_cmd(a: DefendArgs) -> anyhow::Result<()> {
     if let Some(n) = r.checkpoint_every {
         cfg.checkpoint_every = n;
     }
-    let opts = RunOpts { progress: true, stop_at: None };
+    let opts = r.opts();
     let s = defend(&cfg, &a.victim, &a.adversary, &r.out, r.resume, super::threads(r.threads), &opts).context("defence stage")?;
     super::print_run_summary(s.iterations, s.resumed_from, &s.weights_hash, "policy", &s.result_path, &s.result_sha256);
     Ok(())

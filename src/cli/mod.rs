@@ -60,6 +60,11 @@ pub fn threads(flag: Option<usize>) -> usize {
 }
 
 impl RunArgs {
+    /// The run options of a training command: progress on, `--snapshots`.
+    fn opts(&self) -> agmr_repro::rl::train::RunOpts {
+        agmr_repro::rl::train::RunOpts { progress: true, snapshots: self.snapshots.clone(), ..Default::default() }
+    }
+
     /// The samples per iteration of `--envs` x `--steps` (each within its
     /// own bound) must be within `limits::MAX_SAMPLES` too.
     fn check(&self, envs: usize, steps: usize) -> anyhow::Result<()> {
@@ -97,6 +102,9 @@ pub struct RunArgs {
     checkpoint_every: Option<u64>,
     #[arg(long, value_parser = bounds::threads())]
     threads: Option<usize>,
+    /// Also keep the checkpoints after these iterations, in <out>/snapshots/ (e.g. 100,250,500).
+    #[arg(long, value_delimiter = ',', value_parser = bounds::iterations())]
+    snapshots: Vec<u64>,
 }
 
 /// Prints the RON summary of a training stage; `result` is the key of the

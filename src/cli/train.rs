@@ -6,7 +6,6 @@ use agmr_repro::env::EnvBuilder;
 use agmr_repro::rl::adversary::load_agmr_policy_config;
 use agmr_repro::rl::checkpoint;
 use agmr_repro::rl::ppo::Agent;
-use agmr_repro::rl::train::RunOpts;
 use agmr_repro::rl::vecenv::{train_from, TrainConfig};
 use agmr_repro::seed::SeedKey;
 use agmr_repro::terrain::TerrainKind;
@@ -53,7 +52,7 @@ pub fn train_cmd(a: TrainArgs) -> anyhow::Result<()> {
         }
         None => None,
     };
-    let s = train_from(&cfg, init.as_ref(), &r.out, r.resume, super::threads(r.threads), &RunOpts { progress: true, stop_at: None }).context("training stage")?;
+    let s = train_from(&cfg, init.as_ref(), &r.out, r.resume, super::threads(r.threads), &r.opts()).context("training stage")?;
     super::print_run_summary(s.iterations, s.resumed_from, &s.weights_hash, "policy", &s.policy_path, &s.policy_sha256);
     Ok(())
 }

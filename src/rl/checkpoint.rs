@@ -189,6 +189,19 @@ pub fn commit_with(run: &Path, iteration: u64, save: impl FnOnce(&Path) -> Resul
     Ok(p)
 }
 
+/// Copies checkpoint `p` (and its sidecar) to `<run>/snapshots/`, where
+/// [`commit_with`] never removes it.
+pub fn keep(run: &Path, p: &Path) -> Result<PathBuf> {
+    let d = run.join("snapshots");
+    std::fs::create_dir_all(&d).with_context(|| format!("cannot create {}", d.display()))?;
+    let q = d.join(p.file_name().context("a checkpoint path without a file name")?);
+    for (from, to) in [(p.to_path_buf(), q.clone()), (io::sha_path(p), io::sha_path(&q))] {
+        let bytes = std::fs::read(&from).with_context(|| format!("cannot read {}", from.display()))?;
+        io::write_atomic(&to, &bytes)?;
+    }
+    Ok(q)
+}
+
 /// The agent (networks and normaliser) of a checkpoint, e.g. to evaluate a
 /// run while it trains.
 pub fn load_agent(path: &Path) -> Result<(crate::rl::ppo::Agent, PpoConfig)> {

@@ -255,6 +255,9 @@ pub struct IterStats {
     pub value_loss: f64,
     /// Mean surrogate loss over minibatches.
     pub surrogate_loss: f64,
+    /// RMS joint torque (N m) over the rollout's steps and joints (0 for an
+    /// env that reports no step details).
+    pub torque_rms: f64,
 }
 
 /// The PPO learner: agent, optimiser, schedule and its random streams.
@@ -314,7 +317,7 @@ impl Ppo {
         let mut raw = env.reset_all()?;
         let mut ep_len = vec![0u64; n];
         let (mut ended, mut ended_len) = (0u64, 0u64);
-        let (mut rsum, mut vxsum) = (0.0f64, 0.0f64);
+        let (mut rsum, mut vxsum, mut tau2, mut tau_n) = (0.0f64, 0.0f64, 0.0f64, 0usize);
         for t in 0..t_len {
             if stop_at == Some(t) {
                 bail!("stopped at step {t} (test hook)");
@@ -354,6 +357,10 @@ impl Ppo {
                     r[e] = r[e] + self.cfg.gamma * v[i];
                 }
             }
+            for i in &s.info {
+                tau2 += i.torques.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>();
+                tau_n += i.torques.len();
+            }
             for e in 0..n {
                 rsum += s.reward[e] as f64;
                 vxsum += s.vx[e] as f64;
@@ -383,6 +390,7 @@ impl Ppo {
         let steps = (n * t_len) as f64;
         stats.reward_per_step = rsum / steps;
         stats.vx = vxsum / steps;
+        stats.torque_rms = if tau_n > 0 { (tau2 / tau_n as f64).sqrt() } else { 0.0 };
         stats.episode_len = if ended > 0 { ended_len as f64 / ended as f64 } else { f64::NAN };
         Ok(b)
     }

@@ -44,6 +44,9 @@ pub struct RunOpts {
     pub progress: bool,
     /// Tests only: fail at (iteration, step) as a kill there would.
     pub stop_at: Option<(u64, usize)>,
+    /// Iterations whose checkpoints are also kept, as `<out>/snapshots/iter-NNNNNN.safetensors`
+    /// (a checkpoint is written there whether or not `checkpoint_every` divides it).
+    pub snapshots: Vec<u64>,
 }
 
 /// What a finished run produced.
@@ -63,8 +66,10 @@ pub struct TrainSummary {
     pub resumed_from: u64,
 }
 
-/// The header of `<out>/log.csv`.
-pub const LOG_HEADER: &str = "iteration,reward_per_step,vx,falls,episode_len,kl,lr,std,value_loss,surrogate_loss,samples_per_s";
+/// Columns of `<out>/log.csv` that are diagnostics, not part of the training
+/// curve a stage pins (`curve.csv` leaves them out): the torque RMS of a
+/// victim's rollouts and the wall-clock throughput.
+pub const DIAGNOSTIC_COLUMNS: [&str; 2] = ["torque_rms", "samples_per_s"];
 
 /// The seed-tree node of the learner of run `seed`.
 pub fn learner_key(seed: u64) -> SeedKey {
@@ -82,6 +87,11 @@ pub trait Learner {
     fn log_columns(&self) -> &'static str;
     /// Those columns' values for one iteration.
     fn log_row(&self, stats: &Self::Stats) -> String;
+    /// Diagnostic columns written after [`Learner::log_columns`] (names from
+    /// [`DIAGNOSTIC_COLUMNS`]) and their values; none by default.
+    fn diagnostics(&self, _stats: &Self::Stats) -> Vec<(&'static str, String)> {
+        Vec::new()
+    }
     /// A short progress-bar message.
     fn progress(&self, stats: &Self::Stats) -> String;
     /// Env steps per iteration (for the samples_per_s column only).
@@ -117,6 +127,9 @@ impl Learner for Ppo {
             stats.value_loss,
             stats.surrogate_loss,
         )
+    }
+    fn diagnostics(&self, stats: &IterStats) -> Vec<(&'static str, String)> {
+        vec![("torque_rms", format!("{:.4}", stats.torque_rms))]
     }
     fn progress(&self, stats: &IterStats) -> String {
         format!("r/step {:.3}  vx {:.2}  falls {}", stats.reward_per_step, stats.vx, stats.falls)
@@ -220,8 +233,8 @@ pub fn run_loop<L: Learner, R: Rollout>(
         None => {}
     }
     let log_path = out.join("log.csv");
-    let header = format!("iteration,{},samples_per_s", learner.log_columns());
-    let mut log = open_log(&log_path, &header, start)?;
+    let mut header = format!("iteration,{}", learner.log_columns());
+    let mut log = None;
 
     let mut progress = Progress::new(opts.progress, start, iterations);
     let mut last = None;
@@ -230,14 +243,33 @@ pub fn run_loop<L: Learner, R: Rollout>(
         let stop = opts.stop_at.filter(|s| s.0 == it).map(|s| s.1);
         let stats = learner.iterate(env, stop).with_context(|| format!("iteration {it}"))?;
         let sps = learner.samples_per_iteration() as f64 / t0.elapsed().as_secs_f64();
-        writeln!(log, "{it},{},{sps:.1}", learner.log_row(&stats))
+        let diagnostics = learner.diagnostics(&stats);
+        let log = match &mut log {
+            Some(f) => f,
+            None => {
+                // The header is known once the first row's diagnostics are.
+                for (name, _) in &diagnostics {
+                    debug_assert!(DIAGNOSTIC_COLUMNS.contains(name), "{name} is not listed in DIAGNOSTIC_COLUMNS");
+                    header.push(',');
+                    header.push_str(name);
+                }
+                header.push_str(",samples_per_s");
+                log.insert(open_log(&log_path, &header, start)?)
+            }
+        };
+        let extra: String = diagnostics.iter().map(|(_, v)| format!(",{v}")).collect();
+        writeln!(log, "{it},{}{extra},{sps:.1}", learner.log_row(&stats))
             .and_then(|_| log.flush())
             .with_context(|| format!("cannot write {}", log_path.display()))?;
         let done = it + 1;
         progress.update(done, sps, &learner.progress(&stats));
-        if done % checkpoint_every == 0 || done == iterations {
+        let snapshot = opts.snapshots.contains(&done);
+        if done % checkpoint_every == 0 || done == iterations || snapshot {
             let state = env.save_state();
-            checkpoint::commit_with(out, done, |p| learner.save_checkpoint(p, done, state))?;
+            let p = checkpoint::commit_with(out, done, |p| learner.save_checkpoint(p, done, state))?;
+            if snapshot {
+                checkpoint::keep(out, &p)?;
+            }
         }
         last = Some(stats);
     }

@@ -182,20 +182,21 @@ pub struct EvalOutput {
     pub per_episode: Vec<EpisodeResult>,
 }
 
-/// Writes `curve.csv`: `log.csv` without the wall-clock column
-/// (`samples_per_s`, always last).
+/// Writes `curve.csv`: `log.csv` without its diagnostic columns
+/// (`rl::train::DIAGNOSTIC_COLUMNS`: torque RMS and the wall-clock
+/// `samples_per_s`, always last), so the stage pins the learning curve only.
 pub fn write_curve(dir: &Path) -> Result<()> {
-    let log = std::fs::read_to_string(dir.join("log.csv")).with_context(|| format!("cannot read {}", dir.join("log.csv").display()))?;
-    let mut out = String::new();
-    let header = log.lines().next().unwrap_or("");
-    if !header.ends_with(",samples_per_s") {
-        bail!("{}: the log's last column is not samples_per_s", dir.join("log.csv").display());
+    let path = dir.join("log.csv");
+    let log = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    let header: Vec<&str> = log.lines().next().unwrap_or("").split(',').collect();
+    if header.last() != Some(&"samples_per_s") {
+        bail!("{}: the log's last column is not samples_per_s", path.display());
     }
+    let keep: Vec<bool> = header.iter().map(|c| !crate::rl::train::DIAGNOSTIC_COLUMNS.contains(c)).collect();
+    let mut out = String::new();
     for line in log.lines() {
-        match line.rfind(',') {
-            Some(i) => out.push_str(&line[..i]),
-            None => out.push_str(line),
-        }
+        let cells: Vec<&str> = line.split(',').zip(&keep).filter(|(_, k)| **k).map(|(c, _)| c).collect();
+        out.push_str(&cells.join(","));
         out.push('\n');
     }
     super::write(&dir.join(CURVE), out.as_bytes())
