@@ -270,16 +270,24 @@ pub struct AttackRecord {
 pub struct Attacked<'a> {
     pub agent: &'a crate::rl::ppo::Agent,
     pub attack: Option<Box<dyn crate::attack::Attack>>,
-    /// The largest |eta_i| applied so far.
+    /// The largest |eta_i| applied so far (in the budget's units).
     pub max_abs_perturbation: f32,
     /// Per-step records when `Some`.
     pub records: Option<Vec<AttackRecord>>,
+    /// Raw-unit budgets (`attack::EpsUnits`): the weights and eps; None for normalised units.
+    raw: Option<(Vec<f32>, f32)>,
     steps: Vec<u32>,
 }
 
 impl<'a> Attacked<'a> {
     pub fn new(agent: &'a crate::rl::ppo::Agent, attack: Option<Box<dyn crate::attack::Attack>>, record: bool) -> Self {
-        Self { agent, attack, max_abs_perturbation: 0.0, records: record.then(Vec::new), steps: Vec::new() }
+        Self { agent, attack, max_abs_perturbation: 0.0, records: record.then(Vec::new), raw: None, steps: Vec::new() }
+    }
+
+    /// Measures the budget in `units` (the attack's `eps_units`, with its `eps`).
+    pub fn units(mut self, units: &crate::attack::EpsUnits, eps: f32) -> Self {
+        self.raw = units.raw_weights(OBS_DIM).map(|w| (w, eps));
+        self
     }
 }
 
@@ -289,11 +297,26 @@ impl Controller for Attacked<'_> {
         let Some(attack) = self.attack.as_mut() else {
             return Ok(self.agent.policy.mean.infer(&clean, active.len()));
         };
-        let p = attack.perturb(&self.agent.policy, &clean);
-        anyhow::ensure!(p.obs.len() == clean.len(), "attack {} returned {} values for {}", attack.name(), p.obs.len(), clean.len());
+        // `adv`: what the victim sees; `base`/`moved`: the budget's units.
+        let (p, adv, base, moved) = match &self.raw {
+            None => {
+                let p = attack.perturb(&self.agent.policy, &clean);
+                let adv = p.obs.clone();
+                (p, adv, &clean[..], None)
+            }
+            Some((w, eps)) => {
+                let view = crate::attack::units::RawView::new(&self.agent.policy, &self.agent.norm, w.clone());
+                let p = attack.perturb(&view, &view.to_z(obs));
+                anyhow::ensure!(p.obs.len() == obs.len(), "attack {} returned {} values for {}", attack.name(), p.obs.len(), obs.len());
+                let raw = view.project_raw(obs, &p.obs, *eps);
+                (p, self.agent.norm.normalise(&raw), obs, Some(raw))
+            }
+        };
+        anyhow::ensure!(adv.len() == clean.len(), "attack {} returned {} values for {}", attack.name(), adv.len(), clean.len());
+        let moved = moved.as_deref().unwrap_or(&adv);
         let d = OBS_DIM;
         for (row, &k) in active.iter().enumerate() {
-            let eta: Vec<f32> = (0..d).map(|j| (p.obs[row * d + j] - clean[row * d + j]).abs()).collect();
+            let eta: Vec<f32> = (0..d).map(|j| (moved[row * d + j] - base[row * d + j]).abs()).collect();
             let m = eta.iter().cloned().fold(0.0f32, f32::max);
             anyhow::ensure!(m.is_finite(), "attack {} produced a non-finite perturbation", attack.name());
             self.max_abs_perturbation = self.max_abs_perturbation.max(m);
@@ -311,7 +334,7 @@ impl Controller for Attacked<'_> {
                 });
             }
         }
-        Ok(self.agent.policy.mean.infer(&p.obs, active.len()))
+        Ok(self.agent.policy.mean.infer(&adv, active.len()))
     }
 }
 

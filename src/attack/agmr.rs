@@ -374,12 +374,19 @@ pub fn agmr_perturb(
     params: &AgmrParams,
 ) -> (Vec<f32>, Vec<f32>) {
     let d = victim.obs_dim();
-    let n = rows(victim, obs);
+    rows(victim, obs);
     assert_eq!(mask.len(), obs.len(), "AGMR: mask has the wrong length");
     let g = agmr_grad(victim, obs, action, noise, params.scale);
+    agmr_apply(obs, &g, mask, params, d)
+}
+
+/// Eqs. 8-10 and 6 from the gradient `g` (Eq. 7) and the 0/1 `mask`, both
+/// n * dim: beta per row, then `s + eta` projected onto the ball.
+pub fn agmr_apply(obs: &[f32], g: &[f32], mask: &[f32], params: &AgmrParams, dim: usize) -> (Vec<f32>, Vec<f32>) {
+    let n = obs.len() / dim;
     let beta: Vec<f32> =
-        (0..n).map(|i| agmr_beta(&g[i * d..(i + 1) * d], &mask[i * d..(i + 1) * d], params.p, params.beta)).collect();
-    let eta = agmr_eta(&g, mask, &beta, params.eps, d);
+        (0..n).map(|i| agmr_beta(&g[i * dim..(i + 1) * dim], &mask[i * dim..(i + 1) * dim], params.p, params.beta)).collect();
+    let eta = agmr_eta(g, mask, &beta, params.eps, dim);
     let adv = obs.iter().zip(&eta).map(|(&s, &e)| project(s, s + e, params.eps)).collect();
     (adv, beta)
 }
@@ -417,19 +424,12 @@ impl Attack for Agmr {
         let n = rows(victim, obs);
         let d = victim.obs_dim();
         assert_eq!(self.policy.obs_dim(), d, "AGMR mask network width does not match the victim's obs_dim");
-        let probs = self.policy.probs(obs);
+        // The mask network sees the observation as the victim's networks do
+        // (normalised), whatever units the attack works in.
+        let probs = self.policy.probs(&victim.features(obs));
         let mask = if self.cfg.agmr_sample { sample_mask(&probs, &mut self.rng) } else { mode_mask(&probs) };
         let noise = normals(&mut self.rng, n * d);
-        let mut action = victim.mean(obs);
-        if self.cfg.agmr_sample_action {
-            let std = victim.std();
-            let na = victim.act_dim();
-            assert_eq!(std.len(), na, "victim std has the wrong length");
-            let xi = normals(&mut self.rng, n * na);
-            for (k, a) in action.iter_mut().enumerate() {
-                *a = *a + std[k % na] * xi[k];
-            }
-        }
+        let action = super::reference(victim, obs, self.cfg.agmr_reference(), &mut self.rng);
         let (adv, beta) = agmr_perturb(victim, obs, &action, &mask, &noise, &self.cfg.agmr_params());
         Perturbation { obs: adv, beta: Some(beta), mask: Some(mask) }
     }

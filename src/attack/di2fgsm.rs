@@ -6,7 +6,8 @@
 //!
 //! Arguments (from [`AttackConfig`]): `eps` (0.125), `alpha_frac` (0.25, so
 //! alpha = eps/4), `steps` (10), `di_decay` (0.0: torchattacks' default, no
-//! momentum), `di_resize` (0.9), `di_prob` (0.5), `grad_start_std` (0.001).
+//! momentum), `di_resize` (0.9), `di_prob` (0.5), `grad_start_std` (0.001),
+//! `di_transform` (`State`).
 //! torchattacks' `random_start` (default False) is not offered: the start
 //! below replaces it.
 //!
@@ -27,6 +28,12 @@
 //!   U(-1, 1)` per dimension scaled by the removed share `1 - r` (the random
 //!   "padding" offset; at most 0.1 normalised units with the default, below
 //!   eps). Its Jacobian is `r * I`, so `g = r * grad J(T(adv))`;
+//! - `di_transform: Bounded` (not torchattacks') transforms the perturbation
+//!   instead of the state, `T(x) = s + r (x - s) + (1 - r) eps u`, so the
+//!   point the gradient is taken at stays in the eps-ball; the default
+//!   shrinks the whole state by up to 10%, which in normalised units moves it
+//!   by far more than eps (and towards the running mean, which is why this
+//!   attack leads the gradient baselines). Same Jacobian `r I`, same draws;
 //! - the coin is drawn per row (per sample, as in the paper's `T(X; p)`), not
 //!   once per batch as torchattacks' implementation does;
 //! - zero gradient at the clean point: untransformed rows at the first step
@@ -41,7 +48,7 @@
 //!   uniforms for `u`.
 
 use super::{
-    gaussian_start, normalise_rows_l1mean, rows, sign_step, sqdist_grad_unit, uniform01, uniform_sym,
+    gaussian_start, normalise_rows_l1mean, DiTransform, rows, sign_step, sqdist_grad_unit, uniform01, uniform_sym,
     Attack, AttackConfig, Perturbation, Victim,
 };
 use rand_chacha::ChaCha8Rng;
@@ -68,7 +75,7 @@ impl Attack for Di2Fgsm {
         let d = victim.obs_dim();
         let (eps, alpha, decay) = (self.cfg.eps, self.cfg.alpha(), self.cfg.di_decay);
         let (prob, lo) = (self.cfg.di_prob, self.cfg.di_resize);
-        let target = victim.mean(obs);
+        let target = super::reference(victim, obs, self.cfg.reference, &mut self.rng);
         let mut adv = gaussian_start(&mut self.rng, obs, self.cfg.grad_start_std, eps);
         let mut m = vec![0.0f32; obs.len()];
         let mut x = vec![0.0f32; obs.len()];
@@ -79,8 +86,13 @@ impl Attack for Di2Fgsm {
                 if uniform01(&mut self.rng) < prob {
                     let r = lo + (1.0 - lo) * uniform01(&mut self.rng);
                     let share = 1.0 - r;
+                    let si = &obs[i * d..(i + 1) * d];
                     for j in 0..d {
-                        xi[j] = r * a[j] + share * uniform_sym(&mut self.rng, 1.0);
+                        let u = uniform_sym(&mut self.rng, 1.0);
+                        xi[j] = match self.cfg.di_transform {
+                            DiTransform::State => r * a[j] + share * u,
+                            DiTransform::Bounded => si[j] + r * (a[j] - si[j]) + share * (eps * u),
+                        };
                     }
                     scale[i] = r;
                 } else {

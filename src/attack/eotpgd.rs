@@ -63,7 +63,7 @@ impl Attack for EotPgd {
         let na = victim.act_dim();
         let (eps, alpha) = (self.cfg.eps, self.cfg.alpha());
         let sigma = self.cfg.eot_std * eps;
-        let target = victim.mean(obs);
+        let target = super::reference(victim, obs, self.cfg.reference, &mut self.rng);
         let std = match self.cfg.eot_noise {
             EotNoise::Policy => {
                 let s = victim.std();

@@ -49,7 +49,7 @@ impl Attack for Fgsm {
     fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {
         rows(victim, obs);
         let eps = self.cfg.eps;
-        let target = victim.mean(obs);
+        let target = super::reference(victim, obs, self.cfg.reference, &mut self.rng);
         let s0 = gaussian_start(&mut self.rng, obs, self.cfg.grad_start_std, eps);
         let g = sqdist_grad_unit(victim, &s0, &target);
         let out = obs.iter().zip(&g).map(|(&s, &gi)| project(s, s + eps * sign(gi), eps)).collect();

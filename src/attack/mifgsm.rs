@@ -50,7 +50,7 @@ impl Attack for MiFgsm {
         rows(victim, obs);
         let d = victim.obs_dim();
         let (eps, alpha, decay) = (self.cfg.eps, self.cfg.alpha(), self.cfg.decay);
-        let target = victim.mean(obs);
+        let target = super::reference(victim, obs, self.cfg.reference, &mut self.rng);
         let mut adv = gaussian_start(&mut self.rng, obs, self.cfg.grad_start_std, eps);
         let mut m = vec![0.0f32; obs.len()];
         for _ in 0..self.cfg.steps {

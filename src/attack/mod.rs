@@ -8,15 +8,21 @@
 //!
 //! Conventions shared by every attack:
 //! - Observations are the victim's NORMALISED observations, `n * obs_dim`
-//!   row-major; the budget `eps` is in those units.
+//!   row-major; the budget `eps` is in those units. With `eps_units: Raw` (or
+//!   `PerDim`) the evaluation hands the attack a [`units::RawView`] of the
+//!   victim instead, whose observations are raw, so the same code attacks in
+//!   the observation's own units.
 //! - The ball is the L-inf ball of radius `eps` around the TRUE state `s`;
 //!   there is no [0, 1] clamp (that is an image-only constraint). The
 //!   projection ([`project`]) guarantees that the f32 difference
 //!   `adv - s` lies in `[-eps, eps]` exactly, with no tolerance.
 //! - The loss climbed is the squared distance between the perturbed and the
 //!   clean mean action, `sum_j (mu_j(s') - mu_j(s))^2` (TPGD: the KL between
-//!   the two Gaussians, i.e. weights `1 / (2 std_j^2)`); the clean action is a
-//!   constant (not differentiated), like torchattacks' labels.
+//!   the two Gaussians, i.e. weights `1 / (2 std_j^2)`); the reference action
+//!   is the clean mean, a constant (not differentiated) like torchattacks'
+//!   labels. With `reference: Sample` it is a sample of the victim's policy
+//!   ([`reference`]), whose n * act_dim normals every baseline draws first,
+//!   before the draws its file lists.
 //! - `sign(0) = 0` and `sign(NaN) = 0` ([`sign`]).
 //! - Randomness comes only from the attack's own ChaCha8 stream, in the draw
 //!   order its file documents: uniforms by [`uniform01`] (24 random bits),
@@ -36,6 +42,7 @@ use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
 pub mod agmr;
+pub mod agmr_bound;
 pub mod di2fgsm;
 pub mod eotpgd;
 pub mod fgsm;
@@ -45,6 +52,7 @@ pub mod pgd;
 pub mod random;
 pub mod rfgsm;
 pub mod tpgd;
+pub mod units;
 pub mod victim;
 
 pub use agmr::{AgmrParams, AgmrPolicy, BetaRule, MaskLayer};
@@ -62,6 +70,11 @@ pub trait Victim: Sync {
     /// dL_i/ds_i (n*34). With w = 1 this is the squared distance; with
     /// w_j = 1/(2 std_j^2) it is KL between two Gaussians of equal std.
     fn sqdist_grad(&self, obs: &[f32], target: &[f32], w: &[f32]) -> (Vec<f32>, Vec<f32>);
+    /// The observations as the victim's own networks take them (normalised);
+    /// an attack working in other units ([`units::RawView`]) maps them here.
+    fn features(&self, obs: &[f32]) -> Vec<f32> {
+        obs.to_vec()
+    }
 }
 
 /// One attack: a stateful object (it owns its random stream).
@@ -143,6 +156,94 @@ pub struct AttackConfig {
     pub agmr_sample_action: bool,
     /// AGMR: how beta is computed from the gradient norms (default: Eq. 10 as written).
     pub agmr_beta: BetaRule,
+    /// What `eps` is measured in (default: normalised units). Settings the
+    /// paper leaves open are not written out at their defaults, so a stage
+    /// key that does not use them is the one it had before they existed.
+    #[serde(skip_serializing_if = "EpsUnits::is_normalised")]
+    pub eps_units: EpsUnits,
+    /// The reference action `a` of every baseline's loss: the clean mean
+    /// (default) or a sample of the victim's policy (AGMR: `agmr_sample_action`, or this).
+    #[serde(skip_serializing_if = "Reference::is_mean")]
+    pub reference: Reference,
+    /// DI2-FGSM: what its input transform acts on (default: the state).
+    #[serde(skip_serializing_if = "DiTransform::is_state")]
+    pub di_transform: DiTransform,
+    /// `agmr-oracle`: the observation dimensions of its fixed mask (indices into `env::OBS_NAMES`).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub agmr_oracle_dims: Vec<usize>,
+    /// `agmr-topk`: the mask is the k dimensions of largest |g| per row (default 8).
+    #[serde(skip_serializing_if = "is_default_topk")]
+    pub agmr_topk: usize,
+}
+
+/// What an attack's budget `eps` is measured in.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub enum EpsUnits {
+    /// The victim's normalised observation (each dimension divided by its
+    /// running std): the ball is `|s'_j - s_j| <= eps` after normalisation.
+    #[default]
+    Normalised,
+    /// The observation's own units (m, rad, m/s, ...), before normalisation:
+    /// the ball is `|raw'_j - raw_j| <= eps`.
+    Raw,
+    /// Raw units with a budget of `eps * w_j` on dimension j (34 values >= 0;
+    /// 0 leaves a dimension untouched).
+    PerDim(Vec<f32>),
+}
+
+impl EpsUnits {
+    fn is_normalised(&self) -> bool {
+        *self == EpsUnits::Normalised
+    }
+
+    /// The raw-unit budget weights (`None` for normalised units).
+    pub fn raw_weights(&self, dim: usize) -> Option<Vec<f32>> {
+        match self {
+            EpsUnits::Normalised => None,
+            EpsUnits::Raw => Some(vec![1.0; dim]),
+            EpsUnits::PerDim(w) => Some(w.clone()),
+        }
+    }
+}
+
+/// The reference action of an attack's loss `|mu(s') - a|^2`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub enum Reference {
+    /// `a = mu(s)`, the clean mean action (deterministic, like a classifier's label).
+    #[default]
+    Mean,
+    /// `a ~ N(mu(s), std^2)`, a sample of the victim's policy (Eq. 6's `a ~ mu(.|s)`).
+    Sample,
+}
+
+impl Reference {
+    fn is_mean(&self) -> bool {
+        *self == Reference::Mean
+    }
+}
+
+/// What DI2-FGSM's random transform `T` acts on.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub enum DiTransform {
+    /// `T(x) = r x + (1 - r) u`: the state shrinks towards the running mean
+    /// (in normalised units) and shifts; `T(x)` may leave the eps-ball.
+    #[default]
+    State,
+    /// `T(x) = s + r (x - s) + (1 - r) eps u`: the same rescale and shift of
+    /// the perturbation only, so `T(x)` stays inside the eps-ball.
+    Bounded,
+}
+
+impl DiTransform {
+    fn is_state(&self) -> bool {
+        *self == DiTransform::State
+    }
+}
+
+const DEFAULT_TOPK: usize = 8;
+
+fn is_default_topk(k: &usize) -> bool {
+    *k == DEFAULT_TOPK
 }
 
 impl Default for AttackConfig {
@@ -165,6 +266,11 @@ impl Default for AttackConfig {
             agmr_sample: true,
             agmr_sample_action: false,
             agmr_beta: BetaRule::Paper,
+            eps_units: EpsUnits::Normalised,
+            reference: Reference::Mean,
+            di_transform: DiTransform::State,
+            agmr_oracle_dims: Vec::new(),
+            agmr_topk: DEFAULT_TOPK,
         }
     }
 }
@@ -215,7 +321,28 @@ impl AttackConfig {
         if let BetaRule::Centered { gain } = self.agmr_beta {
             ensure!(fin(gain) && gain > 0.0, "attack.agmr_beta Centered gain must be > 0, got {gain}");
         }
+        if let EpsUnits::PerDim(w) = &self.eps_units {
+            let d = crate::env::OBS_DIM;
+            ensure!(w.len() == d, "attack.eps_units PerDim needs {d} weights, got {}", w.len());
+            ensure!(w.iter().all(|&x| fin(x) && x >= 0.0), "attack.eps_units PerDim weights must be finite and >= 0");
+        }
+        let d = crate::env::OBS_DIM;
+        ensure!(
+            self.agmr_oracle_dims.iter().all(|&j| j < d),
+            "attack.agmr_oracle_dims must be observation indices below {d}, got {:?}",
+            self.agmr_oracle_dims
+        );
+        ensure!((1..=d).contains(&self.agmr_topk), "attack.agmr_topk must be in 1..={d}, got {}", self.agmr_topk);
         Ok(())
+    }
+
+    /// AGMR's reference action: a sample when `agmr_sample_action` or `reference` asks for one.
+    pub fn agmr_reference(&self) -> Reference {
+        if self.agmr_sample_action {
+            Reference::Sample
+        } else {
+            self.reference
+        }
     }
 
     /// The AGMR parameters of this config.
@@ -227,6 +354,15 @@ impl AttackConfig {
 /// Every attack's registry name, in the paper's table order.
 pub const NAMES: [&str; 10] =
     ["random", "fgsm", "di2fgsm", "mifgsm", "nifgsm", "rfgsm", "pgd", "tpgd", "eotpgd", "agmr"];
+
+/// Attacks beyond the paper's table: AGMR's upper bounds (a fixed oracle
+/// mask, and the top-k gradient dimensions), which need no trained network.
+pub const VARIANTS: [&str; 2] = ["agmr-oracle", "agmr-topk"];
+
+/// Whether `name` is an attack of [`NAMES`] or [`VARIANTS`].
+pub fn known(name: &str) -> bool {
+    NAMES.contains(&name) || VARIANTS.contains(&name)
+}
 
 /// Builds the attack named `name` (one of [`NAMES`]) with its own random
 /// stream `rng`. `agmr` is the trained mask network, required for "agmr" and
@@ -253,7 +389,12 @@ pub fn build(
             let p = agmr.ok_or_else(|| anyhow::anyhow!("attack \"agmr\" needs a trained mask policy (AgmrPolicy)"))?;
             Box::new(agmr::Agmr::new(c, rng, p)?)
         }
-        other => anyhow::bail!("unknown attack {other:?}; known: {}", NAMES.join(", ")),
+        "agmr-oracle" => {
+            anyhow::ensure!(!c.agmr_oracle_dims.is_empty(), "attack \"agmr-oracle\" needs attack.agmr_oracle_dims (its fixed mask)");
+            Box::new(agmr_bound::AgmrBound::new(c, rng, agmr_bound::MaskSource::Oracle))
+        }
+        "agmr-topk" => Box::new(agmr_bound::AgmrBound::new(c, rng, agmr_bound::MaskSource::TopK)),
+        other => anyhow::bail!("unknown attack {other:?}; known: {}, {}", NAMES.join(", "), VARIANTS.join(", ")),
     })
 }
 
@@ -347,6 +488,23 @@ pub fn rows(victim: &dyn Victim, obs: &[f32]) -> usize {
     assert!(d > 0, "victim obs_dim is 0");
     assert_eq!(obs.len() % d, 0, "obs length {} is not a multiple of obs_dim {d}", obs.len());
     obs.len() / d
+}
+
+/// The reference action `a` of an attack's loss for every row of `obs`:
+/// `mu(s)`, or with [`Reference::Sample`] `mu(s) + std * xi`, `xi` being
+/// n * act_dim normals drawn from `rng` (row-major).
+pub fn reference(victim: &dyn Victim, obs: &[f32], how: Reference, rng: &mut ChaCha8Rng) -> Vec<f32> {
+    let mut a = victim.mean(obs);
+    if how == Reference::Sample {
+        let std = victim.std();
+        let na = victim.act_dim();
+        assert_eq!(std.len(), na, "victim std has the wrong length");
+        let xi = normals(rng, a.len());
+        for (k, ak) in a.iter_mut().enumerate() {
+            *ak = *ak + std[k % na] * xi[k];
+        }
+    }
+    a
 }
 
 /// The gradient of the squared distance `sum_j (mu_j(x) - target_j)^2` at `x`.

@@ -41,7 +41,7 @@ impl Attack for Pgd {
     fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {
         rows(victim, obs);
         let (eps, alpha) = (self.cfg.eps, self.cfg.alpha());
-        let target = victim.mean(obs);
+        let target = super::reference(victim, obs, self.cfg.reference, &mut self.rng);
         let mut adv = uniform_start(&mut self.rng, obs, eps);
         for _ in 0..self.cfg.steps {
             let g = sqdist_grad_unit(victim, &adv, &target);

@@ -52,7 +52,7 @@ impl Attack for Tpgd {
     fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {
         rows(victim, obs);
         let (eps, alpha) = (self.cfg.eps, self.cfg.alpha());
-        let target = victim.mean(obs);
+        let target = super::reference(victim, obs, self.cfg.reference, &mut self.rng);
         let w = kl_weights(&victim.std());
         assert_eq!(w.len(), victim.act_dim(), "victim std has the wrong length");
         let mut adv = gaussian_start(&mut self.rng, obs, self.cfg.tpgd_start_std, eps);

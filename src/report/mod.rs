@@ -53,6 +53,8 @@ pub fn method_name(a: &str) -> &str {
         "tpgd" => "TPGD",
         "eotpgd" => "EOT-PGD",
         "agmr" => "AGMR",
+        "agmr-oracle" => "AGMR (oracle mask)",
+        "agmr-topk" => "AGMR (top-k mask)",
         other => other,
     }
 }

@@ -167,6 +167,10 @@ impl AdversaryConfig {
         ensure!(self.clip > 0.0, "adversary.clip must be > 0");
         ensure!((0.0..=1.0).contains(&self.gamma) && (0.0..=1.0).contains(&self.lambda), "adversary: gamma and lambda must be in [0, 1]");
         ensure!(self.attack.agmr_sample, "adversary.attack.agmr_sample must be true: PPO trains on sampled masks");
+        ensure!(
+            self.attack.eps_units == crate::attack::EpsUnits::Normalised,
+            "adversary.attack.eps_units must be Normalised: the adversary trains in normalised units (evaluate a trained mask in raw units instead)"
+        );
         self.attack.validate()
     }
 

@@ -81,6 +81,26 @@ impl Normaliser {
             .collect()
     }
 
+    /// The derivative of [`Normaliser::normalise`] element-wise: `1 / sd_j`,
+    /// or 0 where the clip holds the value (an attack's gradient through the
+    /// normaliser, `attack::units`).
+    pub fn slope(&self, x: &[f32]) -> Vec<f32> {
+        let d = self.dim();
+        assert_eq!(x.len() % d, 0);
+        x.iter()
+            .enumerate()
+            .map(|(k, &v)| {
+                let j = k % d;
+                let sd = (self.var[j] + 1e-8).sqrt();
+                let z = ((v as f64 - self.mean[j]) / sd) as f32;
+                match self.clip {
+                    Some(c) if !(z > -c && z < c) => 0.0,
+                    _ => (1.0 / sd) as f32,
+                }
+            })
+            .collect()
+    }
+
     /// `update` (when training) then `normalise`, as raisim's `observe`.
     pub fn observe(&mut self, x: &[f32], update: bool) -> Vec<f32> {
         if update {

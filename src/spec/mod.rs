@@ -465,8 +465,8 @@ fn check_attacks(attacks: &[String]) -> Result<(), String> {
         return Err("no attacks (use \"none\" for the clean victim)".into());
     }
     for a in attacks {
-        if a != "none" && !attack::NAMES.contains(&a.as_str()) {
-            return Err(format!("unknown attack {a:?}; known: none, {}", attack::NAMES.join(", ")));
+        if a != "none" && !attack::known(a) {
+            return Err(format!("unknown attack {a:?}; known: none, {}, {}", attack::NAMES.join(", "), attack::VARIANTS.join(", ")));
         }
     }
     let mut s = attacks.to_vec();

@@ -88,7 +88,11 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
                     Some(attack::build(attack, cfg, root.child("attack").stream(attack), policy)?)
                 }
             };
-            let mut ctrl = Recording { inner: Attacked::new(&agent, att, *record), keep: *rollout_episodes, obs: vec![Vec::new(); *rollout_episodes] };
+            let mut inner = Attacked::new(&agent, att, *record);
+            if let Some(cfg) = config {
+                inner = inner.units(&cfg.eps_units, cfg.eps);
+            }
+            let mut ctrl = Recording { inner, keep: *rollout_episodes, obs: vec![Vec::new(); *rollout_episodes] };
             let mut steps = Vec::new();
             let s = eval::evaluate(&builder, *episodes, *resamples, &eval_key(*seed), &pool, &mut ctrl, record.then_some(&mut steps))?;
             let out = EvalOutput {

@@ -1,0 +1,204 @@
+//! The attack settings the paper leaves open (`attack::AttackConfig`'s
+//! `eps_units`, `reference`, `di_transform`) and AGMR's upper bounds
+//! (`agmr-oracle`, `agmr-topk`), on the committed flat victim.
+
+mod common;
+
+fn root() -> std::path::PathBuf {
+    std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+use agmr_repro::attack::agmr::{agmr_grad, AgmrPolicy};
+use agmr_repro::attack::units::RawView;
+use agmr_repro::attack::{self, AttackConfig, DiTransform, EpsUnits, Reference, Victim, NAMES, VARIANTS};
+use agmr_repro::env::OBS_DIM;
+use agmr_repro::rl::ppo::Agent;
+use rand_chacha::rand_core::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+fn victim() -> Agent {
+    Agent::load(&root().join("assets/victims/flat.safetensors")).unwrap().0
+}
+
+/// `rows` raw observations around the victim's running mean (a few beyond
+/// the normaliser's clip, so the clipped gradient is exercised too).
+fn raw_states(agent: &Agent, rows: usize, seed: u64) -> Vec<f32> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let n = &agent.norm;
+    (0..rows * OBS_DIM)
+        .map(|k| {
+            let j = k % OBS_DIM;
+            let z = attack::std_normal(&mut rng);
+            let z = if k % 97 == 0 { 14.0 * z.signum() } else { 1.5 * z };
+            (n.mean[j] + (n.var[j] + 1e-8).sqrt() * z as f64) as f32
+        })
+        .collect()
+}
+
+fn build(name: &str, cfg: &AttackConfig, seed: u64) -> Box<dyn attack::Attack> {
+    let policy = AgmrPolicy::init(OBS_DIM, &mut ChaCha8Rng::seed_from_u64(7));
+    attack::build(name, cfg, ChaCha8Rng::seed_from_u64(seed), Some(policy)).unwrap()
+}
+
+fn oracle_dims() -> Vec<usize> {
+    vec![0, 1, 2, 6, 7, 8]
+}
+
+#[test]
+fn raw_unit_attacks_stay_inside_the_raw_ball_exactly() {
+    let agent = victim();
+    let raw = raw_states(&agent, 24, 1);
+    // A per-dimension budget with frozen dimensions (weight 0).
+    let w: Vec<f32> = (0..OBS_DIM).map(|j| if j % 5 == 0 { 0.0 } else { 0.25 + 0.1 * j as f32 }).collect();
+    for units in [EpsUnits::Raw, EpsUnits::PerDim(w)] {
+        for eps in [0.04f32, 0.125, 0.3] {
+            for name in NAMES.iter().chain(&VARIANTS) {
+                let cfg = AttackConfig { eps, eps_units: units.clone(), agmr_oracle_dims: oracle_dims(), ..AttackConfig::default() };
+                let weights = units.raw_weights(OBS_DIM).unwrap();
+                let view = RawView::new(&agent.policy, &agent.norm, weights.clone());
+                let p = build(name, &cfg, 3).perturb(&view, &view.to_z(&raw));
+                let out = view.project_raw(&raw, &p.obs, eps);
+                let mut moved = 0usize;
+                for (k, (&a, &s)) in out.iter().zip(&raw).enumerate() {
+                    let (d, b) = (a - s, eps * weights[k % OBS_DIM]);
+                    assert!(d <= b && d >= -b, "{name} {units:?} eps {eps}: element {k} moved {d}, budget {b}");
+                    if b == 0.0 {
+                        assert_eq!(a.to_bits(), s.to_bits(), "{name}: a frozen dimension moved");
+                    }
+                    moved += (d != 0.0) as usize;
+                }
+                assert!(moved > out.len() / 4, "{name} {units:?} eps {eps}: only {moved} of {} elements moved", out.len());
+            }
+        }
+    }
+}
+
+#[test]
+fn the_raw_view_gradient_is_the_chain_rule_through_the_normaliser() {
+    let agent = victim();
+    let raw = raw_states(&agent, 4, 2);
+    let view = RawView::new(&agent.policy, &agent.norm, vec![1.0; OBS_DIM]);
+    let target = vec![0.0f32; 4 * 12];
+    let wts = vec![1.0f32; 12];
+    let (_, g) = view.sqdist_grad(&raw, &target, &wts);
+    let slope = agent.norm.slope(&raw);
+    let (_, gy) = agent.policy.sqdist_grad(&agent.norm.normalise(&raw), &target, &wts);
+    let mut clipped = 0;
+    for k in 0..raw.len() {
+        assert_eq!(g[k].to_bits(), (gy[k] * slope[k]).to_bits());
+        if slope[k] == 0.0 {
+            clipped += 1;
+        }
+        // The slope is the normaliser's own: a central difference of it in
+        // raw units, where the clip is not within reach.
+        let j = k % OBS_DIM;
+        let h = 1e-2 * (agent.norm.var[j] + 1e-8).sqrt() as f32;
+        let norm1 = |x: f32| {
+            let mut r = raw[k - j..k - j + OBS_DIM].to_vec();
+            r[j] = x;
+            agent.norm.normalise(&r)[j] as f64
+        };
+        if norm1(raw[k]).abs() < 9.0 {
+            let fd = (norm1(raw[k] + h) - norm1(raw[k] - h)) / ((raw[k] + h) as f64 - (raw[k] - h) as f64);
+            assert!((fd - slope[k] as f64).abs() <= 1e-3 * fd.abs(), "element {k}: finite difference {fd}, slope {}", slope[k]);
+        }
+    }
+    assert!(clipped > 0, "the test states should reach the clip");
+}
+
+#[test]
+fn the_oracle_mask_gives_exactly_beta_eps_on_its_dimensions() {
+    let agent = victim();
+    let obs = agent.norm.normalise(&raw_states(&agent, 16, 4));
+    let eps = 0.125f32;
+    let cfg = AttackConfig { eps, agmr_oracle_dims: oracle_dims(), ..AttackConfig::default() };
+    let p = build("agmr-oracle", &cfg, 5).perturb(&agent.policy, &obs);
+    let (beta, mask) = (p.beta.unwrap(), p.mask.unwrap());
+    let mut nonzero = 0;
+    for (i, b) in beta.iter().enumerate() {
+        assert!((0.5..=0.7311).contains(b), "beta {b} is outside Eq. 10's range");
+        for j in 0..OBS_DIM {
+            let k = i * OBS_DIM + j;
+            let on = oracle_dims().contains(&j);
+            assert_eq!(mask[k], if on { 1.0 } else { 0.0 });
+            let want = if on { eps * b } else { eps * (1.0 - b) };
+            let eta = (p.obs[k] - obs[k]).abs();
+            // |eta| is the budget share exactly (up to the rounding of s + eta,
+            // which the projection keeps inside), or 0 where g_j = 0.
+            assert!(eta == 0.0 || (eta - want).abs() <= 2.0 * f32::EPSILON * obs[k].abs().max(1.0), "row {i} dim {j}: |eta| {eta}, want {want}");
+            nonzero += (eta != 0.0) as usize;
+        }
+    }
+    assert!(nonzero > beta.len() * OBS_DIM / 2);
+}
+
+#[test]
+fn the_top_k_mask_is_the_k_largest_gradient_dimensions() {
+    let agent = victim();
+    let obs = agent.norm.normalise(&raw_states(&agent, 8, 6));
+    let cfg = AttackConfig { agmr_topk: 5, ..AttackConfig::default() };
+    let p = build("agmr-topk", &cfg, 9).perturb(&agent.policy, &obs);
+    // The same draws: n * obs_dim normals for s'.
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let noise = attack::normals(&mut rng, obs.len());
+    let g = agmr_grad(&agent.policy, &obs, &agent.policy.mean(&obs), &noise, cfg.agmr_scale);
+    let mask = p.mask.unwrap();
+    for i in 0..8 {
+        let (gr, mr) = (&g[i * OBS_DIM..(i + 1) * OBS_DIM], &mask[i * OBS_DIM..(i + 1) * OBS_DIM]);
+        assert_eq!(mr.iter().filter(|&&m| m == 1.0).count(), 5);
+        let smallest_in = (0..OBS_DIM).filter(|&j| mr[j] == 1.0).map(|j| gr[j].abs()).fold(f32::INFINITY, f32::min);
+        let largest_out = (0..OBS_DIM).filter(|&j| mr[j] == 0.0).map(|j| gr[j].abs()).fold(0.0, f32::max);
+        assert!(smallest_in >= largest_out, "row {i}: a masked |g| {smallest_in} below an unmasked {largest_out}");
+    }
+}
+
+#[test]
+fn a_sampled_reference_and_the_bounded_transform_change_the_attack() {
+    let agent = victim();
+    let obs = agent.norm.normalise(&raw_states(&agent, 8, 8));
+    let run = |name: &str, cfg: &AttackConfig| build(name, cfg, 11).perturb(&agent.policy, &obs).obs;
+    let base = AttackConfig::default();
+    for name in ["fgsm", "pgd", "di2fgsm", "tpgd", "eotpgd", "agmr"] {
+        let sampled = AttackConfig { reference: Reference::Sample, ..base.clone() };
+        assert_ne!(run(name, &base), run(name, &sampled), "{name}: reference Sample changed nothing");
+    }
+    let bounded = AttackConfig { di_transform: DiTransform::Bounded, ..base.clone() };
+    assert_ne!(run("di2fgsm", &base), run("di2fgsm", &bounded));
+    // AGMR's own switch is the same setting.
+    let a = AttackConfig { agmr_sample_action: true, ..base.clone() };
+    let b = AttackConfig { reference: Reference::Sample, ..base.clone() };
+    assert_eq!(run("agmr", &a), run("agmr", &b));
+}
+
+/// A setting at its default is not written, so existing stage keys (and
+/// goldens) stay; any other value is written, so it changes the key.
+#[test]
+fn every_new_setting_changes_the_key_and_its_default_changes_none() {
+    let default = ron::ser::to_string(&AttackConfig::default()).unwrap();
+    for field in ["eps_units", "reference", "di_transform", "agmr_oracle_dims", "agmr_topk"] {
+        assert!(!default.contains(field), "{field} is written at its default: {default}");
+    }
+    let plan = agmr_repro::spec::load(&root().join("specs/table2.ron")).unwrap().resolve("smoke").unwrap();
+    let keys = |plan: &agmr_repro::spec::Plan| -> Vec<String> {
+        agmr_repro::stage::graph(plan)
+            .iter()
+            .filter(|d| d.name.starts_with("eval-") && !d.name.contains("-none"))
+            .map(|d| agmr_repro::stage::stage_key(d, &[]))
+            .collect()
+    };
+    let before = keys(&plan);
+    assert!(!before.is_empty());
+    let changes: [fn(&mut AttackConfig); 5] = [
+        |c| c.eps_units = EpsUnits::Raw,
+        |c| c.reference = Reference::Sample,
+        |c| c.di_transform = DiTransform::Bounded,
+        |c| c.agmr_oracle_dims = vec![3],
+        |c| c.agmr_topk = 4,
+    ];
+    for (i, change) in changes.iter().enumerate() {
+        let mut p = plan.clone();
+        change(&mut p.attack);
+        let after = keys(&p);
+        assert!(before.iter().zip(&after).all(|(a, b)| a != b), "change {i} left an evaluation key unchanged");
+    }
+}
