@@ -276,12 +276,36 @@ pub struct Attacked<'a> {
     pub records: Option<Vec<AttackRecord>>,
     /// Raw-unit budgets (`attack::EpsUnits`): the weights and eps; None for normalised units.
     raw: Option<(Vec<f32>, f32)>,
+    /// A second draw of the attack and what it is compared by, when asked for.
+    diagnostics: Option<(Box<dyn crate::attack::Attack>, DiagnosticSums)>,
     steps: Vec<u32>,
+}
+
+/// How an attack behaved over an evaluation (`evaluate.diagnostics`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AttackDiagnostics {
+    /// Of the elements that both the attack and an independent second draw
+    /// of it (its own stream, on the same states) perturbed, the share whose
+    /// perturbations have the same sign: 1 for a deterministic direction,
+    /// ~0.5 for a loss that is even in the perturbation.
+    pub sign_agreement: f64,
+    /// The RMS over steps and action dimensions of `(mu_j(s') - mu_j(s)) / std_j`:
+    /// how far the attack moved the victim's mean action, in units of its own exploration noise.
+    pub action_shift_rms: f64,
+}
+
+/// Running sums behind [`AttackDiagnostics`].
+#[derive(Clone, Copy, Debug, Default)]
+struct DiagnosticSums {
+    agree: u64,
+    both: u64,
+    shift_sq: f64,
+    shift_n: u64,
 }
 
 impl<'a> Attacked<'a> {
     pub fn new(agent: &'a crate::rl::ppo::Agent, attack: Option<Box<dyn crate::attack::Attack>>, record: bool) -> Self {
-        Self { agent, attack, max_abs_perturbation: 0.0, records: record.then(Vec::new), raw: None, steps: Vec::new() }
+        Self { agent, attack, max_abs_perturbation: 0.0, records: record.then(Vec::new), raw: None, diagnostics: None, steps: Vec::new() }
     }
 
     /// Measures the budget in `units` (the attack's `eps_units`, with its `eps`).
@@ -289,6 +313,50 @@ impl<'a> Attacked<'a> {
         self.raw = units.raw_weights(OBS_DIM).map(|w| (w, eps));
         self
     }
+
+    /// Also measures [`AttackDiagnostics`], with `second` an independent
+    /// draw of the same attack (its own stream; the evaluation's results do not change).
+    pub fn diagnostics(mut self, second: Box<dyn crate::attack::Attack>) -> Self {
+        self.diagnostics = Some((second, DiagnosticSums::default()));
+        self
+    }
+
+    /// The diagnostics so far (None unless asked for, or before any attacked step).
+    pub fn diagnostic_summary(&self) -> Option<AttackDiagnostics> {
+        let (_, d) = self.diagnostics.as_ref()?;
+        (d.shift_n > 0).then(|| AttackDiagnostics {
+            sign_agreement: if d.both > 0 { d.agree as f64 / d.both as f64 } else { f64::NAN },
+            action_shift_rms: (d.shift_sq / d.shift_n as f64).sqrt(),
+        })
+    }
+}
+
+/// One attack call: the perturbation, what the victim sees (normalised) and
+/// the attacked observation in the budget's units (normalised, or raw with
+/// `eps_units: Raw | PerDim`).
+fn attack_step(
+    attack: &mut dyn crate::attack::Attack,
+    agent: &crate::rl::ppo::Agent,
+    raw: Option<&(Vec<f32>, f32)>,
+    obs: &[f32],
+    clean: &[f32],
+) -> anyhow::Result<(crate::attack::Perturbation, Vec<f32>, Vec<f32>)> {
+    let (p, adv, moved) = match raw {
+        None => {
+            let p = attack.perturb(&agent.policy, clean);
+            let adv = p.obs.clone();
+            (p, adv.clone(), adv)
+        }
+        Some((w, eps)) => {
+            let view = crate::attack::units::RawView::new(&agent.policy, &agent.norm, w.clone());
+            let p = attack.perturb(&view, &view.to_z(obs));
+            anyhow::ensure!(p.obs.len() == obs.len(), "attack {} returned {} values for {}", attack.name(), p.obs.len(), obs.len());
+            let moved = view.project_raw(obs, &p.obs, *eps);
+            (p, agent.norm.normalise(&moved), moved)
+        }
+    };
+    anyhow::ensure!(adv.len() == clean.len(), "attack {} returned {} values for {}", attack.name(), adv.len(), clean.len());
+    Ok((p, adv, moved))
 }
 
 impl Controller for Attacked<'_> {
@@ -297,23 +365,28 @@ impl Controller for Attacked<'_> {
         let Some(attack) = self.attack.as_mut() else {
             return Ok(self.agent.policy.mean.infer(&clean, active.len()));
         };
-        // `adv`: what the victim sees; `base`/`moved`: the budget's units.
-        let (p, adv, base, moved) = match &self.raw {
-            None => {
-                let p = attack.perturb(&self.agent.policy, &clean);
-                let adv = p.obs.clone();
-                (p, adv, &clean[..], None)
+        let (p, adv, moved) = attack_step(attack.as_mut(), self.agent, self.raw.as_ref(), obs, &clean)?;
+        // `moved - base` is the perturbation in the budget's units.
+        let base = if self.raw.is_some() { obs } else { &clean[..] };
+        let n = active.len();
+        let mu_adv = self.agent.policy.mean.infer(&adv, n);
+        if let Some((second, sums)) = self.diagnostics.as_mut() {
+            let (_, _, moved2) = attack_step(second.as_mut(), self.agent, self.raw.as_ref(), obs, &clean)?;
+            for ((&x1, &x2), &b) in moved.iter().zip(&moved2).zip(base) {
+                let (d1, d2) = (x1 - b, x2 - b);
+                if d1 != 0.0 && d2 != 0.0 {
+                    sums.both += 1;
+                    sums.agree += ((d1 > 0.0) == (d2 > 0.0)) as u64;
+                }
             }
-            Some((w, eps)) => {
-                let view = crate::attack::units::RawView::new(&self.agent.policy, &self.agent.norm, w.clone());
-                let p = attack.perturb(&view, &view.to_z(obs));
-                anyhow::ensure!(p.obs.len() == obs.len(), "attack {} returned {} values for {}", attack.name(), p.obs.len(), obs.len());
-                let raw = view.project_raw(obs, &p.obs, *eps);
-                (p, self.agent.norm.normalise(&raw), obs, Some(raw))
+            let mu_clean = self.agent.policy.mean.infer(&clean, n);
+            let std = self.agent.policy.std.values();
+            for (k, (&a, &c)) in mu_adv.iter().zip(&mu_clean).enumerate() {
+                let z = ((a - c) / std[k % std.len()]) as f64;
+                sums.shift_sq += z * z;
+                sums.shift_n += 1;
             }
-        };
-        anyhow::ensure!(adv.len() == clean.len(), "attack {} returned {} values for {}", attack.name(), adv.len(), clean.len());
-        let moved = moved.as_deref().unwrap_or(&adv);
+        }
         let d = OBS_DIM;
         for (row, &k) in active.iter().enumerate() {
             let eta: Vec<f32> = (0..d).map(|j| (moved[row * d + j] - base[row * d + j]).abs()).collect();
@@ -334,7 +407,7 @@ impl Controller for Attacked<'_> {
                 });
             }
         }
-        Ok(self.agent.policy.mean.infer(&adv, active.len()))
+        Ok(mu_adv)
     }
 }
 

@@ -234,6 +234,19 @@ fn adversary_resume_after_kill_is_bit_exact() {
     assert_eq!(a.weights_hash, b.weights_hash, "resumed adversary differs from the straight run");
     assert_eq!(a.result_sha256, b.result_sha256);
     assert_eq!(strip_log(&straight), strip_log(&killed));
+    // The log carries the mask probability of every dimension, in (0, 1);
+    // the stage's curve leaves them out.
+    let log = std::fs::read_to_string(straight.join("log.csv")).unwrap();
+    let header: Vec<&str> = log.lines().next().unwrap().split(',').collect();
+    let cols: Vec<usize> = (0..header.len()).filter(|&i| header[i].starts_with("mask_p_")).collect();
+    assert_eq!(cols.len(), 34, "{:?}", header);
+    assert_eq!(header[cols[0]], "mask_p_base_z");
+    for line in log.lines().skip(1) {
+        let cells: Vec<&str> = line.split(',').collect();
+        assert!(cols.iter().all(|&i| cells[i].parse::<f64>().is_ok_and(|p| p > 0.0 && p < 1.0)), "{line}");
+    }
+    agmr_repro::stage::exec::write_curve(&straight).unwrap();
+    assert!(!std::fs::read_to_string(straight.join("curve.csv")).unwrap().contains("mask_p_"));
     let _ = std::fs::remove_dir_all(&straight);
     let _ = std::fs::remove_dir_all(&killed);
 }

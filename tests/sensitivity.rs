@@ -178,6 +178,10 @@ fn every_new_setting_changes_the_key_and_its_default_changes_none() {
     for field in ["eps_units", "reference", "di_transform", "agmr_oracle_dims", "agmr_topk"] {
         assert!(!default.contains(field), "{field} is written at its default: {default}");
     }
+    let eval = ron::ser::to_string(&agmr_repro::spec::load(&root().join("specs/table2.ron")).unwrap().resolve("smoke").unwrap().evaluate).unwrap();
+    for field in ["units", "diagnostics", "maturity"] {
+        assert!(!eval.contains(field), "evaluate.{field} is written at its default: {eval}");
+    }
     let plan = agmr_repro::spec::load(&root().join("specs/table2.ron")).unwrap().resolve("smoke").unwrap();
     let keys = |plan: &agmr_repro::spec::Plan| -> Vec<String> {
         agmr_repro::stage::graph(plan)
@@ -188,17 +192,56 @@ fn every_new_setting_changes_the_key_and_its_default_changes_none() {
     };
     let before = keys(&plan);
     assert!(!before.is_empty());
-    let changes: [fn(&mut AttackConfig); 5] = [
-        |c| c.eps_units = EpsUnits::Raw,
-        |c| c.reference = Reference::Sample,
-        |c| c.di_transform = DiTransform::Bounded,
-        |c| c.agmr_oracle_dims = vec![3],
-        |c| c.agmr_topk = 4,
+    let changes: [fn(&mut agmr_repro::spec::Plan); 6] = [
+        |p| p.evaluate.units = vec![EpsUnits::Raw],
+        |p| p.evaluate.diagnostics = true,
+        |p| p.attack.reference = Reference::Sample,
+        |p| p.attack.di_transform = DiTransform::Bounded,
+        |p| p.attack.agmr_oracle_dims = vec![3],
+        |p| p.attack.agmr_topk = 4,
     ];
     for (i, change) in changes.iter().enumerate() {
         let mut p = plan.clone();
-        change(&mut p.attack);
+        change(&mut p);
         let after = keys(&p);
         assert!(before.iter().zip(&after).all(|(a, b)| a != b), "change {i} left an evaluation key unchanged");
+    }
+}
+
+/// `evaluate.diagnostics`: a second draw of the attack from the same stream
+/// agrees on every sign; an independent draw of the random attack on about
+/// half; neither changes the evaluation's results.
+#[test]
+fn diagnostics_measure_sign_agreement_and_change_no_result() {
+    use agmr_repro::env::{EnvBuilder, EnvConfig};
+    use agmr_repro::eval::{evaluate, Attacked};
+    use agmr_repro::seed::SeedKey;
+    use agmr_repro::terrain::TerrainKind;
+    let agent = victim();
+    let root = SeedKey::root(0);
+    let builder = EnvBuilder::new(TerrainKind::Flat, &root.child("terrain")).config(EnvConfig { max_steps: 30, ..EnvConfig::default() });
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+    let run = |name: &str, second: Option<u64>| {
+        let cfg = AttackConfig::default();
+        let mut ctrl = Attacked::new(&agent, Some(build(name, &cfg, 1)), false);
+        if let Some(seed) = second {
+            ctrl = ctrl.diagnostics(build(name, &cfg, seed));
+        }
+        let s = evaluate(&builder, 2, 100, &root.child("eval"), &pool, &mut ctrl, None).unwrap();
+        (s.reward_mean, s.falls, ctrl.diagnostic_summary())
+    };
+    for name in ["random", "pgd"] {
+        let (r, f, none) = run(name, None);
+        assert!(none.is_none());
+        let (r_same, f_same, same) = run(name, Some(1));
+        let (r_other, f_other, other) = run(name, Some(2));
+        assert_eq!((r.to_bits(), f), (r_same.to_bits(), f_same), "{name}: the diagnostics changed the result");
+        assert_eq!((r.to_bits(), f), (r_other.to_bits(), f_other));
+        let (same, other) = (same.unwrap(), other.unwrap());
+        assert_eq!(same.sign_agreement, 1.0, "{name}: the same stream must agree on every sign");
+        assert!(same.action_shift_rms > 0.0 && same.action_shift_rms == other.action_shift_rms);
+        if name == "random" {
+            assert!((0.45..0.55).contains(&other.sign_agreement), "random: agreement {}", other.sign_agreement);
+        }
     }
 }

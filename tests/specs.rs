@@ -32,7 +32,20 @@ fn check_code_version(name: &str, manifest: &str) {
     }
 }
 
-const SPECS: [&str; 8] = ["table1", "table2", "fig1", "fig3", "fig4", "fig5", "fig6", "smoke"];
+const SPECS: [&str; 9] = ["table1", "table2", "fig1", "fig3", "fig4", "fig5", "fig6", "smoke", "sensitivity"];
+
+/// SPECS lists every spec of specs/, so none escapes the goldens.
+#[test]
+fn every_spec_file_is_checked() {
+    let mut files: Vec<String> = std::fs::read_dir(root().join("specs"))
+        .unwrap()
+        .filter_map(|e| e.unwrap().file_name().to_str()?.strip_suffix(".ron").map(String::from))
+        .collect();
+    files.sort();
+    let mut listed: Vec<String> = SPECS.iter().map(|s| s.to_string()).collect();
+    listed.sort();
+    assert_eq!(files, listed, "specs/ and SPECS differ");
+}
 
 #[test]
 fn every_spec_matches_its_smoke_golden() {
@@ -199,7 +212,9 @@ fn every_spec_uses_table1s_hyper_parameters() {
             }
             assert_eq!(p.adversary, base.adversary, "{name} at {scale}: adversary differs from table1's");
             assert_eq!(p.defense, base.defense, "{name} at {scale}: defense differs from table1's");
-            assert_eq!(p.attack, base.attack, "{name} at {scale}: attack differs from table1's");
+            // The oracle mask is a setting of AGMR's upper bound only (sensitivity).
+            let attack = agmr_repro::attack::AttackConfig { agmr_oracle_dims: base.attack.agmr_oracle_dims.clone(), ..p.attack.clone() };
+            assert_eq!(attack, base.attack, "{name} at {scale}: attack differs from table1's");
             assert_eq!(p.seed, base.seed, "{name} at {scale}: seed differs from table1's");
         }
     }

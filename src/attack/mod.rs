@@ -192,7 +192,8 @@ pub enum EpsUnits {
 }
 
 impl EpsUnits {
-    fn is_normalised(&self) -> bool {
+    /// Whether this is the default, normalised units.
+    pub fn is_normalised(&self) -> bool {
         *self == EpsUnits::Normalised
     }
 

@@ -27,8 +27,10 @@ pub enum PanelKind {
     Lines(Vec<Series>),
     /// Grouped bars: one value per label per group.
     Bars { labels: Vec<String>, groups: Vec<Group> },
-    /// cells[row][col], drawn with row 0 at the bottom.
-    Heatmap { cells: Vec<Vec<f64>>, row_labels: Vec<String> },
+    /// cells[row][col], drawn with row 0 at the bottom; colour relative to
+    /// the largest cell, named `colour` in the caption; `col_labels` empty:
+    /// the column index.
+    Heatmap { cells: Vec<Vec<f64>>, row_labels: Vec<String>, col_labels: Vec<String>, colour: String },
 }
 
 pub struct Series {
@@ -126,7 +128,7 @@ fn draw<DB: DrawingBackend>(fig: &Figure, root: &DrawingArea<DB, Shift>) -> Draw
         match &panel.kind {
             PanelKind::Lines(series) => lines(panel, series, area)?,
             PanelKind::Bars { labels, groups } => bars(panel, labels, groups, area)?,
-            PanelKind::Heatmap { cells, row_labels } => heatmap(panel, cells, row_labels, area)?,
+            PanelKind::Heatmap { cells, row_labels, col_labels, colour } => heatmap(panel, cells, row_labels, col_labels, colour, area)?,
         }
     }
     Ok(())
@@ -260,25 +262,33 @@ fn heat(v: f64) -> RGBColor {
     }
 }
 
-fn heatmap<DB: DrawingBackend>(p: &Panel, cells: &[Vec<f64>], row_labels: &[String], area: &DrawingArea<DB, Shift>) -> DrawResult<DB> {
+fn heatmap<DB: DrawingBackend>(
+    p: &Panel,
+    cells: &[Vec<f64>],
+    row_labels: &[String],
+    col_labels: &[String],
+    colour: &str,
+    area: &DrawingArea<DB, Shift>,
+) -> DrawResult<DB> {
     let rows = cells.len().max(1) as i32;
     let cols = cells.first().map_or(1, |r| r.len().max(1)) as i32;
     let vmax = cells.iter().flatten().copied().filter(|v| v.is_finite()).fold(0.0f64, f64::max).max(1e-12);
     let mut chart = ChartBuilder::on(area)
-        .caption(format!("{} (colour: |eta|/eps, max {:.3})", p.title, vmax), (FONT, 16))
+        .caption(format!("{} (colour: {colour}, max {:.3})", p.title, vmax), (FONT, 16))
         .margin(8)
         .x_label_area_size(36)
         .y_label_area_size(80)
         .build_cartesian_2d(0i32..cols, 0i32..rows)?;
     let names = row_labels.to_vec();
-    chart
-        .configure_mesh()
-        .disable_mesh()
-        .y_labels(rows as usize)
-        .y_label_formatter(&move |y| names.get(*y as usize).cloned().unwrap_or_default())
-        .x_desc(p.x_label.as_str())
-        .label_style((FONT, 9))
-        .draw()?;
+    let y_name = move |y: &i32| names.get(*y as usize).cloned().unwrap_or_default();
+    let col_names = col_labels.to_vec();
+    let x_name = move |x: &i32| col_names.get(*x as usize).cloned().unwrap_or_default();
+    let mut mesh = chart.configure_mesh();
+    mesh.disable_mesh().y_labels(rows as usize).y_label_formatter(&y_name).x_desc(p.x_label.as_str()).label_style((FONT, 9));
+    if !col_labels.is_empty() {
+        mesh.x_labels(cols as usize).x_label_formatter(&x_name);
+    }
+    mesh.draw()?;
     chart.draw_series(cells.iter().enumerate().flat_map(|(r, row)| {
         row.iter().enumerate().map(move |(c, &v)| Rectangle::new([(c as i32, r as i32), (c as i32 + 1, r as i32 + 1)], heat(v / vmax).filled()))
     }))?;

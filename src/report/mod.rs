@@ -5,6 +5,7 @@
 
 pub mod figures;
 
+use crate::attack::EpsUnits;
 use crate::eval::Measure;
 use crate::spec::{Plan, RenderKind, VictimKind};
 use crate::stage::exec::{eval_key, eval_outputs, Claim, Ctx, Curve, EvalOutput, CURVE};
@@ -154,6 +155,7 @@ pub fn render(kind: RenderKind, plan: &Plan, ctx: &Ctx, inputs: &[String], dir: 
         RenderKind::Fig4 => fig4(plan, ctx.run, &evals)?,
         RenderKind::Fig5 => fig5(plan, &evals)?,
         RenderKind::Fig6 => fig6(plan, &evals),
+        RenderKind::Sensitivity => sensitivity(plan, &evals),
     };
     let mut files = Vec::new();
     let md: String = tables.iter().map(|t| t.md()).collect::<Vec<_>>().join("\n");
@@ -245,8 +247,167 @@ fn first_eps(plan: &Plan) -> Option<f32> {
     plan.evaluate.eps.first().copied()
 }
 
+/// The evaluation of `attack` at `eps` in normalised units (the paper's elements).
 fn find<'a>(evals: &'a [EvalOutput], t: TerrainKind, v: VictimKind, attack: &str, eps: Option<f32>) -> Option<&'a EvalOutput> {
-    evals.iter().find(|e| e.terrain == t && e.victim == v && e.attack == attack && (attack == "none" || e.eps == eps))
+    find_in(evals, t, v, attack, eps, &EpsUnits::Normalised)
+}
+
+/// The evaluation of `attack` at `eps` measured in `units` ("none" has no budget).
+fn find_in<'a>(evals: &'a [EvalOutput], t: TerrainKind, v: VictimKind, attack: &str, eps: Option<f32>, units: &EpsUnits) -> Option<&'a EvalOutput> {
+    evals.iter().find(|e| e.terrain == t && e.victim == v && e.attack == attack && (attack == "none" || (e.eps == eps && e.units == *units)))
+}
+
+fn units_name(u: &EpsUnits) -> &'static str {
+    match u {
+        EpsUnits::Normalised => "normalised units",
+        EpsUnits::Raw => "raw units",
+        EpsUnits::PerDim(_) => "per-dimension raw budgets",
+    }
+}
+
+/// The sensitivity study: per terrain and budget unit, R and falls of every
+/// attack over the eps grid (with intervals), and the attacks' diagnostics.
+fn sensitivity(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>) {
+    let mut tables = Vec::new();
+    let mut panels = Vec::new();
+    let attacks: Vec<&String> = plan.evaluate.attacks.iter().filter(|a| a.as_str() != "none").collect();
+    let grid = &plan.evaluate.eps;
+    let (lo, hi) = (grid[0] as f64, *grid.last().unwrap() as f64);
+    for &t in &plan.terrains {
+        let base = find(evals, t, VictimKind::Original, "none", None);
+        for u in &plan.evaluate.units {
+            let at = |a: &str, eps: f32| find_in(evals, t, VictimKind::Original, a, Some(eps), u);
+            let mut rows = Vec::new();
+            let mut diag = Vec::new();
+            for &eps in grid {
+                let mut row = vec![format!("{eps}")];
+                let mut drow = vec![format!("{eps}")];
+                for a in &attacks {
+                    let e = at(a, eps);
+                    row.push(e.map(|e| format!("{} / {}", pm_ci(e.r, e.ci.r), falls_ci(e))).unwrap_or_default());
+                    drow.push(
+                        e.and_then(|e| e.diagnostics)
+                            .map(|d| format!("{:.2} / {:.3}", d.sign_agreement, d.action_shift_rms))
+                            .unwrap_or_default(),
+                    );
+                }
+                rows.push(row);
+                diag.push(drow);
+            }
+            let mut header = vec!["eps".to_string()];
+            header.extend(attacks.iter().map(|a| format!("R / F {}", method_name(a))));
+            let mut notes = vec![ci_note(plan)];
+            if let Some(b) = base {
+                notes.insert(0, format!("No attack: R {} / F {}.", pm_ci(b.r, b.ci.r), falls_ci(b)));
+            }
+            tables.push(Table { title: format!("Sensitivity, {}, eps in {} ({} scale)", t.name(), units_name(u), plan.scale), header: header.clone(), rows, notes });
+            if plan.evaluate.diagnostics {
+                header[1..].iter_mut().zip(&attacks).for_each(|(h, a)| *h = format!("agree / shift {}", method_name(a)));
+                tables.push(Table {
+                    title: format!("Attack diagnostics, {}, eps in {} ({} scale)", t.name(), units_name(u), plan.scale),
+                    header,
+                    rows: diag,
+                    notes: vec!["agree: share of the elements perturbed by two independent draws of the attack whose signs agree; shift: RMS of (mu(s') - mu(s)) / std over steps and action dimensions.".into()],
+                });
+            }
+            let mut r_series = Vec::new();
+            let mut f_series = Vec::new();
+            for a in &attacks {
+                let found: Vec<(f32, &EvalOutput)> = grid.iter().filter_map(|&eps| at(a, eps).map(|e| (eps, e))).collect();
+                r_series.push(Series {
+                    label: method_name(a).into(),
+                    points: found.iter().map(|(eps, e)| (*eps as f64, e.r.0)).collect(),
+                    errors: found.iter().map(|(_, e)| (e.ci.r.lo, e.ci.r.hi)).collect(),
+                });
+                f_series.push(Series {
+                    label: method_name(a).into(),
+                    points: found.iter().map(|(eps, e)| (*eps as f64, e.f as f64)).collect(),
+                    errors: found.iter().map(|(_, e)| (e.ci.f.lo, e.ci.f.hi)).collect(),
+                });
+            }
+            if let Some(b) = base {
+                r_series.push(Series { label: "No attack".into(), points: vec![(lo, b.r.0), (hi, b.r.0)], errors: vec![(b.ci.r.lo, b.ci.r.hi); 2] });
+            }
+            let title = format!("{}, {}", t.name(), units_name(u));
+            panels.push(Panel { title: title.clone(), x_label: "eps".into(), y_label: "reward per step (95% interval)".into(), kind: PanelKind::Lines(r_series) });
+            panels.push(Panel {
+                title,
+                x_label: "eps".into(),
+                y_label: format!("falls of {} episodes (95% interval)", plan.evaluate.episodes),
+                kind: PanelKind::Lines(f_series),
+            });
+        }
+    }
+    if let Some(m) = &plan.evaluate.maturity {
+        let (t2, p2) = maturity(plan, m, evals);
+        tables.extend(t2);
+        panels.extend(p2);
+    }
+    let cols = (2 * plan.evaluate.units.len()).max(1);
+    (tables, Some(Figure { title: "Attack strength over the budget, per terrain and unit".into(), cols, panels }))
+}
+
+/// Attack strength against victim maturity: the reward drop R(no attack) -
+/// R(attack) of each snapshot (and of the final victim where its grid has
+/// the budget), per terrain, unit and budget.
+fn maturity(plan: &Plan, m: &crate::spec::Maturity, evals: &[EvalOutput]) -> (Vec<Table>, Vec<Panel>) {
+    let (mut tables, mut panels) = (Vec::new(), Vec::new());
+    let attacks: Vec<&String> = plan.evaluate.attacks.iter().filter(|a| !matches!(a.as_str(), "none" | "agmr")).collect();
+    for &t in &plan.terrains {
+        let mut iters: Vec<u64> = m.victims.iter().filter(|v| v.terrain == t).map(|v| v.iteration).collect();
+        iters.sort_unstable();
+        if iters.is_empty() {
+            continue;
+        }
+        let mut victims: Vec<(String, VictimKind)> = iters.iter().map(|&i| (format!("{i}"), VictimKind::Snapshot(i))).collect();
+        victims.push(("original".into(), VictimKind::Original));
+        for u in &plan.evaluate.units {
+            for &eps in &m.eps {
+                let drop = |a: &str, v: VictimKind| -> Option<(f64, &EvalOutput)> {
+                    let base = find(evals, t, v, "none", None)?;
+                    let e = find_in(evals, t, v, a, Some(eps), u)?;
+                    Some((base.r.0 - e.r.0, e))
+                };
+                let mut rows = Vec::new();
+                let mut cells = Vec::new();
+                for a in &attacks {
+                    let mut row = vec![method_name(a).to_string()];
+                    let mut crow = Vec::new();
+                    for (_, v) in &victims {
+                        let d = drop(a, *v);
+                        row.push(d.map(|(d, e)| format!("{d:.3} (R {}, F {}/{})", pm(e.r), e.f, e.episodes)).unwrap_or_default());
+                        crow.push(d.map_or(f64::NAN, |(d, _)| d));
+                    }
+                    rows.push(row);
+                    cells.push(crow);
+                }
+                let mut header = vec!["attack".to_string()];
+                header.extend(victims.iter().map(|(n, v)| {
+                    let clean = find(evals, t, *v, "none", None).map(|b| format!(" (R {:.3})", b.r.0)).unwrap_or_default();
+                    format!("{n}{clean}")
+                }));
+                let title = format!("{}, eps {eps} in {}", t.name(), units_name(u));
+                tables.push(Table {
+                    title: format!("Reward drop against victim maturity (training iterations), {title} ({} scale)", plan.scale),
+                    header,
+                    rows,
+                    notes: vec!["R(no attack) - R(attack) of the same victim; the clean R of each victim in its column's header.".into(), ci_note(plan)],
+                });
+                panels.push(Panel {
+                    title: format!("reward drop by maturity, {title}"),
+                    x_label: "training iterations".into(),
+                    y_label: String::new(),
+                    kind: PanelKind::Heatmap {
+                        cells,
+                        row_labels: attacks.iter().map(|a| method_name(a).to_string()).collect(),
+                        col_labels: victims.iter().map(|(n, _)| n.clone()).collect(),
+                        colour: "reward drop".into(),
+                    },
+                });
+            }
+        }
+    }
+    (tables, panels)
 }
 
 fn table2(plan: &Plan, evals: &[EvalOutput]) -> Vec<Table> {
@@ -280,7 +441,7 @@ fn table2(plan: &Plan, evals: &[EvalOutput]) -> Vec<Table> {
 
 /// The records.csv of an evaluation, as columns.
 fn read_records(run: &Path, e: &EvalOutput) -> Result<Curve> {
-    let name = crate::stage::eval_name(e.terrain, e.victim, &e.attack, e.eps);
+    let name = crate::stage::eval_name(e.terrain, e.victim, &e.attack, e.eps, &e.units);
     Curve::read(&stage_dir(run, &name).join("records.csv"))
 }
 
@@ -340,7 +501,12 @@ fn fig1(plan: &Plan, run: &Path, evals: &[EvalOutput]) -> Result<(Vec<Table>, Op
             title: format!("{}, eps {}", t.name(), eps),
             x_label: format!("control step (binned, {} steps)", n),
             y_label: "state dimension".into(),
-            kind: PanelKind::Heatmap { cells, row_labels: crate::env::OBS_NAMES.iter().map(|s| s.to_string()).collect() },
+            kind: PanelKind::Heatmap {
+                cells,
+                row_labels: crate::env::OBS_NAMES.iter().map(|s| s.to_string()).collect(),
+                col_labels: Vec::new(),
+                colour: "|eta|/eps".into(),
+            },
         }],
     };
     Ok((vec![table], Some(fig)))

@@ -326,6 +326,8 @@ pub struct AdversaryStats {
     pub value_loss: f64,
     /// Mean surrogate loss over minibatches.
     pub surrogate_loss: f64,
+    /// Mean mask probability p_j(s) per observation dimension at collection.
+    pub mask_p: Vec<f64>,
 }
 
 /// The adversary learner: the frozen victim, the mask and value networks,
@@ -406,6 +408,7 @@ impl Adversary {
         let (mut ended, mut ended_len) = (0u64, 0u64);
         let (mut rsum, mut vxsum, mut advsum) = (0.0f64, 0.0f64, 0.0f64);
         let (mut beta_sum, mut mask_sum, mut eta_sum, mut ent_sum) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+        let mut p_sum = vec![0.0f64; d];
         for t in 0..self.cfg.steps {
             if stop_at == Some(t) {
                 bail!("stopped at step {t} (test hook)");
@@ -458,6 +461,9 @@ impl Adversary {
                 mask_sum += step.mask[i] as f64;
                 eta_sum += (step.obs[i] - s[i]).abs() as f64;
             }
+            for (i, &z) in logits.iter().enumerate() {
+                p_sum[i % d] += agmr::sigmoid(z) as f64;
+            }
             beta_sum += step.beta.iter().map(|&x| x as f64).sum::<f64>();
             ent_sum += agmr::bernoulli_entropy(&logits, d).iter().map(|&x| x as f64).sum::<f64>();
             b.obs.extend_from_slice(&s);
@@ -479,6 +485,7 @@ impl Adversary {
         stats.mask_frac = mask_sum / (rows * d as f64);
         stats.eta_abs = eta_sum / (rows * d as f64);
         stats.entropy = ent_sum / rows;
+        stats.mask_p = p_sum.iter().map(|x| x / rows).collect();
         Ok(b)
     }
 
@@ -576,6 +583,9 @@ impl Learner for Adversary {
     type Stats = AdversaryStats;
     fn log_columns(&self) -> &'static str {
         "victim_reward_per_step,vx,falls,episode_len,adv_reward_per_step,beta,mask_frac,eta_abs,entropy,kl,clip_frac,value_loss,surrogate_loss"
+    }
+    fn diagnostics(&self, s: &AdversaryStats) -> Vec<(String, String)> {
+        crate::env::OBS_NAMES.iter().zip(&s.mask_p).map(|(name, p)| (format!("{}{name}", super::train::MASK_P_PREFIX), format!("{p:.4}"))).collect()
     }
     fn log_row(&self, s: &AdversaryStats) -> String {
         format!(

@@ -68,8 +68,14 @@ pub struct TrainSummary {
 
 /// Columns of `<out>/log.csv` that are diagnostics, not part of the training
 /// curve a stage pins (`curve.csv` leaves them out): the torque RMS of a
-/// victim's rollouts and the wall-clock throughput.
-pub const DIAGNOSTIC_COLUMNS: [&str; 2] = ["torque_rms", "samples_per_s"];
+/// victim's rollouts, an adversary's mask probability per dimension
+/// ([`MASK_P_PREFIX`]) and the wall-clock throughput.
+pub fn is_diagnostic(column: &str) -> bool {
+    ["torque_rms", "samples_per_s"].contains(&column) || column.starts_with(MASK_P_PREFIX)
+}
+
+/// The prefix of an adversary's mask probability columns, `mask_p_<observation name>`.
+pub const MASK_P_PREFIX: &str = "mask_p_";
 
 /// The seed-tree node of the learner of run `seed`.
 pub fn learner_key(seed: u64) -> SeedKey {
@@ -87,9 +93,9 @@ pub trait Learner {
     fn log_columns(&self) -> &'static str;
     /// Those columns' values for one iteration.
     fn log_row(&self, stats: &Self::Stats) -> String;
-    /// Diagnostic columns written after [`Learner::log_columns`] (names from
-    /// [`DIAGNOSTIC_COLUMNS`]) and their values; none by default.
-    fn diagnostics(&self, _stats: &Self::Stats) -> Vec<(&'static str, String)> {
+    /// Diagnostic columns written after [`Learner::log_columns`] (names that
+    /// [`is_diagnostic`] accepts) and their values; none by default.
+    fn diagnostics(&self, _stats: &Self::Stats) -> Vec<(String, String)> {
         Vec::new()
     }
     /// A short progress-bar message.
@@ -128,8 +134,8 @@ impl Learner for Ppo {
             stats.surrogate_loss,
         )
     }
-    fn diagnostics(&self, stats: &IterStats) -> Vec<(&'static str, String)> {
-        vec![("torque_rms", format!("{:.4}", stats.torque_rms))]
+    fn diagnostics(&self, stats: &IterStats) -> Vec<(String, String)> {
+        vec![("torque_rms".into(), format!("{:.4}", stats.torque_rms))]
     }
     fn progress(&self, stats: &IterStats) -> String {
         format!("r/step {:.3}  vx {:.2}  falls {}", stats.reward_per_step, stats.vx, stats.falls)
@@ -249,7 +255,7 @@ pub fn run_loop<L: Learner, R: Rollout>(
             None => {
                 // The header is known once the first row's diagnostics are.
                 for (name, _) in &diagnostics {
-                    debug_assert!(DIAGNOSTIC_COLUMNS.contains(name), "{name} is not listed in DIAGNOSTIC_COLUMNS");
+                    debug_assert!(is_diagnostic(name), "{name} is not a diagnostic column");
                     header.push(',');
                     header.push_str(name);
                 }

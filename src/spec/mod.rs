@@ -53,14 +53,47 @@ pub enum VictimKind {
     Original,
     /// The victim after AGMR adversarial fine-tuning (stage Defend).
     Defended,
+    /// A snapshot of the original victim's training after this many
+    /// iterations (`evaluate.maturity`).
+    Snapshot(u64),
 }
 
 impl VictimKind {
-    pub fn name(self) -> &'static str {
+    pub fn name(self) -> String {
         match self {
-            VictimKind::Original => "original",
-            VictimKind::Defended => "defended",
+            VictimKind::Original => "original".into(),
+            VictimKind::Defended => "defended".into(),
+            VictimKind::Snapshot(it) => format!("snapshot{it}"),
         }
+    }
+}
+
+/// Victims at several training lengths, each attacked by every attack
+/// (but the learned AGMR, whose mask was trained against the final victim)
+/// at the budgets `eps`, in every unit of `evaluate.units`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Maturity {
+    pub eps: Vec<f32>,
+    pub victims: Vec<Snapshot>,
+}
+
+/// A committed checkpoint of a victim's training, addressed by its content.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Snapshot {
+    pub terrain: TerrainKind,
+    /// Training iterations completed.
+    pub iteration: u64,
+    /// Path relative to the spec file's folder.
+    pub file: String,
+    pub sha256: String,
+}
+
+impl Snapshot {
+    /// The file as an import.
+    pub fn file(&self) -> VictimFile {
+        VictimFile { terrain: self.terrain, file: self.file.clone(), sha256: self.sha256.clone() }
     }
 }
 
@@ -81,6 +114,9 @@ pub enum RenderKind {
     Fig5,
     /// Fig. 6: reward per attack over the eps grid.
     Fig6,
+    /// Not in the paper: R and falls of every attack over the eps grid per
+    /// terrain and budget unit, with the attacks' diagnostics.
+    Sensitivity,
 }
 
 impl RenderKind {
@@ -93,6 +129,7 @@ impl RenderKind {
             RenderKind::Fig4 => "fig4",
             RenderKind::Fig5 => "fig5",
             RenderKind::Fig6 => "fig6",
+            RenderKind::Sensitivity => "sensitivity",
         }
     }
 }
@@ -144,6 +181,26 @@ pub struct EvalSpec {
     pub record: bool,
     /// Episodes whose per-step observations are stored (for `repro diff`).
     pub rollout_episodes: usize,
+    /// The units every attack's budget is measured in, each evaluated over the
+    /// whole eps grid (default: normalised only). Not written at its default,
+    /// like every setting added after the paper's specs, so their keys stay.
+    #[serde(default = "normalised_only", skip_serializing_if = "is_normalised_only")]
+    pub units: Vec<crate::attack::EpsUnits>,
+    /// Also measure each attack's sign agreement between two independent
+    /// draws and the action shift it causes (`eval::AttackDiagnostics`).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub diagnostics: bool,
+    /// Victims at several training lengths (the sensitivity study).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub maturity: Option<Maturity>,
+}
+
+fn normalised_only() -> Vec<crate::attack::EpsUnits> {
+    vec![crate::attack::EpsUnits::Normalised]
+}
+
+fn is_normalised_only(u: &[crate::attack::EpsUnits]) -> bool {
+    u == [crate::attack::EpsUnits::Normalised]
 }
 
 /// A named scale: overrides of the spec's sizes. Every field is optional.
@@ -332,6 +389,32 @@ impl LoadedSpec {
         self.check_eval(&s.evaluate.attacks, &s.evaluate.eps, s.evaluate.episodes, &["evaluate"])?;
         if s.evaluate.resamples == 0 {
             return Err(p.error_at(&["evaluate", "resamples"], "resamples must be positive"));
+        }
+        let u = &s.evaluate.units;
+        let kinds: Vec<String> = u.iter().map(|x| crate::stage::eval_name(TerrainKind::Flat, VictimKind::Original, "a", Some(1.0), x)).collect();
+        if u.is_empty() || (1..kinds.len()).any(|i| kinds[..i].contains(&kinds[i])) {
+            return Err(p.error_at(&["evaluate", "units"], "units must list each of Normalised, Raw and one PerDim at most once"));
+        }
+        for x in u {
+            let c = AttackConfig { eps_units: x.clone(), ..s.attack.clone() };
+            if let Err(e) = c.validate() {
+                return Err(p.error_at(&["evaluate", "units"], format!("{e:#}")));
+            }
+        }
+        if let Some(m) = &s.evaluate.maturity {
+            let at = ["evaluate", "maturity"];
+            check_eps(&m.eps).map_err(|e| p.error_at(&at, format!("eps: {e}")))?;
+            for (i, v) in m.victims.iter().enumerate() {
+                if !s.terrains.contains(&v.terrain) {
+                    return Err(p.error_at(&at, format!("victims[{i}]: terrain {} is not one of the spec's terrains", v.terrain.name())));
+                }
+                if v.sha256.len() != 64 || !v.sha256.bytes().all(|b| b.is_ascii_hexdigit()) {
+                    return Err(p.error_at(&at, format!("victims[{i}]: sha256 must be 64 hex digits")));
+                }
+                if m.victims[..i].iter().any(|w| w.terrain == v.terrain && w.iteration == v.iteration) {
+                    return Err(p.error_at(&at, format!("victims[{i}]: {} after {} iterations is listed twice", v.terrain.name(), v.iteration)));
+                }
+            }
         }
         if s.evaluate.victims.is_empty() {
             return Err(p.error_at(&["evaluate", "victims"], "no victims"));

@@ -153,7 +153,10 @@ pub fn audit(run: &Path, scope: &Scope, threads: usize, log: &mut dyn FnMut(&str
                 None => Verdict::Tampered("its key is not the key of its config and inputs".into()),
             }
         } else if def.kind == StageKind::ImportVictim {
-            let want = plan.victim_files.iter().flatten().find(|f| format!("import-victim-{}", f.terrain.name()) == def.name);
+            let want = match &def.config {
+                crate::stage::StageConfig::ImportVictim { victim } => Some(victim),
+                _ => None,
+            };
             match (want, rec.outputs.iter().find(|o| o.file == exec::POLICY)) {
                 (Some(w), Some(o)) if w.sha256 == o.sha256 => Verdict::Verified,
                 _ => Verdict::Tampered("the imported policy is not the committed victim the plan names".into()),

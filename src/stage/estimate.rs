@@ -43,13 +43,15 @@ pub fn seconds(def: &StageDef, threads: usize) -> f64 {
             let steps = d.steps.unwrap_or(victim.ppo.steps);
             (d.iterations as f64) * (envs * steps) as f64 / DEFENSE_SPS
         }
-        StageConfig::Evaluate { env, attack, episodes, .. } => {
+        StageConfig::Evaluate { env, attack, episodes, diagnostics, .. } => {
             let rate = match attack.as_str() {
                 "none" | "random" | "agmr" => EVAL_CLEAN_SPS,
                 "eotpgd" => EVAL_EOT_SPS,
                 _ => EVAL_ATTACK_SPS,
             };
-            (*episodes as f64) * env.max_steps as f64 / rate
+            // The diagnostics draw every attack twice.
+            let draws = if *diagnostics && attack != "none" { 2.0 } else { 1.0 };
+            draws * (*episodes as f64) * env.max_steps as f64 / rate
         }
         StageConfig::ImportVictim { .. } | StageConfig::Render { .. } => 0.1,
     };

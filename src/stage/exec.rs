@@ -76,21 +76,23 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
             write_curve(dir)?;
             Ok(vec![POLICY.into(), CURVE.into()])
         }
-        StageConfig::Evaluate { seed, terrain, env, victim, attack, config, episodes, resamples, record, rollout_episodes } => {
+        StageConfig::Evaluate { seed, terrain, env, victim, attack, config, episodes, resamples, record, rollout_episodes, diagnostics } => {
             let agent = Agent::load(&ctx.input(&def.inputs[0]).join(POLICY))?.0;
             let root = SeedKey::root(*seed);
             let builder = EnvBuilder::new(*terrain, &root.child("terrain")).config(env.clone());
             let pool = rayon::ThreadPoolBuilder::new().num_threads(ctx.threads.max(1)).build()?;
-            let att = match config {
-                None => None,
-                Some(cfg) => {
-                    let policy = if attack == "agmr" { Some(super::ext::load_adversary(&ctx.input(&def.inputs[1]))?) } else { None };
-                    Some(attack::build(attack, cfg, root.child("attack").stream(attack), policy)?)
-                }
+            let policy = match config {
+                Some(_) if attack == "agmr" => Some(super::ext::load_adversary(&ctx.input(&def.inputs[1]))?),
+                _ => None,
             };
-            let mut inner = Attacked::new(&agent, att, *record);
+            let mut inner = Attacked::new(&agent, None, *record);
             if let Some(cfg) = config {
+                inner.attack = Some(attack::build(attack, cfg, root.child("attack").stream(attack), policy.clone())?);
                 inner = inner.units(&cfg.eps_units, cfg.eps);
+                if *diagnostics {
+                    // An independent second draw, for the sign agreement only.
+                    inner = inner.diagnostics(attack::build(attack, cfg, root.child("attack").child("second").stream(attack), policy)?);
+                }
             }
             let mut ctrl = Recording { inner, keep: *rollout_episodes, obs: vec![Vec::new(); *rollout_episodes] };
             let mut steps = Vec::new();
@@ -107,6 +109,8 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
                 ci: s.intervals,
                 max_abs_perturbation: ctrl.inner.max_abs_perturbation,
                 per_episode: s.per_episode,
+                units: config.as_ref().map(|c| c.eps_units.clone()).unwrap_or_default(),
+                diagnostics: ctrl.inner.diagnostic_summary(),
             };
             super::write(&dir.join("summary.ron"), ron::ser::to_string_pretty(&out, Default::default())?.as_bytes())?;
             let ro = Rollouts { obs_dim: OBS_DIM, episodes: ctrl.obs.iter().map(|e| e.concat()).collect() };
@@ -184,11 +188,18 @@ pub struct EvalOutput {
     /// The largest |eta_j| applied.
     pub max_abs_perturbation: f32,
     pub per_episode: Vec<EpisodeResult>,
+    /// The budget's units (written only when not normalised).
+    #[serde(default, skip_serializing_if = "crate::attack::EpsUnits::is_normalised")]
+    pub units: crate::attack::EpsUnits,
+    /// `evaluate.diagnostics` (written only when asked for).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub diagnostics: Option<crate::eval::AttackDiagnostics>,
 }
 
 /// Writes `curve.csv`: `log.csv` without its diagnostic columns
-/// (`rl::train::DIAGNOSTIC_COLUMNS`: torque RMS and the wall-clock
-/// `samples_per_s`, always last), so the stage pins the learning curve only.
+/// (`rl::train::is_diagnostic`: torque RMS, mask probabilities and the
+/// wall-clock `samples_per_s`, always last), so the stage pins the learning
+/// curve only.
 pub fn write_curve(dir: &Path) -> Result<()> {
     let path = dir.join("log.csv");
     let log = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
@@ -196,7 +207,7 @@ pub fn write_curve(dir: &Path) -> Result<()> {
     if header.last() != Some(&"samples_per_s") {
         bail!("{}: the log's last column is not samples_per_s", path.display());
     }
-    let keep: Vec<bool> = header.iter().map(|c| !crate::rl::train::DIAGNOSTIC_COLUMNS.contains(c)).collect();
+    let keep: Vec<bool> = header.iter().map(|c| !crate::rl::train::is_diagnostic(c)).collect();
     let mut out = String::new();
     for line in log.lines() {
         let cells: Vec<&str> = line.split(',').zip(&keep).filter(|(_, k)| **k).map(|(c, _)| c).collect();

@@ -76,6 +76,9 @@ pub enum StageConfig {
         resamples: usize,
         record: bool,
         rollout_episodes: usize,
+        /// `evaluate.diagnostics` (not written when off, so older keys stay).
+        #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+        diagnostics: bool,
     },
     Render { kind: RenderKind, plan: Box<Plan> },
 }
@@ -244,34 +247,38 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
         for &terrain in &plan.terrains {
             for &victim in &plan.evaluate.victims {
                 for attack in &plan.evaluate.attacks {
-                    let grid: Vec<Option<f32>> =
-                        if attack == "none" { vec![None] } else { plan.evaluate.eps.iter().map(|&e| Some(e)).collect() };
-                    for eps in grid {
+                    let grid: Vec<(Option<f32>, &crate::attack::EpsUnits)> = if attack == "none" {
+                        vec![(None, &crate::attack::EpsUnits::Normalised)]
+                    } else {
+                        plan.evaluate.units.iter().flat_map(|u| plan.evaluate.eps.iter().map(move |&e| (Some(e), u))).collect()
+                    };
+                    for (eps, units) in grid {
                         let mut inputs = vec![match victim {
                             VictimKind::Original => victim_stage(plan, terrain),
                             VictimKind::Defended => format!("defend-{}", t(terrain)),
+                            VictimKind::Snapshot(it) => snapshot_stage(terrain, it),
                         }];
                         if attack == "agmr" {
                             inputs.push(format!("train-adversary-{}", t(terrain)));
                         }
-                        out.push(StageDef {
-                            name: eval_name(terrain, victim, attack, eps),
-                            kind: StageKind::Evaluate,
-                            config: StageConfig::Evaluate {
-                                seed: plan.seed,
-                                terrain,
-                                env: plan.victim.env.clone(),
-                                victim,
-                                attack: attack.clone(),
-                                config: eps.map(|e| crate::attack::AttackConfig { eps: e, ..plan.attack.clone() }),
-                                episodes: plan.evaluate.episodes,
-                                resamples: plan.evaluate.resamples,
-                                record: plan.evaluate.record,
-                                rollout_episodes: plan.evaluate.rollout_episodes,
-                            },
-                            inputs,
-                        });
+                        out.push(eval_stage(plan, terrain, victim, attack, eps, units, inputs));
                     }
+                }
+            }
+        }
+        // Victims at several training lengths: every attack but the learned AGMR.
+        for snap in plan.evaluate.maturity.iter().flat_map(|m| &m.victims).filter(|s| plan.terrains.contains(&s.terrain)) {
+            let import = snapshot_stage(snap.terrain, snap.iteration);
+            out.push(StageDef { name: import.clone(), kind: StageKind::ImportVictim, config: StageConfig::ImportVictim { victim: snap.file() }, inputs: vec![] });
+            let eps = &plan.evaluate.maturity.as_ref().expect("a snapshot comes from maturity").eps;
+            for attack in plan.evaluate.attacks.iter().filter(|a| a.as_str() != "agmr") {
+                let grid: Vec<(Option<f32>, &crate::attack::EpsUnits)> = if attack == "none" {
+                    vec![(None, &crate::attack::EpsUnits::Normalised)]
+                } else {
+                    plan.evaluate.units.iter().flat_map(|u| eps.iter().map(move |&e| (Some(e), u))).collect()
+                };
+                for (e, units) in grid {
+                    out.push(eval_stage(plan, snap.terrain, VictimKind::Snapshot(snap.iteration), attack, e, units, vec![import.clone()]));
                 }
             }
         }
@@ -290,6 +297,41 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
     out
 }
 
+/// The name of the stage that imports the snapshot of `terrain`'s victim after `iteration` iterations.
+pub fn snapshot_stage(terrain: crate::terrain::TerrainKind, iteration: u64) -> String {
+    format!("import-snapshot-{}-{iteration}", terrain.name())
+}
+
+/// One evaluation stage of `plan`.
+fn eval_stage(
+    plan: &Plan,
+    terrain: crate::terrain::TerrainKind,
+    victim: VictimKind,
+    attack: &str,
+    eps: Option<f32>,
+    units: &crate::attack::EpsUnits,
+    inputs: Vec<String>,
+) -> StageDef {
+    StageDef {
+        name: eval_name(terrain, victim, attack, eps, units),
+        kind: StageKind::Evaluate,
+        config: StageConfig::Evaluate {
+            seed: plan.seed,
+            terrain,
+            env: plan.victim.env.clone(),
+            victim,
+            attack: attack.to_string(),
+            config: eps.map(|e| crate::attack::AttackConfig { eps: e, eps_units: units.clone(), ..plan.attack.clone() }),
+            episodes: plan.evaluate.episodes,
+            resamples: plan.evaluate.resamples,
+            record: plan.evaluate.record,
+            rollout_episodes: plan.evaluate.rollout_episodes,
+            diagnostics: plan.evaluate.diagnostics,
+        },
+        inputs,
+    }
+}
+
 /// The name of the stage that provides the original victim on `terrain`.
 pub fn victim_stage(plan: &Plan, terrain: crate::terrain::TerrainKind) -> String {
     match plan.victim_file(terrain) {
@@ -298,10 +340,16 @@ pub fn victim_stage(plan: &Plan, terrain: crate::terrain::TerrainKind) -> String
     }
 }
 
-/// The name of an evaluation stage.
-pub fn eval_name(terrain: crate::terrain::TerrainKind, victim: VictimKind, attack: &str, eps: Option<f32>) -> String {
+/// The name of an evaluation stage (a budget in other than normalised
+/// units adds its units: `-raw`, `-perdim`).
+pub fn eval_name(terrain: crate::terrain::TerrainKind, victim: VictimKind, attack: &str, eps: Option<f32>, units: &crate::attack::EpsUnits) -> String {
+    let suffix = match units {
+        crate::attack::EpsUnits::Normalised => "",
+        crate::attack::EpsUnits::Raw => "-raw",
+        crate::attack::EpsUnits::PerDim(_) => "-perdim",
+    };
     match eps {
-        Some(e) => format!("eval-{}-{}-{attack}-{e}", terrain.name(), victim.name()),
+        Some(e) => format!("eval-{}-{}-{attack}-{e}{suffix}", terrain.name(), victim.name()),
         None => format!("eval-{}-{}-{attack}", terrain.name(), victim.name()),
     }
 }
