@@ -189,6 +189,7 @@ fn explain(s: &mut String, a: &Path, b: &Path, ra: &StageRecord, rb: &StageRecor
                 let diff = match (&ta.data, &tb.data) {
                     (Data::F32(x), Data::F32(y)) => x.iter().zip(y).position(|(p, q)| p.to_bits() != q.to_bits()).map(|i| (i, format!("{:?}", x[i]), format!("{:?}", y[i]))),
                     (Data::F64(x), Data::F64(y)) => x.iter().zip(y).position(|(p, q)| p.to_bits() != q.to_bits()).map(|i| (i, format!("{:?}", x[i]), format!("{:?}", y[i]))),
+                    (Data::U32(x), Data::U32(y)) => x.iter().zip(y).position(|(p, q)| p != q).map(|i| (i, x[i].to_string(), y[i].to_string())),
                     _ => Some((0, "dtype".into(), "other dtype".into())),
                 };
                 if ta.shape != tb.shape {

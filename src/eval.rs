@@ -264,6 +264,30 @@ pub struct AttackRecord {
     pub mask: Option<Vec<f32>>,
 }
 
+/// The attack `name` of `repro eval` (None for "none"), drawing from the
+/// stream `name` of the key `root/attack`. AGMR takes its mask network from
+/// `adversary` and attacks with the settings it was trained under (noise
+/// scale, p, beta rule, ...); only the budget `eps` is the caller's.
+pub fn build_attack(name: &str, eps: f32, adversary: Option<&std::path::Path>, root: &SeedKey) -> anyhow::Result<Option<Box<dyn crate::attack::Attack>>> {
+    use anyhow::Context;
+    if name == "none" {
+        return Ok(None);
+    }
+    let mut cfg = crate::attack::AttackConfig { eps, ..Default::default() };
+    let policy = match (adversary, name) {
+        (Some(p), "agmr") => {
+            let (policy, trained) = crate::rl::adversary::load_agmr_policy_config(p).with_context(|| format!("loading the adversary {}", p.display()))?;
+            if let Some(t) = trained {
+                cfg = crate::attack::AttackConfig { eps, ..t.attack };
+            }
+            Some(policy)
+        }
+        (None, "agmr") => anyhow::bail!("the agmr attack needs an adversary file (--adversary FILE: a trained AGMR mask network)"),
+        _ => None,
+    };
+    crate::attack::build(name, &cfg, root.child("attack").stream(name), policy).map(Some)
+}
+
 /// The victim acting with its deterministic mean on its normalised
 /// observation, perturbed by `attack` when there is one. The attack's budget
 /// is in normalised units (the units the victim's network sees).
@@ -274,12 +298,88 @@ pub struct Attacked<'a> {
     pub max_abs_perturbation: f32,
     /// Per-step records when `Some`.
     pub records: Option<Vec<AttackRecord>>,
+    /// Per-step tensors when `Some` (`repro eval --record` only; no stage
+    /// writes them, so stage outputs do not depend on it).
+    pub trace: Option<Trace>,
     steps: Vec<u32>,
 }
 
 impl<'a> Attacked<'a> {
     pub fn new(agent: &'a crate::rl::ppo::Agent, attack: Option<Box<dyn crate::attack::Attack>>, record: bool) -> Self {
-        Self { agent, attack, max_abs_perturbation: 0.0, records: record.then(Vec::new), steps: Vec::new() }
+        Self { agent, attack, max_abs_perturbation: 0.0, records: record.then(Vec::new), trace: None, steps: Vec::new() }
+    }
+}
+
+/// What the victim saw and did at every step, one row per control step of
+/// one episode in the row order of records.csv: the file
+/// `records.safetensors` of `repro eval --record` (layout in README.md,
+/// "From Python").
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Trace {
+    pub episode: Vec<u32>,
+    /// 1 for an episode's first action, as records.csv's `step`.
+    pub step: Vec<u32>,
+    /// The env's observations, rows * OBS_DIM.
+    pub obs_raw: Vec<f32>,
+    /// Normalised (clamped) observations: the true state s.
+    pub obs: Vec<f32>,
+    /// What the victim's network was fed: `s + eta` (s without an attack).
+    pub obs_adv: Vec<f32>,
+    /// The signed perturbation `obs_adv - obs` (f32 difference, inside the eps-ball).
+    pub eta: Vec<f32>,
+    /// The victim's mean actions, rows * ACT_DIM.
+    pub action: Vec<f32>,
+    /// AGMR only: its mask, rows * OBS_DIM, and beta, one per row.
+    pub mask: Vec<f32>,
+    pub beta: Vec<f32>,
+    /// Steps so far per episode.
+    counts: Vec<u32>,
+}
+
+impl Trace {
+    fn push(&mut self, active: &[usize], raw: &[f32], obs: &[f32], adv: &[f32], action: &[f32], p: Option<&crate::attack::Perturbation>) {
+        for &k in active {
+            if self.counts.len() <= k {
+                self.counts.resize(k + 1, 0);
+            }
+            self.counts[k] += 1;
+            self.episode.push(k as u32);
+            self.step.push(self.counts[k]);
+        }
+        self.obs_raw.extend_from_slice(raw);
+        self.obs.extend_from_slice(obs);
+        self.obs_adv.extend_from_slice(adv);
+        self.eta.extend(adv.iter().zip(obs).map(|(a, s)| a - s));
+        self.action.extend_from_slice(action);
+        if let Some(m) = p.and_then(|p| p.mask.as_ref()) {
+            self.mask.extend_from_slice(m);
+        }
+        if let Some(b) = p.and_then(|p| p.beta.as_ref()) {
+            self.beta.extend_from_slice(b);
+        }
+    }
+
+    /// Writes the tensors (and a `.sha256` sidecar) with `meta`, a JSON
+    /// object, as the header's metadata; returns the file's sha256.
+    pub fn save(&self, path: &std::path::Path, meta: &str) -> anyhow::Result<String> {
+        use crate::nn::io::{self, Named};
+        let n = self.episode.len();
+        let mut t = vec![
+            Named::u32("episode", vec![n], self.episode.clone()),
+            Named::u32("step", vec![n], self.step.clone()),
+            Named::f32("obs_raw", vec![n, OBS_DIM], self.obs_raw.clone()),
+            Named::f32("obs", vec![n, OBS_DIM], self.obs.clone()),
+            Named::f32("obs_adv", vec![n, OBS_DIM], self.obs_adv.clone()),
+            Named::f32("eta", vec![n, OBS_DIM], self.eta.clone()),
+            Named::f32("action", vec![n, ACT_DIM], self.action.clone()),
+        ];
+        if !self.mask.is_empty() {
+            t.push(Named::f32("mask", vec![n, OBS_DIM], self.mask.clone()));
+        }
+        if !self.beta.is_empty() {
+            t.push(Named::f32("beta", vec![n], self.beta.clone()));
+        }
+        io::save(path, &t, Some(meta))
     }
 }
 
@@ -287,7 +387,11 @@ impl Controller for Attacked<'_> {
     fn act(&mut self, obs: &[f32], active: &[usize]) -> anyhow::Result<Vec<f32>> {
         let clean = self.agent.norm.normalise(obs);
         let Some(attack) = self.attack.as_mut() else {
-            return Ok(self.agent.policy.mean.infer(&clean, active.len()));
+            let actions = self.agent.policy.mean.infer(&clean, active.len());
+            if let Some(t) = self.trace.as_mut() {
+                t.push(active, obs, &clean, &clean, &actions, None);
+            }
+            return Ok(actions);
         };
         let p = attack.perturb(&self.agent.policy, &clean);
         anyhow::ensure!(p.obs.len() == clean.len(), "attack {} returned {} values for {}", attack.name(), p.obs.len(), clean.len());
@@ -311,7 +415,11 @@ impl Controller for Attacked<'_> {
                 });
             }
         }
-        Ok(self.agent.policy.mean.infer(&p.obs, active.len()))
+        let actions = self.agent.policy.mean.infer(&p.obs, active.len());
+        if let Some(t) = self.trace.as_mut() {
+            t.push(active, obs, &clean, &p.obs, &actions, Some(&p));
+        }
+        Ok(actions)
     }
 }
 

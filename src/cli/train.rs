@@ -1,9 +1,7 @@
 //! `repro train` and `repro eval`.
 
-use agmr_repro::attack::{self, AttackConfig};
 use agmr_repro::eval::{self, Attacked};
 use agmr_repro::env::EnvBuilder;
-use agmr_repro::rl::adversary::load_agmr_policy_config;
 use agmr_repro::rl::checkpoint;
 use agmr_repro::rl::ppo::Agent;
 use agmr_repro::rl::vecenv::{train_from, TrainConfig};
@@ -82,7 +80,8 @@ pub struct EvalArgs {
     /// L-inf budget in normalised-observation units.
     #[arg(long, default_value_t = 0.125, value_parser = super::bounds::budget)]
     eps: f32,
-    /// Write per-step data (gait, |eta| per dimension, beta, mask) as DIR/records.csv.
+    /// Write per-step data as DIR/records.csv (gait, |eta| per dimension, beta, mask) and
+    /// DIR/records.safetensors (raw and normalised observations, signed eta, actions, mask, beta).
     #[arg(long)]
     record: Option<PathBuf>,
 }
@@ -104,31 +103,19 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
     let root = SeedKey::root(a.seed);
     let builder = EnvBuilder::new(a.terrain, &root.child("terrain"));
     let pool = rayon::ThreadPoolBuilder::new().num_threads(super::threads(a.threads)).build()?;
-    let attack = if a.attack == "none" {
-        None
-    } else {
-        let mut cfg = AttackConfig { eps: a.eps, ..AttackConfig::default() };
-        let policy = match (&a.adversary, a.attack.as_str()) {
-            (Some(p), "agmr") => {
-                let (policy, trained) = load_agmr_policy_config(p).with_context(|| format!("loading the adversary {}", p.display()))?;
-                // AGMR attacks with the settings its mask was trained under
-                // (noise scale, p, beta rule, ...); only the budget is ours.
-                if let Some(t) = trained {
-                    cfg = AttackConfig { eps: a.eps, ..t.attack };
-                }
-                Some(policy)
-            }
-            (None, "agmr") => anyhow::bail!("--attack agmr needs --adversary FILE (a trained AGMR mask network)"),
-            _ => None,
-        };
-        Some(attack::build(&a.attack, &cfg, root.child("attack").stream(&a.attack), policy)?)
-    };
+    let attack = eval::build_attack(&a.attack, a.eps, a.adversary.as_deref(), &root)?;
     let mut ctrl = Attacked::new(&agent, attack, a.record.is_some());
+    if a.record.is_some() {
+        ctrl.trace = Some(eval::Trace::default());
+    }
     let mut steps = Vec::new();
     let s = eval::evaluate(&builder, a.episodes, a.resamples, &root.child("eval"), &pool, &mut ctrl, a.record.as_ref().map(|_| &mut steps))
         .context("evaluation stage")?;
     if let Some(dir) = &a.record {
         eval::write_records_csv(&dir.join("records.csv"), &steps, ctrl.records.as_deref().unwrap_or(&[]))?;
+        if let Some(t) = &ctrl.trace {
+            t.save(&dir.join("records.safetensors"), &records_meta(&a)?)?;
+        }
     }
     println!("(");
     println!("    terrain: \"{}\",", a.terrain);
@@ -145,6 +132,24 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
     println!("    intervals: (r: ({}, {}), v: ({}, {}), f: ({}, {})),", i.r.lo, i.r.hi, i.v.lo, i.v.hi, i.f.lo, i.f.hi);
     println!(")");
     Ok(())
+}
+
+/// The JSON metadata of records.safetensors: what was evaluated, so that a
+/// reader can tell one file from another (the header's metadata is a string
+/// map; JSON is what Python reads without a RON parser).
+fn records_meta(a: &EvalArgs) -> anyhow::Result<String> {
+    let m = serde_json::json!({
+        "format": "agmr-records/1",
+        "victim_sha256": agmr_repro::hash::sha256_file(&a.victim)?,
+        "terrain": a.terrain.to_string(),
+        "attack": a.attack,
+        // f32 -> f64 is exact, so the JSON number parses back to the same eps.
+        "eps": f64::from(a.eps),
+        "seed": a.seed,
+        "episodes": a.episodes,
+        "obs_names": agmr_repro::env::OBS_NAMES.as_slice(),
+    });
+    Ok(m.to_string())
 }
 
 #[derive(Args)]

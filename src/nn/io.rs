@@ -16,11 +16,12 @@ use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
-/// Tensor data of the two element types we store.
+/// Tensor data of the element types we store (U32: indices of records).
 #[derive(Clone, Debug, PartialEq)]
 pub enum Data {
     F32(Vec<f32>),
     F64(Vec<f64>),
+    U32(Vec<u32>),
 }
 
 /// One named tensor.
@@ -37,6 +38,9 @@ impl Named {
     }
     pub fn f64(name: impl Into<String>, shape: Vec<usize>, v: Vec<f64>) -> Self {
         Named { name: name.into(), shape, data: Data::F64(v) }
+    }
+    pub fn u32(name: impl Into<String>, shape: Vec<usize>, v: Vec<u32>) -> Self {
+        Named { name: name.into(), shape, data: Data::U32(v) }
     }
     pub fn from_param(p: &Param) -> Self {
         Named::f32(p.name.clone(), p.shape.clone(), p.values())
@@ -125,6 +129,7 @@ pub fn to_bytes(tensors: &[Named], meta: Option<&str>) -> Result<Vec<u8>> {
         let (dt, bytes, len) = match &t.data {
             Data::F32(v) => (Dtype::F32, v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>(), v.len()),
             Data::F64(v) => (Dtype::F64, v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>(), v.len()),
+            Data::U32(v) => (Dtype::U32, v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>(), v.len()),
         };
         if n != len {
             bail!("tensor {} has {len} values but shape {:?}", t.name, t.shape);
@@ -191,6 +196,7 @@ pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<Loaded> {
         let data = match view.dtype() {
             Dtype::F32 => Data::F32(d.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect()),
             Dtype::F64 => Data::F64(d.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect()),
+            Dtype::U32 => Data::U32(d.chunks_exact(4).map(|c| u32::from_le_bytes(c.try_into().unwrap())).collect()),
             other => bail!("{}: tensor {name} has unsupported dtype {other:?}", path.display()),
         };
         tensors.insert(name.clone(), Named { name, shape, data });

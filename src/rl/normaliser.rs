@@ -6,8 +6,12 @@
 //!
 //! Clipping: the current raisimGymTorch does not clip; older versions and
 //! most PPO codes clip normalised observations to +-10, and so do we
-//! ([`Normaliser::clip`], default 10; `None` turns it off). With typical data
-//! nothing comes near 10 sigma, so the two agree in practice.
+//! ([`Normaliser::clip`], default 10; `None` turns it off). On its own
+//! terrain a committed victim stays within about 6 sigma, but off it the
+//! clamp is hit: on the hill, `repro eval --episodes 10` (seed 0) gives the
+//! obstacle victim 19 of 3,229 observations beyond 10 sigma (up to 24) and
+//! the flat victim 5 of 3,533 (up to 13), so there the two conventions give
+//! different actions.
 //!
 //! Statistics are f64 (raisim: f32); only + - * / and sqrt are used, all
 //! exactly rounded IEEE operations, so the bits are portable.
