@@ -1,0 +1,15 @@
+"""The victims, adversaries and records of agmr-repro, from Python, with the
+Rust code's bits (see README.md, "From Python")."""
+
+from .attack import project, sign, sign_step
+from .nn import (Adversary, ChecksumError, FormatError, Mlp, Victim, linear,
+                 load_adversary, load_tensors, load_victim)
+from .records import Records, read_records
+from .ron import RonError
+from . import ron
+
+__all__ = [
+    "Adversary", "ChecksumError", "FormatError", "Mlp", "Records", "RonError", "Victim",
+    "linear", "load_adversary", "load_tensors", "load_victim", "project", "read_records",
+    "ron", "sign", "sign_step",
+]
