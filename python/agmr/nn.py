@@ -15,8 +15,8 @@ Why this is bit-exact (src/nn/kernel.rs, src/rl/normaliser.rs):
   give the same bits. ``obs_var`` is the variance, not a log.
 
 A BLAS matrix product (numpy's ``@``, PyTorch) sums in another order and
-agrees only to about 1e-6; :meth:`Mlp.to_torch` is for convenience (autograd),
-not for bits.
+agrees only to a few 1e-6; :meth:`Mlp.to_torch` is for convenience
+(autograd), not for bits.
 """
 
 import hashlib
@@ -132,7 +132,7 @@ class Mlp:
 
     def to_torch(self):
         """The same network as ``torch.nn.Sequential(Linear, LeakyReLU, ...)``
-        (needs torch; its outputs agree to about 1e-6, not bit for bit)."""
+        (needs torch; its outputs agree to a few 1e-6, not bit for bit)."""
         import torch
 
         mods = []
