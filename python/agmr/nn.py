@@ -193,7 +193,8 @@ class Victim:
 
 def load_victim(path, check: bool = True) -> Victim:
     """A victim file (``assets/victims/*.safetensors``, a stage's ``policy.safetensors``)."""
-    tensors, meta = load_tensors(path, check)
+    sha = check_sha256(path) if check else hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    tensors, meta = load_tensors(path, check=False)
     if meta is None:
         raise FormatError(f"{path}: no PPO config in the metadata (a checkpoint? write a policy file with `repro export`)")
     cfg = ron.loads(meta)
@@ -211,7 +212,6 @@ def load_victim(path, check: bool = True) -> Victim:
     except FormatError as e:
         raise FormatError(f"{path}: {e}") from None
     clip = None if cfg["obs_clip"] is None else F32(cfg["obs_clip"])
-    sha = hashlib.sha256(Path(path).read_bytes()).hexdigest()
     return Victim(actor, critic, std, mean, var, clip, cfg, sha)
 
 
