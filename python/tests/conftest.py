@@ -1,6 +1,7 @@
 """Fixtures: the `repro` binary and evaluations it records into a temporary
 folder, so that every comparison is against what the Rust code writes now."""
 
+import json
 import os
 import subprocess
 from pathlib import Path
@@ -20,7 +21,10 @@ def repro() -> Path:
     if "REPRO" in os.environ:
         return Path(os.environ["REPRO"])
     subprocess.run(["cargo", "build", "--release", "--locked", "--bin", "repro"], cwd=ROOT, check=True)
-    return ROOT / "target" / "release" / "repro"
+    # Where cargo puts it ($CARGO_TARGET_DIR or a config may move target/).
+    meta = subprocess.run(["cargo", "metadata", "--format-version", "1", "--no-deps", "--locked"], cwd=ROOT,
+                          check=True, capture_output=True, text=True).stdout
+    return Path(json.loads(meta)["target_directory"]) / "release" / "repro"
 
 
 @pytest.fixture(scope="session")
