@@ -839,6 +839,8 @@ mod tests {
             ci: crate::eval::Intervals { r: z, v: z, f: z },
             max_abs_perturbation: 0.0,
             per_episode: r.iter().zip(fell).map(|(&x, &f)| EpisodeResult { steps: 400, fell: f, fall: None, reward_per_step: x, mean_vx: x }).collect(),
+            units: EpsUnits::Normalised,
+            diagnostics: None,
         }
     }
 
