@@ -188,6 +188,18 @@ fn malformed_specs_are_errors_with_file_line_col() {
     let (code, err) = bad_spec("attack", &good.replacen("\"fgsm\"", "\"fgsmm\"", 1));
     assert_eq!(code, Some(2));
     assert!(err.contains("attack.ron:") && err.contains("unknown attack \"fgsmm\""), "{err}");
+    // The sensitivity study's settings: a unit listed twice, a snapshot of a
+    // terrain the spec does not have, a PerDim budget of the wrong length.
+    let sens = read(&spec_path("sensitivity"));
+    let (code, err) = bad_spec("units", &sens.replacen("units: [Normalised, Raw]", "units: [Raw, Normalised, Raw]", 1));
+    assert_eq!(code, Some(2));
+    assert!(err.contains("units.ron:") && err.contains("at most once"), "{err}");
+    let (code, err) = bad_spec("maturity", &sens.replacen("terrains: [flat, hill, obstacle]", "terrains: [flat, obstacle]", 1));
+    assert_eq!(code, Some(2));
+    assert!(err.contains("maturity.ron:") && err.contains("terrain hill is not one of the spec's terrains"), "{err}");
+    let (code, err) = bad_spec("perdim", &sens.replacen("units: [Normalised, Raw]", "units: [Normalised, PerDim([1.0, 2.0])]", 1));
+    assert_eq!(code, Some(2));
+    assert!(err.contains("perdim.ron:") && err.contains("PerDim needs 34 weights"), "{err}");
     // A scale that does not exist.
     let o = repro(&["run", spec_path("smoke").to_str().unwrap(), "--scale", "huge", "--out", tmp("noscale").to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2));

@@ -391,7 +391,8 @@ impl LoadedSpec {
             return Err(p.error_at(&["evaluate", "resamples"], "resamples must be positive"));
         }
         let u = &s.evaluate.units;
-        let kinds: Vec<String> = u.iter().map(|x| crate::stage::eval_name(TerrainKind::Flat, VictimKind::Original, "a", Some(1.0), x)).collect();
+        // One of each kind: the kind names the evaluation stages (`-raw`, `-perdim`).
+        let kinds: Vec<_> = u.iter().map(std::mem::discriminant).collect();
         if u.is_empty() || (1..kinds.len()).any(|i| kinds[..i].contains(&kinds[i])) {
             return Err(p.error_at(&["evaluate", "units"], "units must list each of Normalised, Raw and one PerDim at most once"));
         }
