@@ -152,7 +152,11 @@ impl AgmrHook {
 impl ObsHook for AgmrHook {
     fn transform(&mut self, policy: &GaussianPolicy, obs: Vec<f32>) -> Result<Vec<f32>> {
         let d = self.policy.obs_dim();
-        ensure!(d == policy.mean.input_dim(), "the adversary's mask network has width {d}, the victim observes {}", policy.mean.input_dim());
+        ensure!(
+            d == policy.mean.input_dim(),
+            "the adversary's mask network has width {d}, the victim observes {}",
+            policy.mean.input_dim()
+        );
         let logits = self.policy.logits(&obs);
         let st = agmr_step(policy, &logits, &obs, &self.attack, &mut self.rng);
         self.rows += st.beta.len() as u64;
@@ -303,7 +307,15 @@ pub fn run_defense<R: Rollout>(
 /// `repro defend`: loads the victim (a policy file of `repro train`) and the
 /// adversary (a file of `repro train-adversary`), builds the envs, and runs
 /// with `threads` threads; the bits do not depend on `threads`.
-pub fn defend(cfg: &DefenseConfig, victim: &Path, adversary: &Path, out: &Path, resume: bool, threads: usize, opts: &RunOpts) -> Result<LoopSummary<DefenseStats>> {
+pub fn defend(
+    cfg: &DefenseConfig,
+    victim: &Path,
+    adversary: &Path,
+    out: &Path,
+    resume: bool,
+    threads: usize,
+    opts: &RunOpts,
+) -> Result<LoopSummary<DefenseStats>> {
     let (agent, vcfg) = Agent::load(victim).with_context(|| format!("loading the victim {}", victim.display()))?;
     let policy = load_agmr_policy(adversary).with_context(|| format!("loading the adversary {}", adversary.display()))?;
     let pcfg = cfg.ppo_config(&vcfg);

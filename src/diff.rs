@@ -11,8 +11,8 @@
 
 use crate::env::OBS_NAMES;
 use crate::nn::io::{self, Data};
-use crate::stage::rollout::{first_difference, RolloutDiff, Rollouts};
 use crate::spec::StageKind;
+use crate::stage::rollout::{first_difference, RolloutDiff, Rollouts};
 use crate::stage::verify::check_run;
 use crate::stage::{stage_dir, Manifest, StageRecord};
 use anyhow::Result;
@@ -187,9 +187,19 @@ fn explain(s: &mut String, a: &Path, b: &Path, ra: &StageRecord, rb: &StageRecor
                     break;
                 };
                 let diff = match (&ta.data, &tb.data) {
-                    (Data::F32(x), Data::F32(y)) => x.iter().zip(y).position(|(p, q)| p.to_bits() != q.to_bits()).map(|i| (i, format!("{:?}", x[i]), format!("{:?}", y[i]))),
-                    (Data::F64(x), Data::F64(y)) => x.iter().zip(y).position(|(p, q)| p.to_bits() != q.to_bits()).map(|i| (i, format!("{:?}", x[i]), format!("{:?}", y[i]))),
-                    (Data::U32(x), Data::U32(y)) => x.iter().zip(y).position(|(p, q)| p != q).map(|i| (i, x[i].to_string(), y[i].to_string())),
+                    (Data::F32(x), Data::F32(y)) => x
+                        .iter()
+                        .zip(y)
+                        .position(|(p, q)| p.to_bits() != q.to_bits())
+                        .map(|i| (i, format!("{:?}", x[i]), format!("{:?}", y[i]))),
+                    (Data::F64(x), Data::F64(y)) => x
+                        .iter()
+                        .zip(y)
+                        .position(|(p, q)| p.to_bits() != q.to_bits())
+                        .map(|i| (i, format!("{:?}", x[i]), format!("{:?}", y[i]))),
+                    (Data::U32(x), Data::U32(y)) => {
+                        x.iter().zip(y).position(|(p, q)| p != q).map(|i| (i, x[i].to_string(), y[i].to_string()))
+                    }
                     _ => Some((0, "dtype".into(), "other dtype".into())),
                 };
                 if ta.shape != tb.shape {

@@ -164,8 +164,7 @@ pub fn evaluate(
         anyhow::ensure!(actions.len() == active.len() * ACT_DIM, "controller returned {} actions for {} envs", actions.len(), active.len());
         // `active` is increasing, so the running envs come out in its order.
         let mut running: Vec<&mut Env> = envs.iter_mut().enumerate().filter(|(k, _)| !ended[*k]).map(|(_, e)| e).collect();
-        let steps: Vec<_> =
-            pool.install(|| running.par_iter_mut().zip(actions.par_chunks(ACT_DIM)).map(|(e, a)| e.step(a)).collect());
+        let steps: Vec<_> = pool.install(|| running.par_iter_mut().zip(actions.par_chunks(ACT_DIM)).map(|(e, a)| e.step(a)).collect());
         let mut still = Vec::with_capacity(active.len());
         for (&k, s) in active.iter().zip(steps) {
             let s = s.map_err(|e| anyhow::anyhow!("evaluation episode {k}: {e}"))?;
@@ -268,7 +267,12 @@ pub struct AttackRecord {
 /// stream `name` of the key `root/attack`. AGMR takes its mask network from
 /// `adversary` and attacks with the settings it was trained under (noise
 /// scale, p, beta rule, ...); only the budget `eps` is the caller's.
-pub fn build_attack(name: &str, eps: f32, adversary: Option<&std::path::Path>, root: &SeedKey) -> anyhow::Result<Option<Box<dyn crate::attack::Attack>>> {
+pub fn build_attack(
+    name: &str,
+    eps: f32,
+    adversary: Option<&std::path::Path>,
+    root: &SeedKey,
+) -> anyhow::Result<Option<Box<dyn crate::attack::Attack>>> {
     use anyhow::Context;
     if name == "none" {
         return Ok(None);
@@ -276,7 +280,8 @@ pub fn build_attack(name: &str, eps: f32, adversary: Option<&std::path::Path>, r
     let mut cfg = crate::attack::AttackConfig { eps, ..Default::default() };
     let policy = match (adversary, name) {
         (Some(p), "agmr") => {
-            let (policy, trained) = crate::rl::adversary::load_agmr_policy_config(p).with_context(|| format!("loading the adversary {}", p.display()))?;
+            let (policy, trained) =
+                crate::rl::adversary::load_agmr_policy_config(p).with_context(|| format!("loading the adversary {}", p.display()))?;
             if let Some(t) = trained {
                 cfg = crate::attack::AttackConfig { eps, ..t.attack };
             }
@@ -333,7 +338,16 @@ struct DiagnosticSums {
 
 impl<'a> Attacked<'a> {
     pub fn new(agent: &'a crate::rl::ppo::Agent, attack: Option<Box<dyn crate::attack::Attack>>, record: bool) -> Self {
-        Self { agent, attack, max_abs_perturbation: 0.0, records: record.then(Vec::new), trace: None, raw: None, diagnostics: None, steps: Vec::new() }
+        Self {
+            agent,
+            attack,
+            max_abs_perturbation: 0.0,
+            records: record.then(Vec::new),
+            trace: None,
+            raw: None,
+            diagnostics: None,
+            steps: Vec::new(),
+        }
     }
 
     /// Measures the budget in `units` (the attack's `eps_units`, with its `eps`).
@@ -533,7 +547,11 @@ pub fn write_records_csv(path: &std::path::Path, steps: &[StepRecord], attack: &
     s.push('\n');
     let by_key: std::collections::BTreeMap<(usize, u32), &AttackRecord> = attack.iter().map(|r| ((r.episode, r.step), r)).collect();
     for r in steps {
-        write!(s, "{},{},{},{},{},{},{},{},{},{}", r.episode, r.step, r.base_height, r.base_x, r.base_y, r.ground, r.vx, r.reward, r.calf_fl, r.calf_fr)?;
+        write!(
+            s,
+            "{},{},{},{},{},{},{},{},{},{}",
+            r.episode, r.step, r.base_height, r.base_x, r.base_y, r.ground, r.vx, r.reward, r.calf_fl, r.calf_fr
+        )?;
         let a = by_key.get(&(r.episode, r.step));
         match a.and_then(|a| a.beta) {
             Some(b) => write!(s, ",{b}")?,

@@ -64,8 +64,7 @@ pub fn sha256_bytes(b: &[u8]) -> String {
 
 /// SHA-256 of a file's bytes, hex; the error names the file.
 pub fn sha256_file(path: &Path) -> anyhow::Result<String> {
-    let b = std::fs::read(path)
-        .map_err(|e| anyhow::anyhow!("cannot read {}: {e}", path.display()))?;
+    let b = std::fs::read(path).map_err(|e| anyhow::anyhow!("cannot read {}: {e}", path.display()))?;
     Ok(sha256_bytes(&b))
 }
 
@@ -93,9 +92,6 @@ mod tests {
 
     #[test]
     fn sha256_known_vector() {
-        assert_eq!(
-            sha256_bytes(b"abc"),
-            "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
-        );
+        assert_eq!(sha256_bytes(b"abc"), "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad");
     }
 }

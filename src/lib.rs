@@ -3,19 +3,19 @@
 //! The modules follow the pipeline: robot and terrain -> environment ->
 //! networks and PPO -> attacks -> defence -> evaluation -> specs and reports.
 
-pub mod hash;
-pub mod seed;
-pub mod robot;
-pub mod terrain;
-pub mod env;
-pub mod ronfile;
-pub mod nn;
-pub mod rl;
 pub mod attack;
 pub mod defense;
+pub mod diff;
+pub mod env;
 pub mod eval;
-pub mod stats;
+pub mod hash;
+pub mod nn;
+pub mod report;
+pub mod rl;
+pub mod robot;
+pub mod ronfile;
+pub mod seed;
 pub mod spec;
 pub mod stage;
-pub mod report;
-pub mod diff;
+pub mod stats;
+pub mod terrain;

@@ -45,11 +45,7 @@ impl<T> Parsed<T> {
 pub fn parse<T: DeserializeOwned>(file: &Path, text: String) -> Result<Parsed<T>, DataError> {
     match ron::from_str::<T>(&text) {
         Ok(value) => Ok(Parsed { value, text, file: file.to_path_buf() }),
-        Err(e) => Err(DataError {
-            file: file.to_path_buf(),
-            pos: Some((e.position.line, e.position.col)),
-            msg: e.code.to_string(),
-        }),
+        Err(e) => Err(DataError { file: file.to_path_buf(), pos: Some((e.position.line, e.position.col)), msg: e.code.to_string() }),
     }
 }
 
@@ -69,9 +65,7 @@ pub fn read_input(file: &Path, max: u64) -> Result<Vec<u8>, String> {
     }
     let mut bytes = Vec::new();
     use std::io::Read;
-    std::fs::File::open(file)
-        .and_then(|f| f.take(max + 1).read_to_end(&mut bytes))
-        .map_err(|e| format!("cannot read: {e}"))?;
+    std::fs::File::open(file).and_then(|f| f.take(max + 1).read_to_end(&mut bytes)).map_err(|e| format!("cannot read: {e}"))?;
     if bytes.len() as u64 > max {
         return Err(format!("grew past the {max} bytes this file may have while it was read"));
     }

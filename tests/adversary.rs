@@ -15,16 +15,16 @@ use agmr_repro::attack::{self, AttackConfig};
 use agmr_repro::defense::{defend, run_defense, DefenseConfig};
 use agmr_repro::env::EnvConfig;
 use agmr_repro::nn::dev;
+use agmr_repro::nn::mlp::GaussianPolicy;
 use agmr_repro::nn::mlp::Mlp;
 use agmr_repro::nn::Mat;
 use agmr_repro::rl::adversary::{
-    agmr_step, bernoulli_log_prob_t, load_agmr_policy, mlp_to_agmr_policy, run_adversary, train_adversary, Adversary,
-    AdversaryConfig, AdversaryStats,
+    agmr_step, bernoulli_log_prob_t, load_agmr_policy, mlp_to_agmr_policy, run_adversary, train_adversary, Adversary, AdversaryConfig,
+    AdversaryStats,
 };
 use agmr_repro::rl::ppo::{Agent, ObsHook, Ppo, PpoConfig};
 use agmr_repro::rl::train::RunOpts;
 use agmr_repro::seed::SeedKey;
-use agmr_repro::nn::mlp::GaussianPolicy;
 use dfdx::prelude::*;
 use rand::Rng;
 use std::path::{Path, PathBuf};
@@ -197,7 +197,8 @@ fn adversary_and_defense_native_equal_qemu_nehalem() {
     assert_eq!(native, ADV_HASH);
 }
 
-const ADV_HASH: &str = "ea1a3b6bb7e66aa11fb23d9490648bdc61cfc8dcbafc57e5b456cc12250d9d4d-1eeff9cbfd8709c1015b8fb596de6f638544c837fbaafe62c8f823a490acb0a3";
+const ADV_HASH: &str =
+    "ea1a3b6bb7e66aa11fb23d9490648bdc61cfc8dcbafc57e5b456cc12250d9d4d-1eeff9cbfd8709c1015b8fb596de6f638544c837fbaafe62c8f823a490acb0a3";
 
 #[test]
 fn adversary_independent_of_threads_on_the_real_env() {
@@ -225,7 +226,10 @@ fn adversary_resume_after_kill_is_bit_exact() {
     let stop = RunOpts { stop_at: Some((2, 7)), ..RunOpts::default() };
     let e = train_adversary(&cfg, v.clone(), &killed, false, 1, &stop).unwrap_err();
     assert!(format!("{e:#}").contains("stopped at step 7"), "{e:#}");
-    assert!(train_adversary(&cfg, v.clone(), &killed, false, 1, &RunOpts::default()).is_err(), "a folder with a run must not be overwritten");
+    assert!(
+        train_adversary(&cfg, v.clone(), &killed, false, 1, &RunOpts::default()).is_err(),
+        "a folder with a run must not be overwritten"
+    );
     // Another victim is refused on resume.
     let (other, _) = victim(34, 12, 4);
     assert!(train_adversary(&cfg, other, &killed, true, 1, &RunOpts::default()).is_err());
@@ -273,7 +277,12 @@ fn identity_hook_keeps_ppo_bits() {
     assert_eq!(sa, sb);
 }
 
-fn real_defense(out: &Path, threads: usize, resume: bool, opts: &RunOpts) -> anyhow::Result<agmr_repro::rl::train::LoopSummary<agmr_repro::defense::DefenseStats>> {
+fn real_defense(
+    out: &Path,
+    threads: usize,
+    resume: bool,
+    opts: &RunOpts,
+) -> anyhow::Result<agmr_repro::rl::train::LoopSummary<agmr_repro::defense::DefenseStats>> {
     let (v, vcfg) = victim(34, 12, 3);
     let pol = AgmrPolicy::init(34, &mut SeedKey::root(8).stream("mask"));
     let cfg = DefenseConfig {
@@ -360,7 +369,23 @@ fn victim_adversary_defense_pipeline_through_files() {
 fn recorded_betas(adversary: &Path, dir: &Path) -> Vec<f32> {
     let victim = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/victims/flat.safetensors");
     let rec = dir.join("rec");
-    let args = ["eval", "--victim", victim.to_str().unwrap(), "--terrain", "flat", "--attack", "agmr", "--adversary", adversary.to_str().unwrap(), "--episodes", "1", "--threads", "1", "--record", rec.to_str().unwrap()];
+    let args = [
+        "eval",
+        "--victim",
+        victim.to_str().unwrap(),
+        "--terrain",
+        "flat",
+        "--attack",
+        "agmr",
+        "--adversary",
+        adversary.to_str().unwrap(),
+        "--episodes",
+        "1",
+        "--threads",
+        "1",
+        "--record",
+        rec.to_str().unwrap(),
+    ];
     let o = std::process::Command::new(env!("CARGO_BIN_EXE_repro")).args(args).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let text = std::fs::read_to_string(rec.join("records.csv")).unwrap();
@@ -379,7 +404,25 @@ fn eval_attacks_with_the_beta_rule_the_adversary_was_trained_with() {
     let d = tmp("beta-rule");
     let victim = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/victims/flat.safetensors");
     let out = d.join("adv");
-    let args = ["train-adversary", "--victim", victim.to_str().unwrap(), "--terrain", "flat", "--iterations", "1", "--envs", "2", "--steps", "8", "--threads", "1", "--agmr-beta-gain", "8", "--out", out.to_str().unwrap()];
+    let args = [
+        "train-adversary",
+        "--victim",
+        victim.to_str().unwrap(),
+        "--terrain",
+        "flat",
+        "--iterations",
+        "1",
+        "--envs",
+        "2",
+        "--steps",
+        "8",
+        "--threads",
+        "1",
+        "--agmr-beta-gain",
+        "8",
+        "--out",
+        out.to_str().unwrap(),
+    ];
     let o = std::process::Command::new(env!("CARGO_BIN_EXE_repro")).args(args).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let centred = recorded_betas(&out.join("adversary.safetensors"), &d.join("centred"));
@@ -409,7 +452,14 @@ struct Deviation {
 
 impl Deviation {
     fn new(victim: Agent, n: usize, limit: u32) -> Self {
-        let mut d = Deviation { victim, limit, obs: vec![[0.0; 4]; n], t: vec![0; n], episodes: vec![0; n], key: SeedKey::root(12).child("deviation") };
+        let mut d = Deviation {
+            victim,
+            limit,
+            obs: vec![[0.0; 4]; n],
+            t: vec![0; n],
+            episodes: vec![0; n],
+            key: SeedKey::root(12).child("deviation"),
+        };
         for i in 0..n {
             d.reset_one(i);
         }
@@ -488,7 +538,13 @@ fn the_adversary_learns_where_its_reward_is_j() {
     let mean = |r: &[Vec<f64>], c: usize| r.iter().map(|x| x[c]).sum::<f64>() / r.len() as f64;
     let (first, last) = (&rows[..3], &rows[rows.len() - 3..]);
     let (adv, mask) = (col("adv_reward_per_step"), col("mask_frac"));
-    eprintln!("adv reward {:.5} -> {:.5}, mask fraction {:.3} -> {:.3}", mean(first, adv), mean(last, adv), mean(first, mask), mean(last, mask));
+    eprintln!(
+        "adv reward {:.5} -> {:.5}, mask fraction {:.3} -> {:.3}",
+        mean(first, adv),
+        mean(last, adv),
+        mean(first, mask),
+        mean(last, mask)
+    );
     assert!(mean(last, mask) > 0.8, "the mask did not learn to select (nearly) every dimension");
     assert!(mean(last, adv) > mean(first, adv), "the adversary's reward did not rise");
     let _ = std::fs::remove_dir_all(&out);

@@ -10,12 +10,9 @@
 mod common;
 
 use agmr_repro::attack::agmr::{
-    agmr_beta, agmr_eta, agmr_grad, agmr_perturb, bernoulli_entropy, bernoulli_log_prob, lp_norm, mode_mask,
-    sample_mask, sigmoid,
+    agmr_beta, agmr_eta, agmr_grad, agmr_perturb, bernoulli_entropy, bernoulli_log_prob, lp_norm, mode_mask, sample_mask, sigmoid,
 };
-use agmr_repro::attack::{
-    self, build, project, AgmrParams, AgmrPolicy, AttackConfig, BetaRule, EotNoise, Victim, NAMES,
-};
+use agmr_repro::attack::{self, build, project, AgmrParams, AgmrPolicy, AttackConfig, BetaRule, EotNoise, Victim, NAMES};
 use agmr_repro::hash::Hasher;
 use rand::Rng;
 use rand_chacha::rand_core::SeedableRng;
@@ -141,9 +138,7 @@ impl Victim for ConstVictim {
     }
     fn sqdist_grad(&self, obs: &[f32], target: &[f32], w: &[f32]) -> (Vec<f32>, Vec<f32>) {
         let n = obs.len() / D;
-        let loss = (0..n)
-            .map(|r| (0..A).map(|j| w[j] * (0.25 - target[r * A + j]) * (0.25 - target[r * A + j])).sum())
-            .collect();
+        let loss = (0..n).map(|r| (0..A).map(|j| w[j] * (0.25 - target[r * A + j]) * (0.25 - target[r * A + j])).sum()).collect();
         (loss, vec![0.0; obs.len()])
     }
 }
@@ -389,11 +384,9 @@ fn agmr_magnitudes_are_exactly_beta_eps() {
     assert!(mask.iter().all(|&m| m == 0.0 || m == 1.0));
     let noise: Vec<f32> = (0..n * D).map(|_| r.sample(StandardNormal)).collect();
     let action = v.mean(&obs);
-    for (eps, p, rule) in [
-        (0.125f32, 2.0f32, BetaRule::Paper),
-        (0.3, 1.0, BetaRule::Paper),
-        (0.125, f32::INFINITY, BetaRule::Centered { gain: 8.0 }),
-    ] {
+    for (eps, p, rule) in
+        [(0.125f32, 2.0f32, BetaRule::Paper), (0.3, 1.0, BetaRule::Paper), (0.125, f32::INFINITY, BetaRule::Centered { gain: 8.0 })]
+    {
         let params = AgmrParams { eps, scale: 0.1, p, beta: rule };
         let (adv, beta) = agmr_perturb(&v, &obs, &action, &mask, &noise, &params);
         let g = agmr_grad(&v, &obs, &action, &noise, 0.1);
@@ -487,8 +480,7 @@ fn agmr_policy_forward_log_prob_and_modes() {
         for (l, layer) in pol.layers.iter().enumerate() {
             let mut y = vec![0.0f64; layer.out_dim];
             for j in 0..layer.out_dim {
-                y[j] = layer.b[j] as f64
-                    + (0..layer.in_dim).map(|k| h[k] * layer.w[j * layer.in_dim + k] as f64).sum::<f64>();
+                y[j] = layer.b[j] as f64 + (0..layer.in_dim).map(|k| h[k] * layer.w[j * layer.in_dim + k] as f64).sum::<f64>();
                 if l + 1 < pol.layers.len() && y[j] < 0.0 {
                     y[j] *= 0.01;
                 }

@@ -113,7 +113,12 @@ fn bad_inputs_are_errors_naming_the_file_line_or_flag() {
     assert!(std::process::Command::new("mkfifo").arg(&fifo).status().unwrap().success());
     let big = d.join("big.ron");
     std::fs::write(&big, " ".repeat(2 << 20)).unwrap();
-    for (case, f, what) in [("device", Path::new("/dev/zero"), "not a regular file"), ("fifo", &fifo, "not a regular file"), ("folder", &d, "not a regular file"), ("big", &big, "more than the 1048576")] {
+    for (case, f, what) in [
+        ("device", Path::new("/dev/zero"), "not a regular file"),
+        ("fifo", &fifo, "not a regular file"),
+        ("folder", &d, "not a regular file"),
+        ("big", &big, "more than the 1048576"),
+    ] {
         let (code, msg) = run_bounded(&["run", f.to_str().unwrap(), "--out", d.join("run-file").to_str().unwrap(), "-q"]);
         assert_usage_error(case, code, &msg, &[f.to_str().unwrap(), what]);
         n += 1;
@@ -129,7 +134,11 @@ fn bad_inputs_are_errors_naming_the_file_line_or_flag() {
         ("train_envs", &["train", "--terrain", "flat", "--envs", "1000000000000", "--out", o], "--envs"),
         ("train_envs_zero", &["train", "--terrain", "flat", "--envs", "0", "--out", o], "--envs"),
         ("train_steps", &["train", "--terrain", "flat", "--steps", "1000000000", "--out", o], "--steps"),
-        ("train_samples", &["train", "--terrain", "flat", "--envs", "4096", "--steps", "100000", "--out", o], "--envs 4096 x --steps 100000"),
+        (
+            "train_samples",
+            &["train", "--terrain", "flat", "--envs", "4096", "--steps", "100000", "--out", o],
+            "--envs 4096 x --steps 100000",
+        ),
         ("train_iterations", &["train", "--terrain", "flat", "--iterations", "0", "--out", o], "--iterations"),
         ("train_threads", &["train", "--terrain", "flat", "--threads", "100000", "--out", o], "--threads"),
         ("eval_episodes_float", &["eval", "--victim", v, "--terrain", "flat", "--episodes", "1e12"], "--episodes"),
@@ -143,7 +152,11 @@ fn bad_inputs_are_errors_naming_the_file_line_or_flag() {
         ("sim_steps", &["sim", "--terrain", "flat", "--steps", "18446744073709551615"], "--steps"),
         ("bench_batch", &["bench", "nn", "--batch", "0"], "--batch"),
         ("bench_secs", &["bench", "nn", "--secs", "inf"], "--secs"),
-        ("adversary_gain", &["train-adversary", "--victim", v, "--terrain", "flat", "--agmr-beta-gain", "NaN", "--out", o], "--agmr-beta-gain"),
+        (
+            "adversary_gain",
+            &["train-adversary", "--victim", v, "--terrain", "flat", "--agmr-beta-gain", "NaN", "--out", o],
+            "--agmr-beta-gain",
+        ),
     ];
     for (case, args, flag) in flags {
         let (code, msg) = run_bounded(args);
@@ -168,7 +181,9 @@ fn victim_files_stay_in_the_specs_project() {
     std::fs::create_dir_all(d.join("assets")).unwrap();
     std::os::unix::fs::symlink(&real, d.join("assets/flat.safetensors")).unwrap();
     let from = "max_steps: Some(40), episodes: Some(2), rollout_episodes: Some(1),";
-    for (file, want) in [("../assets/flat.safetensors", "outside the spec's project"), ("../../assets/flat.safetensors", "leaves the spec's project")] {
+    for (file, want) in
+        [("../assets/flat.safetensors", "outside the spec's project"), ("../../assets/flat.safetensors", "leaves the spec's project")]
+    {
         let entry = format!("{from}\n            victim_files: Some([(terrain: flat, file: \"{file}\", sha256: \"{sha}\")]),");
         let spec = common::runs::modified_smoke(&d, from, &entry);
         let (c, out) = run_bounded(&["run", spec.to_str().unwrap(), "--scale", "smoke", "--out", d.join("run").to_str().unwrap(), "-q"]);

@@ -37,7 +37,9 @@ fn kernel_matches_f64_reference_and_all_isas_agree() {
     if std::is_x86_feature_detected!("avx512f") {
         isas.push(Isa::Avx512);
     }
-    for &(m, k, n) in &[(1, 1, 1), (5, 7, 19), (9, 34, 128), (13, 128, 12), (4, 3, 1), (67, 65, 130), (3, 200, 73), (5, 600, 21), (9, 513, 70)] {
+    for &(m, k, n) in
+        &[(1, 1, 1), (5, 7, 19), (9, 34, 128), (13, 128, 12), (4, 3, 1), (67, 65, 130), (3, 200, 73), (5, 600, 21), (9, 513, 70)]
+    {
         let a = randn(&mut r, m * k, 1.0);
         let b = randn(&mut r, k * n, 1.0);
         let bias = randn(&mut r, n, 1.0);
@@ -116,10 +118,7 @@ fn check_grad(name: &str, x: &[f32], analytic: &[f32], f: &dyn Fn(&[f32]) -> f32
         xm[i] -= h;
         let fd = (f(&xp) - f(&xm)) / (2.0 * h);
         let a = analytic[i];
-        assert!(
-            (fd - a).abs() <= tol * (1.0 + a.abs().max(fd.abs())),
-            "{name}[{i}]: finite difference {fd} vs analytic {a}"
-        );
+        assert!((fd - a).abs() <= tol * (1.0 + a.abs().max(fd.abs())), "{name}[{i}]: finite difference {fd} vs analytic {a}");
     }
 }
 
@@ -156,12 +155,8 @@ fn gradcheck_unary_ops() {
     let x: Vec<f32> = (0..11).map(|_| r.gen_range(0.2f32..2.0)).collect();
     type F = fn(Vec1<agmr_repro::nn::Tp>) -> Vec1<agmr_repro::nn::Tp>;
     type G = fn(Vec1) -> Vec1;
-    let cases: [(&str, F, G); 4] = [
-        ("exp", ops::exp, ops::exp),
-        ("ln", ops::ln, ops::ln),
-        ("tanh", ops::tanh, ops::tanh),
-        ("sigmoid", ops::sigmoid, ops::sigmoid),
-    ];
+    let cases: [(&str, F, G); 4] =
+        [("exp", ops::exp, ops::exp), ("ln", ops::ln, ops::ln), ("tanh", ops::tanh, ops::tanh), ("sigmoid", ops::sigmoid, ops::sigmoid)];
     for (name, ft, fn_) in cases {
         let xt: Vec1 = dev().tensor_from_vec(x.clone(), (x.len(),));
         let mut g = ft(xt.leaky_trace()).sum::<(), _>().backward();
@@ -263,11 +258,7 @@ fn orthogonal_init_is_orthogonal_with_gain() {
             for b in 0..p {
                 let mut s = 0.0f64;
                 for c in 0..q {
-                    let (x, y) = if rows <= cols {
-                        (w[a * cols + c], w[b * cols + c])
-                    } else {
-                        (w[c * cols + a], w[c * cols + b])
-                    };
+                    let (x, y) = if rows <= cols { (w[a * cols + c], w[b * cols + c]) } else { (w[c * cols + a], w[c * cols + b]) };
                     s += x as f64 * y as f64;
                 }
                 let want = if a == b { g * g } else { 0.0 };

@@ -124,11 +124,7 @@ fn resume_after_kill_mid_iteration_is_bit_exact() {
     assert_eq!(a.policy_sha256, b.policy_sha256);
     // The logs agree except for the wall-clock column.
     let strip = |p: &PathBuf| -> Vec<String> {
-        std::fs::read_to_string(p.join("log.csv"))
-            .unwrap()
-            .lines()
-            .map(|l| l.rsplit_once(',').unwrap().0.to_string())
-            .collect()
+        std::fs::read_to_string(p.join("log.csv")).unwrap().lines().map(|l| l.rsplit_once(',').unwrap().0.to_string()).collect()
     };
     assert_eq!(strip(&straight), strip(&killed));
     assert_eq!(strip(&straight).len(), 5);

@@ -13,7 +13,21 @@ fn record_tensors_are_the_csv_rows_and_what_the_victim_saw_and_did() {
     let victim = root.join("assets/victims/flat.safetensors");
     let dir = std::env::temp_dir().join(format!("agmr-records-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let args = ["eval", "--victim", victim.to_str().unwrap(), "--terrain", "flat", "--attack", "pgd", "--episodes", "2", "--threads", "1", "--record", dir.to_str().unwrap()];
+    let args = [
+        "eval",
+        "--victim",
+        victim.to_str().unwrap(),
+        "--terrain",
+        "flat",
+        "--attack",
+        "pgd",
+        "--episodes",
+        "2",
+        "--threads",
+        "1",
+        "--record",
+        dir.to_str().unwrap(),
+    ];
     let o = std::process::Command::new(env!("CARGO_BIN_EXE_repro")).args(args).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 
@@ -21,10 +35,14 @@ fn record_tensors_are_the_csv_rows_and_what_the_victim_saw_and_did() {
     let Data::U32(episode) = &l.tensors["episode"].data else { panic!("episode is not u32") };
     let n = episode.len();
     let t = |name: &str, cols: usize| l.f32(name, &[n, cols]).unwrap().to_vec();
-    let (raw, obs, adv, eta, action) = (t("obs_raw", OBS_DIM), t("obs", OBS_DIM), t("obs_adv", OBS_DIM), t("eta", OBS_DIM), t("action", ACT_DIM));
+    let (raw, obs, adv, eta, action) =
+        (t("obs_raw", OBS_DIM), t("obs", OBS_DIM), t("obs_adv", OBS_DIM), t("eta", OBS_DIM), t("action", ACT_DIM));
     assert!(!l.tensors.contains_key("mask") && !l.tensors.contains_key("beta"), "mask and beta are AGMR's");
     let meta: serde_json::Value = serde_json::from_str(l.meta.as_deref().unwrap()).unwrap();
-    assert_eq!((meta["format"].as_str(), meta["attack"].as_str(), meta["eps"].as_f64()), (Some("agmr-records/1"), Some("pgd"), Some(0.125)));
+    assert_eq!(
+        (meta["format"].as_str(), meta["attack"].as_str(), meta["eps"].as_f64()),
+        (Some("agmr-records/1"), Some("pgd"), Some(0.125))
+    );
     assert_eq!(meta["victim_sha256"].as_str().unwrap(), agmr_repro::hash::sha256_file(&victim).unwrap());
 
     let (agent, _) = Agent::load(&victim).unwrap();

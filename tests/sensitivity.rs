@@ -125,7 +125,10 @@ fn the_oracle_mask_gives_exactly_beta_eps_on_its_dimensions() {
             let eta = (p.obs[k] - obs[k]).abs();
             // |eta| is the budget share exactly (up to the rounding of s + eta,
             // which the projection keeps inside), or 0 where g_j = 0.
-            assert!(eta == 0.0 || (eta - want).abs() <= 2.0 * f32::EPSILON * obs[k].abs().max(1.0), "row {i} dim {j}: |eta| {eta}, want {want}");
+            assert!(
+                eta == 0.0 || (eta - want).abs() <= 2.0 * f32::EPSILON * obs[k].abs().max(1.0),
+                "row {i} dim {j}: |eta| {eta}, want {want}"
+            );
             nonzero += (eta != 0.0) as usize;
         }
     }
@@ -178,7 +181,8 @@ fn every_new_setting_changes_the_key_and_its_default_changes_none() {
     for field in ["eps_units", "reference", "di_transform", "agmr_oracle_dims", "agmr_topk"] {
         assert!(!default.contains(field), "{field} is written at its default: {default}");
     }
-    let eval = ron::ser::to_string(&agmr_repro::spec::load(&root().join("specs/table2.ron")).unwrap().resolve("smoke").unwrap().evaluate).unwrap();
+    let eval =
+        ron::ser::to_string(&agmr_repro::spec::load(&root().join("specs/table2.ron")).unwrap().resolve("smoke").unwrap().evaluate).unwrap();
     for field in ["units", "diagnostics", "maturity"] {
         assert!(!eval.contains(field), "evaluate.{field} is written at its default: {eval}");
     }

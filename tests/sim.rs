@@ -10,7 +10,15 @@ use agmr_repro::terrain::TerrainKind;
 use rand::Rng;
 
 /// Runs `envs` envs for `steps` control steps; returns (hash, falls, min and max base height).
-fn rollout(kind: TerrainKind, seed: u64, envs: usize, steps: usize, threads: usize, random: bool, passive: bool) -> (String, u64, f32, f32) {
+fn rollout(
+    kind: TerrainKind,
+    seed: u64,
+    envs: usize,
+    steps: usize,
+    threads: usize,
+    random: bool,
+    passive: bool,
+) -> (String, u64, f32, f32) {
     let root = SeedKey::root(seed);
     let builder = EnvBuilder::new(kind, &root.child("terrain"));
     let mut v = VecEnvBuilder::new(builder, envs, root.child("sim")).threads(threads).build().unwrap();

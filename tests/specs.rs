@@ -125,7 +125,10 @@ fn a_changed_hyper_parameter_changes_the_result_and_diff_names_the_first_diverge
     let text = String::from_utf8_lossy(&d.stdout);
     assert!(text.contains("first stage whose outputs differ: train-adversary-flat") && text.contains("the metadata differs"), "{text}");
     assert!(text.contains("first evaluation whose outputs differ: eval-flat-original-fgsm-0.125"), "{text}");
-    assert!(text.contains("rollout.bin differs") && text.contains("state dimension") && text.contains("A = ") && text.contains("B = "), "{text}");
+    assert!(
+        text.contains("rollout.bin differs") && text.contains("state dimension") && text.contains("A = ") && text.contains("B = "),
+        "{text}"
+    );
     for d in [base, d1, d2] {
         let _ = std::fs::remove_dir_all(d);
     }
@@ -242,7 +245,11 @@ fn smoke_manifest_same_on_nehalem_and_in_the_other_profile() {
     let q = tmp("cpu-nehalem");
     let spec = spec_path("smoke");
     common::run(&common::repro(), &["--version"], true);
-    common::run(&common::repro(), &["run", spec.to_str().unwrap(), "--scale", "smoke", "--out", q.to_str().unwrap(), "--threads", "2", "-q"], true);
+    common::run(
+        &common::repro(),
+        &["run", spec.to_str().unwrap(), "--scale", "smoke", "--out", q.to_str().unwrap(), "--threads", "2", "-q"],
+        true,
+    );
     assert_eq!(read(&q.join("manifest.ron")), want, "native vs qemu -cpu {}", common::OTHER_CPU);
     let other = common::repro_other_profile();
     let p = tmp("cpu-profile");
@@ -285,7 +292,8 @@ fn a_committed_victim_is_imported_by_its_sha256() {
     std::fs::copy(root().join("assets/victims/flat.safetensors"), &victim).unwrap();
     let sha = agmr_repro::hash::sha256_file(&victim).unwrap();
     let from = "max_steps: Some(40), episodes: Some(2), rollout_episodes: Some(1),";
-    let entry = format!("{from}\n            victim_files: Some([(terrain: flat, file: \"../assets/flat.safetensors\", sha256: \"{sha}\")]),");
+    let entry =
+        format!("{from}\n            victim_files: Some([(terrain: flat, file: \"../assets/flat.safetensors\", sha256: \"{sha}\")]),");
     let spec = modified_smoke(&d, from, &entry);
     let out = d.join("run");
     run_spec(&spec, &out, 2, &[]);
@@ -294,7 +302,9 @@ fn a_committed_victim_is_imported_by_its_sha256() {
     let imp = m.stages.iter().find(|s| s.name == "import-victim-flat").expect("an import stage");
     assert_eq!(imp.outputs[0].sha256, sha, "the imported policy is not the committed file");
     // Every stage that needs the victim reads the imported one.
-    for s in m.stages.iter().filter(|s| s.name.starts_with("train-adversary") || s.name.starts_with("defend") || s.name.contains("-original-")) {
+    for s in
+        m.stages.iter().filter(|s| s.name.starts_with("train-adversary") || s.name.starts_with("defend") || s.name.contains("-original-"))
+    {
         assert_eq!(s.inputs[0].stage, "import-victim-flat", "{} reads {}", s.name, s.inputs[0].stage);
     }
     // The committed victim walks: the clean evaluation has no fall in 40 steps.
@@ -309,11 +319,17 @@ fn a_committed_victim_is_imported_by_its_sha256() {
     let o = repro(&["run", spec.to_str().unwrap(), "--scale", "smoke", "--out", out.to_str().unwrap(), "-q", "--fresh"]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{err}");
-    assert!(err.contains("stage import-victim-flat") && err.contains("flat.safetensors has sha256") && err.contains("refusing a changed victim"), "{err}");
+    assert!(
+        err.contains("stage import-victim-flat")
+            && err.contains("flat.safetensors has sha256")
+            && err.contains("refusing a changed victim"),
+        "{err}"
+    );
     assert!(!err.contains("panicked"), "{err}");
 
     // A terrain without a file is a located spec error.
-    let text = read(&spec).replace(&format!("Some([(terrain: flat, file: \"../assets/flat.safetensors\", sha256: \"{sha}\")])"), "Some([])");
+    let text =
+        read(&spec).replace(&format!("Some([(terrain: flat, file: \"../assets/flat.safetensors\", sha256: \"{sha}\")])"), "Some([])");
     let (code, err) = bad_spec("nofile", &text);
     assert_eq!(code, Some(2));
     assert!(err.contains("nofile.ron:") && err.contains("no file for terrain flat"), "{err}");
@@ -420,7 +436,10 @@ fn plan_lists_each_stage_with_its_standing_and_estimate_and_writes_nothing() {
     assert!(!out.exists(), "--plan created the run folder");
     let stages = spec::load(&spec_path("smoke")).unwrap().resolve("smoke").map(|p| agmr_repro::stage::graph(&p)).unwrap();
     for d in &stages {
-        let line = before.lines().find(|l| l.split_whitespace().next() == Some(&d.name)).unwrap_or_else(|| panic!("{} not listed:\n{before}", d.name));
+        let line = before
+            .lines()
+            .find(|l| l.split_whitespace().next() == Some(&d.name))
+            .unwrap_or_else(|| panic!("{} not listed:\n{before}", d.name));
         assert!(line.contains("to run"), "{line}");
     }
     assert!(before.contains(&format!("{} stages, 0 stored", stages.len())), "{before}");
@@ -429,7 +448,17 @@ fn plan_lists_each_stage_with_its_standing_and_estimate_and_writes_nothing() {
     assert!(after.contains(&format!("{} stages, {} stored; to run: about 0 s", stages.len(), stages.len())), "{after}");
     // Another folder sees the stored stages through --reuse.
     let other = tmp("plan-other").join("run");
-    let o = repro(&["run", spec_path("smoke").to_str().unwrap(), "--scale", "smoke", "--out", other.to_str().unwrap(), "--plan", "--reuse", out.to_str().unwrap()]);
+    let o = repro(&[
+        "run",
+        spec_path("smoke").to_str().unwrap(),
+        "--scale",
+        "smoke",
+        "--out",
+        other.to_str().unwrap(),
+        "--plan",
+        "--reuse",
+        out.to_str().unwrap(),
+    ]);
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(text.lines().skip(2).take(stages.len()).all(|l| l.contains(&format!("in {}", out.display()))), "{text}");
 }

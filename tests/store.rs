@@ -187,7 +187,12 @@ fn diff_rehashes_every_file_on_both_sides() {
     copy_run(&a.join("stages/eval-flat-original-none"), &c.join("stages/eval-flat-original-pgd-0.25"));
     let o = repro(&["diff", a.to_str().unwrap(), c.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(0), "{}", text(&o));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("note: B has stage folders its manifest does not list (not compared): eval-flat-original-pgd-0.25"), "{}", text(&o));
+    assert!(
+        String::from_utf8_lossy(&o.stderr)
+            .contains("note: B has stage folders its manifest does not list (not compared): eval-flat-original-pgd-0.25"),
+        "{}",
+        text(&o)
+    );
     // Errors: no folder, a folder that is no run.
     for (x, why) in [(d.join("nothing"), "no such folder"), (d.clone(), "manifest.ron")] {
         let o = repro(&["diff", a.to_str().unwrap(), x.to_str().unwrap()]);
@@ -211,29 +216,41 @@ fn a_stage_is_reused_only_with_confined_outputs_matching_the_manifest() {
     // (case, tamper, what the warning says)
     type Tamper = fn(&Path);
     let cases: [(&str, Tamper, &str); 3] = [
-        ("record-edited", |r| {
-            let s = r.join("stages/eval-flat-original-none");
-            let old = agmr_repro::hash::sha256_file(&s.join("summary.ron")).unwrap();
-            let t = read(&s.join("summary.ron")).replacen("r: (", "r: (0.971", 1);
-            std::fs::write(s.join("summary.ron"), &t).unwrap();
-            let rec = read(&s.join("stage.ron")).replace(&old, &agmr_repro::hash::sha256_bytes(t.as_bytes()));
-            std::fs::write(s.join("stage.ron"), rec).unwrap();
-        }, "not the ones manifest.ron lists"),
-        ("path-leaves", |r| {
-            let s = r.join("stages/eval-flat-original-none");
-            let outside = r.parent().unwrap().join("outside.bin");
-            std::fs::copy(s.join("rollout.bin"), &outside).unwrap();
-            let rec = read(&s.join("stage.ron")).replace("\"rollout.bin\"", "\"../../../outside.bin\"");
-            std::fs::write(s.join("stage.ron"), rec).unwrap();
-            // Without a manifest only the path rule can catch it.
-            std::fs::remove_file(r.join("manifest.ron")).unwrap();
-        }, "leaves the stage folder"),
-        ("symlink", |r| {
-            let s = r.join("stages/eval-flat-original-none");
-            let outside = r.parent().unwrap().join("outside-summary.ron");
-            std::fs::rename(s.join("summary.ron"), &outside).unwrap();
-            std::os::unix::fs::symlink(&outside, s.join("summary.ron")).unwrap();
-        }, "is a symbolic link"),
+        (
+            "record-edited",
+            |r| {
+                let s = r.join("stages/eval-flat-original-none");
+                let old = agmr_repro::hash::sha256_file(&s.join("summary.ron")).unwrap();
+                let t = read(&s.join("summary.ron")).replacen("r: (", "r: (0.971", 1);
+                std::fs::write(s.join("summary.ron"), &t).unwrap();
+                let rec = read(&s.join("stage.ron")).replace(&old, &agmr_repro::hash::sha256_bytes(t.as_bytes()));
+                std::fs::write(s.join("stage.ron"), rec).unwrap();
+            },
+            "not the ones manifest.ron lists",
+        ),
+        (
+            "path-leaves",
+            |r| {
+                let s = r.join("stages/eval-flat-original-none");
+                let outside = r.parent().unwrap().join("outside.bin");
+                std::fs::copy(s.join("rollout.bin"), &outside).unwrap();
+                let rec = read(&s.join("stage.ron")).replace("\"rollout.bin\"", "\"../../../outside.bin\"");
+                std::fs::write(s.join("stage.ron"), rec).unwrap();
+                // Without a manifest only the path rule can catch it.
+                std::fs::remove_file(r.join("manifest.ron")).unwrap();
+            },
+            "leaves the stage folder",
+        ),
+        (
+            "symlink",
+            |r| {
+                let s = r.join("stages/eval-flat-original-none");
+                let outside = r.parent().unwrap().join("outside-summary.ron");
+                std::fs::rename(s.join("summary.ron"), &outside).unwrap();
+                std::os::unix::fs::symlink(&outside, s.join("summary.ron")).unwrap();
+            },
+            "is a symbolic link",
+        ),
     ];
     for (name, tamper, why) in cases {
         let d = tmp(&format!("confine-{name}"));
@@ -361,7 +378,10 @@ fn audit_re_executes_and_catches_consistent_tampering() {
     run_spec(&spec_path("smoke"), &clean, 2, &[]);
     let (code, out) = audit(&clean, &[]);
     assert_eq!(code, Some(0), "{out}");
-    assert!(out.contains("eval-flat-original-fgsm-0.125") && out.contains("recomputed-identical") && out.contains("0 tampered, 0 stale"), "{out}");
+    assert!(
+        out.contains("eval-flat-original-fgsm-0.125") && out.contains("recomputed-identical") && out.contains("0 tampered, 0 stale"),
+        "{out}"
+    );
     assert!(out.contains("train-victim-flat") && out.contains(" verified"), "{out}");
     let d = tmp("audit-cases");
     // An evaluation summary with a better R, carried consistently into
@@ -391,7 +411,8 @@ fn audit_re_executes_and_catches_consistent_tampering() {
     let r = d.join("inputs");
     copy_run(&clean, &r);
     let p = r.join("stages/train-victim-flat/policy.safetensors");
-    let (old, other) = (agmr_repro::hash::sha256_file(&p).unwrap(), std::fs::read(clean.join("stages/defend-flat/policy.safetensors")).unwrap());
+    let (old, other) =
+        (agmr_repro::hash::sha256_file(&p).unwrap(), std::fs::read(clean.join("stages/defend-flat/policy.safetensors")).unwrap());
     std::fs::write(&p, &other).unwrap();
     rewrite_records(&r, "train-victim-flat", &old, &agmr_repro::hash::sha256_bytes(&other));
     let (code, out) = audit(&r, &[]);
@@ -416,7 +437,10 @@ fn audit_re_executes_and_catches_consistent_tampering() {
     flip_byte(&e.join("results.ron"));
     let (code, out) = audit(&e, &[]);
     assert_eq!(code, Some(1), "{out}");
-    assert!(out.contains("render-fig5") && out.contains("tampered: stages/render-fig5: missing") && out.contains("results.ron: altered"), "{out}");
+    assert!(
+        out.contains("render-fig5") && out.contains("tampered: stages/render-fig5: missing") && out.contains("results.ron: altered"),
+        "{out}"
+    );
     // Every damage repro diff reports, repro audit reports too.
     for (name, tamper, want) in damages() {
         let x = d.join(format!("damage-{name}"));

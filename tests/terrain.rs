@@ -46,7 +46,15 @@ fn the_old_hill_victim_never_goes_below_the_surface_uncounted() {
         let terrain = &terrains[r.episode];
         let ground = terrain.surface(r.base_x, r.base_y);
         let above = ground.is_some_and(|g| r.base_height >= g + clearance);
-        assert!(above || last_of_a_fall, "episode {} step {}: base at ({}, {}, {}) over ground {ground:?}, not counted", r.episode, r.step, r.base_x, r.base_y, r.base_height);
+        assert!(
+            above || last_of_a_fall,
+            "episode {} step {}: base at ({}, {}, {}) over ground {ground:?}, not counted",
+            r.episode,
+            r.step,
+            r.base_x,
+            r.base_y,
+            r.base_height
+        );
     }
     assert!(rec.iter().all(|r| r.base_height > -0.2), "a base went through the terrain");
 }
@@ -88,7 +96,10 @@ fn a_terrain_smaller_than_the_reach_is_an_error_naming_file_line_and_field() {
     std::fs::create_dir_all(&dir).unwrap();
     let file = dir.join("small.ron");
     std::fs::write(&file, text.replace("half_size: 26.0, resolution", "half_size: 20.0, resolution")).unwrap();
-    let out = std::process::Command::new(common::repro()).args(["sim", "--terrain", "hill", "--terrain-params", file.to_str().unwrap()]).output().unwrap();
+    let out = std::process::Command::new(common::repro())
+        .args(["sim", "--terrain", "hill", "--terrain-params", file.to_str().unwrap()])
+        .output()
+        .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "{err}");
     assert!(err.contains("small.ron:") && err.contains("half_size") && !err.contains("panicked"), "{err}");

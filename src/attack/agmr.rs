@@ -76,9 +76,7 @@
 //! summed in index order, `softplus(x) = max(x, 0) + log1pf(expf(-|x|))`
 //! (libm); the entropy is `sum_j p_j softplus(-z_j) + (1 - p_j) softplus(z_j)`.
 
-use super::{
-    normals, project, rows, sign, uniform01, Attack, AttackConfig, Perturbation, Victim,
-};
+use super::{normals, project, rows, sign, uniform01, Attack, AttackConfig, Perturbation, Victim};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 

@@ -48,8 +48,8 @@
 //!   uniforms for `u`.
 
 use super::{
-    gaussian_start, normalise_rows_l1mean, DiTransform, rows, sign_step, sqdist_grad_unit, uniform01, uniform_sym,
-    Attack, AttackConfig, Perturbation, Victim,
+    gaussian_start, normalise_rows_l1mean, rows, sign_step, sqdist_grad_unit, uniform01, uniform_sym, Attack, AttackConfig, DiTransform,
+    Perturbation, Victim,
 };
 use rand_chacha::ChaCha8Rng;
 

@@ -35,10 +35,7 @@
 //!   per pass: n * obs_dim normals (Observation; none if sigma = 0) or
 //!   n * act_dim normals (Policy), row-major.
 
-use super::{
-    normals, rows, sign_step, sqdist_grad_unit, uniform_start, Attack, AttackConfig, EotNoise,
-    Perturbation, Victim,
-};
+use super::{normals, rows, sign_step, sqdist_grad_unit, uniform_start, Attack, AttackConfig, EotNoise, Perturbation, Victim};
 use rand_chacha::ChaCha8Rng;
 
 /// PGD with an expectation over random passes.
@@ -89,8 +86,7 @@ impl Attack for EotPgd {
                     }
                     EotNoise::Policy => {
                         let xi = normals(&mut self.rng, n * na);
-                        let t: Vec<f32> =
-                            target.iter().zip(&xi).enumerate().map(|(k, (&a, &x))| a - std[k % na] * x).collect();
+                        let t: Vec<f32> = target.iter().zip(&xi).enumerate().map(|(k, (&a, &x))| a - std[k % na] * x).collect();
                         sqdist_grad_unit(victim, &adv, &t)
                     }
                 };

@@ -24,9 +24,7 @@
 //! - draw order: n * obs_dim normals, row-major (the start);
 //! - no [0, 1] clamp; [`project`] keeps `s_adv - s` in [-eps, eps] exactly.
 
-use super::{
-    gaussian_start, project, rows, sign, sqdist_grad_unit, Attack, AttackConfig, Perturbation, Victim,
-};
+use super::{gaussian_start, project, rows, sign, sqdist_grad_unit, Attack, AttackConfig, Perturbation, Victim};
 use rand_chacha::ChaCha8Rng;
 
 /// Single-step FGSM.

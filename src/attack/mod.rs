@@ -296,23 +296,11 @@ impl AttackConfig {
         ensure!(fin(self.decay) && self.decay >= 0.0, "attack.decay must be >= 0, got {}", self.decay);
         ensure!(fin(self.di_decay) && self.di_decay >= 0.0, "attack.di_decay must be >= 0, got {}", self.di_decay);
         ensure!((0.0..=1.0).contains(&self.di_prob), "attack.di_prob must be in [0, 1], got {}", self.di_prob);
-        ensure!(
-            self.di_resize > 0.0 && self.di_resize <= 1.0,
-            "attack.di_resize must be in (0, 1], got {}",
-            self.di_resize
-        );
+        ensure!(self.di_resize > 0.0 && self.di_resize <= 1.0, "attack.di_resize must be in (0, 1], got {}", self.di_resize);
         ensure!(self.eot_iter >= 1, "attack.eot_iter must be >= 1");
         ensure!(fin(self.eot_std) && self.eot_std >= 0.0, "attack.eot_std must be >= 0, got {}", self.eot_std);
-        ensure!(
-            fin(self.tpgd_start_std) && self.tpgd_start_std >= 0.0,
-            "attack.tpgd_start_std must be >= 0, got {}",
-            self.tpgd_start_std
-        );
-        ensure!(
-            fin(self.grad_start_std) && self.grad_start_std >= 0.0,
-            "attack.grad_start_std must be >= 0, got {}",
-            self.grad_start_std
-        );
+        ensure!(fin(self.tpgd_start_std) && self.tpgd_start_std >= 0.0, "attack.tpgd_start_std must be >= 0, got {}", self.tpgd_start_std);
+        ensure!(fin(self.grad_start_std) && self.grad_start_std >= 0.0, "attack.grad_start_std must be >= 0, got {}", self.grad_start_std);
         ensure!(
             self.agmr_scale > 0.0 && self.agmr_scale <= 1.0,
             "attack.agmr_scale must be in (0, 1] (paper, Eq. 6), got {}",
@@ -353,8 +341,7 @@ impl AttackConfig {
 }
 
 /// Every attack's registry name, in the paper's table order.
-pub const NAMES: [&str; 10] =
-    ["random", "fgsm", "di2fgsm", "mifgsm", "nifgsm", "rfgsm", "pgd", "tpgd", "eotpgd", "agmr"];
+pub const NAMES: [&str; 10] = ["random", "fgsm", "di2fgsm", "mifgsm", "nifgsm", "rfgsm", "pgd", "tpgd", "eotpgd", "agmr"];
 
 /// Attacks beyond the paper's table: AGMR's upper bounds (a fixed oracle
 /// mask, and the top-k gradient dimensions), which need no trained network.
@@ -368,12 +355,7 @@ pub fn known(name: &str) -> bool {
 /// Builds the attack named `name` (one of [`NAMES`]) with its own random
 /// stream `rng`. `agmr` is the trained mask network, required for "agmr" and
 /// ignored otherwise.
-pub fn build(
-    name: &str,
-    cfg: &AttackConfig,
-    rng: ChaCha8Rng,
-    agmr: Option<AgmrPolicy>,
-) -> anyhow::Result<Box<dyn Attack>> {
+pub fn build(name: &str, cfg: &AttackConfig, rng: ChaCha8Rng, agmr: Option<AgmrPolicy>) -> anyhow::Result<Box<dyn Attack>> {
     cfg.validate()?;
     let c = cfg.clone();
     Ok(match name {

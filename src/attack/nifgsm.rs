@@ -24,10 +24,7 @@
 //!   normalised gradient; sign(0) = 0; no [0, 1] clamp;
 //! - draw order: n * obs_dim normals, row-major (the start), nothing after.
 
-use super::{
-    gaussian_start, normalise_rows_l1mean, rows, sign_step, sqdist_grad_unit, Attack, AttackConfig,
-    Perturbation, Victim,
-};
+use super::{gaussian_start, normalise_rows_l1mean, rows, sign_step, sqdist_grad_unit, Attack, AttackConfig, Perturbation, Victim};
 use rand_chacha::ChaCha8Rng;
 
 /// Nesterov iterative FGSM.

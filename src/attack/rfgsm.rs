@@ -48,8 +48,7 @@ impl Attack for RFgsm {
         let (eps, alpha) = (self.cfg.eps, self.cfg.alpha());
         let step = eps - alpha;
         let target = super::reference(victim, obs, self.cfg.reference, &mut self.rng);
-        let mut adv: Vec<f32> =
-            obs.iter().map(|&s| project(s, s + alpha * sign(std_normal(&mut self.rng)), eps)).collect();
+        let mut adv: Vec<f32> = obs.iter().map(|&s| project(s, s + alpha * sign(std_normal(&mut self.rng)), eps)).collect();
         for _ in 0..self.cfg.steps {
             let g = sqdist_grad_unit(victim, &adv, &target);
             sign_step(obs, &mut adv, &g, step, eps);

@@ -48,7 +48,8 @@ pub fn attacks(a: BenchAttacksArgs) -> anyhow::Result<()> {
     let policy = match &a.victim {
         Some(p) => super::train::load_victim(p)?.policy,
         None => {
-            let mean = MlpBuilder::new("actor", OBS_DIM, 12).hidden(&[128, 128]).hidden_act(Act::LeakyRelu(0.01)).build(&mut key.stream("init"));
+            let mean =
+                MlpBuilder::new("actor", OBS_DIM, 12).hidden(&[128, 128]).hidden_act(Act::LeakyRelu(0.01)).build(&mut key.stream("init"));
             GaussianPolicy::new(mean, 1.0)
         }
     };

@@ -158,7 +158,9 @@ pub fn run_cmd(a: RunArgs) -> anyhow::Result<i32> {
     let o = stage::run(&plan, &out, opts)?;
     for e in &o.events {
         match e {
-            Event::Corrupted { stage, file, why } => eprintln!("warning: stage {stage}: stored {file} failed verification ({why}); it was recomputed"),
+            Event::Corrupted { stage, file, why } => {
+                eprintln!("warning: stage {stage}: stored {file} failed verification ({why}); it was recomputed")
+            }
             Event::Rejected { stage, from, file, why } => {
                 eprintln!("warning: stage {stage}: {file} in {} failed verification ({why}); not reused", from.display())
             }

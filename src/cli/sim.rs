@@ -1,7 +1,6 @@
 //! `repro sim` and `repro bench sim`.
 
 use agmr_repro::env::{EnvBuilder, EnvConfig, VecEnvBuilder, ACT_DIM};
-use std::sync::Arc;
 use agmr_repro::hash::Hasher;
 use agmr_repro::robot::RobotAsset;
 use agmr_repro::seed::SeedKey;
@@ -11,6 +10,7 @@ use clap::{Args, ValueEnum};
 use rand::Rng;
 use serde::Serialize;
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::Instant;
 
 #[derive(Clone, Copy, ValueEnum)]

@@ -1,7 +1,7 @@
 //! `repro train` and `repro eval`.
 
-use agmr_repro::eval::{self, Attacked};
 use agmr_repro::env::EnvBuilder;
+use agmr_repro::eval::{self, Attacked};
 use agmr_repro::rl::checkpoint;
 use agmr_repro::rl::ppo::Agent;
 use agmr_repro::rl::vecenv::{train_from, TrainConfig};

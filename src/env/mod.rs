@@ -8,8 +8,8 @@ mod vec;
 pub use vec::{StepBatch, VecEnv, VecEnvBuilder};
 
 use crate::robot::{Robot, RobotAsset, RobotBuilder};
-use crate::terrain::{Terrain, TerrainKind, TerrainParams};
 use crate::seed::SeedKey;
+use crate::terrain::{Terrain, TerrainKind, TerrainParams};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rapier3d::math::Vector;
@@ -22,12 +22,40 @@ pub const ACT_DIM: usize = 12;
 
 /// Names of the observation's dimensions, in order (for reports and figures).
 pub const OBS_NAMES: [&str; OBS_DIM] = [
-    "base_z", "up_x", "up_y", "up_z",
-    "q_LF_HAA", "q_LF_HFE", "q_LF_KFE", "q_RF_HAA", "q_RF_HFE", "q_RF_KFE",
-    "q_LH_HAA", "q_LH_HFE", "q_LH_KFE", "q_RH_HAA", "q_RH_HFE", "q_RH_KFE",
-    "v_x", "v_y", "v_z", "w_x", "w_y", "w_z",
-    "qd_LF_HAA", "qd_LF_HFE", "qd_LF_KFE", "qd_RF_HAA", "qd_RF_HFE", "qd_RF_KFE",
-    "qd_LH_HAA", "qd_LH_HFE", "qd_LH_KFE", "qd_RH_HAA", "qd_RH_HFE", "qd_RH_KFE",
+    "base_z",
+    "up_x",
+    "up_y",
+    "up_z",
+    "q_LF_HAA",
+    "q_LF_HFE",
+    "q_LF_KFE",
+    "q_RF_HAA",
+    "q_RF_HFE",
+    "q_RF_KFE",
+    "q_LH_HAA",
+    "q_LH_HFE",
+    "q_LH_KFE",
+    "q_RH_HAA",
+    "q_RH_HFE",
+    "q_RH_KFE",
+    "v_x",
+    "v_y",
+    "v_z",
+    "w_x",
+    "w_y",
+    "w_z",
+    "qd_LF_HAA",
+    "qd_LF_HFE",
+    "qd_LF_KFE",
+    "qd_RF_HAA",
+    "qd_RF_HFE",
+    "qd_RF_KFE",
+    "qd_LH_HAA",
+    "qd_LH_HFE",
+    "qd_LH_KFE",
+    "qd_RH_HAA",
+    "qd_RH_HFE",
+    "qd_RH_KFE",
 ];
 
 /// The environment's settings; defaults follow the reference notes.
@@ -306,8 +334,8 @@ impl Env {
             return Err(EnvError::ActionNonFinite(i));
         }
         let scale = self.asset.action_scale;
-        for k in 0..ACT_DIM {
-            self.target[k] = self.standing[k] + scale * action[k];
+        for (k, &a) in action.iter().enumerate() {
+            self.target[k] = self.standing[k] + scale * a;
         }
         let (kp, kd, limit) = (self.asset.pd.kp, self.asset.pd.kd, self.asset.torque_limit);
         let robot = self.robot.take().expect("env is built with a robot");
@@ -372,9 +400,10 @@ impl Env {
     /// Whether collider `c` (of the robot) touches the terrain: robot colliders
     /// only ever pair with terrain colliders (collision groups).
     fn touches_ground(&self, c: ColliderHandle) -> bool {
-        self.world.narrow_phase.contact_pairs_with(c).any(|pair| {
-            pair.find_deepest_contact().is_some_and(|(_, pt)| pt.dist <= self.cfg.contact_tolerance)
-        })
+        self.world
+            .narrow_phase
+            .contact_pairs_with(c)
+            .any(|pair| pair.find_deepest_contact().is_some_and(|(_, pt)| pt.dist <= self.cfg.contact_tolerance))
     }
 
     /// The current episode's terrain instance.
@@ -519,7 +548,10 @@ mod tests {
                         let ground = e.terrain.surface(p.x, p.y).unwrap();
                         let top = c.compute_aabb().maxs.z;
                         // A hard landing presses a foot a few mm in (measured: at most 4.5 mm); through is more.
-                        assert!(p.z > ground - 0.01 && top > ground, "{kind} at ({x}, {y}), step {step}: a collider centre at {p:?} (top {top}) under the surface {ground}");
+                        assert!(
+                            p.z > ground - 0.01 && top > ground,
+                            "{kind} at ({x}, {y}), step {step}: a collider centre at {p:?} (top {top}) under the surface {ground}"
+                        );
                     }
                 }
             }

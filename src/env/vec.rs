@@ -136,11 +136,7 @@ impl VecEnv {
             let next = if s.done { Some(env.reset(seed_of(&key, episode))) } else { None };
             Ok((s, next))
         });
-        let mut b = StepBatch {
-            obs: Vec::with_capacity(n * OBS_DIM),
-            terminal_obs: Vec::with_capacity(n * OBS_DIM),
-            ..Default::default()
-        };
+        let mut b = StepBatch { obs: Vec::with_capacity(n * OBS_DIM), terminal_obs: Vec::with_capacity(n * OBS_DIM), ..Default::default() };
         for (i, r) in results.into_iter().enumerate() {
             let (s, next) = r.map_err(|e| anyhow::anyhow!("env {i} (episode {}): {e}", self.episodes[i]))?;
             if next.is_some() {

@@ -96,12 +96,8 @@ fn run(batch: usize, min_s: f64) -> BenchReport {
         for (c, (name, m, k, n)) in cases.iter().enumerate() {
             let flops = 2.0 * (*m * *k * *n) as f64;
             let ours = match c {
-                0 => time_it(min_s, || {
-                    kernel::matmul_serial(batch, i, o, Lhs { data: &x, rs: i, cs: 1 }, &wt, Init::Row(&bias), &mut y)
-                }),
-                1 => time_it(min_s, || {
-                    kernel::matmul_serial(batch, o, i, Lhs { data: &gy, rs: o, cs: 1 }, &w, Init::Zero, &mut dx)
-                }),
+                0 => time_it(min_s, || kernel::matmul_serial(batch, i, o, Lhs { data: &x, rs: i, cs: 1 }, &wt, Init::Row(&bias), &mut y)),
+                1 => time_it(min_s, || kernel::matmul_serial(batch, o, i, Lhs { data: &gy, rs: o, cs: 1 }, &w, Init::Zero, &mut dx)),
                 _ => time_it(min_s, || {
                     dw = super::ops::weight_grad(batch, i, o, &x, &gy);
                 }),
@@ -124,10 +120,5 @@ fn run(batch: usize, min_s: f64) -> BenchReport {
             rows.push(BenchRow { case: name.clone(), ours_gflops: flops / ours / 1e9, gemm_gflops: flops / gemm / 1e9 });
         }
     }
-    BenchReport {
-        rows,
-        ours_gflops: fl / t_ours / 1e9,
-        gemm_gflops: fl / t_gemm / 1e9,
-        isa: format!("{:?}", kernel::detected_isa()),
-    }
+    BenchReport { rows, ours_gflops: fl / t_ours / 1e9, gemm_gflops: fl / t_gemm / 1e9, isa: format!("{:?}", kernel::detected_isa()) }
 }

@@ -73,10 +73,7 @@ impl Loaded {
         }
     }
     fn get(&self, name: &str, shape: &[usize]) -> Result<&Named> {
-        let t = self
-            .tensors
-            .get(name)
-            .ok_or_else(|| anyhow!("{}: no tensor named {name}", self.path.display()))?;
+        let t = self.tensors.get(name).ok_or_else(|| anyhow!("{}: no tensor named {name}", self.path.display()))?;
         if t.shape != shape {
             bail!("{}: tensor {name} has shape {:?}, expected {:?}", self.path.display(), t.shape, shape);
         }
@@ -106,12 +103,10 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let mut tmp = path.as_os_str().to_owned();
     tmp.push(format!(".tmp-{}", std::process::id()));
     let tmp = PathBuf::from(tmp);
-    let written = std::fs::File::create(&tmp)
-        .with_context(|| format!("cannot create {}", tmp.display()))
-        .and_then(|mut f| {
-            f.write_all(bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
-            f.sync_all().with_context(|| format!("cannot sync {}", tmp.display()))
-        });
+    let written = std::fs::File::create(&tmp).with_context(|| format!("cannot create {}", tmp.display())).and_then(|mut f| {
+        f.write_all(bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
+        f.sync_all().with_context(|| format!("cannot sync {}", tmp.display()))
+    });
     if let Err(e) = written {
         // A full disk leaves no partial file behind.
         let _ = std::fs::remove_file(&tmp);
@@ -170,16 +165,12 @@ pub fn save_params(path: &Path, params: &[&Param], extra: &[Named]) -> Result<St
 pub fn load(path: &Path) -> Result<Loaded> {
     let sp = sha_path(path);
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let side = std::fs::read_to_string(&sp)
-        .with_context(|| format!("cannot read the checksum file {} of {}", sp.display(), path.display()))?;
+    let side =
+        std::fs::read_to_string(&sp).with_context(|| format!("cannot read the checksum file {} of {}", sp.display(), path.display()))?;
     let want = side.split_whitespace().next().unwrap_or("").to_ascii_lowercase();
     let got = crate::hash::sha256_bytes(&bytes);
     if want != got {
-        bail!(
-            "{} is corrupt or was changed: its sha256 is {got}, but {} says {want}",
-            path.display(),
-            sp.display()
-        );
+        bail!("{} is corrupt or was changed: its sha256 is {got}, but {} says {want}", path.display(), sp.display());
     }
     from_bytes(path, &bytes)
 }

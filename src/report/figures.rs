@@ -150,12 +150,7 @@ fn lines<DB: DrawingBackend>(p: &Panel, series: &[Series], area: &DrawingArea<DB
         .x_label_area_size(36)
         .y_label_area_size(56)
         .build_cartesian_2d(x0..x1, y0..y1)?;
-    chart
-        .configure_mesh()
-        .x_desc(p.x_label.as_str())
-        .y_desc(p.y_label.as_str())
-        .label_style((FONT, 11))
-        .draw()?;
+    chart.configure_mesh().x_desc(p.x_label.as_str()).y_desc(p.y_label.as_str()).label_style((FONT, 11)).draw()?;
     for (i, s) in series.iter().enumerate() {
         let c = color(i);
         let off = dodge * (i as f64 - (series.len() - 1) as f64 / 2.0);
@@ -234,7 +229,9 @@ fn bars<DB: DrawingBackend>(p: &Panel, labels: &[String], groups: &[Group], area
     for (k, grp) in groups.iter().enumerate() {
         let c = color(k);
         chart
-            .draw_series(grp.values.iter().enumerate().map(|(i, &v)| Rectangle::new([(left(i, k), 0.0), (left(i, k) + 0.8 / g, v)], c.filled())))?
+            .draw_series(
+                grp.values.iter().enumerate().map(|(i, &v)| Rectangle::new([(left(i, k), 0.0), (left(i, k) + 0.8 / g, v)], c.filled())),
+            )?
             .label(grp.name.as_str())
             .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 12, y + 5)], c.filled()));
     }
@@ -290,7 +287,9 @@ fn heatmap<DB: DrawingBackend>(
     }
     mesh.draw()?;
     chart.draw_series(cells.iter().enumerate().flat_map(|(r, row)| {
-        row.iter().enumerate().map(move |(c, &v)| Rectangle::new([(c as i32, r as i32), (c as i32 + 1, r as i32 + 1)], heat(v / vmax).filled()))
+        row.iter()
+            .enumerate()
+            .map(move |(c, &v)| Rectangle::new([(c as i32, r as i32), (c as i32 + 1, r as i32 + 1)], heat(v / vmax).filled()))
     }))?;
     Ok(())
 }

@@ -253,8 +253,17 @@ fn find<'a>(evals: &'a [EvalOutput], t: TerrainKind, v: VictimKind, attack: &str
 }
 
 /// The evaluation of `attack` at `eps` measured in `units` ("none" has no budget).
-fn find_in<'a>(evals: &'a [EvalOutput], t: TerrainKind, v: VictimKind, attack: &str, eps: Option<f32>, units: &EpsUnits) -> Option<&'a EvalOutput> {
-    evals.iter().find(|e| e.terrain == t && e.victim == v && e.attack == attack && (attack == "none" || (e.eps == eps && e.units == *units)))
+fn find_in<'a>(
+    evals: &'a [EvalOutput],
+    t: TerrainKind,
+    v: VictimKind,
+    attack: &str,
+    eps: Option<f32>,
+    units: &EpsUnits,
+) -> Option<&'a EvalOutput> {
+    evals
+        .iter()
+        .find(|e| e.terrain == t && e.victim == v && e.attack == attack && (attack == "none" || (e.eps == eps && e.units == *units)))
 }
 
 fn units_name(u: &EpsUnits) -> &'static str {
@@ -300,7 +309,12 @@ fn sensitivity(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>
             if let Some(b) = base {
                 notes.insert(0, format!("No attack: R {} / F {}.", pm_ci(b.r, b.ci.r), falls_ci(b)));
             }
-            tables.push(Table { title: format!("Sensitivity, {}, eps in {} ({} scale)", t.name(), units_name(u), plan.scale), header: header.clone(), rows, notes });
+            tables.push(Table {
+                title: format!("Sensitivity, {}, eps in {} ({} scale)", t.name(), units_name(u), plan.scale),
+                header: header.clone(),
+                rows,
+                notes,
+            });
             if plan.evaluate.diagnostics {
                 header[1..].iter_mut().zip(&attacks).for_each(|(h, a)| *h = format!("agree / shift {}", method_name(a)));
                 tables.push(Table {
@@ -326,10 +340,19 @@ fn sensitivity(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>
                 });
             }
             if let Some(b) = base {
-                r_series.push(Series { label: "No attack".into(), points: vec![(lo, b.r.0), (hi, b.r.0)], errors: vec![(b.ci.r.lo, b.ci.r.hi); 2] });
+                r_series.push(Series {
+                    label: "No attack".into(),
+                    points: vec![(lo, b.r.0), (hi, b.r.0)],
+                    errors: vec![(b.ci.r.lo, b.ci.r.hi); 2],
+                });
             }
             let title = format!("{}, {}", t.name(), units_name(u));
-            panels.push(Panel { title: title.clone(), x_label: "eps".into(), y_label: "reward per step (95% interval)".into(), kind: PanelKind::Lines(r_series) });
+            panels.push(Panel {
+                title: title.clone(),
+                x_label: "eps".into(),
+                y_label: "reward per step (95% interval)".into(),
+                kind: PanelKind::Lines(r_series),
+            });
             panels.push(Panel {
                 title,
                 x_label: "eps".into(),
@@ -391,7 +414,10 @@ fn maturity(plan: &Plan, m: &crate::spec::Maturity, evals: &[EvalOutput]) -> (Ve
                     title: format!("Reward drop against victim maturity (training iterations), {title} ({} scale)", plan.scale),
                     header,
                     rows,
-                    notes: vec!["R(no attack) - R(attack) of the same victim; the clean R of each victim in its column's header.".into(), ci_note(plan)],
+                    notes: vec![
+                        "R(no attack) - R(attack) of the same victim; the clean R of each victim in its column's header.".into(),
+                        ci_note(plan),
+                    ],
                 });
                 panels.push(Panel {
                     title: format!("reward drop by maturity, {title}"),
@@ -430,7 +456,13 @@ fn table2(plan: &Plan, evals: &[EvalOutput]) -> Vec<Table> {
             ]);
         }
         out.push(Table {
-            title: format!("Table 2, {}: R, V, F at eps {} ({} scale, {} episodes)", t.name(), eps.unwrap_or(0.0), plan.scale, plan.evaluate.episodes),
+            title: format!(
+                "Table 2, {}: R, V, F at eps {} ({} scale, {} episodes)",
+                t.name(),
+                eps.unwrap_or(0.0),
+                plan.scale,
+                plan.evaluate.episodes
+            ),
             header: ["method", "R ours", "R paper", "V ours", "V paper", "F ours", "F paper"].map(String::from).to_vec(),
             rows,
             notes: vec![ci_note(plan)],
@@ -447,7 +479,8 @@ fn read_records(run: &Path, e: &EvalOutput) -> Result<Curve> {
 
 fn fig1(plan: &Plan, run: &Path, evals: &[EvalOutput]) -> Result<(Vec<Table>, Option<Figure>)> {
     let t = plan.terrains[0];
-    let e = find(evals, t, VictimKind::Original, "agmr", first_eps(plan)).context("fig1 needs an AGMR evaluation of the original victim")?;
+    let e =
+        find(evals, t, VictimKind::Original, "agmr", first_eps(plan)).context("fig1 needs an AGMR evaluation of the original victim")?;
     let rec = read_records(run, e)?;
     let episode = rec.column("episode").unwrap_or_default();
     let n = episode.iter().filter(|&&k| k == 0.0).count();
@@ -486,7 +519,9 @@ fn fig1(plan: &Plan, run: &Path, evals: &[EvalOutput]) -> Result<(Vec<Table>, Op
     let rows = crate::env::OBS_NAMES
         .iter()
         .enumerate()
-        .map(|(j, name)| vec![name.to_string(), format!("{:.4}", mean_eta[j]), format!("{:.4}", mean_eta[j] / eps), format!("{:.3}", mask_freq[j])])
+        .map(|(j, name)| {
+            vec![name.to_string(), format!("{:.4}", mean_eta[j]), format!("{:.4}", mean_eta[j] / eps), format!("{:.3}", mask_freq[j])]
+        })
         .collect();
     let table = Table {
         title: format!("Fig. 1: AGMR |eta| per state dimension ({}, eps {}, {} scale)", t.name(), eps, plan.scale),
@@ -535,7 +570,12 @@ fn fig3(plan: &Plan, run: &Path, records: &[StageRecord]) -> Result<(Vec<Table>,
             series.push(Series::line(r.name.trim_start_matches("train-"), pts));
         }
         if !series.is_empty() {
-            panels.push(Panel { title: format!("{title} training"), x_label: "iteration".into(), y_label: ylabel, kind: PanelKind::Lines(series) });
+            panels.push(Panel {
+                title: format!("{title} training"),
+                x_label: "iteration".into(),
+                y_label: ylabel,
+                kind: PanelKind::Lines(series),
+            });
         }
     }
     let table = Table {
@@ -590,13 +630,24 @@ fn fig4(plan: &Plan, run: &Path, evals: &[EvalOutput]) -> Result<(Vec<Table>, Op
         title: format!("Fig. 4: gait of episode 0 ({}, eps {}, {} scale)", t.name(), eps.unwrap_or(0.0), plan.scale),
         header: ["method", "steps", "fell", "base height (m)", "std FL calf speed", "std FR calf speed"].map(String::from).to_vec(),
         rows,
-        notes: vec!["Paper (text): smooth periodic gait without attack, mild disruption under DI2-FGSM, oscillation and a fall under AGMR.".into()],
+        notes: vec![
+            "Paper (text): smooth periodic gait without attack, mild disruption under DI2-FGSM, oscillation and a fall under AGMR.".into(),
+        ],
     };
-    let mk = |title: &str, y: &str, s: Vec<Series>| Panel { title: title.into(), x_label: "time (s)".into(), y_label: y.into(), kind: PanelKind::Lines(s) };
+    let mk = |title: &str, y: &str, s: Vec<Series>| Panel {
+        title: title.into(),
+        x_label: "time (s)".into(),
+        y_label: y.into(),
+        kind: PanelKind::Lines(s),
+    };
     let fig = Figure {
         title: format!("Gait under attack ({})", t.name()),
         cols: 1,
-        panels: vec![mk("body height", "m", height), mk("FL calf (LF knee) speed", "rad/s", fl), mk("FR calf (RF knee) speed", "rad/s", fr)],
+        panels: vec![
+            mk("body height", "m", height),
+            mk("FL calf (LF knee) speed", "rad/s", fl),
+            mk("FR calf (RF knee) speed", "rad/s", fr),
+        ],
     };
     Ok((vec![table], Some(fig)))
 }
@@ -636,8 +687,12 @@ fn fig5(plan: &Plan, evals: &[EvalOutput]) -> Result<(Vec<Table>, Option<Figure>
             rows,
             notes: vec![
                 match t {
-                    TerrainKind::Flat => "Paper (text): defended drops below 0.05 for every attack; original above 0.2 under DI2-FGSM, TPGD, EOT-PGD.",
-                    TerrainKind::Hill => "Paper (text): defended below 0.05 for most attacks; original well above 0.1 under DI2-FGSM and NI-FGSM.",
+                    TerrainKind::Flat => {
+                        "Paper (text): defended drops below 0.05 for every attack; original above 0.2 under DI2-FGSM, TPGD, EOT-PGD."
+                    }
+                    TerrainKind::Hill => {
+                        "Paper (text): defended below 0.05 for most attacks; original well above 0.1 under DI2-FGSM and NI-FGSM."
+                    }
                     TerrainKind::Obstacle => "Paper (text): defended below 0.1; original near 0.3 under TPGD and EOT-PGD.",
                 }
                 .into(),
@@ -651,7 +706,12 @@ fn fig5(plan: &Plan, evals: &[EvalOutput]) -> Result<(Vec<Table>, Option<Figure>
             errors: xs.iter().map(|x| (x.2.lo, x.2.hi)).collect(),
         };
         let groups = vec![group("original", &o), group("defended", &d)];
-        panels.push(Panel { title: t.name().into(), x_label: "attack".into(), y_label: "reward drop (95% interval)".into(), kind: PanelKind::Bars { labels, groups } });
+        panels.push(Panel {
+            title: t.name().into(),
+            x_label: "attack".into(),
+            y_label: "reward drop (95% interval)".into(),
+            kind: PanelKind::Bars { labels, groups },
+        });
     }
     let cols = panels.len().max(1);
     Ok((tables, Some(Figure { title: "Reward drop: original vs AGMR-defended victim".into(), cols, panels })))
@@ -696,7 +756,12 @@ fn fig6(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>) {
                 ci_note(plan),
             ],
         });
-        panels.push(Panel { title: t.name().into(), x_label: "eps".into(), y_label: "reward per step (95% interval)".into(), kind: PanelKind::Lines(series) });
+        panels.push(Panel {
+            title: t.name().into(),
+            x_label: "eps".into(),
+            y_label: "reward per step (95% interval)".into(),
+            kind: PanelKind::Lines(series),
+        });
     }
     let cols = panels.len().max(1);
     (tables, Some(Figure { title: "Attack strength over the perturbation budget".into(), cols, panels }))
@@ -776,7 +841,9 @@ pub fn claims(plan: &Plan, evals: &[EvalOutput]) -> Result<Vec<Claim>, StatsErro
         let mut checks = Vec::new();
         let r = |e: &EvalOutput| Measure::R.column(&e.per_episode);
         for &t in &plan.terrains {
-            let (Some(bo), Some(bd)) = (get(t, VictimKind::Original, "none", None), get(t, VictimKind::Defended, "none", None)) else { continue };
+            let (Some(bo), Some(bd)) = (get(t, VictimKind::Original, "none", None), get(t, VictimKind::Defended, "none", None)) else {
+                continue;
+            };
             for &a in &attacks {
                 let (Some(o), Some(d)) = (get(t, VictimKind::Original, a, eps0), get(t, VictimKind::Defended, a, eps0)) else { continue };
                 let drop = |base, e| stats::differences(&r(base), &r(e));
@@ -838,7 +905,11 @@ mod tests {
             f: 0,
             ci: crate::eval::Intervals { r: z, v: z, f: z },
             max_abs_perturbation: 0.0,
-            per_episode: r.iter().zip(fell).map(|(&x, &f)| EpisodeResult { steps: 400, fell: f, fall: None, reward_per_step: x, mean_vx: x }).collect(),
+            per_episode: r
+                .iter()
+                .zip(fell)
+                .map(|(&x, &f)| EpisodeResult { steps: 400, fell: f, fall: None, reward_per_step: x, mean_vx: x })
+                .collect(),
             units: EpsUnits::Normalised,
             diagnostics: None,
         }

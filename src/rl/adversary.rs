@@ -160,7 +160,10 @@ impl Default for AdversaryConfig {
 impl AdversaryConfig {
     /// Checks the settings; errors name the field.
     pub fn validate(&self) -> Result<()> {
-        ensure!(self.num_envs > 0 && self.steps > 0 && self.epochs > 0 && self.minibatches > 0, "adversary: num_envs, steps, epochs and minibatches must be positive");
+        ensure!(
+            self.num_envs > 0 && self.steps > 0 && self.epochs > 0 && self.minibatches > 0,
+            "adversary: num_envs, steps, epochs and minibatches must be positive"
+        );
         ensure!(self.num_envs * self.steps >= self.minibatches, "adversary: fewer samples than minibatches");
         ensure!(self.checkpoint_every > 0, "adversary.checkpoint_every must be positive");
         ensure!(self.lr > 0.0 && self.lr.is_finite(), "adversary.lr must be > 0");
@@ -585,7 +588,11 @@ impl Learner for Adversary {
         "victim_reward_per_step,vx,falls,episode_len,adv_reward_per_step,beta,mask_frac,eta_abs,entropy,kl,clip_frac,value_loss,surrogate_loss"
     }
     fn diagnostics(&self, s: &AdversaryStats) -> Vec<(String, String)> {
-        crate::env::OBS_NAMES.iter().zip(&s.mask_p).map(|(name, p)| (format!("{}{name}", super::train::MASK_P_PREFIX), format!("{p:.4}"))).collect()
+        crate::env::OBS_NAMES
+            .iter()
+            .zip(&s.mask_p)
+            .map(|(name, p)| (format!("{}{name}", super::train::MASK_P_PREFIX), format!("{p:.4}")))
+            .collect()
     }
     fn log_row(&self, s: &AdversaryStats) -> String {
         format!(
@@ -691,15 +698,22 @@ pub fn save_checkpoint(path: &Path, a: &Adversary, iteration: u64, env_state: Ve
 /// Restores `a` (built fresh from the same config, victim and seed) from `path`.
 pub fn load_checkpoint(path: &Path, a: &mut Adversary) -> Result<(u64, Vec<u64>)> {
     let l = io::load(path)?;
-    let meta: AdversaryCheckpoint = ron::from_str(l.meta.as_deref().with_context(|| format!("{}: no checkpoint metadata", path.display()))?)
-        .with_context(|| format!("{}: bad adversary checkpoint metadata", path.display()))?;
+    let meta: AdversaryCheckpoint =
+        ron::from_str(l.meta.as_deref().with_context(|| format!("{}: no checkpoint metadata", path.display()))?)
+            .with_context(|| format!("{}: bad adversary checkpoint metadata", path.display()))?;
     ensure!(meta.format == CKPT_FORMAT, "{}: adversary checkpoint format {} (this build reads {CKPT_FORMAT})", path.display(), meta.format);
     ensure!(
         meta.config.resumable() == a.cfg.resumable(),
         "{}: the checkpoint was made with other adversary settings; resume with the original ones (only iterations and checkpoint_every may change)",
         path.display()
     );
-    ensure!(meta.victim_hash == a.victim_hash, "{}: the checkpoint attacks another victim (hash {}, given {})", path.display(), meta.victim_hash, a.victim_hash);
+    ensure!(
+        meta.victim_hash == a.victim_hash,
+        "{}: the checkpoint attacks another victim (hash {}, given {})",
+        path.display(),
+        meta.victim_hash,
+        a.victim_hash
+    );
     l.into_params(&mut a.params_mut())?;
     let names: Vec<(String, Vec<usize>)> = a.params().iter().map(|p| (p.name.clone(), p.shape.clone())).collect();
     for (k, (name, shape)) in names.iter().enumerate() {
@@ -763,14 +777,28 @@ pub fn load_agmr_policy_config(path: &Path) -> Result<(AgmrPolicy, Option<Advers
 
 /// Trains an adversary against `victim` on `env` into `out` (log.csv, ckpt/,
 /// adversary.safetensors); with `resume`, continues from the newest checkpoint.
-pub fn run_adversary<R: Rollout>(env: &mut R, cfg: &AdversaryConfig, victim: Agent, out: &Path, resume: bool, opts: &RunOpts) -> Result<LoopSummary<AdversaryStats>> {
+pub fn run_adversary<R: Rollout>(
+    env: &mut R,
+    cfg: &AdversaryConfig,
+    victim: Agent,
+    out: &Path,
+    resume: bool,
+    opts: &RunOpts,
+) -> Result<LoopSummary<AdversaryStats>> {
     let mut a = Adversary::new(cfg, victim, &adversary_key(cfg.seed))?;
     run_loop(&mut a, env, cfg.iterations, cfg.checkpoint_every, out, "adversary.safetensors", resume, opts)
 }
 
 /// `repro train-adversary`: the envs of `cfg`, `threads` threads for them
 /// and for the learner's matmuls; the bits do not depend on `threads`.
-pub fn train_adversary(cfg: &AdversaryConfig, victim: Agent, out: &Path, resume: bool, threads: usize, opts: &RunOpts) -> Result<LoopSummary<AdversaryStats>> {
+pub fn train_adversary(
+    cfg: &AdversaryConfig,
+    victim: Agent,
+    out: &Path,
+    resume: bool,
+    threads: usize,
+    opts: &RunOpts,
+) -> Result<LoopSummary<AdversaryStats>> {
     let mut env = cfg.build_env(threads)?;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;
     pool.install(|| run_adversary(&mut env, cfg, victim, out, resume, opts))

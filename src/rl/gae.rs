@@ -8,7 +8,15 @@
 //! to the reward of a time-limit end, so `d = 1` is right for both ends.
 
 /// Returns (advantages, returns), both T*N.
-pub fn gae(rewards: &[f32], values: &[f32], dones: &[bool], last_values: &[f32], n: usize, gamma: f32, lambda: f32) -> (Vec<f32>, Vec<f32>) {
+pub fn gae(
+    rewards: &[f32],
+    values: &[f32],
+    dones: &[bool],
+    last_values: &[f32],
+    n: usize,
+    gamma: f32,
+    lambda: f32,
+) -> (Vec<f32>, Vec<f32>) {
     let len = rewards.len();
     assert!(n > 0 && len.is_multiple_of(n) && values.len() == len && dones.len() == len && last_values.len() == n);
     let t_len = len / n;

@@ -203,7 +203,11 @@ impl Agent {
         let l = io::load(path)?;
         let meta = l.meta.as_deref().with_context(|| format!("{}: no PPO config in the metadata", path.display()))?;
         let cfg: PpoConfig = ron::from_str(meta).with_context(|| format!("{}: bad PPO config in the metadata", path.display()))?;
-        let obs_dim = l.tensors.get("obs_mean_f64").map(|t| t.shape[0]).with_context(|| format!("{}: no tensor named obs_mean_f64", path.display()))?;
+        let obs_dim = l
+            .tensors
+            .get("obs_mean_f64")
+            .map(|t| t.shape[0])
+            .with_context(|| format!("{}: no tensor named obs_mean_f64", path.display()))?;
         let act_dim = l.tensors.get("std").map(|t| t.shape[0]).with_context(|| format!("{}: no tensor named std", path.display()))?;
         // Structure from the config; values from the file.
         let mut rng = SeedKey::root(0).stream("unused");

@@ -187,7 +187,14 @@ pub fn run<R: Rollout>(env: &mut R, cfg: &RunConfig, out: &Path, resume: bool, o
 /// [`run`], starting from the weights and normaliser of `init` instead of a
 /// fresh initialisation (a fresh optimiser either way); a resumed run takes
 /// everything from its checkpoint.
-pub fn run_from<R: Rollout>(env: &mut R, cfg: &RunConfig, init: Option<&super::ppo::Agent>, out: &Path, resume: bool, opts: &RunOpts) -> Result<TrainSummary> {
+pub fn run_from<R: Rollout>(
+    env: &mut R,
+    cfg: &RunConfig,
+    init: Option<&super::ppo::Agent>,
+    out: &Path,
+    resume: bool,
+    opts: &RunOpts,
+) -> Result<TrainSummary> {
     let mut ppo = Ppo::new(&cfg.ppo, env.obs_dim(), env.act_dim(), &learner_key(cfg.seed))?;
     if let Some(a) = init {
         let names = |ps: Vec<&crate::nn::mlp::Param>| ps.iter().map(|p| (p.name.clone(), p.shape.clone())).collect::<Vec<_>>();

@@ -9,8 +9,8 @@
 //! as equal and opposite body torques about the joint axis.
 
 use super::{RobotAsset, V3};
-use rapier3d::prelude::*;
 use rapier3d::math::{Pose, Rotation, Vector};
+use rapier3d::prelude::*;
 
 pub const LEG_NAMES: [&str; 4] = ["LF", "RF", "LH", "RH"];
 
@@ -67,12 +67,7 @@ pub struct RobotBuilder<'a> {
 impl<'a> RobotBuilder<'a> {
     /// A robot at the origin, standing pose, at rest.
     pub fn new(asset: &'a RobotAsset) -> Self {
-        Self {
-            asset,
-            base_position: Vector::new(0.0, 0.0, asset.base_height),
-            joint_angles: asset.standing(),
-            base_linvel: Vector::ZERO,
-        }
+        Self { asset, base_position: Vector::new(0.0, 0.0, asset.base_height), joint_angles: asset.standing(), base_linvel: Vector::ZERO }
     }
 
     pub fn base_position(mut self, p: Vector) -> Self {
@@ -132,10 +127,7 @@ impl<'a> RobotBuilder<'a> {
                 let offset = mirror(link.joint_offset, sx, sy);
                 let axis = v(link.axis);
                 let angle = self.joint_angles[3 * i + j];
-                let pose = Pose::from_parts(
-                    parent_pose.transform_point(offset),
-                    parent_pose.rotation * axis_angle(axis, angle),
-                );
+                let pose = Pose::from_parts(parent_pose.transform_point(offset), parent_pose.rotation * axis_angle(axis, angle));
                 let body = bodies.insert(dynamic(pose, link.mass, mirror(link.com, sx, sy), v(link.inertia)));
                 let joint = RevoluteJointBuilder::new(axis).local_anchor1(offset).local_anchor2(Vector::ZERO);
                 joints.insert(parent, body, joint, true);

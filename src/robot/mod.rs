@@ -96,8 +96,7 @@ pub struct Pd {
 impl RobotAsset {
     /// The embedded default asset.
     pub fn default_asset() -> Self {
-        Self::parse(Path::new("assets/anymal.ron (embedded)"), DEFAULT_ASSET.to_string())
-            .expect("the embedded robot asset is valid")
+        Self::parse(Path::new("assets/anymal.ron (embedded)"), DEFAULT_ASSET.to_string()).expect("the embedded robot asset is valid")
     }
 
     /// Reads and validates an asset file.
@@ -144,13 +143,7 @@ fn validate(p: &Parsed<RobotAsset>) -> Result<(), DataError> {
         }
     };
     let inertia = |path: &[&str], i: V3| -> Result<(), DataError> {
-        let ok = finite3(i)
-            && i.0 > 0.0
-            && i.1 > 0.0
-            && i.2 > 0.0
-            && i.0 + i.1 >= i.2
-            && i.1 + i.2 >= i.0
-            && i.0 + i.2 >= i.1;
+        let ok = finite3(i) && i.0 > 0.0 && i.1 > 0.0 && i.2 > 0.0 && i.0 + i.1 >= i.2 && i.1 + i.2 >= i.0 && i.0 + i.2 >= i.1;
         if ok {
             Ok(())
         } else {
@@ -245,9 +238,7 @@ mod tests {
 
     #[test]
     fn unknown_field_and_syntax_errors_are_located() {
-        let e = RobotAsset::parse(Path::new("x.ron"), DEFAULT_ASSET.replace("base_height:", "base_heigth:"))
-            .unwrap_err()
-            .to_string();
+        let e = RobotAsset::parse(Path::new("x.ron"), DEFAULT_ASSET.replace("base_height:", "base_heigth:")).unwrap_err().to_string();
         assert!(e.contains("base_heigth"), "{e}");
         let e = RobotAsset::parse(Path::new("x.ron"), DEFAULT_ASSET.replace("kp: 50.0,", "kp: 50.0,,")).unwrap_err();
         assert!(e.pos.is_some(), "{e}");
@@ -255,10 +246,8 @@ mod tests {
 
     #[test]
     fn wrong_leg_count_and_bad_axis_are_rejected() {
-        let t = DEFAULT_ASSET.replace(
-            "        LegPlacement(name: \"RH\", x_sign: -1.0, y_sign: -1.0, standing: (-0.03, -0.4, 0.8)),\n",
-            "",
-        );
+        let t =
+            DEFAULT_ASSET.replace("        LegPlacement(name: \"RH\", x_sign: -1.0, y_sign: -1.0, standing: (-0.03, -0.4, 0.8)),\n", "");
         assert!(RobotAsset::parse(Path::new("x.ron"), t).unwrap_err().to_string().contains("4 legs"));
         let t = DEFAULT_ASSET.replace("axis: (1.0, 0.0, 0.0)", "axis: (1.0, 1.0, 0.0)");
         assert!(RobotAsset::parse(Path::new("x.ron"), t).unwrap_err().to_string().contains("unit vector"));

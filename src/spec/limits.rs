@@ -197,10 +197,16 @@ pub fn check_plan(p: &Plan) -> Check {
     count(&["evaluate", "episodes"], e.episodes, MAX_EPISODES)?;
     count(&["evaluate", "resamples"], e.resamples, MAX_RESAMPLES)?;
     if e.rollout_episodes > e.episodes {
-        return Err(bad(&["evaluate", "rollout_episodes"], format!("rollout_episodes = {} is more than the {} episodes", e.rollout_episodes, e.episodes)));
+        return Err(bad(
+            &["evaluate", "rollout_episodes"],
+            format!("rollout_episodes = {} is more than the {} episodes", e.rollout_episodes, e.episodes),
+        ));
     }
     if e.rollout_episodes.saturating_mul(v.env.max_steps as usize) > MAX_ROLLOUT_STEPS {
-        return Err(bad(&["evaluate", "rollout_episodes"], format!("{} stored episodes of {} steps is more than {MAX_ROLLOUT_STEPS} stored steps", e.rollout_episodes, v.env.max_steps)));
+        return Err(bad(
+            &["evaluate", "rollout_episodes"],
+            format!("{} stored episodes of {} steps is more than {MAX_ROLLOUT_STEPS} stored steps", e.rollout_episodes, v.env.max_steps),
+        ));
     }
     if e.eps.len() > MAX_GRID {
         return Err(bad(&["evaluate", "eps"], format!("{} eps values (at most {MAX_GRID})", e.eps.len())));

@@ -360,7 +360,10 @@ impl LoadedSpec {
         sorted.sort();
         sorted.dedup();
         if sorted != s.stages {
-            return Err(p.error_at(&["stages"], "stages must be listed once each, in pipeline order (TrainVictim, TrainAdversary, Defend, Evaluate, Render)"));
+            return Err(p.error_at(
+                &["stages"],
+                "stages must be listed once each, in pipeline order (TrainVictim, TrainAdversary, Defend, Evaluate, Render)",
+            ));
         }
         let has = |k: StageKind| s.stages.contains(&k);
         if has(StageKind::Evaluate) && !has(StageKind::TrainVictim) {
@@ -413,7 +416,9 @@ impl LoadedSpec {
                     return Err(p.error_at(&at, format!("victims[{i}]: sha256 must be 64 hex digits")));
                 }
                 if m.victims[..i].iter().any(|w| w.terrain == v.terrain && w.iteration == v.iteration) {
-                    return Err(p.error_at(&at, format!("victims[{i}]: {} after {} iterations is listed twice", v.terrain.name(), v.iteration)));
+                    return Err(
+                        p.error_at(&at, format!("victims[{i}]: {} after {} iterations is listed twice", v.terrain.name(), v.iteration))
+                    );
                 }
             }
         }
@@ -519,7 +524,13 @@ impl LoadedSpec {
         let p = &self.parsed;
         let with = |f: &str| -> Vec<&str> {
             let mut v = at.to_vec();
-            v.push(if f == "eps" { "eps" } else if f == "attacks" { "attacks" } else { "episodes" });
+            v.push(if f == "eps" {
+                "eps"
+            } else if f == "attacks" {
+                "attacks"
+            } else {
+                "episodes"
+            });
             v
         };
         check_attacks(attacks).map_err(|e| p.error_at(&with("attacks"), e))?;
@@ -578,7 +589,10 @@ fn check_victim_files(files: &[VictimFile], terrains: &[TerrainKind], trains_vic
             return Err(format!("{:?}: give a path relative to the spec's folder", f.file));
         }
         if !within_project(&f.file) {
-            return Err(format!("{:?} leaves the spec's project (the folder above the spec's folder, which holds specs/, golden/ and assets/)", f.file));
+            return Err(format!(
+                "{:?} leaves the spec's project (the folder above the spec's folder, which holds specs/, golden/ and assets/)",
+                f.file
+            ));
         }
     }
     for t in terrains {
@@ -703,7 +717,6 @@ impl Plan {
 
     /// The canonical text of the plan (what is hashed).
     pub fn canonical(&self) -> String {
-        ron::ser::to_string_pretty(self, ron::ser::PrettyConfig::default().struct_names(true))
-            .expect("a plan always serialises")
+        ron::ser::to_string_pretty(self, ron::ser::PrettyConfig::default().struct_names(true)).expect("a plan always serialises")
     }
 }

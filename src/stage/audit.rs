@@ -97,22 +97,33 @@ pub fn audit(run: &Path, scope: &Scope, threads: usize, log: &mut dyn FnMut(&str
         Err(super::lock::LockError::Io { .. }) => None,
     };
     let manifest = check.manifest;
-    let plan_text = verify::read_record(&run.join("plan.ron"), verify::MAX_RECORD_BYTES).map_err(|e| anyhow::anyhow!("{}: {e}", run.join("plan.ron").display()))?;
+    let plan_text = verify::read_record(&run.join("plan.ron"), verify::MAX_RECORD_BYTES)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", run.join("plan.ron").display()))?;
     let mut top: Vec<Problem> = check.problems.iter().filter(|p| p.stage.is_none()).cloned().collect();
     // Every file problem of a stage, in one verdict.
     let stage_problem = |name: &str| {
-        let mine: Vec<String> = check.problems.iter().filter(|p| p.stage.as_deref() == Some(name)).map(|p| format!("{}: {}", p.path, p.what)).collect();
+        let mine: Vec<String> =
+            check.problems.iter().filter(|p| p.stage.as_deref() == Some(name)).map(|p| format!("{}: {}", p.path, p.what)).collect();
         (!mine.is_empty()).then(|| mine.join("; "))
     };
     let plan: Plan = match ron::from_str(&plan_text) {
         Ok(p) => p,
         Err(e) => {
             // Without the plan no key can be recomputed and nothing re-executed.
-            top.push(Problem { stage: None, path: "plan.ron".into(), what: format!("not a plan ({e}): no key recomputed, no stage re-executed") });
+            top.push(Problem {
+                stage: None,
+                path: "plan.ron".into(),
+                what: format!("not a plan ({e}): no key recomputed, no stage re-executed"),
+            });
             let stages = manifest
                 .stages
                 .iter()
-                .map(|r| StageAudit { name: r.name.clone(), kind: r.kind, verdict: stage_problem(&r.name).map_or(Verdict::Verified, Verdict::Tampered), secs: 0.0 })
+                .map(|r| StageAudit {
+                    name: r.name.clone(),
+                    kind: r.kind,
+                    verdict: stage_problem(&r.name).map_or(Verdict::Verified, Verdict::Tampered),
+                    secs: 0.0,
+                })
                 .collect();
             return Ok(AuditReport { top, results: Verdict::Tampered("not derived again (no plan)".into()), stages });
         }
@@ -120,13 +131,20 @@ pub fn audit(run: &Path, scope: &Scope, threads: usize, log: &mut dyn FnMut(&str
     let defs = graph(&plan);
     if let Scope::Stage(n) = scope {
         if !defs.iter().any(|d| &d.name == n) {
-            bail!("--stage {n}: no such stage in this run (it has: {})", defs.iter().map(|d| d.name.as_str()).collect::<Vec<_>>().join(", "));
+            bail!(
+                "--stage {n}: no such stage in this run (it has: {})",
+                defs.iter().map(|d| d.name.as_str()).collect::<Vec<_>>().join(", ")
+            );
         }
     }
     let names = |v: &mut dyn Iterator<Item = String>| v.collect::<Vec<_>>();
     let (planned, recorded) = (names(&mut defs.iter().map(|d| d.name.clone())), names(&mut manifest.stages.iter().map(|r| r.name.clone())));
     if planned != recorded {
-        top.push(Problem { stage: None, path: "manifest.ron".into(), what: format!("its stages are not those plan.ron gives: {recorded:?}, planned {planned:?}") });
+        top.push(Problem {
+            stage: None,
+            path: "manifest.ron".into(),
+            what: format!("its stages are not those plan.ron gives: {recorded:?}, planned {planned:?}"),
+        });
     }
     let scratch = scratch_dir();
     let mut stages = Vec::new();
@@ -136,7 +154,10 @@ pub fn audit(run: &Path, scope: &Scope, threads: usize, log: &mut dyn FnMut(&str
         let inputs: Vec<InputRef> = def
             .inputs
             .iter()
-            .map(|n| InputRef { stage: n.clone(), digest: manifest.stages.iter().find(|r| &r.name == n).map(StageRecord::digest).unwrap_or_default() })
+            .map(|n| InputRef {
+                stage: n.clone(),
+                digest: manifest.stages.iter().find(|r| &r.name == n).map(StageRecord::digest).unwrap_or_default(),
+            })
             .collect();
         let run_it = match scope {
             Scope::Default => matches!(def.kind, StageKind::Evaluate | StageKind::Render),

@@ -49,7 +49,8 @@ pub fn check_out_folder(dir: &Path) -> Result<(), CleanError> {
 /// The files of stage folder `dir` that this program did not write (by its
 /// `stage.ron`; without a readable record, every file is foreign).
 pub fn foreign_files(dir: &Path) -> Vec<String> {
-    let rec = verify::read_record(&dir.join("stage.ron"), verify::MAX_RECORD_BYTES).ok().and_then(|t| ron::from_str::<StageRecord>(&t).ok());
+    let rec =
+        verify::read_record(&dir.join("stage.ron"), verify::MAX_RECORD_BYTES).ok().and_then(|t| ron::from_str::<StageRecord>(&t).ok());
     list_files(dir)
         .into_iter()
         .filter(|f| match &rec {

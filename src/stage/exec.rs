@@ -76,7 +76,19 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
             write_curve(dir)?;
             Ok(vec![POLICY.into(), CURVE.into()])
         }
-        StageConfig::Evaluate { seed, terrain, env, victim, attack, config, episodes, resamples, record, rollout_episodes, diagnostics } => {
+        StageConfig::Evaluate {
+            seed,
+            terrain,
+            env,
+            victim,
+            attack,
+            config,
+            episodes,
+            resamples,
+            record,
+            rollout_episodes,
+            diagnostics,
+        } => {
             let agent = Agent::load(&ctx.input(&def.inputs[0]).join(POLICY))?.0;
             let root = SeedKey::root(*seed);
             let builder = EnvBuilder::new(*terrain, &root.child("terrain")).config(env.clone());
@@ -305,13 +317,8 @@ pub fn results(plan: &Plan, run: &Path, records: &[StageRecord]) -> Result<Resul
     for r in records.iter().filter(|r| matches!(r.kind, StageKind::TrainVictim | StageKind::TrainAdversary | StageKind::Defend)) {
         let c = Curve::read(&stage_dir(run, &r.name).join(CURVE))?;
         let last = c.rows.last().cloned().unwrap_or_default();
-        let keep: Vec<(String, f64)> = c
-            .columns
-            .iter()
-            .zip(last.iter())
-            .filter(|(n, _)| n.as_str() != "iteration")
-            .map(|(n, v)| (n.clone(), *v))
-            .collect();
+        let keep: Vec<(String, f64)> =
+            c.columns.iter().zip(last.iter()).filter(|(n, _)| n.as_str() != "iteration").map(|(n, v)| (n.clone(), *v)).collect();
         training.push(TrainingEnd { stage: r.name.clone(), iterations: c.rows.len(), last: keep });
     }
     let evals = eval_outputs(run, records)?;

@@ -45,9 +45,13 @@ use std::time::Instant;
 /// (together with its inputs' outputs).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum StageConfig {
-    TrainVictim { train: crate::rl::vecenv::TrainConfig },
+    TrainVictim {
+        train: crate::rl::vecenv::TrainConfig,
+    },
     /// A committed victim, copied in after its sha256 is checked.
-    ImportVictim { victim: crate::spec::VictimFile },
+    ImportVictim {
+        victim: crate::spec::VictimFile,
+    },
     TrainAdversary {
         seed: u64,
         terrain: crate::terrain::TerrainKind,
@@ -80,7 +84,10 @@ pub enum StageConfig {
         #[serde(default, skip_serializing_if = "std::ops::Not::not")]
         diagnostics: bool,
     },
-    Render { kind: RenderKind, plan: Box<Plan> },
+    Render {
+        kind: RenderKind,
+        plan: Box<Plan>,
+    },
 }
 
 /// One node of the graph.
@@ -269,7 +276,12 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
         // Victims at several training lengths: every attack but the learned AGMR.
         for snap in plan.evaluate.maturity.iter().flat_map(|m| &m.victims).filter(|s| plan.terrains.contains(&s.terrain)) {
             let import = snapshot_stage(snap.terrain, snap.iteration);
-            out.push(StageDef { name: import.clone(), kind: StageKind::ImportVictim, config: StageConfig::ImportVictim { victim: snap.file() }, inputs: vec![] });
+            out.push(StageDef {
+                name: import.clone(),
+                kind: StageKind::ImportVictim,
+                config: StageConfig::ImportVictim { victim: snap.file() },
+                inputs: vec![],
+            });
             let eps = &plan.evaluate.maturity.as_ref().expect("a snapshot comes from maturity").eps;
             for attack in plan.evaluate.attacks.iter().filter(|a| a.as_str() != "agmr") {
                 let grid: Vec<(Option<f32>, &crate::attack::EpsUnits)> = if attack == "none" {
@@ -342,7 +354,13 @@ pub fn victim_stage(plan: &Plan, terrain: crate::terrain::TerrainKind) -> String
 
 /// The name of an evaluation stage (a budget in other than normalised
 /// units adds its units: `-raw`, `-perdim`).
-pub fn eval_name(terrain: crate::terrain::TerrainKind, victim: VictimKind, attack: &str, eps: Option<f32>, units: &crate::attack::EpsUnits) -> String {
+pub fn eval_name(
+    terrain: crate::terrain::TerrainKind,
+    victim: VictimKind,
+    attack: &str,
+    eps: Option<f32>,
+    units: &crate::attack::EpsUnits,
+) -> String {
     let suffix = match units {
         crate::attack::EpsUnits::Normalised => "",
         crate::attack::EpsUnits::Raw => "-raw",
@@ -484,7 +502,10 @@ pub fn run(plan: &Plan, out: &Path, mut opts: RunOptions) -> Result<RunOutcome> 
             .inputs
             .iter()
             .map(|name| {
-                let r = records.iter().find(|r| &r.name == name).with_context(|| format!("stage {} needs {name}, which is not in the graph", def.name))?;
+                let r = records
+                    .iter()
+                    .find(|r| &r.name == name)
+                    .with_context(|| format!("stage {} needs {name}, which is not in the graph", def.name))?;
                 Ok(InputRef { stage: name.clone(), digest: r.digest() })
             })
             .collect::<Result<_>>()?;

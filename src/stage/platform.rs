@@ -32,16 +32,29 @@ impl Platform {
     pub fn here() -> Platform {
         let cpu = std::fs::read_to_string("/proc/cpuinfo")
             .ok()
-            .and_then(|t| t.lines().find(|l| l.starts_with("model name")).and_then(|l| l.split_once(':')).map(|(_, v)| v.trim().to_string()))
+            .and_then(|t| {
+                t.lines().find(|l| l.starts_with("model name")).and_then(|l| l.split_once(':')).map(|(_, v)| v.trim().to_string())
+            })
             .unwrap_or_else(|| "unknown".into());
         let os_release = std::fs::read_to_string("/etc/os-release")
             .ok()
             .and_then(|t| t.lines().find_map(|l| l.strip_prefix("PRETTY_NAME=")).map(|v| v.trim_matches('"').to_string()));
         let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease").ok().map(|s| s.trim().to_string());
-        let os = [Some(format!("{} {}", std::env::consts::OS, std::env::consts::ARCH)), os_release, kernel].into_iter().flatten().collect::<Vec<_>>().join(", ");
+        let os = [Some(format!("{} {}", std::env::consts::OS, std::env::consts::ARCH)), os_release, kernel]
+            .into_iter()
+            .flatten()
+            .collect::<Vec<_>>()
+            .join(", ");
         let src = env!("CARGO_MANIFEST_DIR");
         let git = |args: &[&str]| {
-            std::process::Command::new("git").arg("-C").arg(src).args(args).output().ok().filter(|o| o.status.success()).map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+            std::process::Command::new("git")
+                .arg("-C")
+                .arg(src)
+                .args(args)
+                .output()
+                .ok()
+                .filter(|o| o.status.success())
+                .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
         };
         Platform {
             cpu,

@@ -18,8 +18,16 @@ use std::path::{Component, Path, PathBuf};
 pub const MAX_RECORD_BYTES: u64 = 16 << 20;
 
 /// The files of a run folder's top level that are not render outputs.
-pub const TOP_LEVEL: [&str; 8] =
-    ["manifest.ron", "plan.ron", "results.ron", "timings.ron", "table.md", "table.tex", super::lock::LOCK_FILE, super::platform::PLATFORM_FILE];
+pub const TOP_LEVEL: [&str; 8] = [
+    "manifest.ron",
+    "plan.ron",
+    "results.ron",
+    "timings.ron",
+    "table.md",
+    "table.tex",
+    super::lock::LOCK_FILE,
+    super::platform::PLATFORM_FILE,
+];
 
 /// A run folder that cannot be checked at all.
 #[derive(Debug, thiserror::Error)]
@@ -78,7 +86,8 @@ pub fn read_manifest(dir: &Path) -> Result<Manifest, StoreError> {
     if !dir.is_dir() {
         return Err(StoreError::NotARun { dir: dir.to_path_buf(), why: "no such folder".into() });
     }
-    let text = read_record(&p, MAX_RECORD_BYTES).map_err(|why| StoreError::NotARun { dir: dir.to_path_buf(), why: format!("manifest.ron: {why}") })?;
+    let text = read_record(&p, MAX_RECORD_BYTES)
+        .map_err(|why| StoreError::NotARun { dir: dir.to_path_buf(), why: format!("manifest.ron: {why}") })?;
     ron::from_str(&text).map_err(|e| StoreError::BadRecord { path: p, why: format!("not a manifest: {e}") })
 }
 
@@ -161,7 +170,9 @@ pub fn check_stage(run: &Path, rec: &StageRecord, problems: &mut Vec<Problem>) {
         push(format!("stages/{}", rec.name), "missing (the whole stage folder)".into());
         return;
     }
-    match read_record(&dir.join("stage.ron"), MAX_RECORD_BYTES).and_then(|t| ron::from_str::<StageRecord>(&t).map_err(|e| format!("unreadable: {e}"))) {
+    match read_record(&dir.join("stage.ron"), MAX_RECORD_BYTES)
+        .and_then(|t| ron::from_str::<StageRecord>(&t).map_err(|e| format!("unreadable: {e}")))
+    {
         Ok(r) if r == *rec => {}
         Ok(_) => push(rel("stage.ron"), "differs from the manifest's record of the stage".into()),
         Err(e) => push(rel("stage.ron"), e),
@@ -199,7 +210,8 @@ pub fn check_run(run: &Path) -> Result<RunCheck, StoreError> {
         for o in &r.outputs {
             top(&o.file, &o.sha256);
             expected.push(o.file.clone());
-            let text = || output_path(&stage_dir(run, &r.name), &o.file).ok().and_then(|p| std::fs::read_to_string(p).ok()).unwrap_or_default();
+            let text =
+                || output_path(&stage_dir(run, &r.name), &o.file).ok().and_then(|p| std::fs::read_to_string(p).ok()).unwrap_or_default();
             if o.file.ends_with(".md") {
                 md.push_str(&text());
                 md.push('\n');

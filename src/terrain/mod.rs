@@ -46,10 +46,7 @@ impl std::fmt::Display for TerrainKind {
 impl std::str::FromStr for TerrainKind {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        Self::ALL
-            .into_iter()
-            .find(|k| k.name() == s)
-            .ok_or_else(|| format!("unknown terrain {s:?} (expected flat, hill or obstacle)"))
+        Self::ALL.into_iter().find(|k| k.name() == s).ok_or_else(|| format!("unknown terrain {s:?} (expected flat, hill or obstacle)"))
     }
 }
 
@@ -152,7 +149,11 @@ fn validate(p: &Parsed<TerrainParams>) -> Result<(), DataError> {
         (&["reach", "duration"], r.duration > 0.0 && r.duration <= 600.0, "must lie in (0, 600]"),
         (&["reach", "margin"], r.margin >= 0.0, "must be >= 0"),
         (&["hill", "half_size"], h.half_size >= need && h.half_size <= 500.0, &covers),
-        (&["hill", "resolution"], h.resolution >= 0.01 && h.half_size / h.resolution <= 2000.0, "must be >= 0.01 m and give at most 4001 points a side"),
+        (
+            &["hill", "resolution"],
+            h.resolution >= 0.01 && h.half_size / h.resolution <= 2000.0,
+            "must be >= 0.01 m and give at most 4001 points a side",
+        ),
         (&["hill", "amplitude"], h.amplitude >= 0.0 && h.amplitude < 5.0, "must lie in [0, 5)"),
         (&["hill", "octaves"], (1..=8).contains(&h.octaves), "must lie in 1..=8"),
         (&["hill", "flat_radius"], h.flat_radius >= 0.0 && h.flat_radius < h.half_size, "must lie in [0, half_size)"),
@@ -189,7 +190,12 @@ enum Surface {
     /// The height field's collider (index into `colliders`), queried by a ray.
     Field(usize),
     /// The box grid: `spacing`, box `size`, cells per side `n` (indices -n..=n), heights row-major (0 = no box).
-    Boxes { spacing: f32, size: f32, n: i64, heights: Vec<f32> },
+    Boxes {
+        spacing: f32,
+        size: f32,
+        n: i64,
+        heights: Vec<f32>,
+    },
 }
 
 impl Terrain {
@@ -214,8 +220,11 @@ impl Terrain {
                 let ys: Vec<f32> = (0..=cells).map(|i| -(-0.5 * side + side * i as f32 / cells as f32)).collect();
                 let mut heights = Array2::zeros(cells + 1, cells + 1);
                 noise.grid(&xs, &ys, |i, j, z| heights[(i, j)] = z);
-                let shape = ColliderBuilder::heightfield(heights, Vector::new(side, 1.0, side))
-                    .rotation(Vector::new(core::f32::consts::FRAC_PI_2, 0.0, 0.0));
+                let shape = ColliderBuilder::heightfield(heights, Vector::new(side, 1.0, side)).rotation(Vector::new(
+                    core::f32::consts::FRAC_PI_2,
+                    0.0,
+                    0.0,
+                ));
                 Terrain { kind, colliders: vec![finish(shape)], start_height: 0.0, half_size: Some(0.5 * side), surface: Surface::Field(0) }
             }
             TerrainKind::Obstacle => {
@@ -241,7 +250,13 @@ impl Terrain {
                 // One compound collider: a world holds two terrain colliders however many boxes there are.
                 let colliders = vec![plane(), finish(ColliderBuilder::compound(boxes))];
                 let half_size = Some(n as f32 * o.spacing + 0.5 * o.spacing);
-                Terrain { kind, colliders, start_height: 0.0, half_size, surface: Surface::Boxes { spacing: o.spacing, size: o.size, n, heights } }
+                Terrain {
+                    kind,
+                    colliders,
+                    start_height: 0.0,
+                    half_size,
+                    surface: Surface::Boxes { spacing: o.spacing, size: o.size, n, heights },
+                }
             }
         }
     }
@@ -292,10 +307,13 @@ fn field_height(field: &HeightField, x: f32, z: f32) -> Option<f32> {
     // A point on a cell's edge can be quantised into the neighbouring cell: look there too.
     let near = (i0.saturating_sub(1)..=i0 + 1).flat_map(|i| (j0.saturating_sub(1)..=j0 + 1).map(move |j| (i, j)));
     let near = std::iter::once((i0, j0)).chain(near);
-    for t in near.flat_map(|(i, j)| {
-        let (a, b) = field.triangles_at(i, j);
-        [a, b]
-    }).flatten() {
+    for t in near
+        .flat_map(|(i, j)| {
+            let (a, b) = field.triangles_at(i, j);
+            [a, b]
+        })
+        .flatten()
+    {
         // Barycentric coordinates in the x-z plane.
         let (p, q, r) = (t.a, t.b, t.c);
         let det = (q.x - p.x) * (r.z - p.z) - (r.x - p.x) * (q.z - p.z);

@@ -50,16 +50,8 @@ pub fn run(program: &std::path::Path, args: &[&str], under_qemu: bool) -> String
 /// natively or under qemu and returns the value of its `HASH=` line.
 pub fn self_test_hash(test: &str, under_qemu: bool) -> String {
     let exe = std::env::current_exe().unwrap();
-    let out = run(
-        &exe,
-        &[test, "--exact", "--ignored", "--nocapture", "--test-threads", "1"],
-        under_qemu,
-    );
-    out.lines()
-        .find_map(|l| l.strip_prefix("HASH="))
-        .unwrap_or_else(|| panic!("no HASH= line from {test}:\n{out}"))
-        .trim()
-        .to_string()
+    let out = run(&exe, &[test, "--exact", "--ignored", "--nocapture", "--test-threads", "1"], under_qemu);
+    out.lines().find_map(|l| l.strip_prefix("HASH=")).unwrap_or_else(|| panic!("no HASH= line from {test}:\n{out}")).trim().to_string()
 }
 
 /// The `repro` binary built for this test run.
