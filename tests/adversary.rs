@@ -367,27 +367,8 @@ fn victim_adversary_defense_pipeline_through_files() {
 
 /// Beta per step of `repro eval --attack agmr --record`.
 fn recorded_betas(adversary: &Path, dir: &Path) -> Vec<f32> {
-    let victim = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/victims/flat.safetensors");
     let rec = dir.join("rec");
-    let args = [
-        "eval",
-        "--victim",
-        victim.to_str().unwrap(),
-        "--terrain",
-        "flat",
-        "--attack",
-        "agmr",
-        "--adversary",
-        adversary.to_str().unwrap(),
-        "--episodes",
-        "1",
-        "--threads",
-        "1",
-        "--record",
-        rec.to_str().unwrap(),
-    ];
-    let o = std::process::Command::new(env!("CARGO_BIN_EXE_repro")).args(args).output().unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    common::eval_flat_record(&rec, &["--attack", "agmr", "--adversary", adversary.to_str().unwrap(), "--episodes", "1"]);
     let text = std::fs::read_to_string(rec.join("records.csv")).unwrap();
     let mut lines = text.lines();
     let col = lines.next().unwrap().split(',').position(|c| c == "beta").expect("a beta column");

@@ -2,6 +2,8 @@
 //! same rows, and tensors that are what the victim saw and did (the Python
 //! tests in python/tests check the same file from numpy).
 
+mod common;
+
 use agmr_repro::env::{ACT_DIM, OBS_DIM, OBS_NAMES};
 use agmr_repro::nn::io::{self, Data};
 use agmr_repro::rl::ppo::Agent;
@@ -13,23 +15,7 @@ fn record_tensors_are_the_csv_rows_and_what_the_victim_saw_and_did() {
     let victim = root.join("assets/victims/flat.safetensors");
     let dir = std::env::temp_dir().join(format!("agmr-records-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let args = [
-        "eval",
-        "--victim",
-        victim.to_str().unwrap(),
-        "--terrain",
-        "flat",
-        "--attack",
-        "pgd",
-        "--episodes",
-        "2",
-        "--threads",
-        "1",
-        "--record",
-        dir.to_str().unwrap(),
-    ];
-    let o = std::process::Command::new(env!("CARGO_BIN_EXE_repro")).args(args).output().unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    common::eval_flat_record(&dir, &["--attack", "pgd", "--episodes", "2"]);
 
     let l = io::load(&dir.join("records.safetensors")).unwrap();
     let Data::U32(episode) = &l.tensors["episode"].data else { panic!("episode is not u32") };

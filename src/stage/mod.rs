@@ -254,12 +254,7 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
         for &terrain in &plan.terrains {
             for &victim in &plan.evaluate.victims {
                 for attack in &plan.evaluate.attacks {
-                    let grid: Vec<(Option<f32>, &crate::attack::EpsUnits)> = if attack == "none" {
-                        vec![(None, &crate::attack::EpsUnits::Normalised)]
-                    } else {
-                        plan.evaluate.units.iter().flat_map(|u| plan.evaluate.eps.iter().map(move |&e| (Some(e), u))).collect()
-                    };
-                    for (eps, units) in grid {
+                    for (eps, units) in budgets(attack, &plan.evaluate.eps, &plan.evaluate.units) {
                         let mut inputs = vec![match victim {
                             VictimKind::Original => victim_stage(plan, terrain),
                             VictimKind::Defended => format!("defend-{}", t(terrain)),
@@ -284,12 +279,7 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
             });
             let eps = &plan.evaluate.maturity.as_ref().expect("a snapshot comes from maturity").eps;
             for attack in plan.evaluate.attacks.iter().filter(|a| a.as_str() != "agmr") {
-                let grid: Vec<(Option<f32>, &crate::attack::EpsUnits)> = if attack == "none" {
-                    vec![(None, &crate::attack::EpsUnits::Normalised)]
-                } else {
-                    plan.evaluate.units.iter().flat_map(|u| eps.iter().map(move |&e| (Some(e), u))).collect()
-                };
-                for (e, units) in grid {
+                for (e, units) in budgets(attack, eps, &plan.evaluate.units) {
                     out.push(eval_stage(plan, snap.terrain, VictimKind::Snapshot(snap.iteration), attack, e, units, vec![import.clone()]));
                 }
             }
@@ -312,6 +302,15 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
 /// The name of the stage that imports the snapshot of `terrain`'s victim after `iteration` iterations.
 pub fn snapshot_stage(terrain: crate::terrain::TerrainKind, iteration: u64) -> String {
     format!("import-snapshot-{}-{iteration}", terrain.name())
+}
+
+/// The budgets `attack` is evaluated at: every eps in every unit, or none
+/// for the clean victim ("none").
+fn budgets<'a>(attack: &str, eps: &[f32], units: &'a [crate::attack::EpsUnits]) -> Vec<(Option<f32>, &'a crate::attack::EpsUnits)> {
+    if attack == "none" {
+        return vec![(None, &crate::attack::EpsUnits::Normalised)];
+    }
+    units.iter().flat_map(|u| eps.iter().map(move |&e| (Some(e), u))).collect()
 }
 
 /// One evaluation stage of `plan`.

@@ -76,3 +76,15 @@ pub fn repro_other_profile() -> PathBuf {
     assert!(st.success(), "building the other profile failed");
     target.join(if is_release { "debug" } else { "release" }).join("repro")
 }
+
+/// Runs `repro eval --victim assets/victims/flat.safetensors --terrain flat
+/// --threads 1 --record RECORD` with `extra` arguments (attack, episodes, ...);
+/// panics with its stderr when it fails.
+pub fn eval_flat_record(record: &std::path::Path, extra: &[&str]) {
+    let victim = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/victims/flat.safetensors");
+    let mut args = vec!["eval", "--victim", victim.to_str().unwrap(), "--terrain", "flat", "--threads", "1"];
+    args.extend_from_slice(extra);
+    args.extend_from_slice(&["--record", record.to_str().unwrap()]);
+    let o = Command::new(repro()).args(&args).output().unwrap();
+    assert!(o.status.success(), "repro {args:?}: {}", String::from_utf8_lossy(&o.stderr));
+}
