@@ -32,6 +32,8 @@ enum Cmd {
     Defend(adversary::DefendArgs),
     /// Run a spec (specs/*.ron): every stage, content-addressed, into a run folder.
     Run(run::RunArgs),
+    /// Compute one stage of a planned run folder (what each Slurm job runs): its inputs must be stored and verify.
+    Stage(run::StageArgs),
     /// Compare two run folders: "identical", or the first divergence.
     Diff(run::DiffArgs),
     /// Audit a run folder: every sha256, every stage key, and evaluation and render stages re-executed bit for bit.
@@ -131,6 +133,7 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
         Cmd::TrainAdversary(a) => done(adversary::train_adversary_cmd(a)),
         Cmd::Defend(a) => done(adversary::defend_cmd(a)),
         Cmd::Run(a) => run::run_cmd(a),
+        Cmd::Stage(a) => done(run::stage_cmd(a)),
         Cmd::Diff(a) => run::diff_cmd(a),
         Cmd::Audit(a) => run::audit_cmd(a),
         Cmd::Bench(BenchCmd::Sim(a)) => done(sim::bench(a)),

@@ -2,7 +2,7 @@
 
 use agmr_repro::diff::{diff_dirs_noting, Verdict};
 use agmr_repro::spec;
-use agmr_repro::stage::{self, estimate, Event, RunOptions};
+use agmr_repro::stage::{self, estimate, Event, Executor, RunOptions};
 use anyhow::{bail, Context};
 use clap::Args;
 use std::path::{Path, PathBuf};
@@ -18,9 +18,24 @@ pub struct RunArgs {
     /// Run folder (default: runs/<spec>-<scale>): new, empty, or a run folder; one run at a time.
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Threads (default: all cores); results do not depend on it.
+    /// Threads of each stage (default: the cores divided among the --jobs); results do not depend on it.
     #[arg(long, value_parser = super::bounds::threads())]
     threads: Option<usize>,
+    /// Stages computed at once, each as soon as its inputs are (local executor); results do not depend on it.
+    #[arg(long, default_value_t = 1, value_parser = super::bounds::threads())]
+    jobs: usize,
+    /// Where the stages are computed: in this process, or one Slurm job per stage (the run folder must be on a file system every node sees).
+    #[arg(long, value_enum, default_value_t = ExecutorKind::Local)]
+    executor: ExecutorKind,
+    /// Slurm partition of every job (default: the cluster's default).
+    #[arg(long)]
+    partition: Option<String>,
+    /// Another sbatch argument for every job, e.g. --sbatch-arg=--time=04:00:00 (repeatable).
+    #[arg(long = "sbatch-arg", value_name = "ARG", allow_hyphen_values = true)]
+    sbatch_args: Vec<String>,
+    /// CPUs of each Slurm job (--cpus-per-task), and the threads its stage uses.
+    #[arg(long, default_value_t = 1, value_parser = super::bounds::threads())]
+    cpus_per_stage: usize,
     /// Recompute every stage (first delete the stage folders this program
     /// wrote; a folder holding another file stops the run, naming it).
     #[arg(long)]
@@ -43,6 +58,12 @@ pub struct RunArgs {
     /// estimate of its wall time here, and the total; run nothing.
     #[arg(long, conflicts_with_all = ["check", "bless", "fresh"])]
     plan: bool,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum ExecutorKind {
+    Local,
+    Slurm,
 }
 
 /// golden/ beside the specs folder the spec lives in.
@@ -120,16 +141,9 @@ fn print_plan(spec: &Path, scale: &str, plan: &spec::Plan, out: &Path, reuse: &[
     );
 }
 
-/// 0 on success, 1 when `--check` finds a difference.
-pub fn run_cmd(a: RunArgs) -> anyhow::Result<i32> {
-    let loaded = spec::load(&a.spec)?;
-    let scale = a.scale.clone().unwrap_or_else(|| loaded.spec().default_scale.clone());
-    let plan = loaded.resolve(&scale)?;
-    let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(format!("{}-{scale}", loaded.name)));
-    let threads = super::threads(a.threads);
-    let quiet = a.quiet;
-    let base = a.spec.parent().map(Path::to_path_buf).unwrap_or_default();
-    for r in &a.reuse {
+/// The run options of `repro run` and `repro stage`; every `--reuse` folder must be a run folder.
+fn options(threads: usize, executor: Executor, base: PathBuf, reuse: &[PathBuf], fresh: bool, quiet: bool) -> anyhow::Result<RunOptions> {
+    for r in reuse {
         if !r.is_dir() {
             bail!("--reuse {}: no such folder", r.display());
         }
@@ -137,26 +151,66 @@ pub fn run_cmd(a: RunArgs) -> anyhow::Result<i32> {
             bail!("--reuse {}: not a run folder (no manifest.ron, plan.ron or repro.lock of a run)", r.display());
         }
     }
-    let opts = RunOptions {
+    Ok(RunOptions {
         threads,
+        executor,
         base,
-        reuse: a.reuse.clone(),
-        fresh: a.fresh,
+        reuse: reuse.to_vec(),
+        fresh,
         progress: !quiet,
         log: Box::new(move |m: &str| {
             if !quiet {
                 eprintln!("{m}");
             }
         }),
-    };
-    if a.plan {
-        print_plan(&a.spec, &scale, &plan, &out, &a.reuse, threads);
-        return Ok(0);
-    }
-    eprintln!("repro run {} --scale {scale} -> {} ({threads} threads)", a.spec.display(), out.display());
-    warn_if_long(&loaded, &scale, &plan, threads)?;
-    let o = stage::run(&plan, &out, opts)?;
-    for e in &o.events {
+    })
+}
+
+#[derive(Args)]
+pub struct StageArgs {
+    /// A run folder with its plan.ron (as repro run writes it).
+    run: PathBuf,
+    /// The stage to compute (a name in plan.ron's graph, as repro run --plan lists them).
+    name: String,
+    /// Threads; results do not depend on it.
+    #[arg(long, value_parser = super::bounds::threads())]
+    threads: Option<usize>,
+    /// The spec's folder, which committed victim paths are relative to.
+    #[arg(long, default_value = "specs")]
+    base: PathBuf,
+    /// Another run folder whose stored stage may stand in for this one (repeatable).
+    #[arg(long, value_name = "RUN_DIR")]
+    reuse: Vec<PathBuf>,
+    /// No progress lines.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+/// `repro stage RUN_DIR NAME`: computes (or verifies) one stage; prints its record.
+pub fn stage_cmd(a: StageArgs) -> anyhow::Result<()> {
+    let threads = super::threads(a.threads);
+    let opts = options(threads, Executor::Local { jobs: 1 }, a.base.clone(), &a.reuse, false, a.quiet)?;
+    let (rec, events) = stage::one(&a.run, &a.name, &opts)?;
+    warn(&events);
+    let done = if events.iter().any(|e| matches!(e, Event::Computed(_))) { "computed" } else { "stored" };
+    println!(
+        "{}",
+        ron::ser::to_string_pretty(&StageLine { stage: &rec.name, key: &rec.key, status: done, digest: rec.digest() }, Default::default())?
+    );
+    Ok(())
+}
+
+#[derive(serde::Serialize)]
+struct StageLine<'a> {
+    stage: &'a str,
+    key: &'a str,
+    status: &'a str,
+    digest: String,
+}
+
+/// The warnings of a run's events: stored outputs that failed verification.
+fn warn(events: &[Event]) {
+    for e in events {
         match e {
             Event::Corrupted { stage, file, why } => {
                 eprintln!("warning: stage {stage}: stored {file} failed verification ({why}); it was recomputed")
@@ -167,6 +221,52 @@ pub fn run_cmd(a: RunArgs) -> anyhow::Result<i32> {
             _ => {}
         }
     }
+}
+
+/// 0 on success, 1 when `--check` finds a difference.
+pub fn run_cmd(a: RunArgs) -> anyhow::Result<i32> {
+    let loaded = spec::load(&a.spec)?;
+    let scale = a.scale.clone().unwrap_or_else(|| loaded.spec().default_scale.clone());
+    let plan = loaded.resolve(&scale)?;
+    let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(format!("{}-{scale}", loaded.name)));
+    let slurm = a.executor == ExecutorKind::Slurm;
+    if !slurm && (a.partition.is_some() || !a.sbatch_args.is_empty()) {
+        bail!("--partition and --sbatch-arg are for --executor slurm");
+    }
+    if slurm && a.jobs != 1 {
+        bail!("--jobs is for the local executor: with --executor slurm every stage is a job, and the cluster decides how many run at once");
+    }
+    let threads = match (slurm, a.threads) {
+        (true, _) => a.cpus_per_stage,
+        (false, Some(t)) => t,
+        (false, None) => (super::threads(None) / a.jobs).max(1),
+    };
+    let executor = if slurm {
+        Executor::Slurm(stage::slurm::SlurmOptions {
+            partition: a.partition.clone(),
+            sbatch_args: a.sbatch_args.clone(),
+            cpus_per_stage: a.cpus_per_stage,
+            poll: std::time::Duration::from_millis(200),
+        })
+    } else {
+        Executor::Local { jobs: a.jobs }
+    };
+    let base = a.spec.parent().map(Path::to_path_buf).unwrap_or_default();
+    let opts = options(threads, executor, base, &a.reuse, a.fresh, a.quiet)?;
+    if a.plan {
+        print_plan(&a.spec, &scale, &plan, &out, &a.reuse, threads);
+        return Ok(0);
+    }
+    let per = |what: &str| format!("{threads} {what}{}", if threads == 1 { "" } else { "s" });
+    let how = match (slurm, a.jobs) {
+        (true, _) => format!("one Slurm job per stage, {} each", per("CPU")),
+        (false, 1) => per("thread"),
+        (false, j) => format!("up to {j} stages at once, {} each", per("thread")),
+    };
+    eprintln!("repro run {} --scale {scale} -> {} ({how})", a.spec.display(), out.display());
+    warn_if_long(&loaded, &scale, &plan, threads)?;
+    let o = stage::run(&plan, &out, opts)?;
+    warn(&o.events);
     let reused = o.events.iter().filter(|e| matches!(e, Event::Reused(_) | Event::Copied { .. })).count();
     println!("(");
     println!("    spec: {:?},", loaded.name);

@@ -47,6 +47,8 @@ pub struct RunOpts {
     /// Iterations whose checkpoints are also kept, as `<out>/snapshots/iter-NNNNNN.safetensors`
     /// (a checkpoint is written there whether or not `checkpoint_every` divides it).
     pub snapshots: Vec<u64>,
+    /// Progress as lines that start with this label, even on a terminal (stages running side by side).
+    pub label: Option<String>,
 }
 
 /// What a finished run produced.
@@ -249,7 +251,7 @@ pub fn run_loop<L: Learner, R: Rollout>(
     let mut header = format!("iteration,{}", learner.log_columns());
     let mut log = None;
 
-    let mut progress = Progress::new(opts.progress, start, iterations);
+    let mut progress = Progress::new(opts.progress, opts.label.clone(), start, iterations);
     let mut last = None;
     for it in start..iterations {
         let t0 = Instant::now();
@@ -308,18 +310,19 @@ const LINE_EVERY: Duration = Duration::from_secs(30);
 enum Progress {
     Hidden,
     Bar(indicatif::ProgressBar),
-    Lines { start: u64, total: u64, t0: Instant, last: Instant },
+    Lines { label: String, start: u64, total: u64, t0: Instant, last: Instant },
 }
 
 impl Progress {
-    fn new(show: bool, start: u64, total: u64) -> Self {
+    fn new(show: bool, label: Option<String>, start: u64, total: u64) -> Self {
         use std::io::IsTerminal;
         if !show {
             return Progress::Hidden;
         }
-        if !std::io::stderr().is_terminal() {
+        if label.is_some() || !std::io::stderr().is_terminal() {
             let now = Instant::now();
-            return Progress::Lines { start, total, t0: now, last: now };
+            let label = label.map_or(String::new(), |l| format!("{l}: "));
+            return Progress::Lines { label, start, total, t0: now, last: now };
         }
         let b = indicatif::ProgressBar::new(total);
         b.set_style(
@@ -338,7 +341,7 @@ impl Progress {
                 b.set_message(msg.to_string());
                 b.set_position(done);
             }
-            Progress::Lines { start, total, t0, last } => {
+            Progress::Lines { label, start, total, t0, last } => {
                 let first = done == *start + 1;
                 if !(first || done == *total || last.elapsed() >= LINE_EVERY) {
                     return;
@@ -347,7 +350,7 @@ impl Progress {
                 let elapsed = t0.elapsed().as_secs_f64();
                 let left = elapsed / (done - *start) as f64 * (*total - done) as f64;
                 eprintln!(
-                    "  iteration {done}/{total}  {sps:.0} samples/s  elapsed {}  left ~{}  {msg}",
+                    "  {label}iteration {done}/{total}  {sps:.0} samples/s  elapsed {}  left ~{}  {msg}",
                     human_duration(elapsed),
                     human_duration(left)
                 );

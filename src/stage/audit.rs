@@ -225,7 +225,7 @@ pub fn audit(run: &Path, scope: &Scope, threads: usize, log: &mut dyn FnMut(&str
 fn re_execute(def: &super::StageDef, run: &Path, threads: usize, dir: &Path) -> Result<Vec<OutputFile>> {
     let _ = std::fs::remove_dir_all(dir);
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let ctx = Ctx { run, base: run, threads, resume: false, progress: false };
+    let ctx = Ctx { run, base: run, threads, resume: false, progress: false, label: None };
     let mut got = Vec::new();
     for f in exec::compute(def, &ctx, dir)? {
         got.push(OutputFile { sha256: crate::hash::sha256_file(&dir.join(&f))?, file: f });

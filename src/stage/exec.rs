@@ -32,6 +32,8 @@ pub struct Ctx<'a> {
     pub resume: bool,
     /// Report training progress.
     pub progress: bool,
+    /// Several stages run at once: training progress as lines that start with this name.
+    pub label: Option<String>,
 }
 
 impl Ctx<'_> {

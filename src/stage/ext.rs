@@ -15,7 +15,7 @@ use std::path::Path;
 pub const ADVERSARY: &str = "adversary.safetensors";
 
 pub fn opts(ctx: &Ctx) -> RunOpts {
-    RunOpts { progress: ctx.progress, ..Default::default() }
+    RunOpts { progress: ctx.progress, label: ctx.label.clone(), ..Default::default() }
 }
 
 /// Trains the AGMR adversary against the victim at `victim` into `dir`

@@ -14,6 +14,11 @@ use std::path::{Path, PathBuf};
 /// The lock file's name inside a run folder.
 pub const LOCK_FILE: &str = "repro.lock";
 
+/// The folder of a run folder that cluster jobs and `repro stage` use:
+/// job scripts, logs and ids, and the locks of the submission and of each
+/// stage. Outside every hash; nothing a result depends on.
+pub const JOBS_DIR: &str = "jobs";
+
 /// The largest holder record read back from a lock file.
 const MAX_HOLDER_BYTES: u64 = 4096;
 
@@ -32,14 +37,40 @@ pub enum LockError {
 pub struct RunLock {
     file: File,
     path: PathBuf,
+    shared: bool,
 }
 
 impl RunLock {
     /// Takes the lock of `dir` (created if missing) without waiting.
     pub fn acquire(dir: &Path) -> Result<RunLock, LockError> {
-        let path = dir.join(LOCK_FILE);
+        Self::take(dir, &dir.join(LOCK_FILE), false)
+    }
+
+    /// The locks of a run whose stages are computed by cluster jobs
+    /// (`--executor slurm`): the submission's own lock (`jobs/submit.lock`,
+    /// one submitter at a time), and the run's lock shared with those jobs
+    /// ([`Self::for_stage`]), so no local run writes the folder meanwhile.
+    pub fn acquire_for_jobs(dir: &Path) -> Result<Vec<RunLock>, LockError> {
+        let submit = Self::take(dir, &dir.join(JOBS_DIR).join("submit.lock"), false)?;
+        Ok(vec![submit, Self::take(dir, &dir.join(LOCK_FILE), true)?])
+    }
+
+    /// The locks a process computing the single stage `name` of `dir`
+    /// holds (`repro stage`, what each cluster job runs): the run's lock
+    /// shared (with a Slurm submitter and the other jobs; a local run holds
+    /// it alone and refuses them all), and that stage's own lock
+    /// (`jobs/<name>.lock`), so two jobs of one stage never write at once.
+    pub fn for_stage(dir: &Path, name: &str) -> Result<Vec<RunLock>, LockError> {
+        let run = Self::take(dir, &dir.join(LOCK_FILE), true)?;
+        Ok(vec![run, Self::take(dir, &dir.join(JOBS_DIR).join(format!("{name}.lock")), false)?])
+    }
+
+    /// Takes the lock file `path` of run folder `dir`, exclusive (writing
+    /// the holder's record) or shared (with no record of its own).
+    fn take(dir: &Path, path: &Path, shared: bool) -> Result<RunLock, LockError> {
+        let path = path.to_path_buf();
         let io = |source| LockError::Io { lock: path.clone(), source };
-        std::fs::create_dir_all(dir).map_err(io)?;
+        std::fs::create_dir_all(path.parent().unwrap_or(dir)).map_err(io)?;
         if let Ok(m) = std::fs::symlink_metadata(&path) {
             if !m.file_type().is_file() {
                 return Err(io(std::io::Error::other("the lock is not a regular file")));
@@ -47,22 +78,27 @@ impl RunLock {
         }
         // Not truncated on open: the holder's record must survive a refused writer.
         let mut file = OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&path).map_err(io)?;
-        match file.try_lock() {
+        match if shared { file.try_lock_shared() } else { file.try_lock() } {
             Ok(()) => {}
             Err(TryLockError::WouldBlock) => {
                 let mut text = String::new();
                 let _ = (&mut file).take(MAX_HOLDER_BYTES).read_to_string(&mut text);
                 let holder = text.trim().replace('\n', ", ");
-                let holder = if holder.is_empty() { "a process that has not written its record yet".to_string() } else { holder };
+                let holder = if holder.is_empty() {
+                    "a Slurm run's submitter or its jobs (repro stage), or a process that has not written its record yet".to_string()
+                } else {
+                    holder
+                };
                 return Err(LockError::Busy { dir: dir.to_path_buf(), lock: path, holder });
             }
             Err(TryLockError::Error(e)) => return Err(io(e)),
         }
-        let record = holder_record();
-        file.set_len(0).map_err(io)?;
-        file.seek(SeekFrom::Start(0)).map_err(io)?;
-        file.write_all(record.as_bytes()).and_then(|_| file.flush()).map_err(io)?;
-        Ok(RunLock { file, path })
+        if !shared {
+            file.set_len(0).map_err(io)?;
+            file.seek(SeekFrom::Start(0)).map_err(io)?;
+            file.write_all(holder_record().as_bytes()).and_then(|_| file.flush()).map_err(io)?;
+        }
+        Ok(RunLock { file, path, shared })
     }
 
     pub fn path(&self) -> &Path {
@@ -73,7 +109,9 @@ impl RunLock {
 impl Drop for RunLock {
     fn drop(&mut self) {
         // The record of a finished holder would only mislead.
-        let _ = self.file.set_len(0);
+        if !self.shared {
+            let _ = self.file.set_len(0);
+        }
         let _ = self.file.unlock();
     }
 }
@@ -120,6 +158,31 @@ mod tests {
         let err = RunLock::acquire(&d).unwrap_err().to_string();
         assert!(err.contains(&format!("pid: {}", std::process::id())) && err.contains("started: "), "{err}");
         drop(held);
+        RunLock::acquire(&d).unwrap();
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn stage_jobs_share_a_cluster_run_one_per_stage_and_never_a_local_run() {
+        let d = std::env::temp_dir().join(format!("agmr-stage-lock-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        let busy = |r: Result<Vec<RunLock>, LockError>| matches!(r, Err(LockError::Busy { .. }));
+        // A local run: no job enters, nor a submitter.
+        let local = RunLock::acquire(&d).unwrap();
+        assert!(busy(RunLock::for_stage(&d, "a")) && busy(RunLock::acquire_for_jobs(&d)));
+        drop(local);
+        // A submitter and its jobs together, one job per stage, one submitter.
+        let jobs = RunLock::acquire_for_jobs(&d).unwrap();
+        assert!(busy(RunLock::acquire_for_jobs(&d)));
+        let a = RunLock::for_stage(&d, "a").unwrap();
+        let err = RunLock::for_stage(&d, "a").unwrap_err().to_string();
+        assert!(err.contains("a.lock"), "{err}");
+        let b = RunLock::for_stage(&d, "b").unwrap();
+        // A job outlives its killed submitter: a new submitter enters, a local run does not.
+        drop(jobs);
+        assert!(RunLock::acquire(&d).is_err());
+        let again = RunLock::acquire_for_jobs(&d).unwrap();
+        drop((a, b, again));
         RunLock::acquire(&d).unwrap();
         let _ = std::fs::remove_dir_all(&d);
     }

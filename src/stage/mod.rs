@@ -17,7 +17,10 @@
 //! ([`RunOptions::reuse`], `repro run --reuse`).
 //!
 //! A run holds the folder's lock ([`lock::RunLock`]) from start to end: one
-//! writer per run folder. A stage is computed in `<name>.tmp-<pid>/` (a
+//! writer per run folder (a Slurm run shares it with its own jobs, each of
+//! which holds its stage's lock). Where stages are computed is the
+//! [`Executor`]'s business: [`schedule`] runs them in this process, up to
+//! `--jobs` at once; [`slurm`] makes each a cluster job running [`one`]. A stage is computed in `<name>.tmp-<pid>/` (a
 //! folder of this process alone) and renamed into place once its record is
 //! written, so a killed run never leaves a half stage that looks whole; a
 //! training stage killed midway resumes from its newest checkpoint when the
@@ -32,11 +35,13 @@ pub mod ext;
 pub mod lock;
 pub mod platform;
 pub mod rollout;
+pub mod schedule;
+pub mod slurm;
 pub mod verify;
 
 use crate::hash::{sha256_bytes, sha256_file};
 use crate::spec::{Plan, RenderKind, StageKind, VictimKind};
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -179,9 +184,20 @@ pub enum Event {
     Rejected { stage: String, from: PathBuf, file: String, why: String },
 }
 
+/// Where the stages of a run are computed. No choice changes a result.
+#[derive(Clone, Debug)]
+pub enum Executor {
+    /// In this process, up to `jobs` stages at once (`repro run --jobs`).
+    Local { jobs: usize },
+    /// One Slurm job per stage (`repro run --executor slurm`).
+    Slurm(slurm::SlurmOptions),
+}
+
 /// Options of a run that never change a result.
 pub struct RunOptions {
+    /// Threads of each stage.
     pub threads: usize,
+    pub executor: Executor,
     /// The spec file's folder: `victim_files` paths are relative to it.
     pub base: PathBuf,
     /// Other run folders whose verified stages with the same key are copied
@@ -190,8 +206,8 @@ pub struct RunOptions {
     /// Delete the run folder's stages first (only what this program wrote:
     /// [`clean::fresh`]).
     pub fresh: bool,
-    /// Progress lines (stage started/finished).
-    pub log: Box<dyn FnMut(&str)>,
+    /// Progress lines (stage started/finished), from any stage's thread.
+    pub log: Box<dyn Fn(&str) + Send + Sync>,
     /// Report the progress of training stages (a bar on a terminal, else a line at a steady interval).
     pub progress: bool,
 }
@@ -479,12 +495,16 @@ pub fn standing(plan: &Plan, out: &Path, reuse: &[PathBuf]) -> Vec<(StageDef, St
     rows
 }
 
-/// Runs `plan` into `out`: every stage (reused or computed), then
-/// `results.ron`, the tables and figures, `manifest.ron` and `timings.ron`.
-pub fn run(plan: &Plan, out: &Path, mut opts: RunOptions) -> Result<RunOutcome> {
+/// Runs `plan` into `out`: every stage (reused or computed, by
+/// [`RunOptions::executor`]), then `results.ron`, the tables and figures,
+/// `manifest.ron` and `timings.ron`.
+pub fn run(plan: &Plan, out: &Path, opts: RunOptions) -> Result<RunOutcome> {
     let t_run = Instant::now();
     clean::check_out_folder(out)?;
-    let _lock = lock::RunLock::acquire(out)?;
+    let _lock = match &opts.executor {
+        Executor::Local { .. } => vec![lock::RunLock::acquire(out)?],
+        Executor::Slurm(_) => lock::RunLock::acquire_for_jobs(out)?,
+    };
     if opts.fresh {
         clean::fresh(&out.join("stages"))?;
     }
@@ -492,63 +512,36 @@ pub fn run(plan: &Plan, out: &Path, mut opts: RunOptions) -> Result<RunOutcome> 
     let plan_text = plan.canonical();
     write(&out.join("plan.ron"), plan_text.as_bytes())?;
     let defs = graph(plan);
-    let mut records: Vec<StageRecord> = Vec::new();
+    let n = defs.len();
+    let settled = match &opts.executor {
+        Executor::Local { jobs } => {
+            let label = *jobs > 1;
+            schedule::run_local(&defs, *jobs, |i, inputs| settle(&defs[i], (i, n), inputs, out, &opts, Compute::Here { label }))?
+        }
+        Executor::Slurm(s) => {
+            let jobs = slurm::run(plan, &defs, out, &opts, s)?;
+            // Every stage is stored now: verified here, computed nowhere. The
+            // ones a job stored count as computed, for as long as the job ran.
+            let mut settled = schedule::run_local(&defs, 1, |i, inputs| settle(&defs[i], (i, n), inputs, out, &opts, Compute::Never))?;
+            for s in &mut settled {
+                if let Some(secs) = jobs.get(&s.record.name) {
+                    if let Some(e @ Event::Reused(_)) = s.events.last_mut() {
+                        *e = Event::Computed(s.record.name.clone());
+                    }
+                    s.seconds = *secs;
+                }
+            }
+            settled
+        }
+    };
+    let mut records: Vec<StageRecord> = Vec::with_capacity(n);
     let mut events = Vec::new();
     let mut timings = Timings { threads: opts.threads, ..Timings::default() };
-    let n = defs.len();
-    for (i, def) in defs.iter().enumerate() {
-        let inputs: Vec<InputRef> = def
-            .inputs
-            .iter()
-            .map(|name| {
-                let r = records
-                    .iter()
-                    .find(|r| &r.name == name)
-                    .with_context(|| format!("stage {} needs {name}, which is not in the graph", def.name))?;
-                Ok(InputRef { stage: name.clone(), digest: r.digest() })
-            })
-            .collect::<Result<_>>()?;
-        let key = stage_key(def, &inputs);
-        let dir = stage_dir(out, &def.name);
-        let t0 = Instant::now();
-        let reused = match verify(&dir, &def.name, &key) {
-            Ok(Some(rec)) => Some(rec),
-            Ok(None) => None,
-            Err((file, why)) => {
-                (opts.log)(&format!("stage {}: stored output {file} failed verification ({why}); recomputing", def.name));
-                events.push(Event::Corrupted { stage: def.name.clone(), file, why });
-                None
-            }
-        };
-        let copied = match reused {
-            Some(_) => None,
-            None => copy_from(&opts.reuse, &dir, &def.name, &key, &mut events)?,
-        };
-        let rec = match (reused, copied) {
-            (Some(rec), _) => {
-                (opts.log)(&format!("[{}/{n}] {} reused", i + 1, def.name));
-                events.push(Event::Reused(def.name.clone()));
-                rec
-            }
-            (None, Some((rec, from))) => {
-                (opts.log)(&format!("[{}/{n}] {} reused from {}", i + 1, def.name, from.display()));
-                events.push(Event::Copied { stage: def.name.clone(), from });
-                rec
-            }
-            (None, None) => {
-                (opts.log)(&format!("[{}/{n}] {} ...", i + 1, def.name));
-                let rec = compute(def, &key, inputs, out, &opts).with_context(|| format!("stage {}", def.name))?;
-                (opts.log)(&format!("[{}/{n}] {} done in {:.2} s", i + 1, def.name, t0.elapsed().as_secs_f64()));
-                events.push(Event::Computed(def.name.clone()));
-                rec
-            }
-        };
-        timings.stages.push((
-            def.name.clone(),
-            t0.elapsed().as_secs_f64(),
-            if matches!(events.last(), Some(Event::Reused(_) | Event::Copied { .. })) { "reused".into() } else { "computed".into() },
-        ));
-        records.push(rec);
+    for s in settled {
+        let how = if matches!(s.events.last(), Some(Event::Reused(_) | Event::Copied { .. })) { "reused" } else { "computed" };
+        timings.stages.push((s.record.name.clone(), s.seconds, how.into()));
+        events.extend(s.events);
+        records.push(s.record);
     }
     // The run folder's top level: results, tables and figures.
     let results = exec::results(plan, out, &records)?;
@@ -590,6 +583,134 @@ pub fn run(plan: &Plan, out: &Path, mut opts: RunOptions) -> Result<RunOutcome> 
     write(&out.join("timings.ron"), tt.as_bytes())?;
     platform::Platform::here().write(out)?;
     Ok(RunOutcome { manifest, manifest_text, results_text, events, timings })
+}
+
+/// `<run>/plan.ron`, which must read back as a plan whose canonical text it
+/// is (the plan a run wrote, unedited).
+pub fn read_plan(run: &Path) -> Result<Plan> {
+    let path = run.join("plan.ron");
+    let text = verify::read_record(&path, verify::MAX_RECORD_BYTES).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let plan: Plan = ron::from_str(&text).map_err(|e| anyhow::anyhow!("{}: not a plan of this version: {e}", path.display()))?;
+    if plan.canonical() != text {
+        bail!("{}: not in the canonical form a run writes (edited?)", path.display());
+    }
+    Ok(plan)
+}
+
+/// Computes exactly one stage, `name`, of the planned run folder `out`
+/// (`repro stage`, what each cluster job runs): its plan is `plan.ron`, and
+/// every stage it reads must be stored there and verify. Under the run
+/// folder's rules (key, temporary folder, atomic rename, record) and locks
+/// ([`lock::RunLock::for_stage`]); a stage already stored with its key is
+/// only verified.
+pub fn one(out: &Path, name: &str, opts: &RunOptions) -> Result<(StageRecord, Vec<Event>)> {
+    let plan = read_plan(out)?;
+    let defs = graph(&plan);
+    let Some(at) = defs.iter().position(|d| d.name == name) else {
+        let names: Vec<&str> = defs.iter().map(|d| d.name.as_str()).collect();
+        bail!("{}: the plan has no stage {name}; its stages: {}", out.join("plan.ron").display(), names.join(", "));
+    };
+    let _locks = lock::RunLock::for_stage(out, name)?;
+    // The stages `name` reads, directly or not, in graph order.
+    let mut needed = vec![false; defs.len()];
+    needed[at] = true;
+    for i in (0..at).rev() {
+        needed[i] = defs[i + 1..=at].iter().enumerate().any(|(k, d)| needed[i + 1 + k] && d.inputs.contains(&defs[i].name));
+    }
+    let mut records: Vec<StageRecord> = Vec::new();
+    for def in defs[..at].iter().zip(&needed).filter(|(_, n)| **n).map(|(d, _)| d) {
+        let inputs = references(def, &records)?;
+        let key = stage_key(def, &inputs);
+        match verify(&stage_dir(out, &def.name), &def.name, &key) {
+            Ok(Some(rec)) => records.push(rec),
+            Ok(None) => bail!("stage {name} reads {}, which is not stored in {} with its key: compute it first", def.name, out.display()),
+            Err((file, why)) => bail!("stage {name} reads {}, whose {file} fails verification: {why}", def.name),
+        }
+    }
+    let inputs = references(&defs[at], &records)?;
+    let s = settle(&defs[at], (at, defs.len()), inputs, out, opts, Compute::Here { label: false })?;
+    Ok((s.record, s.events))
+}
+
+/// The references to the inputs of `def` among `records`.
+fn references(def: &StageDef, records: &[StageRecord]) -> Result<Vec<InputRef>> {
+    def.inputs
+        .iter()
+        .map(|name| {
+            let r = records
+                .iter()
+                .find(|r| &r.name == name)
+                .with_context(|| format!("stage {} needs {name}, which is not before it in the graph", def.name))?;
+            Ok(InputRef { stage: name.clone(), digest: r.digest() })
+        })
+        .collect()
+}
+
+/// Whether [`settle`] may compute a stage that is neither stored nor in a
+/// `--reuse` folder.
+#[derive(Clone, Copy)]
+enum Compute {
+    /// Here, in this process; `label`: several stages run at once, so
+    /// their progress lines name the stage.
+    Here { label: bool },
+    /// Never: the stages were computed elsewhere (the jobs of a cluster),
+    /// and one that is missing is an error.
+    Never,
+}
+
+/// Settles stage `def` (number `at.0` of `at.1`) of the run in `out`, given
+/// its inputs' references: reused when stored under its key with every
+/// sha256, else copied from a `--reuse` folder, else computed.
+fn settle(
+    def: &StageDef,
+    at: (usize, usize),
+    inputs: Vec<InputRef>,
+    out: &Path,
+    opts: &RunOptions,
+    compute: Compute,
+) -> Result<schedule::Settled> {
+    let (i, n) = (at.0 + 1, at.1);
+    let key = stage_key(def, &inputs);
+    let dir = stage_dir(out, &def.name);
+    let t0 = Instant::now();
+    let mut events = Vec::new();
+    let reused = match verify(&dir, &def.name, &key) {
+        Ok(Some(rec)) => Some(rec),
+        Ok(None) => None,
+        Err((file, why)) => {
+            (opts.log)(&format!("stage {}: stored output {file} failed verification ({why}); recomputing", def.name));
+            events.push(Event::Corrupted { stage: def.name.clone(), file, why });
+            None
+        }
+    };
+    let copied = match reused {
+        Some(_) => None,
+        None => copy_from(&opts.reuse, &dir, &def.name, &key, &mut events)?,
+    };
+    let record = match (reused, copied, compute) {
+        (Some(rec), _, _) => {
+            (opts.log)(&format!("[{i}/{n}] {} reused", def.name));
+            events.push(Event::Reused(def.name.clone()));
+            rec
+        }
+        (None, Some((rec, from)), _) => {
+            (opts.log)(&format!("[{i}/{n}] {} reused from {}", def.name, from.display()));
+            events.push(Event::Copied { stage: def.name.clone(), from });
+            rec
+        }
+        (None, None, Compute::Here { label }) => {
+            (opts.log)(&format!("[{i}/{n}] {} ...", def.name));
+            let label = label.then(|| def.name.clone());
+            let rec = compute_stage(def, &key, inputs, out, opts, label).with_context(|| format!("stage {}", def.name))?;
+            (opts.log)(&format!("[{i}/{n}] {} done in {:.2} s", def.name, t0.elapsed().as_secs_f64()));
+            events.push(Event::Computed(def.name.clone()));
+            rec
+        }
+        (None, None, Compute::Never) => {
+            bail!("stage {}: not stored in {} with its key after its job finished", def.name, out.display())
+        }
+    };
+    Ok(schedule::Settled { record, events, seconds: t0.elapsed().as_secs_f64() })
 }
 
 /// The first of `runs` holding a verified stage `name` with `key`, copied
@@ -634,7 +755,14 @@ fn copy_dir(src: &Path, dst: &Path) -> Result<()> {
 }
 
 /// Computes one stage into `<name>.tmp-<pid>/` and moves it into place.
-fn compute(def: &StageDef, key: &str, inputs: Vec<InputRef>, run: &Path, opts: &RunOptions) -> Result<StageRecord> {
+fn compute_stage(
+    def: &StageDef,
+    key: &str,
+    inputs: Vec<InputRef>,
+    run: &Path,
+    opts: &RunOptions,
+    label: Option<String>,
+) -> Result<StageRecord> {
     let dir = stage_dir(run, &def.name);
     let tmp = run.join("stages").join(format!("{}.tmp-{}", def.name, std::process::id()));
     let pending = tmp.join("pending.key");
@@ -644,7 +772,7 @@ fn compute(def: &StageDef, key: &str, inputs: Vec<InputRef>, run: &Path, opts: &
     let resume = adopt_leftovers(&run.join("stages"), &def.name, key, &tmp)?;
     std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
     write(&pending, key.as_bytes())?;
-    let ctx = exec::Ctx { run, base: &opts.base, threads: opts.threads, resume, progress: opts.progress };
+    let ctx = exec::Ctx { run, base: &opts.base, threads: opts.threads, resume, progress: opts.progress, label };
     let files = match exec::compute(def, &ctx, &tmp) {
         Ok(f) => f,
         Err(e) => {

@@ -18,7 +18,7 @@ use std::path::{Component, Path, PathBuf};
 pub const MAX_RECORD_BYTES: u64 = 16 << 20;
 
 /// The files of a run folder's top level that are not render outputs.
-pub const TOP_LEVEL: [&str; 8] = [
+pub const TOP_LEVEL: [&str; 9] = [
     "manifest.ron",
     "plan.ron",
     "results.ron",
@@ -26,6 +26,7 @@ pub const TOP_LEVEL: [&str; 8] = [
     "table.md",
     "table.tex",
     super::lock::LOCK_FILE,
+    super::lock::JOBS_DIR,
     super::platform::PLATFORM_FILE,
 ];
 

@@ -1,0 +1,269 @@
+//! `repro run SPEC --executor slurm`: every stage that is not stored becomes
+//! one Slurm batch job running `repro stage RUN_DIR NAME` on a run folder
+//! that every node sees (a shared file system).
+//!
+//! A job depends (`--dependency=afterok:`) on the jobs of its inputs, and
+//! `--kill-on-invalid-dep=yes` cancels it when one of them fails instead of
+//! leaving it pending forever. The run polls the queue itself (`squeue`
+//! every [`SlurmOptions::poll`]; `sbatch --wait` looks only every 32 s).
+//! When every job has ended, the run verifies each stage here and writes
+//! the manifest as a local run does ([`super::run`]), so a Slurm run's
+//! manifest is a local run's (tested). Nothing a job computed is removed on
+//! a failure: a rerun submits only the stages still missing, and adopts the
+//! jobs of an earlier submission that are still queued or running.
+//!
+//! Files, in `<run>/jobs/` (outside every hash): `<stage>.sh`, the job's
+//! script; `<stage>.out`, its log; `<stage>.job`, its job id.
+
+use super::{standing, RunOptions, StageDef, Standing};
+use crate::spec::Plan;
+use anyhow::{bail, Context, Result};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+/// `repro run --executor slurm` flags.
+#[derive(Clone, Debug)]
+pub struct SlurmOptions {
+    /// `--partition` of every job (default: the cluster's default partition).
+    pub partition: Option<String>,
+    /// More `sbatch` arguments, passed as given (e.g. `--time=02:00:00`).
+    pub sbatch_args: Vec<String>,
+    /// `--cpus-per-task` of every job, and the threads its stage uses.
+    pub cpus_per_stage: usize,
+    /// How often the queue is read.
+    pub poll: Duration,
+}
+
+/// The lines of a job's log shown when it fails.
+const LOG_TAIL: usize = 20;
+
+/// A job's state in `squeue`, or gone from it.
+#[derive(Clone, Debug, PartialEq)]
+enum State {
+    Active(String),
+    Ended(String),
+    /// No longer listed (Slurm forgets ended jobs after `MinJobAge`).
+    Gone,
+}
+
+/// The states a job leaves no more.
+const ENDED: [&str; 9] =
+    ["COMPLETED", "FAILED", "CANCELLED", "TIMEOUT", "NODE_FAIL", "PREEMPTED", "BOOT_FAIL", "DEADLINE", "OUT_OF_MEMORY"];
+
+struct Job {
+    stage: String,
+    id: String,
+    state: State,
+    /// When the poll first saw it running, and when it saw it end.
+    running: Option<Instant>,
+    seconds: f64,
+}
+
+/// Submits a job for every stage of `defs` not stored in `out`, waits for
+/// them all, and fails naming each failed stage, its job and its log's tail.
+/// Each job's stage with the seconds the job was seen running.
+pub fn run(plan: &Plan, defs: &[StageDef], out: &Path, opts: &RunOptions, s: &SlurmOptions) -> Result<BTreeMap<String, f64>> {
+    let out = std::path::absolute(out).with_context(|| format!("cannot resolve {}", out.display()))?;
+    let base = std::path::absolute(&opts.base).with_context(|| format!("cannot resolve {}", opts.base.display()))?;
+    let repro = std::env::current_exe().context("cannot find this program's path for the jobs to run")?;
+    let folder = out.join(super::lock::JOBS_DIR);
+    std::fs::create_dir_all(&folder).with_context(|| format!("cannot create {}", folder.display()))?;
+    let stored: Vec<bool> = standing(plan, &out, &[]).into_iter().map(|(_, at)| at == Standing::Stored).collect();
+    let mut jobs: Vec<Job> = Vec::new();
+    let mut ids: BTreeMap<&str, String> = BTreeMap::new();
+    for (def, stored) in defs.iter().zip(stored) {
+        if stored {
+            continue;
+        }
+        let id = match adoptable(&folder, &def.name)? {
+            Some(id) => {
+                (opts.log)(&format!("[slurm] {}: job {id} of an earlier submission is still queued or running; waiting for it", def.name));
+                id
+            }
+            None => {
+                let after: Vec<&str> = def.inputs.iter().filter_map(|i| ids.get(i.as_str()).map(String::as_str)).collect();
+                let id = submit(&repro, &out, &base, &opts.reuse, &folder, &def.name, &after, s)?;
+                (opts.log)(&format!("[slurm] {}: submitted as job {id}", def.name));
+                id
+            }
+        };
+        ids.insert(&def.name, id.clone());
+        jobs.push(Job { stage: def.name.clone(), id, state: State::Active("PENDING".into()), running: None, seconds: 0.0 });
+    }
+    wait(&mut jobs, s.poll, &*opts.log)?;
+    let failed: Vec<&Job> =
+        jobs.iter().filter(|j| !matches!(&j.state, State::Ended(st) if st == "COMPLETED") && j.state != State::Gone).collect();
+    if !failed.is_empty() {
+        // Jobs cancelled before they started (an input's job failed) in one line.
+        let log = |j: &Job| folder.join(format!("{}.out", j.stage));
+        let (unstarted, ran): (Vec<&Job>, Vec<&Job>) = failed.iter().partition(|j| !log(j).exists());
+        let mut lines: Vec<String> = ran.iter().map(|j| failure(j, &log(j))).collect();
+        if !unstarted.is_empty() {
+            let names: Vec<String> = unstarted.iter().map(|j| format!("{} (job {})", j.stage, j.id)).collect();
+            lines.push(format!("  never started (cancelled, or an input's job failed): {}", names.join(", ")));
+        }
+        bail!(
+            "{} of {} Slurm jobs did not complete; every stage they stored is kept, and a rerun submits only the missing ones:\n{}",
+            failed.len(),
+            jobs.len(),
+            lines.join("\n")
+        );
+    }
+    Ok(jobs.into_iter().map(|j| (j.stage, j.seconds)).collect())
+}
+
+/// The job id in `<stage>.job` when that job is still queued or running.
+fn adoptable(folder: &Path, stage: &str) -> Result<Option<String>> {
+    let Ok(id) = std::fs::read_to_string(folder.join(format!("{stage}.job"))) else { return Ok(None) };
+    let id = id.trim().to_string();
+    if id.is_empty() || !id.bytes().all(|b| b.is_ascii_digit()) {
+        return Ok(None);
+    }
+    Ok(match states(std::slice::from_ref(&id))?.remove(&id) {
+        Some(State::Active(_)) => Some(id),
+        _ => None,
+    })
+}
+
+/// The job script: `repro stage` with this run's folder, base and threads.
+fn script(repro: &Path, out: &Path, base: &Path, reuse: &[PathBuf], stage: &str, threads: usize) -> Result<String> {
+    let mut args = vec![
+        quote(&repro.to_string_lossy())?,
+        "stage".into(),
+        quote(&out.to_string_lossy())?,
+        quote(stage)?,
+        "--threads".into(),
+        threads.to_string(),
+        "--base".into(),
+        quote(&base.to_string_lossy())?,
+    ];
+    for r in reuse {
+        args.push("--reuse".into());
+        args.push(quote(&std::path::absolute(r)?.to_string_lossy())?);
+    }
+    Ok(format!(
+        "#!/bin/sh\n# Written by repro run --executor slurm: computes stage {stage} of {}.\nexec {}\n",
+        out.display(),
+        args.join(" ")
+    ))
+}
+
+/// A word for `/bin/sh` in single quotes.
+fn quote(s: &str) -> Result<String> {
+    if s.contains('\n') {
+        bail!("{s:?}: a path with a line break cannot go into a job script");
+    }
+    Ok(format!("'{}'", s.replace('\'', r"'\''")))
+}
+
+/// `sbatch` of one stage's job; its id.
+#[allow(clippy::too_many_arguments)]
+fn submit(
+    repro: &Path,
+    out: &Path,
+    base: &Path,
+    reuse: &[PathBuf],
+    folder: &Path,
+    stage: &str,
+    after: &[&str],
+    s: &SlurmOptions,
+) -> Result<String> {
+    let sh = folder.join(format!("{stage}.sh"));
+    super::write(&sh, script(repro, out, base, reuse, stage, s.cpus_per_stage)?.as_bytes())?;
+    let log = folder.join(format!("{stage}.out"));
+    let mut cmd = Command::new("sbatch");
+    cmd.arg("--parsable")
+        .arg(format!("--job-name=repro:{stage}"))
+        .arg(format!("--output={}", log.display()))
+        .arg(format!("--cpus-per-task={}", s.cpus_per_stage))
+        .arg("--kill-on-invalid-dep=yes");
+    if !after.is_empty() {
+        cmd.arg(format!("--dependency=afterok:{}", after.join(":")));
+    }
+    if let Some(p) = &s.partition {
+        cmd.arg(format!("--partition={p}"));
+    }
+    cmd.args(&s.sbatch_args).arg(&sh);
+    let o = cmd.output().context("cannot run sbatch (is this a Slurm cluster's login node, with sbatch on PATH?)")?;
+    if !o.status.success() {
+        bail!("sbatch refused stage {stage} ({}): {}", o.status, String::from_utf8_lossy(&o.stderr).trim());
+    }
+    // --parsable prints "ID" or "ID;CLUSTER".
+    let text = String::from_utf8_lossy(&o.stdout);
+    let id = text.trim().split(';').next().unwrap_or("").to_string();
+    if id.is_empty() || !id.bytes().all(|b| b.is_ascii_digit()) {
+        bail!("sbatch printed no job id for stage {stage}: {text:?}");
+    }
+    super::write(&folder.join(format!("{stage}.job")), format!("{id}\n").as_bytes())?;
+    Ok(id)
+}
+
+/// The state of each of `ids` that `squeue` still lists.
+fn states(ids: &[String]) -> Result<BTreeMap<String, State>> {
+    let o = Command::new("squeue")
+        .args(["-h", "--states=all", "-o", "%i %T", "-j"])
+        .arg(ids.join(","))
+        .output()
+        .context("cannot run squeue")?;
+    let text = String::from_utf8_lossy(&o.stdout);
+    if !o.status.success() {
+        // Every id forgotten already: squeue calls that an error.
+        let err = String::from_utf8_lossy(&o.stderr);
+        if err.contains("Invalid job id") {
+            return Ok(BTreeMap::new());
+        }
+        bail!("squeue failed ({}): {}", o.status, err.trim());
+    }
+    Ok(text
+        .lines()
+        .filter_map(|l| l.split_once(' '))
+        .map(|(id, st)| {
+            let st = st.trim().to_string();
+            (id.to_string(), if ENDED.contains(&st.as_str()) { State::Ended(st) } else { State::Active(st) })
+        })
+        .collect())
+}
+
+/// Polls until every job has ended, logging each change of state.
+fn wait(jobs: &mut [Job], poll: Duration, log: &(dyn Fn(&str) + Send + Sync)) -> Result<()> {
+    let t0 = Instant::now();
+    loop {
+        let active: Vec<String> = jobs.iter().filter(|j| matches!(j.state, State::Active(_))).map(|j| j.id.clone()).collect();
+        if active.is_empty() {
+            return Ok(());
+        }
+        let now = states(&active)?;
+        for j in jobs.iter_mut().filter(|j| matches!(j.state, State::Active(_))) {
+            let new = now.get(&j.id).cloned().unwrap_or(State::Gone);
+            if new != j.state {
+                let st = match &new {
+                    State::Active(s) | State::Ended(s) => s.as_str(),
+                    State::Gone => "no longer listed",
+                };
+                log(&format!("[slurm] {} (job {}): {st} after {:.1} s", j.stage, j.id, t0.elapsed().as_secs_f64()));
+                if matches!(&new, State::Active(s) if s == "RUNNING") {
+                    j.running.get_or_insert_with(Instant::now);
+                }
+                if !matches!(new, State::Active(_)) {
+                    j.seconds = j.running.map_or(0.0, |t| t.elapsed().as_secs_f64());
+                }
+                j.state = new;
+            }
+        }
+        std::thread::sleep(poll);
+    }
+}
+
+/// A failed job that started, its stage and the tail of its log.
+fn failure(j: &Job, log: &Path) -> String {
+    let state = match &j.state {
+        State::Ended(s) | State::Active(s) => s.as_str(),
+        State::Gone => "gone",
+    };
+    let text = std::fs::read_to_string(log).unwrap_or_default();
+    let lines: Vec<&str> = text.lines().collect();
+    let tail: Vec<String> = lines[lines.len().saturating_sub(LOG_TAIL)..].iter().map(|l| format!("    | {l}")).collect();
+    format!("  stage {}: job {} {state}; the end of {}:\n{}", j.stage, j.id, log.display(), tail.join("\n"))
+}
