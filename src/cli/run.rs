@@ -90,14 +90,14 @@ fn snapshot_file(body: &str, expr: &str) -> String {
 
 /// Says so before a run whose estimated time passes an hour, naming the
 /// spec's largest scale that fits in one.
-fn warn_if_long(loaded: &spec::LoadedSpec, scale: &str, plan: &spec::Plan, threads: usize) -> anyhow::Result<()> {
-    let est = estimate::total(&stage::graph(plan), threads);
+fn warn_if_long(loaded: &spec::LoadedSpec, scale: &str, plan: &spec::Plan, threads: usize, jobs: usize) -> anyhow::Result<()> {
+    let est = estimate::wall(&stage::graph(plan), threads, jobs);
     if est <= 3600.0 {
         return Ok(());
     }
     let mut fits: Option<(f64, String)> = None;
     for name in loaded.spec().scales.keys().filter(|n| n.as_str() != scale) {
-        let s = estimate::total(&stage::graph(&loaded.resolve(name)?), threads);
+        let s = estimate::wall(&stage::graph(&loaded.resolve(name)?), threads, jobs);
         if s <= 3600.0 && fits.as_ref().is_none_or(|(best, _)| s > *best) {
             fits = Some((s, name.clone()));
         }
@@ -113,25 +113,26 @@ fn warn_if_long(loaded: &spec::LoadedSpec, scale: &str, plan: &spec::Plan, threa
 }
 
 /// `--plan`: every stage with where it stands and its estimated wall time.
-fn print_plan(spec: &Path, scale: &str, plan: &spec::Plan, out: &Path, reuse: &[PathBuf], threads: usize) {
+fn print_plan(spec: &Path, scale: &str, plan: &spec::Plan, out: &Path, reuse: &[PathBuf], threads: usize, jobs: usize) {
     let rows = stage::standing(plan, out, reuse);
     let width = rows.iter().map(|(d, _)| d.name.len()).max().unwrap_or(5);
-    println!("plan of repro run {} --scale {scale} --out {} ({threads} threads)", spec.display(), out.display());
+    let at_once = if jobs > 1 { format!(", up to {jobs} stages at once") } else { String::new() };
+    println!("plan of repro run {} --scale {scale} --out {} ({threads} threads{at_once})", spec.display(), out.display());
     println!("{:<width$}  {:<10}  estimate", "stage", "status");
-    let (mut todo, mut all) = (0.0, 0.0);
+    let (mut todo, mut all) = (Vec::new(), Vec::new());
     for (def, at) in &rows {
         let est = estimate::seconds(def, threads);
-        all += est;
+        all.push(est);
         let status = match at {
             stage::Standing::Stored => "stored".to_string(),
             stage::Standing::In(dir) => format!("in {}", dir.display()),
-            stage::Standing::ToRun => {
-                todo += est;
-                "to run".to_string()
-            }
+            stage::Standing::ToRun => "to run".to_string(),
         };
+        todo.push(if *at == stage::Standing::ToRun { est } else { 0.0 });
         println!("{:<width$}  {status:<10}  {}", def.name, estimate::human(est));
     }
+    let defs: Vec<stage::StageDef> = rows.iter().map(|(d, _)| d.clone()).collect();
+    let (todo, all) = (estimate::makespan(&defs, &todo, jobs), estimate::makespan(&defs, &all, jobs));
     let stored = rows.iter().filter(|(_, at)| *at != stage::Standing::ToRun).count();
     println!(
         "{} stages, {stored} stored; to run: about {} (all from scratch: {}), estimated from rates measured on a 2-core machine",
@@ -254,7 +255,7 @@ pub fn run_cmd(a: RunArgs) -> anyhow::Result<i32> {
     let base = a.spec.parent().map(Path::to_path_buf).unwrap_or_default();
     let opts = options(threads, executor, base, &a.reuse, a.fresh, a.quiet)?;
     if a.plan {
-        print_plan(&a.spec, &scale, &plan, &out, &a.reuse, threads);
+        print_plan(&a.spec, &scale, &plan, &out, &a.reuse, threads, a.jobs);
         return Ok(0);
     }
     let per = |what: &str| format!("{threads} {what}{}", if threads == 1 { "" } else { "s" });
@@ -264,7 +265,7 @@ pub fn run_cmd(a: RunArgs) -> anyhow::Result<i32> {
         (false, j) => format!("up to {j} stages at once, {} each", per("thread")),
     };
     eprintln!("repro run {} --scale {scale} -> {} ({how})", a.spec.display(), out.display());
-    warn_if_long(&loaded, &scale, &plan, threads)?;
+    warn_if_long(&loaded, &scale, &plan, threads, a.jobs)?;
     let o = stage::run(&plan, &out, opts)?;
     warn(&o.events);
     let reused = o.events.iter().filter(|e| matches!(e, Event::Reused(_) | Event::Copied { .. })).count();

@@ -63,6 +63,40 @@ pub fn total(defs: &[StageDef], threads: usize) -> f64 {
     defs.iter().map(|d| seconds(d, threads)).sum()
 }
 
+/// The estimated wall time of computing all of `defs` on `threads` threads
+/// each, `jobs` stages at a time (s).
+pub fn wall(defs: &[StageDef], threads: usize, jobs: usize) -> f64 {
+    makespan(defs, &defs.iter().map(|d| seconds(d, threads)).collect::<Vec<_>>(), jobs)
+}
+
+/// The wall time of computing all of `defs`, stage `i` taking `secs[i]`,
+/// `jobs` at a time (s): the schedule `repro run --jobs` follows (a free job
+/// takes the first stage in graph order whose inputs are done). Stages that
+/// would share cores are not slowed, so give `jobs x threads` no more than
+/// the cores.
+pub fn makespan(defs: &[StageDef], secs: &[f64], jobs: usize) -> f64 {
+    let Ok(deps) = super::schedule::dependencies(defs) else { return secs.iter().sum() };
+    let mut done: Vec<Option<f64>> = vec![None; defs.len()];
+    let mut free = vec![0.0_f64; jobs.max(1)];
+    while done.iter().any(Option::is_none) {
+        let (w, t) = free.iter().copied().enumerate().min_by(|a, b| a.1.total_cmp(&b.1)).expect("at least one job");
+        let ready = (0..defs.len()).find(|&i| done[i].is_none() && deps[i].iter().all(|&d| done[d].is_some_and(|f| f <= t)));
+        match ready {
+            Some(i) => {
+                let end = t + secs[i];
+                done[i] = Some(end);
+                free[w] = end;
+            }
+            // Nothing is ready yet: this job waits for the next stage to end.
+            None => match done.iter().flatten().copied().filter(|&f| f > t).min_by(f64::total_cmp) {
+                Some(next) => free[w] = next,
+                None => break,
+            },
+        }
+    }
+    done.into_iter().flatten().fold(0.0, f64::max)
+}
+
 pub use crate::rl::train::human_duration as human;
 
 #[cfg(test)]
@@ -77,6 +111,12 @@ mod tests {
         assert!((500.0..2000.0).contains(&reduced), "{reduced}");
         let paper = total(&super::super::graph(&loaded.resolve("paper").unwrap()), 2);
         assert!(paper > 86400.0, "{}", human(paper));
+        // Two jobs of one thread: the three terrains' chains side by side.
+        let plan = super::super::graph(&loaded.resolve("reduced").unwrap());
+        let secs: Vec<f64> = plan.iter().map(|d| seconds(d, 1)).collect();
+        let (seq, two) = (total(&plan, 1), makespan(&plan, &secs, 2));
+        assert!(two < 0.6 * seq && two >= seq / 2.0 - 1e-6, "{two} vs {seq}");
+        assert_eq!(makespan(&plan, &secs, 1), seq);
         assert_eq!(human(30.0), "30 s");
         assert_eq!(human(3000.0), "50 min");
         assert_eq!(human(7200.0), "2.0 h");

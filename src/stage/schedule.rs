@@ -19,7 +19,7 @@ pub struct Settled {
 }
 
 /// The input stages of each stage, as indices into `defs`.
-fn dependencies(defs: &[StageDef]) -> Result<Vec<Vec<usize>>> {
+pub(super) fn dependencies(defs: &[StageDef]) -> Result<Vec<Vec<usize>>> {
     defs.iter()
         .enumerate()
         .map(|(i, def)| {
