@@ -1,13 +1,18 @@
-//! `repro bench nn` and `repro bench attacks` (timing only; nothing
-//! result-bearing depends on the clock).
+//! `repro bench nn`, `repro bench attacks` and `repro bench ppo` (timing
+//! only; nothing result-bearing depends on the clock).
 
 use agmr_repro::attack::{self, AttackConfig};
-use agmr_repro::env::OBS_DIM;
+use agmr_repro::env::{ACT_DIM, OBS_DIM};
 use agmr_repro::nn::mlp::{Act, GaussianPolicy, MlpBuilder};
+use agmr_repro::rl::ppo::IterStats;
+use agmr_repro::rl::{Rollout, Transition};
 use agmr_repro::seed::SeedKey;
+use agmr_repro::terrain::TerrainKind;
 use clap::Args;
 use rand_distr::{Distribution, StandardNormal};
+use serde::Serialize;
 use std::path::PathBuf;
+use std::time::Instant;
 
 #[derive(Args)]
 pub struct BenchNnArgs {
@@ -65,5 +70,157 @@ pub fn attacks(a: BenchAttacksArgs) -> anyhow::Result<()> {
     }
     println!("    }},");
     println!(")");
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct BenchPpoArgs {
+    #[arg(long, value_enum, default_value_t = TerrainKind::Flat)]
+    terrain: TerrainKind,
+    /// A victim training checkpoint to start from, so that the envs step a
+    /// trained gait (e.g. assets/victims/training/paper/flat/iter-000490.safetensors);
+    /// default: a fresh policy (early training: flailing and many falls). Its
+    /// PPO settings must be the benchmark's (--envs, --steps).
+    #[arg(long, value_parser = super::bounds::weights_file)]
+    from: Option<PathBuf>,
+    #[arg(long, default_value_t = 100, value_parser = super::bounds::envs())]
+    envs: usize,
+    #[arg(long, default_value_t = 400, value_parser = super::bounds::steps())]
+    steps: usize,
+    /// PPO iterations measured (the figures are their medians).
+    #[arg(long, default_value_t = 3, value_parser = super::bounds::iterations())]
+    iterations: u64,
+    #[arg(long, value_parser = super::bounds::threads())]
+    threads: Option<usize>,
+}
+
+/// A [`Rollout`] that times its `step` calls: physics, rewards, falls and
+/// resets, i.e. everything of an iteration's collection but the policy.
+struct Timed<'a, R: Rollout> {
+    inner: &'a mut R,
+    step_s: f64,
+}
+
+impl<R: Rollout> Rollout for Timed<'_, R> {
+    fn num_envs(&self) -> usize {
+        self.inner.num_envs()
+    }
+    fn obs_dim(&self) -> usize {
+        self.inner.obs_dim()
+    }
+    fn act_dim(&self) -> usize {
+        self.inner.act_dim()
+    }
+    fn reset_all(&mut self) -> anyhow::Result<Vec<f32>> {
+        let t = Instant::now();
+        let r = self.inner.reset_all();
+        self.step_s += t.elapsed().as_secs_f64();
+        r
+    }
+    fn step(&mut self, actions: &[f32]) -> anyhow::Result<Transition> {
+        let t = Instant::now();
+        let r = self.inner.step(actions);
+        self.step_s += t.elapsed().as_secs_f64();
+        r
+    }
+    fn save_state(&self) -> Vec<u64> {
+        self.inner.save_state()
+    }
+    fn restore_state(&mut self, s: &[u64]) -> anyhow::Result<()> {
+        self.inner.restore_state(s)
+    }
+}
+
+/// The seconds of one PPO iteration by phase.
+#[derive(Serialize)]
+struct Phases {
+    /// Stepping the envs (rapier and our per-step work, resets included).
+    envs_s: f64,
+    /// The policy and critic forward passes and the buffer during collection.
+    policy_s: f64,
+    /// The update: GAE, epochs of minibatch gradients, Adam.
+    learner_s: f64,
+    total_s: f64,
+    samples_per_s: f64,
+}
+
+#[derive(Serialize)]
+struct PpoBench {
+    terrain: TerrainKind,
+    from: Option<String>,
+    samples_per_iteration: usize,
+    threads: usize,
+    /// Each measured iteration, in order.
+    iterations: Vec<Phases>,
+    /// The per-phase medians over them.
+    median: Phases,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        (v[n / 2 - 1] + v[n / 2]) / 2.0
+    }
+}
+
+/// `repro bench ppo`: where a victim PPO iteration's time goes.
+pub fn ppo(a: BenchPpoArgs) -> anyhow::Result<()> {
+    use agmr_repro::rl::{checkpoint, ppo::Ppo, train::learner_key, vecenv::TrainConfig};
+    let threads = super::threads(a.threads);
+    let mut cfg = TrainConfig { terrain: a.terrain, ..TrainConfig::default() };
+    cfg.ppo.num_envs = a.envs;
+    cfg.ppo.steps = a.steps;
+    let mut env = cfg.build_env(threads)?;
+    let mut ppo = Ppo::new(&cfg.ppo, OBS_DIM, ACT_DIM, &learner_key(cfg.seed))?;
+    if let Some(p) = &a.from {
+        // The checkpoint's own PPO settings are checked: --envs and --steps must be its.
+        let (_, state) = checkpoint::load_into(p, &mut ppo)?;
+        env.restore_state(&state)?;
+    }
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
+    let samples = a.envs * a.steps;
+    let mut its = Vec::new();
+    for _ in 0..a.iterations {
+        let phases = pool.install(|| -> anyhow::Result<Phases> {
+            let mut stats = IterStats::default();
+            let mut timed = Timed { inner: &mut env, step_s: 0.0 };
+            let t0 = Instant::now();
+            let buffer = ppo.collect(&mut timed, &mut stats, None)?;
+            let collect_s = t0.elapsed().as_secs_f64();
+            let t1 = Instant::now();
+            ppo.update(&buffer, &mut stats)?;
+            let learner_s = t1.elapsed().as_secs_f64();
+            let total_s = t0.elapsed().as_secs_f64();
+            Ok(Phases {
+                envs_s: timed.step_s,
+                policy_s: collect_s - timed.step_s,
+                learner_s,
+                total_s,
+                samples_per_s: samples as f64 / total_s,
+            })
+        })?;
+        eprintln!("  iteration: envs {:.2} s, policy {:.2} s, learner {:.2} s", phases.envs_s, phases.policy_s, phases.learner_s);
+        its.push(phases);
+    }
+    let m = |f: fn(&Phases) -> f64| median(its.iter().map(f).collect());
+    let median = Phases {
+        envs_s: m(|p| p.envs_s),
+        policy_s: m(|p| p.policy_s),
+        learner_s: m(|p| p.learner_s),
+        total_s: m(|p| p.total_s),
+        samples_per_s: m(|p| p.samples_per_s),
+    };
+    let out = PpoBench {
+        terrain: a.terrain,
+        from: a.from.map(|p| p.display().to_string()),
+        samples_per_iteration: samples,
+        threads,
+        iterations: its,
+        median,
+    };
+    println!("{}", ron::ser::to_string_pretty(&out, ron::ser::PrettyConfig::default())?);
     Ok(())
 }

@@ -53,6 +53,8 @@ enum BenchCmd {
     Nn(bench::BenchNnArgs),
     /// Perturbations per second of every attack against a 2x128 victim.
     Attacks(bench::BenchAttacksArgs),
+    /// Where a victim PPO iteration's time goes: envs (physics), policy, learner; medians of iterations.
+    Ppo(bench::BenchPpoArgs),
 }
 
 /// Threads to use: the flag, or every core (at most `limits::MAX_THREADS`).
@@ -139,5 +141,6 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
         Cmd::Bench(BenchCmd::Sim(a)) => done(sim::bench(a)),
         Cmd::Bench(BenchCmd::Nn(a)) => done(bench::nn(a)),
         Cmd::Bench(BenchCmd::Attacks(a)) => done(bench::attacks(a)),
+        Cmd::Bench(BenchCmd::Ppo(a)) => done(bench::ppo(a)),
     }
 }
