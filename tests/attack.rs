@@ -581,4 +581,8 @@ fn attacks_same_bits_under_qemu_nehalem() {
     let native = common::self_test_hash("attack_hash", false);
     let other = common::self_test_hash("attack_hash", true);
     assert_eq!(native, other, "attack outputs differ native vs qemu -cpu {}", common::OTHER_CPU);
+    // Pinned: a change here is a change of some attack's numerics and must be deliberate.
+    assert_eq!(native, ATTACK_HASH);
 }
+
+const ATTACK_HASH: &str = "c6d62271fa939b5ed718375d0476c6bf524d0dadb0f025e644f040218e59d28a";

@@ -403,10 +403,3 @@ fn generic_mlp_sizes_for_the_adversary() {
     assert_eq!(adv.params().len(), 8);
     assert_eq!(adv.params()[6].name, "adv_actor.6.weight");
 }
-
-/// `cargo test --release --test nn bench_nn -- --ignored --nocapture`
-#[test]
-#[ignore]
-fn bench_nn() {
-    println!("{}", agmr_repro::nn::bench::bench_matmul(4096, 0.2));
-}

@@ -192,19 +192,3 @@ fn normaliser_follows_raisims_update() {
     let z = n.normalise(&[mean as f32, 1e9]);
     assert!(z[0].abs() < 1e-3 && z[1] == 10.0);
 }
-
-/// Learner cost at the paper's batch (100 envs x 400 steps, 2x128) on the toy
-/// env, whose own cost is negligible:
-/// `cargo test --release --test ppo learner_speed -- --ignored --nocapture`
-#[test]
-#[ignore]
-fn learner_speed() {
-    let mut cfg = small_cfg(100, 400, 128, 2);
-    cfg.ppo.gamma = 0.998;
-    let out = tmp("speed");
-    let mut env = PointMass::new(100, 400, 1);
-    let t = std::time::Instant::now();
-    run(&mut env, &cfg, &out, false, &RunOpts::default()).unwrap();
-    println!("{:.2} s per iteration (threads: {})", t.elapsed().as_secs_f64() / 2.0, rayon::current_num_threads());
-    let _ = std::fs::remove_dir_all(&out);
-}
