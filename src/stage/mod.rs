@@ -689,7 +689,8 @@ fn settle(
     };
     let record = match (reused, copied, compute) {
         (Some(rec), _, _) => {
-            (opts.log)(&format!("[{i}/{n}] {} reused", def.name));
+            let how = if matches!(compute, Compute::Never) { "verified" } else { "reused" };
+            (opts.log)(&format!("[{i}/{n}] {} {how}", def.name));
             events.push(Event::Reused(def.name.clone()));
             rec
         }
