@@ -85,7 +85,9 @@ where
                 b = wake.wait(b).unwrap_or_else(|p| p.into_inner());
             }
         };
-        let out = settle(i, inputs);
+        // A panic must still settle the board, or the other jobs would wait for this stage forever.
+        let out = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| settle(i, inputs)))
+            .unwrap_or_else(|_| Err(anyhow!("stage {}: panicked (a bug; please report it)", defs[i].name)));
         let mut b = board.lock().unwrap_or_else(|p| p.into_inner());
         match out {
             Ok(s) => b.settled[i] = Some(s),
@@ -98,12 +100,8 @@ where
         wake.notify_all();
     };
     std::thread::scope(|s| {
-        let handles: Vec<_> = (0..jobs.clamp(1, n.max(1))).map(|_| s.spawn(worker)).collect();
-        for h in handles {
-            if h.join().is_err() {
-                let mut b = board.lock().unwrap_or_else(|p| p.into_inner());
-                b.failed.get_or_insert_with(|| anyhow!("a stage's thread panicked"));
-            }
+        for _ in 0..jobs.clamp(1, n.max(1)) {
+            s.spawn(worker);
         }
     });
     let b = board.into_inner().unwrap_or_else(|p| p.into_inner());
@@ -150,6 +148,20 @@ mod tests {
         let names: Vec<_> = out.iter().map(|s| s.record.name.as_str()).collect();
         assert_eq!(names, ["a", "b", "c", "d"]);
         assert_eq!(out[2].record.inputs.iter().map(|i| i.stage.as_str()).collect::<Vec<_>>(), ["a", "b"]);
+    }
+
+    #[test]
+    fn a_panicking_stage_is_an_error_not_a_hang() {
+        let defs = [def("a", &[]), def("b", &["a"]), def("c", &[])];
+        let err = run_local(&defs, 2, |i, inputs| {
+            if defs[i].name == "a" {
+                panic!("bug");
+            }
+            Ok(settled(&defs[i].name, inputs))
+        })
+        .err()
+        .unwrap();
+        assert!(err.to_string().contains("stage a: panicked"), "{err}");
     }
 
     #[test]
