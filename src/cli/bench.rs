@@ -145,7 +145,7 @@ struct Phases {
 }
 
 #[derive(Serialize)]
-struct PpoBench {
+struct Bench {
     terrain: TerrainKind,
     from: Option<String>,
     samples_per_iteration: usize,
@@ -166,6 +166,57 @@ fn median(mut v: Vec<f64>) -> f64 {
     }
 }
 
+/// Times `iterations` iterations of a learner: `collect` through a [`Timed`]
+/// env, then `update`; each iteration's phases, printed as it ends.
+fn measure<L: Send, R: Rollout + Send, B>(
+    learner: &mut L,
+    env: &mut R,
+    (iterations, samples, threads): (u64, usize, usize),
+    collect: fn(&mut L, &mut Timed<R>) -> anyhow::Result<B>,
+    update: fn(&mut L, &B) -> anyhow::Result<()>,
+) -> anyhow::Result<Vec<Phases>> {
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
+    let mut its = Vec::new();
+    for _ in 0..iterations {
+        let phases = pool.install(|| -> anyhow::Result<Phases> {
+            let mut timed = Timed { inner: &mut *env, step_s: 0.0 };
+            let t0 = Instant::now();
+            let buffer = collect(&mut *learner, &mut timed)?;
+            let collect_s = t0.elapsed().as_secs_f64();
+            let t1 = Instant::now();
+            update(&mut *learner, &buffer)?;
+            let learner_s = t1.elapsed().as_secs_f64();
+            let total_s = t0.elapsed().as_secs_f64();
+            Ok(Phases {
+                envs_s: timed.step_s,
+                policy_s: collect_s - timed.step_s,
+                learner_s,
+                total_s,
+                samples_per_s: samples as f64 / total_s,
+            })
+        })?;
+        eprintln!("  iteration: envs {:.2} s, policy {:.2} s, learner {:.2} s", phases.envs_s, phases.policy_s, phases.learner_s);
+        its.push(phases);
+    }
+    Ok(its)
+}
+
+/// Prints the RON of a benchmark's iterations and their medians.
+fn report(terrain: TerrainKind, from: Option<PathBuf>, samples: usize, threads: usize, its: Vec<Phases>) -> anyhow::Result<()> {
+    let m = |f: fn(&Phases) -> f64| median(its.iter().map(f).collect());
+    let median = Phases {
+        envs_s: m(|p| p.envs_s),
+        policy_s: m(|p| p.policy_s),
+        learner_s: m(|p| p.learner_s),
+        total_s: m(|p| p.total_s),
+        samples_per_s: m(|p| p.samples_per_s),
+    };
+    let out =
+        Bench { terrain, from: from.map(|p| p.display().to_string()), samples_per_iteration: samples, threads, iterations: its, median };
+    println!("{}", ron::ser::to_string_pretty(&out, ron::ser::PrettyConfig::default())?);
+    Ok(())
+}
+
 /// `repro bench ppo`: where a victim PPO iteration's time goes.
 pub fn ppo(a: BenchPpoArgs) -> anyhow::Result<()> {
     use agmr_repro::rl::{checkpoint, ppo::Ppo, train::learner_key, vecenv::TrainConfig};
@@ -180,47 +231,52 @@ pub fn ppo(a: BenchPpoArgs) -> anyhow::Result<()> {
         let (_, state) = checkpoint::load_into(p, &mut ppo)?;
         env.restore_state(&state)?;
     }
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
     let samples = a.envs * a.steps;
-    let mut its = Vec::new();
-    for _ in 0..a.iterations {
-        let phases = pool.install(|| -> anyhow::Result<Phases> {
-            let mut stats = IterStats::default();
-            let mut timed = Timed { inner: &mut env, step_s: 0.0 };
-            let t0 = Instant::now();
-            let buffer = ppo.collect(&mut timed, &mut stats, None)?;
-            let collect_s = t0.elapsed().as_secs_f64();
-            let t1 = Instant::now();
-            ppo.update(&buffer, &mut stats)?;
-            let learner_s = t1.elapsed().as_secs_f64();
-            let total_s = t0.elapsed().as_secs_f64();
-            Ok(Phases {
-                envs_s: timed.step_s,
-                policy_s: collect_s - timed.step_s,
-                learner_s,
-                total_s,
-                samples_per_s: samples as f64 / total_s,
-            })
-        })?;
-        eprintln!("  iteration: envs {:.2} s, policy {:.2} s, learner {:.2} s", phases.envs_s, phases.policy_s, phases.learner_s);
-        its.push(phases);
-    }
-    let m = |f: fn(&Phases) -> f64| median(its.iter().map(f).collect());
-    let median = Phases {
-        envs_s: m(|p| p.envs_s),
-        policy_s: m(|p| p.policy_s),
-        learner_s: m(|p| p.learner_s),
-        total_s: m(|p| p.total_s),
-        samples_per_s: m(|p| p.samples_per_s),
-    };
-    let out = PpoBench {
-        terrain: a.terrain,
-        from: a.from.map(|p| p.display().to_string()),
-        samples_per_iteration: samples,
-        threads,
-        iterations: its,
-        median,
-    };
-    println!("{}", ron::ser::to_string_pretty(&out, ron::ser::PrettyConfig::default())?);
-    Ok(())
+    let its = measure(
+        &mut ppo,
+        &mut env,
+        (a.iterations, samples, threads),
+        |p, e| p.collect(e, &mut IterStats::default(), None),
+        |p, b| p.update(b, &mut IterStats::default()),
+    )?;
+    report(a.terrain, a.from, samples, threads, its)
+}
+
+#[derive(Args)]
+pub struct BenchAdversaryArgs {
+    #[arg(long, value_enum, default_value_t = TerrainKind::Flat)]
+    terrain: TerrainKind,
+    /// The victim attacked (a policy file, e.g. assets/victims/flat.safetensors).
+    #[arg(long, value_parser = super::bounds::weights_file)]
+    victim: PathBuf,
+    #[arg(long, default_value_t = 100, value_parser = super::bounds::envs())]
+    envs: usize,
+    #[arg(long, default_value_t = 400, value_parser = super::bounds::steps())]
+    steps: usize,
+    /// Adversary iterations measured (the figures are their medians).
+    #[arg(long, default_value_t = 3, value_parser = super::bounds::iterations())]
+    iterations: u64,
+    #[arg(long, value_parser = super::bounds::threads())]
+    threads: Option<usize>,
+}
+
+/// `repro bench adversary`: where an AGMR adversary iteration's time goes
+/// ("policy" is the victim's forward passes, the attack's gradients and the
+/// mask network during collection).
+pub fn adversary(a: BenchAdversaryArgs) -> anyhow::Result<()> {
+    use agmr_repro::rl::adversary::{adversary_key, Adversary, AdversaryConfig, AdversaryStats};
+    let threads = super::threads(a.threads);
+    let cfg = AdversaryConfig { terrain: a.terrain, num_envs: a.envs, steps: a.steps, ..AdversaryConfig::default() };
+    let victim = agmr_repro::rl::ppo::Agent::load(&a.victim)?.0;
+    let mut env = cfg.build_env(threads)?;
+    let mut adv = Adversary::new(&cfg, victim, &adversary_key(cfg.seed))?;
+    let samples = a.envs * a.steps;
+    let its = measure(
+        &mut adv,
+        &mut env,
+        (a.iterations, samples, threads),
+        |p, e| p.collect(e, &mut AdversaryStats::default(), None),
+        |p, b| p.update(b, &mut AdversaryStats::default()),
+    )?;
+    report(a.terrain, Some(a.victim), samples, threads, its)
 }

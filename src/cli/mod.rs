@@ -55,6 +55,8 @@ enum BenchCmd {
     Attacks(bench::BenchAttacksArgs),
     /// Where a victim PPO iteration's time goes: envs (physics), policy, learner; medians of iterations.
     Ppo(bench::BenchPpoArgs),
+    /// Where an AGMR adversary iteration's time goes: envs (physics), victim and attack, learner.
+    Adversary(bench::BenchAdversaryArgs),
 }
 
 /// Threads to use: the flag, or every core (at most `limits::MAX_THREADS`).
@@ -142,5 +144,6 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
         Cmd::Bench(BenchCmd::Nn(a)) => done(bench::nn(a)),
         Cmd::Bench(BenchCmd::Attacks(a)) => done(bench::attacks(a)),
         Cmd::Bench(BenchCmd::Ppo(a)) => done(bench::ppo(a)),
+        Cmd::Bench(BenchCmd::Adversary(a)) => done(bench::adversary(a)),
     }
 }
