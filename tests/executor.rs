@@ -88,3 +88,25 @@ fn repro_stage_computes_one_stage_of_a_planned_run() {
     assert!(text(&o).contains("reused: 11"), "{}", text(&o));
     remove([full]);
 }
+
+#[test]
+fn flags_of_the_other_executor_are_refused_naming_them() {
+    let out = tmp("flags");
+    let spec = spec_path("smoke");
+    let spec = spec.to_str().unwrap();
+    let o = out.to_str().unwrap();
+    for (args, says) in [
+        (vec!["--partition", "p"], "--partition, --sbatch-arg and --cpus-per-stage are for --executor slurm"),
+        (vec!["--cpus-per-stage", "2"], "--partition, --sbatch-arg and --cpus-per-stage are for --executor slurm"),
+        (vec!["--executor", "slurm", "--jobs", "2"], "--jobs is for the local executor"),
+        (vec!["--executor", "slurm", "--threads", "2"], "--threads is for the local executor"),
+    ] {
+        let mut all = vec!["run", spec, "--out", o];
+        all.extend(&args);
+        let r = repro(&all);
+        assert_eq!(r.status.code(), Some(2), "{args:?}: {}", text(&r));
+        assert!(text(&r).contains(says), "{args:?}: {}", text(&r));
+    }
+    assert!(common::runs::list(&out).is_empty(), "a refused run writes nothing");
+    remove([out]);
+}

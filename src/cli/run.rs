@@ -33,9 +33,9 @@ pub struct RunArgs {
     /// Another sbatch argument for every job, e.g. --sbatch-arg=--time=04:00:00 (repeatable).
     #[arg(long = "sbatch-arg", value_name = "ARG", allow_hyphen_values = true)]
     sbatch_args: Vec<String>,
-    /// CPUs of each Slurm job (--cpus-per-task), and the threads its stage uses.
-    #[arg(long, default_value_t = 1, value_parser = super::bounds::threads())]
-    cpus_per_stage: usize,
+    /// CPUs of each Slurm job (--cpus-per-task), and the threads its stage uses (default: 1).
+    #[arg(long, value_parser = super::bounds::threads())]
+    cpus_per_stage: Option<usize>,
     /// Recompute every stage (first delete the stage folders this program
     /// wrote; a folder holding another file stops the run, naming it).
     #[arg(long)]
@@ -231,14 +231,18 @@ pub fn run_cmd(a: RunArgs) -> anyhow::Result<i32> {
     let plan = loaded.resolve(&scale)?;
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(format!("{}-{scale}", loaded.name)));
     let slurm = a.executor == ExecutorKind::Slurm;
-    if !slurm && (a.partition.is_some() || !a.sbatch_args.is_empty()) {
-        bail!("--partition and --sbatch-arg are for --executor slurm");
+    if !slurm && (a.partition.is_some() || !a.sbatch_args.is_empty() || a.cpus_per_stage.is_some()) {
+        bail!("--partition, --sbatch-arg and --cpus-per-stage are for --executor slurm");
     }
+    if slurm && a.threads.is_some() {
+        bail!("--threads is for the local executor: with --executor slurm each stage's job uses --cpus-per-stage threads");
+    }
+    let cpus_per_stage = a.cpus_per_stage.unwrap_or(1);
     if slurm && a.jobs != 1 {
         bail!("--jobs is for the local executor: with --executor slurm every stage is a job, and the cluster decides how many run at once");
     }
     let threads = match (slurm, a.threads) {
-        (true, _) => a.cpus_per_stage,
+        (true, _) => cpus_per_stage,
         (false, Some(t)) => t,
         (false, None) => (super::threads(None) / a.jobs).max(1),
     };
@@ -246,7 +250,7 @@ pub fn run_cmd(a: RunArgs) -> anyhow::Result<i32> {
         Executor::Slurm(stage::slurm::SlurmOptions {
             partition: a.partition.clone(),
             sbatch_args: a.sbatch_args.clone(),
-            cpus_per_stage: a.cpus_per_stage,
+            cpus_per_stage,
             poll: std::time::Duration::from_millis(200),
         })
     } else {
