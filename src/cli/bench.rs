@@ -73,25 +73,32 @@ pub fn attacks(a: BenchAttacksArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The sizes of a training benchmark (`repro bench ppo`, `repro bench adversary`).
 #[derive(Args)]
-pub struct BenchPpoArgs {
+pub struct LearnerBenchArgs {
     #[arg(long, value_enum, default_value_t = TerrainKind::Flat)]
     terrain: TerrainKind,
-    /// A victim training checkpoint to start from, so that the envs step a
-    /// trained gait (e.g. assets/victims/training/paper/flat/iter-000490.safetensors);
-    /// default: a fresh policy (early training: flailing and many falls). Its
-    /// PPO settings must be the benchmark's (--envs, --steps).
-    #[arg(long, value_parser = super::bounds::weights_file)]
-    from: Option<PathBuf>,
     #[arg(long, default_value_t = 100, value_parser = super::bounds::envs())]
     envs: usize,
     #[arg(long, default_value_t = 400, value_parser = super::bounds::steps())]
     steps: usize,
-    /// PPO iterations measured (the figures are their medians).
+    /// Iterations measured (the figures are their medians).
     #[arg(long, default_value_t = 3, value_parser = super::bounds::iterations())]
     iterations: u64,
     #[arg(long, value_parser = super::bounds::threads())]
     threads: Option<usize>,
+}
+
+#[derive(Args)]
+pub struct BenchPpoArgs {
+    #[command(flatten)]
+    size: LearnerBenchArgs,
+    /// A victim training checkpoint to start from, so that the envs step a
+    /// trained gait (e.g. the newest in assets/victims/training/paper/flat/);
+    /// default: a fresh policy (early training: flailing and many falls). Its
+    /// PPO settings must be the benchmark's (--envs, --steps).
+    #[arg(long, value_parser = super::bounds::weights_file)]
+    from: Option<PathBuf>,
 }
 
 /// A [`Rollout`] that times its `step` calls: physics, rewards, falls and
@@ -218,7 +225,8 @@ fn report(terrain: TerrainKind, from: Option<PathBuf>, samples: usize, threads: 
 }
 
 /// `repro bench ppo`: where a victim PPO iteration's time goes.
-pub fn ppo(a: BenchPpoArgs) -> anyhow::Result<()> {
+pub fn ppo(args: BenchPpoArgs) -> anyhow::Result<()> {
+    let (a, from) = (args.size, args.from);
     use agmr_repro::rl::{checkpoint, ppo::Ppo, train::learner_key, vecenv::TrainConfig};
     let threads = super::threads(a.threads);
     let mut cfg = TrainConfig { terrain: a.terrain, ..TrainConfig::default() };
@@ -226,7 +234,7 @@ pub fn ppo(a: BenchPpoArgs) -> anyhow::Result<()> {
     cfg.ppo.steps = a.steps;
     let mut env = cfg.build_env(threads)?;
     let mut ppo = Ppo::new(&cfg.ppo, OBS_DIM, ACT_DIM, &learner_key(cfg.seed))?;
-    if let Some(p) = &a.from {
+    if let Some(p) = &from {
         // The checkpoint's own PPO settings are checked: --envs and --steps must be its.
         let (_, state) = checkpoint::load_into(p, &mut ppo)?;
         env.restore_state(&state)?;
@@ -239,37 +247,29 @@ pub fn ppo(a: BenchPpoArgs) -> anyhow::Result<()> {
         |p, e| p.collect(e, &mut IterStats::default(), None),
         |p, b| p.update(b, &mut IterStats::default()),
     )?;
-    report(a.terrain, a.from, samples, threads, its)
+    report(a.terrain, from, samples, threads, its)
 }
 
 #[derive(Args)]
 pub struct BenchAdversaryArgs {
-    #[arg(long, value_enum, default_value_t = TerrainKind::Flat)]
-    terrain: TerrainKind,
+    #[command(flatten)]
+    size: LearnerBenchArgs,
     /// The victim attacked (a policy file, e.g. assets/victims/flat.safetensors).
     #[arg(long, value_parser = super::bounds::weights_file)]
     victim: PathBuf,
-    #[arg(long, default_value_t = 100, value_parser = super::bounds::envs())]
-    envs: usize,
-    #[arg(long, default_value_t = 400, value_parser = super::bounds::steps())]
-    steps: usize,
-    /// Adversary iterations measured (the figures are their medians).
-    #[arg(long, default_value_t = 3, value_parser = super::bounds::iterations())]
-    iterations: u64,
-    #[arg(long, value_parser = super::bounds::threads())]
-    threads: Option<usize>,
 }
 
 /// `repro bench adversary`: where an AGMR adversary iteration's time goes
 /// ("policy" is the victim's forward passes, the attack's gradients and the
 /// mask network during collection).
-pub fn adversary(a: BenchAdversaryArgs) -> anyhow::Result<()> {
+pub fn adversary(args: BenchAdversaryArgs) -> anyhow::Result<()> {
     use agmr_repro::rl::adversary::{adversary_key, Adversary, AdversaryConfig, AdversaryStats};
+    let (a, victim) = (args.size, args.victim);
     let threads = super::threads(a.threads);
     let cfg = AdversaryConfig { terrain: a.terrain, num_envs: a.envs, steps: a.steps, ..AdversaryConfig::default() };
-    let victim = agmr_repro::rl::ppo::Agent::load(&a.victim)?.0;
+    let agent = agmr_repro::rl::ppo::Agent::load(&victim)?.0;
     let mut env = cfg.build_env(threads)?;
-    let mut adv = Adversary::new(&cfg, victim, &adversary_key(cfg.seed))?;
+    let mut adv = Adversary::new(&cfg, agent, &adversary_key(cfg.seed))?;
     let samples = a.envs * a.steps;
     let its = measure(
         &mut adv,
@@ -278,5 +278,5 @@ pub fn adversary(a: BenchAdversaryArgs) -> anyhow::Result<()> {
         |p, e| p.collect(e, &mut AdversaryStats::default(), None),
         |p, b| p.update(b, &mut AdversaryStats::default()),
     )?;
-    report(a.terrain, Some(a.victim), samples, threads, its)
+    report(a.terrain, Some(victim), samples, threads, its)
 }

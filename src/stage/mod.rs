@@ -611,14 +611,15 @@ pub fn one(out: &Path, name: &str, opts: &RunOptions) -> Result<(StageRecord, Ve
         bail!("{}: the plan has no stage {name}; its stages: {}", out.join("plan.ron").display(), names.join(", "));
     };
     let _locks = lock::RunLock::for_stage(out, name)?;
-    // The stages `name` reads, directly or not, in graph order.
-    let mut needed = vec![false; defs.len()];
-    needed[at] = true;
-    for i in (0..at).rev() {
-        needed[i] = defs[i + 1..=at].iter().enumerate().any(|(k, d)| needed[i + 1 + k] && d.inputs.contains(&defs[i].name));
+    // The stages `name` reads, directly or not: inputs come before their readers.
+    let mut needed: std::collections::BTreeSet<&str> = defs[at].inputs.iter().map(String::as_str).collect();
+    for d in defs[..at].iter().rev() {
+        if needed.contains(d.name.as_str()) {
+            needed.extend(d.inputs.iter().map(String::as_str));
+        }
     }
     let mut records: Vec<StageRecord> = Vec::new();
-    for def in defs[..at].iter().zip(&needed).filter(|(_, n)| **n).map(|(d, _)| d) {
+    for def in defs[..at].iter().filter(|d| needed.contains(d.name.as_str())) {
         let inputs = references(def, &records)?;
         let key = stage_key(def, &inputs);
         match verify(&stage_dir(out, &def.name), &def.name, &key) {
