@@ -33,13 +33,12 @@
 
 #![allow(clippy::needless_range_loop)] // index loops show the fixed order
 
-use crate::attack::agmr::AgmrPolicy;
-use crate::attack::AttackConfig;
-use crate::env::{EnvBuilder, EnvConfig, VecEnv, VecEnvBuilder};
-use crate::nn::mlp::GaussianPolicy;
-use crate::rl::adversary::{agmr_step, load_agmr_policy};
+use crate::adversary::load_agmr_policy;
+use crate::attack::agmr::{self, AgmrPolicy};
+use crate::attack::{AttackConfig, Reference};
+use crate::env::{EnvConfig, VecEnv};
 use crate::rl::checkpoint::{self, RngState};
-use crate::rl::ppo::{Agent, IterStats, ObsHook, Ppo, PpoConfig};
+use crate::rl::ppo::{Agent, Hooks, IterStats, Ppo, PpoConfig};
 use crate::rl::train::{run_loop, Learner, LoopSummary, RunOpts};
 use crate::rl::Rollout;
 use crate::seed::SeedKey;
@@ -111,9 +110,7 @@ impl DefenseConfig {
 
     /// The vector of `num_envs` envs this run trains on.
     pub fn build_env(&self, num_envs: usize, threads: usize) -> Result<VecEnv> {
-        let root = SeedKey::root(self.seed);
-        let eb = EnvBuilder::new(self.terrain, &root.child("terrain")).config(self.env.clone());
-        VecEnvBuilder::new(eb, num_envs, root.child("env")).threads(threads).build()
+        crate::rl::vecenv::build_env(self.seed, self.terrain, &self.env, num_envs, threads)
     }
 }
 
@@ -133,6 +130,10 @@ pub struct AgmrHook {
 impl AgmrHook {
     pub fn new(policy: AgmrPolicy, attack: AttackConfig, rng: ChaCha8Rng, update_normaliser: bool) -> Result<Self> {
         attack.validate()?;
+        ensure!(
+            attack.reference == Reference::Mean || attack.agmr_sample_action,
+            "defense.attack.reference: the defence's reference action is set by agmr_sample_action (reference must stay Mean)"
+        );
         Ok(AgmrHook { policy, attack, rng, update_normaliser, rows: 0, beta_sum: 0.0, mask_sum: 0.0, eta_sum: 0.0 })
     }
 
@@ -149,16 +150,15 @@ impl AgmrHook {
     }
 }
 
-impl ObsHook for AgmrHook {
-    fn transform(&mut self, policy: &GaussianPolicy, obs: Vec<f32>) -> Result<Vec<f32>> {
-        let d = self.policy.obs_dim();
+impl Hooks<Agent> for AgmrHook {
+    fn observe(&mut self, learner: &Agent, obs: Vec<f32>) -> Result<Vec<f32>> {
+        let (d, policy) = (self.policy.obs_dim(), &learner.policy);
         ensure!(
             d == policy.mean.input_dim(),
             "the adversary's mask network has width {d}, the victim observes {}",
             policy.mean.input_dim()
         );
-        let logits = self.policy.logits(&obs);
-        let st = agmr_step(policy, &logits, &obs, &self.attack, &mut self.rng);
+        let st = agmr::step(policy, &self.policy.probs(&obs), &obs, &self.attack, &mut self.rng);
         self.rows += st.beta.len() as u64;
         self.beta_sum += st.beta.iter().map(|&b| b as f64).sum::<f64>();
         for i in 0..obs.len() {
@@ -257,7 +257,7 @@ impl Learner for Defense {
     }
     fn iterate<R: Rollout>(&mut self, env: &mut R, stop_at: Option<usize>) -> Result<DefenseStats> {
         self.hook.take_stats();
-        let ppo = self.ppo.iterate_with(env, stop_at, Some(&mut self.hook))?;
+        let ppo = self.ppo.iterate_with(env, &mut self.hook, stop_at)?;
         let (beta, mask_frac, eta_abs) = self.hook.take_stats();
         Ok(DefenseStats { ppo, beta, mask_frac, eta_abs })
     }

@@ -281,7 +281,7 @@ pub fn build_attack(
     let policy = match (adversary, name) {
         (Some(p), "agmr") => {
             let (policy, trained) =
-                crate::rl::adversary::load_agmr_policy_config(p).with_context(|| format!("loading the adversary {}", p.display()))?;
+                crate::adversary::load_agmr_policy_config(p).with_context(|| format!("loading the adversary {}", p.display()))?;
             if let Some(t) = trained {
                 cfg = crate::attack::AttackConfig { eps, ..t.attack };
             }

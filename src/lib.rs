@@ -3,6 +3,8 @@
 //! The modules follow the pipeline: robot and terrain -> environment ->
 //! networks and PPO -> attacks -> defence -> evaluation -> specs and reports.
 
+pub mod adversary;
+pub mod artifacts;
 pub mod attack;
 pub mod defense;
 pub mod diff;

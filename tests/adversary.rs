@@ -10,19 +10,19 @@ mod common;
 
 use common::toy::PointMass;
 
-use agmr_repro::attack::agmr::{bernoulli_log_prob, AgmrPolicy};
+use agmr_repro::adversary::{bernoulli_log_prob_t, MaskAgent};
+use agmr_repro::adversary::{
+    load_agmr_policy, mlp_to_agmr_policy, run_adversary, train_adversary, Adversary, AdversaryConfig, AdversaryStats,
+};
+use agmr_repro::attack::agmr::{self, bernoulli_log_prob, AgmrPolicy};
 use agmr_repro::attack::{self, AttackConfig};
 use agmr_repro::defense::{defend, run_defense, DefenseConfig};
 use agmr_repro::env::EnvConfig;
 use agmr_repro::nn::dev;
-use agmr_repro::nn::mlp::GaussianPolicy;
 use agmr_repro::nn::mlp::Mlp;
 use agmr_repro::nn::Mat;
-use agmr_repro::rl::adversary::{
-    agmr_step, bernoulli_log_prob_t, load_agmr_policy, mlp_to_agmr_policy, run_adversary, train_adversary, Adversary, AdversaryConfig,
-    AdversaryStats,
-};
-use agmr_repro::rl::ppo::{Agent, ObsHook, Ppo, PpoConfig};
+use agmr_repro::rl::head::Head;
+use agmr_repro::rl::ppo::{Agent, Hooks, Plain, Ppo, PpoConfig};
 use agmr_repro::rl::train::RunOpts;
 use agmr_repro::seed::SeedKey;
 use dfdx::prelude::*;
@@ -70,7 +70,7 @@ fn strip_log(dir: &Path) -> Vec<String> {
 
 fn mask_mlp(seed: u64, d: usize) -> Mlp {
     let (v, _) = victim(d, 2, seed);
-    Adversary::new(&AdversaryConfig { mask_out_gain: 1.4, ..AdversaryConfig::default() }, v, &SeedKey::root(seed)).unwrap().mask
+    Adversary::new(&AdversaryConfig { mask_out_gain: 1.4, ..AdversaryConfig::default() }, v, &SeedKey::root(seed)).unwrap().mask().clone()
 }
 
 // ------------------------------------------------------------------ numerics
@@ -117,8 +117,9 @@ fn log_prob_op_matches_the_rollout_formula_and_its_gradient() {
 
 #[test]
 fn training_attack_equals_the_evaluation_attack() {
-    // The rollout's AGMR step and attack::build("agmr").perturb with the same
-    // stream and network give the same bits (mask, beta and s + eta).
+    // Adversary training's AGMR step (the mask head's draw, then
+    // agmr::step_masked on the same stream) and attack::build("agmr").perturb
+    // with the same stream and network give the same bits (mask, beta and s + eta).
     let (v, _) = victim(34, 12, 3);
     let mlp = mask_mlp(4, 34);
     let pol = mlp_to_agmr_policy(&mlp).unwrap();
@@ -130,7 +131,10 @@ fn training_attack_equals_the_evaluation_attack() {
         let rng = SeedKey::root(10).stream("attack");
         let mut a = attack::build("agmr", &cfg, rng.clone(), Some(pol.clone())).unwrap();
         let p = a.perturb(&v.policy, &s);
-        let st = agmr_step(&v.policy, &mlp.infer(&s, n), &s, &cfg, &mut rng.clone());
+        let head = MaskAgent { mask: mlp.clone(), value: mask_mlp(5, 1), norm: v.norm.clone() };
+        let mut rng = rng.clone();
+        let (mask, _) = head.sample(&head.outputs(&s, n), n, &mut rng);
+        let st = agmr::step_masked(&v.policy, mask, &s, &cfg, &mut rng);
         assert_eq!(p.obs, st.obs);
         assert_eq!(p.mask.unwrap(), st.mask);
         assert_eq!(p.beta.unwrap(), st.beta);
@@ -148,7 +152,7 @@ fn ppo_ratio_is_exactly_one_before_the_first_update() {
     let b = a.collect(&mut env, &mut st, None).unwrap();
     let rows = b.log_prob.len();
     let x: Mat = dev().tensor_from_vec(b.obs.clone(), (rows, 4));
-    let lp = bernoulli_log_prob_t(a.mask.forward(x.leaky_trace(), false), &b.masks);
+    let lp = bernoulli_log_prob_t(a.mask().forward(x.leaky_trace(), false), &b.actions);
     assert_eq!(lp.as_vec(), b.log_prob);
     assert!(st.mask_frac > 0.0 && st.mask_frac < 1.0 && st.beta >= 0.5, "{st:?}");
 }
@@ -259,9 +263,12 @@ fn adversary_resume_after_kill_is_bit_exact() {
 
 /// A hook that changes nothing must leave PPO's bits alone.
 struct Identity;
-impl ObsHook for Identity {
-    fn transform(&mut self, _: &GaussianPolicy, obs: Vec<f32>) -> anyhow::Result<Vec<f32>> {
+impl Hooks<Agent> for Identity {
+    fn observe(&mut self, _: &Agent, obs: Vec<f32>) -> anyhow::Result<Vec<f32>> {
         Ok(obs)
+    }
+    fn actuate(&mut self, _: &[f32], _: &[f32], action: &[f32], _: &mut rand_chacha::ChaCha8Rng) -> anyhow::Result<Vec<f32>> {
+        Ok(action.to_vec())
     }
 }
 
@@ -271,8 +278,8 @@ fn identity_hook_keeps_ppo_bits() {
     let key = SeedKey::root(5);
     let mut a = Ppo::new(&cfg, 4, 2, &key).unwrap();
     let mut b = Ppo::new(&cfg, 4, 2, &key).unwrap();
-    let sa = a.iterate(&mut PointMass::new(3, 10, 1), None).unwrap();
-    let sb = b.iterate_with(&mut PointMass::new(3, 10, 1), None, Some(&mut Identity)).unwrap();
+    let sa = a.iterate_with(&mut PointMass::new(3, 10, 1), &mut Plain, None).unwrap();
+    let sb = b.iterate_with(&mut PointMass::new(3, 10, 1), &mut Identity, None).unwrap();
     assert_eq!(a.agent.hash(), b.agent.hash());
     assert_eq!(sa, sb);
 }

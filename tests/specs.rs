@@ -308,7 +308,7 @@ fn a_committed_victim_is_imported_by_its_sha256() {
         assert_eq!(s.inputs[0].stage, "import-victim-flat", "{} reads {}", s.name, s.inputs[0].stage);
     }
     // The committed victim walks: the clean evaluation has no fall in 40 steps.
-    let clean: agmr_repro::stage::exec::EvalOutput = ron::from_str(&read(&out.join("stages/eval-flat-original-none/summary.ron"))).unwrap();
+    let clean: agmr_repro::artifacts::EvalOutput = ron::from_str(&read(&out.join("stages/eval-flat-original-none/summary.ron"))).unwrap();
     assert_eq!(clean.f, 0);
 
     // A changed file is refused, by stage and file.

@@ -389,6 +389,37 @@ pub fn agmr_apply(obs: &[f32], g: &[f32], mask: &[f32], params: &AgmrParams, dim
     (adv, beta)
 }
 
+/// One AGMR perturbation, its mask and beta.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AgmrStep {
+    /// The binary mask M, n * obs_dim (0.0 / 1.0).
+    pub mask: Vec<f32>,
+    /// `s + eta`, n * obs_dim.
+    pub obs: Vec<f32>,
+    /// beta per row.
+    pub beta: Vec<f32>,
+}
+
+/// The one AGMR step every user of the attack takes (evaluation, adversary
+/// training, the defence): the mask from the probabilities `probs` (drawn
+/// from `rng` when `cfg.agmr_sample`, else the mode), then [`step_masked`].
+pub fn step(victim: &dyn Victim, probs: &[f32], obs: &[f32], cfg: &AttackConfig, rng: &mut ChaCha8Rng) -> AgmrStep {
+    let mask = if cfg.agmr_sample { sample_mask(probs, rng) } else { mode_mask(probs) };
+    step_masked(victim, mask, obs, cfg, rng)
+}
+
+/// The AGMR step after the mask: the s' noise, then the reference action
+/// (its noise with a sampled reference), both from `rng` in that order,
+/// then Eqs. 6-10. Adversary training draws the mask itself (its PPO
+/// action) from the same stream just before.
+pub fn step_masked(victim: &dyn Victim, mask: Vec<f32>, obs: &[f32], cfg: &AttackConfig, rng: &mut ChaCha8Rng) -> AgmrStep {
+    let n = rows(victim, obs);
+    let noise = normals(rng, n * victim.obs_dim());
+    let action = super::reference(victim, obs, cfg.agmr_reference(), rng);
+    let (obs, beta) = agmr_perturb(victim, obs, &action, &mask, &noise, &cfg.agmr_params());
+    AgmrStep { mask, obs, beta }
+}
+
 /// The AGMR attack: a mask network plus its random stream.
 pub struct Agmr {
     cfg: AttackConfig,
@@ -419,16 +450,12 @@ impl Attack for Agmr {
     }
 
     fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {
-        let n = rows(victim, obs);
-        let d = victim.obs_dim();
-        assert_eq!(self.policy.obs_dim(), d, "AGMR mask network width does not match the victim's obs_dim");
+        rows(victim, obs);
+        assert_eq!(self.policy.obs_dim(), victim.obs_dim(), "AGMR mask network width does not match the victim's obs_dim");
         // The mask network sees the observation as the victim's networks do
         // (normalised), whatever units the attack works in.
         let probs = self.policy.probs(&victim.features(obs));
-        let mask = if self.cfg.agmr_sample { sample_mask(&probs, &mut self.rng) } else { mode_mask(&probs) };
-        let noise = normals(&mut self.rng, n * d);
-        let action = super::reference(victim, obs, self.cfg.agmr_reference(), &mut self.rng);
-        let (adv, beta) = agmr_perturb(victim, obs, &action, &mask, &noise, &self.cfg.agmr_params());
-        Perturbation { obs: adv, beta: Some(beta), mask: Some(mask) }
+        let st = step(victim, &probs, obs, &self.cfg, &mut self.rng);
+        Perturbation { obs: st.obs, beta: Some(st.beta), mask: Some(st.mask) }
     }
 }

@@ -1,7 +1,7 @@
 //! `repro train-adversary` and `repro defend`.
 
+use agmr_repro::adversary::{train_adversary, AdversaryConfig};
 use agmr_repro::defense::{defend, DefenseConfig};
-use agmr_repro::rl::adversary::{train_adversary, AdversaryConfig};
 use anyhow::Context;
 use clap::Args;
 use std::path::PathBuf;

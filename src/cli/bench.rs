@@ -4,7 +4,6 @@
 use agmr_repro::attack::{self, AttackConfig};
 use agmr_repro::env::{ACT_DIM, OBS_DIM};
 use agmr_repro::nn::mlp::{Act, GaussianPolicy, MlpBuilder};
-use agmr_repro::rl::ppo::IterStats;
 use agmr_repro::rl::{Rollout, Transition};
 use agmr_repro::seed::SeedKey;
 use agmr_repro::terrain::TerrainKind;
@@ -227,7 +226,7 @@ fn report(terrain: TerrainKind, from: Option<PathBuf>, samples: usize, threads: 
 /// `repro bench ppo`: where a victim PPO iteration's time goes.
 pub fn ppo(args: BenchPpoArgs) -> anyhow::Result<()> {
     let (a, from) = (args.size, args.from);
-    use agmr_repro::rl::{checkpoint, ppo::Ppo, train::learner_key, vecenv::TrainConfig};
+    use agmr_repro::rl::{checkpoint, ppo::Plain, ppo::Ppo, train::learner_key, vecenv::TrainConfig};
     let threads = super::threads(a.threads);
     let mut cfg = TrainConfig { terrain: a.terrain, ..TrainConfig::default() };
     cfg.ppo.num_envs = a.envs;
@@ -244,8 +243,8 @@ pub fn ppo(args: BenchPpoArgs) -> anyhow::Result<()> {
         &mut ppo,
         &mut env,
         (a.iterations, samples, threads),
-        |p, e| p.collect(e, &mut IterStats::default(), None),
-        |p, b| p.update(b, &mut IterStats::default()),
+        |p, e| p.rollout(e, &mut Plain, None).map(|(b, _)| b),
+        |p, b| p.learn(b).map(drop),
     )?;
     report(a.terrain, from, samples, threads, its)
 }
@@ -263,7 +262,7 @@ pub struct BenchAdversaryArgs {
 /// ("policy" is the victim's forward passes, the attack's gradients and the
 /// mask network during collection).
 pub fn adversary(args: BenchAdversaryArgs) -> anyhow::Result<()> {
-    use agmr_repro::rl::adversary::{adversary_key, Adversary, AdversaryConfig, AdversaryStats};
+    use agmr_repro::adversary::{adversary_key, Adversary, AdversaryConfig, AdversaryStats};
     let (a, victim) = (args.size, args.victim);
     let threads = super::threads(a.threads);
     let cfg = AdversaryConfig { terrain: a.terrain, num_envs: a.envs, steps: a.steps, ..AdversaryConfig::default() };

@@ -5,11 +5,11 @@
 
 pub mod figures;
 
+use crate::artifacts::{eval_key, eval_name, read_summary, Claim, Curve, EvalOutput, StageInput, CURVE};
 use crate::attack::EpsUnits;
 use crate::eval::Measure;
+use crate::spec::StageKind;
 use crate::spec::{Plan, RenderKind, VictimKind};
-use crate::stage::exec::{eval_key, eval_outputs, Claim, Ctx, Curve, EvalOutput, CURVE};
-use crate::stage::{stage_dir, StageRecord};
 use crate::stats::{self, Bootstrap, Interval, StatsError, Verdict};
 use crate::terrain::TerrainKind;
 use anyhow::{Context, Result};
@@ -135,24 +135,18 @@ fn ci_note(plan: &Plan) -> String {
     )
 }
 
-/// Renders `kind` into `dir`; returns the files written.
-pub fn render(kind: RenderKind, plan: &Plan, ctx: &Ctx, inputs: &[String], dir: &Path) -> Result<Vec<String>> {
-    let records: Vec<StageRecord> = inputs
-        .iter()
-        .map(|n| {
-            let p = stage_dir(ctx.run, n).join("stage.ron");
-            let t = std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
-            ron::from_str(&t).with_context(|| format!("bad {}", p.display()))
-        })
-        .collect::<Result<_>>()?;
-    let evals = eval_outputs(ctx.run, &records)?;
+/// Renders `kind` from its input stages `inputs` (graph order) into `dir`;
+/// returns the files written. It reads only the inputs' stored files.
+pub fn render(kind: RenderKind, plan: &Plan, inputs: &[StageInput], dir: &Path) -> Result<Vec<String>> {
+    let evals: Vec<EvalOutput> =
+        inputs.iter().filter(|i| i.kind == StageKind::Evaluate).map(|i| read_summary(&i.dir)).collect::<Result<_>>()?;
     let name = kind.name();
     let (tables, figure) = match kind {
         RenderKind::Table1 => (vec![table1(plan)?], None),
         RenderKind::Table2 => (table2(plan, &evals), None),
-        RenderKind::Fig1 => fig1(plan, ctx.run, &evals)?,
-        RenderKind::Fig3 => fig3(plan, ctx.run, &records)?,
-        RenderKind::Fig4 => fig4(plan, ctx.run, &evals)?,
+        RenderKind::Fig1 => fig1(plan, inputs, &evals)?,
+        RenderKind::Fig3 => fig3(plan, inputs)?,
+        RenderKind::Fig4 => fig4(plan, inputs, &evals)?,
         RenderKind::Fig5 => fig5(plan, &evals)?,
         RenderKind::Fig6 => fig6(plan, &evals),
         RenderKind::Sensitivity => sensitivity(plan, &evals),
@@ -160,8 +154,8 @@ pub fn render(kind: RenderKind, plan: &Plan, ctx: &Ctx, inputs: &[String], dir: 
     let mut files = Vec::new();
     let md: String = tables.iter().map(|t| t.md()).collect::<Vec<_>>().join("\n");
     let tex: String = tables.iter().map(|t| t.tex()).collect::<Vec<_>>().join("\n");
-    crate::stage::write(&dir.join(format!("{name}.md")), md.as_bytes())?;
-    crate::stage::write(&dir.join(format!("{name}.tex")), tex.as_bytes())?;
+    crate::nn::io::write_atomic(&dir.join(format!("{name}.md")), md.as_bytes())?;
+    crate::nn::io::write_atomic(&dir.join(format!("{name}.tex")), tex.as_bytes())?;
     files.push(format!("{name}.md"));
     files.push(format!("{name}.tex"));
     if let Some(fig) = figure {
@@ -472,16 +466,17 @@ fn table2(plan: &Plan, evals: &[EvalOutput]) -> Vec<Table> {
 }
 
 /// The records.csv of an evaluation, as columns.
-fn read_records(run: &Path, e: &EvalOutput) -> Result<Curve> {
-    let name = crate::stage::eval_name(e.terrain, e.victim, &e.attack, e.eps, &e.units);
-    Curve::read(&stage_dir(run, &name).join("records.csv"))
+fn read_records(inputs: &[StageInput], e: &EvalOutput) -> Result<Curve> {
+    let name = eval_name(e.terrain, e.victim, &e.attack, e.eps, &e.units);
+    let input = inputs.iter().find(|i| i.name == name).with_context(|| format!("the render does not read the stage {name}"))?;
+    Curve::read(&input.dir.join("records.csv"))
 }
 
-fn fig1(plan: &Plan, run: &Path, evals: &[EvalOutput]) -> Result<(Vec<Table>, Option<Figure>)> {
+fn fig1(plan: &Plan, inputs: &[StageInput], evals: &[EvalOutput]) -> Result<(Vec<Table>, Option<Figure>)> {
     let t = plan.terrains[0];
     let e =
         find(evals, t, VictimKind::Original, "agmr", first_eps(plan)).context("fig1 needs an AGMR evaluation of the original victim")?;
-    let rec = read_records(run, e)?;
+    let rec = read_records(inputs, e)?;
     let episode = rec.column("episode").unwrap_or_default();
     let n = episode.iter().filter(|&&k| k == 0.0).count();
     // |eta| per dimension over the steps of episode 0, in bins of at most 100 columns.
@@ -547,14 +542,14 @@ fn fig1(plan: &Plan, run: &Path, evals: &[EvalOutput]) -> Result<(Vec<Table>, Op
     Ok((vec![table], Some(fig)))
 }
 
-fn fig3(plan: &Plan, run: &Path, records: &[StageRecord]) -> Result<(Vec<Table>, Option<Figure>)> {
+fn fig3(plan: &Plan, inputs: &[StageInput]) -> Result<(Vec<Table>, Option<Figure>)> {
     let mut panels = Vec::new();
     let mut rows = Vec::new();
-    for (kind, title) in [(crate::spec::StageKind::TrainVictim, "victim"), (crate::spec::StageKind::TrainAdversary, "AGMR adversary")] {
+    for (kind, title) in [(StageKind::TrainVictim, "victim"), (StageKind::TrainAdversary, "AGMR adversary")] {
         let mut series = Vec::new();
         let mut ylabel = String::from("reward per step");
-        for r in records.iter().filter(|r| r.kind == kind) {
-            let c = Curve::read(&stage_dir(run, &r.name).join(CURVE))?;
+        for r in inputs.iter().filter(|r| r.kind == kind) {
+            let c = Curve::read(&r.dir.join(CURVE))?;
             // The victim's reward per step; the adversary's own reward.
             let col = ["reward_per_step", "adv_reward_per_step"]
                 .iter()
@@ -588,7 +583,7 @@ fn fig3(plan: &Plan, run: &Path, records: &[StageRecord]) -> Result<(Vec<Table>,
     Ok((vec![table], Some(Figure { title: "Training trajectories".into(), cols, panels })))
 }
 
-fn fig4(plan: &Plan, run: &Path, evals: &[EvalOutput]) -> Result<(Vec<Table>, Option<Figure>)> {
+fn fig4(plan: &Plan, inputs: &[StageInput], evals: &[EvalOutput]) -> Result<(Vec<Table>, Option<Figure>)> {
     let t = plan.terrains[0];
     let eps = first_eps(plan);
     let mut height = Vec::new();
@@ -597,7 +592,7 @@ fn fig4(plan: &Plan, run: &Path, evals: &[EvalOutput]) -> Result<(Vec<Table>, Op
     let mut rows = Vec::new();
     for a in &plan.evaluate.attacks {
         let Some(e) = find(evals, t, VictimKind::Original, a, eps) else { continue };
-        let rec = read_records(run, e)?;
+        let rec = read_records(inputs, e)?;
         let ep = rec.column("episode").unwrap_or_default();
         let pick = |c: &str| -> Vec<(f64, f64)> {
             let v = rec.column(c).unwrap_or_default();
@@ -874,8 +869,8 @@ pub fn claims(plan: &Plan, evals: &[EvalOutput]) -> Result<Vec<Claim>, StatsErro
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::artifacts::EvalOutput;
     use crate::eval::EpisodeResult;
-    use crate::stage::exec::EvalOutput;
 
     /// table2's smoke plan on flat with `attacks` at `eps` for `victims`.
     fn plan(attacks: &[&str], eps: &[f32], victims: &[VictimKind]) -> Plan {

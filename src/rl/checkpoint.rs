@@ -10,8 +10,11 @@
 //! replaced atomically after the checkpoint is written, so a kill at any
 //! moment leaves `latest` pointing at a whole file. The two newest are kept.
 
+use super::head::Head;
 use super::ppo::{Ppo, PpoConfig};
+use crate::nn::adam::Adam;
 use crate::nn::io::{self, Named};
+use crate::nn::mlp::Param;
 use anyhow::{bail, Context, Result};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -72,14 +75,41 @@ pub fn save(path: &Path, ppo: &Ppo, iteration: u64, env_state: Vec<u64>) -> Resu
     save_with(path, ppo, iteration, env_state, None)
 }
 
+/// The tensors of every learner's checkpoint: the parameters, then Adam's
+/// moments `adam.m.<name>` and `adam.v.<name>` of each in turn.
+pub fn learner_tensors(params: &[&Param], adam: &Adam) -> Vec<Named> {
+    let mut t: Vec<Named> = params.iter().map(|p| Named::from_param(p)).collect();
+    for (k, p) in params.iter().enumerate() {
+        t.push(Named::f32(format!("adam.m.{}", p.name), p.shape.clone(), adam.state.m[k].clone()));
+        t.push(Named::f32(format!("adam.v.{}", p.name), p.shape.clone(), adam.state.v[k].clone()));
+    }
+    t
+}
+
+/// Restores what [`learner_tensors`] wrote into `agent` and `adam`, with
+/// Adam's step count and the bit patterns of its two beta powers.
+pub fn restore_learner(
+    l: &io::Loaded,
+    agent: &mut impl Head,
+    adam: &mut Adam,
+    (t, beta1_pow_bits, beta2_pow_bits): (u64, u64, u64),
+) -> Result<()> {
+    l.into_params(&mut agent.params_mut())?;
+    let names: Vec<(String, Vec<usize>)> = agent.params().iter().map(|p| (p.name.clone(), p.shape.clone())).collect();
+    for (k, (name, shape)) in names.iter().enumerate() {
+        adam.state.m[k] = l.f32(&format!("adam.m.{name}"), shape)?.to_vec();
+        adam.state.v[k] = l.f32(&format!("adam.v.{name}"), shape)?.to_vec();
+    }
+    adam.state.t = t;
+    adam.state.beta1_pow = f64::from_bits(beta1_pow_bits);
+    adam.state.beta2_pow = f64::from_bits(beta2_pow_bits);
+    Ok(())
+}
+
 /// [`save`] with a stage's own state `extra` (RON) in the metadata.
 pub fn save_with(path: &Path, ppo: &Ppo, iteration: u64, env_state: Vec<u64>, extra: Option<String>) -> Result<String> {
     let a = &ppo.agent;
-    let mut t: Vec<Named> = a.params().iter().map(|p| Named::from_param(p)).collect();
-    for (k, p) in a.params().iter().enumerate() {
-        t.push(Named::f32(format!("adam.m.{}", p.name), p.shape.clone(), ppo.adam.state.m[k].clone()));
-        t.push(Named::f32(format!("adam.v.{}", p.name), p.shape.clone(), ppo.adam.state.v[k].clone()));
-    }
+    let mut t = learner_tensors(&a.params(), &ppo.adam);
     let d = a.obs_dim();
     t.push(Named::f64("obs_mean", vec![d], a.norm.mean.clone()));
     t.push(Named::f64("obs_var", vec![d], a.norm.var.clone()));
@@ -119,21 +149,13 @@ pub fn load_into_with(path: &Path, ppo: &mut Ppo) -> Result<(u64, Vec<u64>, Opti
     if meta.config != ppo.cfg {
         bail!("{}: the checkpoint was made with other PPO settings; resume with the original config", path.display());
     }
-    l.into_params(&mut ppo.agent.params_mut())?;
-    let names: Vec<(String, Vec<usize>)> = ppo.agent.params().iter().map(|p| (p.name.clone(), p.shape.clone())).collect();
-    for (k, (name, shape)) in names.iter().enumerate() {
-        ppo.adam.state.m[k] = l.f32(&format!("adam.m.{name}"), shape)?.to_vec();
-        ppo.adam.state.v[k] = l.f32(&format!("adam.v.{name}"), shape)?.to_vec();
-    }
+    restore_learner(&l, &mut ppo.agent, &mut ppo.adam, (meta.adam_t, meta.beta1_pow_bits, meta.beta2_pow_bits))?;
     let d = ppo.agent.obs_dim();
     ppo.agent.norm.mean = l.f64("obs_mean", &[d])?.to_vec();
     ppo.agent.norm.var = l.f64("obs_var", &[d])?.to_vec();
     ppo.agent.norm.count = f64::from_bits(meta.obs_count_bits);
     ppo.lr = f64::from_bits(meta.lr_bits);
     ppo.adam.lr = ppo.lr;
-    ppo.adam.state.t = meta.adam_t;
-    ppo.adam.state.beta1_pow = f64::from_bits(meta.beta1_pow_bits);
-    ppo.adam.state.beta2_pow = f64::from_bits(meta.beta2_pow_bits);
     meta.act_rng.restore(&mut ppo.act_rng, "action")?;
     meta.shuffle_rng.restore(&mut ppo.shuffle_rng, "shuffle")?;
     Ok((meta.iteration, meta.env_state, meta.extra))

@@ -7,9 +7,9 @@
 // order of every result-bearing sum.
 #![allow(clippy::assign_op_pattern)]
 
-pub mod adversary;
 pub mod checkpoint;
 pub mod gae;
+pub mod head;
 pub mod normaliser;
 pub mod ppo;
 pub mod train;

@@ -9,8 +9,10 @@
 //! is applied after the update, as raisim's runner does.
 
 use super::gae::{gae, normalise_advantages};
+use super::head::Head;
 use super::normaliser::Normaliser;
 use super::Rollout;
+use super::Transition;
 use crate::nn::adam::{clip_grad_norm, Adam};
 use crate::nn::mlp::{Act, GaussianPolicy, Mlp, MlpBuilder, Param};
 use crate::nn::{dev, io, ops, Mat, Vec1};
@@ -18,9 +20,7 @@ use crate::seed::SeedKey;
 use anyhow::{bail, Context, Result};
 use dfdx::prelude::*;
 use rand::seq::SliceRandom;
-use rand::Rng;
 use rand_chacha::ChaCha8Rng;
-use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -57,8 +57,13 @@ pub struct PpoConfig {
     pub value_coef: f32,
     /// Weight of the entropy bonus.
     pub entropy_coef: f32,
-    /// Global gradient-norm clip.
+    /// Gradient-norm clip: of all parameters together (raisim), or see below.
     pub max_grad_norm: f32,
+    /// Clip the actor's and the critic's gradients each on its own (AGMR's
+    /// Algorithm 1 updates the mask and the value network separately);
+    /// written only when set, so the victims' files keep their bytes.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub clip_grad_per_network: bool,
     /// Clip the value loss as raisim does (`max` of clipped and unclipped).
     pub clip_value_loss: bool,
     /// Reward added on the step of a fall (the env's terminal reward).
@@ -93,6 +98,7 @@ impl Default for PpoConfig {
             value_coef: 0.5,
             entropy_coef: 0.0,
             max_grad_norm: 0.5,
+            clip_grad_per_network: false,
             clip_value_loss: true,
             fall_reward: -10.0,
             init_std: 1.0,
@@ -225,20 +231,53 @@ impl Agent {
 /// One iteration's samples, time-major (index t * num_envs + env).
 #[derive(Clone, Debug, Default)]
 pub struct Buffer {
+    /// What the learner saw: normalised observations (after any [`Hooks::observe`]).
     pub obs: Vec<f32>,
+    /// The learner's sampled actions (the victim's actions, the adversary's masks).
     pub actions: Vec<f32>,
-    pub mu: Vec<f32>,
-    /// The std the actions were drawn with (the same for every sample).
-    pub sigma: Vec<f32>,
+    /// The actor's outputs (the Gaussian's means, the mask's logits).
+    pub out: Vec<f32>,
+    /// [`Head::frozen`] at collection (the Gaussian's std, the same for every sample).
+    pub frozen: Vec<f32>,
     pub log_prob: Vec<f32>,
     pub values: Vec<f32>,
-    /// Learner reward: env reward + fall reward + gamma V(terminal) on a time-limit end.
+    /// Learner reward: [`Hooks::reward`] + fall reward + gamma V(terminal) on a time-limit end.
     pub rewards: Vec<f32>,
     pub dones: Vec<bool>,
     pub last_values: Vec<f32>,
 }
 
-/// What one iteration did, for the log.
+/// What one rollout saw of the env.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RolloutStats {
+    /// Mean env reward per step (before [`Hooks::reward`], fall reward and bootstrap).
+    pub reward_per_step: f64,
+    /// Mean forward velocity per step.
+    pub vx: f64,
+    /// Episodes ended by a fall.
+    pub falls: u64,
+    /// Mean length of the episodes that ended (NaN if none).
+    pub episode_len: f64,
+    /// RMS joint torque (N m) over the steps and joints (0 for an env that reports no step details).
+    pub torque_rms: f64,
+}
+
+/// What one update did.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct UpdateStats {
+    /// Mean over minibatches of the KL estimate.
+    pub kl: f64,
+    /// Learning rate after the update.
+    pub lr: f64,
+    /// Mean value loss over minibatches.
+    pub value_loss: f64,
+    /// Mean surrogate loss over minibatches.
+    pub surrogate_loss: f64,
+    /// Fraction of minibatch samples whose ratio was clipped.
+    pub clip_frac: f64,
+}
+
+/// What one victim PPO iteration did, for the log.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct IterStats {
     /// Mean env reward per step (without fall reward and bootstrap).
@@ -264,91 +303,134 @@ pub struct IterStats {
     pub torque_rms: f64,
 }
 
-/// The PPO learner: agent, optimiser, schedule and its random streams.
-pub struct Ppo {
+impl IterStats {
+    fn of(r: RolloutStats, u: UpdateStats, std: f64) -> Self {
+        IterStats {
+            reward_per_step: r.reward_per_step,
+            vx: r.vx,
+            falls: r.falls,
+            episode_len: r.episode_len,
+            kl: u.kl,
+            lr: u.lr,
+            std,
+            value_loss: u.value_loss,
+            surrogate_loss: u.surrogate_loss,
+            torque_rms: r.torque_rms,
+        }
+    }
+}
+
+/// What a learner changes in PPO's rollout, each method doing nothing by
+/// default: the defence attacks what the learner sees ([`Hooks::observe`]);
+/// the AGMR adversary turns its mask into the victim's action
+/// ([`Hooks::actuate`]) and is rewarded with the victim's loss
+/// ([`Hooks::reward`]).
+pub trait Hooks<A: Head> {
+    /// Whether the normaliser keeps updating its statistics (on the clean raw
+    /// observations) during this rollout; raisim's training does.
+    fn update_normaliser(&self) -> bool {
+        true
+    }
+    /// Replaces the normalised observations `obs` (n * obs_dim, one row per
+    /// env) before the actor and the critic see them and they are stored.
+    fn observe(&mut self, _agent: &A, obs: Vec<f32>) -> Result<Vec<f32>> {
+        Ok(obs)
+    }
+    /// The env's action width (the learner's own by default).
+    fn env_act_dim(&self, agent: &A) -> usize {
+        agent.act_dim()
+    }
+    /// The env's actions for the learner's sampled `action` on `obs` (actor
+    /// outputs `out`); `rng` is the learner's action stream, right after the
+    /// draws of the action.
+    fn actuate(&mut self, _obs: &[f32], _out: &[f32], action: &[f32], _rng: &mut ChaCha8Rng) -> Result<Vec<f32>> {
+        Ok(action.to_vec())
+    }
+    /// The learner's reward for a step (before its fall reward and bootstrap).
+    fn reward(&mut self, step: &Transition) -> Vec<f32> {
+        step.reward.clone()
+    }
+}
+
+/// The rollout as PPO does it, unchanged.
+pub struct Plain;
+impl<A: Head> Hooks<A> for Plain {}
+
+/// The PPO learner: the networks behind a [`Head`], the optimiser, the
+/// adaptive lr and the random streams. `Ppo` alone is the victim's.
+pub struct Ppo<A: Head = Agent> {
     pub cfg: PpoConfig,
-    pub agent: Agent,
+    pub agent: A,
     pub adam: Adam,
     /// Current learning rate of the adaptive schedule.
     pub lr: f64,
-    /// Action noise.
+    /// Action draws ([`Head::sample`], then [`Hooks::actuate`]'s).
     pub act_rng: ChaCha8Rng,
     /// Minibatch shuffling.
     pub shuffle_rng: ChaCha8Rng,
 }
 
 impl Ppo {
-    /// A fresh learner; streams `init`, `action`, `shuffle` of `key`.
+    /// A fresh victim learner; streams `init`, `action`, `shuffle` of `key`.
     pub fn new(cfg: &PpoConfig, obs_dim: usize, act_dim: usize, key: &SeedKey) -> Result<Self> {
         cfg.validate()?;
         let agent = Agent::new(cfg, obs_dim, act_dim, &mut key.stream("init"));
+        Ppo::with(cfg, agent, key.stream("action"), key.stream("shuffle"))
+    }
+
+    /// One PPO iteration whose rollout goes through `hooks`: collect, then update.
+    pub fn iterate_with<R: Rollout>(&mut self, env: &mut R, hooks: &mut dyn Hooks<Agent>, stop_at: Option<usize>) -> Result<IterStats> {
+        let (b, r) = self.rollout(env, hooks, stop_at)?;
+        let u = self.learn(&b)?;
+        Ok(IterStats::of(r, u, self.mean_std()))
+    }
+
+    /// The mean action std.
+    fn mean_std(&self) -> f64 {
+        let s = self.agent.policy.std.values();
+        s.iter().map(|&x| x as f64).sum::<f64>() / s.len() as f64
+    }
+}
+
+impl<A: Head> Ppo<A> {
+    /// A learner around `agent` (its parameters as they are), with fresh Adam moments.
+    pub fn with(cfg: &PpoConfig, agent: A, act_rng: ChaCha8Rng, shuffle_rng: ChaCha8Rng) -> Result<Self> {
+        cfg.validate()?;
         let sizes: Vec<usize> = agent.params().iter().map(|p| p.len()).collect();
-        Ok(Ppo {
-            cfg: cfg.clone(),
-            adam: Adam::new(&sizes, cfg.lr),
-            lr: cfg.lr,
-            agent,
-            act_rng: key.stream("action"),
-            shuffle_rng: key.stream("shuffle"),
-        })
+        Ok(Ppo { cfg: cfg.clone(), adam: Adam::new(&sizes, cfg.lr), lr: cfg.lr, agent, act_rng, shuffle_rng })
     }
 
-    /// Collects one rollout from `env`, which is reset first. `stop_at`
-    /// (tests only) fails after that many steps, as a kill would.
-    pub fn collect<R: Rollout>(&mut self, env: &mut R, stats: &mut IterStats, stop_at: Option<usize>) -> Result<Buffer> {
-        self.collect_with(env, stats, stop_at, None)
-    }
-
-    /// [`Ppo::collect`] with an optional [`ObsHook`]: after normalisation,
-    /// the hook replaces the normalised observations by what the policy sees
-    /// (the defence's attack); the buffer stores the replaced ones, so actor,
-    /// critic and update all see them. Without a hook the bits are those of
-    /// [`Ppo::collect`].
-    pub fn collect_with<R: Rollout>(
-        &mut self,
-        env: &mut R,
-        stats: &mut IterStats,
-        stop_at: Option<usize>,
-        mut hook: Option<&mut dyn ObsHook>,
-    ) -> Result<Buffer> {
-        let (n, od, ad) = (self.cfg.num_envs, self.agent.obs_dim(), self.agent.act_dim());
+    /// Collects one rollout from `env`, which is reset first, through
+    /// `hooks`. `stop_at` (tests only) fails after that many steps, as a
+    /// kill would.
+    pub fn rollout<R: Rollout>(&mut self, env: &mut R, hooks: &mut dyn Hooks<A>, stop_at: Option<usize>) -> Result<(Buffer, RolloutStats)> {
+        let (n, od, ad) = (self.cfg.num_envs, self.agent.obs_dim(), hooks.env_act_dim(&self.agent));
         if env.num_envs() != n || env.obs_dim() != od || env.act_dim() != ad {
             bail!("env has {} envs x ({}, {}), PPO expects {n} x ({od}, {ad})", env.num_envs(), env.obs_dim(), env.act_dim());
         }
-        let t_len = self.cfg.steps;
-        let mut b = Buffer::default();
-        let std = self.agent.policy.std.values();
+        let mut b = Buffer { frozen: self.agent.frozen(), ..Buffer::default() };
+        let mut stats = RolloutStats::default();
         let mut raw = env.reset_all()?;
         let mut ep_len = vec![0u64; n];
         let (mut ended, mut ended_len) = (0u64, 0u64);
         let (mut rsum, mut vxsum, mut tau2, mut tau_n) = (0.0f64, 0.0f64, 0.0f64, 0usize);
-        for t in 0..t_len {
+        for t in 0..self.cfg.steps {
             if stop_at == Some(t) {
                 bail!("stopped at step {t} (test hook)");
             }
             // raisim: observe(update_statistics=True) before every action.
-            let update = hook.as_ref().is_none_or(|h| h.update_normaliser());
-            let mut obs = self.agent.norm.observe(&raw, update);
-            if let Some(h) = hook.as_mut() {
-                obs = h.transform(&self.agent.policy, obs).with_context(|| format!("observation hook at step {t}"))?;
-                if obs.len() != n * od {
-                    bail!("observation hook returned {} values, expected {}", obs.len(), n * od);
-                }
+            let update = hooks.update_normaliser();
+            let obs = self.agent.norm_mut().observe(&raw, update);
+            let obs = hooks.observe(&self.agent, obs).with_context(|| format!("observation hook at step {t}"))?;
+            if obs.len() != n * od {
+                bail!("observation hook returned {} values, expected {}", obs.len(), n * od);
             }
-            let mu = self.agent.policy.mean.infer(&obs, n);
-            let mut act = vec![0.0f32; n * ad];
-            for k in 0..n * ad {
-                let z: f32 = self.act_rng.sample(StandardNormal);
-                act[k] = mu[k] + z * std[k % ad];
-            }
-            let lp = {
-                let mu_t: Mat = dev().tensor_from_vec(mu.clone(), (n, ad));
-                let a_t: Mat = dev().tensor_from_vec(act.clone(), (n, ad));
-                ops::data(&self.agent.policy.log_prob(mu_t, &a_t))
-            };
-            let values = self.agent.critic.infer(&obs, n);
-            let s = env.step(&act)?;
-            let mut r = s.reward.clone();
+            let out = self.agent.outputs(&obs, n);
+            let (act, lp) = self.agent.sample(&out, n, &mut self.act_rng);
+            let values = self.agent.critic().infer(&obs, n);
+            let env_act = hooks.actuate(&obs, &out, &act, &mut self.act_rng)?;
+            let s = env.step(&env_act)?;
+            let mut r = hooks.reward(&s);
             // Time-limit ends are bootstrapped from the critic at the terminal observation.
             let trunc: Vec<usize> = (0..n).filter(|&e| s.done[e] && !s.fell[e]).collect();
             if !trunc.is_empty() {
@@ -356,7 +438,7 @@ impl Ppo {
                 for &e in &trunc {
                     tob.extend_from_slice(&s.terminal_obs[e * od..(e + 1) * od]);
                 }
-                let v = self.agent.critic.infer(&self.agent.norm.normalise(&tob), trunc.len());
+                let v = self.agent.critic().infer(&self.agent.norm().normalise(&tob), trunc.len());
                 for (i, &e) in trunc.iter().enumerate() {
                     r[e] = r[e] + self.cfg.gamma * v[i];
                 }
@@ -381,7 +463,7 @@ impl Ppo {
             }
             b.obs.extend_from_slice(&obs);
             b.actions.extend_from_slice(&act);
-            b.mu.extend_from_slice(&mu);
+            b.out.extend_from_slice(&out);
             b.log_prob.extend_from_slice(&lp);
             b.values.extend_from_slice(&values);
             b.rewards.extend_from_slice(&r);
@@ -389,25 +471,24 @@ impl Ppo {
             raw = s.obs;
         }
         // The bootstrap of unfinished episodes (statistics are not updated on it).
-        b.last_values = self.agent.critic.infer(&self.agent.norm.normalise(&raw), n);
-        b.sigma = std;
-        let steps = (n * t_len) as f64;
+        b.last_values = self.agent.critic().infer(&self.agent.norm().normalise(&raw), n);
+        let steps = (n * self.cfg.steps) as f64;
         stats.reward_per_step = rsum / steps;
         stats.vx = vxsum / steps;
         stats.torque_rms = if tau_n > 0 { (tau2 / tau_n as f64).sqrt() } else { 0.0 };
         stats.episode_len = if ended > 0 { ended_len as f64 / ended as f64 } else { f64::NAN };
-        Ok(b)
+        Ok((b, stats))
     }
 
-    /// GAE, then `epochs` x `minibatches` Adam steps, then the std floor.
-    pub fn update(&mut self, b: &Buffer, stats: &mut IterStats) -> Result<()> {
+    /// GAE, then `epochs` x `minibatches` Adam steps, then [`Head::after_update`].
+    pub fn learn(&mut self, b: &Buffer) -> Result<UpdateStats> {
         let cfg = self.cfg.clone();
-        let (n, od, ad) = (cfg.num_envs, self.agent.obs_dim(), self.agent.act_dim());
-        let (mut adv, ret) = gae(&b.rewards, &b.values, &b.dones, &b.last_values, n, cfg.gamma, cfg.lambda);
+        let (od, ad) = (self.agent.obs_dim(), self.agent.act_dim());
+        let (mut adv, ret) = gae(&b.rewards, &b.values, &b.dones, &b.last_values, cfg.num_envs, cfg.gamma, cfg.lambda);
         normalise_advantages(&mut adv);
         let batch = b.rewards.len();
         let mb = batch / cfg.minibatches;
-        let (mut kl_sum, mut vl_sum, mut sl_sum, mut count) = (0.0f64, 0.0f64, 0.0f64, 0usize);
+        let (mut kl_sum, mut vl_sum, mut sl_sum, mut clipped, mut count) = (0.0f64, 0.0f64, 0.0f64, 0usize, 0usize);
         let mut idx: Vec<usize> = (0..batch).collect();
         for _epoch in 0..cfg.epochs {
             // raisim: SubsetRandomSampler (a fresh permutation per epoch), drop_last.
@@ -423,20 +504,17 @@ impl Ppo {
                     v
                 };
                 let obs_t: Mat = dev().tensor_from_vec(gather(&b.obs, od), (mb, od));
-                let act_t: Mat = dev().tensor_from_vec(gather(&b.actions, ad), (mb, ad));
-                let old_mu = gather(&b.mu, ad);
+                let old_out = gather(&b.out, ad);
                 let old_lp: Vec1 = dev().tensor_from_vec(gather(&b.log_prob, 1), (mb,));
                 let old_v: Vec1 = dev().tensor_from_vec(gather(&b.values, 1), (mb,));
                 let neg_adv: Vec1 = dev().tensor_from_vec(gather(&adv, 1).iter().map(|a| -a).collect(), (mb,));
                 let ret_t: Vec1 = dev().tensor_from_vec(gather(&ret, 1), (mb,));
 
-                let mu = self.agent.policy.mean.forward(obs_t.leaky_trace(), false);
-                let mu_now = ops::data(&mu);
-                let lp = self.agent.policy.log_prob(mu, &act_t);
-                let v = self.agent.critic.forward(obs_t.leaky_trace(), false).reshape_like(&(mb,));
+                let (out_now, lp) = self.agent.log_prob_t(&obs_t, &gather(&b.actions, ad));
+                let v = self.agent.critic().forward(obs_t.leaky_trace(), false).reshape_like(&(mb,));
 
                 // raisim: the KL estimate of this minibatch adapts the lr before the step.
-                let kl = kl_mean(&b.sigma, &old_mu, &self.agent.policy.std.values(), &mu_now, ad);
+                let kl = self.agent.kl(&b.frozen, &old_out, &out_now);
                 if let Some(target) = cfg.target_kl {
                     if kl > (target * 2.0) as f64 {
                         self.lr = (self.lr / cfg.lr_factor).max(cfg.lr_min);
@@ -447,6 +525,7 @@ impl Ppo {
 
                 // Clipped surrogate: mean(max(-A r, -A clamp(r, 1-c, 1+c))).
                 let ratio = ops::exp(lp - old_lp);
+                clipped += ops::data(&ratio).iter().filter(|&&r| (r - 1.0).abs() > cfg.clip).count();
                 let ratio_c = ratio.with_empty_tape().clamp(1.0 - cfg.clip, 1.0 + cfg.clip);
                 let surr = ratio * neg_adv.clone();
                 let surr_c = ratio_c * neg_adv;
@@ -464,13 +543,18 @@ impl Ppo {
                 let (sl, vl) = (surrogate.as_vec()[0], value_loss.as_vec()[0]);
                 let mut loss = surrogate + value_loss * cfg.value_coef;
                 if cfg.entropy_coef != 0.0 {
-                    // Entropy per sample = sum_j ln std_j + const, the same for every sample.
-                    let ent = ops::ln(self.agent.policy.std.t.retaped::<crate::nn::Tp>()).sum::<(), _>();
+                    let ent = self.agent.entropy_t().context("ppo: entropy_coef is set but this policy head has no entropy")?;
                     loss = loss - ent * cfg.entropy_coef;
                 }
                 let mut g = loss.backward();
                 let mut grads: Vec<Vec<f32>> = self.agent.params().iter().map(|p| ops::grad_of(&mut g, &p.t)).collect();
-                clip_grad_norm(&mut grads, cfg.max_grad_norm);
+                if cfg.clip_grad_per_network {
+                    let (actor, critic) = grads.split_at_mut(self.agent.actor_params());
+                    clip_grad_norm(actor, cfg.max_grad_norm);
+                    clip_grad_norm(critic, cfg.max_grad_norm);
+                } else {
+                    clip_grad_norm(&mut grads, cfg.max_grad_norm);
+                }
                 self.adam.lr = self.lr;
                 self.adam.step(&mut self.agent.params_mut(), &grads);
 
@@ -480,58 +564,13 @@ impl Ppo {
                 count += 1;
             }
         }
-        // raisim's runner: enforce_minimum_std after each update.
-        self.agent.policy.enforce_min_std(cfg.min_std);
-        stats.kl = kl_sum / count as f64;
-        stats.value_loss = vl_sum / count as f64;
-        stats.surrogate_loss = sl_sum / count as f64;
-        stats.lr = self.lr;
-        let s = self.agent.policy.std.values();
-        stats.std = s.iter().map(|&x| x as f64).sum::<f64>() / s.len() as f64;
-        Ok(())
+        self.agent.after_update(&cfg);
+        Ok(UpdateStats {
+            kl: kl_sum / count as f64,
+            lr: self.lr,
+            value_loss: vl_sum / count as f64,
+            surrogate_loss: sl_sum / count as f64,
+            clip_frac: clipped as f64 / (count * mb) as f64,
+        })
     }
-
-    /// One PPO iteration: collect, then update.
-    pub fn iterate<R: Rollout>(&mut self, env: &mut R, stop_at: Option<usize>) -> Result<IterStats> {
-        self.iterate_with(env, stop_at, None)
-    }
-
-    /// One PPO iteration whose rollout goes through `hook` ([`Ppo::collect_with`]).
-    pub fn iterate_with<R: Rollout>(&mut self, env: &mut R, stop_at: Option<usize>, hook: Option<&mut dyn ObsHook>) -> Result<IterStats> {
-        let mut stats = IterStats::default();
-        let b = self.collect_with(env, &mut stats, stop_at, hook)?;
-        self.update(&b, &mut stats)?;
-        Ok(stats)
-    }
-}
-
-/// A change of what the learner's policy sees during a rollout: the
-/// defence's attack on the normalised observations (src/defense.rs).
-pub trait ObsHook {
-    /// Replaces the normalised observations `obs` (n * obs_dim, one row per
-    /// env) before `policy` and the critic see them and they are stored.
-    fn transform(&mut self, policy: &GaussianPolicy, obs: Vec<f32>) -> Result<Vec<f32>>;
-    /// Whether the normaliser keeps updating its statistics (on the clean
-    /// raw observations) during this rollout; raisim's training does.
-    fn update_normaliser(&self) -> bool {
-        true
-    }
-}
-
-/// raisim's KL estimate between the old and the new diagonal Gaussians, mean
-/// over rows: `sum_j ln(s/s_old + 1e-5) + (s_old^2 + (mu_old - mu)^2) / (2 s^2) - 0.5`
-/// (f32 per row with libm's log; rows summed in f64).
-fn kl_mean(old_sigma: &[f32], old_mu: &[f32], sigma: &[f32], mu: &[f32], ad: usize) -> f64 {
-    let rows = mu.len() / ad;
-    let mut tot = 0.0f64;
-    for i in 0..rows {
-        let mut k = 0.0f32;
-        for j in 0..ad {
-            let (s, so) = (sigma[j], old_sigma[j]);
-            let d = old_mu[i * ad + j] - mu[i * ad + j];
-            k = k + (libm::logf(s / so + 1e-5) + (so * so + d * d) / (2.0 * (s * s)) - 0.5);
-        }
-        tot += k as f64;
-    }
-    tot / rows as f64
 }

@@ -86,7 +86,7 @@ pub fn learner_key(seed: u64) -> SeedKey {
 
 /// What the run loop needs from a learner: one iteration at a time, a log
 /// row per iteration, checkpoints and the final result file. Victim PPO
-/// ([`Ppo`]), the AGMR adversary (`rl::adversary`) and the defence
+/// ([`Ppo`]), the AGMR adversary (`adversary`) and the defence
 /// (`defense`) all run through [`run_loop`].
 pub trait Learner {
     /// Per-iteration statistics.
@@ -146,7 +146,7 @@ impl Learner for Ppo {
         self.cfg.num_envs * self.cfg.steps
     }
     fn iterate<R: Rollout>(&mut self, env: &mut R, stop_at: Option<usize>) -> Result<IterStats> {
-        Ppo::iterate(self, env, stop_at)
+        self.iterate_with(env, &mut super::ppo::Plain, stop_at)
     }
     fn save_checkpoint(&self, path: &Path, iteration: u64, env_state: Vec<u64>) -> Result<String> {
         checkpoint::save(path, self, iteration, env_state)

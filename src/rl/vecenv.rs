@@ -41,6 +41,15 @@ impl Rollout for VecEnv {
     }
 }
 
+/// The `num_envs` envs every training stage of run `seed` steps (victim,
+/// adversary, defence): terrain from `root(seed)/terrain`, envs from
+/// `root(seed)/env`, `threads` for stepping.
+pub fn build_env(seed: u64, terrain: TerrainKind, env: &EnvConfig, num_envs: usize, threads: usize) -> Result<VecEnv> {
+    let root = SeedKey::root(seed);
+    let eb = EnvBuilder::new(terrain, &root.child("terrain")).config(env.clone());
+    VecEnvBuilder::new(eb, num_envs, root.child("env")).threads(threads).build()
+}
+
 /// A victim training run: the env, the terrain and the learner.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -80,9 +89,7 @@ impl TrainConfig {
     }
     /// The vector of envs this run trains on (`threads` for stepping).
     pub fn build_env(&self, threads: usize) -> Result<VecEnv> {
-        let root = SeedKey::root(self.seed);
-        let eb = EnvBuilder::new(self.terrain, &root.child("terrain")).config(self.env.clone());
-        VecEnvBuilder::new(eb, self.ppo.num_envs, root.child("env")).threads(threads).build()
+        build_env(self.seed, self.terrain, &self.env, self.ppo.num_envs, threads)
     }
 }
 

@@ -6,10 +6,10 @@
 //! configs is a compile error here until the spec carries it.
 
 use super::{Plan, Scale, Spec};
+use crate::adversary::{AdversaryConfig, VictimAction};
 use crate::attack::AttackConfig;
 use crate::defense::DefenseConfig;
 use crate::env::EnvConfig;
-use crate::rl::adversary::{AdversaryConfig, VictimAction};
 use crate::ronfile::{DataError, Parsed};
 use crate::terrain::TerrainKind;
 use serde::{Deserialize, Serialize};

@@ -178,7 +178,7 @@ pub fn audit(run: &Path, scope: &Scope, threads: usize, log: &mut dyn FnMut(&str
                 crate::stage::StageConfig::ImportVictim { victim } => Some(victim),
                 _ => None,
             };
-            match (want, rec.outputs.iter().find(|o| o.file == exec::POLICY)) {
+            match (want, rec.outputs.iter().find(|o| o.file == crate::artifacts::POLICY)) {
                 (Some(w), Some(o)) if w.sha256 == o.sha256 => Verdict::Verified,
                 _ => Verdict::Tampered("the imported policy is not the committed victim the plan names".into()),
             }

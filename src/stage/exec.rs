@@ -10,16 +10,14 @@
 
 use super::rollout::Rollouts;
 use super::{stage_dir, StageConfig, StageDef, StageRecord};
+use crate::artifacts::{eval_key, read_summary, Curve, EvalOutput, EvalRow, Results, StageInput, TrainingEnd, CURVE, POLICY, SUMMARY};
 use crate::attack;
 use crate::env::{EnvBuilder, OBS_DIM};
-use crate::eval::{self, Attacked, Controller, EpisodeResult, Intervals};
+use crate::eval::{self, Attacked, Controller};
 use crate::rl::ppo::Agent;
 use crate::seed::SeedKey;
-use crate::spec::{Plan, StageKind, VictimKind};
-use crate::stats::Verdict;
-use crate::terrain::TerrainKind;
+use crate::spec::{Plan, StageKind};
 use anyhow::{bail, Context, Result};
-use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// Where a stage runs.
@@ -41,17 +39,6 @@ impl Ctx<'_> {
         stage_dir(self.run, name)
     }
 }
-
-/// The key of every evaluation of a run with master seed `seed`: its
-/// episode seeds and its bootstrap stream.
-pub fn eval_key(seed: u64) -> SeedKey {
-    SeedKey::root(seed).child("eval")
-}
-
-/// The file a victim stage (TrainVictim or Defend) leaves its policy in.
-pub const POLICY: &str = "policy.safetensors";
-/// The training curve: log.csv without its wall-clock column.
-pub const CURVE: &str = "curve.csv";
 
 /// Computes `def` into `dir`; returns the output files (relative to `dir`).
 pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
@@ -126,17 +113,17 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
                 units: config.as_ref().map(|c| c.eps_units.clone()).unwrap_or_default(),
                 diagnostics: ctrl.inner.diagnostic_summary(),
             };
-            super::write(&dir.join("summary.ron"), ron::ser::to_string_pretty(&out, Default::default())?.as_bytes())?;
+            super::write(&dir.join(SUMMARY), ron::ser::to_string_pretty(&out, Default::default())?.as_bytes())?;
             let ro = Rollouts { obs_dim: OBS_DIM, episodes: ctrl.obs.iter().map(|e| e.concat()).collect() };
             super::write(&dir.join("rollout.bin"), &ro.to_bytes())?;
-            let mut files = vec!["summary.ron".to_string(), "rollout.bin".to_string()];
+            let mut files = vec![SUMMARY.to_string(), "rollout.bin".to_string()];
             if *record {
                 eval::write_records_csv(&dir.join("records.csv"), &steps, ctrl.inner.records.as_deref().unwrap_or(&[]))?;
                 files.push("records.csv".into());
             }
             Ok(files)
         }
-        StageConfig::Render { kind, plan } => crate::report::render(*kind, plan, ctx, &def.inputs, dir),
+        StageConfig::Render { kind, plan } => crate::report::render(*kind, plan, &render_inputs(ctx, &def.inputs)?, dir),
     }
 }
 
@@ -183,33 +170,6 @@ impl Controller for Recording<'_> {
     }
 }
 
-/// `summary.ron` of an evaluation stage.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct EvalOutput {
-    pub terrain: TerrainKind,
-    pub victim: VictimKind,
-    pub attack: String,
-    pub eps: Option<f32>,
-    pub episodes: usize,
-    /// Reward per step: mean and population std over episodes.
-    pub r: (f64, f64),
-    /// Forward velocity: mean and std.
-    pub v: (f64, f64),
-    /// Falls.
-    pub f: usize,
-    /// 95% bootstrap intervals of R and V (means) and F (the count).
-    pub ci: Intervals,
-    /// The largest |eta_j| applied.
-    pub max_abs_perturbation: f32,
-    pub per_episode: Vec<EpisodeResult>,
-    /// The budget's units (written only when not normalised).
-    #[serde(default, skip_serializing_if = "crate::attack::EpsUnits::is_normalised")]
-    pub units: crate::attack::EpsUnits,
-    /// `evaluate.diagnostics` (written only when asked for).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub diagnostics: Option<crate::eval::AttackDiagnostics>,
-}
-
 /// Writes `curve.csv`: `log.csv` without its diagnostic columns
 /// (`rl::train::is_diagnostic`: torque RMS, mask probabilities and the
 /// wall-clock `samples_per_s`, always last), so the stage pins the learning
@@ -231,86 +191,23 @@ pub fn write_curve(dir: &Path) -> Result<()> {
     super::write(&dir.join(CURVE), out.as_bytes())
 }
 
-/// A training curve: column names and rows.
-#[derive(Clone, Debug, Default)]
-pub struct Curve {
-    pub columns: Vec<String>,
-    pub rows: Vec<Vec<f64>>,
-}
-
-impl Curve {
-    pub fn read(path: &Path) -> Result<Curve> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-        let mut lines = text.lines();
-        let columns = lines.next().unwrap_or("").split(',').map(String::from).collect();
-        let rows = lines.map(|l| l.split(',').map(|x| x.parse::<f64>().unwrap_or(f64::NAN)).collect()).collect();
-        Ok(Curve { columns, rows })
-    }
-    pub fn column(&self, name: &str) -> Option<Vec<f64>> {
-        let i = self.columns.iter().position(|c| c == name)?;
-        Some(self.rows.iter().map(|r| r.get(i).copied().unwrap_or(f64::NAN)).collect())
-    }
-}
-
-/// `results.ron`: every number the run produced, compactly.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Results {
-    pub spec: String,
-    pub element: String,
-    pub scale: String,
-    /// The last row of every training curve.
-    pub training: Vec<TrainingEnd>,
-    /// One row per evaluation stage, in graph order.
-    pub evaluations: Vec<EvalRow>,
-    /// The paper's claims this run can test, and whether each holds here
-    /// (true, false or inconclusive).
-    pub claims: Vec<Claim>,
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct TrainingEnd {
-    pub stage: String,
-    pub iterations: usize,
-    /// The curve's last reward column (reward_per_step, or the adversary's own).
-    pub last: Vec<(String, f64)>,
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct EvalRow {
-    pub terrain: TerrainKind,
-    pub victim: VictimKind,
-    pub attack: String,
-    pub eps: Option<f32>,
-    pub r: (f64, f64),
-    pub v: (f64, f64),
-    pub f: usize,
-    /// 95% bootstrap intervals of R, V and F.
-    pub ci: Intervals,
-    pub episodes: usize,
-    pub max_abs_perturbation: f32,
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Claim {
-    pub claim: String,
-    /// Decided from paired 95% intervals: True or False only when every
-    /// comparison's interval lies on one side.
-    pub verdict: Verdict,
-    /// Why, in numbers; names every comparison that was not True.
-    pub detail: String,
+/// The stages a render reads, from their stored records.
+fn render_inputs(ctx: &Ctx, names: &[String]) -> Result<Vec<StageInput>> {
+    names
+        .iter()
+        .map(|n| {
+            let dir = ctx.input(n);
+            let p = dir.join("stage.ron");
+            let t = std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
+            let r: StageRecord = ron::from_str(&t).with_context(|| format!("bad {}", p.display()))?;
+            Ok(StageInput { name: r.name, kind: r.kind, dir })
+        })
+        .collect()
 }
 
 /// The evaluation summaries of a run's records (graph order).
 pub fn eval_outputs(run: &Path, records: &[StageRecord]) -> Result<Vec<EvalOutput>> {
-    records
-        .iter()
-        .filter(|r| r.kind == StageKind::Evaluate)
-        .map(|r| {
-            let p = stage_dir(run, &r.name).join("summary.ron");
-            let t = std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
-            ron::from_str(&t).with_context(|| format!("bad {}", p.display()))
-        })
-        .collect()
+    records.iter().filter(|r| r.kind == StageKind::Evaluate).map(|r| read_summary(&stage_dir(run, &r.name))).collect()
 }
 
 /// Builds `results.ron` from the stored outputs.

@@ -1,4 +1,4 @@
-//! The stages built on the AGMR adversary trainer (`rl::adversary`) and the
+//! The stages built on the AGMR adversary trainer (`adversary`) and the
 //! defence (`defense`).
 
 use super::exec::Ctx;
@@ -33,7 +33,7 @@ pub fn train_adversary(
 ) -> Result<Vec<String>> {
     let agent = Agent::load(victim).with_context(|| format!("loading the victim {}", victim.display()))?.0;
     let cfg = adversary.config(seed, terrain, env, attack);
-    crate::rl::adversary::train_adversary(&cfg, agent, dir, ctx.resume, ctx.threads, &opts(ctx))?;
+    crate::adversary::train_adversary(&cfg, agent, dir, ctx.resume, ctx.threads, &opts(ctx))?;
     Ok(vec![ADVERSARY.into()])
 }
 
@@ -57,5 +57,5 @@ pub fn defend(
 
 /// The trained mask network of a TrainAdversary stage folder.
 pub fn load_adversary(dir: &Path) -> Result<AgmrPolicy> {
-    crate::rl::adversary::load_agmr_policy(&dir.join(ADVERSARY))
+    crate::adversary::load_agmr_policy(&dir.join(ADVERSARY))
 }

@@ -340,7 +340,7 @@ fn eval_stage(
     inputs: Vec<String>,
 ) -> StageDef {
     StageDef {
-        name: eval_name(terrain, victim, attack, eps, units),
+        name: crate::artifacts::eval_name(terrain, victim, attack, eps, units),
         kind: StageKind::Evaluate,
         config: StageConfig::Evaluate {
             seed: plan.seed,
@@ -364,26 +364,6 @@ pub fn victim_stage(plan: &Plan, terrain: crate::terrain::TerrainKind) -> String
     match plan.victim_file(terrain) {
         Some(_) => format!("import-victim-{}", terrain.name()),
         None => format!("train-victim-{}", terrain.name()),
-    }
-}
-
-/// The name of an evaluation stage (a budget in other than normalised
-/// units adds its units: `-raw`, `-perdim`).
-pub fn eval_name(
-    terrain: crate::terrain::TerrainKind,
-    victim: VictimKind,
-    attack: &str,
-    eps: Option<f32>,
-    units: &crate::attack::EpsUnits,
-) -> String {
-    let suffix = match units {
-        crate::attack::EpsUnits::Normalised => "",
-        crate::attack::EpsUnits::Raw => "-raw",
-        crate::attack::EpsUnits::PerDim(_) => "-perdim",
-    };
-    match eps {
-        Some(e) => format!("eval-{}-{}-{attack}-{e}{suffix}", terrain.name(), victim.name()),
-        None => format!("eval-{}-{}-{attack}", terrain.name(), victim.name()),
     }
 }
 

@@ -45,25 +45,25 @@
 //! `root(s)/env`, learner `root(s)/adversary` with streams `init` (mask then
 //! value network), `attack`, `victim`, `shuffle`.
 
-#![allow(clippy::needless_range_loop)] // index loops show the fixed order
+// Index loops and `acc = acc + x` show the one fixed order of every result-bearing sum.
+#![allow(clippy::needless_range_loop, clippy::assign_op_pattern)]
 
-use super::checkpoint::RngState;
-use super::gae::{gae, normalise_advantages};
-use super::ppo::Agent;
-use super::train::{run_loop, Learner, LoopSummary, RunOpts};
-use super::Rollout;
-use crate::attack::agmr::{self, agmr_perturb, bernoulli_log_prob, mode_mask, sample_mask, AgmrPolicy, MaskLayer};
-use crate::attack::{normals, AttackConfig, Victim};
-use crate::env::{EnvBuilder, EnvConfig, VecEnv, VecEnvBuilder};
-use crate::nn::adam::{clip_grad_norm, Adam};
+use crate::attack::agmr::{self, bernoulli_log_prob, sample_mask, AgmrPolicy, MaskLayer};
+use crate::attack::{AttackConfig, Reference};
+use crate::env::{EnvConfig, VecEnv};
 use crate::nn::io::{self, Named};
 use crate::nn::mlp::{Act, Mlp, MlpBuilder, Param};
-use crate::nn::{dev, ops, Dev, Mat, Vec1};
+use crate::nn::{ops, Dev, Mat, Tp, Vec1};
+use crate::rl::checkpoint::{self, RngState};
+use crate::rl::head::Head;
+use crate::rl::normaliser::Normaliser;
+use crate::rl::ppo::{Agent, Buffer, Hooks, Ppo, PpoConfig};
+use crate::rl::train::{run_loop, Learner, LoopSummary, RunOpts};
+use crate::rl::{Rollout, Transition};
 use crate::seed::SeedKey;
 use crate::terrain::TerrainKind;
 use anyhow::{bail, ensure, Context, Result};
 use dfdx::prelude::*;
-use rand::seq::SliceRandom;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -171,10 +171,43 @@ impl AdversaryConfig {
         ensure!((0.0..=1.0).contains(&self.gamma) && (0.0..=1.0).contains(&self.lambda), "adversary: gamma and lambda must be in [0, 1]");
         ensure!(self.attack.agmr_sample, "adversary.attack.agmr_sample must be true: PPO trains on sampled masks");
         ensure!(
+            self.attack.reference == Reference::Mean || self.attack.agmr_sample_action,
+            "adversary.attack.reference: a trained adversary's reference action is set by agmr_sample_action (reference must stay Mean)"
+        );
+        ensure!(
             self.attack.eps_units == crate::attack::EpsUnits::Normalised,
             "adversary.attack.eps_units must be Normalised: the adversary trains in normalised units (evaluate a trained mask in raw units instead)"
         );
         self.attack.validate()
+    }
+
+    /// The PPO core's settings for this run: the fixed lr (no adaptive
+    /// schedule), plain MSE value loss of weight 1, per-network gradient
+    /// clips (Algorithm 1), no entropy bonus; the adversary's fall reward is
+    /// minus the victim's.
+    pub fn ppo(&self) -> PpoConfig {
+        PpoConfig {
+            num_envs: self.num_envs,
+            steps: self.steps,
+            epochs: self.epochs,
+            minibatches: self.minibatches,
+            clip: self.clip,
+            gamma: self.gamma,
+            lambda: self.lambda,
+            lr: self.lr,
+            target_kl: None,
+            lr_min: self.lr,
+            lr_max: self.lr,
+            value_coef: 1.0,
+            entropy_coef: 0.0,
+            max_grad_norm: self.max_grad_norm,
+            clip_grad_per_network: true,
+            clip_value_loss: false,
+            fall_reward: -self.fall_reward,
+            hidden: self.hidden.clone(),
+            leaky_slope: self.leaky_slope,
+            ..PpoConfig::default()
+        }
     }
 
     /// The settings a resume must match: all but `iterations` and
@@ -185,9 +218,7 @@ impl AdversaryConfig {
 
     /// The vector of envs this run trains on (`threads` for stepping).
     pub fn build_env(&self, threads: usize) -> Result<VecEnv> {
-        let root = SeedKey::root(self.seed);
-        let eb = EnvBuilder::new(self.terrain, &root.child("terrain")).config(self.env.clone());
-        VecEnvBuilder::new(eb, self.num_envs, root.child("env")).threads(threads).build()
+        crate::rl::vecenv::build_env(self.seed, self.terrain, &self.env, self.num_envs, threads)
     }
 }
 
@@ -196,41 +227,71 @@ pub fn adversary_key(seed: u64) -> SeedKey {
     SeedKey::root(seed).child("adversary")
 }
 
-// ------------------------------------------------------------------ the attack step
+// ------------------------------------------------------------------ the mask head
 
-/// One AGMR perturbation, its mask and beta.
-#[derive(Clone, Debug, PartialEq)]
-pub struct AgmrStep {
-    /// The binary mask M, n * obs_dim (0.0 / 1.0).
-    pub mask: Vec<f32>,
-    /// `s + eta`, n * obs_dim.
-    pub obs: Vec<f32>,
-    /// beta per row.
-    pub beta: Vec<f32>,
+/// The AGMR adversary's networks: the mask network `mask.*` (observation ->
+/// one logit per observation dimension), the value network `value.*`, and
+/// the frozen victim's normaliser (the adversary sees what the victim sees).
+#[derive(Clone, Debug)]
+pub struct MaskAgent {
+    /// Mask logits `z = f(s)`; `M ~ Bernoulli(sigmoid(z))`.
+    pub mask: Mlp,
+    /// `V(s)`.
+    pub value: Mlp,
+    /// The victim's normaliser; its statistics never update.
+    pub norm: Normaliser,
 }
 
-/// The AGMR attack on normalised observations `s` given the mask logits
-/// `z = f(s)`: draws exactly as `attack::agmr::Agmr::perturb` does (mask
-/// uniforms when `cfg.agmr_sample`, else the mode; then the s' noise; then
-/// the reference-action noise when `cfg.agmr_sample_action`), so with the
-/// same stream and network both give the same bits (tests/adversary.rs).
-pub fn agmr_step(victim: &dyn Victim, logits: &[f32], s: &[f32], cfg: &AttackConfig, rng: &mut ChaCha8Rng) -> AgmrStep {
-    let d = victim.obs_dim();
-    let n = s.len() / d;
-    let probs: Vec<f32> = logits.iter().map(|&z| agmr::sigmoid(z)).collect();
-    let mask = if cfg.agmr_sample { sample_mask(&probs, rng) } else { mode_mask(&probs) };
-    let noise = normals(rng, n * d);
-    let mut action = victim.mean(s);
-    if cfg.agmr_sample_action {
-        let std = victim.std();
-        let na = victim.act_dim();
-        let xi = normals(rng, n * na);
-        for (k, a) in action.iter_mut().enumerate() {
-            *a = *a + std[k % na] * xi[k];
-        }
+impl Head for MaskAgent {
+    fn obs_dim(&self) -> usize {
+        self.norm.dim()
     }
-    let (obs, beta) = agmr_perturb(victim, s, &action, &mask, &noise, &cfg.agmr_params());
-    AgmrStep { mask, obs, beta }
+    fn act_dim(&self) -> usize {
+        self.mask.output_dim()
+    }
+    fn params(&self) -> Vec<&Param> {
+        let mut p = self.mask.params();
+        p.extend(self.value.params());
+        p
+    }
+    fn params_mut(&mut self) -> Vec<&mut Param> {
+        let mut p = self.mask.params_mut();
+        p.extend(self.value.params_mut());
+        p
+    }
+    fn actor_params(&self) -> usize {
+        self.mask.params().len()
+    }
+    fn critic(&self) -> &Mlp {
+        &self.value
+    }
+    fn norm(&self) -> &Normaliser {
+        &self.norm
+    }
+    fn norm_mut(&mut self) -> &mut Normaliser {
+        &mut self.norm
+    }
+    fn outputs(&self, obs: &[f32], n: usize) -> Vec<f32> {
+        self.mask.infer(obs, n)
+    }
+    fn frozen(&self) -> Vec<f32> {
+        Vec::new()
+    }
+    /// `M_j = [u_j < sigmoid(z_j)]`, u uniform, drawn as `attack::agmr::Agmr` draws its mask.
+    fn sample(&self, logits: &[f32], _n: usize, rng: &mut ChaCha8Rng) -> (Vec<f32>, Vec<f32>) {
+        let probs: Vec<f32> = logits.iter().map(|&z| agmr::sigmoid(z)).collect();
+        let mask = sample_mask(&probs, rng);
+        let lp = bernoulli_log_prob(logits, &mask, self.mask.output_dim());
+        (mask, lp)
+    }
+    fn log_prob_t(&self, obs: &Mat, masks: &[f32]) -> (Vec<f32>, Vec1<Tp>) {
+        let z = self.mask.forward(obs.leaky_trace(), false);
+        let z_now = ops::data(&z);
+        (z_now, bernoulli_log_prob_t(z, masks))
+    }
+    fn kl(&self, _old_frozen: &[f32], old_logits: &[f32], logits: &[f32]) -> f64 {
+        bernoulli_kl_mean(old_logits, logits, self.mask.output_dim())
+    }
 }
 
 /// The differentiable per-row Bernoulli log-probability of the constant 0/1
@@ -283,23 +344,6 @@ fn bernoulli_kl_mean(old: &[f32], new: &[f32], d: usize) -> f64 {
 
 // ------------------------------------------------------------------ the learner
 
-/// One iteration's samples, time-major (index t * num_envs + env).
-#[derive(Clone, Debug, Default)]
-pub struct AdvBuffer {
-    /// Victim-normalised clean observations s (the adversary's input).
-    pub obs: Vec<f32>,
-    /// Sampled masks (the adversary's actions).
-    pub masks: Vec<f32>,
-    /// Logits at collection time (for the KL estimate).
-    pub logits: Vec<f32>,
-    pub log_prob: Vec<f32>,
-    pub values: Vec<f32>,
-    /// Adversary rewards (fall bonus and time-limit bootstrap included).
-    pub rewards: Vec<f32>,
-    pub dones: Vec<bool>,
-    pub last_values: Vec<f32>,
-}
-
 /// What one adversary iteration did, for the log.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct AdversaryStats {
@@ -333,25 +377,22 @@ pub struct AdversaryStats {
     pub mask_p: Vec<f64>,
 }
 
-/// The adversary learner: the frozen victim, the mask and value networks,
-/// Adam and the random streams.
+/// The adversary learner: the frozen victim, and PPO around the mask and
+/// value networks ([`MaskAgent`]), whose action stream is the attack's
+/// stream `attack` (the mask's uniforms, then the s' noise and the
+/// reference's draws of [`agmr::step_masked`]).
 pub struct Adversary {
     pub cfg: AdversaryConfig,
     /// The frozen victim (policy and normaliser).
     pub victim: Agent,
     /// [`Agent::hash`] of the victim (checked on resume).
     pub victim_hash: String,
-    /// Mask network `mask.*`: obs_dim -> hidden -> obs_dim logits.
-    pub mask: Mlp,
-    /// Value network `value.*`: obs_dim -> hidden -> 1.
-    pub value: Mlp,
-    pub adam: Adam,
-    /// Mask, s' noise and reference-action draws.
-    pub attack_rng: ChaCha8Rng,
+    /// The PPO core: mask network `mask.*` (obs_dim -> hidden -> obs_dim
+    /// logits), value network `value.*` (obs_dim -> hidden -> 1), Adam, the
+    /// attack and shuffle streams.
+    pub ppo: Ppo<MaskAgent>,
     /// The victim's action noise ([`VictimAction::Sample`] only).
     pub victim_rng: ChaCha8Rng,
-    /// Minibatch shuffling.
-    pub shuffle_rng: ChaCha8Rng,
 }
 
 impl Adversary {
@@ -363,202 +404,55 @@ impl Adversary {
         let mut init = key.stream("init");
         let mask = MlpBuilder::new("mask", d, d).hidden(&cfg.hidden).hidden_act(act).out_gain(cfg.mask_out_gain).build(&mut init);
         let value = MlpBuilder::new("value", d, 1).hidden(&cfg.hidden).hidden_act(act).out_gain(cfg.value_out_gain).build(&mut init);
-        let mut a = Adversary {
-            cfg: cfg.clone(),
-            victim_hash: victim.hash(),
-            victim,
-            mask,
-            value,
-            adam: Adam::new(&[], cfg.lr),
-            attack_rng: key.stream("attack"),
-            victim_rng: key.stream("victim"),
-            shuffle_rng: key.stream("shuffle"),
-        };
-        let sizes: Vec<usize> = a.params().iter().map(|p| p.len()).collect();
-        a.adam = Adam::new(&sizes, cfg.lr);
-        Ok(a)
+        let agent = MaskAgent { mask, value, norm: victim.norm.clone() };
+        let ppo = Ppo::with(&cfg.ppo(), agent, key.stream("attack"), key.stream("shuffle"))?;
+        Ok(Adversary { cfg: cfg.clone(), victim_hash: victim.hash(), victim, ppo, victim_rng: key.stream("victim") })
+    }
+
+    /// The mask network.
+    pub fn mask(&self) -> &Mlp {
+        &self.ppo.agent.mask
     }
 
     /// All trained parameters: mask network, then value network (Adam's order).
     pub fn params(&self) -> Vec<&Param> {
-        let mut p = self.mask.params();
-        p.extend(self.value.params());
-        p
-    }
-    pub fn params_mut(&mut self) -> Vec<&mut Param> {
-        let mut p = self.mask.params_mut();
-        p.extend(self.value.params_mut());
-        p
+        self.ppo.agent.params()
     }
 
     /// The mask network as the attack's [`AgmrPolicy`] (same bits).
     pub fn policy(&self) -> Result<AgmrPolicy> {
-        mlp_to_agmr_policy(&self.mask)
+        mlp_to_agmr_policy(self.mask())
     }
 
     /// Collects one attacked rollout; `env` is reset first.
-    pub fn collect<R: Rollout>(&mut self, env: &mut R, stats: &mut AdversaryStats, stop_at: Option<usize>) -> Result<AdvBuffer> {
-        let (n, d) = (self.cfg.num_envs, self.victim.obs_dim());
-        let ad = self.victim.act_dim();
-        if env.num_envs() != n || env.obs_dim() != d || env.act_dim() != ad {
-            bail!("env has {} envs x ({}, {}), the adversary expects {n} x ({d}, {ad})", env.num_envs(), env.obs_dim(), env.act_dim());
-        }
-        let policy = &self.victim.policy;
-        let vstd = policy.std.values();
-        let mut b = AdvBuffer::default();
-        let mut raw = env.reset_all()?;
-        let mut ep_len = vec![0u64; n];
-        let (mut ended, mut ended_len) = (0u64, 0u64);
-        let (mut rsum, mut vxsum, mut advsum) = (0.0f64, 0.0f64, 0.0f64);
-        let (mut beta_sum, mut mask_sum, mut eta_sum, mut ent_sum) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
-        let mut p_sum = vec![0.0f64; d];
-        for t in 0..self.cfg.steps {
-            if stop_at == Some(t) {
-                bail!("stopped at step {t} (test hook)");
-            }
-            // 1-2. The adversary's observation and action.
-            let s = self.victim.norm.normalise(&raw);
-            let logits = self.mask.infer(&s, n);
-            let values = self.value.infer(&s, n);
-            // 3. The perturbation (the mask is sampled inside, from the attack stream).
-            let step = agmr_step(policy, &logits, &s, &self.cfg.attack, &mut self.attack_rng);
-            let lp = bernoulli_log_prob(&logits, &step.mask, d);
-            // 4. The victim's action on s + eta.
-            let mut act = policy.mean.infer(&step.obs, n);
-            if self.cfg.victim_action == VictimAction::Sample {
-                for k in 0..n * ad {
-                    let z: f32 = self.victim_rng.sample(StandardNormal);
-                    act[k] = act[k] + z * vstd[k % ad];
-                }
-            }
-            // 5. The env step and the adversary's reward.
-            let tr = env.step(&act)?;
-            let mut r: Vec<f32> = tr.reward.iter().map(|&x| -x).collect();
-            let trunc: Vec<usize> = (0..n).filter(|&e| tr.done[e] && !tr.fell[e]).collect();
-            for e in 0..n {
-                if tr.fell[e] {
-                    r[e] = r[e] - self.cfg.fall_reward;
-                    stats.falls += 1;
-                }
-                advsum += r[e] as f64;
-                rsum += tr.reward[e] as f64;
-                vxsum += tr.vx[e] as f64;
-                ep_len[e] += 1;
-                if tr.done[e] {
-                    ended += 1;
-                    ended_len += ep_len[e];
-                    ep_len[e] = 0;
-                }
-            }
-            if !trunc.is_empty() {
-                let mut tob = Vec::with_capacity(trunc.len() * d);
-                for &e in &trunc {
-                    tob.extend_from_slice(&tr.terminal_obs[e * d..(e + 1) * d]);
-                }
-                let v = self.value.infer(&self.victim.norm.normalise(&tob), trunc.len());
-                for (i, &e) in trunc.iter().enumerate() {
-                    r[e] = r[e] + self.cfg.gamma * v[i];
-                }
-            }
-            for i in 0..n * d {
-                mask_sum += step.mask[i] as f64;
-                eta_sum += (step.obs[i] - s[i]).abs() as f64;
-            }
-            for (i, &z) in logits.iter().enumerate() {
-                p_sum[i % d] += agmr::sigmoid(z) as f64;
-            }
-            beta_sum += step.beta.iter().map(|&x| x as f64).sum::<f64>();
-            ent_sum += agmr::bernoulli_entropy(&logits, d).iter().map(|&x| x as f64).sum::<f64>();
-            b.obs.extend_from_slice(&s);
-            b.masks.extend_from_slice(&step.mask);
-            b.logits.extend_from_slice(&logits);
-            b.log_prob.extend_from_slice(&lp);
-            b.values.extend_from_slice(&values);
-            b.rewards.extend_from_slice(&r);
-            b.dones.extend_from_slice(&tr.done);
-            raw = tr.obs;
-        }
-        b.last_values = self.value.infer(&self.victim.norm.normalise(&raw), n);
-        let rows = (n * self.cfg.steps) as f64;
-        stats.victim_reward_per_step = rsum / rows;
-        stats.vx = vxsum / rows;
-        stats.adv_reward_per_step = advsum / rows;
-        stats.episode_len = if ended > 0 { ended_len as f64 / ended as f64 } else { f64::NAN };
-        stats.beta = beta_sum / rows;
-        stats.mask_frac = mask_sum / (rows * d as f64);
-        stats.eta_abs = eta_sum / (rows * d as f64);
-        stats.entropy = ent_sum / rows;
-        stats.mask_p = p_sum.iter().map(|x| x / rows).collect();
+    pub fn collect<R: Rollout>(&mut self, env: &mut R, stats: &mut AdversaryStats, stop_at: Option<usize>) -> Result<Buffer> {
+        let mut hooks = Attacked::new(&self.victim, &self.cfg, &mut self.victim_rng);
+        let (b, r) = self.ppo.rollout(env, &mut hooks, stop_at)?;
+        let rows = (self.cfg.num_envs * self.cfg.steps) as f64;
+        let d = self.victim.obs_dim() as f64;
+        *stats = AdversaryStats {
+            victim_reward_per_step: r.reward_per_step,
+            vx: r.vx,
+            falls: r.falls,
+            episode_len: r.episode_len,
+            adv_reward_per_step: hooks.adv_sum / rows,
+            beta: hooks.beta_sum / rows,
+            mask_frac: hooks.mask_sum / (rows * d),
+            eta_abs: hooks.eta_sum / (rows * d),
+            entropy: hooks.ent_sum / rows,
+            mask_p: hooks.p_sum.iter().map(|x| x / rows).collect(),
+            ..AdversaryStats::default()
+        };
         Ok(b)
     }
 
     /// GAE (lambda = 1), then `epochs` x `minibatches` Adam steps.
-    pub fn update(&mut self, b: &AdvBuffer, stats: &mut AdversaryStats) -> Result<()> {
-        let cfg = self.cfg.clone();
-        let (n, d) = (cfg.num_envs, self.victim.obs_dim());
-        let (mut adv, ret) = gae(&b.rewards, &b.values, &b.dones, &b.last_values, n, cfg.gamma, cfg.lambda);
-        normalise_advantages(&mut adv);
-        let batch = b.rewards.len();
-        let mb = batch / cfg.minibatches;
-        let n_mask = self.mask.params().len();
-        let (mut kl_sum, mut vl_sum, mut sl_sum, mut clipped, mut count) = (0.0f64, 0.0f64, 0.0f64, 0usize, 0usize);
-        let mut idx: Vec<usize> = (0..batch).collect();
-        for _epoch in 0..cfg.epochs {
-            idx.sort_unstable();
-            idx.shuffle(&mut self.shuffle_rng);
-            for m in 0..cfg.minibatches {
-                let ids = &idx[m * mb..(m + 1) * mb];
-                let gather = |src: &[f32], w: usize| -> Vec<f32> {
-                    let mut v = Vec::with_capacity(ids.len() * w);
-                    for &i in ids {
-                        v.extend_from_slice(&src[i * w..(i + 1) * w]);
-                    }
-                    v
-                };
-                let obs_t: Mat = dev().tensor_from_vec(gather(&b.obs, d), (mb, d));
-                let masks = gather(&b.masks, d);
-                let old_logits = gather(&b.logits, d);
-                let old_lp: Vec1 = dev().tensor_from_vec(gather(&b.log_prob, 1), (mb,));
-                let neg_adv: Vec1 = dev().tensor_from_vec(gather(&adv, 1).iter().map(|a| -a).collect(), (mb,));
-                let ret_t: Vec1 = dev().tensor_from_vec(gather(&ret, 1), (mb,));
-
-                let z = self.mask.forward(obs_t.leaky_trace(), false);
-                let kl = bernoulli_kl_mean(&old_logits, &ops::data(&z), d);
-                let lp = bernoulli_log_prob_t(z, &masks);
-                let v = self.value.forward(obs_t.leaky_trace(), false).reshape_like(&(mb,));
-
-                // Clipped surrogate: mean(max(-A r, -A clamp(r, 1-c, 1+c))).
-                let ratio = ops::exp(lp - old_lp);
-                clipped += ops::data(&ratio).iter().filter(|&&r| (r - 1.0).abs() > cfg.clip).count();
-                let ratio_c = ratio.with_empty_tape().clamp(1.0 - cfg.clip, 1.0 + cfg.clip);
-                let surr = ratio * neg_adv.clone();
-                let surr_c = ratio_c * neg_adv;
-                let surrogate = surr.maximum(surr_c).mean::<(), _>();
-                // Algorithm 1 line 16: MSE of the value.
-                let value_loss = (v - ret_t).square().mean::<(), _>();
-                let (sl, vl) = (surrogate.as_vec()[0], value_loss.as_vec()[0]);
-                // Disjoint networks: each gets the gradient of its own loss only.
-                let loss = surrogate + value_loss;
-                let mut g = loss.backward();
-                let mut grads: Vec<Vec<f32>> = self.params().iter().map(|p| ops::grad_of(&mut g, &p.t)).collect();
-                let (gm, gv) = grads.split_at_mut(n_mask);
-                clip_grad_norm(gm, cfg.max_grad_norm);
-                clip_grad_norm(gv, cfg.max_grad_norm);
-                self.adam.lr = cfg.lr;
-                let mut params = self.mask.params_mut();
-                params.extend(self.value.params_mut());
-                self.adam.step(&mut params, &grads);
-
-                kl_sum += kl;
-                vl_sum += vl as f64;
-                sl_sum += sl as f64;
-                count += 1;
-            }
-        }
-        stats.kl = kl_sum / count as f64;
-        stats.value_loss = vl_sum / count as f64;
-        stats.surrogate_loss = sl_sum / count as f64;
-        stats.clip_frac = clipped as f64 / (count * mb) as f64;
+    pub fn update(&mut self, b: &Buffer, stats: &mut AdversaryStats) -> Result<()> {
+        let u = self.ppo.learn(b)?;
+        stats.kl = u.kl;
+        stats.value_loss = u.value_loss;
+        stats.surrogate_loss = u.surrogate_loss;
+        stats.clip_frac = u.clip_frac;
         Ok(())
     }
 
@@ -582,6 +476,71 @@ impl Adversary {
     }
 }
 
+/// The adversary's world in PPO's rollout: the mask becomes the AGMR
+/// perturbation and the frozen victim's action on it; the adversary's reward
+/// is the victim's loss. Also sums the attack's statistics.
+struct Attacked<'a> {
+    victim: &'a Agent,
+    cfg: &'a AdversaryConfig,
+    victim_rng: &'a mut ChaCha8Rng,
+    adv_sum: f64,
+    beta_sum: f64,
+    mask_sum: f64,
+    eta_sum: f64,
+    ent_sum: f64,
+    p_sum: Vec<f64>,
+}
+
+impl<'a> Attacked<'a> {
+    fn new(victim: &'a Agent, cfg: &'a AdversaryConfig, victim_rng: &'a mut ChaCha8Rng) -> Self {
+        let p_sum = vec![0.0; victim.obs_dim()];
+        Attacked { victim, cfg, victim_rng, adv_sum: 0.0, beta_sum: 0.0, mask_sum: 0.0, eta_sum: 0.0, ent_sum: 0.0, p_sum }
+    }
+}
+
+impl Hooks<MaskAgent> for Attacked<'_> {
+    /// 1. The adversary sees the victim-normalised observation; the victim's statistics are frozen.
+    fn update_normaliser(&self) -> bool {
+        false
+    }
+    fn env_act_dim(&self, _: &MaskAgent) -> usize {
+        self.victim.act_dim()
+    }
+    /// 3-4. `s + eta` for the sampled mask, then the victim's action on it.
+    fn actuate(&mut self, s: &[f32], logits: &[f32], mask: &[f32], rng: &mut ChaCha8Rng) -> Result<Vec<f32>> {
+        let (policy, d) = (&self.victim.policy, self.victim.obs_dim());
+        let n = s.len() / d;
+        let step = agmr::step_masked(policy, mask.to_vec(), s, &self.cfg.attack, rng);
+        let mut act = policy.mean.infer(&step.obs, n);
+        if self.cfg.victim_action == VictimAction::Sample {
+            let (std, ad) = (policy.std.values(), self.victim.act_dim());
+            for k in 0..n * ad {
+                let z: f32 = self.victim_rng.sample(StandardNormal);
+                act[k] = act[k] + z * std[k % ad];
+            }
+        }
+        for i in 0..n * d {
+            self.mask_sum += step.mask[i] as f64;
+            self.eta_sum += (step.obs[i] - s[i]).abs() as f64;
+        }
+        for (i, &z) in logits.iter().enumerate() {
+            self.p_sum[i % d] += agmr::sigmoid(z) as f64;
+        }
+        self.beta_sum += step.beta.iter().map(|&x| x as f64).sum::<f64>();
+        self.ent_sum += agmr::bernoulli_entropy(logits, d).iter().map(|&x| x as f64).sum::<f64>();
+        Ok(act)
+    }
+    /// 5. `-r`; PPO adds the adversary's fall reward (minus the victim's) and the bootstrap.
+    fn reward(&mut self, tr: &Transition) -> Vec<f32> {
+        let r: Vec<f32> = tr.reward.iter().map(|&x| -x).collect();
+        for (e, &x) in r.iter().enumerate() {
+            let adv = if tr.fell[e] { x - self.cfg.fall_reward } else { x };
+            self.adv_sum += adv as f64;
+        }
+        r
+    }
+}
+
 impl Learner for Adversary {
     type Stats = AdversaryStats;
     fn log_columns(&self) -> &'static str {
@@ -591,7 +550,7 @@ impl Learner for Adversary {
         crate::env::OBS_NAMES
             .iter()
             .zip(&s.mask_p)
-            .map(|(name, p)| (format!("{}{name}", super::train::MASK_P_PREFIX), format!("{p:.4}")))
+            .map(|(name, p)| (format!("{}{name}", crate::rl::train::MASK_P_PREFIX), format!("{p:.4}")))
             .collect()
     }
     fn log_row(&self, s: &AdversaryStats) -> String {
@@ -674,24 +633,21 @@ const CKPT_FORMAT: u32 = 1;
 
 /// Writes a checkpoint of `a` after `iteration` iterations.
 pub fn save_checkpoint(path: &Path, a: &Adversary, iteration: u64, env_state: Vec<u64>) -> Result<String> {
-    let mut t: Vec<Named> = a.params().iter().map(|p| Named::from_param(p)).collect();
-    for (k, p) in a.params().iter().enumerate() {
-        t.push(Named::f32(format!("adam.m.{}", p.name), p.shape.clone(), a.adam.state.m[k].clone()));
-        t.push(Named::f32(format!("adam.v.{}", p.name), p.shape.clone(), a.adam.state.v[k].clone()));
-    }
+    let (ppo, adam) = (&a.ppo, &a.ppo.adam.state);
     let meta = AdversaryCheckpoint {
         format: CKPT_FORMAT,
         iteration,
-        adam_t: a.adam.state.t,
-        beta1_pow_bits: a.adam.state.beta1_pow.to_bits(),
-        beta2_pow_bits: a.adam.state.beta2_pow.to_bits(),
-        attack_rng: RngState::of(&a.attack_rng),
+        adam_t: adam.t,
+        beta1_pow_bits: adam.beta1_pow.to_bits(),
+        beta2_pow_bits: adam.beta2_pow.to_bits(),
+        attack_rng: RngState::of(&ppo.act_rng),
         victim_rng: RngState::of(&a.victim_rng),
-        shuffle_rng: RngState::of(&a.shuffle_rng),
+        shuffle_rng: RngState::of(&ppo.shuffle_rng),
         env_state,
         victim_hash: a.victim_hash.clone(),
         config: a.cfg.clone(),
     };
+    let t = checkpoint::learner_tensors(&a.params(), &ppo.adam);
     io::save(path, &t, Some(&ron::to_string(&meta).context("serialising adversary checkpoint metadata")?))
 }
 
@@ -714,18 +670,11 @@ pub fn load_checkpoint(path: &Path, a: &mut Adversary) -> Result<(u64, Vec<u64>)
         meta.victim_hash,
         a.victim_hash
     );
-    l.into_params(&mut a.params_mut())?;
-    let names: Vec<(String, Vec<usize>)> = a.params().iter().map(|p| (p.name.clone(), p.shape.clone())).collect();
-    for (k, (name, shape)) in names.iter().enumerate() {
-        a.adam.state.m[k] = l.f32(&format!("adam.m.{name}"), shape)?.to_vec();
-        a.adam.state.v[k] = l.f32(&format!("adam.v.{name}"), shape)?.to_vec();
-    }
-    a.adam.state.t = meta.adam_t;
-    a.adam.state.beta1_pow = f64::from_bits(meta.beta1_pow_bits);
-    a.adam.state.beta2_pow = f64::from_bits(meta.beta2_pow_bits);
-    meta.attack_rng.restore(&mut a.attack_rng, "attack")?;
+    let ppo = &mut a.ppo;
+    checkpoint::restore_learner(&l, &mut ppo.agent, &mut ppo.adam, (meta.adam_t, meta.beta1_pow_bits, meta.beta2_pow_bits))?;
+    meta.attack_rng.restore(&mut ppo.act_rng, "attack")?;
     meta.victim_rng.restore(&mut a.victim_rng, "victim")?;
-    meta.shuffle_rng.restore(&mut a.shuffle_rng, "shuffle")?;
+    meta.shuffle_rng.restore(&mut ppo.shuffle_rng, "shuffle")?;
     Ok((meta.iteration, meta.env_state))
 }
 

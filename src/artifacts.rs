@@ -1,0 +1,152 @@
+//! The schemas of the files stages write and read (summaries, curves,
+//! results), their names and the run's naming rules: the leaf that both the
+//! stages (`stage`) and the renders (`report`) use, so neither imports the
+//! other's internals.
+
+use crate::eval::{AttackDiagnostics, EpisodeResult, Intervals};
+use crate::seed::SeedKey;
+use crate::spec::{StageKind, VictimKind};
+use crate::stats::Verdict;
+use crate::terrain::TerrainKind;
+use anyhow::{Context, Result};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// The key of every evaluation of a run with master seed `seed`: its
+/// episode seeds and its bootstrap stream.
+pub fn eval_key(seed: u64) -> SeedKey {
+    SeedKey::root(seed).child("eval")
+}
+
+/// The file a victim stage (TrainVictim or Defend) leaves its policy in.
+pub const POLICY: &str = "policy.safetensors";
+/// The training curve: log.csv without its wall-clock column.
+pub const CURVE: &str = "curve.csv";
+
+/// `summary.ron` of an evaluation stage.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalOutput {
+    pub terrain: TerrainKind,
+    pub victim: VictimKind,
+    pub attack: String,
+    pub eps: Option<f32>,
+    pub episodes: usize,
+    /// Reward per step: mean and population std over episodes.
+    pub r: (f64, f64),
+    /// Forward velocity: mean and std.
+    pub v: (f64, f64),
+    /// Falls.
+    pub f: usize,
+    /// 95% bootstrap intervals of R and V (means) and F (the count).
+    pub ci: Intervals,
+    /// The largest |eta_j| applied.
+    pub max_abs_perturbation: f32,
+    pub per_episode: Vec<EpisodeResult>,
+    /// The budget's units (written only when not normalised).
+    #[serde(default, skip_serializing_if = "crate::attack::EpsUnits::is_normalised")]
+    pub units: crate::attack::EpsUnits,
+    /// `evaluate.diagnostics` (written only when asked for).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub diagnostics: Option<AttackDiagnostics>,
+}
+
+/// A training curve: column names and rows.
+#[derive(Clone, Debug, Default)]
+pub struct Curve {
+    pub columns: Vec<String>,
+    pub rows: Vec<Vec<f64>>,
+}
+
+impl Curve {
+    pub fn read(path: &Path) -> Result<Curve> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let mut lines = text.lines();
+        let columns = lines.next().unwrap_or("").split(',').map(String::from).collect();
+        let rows = lines.map(|l| l.split(',').map(|x| x.parse::<f64>().unwrap_or(f64::NAN)).collect()).collect();
+        Ok(Curve { columns, rows })
+    }
+    pub fn column(&self, name: &str) -> Option<Vec<f64>> {
+        let i = self.columns.iter().position(|c| c == name)?;
+        Some(self.rows.iter().map(|r| r.get(i).copied().unwrap_or(f64::NAN)).collect())
+    }
+}
+
+/// `results.ron`: every number the run produced, compactly.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Results {
+    pub spec: String,
+    pub element: String,
+    pub scale: String,
+    /// The last row of every training curve.
+    pub training: Vec<TrainingEnd>,
+    /// One row per evaluation stage, in graph order.
+    pub evaluations: Vec<EvalRow>,
+    /// The paper's claims this run can test, and whether each holds here
+    /// (true, false or inconclusive).
+    pub claims: Vec<Claim>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainingEnd {
+    pub stage: String,
+    pub iterations: usize,
+    /// The curve's last reward column (reward_per_step, or the adversary's own).
+    pub last: Vec<(String, f64)>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalRow {
+    pub terrain: TerrainKind,
+    pub victim: VictimKind,
+    pub attack: String,
+    pub eps: Option<f32>,
+    pub r: (f64, f64),
+    pub v: (f64, f64),
+    pub f: usize,
+    /// 95% bootstrap intervals of R, V and F.
+    pub ci: Intervals,
+    pub episodes: usize,
+    pub max_abs_perturbation: f32,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Claim {
+    pub claim: String,
+    /// Decided from paired 95% intervals: True or False only when every
+    /// comparison's interval lies on one side.
+    pub verdict: Verdict,
+    /// Why, in numbers; names every comparison that was not True.
+    pub detail: String,
+}
+
+/// The `summary.ron` of the evaluation stage stored in `dir`.
+pub fn read_summary(dir: &Path) -> Result<EvalOutput> {
+    let p = dir.join(SUMMARY);
+    let t = std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
+    ron::from_str(&t).with_context(|| format!("bad {}", p.display()))
+}
+
+/// The summary file of an evaluation stage.
+pub const SUMMARY: &str = "summary.ron";
+
+/// The name of an evaluation stage (a budget in other than normalised
+/// units adds its units: `-raw`, `-perdim`).
+pub fn eval_name(terrain: TerrainKind, victim: VictimKind, attack: &str, eps: Option<f32>, units: &crate::attack::EpsUnits) -> String {
+    let suffix = match units {
+        crate::attack::EpsUnits::Normalised => "",
+        crate::attack::EpsUnits::Raw => "-raw",
+        crate::attack::EpsUnits::PerDim(_) => "-perdim",
+    };
+    match eps {
+        Some(e) => format!("eval-{}-{}-{attack}-{e}{suffix}", terrain.name(), victim.name()),
+        None => format!("eval-{}-{}-{attack}", terrain.name(), victim.name()),
+    }
+}
+
+/// A stage another stage reads: its name, kind and stored folder.
+#[derive(Clone, Debug)]
+pub struct StageInput {
+    pub name: String,
+    pub kind: StageKind,
+    pub dir: PathBuf,
+}
