@@ -3,6 +3,7 @@
 //! stages (`stage`) and the renders (`report`) use, so neither imports the
 //! other's internals.
 
+use crate::attack::Method;
 use crate::eval::{AttackDiagnostics, EpisodeResult, Intervals};
 use crate::seed::SeedKey;
 use crate::spec::{StageKind, VictimKind};
@@ -28,7 +29,7 @@ pub const CURVE: &str = "curve.csv";
 pub struct EvalOutput {
     pub terrain: TerrainKind,
     pub victim: VictimKind,
-    pub attack: String,
+    pub attack: Method,
     pub eps: Option<f32>,
     pub episodes: usize,
     /// Reward per step: mean and population std over episodes.
@@ -98,7 +99,7 @@ pub struct TrainingEnd {
 pub struct EvalRow {
     pub terrain: TerrainKind,
     pub victim: VictimKind,
-    pub attack: String,
+    pub attack: Method,
     pub eps: Option<f32>,
     pub r: (f64, f64),
     pub v: (f64, f64),
@@ -131,7 +132,7 @@ pub const SUMMARY: &str = "summary.ron";
 
 /// The name of an evaluation stage (a budget in other than normalised
 /// units adds its units: `-raw`, `-perdim`).
-pub fn eval_name(terrain: TerrainKind, victim: VictimKind, attack: &str, eps: Option<f32>, units: &crate::attack::EpsUnits) -> String {
+pub fn eval_name(terrain: TerrainKind, victim: VictimKind, attack: Method, eps: Option<f32>, units: &crate::attack::EpsUnits) -> String {
     let suffix = match units {
         crate::attack::EpsUnits::Normalised => "",
         crate::attack::EpsUnits::Raw => "-raw",

@@ -6,6 +6,7 @@
 //! F = the number of episodes that ended in a fall; each with its 95%
 //! bootstrap interval over episodes ([`crate::stats`]).
 
+use crate::attack::Method;
 use crate::env::{Env, EnvBuilder, FallCause, ACT_DIM, OBS_DIM};
 use crate::seed::SeedKey;
 use crate::stats::{Bootstrap, Interval, StatsError};
@@ -263,23 +264,21 @@ pub struct AttackRecord {
     pub mask: Option<Vec<f32>>,
 }
 
-/// The attack `name` of `repro eval` (None for "none"), drawing from the
-/// stream `name` of the key `root/attack`. AGMR takes its mask network from
-/// `adversary` and attacks with the settings it was trained under (noise
-/// scale, p, beta rule, ...); only the budget `eps` is the caller's.
+/// The attack `method` of `repro eval` (None for [`Method::None`]), drawing
+/// from the stream `<method name>` of the key `root/attack`. AGMR takes its
+/// mask network from `adversary` and attacks with the settings it was
+/// trained under (noise scale, p, beta rule, ...); only the budget `eps` is
+/// the caller's.
 pub fn build_attack(
-    name: &str,
+    method: Method,
     eps: f32,
     adversary: Option<&std::path::Path>,
     root: &SeedKey,
 ) -> anyhow::Result<Option<Box<dyn crate::attack::Attack>>> {
     use anyhow::Context;
-    if name == "none" {
-        return Ok(None);
-    }
     let mut cfg = crate::attack::AttackConfig { eps, ..Default::default() };
-    let policy = match (adversary, name) {
-        (Some(p), "agmr") => {
+    let policy = match (adversary, method) {
+        (Some(p), Method::Agmr) => {
             let (policy, trained) =
                 crate::adversary::load_agmr_policy_config(p).with_context(|| format!("loading the adversary {}", p.display()))?;
             if let Some(t) = trained {
@@ -287,10 +286,10 @@ pub fn build_attack(
             }
             Some(policy)
         }
-        (None, "agmr") => anyhow::bail!("the agmr attack needs an adversary file (--adversary FILE: a trained AGMR mask network)"),
+        (None, Method::Agmr) => anyhow::bail!("the agmr attack needs an adversary file (--adversary FILE: a trained AGMR mask network)"),
         _ => None,
     };
-    crate::attack::build(name, &cfg, root.child("attack").stream(name), policy).map(Some)
+    crate::attack::build(method, &cfg, root.child("attack").stream(method.name()), policy)
 }
 
 /// The victim acting with its deterministic mean on its normalised

@@ -129,7 +129,7 @@ fn training_attack_equals_the_evaluation_attack() {
     for sample_action in [false, true] {
         let cfg = AttackConfig { agmr_sample_action: sample_action, ..AttackConfig::default() };
         let rng = SeedKey::root(10).stream("attack");
-        let mut a = attack::build("agmr", &cfg, rng.clone(), Some(pol.clone())).unwrap();
+        let mut a = attack::build(attack::Method::Agmr, &cfg, rng.clone(), Some(pol.clone())).unwrap().unwrap();
         let p = a.perturb(&v.policy, &s);
         let head = MaskAgent { mask: mlp.clone(), value: mask_mlp(5, 1), norm: v.norm.clone() };
         let mut rng = rng.clone();
@@ -536,4 +536,18 @@ fn the_adversary_learns_where_its_reward_is_j() {
     assert!(mean(last, mask) > 0.8, "the mask did not learn to select (nearly) every dimension");
     assert!(mean(last, adv) > mean(first, adv), "the adversary's reward did not rise");
     let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn training_refuses_a_reference_that_evaluation_would_take_otherwise() {
+    // attack.reference Sample without agmr_sample_action: evaluation samples
+    // the reference action, so training on the mean would differ from it.
+    let attack = AttackConfig { reference: agmr_repro::attack::Reference::Sample, ..AttackConfig::default() };
+    let e = AdversaryConfig { attack: attack.clone(), ..AdversaryConfig::default() }.validate().unwrap_err();
+    assert!(format!("{e:#}").contains("adversary.attack.reference"), "{e:#}");
+    let ok = AttackConfig { agmr_sample_action: true, ..attack.clone() };
+    AdversaryConfig { attack: ok, ..AdversaryConfig::default() }.validate().unwrap();
+    let pol = mlp_to_agmr_policy(&mask_mlp(4, 34)).unwrap();
+    let e = agmr_repro::defense::AgmrHook::new(pol, attack, SeedKey::root(1).stream("attack"), true).err().unwrap();
+    assert!(format!("{e:#}").contains("defense.attack.reference"), "{e:#}");
 }

@@ -12,7 +12,18 @@ mod common;
 use agmr_repro::attack::agmr::{
     agmr_beta, agmr_eta, agmr_grad, agmr_perturb, bernoulli_entropy, bernoulli_log_prob, lp_norm, mode_mask, sample_mask, sigmoid,
 };
-use agmr_repro::attack::{self, build, project, AgmrParams, AgmrPolicy, AttackConfig, BetaRule, EotNoise, Victim, NAMES};
+use agmr_repro::attack::{self, project, AgmrParams, AgmrPolicy, AttackConfig, BetaRule, EotNoise, Method, Victim};
+
+/// The paper's attacks by name.
+fn names() -> [&'static str; 10] {
+    Method::PAPER.map(Method::name)
+}
+
+/// `attack::build` by name: the attack, or the error of an unknown name or of a bad config.
+fn build(name: &str, cfg: &AttackConfig, rng: ChaCha8Rng, agmr: Option<AgmrPolicy>) -> anyhow::Result<Box<dyn attack::Attack>> {
+    let m = Method::parse(name).map_err(anyhow::Error::msg)?;
+    attack::build(m, cfg, rng, agmr)?.ok_or_else(|| anyhow::anyhow!("{name} is no attack"))
+}
 use agmr_repro::hash::Hasher;
 use rand::Rng;
 use rand_chacha::rand_core::SeedableRng;
@@ -197,7 +208,7 @@ fn configs() -> Vec<AttackConfig> {
 #[test]
 fn registry_builds_every_name() {
     let cfg = AttackConfig::default();
-    for name in NAMES {
+    for name in names() {
         let a = make(name, &cfg, 1);
         assert_eq!(a.name(), name);
     }
@@ -252,7 +263,7 @@ fn every_attack_stays_in_the_ball() {
     let v = TestVictim::new(1);
     let obs = states(40, 2);
     for (ci, cfg) in configs().iter().enumerate() {
-        for name in NAMES {
+        for name in names() {
             let mut a = make(name, cfg, 3 + ci as u64);
             for call in 0..2 {
                 let p = a.perturb(&v, &obs);
@@ -276,7 +287,7 @@ fn same_seed_same_bits_other_seed_other_bits() {
     let v = TestVictim::new(1);
     let obs = states(16, 4);
     for cfg in configs() {
-        for name in NAMES {
+        for name in names() {
             let run = |seed: u64| {
                 let mut a = make(name, &cfg, seed);
                 let p1 = a.perturb(&v, &obs);
@@ -338,7 +349,7 @@ fn zero_gradient_means_no_step_and_no_nan() {
     let v = ConstVictim;
     let obs = states(8, 21);
     let cfg = AttackConfig::default();
-    for name in NAMES {
+    for name in names() {
         let p = make(name, &cfg, 22).perturb(&v, &obs);
         assert!(p.obs.iter().all(|x| x.is_finite()), "{name}");
         for (&x, &s) in p.obs.iter().zip(&obs) {
@@ -534,7 +545,7 @@ fn bench_reports_every_attack() {
     let v = TestVictim::new(61);
     let obs = states(8, 62);
     let rows = attack::bench(&v, &AttackConfig::default(), &obs, None, 0.0).unwrap();
-    assert_eq!(rows.iter().map(|r| r.name).collect::<Vec<_>>(), NAMES.to_vec());
+    assert_eq!(rows.iter().map(|r| r.name).collect::<Vec<_>>(), names().to_vec());
     assert!(rows.iter().all(|r| r.per_sec > 0.0 && r.calls >= 1 && r.rows == 8));
 }
 
@@ -547,7 +558,7 @@ fn attack_hash() {
     let obs = states(16, 72);
     let mut h = Hasher::new();
     for (ci, cfg) in configs().iter().enumerate() {
-        for name in NAMES {
+        for name in names() {
             let mut a = make(name, cfg, 100 + ci as u64);
             for _ in 0..2 {
                 let p = a.perturb(&v, &obs);
@@ -586,3 +597,20 @@ fn attacks_same_bits_under_qemu_nehalem() {
 }
 
 const ATTACK_HASH: &str = "c6d62271fa939b5ed718375d0476c6bf524d0dadb0f025e644f040218e59d28a";
+
+#[test]
+fn every_method_is_spelt_by_its_name_in_files() {
+    // Specs, stage keys and summaries spell a method by its registry name,
+    // so a typed method must serialise to exactly that string.
+    for m in Method::all() {
+        assert_eq!(Method::parse(m.name()), Ok(m));
+        assert_eq!(ron::to_string(&m).unwrap(), format!("\"{}\"", m.name()));
+        assert_eq!(ron::from_str::<Method>(&format!("\"{}\"", m.name())).unwrap(), m);
+        assert_eq!(m.is_attack(), m != Method::None);
+    }
+    assert_eq!(Method::all().count(), 13);
+    let e = Method::parse("fgsmm").unwrap_err();
+    assert!(e.contains("unknown attack \"fgsmm\"") && e.contains("none, random, fgsm") && e.contains("agmr-topk"), "{e}");
+    assert!(ron::from_str::<Method>("\"fgsmm\"").is_err());
+    assert!(attack::build(Method::None, &AttackConfig::default(), ChaCha8Rng::seed_from_u64(0), None).unwrap().is_none());
+}

@@ -10,7 +10,7 @@ fn root() -> std::path::PathBuf {
 
 use agmr_repro::attack::agmr::{agmr_grad, AgmrPolicy};
 use agmr_repro::attack::units::RawView;
-use agmr_repro::attack::{self, AttackConfig, DiTransform, EpsUnits, Reference, Victim, NAMES, VARIANTS};
+use agmr_repro::attack::{self, AttackConfig, DiTransform, EpsUnits, Method, Reference, Victim};
 use agmr_repro::env::OBS_DIM;
 use agmr_repro::rl::ppo::Agent;
 use rand_chacha::rand_core::SeedableRng;
@@ -37,7 +37,7 @@ fn raw_states(agent: &Agent, rows: usize, seed: u64) -> Vec<f32> {
 
 fn build(name: &str, cfg: &AttackConfig, seed: u64) -> Box<dyn attack::Attack> {
     let policy = AgmrPolicy::init(OBS_DIM, &mut ChaCha8Rng::seed_from_u64(7));
-    attack::build(name, cfg, ChaCha8Rng::seed_from_u64(seed), Some(policy)).unwrap()
+    attack::build(Method::parse(name).unwrap(), cfg, ChaCha8Rng::seed_from_u64(seed), Some(policy)).unwrap().unwrap()
 }
 
 fn oracle_dims() -> Vec<usize> {
@@ -52,7 +52,7 @@ fn raw_unit_attacks_stay_inside_the_raw_ball_exactly() {
     let w: Vec<f32> = (0..OBS_DIM).map(|j| if j % 5 == 0 { 0.0 } else { 0.25 + 0.1 * j as f32 }).collect();
     for units in [EpsUnits::Raw, EpsUnits::PerDim(w)] {
         for eps in [0.04f32, 0.125, 0.3] {
-            for name in NAMES.iter().chain(&VARIANTS) {
+            for name in Method::PAPER.iter().chain(&Method::VARIANTS).map(|m| m.name()) {
                 let cfg = AttackConfig { eps, eps_units: units.clone(), agmr_oracle_dims: oracle_dims(), ..AttackConfig::default() };
                 let weights = units.raw_weights(OBS_DIM).unwrap();
                 let view = RawView::new(&agent.policy, &agent.norm, weights.clone());

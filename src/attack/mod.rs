@@ -1,10 +1,11 @@
 //! The attack suite: nine gradient/random baselines named after torchattacks
-//! plus AGMR, all behind one [`Attack`] trait and one [`AttackConfig`].
+//! plus AGMR and its two bounds, each a [`Method`], all behind one [`Attack`]
+//! trait and one [`AttackConfig`].
 //!
 //! One file per attack, each opening with a doc comment that names the paper,
 //! the distance measure, every argument with its default, and the adaptation
-//! choices made for a continuous-control state vector (the "Known traps" of
-//! notes/reference-settings.md).
+//! choices made for a continuous-control state vector (REPRODUCE.md, "The
+//! attacks").
 //!
 //! Conventions shared by every attack:
 //! - Observations are the victim's NORMALISED observations, `n * obs_dim`
@@ -27,7 +28,7 @@
 //! - Randomness comes only from the attack's own ChaCha8 stream, in the draw
 //!   order its file documents: uniforms by [`uniform01`] (24 random bits),
 //!   normals by rand_distr's `StandardNormal` as f32 (portable per
-//!   notes/determinism-facts.md).
+//!   REPRODUCE.md, "Determinism contract").
 //! - Per-row sums run in index order on one thread; no transcendental goes
 //!   through std (only `libm`), so the bits do not depend on the CPU.
 //!
@@ -117,8 +118,7 @@ pub enum EotNoise {
 }
 
 /// Every attack's hyper-parameters in one struct. Defaults follow
-/// torchattacks as listed in notes/reference-settings.md ("Attack
-/// baselines"); adaptations are documented in each attack's file.
+/// torchattacks (REPRODUCE.md, "The attacks"); adaptations are documented in each attack's file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct AttackConfig {
@@ -340,45 +340,163 @@ impl AttackConfig {
     }
 }
 
-/// Every attack's registry name, in the paper's table order.
-pub const NAMES: [&str; 10] = ["random", "fgsm", "di2fgsm", "mifgsm", "nifgsm", "rfgsm", "pgd", "tpgd", "eotpgd", "agmr"];
-
-/// Attacks beyond the paper's table: AGMR's upper bounds (a fixed oracle
-/// mask, and the top-k gradient dimensions), which need no trained network.
-pub const VARIANTS: [&str; 2] = ["agmr-oracle", "agmr-topk"];
-
-/// Whether `name` is an attack of [`NAMES`] or [`VARIANTS`].
-pub fn known(name: &str) -> bool {
-    NAMES.contains(&name) || VARIANTS.contains(&name)
+/// What an evaluation does to the victim's observations: no attack, or one
+/// attack. Specs, stage names, seeds and files spell each by its
+/// [`Method::name`] ("none", "fgsm", ...).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Method {
+    /// The clean victim.
+    None,
+    Random,
+    Fgsm,
+    Di2fgsm,
+    Mifgsm,
+    Nifgsm,
+    Rfgsm,
+    Pgd,
+    Tpgd,
+    Eotpgd,
+    /// AGMR with its trained mask network.
+    Agmr,
+    /// AGMR's upper bound with a fixed oracle mask (`attack.agmr_oracle_dims`).
+    AgmrOracle,
+    /// AGMR's upper bound with the top-k gradient dimensions as its mask.
+    AgmrTopk,
 }
 
-/// Builds the attack named `name` (one of [`NAMES`]) with its own random
-/// stream `rng`. `agmr` is the trained mask network, required for "agmr" and
-/// ignored otherwise.
-pub fn build(name: &str, cfg: &AttackConfig, rng: ChaCha8Rng, agmr: Option<AgmrPolicy>) -> anyhow::Result<Box<dyn Attack>> {
+impl Method {
+    /// The paper's attacks, in its table order.
+    pub const PAPER: [Method; 10] = [
+        Method::Random,
+        Method::Fgsm,
+        Method::Di2fgsm,
+        Method::Mifgsm,
+        Method::Nifgsm,
+        Method::Rfgsm,
+        Method::Pgd,
+        Method::Tpgd,
+        Method::Eotpgd,
+        Method::Agmr,
+    ];
+    /// Attacks beyond the paper's table: AGMR's upper bounds, which need no trained network.
+    pub const VARIANTS: [Method; 2] = [Method::AgmrOracle, Method::AgmrTopk];
+
+    /// Every method: none, the paper's attacks, the variants.
+    pub fn all() -> impl Iterator<Item = Method> {
+        std::iter::once(Method::None).chain(Method::PAPER).chain(Method::VARIANTS)
+    }
+
+    /// The registry name (specs, stage names, seed streams, files).
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::None => "none",
+            Method::Random => "random",
+            Method::Fgsm => "fgsm",
+            Method::Di2fgsm => "di2fgsm",
+            Method::Mifgsm => "mifgsm",
+            Method::Nifgsm => "nifgsm",
+            Method::Rfgsm => "rfgsm",
+            Method::Pgd => "pgd",
+            Method::Tpgd => "tpgd",
+            Method::Eotpgd => "eotpgd",
+            Method::Agmr => "agmr",
+            Method::AgmrOracle => "agmr-oracle",
+            Method::AgmrTopk => "agmr-topk",
+        }
+    }
+
+    /// The name in tables and figures.
+    pub fn label(self) -> &'static str {
+        match self {
+            Method::None => "No attack",
+            Method::Random => "Random",
+            Method::Fgsm => "FGSM",
+            Method::Di2fgsm => "DI2-FGSM",
+            Method::Mifgsm => "MI-FGSM",
+            Method::Nifgsm => "NI-FGSM",
+            Method::Rfgsm => "R+FGSM",
+            Method::Pgd => "PGD",
+            Method::Tpgd => "TPGD",
+            Method::Eotpgd => "EOT-PGD",
+            Method::Agmr => "AGMR",
+            Method::AgmrOracle => "AGMR (oracle mask)",
+            Method::AgmrTopk => "AGMR (top-k mask)",
+        }
+    }
+
+    /// Whether it perturbs anything (every method but [`Method::None`]).
+    pub fn is_attack(self) -> bool {
+        self != Method::None
+    }
+
+    /// The method named `name`, or an error listing every name.
+    pub fn parse(name: &str) -> Result<Method, String> {
+        Method::all().find(|m| m.name() == name).ok_or_else(|| {
+            let known: Vec<&str> = Method::all().map(Method::name).collect();
+            format!("unknown attack {name:?}; known: {}", known.join(", "))
+        })
+    }
+}
+
+impl std::fmt::Display for Method {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Method {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Method::parse(s)
+    }
+}
+
+impl PartialEq<&str> for Method {
+    fn eq(&self, other: &&str) -> bool {
+        self.name() == *other
+    }
+}
+
+impl Serialize for Method {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.name())
+    }
+}
+
+impl<'de> Deserialize<'de> for Method {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let name = String::deserialize(d)?;
+        Method::parse(&name).map_err(serde::de::Error::custom)
+    }
+}
+
+/// Builds `method`'s attack with its own random stream `rng` (None for
+/// [`Method::None`]). `agmr` is the trained mask network, required for
+/// [`Method::Agmr`] and ignored otherwise.
+pub fn build(method: Method, cfg: &AttackConfig, rng: ChaCha8Rng, agmr: Option<AgmrPolicy>) -> anyhow::Result<Option<Box<dyn Attack>>> {
     cfg.validate()?;
     let c = cfg.clone();
-    Ok(match name {
-        "random" => Box::new(random::RandomAttack::new(c, rng)),
-        "fgsm" => Box::new(fgsm::Fgsm::new(c, rng)),
-        "di2fgsm" => Box::new(di2fgsm::Di2Fgsm::new(c, rng)),
-        "mifgsm" => Box::new(mifgsm::MiFgsm::new(c, rng)),
-        "nifgsm" => Box::new(nifgsm::NiFgsm::new(c, rng)),
-        "rfgsm" => Box::new(rfgsm::RFgsm::new(c, rng)),
-        "pgd" => Box::new(pgd::Pgd::new(c, rng)),
-        "tpgd" => Box::new(tpgd::Tpgd::new(c, rng)),
-        "eotpgd" => Box::new(eotpgd::EotPgd::new(c, rng)),
-        "agmr" => {
+    Ok(Some(match method {
+        Method::None => return Ok(None),
+        Method::Random => Box::new(random::RandomAttack::new(c, rng)),
+        Method::Fgsm => Box::new(fgsm::Fgsm::new(c, rng)),
+        Method::Di2fgsm => Box::new(di2fgsm::Di2Fgsm::new(c, rng)),
+        Method::Mifgsm => Box::new(mifgsm::MiFgsm::new(c, rng)),
+        Method::Nifgsm => Box::new(nifgsm::NiFgsm::new(c, rng)),
+        Method::Rfgsm => Box::new(rfgsm::RFgsm::new(c, rng)),
+        Method::Pgd => Box::new(pgd::Pgd::new(c, rng)),
+        Method::Tpgd => Box::new(tpgd::Tpgd::new(c, rng)),
+        Method::Eotpgd => Box::new(eotpgd::EotPgd::new(c, rng)),
+        Method::Agmr => {
             let p = agmr.ok_or_else(|| anyhow::anyhow!("attack \"agmr\" needs a trained mask policy (AgmrPolicy)"))?;
             Box::new(agmr::Agmr::new(c, rng, p)?)
         }
-        "agmr-oracle" => {
+        Method::AgmrOracle => {
             anyhow::ensure!(!c.agmr_oracle_dims.is_empty(), "attack \"agmr-oracle\" needs attack.agmr_oracle_dims (its fixed mask)");
             Box::new(agmr_bound::AgmrBound::new(c, rng, agmr_bound::MaskSource::Oracle))
         }
-        "agmr-topk" => Box::new(agmr_bound::AgmrBound::new(c, rng, agmr_bound::MaskSource::TopK)),
-        other => anyhow::bail!("unknown attack {other:?}; known: {}, {}", NAMES.join(", "), VARIANTS.join(", ")),
-    })
+        Method::AgmrTopk => Box::new(agmr_bound::AgmrBound::new(c, rng, agmr_bound::MaskSource::TopK)),
+    }))
 }
 
 // ---------------------------------------------------------------------------
@@ -548,7 +666,7 @@ pub struct BenchRow {
     pub rows: usize,
 }
 
-/// Times every attack of [`NAMES`] on `victim` with the batch `obs`
+/// Times every attack of [`Method::PAPER`] on `victim` with the batch `obs`
 /// (n * obs_dim): each is called repeatedly until `min_secs` have passed (at
 /// least once) and its throughput in perturbed observations per second is
 /// reported. `agmr` is the mask network for "agmr"; without one a fixed
@@ -567,9 +685,9 @@ pub fn bench(
         Some(p) => p,
         None => AgmrPolicy::init(victim.obs_dim(), &mut ChaCha8Rng::seed_from_u64(0)),
     };
-    let mut out = Vec::with_capacity(NAMES.len());
-    for (k, name) in NAMES.iter().enumerate() {
-        let mut a = build(name, cfg, ChaCha8Rng::seed_from_u64(k as u64), Some(policy.clone()))?;
+    let mut out = Vec::with_capacity(Method::PAPER.len());
+    for (k, m) in Method::PAPER.into_iter().enumerate() {
+        let mut a = build(m, cfg, ChaCha8Rng::seed_from_u64(k as u64), Some(policy.clone()))?.expect("every paper method is an attack");
         let t0 = std::time::Instant::now();
         let mut calls = 0usize;
         loop {
@@ -581,7 +699,7 @@ pub fn bench(
             }
         }
         let secs = t0.elapsed().as_secs_f64().max(1e-12);
-        out.push(BenchRow { name, per_sec: (calls * n) as f64 / secs, calls, rows: n });
+        out.push(BenchRow { name: m.name(), per_sec: (calls * n) as f64 / secs, calls, rows: n });
     }
     Ok(out)
 }

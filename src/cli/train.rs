@@ -71,9 +71,9 @@ pub struct EvalArgs {
     seed: u64,
     #[arg(long, value_parser = super::bounds::threads())]
     threads: Option<usize>,
-    /// none, or one of the attacks: random fgsm di2fgsm mifgsm nifgsm rfgsm pgd tpgd eotpgd agmr.
-    #[arg(long, default_value = "none")]
-    attack: String,
+    /// none, or one of the attacks: random fgsm di2fgsm mifgsm nifgsm rfgsm pgd tpgd eotpgd agmr agmr-oracle agmr-topk.
+    #[arg(long, default_value = "none", value_parser = agmr_repro::attack::Method::parse)]
+    attack: agmr_repro::attack::Method,
     /// Trained AGMR adversary (safetensors from `repro train-adversary`); needed by --attack agmr.
     #[arg(long, value_parser = super::bounds::weights_file)]
     adversary: Option<PathBuf>,
@@ -103,7 +103,7 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
     let root = SeedKey::root(a.seed);
     let builder = EnvBuilder::new(a.terrain, &root.child("terrain"));
     let pool = rayon::ThreadPoolBuilder::new().num_threads(super::threads(a.threads)).build()?;
-    let attack = eval::build_attack(&a.attack, a.eps, a.adversary.as_deref(), &root)?;
+    let attack = eval::build_attack(a.attack, a.eps, a.adversary.as_deref(), &root)?;
     let mut ctrl = Attacked::new(&agent, attack, a.record.is_some());
     if a.record.is_some() {
         ctrl.trace = Some(eval::Trace::default());

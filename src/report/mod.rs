@@ -6,7 +6,7 @@
 pub mod figures;
 
 use crate::artifacts::{eval_key, eval_name, read_summary, Claim, Curve, EvalOutput, StageInput, CURVE};
-use crate::attack::EpsUnits;
+use crate::attack::{EpsUnits, Method};
 use crate::eval::Measure;
 use crate::spec::StageKind;
 use crate::spec::{Plan, RenderKind, VictimKind};
@@ -38,26 +38,6 @@ pub struct PaperCell {
 /// The embedded transcription of the paper's numbers.
 pub fn paper() -> PaperResults {
     ron::from_str(include_str!("../../assets/paper-results.ron")).expect("assets/paper-results.ron parses")
-}
-
-/// The display name of a method.
-pub fn method_name(a: &str) -> &str {
-    match a {
-        "none" => "No attack",
-        "random" => "Random",
-        "fgsm" => "FGSM",
-        "di2fgsm" => "DI2-FGSM",
-        "mifgsm" => "MI-FGSM",
-        "nifgsm" => "NI-FGSM",
-        "rfgsm" => "R+FGSM",
-        "pgd" => "PGD",
-        "tpgd" => "TPGD",
-        "eotpgd" => "EOT-PGD",
-        "agmr" => "AGMR",
-        "agmr-oracle" => "AGMR (oracle mask)",
-        "agmr-topk" => "AGMR (top-k mask)",
-        other => other,
-    }
 }
 
 fn tex_escape(s: &str) -> String {
@@ -242,7 +222,7 @@ fn first_eps(plan: &Plan) -> Option<f32> {
 }
 
 /// The evaluation of `attack` at `eps` in normalised units (the paper's elements).
-fn find<'a>(evals: &'a [EvalOutput], t: TerrainKind, v: VictimKind, attack: &str, eps: Option<f32>) -> Option<&'a EvalOutput> {
+fn find(evals: &[EvalOutput], t: TerrainKind, v: VictimKind, attack: Method, eps: Option<f32>) -> Option<&EvalOutput> {
     find_in(evals, t, v, attack, eps, &EpsUnits::Normalised)
 }
 
@@ -251,13 +231,13 @@ fn find_in<'a>(
     evals: &'a [EvalOutput],
     t: TerrainKind,
     v: VictimKind,
-    attack: &str,
+    attack: Method,
     eps: Option<f32>,
     units: &EpsUnits,
 ) -> Option<&'a EvalOutput> {
     evals
         .iter()
-        .find(|e| e.terrain == t && e.victim == v && e.attack == attack && (attack == "none" || (e.eps == eps && e.units == *units)))
+        .find(|e| e.terrain == t && e.victim == v && e.attack == attack && (!attack.is_attack() || (e.eps == eps && e.units == *units)))
 }
 
 fn units_name(u: &EpsUnits) -> &'static str {
@@ -273,19 +253,19 @@ fn units_name(u: &EpsUnits) -> &'static str {
 fn sensitivity(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>) {
     let mut tables = Vec::new();
     let mut panels = Vec::new();
-    let attacks: Vec<&String> = plan.evaluate.attacks.iter().filter(|a| a.as_str() != "none").collect();
+    let attacks: Vec<Method> = plan.evaluate.attacks.iter().copied().filter(|a| a.is_attack()).collect();
     let grid = &plan.evaluate.eps;
     let (lo, hi) = (grid[0] as f64, *grid.last().unwrap() as f64);
     for &t in &plan.terrains {
-        let base = find(evals, t, VictimKind::Original, "none", None);
+        let base = find(evals, t, VictimKind::Original, Method::None, None);
         for u in &plan.evaluate.units {
-            let at = |a: &str, eps: f32| find_in(evals, t, VictimKind::Original, a, Some(eps), u);
+            let at = |a: Method, eps: f32| find_in(evals, t, VictimKind::Original, a, Some(eps), u);
             let mut rows = Vec::new();
             let mut diag = Vec::new();
             for &eps in grid {
                 let mut row = vec![format!("{eps}")];
                 let mut drow = vec![format!("{eps}")];
-                for a in &attacks {
+                for &a in &attacks {
                     let e = at(a, eps);
                     row.push(e.map(|e| format!("{} / {}", pm_ci(e.r, e.ci.r), falls_ci(e))).unwrap_or_default());
                     drow.push(
@@ -298,7 +278,7 @@ fn sensitivity(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>
                 diag.push(drow);
             }
             let mut header = vec!["eps".to_string()];
-            header.extend(attacks.iter().map(|a| format!("R / F {}", method_name(a))));
+            header.extend(attacks.iter().map(|a| format!("R / F {}", a.label())));
             let mut notes = vec![ci_note(plan)];
             if let Some(b) = base {
                 notes.insert(0, format!("No attack: R {} / F {}.", pm_ci(b.r, b.ci.r), falls_ci(b)));
@@ -310,7 +290,7 @@ fn sensitivity(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>
                 notes,
             });
             if plan.evaluate.diagnostics {
-                header[1..].iter_mut().zip(&attacks).for_each(|(h, a)| *h = format!("agree / shift {}", method_name(a)));
+                header[1..].iter_mut().zip(&attacks).for_each(|(h, a)| *h = format!("agree / shift {}", a.label()));
                 tables.push(Table {
                     title: format!("Attack diagnostics, {}, eps in {} ({} scale)", t.name(), units_name(u), plan.scale),
                     header,
@@ -320,15 +300,15 @@ fn sensitivity(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>
             }
             let mut r_series = Vec::new();
             let mut f_series = Vec::new();
-            for a in &attacks {
+            for &a in &attacks {
                 let found: Vec<(f32, &EvalOutput)> = grid.iter().filter_map(|&eps| at(a, eps).map(|e| (eps, e))).collect();
                 r_series.push(Series {
-                    label: method_name(a).into(),
+                    label: a.label().into(),
                     points: found.iter().map(|(eps, e)| (*eps as f64, e.r.0)).collect(),
                     errors: found.iter().map(|(_, e)| (e.ci.r.lo, e.ci.r.hi)).collect(),
                 });
                 f_series.push(Series {
-                    label: method_name(a).into(),
+                    label: a.label().into(),
                     points: found.iter().map(|(eps, e)| (*eps as f64, e.f as f64)).collect(),
                     errors: found.iter().map(|(_, e)| (e.ci.f.lo, e.ci.f.hi)).collect(),
                 });
@@ -369,7 +349,7 @@ fn sensitivity(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>
 /// the budget), per terrain, unit and budget.
 fn maturity(plan: &Plan, m: &crate::spec::Maturity, evals: &[EvalOutput]) -> (Vec<Table>, Vec<Panel>) {
     let (mut tables, mut panels) = (Vec::new(), Vec::new());
-    let attacks: Vec<&String> = plan.evaluate.attacks.iter().filter(|a| !matches!(a.as_str(), "none" | "agmr")).collect();
+    let attacks: Vec<Method> = plan.evaluate.attacks.iter().copied().filter(|&a| a.is_attack() && a != Method::Agmr).collect();
     for &t in &plan.terrains {
         let mut iters: Vec<u64> = m.victims.iter().filter(|v| v.terrain == t).map(|v| v.iteration).collect();
         iters.sort_unstable();
@@ -380,15 +360,15 @@ fn maturity(plan: &Plan, m: &crate::spec::Maturity, evals: &[EvalOutput]) -> (Ve
         victims.push(("original".into(), VictimKind::Original));
         for u in &plan.evaluate.units {
             for &eps in &m.eps {
-                let drop = |a: &str, v: VictimKind| -> Option<(f64, &EvalOutput)> {
-                    let base = find(evals, t, v, "none", None)?;
+                let drop = |a: Method, v: VictimKind| -> Option<(f64, &EvalOutput)> {
+                    let base = find(evals, t, v, Method::None, None)?;
                     let e = find_in(evals, t, v, a, Some(eps), u)?;
                     Some((base.r.0 - e.r.0, e))
                 };
                 let mut rows = Vec::new();
                 let mut cells = Vec::new();
-                for a in &attacks {
-                    let mut row = vec![method_name(a).to_string()];
+                for &a in &attacks {
+                    let mut row = vec![a.label().to_string()];
                     let mut crow = Vec::new();
                     for (_, v) in &victims {
                         let d = drop(a, *v);
@@ -400,7 +380,7 @@ fn maturity(plan: &Plan, m: &crate::spec::Maturity, evals: &[EvalOutput]) -> (Ve
                 }
                 let mut header = vec!["attack".to_string()];
                 header.extend(victims.iter().map(|(n, v)| {
-                    let clean = find(evals, t, *v, "none", None).map(|b| format!(" (R {:.3})", b.r.0)).unwrap_or_default();
+                    let clean = find(evals, t, *v, Method::None, None).map(|b| format!(" (R {:.3})", b.r.0)).unwrap_or_default();
                     format!("{n}{clean}")
                 }));
                 let title = format!("{}, eps {eps} in {}", t.name(), units_name(u));
@@ -419,7 +399,7 @@ fn maturity(plan: &Plan, m: &crate::spec::Maturity, evals: &[EvalOutput]) -> (Ve
                     y_label: String::new(),
                     kind: PanelKind::Heatmap {
                         cells,
-                        row_labels: attacks.iter().map(|a| method_name(a).to_string()).collect(),
+                        row_labels: attacks.iter().map(|a| a.label().to_string()).collect(),
                         col_labels: victims.iter().map(|(n, _)| n.clone()).collect(),
                         colour: "reward drop".into(),
                     },
@@ -436,11 +416,11 @@ fn table2(plan: &Plan, evals: &[EvalOutput]) -> Vec<Table> {
     let mut out = Vec::new();
     for &t in &plan.terrains {
         let mut rows = Vec::new();
-        for a in &plan.evaluate.attacks {
+        for &a in &plan.evaluate.attacks {
             let Some(e) = find(evals, t, VictimKind::Original, a, eps) else { continue };
-            let p = paper.table2.get(t.name()).and_then(|m| m.get(a.as_str()));
+            let p = paper.table2.get(t.name()).and_then(|m| m.get(a.name()));
             rows.push(vec![
-                method_name(a).to_string(),
+                a.label().to_string(),
                 pm_ci(e.r, e.ci.r),
                 p.map(|p| pm(p.r)).unwrap_or_default(),
                 pm_ci(e.v, e.ci.v),
@@ -467,15 +447,15 @@ fn table2(plan: &Plan, evals: &[EvalOutput]) -> Vec<Table> {
 
 /// The records.csv of an evaluation, as columns.
 fn read_records(inputs: &[StageInput], e: &EvalOutput) -> Result<Curve> {
-    let name = eval_name(e.terrain, e.victim, &e.attack, e.eps, &e.units);
+    let name = eval_name(e.terrain, e.victim, e.attack, e.eps, &e.units);
     let input = inputs.iter().find(|i| i.name == name).with_context(|| format!("the render does not read the stage {name}"))?;
     Curve::read(&input.dir.join("records.csv"))
 }
 
 fn fig1(plan: &Plan, inputs: &[StageInput], evals: &[EvalOutput]) -> Result<(Vec<Table>, Option<Figure>)> {
     let t = plan.terrains[0];
-    let e =
-        find(evals, t, VictimKind::Original, "agmr", first_eps(plan)).context("fig1 needs an AGMR evaluation of the original victim")?;
+    let e = find(evals, t, VictimKind::Original, Method::Agmr, first_eps(plan))
+        .context("fig1 needs an AGMR evaluation of the original victim")?;
     let rec = read_records(inputs, e)?;
     let episode = rec.column("episode").unwrap_or_default();
     let n = episode.iter().filter(|&&k| k == 0.0).count();
@@ -590,7 +570,7 @@ fn fig4(plan: &Plan, inputs: &[StageInput], evals: &[EvalOutput]) -> Result<(Vec
     let mut fl = Vec::new();
     let mut fr = Vec::new();
     let mut rows = Vec::new();
-    for a in &plan.evaluate.attacks {
+    for &a in &plan.evaluate.attacks {
         let Some(e) = find(evals, t, VictimKind::Original, a, eps) else { continue };
         let rec = read_records(inputs, e)?;
         let ep = rec.column("episode").unwrap_or_default();
@@ -608,7 +588,7 @@ fn fig4(plan: &Plan, inputs: &[StageInput], evals: &[EvalOutput]) -> Result<(Vec
         };
         let (h, l, r) = (pick("base_height"), pick("calf_fl"), pick("calf_fr"));
         let std = |p: &[(f64, f64)]| crate::eval::mean_std(&p.iter().map(|x| x.1).collect::<Vec<_>>());
-        let label = method_name(a).to_string();
+        let label = a.label().to_string();
         rows.push(vec![
             label.clone(),
             h.len().to_string(),
@@ -649,17 +629,17 @@ fn fig4(plan: &Plan, inputs: &[StageInput], evals: &[EvalOutput]) -> Result<(Vec
 
 /// Fig. 5's reward drops R(no attack) - R(attack) of victim `v` on `t`, per
 /// attack, with their paired 95% intervals (the same episodes).
-fn drops(plan: &Plan, evals: &[EvalOutput], t: TerrainKind, v: VictimKind) -> Result<Vec<(String, f64, Interval)>, StatsError> {
+fn drops(plan: &Plan, evals: &[EvalOutput], t: TerrainKind, v: VictimKind) -> Result<Vec<(Method, f64, Interval)>, StatsError> {
     let eps = first_eps(plan);
-    let Some(base) = find(evals, t, v, "none", None) else { return Ok(vec![]) };
+    let Some(base) = find(evals, t, v, Method::None, None) else { return Ok(vec![]) };
     let b = bootstrap(plan);
     let r = |e: &EvalOutput| Measure::R.column(&e.per_episode);
     plan.evaluate
         .attacks
         .iter()
-        .filter(|a| a.as_str() != "none")
-        .filter_map(|a| find(evals, t, v, a, eps))
-        .map(|e| Ok((e.attack.clone(), base.r.0 - e.r.0, b.paired(&r(base), &r(e))?)))
+        .filter(|a| a.is_attack())
+        .filter_map(|&a| find(evals, t, v, a, eps))
+        .map(|e| Ok((e.attack, base.r.0 - e.r.0, b.paired(&r(base), &r(e))?)))
         .collect()
 }
 
@@ -673,7 +653,7 @@ fn fig5(plan: &Plan, evals: &[EvalOutput]) -> Result<(Vec<Table>, Option<Figure>
             .iter()
             .map(|(a, x, i)| {
                 let y = d.iter().find(|(b, ..)| b == a).map(|(_, y, j)| format!("{y:.3} {}", ci(*j)));
-                vec![method_name(a).into(), format!("{x:.3} {}", ci(*i)), y.unwrap_or_default()]
+                vec![a.label().into(), format!("{x:.3} {}", ci(*i)), y.unwrap_or_default()]
             })
             .collect();
         tables.push(Table {
@@ -694,8 +674,8 @@ fn fig5(plan: &Plan, evals: &[EvalOutput]) -> Result<(Vec<Table>, Option<Figure>
                 format!("Ours: drop [95% paired percentile-bootstrap interval over episodes, {} resamples].", plan.evaluate.resamples),
             ],
         });
-        let labels: Vec<String> = o.iter().map(|(a, ..)| method_name(a).to_string()).collect();
-        let group = |name: &str, xs: &[(String, f64, Interval)]| Group {
+        let labels: Vec<String> = o.iter().map(|(a, ..)| a.label().to_string()).collect();
+        let group = |name: &str, xs: &[(Method, f64, Interval)]| Group {
             name: name.into(),
             values: xs.iter().map(|x| x.1).collect(),
             errors: xs.iter().map(|x| (x.2.lo, x.2.hi)).collect(),
@@ -718,30 +698,30 @@ fn fig6(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>) {
     for &t in &plan.terrains {
         let mut series = Vec::new();
         let mut rows = Vec::new();
-        let attacks: Vec<&String> = plan.evaluate.attacks.iter().filter(|a| a.as_str() != "none").collect();
+        let attacks: Vec<Method> = plan.evaluate.attacks.iter().copied().filter(|a| a.is_attack()).collect();
         for &eps in &plan.evaluate.eps {
             let mut row = vec![format!("{eps}")];
-            for a in &attacks {
+            for &a in &attacks {
                 row.push(find(evals, t, VictimKind::Original, a, Some(eps)).map(|e| pm_ci(e.r, e.ci.r)).unwrap_or_default());
             }
             rows.push(row);
         }
         let r_ci = |e: &EvalOutput| (e.ci.r.lo, e.ci.r.hi);
-        for a in &attacks {
+        for &a in &attacks {
             let found: Vec<(f32, &EvalOutput)> =
                 plan.evaluate.eps.iter().filter_map(|&eps| find(evals, t, VictimKind::Original, a, Some(eps)).map(|e| (eps, e))).collect();
             series.push(Series {
-                label: method_name(a).into(),
+                label: a.label().into(),
                 points: found.iter().map(|(eps, e)| (*eps as f64, e.r.0)).collect(),
                 errors: found.iter().map(|(_, e)| r_ci(e)).collect(),
             });
         }
-        if let Some(base) = find(evals, t, VictimKind::Original, "none", None) {
+        if let Some(base) = find(evals, t, VictimKind::Original, Method::None, None) {
             let (lo, hi) = (plan.evaluate.eps[0] as f64, *plan.evaluate.eps.last().unwrap() as f64);
             series.push(Series { label: "No attack".into(), points: vec![(lo, base.r.0), (hi, base.r.0)], errors: vec![r_ci(base); 2] });
         }
         let mut header = vec!["eps".to_string()];
-        header.extend(attacks.iter().map(|a| format!("R {}", method_name(a))));
+        header.extend(attacks.iter().map(|a| format!("R {}", a.label())));
         tables.push(Table {
             title: format!("Fig. 6, {}: reward per step over eps ({} scale)", t.name(), plan.scale),
             header,
@@ -807,20 +787,20 @@ fn decide(claim: &str, checks: &[Check], all_true: &str) -> Option<Claim> {
 pub fn claims(plan: &Plan, evals: &[EvalOutput]) -> Result<Vec<Claim>, StatsError> {
     let paper = paper();
     let boot = bootstrap(plan);
-    let get = |t: TerrainKind, v: VictimKind, a: &str, eps: Option<f32>| find(evals, t, v, a, eps);
+    let get = |t: TerrainKind, v: VictimKind, a: Method, eps: Option<f32>| find(evals, t, v, a, eps);
     let mut out = Vec::new();
     let eps0 = first_eps(plan);
-    let attacks: Vec<&str> = plan.evaluate.attacks.iter().map(|s| s.as_str()).filter(|a| *a != "none").collect();
+    let attacks: Vec<Method> = plan.evaluate.attacks.iter().copied().filter(|a| a.is_attack()).collect();
     // 1. Table 2's claim: AGMR lowest R and V, highest (or tied) F, on every
     // terrain, among all ten methods at the spec's budget (attack.eps). A run
     // with fewer methods or without that budget cannot test it.
-    let all_methods = crate::attack::NAMES.iter().all(|a| attacks.contains(a));
+    let all_methods = Method::PAPER.iter().all(|a| attacks.contains(a));
     let eps_t2 = plan.evaluate.eps.iter().copied().find(|&e| e == plan.attack.eps);
     if all_methods && eps_t2.is_some() {
         let mut checks = Vec::new();
         for &t in &plan.terrains {
-            let Some(g) = get(t, VictimKind::Original, "agmr", eps_t2) else { continue };
-            for &a in attacks.iter().filter(|a| **a != "agmr") {
+            let Some(g) = get(t, VictimKind::Original, Method::Agmr, eps_t2) else { continue };
+            for &a in attacks.iter().filter(|&&a| a != Method::Agmr) {
                 let Some(o) = get(t, VictimKind::Original, a, eps_t2) else { continue };
                 for m in Measure::ALL {
                     let what = format!("{}: {m}(AGMR) - {m}({a})", t.name(), m = m.name());
@@ -836,7 +816,8 @@ pub fn claims(plan: &Plan, evals: &[EvalOutput]) -> Result<Vec<Claim>, StatsErro
         let mut checks = Vec::new();
         let r = |e: &EvalOutput| Measure::R.column(&e.per_episode);
         for &t in &plan.terrains {
-            let (Some(bo), Some(bd)) = (get(t, VictimKind::Original, "none", None), get(t, VictimKind::Defended, "none", None)) else {
+            let (Some(bo), Some(bd)) = (get(t, VictimKind::Original, Method::None, None), get(t, VictimKind::Defended, Method::None, None))
+            else {
                 continue;
             };
             for &a in &attacks {
@@ -850,12 +831,15 @@ pub fn claims(plan: &Plan, evals: &[EvalOutput]) -> Result<Vec<Claim>, StatsErro
         out.extend(decide(&paper.claims[1], &checks, "defended drop smaller"));
     }
     // 3. AGMR beats DI2-FGSM and EOT-PGD at every budget.
-    if plan.evaluate.eps.len() > 1 && attacks.contains(&"agmr") && (attacks.contains(&"di2fgsm") || attacks.contains(&"eotpgd")) {
+    if plan.evaluate.eps.len() > 1
+        && attacks.contains(&Method::Agmr)
+        && (attacks.contains(&Method::Di2fgsm) || attacks.contains(&Method::Eotpgd))
+    {
         let mut checks = Vec::new();
         for &t in &plan.terrains {
             for &eps in &plan.evaluate.eps {
-                let Some(g) = get(t, VictimKind::Original, "agmr", Some(eps)) else { continue };
-                for a in ["di2fgsm", "eotpgd"] {
+                let Some(g) = get(t, VictimKind::Original, Method::Agmr, Some(eps)) else { continue };
+                for a in [Method::Di2fgsm, Method::Eotpgd] {
                     let Some(o) = get(t, VictimKind::Original, a, Some(eps)) else { continue };
                     checks.push(compare(&boot, Measure::R, g, o, true, format!("{} eps {eps}: R(AGMR) - R({a})", t.name()))?);
                 }
@@ -877,7 +861,7 @@ mod tests {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("specs/table2.ron");
         let mut p = crate::spec::load(&path).unwrap().resolve("smoke").unwrap();
         p.terrains = vec![TerrainKind::Flat];
-        p.evaluate.attacks = attacks.iter().map(|a| a.to_string()).collect();
+        p.evaluate.attacks = attacks.iter().map(|a| Method::parse(a).unwrap()).collect();
         p.evaluate.eps = eps.to_vec();
         p.evaluate.victims = victims.to_vec();
         p.evaluate.resamples = 1000;
@@ -892,7 +876,7 @@ mod tests {
         EvalOutput {
             terrain: TerrainKind::Flat,
             victim,
-            attack: attack.into(),
+            attack: Method::parse(attack).unwrap(),
             eps,
             episodes: r.len(),
             r: (0.0, 0.0),
@@ -956,12 +940,12 @@ mod tests {
         // Claim 1 over all ten methods: AGMR 0.1 lower in R and V everywhere;
         // its falls tie with every method but FGSM, which falls more.
         let mut attacks = vec!["none"];
-        attacks.extend(crate::attack::NAMES);
+        attacks.extend(Method::PAPER.map(Method::name));
         let p = plan(&attacks, &[0.125], &[VictimKind::Original]);
         let mut fell = [false; 10];
         fell[3] = true;
         let mut evals = vec![eval(VictimKind::Original, "none", None, &BASE, &[false; 10])];
-        for a in crate::attack::NAMES {
+        for a in Method::PAPER.map(Method::name) {
             let (r, f) = match a {
                 "agmr" => (shifted(-0.1, 0.0), fell),
                 "fgsm" => (BASE.to_vec(), [true; 10]),

@@ -173,8 +173,8 @@ pub struct EvalSpec {
     pub resamples: usize,
     /// Which victims are evaluated.
     pub victims: Vec<VictimKind>,
-    /// "none" and attack names (see `attack::NAMES`), in table order.
-    pub attacks: Vec<String>,
+    /// "none" and attack names ([`attack::Method`]), in table order.
+    pub attacks: Vec<attack::Method>,
     /// Budgets; every attack but "none" is run at each (paper: [0.125]).
     pub eps: Vec<f32>,
     /// Keep the per-step records (gait, |eta|, mask) as records.csv.
@@ -230,7 +230,7 @@ pub struct Scale {
     /// Evaluation episodes.
     pub episodes: Option<usize>,
     /// Attacks evaluated.
-    pub attacks: Option<Vec<String>>,
+    pub attacks: Option<Vec<attack::Method>>,
     /// The eps grid.
     pub eps: Option<Vec<f32>>,
     /// Stored rollout episodes per evaluation.
@@ -428,7 +428,7 @@ impl LoadedSpec {
         if s.evaluate.victims.contains(&VictimKind::Defended) && !has(StageKind::Defend) {
             return Err(p.error_at(&["evaluate", "victims"], "the Defended victim needs the Defend stage"));
         }
-        let agmr = s.evaluate.attacks.iter().any(|a| a == "agmr");
+        let agmr = s.evaluate.attacks.contains(&attack::Method::Agmr);
         if agmr && has(StageKind::Evaluate) && !has(StageKind::TrainAdversary) {
             return Err(p.error_at(&["evaluate", "attacks"], "attack \"agmr\" needs the TrainAdversary stage"));
         }
@@ -520,7 +520,7 @@ impl LoadedSpec {
         Ok(())
     }
 
-    fn check_eval(&self, attacks: &[String], eps: &[f32], episodes: usize, at: &[&str]) -> Result<(), DataError> {
+    fn check_eval(&self, attacks: &[attack::Method], eps: &[f32], episodes: usize, at: &[&str]) -> Result<(), DataError> {
         let p = &self.parsed;
         let with = |f: &str| -> Vec<&str> {
             let mut v = at.to_vec();
@@ -555,14 +555,9 @@ impl LoadedSpec {
     }
 }
 
-fn check_attacks(attacks: &[String]) -> Result<(), String> {
+fn check_attacks(attacks: &[attack::Method]) -> Result<(), String> {
     if attacks.is_empty() {
         return Err("no attacks (use \"none\" for the clean victim)".into());
-    }
-    for a in attacks {
-        if a != "none" && !attack::known(a) {
-            return Err(format!("unknown attack {a:?}; known: none, {}, {}", attack::NAMES.join(", "), attack::VARIANTS.join(", ")));
-        }
     }
     let mut s = attacks.to_vec();
     s.sort();

@@ -5,6 +5,7 @@
 //! schedule one.
 
 use super::{StageConfig, StageDef};
+use crate::attack::Method;
 
 /// Training samples per second on one thread: victim PPO, the AGMR
 /// adversary (the victim's forward pass and the mask network), the defence
@@ -44,13 +45,13 @@ pub fn seconds(def: &StageDef, threads: usize) -> f64 {
             (d.iterations as f64) * (envs * steps) as f64 / DEFENSE_SPS
         }
         StageConfig::Evaluate { env, attack, episodes, diagnostics, .. } => {
-            let rate = match attack.as_str() {
-                "none" | "random" | "agmr" => EVAL_CLEAN_SPS,
-                "eotpgd" => EVAL_EOT_SPS,
+            let rate = match attack {
+                Method::None | Method::Random | Method::Agmr => EVAL_CLEAN_SPS,
+                Method::Eotpgd => EVAL_EOT_SPS,
                 _ => EVAL_ATTACK_SPS,
             };
             // The diagnostics draw every attack twice.
-            let draws = if *diagnostics && attack != "none" { 2.0 } else { 1.0 };
+            let draws = if *diagnostics && attack.is_attack() { 2.0 } else { 1.0 };
             draws * (*episodes as f64) * env.max_steps as f64 / rate
         }
         StageConfig::ImportVictim { .. } | StageConfig::Render { .. } => 0.1,

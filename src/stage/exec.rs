@@ -83,16 +83,17 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
             let builder = EnvBuilder::new(*terrain, &root.child("terrain")).config(env.clone());
             let pool = rayon::ThreadPoolBuilder::new().num_threads(ctx.threads.max(1)).build()?;
             let policy = match config {
-                Some(_) if attack == "agmr" => Some(super::ext::load_adversary(&ctx.input(&def.inputs[1]))?),
+                Some(_) if *attack == attack::Method::Agmr => Some(super::ext::load_adversary(&ctx.input(&def.inputs[1]))?),
                 _ => None,
             };
             let mut inner = Attacked::new(&agent, None, *record);
             if let Some(cfg) = config {
-                inner.attack = Some(attack::build(attack, cfg, root.child("attack").stream(attack), policy.clone())?);
+                inner.attack = attack::build(*attack, cfg, root.child("attack").stream(attack.name()), policy.clone())?;
                 inner = inner.units(&cfg.eps_units, cfg.eps);
                 if *diagnostics {
                     // An independent second draw, for the sign agreement only.
-                    inner = inner.diagnostics(attack::build(attack, cfg, root.child("attack").child("second").stream(attack), policy)?);
+                    let second = attack::build(*attack, cfg, root.child("attack").child("second").stream(attack.name()), policy)?;
+                    inner = inner.diagnostics(second.context("diagnostics of no attack")?);
                 }
             }
             let mut ctrl = Recording { inner, keep: *rollout_episodes, obs: vec![Vec::new(); *rollout_episodes] };
@@ -101,7 +102,7 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
             let out = EvalOutput {
                 terrain: *terrain,
                 victim: *victim,
-                attack: attack.clone(),
+                attack: *attack,
                 eps: config.as_ref().map(|c| c.eps),
                 episodes: s.episodes,
                 r: (s.reward_mean, s.reward_std),
@@ -226,7 +227,7 @@ pub fn results(plan: &Plan, run: &Path, records: &[StageRecord]) -> Result<Resul
         .map(|e| EvalRow {
             terrain: e.terrain,
             victim: e.victim,
-            attack: e.attack.clone(),
+            attack: e.attack,
             eps: e.eps,
             r: e.r,
             v: e.v,

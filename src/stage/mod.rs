@@ -39,6 +39,7 @@ pub mod schedule;
 pub mod slurm;
 pub mod verify;
 
+use crate::attack::Method;
 use crate::hash::{sha256_bytes, sha256_file};
 use crate::spec::{Plan, RenderKind, StageKind, VictimKind};
 use anyhow::{bail, Context, Result};
@@ -76,8 +77,8 @@ pub enum StageConfig {
         terrain: crate::terrain::TerrainKind,
         env: crate::env::EnvConfig,
         victim: VictimKind,
-        /// "none" or an attack name.
-        attack: String,
+        /// No attack, or one.
+        attack: Method,
         /// The attack's settings with its eps (None for "none").
         config: Option<crate::attack::AttackConfig>,
         episodes: usize,
@@ -269,14 +270,14 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
     if plan.has(StageKind::Evaluate) {
         for &terrain in &plan.terrains {
             for &victim in &plan.evaluate.victims {
-                for attack in &plan.evaluate.attacks {
+                for &attack in &plan.evaluate.attacks {
                     for (eps, units) in budgets(attack, &plan.evaluate.eps, &plan.evaluate.units) {
                         let mut inputs = vec![match victim {
                             VictimKind::Original => victim_stage(plan, terrain),
                             VictimKind::Defended => format!("defend-{}", t(terrain)),
                             VictimKind::Snapshot(it) => snapshot_stage(terrain, it),
                         }];
-                        if attack == "agmr" {
+                        if attack == Method::Agmr {
                             inputs.push(format!("train-adversary-{}", t(terrain)));
                         }
                         out.push(eval_stage(plan, terrain, victim, attack, eps, units, inputs));
@@ -294,7 +295,7 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
                 inputs: vec![],
             });
             let eps = &plan.evaluate.maturity.as_ref().expect("a snapshot comes from maturity").eps;
-            for attack in plan.evaluate.attacks.iter().filter(|a| a.as_str() != "agmr") {
+            for &attack in plan.evaluate.attacks.iter().filter(|&&a| a != Method::Agmr) {
                 for (e, units) in budgets(attack, eps, &plan.evaluate.units) {
                     out.push(eval_stage(plan, snap.terrain, VictimKind::Snapshot(snap.iteration), attack, e, units, vec![import.clone()]));
                 }
@@ -321,9 +322,9 @@ pub fn snapshot_stage(terrain: crate::terrain::TerrainKind, iteration: u64) -> S
 }
 
 /// The budgets `attack` is evaluated at: every eps in every unit, or none
-/// for the clean victim ("none").
-fn budgets<'a>(attack: &str, eps: &[f32], units: &'a [crate::attack::EpsUnits]) -> Vec<(Option<f32>, &'a crate::attack::EpsUnits)> {
-    if attack == "none" {
+/// for the clean victim ([`Method::None`]).
+fn budgets<'a>(attack: Method, eps: &[f32], units: &'a [crate::attack::EpsUnits]) -> Vec<(Option<f32>, &'a crate::attack::EpsUnits)> {
+    if !attack.is_attack() {
         return vec![(None, &crate::attack::EpsUnits::Normalised)];
     }
     units.iter().flat_map(|u| eps.iter().map(move |&e| (Some(e), u))).collect()
@@ -334,7 +335,7 @@ fn eval_stage(
     plan: &Plan,
     terrain: crate::terrain::TerrainKind,
     victim: VictimKind,
-    attack: &str,
+    attack: Method,
     eps: Option<f32>,
     units: &crate::attack::EpsUnits,
     inputs: Vec<String>,
@@ -347,7 +348,7 @@ fn eval_stage(
             terrain,
             env: plan.victim.env.clone(),
             victim,
-            attack: attack.to_string(),
+            attack,
             config: eps.map(|e| crate::attack::AttackConfig { eps: e, eps_units: units.clone(), ..plan.attack.clone() }),
             episodes: plan.evaluate.episodes,
             resamples: plan.evaluate.resamples,

@@ -92,7 +92,8 @@ impl Attack {
     #[pyo3(signature = (name, victim, eps = 0.125, seed = 0, adversary = None))]
     fn new(name: &str, victim: PathBuf, eps: f32, seed: u64, adversary: Option<PathBuf>) -> PyResult<Self> {
         let victim = Agent::load(&victim).map_err(value_error)?.0;
-        let attack = agmr_repro::eval::build_attack(name, eps, adversary.as_deref(), &SeedKey::root(seed))
+        let method = agmr_repro::attack::Method::parse(name).map_err(PyValueError::new_err)?;
+        let attack = agmr_repro::eval::build_attack(method, eps, adversary.as_deref(), &SeedKey::root(seed))
             .map_err(value_error)?
             .ok_or_else(|| PyValueError::new_err("attack \"none\" has nothing to perturb"))?;
         Ok(Attack { victim, attack })
