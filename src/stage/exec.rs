@@ -237,6 +237,6 @@ pub fn results(plan: &Plan, run: &Path, records: &[StageRecord]) -> Result<Resul
             max_abs_perturbation: e.max_abs_perturbation,
         })
         .collect();
-    let claims = crate::report::claims(plan, &evals)?;
+    let claims = crate::report::claims::decide(plan, &evals)?;
     Ok(Results { spec: plan.spec.clone(), element: plan.element.clone(), scale: plan.scale.clone(), training, evaluations, claims })
 }
