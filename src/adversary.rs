@@ -472,7 +472,7 @@ impl Adversary {
     pub fn save(&self, path: &Path) -> Result<String> {
         let t: Vec<Named> = self.params().iter().map(|p| Named::from_param(p)).collect();
         let meta = AdversaryMeta { victim_hash: self.victim_hash.clone(), config: self.cfg.clone() };
-        io::save(path, &t, Some(&ron::to_string(&meta).context("serialising the adversary metadata")?))
+        Ok(io::save(path, &t, Some(&ron::to_string(&meta).context("serialising the adversary metadata")?))?)
     }
 }
 
@@ -648,7 +648,7 @@ pub fn save_checkpoint(path: &Path, a: &Adversary, iteration: u64, env_state: Ve
         config: a.cfg.clone(),
     };
     let t = checkpoint::learner_tensors(&a.params(), &ppo.adam);
-    io::save(path, &t, Some(&ron::to_string(&meta).context("serialising adversary checkpoint metadata")?))
+    Ok(io::save(path, &t, Some(&ron::to_string(&meta).context("serialising adversary checkpoint metadata")?))?)
 }
 
 /// Restores `a` (built fresh from the same config, victim and seed) from `path`.

@@ -441,7 +441,7 @@ impl Trace {
         if !self.beta.is_empty() {
             t.push(Named::f32("beta", vec![n], self.beta.clone()));
         }
-        io::save(path, &t, Some(meta))
+        Ok(io::save(path, &t, Some(meta))?)
     }
 }
 

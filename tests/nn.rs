@@ -370,23 +370,31 @@ fn safetensors_roundtrip_and_corruption() {
     for (a, b) in other.params().iter().zip(pol.params()) {
         assert_eq!(a.values(), b.values());
     }
-    // Wrong shape: a clear error naming the file.
-    let e = l.f32("actor.0.weight", &[34, 128]).unwrap_err().to_string();
-    assert!(e.contains("policy.safetensors") && e.contains("shape"), "{e}");
-    // Missing tensor.
-    let e = l.f32("critic.0.weight", &[1]).unwrap_err().to_string();
-    assert!(e.contains("no tensor named critic.0.weight"), "{e}");
+    // Wrong shape: a typed error whose message names the file.
+    let e = l.f32("actor.0.weight", &[34, 128]).unwrap_err();
+    assert!(matches!(&e, io::FileError::Shape { name, got, .. } if name == "actor.0.weight" && got == &[128, 34]), "{e:?}");
+    assert!(e.to_string().contains("policy.safetensors"), "{e}");
+    // Missing tensor; a tensor of another type.
+    assert!(matches!(l.f32("critic.0.weight", &[1]), Err(io::FileError::Missing { name, .. }) if name == "critic.0.weight"));
+    assert!(matches!(l.f64("std", &[12]), Err(io::FileError::Type { want: "F64", .. })));
     // Corruption: one flipped byte.
     let mut bytes = std::fs::read(&path).unwrap();
     let n = bytes.len();
     bytes[n - 3] ^= 1;
     std::fs::write(&path, &bytes).unwrap();
-    let e = io::load(&path).unwrap_err().to_string();
-    assert!(e.contains("policy.safetensors") && e.contains("corrupt"), "{e}");
-    // Missing sidecar.
+    let e = io::load(&path).unwrap_err();
+    assert!(matches!(&e, io::FileError::Corrupt { path: p, got, want, .. } if *p == path && got != want), "{e:?}");
+    assert!(e.to_string().contains("policy.safetensors") && e.to_string().contains("corrupt"), "{e}");
+    // Missing sidecar: the error names it, and the OS's reason is its source.
     std::fs::remove_file(io::sha_path(&path)).unwrap();
-    let e = format!("{:#}", io::load(&path).unwrap_err());
-    assert!(e.contains("policy.safetensors.sha256"), "{e}");
+    let e = io::load(&path).unwrap_err();
+    assert!(matches!(&e, io::FileError::NoSidecar { sidecar, .. } if *sidecar == io::sha_path(&path)), "{e:?}");
+    assert!(std::error::Error::source(&e).is_some());
+    // Not a safetensors file at all (with a matching sidecar).
+    std::fs::write(&path, b"not a safetensors file").unwrap();
+    std::fs::write(io::sha_path(&path), format!("{}  policy.safetensors\n", agmr_repro::hash::sha256_bytes(b"not a safetensors file")))
+        .unwrap();
+    assert!(matches!(io::load(&path), Err(io::FileError::NotSafetensors { .. })));
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -11,10 +11,63 @@
 //! contents give equal bytes and equal hashes.
 
 use super::mlp::Param;
-use anyhow::{anyhow, bail, Context, Result};
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
+
+/// Why a file of tensors could not be read or written; every case names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum FileError {
+    #[error("cannot {op} {}", path.display())]
+    Io {
+        /// What failed: "read", "create", "write", "sync".
+        op: &'static str,
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("cannot rename {} to {}", from.display(), to.display())]
+    Rename {
+        from: PathBuf,
+        to: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("cannot read the checksum file {} of {}", sidecar.display(), path.display())]
+    NoSidecar {
+        sidecar: PathBuf,
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// The bytes do not match the sidecar: a damaged or edited file.
+    #[error("{} is corrupt or was changed: its sha256 is {got}, but {} says {want}", path.display(), sidecar.display())]
+    Corrupt { path: PathBuf, sidecar: PathBuf, got: String, want: String },
+    #[error("{} is not a valid safetensors file: {detail}", path.display())]
+    NotSafetensors { path: PathBuf, detail: String },
+    #[error("{}: bad header: {detail}", path.display())]
+    BadHeader { path: PathBuf, detail: String },
+    #[error("{}: tensor {name} has unsupported dtype {dtype}", path.display())]
+    Dtype { path: PathBuf, name: String, dtype: String },
+    #[error("{}: no tensor named {name}", path.display())]
+    Missing { path: PathBuf, name: String },
+    #[error("{}: tensor {name} has shape {got:?}, expected {want:?}", path.display())]
+    Shape { path: PathBuf, name: String, got: Vec<usize>, want: Vec<usize> },
+    #[error("{}: tensor {name} is not {want}", path.display())]
+    Type { path: PathBuf, name: String, want: &'static str },
+    #[error("tensor {name} has {len} values but shape {shape:?}")]
+    Length { name: String, len: usize, shape: Vec<usize> },
+    #[error("safetensors serialisation failed: {0}")]
+    Serialise(String),
+    #[error("while saving {}", path.display())]
+    Saving {
+        path: PathBuf,
+        #[source]
+        source: Box<FileError>,
+    },
+}
+
+type Result<T> = std::result::Result<T, FileError>;
 
 /// Tensor data of the element types we store (U32: indices of records).
 #[derive(Clone, Debug, PartialEq)]
@@ -61,7 +114,7 @@ impl Loaded {
         let t = self.get(name, shape)?;
         match &t.data {
             Data::F32(v) => Ok(v),
-            _ => bail!("{}: tensor {name} is not F32", self.path.display()),
+            _ => Err(FileError::Type { path: self.path.clone(), name: name.into(), want: "F32" }),
         }
     }
     /// The f64 tensor `name` with exactly `shape`.
@@ -69,13 +122,13 @@ impl Loaded {
         let t = self.get(name, shape)?;
         match &t.data {
             Data::F64(v) => Ok(v),
-            _ => bail!("{}: tensor {name} is not F64", self.path.display()),
+            _ => Err(FileError::Type { path: self.path.clone(), name: name.into(), want: "F64" }),
         }
     }
     fn get(&self, name: &str, shape: &[usize]) -> Result<&Named> {
-        let t = self.tensors.get(name).ok_or_else(|| anyhow!("{}: no tensor named {name}", self.path.display()))?;
+        let t = self.tensors.get(name).ok_or_else(|| FileError::Missing { path: self.path.clone(), name: name.into() })?;
         if t.shape != shape {
-            bail!("{}: tensor {name} has shape {:?}, expected {:?}", self.path.display(), t.shape, shape);
+            return Err(FileError::Shape { path: self.path.clone(), name: name.into(), got: t.shape.clone(), want: shape.to_vec() });
         }
         Ok(t)
     }
@@ -103,16 +156,20 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let mut tmp = path.as_os_str().to_owned();
     tmp.push(format!(".tmp-{}", std::process::id()));
     let tmp = PathBuf::from(tmp);
-    let written = std::fs::File::create(&tmp).with_context(|| format!("cannot create {}", tmp.display())).and_then(|mut f| {
-        f.write_all(bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
-        f.sync_all().with_context(|| format!("cannot sync {}", tmp.display()))
+    let io = |op: &'static str| {
+        let path = tmp.clone();
+        move |source| FileError::Io { op, path, source }
+    };
+    let written = std::fs::File::create(&tmp).map_err(io("create")).and_then(|mut f| {
+        f.write_all(bytes).map_err(io("write"))?;
+        f.sync_all().map_err(io("sync"))
     });
     if let Err(e) = written {
         // A full disk leaves no partial file behind.
         let _ = std::fs::remove_file(&tmp);
         return Err(e);
     }
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot rename {} to {}", tmp.display(), path.display()))?;
+    std::fs::rename(&tmp, path).map_err(|source| FileError::Rename { from: tmp.clone(), to: path.to_path_buf(), source })?;
     Ok(())
 }
 
@@ -127,21 +184,21 @@ pub fn to_bytes(tensors: &[Named], meta: Option<&str>) -> Result<Vec<u8>> {
             Data::U32(v) => (Dtype::U32, v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>(), v.len()),
         };
         if n != len {
-            bail!("tensor {} has {len} values but shape {:?}", t.name, t.shape);
+            return Err(FileError::Length { name: t.name.clone(), len, shape: t.shape.clone() });
         }
         raw.push((t.name.clone(), dt, t.shape.clone(), bytes));
     }
     let mut views = Vec::with_capacity(raw.len());
     for (name, dt, shape, bytes) in &raw {
-        views.push((name.clone(), TensorView::new(*dt, shape.clone(), bytes).map_err(|e| anyhow!("{e:?}"))?));
+        views.push((name.clone(), TensorView::new(*dt, shape.clone(), bytes).map_err(|e| FileError::Serialise(format!("{e:?}")))?));
     }
     let info = meta.map(|m| HashMap::from([("agmr".to_string(), m.to_string())]));
-    safetensors::serialize(views, &info).map_err(|e| anyhow!("safetensors serialisation failed: {e:?}"))
+    safetensors::serialize(views, &info).map_err(|e| FileError::Serialise(format!("{e:?}")))
 }
 
 /// Saves `tensors` to `path` with its `.sha256` sidecar; returns the hex hash.
 pub fn save(path: &Path, tensors: &[Named], meta: Option<&str>) -> Result<String> {
-    let bytes = to_bytes(tensors, meta).with_context(|| format!("while saving {}", path.display()))?;
+    let bytes = to_bytes(tensors, meta).map_err(|e| FileError::Saving { path: path.to_path_buf(), source: Box::new(e) })?;
     save_bytes(path, &bytes)
 }
 
@@ -164,21 +221,23 @@ pub fn save_params(path: &Path, params: &[&Param], extra: &[Named]) -> Result<St
 /// Loads `path`, checking it against its `.sha256` sidecar first.
 pub fn load(path: &Path) -> Result<Loaded> {
     let sp = sha_path(path);
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let bytes = std::fs::read(path).map_err(|source| FileError::Io { op: "read", path: path.to_path_buf(), source })?;
     let side =
-        std::fs::read_to_string(&sp).with_context(|| format!("cannot read the checksum file {} of {}", sp.display(), path.display()))?;
+        std::fs::read_to_string(&sp).map_err(|source| FileError::NoSidecar { sidecar: sp.clone(), path: path.to_path_buf(), source })?;
     let want = side.split_whitespace().next().unwrap_or("").to_ascii_lowercase();
     let got = crate::hash::sha256_bytes(&bytes);
     if want != got {
-        bail!("{} is corrupt or was changed: its sha256 is {got}, but {} says {want}", path.display(), sp.display());
+        return Err(FileError::Corrupt { path: path.to_path_buf(), sidecar: sp, got, want });
     }
     from_bytes(path, &bytes)
 }
 
 /// Parses safetensors bytes (`path` only names them in errors).
 pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<Loaded> {
-    let st = SafeTensors::deserialize(bytes).map_err(|e| anyhow!("{} is not a valid safetensors file: {e:?}", path.display()))?;
-    let (_, md) = SafeTensors::read_metadata(bytes).map_err(|e| anyhow!("{}: bad header: {e:?}", path.display()))?;
+    let st =
+        SafeTensors::deserialize(bytes).map_err(|e| FileError::NotSafetensors { path: path.to_path_buf(), detail: format!("{e:?}") })?;
+    let (_, md) =
+        SafeTensors::read_metadata(bytes).map_err(|e| FileError::BadHeader { path: path.to_path_buf(), detail: format!("{e:?}") })?;
     let meta = md.metadata().as_ref().and_then(|m| m.get("agmr").cloned());
     let mut tensors = BTreeMap::new();
     for (name, view) in st.tensors() {
@@ -188,7 +247,7 @@ pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<Loaded> {
             Dtype::F32 => Data::F32(d.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect()),
             Dtype::F64 => Data::F64(d.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect()),
             Dtype::U32 => Data::U32(d.chunks_exact(4).map(|c| u32::from_le_bytes(c.try_into().unwrap())).collect()),
-            other => bail!("{}: tensor {name} has unsupported dtype {other:?}", path.display()),
+            other => return Err(FileError::Dtype { path: path.to_path_buf(), name, dtype: format!("{other:?}") }),
         };
         tensors.insert(name.clone(), Named { name, shape, data });
     }

@@ -128,7 +128,7 @@ pub fn save_with(path: &Path, ppo: &Ppo, iteration: u64, env_state: Vec<u64>, ex
         extra,
     };
     let meta = ron::to_string(&meta).context("serialising checkpoint metadata")?;
-    io::save(path, &t, Some(&meta))
+    Ok(io::save(path, &t, Some(&meta))?)
 }
 
 /// Restores `ppo` (built fresh from the same config and seed) from `path`;

@@ -202,7 +202,7 @@ impl Agent {
         t.push(io::Named::f64("obs_var_f64", vec![d], self.norm.var.clone()));
         t.push(io::Named::f64("obs_count", vec![1], vec![self.norm.count]));
         let meta = ron::to_string(cfg).context("serialising the PPO config")?;
-        io::save(path, &t, Some(&meta))
+        Ok(io::save(path, &t, Some(&meta))?)
     }
     /// Loads what [`Agent::save`] wrote (sha256, names and shapes checked).
     pub fn load(path: &Path) -> Result<(Agent, PpoConfig)> {

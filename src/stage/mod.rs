@@ -821,5 +821,5 @@ pub fn write(path: &Path, bytes: &[u8]) -> Result<()> {
     if let Some(d) = path.parent() {
         std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
     }
-    crate::nn::io::write_atomic(path, bytes)
+    Ok(crate::nn::io::write_atomic(path, bytes)?)
 }

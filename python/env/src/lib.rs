@@ -33,7 +33,7 @@ impl Env {
     #[new]
     #[pyo3(signature = (terrain, seed = 0))]
     fn new(terrain: &str, seed: u64) -> PyResult<Self> {
-        let kind: TerrainKind = terrain.parse().map_err(|e| PyValueError::new_err(format!("{e}")))?;
+        let kind: TerrainKind = terrain.parse().map_err(|e: String| PyValueError::new_err(e))?;
         Ok(Env { inner: EnvBuilder::new(kind, &SeedKey::root(seed).child("terrain")).build() })
     }
 
@@ -102,7 +102,7 @@ impl Attack {
     /// `s + eta` for normalised observations `obs` (rows * 34, row-major),
     /// with AGMR's mask (rows * 34) and beta (rows) or None.
     fn perturb(&mut self, obs: Vec<f32>) -> PyResult<PerturbOut> {
-        if obs.is_empty() || obs.len() % OBS_DIM != 0 {
+        if obs.is_empty() || !obs.len().is_multiple_of(OBS_DIM) {
             return Err(PyValueError::new_err(format!("{} values are not whole rows of {OBS_DIM}", obs.len())));
         }
         let p = self.attack.perturb(&self.victim.policy, &obs);
