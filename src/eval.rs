@@ -457,19 +457,17 @@ fn attack_step(
 ) -> anyhow::Result<(crate::attack::Perturbation, Vec<f32>, Vec<f32>)> {
     let (p, adv, moved) = match raw {
         None => {
-            let p = attack.perturb(&agent.policy, clean);
+            let p = attack.perturb_checked(&agent.policy, clean)?;
             let adv = p.obs.clone();
             (p, adv.clone(), adv)
         }
         Some((w, eps)) => {
             let view = crate::attack::units::RawView::new(&agent.policy, &agent.norm, w.clone());
-            let p = attack.perturb(&view, &view.to_z(obs));
-            anyhow::ensure!(p.obs.len() == obs.len(), "attack {} returned {} values for {}", attack.name(), p.obs.len(), obs.len());
+            let p = attack.perturb_checked(&view, &view.to_z(obs))?;
             let moved = view.project_raw(obs, &p.obs, *eps);
             (p, agent.norm.normalise(&moved), moved)
         }
     };
-    anyhow::ensure!(adv.len() == clean.len(), "attack {} returned {} values for {}", attack.name(), adv.len(), clean.len());
     Ok((p, adv, moved))
 }
 

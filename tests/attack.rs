@@ -614,3 +614,39 @@ fn every_method_is_spelt_by_its_name_in_files() {
     assert!(ron::from_str::<Method>("\"fgsmm\"").is_err());
     assert!(attack::build(Method::None, &AttackConfig::default(), ChaCha8Rng::seed_from_u64(0), None).unwrap().is_none());
 }
+
+/// An attack that breaks the contract on purpose: it steps twice its budget.
+struct Overstep(AttackConfig);
+impl attack::Attack for Overstep {
+    fn method(&self) -> Method {
+        Method::Pgd
+    }
+    fn config(&self) -> &AttackConfig {
+        &self.0
+    }
+    fn perturb(&mut self, _: &dyn Victim, obs: &[f32]) -> attack::Perturbation {
+        attack::Perturbation { obs: obs.iter().map(|&s| s + 2.0 * self.0.eps).collect(), beta: None, mask: None }
+    }
+}
+
+#[test]
+fn the_checked_call_holds_every_attack_to_its_contract() {
+    let v = TestVictim::new(81);
+    let obs = states(8, 82);
+    let cfg = AttackConfig::default();
+    // Every real attack passes: whole rows out, each value within eps exactly.
+    for name in names().into_iter().chain(["agmr-topk"]) {
+        let p = make(name, &cfg, 3).perturb_checked(&v, &obs).unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!(p.obs.len(), obs.len());
+    }
+    // A broken one is caught, naming it, instead of reaching the victim.
+    let e = attack::Attack::perturb_checked(&mut Overstep(cfg.clone()), &v, &obs).unwrap_err();
+    assert!(matches!(e, attack::AttackError::OutsideBall { attack: Method::Pgd, index: 0, .. }), "{e:?}");
+    assert!(e.to_string().contains("attack pgd"), "{e}");
+    // Bad input is an error, not a panic inside the attack.
+    let mut a = make("fgsm", &cfg, 3);
+    assert!(matches!(a.perturb_checked(&v, &obs[..obs.len() - 1]), Err(attack::AttackError::Rows { .. })));
+    let mut nan = obs.clone();
+    nan[5] = f32::NAN;
+    assert_eq!(a.perturb_checked(&v, &nan).unwrap_err(), attack::AttackError::NonFiniteInput { attack: Method::Fgsm, index: 5 });
+}

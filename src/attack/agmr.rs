@@ -445,8 +445,11 @@ impl Agmr {
 }
 
 impl Attack for Agmr {
-    fn name(&self) -> &'static str {
-        "agmr"
+    fn method(&self) -> super::Method {
+        super::Method::Agmr
+    }
+    fn config(&self) -> &AttackConfig {
+        &self.cfg
     }
 
     fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {

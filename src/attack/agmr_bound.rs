@@ -73,11 +73,14 @@ pub fn bound_mask(source: MaskSource, g: &[f32], dim: usize, cfg: &AttackConfig)
 }
 
 impl Attack for AgmrBound {
-    fn name(&self) -> &'static str {
+    fn method(&self) -> super::Method {
         match self.source {
-            MaskSource::Oracle => "agmr-oracle",
-            MaskSource::TopK => "agmr-topk",
+            MaskSource::Oracle => super::Method::AgmrOracle,
+            MaskSource::TopK => super::Method::AgmrTopk,
         }
+    }
+    fn config(&self) -> &AttackConfig {
+        &self.cfg
     }
 
     fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {

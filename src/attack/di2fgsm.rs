@@ -66,8 +66,11 @@ impl Di2Fgsm {
 }
 
 impl Attack for Di2Fgsm {
-    fn name(&self) -> &'static str {
-        "di2fgsm"
+    fn method(&self) -> super::Method {
+        super::Method::Di2fgsm
+    }
+    fn config(&self) -> &AttackConfig {
+        &self.cfg
     }
 
     fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {

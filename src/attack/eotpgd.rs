@@ -51,8 +51,11 @@ impl EotPgd {
 }
 
 impl Attack for EotPgd {
-    fn name(&self) -> &'static str {
-        "eotpgd"
+    fn method(&self) -> super::Method {
+        super::Method::Eotpgd
+    }
+    fn config(&self) -> &AttackConfig {
+        &self.cfg
     }
 
     fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {

@@ -40,8 +40,11 @@ impl Fgsm {
 }
 
 impl Attack for Fgsm {
-    fn name(&self) -> &'static str {
-        "fgsm"
+    fn method(&self) -> super::Method {
+        super::Method::Fgsm
+    }
+    fn config(&self) -> &AttackConfig {
+        &self.cfg
     }
 
     fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {

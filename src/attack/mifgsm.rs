@@ -39,8 +39,11 @@ impl MiFgsm {
 }
 
 impl Attack for MiFgsm {
-    fn name(&self) -> &'static str {
-        "mifgsm"
+    fn method(&self) -> super::Method {
+        super::Method::Mifgsm
+    }
+    fn config(&self) -> &AttackConfig {
+        &self.cfg
     }
 
     fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {

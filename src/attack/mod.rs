@@ -80,9 +80,62 @@ pub trait Victim: Sync {
 
 /// One attack: a stateful object (it owns its random stream).
 pub trait Attack: Send {
-    fn name(&self) -> &'static str;
+    /// Which attack this is.
+    fn method(&self) -> Method;
+    /// Its settings (the budget `eps` among them).
+    fn config(&self) -> &AttackConfig;
     /// s + eta for every row, |eta| <= eps elementwise (L-inf ball around the TRUE state; no `[0, 1]` clamp).
+    /// Callers outside an attack's own tests use [`Attack::perturb_checked`].
     fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation;
+
+    /// The registry name.
+    fn name(&self) -> &'static str {
+        self.method().name()
+    }
+
+    /// [`Attack::perturb`] with what every attack must hold checked around
+    /// it, as torchattacks' `Attack.__call__` does for its attacks: whole
+    /// rows of finite observations in; one finite value per input out, each
+    /// within `eps` of its input exactly (f32 `adv - s` in `[-eps, eps]`),
+    /// and a mask and beta, when given, of the right lengths.
+    fn perturb_checked(&mut self, victim: &dyn Victim, obs: &[f32]) -> Result<Perturbation, AttackError> {
+        let (attack, d, eps) = (self.method(), victim.obs_dim(), self.config().eps);
+        if d == 0 || obs.is_empty() || !obs.len().is_multiple_of(d) {
+            return Err(AttackError::Rows { attack, len: obs.len(), obs_dim: d });
+        }
+        if let Some(i) = obs.iter().position(|x| !x.is_finite()) {
+            return Err(AttackError::NonFiniteInput { attack, index: i });
+        }
+        let p = self.perturb(victim, obs);
+        if p.obs.len() != obs.len() {
+            return Err(AttackError::Length { attack, got: p.obs.len(), want: obs.len() });
+        }
+        for (i, (&a, &s)) in p.obs.iter().zip(obs).enumerate() {
+            let delta = a - s;
+            // A NaN delta fails this test too.
+            if delta.is_nan() || delta.abs() > eps {
+                return Err(AttackError::OutsideBall { attack, index: i, delta, eps });
+            }
+        }
+        let rows = obs.len() / d;
+        if p.mask.as_ref().is_some_and(|m| m.len() != obs.len()) || p.beta.as_ref().is_some_and(|b| b.len() != rows) {
+            return Err(AttackError::Length { attack, got: p.mask.as_ref().map_or(0, Vec::len), want: obs.len() });
+        }
+        Ok(p)
+    }
+}
+
+/// What an attack did wrong; every case names the attack.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum AttackError {
+    #[error("attack {attack}: {len} observation values are not whole rows of {obs_dim}")]
+    Rows { attack: Method, len: usize, obs_dim: usize },
+    #[error("attack {attack}: observation value {index} is not finite")]
+    NonFiniteInput { attack: Method, index: usize },
+    #[error("attack {attack} returned {got} values for {want}")]
+    Length { attack: Method, got: usize, want: usize },
+    #[error("attack {attack} produced a perturbation of {delta} at value {index}, outside the budget {eps} (or not finite)")]
+    OutsideBall { attack: Method, index: usize, delta: f32, eps: f32 },
 }
 
 /// The result of one [`Attack::perturb`] call.

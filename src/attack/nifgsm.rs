@@ -40,8 +40,11 @@ impl NiFgsm {
 }
 
 impl Attack for NiFgsm {
-    fn name(&self) -> &'static str {
-        "nifgsm"
+    fn method(&self) -> super::Method {
+        super::Method::Nifgsm
+    }
+    fn config(&self) -> &AttackConfig {
+        &self.cfg
     }
 
     fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {

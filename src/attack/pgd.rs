@@ -34,8 +34,11 @@ impl Pgd {
 }
 
 impl Attack for Pgd {
-    fn name(&self) -> &'static str {
-        "pgd"
+    fn method(&self) -> super::Method {
+        super::Method::Pgd
+    }
+    fn config(&self) -> &AttackConfig {
+        &self.cfg
     }
 
     fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {

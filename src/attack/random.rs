@@ -31,8 +31,11 @@ impl RandomAttack {
 }
 
 impl Attack for RandomAttack {
-    fn name(&self) -> &'static str {
-        "random"
+    fn method(&self) -> super::Method {
+        super::Method::Random
+    }
+    fn config(&self) -> &AttackConfig {
+        &self.cfg
     }
 
     fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {

@@ -39,8 +39,11 @@ impl RFgsm {
 }
 
 impl Attack for RFgsm {
-    fn name(&self) -> &'static str {
-        "rfgsm"
+    fn method(&self) -> super::Method {
+        super::Method::Rfgsm
+    }
+    fn config(&self) -> &AttackConfig {
+        &self.cfg
     }
 
     fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {

@@ -45,8 +45,11 @@ pub fn kl_weights(std: &[f32]) -> Vec<f32> {
 }
 
 impl Attack for Tpgd {
-    fn name(&self) -> &'static str {
-        "tpgd"
+    fn method(&self) -> super::Method {
+        super::Method::Tpgd
+    }
+    fn config(&self) -> &AttackConfig {
+        &self.cfg
     }
 
     fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {

@@ -105,7 +105,7 @@ impl Attack {
         if obs.is_empty() || !obs.len().is_multiple_of(OBS_DIM) {
             return Err(PyValueError::new_err(format!("{} values are not whole rows of {OBS_DIM}", obs.len())));
         }
-        let p = self.attack.perturb(&self.victim.policy, &obs);
+        let p = self.attack.perturb_checked(&self.victim.policy, &obs).map_err(|e| PyValueError::new_err(e.to_string()))?;
         Ok((p.obs, p.mask, p.beta))
     }
 }
