@@ -1,13 +1,15 @@
 //! Training the AGMR adversary (paper: Methodology, Eqs. 6-10 and
-//! Algorithm 1; Evaluation, "Training"), read top to bottom like CleanRL:
-//! the config, the networks, one attacked rollout against the frozen victim,
-//! the update, then checkpoints, export and the entry point behind
-//! `repro train-adversary`.
+//! Algorithm 1; Evaluation, "Training"), read top to bottom: the config, the
+//! mask head ([`MaskAgent`], the Bernoulli policy head of the one PPO core
+//! `rl::ppo::Ppo`), the learner with its rollout hooks (the attacked world
+//! of the frozen victim), then checkpoints, export and the entry point behind
+//! `repro train-adversary`. The rollout and the update themselves are the
+//! PPO core's; this file says only what differs for AGMR.
 //!
 //! The adversary is a PPO agent whose ACTION is the binary mask
 //! `M ~ Bernoulli(sigmoid(f(s)))` over the 34 observation dimensions; given
 //! `M` and the noise draw, the perturbation `eta` is the deterministic
-//! function `attack::agmr::agmr_perturb` (Eqs. 6-10). The victim, its
+//! function `attack::agmr::step_masked` (Eqs. 6-10). The victim, its
 //! normaliser included, is frozen and is part of the adversary's environment.
 //!
 //! Per env step (every env reset at the start of each iteration, as the

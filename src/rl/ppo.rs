@@ -1,12 +1,16 @@
-//! PPO, read top to bottom: the config, the agent (actor, critic,
+//! PPO, read top to bottom: the config, the victim's agent (actor, critic,
 //! observation normaliser), collecting one rollout, and the update. It
 //! follows raisimGymTorch's algo/ppo (the paper's victim was trained with
 //! it); the points where raisim's code is specific are marked "raisim:".
 //!
+//! It is the one PPO of the crate: every learner (the victim, the AGMR
+//! adversary of `adversary`, the defence) is a [`Head`] run by [`Ppo`], and
+//! says what differs in its rollout through [`Hooks`].
+//!
 //! Per iteration: every env is reset (raisim's runner does `env.reset()` at
 //! each update), `steps` steps are collected, GAE, then `epochs` passes over
 //! `minibatches` shuffled minibatches with one Adam step each. The std floor
-//! is applied after the update, as raisim's runner does.
+//! is applied after the update, as raisim's runner does ([`Head::after_update`]).
 
 use super::gae::{gae, normalise_advantages};
 use super::head::Head;
