@@ -117,21 +117,37 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
             t.save(&dir.join("records.safetensors"), &records_meta(&a)?)?;
         }
     }
-    println!("(");
-    println!("    terrain: \"{}\",", a.terrain);
-    println!("    attack: \"{}\",", a.attack);
-    println!("    eps: {},", a.eps);
-    println!("    max_abs_perturbation: {},", ctrl.max_abs_perturbation);
-    println!("    episodes: {},", s.episodes);
-    println!("    reward_mean: {:.6},", s.reward_mean);
-    println!("    reward_std: {:.6},", s.reward_std);
-    println!("    velocity_mean: {:.6},", s.velocity_mean);
-    println!("    velocity_std: {:.6},", s.velocity_std);
-    println!("    falls: {},", s.falls);
-    let i = &s.intervals;
-    println!("    intervals: (r: ({}, {}), v: ({}, {}), f: ({}, {})),", i.r.lo, i.r.hi, i.v.lo, i.v.hi, i.f.lo, i.f.hi);
-    println!(")");
+    let out = EvalReport {
+        terrain: a.terrain,
+        attack: a.attack,
+        eps: a.eps,
+        max_abs_perturbation: ctrl.max_abs_perturbation,
+        episodes: s.episodes,
+        reward_mean: s.reward_mean,
+        reward_std: s.reward_std,
+        velocity_mean: s.velocity_mean,
+        velocity_std: s.velocity_std,
+        falls: s.falls,
+        intervals: s.intervals,
+    };
+    println!("{}", ron::ser::to_string_pretty(&out, ron::ser::PrettyConfig::default())?);
     Ok(())
+}
+
+/// What `repro eval` prints (RON): the evaluation's summary with its 95% intervals.
+#[derive(serde::Serialize)]
+struct EvalReport {
+    terrain: TerrainKind,
+    attack: agmr_repro::attack::Method,
+    eps: f32,
+    max_abs_perturbation: f32,
+    episodes: usize,
+    reward_mean: f64,
+    reward_std: f64,
+    velocity_mean: f64,
+    velocity_std: f64,
+    falls: usize,
+    intervals: agmr_repro::eval::Intervals,
 }
 
 /// The JSON metadata of records.safetensors: what was evaluated, so that a
