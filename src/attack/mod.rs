@@ -117,9 +117,11 @@ pub trait Attack: Send {
                 return Err(AttackError::OutsideBall { attack, index: i, delta, eps });
             }
         }
-        let rows = obs.len() / d;
-        if p.mask.as_ref().is_some_and(|m| m.len() != obs.len()) || p.beta.as_ref().is_some_and(|b| b.len() != rows) {
-            return Err(AttackError::Length { attack, got: p.mask.as_ref().map_or(0, Vec::len), want: obs.len() });
+        if let Some(m) = p.mask.as_ref().filter(|m| m.len() != obs.len()) {
+            return Err(AttackError::Length { attack, got: m.len(), want: obs.len() });
+        }
+        if let Some(b) = p.beta.as_ref().filter(|b| b.len() != obs.len() / d) {
+            return Err(AttackError::Length { attack, got: b.len(), want: obs.len() / d });
         }
         Ok(p)
     }
