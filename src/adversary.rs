@@ -673,7 +673,7 @@ pub fn load_checkpoint(path: &Path, a: &mut Adversary) -> Result<(u64, Vec<u64>)
         a.victim_hash
     );
     let ppo = &mut a.ppo;
-    checkpoint::restore_learner(&l, &mut ppo.agent, &mut ppo.adam, (meta.adam_t, meta.beta1_pow_bits, meta.beta2_pow_bits))?;
+    checkpoint::restore_learner(&l, &mut ppo.agent.params_mut(), &mut ppo.adam, (meta.adam_t, meta.beta1_pow_bits, meta.beta2_pow_bits))?;
     meta.attack_rng.restore(&mut ppo.act_rng, "attack")?;
     meta.victim_rng.restore(&mut a.victim_rng, "victim")?;
     meta.shuffle_rng.restore(&mut ppo.shuffle_rng, "shuffle")?;

@@ -298,7 +298,10 @@ pub fn cli_attack(
 ) -> anyhow::Result<(Option<crate::attack::AttackConfig>, Option<Learned>)> {
     use anyhow::Context;
     if let Some(p) = adversary.filter(|_| !method.is_learned()) {
-        anyhow::bail!("an adversary file (--adversary {}) is for the learned attacks agmr, sarl and paad, not {method}", p.display());
+        anyhow::bail!(
+            "an adversary file (--adversary {}) is for the learned attacks agmr, sarl, paad and sarsa, not {method}",
+            p.display()
+        );
     }
     if !method.is_attack() {
         return Ok((None, None));
@@ -324,8 +327,12 @@ pub fn cli_attack(
             );
             Some(if method == Method::Sarl { Learned::Perturbation(net) } else { Learned::Director(net) })
         }
+        (Some(p), Method::Sarsa) => {
+            let (q, _) = crate::sarsa::load_q(p).with_context(|| format!("loading the robust Sarsa Q {}", p.display()))?;
+            Some(Learned::Q(q))
+        }
         (None, Method::Agmr) => anyhow::bail!("the agmr attack needs an adversary file (--adversary FILE: a trained AGMR mask network)"),
-        (None, Method::Sarl | Method::Paad) => {
+        (None, Method::Sarl | Method::Paad | Method::Sarsa) => {
             anyhow::bail!("the {method} attack needs an adversary file (--adversary FILE: a network of repro train-{method})")
         }
         _ => None,

@@ -17,6 +17,7 @@ pub mod rl;
 pub mod robot;
 pub mod ronfile;
 pub mod sarl;
+pub mod sarsa;
 pub mod seed;
 pub mod spec;
 pub mod stage;

@@ -669,7 +669,7 @@ fn every_method_is_spelt_by_its_name_in_files() {
         assert_eq!(ron::from_str::<Method>(&format!("\"{}\"", m.name())).unwrap(), m);
         assert_eq!(m.is_attack(), m != Method::None);
     }
-    assert_eq!(Method::all().count(), 17);
+    assert_eq!(Method::all().count(), 18);
     let e = Method::parse("fgsmm").unwrap_err();
     assert!(e.contains("unknown attack \"fgsmm\"") && e.contains("none, random, fgsm") && e.contains("agmr-topk"), "{e}");
     assert!(ron::from_str::<Method>("\"fgsmm\"").is_err());

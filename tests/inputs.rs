@@ -162,6 +162,13 @@ fn bad_inputs_are_errors_naming_the_file_line_or_flag() {
         ("paad_actor_steps", &["train-paad", "--victim", v, "--terrain", "flat", "--actor-steps", "0", "--out", o], "--actor-steps"),
         ("paad_alpha", &["train-paad", "--victim", v, "--terrain", "flat", "--alpha-frac", "inf", "--out", o], "--alpha-frac"),
         ("paad_victim", &["train-paad", "--victim", o, "--terrain", "flat", "--out", o], "--victim"),
+        ("sarsa_reg_nan", &["train-sarsa", "--victim", v, "--terrain", "flat", "--reg", "NaN", "--out", o], "--reg"),
+        ("sarsa_reg_eps", &["train-sarsa", "--victim", v, "--terrain", "flat", "--reg-eps=-1", "--out", o], "--reg-eps"),
+        (
+            "sarsa_samples",
+            &["train-sarsa", "--victim", v, "--terrain", "flat", "--envs", "4096", "--steps", "100000", "--out", o],
+            "--envs 4096 x --steps 100000",
+        ),
         (
             "adversary_gain",
             &["train-adversary", "--victim", v, "--terrain", "flat", "--agmr-beta-gain", "NaN", "--out", o],

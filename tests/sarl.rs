@@ -1,19 +1,21 @@
-//! The learned attacks SA-RL (Zhang et al. 2021) and PA-AD (Sun et al.
-//! 2022): their training finds the optimum of a world whose optimum is
-//! known; their evaluation attacks stay in the ball exactly; training gives
-//! the same bits on 1 and 2 threads, natively and under qemu Nehalem,
-//! straight and killed-then-resumed; the file it writes is the network the
-//! evaluation runs.
+//! The learned attacks SA-RL (Zhang et al. 2021), PA-AD (Sun et al. 2022)
+//! and robust Sarsa (Zhang et al. 2020): their training finds the optimum
+//! of a world whose optimum is known; their evaluation attacks stay in the
+//! ball exactly; training gives the same bits on 1 and 2 threads, natively
+//! and under qemu Nehalem, straight and killed-then-resumed; the file it
+//! writes is the network the evaluation runs.
 
 mod common;
 
 use agmr_repro::attack::paad;
+use agmr_repro::attack::sarsa::q_input;
 use agmr_repro::attack::{self, AttackConfig, Learned, Method};
 use agmr_repro::env::EnvConfig;
 use agmr_repro::nn::mlp::{Act, MlpBuilder};
 use agmr_repro::rl::ppo::{Agent, PpoConfig};
 use agmr_repro::rl::train::RunOpts;
 use agmr_repro::sarl::{load_perturbation, run_sarl, train_sarl, Actor, SarlConfig, PAAD, SARL};
+use agmr_repro::sarsa::{load_q, run_sarsa, train_sarsa, SarsaConfig, SARSA};
 use agmr_repro::seed::SeedKey;
 use common::toy::{FixedObs, PointMass};
 use rand::Rng;
@@ -57,6 +59,13 @@ fn paad_cfg(envs: usize, steps: usize, iterations: u64) -> SarlConfig {
     SarlConfig { actor: Some(Actor::default()), ..cfg(envs, steps, iterations) }
 }
 
+/// Robust Sarsa's Q training: `envs` x `steps` per iteration, a checkpoint each.
+fn sarsa_cfg(envs: usize, steps: usize, iterations: u64) -> SarsaConfig {
+    let mut c = SarsaConfig::default();
+    (c.train.num_envs, c.train.steps, c.train.iterations, c.train.checkpoint_every) = (envs, steps, iterations, 1);
+    c
+}
+
 /// The learned attack `m` around the network of the training in `out`.
 fn trained_attack(m: Method, out: &Path, eps: f32) -> Box<dyn attack::Attack> {
     let (net, trained) = load_perturbation(&out.join(if m == Method::Sarl { SARL } else { PAAD })).unwrap();
@@ -82,18 +91,30 @@ struct Optimum {
     out: PathBuf,
 }
 
+/// The victim of that world, and the world: 32 envs, episodes of 20 steps.
+fn linear_world() -> (Agent, FixedObs) {
+    (victim(4, 2, vec![], 31), FixedObs::new(32, 20, 21, |_, a| a[0] + a[1]))
+}
+
+/// The budget of the known-optimum world.
+const OPTIMUM_EPS: f32 = 0.5;
+
 fn train_where_the_optimum_is_known(mut cfg: SarlConfig, name: &str) -> Optimum {
-    let v = victim(4, 2, vec![], 31);
-    let w = v.policy.mean.layers[0].w.values();
-    let c: Vec<f32> = (0..4).map(|k| w[k] + w[4 + k]).collect();
-    let eps = 0.5;
-    cfg.eps = eps;
+    let (v, mut world) = linear_world();
+    cfg.eps = OPTIMUM_EPS;
     (cfg.ppo.lr, cfg.ppo.lr_min, cfg.ppo.lr_max) = (3e-3, 3e-3, 3e-3);
     cfg.ppo.gamma = 0.9;
     let out = fresh(name);
-    let mut world = FixedObs::new(32, 20, 21, |_, a| a[0] + a[1]);
     run_sarl(&mut world, &cfg, v.clone(), &out, false, &RunOpts::default()).unwrap();
-    let mut a = trained_attack(cfg.method(), &out, eps);
+    let a = trained_attack(cfg.method(), &out, OPTIMUM_EPS);
+    attack_where_the_optimum_is_known(&v, a, out, name)
+}
+
+/// The trained attack `a` on 64 states of the known-optimum world.
+fn attack_where_the_optimum_is_known(v: &Agent, mut a: Box<dyn attack::Attack>, out: PathBuf, name: &str) -> Optimum {
+    let eps = OPTIMUM_EPS;
+    let w = v.policy.mean.layers[0].w.values();
+    let c: Vec<f32> = (0..4).map(|k| w[k] + w[4 + k]).collect();
     let mut r = SeedKey::root(32).stream("states");
     let raw: Vec<f32> = (0..64 * 4).map(|_| r.gen_range(-1.0f32..1.0)).collect();
     let s = v.norm.normalise(&raw);
@@ -143,7 +164,71 @@ fn paad_learns_a_direction_that_takes_the_known_optimal_drop() {
     let _ = std::fs::remove_dir_all(&out);
 }
 
+/// Robust Sarsa's Q really learns the victim's return: in the same world
+/// `Q(s, a) = a_0 + a_1 + gamma * (what follows, which `a` does not change)`,
+/// so `dQ/da = (1, 1)`; the trained Q's action gradient at the victim's mean
+/// action is positive in both dimensions on nearly every state, and the
+/// attack that descends it takes most of the known optimal drop.
+#[test]
+fn sarsa_learns_the_known_action_value_and_its_attack_the_optimal_drop() {
+    let (v, mut world) = linear_world();
+    let mut cfg = sarsa_cfg(32, 20, 40);
+    (cfg.train.lr, cfg.train.gamma) = (3e-3, 0.9);
+    let out = fresh("sarsa-learns");
+    run_sarsa(&mut world, &cfg, v.clone(), &out, false, &RunOpts::default()).unwrap();
+    let (q, trained) = load_q(&out.join(SARSA)).unwrap();
+    assert_eq!(trained, cfg);
+    let c = AttackConfig { eps: OPTIMUM_EPS, ..AttackConfig::default() };
+    let a = attack::build(Method::Sarsa, &c, SeedKey::root(0).stream("sarsa"), Some(Learned::Q(q.clone()))).unwrap().unwrap();
+    let Optimum { s, drop, best, out, .. } = attack_where_the_optimum_is_known(&v, a, out, "sarsa-learns");
+    let g = q.input_grad(&q_input(&s, &v.policy.mean.infer(&s, 64), 4, 2), 64, &[1.0; 64]);
+    let up = g.chunks(6).filter(|r| r[4] > 0.0 && r[5] > 0.0).count();
+    let slope = g.chunks(6).map(|r| (r[4] + r[5]) as f64 / 2.0).sum::<f64>() / 64.0;
+    eprintln!(
+        "dQ/da > 0 in both dimensions on {up}/64 states (mean slope {slope:.3}, exact 1); reward drop {drop:.4} of the optimal {best:.4}"
+    );
+    assert!(up >= 61, "the learned Q rises with the rewarded actions on {up} of 64 states");
+    assert!(drop >= 0.8 * best, "the robust Sarsa attack takes {drop} of the optimal drop {best}");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
 // ------------------------------------------------------------------ the evaluation attack
+
+/// The robust Sarsa attack stays in the ball exactly at every budget, takes
+/// its random start from its stream (the same seed gives the same bits,
+/// another seed others), and lowers the Q it descends: `Q(s, mu(s')) <
+/// Q(s, mu(s))` on nearly every random state; without a Q, or with one of
+/// other widths, it is an error, not a panic.
+#[test]
+fn sarsa_attack_is_exact_in_the_ball_and_lowers_its_q() {
+    let v = victim(34, 12, vec![32, 32], 5);
+    let mut rng = SeedKey::root(10).stream("net");
+    let q = MlpBuilder::new("q", 46, 1).hidden(&[32, 32]).hidden_act(Act::LeakyRelu(0.01)).build(&mut rng);
+    let mut r = SeedKey::root(11).stream("states");
+    let n = 64;
+    let s: Vec<f32> = (0..n * 34).map(|_| r.gen_range(-2.0f32..2.0)).collect();
+    let value = |obs: &[f32]| q.infer(&q_input(&s, &v.policy.mean.infer(obs, n), 34, 12), n);
+    let clean = value(&s);
+    for eps in [1e-3f32, 0.125, 0.7] {
+        let cfg = AttackConfig { eps, ..AttackConfig::default() };
+        let build =
+            |seed: u64| attack::build(Method::Sarsa, &cfg, SeedKey::root(seed).stream("a"), Some(Learned::Q(q.clone()))).unwrap().unwrap();
+        let p = build(1).perturb_checked(&v.policy, &s).unwrap();
+        assert!(p.obs.iter().zip(&s).all(|(&a, &b)| (a - b).abs() <= eps), "eps {eps}: outside the ball");
+        assert_eq!(build(1).perturb_checked(&v.policy, &s).unwrap(), p, "eps {eps}: not reproducible");
+        assert_ne!(build(2).perturb_checked(&v.policy, &s).unwrap(), p, "eps {eps}: the random start is not drawn");
+        let lowered = value(&p.obs).iter().zip(&clean).filter(|(a, b)| a < b).count();
+        eprintln!("eps {eps}: Q(s, mu(s')) below Q(s, mu(s)) on {lowered}/{n} states");
+        assert!(lowered >= 58, "eps {eps}: the attack lowers Q on {lowered} of {n} states");
+    }
+    let e = attack::build(Method::Sarsa, &AttackConfig::default(), SeedKey::root(0).stream("a"), None).err().unwrap();
+    assert!(e.to_string().contains("needs a trained Q network"), "{e}");
+    let wrong = MlpBuilder::new("q", 34, 1).hidden(&[8]).build(&mut rng);
+    let mut a =
+        attack::build(Method::Sarsa, &AttackConfig::default(), SeedKey::root(0).stream("a"), Some(Learned::Q(wrong))).unwrap().unwrap();
+    let e = a.perturb_checked(&v.policy, &s).unwrap_err();
+    assert!(matches!(e, attack::AttackError::Network { attack: Method::Sarsa, .. }), "{e}");
+}
 
 /// The attack stays in the eps-ball exactly, on random states and at every
 /// budget, also where the network's outputs saturate the squash (then
@@ -238,30 +323,46 @@ fn real_cfg(envs: usize, steps: usize, iterations: u64) -> SarlConfig {
     SarlConfig { env: EnvConfig { max_steps: 15, ..EnvConfig::default() }, ..cfg(envs, steps, iterations) }
 }
 
-/// Small enough for qemu: 2 iterations of 4 envs x 24 steps on the toy env.
-fn qemu_hash(cfg: &SarlConfig, name: &str) {
-    let v = victim(4, 2, vec![32, 32], 7);
+/// Small enough for qemu: `train` (victim, toy env, folder; the result's
+/// hash and sha256) for 2 iterations of 4 envs x 24 steps on the toy env.
+fn qemu_hash(name: &str, train: impl FnOnce(Agent, &mut PointMass, &Path) -> (String, String)) {
     let out = fresh(name);
-    let s = run_sarl(&mut PointMass::new(4, 10, 11), cfg, v, &out, false, &RunOpts::default()).unwrap();
+    let (hash, sha) = train(victim(4, 2, vec![32, 32], 7), &mut PointMass::new(4, 10, 11), &out);
     let _ = std::fs::remove_dir_all(&out);
-    println!("\nHASH={}-{}", s.weights_hash, s.result_sha256);
+    println!("\nHASH={hash}-{sha}");
+}
+
+fn qemu_sarl_hash(cfg: &SarlConfig, name: &str) {
+    qemu_hash(name, |v, env, out| {
+        let s = run_sarl(env, cfg, v, out, false, &RunOpts::default()).unwrap();
+        (s.weights_hash, s.result_sha256)
+    });
 }
 
 #[test]
 #[ignore]
 fn print_sarl_hash() {
-    qemu_hash(&cfg(4, 24, 2), "qemu");
+    qemu_sarl_hash(&cfg(4, 24, 2), "qemu");
 }
 
 #[test]
 #[ignore]
 fn print_paad_hash() {
-    qemu_hash(&paad_cfg(4, 24, 2), "qemu-paad");
+    qemu_sarl_hash(&paad_cfg(4, 24, 2), "qemu-paad");
 }
 
 #[test]
-fn sarl_and_paad_native_equal_qemu_nehalem() {
-    for (test, pinned) in [("print_sarl_hash", SARL_HASH), ("print_paad_hash", PAAD_HASH)] {
+#[ignore]
+fn print_sarsa_hash() {
+    qemu_hash("qemu-sarsa", |v, env, out| {
+        let s = run_sarsa(env, &sarsa_cfg(4, 24, 2), v, out, false, &RunOpts::default()).unwrap();
+        (s.weights_hash, s.result_sha256)
+    });
+}
+
+#[test]
+fn learned_attacks_native_equal_qemu_nehalem() {
+    for (test, pinned) in [("print_sarl_hash", SARL_HASH), ("print_paad_hash", PAAD_HASH), ("print_sarsa_hash", SARSA_HASH)] {
         let native = common::self_test_hash(test, false);
         let other = common::self_test_hash(test, true);
         assert_eq!(native, other, "{test}: training differs between this CPU and qemu -cpu {}", common::OTHER_CPU);
@@ -273,25 +374,54 @@ const SARL_HASH: &str =
     "1f7c51756a1b0c73adc7f0303840e20d9a52e9d07fd4366855fb1a1bbc03f2c4-8877f4d183c7f06603a7a15ff4c78f7801c61b4857242ccf67c92823fd821d68";
 const PAAD_HASH: &str =
     "0fd31ac26b88847ddb0fb5599028f2305758d3fd87d9af71fc66e33e797181f8-58dc061fe2b8f4960d3d7b45f22273f583d22f2a9c5fe31be6726d6c3af8492c";
+const SARSA_HASH: &str =
+    "3ffedd3e38f4f6e12deb1060ab96daffa5310ed1d8fdff0aa9c47c29b8eb7fde-e8965576de7f44961b516ad3b25f944b1c19b79fa3ba59b29a10b46d8f63f209";
 
 #[test]
 fn sarl_same_bits_on_threads_and_after_a_kill() {
-    same_bits_on_threads_and_after_a_kill(real_cfg(4, 20, 3), "");
+    learned_same_bits_on_threads_and_after_a_kill(&real_cfg(4, 20, 3), "");
 }
 
 #[test]
 fn paad_same_bits_on_threads_and_after_a_kill() {
-    same_bits_on_threads_and_after_a_kill(SarlConfig { actor: Some(Actor::default()), ..real_cfg(4, 20, 3) }, "paad-");
+    learned_same_bits_on_threads_and_after_a_kill(&SarlConfig { actor: Some(Actor::default()), ..real_cfg(4, 20, 3) }, "paad-");
 }
 
-fn same_bits_on_threads_and_after_a_kill(cfg: SarlConfig, prefix: &str) {
+/// SA-RL's or PA-AD's training ([`same_bits_on_threads_and_after_a_kill`]),
+/// and the file checks of their networks.
+fn learned_same_bits_on_threads_and_after_a_kill(cfg: &SarlConfig, prefix: &str) {
+    let x: Vec<f32> = (0..34).map(|k| k as f32 / 10.0 - 1.7).collect();
+    let train = |v: Agent, out: &Path, threads: usize, resume: bool, opts: &RunOpts| {
+        train_sarl(cfg, v, out, resume, threads, opts).map(|s| (s.weights_hash, s.result_sha256, s.resumed_from))
+    };
+    let outputs = |file: &Path| {
+        let (net, c) = load_perturbation(file).unwrap();
+        assert_eq!(&c, cfg);
+        assert_eq!(c.method(), cfg.method());
+        assert_eq!(net.output_dim(), if cfg.actor.is_some() { 12 } else { 34 });
+        net.infer(&x, 1)
+    };
+    let vf = same_bits_on_threads_and_after_a_kill(prefix, cfg.result_file(), train, outputs);
+    assert!(format!("{:#}", load_perturbation(&vf).unwrap_err()).contains("not an SA-RL or PA-AD file"));
+    let _ = std::fs::remove_file(vf);
+}
+
+/// A learned attack's training `train` (victim, folder, threads, resume,
+/// options; it returns the result's hash, its file's sha256 and the
+/// iteration it resumed from) on 1 and 2 threads and killed then resumed:
+/// the same bits and log; another victim is refused on resume; the newest
+/// checkpoint and the result file load as the same network (`outputs` of a
+/// file). Returns a victim file it wrote, for the caller's refusal check.
+fn same_bits_on_threads_and_after_a_kill<T>(prefix: &str, result: &str, train: T, outputs: impl Fn(&Path) -> Vec<f32>) -> PathBuf
+where
+    T: Fn(Agent, &Path, usize, bool, &RunOpts) -> anyhow::Result<(String, String, u64)>,
+{
     let v = victim(34, 12, vec![32, 32], 3);
-    let result = cfg.result_file();
     let tmp = |name: &str| tmp(&format!("{prefix}{name}"));
     let fresh = |name: &str| fresh(&format!("{prefix}{name}"));
     let run = |name: &str, threads: usize, resume: bool, opts: &RunOpts| {
         let out = if resume { tmp(name) } else { fresh(name) };
-        train_sarl(&cfg, v.clone(), &out, resume, threads, opts).map(|s| (s.weights_hash, s.result_sha256, strip_log(&out), s.resumed_from))
+        train(v.clone(), &out, threads, resume, opts).map(|(h, sha, from)| (h, sha, strip_log(&out), from))
     };
     let one = run("t1", 1, false, &RunOpts::default()).unwrap();
     let two = run("t2", 2, false, &RunOpts::default()).unwrap();
@@ -301,28 +431,38 @@ fn same_bits_on_threads_and_after_a_kill(cfg: SarlConfig, prefix: &str) {
     assert!(format!("{e:#}").contains("stopped at step 7"), "{e:#}");
     // Another victim is refused on resume.
     let other = victim(34, 12, vec![32, 32], 4);
-    assert!(train_sarl(&cfg, other, &tmp("killed"), true, 1, &RunOpts::default()).is_err());
+    assert!(train(other, &tmp("killed"), 1, true, &RunOpts::default()).is_err());
     let resumed = run("killed", 1, true, &RunOpts::default()).unwrap();
     assert_eq!(resumed.3, 2);
     assert_eq!((&resumed.0, &resumed.1, &resumed.2), (&one.0, &one.1, &one.2), "resumed run differs from the straight one");
     // The checkpoint and the result load as the same evaluation network.
     let ckpt = tmp("t1").join("ckpt");
     let latest = ckpt.join(std::fs::read_to_string(ckpt.join("latest")).unwrap().trim());
-    let (a, ca) = load_perturbation(&latest).unwrap();
-    let (b, cb) = load_perturbation(&tmp("t1").join(result)).unwrap();
-    assert_eq!(ca, cb);
-    let x: Vec<f32> = (0..34).map(|k| k as f32 / 10.0 - 1.7).collect();
-    assert_eq!(a.output_dim(), if cfg.actor.is_some() { 12 } else { 34 });
-    assert_eq!(a.infer(&x, 1), b.infer(&x, 1));
-    // A victim file is not an SA-RL file.
+    assert_eq!(outputs(&latest), outputs(&tmp("t1").join(result)));
+    for n in ["t1", "t2", "killed"] {
+        let _ = std::fs::remove_dir_all(tmp(n));
+    }
     let vf = tmp("victim.safetensors");
     v.save(&vf, &PpoConfig::default()).unwrap();
-    assert!(format!("{:#}", load_perturbation(&vf).unwrap_err()).contains("not an SA-RL or PA-AD file"));
-    assert_eq!(ca.method(), cfg.method());
-    for n in ["t1", "t2", "killed", "victim.safetensors"] {
-        let _ = std::fs::remove_dir_all(tmp(n));
-        let _ = std::fs::remove_file(tmp(n));
-    }
+    vf
+}
+
+/// Robust Sarsa's Q training, as SA-RL's: short episodes on the real env.
+#[test]
+fn sarsa_same_bits_on_threads_and_after_a_kill() {
+    let cfg = SarsaConfig { env: EnvConfig { max_steps: 15, ..EnvConfig::default() }, ..sarsa_cfg(4, 20, 3) };
+    let x: Vec<f32> = (0..46).map(|k| k as f32 / 10.0 - 2.3).collect();
+    let train = |v: Agent, out: &Path, threads: usize, resume: bool, opts: &RunOpts| {
+        train_sarsa(&cfg, v, out, resume, threads, opts).map(|s| (s.weights_hash, s.result_sha256, s.resumed_from))
+    };
+    let outputs = |file: &Path| {
+        let (q, c) = load_q(file).unwrap();
+        assert_eq!(c, cfg);
+        q.infer(&x, 1)
+    };
+    let vf = same_bits_on_threads_and_after_a_kill("sarsa-", SARSA, train, outputs);
+    assert!(format!("{:#}", load_q(&vf).unwrap_err()).contains("not a robust Sarsa file"));
+    let _ = std::fs::remove_file(vf);
 }
 
 /// A real evaluation under each learned attack (`repro train-sarl` /
@@ -339,6 +479,11 @@ fn paad_evaluations_same_bits_on_threads_and_cpus() {
     evaluations_same_bits_on_threads_and_cpus(Method::Paad);
 }
 
+#[test]
+fn sarsa_evaluations_same_bits_on_threads_and_cpus() {
+    evaluations_same_bits_on_threads_and_cpus(Method::Sarsa);
+}
+
 fn evaluations_same_bits_on_threads_and_cpus(m: Method) {
     let victim = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/victims/flat.safetensors");
     let out = fresh(&format!("cli-{m}"));
@@ -346,7 +491,11 @@ fn evaluations_same_bits_on_threads_and_cpus(m: Method) {
     let command = format!("train-{m}");
     let train = [&command, "--victim", victim, "--terrain", "flat", "--iterations", "2", "--envs", "4", "--steps", "40"];
     common::run(&common::repro(), &[&train[..], &["--threads", "1", "--out", o]].concat(), false);
-    let file = out.join(if m == Method::Sarl { SARL } else { PAAD });
+    let file = out.join(match m {
+        Method::Sarl => SARL,
+        Method::Paad => PAAD,
+        _ => SARSA,
+    });
     let eval = |attack: &str, threads: &str, qemu: bool| {
         let args = ["eval", "--victim", victim, "--terrain", "flat", "--episodes", "2", "--attack", attack, "--threads", threads];
         let learned: &[&str] = if attack == m.name() { &["--adversary", file.to_str().unwrap()] } else { &[] };
@@ -358,13 +507,23 @@ fn evaluations_same_bits_on_threads_and_cpus(m: Method) {
     let field = |s: &str, k: &str| s.lines().find(|l| l.trim_start().starts_with(k)).unwrap().to_string();
     assert_ne!(field(&one, "reward_mean"), field(&eval("none", "1", false), "reward_mean"), "{m} left the victim's reward as it was");
     assert_eq!(field(&one, "max_abs_perturbation"), "    max_abs_perturbation: 0.125,", "{one}");
-    // The other learned attack's file is refused, naming what it is.
-    let other = if m == Method::Sarl { "paad" } else { "sarl" };
-    let args =
-        ["eval", "--victim", victim, "--terrain", "flat", "--episodes", "1", "--attack", other, "--adversary", file.to_str().unwrap()];
-    let o = std::process::Command::new(common::repro()).args(args).output().unwrap();
-    assert_eq!(o.status.code(), Some(2), "a refused adversary file is an error");
-    let e = String::from_utf8_lossy(&o.stderr);
-    assert!(e.contains(&format!("a {} network, not one for --attack {other}", m.label())), "{e}");
+    // Another learned attack's file is refused, naming what it is.
+    let refusals: Vec<(&str, String)> = match m {
+        Method::Sarl => {
+            vec![("paad", "a SA-RL network, not one for --attack paad".to_string()), ("sarsa", "not a robust Sarsa file".to_string())]
+        }
+        Method::Paad => {
+            vec![("sarl", "a PA-AD network, not one for --attack sarl".to_string()), ("sarsa", "not a robust Sarsa file".to_string())]
+        }
+        _ => vec![("sarl", "not an SA-RL or PA-AD file".to_string())],
+    };
+    for (other, named) in refusals {
+        let args =
+            ["eval", "--victim", victim, "--terrain", "flat", "--episodes", "1", "--attack", other, "--adversary", file.to_str().unwrap()];
+        let o = std::process::Command::new(common::repro()).args(args).output().unwrap();
+        assert_eq!(o.status.code(), Some(2), "a refused adversary file is an error");
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(e.contains(&named), "{e}");
+    }
     let _ = std::fs::remove_dir_all(&out);
 }

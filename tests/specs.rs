@@ -220,10 +220,15 @@ fn malformed_specs_are_errors_with_file_line_col() {
     let (code, err) = bad_spec("where", &f1.replacen(flat_only, "converged: Some([(terrain: hill, iterations: 900)])", 1));
     assert_eq!(code, Some(2));
     assert!(err.contains("where.ron:") && err.contains("hill is not a terrain of the scale"), "{err}");
-    // SA-RL and PA-AD: the attack without its training stage, the stage
-    // without its settings, a bad setting; each error names its own.
+    // SA-RL, PA-AD and robust Sarsa: the attack without its training stage,
+    // the stage without its settings, a bad setting; each error names its own.
     let t2x = read(&spec_path("table2x"));
-    for (f, stage) in [("sarl", "TrainSarl"), ("paad", "TrainPaad")] {
+    let cases = [
+        ("sarl", "TrainSarl", "lr_max: 3e-4,", "lr_max: 1e-4,", "sarl.ppo"),
+        ("paad", "TrainPaad", "lr_max: 3e-4,", "lr_max: 1e-4,", "paad.ppo"),
+        ("sarsa", "TrainSarsa", "reg: 1.0,", "reg: -1.0,", "sarsa.reg must be finite and >= 0"),
+    ];
+    for (f, stage, good, worse, named) in cases {
         let (code, err) = bad_spec(&format!("{f}stage"), &t2x.replacen(&format!("{stage}, "), "", 1));
         assert_eq!(code, Some(2));
         assert!(err.contains(&format!("{f}stage.ron:")) && err.contains(&format!("attack \"{f}\" needs the {stage} stage")), "{err}");
@@ -232,10 +237,10 @@ fn malformed_specs_are_errors_with_file_line_col() {
         let (code, err) = bad_spec(&format!("{f}settings"), &format!("{}{}", &t2x[..at], &t2x[end..]));
         assert_eq!(code, Some(2));
         assert!(err.contains(&format!("{f}settings.ron:")) && err.contains(&format!("{stage} needs the spec's {f} settings")), "{err}");
-        let bad = format!("{}{}", &t2x[..at], t2x[at..].replacen("lr_max: 3e-4,", "lr_max: 1e-4,", 1));
-        let (code, err) = bad_spec(&format!("{f}lr"), &bad);
+        let bad = format!("{}{}", &t2x[..at], t2x[at..].replacen(good, worse, 1));
+        let (code, err) = bad_spec(&format!("{f}value"), &bad);
         assert_eq!(code, Some(2));
-        assert!(err.contains(&format!("{f}lr.ron:")) && err.contains(&format!("{f}.ppo")), "{err}");
+        assert!(err.contains(&format!("{f}value.ron:")) && err.contains(named), "{err}");
     }
     // A scale that does not exist.
     let o = repro(&["run", spec_path("smoke").to_str().unwrap(), "--scale", "huge", "--out", tmp("noscale").to_str().unwrap()]);
@@ -419,12 +424,13 @@ fn the_cli_adversary_is_the_paper_scales_adversary_stage() {
     }
 }
 
-/// `repro train-sarl` and `repro train-paad` with their defaults train what
-/// the paper scale's SA-RL and PA-AD stages train (table2x), so a committed
-/// training of either is that stage's.
+/// `repro train-sarl`, `repro train-paad` and `repro train-sarsa` with their
+/// defaults train what the paper scale's SA-RL, PA-AD and robust Sarsa
+/// stages train (table2x), so a committed training of any is that stage's.
 #[test]
-fn the_cli_sarl_and_paad_are_the_paper_scales_stages() {
+fn the_cli_learned_attacks_are_the_paper_scales_stages() {
     use agmr_repro::sarl::{Actor, SarlConfig};
+    use agmr_repro::sarsa::SarsaConfig;
     use agmr_repro::terrain::TerrainKind;
     let plan = spec::load(&spec_path("table2x")).unwrap().resolve("paper").unwrap();
     for t in TerrainKind::ALL {
@@ -434,6 +440,14 @@ fn the_cli_sarl_and_paad_are_the_paper_scales_stages() {
         let stage = plan.paad.as_ref().unwrap().config(plan.seed, t, &plan.victim.env, &plan.attack, true);
         let cli = SarlConfig { terrain: t, actor: Some(Actor::default()), ..SarlConfig::default() };
         assert_eq!(stage, cli, "{t:?}: the paper-scale PA-AD stage differs from `repro train-paad`");
+        let graph = agmr_repro::stage::graph(&plan);
+        let def = graph.iter().find(|d| d.name == agmr_repro::stage::learned_stage(agmr_repro::attack::Method::Sarsa, t)).unwrap();
+        let agmr_repro::stage::StageConfig::TrainSarsa { sarsa: stage } = &def.config else {
+            panic!("{} is not a TrainSarsa stage", def.name)
+        };
+        let stage = stage.clone();
+        let cli = SarsaConfig { terrain: t, ..SarsaConfig::default() };
+        assert_eq!(stage, cli, "{t:?}: the paper-scale robust Sarsa stage differs from `repro train-sarsa`");
     }
 }
 

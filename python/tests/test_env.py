@@ -90,9 +90,9 @@ def evaluate(terrain: str, episodes: int, victim, attack=None):
 
 @pytest.fixture(scope="session")
 def learned_files(repro, tmp_path_factory):
-    """Small SA-RL and PA-AD adversaries against the committed flat victim (`repro train-sarl` / `train-paad`)."""
+    """Small SA-RL, PA-AD and robust Sarsa networks for the committed flat victim (`repro train-sarl` / `train-paad` / `train-sarsa`)."""
     files = {}
-    for method in ["sarl", "paad"]:
+    for method in ["sarl", "paad", "sarsa"]:
         out = tmp_path_factory.mktemp(method)
         subprocess.run([str(repro), f"train-{method}", "--victim", str(VICTIMS / "flat.safetensors"), "--terrain", "flat",
                         "--iterations", "2", "--envs", "4", "--steps", "40", "--threads", "1", "--out", str(out)],
@@ -102,7 +102,7 @@ def learned_files(repro, tmp_path_factory):
 
 
 @pytest.mark.parametrize("terrain,attack", [("hill", "none"), ("flat", "pgd"), ("obstacle", "agmr"), ("flat", "critic"),
-                                            ("flat", "sarl"), ("flat", "paad")])
+                                            ("flat", "sarl"), ("flat", "paad"), ("flat", "sarsa")])
 def test_python_evaluation_equals_repro_eval(record, learned_files, terrain, attack):
     episodes = int(os.environ.get("AGMR_TEST_EPISODES", "10"))
     v = agmr.load_victim(VICTIMS / f"{terrain}.safetensors")

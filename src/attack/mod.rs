@@ -57,6 +57,7 @@ pub mod pgd;
 pub mod random;
 pub mod rfgsm;
 pub mod sarl;
+pub mod sarsa;
 pub mod tpgd;
 pub mod units;
 pub mod victim;
@@ -473,6 +474,8 @@ pub enum Method {
     Sarl,
     /// PA-AD's learned director in the victim's action space and its gradient actor (Sun et al. 2022).
     Paad,
+    /// PGD descent on a learned Q function of the victim (SA-PPO's robust Sarsa attack).
+    Sarsa,
 }
 
 impl Method {
@@ -494,7 +497,7 @@ impl Method {
     /// The robust-RL literature's attacks on continuous control, beyond the paper.
     pub const RL: [Method; 2] = [Method::Mad, Method::Critic];
     /// The robust-RL literature's learned attacks (a trained network each).
-    pub const LEARNED: [Method; 2] = [Method::Sarl, Method::Paad];
+    pub const LEARNED: [Method; 3] = [Method::Sarl, Method::Paad, Method::Sarsa];
 
     /// Every method: none, the paper's attacks, the variants, the RL attacks.
     pub fn all() -> impl Iterator<Item = Method> {
@@ -521,6 +524,7 @@ impl Method {
             Method::Critic => "critic",
             Method::Sarl => "sarl",
             Method::Paad => "paad",
+            Method::Sarsa => "sarsa",
         }
     }
 
@@ -544,6 +548,7 @@ impl Method {
             Method::Critic => "Critic",
             Method::Sarl => "SA-RL",
             Method::Paad => "PA-AD",
+            Method::Sarsa => "Robust Sarsa",
         }
     }
 
@@ -558,9 +563,9 @@ impl Method {
     }
 
     /// Whether the attack runs a network trained against the victim (AGMR's
-    /// mask, SA-RL's perturbation, PA-AD's director).
+    /// mask, SA-RL's perturbation, PA-AD's director, robust Sarsa's Q).
     pub fn is_learned(self) -> bool {
-        matches!(self, Method::Agmr | Method::Sarl | Method::Paad)
+        matches!(self, Method::Agmr | Method::Sarl | Method::Paad | Method::Sarsa)
     }
 
     /// The method named `name`, or an error listing every name.
@@ -607,7 +612,8 @@ impl<'de> Deserialize<'de> for Method {
 /// Builds `method`'s attack with its own random stream `rng` (None for
 /// [`Method::None`]). `learned` is the trained network of a learned attack:
 /// AGMR's mask for [`Method::Agmr`], SA-RL's perturbation network for
-/// [`Method::Sarl`], PA-AD's director for [`Method::Paad`]; the other
+/// [`Method::Sarl`], PA-AD's director for [`Method::Paad`], the Q network
+/// for [`Method::Sarsa`]; the other
 /// attacks ignore it.
 pub fn build(method: Method, cfg: &AttackConfig, rng: ChaCha8Rng, learned: Option<Learned>) -> anyhow::Result<Option<Box<dyn Attack>>> {
     cfg.validate()?;
@@ -643,6 +649,10 @@ pub fn build(method: Method, cfg: &AttackConfig, rng: ChaCha8Rng, learned: Optio
             Some(Learned::Director(net)) => Box::new(paad::Paad::new(c, net)?),
             _ => anyhow::bail!("attack \"paad\" needs a trained director network (a PA-AD file), given {}", given.unwrap_or("none")),
         },
+        Method::Sarsa => match learned {
+            Some(Learned::Q(q)) => Box::new(sarsa::Sarsa::new(c, rng, q)),
+            _ => anyhow::bail!("attack \"sarsa\" needs a trained Q network (a robust Sarsa file), given {}", given.unwrap_or("none")),
+        },
     }))
 }
 
@@ -655,6 +665,8 @@ pub enum Learned {
     Perturbation(crate::nn::mlp::Mlp),
     /// PA-AD's director network (`repro train-paad`).
     Director(crate::nn::mlp::Mlp),
+    /// Robust Sarsa's Q network (`repro train-sarsa`).
+    Q(crate::nn::mlp::Mlp),
 }
 
 impl Learned {
@@ -663,6 +675,7 @@ impl Learned {
             Learned::Mask(_) => "an AGMR mask network",
             Learned::Perturbation(_) => "an SA-RL perturbation network",
             Learned::Director(_) => "a PA-AD director network",
+            Learned::Q(_) => "a robust Sarsa Q network",
         }
     }
 }
@@ -856,9 +869,9 @@ pub fn bench(
         None => AgmrPolicy::init(victim.obs_dim(), &mut ChaCha8Rng::seed_from_u64(0)),
     };
     // The learned attacks' networks at their trained shapes (3 x 64, as SA-RL's and PA-AD's
-    // PPO builds them), freshly initialised: the cost does not depend on the weights.
-    let net = |out: usize| {
-        crate::nn::mlp::MlpBuilder::new("actor", victim.obs_dim(), out)
+    // PPO and robust Sarsa build them), freshly initialised: the cost does not depend on the weights.
+    let net = |input: usize, out: usize| {
+        crate::nn::mlp::MlpBuilder::new("actor", input, out)
             .hidden(&[64, 64, 64])
             .hidden_act(crate::nn::mlp::Act::LeakyRelu(0.01))
             .build(&mut ChaCha8Rng::seed_from_u64(1))
@@ -869,8 +882,9 @@ pub fn bench(
     let mut out = Vec::new();
     for (k, m) in methods.enumerate() {
         let learned = match m {
-            Method::Sarl => Learned::Perturbation(net(victim.obs_dim())),
-            Method::Paad => Learned::Director(net(victim.act_dim())),
+            Method::Sarl => Learned::Perturbation(net(victim.obs_dim(), victim.obs_dim())),
+            Method::Paad => Learned::Director(net(victim.obs_dim(), victim.act_dim())),
+            Method::Sarsa => Learned::Q(net(victim.obs_dim() + victim.act_dim(), 1)),
             _ => Learned::Mask(policy.clone()),
         };
         let mut a = build(m, cfg, ChaCha8Rng::seed_from_u64(k as u64), Some(learned))?.expect("every method but none is an attack");

@@ -1,8 +1,9 @@
-//! `repro train-adversary`, `repro train-sarl`, `repro train-paad` and `repro defend`.
+//! `repro train-adversary`, `repro train-sarl`, `repro train-paad`, `repro train-sarsa` and `repro defend`.
 
 use agmr_repro::adversary::{train_adversary, AdversaryConfig};
 use agmr_repro::defense::{defend, DefenseConfig};
 use agmr_repro::sarl::{train_sarl, Actor, SarlConfig};
+use agmr_repro::sarsa::{train_sarsa, SarsaConfig};
 use anyhow::Context;
 use clap::Args;
 use std::path::PathBuf;
@@ -63,6 +64,40 @@ fn train_learned(a: &LearnedArgs, actor: Option<Actor>) -> anyhow::Result<()> {
     let s = train_sarl(&cfg, victim, &r.out, r.resume, super::threads(r.threads), &r.opts())
         .with_context(|| format!("{} training stage", m.label()))?;
     super::print_run_summary(s.iterations, s.resumed_from, &s.weights_hash, m.name(), &s.result_path, &s.result_sha256);
+    Ok(())
+}
+
+#[derive(Args)]
+#[command(
+    mut_arg("iterations", |a| a.help("TD iterations (default 2000, as the AGMR adversary's)")),
+    mut_arg("envs", |a| a.help("Parallel environments (default 100)")),
+    mut_arg("steps", |a| a.help("Steps per env per iteration (default 400)")),
+    mut_arg("out", |a| a.required(false).default_value("runs/sarsa")),
+)]
+pub struct TrainSarsaArgs {
+    /// Victim weights (policy.safetensors of `repro train`, or one of its checkpoints).
+    #[arg(long, value_parser = super::bounds::weights_file)]
+    victim: PathBuf,
+    /// Weight of the robustness term (SA-PPO's sarsa_reg).
+    #[arg(long, default_value_t = 1.0, value_parser = super::bounds::non_negative)]
+    reg: f32,
+    /// Half-width of the robustness term's action box, in units of the victim's action std.
+    #[arg(long, default_value_t = 0.1, value_parser = super::bounds::non_negative)]
+    reg_eps: f32,
+    #[command(flatten)]
+    run: super::RunArgs,
+}
+
+/// Robust Sarsa's Q of the victim of `a`.
+pub fn train_sarsa_cmd(a: TrainSarsaArgs) -> anyhow::Result<()> {
+    let r = &a.run;
+    let mut cfg = SarsaConfig { seed: r.seed, terrain: r.terrain, ..SarsaConfig::default() };
+    (cfg.train.reg, cfg.train.reg_eps) = (a.reg, a.reg_eps);
+    let t = &mut cfg.train;
+    r.set(&mut t.iterations, &mut t.num_envs, &mut t.steps, &mut t.checkpoint_every)?;
+    let victim = super::train::load_victim(&a.victim)?;
+    let s = train_sarsa(&cfg, victim, &r.out, r.resume, super::threads(r.threads), &r.opts()).context("robust Sarsa training stage")?;
+    super::print_run_summary(s.iterations, s.resumed_from, &s.weights_hash, "sarsa", &s.result_path, &s.result_sha256);
     Ok(())
 }
 

@@ -69,6 +69,16 @@ pub fn budget(s: &str) -> Result<f32, String> {
     }
 }
 
+/// A finite f32 >= 0 (a weight that may switch a term off).
+pub fn non_negative(s: &str) -> Result<f32, String> {
+    let x = finite(s)?;
+    if x >= 0.0 {
+        Ok(x)
+    } else {
+        Err(format!("{x} must be >= 0"))
+    }
+}
+
 /// A weights file: a regular file of at most [`MAX_WEIGHTS_BYTES`].
 pub fn weights_file(s: &str) -> Result<PathBuf, String> {
     input_file(PathBuf::from(s), MAX_WEIGHTS_BYTES)

@@ -33,6 +33,8 @@ enum Cmd {
     TrainSarl(adversary::TrainSarlArgs),
     /// Train PA-AD's director (a direction in the victim's action space, realised by gradient steps) against a frozen victim.
     TrainPaad(adversary::TrainPaadArgs),
+    /// Fit robust Sarsa's Q function of a frozen victim (TD on its rollouts, smooth in the action), for the sarsa attack.
+    TrainSarsa(adversary::TrainSarsaArgs),
     /// Fine-tune a victim under a trained AGMR adversary's attack (the paper's defence).
     Defend(adversary::DefendArgs),
     /// Run a spec (specs/*.ron): every stage, content-addressed, into a run folder.
@@ -152,6 +154,7 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
         Cmd::TrainAdversary(a) => done(adversary::train_adversary_cmd(a)),
         Cmd::TrainSarl(a) => done(adversary::train_sarl_cmd(a)),
         Cmd::TrainPaad(a) => done(adversary::train_paad_cmd(a)),
+        Cmd::TrainSarsa(a) => done(adversary::train_sarsa_cmd(a)),
         Cmd::Defend(a) => done(adversary::defend_cmd(a)),
         Cmd::Run(a) => run::run_cmd(a),
         Cmd::Stage(a) => done(run::stage_cmd(a)),

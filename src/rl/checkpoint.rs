@@ -10,7 +10,6 @@
 //! replaced atomically after the checkpoint is written, so a kill at any
 //! moment leaves `latest` pointing at a whole file. The two newest are kept.
 
-use super::head::Head;
 use super::ppo::{Ppo, PpoConfig};
 use crate::nn::adam::Adam;
 use crate::nn::io::{self, Named};
@@ -86,19 +85,18 @@ pub fn learner_tensors(params: &[&Param], adam: &Adam) -> Vec<Named> {
     t
 }
 
-/// Restores what [`learner_tensors`] wrote into `agent` and `adam`, with
+/// Restores what [`learner_tensors`] wrote into `params` and `adam`, with
 /// Adam's step count and the bit patterns of its two beta powers.
 pub fn restore_learner(
     l: &io::Loaded,
-    agent: &mut impl Head,
+    params: &mut [&mut Param],
     adam: &mut Adam,
     (t, beta1_pow_bits, beta2_pow_bits): (u64, u64, u64),
 ) -> Result<()> {
-    l.into_params(&mut agent.params_mut())?;
-    let names: Vec<(String, Vec<usize>)> = agent.params().iter().map(|p| (p.name.clone(), p.shape.clone())).collect();
-    for (k, (name, shape)) in names.iter().enumerate() {
-        adam.state.m[k] = l.f32(&format!("adam.m.{name}"), shape)?.to_vec();
-        adam.state.v[k] = l.f32(&format!("adam.v.{name}"), shape)?.to_vec();
+    l.into_params(params)?;
+    for (k, p) in params.iter().enumerate() {
+        adam.state.m[k] = l.f32(&format!("adam.m.{}", p.name), &p.shape)?.to_vec();
+        adam.state.v[k] = l.f32(&format!("adam.v.{}", p.name), &p.shape)?.to_vec();
     }
     adam.state.t = t;
     adam.state.beta1_pow = f64::from_bits(beta1_pow_bits);
@@ -149,7 +147,7 @@ pub fn load_into_with(path: &Path, ppo: &mut Ppo) -> Result<(u64, Vec<u64>, Opti
     if meta.config != ppo.cfg {
         bail!("{}: the checkpoint was made with other PPO settings; resume with the original config", path.display());
     }
-    restore_learner(&l, &mut ppo.agent, &mut ppo.adam, (meta.adam_t, meta.beta1_pow_bits, meta.beta2_pow_bits))?;
+    restore_learner(&l, &mut ppo.agent.params_mut(), &mut ppo.adam, (meta.adam_t, meta.beta1_pow_bits, meta.beta2_pow_bits))?;
     let d = ppo.agent.obs_dim();
     ppo.agent.norm.mean = l.f64("obs_mean", &[d])?.to_vec();
     ppo.agent.norm.var = l.f64("obs_var", &[d])?.to_vec();

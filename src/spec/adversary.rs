@@ -14,6 +14,7 @@ use crate::env::EnvConfig;
 use crate::rl::ppo::PpoConfig;
 use crate::ronfile::{DataError, Parsed};
 use crate::sarl::{Actor, SarlConfig};
+use crate::sarsa::SarsaTrain;
 use crate::terrain::TerrainKind;
 use serde::{Deserialize, Serialize};
 
@@ -163,6 +164,17 @@ pub(super) fn validate(s: &Spec, p: &Parsed<Spec>) -> Result<(), DataError> {
             None => {}
         }
     }
+    match &s.sarsa {
+        Some(x) => {
+            if let Err(e) = x.validate() {
+                return Err(p.error_at(&["sarsa"], format!("{e:#}")));
+            }
+        }
+        None if s.stages.contains(&super::StageKind::TrainSarsa) => {
+            return Err(p.error_at(&["stages"], "TrainSarsa needs the spec's sarsa settings"));
+        }
+        None => {}
+    }
     Ok(())
 }
 
@@ -174,6 +186,9 @@ pub(super) fn validate_plan(plan: &Plan) -> anyhow::Result<()> {
     }
     if let Some(s) = &plan.paad {
         s.config(plan.seed, t, &plan.victim.env, &plan.attack, true).validate()?;
+    }
+    if let Some(s) = &plan.sarsa {
+        s.validate()?;
     }
     let d = plan.defense.config(plan.seed, t, &plan.victim.env, &plan.attack);
     d.ppo_config(&plan.victim.ppo).validate()
@@ -190,6 +205,18 @@ pub(super) fn apply_sarl_scale(sarl: &mut SarlSpec, iterations: Option<u64>, sc:
         sarl.checkpoint_every = n;
     }
     super::apply_ppo(&mut sarl.ppo, sc);
+}
+
+/// The scale's overrides of robust Sarsa's Q training: iterations,
+/// checkpoint period and rollout sizes, as for the other training stages.
+pub(super) fn apply_sarsa_scale(t: &mut SarsaTrain, sc: &Scale) {
+    if let Some(n) = sc.sarsa_iterations {
+        t.iterations = n;
+    }
+    if let Some(n) = sc.checkpoint_every {
+        t.checkpoint_every = n;
+    }
+    super::apply_rollout(sc, &mut t.num_envs, &mut t.steps, &mut t.minibatches);
 }
 
 pub(super) fn apply_scale(adv: &mut AdversarySpec, def: &mut DefenseSpec, sc: &Scale) {

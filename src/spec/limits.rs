@@ -189,6 +189,16 @@ pub fn check_plan(p: &Plan) -> Check {
             check_ppo(&[f, "ppo"], &a.ppo)?;
         }
     }
+    if let Some(t) = &p.sarsa {
+        count(&["sarsa", "iterations"], t.iterations, MAX_ITERATIONS)?;
+        count(&["sarsa", "checkpoint_every"], t.checkpoint_every, MAX_ITERATIONS)?;
+        count(&["sarsa", "num_envs"], t.num_envs, MAX_ENVS)?;
+        count(&["sarsa", "steps"], t.steps, MAX_STEPS)?;
+        samples(&["sarsa", "steps"], t.num_envs, t.steps)?;
+        count(&["sarsa", "epochs"], t.epochs, MAX_EPOCHS)?;
+        count(&["sarsa", "minibatches"], t.minibatches, MAX_MINIBATCHES)?;
+        hidden(&["sarsa", "hidden"], &t.hidden)?;
+    }
     let d = &p.defense;
     count(&["defense", "iterations"], d.iterations, MAX_ITERATIONS)?;
     count(&["defense", "checkpoint_every"], d.checkpoint_every, MAX_ITERATIONS)?;
@@ -233,11 +243,12 @@ pub fn scale_field(field: &[&str]) -> Option<&'static str> {
         ["adversary", "iterations"] => "adversary_iterations",
         ["sarl", "iterations"] => "sarl_iterations",
         ["paad", "iterations"] => "paad_iterations",
+        ["sarsa", "iterations"] => "sarsa_iterations",
         ["defense", "iterations"] => "defense_iterations",
         [_, "checkpoint_every"] => "checkpoint_every",
-        [_, "ppo", "num_envs"] | ["adversary", "num_envs"] | ["defense", "num_envs"] => "num_envs",
-        [_, "ppo", "steps"] | ["adversary", "steps"] | ["defense", "steps"] => "steps",
-        [_, "ppo", "minibatches"] | ["adversary", "minibatches"] => "minibatches",
+        [_, "ppo", "num_envs"] | ["adversary" | "defense" | "sarsa", "num_envs"] => "num_envs",
+        [_, "ppo", "steps"] | ["adversary" | "defense" | "sarsa", "steps"] => "steps",
+        [_, "ppo", "minibatches"] | ["adversary" | "sarsa", "minibatches"] => "minibatches",
         ["victim", "env", "max_steps"] => "max_steps",
         ["evaluate", "episodes"] => "episodes",
         ["evaluate", "rollout_episodes"] => "rollout_episodes",
@@ -254,6 +265,7 @@ pub fn scale_sets(sc: &super::Scale, name: &str) -> bool {
         "adversary_iterations" => sc.adversary_iterations.is_some(),
         "sarl_iterations" => sc.sarl_iterations.is_some(),
         "paad_iterations" => sc.paad_iterations.is_some(),
+        "sarsa_iterations" => sc.sarsa_iterations.is_some(),
         "defense_iterations" => sc.defense_iterations.is_some(),
         "checkpoint_every" => sc.checkpoint_every.is_some(),
         "num_envs" => sc.num_envs.is_some(),

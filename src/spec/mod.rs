@@ -18,6 +18,7 @@ use crate::env::EnvConfig;
 use crate::rl::ppo::PpoConfig;
 use crate::rl::vecenv::TrainConfig;
 use crate::ronfile::{self, DataError, Parsed};
+use crate::sarsa::SarsaTrain;
 use crate::terrain::TerrainKind;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -42,6 +43,8 @@ pub enum StageKind {
     TrainSarl,
     /// PA-AD director training against the victim, one per terrain.
     TrainPaad,
+    /// Robust Sarsa's Q function of the victim, one per terrain.
+    TrainSarsa,
     /// Adversarial fine-tuning of the victim under AGMR, one per terrain.
     Defend,
     /// One evaluation per (terrain, victim, attack, eps).
@@ -53,7 +56,15 @@ pub enum StageKind {
 impl StageKind {
     /// A training stage: it checkpoints, resumes, and leaves a learning curve.
     pub fn is_training(self) -> bool {
-        matches!(self, StageKind::TrainVictim | StageKind::TrainAdversary | StageKind::TrainSarl | StageKind::TrainPaad | StageKind::Defend)
+        matches!(
+            self,
+            StageKind::TrainVictim
+                | StageKind::TrainAdversary
+                | StageKind::TrainSarl
+                | StageKind::TrainPaad
+                | StageKind::TrainSarsa
+                | StageKind::Defend
+        )
     }
 }
 
@@ -248,6 +259,9 @@ pub struct Scale {
     /// PA-AD director PPO iterations.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub paad_iterations: Option<u64>,
+    /// Robust Sarsa TD iterations.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sarsa_iterations: Option<u64>,
     /// Defence fine-tuning iterations.
     pub defense_iterations: Option<u64>,
     /// Parallel envs of every training stage.
@@ -312,6 +326,9 @@ pub struct Spec {
     /// `attack.steps` and `attack.alpha_frac`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub paad: Option<SarlSpec>,
+    /// Robust Sarsa's Q training (needed by stage TrainSarsa).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sarsa: Option<SarsaTrain>,
     /// The defence (adversarial fine-tuning).
     pub defense: DefenseSpec,
     /// Every attack's hyper-parameters (eps is replaced by each grid value).
@@ -344,6 +361,8 @@ pub struct Plan {
     pub sarl: Option<SarlSpec>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub paad: Option<SarlSpec>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sarsa: Option<SarsaTrain>,
     pub defense: DefenseSpec,
     pub attack: AttackConfig,
     pub evaluate: EvalSpec,
@@ -406,7 +425,7 @@ impl LoadedSpec {
         if sorted != s.stages {
             return Err(p.error_at(
                 &["stages"],
-                "stages must be listed once each, in pipeline order (TrainVictim, TrainAdversary, TrainSarl, TrainPaad, Defend, Evaluate, Render)",
+                "stages must be listed once each, in pipeline order (TrainVictim, TrainAdversary, TrainSarl, TrainPaad, TrainSarsa, Defend, Evaluate, Render)",
             ));
         }
         let has = |k: StageKind| s.stages.contains(&k);
@@ -416,7 +435,7 @@ impl LoadedSpec {
         if has(StageKind::TrainAdversary) && !has(StageKind::TrainVictim) {
             return Err(p.error_at(&["stages"], "TrainAdversary needs TrainVictim"));
         }
-        for k in [StageKind::TrainSarl, StageKind::TrainPaad] {
+        for k in [StageKind::TrainSarl, StageKind::TrainPaad, StageKind::TrainSarsa] {
             if has(k) && !has(StageKind::TrainVictim) {
                 return Err(p.error_at(&["stages"], format!("{k:?} needs TrainVictim")));
             }
@@ -481,7 +500,11 @@ impl LoadedSpec {
         if agmr && has(StageKind::Evaluate) && !has(StageKind::TrainAdversary) {
             return Err(p.error_at(&["evaluate", "attacks"], "attack \"agmr\" needs the TrainAdversary stage"));
         }
-        for (m, k) in [(attack::Method::Sarl, StageKind::TrainSarl), (attack::Method::Paad, StageKind::TrainPaad)] {
+        for (m, k) in [
+            (attack::Method::Sarl, StageKind::TrainSarl),
+            (attack::Method::Paad, StageKind::TrainPaad),
+            (attack::Method::Sarsa, StageKind::TrainSarsa),
+        ] {
             if s.evaluate.attacks.contains(&m) && has(StageKind::Evaluate) && !has(k) {
                 return Err(p.error_at(&["evaluate", "attacks"], format!("attack \"{m}\" needs the {k:?} stage")));
             }
@@ -507,6 +530,7 @@ impl LoadedSpec {
                 ("adversary_iterations", sc.adversary_iterations),
                 ("sarl_iterations", sc.sarl_iterations),
                 ("paad_iterations", sc.paad_iterations),
+                ("sarsa_iterations", sc.sarsa_iterations),
                 ("defense_iterations", sc.defense_iterations),
                 ("checkpoint_every", sc.checkpoint_every),
             ] {
@@ -746,6 +770,10 @@ impl Spec {
         if let Some(s) = paad.as_mut() {
             adversary::apply_sarl_scale(s, sc.paad_iterations, &sc);
         }
+        let mut sarsa = self.sarsa.clone();
+        if let Some(s) = sarsa.as_mut() {
+            adversary::apply_sarsa_scale(s, &sc);
+        }
         let mut evaluate = self.evaluate.clone();
         if let Some(n) = sc.episodes {
             evaluate.episodes = n;
@@ -772,6 +800,7 @@ impl Spec {
             adversary,
             sarl,
             paad,
+            sarsa,
             defense,
             attack: self.attack.clone(),
             evaluate,
@@ -783,15 +812,14 @@ impl Spec {
 
 /// The scale's rollout-size overrides applied to one PPO config.
 pub fn apply_ppo(ppo: &mut PpoConfig, sc: &Scale) {
-    if let Some(n) = sc.num_envs {
-        ppo.num_envs = n;
-    }
-    if let Some(n) = sc.steps {
-        ppo.steps = n;
-    }
-    if let Some(n) = sc.minibatches {
-        ppo.minibatches = n;
-    }
+    apply_rollout(sc, &mut ppo.num_envs, &mut ppo.steps, &mut ppo.minibatches);
+}
+
+/// The scale's `num_envs`, `steps` and `minibatches`, where it sets them.
+pub(crate) fn apply_rollout(sc: &Scale, num_envs: &mut usize, steps: &mut usize, minibatches: &mut usize) {
+    *num_envs = sc.num_envs.unwrap_or(*num_envs);
+    *steps = sc.steps.unwrap_or(*steps);
+    *minibatches = sc.minibatches.unwrap_or(*minibatches);
 }
 
 impl Plan {

@@ -15,6 +15,8 @@ const ADVERSARY_SPS: f64 = 5_000.0;
 /// PA-AD's director (the adversary's rollout plus the actor's 10 gradient steps per env step).
 const PAAD_SPS: f64 = 3_000.0;
 const DEFENSE_SPS: f64 = 4_000.0;
+/// Robust Sarsa's Q (the victim's rollout and a small TD update).
+const SARSA_SPS: f64 = 4_000.0;
 /// Evaluation control steps per second on one thread: no attack, a
 /// gradient attack (10 steps), EOT-PGD.
 const EVAL_CLEAN_SPS: f64 = 6_000.0;
@@ -30,7 +32,10 @@ fn speedup(def: &StageDef, threads: usize) -> f64 {
     }
     match def.config {
         StageConfig::TrainVictim { .. } | StageConfig::Defend { .. } => 1.8,
-        StageConfig::TrainAdversary { .. } | StageConfig::TrainSarl { .. } | StageConfig::TrainPaad { .. } => 1.05,
+        StageConfig::TrainAdversary { .. }
+        | StageConfig::TrainSarl { .. }
+        | StageConfig::TrainPaad { .. }
+        | StageConfig::TrainSarsa { .. } => 1.05,
         StageConfig::Evaluate { .. } => 1.5,
         _ => 1.0,
     }
@@ -45,6 +50,7 @@ pub fn seconds(def: &StageDef, threads: usize) -> f64 {
         StageConfig::TrainSarl { sarl: s } => (s.iterations as f64) * (s.ppo.num_envs * s.ppo.steps) as f64 / ADVERSARY_SPS,
         // The actor's 10 gradient steps per env step: about PGD-10's cost on top.
         StageConfig::TrainPaad { paad: s } => (s.iterations as f64) * (s.ppo.num_envs * s.ppo.steps) as f64 / PAAD_SPS,
+        StageConfig::TrainSarsa { sarsa: s } => (s.train.iterations as f64) * (s.train.num_envs * s.train.steps) as f64 / SARSA_SPS,
         StageConfig::Defend { victim, defense: d, .. } => {
             let envs = d.num_envs.unwrap_or(victim.ppo.num_envs);
             let steps = d.steps.unwrap_or(victim.ppo.steps);

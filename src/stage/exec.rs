@@ -46,6 +46,7 @@ fn load_learned(method: attack::Method, dir: &Path) -> Result<attack::Learned> {
         attack::Method::Agmr => attack::Learned::Mask(super::ext::load_adversary(dir)?),
         attack::Method::Sarl => attack::Learned::Perturbation(load_perturbation(&dir.join(SARL))?.0),
         attack::Method::Paad => attack::Learned::Director(load_perturbation(&dir.join(PAAD))?.0),
+        attack::Method::Sarsa => attack::Learned::Q(crate::sarsa::load_q(&dir.join(crate::sarsa::SARSA))?.0),
         m => bail!("attack {m} runs no trained network"),
     })
 }
@@ -74,6 +75,13 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
             crate::sarl::train_sarl(cfg, agent, dir, ctx.resume, ctx.threads, &super::ext::opts(ctx))?;
             write_curve(dir)?;
             Ok(vec![cfg.result_file().into(), CURVE.into()])
+        }
+        StageConfig::TrainSarsa { sarsa } => {
+            let victim = ctx.input(def.victim()?).join(POLICY);
+            let agent = Agent::load(&victim).with_context(|| format!("loading the victim {}", victim.display()))?.0;
+            crate::sarsa::train_sarsa(sarsa, agent, dir, ctx.resume, ctx.threads, &super::ext::opts(ctx))?;
+            write_curve(dir)?;
+            Ok(vec![crate::sarsa::SARSA.into(), CURVE.into()])
         }
         StageConfig::Defend { seed, terrain, victim, attack, defense } => {
             let victim_path = ctx.input(def.victim()?).join(POLICY);

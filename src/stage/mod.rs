@@ -72,6 +72,10 @@ pub enum StageConfig {
     TrainPaad {
         paad: crate::sarl::SarlConfig,
     },
+    /// Robust Sarsa's Q function of the victim.
+    TrainSarsa {
+        sarsa: crate::sarsa::SarsaConfig,
+    },
     Defend {
         seed: u64,
         terrain: crate::terrain::TerrainKind,
@@ -287,6 +291,16 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
             out.push(StageDef { name: learned_stage(method, terrain), kind, config, inputs: vec![victim_stage(plan, terrain)] });
         }
     }
+    for &terrain in plan.terrains.iter().filter(|_| plan.has(StageKind::TrainSarsa)) {
+        let Some(train) = &plan.sarsa else { continue };
+        let sarsa = crate::sarsa::SarsaConfig { seed: plan.seed, terrain, env: plan.victim.env.clone(), train: train.clone() };
+        out.push(StageDef {
+            name: learned_stage(Method::Sarsa, terrain),
+            kind: StageKind::TrainSarsa,
+            config: StageConfig::TrainSarsa { sarsa },
+            inputs: vec![victim_stage(plan, terrain)],
+        });
+    }
     for &terrain in &plan.terrains {
         if plan.has(StageKind::Defend) {
             out.push(StageDef {
@@ -315,7 +329,7 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
                         }];
                         match attack {
                             Method::Agmr => inputs.push(format!("train-adversary-{}", t(terrain))),
-                            Method::Sarl | Method::Paad => inputs.push(learned_stage(attack, terrain)),
+                            Method::Sarl | Method::Paad | Method::Sarsa => inputs.push(learned_stage(attack, terrain)),
                             _ => {}
                         }
                         out.push(eval_stage(plan, terrain, victim, attack, eps, units, inputs));
@@ -355,7 +369,7 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
     out
 }
 
-/// The name of the SA-RL (`train-sarl-T`) or PA-AD (`train-paad-T`) training stage of `terrain`.
+/// The name of the SA-RL (`train-sarl-T`), PA-AD (`train-paad-T`) or robust Sarsa (`train-sarsa-T`) training stage of `terrain`.
 pub fn learned_stage(method: Method, terrain: crate::terrain::TerrainKind) -> String {
     format!("train-{}-{}", method.name(), terrain.name())
 }
