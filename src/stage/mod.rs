@@ -16,11 +16,17 @@
 //! the same rule a stage may be taken from another run folder
 //! ([`RunOptions::reuse`], `repro run --reuse`).
 //!
+//! The pieces, each in its own module: [`plan`], the pure planner (the graph
+//! and the keys); [`cache`], which finds a stored stage under its key,
+//! copies one from another run folder, and stores a computed one; the
+//! executors behind [`Execute`] ([`schedule::Local`] in this process, up to
+//! `--jobs` at once; [`slurm::Slurm`], a cluster job per stage running
+//! [`one`]); [`exec`], what each kind of stage computes. This module ties
+//! them together ([`run`], [`one`]) and writes the run's top-level files.
+//!
 //! A run holds the folder's lock ([`lock::RunLock`]) from start to end: one
 //! writer per run folder (a Slurm run shares it with its own jobs, each of
-//! which holds its stage's lock). Where stages are computed is the
-//! [`Executor`]'s business: [`schedule`] runs them in this process, up to
-//! `--jobs` at once; [`slurm`] makes each a cluster job running [`one`]. A stage is computed in `<name>.tmp-<pid>/` (a
+//! which holds its stage's lock). A stage is computed in `<name>.tmp-<pid>/` (a
 //! folder of this process alone) and renamed into place once its record is
 //! written, so a killed run never leaves a half stage that looks whole; a
 //! training stage killed midway resumes from its newest checkpoint when the
@@ -28,21 +34,27 @@
 //! run's temporary folder).
 
 pub mod audit;
+pub mod cache;
 pub mod clean;
 pub mod estimate;
 pub mod exec;
 pub mod ext;
 pub mod lock;
+pub mod plan;
 pub mod platform;
 pub mod rollout;
 pub mod schedule;
 pub mod slurm;
 pub mod verify;
 
+pub use cache::{stage_dir, standing, write, Standing};
+pub use plan::{graph, learned_stage, snapshot_stage, stage_key, stage_key_of_version, victim_stage, CODE_VERSION};
+
 use crate::attack::Method;
-use crate::hash::{sha256_bytes, sha256_file};
+use crate::hash::sha256_bytes;
 use crate::spec::{Plan, RenderKind, StageKind, VictimKind};
 use anyhow::{bail, Context, Result};
+use cache::{adopt_leftovers, copy_from, lookup};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -226,6 +238,30 @@ pub enum Executor {
     Slurm(slurm::SlurmOptions),
 }
 
+impl Executor {
+    /// The executor that runs this choice.
+    fn execute(&self) -> Box<dyn Execute + '_> {
+        match self {
+            Executor::Local { jobs } => Box::new(schedule::Local { jobs: *jobs }),
+            Executor::Slurm(s) => Box::new(slurm::Slurm(s)),
+        }
+    }
+}
+
+/// Runs the stages of a run: settles every stage of the graph (reused,
+/// copied from a `--reuse` folder, or computed), the records in graph
+/// order. The local executor ([`schedule::Local`]) computes in this
+/// process; the Slurm executor ([`slurm::Slurm`]) as one cluster job per
+/// stage, each running [`one`]. The planner ([`plan`]) and the cache
+/// ([`cache`]) are the same for every executor, so no executor changes a
+/// key, a record or a manifest.
+pub trait Execute {
+    /// The locks on `out` the run holds from its start to its end.
+    fn lock(&self, out: &Path) -> Result<Vec<lock::RunLock>>;
+    /// Settles every stage of `defs` (the graph of `plan`) in the run folder `out`.
+    fn settle_all(&self, plan: &Plan, defs: &[StageDef], out: &Path, opts: &RunOptions) -> Result<Vec<schedule::Settled>>;
+}
+
 /// Options of a run that never change a result.
 pub struct RunOptions {
     /// Threads of each stage.
@@ -254,296 +290,14 @@ pub struct RunOutcome {
     pub timings: Timings,
 }
 
-/// The stage graph of a plan, in dependency order.
-pub fn graph(plan: &Plan) -> Vec<StageDef> {
-    let mut out = Vec::new();
-    let t = |k: crate::terrain::TerrainKind| k.name();
-    for &terrain in &plan.terrains {
-        if plan.has(StageKind::TrainVictim) {
-            let (kind, config) = match plan.victim_file(terrain) {
-                Some(f) => (StageKind::ImportVictim, StageConfig::ImportVictim { victim: f.clone() }),
-                None => (StageKind::TrainVictim, StageConfig::TrainVictim { train: plan.victim.train_config(plan.seed, terrain) }),
-            };
-            out.push(StageDef { name: victim_stage(plan, terrain), kind, config, inputs: vec![] });
-        }
-    }
-    for &terrain in &plan.terrains {
-        if plan.has(StageKind::TrainAdversary) {
-            out.push(StageDef {
-                name: format!("train-adversary-{}", t(terrain)),
-                kind: StageKind::TrainAdversary,
-                config: StageConfig::TrainAdversary {
-                    seed: plan.seed,
-                    terrain,
-                    env: plan.victim.env.clone(),
-                    attack: plan.attack.clone(),
-                    adversary: plan.adversary.clone(),
-                },
-                inputs: vec![victim_stage(plan, terrain)],
-            });
-        }
-    }
-    for (method, kind, spec) in [(Method::Sarl, StageKind::TrainSarl, &plan.sarl), (Method::Paad, StageKind::TrainPaad, &plan.paad)] {
-        for &terrain in plan.terrains.iter().filter(|_| plan.has(kind)) {
-            let Some(spec) = spec else { continue };
-            let cfg = spec.config(plan.seed, terrain, &plan.victim.env, &plan.attack, method == Method::Paad);
-            let config = if method == Method::Sarl { StageConfig::TrainSarl { sarl: cfg } } else { StageConfig::TrainPaad { paad: cfg } };
-            out.push(StageDef { name: learned_stage(method, terrain), kind, config, inputs: vec![victim_stage(plan, terrain)] });
-        }
-    }
-    for &terrain in plan.terrains.iter().filter(|_| plan.has(StageKind::TrainSarsa)) {
-        let Some(train) = &plan.sarsa else { continue };
-        let sarsa = crate::sarsa::SarsaConfig { seed: plan.seed, terrain, env: plan.victim.env.clone(), train: train.clone() };
-        out.push(StageDef {
-            name: learned_stage(Method::Sarsa, terrain),
-            kind: StageKind::TrainSarsa,
-            config: StageConfig::TrainSarsa { sarsa },
-            inputs: vec![victim_stage(plan, terrain)],
-        });
-    }
-    for &terrain in &plan.terrains {
-        if plan.has(StageKind::Defend) {
-            out.push(StageDef {
-                name: format!("defend-{}", t(terrain)),
-                kind: StageKind::Defend,
-                config: StageConfig::Defend {
-                    seed: plan.seed,
-                    terrain,
-                    victim: plan.victim.clone(),
-                    attack: plan.attack.clone(),
-                    defense: plan.defense.clone(),
-                },
-                inputs: vec![victim_stage(plan, terrain), format!("train-adversary-{}", t(terrain))],
-            });
-        }
-    }
-    if plan.has(StageKind::Evaluate) {
-        for &terrain in &plan.terrains {
-            for &victim in &plan.evaluate.victims {
-                for &attack in &plan.evaluate.attacks {
-                    for (eps, units) in budgets(attack, &plan.evaluate.eps, &plan.evaluate.units) {
-                        let mut inputs = vec![match victim {
-                            VictimKind::Original => victim_stage(plan, terrain),
-                            VictimKind::Defended => format!("defend-{}", t(terrain)),
-                            VictimKind::Snapshot(it) => snapshot_stage(terrain, it),
-                        }];
-                        match attack {
-                            Method::Agmr => inputs.push(format!("train-adversary-{}", t(terrain))),
-                            Method::Sarl | Method::Paad | Method::Sarsa => inputs.push(learned_stage(attack, terrain)),
-                            _ => {}
-                        }
-                        out.push(eval_stage(plan, terrain, victim, attack, eps, units, inputs));
-                    }
-                }
-            }
-        }
-        // Victims at several training lengths: every attack but the learned ones
-        // (their networks were trained against the final victim).
-        for snap in plan.evaluate.maturity.iter().flat_map(|m| &m.victims).filter(|s| plan.terrains.contains(&s.terrain)) {
-            let import = snapshot_stage(snap.terrain, snap.iteration);
-            out.push(StageDef {
-                name: import.clone(),
-                kind: StageKind::ImportVictim,
-                config: StageConfig::ImportVictim { victim: snap.file() },
-                inputs: vec![],
-            });
-            let eps = &plan.evaluate.maturity.as_ref().expect("a snapshot comes from maturity").eps;
-            for &attack in plan.evaluate.attacks.iter().filter(|a| !a.is_learned()) {
-                for (e, units) in budgets(attack, eps, &plan.evaluate.units) {
-                    out.push(eval_stage(plan, snap.terrain, VictimKind::Snapshot(snap.iteration), attack, e, units, vec![import.clone()]));
-                }
-            }
-        }
-    }
-    if plan.has(StageKind::Render) {
-        let computed: Vec<String> = out.iter().map(|s| s.name.clone()).collect();
-        for &kind in &plan.render {
-            out.push(StageDef {
-                name: format!("render-{}", kind.name()),
-                kind: StageKind::Render,
-                config: StageConfig::Render { kind, plan: Box::new(plan.clone()) },
-                inputs: computed.clone(),
-            });
-        }
-    }
-    out
-}
-
-/// The name of the SA-RL (`train-sarl-T`), PA-AD (`train-paad-T`) or robust Sarsa (`train-sarsa-T`) training stage of `terrain`.
-pub fn learned_stage(method: Method, terrain: crate::terrain::TerrainKind) -> String {
-    format!("train-{}-{}", method.name(), terrain.name())
-}
-
-/// The name of the stage that imports the snapshot of `terrain`'s victim after `iteration` iterations.
-pub fn snapshot_stage(terrain: crate::terrain::TerrainKind, iteration: u64) -> String {
-    format!("import-snapshot-{}-{iteration}", terrain.name())
-}
-
-/// The budgets `attack` is evaluated at: every eps in every unit, or none
-/// for the clean victim ([`Method::None`]).
-fn budgets<'a>(attack: Method, eps: &[f32], units: &'a [crate::attack::EpsUnits]) -> Vec<(Option<f32>, &'a crate::attack::EpsUnits)> {
-    if !attack.is_attack() {
-        return vec![(None, &crate::attack::EpsUnits::Normalised)];
-    }
-    units.iter().flat_map(|u| eps.iter().map(move |&e| (Some(e), u))).collect()
-}
-
-/// One evaluation stage of `plan`.
-fn eval_stage(
-    plan: &Plan,
-    terrain: crate::terrain::TerrainKind,
-    victim: VictimKind,
-    attack: Method,
-    eps: Option<f32>,
-    units: &crate::attack::EpsUnits,
-    inputs: Vec<String>,
-) -> StageDef {
-    StageDef {
-        name: crate::artifacts::eval_name(terrain, victim, attack, eps, units),
-        kind: StageKind::Evaluate,
-        config: StageConfig::Evaluate {
-            seed: plan.seed,
-            terrain,
-            env: plan.victim.env.clone(),
-            victim,
-            attack,
-            config: eps.map(|e| crate::attack::AttackConfig { eps: e, eps_units: units.clone(), ..plan.attack.clone() }),
-            episodes: plan.evaluate.episodes,
-            resamples: plan.evaluate.resamples,
-            record: plan.evaluate.record,
-            rollout_episodes: plan.evaluate.rollout_episodes,
-            diagnostics: plan.evaluate.diagnostics,
-        },
-        inputs,
-    }
-}
-
-/// The name of the stage that provides the original victim on `terrain`.
-pub fn victim_stage(plan: &Plan, terrain: crate::terrain::TerrainKind) -> String {
-    match plan.victim_file(terrain) {
-        Some(_) => format!("import-victim-{}", terrain.name()),
-        None => format!("train-victim-{}", terrain.name()),
-    }
-}
-
-/// The version of the result-bearing code, part of every key: bump it when
-/// a change of the code (not of a spec) changes any stage's outputs, so that
-/// stored stages of older code are never reused. (`cargo test` catches a
-/// forgotten bump: the golden manifests then differ.)
-pub const CODE_VERSION: u32 = 2;
-
-/// The key of a stage with the given inputs.
-pub fn stage_key(def: &StageDef, inputs: &[InputRef]) -> String {
-    stage_key_of_version(def, inputs, CODE_VERSION)
-}
-
-/// The key the code of version `code_version` gave the stage (for telling a
-/// stage of older code from a tampered one).
-pub fn stage_key_of_version(def: &StageDef, inputs: &[InputRef], code_version: u32) -> String {
-    let cfg = ron::ser::to_string(&def.config).expect("stage configs serialise");
-    let mut h = crate::hash::Hasher::new();
-    h.bytes(b"agmr-repro/stage/v1");
-    h.u64(code_version as u64);
-    h.bytes(cfg.as_bytes());
-    for i in inputs {
-        h.bytes(i.stage.as_bytes()).bytes(i.digest.as_bytes());
-    }
-    h.finish()
-}
-
-/// `<run>/stages/<name>`.
-pub fn stage_dir(run: &Path, name: &str) -> PathBuf {
-    run.join("stages").join(name)
-}
-
-/// Checks a stored stage against `key`; Ok(Some(record)) when it can be
-/// reused. Its record and outputs must be regular files inside the stage
-/// folder (no `..`, no absolute path, no symbolic link), every output must
-/// have its recorded sha256, and where the run folder's `manifest.ron` lists
-/// the stage with this key it must list the same outputs: an output edited
-/// together with its `stage.ron` is caught there, unless the manifest was
-/// edited too, which only re-execution (`repro audit`) can catch.
-fn verify(dir: &Path, name: &str, key: &str) -> std::result::Result<Option<StageRecord>, (String, String)> {
-    let rec_path = dir.join("stage.ron");
-    if !dir.is_dir() || std::fs::symlink_metadata(dir).is_ok_and(|m| m.file_type().is_symlink()) {
-        return Ok(None);
-    }
-    let Ok(m) = std::fs::symlink_metadata(&rec_path) else { return Ok(None) };
-    if !m.file_type().is_file() {
-        return Err(("stage.ron".into(), "not a regular file".into()));
-    }
-    let text = verify::read_record(&rec_path, verify::MAX_RECORD_BYTES).map_err(|e| ("stage.ron".to_string(), e))?;
-    let rec: StageRecord = match ron::from_str(&text) {
-        Ok(r) => r,
-        Err(e) => return Err(("stage.ron".into(), format!("unreadable record: {e}"))),
-    };
-    if rec.key != key || rec.name != name {
-        return Ok(None);
-    }
-    for o in &rec.outputs {
-        verify::check_output(dir, o).map_err(|e| (o.file.clone(), e))?;
-    }
-    let run = dir.parent().and_then(Path::parent).unwrap_or(Path::new("."));
-    if let Ok(m) = verify::read_manifest(run) {
-        if let Some(listed) = m.stages.iter().find(|r| r.name == name && r.key == key) {
-            if listed.outputs != rec.outputs {
-                return Err(("stage.ron".into(), "its outputs are not the ones manifest.ron lists for this key (edited?)".into()));
-            }
-        }
-    }
-    Ok(Some(rec))
-}
-
-/// Where a stage of a plan stands before a run.
-#[derive(Clone, Debug, PartialEq)]
-pub enum Standing {
-    /// Stored in the run folder with its key and every sha256 verified.
-    Stored,
-    /// Stored with its key in this other run folder (`--reuse`).
-    In(PathBuf),
-    /// To be computed (or its inputs are, so its key is not known yet).
-    ToRun,
-}
-
-/// What `run` would do with each stage of `plan` into `out` (reusing
-/// `reuse`), without writing anything: the stages whose inputs are all
-/// stored get their keys and are looked up; the others are to run.
-pub fn standing(plan: &Plan, out: &Path, reuse: &[PathBuf]) -> Vec<(StageDef, Standing)> {
-    let mut records: Vec<StageRecord> = Vec::new();
-    let mut rows = Vec::new();
-    for def in graph(plan) {
-        let inputs: Option<Vec<InputRef>> = def
-            .inputs
-            .iter()
-            .map(|name| records.iter().find(|r| &r.name == name).map(|r| InputRef { stage: name.clone(), digest: r.digest() }))
-            .collect();
-        let mut at = Standing::ToRun;
-        if let Some(inputs) = inputs {
-            let key = stage_key(&def, &inputs);
-            let places = std::iter::once(out).chain(reuse.iter().map(PathBuf::as_path));
-            for (i, run) in places.enumerate() {
-                if let Ok(Some(rec)) = verify(&stage_dir(run, &def.name), &def.name, &key) {
-                    records.push(rec);
-                    at = if i == 0 { Standing::Stored } else { Standing::In(run.to_path_buf()) };
-                    break;
-                }
-            }
-        }
-        rows.push((def, at));
-    }
-    rows
-}
-
 /// Runs `plan` into `out`: every stage (reused or computed, by
 /// [`RunOptions::executor`]), then `results.ron`, the tables and figures,
 /// `manifest.ron` and `timings.ron`.
 pub fn run(plan: &Plan, out: &Path, opts: RunOptions) -> Result<RunOutcome> {
     let t_run = Instant::now();
     clean::check_out_folder(out)?;
-    let _lock = match &opts.executor {
-        Executor::Local { .. } => vec![lock::RunLock::acquire(out)?],
-        Executor::Slurm(_) => lock::RunLock::acquire_for_jobs(out)?,
-    };
+    let executor = opts.executor.execute();
+    let _lock = executor.lock(out)?;
     if opts.fresh {
         clean::fresh(&out.join("stages"))?;
     }
@@ -552,27 +306,7 @@ pub fn run(plan: &Plan, out: &Path, opts: RunOptions) -> Result<RunOutcome> {
     write(&out.join("plan.ron"), plan_text.as_bytes())?;
     let defs = graph(plan);
     let n = defs.len();
-    let settled = match &opts.executor {
-        Executor::Local { jobs } => {
-            let label = *jobs > 1;
-            schedule::run_local(&defs, *jobs, |i, inputs| settle(&defs[i], (i, n), inputs, out, &opts, Compute::Here { label }))?
-        }
-        Executor::Slurm(s) => {
-            let jobs = slurm::run(plan, &defs, out, &opts, s)?;
-            // Every stage is stored now: verified here, computed nowhere. The
-            // ones a job stored count as computed, for as long as the job ran.
-            let mut settled = schedule::run_local(&defs, 1, |i, inputs| settle(&defs[i], (i, n), inputs, out, &opts, Compute::Never))?;
-            for s in &mut settled {
-                if let Some(secs) = jobs.get(&s.record.name) {
-                    if let Some(e @ Event::Reused(_)) = s.events.last_mut() {
-                        *e = Event::Computed(s.record.name.clone());
-                    }
-                    s.seconds = *secs;
-                }
-            }
-            settled
-        }
-    };
+    let settled = executor.settle_all(plan, &defs, out, &opts)?;
     let mut records: Vec<StageRecord> = Vec::with_capacity(n);
     let mut events = Vec::new();
     let mut timings = Timings { threads: opts.threads, ..Timings::default() };
@@ -661,7 +395,7 @@ pub fn one(out: &Path, name: &str, opts: &RunOptions) -> Result<(StageRecord, Ve
     for def in defs[..at].iter().filter(|d| needed.contains(d.name.as_str())) {
         let inputs = references(def, &records)?;
         let key = stage_key(def, &inputs);
-        match verify(&stage_dir(out, &def.name), &def.name, &key) {
+        match lookup(&stage_dir(out, &def.name), &def.name, &key) {
             Ok(Some(rec)) => records.push(rec),
             Ok(None) => bail!("stage {name} reads {}, which is not stored in {} with its key: compute it first", def.name, out.display()),
             Err((file, why)) => bail!("stage {name} reads {}, whose {file} fails verification: {why}", def.name),
@@ -689,7 +423,7 @@ fn references(def: &StageDef, records: &[StageRecord]) -> Result<Vec<InputRef>> 
 /// Whether [`settle`] may compute a stage that is neither stored nor in a
 /// `--reuse` folder.
 #[derive(Clone, Copy)]
-enum Compute {
+pub(super) enum Compute {
     /// Here, in this process; `label`: several stages run at once, so
     /// their progress lines name the stage.
     Here { label: bool },
@@ -701,7 +435,7 @@ enum Compute {
 /// Settles stage `def` (number `at.0` of `at.1`) of the run in `out`, given
 /// its inputs' references: reused when stored under its key with every
 /// sha256, else copied from a `--reuse` folder, else computed.
-fn settle(
+pub(super) fn settle(
     def: &StageDef,
     at: (usize, usize),
     inputs: Vec<InputRef>,
@@ -714,7 +448,7 @@ fn settle(
     let dir = stage_dir(out, &def.name);
     let t0 = Instant::now();
     let mut events = Vec::new();
-    let reused = match verify(&dir, &def.name, &key) {
+    let reused = match lookup(&dir, &def.name, &key) {
         Ok(Some(rec)) => Some(rec),
         Ok(None) => None,
         Err((file, why)) => {
@@ -754,47 +488,6 @@ fn settle(
     Ok(schedule::Settled { record, events, seconds: t0.elapsed().as_secs_f64() })
 }
 
-/// The first of `runs` holding a verified stage `name` with `key`, copied
-/// to `dir` (through `<name>.copy`, so a killed copy never looks whole). A
-/// stage there that fails verification is passed over (an [`Event::Rejected`]).
-fn copy_from(runs: &[PathBuf], dir: &Path, name: &str, key: &str, events: &mut Vec<Event>) -> Result<Option<(StageRecord, PathBuf)>> {
-    for r in runs {
-        let src = stage_dir(r, name);
-        let rec = match verify(&src, name, key) {
-            Ok(Some(rec)) => rec,
-            Ok(None) => continue,
-            Err((file, why)) => {
-                events.push(Event::Rejected { stage: name.to_string(), from: r.clone(), file, why });
-                continue;
-            }
-        };
-        // Not with_extension: stage names contain dots (eps values).
-        let tmp = dir.with_file_name(format!("{name}.copy-{}", std::process::id()));
-        if tmp.exists() {
-            std::fs::remove_dir_all(&tmp).with_context(|| format!("cannot remove {}", tmp.display()))?;
-        }
-        clean::remove_stage(dir)?;
-        copy_dir(&src, &tmp)?;
-        std::fs::rename(&tmp, dir).with_context(|| format!("cannot move {} to {}", tmp.display(), dir.display()))?;
-        return Ok(Some((rec, r.clone())));
-    }
-    Ok(None)
-}
-
-fn copy_dir(src: &Path, dst: &Path) -> Result<()> {
-    std::fs::create_dir_all(dst).with_context(|| format!("cannot create {}", dst.display()))?;
-    for e in std::fs::read_dir(src).with_context(|| format!("cannot read {}", src.display()))? {
-        let e = e?;
-        let to = dst.join(e.file_name());
-        if e.file_type()?.is_dir() {
-            copy_dir(&e.path(), &to)?;
-        } else {
-            std::fs::copy(e.path(), &to).with_context(|| format!("cannot copy {} to {}", e.path().display(), to.display()))?;
-        }
-    }
-    Ok(())
-}
-
 /// Computes one stage into `<name>.tmp-<pid>/` and moves it into place.
 fn compute_stage(
     def: &StageDef,
@@ -806,7 +499,7 @@ fn compute_stage(
 ) -> Result<StageRecord> {
     let dir = stage_dir(run, &def.name);
     let tmp = run.join("stages").join(format!("{}.tmp-{}", def.name, std::process::id()));
-    let pending = tmp.join("pending.key");
+    let pending = tmp.join(cache::PENDING);
     // The outputs of another key, or corrupted ones; never a file of the user's.
     clean::remove_stage(&dir)?;
     // A killed training stage with the same key resumes from its checkpoints.
@@ -825,59 +518,5 @@ fn compute_stage(
             return Err(e);
         }
     };
-    let mut outputs = Vec::with_capacity(files.len());
-    for f in files {
-        let sha256 = sha256_file(&tmp.join(&f))?;
-        outputs.push(OutputFile { file: f, sha256 });
-    }
-    let rec = StageRecord { name: def.name.clone(), kind: def.kind, key: key.to_string(), inputs, outputs };
-    let text = ron::ser::to_string_pretty(&rec, ron::ser::PrettyConfig::default().struct_names(true))?;
-    write(&tmp.join("stage.ron"), text.as_bytes())?;
-    let _ = std::fs::remove_file(&pending);
-    std::fs::rename(&tmp, &dir).with_context(|| format!("cannot move {} to {}", tmp.display(), dir.display()))?;
-    Ok(rec)
-}
-
-/// The temporary folders of stage `name` that killed runs left in `stages`
-/// (`<name>.tmp-<pid>`, `<name>.copy-<pid>`, and `<name>.tmp` of older
-/// versions). The caller
-/// holds the run's lock, so no live process writes them. The first one whose
-/// pending key is `key` becomes `tmp` (true: resume from it); the others are
-/// removed when they carry this program's marks (a `pending.key` or a
-/// `stage.ron`), and left alone otherwise.
-fn adopt_leftovers(stages: &Path, name: &str, key: &str, tmp: &Path) -> Result<bool> {
-    let mut resume = false;
-    let Ok(entries) = std::fs::read_dir(stages) else { return Ok(false) };
-    for e in entries.flatten() {
-        let file_name = e.file_name();
-        let Some(n) = file_name.to_str() else { continue };
-        if !n.strip_prefix(name).is_some_and(|rest| [".tmp", ".copy-"].iter().any(|p| rest.starts_with(p)) && clean::is_temporary(rest)) {
-            continue;
-        }
-        let old = e.path();
-        if !e.file_type().is_ok_and(|t| t.is_dir()) {
-            continue;
-        }
-        let pending = std::fs::read_to_string(old.join("pending.key")).ok();
-        if !resume && pending.as_deref().map(str::trim) == Some(key) {
-            if old != tmp {
-                std::fs::rename(&old, tmp).with_context(|| format!("cannot move {} to {}", old.display(), tmp.display()))?;
-            }
-            resume = true;
-        } else if pending.is_some() || old.join("stage.ron").is_file() {
-            std::fs::remove_dir_all(&old).with_context(|| format!("cannot remove {}", old.display()))?;
-        }
-    }
-    Ok(resume)
-}
-
-/// Writes `bytes` to `path` whole or not at all, creating its folder
-/// ([`crate::nn::io::write_atomic`]: a full disk or a kill never leaves a
-/// truncated file under the real name, and a symbolic link there is
-/// replaced, not followed).
-pub fn write(path: &Path, bytes: &[u8]) -> Result<()> {
-    if let Some(d) = path.parent() {
-        std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
-    }
-    Ok(crate::nn::io::write_atomic(path, bytes)?)
+    cache::store(run, def, key, inputs, &tmp, files)
 }

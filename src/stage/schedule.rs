@@ -7,9 +7,27 @@
 //! graph order whatever the order they were settled in, so the manifest of
 //! `--jobs 2` is the manifest of `--jobs 1` (tested).
 
-use super::{InputRef, StageDef, StageRecord};
+use super::{lock::RunLock, Compute, Execute, InputRef, RunOptions, StageDef, StageRecord};
+use crate::spec::Plan;
 use anyhow::{anyhow, Context, Result};
+use std::path::Path;
 use std::sync::{Condvar, Mutex};
+
+/// The local executor: every stage in this process, up to `jobs` at once,
+/// under the run folder's one lock.
+pub struct Local {
+    pub jobs: usize,
+}
+
+impl Execute for Local {
+    fn lock(&self, out: &Path) -> Result<Vec<RunLock>> {
+        Ok(vec![RunLock::acquire(out)?])
+    }
+    fn settle_all(&self, _plan: &Plan, defs: &[StageDef], out: &Path, opts: &RunOptions) -> Result<Vec<Settled>> {
+        let (n, label) = (defs.len(), self.jobs > 1);
+        run_local(defs, self.jobs, |i, inputs| super::settle(&defs[i], (i, n), inputs, out, opts, Compute::Here { label }))
+    }
+}
 
 /// One settled stage: its record, what happened to it and how long it took.
 pub struct Settled {

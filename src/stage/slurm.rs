@@ -15,7 +15,8 @@
 //! Files, in `<run>/jobs/` (outside every hash): `<stage>.sh`, the job's
 //! script; `<stage>.out`, its log; `<stage>.job`, its job id.
 
-use super::{standing, RunOptions, StageDef, Standing};
+use super::schedule::{run_local, Settled};
+use super::{lock::RunLock, standing, Compute, Event, Execute, RunOptions, StageDef, Standing};
 use crate::spec::Plan;
 use anyhow::{bail, Context, Result};
 use std::collections::BTreeMap;
@@ -59,6 +60,33 @@ struct Job {
     /// When the poll first saw it running, and when it saw it end.
     running: Option<Instant>,
     seconds: f64,
+}
+
+/// The Slurm executor: one cluster job per stage not stored yet (`repro
+/// stage`, [`super::one`]), each after the jobs of its inputs; then every
+/// stage verified here. The run holds the folder's lock for its jobs.
+pub struct Slurm<'a>(pub &'a SlurmOptions);
+
+impl Execute for Slurm<'_> {
+    fn lock(&self, out: &Path) -> Result<Vec<RunLock>> {
+        Ok(RunLock::acquire_for_jobs(out)?)
+    }
+    fn settle_all(&self, plan: &Plan, defs: &[StageDef], out: &Path, opts: &RunOptions) -> Result<Vec<Settled>> {
+        let jobs = run(plan, defs, out, opts, self.0)?;
+        // Every stage is stored now: verified here, computed nowhere. The
+        // ones a job stored count as computed, for as long as the job ran.
+        let n = defs.len();
+        let mut settled = run_local(defs, 1, |i, inputs| super::settle(&defs[i], (i, n), inputs, out, opts, Compute::Never))?;
+        for s in &mut settled {
+            if let Some(secs) = jobs.get(&s.record.name) {
+                if let Some(e @ Event::Reused(_)) = s.events.last_mut() {
+                    *e = Event::Computed(s.record.name.clone());
+                }
+                s.seconds = *secs;
+            }
+        }
+        Ok(settled)
+    }
 }
 
 /// Submits a job for every stage of `defs` not stored in `out`, waits for

@@ -1,0 +1,207 @@
+//! The stage cache of a run folder: a stored stage is found only under its
+//! key with every output's sha256 verified ([`standing`] before a run,
+//! `lookup` during one); a stage is taken from another run folder under the
+//! same rule (`copy_from`); a computed stage is stored through a temporary
+//! folder and one rename (`store`), and a killed stage's temporary folder is
+//! adopted by the rerun of the same key (`adopt_leftovers`).
+
+use super::{clean, graph, stage_key, verify, Event, InputRef, OutputFile, StageDef, StageRecord};
+use crate::hash::sha256_file;
+use crate::spec::Plan;
+use anyhow::{Context, Result};
+use std::path::{Path, PathBuf};
+
+/// `<run>/stages/<name>`.
+pub fn stage_dir(run: &Path, name: &str) -> PathBuf {
+    run.join("stages").join(name)
+}
+
+/// Checks a stored stage against `key`; Ok(Some(record)) when it can be
+/// reused. Its record and outputs must be regular files inside the stage
+/// folder (no `..`, no absolute path, no symbolic link), every output must
+/// have its recorded sha256, and where the run folder's `manifest.ron` lists
+/// the stage with this key it must list the same outputs: an output edited
+/// together with its `stage.ron` is caught there, unless the manifest was
+/// edited too, which only re-execution (`repro audit`) can catch.
+pub(super) fn lookup(dir: &Path, name: &str, key: &str) -> std::result::Result<Option<StageRecord>, (String, String)> {
+    let rec_path = dir.join("stage.ron");
+    if !dir.is_dir() || std::fs::symlink_metadata(dir).is_ok_and(|m| m.file_type().is_symlink()) {
+        return Ok(None);
+    }
+    let Ok(m) = std::fs::symlink_metadata(&rec_path) else { return Ok(None) };
+    if !m.file_type().is_file() {
+        return Err(("stage.ron".into(), "not a regular file".into()));
+    }
+    let text = verify::read_record(&rec_path, verify::MAX_RECORD_BYTES).map_err(|e| ("stage.ron".to_string(), e))?;
+    let rec: StageRecord = match ron::from_str(&text) {
+        Ok(r) => r,
+        Err(e) => return Err(("stage.ron".into(), format!("unreadable record: {e}"))),
+    };
+    if rec.key != key || rec.name != name {
+        return Ok(None);
+    }
+    for o in &rec.outputs {
+        verify::check_output(dir, o).map_err(|e| (o.file.clone(), e))?;
+    }
+    let run = dir.parent().and_then(Path::parent).unwrap_or(Path::new("."));
+    if let Ok(m) = verify::read_manifest(run) {
+        if let Some(listed) = m.stages.iter().find(|r| r.name == name && r.key == key) {
+            if listed.outputs != rec.outputs {
+                return Err(("stage.ron".into(), "its outputs are not the ones manifest.ron lists for this key (edited?)".into()));
+            }
+        }
+    }
+    Ok(Some(rec))
+}
+
+/// Where a stage of a plan stands before a run.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Standing {
+    /// Stored in the run folder with its key and every sha256 verified.
+    Stored,
+    /// Stored with its key in this other run folder (`--reuse`).
+    In(PathBuf),
+    /// To be computed (or its inputs are, so its key is not known yet).
+    ToRun,
+}
+
+/// What `run` would do with each stage of `plan` into `out` (reusing
+/// `reuse`), without writing anything: the stages whose inputs are all
+/// stored get their keys and are looked up; the others are to run.
+pub fn standing(plan: &Plan, out: &Path, reuse: &[PathBuf]) -> Vec<(StageDef, Standing)> {
+    let mut records: Vec<StageRecord> = Vec::new();
+    let mut rows = Vec::new();
+    for def in graph(plan) {
+        let inputs: Option<Vec<InputRef>> = def
+            .inputs
+            .iter()
+            .map(|name| records.iter().find(|r| &r.name == name).map(|r| InputRef { stage: name.clone(), digest: r.digest() }))
+            .collect();
+        let mut at = Standing::ToRun;
+        if let Some(inputs) = inputs {
+            let key = stage_key(&def, &inputs);
+            let places = std::iter::once(out).chain(reuse.iter().map(PathBuf::as_path));
+            for (i, run) in places.enumerate() {
+                if let Ok(Some(rec)) = lookup(&stage_dir(run, &def.name), &def.name, &key) {
+                    records.push(rec);
+                    at = if i == 0 { Standing::Stored } else { Standing::In(run.to_path_buf()) };
+                    break;
+                }
+            }
+        }
+        rows.push((def, at));
+    }
+    rows
+}
+
+/// The first of `runs` holding a verified stage `name` with `key`, copied
+/// to `dir` (through `<name>.copy`, so a killed copy never looks whole). A
+/// stage there that fails verification is passed over (an [`Event::Rejected`]).
+pub(super) fn copy_from(
+    runs: &[PathBuf],
+    dir: &Path,
+    name: &str,
+    key: &str,
+    events: &mut Vec<Event>,
+) -> Result<Option<(StageRecord, PathBuf)>> {
+    for r in runs {
+        let src = stage_dir(r, name);
+        let rec = match lookup(&src, name, key) {
+            Ok(Some(rec)) => rec,
+            Ok(None) => continue,
+            Err((file, why)) => {
+                events.push(Event::Rejected { stage: name.to_string(), from: r.clone(), file, why });
+                continue;
+            }
+        };
+        // Not with_extension: stage names contain dots (eps values).
+        let tmp = dir.with_file_name(format!("{name}.copy-{}", std::process::id()));
+        if tmp.exists() {
+            std::fs::remove_dir_all(&tmp).with_context(|| format!("cannot remove {}", tmp.display()))?;
+        }
+        clean::remove_stage(dir)?;
+        copy_dir(&src, &tmp)?;
+        std::fs::rename(&tmp, dir).with_context(|| format!("cannot move {} to {}", tmp.display(), dir.display()))?;
+        return Ok(Some((rec, r.clone())));
+    }
+    Ok(None)
+}
+
+fn copy_dir(src: &Path, dst: &Path) -> Result<()> {
+    std::fs::create_dir_all(dst).with_context(|| format!("cannot create {}", dst.display()))?;
+    for e in std::fs::read_dir(src).with_context(|| format!("cannot read {}", src.display()))? {
+        let e = e?;
+        let to = dst.join(e.file_name());
+        if e.file_type()?.is_dir() {
+            copy_dir(&e.path(), &to)?;
+        } else {
+            std::fs::copy(e.path(), &to).with_context(|| format!("cannot copy {} to {}", e.path().display(), to.display()))?;
+        }
+    }
+    Ok(())
+}
+
+/// The temporary folders of stage `name` that killed runs left in `stages`
+/// (`<name>.tmp-<pid>`, `<name>.copy-<pid>`, and `<name>.tmp` of older
+/// versions). The caller
+/// holds the run's lock, so no live process writes them. The first one whose
+/// pending key is `key` becomes `tmp` (true: resume from it); the others are
+/// removed when they carry this program's marks (a `pending.key` or a
+/// `stage.ron`), and left alone otherwise.
+pub(super) fn adopt_leftovers(stages: &Path, name: &str, key: &str, tmp: &Path) -> Result<bool> {
+    let mut resume = false;
+    let Ok(entries) = std::fs::read_dir(stages) else { return Ok(false) };
+    for e in entries.flatten() {
+        let file_name = e.file_name();
+        let Some(n) = file_name.to_str() else { continue };
+        if !n.strip_prefix(name).is_some_and(|rest| [".tmp", ".copy-"].iter().any(|p| rest.starts_with(p)) && clean::is_temporary(rest)) {
+            continue;
+        }
+        let old = e.path();
+        if !e.file_type().is_ok_and(|t| t.is_dir()) {
+            continue;
+        }
+        let pending = std::fs::read_to_string(old.join(PENDING)).ok();
+        if !resume && pending.as_deref().map(str::trim) == Some(key) {
+            if old != tmp {
+                std::fs::rename(&old, tmp).with_context(|| format!("cannot move {} to {}", old.display(), tmp.display()))?;
+            }
+            resume = true;
+        } else if pending.is_some() || old.join("stage.ron").is_file() {
+            std::fs::remove_dir_all(&old).with_context(|| format!("cannot remove {}", old.display()))?;
+        }
+    }
+    Ok(resume)
+}
+
+/// Writes `bytes` to `path` whole or not at all, creating its folder
+/// ([`crate::nn::io::write_atomic`]: a full disk or a kill never leaves a
+/// truncated file under the real name, and a symbolic link there is
+/// replaced, not followed).
+pub fn write(path: &Path, bytes: &[u8]) -> Result<()> {
+    if let Some(d) = path.parent() {
+        std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
+    }
+    Ok(crate::nn::io::write_atomic(path, bytes)?)
+}
+
+/// Stores the stage computed into `tmp` (its files `files`, relative to
+/// `tmp`): their sha256 in its record `stage.ron`, then `tmp` renamed to the
+/// stage's folder of `run`, so the stage appears whole or not at all.
+pub(super) fn store(run: &Path, def: &StageDef, key: &str, inputs: Vec<InputRef>, tmp: &Path, files: Vec<String>) -> Result<StageRecord> {
+    let mut outputs = Vec::with_capacity(files.len());
+    for f in files {
+        let sha256 = sha256_file(&tmp.join(&f))?;
+        outputs.push(OutputFile { file: f, sha256 });
+    }
+    let rec = StageRecord { name: def.name.clone(), kind: def.kind, key: key.to_string(), inputs, outputs };
+    let text = ron::ser::to_string_pretty(&rec, ron::ser::PrettyConfig::default().struct_names(true))?;
+    write(&tmp.join("stage.ron"), text.as_bytes())?;
+    let _ = std::fs::remove_file(tmp.join(PENDING));
+    let dir = stage_dir(run, &def.name);
+    std::fs::rename(tmp, &dir).with_context(|| format!("cannot move {} to {}", tmp.display(), dir.display()))?;
+    Ok(rec)
+}
+
+/// The file of a stage's temporary folder that holds the key it is computed under.
+pub(super) const PENDING: &str = "pending.key";
