@@ -56,7 +56,7 @@ use crate::env::{EnvConfig, VecEnv};
 use crate::nn::io::{self, Named};
 use crate::nn::mlp::{Act, Mlp, MlpBuilder, Param};
 use crate::nn::{ops, Dev, Mat, Tp, Vec1};
-use crate::rl::checkpoint::{self, RngState};
+use crate::rl::checkpoint::{self, ResumeError, RngState};
 use crate::rl::head::Head;
 use crate::rl::normaliser::Normaliser;
 use crate::rl::ppo::{Agent, Buffer, Hooks, Ppo, PpoConfig};
@@ -656,22 +656,10 @@ pub fn save_checkpoint(path: &Path, a: &Adversary, iteration: u64, env_state: Ve
 /// Restores `a` (built fresh from the same config, victim and seed) from `path`.
 pub fn load_checkpoint(path: &Path, a: &mut Adversary) -> Result<(u64, Vec<u64>)> {
     let l = io::load(path)?;
-    let meta: AdversaryCheckpoint =
-        ron::from_str(l.meta.as_deref().with_context(|| format!("{}: no checkpoint metadata", path.display()))?)
-            .with_context(|| format!("{}: bad adversary checkpoint metadata", path.display()))?;
-    ensure!(meta.format == CKPT_FORMAT, "{}: adversary checkpoint format {} (this build reads {CKPT_FORMAT})", path.display(), meta.format);
-    ensure!(
-        meta.config.resumable() == a.cfg.resumable(),
-        "{}: the checkpoint was made with other adversary settings; resume with the original ones (only iterations and checkpoint_every may change)",
-        path.display()
-    );
-    ensure!(
-        meta.victim_hash == a.victim_hash,
-        "{}: the checkpoint attacks another victim (hash {}, given {})",
-        path.display(),
-        meta.victim_hash,
-        a.victim_hash
-    );
+    let meta: AdversaryCheckpoint = checkpoint::read_meta(path, l.meta.as_deref(), "AGMR adversary training")?;
+    ResumeError::same_format(path, meta.format, CKPT_FORMAT)?;
+    ResumeError::same_settings(path, "adversary", &meta.config.resumable(), &a.cfg.resumable())?;
+    ResumeError::same_input(path, "victim", &meta.victim_hash, &a.victim_hash)?;
     let ppo = &mut a.ppo;
     checkpoint::restore_learner(&l, &mut ppo.agent.params_mut(), &mut ppo.adam, (meta.adam_t, meta.beta1_pow_bits, meta.beta2_pow_bits))?;
     meta.attack_rng.restore(&mut ppo.act_rng, "attack")?;

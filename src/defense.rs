@@ -37,7 +37,7 @@ use crate::adversary::load_agmr_policy;
 use crate::attack::agmr::{self, AgmrPolicy};
 use crate::attack::{AttackConfig, Reference};
 use crate::env::{EnvConfig, VecEnv};
-use crate::rl::checkpoint::{self, RngState};
+use crate::rl::checkpoint::{self, ResumeError, RngState};
 use crate::rl::ppo::{Agent, Hooks, IterStats, Ppo, PpoConfig};
 use crate::rl::train::{run_loop, Learner, LoopSummary, RunOpts};
 use crate::rl::Rollout;
@@ -268,14 +268,10 @@ impl Learner for Defense {
     fn load_checkpoint(&mut self, path: &Path) -> Result<(u64, Vec<u64>)> {
         let (it, env, extra) = checkpoint::load_into_with(path, &mut self.ppo)?;
         let extra = extra.with_context(|| format!("{}: a victim-training checkpoint, not a defence one", path.display()))?;
-        let e: DefenseExtra = ron::from_str(&extra).with_context(|| format!("{}: bad defence state", path.display()))?;
-        ensure!(
-            e.config.resumable() == self.cfg.resumable(),
-            "{}: the checkpoint was made with other defence settings (only iterations and checkpoint_every may change)",
-            path.display()
-        );
-        ensure!(e.victim_hash == self.victim_hash, "{}: the checkpoint started from another victim", path.display());
-        ensure!(e.adversary_hash == self.adversary_hash, "{}: the checkpoint used another adversary", path.display());
+        let e: DefenseExtra = checkpoint::read_meta(path, Some(&extra), "the defence")?;
+        ResumeError::same_settings(path, "defence", &e.config.resumable(), &self.cfg.resumable())?;
+        ResumeError::same_input(path, "victim", &e.victim_hash, &self.victim_hash)?;
+        ResumeError::same_input(path, "adversary", &e.adversary_hash, &self.adversary_hash)?;
         e.attack_rng.restore(&mut self.hook.rng, "attack")?;
         Ok((it, env))
     }

@@ -45,7 +45,7 @@ use crate::attack::{paad, sarl::apply};
 use crate::env::{EnvConfig, VecEnv};
 use crate::nn::io::{self, Named};
 use crate::nn::mlp::{Act, Mlp, MlpBuilder};
-use crate::rl::checkpoint::{self, RngState};
+use crate::rl::checkpoint::{self, ResumeError, RngState};
 use crate::rl::ppo::{Agent, Hooks, IterStats, Ppo, PpoConfig};
 use crate::rl::train::{run_loop, Learner, LoopSummary, RunOpts};
 use crate::rl::{Rollout, Transition};
@@ -348,13 +348,9 @@ impl Learner for Sarl {
         let what = self.cfg.method().label();
         let (it, env, extra) = checkpoint::load_into_with(path, &mut self.ppo)?;
         let extra = extra.with_context(|| format!("{}: a victim-training checkpoint, not an {what} one", path.display()))?;
-        let m: SarlMeta = ron::from_str(&extra).with_context(|| format!("{}: bad {what} state", path.display()))?;
-        ensure!(
-            m.config.resumable() == self.cfg.resumable(),
-            "{}: the checkpoint was made with other {what} settings (only iterations and checkpoint_every may change)",
-            path.display()
-        );
-        ensure!(m.victim_hash == self.victim_hash, "{}: the checkpoint attacks another victim", path.display());
+        let m: SarlMeta = checkpoint::read_meta(path, Some(&extra), what)?;
+        ResumeError::same_settings(path, what, &m.config.resumable(), &self.cfg.resumable())?;
+        ResumeError::same_input(path, "victim", &m.victim_hash, &self.victim_hash)?;
         let rng = m.victim_rng.with_context(|| format!("{}: no victim stream in the {what} state", path.display()))?;
         rng.restore(&mut self.victim_rng, "victim")?;
         Ok((it, env))

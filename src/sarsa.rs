@@ -44,7 +44,7 @@ use crate::nn::adam::Adam;
 use crate::nn::io::{self, Named};
 use crate::nn::mlp::{Act, Mlp, MlpBuilder};
 use crate::nn::{dev, ops, Mat, Vec1};
-use crate::rl::checkpoint::{self, RngState};
+use crate::rl::checkpoint::{self, ResumeError, RngState};
 use crate::rl::head::Head;
 use crate::rl::ppo::Agent;
 use crate::rl::train::{run_loop, Learner, LoopSummary, RunOpts};
@@ -448,15 +448,10 @@ impl Learner for Sarsa {
     }
     fn load_checkpoint(&mut self, path: &Path) -> Result<(u64, Vec<u64>)> {
         let l = io::load(path)?;
-        let text = l.meta.as_deref().with_context(|| format!("{}: no checkpoint metadata", path.display()))?;
-        let m: SarsaCheckpoint = ron::from_str(text).with_context(|| format!("{}: not a robust Sarsa checkpoint", path.display()))?;
-        ensure!(m.format == FORMAT, "{}: checkpoint format {} (this build reads {FORMAT})", path.display(), m.format);
-        ensure!(
-            m.meta.config.resumable() == self.cfg.resumable(),
-            "{}: the checkpoint was made with other robust Sarsa settings (only iterations and checkpoint_every may change)",
-            path.display()
-        );
-        ensure!(m.meta.victim_hash == self.victim_hash, "{}: the checkpoint is of another victim's Q", path.display());
+        let m: SarsaCheckpoint = checkpoint::read_meta(path, l.meta.as_deref(), "robust Sarsa")?;
+        ResumeError::same_format(path, m.format, FORMAT)?;
+        ResumeError::same_settings(path, "robust Sarsa", &m.meta.config.resumable(), &self.cfg.resumable())?;
+        ResumeError::same_input(path, "victim", &m.meta.victim_hash, &self.victim_hash)?;
         let state = (m.adam_t, m.beta1_pow_bits, m.beta2_pow_bits);
         checkpoint::restore_learner(&l, &mut self.q.params_mut(), &mut self.adam, state)
             .with_context(|| format!("{}: not a robust Sarsa Q network", path.display()))?;

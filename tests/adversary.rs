@@ -234,9 +234,15 @@ fn adversary_resume_after_kill_is_bit_exact() {
         train_adversary(&cfg, v.clone(), &killed, false, 1, &RunOpts::default()).is_err(),
         "a folder with a run must not be overwritten"
     );
-    // Another victim is refused on resume.
+    // Another victim, or other settings, are refused on resume, and say so.
+    use agmr_repro::rl::checkpoint::ResumeError;
     let (other, _) = victim(34, 12, 4);
-    assert!(train_adversary(&cfg, other, &killed, true, 1, &RunOpts::default()).is_err());
+    let e = train_adversary(&cfg, other, &killed, true, 1, &RunOpts::default()).unwrap_err();
+    assert!(matches!(common::resume_error(&e), Some(ResumeError::OtherInput { input: "victim", .. })), "{e:#}");
+    let mut changed = cfg.clone();
+    changed.lr *= 2.0;
+    let e = train_adversary(&changed, v.clone(), &killed, true, 1, &RunOpts::default()).unwrap_err();
+    assert!(matches!(common::resume_error(&e), Some(ResumeError::OtherSettings { learner: "adversary", .. })), "{e:#}");
     let b = train_adversary(&cfg, v, &killed, true, 1, &RunOpts::default()).unwrap();
     assert_eq!(b.resumed_from, 2);
     assert_eq!(a.weights_hash, b.weights_hash, "resumed adversary differs from the straight run");

@@ -115,7 +115,14 @@ fn resume_after_kill_mid_iteration_is_bit_exact() {
     assert!(format!("{e:#}").contains("stopped at step 7"), "{e:#}");
     // Not resuming into a folder with a run is refused.
     let mut env = PointMass::new(4, 10, 11);
-    assert!(run(&mut env, &cfg, &killed, false, &RunOpts::default()).is_err());
+    let e = run(&mut env, &cfg, &killed, false, &RunOpts::default()).unwrap_err();
+    assert!(format!("{e:#}").contains("already holds a run"), "{e:#}");
+    // Resuming with other PPO settings is refused, and says so.
+    let mut other = cfg.clone();
+    other.ppo.lr *= 2.0;
+    let e = run(&mut PointMass::new(4, 10, 11), &other, &killed, true, &RunOpts::default()).unwrap_err();
+    let refused = matches!(common::resume_error(&e), Some(agmr_repro::rl::checkpoint::ResumeError::OtherSettings { learner: "PPO", .. }));
+    assert!(refused, "{e:#}");
     // A fresh process: new env, new learner, resume from the last checkpoint (iteration 2).
     let mut env = PointMass::new(4, 10, 11);
     let b = run(&mut env, &cfg, &killed, true, &RunOpts::default()).unwrap();

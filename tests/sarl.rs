@@ -12,6 +12,7 @@ use agmr_repro::attack::sarsa::q_input;
 use agmr_repro::attack::{self, AttackConfig, Learned, Method};
 use agmr_repro::env::EnvConfig;
 use agmr_repro::nn::mlp::{Act, MlpBuilder};
+use agmr_repro::rl::checkpoint::ResumeError;
 use agmr_repro::rl::ppo::{Agent, PpoConfig};
 use agmr_repro::rl::train::RunOpts;
 use agmr_repro::sarl::{load_perturbation, run_sarl, train_sarl, Actor, SarlConfig, PAAD, SARL};
@@ -429,9 +430,10 @@ where
     assert_eq!(one.2.len(), 4);
     let e = run("killed", 1, false, &RunOpts { stop_at: Some((2, 7)), ..RunOpts::default() }).unwrap_err();
     assert!(format!("{e:#}").contains("stopped at step 7"), "{e:#}");
-    // Another victim is refused on resume.
+    // Another victim is refused on resume, and says so.
     let other = victim(34, 12, vec![32, 32], 4);
-    assert!(train(other, &tmp("killed"), 1, true, &RunOpts::default()).is_err());
+    let e = train(other, &tmp("killed"), 1, true, &RunOpts::default()).unwrap_err();
+    assert!(matches!(common::resume_error(&e), Some(ResumeError::OtherInput { input: "victim", .. })), "{e:#}");
     let resumed = run("killed", 1, true, &RunOpts::default()).unwrap();
     assert_eq!(resumed.3, 2);
     assert_eq!((&resumed.0, &resumed.1, &resumed.2), (&one.0, &one.1, &one.2), "resumed run differs from the straight one");
@@ -463,6 +465,17 @@ fn sarsa_same_bits_on_threads_and_after_a_kill() {
     let vf = same_bits_on_threads_and_after_a_kill("sarsa-", SARSA, train, outputs);
     assert!(format!("{:#}", load_q(&vf).unwrap_err()).contains("not a robust Sarsa file"));
     let _ = std::fs::remove_file(vf);
+    // Other settings are refused on resume, and say so.
+    let out = fresh("sarsa-settings");
+    let mut short = cfg.clone();
+    short.train.iterations = 1;
+    let v = victim(34, 12, vec![32, 32], 3);
+    train_sarsa(&short, v.clone(), &out, false, 1, &RunOpts::default()).unwrap();
+    let mut other = cfg.clone();
+    other.train.reg = 2.0;
+    let e = train_sarsa(&other, v, &out, true, 1, &RunOpts::default()).unwrap_err();
+    assert!(matches!(common::resume_error(&e), Some(ResumeError::OtherSettings { learner: "robust Sarsa", .. })), "{e:#}");
+    let _ = std::fs::remove_dir_all(&out);
 }
 
 /// A real evaluation under each learned attack (`repro train-sarl` /

@@ -14,10 +14,65 @@ use super::ppo::{Ppo, PpoConfig};
 use crate::nn::adam::Adam;
 use crate::nn::io::{self, Named};
 use crate::nn::mlp::Param;
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
+
+/// Why a checkpoint cannot be resumed by this learner. A learner's
+/// `load_checkpoint` returns these inside its error, so a caller (and a
+/// test) can tell a refusal from a failure to read the file.
+#[derive(Debug, thiserror::Error)]
+pub enum ResumeError {
+    #[error("{}: no checkpoint metadata", path.display())]
+    NoMetadata { path: PathBuf },
+    /// The metadata is another learner's, or unreadable.
+    #[error("{}: not a checkpoint of {learner} ({why})", path.display())]
+    OtherKind { path: PathBuf, learner: &'static str, why: String },
+    #[error("{}: checkpoint format {found} (this build reads {reads})", path.display())]
+    Format { path: PathBuf, found: u32, reads: u32 },
+    #[error("{}: the checkpoint was made with other {learner} settings; resume with the original ones (only iterations and checkpoint_every may change)", path.display())]
+    OtherSettings { path: PathBuf, learner: &'static str },
+    /// The checkpoint was made against another input: `victim` or `adversary`.
+    #[error("{}: the checkpoint was made against another {input} (hash {found}, given {given})", path.display())]
+    OtherInput { path: PathBuf, input: &'static str, found: String, given: String },
+    #[error("checkpoint: the {stream} stream has another seed (was the run's seed changed?)")]
+    StreamSeed { stream: String },
+    #[error("checkpoint: bad {stream} word_pos {word_pos:?}")]
+    StreamPosition { stream: String, word_pos: String },
+}
+
+impl ResumeError {
+    /// [`ResumeError::OtherInput`] unless `found` equals `given`.
+    pub fn same_input(path: &Path, input: &'static str, found: &str, given: &str) -> Result<(), ResumeError> {
+        if found == given {
+            return Ok(());
+        }
+        Err(ResumeError::OtherInput { path: path.to_path_buf(), input, found: found.to_string(), given: given.to_string() })
+    }
+
+    /// [`ResumeError::OtherSettings`] unless the settings are equal.
+    pub fn same_settings<T: PartialEq>(path: &Path, learner: &'static str, found: &T, given: &T) -> Result<(), ResumeError> {
+        if found == given {
+            return Ok(());
+        }
+        Err(ResumeError::OtherSettings { path: path.to_path_buf(), learner })
+    }
+
+    /// [`ResumeError::Format`] unless `found` is `reads`.
+    pub fn same_format(path: &Path, found: u32, reads: u32) -> Result<(), ResumeError> {
+        if found == reads {
+            return Ok(());
+        }
+        Err(ResumeError::Format { path: path.to_path_buf(), found, reads })
+    }
+}
+
+/// The RON metadata `T` of the checkpoint `path` of `learner`.
+pub fn read_meta<T: serde::de::DeserializeOwned>(path: &Path, meta: Option<&str>, learner: &'static str) -> Result<T, ResumeError> {
+    let text = meta.ok_or_else(|| ResumeError::NoMetadata { path: path.to_path_buf() })?;
+    ron::from_str(text).map_err(|e| ResumeError::OtherKind { path: path.to_path_buf(), learner, why: e.to_string() })
+}
 
 /// Position of a ChaCha8 stream: seed, stream id and word position.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -33,12 +88,16 @@ impl RngState {
         RngState { seed: crate::hash::hex(&r.get_seed()), stream: r.get_stream(), word_pos: r.get_word_pos().to_string() }
     }
     /// Moves `r` (created from the same seed) to this position.
-    pub fn restore(&self, r: &mut ChaCha8Rng, what: &str) -> Result<()> {
+    pub fn restore(&self, r: &mut ChaCha8Rng, what: &str) -> Result<(), ResumeError> {
         if crate::hash::hex(&r.get_seed()) != self.seed {
-            bail!("checkpoint: the {what} stream has another seed (was the run's seed changed?)");
+            return Err(ResumeError::StreamSeed { stream: what.to_string() });
         }
+        let pos = self
+            .word_pos
+            .parse::<u128>()
+            .map_err(|_| ResumeError::StreamPosition { stream: what.to_string(), word_pos: self.word_pos.clone() })?;
         r.set_stream(self.stream);
-        r.set_word_pos(self.word_pos.parse::<u128>().with_context(|| format!("checkpoint: bad {what} word_pos"))?);
+        r.set_word_pos(pos);
         Ok(())
     }
 }
@@ -139,14 +198,9 @@ pub fn load_into(path: &Path, ppo: &mut Ppo) -> Result<(u64, Vec<u64>)> {
 /// [`load_into`] that also returns the stage's `extra` state, if any.
 pub fn load_into_with(path: &Path, ppo: &mut Ppo) -> Result<(u64, Vec<u64>, Option<String>)> {
     let l = io::load(path)?;
-    let meta: Meta = ron::from_str(l.meta.as_deref().with_context(|| format!("{}: no checkpoint metadata", path.display()))?)
-        .with_context(|| format!("{}: bad checkpoint metadata", path.display()))?;
-    if meta.format != FORMAT {
-        bail!("{}: checkpoint format {} (this build reads {FORMAT})", path.display(), meta.format);
-    }
-    if meta.config != ppo.cfg {
-        bail!("{}: the checkpoint was made with other PPO settings; resume with the original config", path.display());
-    }
+    let meta: Meta = read_meta(path, l.meta.as_deref(), "PPO training")?;
+    ResumeError::same_format(path, meta.format, FORMAT)?;
+    ResumeError::same_settings(path, "PPO", &meta.config, &ppo.cfg)?;
     restore_learner(&l, &mut ppo.agent.params_mut(), &mut ppo.adam, (meta.adam_t, meta.beta1_pow_bits, meta.beta2_pow_bits))?;
     let d = ppo.agent.obs_dim();
     ppo.agent.norm.mean = l.f64("obs_mean", &[d])?.to_vec();

@@ -54,6 +54,11 @@ pub fn self_test_hash(test: &str, under_qemu: bool) -> String {
     out.lines().find_map(|l| l.strip_prefix("HASH=")).unwrap_or_else(|| panic!("no HASH= line from {test}:\n{out}")).trim().to_string()
 }
 
+/// The checkpoint refusal inside a training's error, if that is what it is.
+pub fn resume_error(e: &anyhow::Error) -> Option<&agmr_repro::rl::checkpoint::ResumeError> {
+    e.chain().find_map(|c| c.downcast_ref())
+}
+
 /// The `repro` binary built for this test run.
 pub fn repro() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_repro"))
