@@ -242,6 +242,11 @@ fn malformed_specs_are_errors_with_file_line_col() {
         assert_eq!(code, Some(2));
         assert!(err.contains(&format!("{f}value.ron:")) && err.contains(named), "{err}");
     }
+    // A huge robust Sarsa rollout is refused, naming the field.
+    let at = t2x.find("    sarsa: Some((").unwrap();
+    let (code, err) = bad_spec("sarsaenvs", &format!("{}{}", &t2x[..at], t2x[at..].replacen("num_envs: 100,", "num_envs: 1000000000,", 1)));
+    assert_eq!(code, Some(2));
+    assert!(err.contains("sarsaenvs.ron:") && err.contains("sarsa.num_envs") && err.contains("out of bounds"), "{err}");
     // A scale that does not exist.
     let o = repro(&["run", spec_path("smoke").to_str().unwrap(), "--scale", "huge", "--out", tmp("noscale").to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2));

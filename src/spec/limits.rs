@@ -67,6 +67,21 @@ fn bad(field: &[&'static str], msg: String) -> Bad {
 }
 
 /// `v` in `1..=max`.
+/// The sizes of a learner's section `f` (the adversary's, robust Sarsa's):
+/// (iterations, checkpoint_every), (num_envs, steps, epochs, minibatches)
+/// and the hidden widths.
+fn learner(f: &'static str, (iterations, every): (u64, u64), sizes: (usize, usize, usize, usize), h: &[usize]) -> Check {
+    let (envs, steps, epochs, minibatches) = sizes;
+    count(&[f, "iterations"], iterations, MAX_ITERATIONS)?;
+    count(&[f, "checkpoint_every"], every, MAX_ITERATIONS)?;
+    count(&[f, "num_envs"], envs, MAX_ENVS)?;
+    count(&[f, "steps"], steps, MAX_STEPS)?;
+    samples(&[f, "steps"], envs, steps)?;
+    count(&[f, "epochs"], epochs, MAX_EPOCHS)?;
+    count(&[f, "minibatches"], minibatches, MAX_MINIBATCHES)?;
+    hidden(&[f, "hidden"], h)
+}
+
 fn count<T: PartialOrd + Copy + std::fmt::Display + From<u8>>(field: &[&'static str], v: T, max: T) -> Check {
     if v < T::from(1) || v > max {
         return Err(bad(field, format!("{} = {v} is out of bounds (1 to {max})", field.join("."))));
@@ -164,14 +179,7 @@ pub fn check_plan(p: &Plan) -> Check {
     check_env(&["victim", "env"], &v.env)?;
     check_ppo(&["victim", "ppo"], &v.ppo)?;
     let a = &p.adversary;
-    count(&["adversary", "iterations"], a.iterations, MAX_ITERATIONS)?;
-    count(&["adversary", "checkpoint_every"], a.checkpoint_every, MAX_ITERATIONS)?;
-    count(&["adversary", "num_envs"], a.num_envs, MAX_ENVS)?;
-    count(&["adversary", "steps"], a.steps, MAX_STEPS)?;
-    samples(&["adversary", "steps"], a.num_envs, a.steps)?;
-    count(&["adversary", "epochs"], a.epochs, MAX_EPOCHS)?;
-    count(&["adversary", "minibatches"], a.minibatches, MAX_MINIBATCHES)?;
-    hidden(&["adversary", "hidden"], &a.hidden)?;
+    learner("adversary", (a.iterations, a.checkpoint_every), (a.num_envs, a.steps, a.epochs, a.minibatches), &a.hidden)?;
     for (n, x) in [("clip", a.clip), ("max_grad_norm", a.max_grad_norm)] {
         real(&["adversary", n], x, |x| x > 0.0, "> 0")?;
     }
@@ -190,14 +198,7 @@ pub fn check_plan(p: &Plan) -> Check {
         }
     }
     if let Some(t) = &p.sarsa {
-        count(&["sarsa", "iterations"], t.iterations, MAX_ITERATIONS)?;
-        count(&["sarsa", "checkpoint_every"], t.checkpoint_every, MAX_ITERATIONS)?;
-        count(&["sarsa", "num_envs"], t.num_envs, MAX_ENVS)?;
-        count(&["sarsa", "steps"], t.steps, MAX_STEPS)?;
-        samples(&["sarsa", "steps"], t.num_envs, t.steps)?;
-        count(&["sarsa", "epochs"], t.epochs, MAX_EPOCHS)?;
-        count(&["sarsa", "minibatches"], t.minibatches, MAX_MINIBATCHES)?;
-        hidden(&["sarsa", "hidden"], &t.hidden)?;
+        learner("sarsa", (t.iterations, t.checkpoint_every), (t.num_envs, t.steps, t.epochs, t.minibatches), &t.hidden)?;
     }
     let d = &p.defense;
     count(&["defense", "iterations"], d.iterations, MAX_ITERATIONS)?;
