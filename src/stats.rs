@@ -13,15 +13,15 @@
 //!    product; if the low 64 bits of m are below 2^64 mod n, draw again;
 //!    else the index is m >> 64. (Written here, not `gen_range`, whose method
 //!    may change between rand versions.)
-//! 3. Its statistic is s = x[i_0] + x[i_1] + ... + x[i_{n-1}] summed in draw
+//! 3. Its statistic is `s = x[i_0] + x[i_1] + ... + x[i_{n-1}]` summed in draw
 //!    order in f64, and s / n for a mean.
 //! 4. The B statistics are sorted by `f64::total_cmp`; with sorted values
-//!    y[0..B], the percentile p is Hyndman and Fan's type 7 (numpy's default
-//!    "linear"): h = (B - 1) p, j = floor(h), y[j] + (h - j) (y[j+1] - y[j]),
+//!    `y[0..B]`, the percentile p is Hyndman and Fan's type 7 (numpy's default
+//!    "linear"): `h = (B - 1) p, j = floor(h), y[j] + (h - j) (y[j+1] - y[j])`,
 //!    with j and h - j computed exactly from integers (p = 1/40 and 39/40).
 //! 5. The interval is [percentile 2.5, percentile 97.5].
 //!
-//! A paired interval of a difference bootstraps d[k] = a[k] - b[k]: the
+//! A paired interval of a difference bootstraps `d[k] = a[k] - b[k]`: the
 //! evaluations of one run share their episode seeds, so episode k of two
 //! evaluations differs only in what is compared. Every interval of a run
 //! draws the same index stream (the same key, the same n and B), so all of
@@ -99,7 +99,7 @@ impl Bootstrap {
         self.interval(xs, false)
     }
 
-    /// The paired interval of mean(a) - mean(b): the mean of a[k] - b[k].
+    /// The paired interval of mean(a) - mean(b): the mean of `a[k] - b[k]`.
     pub fn paired(&self, a: &[f64], b: &[f64]) -> Result<Interval, StatsError> {
         self.mean(&differences(a, b)?)
     }
@@ -135,7 +135,7 @@ impl Bootstrap {
     }
 }
 
-/// a[k] - b[k] of two evaluations over the same episodes (the values a
+/// `a[k] - b[k]` of two evaluations over the same episodes (the values a
 /// paired bootstrap resamples).
 pub fn differences(a: &[f64], b: &[f64]) -> Result<Vec<f64>, StatsError> {
     if a.len() != b.len() {

@@ -23,7 +23,7 @@
 //!   the two Gaussians, i.e. weights `1 / (2 std_j^2)`); the reference action
 //!   is the clean mean, a constant (not differentiated) like torchattacks'
 //!   labels. With `reference: Sample` it is a sample of the victim's policy
-//!   ([`reference`]), whose n * act_dim normals every baseline draws first,
+//!   ([`reference()`]), whose n * act_dim normals every baseline draws first,
 //!   before the draws its file lists.
 //! - `sign(0) = 0` and `sign(NaN) = 0` ([`sign`]).
 //! - Randomness comes only from the attack's own ChaCha8 stream, in the draw

@@ -1,5 +1,9 @@
 //! Subcommands. Each parses its arguments with clap and prints RON.
 
+// The doc comments here are clap's help text, written for a terminal
+// (`runs/<spec>-<scale>`), not rustdoc's HTML.
+#![allow(rustdoc::invalid_html_tags)]
+
 mod adversary;
 mod bench;
 mod bounds;

@@ -1,5 +1,5 @@
 //! Safetensors files of named tensors, each with a `sha256sum`-style sidecar
-//! `<file>.sha256` ("<hex>  <file name>\n"). Names follow PyTorch so that
+//! `<file>.sha256` (`"<hex>  <file name>\n"`). Names follow PyTorch so that
 //! `torch.nn.Linear` weights load directly (`actor.0.weight` [out, in],
 //! `actor.0.bias`, ..., `std`, `obs_mean`, `obs_var`). Loading checks the
 //! sidecar first, then names and shapes, and every failure is an error that

@@ -27,7 +27,7 @@ pub enum PanelKind {
     Lines(Vec<Series>),
     /// Grouped bars: one value per label per group.
     Bars { labels: Vec<String>, groups: Vec<Group> },
-    /// cells[row][col], drawn with row 0 at the bottom; colour relative to
+    /// `cells[row][col]`, drawn with row 0 at the bottom; colour relative to
     /// the largest cell, named `colour` in the caption; `col_labels` empty:
     /// the column index.
     Heatmap { cells: Vec<Vec<f64>>, row_labels: Vec<String>, col_labels: Vec<String>, colour: String },

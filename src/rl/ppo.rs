@@ -196,7 +196,7 @@ impl Agent {
     }
     /// Saves the networks for PyTorch and for [`Agent::load`]: `actor.*`,
     /// `std`, `critic.*`, `obs_mean`, `obs_var` (f32) and `obs_count` (f64,
-    /// [1]), with the [`PpoConfig`] as RON metadata. Returns the sha256.
+    /// `[1]`), with the [`PpoConfig`] as RON metadata. Returns the sha256.
     pub fn save(&self, path: &Path, cfg: &PpoConfig) -> Result<String> {
         let mut t: Vec<io::Named> = self.params().iter().map(|p| io::Named::from_param(p)).collect();
         let d = self.obs_dim();

@@ -3,7 +3,7 @@
 //! hyper-parameter of every stage, the seeds, and named scales.
 //!
 //! A spec is read with [`load`] (unknown fields and bad values are errors
-//! with file:line:col) and resolved at one scale with [`Spec::resolve`] into
+//! with file:line:col) and resolved at one scale with [`LoadedSpec::resolve`] into
 //! a [`Plan`]: the spec with the scale's overrides applied. The plan, not the
 //! spec file, is what is hashed: comments and layout of the file never change
 //! a key, every value does.
