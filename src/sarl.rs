@@ -372,18 +372,20 @@ impl Learner for Sarl {
 /// (the width of `std`). `cfg.method()` says which it is.
 pub fn load_perturbation(path: &Path) -> Result<(Mlp, SarlConfig)> {
     let l = io::load(path)?;
-    let text = l.meta.as_deref().with_context(|| format!("{}: no metadata (not an SA-RL or PA-AD file)", path.display()))?;
+    let not = |why: String| io::FileError::NotOfKind { path: path.to_path_buf(), expected: "an SA-RL or PA-AD file", why };
+    let text = l.meta.as_deref().ok_or_else(|| not("no metadata".into()))?;
     let cfg = match ron::from_str::<SarlMeta>(text) {
         Ok(m) => m.config,
         // A checkpoint: the learner's metadata with the adversary's state inside.
         Err(_) => {
-            let c: checkpoint::Meta = ron::from_str(text).with_context(|| format!("{}: not an SA-RL or PA-AD file", path.display()))?;
-            let extra = c.extra.with_context(|| format!("{}: a victim checkpoint, not an SA-RL or PA-AD one", path.display()))?;
-            ron::from_str::<SarlMeta>(&extra).with_context(|| format!("{}: bad SA-RL or PA-AD state", path.display()))?.config
+            let c: checkpoint::Meta = ron::from_str(text).map_err(|e| not(e.to_string()))?;
+            let extra = c.extra.ok_or_else(|| not("a victim checkpoint".into()))?;
+            ron::from_str::<SarlMeta>(&extra).map_err(|e| not(format!("another learner's checkpoint: {e}")))?.config
         }
     };
     let width = |name: &str, axis: usize| {
-        l.tensors.get(name).and_then(|t| t.shape.get(axis).copied()).with_context(|| format!("{}: no tensor named {name}", path.display()))
+        let missing = || io::FileError::Missing { path: path.to_path_buf(), name: name.to_string() };
+        l.tensors.get(name).and_then(|t| t.shape.get(axis).copied()).ok_or_else(missing)
     };
     let (d, out) = (width("actor.0.weight", 1)?, width("std", 0)?);
     let mut rng = SeedKey::root(0).stream("unused");

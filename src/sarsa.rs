@@ -479,15 +479,14 @@ impl Learner for Sarsa {
 /// mapping a normalised observation and an action to one value.
 pub fn load_q(path: &Path) -> Result<(Mlp, SarsaConfig)> {
     let l = io::load(path)?;
-    let text = l.meta.as_deref().with_context(|| format!("{}: no metadata (not a robust Sarsa file)", path.display()))?;
+    let not = |why: String| io::FileError::NotOfKind { path: path.to_path_buf(), expected: "a robust Sarsa file", why };
+    let text = l.meta.as_deref().ok_or_else(|| not("no metadata".into()))?;
     let cfg = match ron::from_str::<SarsaMeta>(text) {
         Ok(m) => m.config,
-        Err(_) => {
-            ron::from_str::<SarsaCheckpoint>(text).with_context(|| format!("{}: not a robust Sarsa file", path.display()))?.meta.config
-        }
+        Err(_) => ron::from_str::<SarsaCheckpoint>(text).map_err(|e| not(e.to_string()))?.meta.config,
     };
     let width = l.tensors.get("q.0.weight").and_then(|t| t.shape.get(1).copied());
-    let width = width.with_context(|| format!("{}: no tensor named q.0.weight", path.display()))?;
+    let width = width.ok_or_else(|| io::FileError::Missing { path: path.to_path_buf(), name: "q.0.weight".into() })?;
     let mut rng = SeedKey::root(0).stream("unused");
     // Structure from the config; values from the file.
     let mut q = MlpBuilder::new("q", width, 1).hidden(&cfg.train.hidden).hidden_act(Act::LeakyRelu(cfg.train.leaky_slope)).build(&mut rng);

@@ -11,6 +11,7 @@ use agmr_repro::attack::paad;
 use agmr_repro::attack::sarsa::q_input;
 use agmr_repro::attack::{self, AttackConfig, Learned, Method};
 use agmr_repro::env::EnvConfig;
+use agmr_repro::nn::io::FileError;
 use agmr_repro::nn::mlp::{Act, MlpBuilder};
 use agmr_repro::rl::checkpoint::ResumeError;
 use agmr_repro::rl::ppo::{Agent, PpoConfig};
@@ -403,7 +404,8 @@ fn learned_same_bits_on_threads_and_after_a_kill(cfg: &SarlConfig, prefix: &str)
         net.infer(&x, 1)
     };
     let vf = same_bits_on_threads_and_after_a_kill(prefix, cfg.result_file(), train, outputs);
-    assert!(format!("{:#}", load_perturbation(&vf).unwrap_err()).contains("not an SA-RL or PA-AD file"));
+    let e = load_perturbation(&vf).unwrap_err();
+    assert!(matches!(e.downcast_ref(), Some(FileError::NotOfKind { expected: "an SA-RL or PA-AD file", .. })), "{e:#}");
     let _ = std::fs::remove_file(vf);
 }
 
@@ -463,7 +465,8 @@ fn sarsa_same_bits_on_threads_and_after_a_kill() {
         q.infer(&x, 1)
     };
     let vf = same_bits_on_threads_and_after_a_kill("sarsa-", SARSA, train, outputs);
-    assert!(format!("{:#}", load_q(&vf).unwrap_err()).contains("not a robust Sarsa file"));
+    let e = load_q(&vf).unwrap_err();
+    assert!(matches!(e.downcast_ref(), Some(FileError::NotOfKind { expected: "a robust Sarsa file", .. })), "{e:#}");
     let _ = std::fs::remove_file(vf);
     // Other settings are refused on resume, and say so.
     let out = fresh("sarsa-settings");

@@ -57,6 +57,11 @@ pub enum FileError {
     Type { path: PathBuf, name: String, want: &'static str },
     #[error("tensor {name} has {len} values but shape {shape:?}")]
     Length { name: String, len: usize, shape: Vec<usize> },
+    /// A readable file of tensors, but not of the kind asked for: its
+    /// metadata is missing or another part's (a victim file given as an
+    /// attack's network, say).
+    #[error("{}: not {expected} ({why})", path.display())]
+    NotOfKind { path: PathBuf, expected: &'static str, why: String },
     #[error("safetensors serialisation failed: {0}")]
     Serialise(String),
     #[error("while saving {}", path.display())]
