@@ -1,6 +1,6 @@
 //! The attack suite: nine gradient/random baselines named after torchattacks,
 //! AGMR and its two bounds, and the robust-RL literature's attacks on
-//! continuous control (MAD, critic, the learned SA-RL and PA-AD), each a [`Method`], all behind one
+//! continuous control (MAD, critic, the learned SA-RL, PA-AD and robust Sarsa), each a [`Method`], all behind one
 //! [`Attack`] trait and one [`AttackConfig`].
 //!
 //! One file per attack, each opening with a doc comment that names the paper,
