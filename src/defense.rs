@@ -267,8 +267,7 @@ impl Learner for Defense {
     }
     fn load_checkpoint(&mut self, path: &Path) -> Result<(u64, Vec<u64>)> {
         let (it, env, extra) = checkpoint::load_into_with(path, &mut self.ppo)?;
-        let extra = extra.with_context(|| format!("{}: a victim-training checkpoint, not a defence one", path.display()))?;
-        let e: DefenseExtra = checkpoint::read_meta(path, Some(&extra), "the defence")?;
+        let e: DefenseExtra = checkpoint::read_stage_state(path, extra.as_deref(), "the defence")?;
         ResumeError::same_settings(path, "defence", &e.config.resumable(), &self.cfg.resumable())?;
         ResumeError::same_input(path, "victim", &e.victim_hash, &self.victim_hash)?;
         ResumeError::same_input(path, "adversary", &e.adversary_hash, &self.adversary_hash)?;

@@ -347,8 +347,7 @@ impl Learner for Sarl {
     fn load_checkpoint(&mut self, path: &Path) -> Result<(u64, Vec<u64>)> {
         let what = self.cfg.method().label();
         let (it, env, extra) = checkpoint::load_into_with(path, &mut self.ppo)?;
-        let extra = extra.with_context(|| format!("{}: a victim-training checkpoint, not an {what} one", path.display()))?;
-        let m: SarlMeta = checkpoint::read_meta(path, Some(&extra), what)?;
+        let m: SarlMeta = checkpoint::read_stage_state(path, extra.as_deref(), what)?;
         ResumeError::same_settings(path, what, &m.config.resumable(), &self.cfg.resumable())?;
         ResumeError::same_input(path, "victim", &m.victim_hash, &self.victim_hash)?;
         let rng = m.victim_rng.with_context(|| format!("{}: no victim stream in the {what} state", path.display()))?;

@@ -74,6 +74,14 @@ pub fn read_meta<T: serde::de::DeserializeOwned>(path: &Path, meta: Option<&str>
     ron::from_str(text).map_err(|e| ResumeError::OtherKind { path: path.to_path_buf(), learner, why: e.to_string() })
 }
 
+/// The stage's own state `T` (RON, [`Meta::extra`]) of the victim-training
+/// checkpoint `path`, which `learner` resumes from: a plain victim
+/// checkpoint has none.
+pub fn read_stage_state<T: serde::de::DeserializeOwned>(path: &Path, extra: Option<&str>, learner: &'static str) -> Result<T, ResumeError> {
+    let why = || "a victim-training checkpoint".to_string();
+    read_meta(path, Some(extra.ok_or_else(|| ResumeError::OtherKind { path: path.to_path_buf(), learner, why: why() })?), learner)
+}
+
 /// Position of a ChaCha8 stream: seed, stream id and word position.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct RngState {
