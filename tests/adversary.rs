@@ -182,23 +182,21 @@ fn toy_defense_hash(envs: usize, steps: usize, iterations: u64, name: &str) -> S
     s.weights_hash
 }
 
+/// Pinned (the same in debug and release builds): a change here is a change
+/// of the numerics and must be deliberate. Small enough for qemu: 2
+/// iterations of 4 envs x 24 steps, each stage.
 #[test]
-#[ignore]
-fn print_adversary_hash() {
-    // Small enough for qemu: 2 iterations of 4 envs x 24 steps, each stage.
-    let a = toy_adversary_hash(4, 24, 2, "qemu-adv");
-    let d = toy_defense_hash(4, 24, 2, "qemu-def");
+fn adversary_and_defense_hash_is_pinned() {
+    let a = toy_adversary_hash(4, 24, 2, "pinned-adv");
+    let d = toy_defense_hash(4, 24, 2, "pinned-def");
     println!("\nHASH={a}-{d}");
+    assert_eq!(format!("{a}-{d}"), ADV_HASH);
 }
 
 #[test]
 fn adversary_and_defense_native_equal_qemu_nehalem() {
-    let native = common::self_test_hash("print_adversary_hash", false);
-    let other = common::self_test_hash("print_adversary_hash", true);
-    assert_eq!(native, other, "adversary/defence results differ between this CPU and qemu -cpu {}", common::OTHER_CPU);
-    // Pinned (the same in debug and release builds): a change here is a
-    // change of the numerics and must be deliberate.
-    assert_eq!(native, ADV_HASH);
+    let other = common::qemu_test_hash("adversary_and_defense_hash_is_pinned");
+    assert_eq!(other, ADV_HASH, "adversary/defence results differ between this CPU and qemu -cpu {}", common::OTHER_CPU);
 }
 
 const ADV_HASH: &str =

@@ -610,11 +610,11 @@ fn bench_reports_every_attack() {
     assert!(rows.iter().all(|r| r.per_sec > 0.0 && r.calls >= 1 && r.rows == 8));
 }
 
-/// Runs every attack (several configs) on fixed states and prints the hash
-/// of all outputs; compared natively vs under qemu below.
+/// Runs every attack (several configs) on fixed states and hashes all
+/// outputs. Pinned: a change here is a change of some attack's numerics and
+/// must be deliberate; run under qemu below too.
 #[test]
-#[ignore]
-fn attack_hash() {
+fn attack_hash_is_pinned() {
     let v = TestVictim::new(71);
     let obs = states(16, 72);
     let mut h = Hasher::new();
@@ -645,16 +645,15 @@ fn attack_hash() {
     for p in [1.0f32, 2.0, 3.0, 0.5 + 1.0, f32::INFINITY] {
         h.f32(lp_norm(&z[..D], p));
     }
-    println!("\nHASH={}", h.finish());
+    let hash = h.finish();
+    println!("\nHASH={hash}");
+    assert_eq!(hash, ATTACK_HASH);
 }
 
 #[test]
 fn attacks_same_bits_under_qemu_nehalem() {
-    let native = common::self_test_hash("attack_hash", false);
-    let other = common::self_test_hash("attack_hash", true);
-    assert_eq!(native, other, "attack outputs differ native vs qemu -cpu {}", common::OTHER_CPU);
-    // Pinned: a change here is a change of some attack's numerics and must be deliberate.
-    assert_eq!(native, ATTACK_HASH);
+    let other = common::qemu_test_hash("attack_hash_is_pinned");
+    assert_eq!(other, ATTACK_HASH, "attack outputs differ native vs qemu -cpu {}", common::OTHER_CPU);
 }
 
 const ATTACK_HASH: &str = "c6d62271fa939b5ed718375d0476c6bf524d0dadb0f025e644f040218e59d28a";
@@ -774,11 +773,10 @@ fn the_agents_critic_gradient_is_its_derivative_and_a_policy_alone_has_no_critic
     assert!(e.to_string().contains("attack critic needs the victim's critic"), "{e}");
 }
 
-/// The RL attacks (several configs) on fixed states, hashed; compared
-/// natively vs under qemu below.
+/// The RL attacks (several configs) on fixed states, hashed and pinned; run
+/// under qemu below too.
 #[test]
-#[ignore]
-fn rl_attack_hash() {
+fn rl_attack_hash_is_pinned() {
     let v = TestVictim::new(101);
     let obs = states(16, 102);
     let mut h = Hasher::new();
@@ -793,15 +791,15 @@ fn rl_attack_hash() {
         }
     }
     h.f32s(&attack::mad::weights(&v.std));
-    println!("\nHASH={}", h.finish());
+    let hash = h.finish();
+    println!("\nHASH={hash}");
+    assert_eq!(hash, RL_ATTACK_HASH);
 }
 
 #[test]
 fn rl_attacks_same_bits_under_qemu_nehalem() {
-    let native = common::self_test_hash("rl_attack_hash", false);
-    let other = common::self_test_hash("rl_attack_hash", true);
-    assert_eq!(native, other, "RL attack outputs differ native vs qemu -cpu {}", common::OTHER_CPU);
-    assert_eq!(native, RL_ATTACK_HASH);
+    let other = common::qemu_test_hash("rl_attack_hash_is_pinned");
+    assert_eq!(other, RL_ATTACK_HASH, "RL attack outputs differ native vs qemu -cpu {}", common::OTHER_CPU);
 }
 
 const RL_ATTACK_HASH: &str = "ae9169978d1829460ccacfed03d8752ccee21f4ad5d39984f8aa46c29c5dd3d8";

@@ -319,22 +319,20 @@ fn train_hash(batch: usize, steps: usize) -> String {
     h.finish()
 }
 
+/// Pinned (the same in debug and release builds): a change here is a change
+/// of the numerics and must be deliberate.
 #[test]
-#[ignore]
-fn print_train_hash() {
+fn train_hash_is_pinned() {
+    let hash = train_hash(64, 30);
     // Leading newline: libtest prints "test name ... " on the same line first.
-    println!("\nHASH={}", train_hash(64, 30));
+    println!("\nHASH={hash}");
+    assert_eq!(hash, TRAIN_HASH);
 }
 
 #[test]
 fn train_hash_native_equals_qemu_nehalem() {
-    let native = common::self_test_hash("print_train_hash", false);
-    let other = common::self_test_hash("print_train_hash", true);
-    assert_eq!(native, other, "trained weights differ between this CPU and qemu -cpu {}", common::OTHER_CPU);
-    assert_eq!(native, train_hash(64, 30));
-    // Pinned (the same in debug and release builds): a change here is a
-    // change of the numerics and must be deliberate.
-    assert_eq!(native, TRAIN_HASH);
+    let other = common::qemu_test_hash("train_hash_is_pinned");
+    assert_eq!(other, TRAIN_HASH, "trained weights differ between this CPU and qemu -cpu {}", common::OTHER_CPU);
 }
 
 const TRAIN_HASH: &str = "08cf97a43fd50854a34605b78d9d56839a9444463ac072910d92e4071b8352d8";

@@ -37,21 +37,21 @@ fn train_hash(cfg: &RunConfig, limit: u32, name: &str) -> String {
     s.weights_hash
 }
 
+/// Pinned (the same in debug and release builds): a change here is a change
+/// of the numerics and must be deliberate. Small enough for qemu: 3
+/// iterations of 4 envs x 24 steps.
 #[test]
-#[ignore]
-fn print_ppo_hash() {
-    // Small enough for qemu: 3 iterations of 4 envs x 24 steps.
-    println!("\nHASH={}", train_hash(&small_cfg(4, 24, 32, 3), 10, "qemu"));
+fn ppo_hash_is_pinned() {
+    let hash = train_hash(&small_cfg(4, 24, 32, 3), 10, "pinned");
+    // Leading newline: libtest prints "test name ... " on the same line first.
+    println!("\nHASH={hash}");
+    assert_eq!(hash, PPO_HASH);
 }
 
 #[test]
 fn ppo_native_equals_qemu_nehalem() {
-    let native = common::self_test_hash("print_ppo_hash", false);
-    let other = common::self_test_hash("print_ppo_hash", true);
-    assert_eq!(native, other, "PPO result differs between this CPU and qemu -cpu {}", common::OTHER_CPU);
-    // Pinned (the same in debug and release builds): a change here is a
-    // change of the numerics and must be deliberate.
-    assert_eq!(native, PPO_HASH);
+    let other = common::qemu_test_hash("ppo_hash_is_pinned");
+    assert_eq!(other, PPO_HASH, "PPO result differs between this CPU and qemu -cpu {}", common::OTHER_CPU);
 }
 
 const PPO_HASH: &str = "2e9f66086361668781f2421a1cbf7a2e9980591a82f564a6a5863b3c23f1f4d9";

@@ -325,38 +325,38 @@ fn real_cfg(envs: usize, steps: usize, iterations: u64) -> SarlConfig {
     SarlConfig { env: EnvConfig { max_steps: 15, ..EnvConfig::default() }, ..cfg(envs, steps, iterations) }
 }
 
-/// Small enough for qemu: `train` (victim, toy env, folder; the result's
-/// hash and sha256) for 2 iterations of 4 envs x 24 steps on the toy env.
-fn qemu_hash(name: &str, train: impl FnOnce(Agent, &mut PointMass, &Path) -> (String, String)) {
+/// `train` (victim, toy env, folder; the result's hash and sha256) for 2
+/// iterations of 4 envs x 24 steps on the toy env, small enough for qemu:
+/// prints the hashes and asserts they are `pinned` (the same in debug and
+/// release builds; a change is a change of the numerics and must be deliberate).
+fn assert_pinned(name: &str, pinned: &str, train: impl FnOnce(Agent, &mut PointMass, &Path) -> (String, String)) {
     let out = fresh(name);
     let (hash, sha) = train(victim(4, 2, vec![32, 32], 7), &mut PointMass::new(4, 10, 11), &out);
     let _ = std::fs::remove_dir_all(&out);
     println!("\nHASH={hash}-{sha}");
+    assert_eq!(format!("{hash}-{sha}"), pinned);
 }
 
-fn qemu_sarl_hash(cfg: &SarlConfig, name: &str) {
-    qemu_hash(name, |v, env, out| {
+fn assert_sarl_pinned(cfg: &SarlConfig, name: &str, pinned: &str) {
+    assert_pinned(name, pinned, |v, env, out| {
         let s = run_sarl(env, cfg, v, out, false, &RunOpts::default()).unwrap();
         (s.weights_hash, s.result_sha256)
     });
 }
 
 #[test]
-#[ignore]
-fn print_sarl_hash() {
-    qemu_sarl_hash(&cfg(4, 24, 2), "qemu");
+fn sarl_hash_is_pinned() {
+    assert_sarl_pinned(&cfg(4, 24, 2), "pinned", SARL_HASH);
 }
 
 #[test]
-#[ignore]
-fn print_paad_hash() {
-    qemu_sarl_hash(&paad_cfg(4, 24, 2), "qemu-paad");
+fn paad_hash_is_pinned() {
+    assert_sarl_pinned(&paad_cfg(4, 24, 2), "pinned-paad", PAAD_HASH);
 }
 
 #[test]
-#[ignore]
-fn print_sarsa_hash() {
-    qemu_hash("qemu-sarsa", |v, env, out| {
+fn sarsa_hash_is_pinned() {
+    assert_pinned("pinned-sarsa", SARSA_HASH, |v, env, out| {
         let s = run_sarsa(env, &sarsa_cfg(4, 24, 2), v, out, false, &RunOpts::default()).unwrap();
         (s.weights_hash, s.result_sha256)
     });
@@ -364,11 +364,9 @@ fn print_sarsa_hash() {
 
 #[test]
 fn learned_attacks_native_equal_qemu_nehalem() {
-    for (test, pinned) in [("print_sarl_hash", SARL_HASH), ("print_paad_hash", PAAD_HASH), ("print_sarsa_hash", SARSA_HASH)] {
-        let native = common::self_test_hash(test, false);
-        let other = common::self_test_hash(test, true);
-        assert_eq!(native, other, "{test}: training differs between this CPU and qemu -cpu {}", common::OTHER_CPU);
-        assert_eq!(native, pinned, "{test}");
+    for (test, pinned) in [("sarl_hash_is_pinned", SARL_HASH), ("paad_hash_is_pinned", PAAD_HASH), ("sarsa_hash_is_pinned", SARSA_HASH)] {
+        let other = common::qemu_test_hash(test);
+        assert_eq!(other, pinned, "{test}: training differs between this CPU and qemu -cpu {}", common::OTHER_CPU);
     }
 }
 

@@ -46,11 +46,16 @@ pub fn run(program: &std::path::Path, args: &[&str], under_qemu: bool) -> String
     String::from_utf8(out.stdout).expect("stdout is not UTF-8")
 }
 
-/// Runs one test of the current test binary (by exact name, with `--ignored`)
-/// natively or under qemu and returns the value of its `HASH=` line.
-pub fn self_test_hash(test: &str, under_qemu: bool) -> String {
+/// Runs one test of the current test binary (by exact name) under qemu with
+/// the other CPU model and returns the value of its `HASH=` line. The test
+/// computes a hash, prints it and asserts that it is its pinned value, so
+/// one assertion holds on this CPU (the test itself, run natively by the
+/// suite) and, through this run, on the other CPU; a different hash there
+/// fails the run with the test's own message.
+pub fn qemu_test_hash(test: &str) -> String {
     let exe = std::env::current_exe().unwrap();
-    let out = run(&exe, &[test, "--exact", "--ignored", "--nocapture", "--test-threads", "1"], under_qemu);
+    let out = run(&exe, &[test, "--exact", "--nocapture", "--test-threads", "1"], true);
+    assert!(out.contains("1 passed"), "{test} did not run under qemu (not an exact test name?):\n{out}");
     out.lines().find_map(|l| l.strip_prefix("HASH=")).unwrap_or_else(|| panic!("no HASH= line from {test}:\n{out}")).trim().to_string()
 }
 
