@@ -52,7 +52,9 @@
 
 use crate::attack::agmr::{self, bernoulli_log_prob, sample_mask, AgmrPolicy, MaskLayer};
 use crate::attack::{AttackConfig, Reference};
+use crate::env::EnvError;
 use crate::env::{EnvConfig, VecEnv};
+use crate::error::{ensure, ConfigError};
 use crate::nn::io::{self, Named};
 use crate::nn::mlp::{Act, Mlp, MlpBuilder, Param};
 use crate::nn::{ops, Dev, Mat, Tp, Vec1};
@@ -61,10 +63,10 @@ use crate::rl::head::Head;
 use crate::rl::normaliser::Normaliser;
 use crate::rl::ppo::{Agent, Buffer, Hooks, Ppo, PpoConfig};
 use crate::rl::train::{run_loop, Learner, LoopSummary, RunOpts};
+use crate::rl::TrainError;
 use crate::rl::{Rollout, Transition};
 use crate::seed::SeedKey;
 use crate::terrain::TerrainKind;
-use anyhow::{bail, ensure, Context, Result};
 use dfdx::prelude::*;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -161,23 +163,30 @@ impl Default for AdversaryConfig {
 
 impl AdversaryConfig {
     /// Checks the settings; errors name the field.
-    pub fn validate(&self) -> Result<()> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         ensure!(
             self.num_envs > 0 && self.steps > 0 && self.epochs > 0 && self.minibatches > 0,
+            ConfigError,
             "adversary: num_envs, steps, epochs and minibatches must be positive"
         );
-        ensure!(self.num_envs * self.steps >= self.minibatches, "adversary: fewer samples than minibatches");
-        ensure!(self.checkpoint_every > 0, "adversary.checkpoint_every must be positive");
-        ensure!(self.lr > 0.0 && self.lr.is_finite(), "adversary.lr must be > 0");
-        ensure!(self.clip > 0.0, "adversary.clip must be > 0");
-        ensure!((0.0..=1.0).contains(&self.gamma) && (0.0..=1.0).contains(&self.lambda), "adversary: gamma and lambda must be in [0, 1]");
-        ensure!(self.attack.agmr_sample, "adversary.attack.agmr_sample must be true: PPO trains on sampled masks");
+        ensure!(self.num_envs * self.steps >= self.minibatches, ConfigError, "adversary: fewer samples than minibatches");
+        ensure!(self.checkpoint_every > 0, ConfigError, "adversary.checkpoint_every must be positive");
+        ensure!(self.lr > 0.0 && self.lr.is_finite(), ConfigError, "adversary.lr must be > 0");
+        ensure!(self.clip > 0.0, ConfigError, "adversary.clip must be > 0");
+        ensure!(
+            (0.0..=1.0).contains(&self.gamma) && (0.0..=1.0).contains(&self.lambda),
+            ConfigError,
+            "adversary: gamma and lambda must be in [0, 1]"
+        );
+        ensure!(self.attack.agmr_sample, ConfigError, "adversary.attack.agmr_sample must be true: PPO trains on sampled masks");
         ensure!(
             self.attack.reference == Reference::Mean || self.attack.agmr_sample_action,
+            ConfigError,
             "adversary.attack.reference: a trained adversary's reference action is set by agmr_sample_action (reference must stay Mean)"
         );
         ensure!(
             self.attack.eps_units == crate::attack::EpsUnits::Normalised,
+            ConfigError,
             "adversary.attack.eps_units must be Normalised: the adversary trains in normalised units (evaluate a trained mask in raw units instead)"
         );
         self.attack.validate()
@@ -219,7 +228,7 @@ impl AdversaryConfig {
     }
 
     /// The vector of envs this run trains on (`threads` for stepping).
-    pub fn build_env(&self, threads: usize) -> Result<VecEnv> {
+    pub fn build_env(&self, threads: usize) -> Result<VecEnv, EnvError> {
         crate::rl::vecenv::build_env(self.seed, self.terrain, &self.env, self.num_envs, threads)
     }
 }
@@ -399,7 +408,7 @@ pub struct Adversary {
 
 impl Adversary {
     /// A fresh adversary against `victim`; streams of `key` (see the module doc).
-    pub fn new(cfg: &AdversaryConfig, victim: Agent, key: &SeedKey) -> Result<Self> {
+    pub fn new(cfg: &AdversaryConfig, victim: Agent, key: &SeedKey) -> Result<Self, TrainError> {
         cfg.validate()?;
         let d = victim.obs_dim();
         let act = Act::LeakyRelu(cfg.leaky_slope);
@@ -422,12 +431,12 @@ impl Adversary {
     }
 
     /// The mask network as the attack's [`AgmrPolicy`] (same bits).
-    pub fn policy(&self) -> Result<AgmrPolicy> {
+    pub fn policy(&self) -> Result<AgmrPolicy, TrainError> {
         mlp_to_agmr_policy(self.mask())
     }
 
     /// Collects one attacked rollout; `env` is reset first.
-    pub fn collect<R: Rollout>(&mut self, env: &mut R, stats: &mut AdversaryStats, stop_at: Option<usize>) -> Result<Buffer> {
+    pub fn collect<R: Rollout>(&mut self, env: &mut R, stats: &mut AdversaryStats, stop_at: Option<usize>) -> Result<Buffer, TrainError> {
         let mut hooks = Attacked::new(&self.victim, &self.cfg, &mut self.victim_rng);
         let (b, r) = self.ppo.rollout(env, &mut hooks, stop_at)?;
         let rows = (self.cfg.num_envs * self.cfg.steps) as f64;
@@ -449,7 +458,7 @@ impl Adversary {
     }
 
     /// GAE (lambda = 1), then `epochs` x `minibatches` Adam steps.
-    pub fn update(&mut self, b: &Buffer, stats: &mut AdversaryStats) -> Result<()> {
+    pub fn update(&mut self, b: &Buffer, stats: &mut AdversaryStats) -> Result<(), TrainError> {
         let u = self.ppo.learn(b)?;
         stats.kl = u.kl;
         stats.value_loss = u.value_loss;
@@ -471,10 +480,11 @@ impl Adversary {
     /// Saves the trained adversary: `mask.*` and `value.*` (PyTorch
     /// `nn.Sequential` names, weights [out, in]) with an [`AdversaryMeta`] as
     /// RON metadata. [`load_agmr_policy`] reads the mask network back.
-    pub fn save(&self, path: &Path) -> Result<String> {
+    pub fn save(&self, path: &Path) -> Result<String, TrainError> {
         let t: Vec<Named> = self.params().iter().map(|p| Named::from_param(p)).collect();
         let meta = AdversaryMeta { victim_hash: self.victim_hash.clone(), config: self.cfg.clone() };
-        Ok(io::save(path, &t, Some(&ron::to_string(&meta).context("serialising the adversary metadata")?))?)
+        let meta = ron::to_string(&meta).map_err(TrainError::serialise("the adversary metadata"))?;
+        Ok(io::save(path, &t, Some(&meta))?)
     }
 }
 
@@ -509,7 +519,7 @@ impl Hooks<MaskAgent> for Attacked<'_> {
         self.victim.act_dim()
     }
     /// 3-4. `s + eta` for the sampled mask, then the victim's action on it.
-    fn actuate(&mut self, s: &[f32], logits: &[f32], mask: &[f32], rng: &mut ChaCha8Rng) -> Result<Vec<f32>> {
+    fn actuate(&mut self, s: &[f32], logits: &[f32], mask: &[f32], rng: &mut ChaCha8Rng) -> Result<Vec<f32>, TrainError> {
         let (policy, d) = (&self.victim.policy, self.victim.obs_dim());
         let n = s.len() / d;
         let step = agmr::step_masked(policy, mask.to_vec(), s, &self.cfg.attack, rng);
@@ -579,19 +589,19 @@ impl Learner for Adversary {
     fn samples_per_iteration(&self) -> usize {
         self.cfg.num_envs * self.cfg.steps
     }
-    fn iterate<R: Rollout>(&mut self, env: &mut R, stop_at: Option<usize>) -> Result<AdversaryStats> {
+    fn iterate<R: Rollout>(&mut self, env: &mut R, stop_at: Option<usize>) -> Result<AdversaryStats, TrainError> {
         let mut stats = AdversaryStats::default();
         let b = self.collect(env, &mut stats, stop_at)?;
         self.update(&b, &mut stats)?;
         Ok(stats)
     }
-    fn save_checkpoint(&self, path: &Path, iteration: u64, env_state: Vec<u64>) -> Result<String> {
+    fn save_checkpoint(&self, path: &Path, iteration: u64, env_state: Vec<u64>) -> Result<String, TrainError> {
         save_checkpoint(path, self, iteration, env_state)
     }
-    fn load_checkpoint(&mut self, path: &Path) -> Result<(u64, Vec<u64>)> {
+    fn load_checkpoint(&mut self, path: &Path) -> Result<(u64, Vec<u64>), TrainError> {
         load_checkpoint(path, self)
     }
-    fn save_result(&self, path: &Path) -> Result<String> {
+    fn save_result(&self, path: &Path) -> Result<String, TrainError> {
         self.save(path)
     }
     fn hash(&self) -> String {
@@ -634,7 +644,7 @@ pub struct AdversaryCheckpoint {
 const CKPT_FORMAT: u32 = 1;
 
 /// Writes a checkpoint of `a` after `iteration` iterations.
-pub fn save_checkpoint(path: &Path, a: &Adversary, iteration: u64, env_state: Vec<u64>) -> Result<String> {
+pub fn save_checkpoint(path: &Path, a: &Adversary, iteration: u64, env_state: Vec<u64>) -> Result<String, TrainError> {
     let (ppo, adam) = (&a.ppo, &a.ppo.adam.state);
     let meta = AdversaryCheckpoint {
         format: CKPT_FORMAT,
@@ -650,11 +660,12 @@ pub fn save_checkpoint(path: &Path, a: &Adversary, iteration: u64, env_state: Ve
         config: a.cfg.clone(),
     };
     let t = checkpoint::learner_tensors(&a.params(), &ppo.adam);
-    Ok(io::save(path, &t, Some(&ron::to_string(&meta).context("serialising adversary checkpoint metadata")?))?)
+    let meta = ron::to_string(&meta).map_err(TrainError::serialise("adversary checkpoint metadata"))?;
+    Ok(io::save(path, &t, Some(&meta))?)
 }
 
 /// Restores `a` (built fresh from the same config, victim and seed) from `path`.
-pub fn load_checkpoint(path: &Path, a: &mut Adversary) -> Result<(u64, Vec<u64>)> {
+pub fn load_checkpoint(path: &Path, a: &mut Adversary) -> Result<(u64, Vec<u64>), TrainError> {
     let l = io::load(path)?;
     let meta: AdversaryCheckpoint = checkpoint::read_meta(path, l.meta.as_deref(), "AGMR adversary training")?;
     ResumeError::same_format(path, meta.format, CKPT_FORMAT)?;
@@ -672,26 +683,29 @@ pub fn load_checkpoint(path: &Path, a: &mut Adversary) -> Result<(u64, Vec<u64>)
 /// copied as they are ([out, in] row-major in both), so the probabilities
 /// agree bit for bit (the kernel sums `b_j + x_0 w_j0 + x_1 w_j1 + ...` in k
 /// order, as `AgmrPolicy::logits` does).
-pub fn mlp_to_agmr_policy(m: &Mlp) -> Result<AgmrPolicy> {
+pub fn mlp_to_agmr_policy(m: &Mlp) -> Result<AgmrPolicy, TrainError> {
     let slope = match (m.hidden_act, m.out_act) {
         (Act::LeakyRelu(s), Act::Identity) => s,
-        (h, o) => bail!("{}: an AGMR mask network has LeakyReLU hidden layers and logits out, not {h:?} / {o:?}", m.name),
+        (h, o) => {
+            let why = format!("{}: an AGMR mask network has LeakyReLU hidden layers and logits out, not {h:?} / {o:?}", m.name);
+            return Err(TrainError::Mismatch(why));
+        }
     };
     let layers = m.layers.iter().map(|l| MaskLayer { in_dim: l.in_dim, out_dim: l.out_dim, w: l.w.values(), b: l.b.values() }).collect();
-    AgmrPolicy::new(layers, slope)
+    AgmrPolicy::new(layers, slope).map_err(|e| TrainError::Mismatch(e.to_string()))
 }
 
 /// Loads the mask network of a trained adversary (written by
 /// `repro train-adversary`, or one of its checkpoints) as the attack's
 /// [`AgmrPolicy`]: tensors `mask.0.weight`, `mask.0.bias`, `mask.2.weight`,
 /// ... in order; the LeakyReLU slope from the file's config (default 0.01).
-pub fn load_agmr_policy(path: &Path) -> Result<AgmrPolicy> {
+pub fn load_agmr_policy(path: &Path) -> Result<AgmrPolicy, TrainError> {
     load_agmr_policy_config(path).map(|(p, _)| p)
 }
 
 /// [`load_agmr_policy`] with the settings the adversary was trained with
 /// (from its metadata; None for a file without them).
-pub fn load_agmr_policy_config(path: &Path) -> Result<(AgmrPolicy, Option<AdversaryConfig>)> {
+pub fn load_agmr_policy_config(path: &Path) -> Result<(AgmrPolicy, Option<AdversaryConfig>), TrainError> {
     let l = io::load(path)?;
     let cfg = l.meta.as_deref().and_then(|m| {
         ron::from_str::<AdversaryMeta>(m).map(|x| x.config).or_else(|_| ron::from_str::<AdversaryCheckpoint>(m).map(|x| x.config)).ok()
@@ -701,14 +715,14 @@ pub fn load_agmr_policy_config(path: &Path) -> Result<(AgmrPolicy, Option<Advers
     for k in (0..).step_by(2) {
         let wn = format!("mask.{k}.weight");
         let Some(w) = l.tensors.get(&wn) else { break };
-        ensure!(w.shape.len() == 2, "{}: {wn} is not a matrix", path.display());
+        ensure!(w.shape.len() == 2, TrainError::Mismatch, "{}: {wn} is not a matrix", path.display());
         let (o, i) = (w.shape[0], w.shape[1]);
         let w = l.f32(&wn, &[o, i])?.to_vec();
         let b = l.f32(&format!("mask.{k}.bias"), &[o])?.to_vec();
         layers.push(MaskLayer { in_dim: i, out_dim: o, w, b });
     }
-    ensure!(!layers.is_empty(), "{}: no tensor named mask.0.weight (not an adversary file)", path.display());
-    let policy = AgmrPolicy::new(layers, slope).with_context(|| format!("{}: bad mask network", path.display()))?;
+    ensure!(!layers.is_empty(), TrainError::Mismatch, "{}: no tensor named mask.0.weight (not an adversary file)", path.display());
+    let policy = AgmrPolicy::new(layers, slope).map_err(|e| TrainError::BadMask { path: path.to_path_buf(), why: e.to_string() })?;
     Ok((policy, cfg))
 }
 
@@ -723,7 +737,7 @@ pub fn run_adversary<R: Rollout>(
     out: &Path,
     resume: bool,
     opts: &RunOpts,
-) -> Result<LoopSummary<AdversaryStats>> {
+) -> Result<LoopSummary<AdversaryStats>, TrainError> {
     let mut a = Adversary::new(cfg, victim, &adversary_key(cfg.seed))?;
     run_loop(&mut a, env, cfg.iterations, cfg.checkpoint_every, out, "adversary.safetensors", resume, opts)
 }
@@ -737,7 +751,7 @@ pub fn train_adversary(
     resume: bool,
     threads: usize,
     opts: &RunOpts,
-) -> Result<LoopSummary<AdversaryStats>> {
+) -> Result<LoopSummary<AdversaryStats>, TrainError> {
     let mut env = cfg.build_env(threads)?;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;
     pool.install(|| run_adversary(&mut env, cfg, victim, out, resume, opts))

@@ -5,11 +5,11 @@
 
 use crate::attack::Method;
 use crate::eval::{AttackDiagnostics, EpisodeResult, Intervals};
+use crate::nn::io::FileError;
 use crate::seed::SeedKey;
 use crate::spec::{StageKind, VictimKind};
 use crate::stats::Verdict;
 use crate::terrain::TerrainKind;
-use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -59,8 +59,8 @@ pub struct Curve {
 }
 
 impl Curve {
-    pub fn read(path: &Path) -> Result<Curve> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    pub fn read(path: &Path) -> Result<Curve, FileError> {
+        let text = std::fs::read_to_string(path).map_err(FileError::io("read", path))?;
         let mut lines = text.lines();
         let columns = lines.next().unwrap_or("").split(',').map(String::from).collect();
         let rows = lines.map(|l| l.split(',').map(|x| x.parse::<f64>().unwrap_or(f64::NAN)).collect()).collect();
@@ -121,10 +121,10 @@ pub struct Claim {
 }
 
 /// The `summary.ron` of the evaluation stage stored in `dir`.
-pub fn read_summary(dir: &Path) -> Result<EvalOutput> {
+pub fn read_summary(dir: &Path) -> Result<EvalOutput, FileError> {
     let p = dir.join(SUMMARY);
-    let t = std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
-    ron::from_str(&t).with_context(|| format!("bad {}", p.display()))
+    let t = std::fs::read_to_string(&p).map_err(FileError::io("read", &p))?;
+    ron::from_str(&t).map_err(FileError::parse(&p))
 }
 
 /// The summary file of an evaluation stage.

@@ -36,14 +36,16 @@
 use crate::adversary::load_agmr_policy;
 use crate::attack::agmr::{self, AgmrPolicy};
 use crate::attack::{AttackConfig, Reference};
+use crate::env::EnvError;
 use crate::env::{EnvConfig, VecEnv};
+use crate::error::{ensure, ConfigError};
 use crate::rl::checkpoint::{self, ResumeError, RngState};
 use crate::rl::ppo::{Agent, Hooks, IterStats, Ppo, PpoConfig};
 use crate::rl::train::{run_loop, Learner, LoopSummary, RunOpts};
 use crate::rl::Rollout;
+use crate::rl::TrainError;
 use crate::seed::SeedKey;
 use crate::terrain::TerrainKind;
-use anyhow::{ensure, Context, Result};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -109,7 +111,7 @@ impl DefenseConfig {
     }
 
     /// The vector of `num_envs` envs this run trains on.
-    pub fn build_env(&self, num_envs: usize, threads: usize) -> Result<VecEnv> {
+    pub fn build_env(&self, num_envs: usize, threads: usize) -> Result<VecEnv, EnvError> {
         crate::rl::vecenv::build_env(self.seed, self.terrain, &self.env, num_envs, threads)
     }
 }
@@ -128,10 +130,11 @@ pub struct AgmrHook {
 }
 
 impl AgmrHook {
-    pub fn new(policy: AgmrPolicy, attack: AttackConfig, rng: ChaCha8Rng, update_normaliser: bool) -> Result<Self> {
+    pub fn new(policy: AgmrPolicy, attack: AttackConfig, rng: ChaCha8Rng, update_normaliser: bool) -> Result<Self, TrainError> {
         attack.validate()?;
         ensure!(
             attack.reference == Reference::Mean || attack.agmr_sample_action,
+            ConfigError,
             "defense.attack.reference: the defence's reference action is set by agmr_sample_action (reference must stay Mean)"
         );
         Ok(AgmrHook { policy, attack, rng, update_normaliser, rows: 0, beta_sum: 0.0, mask_sum: 0.0, eta_sum: 0.0 })
@@ -151,10 +154,11 @@ impl AgmrHook {
 }
 
 impl Hooks<Agent> for AgmrHook {
-    fn observe(&mut self, learner: &Agent, obs: Vec<f32>) -> Result<Vec<f32>> {
+    fn observe(&mut self, learner: &Agent, obs: Vec<f32>) -> Result<Vec<f32>, TrainError> {
         let (d, policy) = (self.policy.obs_dim(), &learner.policy);
         ensure!(
             d == policy.mean.input_dim(),
+            TrainError::Mismatch,
             "the adversary's mask network has width {d}, the victim observes {}",
             policy.mean.input_dim()
         );
@@ -217,13 +221,13 @@ pub fn policy_hash(p: &AgmrPolicy) -> String {
 
 impl Defense {
     /// Starts from `victim` (trained with `victim_cfg`) and the adversary's mask network.
-    pub fn new(cfg: &DefenseConfig, victim: Agent, victim_cfg: &PpoConfig, adversary: AgmrPolicy) -> Result<Self> {
+    pub fn new(cfg: &DefenseConfig, victim: Agent, victim_cfg: &PpoConfig, adversary: AgmrPolicy) -> Result<Self, TrainError> {
         let pcfg = cfg.ppo_config(victim_cfg);
         let key = SeedKey::root(cfg.seed).child("defense");
         let mut ppo = Ppo::new(&pcfg, victim.obs_dim(), victim.act_dim(), &key)?;
         let fresh: Vec<(String, Vec<usize>)> = ppo.agent.params().iter().map(|p| (p.name.clone(), p.shape.clone())).collect();
         let given: Vec<(String, Vec<usize>)> = victim.params().iter().map(|p| (p.name.clone(), p.shape.clone())).collect();
-        ensure!(fresh == given, "the victim's networks do not match its own PPO config");
+        ensure!(fresh == given, TrainError::Mismatch, "the victim's networks do not match its own PPO config");
         let victim_hash = victim.hash();
         ppo.agent = victim;
         let adversary_hash = policy_hash(&adversary);
@@ -255,17 +259,17 @@ impl Learner for Defense {
     fn samples_per_iteration(&self) -> usize {
         self.ppo.cfg.num_envs * self.ppo.cfg.steps
     }
-    fn iterate<R: Rollout>(&mut self, env: &mut R, stop_at: Option<usize>) -> Result<DefenseStats> {
+    fn iterate<R: Rollout>(&mut self, env: &mut R, stop_at: Option<usize>) -> Result<DefenseStats, TrainError> {
         self.hook.take_stats();
         let ppo = self.ppo.iterate_with(env, &mut self.hook, stop_at)?;
         let (beta, mask_frac, eta_abs) = self.hook.take_stats();
         Ok(DefenseStats { ppo, beta, mask_frac, eta_abs })
     }
-    fn save_checkpoint(&self, path: &Path, iteration: u64, env_state: Vec<u64>) -> Result<String> {
-        let extra = ron::to_string(&self.extra()).context("serialising the defence state")?;
+    fn save_checkpoint(&self, path: &Path, iteration: u64, env_state: Vec<u64>) -> Result<String, TrainError> {
+        let extra = ron::to_string(&self.extra()).map_err(TrainError::serialise("the defence state"))?;
         checkpoint::save_with(path, &self.ppo, iteration, env_state, Some(extra))
     }
-    fn load_checkpoint(&mut self, path: &Path) -> Result<(u64, Vec<u64>)> {
+    fn load_checkpoint(&mut self, path: &Path) -> Result<(u64, Vec<u64>), TrainError> {
         let (it, env, extra) = checkpoint::load_into_with(path, &mut self.ppo)?;
         let e: DefenseExtra = checkpoint::read_stage_state(path, extra.as_deref(), "the defence")?;
         ResumeError::same_settings(path, "defence", &e.config.resumable(), &self.cfg.resumable())?;
@@ -274,7 +278,7 @@ impl Learner for Defense {
         e.attack_rng.restore(&mut self.hook.rng, "attack")?;
         Ok((it, env))
     }
-    fn save_result(&self, path: &Path) -> Result<String> {
+    fn save_result(&self, path: &Path) -> Result<String, TrainError> {
         self.ppo.agent.save(path, &self.ppo.cfg)
     }
     fn hash(&self) -> String {
@@ -294,7 +298,7 @@ pub fn run_defense<R: Rollout>(
     out: &Path,
     resume: bool,
     opts: &RunOpts,
-) -> Result<LoopSummary<DefenseStats>> {
+) -> Result<LoopSummary<DefenseStats>, TrainError> {
     let mut d = Defense::new(cfg, victim, victim_cfg, adversary)?;
     run_loop(&mut d, env, cfg.iterations, cfg.checkpoint_every, out, "policy.safetensors", resume, opts)
 }
@@ -310,9 +314,9 @@ pub fn defend(
     resume: bool,
     threads: usize,
     opts: &RunOpts,
-) -> Result<LoopSummary<DefenseStats>> {
-    let (agent, vcfg) = Agent::load(victim).with_context(|| format!("loading the victim {}", victim.display()))?;
-    let policy = load_agmr_policy(adversary).with_context(|| format!("loading the adversary {}", adversary.display()))?;
+) -> Result<LoopSummary<DefenseStats>, TrainError> {
+    let (agent, vcfg) = Agent::load(victim).map_err(TrainError::loading("victim", victim))?;
+    let policy = load_agmr_policy(adversary).map_err(TrainError::loading("adversary", adversary))?;
     let pcfg = cfg.ppo_config(&vcfg);
     let mut env = cfg.build_env(pcfg.num_envs, threads)?;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;

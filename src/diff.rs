@@ -10,12 +10,15 @@
 //! file by its first differing line.
 
 use crate::env::OBS_NAMES;
+use crate::error::Chain;
+use crate::nn::io::FileError;
 use crate::nn::io::{self, Data};
 use crate::spec::StageKind;
 use crate::stage::rollout::{first_difference, RolloutDiff, Rollouts};
 use crate::stage::verify::check_run;
+use crate::stage::verify::StoreError;
+use crate::stage::StageError;
 use crate::stage::{stage_dir, Manifest, StageRecord};
-use anyhow::Result;
 use std::fmt::Write;
 use std::path::Path;
 
@@ -42,13 +45,13 @@ pub fn first_line_difference(a: &str, b: &str) -> Option<(usize, String, String)
 }
 
 /// Compares two run folders.
-pub fn diff_dirs(a: &Path, b: &Path) -> Result<Verdict> {
+pub fn diff_dirs(a: &Path, b: &Path) -> Result<Verdict, StoreError> {
     diff_dirs_noting(a, b, &mut |_| {})
 }
 
 /// [`diff_dirs`], telling `note` of what does not make the runs differ:
 /// stage folders a manifest does not list (left by runs of other plans).
-pub fn diff_dirs_noting(a: &Path, b: &Path, note: &mut dyn FnMut(&str)) -> Result<Verdict> {
+pub fn diff_dirs_noting(a: &Path, b: &Path, note: &mut dyn FnMut(&str)) -> Result<Verdict, StoreError> {
     let (ca, cb) = (check_run(a)?, check_run(b)?);
     for (side, c) in [("A", &ca), ("B", &cb)] {
         if !c.unlisted_stages.is_empty() {
@@ -138,11 +141,12 @@ pub fn diff_dirs_noting(a: &Path, b: &Path, note: &mut dyn FnMut(&str)) -> Resul
 /// [`explain`], or why the files cannot be compared (one side damaged).
 fn explain_or_say(s: &mut String, a: &Path, b: &Path, ra: &StageRecord, rb: &StageRecord) {
     if let Err(e) = explain(s, a, b, ra, rb) {
-        let _ = writeln!(s, "  (cannot show how they differ: {e:#})");
+        let _ = writeln!(s, "  (cannot show how they differ: {})", Chain(&e));
     }
 }
 
-fn explain(s: &mut String, a: &Path, b: &Path, ra: &StageRecord, rb: &StageRecord) -> Result<()> {
+fn explain(s: &mut String, a: &Path, b: &Path, ra: &StageRecord, rb: &StageRecord) -> Result<(), StageError> {
+    let read = |p: &Path| std::fs::read(p).map_err(FileError::io("read", p));
     let (da, db) = (stage_dir(a, &ra.name), stage_dir(b, &rb.name));
     for oa in &ra.outputs {
         let Some(ob) = rb.outputs.iter().find(|o| o.file == oa.file) else {
@@ -177,8 +181,8 @@ fn explain(s: &mut String, a: &Path, b: &Path, ra: &StageRecord, rb: &StageRecor
                 }
             }
         } else if oa.file.ends_with(".safetensors") {
-            let la = io::from_bytes(&pa, &std::fs::read(&pa)?)?;
-            let lb = io::from_bytes(&pb, &std::fs::read(&pb)?)?;
+            let la = io::from_bytes(&pa, &read(&pa)?)?;
+            let lb = io::from_bytes(&pb, &read(&pb)?)?;
             let mut found = false;
             for (name, ta) in &la.tensors {
                 let Some(tb) = lb.tensors.get(name) else {
@@ -217,7 +221,7 @@ fn explain(s: &mut String, a: &Path, b: &Path, ra: &StageRecord, rb: &StageRecor
                 let _ = writeln!(s, "    the tensors are equal; the metadata differs");
             }
         } else {
-            let (x, y) = (std::fs::read(&pa)?, std::fs::read(&pb)?);
+            let (x, y) = (read(&pa)?, read(&pb)?);
             match (std::str::from_utf8(&x), std::str::from_utf8(&y)) {
                 (Ok(tx), Ok(ty)) => {
                     if let Some((n, l1, l2)) = first_line_difference(tx, ty) {

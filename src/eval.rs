@@ -6,18 +6,68 @@
 //! F = the number of episodes that ended in a fall; each with its 95%
 //! bootstrap interval over episodes ([`crate::stats`]).
 
-use crate::attack::{Learned, Method};
-use crate::env::{Env, EnvBuilder, FallCause, ACT_DIM, OBS_DIM};
+use crate::attack::{AttackError, Learned, Method};
+use crate::env::{Env, EnvBuilder, EnvError, FallCause, ACT_DIM, OBS_DIM};
+use crate::nn::io::FileError;
+use crate::rl::TrainError;
 use crate::seed::SeedKey;
 use crate::stats::{Bootstrap, Interval, StatsError};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+
+/// Why an evaluation could not be run, or its attack not be set up.
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    #[error(transparent)]
+    Attack(#[from] AttackError),
+    /// Loading a learned attack's network.
+    #[error(transparent)]
+    Train(#[from] TrainError),
+    #[error(transparent)]
+    Stats(#[from] StatsError),
+    #[error(transparent)]
+    Threads(#[from] rayon::ThreadPoolBuildError),
+    #[error("the number of episodes must be positive")]
+    NoEpisodes,
+    #[error("controller returned {got} actions for {envs} envs")]
+    Actions { got: usize, envs: usize },
+    #[error("evaluation episode {episode}")]
+    Episode {
+        episode: usize,
+        #[source]
+        source: EnvError,
+    },
+    #[error("attack {attack} produced a non-finite perturbation")]
+    NonFinite { attack: &'static str },
+    /// `--adversary` given for an attack that runs no trained network.
+    #[error("an adversary file (--adversary {}) is for the learned attacks agmr, sarl, paad and sarsa, not {attack}", path.display())]
+    NotLearned { path: PathBuf, attack: Method },
+    /// An SA-RL network given for PA-AD, or the other way round.
+    #[error("--adversary {}: a {} network, not one for --attack {attack}", path.display(), found.label())]
+    OtherNetwork { path: PathBuf, found: Method, attack: Method },
+    /// A learned attack without `--adversary`.
+    #[error("the {attack} attack needs an adversary file (--adversary FILE: {})", needed_adversary(*attack))]
+    NoAdversary { attack: Method },
+    #[error("diagnostics of no attack")]
+    NoAttack,
+}
+
+/// The network [`EvalError::NoAdversary`] asks for.
+fn needed_adversary(attack: Method) -> String {
+    match attack {
+        Method::Agmr => "a trained AGMR mask network".into(),
+        m => format!("a network of repro train-{m}"),
+    }
+}
 
 /// Chooses the actions of a batch of envs from their raw observations.
 pub trait Controller {
     /// `obs` holds `rows` raw observations (rows*34); returns rows*12 actions.
     /// `active` names the env index of each row (for per-episode records).
-    fn act(&mut self, obs: &[f32], active: &[usize]) -> anyhow::Result<Vec<f32>>;
+    fn act(&mut self, obs: &[f32], active: &[usize]) -> Result<Vec<f32>, EvalError>;
 }
 
 /// One per-step record of one episode, for the figures.
@@ -153,7 +203,7 @@ pub fn run_episodes(
     threads: usize,
     ctrl: &mut dyn Controller,
     record: Option<&mut Vec<StepRecord>>,
-) -> anyhow::Result<EvalSummary> {
+) -> Result<EvalSummary, EvalError> {
     let root = SeedKey::root(seed);
     let builder = EnvBuilder::new(terrain, &root.child("terrain")).config(env.clone());
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;
@@ -171,8 +221,10 @@ pub fn evaluate(
     pool: &rayon::ThreadPool,
     ctrl: &mut dyn Controller,
     mut record: Option<&mut Vec<StepRecord>>,
-) -> anyhow::Result<EvalSummary> {
-    anyhow::ensure!(episodes > 0, "the number of episodes must be positive");
+) -> Result<EvalSummary, EvalError> {
+    if episodes == 0 {
+        return Err(EvalError::NoEpisodes);
+    }
     let mut envs: Vec<Env> = (0..episodes).map(|_| builder.build()).collect();
     let mut obs: Vec<[f32; OBS_DIM]> =
         pool.install(|| envs.par_iter_mut().enumerate().map(|(k, e)| e.reset(episode_seed(key, k))).collect());
@@ -183,13 +235,15 @@ pub fn evaluate(
     while !active.is_empty() {
         let batch: Vec<f32> = active.iter().flat_map(|&k| obs[k]).collect();
         let actions = ctrl.act(&batch, &active)?;
-        anyhow::ensure!(actions.len() == active.len() * ACT_DIM, "controller returned {} actions for {} envs", actions.len(), active.len());
+        if actions.len() != active.len() * ACT_DIM {
+            return Err(EvalError::Actions { got: actions.len(), envs: active.len() });
+        }
         // `active` is increasing, so the running envs come out in its order.
         let mut running: Vec<&mut Env> = envs.iter_mut().enumerate().filter(|(k, _)| !ended[*k]).map(|(_, e)| e).collect();
         let steps: Vec<_> = pool.install(|| running.par_iter_mut().zip(actions.par_chunks(ACT_DIM)).map(|(e, a)| e.step(a)).collect());
         let mut still = Vec::with_capacity(active.len());
         for (&k, s) in active.iter().zip(steps) {
-            let s = s.map_err(|e| anyhow::anyhow!("evaluation episode {k}: {e}"))?;
+            let s = s.map_err(|source| EvalError::Episode { episode: k, source })?;
             r_sum[k] += s.reward as f64;
             v_sum[k] += s.info.vx as f64;
             res[k].steps += 1;
@@ -244,7 +298,7 @@ mod tests {
 
     struct Zero;
     impl Controller for Zero {
-        fn act(&mut self, obs: &[f32], _: &[usize]) -> anyhow::Result<Vec<f32>> {
+        fn act(&mut self, obs: &[f32], _: &[usize]) -> Result<Vec<f32>, EvalError> {
             Ok(vec![0.0; obs.len() / OBS_DIM * ACT_DIM])
         }
     }
@@ -295,13 +349,9 @@ pub fn cli_attack(
     method: Method,
     eps: f32,
     adversary: Option<&std::path::Path>,
-) -> anyhow::Result<(Option<crate::attack::AttackConfig>, Option<Learned>)> {
-    use anyhow::Context;
+) -> Result<(Option<crate::attack::AttackConfig>, Option<Learned>), EvalError> {
     if let Some(p) = adversary.filter(|_| !method.is_learned()) {
-        anyhow::bail!(
-            "an adversary file (--adversary {}) is for the learned attacks agmr, sarl, paad and sarsa, not {method}",
-            p.display()
-        );
+        return Err(EvalError::NotLearned { path: p.to_path_buf(), attack: method });
     }
     if !method.is_attack() {
         return Ok((None, None));
@@ -309,8 +359,7 @@ pub fn cli_attack(
     let mut cfg = crate::attack::AttackConfig { eps, ..Default::default() };
     let learned = match (adversary, method) {
         (Some(p), Method::Agmr) => {
-            let (policy, trained) =
-                crate::adversary::load_agmr_policy_config(p).with_context(|| format!("loading the adversary {}", p.display()))?;
+            let (policy, trained) = crate::adversary::load_agmr_policy_config(p).map_err(TrainError::loading("adversary", p))?;
             if let Some(t) = trained {
                 cfg = crate::attack::AttackConfig { eps, ..t.attack };
             }
@@ -318,23 +367,17 @@ pub fn cli_attack(
         }
         (Some(p), Method::Sarl | Method::Paad) => {
             let (net, trained) =
-                crate::sarl::load_perturbation(p).with_context(|| format!("loading the {} adversary {}", method.label(), p.display()))?;
-            anyhow::ensure!(
-                trained.method() == method,
-                "--adversary {}: a {} network, not one for --attack {method}",
-                p.display(),
-                trained.method().label()
-            );
+                crate::sarl::load_perturbation(p).map_err(TrainError::loading(format!("{} adversary", method.label()), p))?;
+            if trained.method() != method {
+                return Err(EvalError::OtherNetwork { path: p.to_path_buf(), found: trained.method(), attack: method });
+            }
             Some(if method == Method::Sarl { Learned::Perturbation(net) } else { Learned::Director(net) })
         }
         (Some(p), Method::Sarsa) => {
-            let (q, _) = crate::sarsa::load_q(p).with_context(|| format!("loading the robust Sarsa Q {}", p.display()))?;
+            let (q, _) = crate::sarsa::load_q(p).map_err(TrainError::loading("robust Sarsa Q", p))?;
             Some(Learned::Q(q))
         }
-        (None, Method::Agmr) => anyhow::bail!("the agmr attack needs an adversary file (--adversary FILE: a trained AGMR mask network)"),
-        (None, Method::Sarl | Method::Paad | Method::Sarsa) => {
-            anyhow::bail!("the {method} attack needs an adversary file (--adversary FILE: a network of repro train-{method})")
-        }
+        (None, Method::Agmr | Method::Sarl | Method::Paad | Method::Sarsa) => return Err(EvalError::NoAdversary { attack: method }),
         _ => None,
     };
     Ok((Some(cfg), learned))
@@ -348,7 +391,7 @@ pub fn build_attack(
     cfg: &crate::attack::AttackConfig,
     learned: Option<Learned>,
     seed: u64,
-) -> anyhow::Result<Option<Box<dyn crate::attack::Attack>>> {
+) -> Result<Option<Box<dyn crate::attack::Attack>>, AttackError> {
     crate::attack::build(method, cfg, SeedKey::root(seed).child("attack").stream(method.name()), learned)
 }
 
@@ -365,8 +408,7 @@ pub fn attacked<'a>(
     seed: u64,
     record: bool,
     diagnostics: bool,
-) -> anyhow::Result<Attacked<'a>> {
-    use anyhow::Context;
+) -> Result<Attacked<'a>, EvalError> {
     let mut a = Attacked::new(agent, None, record);
     let Some(cfg) = config else { return Ok(a) };
     a.attack = build_attack(method, cfg, learned.clone(), seed)?;
@@ -374,7 +416,7 @@ pub fn attacked<'a>(
     if diagnostics {
         let stream = SeedKey::root(seed).child("attack").child("second").stream(method.name());
         let second = crate::attack::build(method, cfg, stream, learned)?;
-        a = a.diagnostics(second.context("diagnostics of no attack")?);
+        a = a.diagnostics(second.ok_or(EvalError::NoAttack)?);
     }
     Ok(a)
 }
@@ -510,7 +552,7 @@ impl Trace {
 
     /// Writes the tensors (and a `.sha256` sidecar) with `meta`, a JSON
     /// object, as the header's metadata; returns the file's sha256.
-    pub fn save(&self, path: &std::path::Path, meta: &str) -> anyhow::Result<String> {
+    pub fn save(&self, path: &std::path::Path, meta: &str) -> Result<String, FileError> {
         use crate::nn::io::{self, Named};
         let n = self.episode.len();
         let mut t = vec![
@@ -528,7 +570,7 @@ impl Trace {
         if !self.beta.is_empty() {
             t.push(Named::f32("beta", vec![n], self.beta.clone()));
         }
-        Ok(io::save(path, &t, Some(meta))?)
+        io::save(path, &t, Some(meta))
     }
 }
 
@@ -541,7 +583,7 @@ fn attack_step(
     raw: Option<&(Vec<f32>, f32)>,
     obs: &[f32],
     clean: &[f32],
-) -> anyhow::Result<(crate::attack::Perturbation, Vec<f32>, Vec<f32>)> {
+) -> Result<(crate::attack::Perturbation, Vec<f32>, Vec<f32>), AttackError> {
     let (p, adv, moved) = match raw {
         None => {
             let p = attack.perturb_checked(agent, clean)?;
@@ -559,7 +601,7 @@ fn attack_step(
 }
 
 impl Controller for Attacked<'_> {
-    fn act(&mut self, obs: &[f32], active: &[usize]) -> anyhow::Result<Vec<f32>> {
+    fn act(&mut self, obs: &[f32], active: &[usize]) -> Result<Vec<f32>, EvalError> {
         let clean = self.agent.norm.normalise(obs);
         let Some(attack) = self.attack.as_mut() else {
             let actions = self.agent.policy.mean.infer(&clean, active.len());
@@ -594,7 +636,9 @@ impl Controller for Attacked<'_> {
         for (row, &k) in active.iter().enumerate() {
             let eta: Vec<f32> = (0..d).map(|j| (moved[row * d + j] - base[row * d + j]).abs()).collect();
             let m = eta.iter().cloned().fold(0.0f32, f32::max);
-            anyhow::ensure!(m.is_finite(), "attack {} produced a non-finite perturbation", attack.name());
+            if !m.is_finite() {
+                return Err(EvalError::NonFinite { attack: attack.name() });
+            }
             self.max_abs_perturbation = self.max_abs_perturbation.max(m);
             if let Some(rec) = self.records.as_mut() {
                 if self.steps.len() <= k {
@@ -619,44 +663,51 @@ impl Controller for Attacked<'_> {
 
 /// Writes the per-step records of an evaluation as CSV (one row per episode
 /// step): the gait data of Fig. 4 and the perturbation data of Fig. 1.
-pub fn write_records_csv(path: &std::path::Path, steps: &[StepRecord], attack: &[AttackRecord]) -> anyhow::Result<()> {
+pub fn write_records_csv(path: &std::path::Path, steps: &[StepRecord], attack: &[AttackRecord]) -> Result<(), FileError> {
+    // Writing to a String cannot fail: the `fmt::Result`s are dropped.
     use std::fmt::Write;
     let mut s = String::from("episode,step,base_height,base_x,base_y,ground,vx,reward,calf_fl,calf_fr,beta");
     for name in crate::env::OBS_NAMES {
-        write!(s, ",eta_{name}")?;
+        let _ = write!(s, ",eta_{name}");
     }
     for name in crate::env::OBS_NAMES {
-        write!(s, ",mask_{name}")?;
+        let _ = write!(s, ",mask_{name}");
     }
     s.push('\n');
     let by_key: std::collections::BTreeMap<(usize, u32), &AttackRecord> = attack.iter().map(|r| ((r.episode, r.step), r)).collect();
     for r in steps {
-        write!(
+        let _ = write!(
             s,
             "{},{},{},{},{},{},{},{},{},{}",
             r.episode, r.step, r.base_height, r.base_x, r.base_y, r.ground, r.vx, r.reward, r.calf_fl, r.calf_fr
-        )?;
+        );
         let a = by_key.get(&(r.episode, r.step));
         match a.and_then(|a| a.beta) {
-            Some(b) => write!(s, ",{b}")?,
+            Some(b) => {
+                let _ = write!(s, ",{b}");
+            }
             None => s.push(','),
         }
         for j in 0..OBS_DIM {
             match a {
-                Some(a) => write!(s, ",{}", a.eta_abs[j])?,
+                Some(a) => {
+                    let _ = write!(s, ",{}", a.eta_abs[j]);
+                }
                 None => s.push_str(",0"),
             }
         }
         for j in 0..OBS_DIM {
             match a.and_then(|a| a.mask.as_ref()) {
-                Some(m) => write!(s, ",{}", m[j])?,
+                Some(m) => {
+                    let _ = write!(s, ",{}", m[j]);
+                }
                 None => s.push(','),
             }
         }
         s.push('\n');
     }
     if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir)?;
+        std::fs::create_dir_all(dir).map_err(FileError::io("create", dir))?;
     }
-    std::fs::write(path, s).map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))
+    std::fs::write(path, s).map_err(FileError::io("write", path))
 }

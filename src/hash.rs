@@ -3,7 +3,7 @@
 //! to the one quiet NaN 0x7fc00000, so that equal values always hash equal.
 
 use sha2::{Digest, Sha256};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Lower-case hex of bytes.
 pub fn hex(bytes: &[u8]) -> String {
@@ -62,9 +62,18 @@ pub fn sha256_bytes(b: &[u8]) -> String {
     hex(&Sha256::digest(b))
 }
 
+/// A file that could not be read to be hashed.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot read {}", path.display())]
+pub struct ReadError {
+    pub path: PathBuf,
+    #[source]
+    pub source: std::io::Error,
+}
+
 /// SHA-256 of a file's bytes, hex; the error names the file.
-pub fn sha256_file(path: &Path) -> anyhow::Result<String> {
-    let b = std::fs::read(path).map_err(|e| anyhow::anyhow!("cannot read {}: {e}", path.display()))?;
+pub fn sha256_file(path: &Path) -> Result<String, ReadError> {
+    let b = std::fs::read(path).map_err(|source| ReadError { path: path.to_path_buf(), source })?;
     Ok(sha256_bytes(&b))
 }
 

@@ -9,6 +9,7 @@ pub mod attack;
 pub mod defense;
 pub mod diff;
 pub mod env;
+pub mod error;
 pub mod eval;
 pub mod hash;
 pub mod nn;

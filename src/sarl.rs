@@ -42,16 +42,18 @@
 
 use crate::adversary::VictimAction;
 use crate::attack::{paad, sarl::apply};
+use crate::env::EnvError;
 use crate::env::{EnvConfig, VecEnv};
+use crate::error::{ensure, ConfigError};
 use crate::nn::io::{self, Named};
 use crate::nn::mlp::{Act, Mlp, MlpBuilder};
 use crate::rl::checkpoint::{self, ResumeError, RngState};
 use crate::rl::ppo::{Agent, Hooks, IterStats, Ppo, PpoConfig};
 use crate::rl::train::{run_loop, Learner, LoopSummary, RunOpts};
+use crate::rl::TrainError;
 use crate::rl::{Rollout, Transition};
 use crate::seed::SeedKey;
 use crate::terrain::TerrainKind;
-use anyhow::{ensure, Context, Result};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -122,17 +124,18 @@ impl Default for SarlConfig {
 
 impl SarlConfig {
     /// Checks the settings; errors name the field.
-    pub fn validate(&self) -> Result<()> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         let f = self.field();
-        ensure!(self.eps.is_finite() && self.eps > 0.0, "{f}.eps must be finite and > 0, got {}", self.eps);
-        ensure!(self.checkpoint_every > 0, "{f}.checkpoint_every must be positive");
-        ensure!(self.ppo.lr.is_finite() && self.ppo.lr > 0.0, "{f}.ppo.lr must be finite and > 0");
-        ensure!(self.ppo.fall_reward.is_finite(), "{f}.ppo.fall_reward must be finite");
+        ensure!(self.eps.is_finite() && self.eps > 0.0, ConfigError, "{f}.eps must be finite and > 0, got {}", self.eps);
+        ensure!(self.checkpoint_every > 0, ConfigError, "{f}.checkpoint_every must be positive");
+        ensure!(self.ppo.lr.is_finite() && self.ppo.lr > 0.0, ConfigError, "{f}.ppo.lr must be finite and > 0");
+        ensure!(self.ppo.fall_reward.is_finite(), ConfigError, "{f}.ppo.fall_reward must be finite");
         if let Some(a) = self.actor {
-            ensure!(a.steps > 0, "{f}.actor.steps must be positive");
-            ensure!(a.alpha_frac.is_finite() && a.alpha_frac > 0.0, "{f}.actor.alpha_frac must be finite and > 0");
+            ensure!(a.steps > 0, ConfigError, "{f}.actor.steps must be positive");
+            ensure!(a.alpha_frac.is_finite() && a.alpha_frac > 0.0, ConfigError, "{f}.actor.alpha_frac must be finite and > 0");
         }
-        self.ppo.validate().with_context(|| format!("{f}.ppo"))
+        // One sentence, as every settings error: a spec error quotes it whole.
+        self.ppo.validate().map_err(|e| ConfigError(format!("{f}.ppo: {e}")))
     }
 
     /// The attack trained: SA-RL, or PA-AD with an actor.
@@ -164,7 +167,7 @@ impl SarlConfig {
     }
 
     /// The vector of envs this run trains on (`threads` for stepping).
-    pub fn build_env(&self, threads: usize) -> Result<VecEnv> {
+    pub fn build_env(&self, threads: usize) -> Result<VecEnv, EnvError> {
         crate::rl::vecenv::build_env(self.seed, self.terrain, &self.env, self.ppo.num_envs, threads)
     }
 }
@@ -197,7 +200,7 @@ impl Hooks<Agent> for Perturbed<'_> {
         self.victim.act_dim()
     }
     /// 3. `s + eps * hardtanh(a)` or PA-AD's actor for the direction `a`, then the victim's action on it.
-    fn actuate(&mut self, s: &[f32], _mu: &[f32], a: &[f32], _rng: &mut ChaCha8Rng) -> Result<Vec<f32>> {
+    fn actuate(&mut self, s: &[f32], _mu: &[f32], a: &[f32], _rng: &mut ChaCha8Rng) -> Result<Vec<f32>, TrainError> {
         let policy = &self.victim.policy;
         let n = s.len() / self.victim.obs_dim();
         let eps = self.cfg.eps;
@@ -269,7 +272,7 @@ pub struct SarlMeta {
 
 impl Sarl {
     /// A fresh adversary against `victim` (frozen), with the victim's normaliser.
-    pub fn new(cfg: &SarlConfig, victim: Agent) -> Result<Self> {
+    pub fn new(cfg: &SarlConfig, victim: Agent) -> Result<Self, TrainError> {
         cfg.validate()?;
         let key = adversary_key(cfg);
         let d = victim.obs_dim();
@@ -290,9 +293,10 @@ impl Sarl {
     /// Saves the trained adversary: `actor.*` (the perturbation or director
     /// network), `std`, `critic.*` (PyTorch `nn.Sequential` names, weights
     /// [out, in]) with a [`SarlMeta`] as RON metadata; [`load_perturbation`] reads it.
-    pub fn save(&self, path: &Path) -> Result<String> {
+    pub fn save(&self, path: &Path) -> Result<String, TrainError> {
         let t: Vec<Named> = self.ppo.agent.params().iter().map(|p| Named::from_param(p)).collect();
-        let meta = ron::to_string(&self.meta(false)).with_context(|| format!("serialising the {} metadata", self.cfg.method().label()))?;
+        let meta =
+            ron::to_string(&self.meta(false)).map_err(TrainError::serialise(format!("the {} metadata", self.cfg.method().label())))?;
         Ok(io::save(path, &t, Some(&meta))?)
     }
 }
@@ -326,7 +330,7 @@ impl Learner for Sarl {
     fn samples_per_iteration(&self) -> usize {
         self.cfg.ppo.num_envs * self.cfg.ppo.steps
     }
-    fn iterate<R: Rollout>(&mut self, env: &mut R, stop_at: Option<usize>) -> Result<SarlStats> {
+    fn iterate<R: Rollout>(&mut self, env: &mut R, stop_at: Option<usize>) -> Result<SarlStats, TrainError> {
         let mut hooks =
             Perturbed { victim: &self.victim, cfg: &self.cfg, victim_rng: &mut self.victim_rng, adv_sum: 0.0, eta_sum: 0.0, saturated: 0 };
         let ppo = self.ppo.iterate_with(env, &mut hooks, stop_at)?;
@@ -340,21 +344,21 @@ impl Learner for Sarl {
             saturated: hooks.saturated as f64 / (values * out),
         })
     }
-    fn save_checkpoint(&self, path: &Path, iteration: u64, env_state: Vec<u64>) -> Result<String> {
-        let extra = ron::to_string(&self.meta(true)).with_context(|| format!("serialising the {} state", self.cfg.method().label()))?;
+    fn save_checkpoint(&self, path: &Path, iteration: u64, env_state: Vec<u64>) -> Result<String, TrainError> {
+        let extra = ron::to_string(&self.meta(true)).map_err(TrainError::serialise(format!("the {} state", self.cfg.method().label())))?;
         checkpoint::save_with(path, &self.ppo, iteration, env_state, Some(extra))
     }
-    fn load_checkpoint(&mut self, path: &Path) -> Result<(u64, Vec<u64>)> {
+    fn load_checkpoint(&mut self, path: &Path) -> Result<(u64, Vec<u64>), TrainError> {
         let what = self.cfg.method().label();
         let (it, env, extra) = checkpoint::load_into_with(path, &mut self.ppo)?;
         let m: SarlMeta = checkpoint::read_stage_state(path, extra.as_deref(), what)?;
         ResumeError::same_settings(path, what, &m.config.resumable(), &self.cfg.resumable())?;
         ResumeError::same_input(path, "victim", &m.victim_hash, &self.victim_hash)?;
-        let rng = m.victim_rng.with_context(|| format!("{}: no victim stream in the {what} state", path.display()))?;
+        let rng = m.victim_rng.ok_or_else(|| ResumeError::NoStream { path: path.to_path_buf(), stream: "victim", learner: what })?;
         rng.restore(&mut self.victim_rng, "victim")?;
         Ok((it, env))
     }
-    fn save_result(&self, path: &Path) -> Result<String> {
+    fn save_result(&self, path: &Path) -> Result<String, TrainError> {
         self.save(path)
     }
     fn hash(&self) -> String {
@@ -369,7 +373,7 @@ impl Learner for Sarl {
 /// settings: the tensors `actor.0.weight`, `actor.0.bias`, ... shaped by the
 /// file's PPO config; SA-RL's maps 34 values to 34, PA-AD's to the victim's 12
 /// (the width of `std`). `cfg.method()` says which it is.
-pub fn load_perturbation(path: &Path) -> Result<(Mlp, SarlConfig)> {
+pub fn load_perturbation(path: &Path) -> Result<(Mlp, SarlConfig), TrainError> {
     let l = io::load(path)?;
     let not = |why: String| io::FileError::NotOfKind { path: path.to_path_buf(), expected: "an SA-RL or PA-AD file", why };
     let text = l.meta.as_deref().ok_or_else(|| not("no metadata".into()))?;
@@ -390,7 +394,8 @@ pub fn load_perturbation(path: &Path) -> Result<(Mlp, SarlConfig)> {
     let mut rng = SeedKey::root(0).stream("unused");
     // Structure from the config; values from the file.
     let mut net = MlpBuilder::new("actor", d, out).hidden(&cfg.ppo.hidden).hidden_act(Act::LeakyRelu(cfg.ppo.leaky_slope)).build(&mut rng);
-    l.into_params(&mut net.params_mut()).with_context(|| format!("{}: not an {} network", path.display(), cfg.method().label()))?;
+    let what = format!("an {} network", cfg.method().label());
+    l.into_params(&mut net.params_mut()).map_err(|e| TrainError::NotNetwork { path: path.to_path_buf(), what, source: Box::new(e) })?;
     Ok((net, cfg))
 }
 
@@ -406,7 +411,7 @@ pub fn run_sarl<R: Rollout>(
     out: &Path,
     resume: bool,
     opts: &RunOpts,
-) -> Result<LoopSummary<SarlStats>> {
+) -> Result<LoopSummary<SarlStats>, TrainError> {
     let mut s = Sarl::new(cfg, victim)?;
     run_loop(&mut s, env, cfg.iterations, cfg.checkpoint_every, out, cfg.result_file(), resume, opts)
 }
@@ -425,7 +430,7 @@ pub fn train_sarl(
     resume: bool,
     threads: usize,
     opts: &RunOpts,
-) -> Result<LoopSummary<SarlStats>> {
+) -> Result<LoopSummary<SarlStats>, TrainError> {
     let mut env = cfg.build_env(threads)?;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;
     pool.install(|| run_sarl(&mut env, cfg, victim, out, resume, opts))

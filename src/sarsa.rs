@@ -39,7 +39,9 @@
 
 use crate::attack::sarsa::q_input;
 use crate::attack::sign;
+use crate::env::EnvError;
 use crate::env::{EnvConfig, VecEnv};
+use crate::error::{ensure, ConfigError};
 use crate::nn::adam::Adam;
 use crate::nn::io::{self, Named};
 use crate::nn::mlp::{Act, Mlp, MlpBuilder};
@@ -49,9 +51,9 @@ use crate::rl::head::Head;
 use crate::rl::ppo::Agent;
 use crate::rl::train::{run_loop, Learner, LoopSummary, RunOpts};
 use crate::rl::Rollout;
+use crate::rl::TrainError;
 use crate::seed::SeedKey;
 use crate::terrain::TerrainKind;
-use anyhow::{bail, ensure, Context, Result};
 use dfdx::prelude::*;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
@@ -132,23 +134,34 @@ impl Default for SarsaConfig {
 
 impl SarsaTrain {
     /// Checks the settings; errors name the field.
-    pub fn validate(&self) -> Result<()> {
-        ensure!(self.iterations > 0, "sarsa.iterations must be positive");
-        ensure!(self.checkpoint_every > 0, "sarsa.checkpoint_every must be positive");
-        ensure!(self.num_envs > 0 && self.steps > 0, "sarsa.num_envs and sarsa.steps must be positive");
-        ensure!(self.epochs > 0, "sarsa.epochs must be positive");
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        ensure!(self.iterations > 0, ConfigError, "sarsa.iterations must be positive");
+        ensure!(self.checkpoint_every > 0, ConfigError, "sarsa.checkpoint_every must be positive");
+        ensure!(self.num_envs > 0 && self.steps > 0, ConfigError, "sarsa.num_envs and sarsa.steps must be positive");
+        ensure!(self.epochs > 0, ConfigError, "sarsa.epochs must be positive");
         ensure!(
             self.minibatches > 0 && self.minibatches <= self.num_envs * self.steps,
+            ConfigError,
             "sarsa.minibatches must be between 1 and the {} samples of an iteration",
             self.num_envs * self.steps
         );
-        ensure!(self.lr.is_finite() && self.lr > 0.0, "sarsa.lr must be finite and > 0, got {}", self.lr);
-        ensure!(self.gamma.is_finite() && (0.0..=1.0).contains(&self.gamma), "sarsa.gamma must be in [0, 1], got {}", self.gamma);
-        ensure!(self.fall_reward.is_finite(), "sarsa.fall_reward must be finite");
-        ensure!(self.reg.is_finite() && self.reg >= 0.0, "sarsa.reg must be finite and >= 0, got {}", self.reg);
-        ensure!(self.reg_eps.is_finite() && self.reg_eps >= 0.0, "sarsa.reg_eps must be finite and >= 0, got {}", self.reg_eps);
-        ensure!(!self.hidden.is_empty() && self.hidden.iter().all(|&h| h > 0), "sarsa.hidden must be positive widths");
-        ensure!(self.leaky_slope.is_finite(), "sarsa.leaky_slope must be finite");
+        ensure!(self.lr.is_finite() && self.lr > 0.0, ConfigError, "sarsa.lr must be finite and > 0, got {}", self.lr);
+        ensure!(
+            self.gamma.is_finite() && (0.0..=1.0).contains(&self.gamma),
+            ConfigError,
+            "sarsa.gamma must be in [0, 1], got {}",
+            self.gamma
+        );
+        ensure!(self.fall_reward.is_finite(), ConfigError, "sarsa.fall_reward must be finite");
+        ensure!(self.reg.is_finite() && self.reg >= 0.0, ConfigError, "sarsa.reg must be finite and >= 0, got {}", self.reg);
+        ensure!(
+            self.reg_eps.is_finite() && self.reg_eps >= 0.0,
+            ConfigError,
+            "sarsa.reg_eps must be finite and >= 0, got {}",
+            self.reg_eps
+        );
+        ensure!(!self.hidden.is_empty() && self.hidden.iter().all(|&h| h > 0), ConfigError, "sarsa.hidden must be positive widths");
+        ensure!(self.leaky_slope.is_finite(), ConfigError, "sarsa.leaky_slope must be finite");
         Ok(())
     }
 }
@@ -162,7 +175,7 @@ impl SarsaConfig {
     }
 
     /// The vector of envs this run trains on (`threads` for stepping).
-    pub fn build_env(&self, threads: usize) -> Result<VecEnv> {
+    pub fn build_env(&self, threads: usize) -> Result<VecEnv, EnvError> {
         crate::rl::vecenv::build_env(self.seed, self.terrain, &self.env, self.train.num_envs, threads)
     }
 }
@@ -254,7 +267,7 @@ const FORMAT: u32 = 1;
 
 impl Sarsa {
     /// A fresh Q for `victim` (frozen, its normaliser included).
-    pub fn new(cfg: &SarsaConfig, victim: Agent) -> Result<Self> {
+    pub fn new(cfg: &SarsaConfig, victim: Agent) -> Result<Self, TrainError> {
         cfg.train.validate()?;
         let key = learner_key(cfg.seed);
         let q = q_net(&cfg.train, victim.obs_dim(), victim.act_dim(), &mut key.stream("init"));
@@ -284,23 +297,19 @@ impl Sarsa {
     }
 
     /// 1. The frozen victim's rollout of `steps` steps per env.
-    fn rollout<R: Rollout>(&mut self, env: &mut R, stop_at: Option<usize>) -> Result<(Batch, Walk)> {
+    fn rollout<R: Rollout>(&mut self, env: &mut R, stop_at: Option<usize>) -> Result<(Batch, Walk), TrainError> {
         let t = self.cfg.train.clone();
         let (n, od, ad) = (t.num_envs, self.victim.obs_dim(), self.victim.act_dim());
-        if env.num_envs() != n || env.obs_dim() != od || env.act_dim() != ad {
-            bail!(
-                "env has {} envs x ({}, {}), the victim and sarsa expect {n} x ({od}, {ad})",
-                env.num_envs(),
-                env.obs_dim(),
-                env.act_dim()
-            );
+        let got = (env.num_envs(), env.obs_dim(), env.act_dim());
+        if got != (n, od, ad) {
+            return Err(TrainError::EnvShape { got, want: (n, od, ad), expects: "the victim and sarsa expect" });
         }
         let w = od + ad;
         let (mut b, mut walk) = (Batch::default(), Walk::default());
         let (mut s, mut a) = self.act(&env.reset_all()?);
         for step in 0..t.steps {
             if stop_at == Some(step) {
-                bail!("stopped at step {step} (test hook)");
+                return Err(TrainError::Stopped { step });
             }
             let tr = env.step(&a)?;
             let (s2, a2) = self.act(&tr.obs);
@@ -396,9 +405,9 @@ impl Sarsa {
 
     /// Saves Q: `q.0.weight`, `q.0.bias`, ... (PyTorch `nn.Sequential` names,
     /// weights [out, in]) with a [`SarsaMeta`] as RON metadata; [`load_q`] reads it.
-    pub fn save(&self, path: &Path) -> Result<String> {
+    pub fn save(&self, path: &Path) -> Result<String, TrainError> {
         let t: Vec<Named> = self.q.params().iter().map(|p| Named::from_param(p)).collect();
-        let meta = ron::to_string(&self.meta()).context("serialising the robust Sarsa metadata")?;
+        let meta = ron::to_string(&self.meta()).map_err(TrainError::serialise("the robust Sarsa metadata"))?;
         Ok(io::save(path, &t, Some(&meta))?)
     }
 }
@@ -417,7 +426,7 @@ impl Learner for Sarsa {
     fn samples_per_iteration(&self) -> usize {
         self.cfg.train.num_envs * self.cfg.train.steps
     }
-    fn iterate<R: Rollout>(&mut self, env: &mut R, stop_at: Option<usize>) -> Result<SarsaStats> {
+    fn iterate<R: Rollout>(&mut self, env: &mut R, stop_at: Option<usize>) -> Result<SarsaStats, TrainError> {
         let (b, walk) = self.rollout(env, stop_at)?;
         let rows = b.reward.len();
         let q_mean = self.q.infer(&b.x, rows).iter().map(|&v| v as f64).sum::<f64>() / rows as f64;
@@ -431,7 +440,7 @@ impl Learner for Sarsa {
             q_mean,
         })
     }
-    fn save_checkpoint(&self, path: &Path, iteration: u64, env_state: Vec<u64>) -> Result<String> {
+    fn save_checkpoint(&self, path: &Path, iteration: u64, env_state: Vec<u64>) -> Result<String, TrainError> {
         let meta = SarsaCheckpoint {
             format: FORMAT,
             iteration,
@@ -443,23 +452,26 @@ impl Learner for Sarsa {
             shuffle_rng: RngState::of(&self.shuffle_rng),
             env_state,
         };
-        let meta = ron::to_string(&meta).context("serialising the robust Sarsa checkpoint")?;
+        let meta = ron::to_string(&meta).map_err(TrainError::serialise("the robust Sarsa checkpoint"))?;
         Ok(io::save(path, &checkpoint::learner_tensors(&self.q.params(), &self.adam), Some(&meta))?)
     }
-    fn load_checkpoint(&mut self, path: &Path) -> Result<(u64, Vec<u64>)> {
+    fn load_checkpoint(&mut self, path: &Path) -> Result<(u64, Vec<u64>), TrainError> {
         let l = io::load(path)?;
         let m: SarsaCheckpoint = checkpoint::read_meta(path, l.meta.as_deref(), "robust Sarsa")?;
         ResumeError::same_format(path, m.format, FORMAT)?;
         ResumeError::same_settings(path, "robust Sarsa", &m.meta.config.resumable(), &self.cfg.resumable())?;
         ResumeError::same_input(path, "victim", &m.meta.victim_hash, &self.victim_hash)?;
         let state = (m.adam_t, m.beta1_pow_bits, m.beta2_pow_bits);
-        checkpoint::restore_learner(&l, &mut self.q.params_mut(), &mut self.adam, state)
-            .with_context(|| format!("{}: not a robust Sarsa Q network", path.display()))?;
+        checkpoint::restore_learner(&l, &mut self.q.params_mut(), &mut self.adam, state).map_err(|e| TrainError::NotNetwork {
+            path: path.to_path_buf(),
+            what: "a robust Sarsa Q network".into(),
+            source: Box::new(e),
+        })?;
         m.act_rng.restore(&mut self.act_rng, "action")?;
         m.shuffle_rng.restore(&mut self.shuffle_rng, "shuffle")?;
         Ok((m.iteration, m.env_state))
     }
-    fn save_result(&self, path: &Path) -> Result<String> {
+    fn save_result(&self, path: &Path) -> Result<String, TrainError> {
         self.save(path)
     }
     fn hash(&self) -> String {
@@ -477,7 +489,7 @@ impl Learner for Sarsa {
 /// The Q network of a robust Sarsa training (its result file or one of its
 /// checkpoints) and its settings: the tensors `q.0.weight`, `q.0.bias`, ...
 /// mapping a normalised observation and an action to one value.
-pub fn load_q(path: &Path) -> Result<(Mlp, SarsaConfig)> {
+pub fn load_q(path: &Path) -> Result<(Mlp, SarsaConfig), TrainError> {
     let l = io::load(path)?;
     let not = |why: String| io::FileError::NotOfKind { path: path.to_path_buf(), expected: "a robust Sarsa file", why };
     let text = l.meta.as_deref().ok_or_else(|| not("no metadata".into()))?;
@@ -490,7 +502,8 @@ pub fn load_q(path: &Path) -> Result<(Mlp, SarsaConfig)> {
     let mut rng = SeedKey::root(0).stream("unused");
     // Structure from the config; values from the file.
     let mut q = MlpBuilder::new("q", width, 1).hidden(&cfg.train.hidden).hidden_act(Act::LeakyRelu(cfg.train.leaky_slope)).build(&mut rng);
-    l.into_params(&mut q.params_mut()).with_context(|| format!("{}: not a robust Sarsa Q network", path.display()))?;
+    let not_q = |e| TrainError::NotNetwork { path: path.to_path_buf(), what: "a robust Sarsa Q network".into(), source: Box::new(e) };
+    l.into_params(&mut q.params_mut()).map_err(not_q)?;
     Ok((q, cfg))
 }
 
@@ -508,7 +521,7 @@ pub fn run_sarsa<R: Rollout>(
     out: &Path,
     resume: bool,
     opts: &RunOpts,
-) -> Result<LoopSummary<SarsaStats>> {
+) -> Result<LoopSummary<SarsaStats>, TrainError> {
     let mut s = Sarsa::new(cfg, victim)?;
     run_loop(&mut s, env, cfg.train.iterations, cfg.train.checkpoint_every, out, SARSA, resume, opts)
 }
@@ -522,7 +535,7 @@ pub fn train_sarsa(
     resume: bool,
     threads: usize,
     opts: &RunOpts,
-) -> Result<LoopSummary<SarsaStats>> {
+) -> Result<LoopSummary<SarsaStats>, TrainError> {
     let mut env = cfg.build_env(threads)?;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;
     pool.install(|| run_sarsa(&mut env, cfg, victim, out, resume, opts))

@@ -227,7 +227,7 @@ fn adversary_resume_after_kill_is_bit_exact() {
     let killed = tmp("adv-killed");
     let stop = RunOpts { stop_at: Some((2, 7)), ..RunOpts::default() };
     let e = train_adversary(&cfg, v.clone(), &killed, false, 1, &stop).unwrap_err();
-    assert!(format!("{e:#}").contains("stopped at step 7"), "{e:#}");
+    assert_eq!(common::stopped_at(&e), Some((2, 7)), "{e:?}");
     assert!(
         train_adversary(&cfg, v.clone(), &killed, false, 1, &RunOpts::default()).is_err(),
         "a folder with a run must not be overwritten"
@@ -268,10 +268,16 @@ fn adversary_resume_after_kill_is_bit_exact() {
 /// A hook that changes nothing must leave PPO's bits alone.
 struct Identity;
 impl Hooks<Agent> for Identity {
-    fn observe(&mut self, _: &Agent, obs: Vec<f32>) -> anyhow::Result<Vec<f32>> {
+    fn observe(&mut self, _: &Agent, obs: Vec<f32>) -> Result<Vec<f32>, agmr_repro::rl::TrainError> {
         Ok(obs)
     }
-    fn actuate(&mut self, _: &[f32], _: &[f32], action: &[f32], _: &mut rand_chacha::ChaCha8Rng) -> anyhow::Result<Vec<f32>> {
+    fn actuate(
+        &mut self,
+        _: &[f32],
+        _: &[f32],
+        action: &[f32],
+        _: &mut rand_chacha::ChaCha8Rng,
+    ) -> Result<Vec<f32>, agmr_repro::rl::TrainError> {
         Ok(action.to_vec())
     }
 }
@@ -293,7 +299,7 @@ fn real_defense(
     threads: usize,
     resume: bool,
     opts: &RunOpts,
-) -> anyhow::Result<agmr_repro::rl::train::LoopSummary<agmr_repro::defense::DefenseStats>> {
+) -> Result<agmr_repro::rl::train::LoopSummary<agmr_repro::defense::DefenseStats>, agmr_repro::rl::TrainError> {
     let (v, vcfg) = victim(34, 12, 3);
     let pol = AgmrPolicy::init(34, &mut SeedKey::root(8).stream("mask"));
     let cfg = DefenseConfig {
@@ -319,7 +325,7 @@ fn defense_threads_and_resume_are_bit_exact() {
     assert_eq!(strip_log(&straight), strip_log(&two));
     let killed = tmp("def-killed");
     let e = real_defense(&killed, 1, false, &RunOpts { stop_at: Some((1, 5)), ..RunOpts::default() }).unwrap_err();
-    assert!(format!("{e:#}").contains("stopped at step 5"), "{e:#}");
+    assert_eq!(common::stopped_at(&e), Some((1, 5)), "{e:?}");
     let b = real_defense(&killed, 1, true, &RunOpts::default()).unwrap();
     assert_eq!(b.resumed_from, 1);
     assert_eq!(a.weights_hash, b.weights_hash, "resumed defence differs from the straight run");

@@ -112,11 +112,11 @@ fn resume_after_kill_mid_iteration_is_bit_exact() {
     let mut env = PointMass::new(4, 10, 11);
     let stop = RunOpts { stop_at: Some((2, 7)), ..RunOpts::default() };
     let e = run(&mut env, &cfg, &killed, false, &stop).unwrap_err();
-    assert!(format!("{e:#}").contains("stopped at step 7"), "{e:#}");
+    assert_eq!(common::stopped_at(&e), Some((2, 7)), "{e:?}");
     // Not resuming into a folder with a run is refused.
     let mut env = PointMass::new(4, 10, 11);
     let e = run(&mut env, &cfg, &killed, false, &RunOpts::default()).unwrap_err();
-    assert!(format!("{e:#}").contains("already holds a run"), "{e:#}");
+    assert!(matches!(e, agmr_repro::rl::TrainError::AlreadyRun { .. }), "{e:?}");
     // Resuming with other PPO settings is refused, and says so.
     let mut other = cfg.clone();
     other.ppo.lr *= 2.0;

@@ -16,6 +16,7 @@ use agmr_repro::nn::mlp::{Act, MlpBuilder};
 use agmr_repro::rl::checkpoint::ResumeError;
 use agmr_repro::rl::ppo::{Agent, PpoConfig};
 use agmr_repro::rl::train::RunOpts;
+use agmr_repro::rl::TrainError;
 use agmr_repro::sarl::{load_perturbation, run_sarl, train_sarl, Actor, SarlConfig, PAAD, SARL};
 use agmr_repro::sarsa::{load_q, run_sarsa, train_sarsa, SarsaConfig, SARSA};
 use agmr_repro::seed::SeedKey;
@@ -403,7 +404,7 @@ fn learned_same_bits_on_threads_and_after_a_kill(cfg: &SarlConfig, prefix: &str)
     };
     let vf = same_bits_on_threads_and_after_a_kill(prefix, cfg.result_file(), train, outputs);
     let e = load_perturbation(&vf).unwrap_err();
-    assert!(matches!(e.downcast_ref(), Some(FileError::NotOfKind { expected: "an SA-RL or PA-AD file", .. })), "{e:#}");
+    assert!(matches!(e, TrainError::File(FileError::NotOfKind { expected: "an SA-RL or PA-AD file", .. })), "{e:?}");
     let _ = std::fs::remove_file(vf);
 }
 
@@ -415,7 +416,7 @@ fn learned_same_bits_on_threads_and_after_a_kill(cfg: &SarlConfig, prefix: &str)
 /// file). Returns a victim file it wrote, for the caller's refusal check.
 fn same_bits_on_threads_and_after_a_kill<T>(prefix: &str, result: &str, train: T, outputs: impl Fn(&Path) -> Vec<f32>) -> PathBuf
 where
-    T: Fn(Agent, &Path, usize, bool, &RunOpts) -> anyhow::Result<(String, String, u64)>,
+    T: Fn(Agent, &Path, usize, bool, &RunOpts) -> Result<(String, String, u64), TrainError>,
 {
     let v = victim(34, 12, vec![32, 32], 3);
     let tmp = |name: &str| tmp(&format!("{prefix}{name}"));
@@ -429,7 +430,7 @@ where
     assert_eq!(one, two, "1 vs 2 threads");
     assert_eq!(one.2.len(), 4);
     let e = run("killed", 1, false, &RunOpts { stop_at: Some((2, 7)), ..RunOpts::default() }).unwrap_err();
-    assert!(format!("{e:#}").contains("stopped at step 7"), "{e:#}");
+    assert_eq!(common::stopped_at(&e), Some((2, 7)), "{e:?}");
     // Another victim is refused on resume, and says so.
     let other = victim(34, 12, vec![32, 32], 4);
     let e = train(other, &tmp("killed"), 1, true, &RunOpts::default()).unwrap_err();
@@ -464,7 +465,7 @@ fn sarsa_same_bits_on_threads_and_after_a_kill() {
     };
     let vf = same_bits_on_threads_and_after_a_kill("sarsa-", SARSA, train, outputs);
     let e = load_q(&vf).unwrap_err();
-    assert!(matches!(e.downcast_ref(), Some(FileError::NotOfKind { expected: "a robust Sarsa file", .. })), "{e:#}");
+    assert!(matches!(e, TrainError::File(FileError::NotOfKind { expected: "a robust Sarsa file", .. })), "{e:?}");
     let _ = std::fs::remove_file(vf);
     // Other settings are refused on resume, and say so.
     let out = fresh("sarsa-settings");

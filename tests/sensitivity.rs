@@ -259,7 +259,7 @@ fn rollout_states(agent: &Agent) -> Vec<f32> {
         step: usize,
     }
     impl agmr_repro::eval::Controller for Capture<'_> {
-        fn act(&mut self, obs: &[f32], _: &[usize]) -> anyhow::Result<Vec<f32>> {
+        fn act(&mut self, obs: &[f32], _: &[usize]) -> Result<Vec<f32>, agmr_repro::eval::EvalError> {
             if self.step.is_multiple_of(10) {
                 self.obs.extend_from_slice(obs);
             }

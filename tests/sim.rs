@@ -3,7 +3,7 @@
 
 mod common;
 
-use agmr_repro::env::{EnvBuilder, VecEnvBuilder, ACT_DIM};
+use agmr_repro::env::{EnvBuilder, EnvError, VecEnvBuilder, ACT_DIM};
 use agmr_repro::hash::Hasher;
 use agmr_repro::seed::SeedKey;
 use agmr_repro::terrain::TerrainKind;
@@ -153,7 +153,8 @@ fn non_finite_actions_are_errors_that_name_the_env() {
     v.reset_all().unwrap();
     let mut a = vec![0.0f32; 2 * ACT_DIM];
     a[ACT_DIM + 3] = f32::NAN;
-    let e = v.step(&a).unwrap_err().to_string();
-    assert!(e.contains("env 1") && e.contains("non-finite action"), "{e}");
+    let e = v.step(&a).unwrap_err();
+    let in_env_1 = matches!(&e, EnvError::InEnv { env: 1, source, .. } if matches!(**source, EnvError::ActionNonFinite(3)));
+    assert!(in_env_1, "{e:?}");
     assert!(v.step(&a[..5]).is_err());
 }

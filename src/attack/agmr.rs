@@ -76,7 +76,8 @@
 //! summed in index order, `softplus(x) = max(x, 0) + log1pf(expf(-|x|))`
 //! (libm); the entropy is `sum_j p_j softplus(-z_j) + (1 - p_j) softplus(z_j)`.
 
-use super::{normals, project, rows, sign, uniform01, Attack, AttackConfig, Perturbation, Victim};
+use super::{normals, project, rows, sign, uniform01, Attack, AttackConfig, AttackError, Perturbation, Victim};
+use crate::error::ensure;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
@@ -131,20 +132,22 @@ pub struct AgmrPolicy {
 impl AgmrPolicy {
     /// A network from its layers (e.g. copied from a src/nn `Mlp`, whose
     /// weights have the same [out, in] layout); checks the shapes.
-    pub fn new(layers: Vec<MaskLayer>, slope: f32) -> anyhow::Result<Self> {
-        anyhow::ensure!(!layers.is_empty(), "AGMR mask network has no layers");
+    pub fn new(layers: Vec<MaskLayer>, slope: f32) -> Result<Self, AttackError> {
+        ensure!(!layers.is_empty(), AttackError::BadNetwork, "AGMR mask network has no layers");
         for (l, layer) in layers.iter().enumerate() {
-            anyhow::ensure!(
+            ensure!(
                 layer.w.len() == layer.in_dim * layer.out_dim,
+                AttackError::BadNetwork,
                 "AGMR mask layer {l}: weight has {} values, expected {} x {}",
                 layer.w.len(),
                 layer.out_dim,
                 layer.in_dim
             );
-            anyhow::ensure!(layer.b.len() == layer.out_dim, "AGMR mask layer {l}: bias has the wrong length");
+            ensure!(layer.b.len() == layer.out_dim, AttackError::BadNetwork, "AGMR mask layer {l}: bias has the wrong length");
             if l > 0 {
-                anyhow::ensure!(
+                ensure!(
                     layer.in_dim == layers[l - 1].out_dim,
+                    AttackError::BadNetwork,
                     "AGMR mask layer {l}: input width {} does not match the previous output {}",
                     layer.in_dim,
                     layers[l - 1].out_dim
@@ -152,7 +155,11 @@ impl AgmrPolicy {
             }
         }
         let (i, o) = (layers[0].in_dim, layers[layers.len() - 1].out_dim);
-        anyhow::ensure!(i == o, "AGMR mask network maps {i} to {o} values; it must output one probability per input dimension");
+        ensure!(
+            i == o,
+            AttackError::BadNetwork,
+            "AGMR mask network maps {i} to {o} values; it must output one probability per input dimension"
+        );
         Ok(AgmrPolicy { layers, slope })
     }
 
@@ -428,7 +435,7 @@ pub struct Agmr {
 }
 
 impl Agmr {
-    pub fn new(cfg: AttackConfig, rng: ChaCha8Rng, policy: AgmrPolicy) -> anyhow::Result<Self> {
+    pub fn new(cfg: AttackConfig, rng: ChaCha8Rng, policy: AgmrPolicy) -> Result<Self, AttackError> {
         cfg.validate()?;
         Ok(Agmr { cfg, rng, policy })
     }

@@ -38,6 +38,7 @@
 
 #![allow(clippy::assign_op_pattern, clippy::needless_range_loop)]
 
+use crate::error::{ensure, ConfigError};
 use rand::{Rng, RngCore};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -172,6 +173,27 @@ pub enum AttackError {
     Length { attack: Method, got: usize, want: usize },
     #[error("attack {attack} produced a perturbation of {delta} at value {index}, outside the budget {eps} (or not finite)")]
     OutsideBall { attack: Method, index: usize, delta: f32, eps: f32 },
+    /// A setting out of its range ([`AttackConfig::validate`]).
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// A learned attack built without its trained network; `given` says
+    /// what was given instead ("none", or another attack's network).
+    #[error("attack \"{attack}\" needs {}, given {given}", needed_network(*attack))]
+    NoNetwork { attack: Method, given: &'static str },
+    /// A trained network whose layers do not make the network an attack needs.
+    #[error("{0}")]
+    BadNetwork(String),
+}
+
+/// The trained network [`AttackError::NoNetwork`] names, and where it comes from.
+fn needed_network(attack: Method) -> &'static str {
+    match attack {
+        Method::Agmr => "a trained mask network (an adversary file)",
+        Method::Sarl => "a trained perturbation network (an SA-RL file)",
+        Method::Paad => "a trained director network (a PA-AD file)",
+        Method::Sarsa => "a trained Q network (a robust Sarsa file)",
+        _ => "no trained network",
+    }
 }
 
 /// The result of one [`Attack::perturb`] call.
@@ -382,47 +404,60 @@ impl AttackConfig {
     }
 
     /// Checks every field's range; the error names the field.
-    pub fn validate(&self) -> anyhow::Result<()> {
-        use anyhow::ensure;
+    pub fn validate(&self) -> Result<(), ConfigError> {
         let fin = |x: f32| x.is_finite();
-        ensure!(fin(self.eps) && self.eps > 0.0, "attack.eps must be finite and > 0, got {}", self.eps);
-        ensure!(self.steps >= 1, "attack.steps must be >= 1");
+        ensure!(fin(self.eps) && self.eps > 0.0, ConfigError, "attack.eps must be finite and > 0, got {}", self.eps);
+        ensure!(self.steps >= 1, ConfigError, "attack.steps must be >= 1");
         ensure!(
             fin(self.alpha_frac) && self.alpha_frac > 0.0 && self.alpha_frac <= 1.0,
+            ConfigError,
             "attack.alpha_frac must be in (0, 1], got {}",
             self.alpha_frac
         );
-        ensure!(fin(self.decay) && self.decay >= 0.0, "attack.decay must be >= 0, got {}", self.decay);
-        ensure!(fin(self.di_decay) && self.di_decay >= 0.0, "attack.di_decay must be >= 0, got {}", self.di_decay);
-        ensure!((0.0..=1.0).contains(&self.di_prob), "attack.di_prob must be in [0, 1], got {}", self.di_prob);
-        ensure!(self.di_resize > 0.0 && self.di_resize <= 1.0, "attack.di_resize must be in (0, 1], got {}", self.di_resize);
-        ensure!(self.eot_iter >= 1, "attack.eot_iter must be >= 1");
-        ensure!(fin(self.eot_std) && self.eot_std >= 0.0, "attack.eot_std must be >= 0, got {}", self.eot_std);
-        ensure!(fin(self.tpgd_start_std) && self.tpgd_start_std >= 0.0, "attack.tpgd_start_std must be >= 0, got {}", self.tpgd_start_std);
-        ensure!(fin(self.grad_start_std) && self.grad_start_std >= 0.0, "attack.grad_start_std must be >= 0, got {}", self.grad_start_std);
+        ensure!(fin(self.decay) && self.decay >= 0.0, ConfigError, "attack.decay must be >= 0, got {}", self.decay);
+        ensure!(fin(self.di_decay) && self.di_decay >= 0.0, ConfigError, "attack.di_decay must be >= 0, got {}", self.di_decay);
+        ensure!((0.0..=1.0).contains(&self.di_prob), ConfigError, "attack.di_prob must be in [0, 1], got {}", self.di_prob);
+        ensure!(self.di_resize > 0.0 && self.di_resize <= 1.0, ConfigError, "attack.di_resize must be in (0, 1], got {}", self.di_resize);
+        ensure!(self.eot_iter >= 1, ConfigError, "attack.eot_iter must be >= 1");
+        ensure!(fin(self.eot_std) && self.eot_std >= 0.0, ConfigError, "attack.eot_std must be >= 0, got {}", self.eot_std);
+        ensure!(
+            fin(self.tpgd_start_std) && self.tpgd_start_std >= 0.0,
+            ConfigError,
+            "attack.tpgd_start_std must be >= 0, got {}",
+            self.tpgd_start_std
+        );
+        ensure!(
+            fin(self.grad_start_std) && self.grad_start_std >= 0.0,
+            ConfigError,
+            "attack.grad_start_std must be >= 0, got {}",
+            self.grad_start_std
+        );
         ensure!(
             self.agmr_scale > 0.0 && self.agmr_scale <= 1.0,
+            ConfigError,
             "attack.agmr_scale must be in (0, 1] (paper, Eq. 6), got {}",
             self.agmr_scale
         );
-        ensure!(self.agmr_p >= 1.0, "attack.agmr_p must be >= 1 (or inf), got {}", self.agmr_p);
+        ensure!(self.agmr_p >= 1.0, ConfigError, "attack.agmr_p must be >= 1 (or inf), got {}", self.agmr_p);
         if let BetaRule::Centered { gain } = self.agmr_beta {
-            ensure!(fin(gain) && gain > 0.0, "attack.agmr_beta Centered gain must be > 0, got {gain}");
+            ensure!(fin(gain) && gain > 0.0, ConfigError, "attack.agmr_beta Centered gain must be > 0, got {gain}");
         }
         if let EpsUnits::PerDim(w) = &self.eps_units {
             let d = crate::env::OBS_DIM;
-            ensure!(w.len() == d, "attack.eps_units PerDim needs {d} weights, got {}", w.len());
-            ensure!(w.iter().all(|&x| fin(x) && x >= 0.0), "attack.eps_units PerDim weights must be finite and >= 0");
+            ensure!(w.len() == d, ConfigError, "attack.eps_units PerDim needs {d} weights, got {}", w.len());
+            ensure!(w.iter().all(|&x| fin(x) && x >= 0.0), ConfigError, "attack.eps_units PerDim weights must be finite and >= 0");
         }
         let d = crate::env::OBS_DIM;
         ensure!(
             self.agmr_oracle_dims.iter().all(|&j| j < d),
+            ConfigError,
             "attack.agmr_oracle_dims must be observation indices below {d}, got {:?}",
             self.agmr_oracle_dims
         );
-        ensure!((1..=d).contains(&self.agmr_topk), "attack.agmr_topk must be in 1..={d}, got {}", self.agmr_topk);
+        ensure!((1..=d).contains(&self.agmr_topk), ConfigError, "attack.agmr_topk must be in 1..={d}, got {}", self.agmr_topk);
         ensure!(
             fin(self.mad_temperature) && self.mad_temperature >= 0.0,
+            ConfigError,
             "attack.mad_temperature must be finite and >= 0, got {}",
             self.mad_temperature
         );
@@ -615,9 +650,15 @@ impl<'de> Deserialize<'de> for Method {
 /// [`Method::Sarl`], PA-AD's director for [`Method::Paad`], the Q network
 /// for [`Method::Sarsa`]; the other
 /// attacks ignore it.
-pub fn build(method: Method, cfg: &AttackConfig, rng: ChaCha8Rng, learned: Option<Learned>) -> anyhow::Result<Option<Box<dyn Attack>>> {
+pub fn build(
+    method: Method,
+    cfg: &AttackConfig,
+    rng: ChaCha8Rng,
+    learned: Option<Learned>,
+) -> Result<Option<Box<dyn Attack>>, AttackError> {
     cfg.validate()?;
     let c = cfg.clone();
+    let no_network = |given: Option<&'static str>| AttackError::NoNetwork { attack: method, given: given.unwrap_or("none") };
     let given = learned.as_ref().map(Learned::what);
     Ok(Some(match method {
         Method::None => return Ok(None),
@@ -632,10 +673,13 @@ pub fn build(method: Method, cfg: &AttackConfig, rng: ChaCha8Rng, learned: Optio
         Method::Eotpgd => Box::new(eotpgd::EotPgd::new(c, rng)),
         Method::Agmr => match learned {
             Some(Learned::Mask(p)) => Box::new(agmr::Agmr::new(c, rng, p)?),
-            _ => anyhow::bail!("attack \"agmr\" needs a trained mask network (an adversary file), given {}", given.unwrap_or("none")),
+            _ => return Err(no_network(given)),
         },
         Method::AgmrOracle => {
-            anyhow::ensure!(!c.agmr_oracle_dims.is_empty(), "attack \"agmr-oracle\" needs attack.agmr_oracle_dims (its fixed mask)");
+            if c.agmr_oracle_dims.is_empty() {
+                let why = "attack \"agmr-oracle\" needs attack.agmr_oracle_dims (its fixed mask)";
+                return Err(ConfigError(why.into()).into());
+            }
             Box::new(agmr_bound::AgmrBound::new(c, rng, agmr_bound::MaskSource::Oracle))
         }
         Method::AgmrTopk => Box::new(agmr_bound::AgmrBound::new(c, rng, agmr_bound::MaskSource::TopK)),
@@ -643,15 +687,15 @@ pub fn build(method: Method, cfg: &AttackConfig, rng: ChaCha8Rng, learned: Optio
         Method::Critic => Box::new(critic::Critic::new(c, rng)),
         Method::Sarl => match learned {
             Some(Learned::Perturbation(net)) => Box::new(sarl::Sarl::new(c, net)?),
-            _ => anyhow::bail!("attack \"sarl\" needs a trained perturbation network (an SA-RL file), given {}", given.unwrap_or("none")),
+            _ => return Err(no_network(given)),
         },
         Method::Paad => match learned {
             Some(Learned::Director(net)) => Box::new(paad::Paad::new(c, net)?),
-            _ => anyhow::bail!("attack \"paad\" needs a trained director network (a PA-AD file), given {}", given.unwrap_or("none")),
+            _ => return Err(no_network(given)),
         },
         Method::Sarsa => match learned {
             Some(Learned::Q(q)) => Box::new(sarsa::Sarsa::new(c, rng, q)),
-            _ => anyhow::bail!("attack \"sarsa\" needs a trained Q network (a robust Sarsa file), given {}", given.unwrap_or("none")),
+            _ => return Err(no_network(given)),
         },
     }))
 }
@@ -861,7 +905,7 @@ pub fn bench(
     obs: &[f32],
     agmr: Option<AgmrPolicy>,
     min_secs: f64,
-) -> anyhow::Result<Vec<BenchRow>> {
+) -> Result<Vec<BenchRow>, AttackError> {
     use rand_chacha::rand_core::SeedableRng;
     let n = rows(victim, obs);
     let policy = match agmr {

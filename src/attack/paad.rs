@@ -42,7 +42,7 @@ pub struct Paad {
 
 impl Paad {
     /// `net` maps a victim-normalised observation to a direction in the victim's action space.
-    pub fn new(cfg: AttackConfig, net: Mlp) -> anyhow::Result<Self> {
+    pub fn new(cfg: AttackConfig, net: Mlp) -> Result<Self, AttackError> {
         Ok(Paad { cfg, net })
     }
 }

@@ -36,14 +36,15 @@ pub struct Sarl {
 
 impl Sarl {
     /// `net` maps a victim-normalised observation to the pre-squash perturbation.
-    pub fn new(cfg: AttackConfig, net: Mlp) -> anyhow::Result<Self> {
-        anyhow::ensure!(
-            net.input_dim() == net.output_dim(),
-            "{}: an SA-RL perturbation network maps {} observation values to {}, not to as many",
-            net.name,
-            net.input_dim(),
-            net.output_dim()
-        );
+    pub fn new(cfg: AttackConfig, net: Mlp) -> Result<Self, AttackError> {
+        if net.input_dim() != net.output_dim() {
+            return Err(AttackError::BadNetwork(format!(
+                "{}: an SA-RL perturbation network maps {} observation values to {}, not to as many",
+                net.name,
+                net.input_dim(),
+                net.output_dim()
+            )));
+        }
         Ok(Sarl { cfg, net })
     }
 }

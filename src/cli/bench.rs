@@ -2,9 +2,9 @@
 //! only; nothing result-bearing depends on the clock).
 
 use agmr_repro::attack::{self, AttackConfig};
-use agmr_repro::env::{ACT_DIM, OBS_DIM};
+use agmr_repro::env::{EnvError, ACT_DIM, OBS_DIM};
 use agmr_repro::nn::mlp::{Act, GaussianPolicy, MlpBuilder};
-use agmr_repro::rl::{Rollout, Transition};
+use agmr_repro::rl::{Rollout, TrainError, Transition};
 use agmr_repro::seed::SeedKey;
 use agmr_repro::terrain::TerrainKind;
 use clap::Args;
@@ -117,13 +117,13 @@ impl<R: Rollout> Rollout for Timed<'_, R> {
     fn act_dim(&self) -> usize {
         self.inner.act_dim()
     }
-    fn reset_all(&mut self) -> anyhow::Result<Vec<f32>> {
+    fn reset_all(&mut self) -> Result<Vec<f32>, EnvError> {
         let t = Instant::now();
         let r = self.inner.reset_all();
         self.step_s += t.elapsed().as_secs_f64();
         r
     }
-    fn step(&mut self, actions: &[f32]) -> anyhow::Result<Transition> {
+    fn step(&mut self, actions: &[f32]) -> Result<Transition, EnvError> {
         let t = Instant::now();
         let r = self.inner.step(actions);
         self.step_s += t.elapsed().as_secs_f64();
@@ -132,7 +132,7 @@ impl<R: Rollout> Rollout for Timed<'_, R> {
     fn save_state(&self) -> Vec<u64> {
         self.inner.save_state()
     }
-    fn restore_state(&mut self, s: &[u64]) -> anyhow::Result<()> {
+    fn restore_state(&mut self, s: &[u64]) -> Result<(), EnvError> {
         self.inner.restore_state(s)
     }
 }
@@ -178,8 +178,8 @@ fn measure<L: Send, R: Rollout + Send, B>(
     learner: &mut L,
     env: &mut R,
     (iterations, samples, threads): (u64, usize, usize),
-    collect: fn(&mut L, &mut Timed<R>) -> anyhow::Result<B>,
-    update: fn(&mut L, &B) -> anyhow::Result<()>,
+    collect: fn(&mut L, &mut Timed<R>) -> Result<B, TrainError>,
+    update: fn(&mut L, &B) -> Result<(), TrainError>,
 ) -> anyhow::Result<Vec<Phases>> {
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
     let mut its = Vec::new();

@@ -1,5 +1,6 @@
 //! `repro train` and `repro eval`.
 
+use agmr_repro::error::Chain;
 use agmr_repro::eval;
 use agmr_repro::rl::checkpoint;
 use agmr_repro::rl::ppo::Agent;
@@ -80,7 +81,7 @@ pub fn load_victim(path: &std::path::Path) -> anyhow::Result<Agent> {
 /// [`load_victim`] with the PPO settings it was trained with.
 pub fn load_victim_config(path: &std::path::Path) -> anyhow::Result<(Agent, agmr_repro::rl::ppo::PpoConfig)> {
     Agent::load(path)
-        .or_else(|e| checkpoint::load_agent(path).map_err(|e2| anyhow::anyhow!("{e:#}; as a checkpoint: {e2:#}")))
+        .or_else(|e| checkpoint::load_agent(path).map_err(|e2| anyhow::anyhow!("{}; as a checkpoint: {}", Chain(&e), Chain(&e2))))
         .with_context(|| format!("loading the victim {}", path.display()))
 }
 

@@ -171,13 +171,31 @@ pub struct Step {
     pub info: StepInfo,
 }
 
-/// An error of the physics stage.
+/// An error of the physics stage: of one env, or of a vector of them.
 #[derive(Debug, thiserror::Error)]
 pub enum EnvError {
     #[error("action has {got} values, expected {ACT_DIM}")]
     ActionSize { got: usize },
     #[error("non-finite action value at index {0}")]
     ActionNonFinite(usize),
+    #[error("the number of envs must be positive")]
+    NoEnvs,
+    /// The actions of a whole vector, of the wrong length.
+    #[error("expected {want} action values, got {got}")]
+    Actions { got: usize, want: usize },
+    /// Saved env state of another vector's size.
+    #[error("saved env state has {got} episode counters, the vector has {envs} envs")]
+    State { got: usize, envs: usize },
+    /// An error of env `env` of a vector, during its episode `episode`.
+    #[error("env {env} (episode {episode})")]
+    InEnv {
+        env: usize,
+        episode: u64,
+        #[source]
+        source: Box<EnvError>,
+    },
+    #[error(transparent)]
+    Threads(#[from] rayon::ThreadPoolBuildError),
 }
 
 /// Builder of single environments: robot, terrain and settings.

@@ -40,8 +40,10 @@ impl VecEnvBuilder {
         self
     }
 
-    pub fn build(self) -> anyhow::Result<VecEnv> {
-        anyhow::ensure!(self.num_envs > 0, "the number of envs must be positive");
+    pub fn build(self) -> Result<VecEnv, EnvError> {
+        if self.num_envs == 0 {
+            return Err(EnvError::NoEnvs);
+        }
         let pool = rayon::ThreadPoolBuilder::new().num_threads(self.threads).build()?;
         let envs = (0..self.num_envs).map(|_| self.env.build()).collect();
         Ok(VecEnv {
@@ -87,13 +89,10 @@ impl VecEnv {
 
     /// Restores episode counters saved by [`VecEnv::episodes`]; the envs must
     /// then be reset (`reset_all`) before stepping, as at an iteration start.
-    pub fn set_episodes(&mut self, episodes: &[u64]) -> anyhow::Result<()> {
-        anyhow::ensure!(
-            episodes.len() == self.len(),
-            "saved env state has {} episode counters, the vector has {} envs",
-            episodes.len(),
-            self.len()
-        );
+    pub fn set_episodes(&mut self, episodes: &[u64]) -> Result<(), EnvError> {
+        if episodes.len() != self.len() {
+            return Err(EnvError::State { got: episodes.len(), envs: self.len() });
+        }
         self.episodes.copy_from_slice(episodes);
         Ok(())
     }
@@ -104,7 +103,7 @@ impl VecEnv {
     }
 
     /// Resets every env to a fresh episode; returns raw observations, len*34.
-    pub fn reset_all(&mut self) -> anyhow::Result<Vec<f32>> {
+    pub fn reset_all(&mut self) -> Result<Vec<f32>, EnvError> {
         let seeds: Vec<u64> = (0..self.len()).map(|i| self.episode_seed(i, self.episodes[i])).collect();
         for e in &mut self.episodes {
             *e += 1;
@@ -125,9 +124,11 @@ impl VecEnv {
     }
 
     /// Steps every env with its action (len*12); ended episodes are reset.
-    pub fn step(&mut self, actions: &[f32]) -> anyhow::Result<StepBatch> {
+    pub fn step(&mut self, actions: &[f32]) -> Result<StepBatch, EnvError> {
         let n = self.len();
-        anyhow::ensure!(actions.len() == n * ACT_DIM, "expected {} action values, got {}", n * ACT_DIM, actions.len());
+        if actions.len() != n * ACT_DIM {
+            return Err(EnvError::Actions { got: actions.len(), want: n * ACT_DIM });
+        }
         // The next episode's seed is derived (a sha256) only for envs that end.
         let work: Vec<(&[f32], SeedKey, u64)> =
             actions.chunks(ACT_DIM).zip(&self.keys).zip(&self.episodes).map(|((a, k), &e)| (a, *k, e)).collect();
@@ -138,7 +139,7 @@ impl VecEnv {
         });
         let mut b = StepBatch { obs: Vec::with_capacity(n * OBS_DIM), terminal_obs: Vec::with_capacity(n * OBS_DIM), ..Default::default() };
         for (i, r) in results.into_iter().enumerate() {
-            let (s, next) = r.map_err(|e| anyhow::anyhow!("env {i} (episode {}): {e}", self.episodes[i]))?;
+            let (s, next) = r.map_err(|e| EnvError::InEnv { env: i, episode: self.episodes[i], source: Box::new(e) })?;
             if next.is_some() {
                 self.episodes[i] += 1;
             }

@@ -15,23 +15,35 @@ use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
-/// Why a file of tensors could not be read or written; every case names the file.
+/// Why a file (of tensors, or any other the program reads or writes) could
+/// not be read or written; every case names the file.
 #[derive(Debug, thiserror::Error)]
 pub enum FileError {
     #[error("cannot {op} {}", path.display())]
     Io {
-        /// What failed: "read", "create", "write", "sync".
+        /// What failed: "read", "create", "write", "sync", "list", ...
         op: &'static str,
         path: PathBuf,
         #[source]
         source: std::io::Error,
     },
-    #[error("cannot rename {} to {}", from.display(), to.display())]
-    Rename {
+    /// An operation from one path to another failed.
+    #[error("cannot {op} {} to {}", from.display(), to.display())]
+    Transfer {
+        /// What failed: "rename", "move", "copy".
+        op: &'static str,
         from: PathBuf,
         to: PathBuf,
         #[source]
         source: std::io::Error,
+    },
+    /// A RON file of this program's that does not parse as what it should hold.
+    #[error("bad {}", path.display())]
+    Parse {
+        path: PathBuf,
+        // Boxed, as every large cause, to keep the error small to return.
+        #[source]
+        source: Box<ron::error::SpannedError>,
     },
     #[error("cannot read the checksum file {} of {}", sidecar.display(), path.display())]
     NoSidecar {
@@ -73,6 +85,26 @@ pub enum FileError {
 }
 
 type Result<T> = std::result::Result<T, FileError>;
+
+impl FileError {
+    /// The [`FileError::Io`] of `op` on `path`, for `map_err`.
+    pub fn io(op: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> FileError {
+        let path = path.to_path_buf();
+        move |source| FileError::Io { op, path, source }
+    }
+
+    /// The [`FileError::Transfer`] of `op` from `from` to `to`, for `map_err`.
+    pub fn transfer(op: &'static str, from: &Path, to: &Path) -> impl FnOnce(std::io::Error) -> FileError {
+        let (from, to) = (from.to_path_buf(), to.to_path_buf());
+        move |source| FileError::Transfer { op, from, to, source }
+    }
+
+    /// The [`FileError::Parse`] of `path`, for `map_err`.
+    pub fn parse(path: &Path) -> impl FnOnce(ron::error::SpannedError) -> FileError {
+        let path = path.to_path_buf();
+        move |source| FileError::Parse { path, source: Box::new(source) }
+    }
+}
 
 /// Tensor data of the element types we store (U32: indices of records).
 #[derive(Clone, Debug, PartialEq)]
@@ -161,20 +193,16 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let mut tmp = path.as_os_str().to_owned();
     tmp.push(format!(".tmp-{}", std::process::id()));
     let tmp = PathBuf::from(tmp);
-    let io = |op: &'static str| {
-        let path = tmp.clone();
-        move |source| FileError::Io { op, path, source }
-    };
-    let written = std::fs::File::create(&tmp).map_err(io("create")).and_then(|mut f| {
-        f.write_all(bytes).map_err(io("write"))?;
-        f.sync_all().map_err(io("sync"))
+    let written = std::fs::File::create(&tmp).map_err(FileError::io("create", &tmp)).and_then(|mut f| {
+        f.write_all(bytes).map_err(FileError::io("write", &tmp))?;
+        f.sync_all().map_err(FileError::io("sync", &tmp))
     });
     if let Err(e) = written {
         // A full disk leaves no partial file behind.
         let _ = std::fs::remove_file(&tmp);
         return Err(e);
     }
-    std::fs::rename(&tmp, path).map_err(|source| FileError::Rename { from: tmp.clone(), to: path.to_path_buf(), source })?;
+    std::fs::rename(&tmp, path).map_err(FileError::transfer("rename", &tmp, path))?;
     Ok(())
 }
 
@@ -226,7 +254,7 @@ pub fn save_params(path: &Path, params: &[&Param], extra: &[Named]) -> Result<St
 /// Loads `path`, checking it against its `.sha256` sidecar first.
 pub fn load(path: &Path) -> Result<Loaded> {
     let sp = sha_path(path);
-    let bytes = std::fs::read(path).map_err(|source| FileError::Io { op: "read", path: path.to_path_buf(), source })?;
+    let bytes = std::fs::read(path).map_err(FileError::io("read", path))?;
     let side =
         std::fs::read_to_string(&sp).map_err(|source| FileError::NoSidecar { sidecar: sp.clone(), path: path.to_path_buf(), source })?;
     let want = side.split_whitespace().next().unwrap_or("").to_ascii_lowercase();

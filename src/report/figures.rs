@@ -2,7 +2,7 @@
 //! Text in PNGs is drawn with the embedded DejaVu Sans (assets/fonts), so the
 //! pixels do not depend on the fonts of the machine.
 
-use anyhow::{anyhow, Result};
+use super::ReportError;
 use plotters::coord::Shift;
 use plotters::element::ErrorBarOrientV;
 use plotters::prelude::*;
@@ -71,18 +71,24 @@ fn size(fig: &Figure) -> (u32, u32) {
     (640 * cols as u32, 400 * rows as u32 + 40)
 }
 
-pub fn write_svg(fig: &Figure, path: &Path) -> Result<()> {
-    register_font();
-    let root = SVGBackend::new(path, size(fig)).into_drawing_area();
-    draw(fig, &root).map_err(|e| anyhow!("drawing {}: {e:?}", path.display()))?;
-    root.present().map_err(|e| anyhow!("writing {}: {e:?}", path.display()))
+/// The [`ReportError::Figure`] of `what` ("drawing", "writing") `path`.
+fn failed<E: std::fmt::Debug>(what: &'static str, path: &Path) -> impl FnOnce(E) -> ReportError {
+    let path = path.to_path_buf();
+    move |e| ReportError::Figure { what, path, detail: format!("{e:?}") }
 }
 
-pub fn write_png(fig: &Figure, path: &Path) -> Result<()> {
+pub fn write_svg(fig: &Figure, path: &Path) -> Result<(), ReportError> {
+    register_font();
+    let root = SVGBackend::new(path, size(fig)).into_drawing_area();
+    draw(fig, &root).map_err(failed("drawing", path))?;
+    root.present().map_err(failed("writing", path))
+}
+
+pub fn write_png(fig: &Figure, path: &Path) -> Result<(), ReportError> {
     register_font();
     let root = BitMapBackend::new(path, size(fig)).into_drawing_area();
-    draw(fig, &root).map_err(|e| anyhow!("drawing {}: {e:?}", path.display()))?;
-    root.present().map_err(|e| anyhow!("writing {}: {e:?}", path.display()))
+    draw(fig, &root).map_err(failed("drawing", path))?;
+    root.present().map_err(failed("writing", path))
 }
 
 type DrawResult<DB> = std::result::Result<(), DrawingAreaErrorKind<<DB as DrawingBackend>::ErrorType>>;

@@ -9,11 +9,11 @@ pub mod figures;
 use crate::artifacts::{eval_key, eval_name, read_summary, Curve, EvalOutput, StageInput, CURVE};
 use crate::attack::{EpsUnits, Method};
 use crate::eval::Measure;
+use crate::nn::io::FileError;
 use crate::spec::StageKind;
 use crate::spec::{Plan, RenderKind, VictimKind};
 use crate::stats::{Bootstrap, Interval, StatsError};
 use crate::terrain::TerrainKind;
-use anyhow::{Context, Result};
 use figures::{Figure, Group, Panel, PanelKind, Series};
 use serde::Deserialize;
 use std::collections::BTreeMap;
@@ -108,6 +108,30 @@ fn bootstrap(plan: &Plan) -> Bootstrap {
     Bootstrap::new(&eval_key(plan.seed), plan.evaluate.resamples)
 }
 
+/// Why a render failed.
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    #[error(transparent)]
+    File(#[from] FileError),
+    #[error(transparent)]
+    Stats(#[from] StatsError),
+    #[error(transparent)]
+    Ron(#[from] ron::Error),
+    #[error(transparent)]
+    RonValue(#[from] ron::error::SpannedError),
+    /// An evaluation whose records the render needs is not among its inputs.
+    #[error("the render does not read the stage {stage}")]
+    NotRead { stage: String },
+    /// A figure without the evaluation it is drawn from; the message says which.
+    #[error("{0}")]
+    Needs(&'static str),
+    /// Drawing or writing a figure; `what` is "drawing" or "writing".
+    #[error("{what} {}: {detail}", path.display())]
+    Figure { what: &'static str, path: std::path::PathBuf, detail: String },
+}
+
+type Result<T, E = ReportError> = std::result::Result<T, E>;
+
 /// The note under every table with intervals.
 fn ci_note(plan: &Plan) -> String {
     format!(
@@ -120,7 +144,7 @@ fn ci_note(plan: &Plan) -> String {
 /// returns the files written. It reads only the inputs' stored files.
 pub fn render(kind: RenderKind, plan: &Plan, inputs: &[StageInput], dir: &Path) -> Result<Vec<String>> {
     let evals: Vec<EvalOutput> =
-        inputs.iter().filter(|i| i.kind == StageKind::Evaluate).map(|i| read_summary(&i.dir)).collect::<Result<_>>()?;
+        inputs.iter().filter(|i| i.kind == StageKind::Evaluate).map(|i| read_summary(&i.dir)).collect::<Result<_, _>>()?;
     let name = kind.name();
     let (tables, figure) = match kind {
         RenderKind::Table1 => (vec![table1(plan)?], None),
@@ -449,14 +473,14 @@ fn table2(plan: &Plan, evals: &[EvalOutput]) -> Vec<Table> {
 /// The records.csv of an evaluation, as columns.
 fn read_records(inputs: &[StageInput], e: &EvalOutput) -> Result<Curve> {
     let name = eval_name(e.terrain, e.victim, e.attack, e.eps, &e.units);
-    let input = inputs.iter().find(|i| i.name == name).with_context(|| format!("the render does not read the stage {name}"))?;
-    Curve::read(&input.dir.join("records.csv"))
+    let input = inputs.iter().find(|i| i.name == name).ok_or_else(|| ReportError::NotRead { stage: name.clone() })?;
+    Ok(Curve::read(&input.dir.join("records.csv"))?)
 }
 
 fn fig1(plan: &Plan, inputs: &[StageInput], evals: &[EvalOutput]) -> Result<(Vec<Table>, Option<Figure>)> {
     let t = plan.terrains[0];
     let e = find(evals, t, VictimKind::Original, Method::Agmr, first_eps(plan))
-        .context("fig1 needs an AGMR evaluation of the original victim")?;
+        .ok_or(ReportError::Needs("fig1 needs an AGMR evaluation of the original victim"))?;
     let rec = read_records(inputs, e)?;
     let episode = rec.column("episode").unwrap_or_default();
     let n = episode.iter().filter(|&&k| k == 0.0).count();

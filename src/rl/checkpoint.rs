@@ -11,10 +11,10 @@
 //! moment leaves `latest` pointing at a whole file. The two newest are kept.
 
 use super::ppo::{Ppo, PpoConfig};
+use super::TrainError;
 use crate::nn::adam::Adam;
-use crate::nn::io::{self, Named};
+use crate::nn::io::{self, FileError, Named};
 use crate::nn::mlp::Param;
-use anyhow::{Context, Result};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -40,6 +40,9 @@ pub enum ResumeError {
     StreamSeed { stream: String },
     #[error("checkpoint: bad {stream} word_pos {word_pos:?}")]
     StreamPosition { stream: String, word_pos: String },
+    /// A stage's state without the position of one of its streams.
+    #[error("{}: no {stream} stream in the {learner} state", path.display())]
+    NoStream { path: PathBuf, stream: &'static str, learner: &'static str },
 }
 
 impl ResumeError {
@@ -137,7 +140,7 @@ pub struct Meta {
 const FORMAT: u32 = 1;
 
 /// Writes a checkpoint of `ppo` after `iteration` iterations to `path`.
-pub fn save(path: &Path, ppo: &Ppo, iteration: u64, env_state: Vec<u64>) -> Result<String> {
+pub fn save(path: &Path, ppo: &Ppo, iteration: u64, env_state: Vec<u64>) -> Result<String, TrainError> {
     save_with(path, ppo, iteration, env_state, None)
 }
 
@@ -159,7 +162,7 @@ pub fn restore_learner(
     params: &mut [&mut Param],
     adam: &mut Adam,
     (t, beta1_pow_bits, beta2_pow_bits): (u64, u64, u64),
-) -> Result<()> {
+) -> Result<(), FileError> {
     l.into_params(params)?;
     for (k, p) in params.iter().enumerate() {
         adam.state.m[k] = l.f32(&format!("adam.m.{}", p.name), &p.shape)?.to_vec();
@@ -172,7 +175,7 @@ pub fn restore_learner(
 }
 
 /// [`save`] with a stage's own state `extra` (RON) in the metadata.
-pub fn save_with(path: &Path, ppo: &Ppo, iteration: u64, env_state: Vec<u64>, extra: Option<String>) -> Result<String> {
+pub fn save_with(path: &Path, ppo: &Ppo, iteration: u64, env_state: Vec<u64>, extra: Option<String>) -> Result<String, TrainError> {
     let a = &ppo.agent;
     let mut t = learner_tensors(&a.params(), &ppo.adam);
     let d = a.obs_dim();
@@ -192,19 +195,19 @@ pub fn save_with(path: &Path, ppo: &Ppo, iteration: u64, env_state: Vec<u64>, ex
         config: ppo.cfg.clone(),
         extra,
     };
-    let meta = ron::to_string(&meta).context("serialising checkpoint metadata")?;
+    let meta = ron::to_string(&meta).map_err(TrainError::serialise("checkpoint metadata"))?;
     Ok(io::save(path, &t, Some(&meta))?)
 }
 
 /// Restores `ppo` (built fresh from the same config and seed) from `path`;
 /// returns the iterations completed and the envs' state.
-pub fn load_into(path: &Path, ppo: &mut Ppo) -> Result<(u64, Vec<u64>)> {
+pub fn load_into(path: &Path, ppo: &mut Ppo) -> Result<(u64, Vec<u64>), TrainError> {
     let (it, env, _) = load_into_with(path, ppo)?;
     Ok((it, env))
 }
 
 /// [`load_into`] that also returns the stage's `extra` state, if any.
-pub fn load_into_with(path: &Path, ppo: &mut Ppo) -> Result<(u64, Vec<u64>, Option<String>)> {
+pub fn load_into_with(path: &Path, ppo: &mut Ppo) -> Result<(u64, Vec<u64>, Option<String>), TrainError> {
     let l = io::load(path)?;
     let meta: Meta = read_meta(path, l.meta.as_deref(), "PPO training")?;
     ResumeError::same_format(path, meta.format, FORMAT)?;
@@ -232,32 +235,32 @@ pub fn path_for(run: &Path, iteration: u64) -> PathBuf {
 }
 
 /// The newest complete checkpoint of a run, if any.
-pub fn latest(run: &Path) -> Result<Option<PathBuf>> {
+pub fn latest(run: &Path) -> Result<Option<PathBuf>, FileError> {
     let p = dir(run).join("latest");
     match std::fs::read_to_string(&p) {
         Ok(s) => Ok(Some(dir(run).join(s.trim()))),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
-        Err(e) => Err(e).with_context(|| format!("cannot read {}", p.display())),
+        Err(source) => Err(FileError::Io { op: "read", path: p, source }),
     }
 }
 
 /// Saves the checkpoint, points `latest` at it and drops all but the two newest.
-pub fn commit(run: &Path, ppo: &Ppo, iteration: u64, env_state: Vec<u64>) -> Result<PathBuf> {
+pub fn commit(run: &Path, ppo: &Ppo, iteration: u64, env_state: Vec<u64>) -> Result<PathBuf, TrainError> {
     commit_with(run, iteration, |p| save(p, ppo, iteration, env_state))
 }
 
 /// [`commit`] for any learner: `save` writes the checkpoint file (with its
 /// sidecar) at the path it is given; then `latest` is pointed at it and all
 /// but the two newest are dropped.
-pub fn commit_with(run: &Path, iteration: u64, save: impl FnOnce(&Path) -> Result<String>) -> Result<PathBuf> {
+pub fn commit_with(run: &Path, iteration: u64, save: impl FnOnce(&Path) -> Result<String, TrainError>) -> Result<PathBuf, TrainError> {
     let d = dir(run);
-    std::fs::create_dir_all(&d).with_context(|| format!("cannot create {}", d.display()))?;
+    std::fs::create_dir_all(&d).map_err(FileError::io("create", &d))?;
     let p = path_for(run, iteration);
     save(&p)?;
     let name = p.file_name().unwrap().to_string_lossy().into_owned();
     io::write_atomic(&d.join("latest"), format!("{name}\n").as_bytes())?;
     let mut old: Vec<PathBuf> = std::fs::read_dir(&d)
-        .with_context(|| format!("cannot list {}", d.display()))?
+        .map_err(FileError::io("list", &d))?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.extension().map(|x| x == "safetensors").unwrap_or(false))
         .collect();
@@ -273,12 +276,12 @@ pub fn commit_with(run: &Path, iteration: u64, save: impl FnOnce(&Path) -> Resul
 
 /// Copies checkpoint `p` (and its sidecar) to `<run>/snapshots/`, where
 /// [`commit_with`] never removes it.
-pub fn keep(run: &Path, p: &Path) -> Result<PathBuf> {
+pub fn keep(run: &Path, p: &Path) -> Result<PathBuf, TrainError> {
     let d = run.join("snapshots");
-    std::fs::create_dir_all(&d).with_context(|| format!("cannot create {}", d.display()))?;
-    let q = d.join(p.file_name().context("a checkpoint path without a file name")?);
+    std::fs::create_dir_all(&d).map_err(FileError::io("create", &d))?;
+    let q = d.join(p.file_name().ok_or_else(|| TrainError::NoFileName { path: p.to_path_buf() })?);
     for (from, to) in [(p.to_path_buf(), q.clone()), (io::sha_path(p), io::sha_path(&q))] {
-        let bytes = std::fs::read(&from).with_context(|| format!("cannot read {}", from.display()))?;
+        let bytes = std::fs::read(&from).map_err(FileError::io("read", &from))?;
         io::write_atomic(&to, &bytes)?;
     }
     Ok(q)
@@ -286,12 +289,16 @@ pub fn keep(run: &Path, p: &Path) -> Result<PathBuf> {
 
 /// The agent (networks and normaliser) of a checkpoint, e.g. to evaluate a
 /// run while it trains.
-pub fn load_agent(path: &Path) -> Result<(crate::rl::ppo::Agent, PpoConfig)> {
+pub fn load_agent(path: &Path) -> Result<(crate::rl::ppo::Agent, PpoConfig), TrainError> {
     let l = io::load(path)?;
-    let meta: Meta = ron::from_str(l.meta.as_deref().with_context(|| format!("{}: no checkpoint metadata", path.display()))?)
-        .with_context(|| format!("{}: bad checkpoint metadata", path.display()))?;
-    let obs_dim = l.tensors.get("obs_mean").map(|t| t.shape[0]).with_context(|| format!("{}: no tensor named obs_mean", path.display()))?;
-    let act_dim = l.tensors.get("std").map(|t| t.shape[0]).with_context(|| format!("{}: no tensor named std", path.display()))?;
+    let what = "checkpoint metadata";
+    let text = l.meta.as_deref().ok_or_else(|| TrainError::NoMetadata { path: path.to_path_buf(), what })?;
+    let meta: Meta = ron::from_str(text).map_err(|e| TrainError::BadMetadata { path: path.to_path_buf(), what, source: Box::new(e) })?;
+    let width = |name: &str| {
+        let missing = || FileError::Missing { path: path.to_path_buf(), name: name.to_string() };
+        l.tensors.get(name).map(|t| t.shape[0]).ok_or_else(missing)
+    };
+    let (obs_dim, act_dim) = (width("obs_mean")?, width("std")?);
     let mut rng = crate::seed::SeedKey::root(0).stream("unused");
     let mut a = crate::rl::ppo::Agent::new(&meta.config, obs_dim, act_dim, &mut rng);
     l.into_params(&mut a.params_mut())?;

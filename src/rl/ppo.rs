@@ -16,12 +16,14 @@ use super::gae::{gae, normalise_advantages};
 use super::head::Head;
 use super::normaliser::Normaliser;
 use super::Rollout;
+use super::TrainError;
 use super::Transition;
+use crate::error::{ensure, ConfigError};
 use crate::nn::adam::{clip_grad_norm, Adam};
+use crate::nn::io::FileError;
 use crate::nn::mlp::{Act, GaussianPolicy, Mlp, MlpBuilder, Param};
 use crate::nn::{dev, io, ops, Mat, Vec1};
 use crate::seed::SeedKey;
-use anyhow::{bail, Context, Result};
 use dfdx::prelude::*;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
@@ -116,19 +118,19 @@ impl Default for PpoConfig {
 
 impl PpoConfig {
     /// Checks the settings; errors say which field is wrong.
-    pub fn validate(&self) -> Result<()> {
-        if self.num_envs == 0 || self.steps == 0 || self.epochs == 0 || self.minibatches == 0 {
-            bail!("ppo: num_envs, steps, epochs and minibatches must be positive");
-        }
-        if self.num_envs * self.steps < self.minibatches {
-            bail!("ppo: fewer samples ({}) than minibatches ({})", self.num_envs * self.steps, self.minibatches);
-        }
-        if !(self.min_std > 0.0 && self.init_std >= self.min_std) {
-            bail!("ppo: need 0 < min_std <= init_std");
-        }
-        if !(self.lr_min > 0.0 && self.lr_min <= self.lr && self.lr <= self.lr_max) {
-            bail!("ppo: need 0 < lr_min <= lr <= lr_max");
-        }
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let positive = self.num_envs > 0 && self.steps > 0 && self.epochs > 0 && self.minibatches > 0;
+        ensure!(positive, ConfigError, "ppo: num_envs, steps, epochs and minibatches must be positive");
+        ensure!(
+            self.num_envs * self.steps >= self.minibatches,
+            ConfigError,
+            "ppo: fewer samples ({}) than minibatches ({})",
+            self.num_envs * self.steps,
+            self.minibatches
+        );
+        ensure!(self.min_std > 0.0 && self.init_std >= self.min_std, ConfigError, "ppo: need 0 < min_std <= init_std");
+        let lr = self.lr_min > 0.0 && self.lr_min <= self.lr && self.lr <= self.lr_max;
+        ensure!(lr, ConfigError, "ppo: need 0 < lr_min <= lr <= lr_max");
         Ok(())
     }
 }
@@ -197,7 +199,7 @@ impl Agent {
     /// Saves the networks for PyTorch and for [`Agent::load`]: `actor.*`,
     /// `std`, `critic.*`, `obs_mean`, `obs_var` (f32) and `obs_count` (f64,
     /// `[1]`), with the [`PpoConfig`] as RON metadata. Returns the sha256.
-    pub fn save(&self, path: &Path, cfg: &PpoConfig) -> Result<String> {
+    pub fn save(&self, path: &Path, cfg: &PpoConfig) -> Result<String, TrainError> {
         let mut t: Vec<io::Named> = self.params().iter().map(|p| io::Named::from_param(p)).collect();
         let d = self.obs_dim();
         t.push(io::Named::f32("obs_mean", vec![d], self.norm.mean.iter().map(|&x| x as f32).collect()));
@@ -205,20 +207,21 @@ impl Agent {
         t.push(io::Named::f64("obs_mean_f64", vec![d], self.norm.mean.clone()));
         t.push(io::Named::f64("obs_var_f64", vec![d], self.norm.var.clone()));
         t.push(io::Named::f64("obs_count", vec![1], vec![self.norm.count]));
-        let meta = ron::to_string(cfg).context("serialising the PPO config")?;
+        let meta = ron::to_string(cfg).map_err(TrainError::serialise("the PPO config"))?;
         Ok(io::save(path, &t, Some(&meta))?)
     }
     /// Loads what [`Agent::save`] wrote (sha256, names and shapes checked).
-    pub fn load(path: &Path) -> Result<(Agent, PpoConfig)> {
+    pub fn load(path: &Path) -> Result<(Agent, PpoConfig), TrainError> {
         let l = io::load(path)?;
-        let meta = l.meta.as_deref().with_context(|| format!("{}: no PPO config in the metadata", path.display()))?;
-        let cfg: PpoConfig = ron::from_str(meta).with_context(|| format!("{}: bad PPO config in the metadata", path.display()))?;
-        let obs_dim = l
-            .tensors
-            .get("obs_mean_f64")
-            .map(|t| t.shape[0])
-            .with_context(|| format!("{}: no tensor named obs_mean_f64", path.display()))?;
-        let act_dim = l.tensors.get("std").map(|t| t.shape[0]).with_context(|| format!("{}: no tensor named std", path.display()))?;
+        let what = "PPO config in the metadata";
+        let meta = l.meta.as_deref().ok_or_else(|| TrainError::NoMetadata { path: path.to_path_buf(), what })?;
+        let cfg: PpoConfig =
+            ron::from_str(meta).map_err(|e| TrainError::BadMetadata { path: path.to_path_buf(), what, source: Box::new(e) })?;
+        let width = |name: &str| {
+            let missing = || FileError::Missing { path: path.to_path_buf(), name: name.to_string() };
+            l.tensors.get(name).map(|t| t.shape[0]).ok_or_else(missing)
+        };
+        let (obs_dim, act_dim) = (width("obs_mean_f64")?, width("std")?);
         // Structure from the config; values from the file.
         let mut rng = SeedKey::root(0).stream("unused");
         let mut a = Agent::new(&cfg, obs_dim, act_dim, &mut rng);
@@ -337,7 +340,7 @@ pub trait Hooks<A: Head> {
     }
     /// Replaces the normalised observations `obs` (n * obs_dim, one row per
     /// env) before the actor and the critic see them and they are stored.
-    fn observe(&mut self, _agent: &A, obs: Vec<f32>) -> Result<Vec<f32>> {
+    fn observe(&mut self, _agent: &A, obs: Vec<f32>) -> Result<Vec<f32>, TrainError> {
         Ok(obs)
     }
     /// The env's action width (the learner's own by default).
@@ -347,7 +350,7 @@ pub trait Hooks<A: Head> {
     /// The env's actions for the learner's sampled `action` on `obs` (actor
     /// outputs `out`); `rng` is the learner's action stream, right after the
     /// draws of the action.
-    fn actuate(&mut self, _obs: &[f32], _out: &[f32], action: &[f32], _rng: &mut ChaCha8Rng) -> Result<Vec<f32>> {
+    fn actuate(&mut self, _obs: &[f32], _out: &[f32], action: &[f32], _rng: &mut ChaCha8Rng) -> Result<Vec<f32>, TrainError> {
         Ok(action.to_vec())
     }
     /// The learner's reward for a step (before its fall reward and bootstrap).
@@ -376,14 +379,19 @@ pub struct Ppo<A: Head = Agent> {
 
 impl Ppo {
     /// A fresh victim learner; streams `init`, `action`, `shuffle` of `key`.
-    pub fn new(cfg: &PpoConfig, obs_dim: usize, act_dim: usize, key: &SeedKey) -> Result<Self> {
+    pub fn new(cfg: &PpoConfig, obs_dim: usize, act_dim: usize, key: &SeedKey) -> Result<Self, TrainError> {
         cfg.validate()?;
         let agent = Agent::new(cfg, obs_dim, act_dim, &mut key.stream("init"));
         Ppo::with(cfg, agent, key.stream("action"), key.stream("shuffle"))
     }
 
     /// One PPO iteration whose rollout goes through `hooks`: collect, then update.
-    pub fn iterate_with<R: Rollout>(&mut self, env: &mut R, hooks: &mut dyn Hooks<Agent>, stop_at: Option<usize>) -> Result<IterStats> {
+    pub fn iterate_with<R: Rollout>(
+        &mut self,
+        env: &mut R,
+        hooks: &mut dyn Hooks<Agent>,
+        stop_at: Option<usize>,
+    ) -> Result<IterStats, TrainError> {
         let (b, r) = self.rollout(env, hooks, stop_at)?;
         let u = self.learn(&b)?;
         Ok(IterStats::of(r, u, self.mean_std()))
@@ -398,7 +406,7 @@ impl Ppo {
 
 impl<A: Head> Ppo<A> {
     /// A learner around `agent` (its parameters as they are), with fresh Adam moments.
-    pub fn with(cfg: &PpoConfig, agent: A, act_rng: ChaCha8Rng, shuffle_rng: ChaCha8Rng) -> Result<Self> {
+    pub fn with(cfg: &PpoConfig, agent: A, act_rng: ChaCha8Rng, shuffle_rng: ChaCha8Rng) -> Result<Self, TrainError> {
         cfg.validate()?;
         let sizes: Vec<usize> = agent.params().iter().map(|p| p.len()).collect();
         Ok(Ppo { cfg: cfg.clone(), adam: Adam::new(&sizes, cfg.lr), lr: cfg.lr, agent, act_rng, shuffle_rng })
@@ -407,10 +415,16 @@ impl<A: Head> Ppo<A> {
     /// Collects one rollout from `env`, which is reset first, through
     /// `hooks`. `stop_at` (tests only) fails after that many steps, as a
     /// kill would.
-    pub fn rollout<R: Rollout>(&mut self, env: &mut R, hooks: &mut dyn Hooks<A>, stop_at: Option<usize>) -> Result<(Buffer, RolloutStats)> {
+    pub fn rollout<R: Rollout>(
+        &mut self,
+        env: &mut R,
+        hooks: &mut dyn Hooks<A>,
+        stop_at: Option<usize>,
+    ) -> Result<(Buffer, RolloutStats), TrainError> {
         let (n, od, ad) = (self.cfg.num_envs, self.agent.obs_dim(), hooks.env_act_dim(&self.agent));
-        if env.num_envs() != n || env.obs_dim() != od || env.act_dim() != ad {
-            bail!("env has {} envs x ({}, {}), PPO expects {n} x ({od}, {ad})", env.num_envs(), env.obs_dim(), env.act_dim());
+        let got = (env.num_envs(), env.obs_dim(), env.act_dim());
+        if got != (n, od, ad) {
+            return Err(TrainError::EnvShape { got, want: (n, od, ad), expects: "PPO expects" });
         }
         let mut b = Buffer { frozen: self.agent.frozen(), ..Buffer::default() };
         let mut stats = RolloutStats::default();
@@ -420,14 +434,14 @@ impl<A: Head> Ppo<A> {
         let (mut rsum, mut vxsum, mut tau2, mut tau_n) = (0.0f64, 0.0f64, 0.0f64, 0usize);
         for t in 0..self.cfg.steps {
             if stop_at == Some(t) {
-                bail!("stopped at step {t} (test hook)");
+                return Err(TrainError::Stopped { step: t });
             }
             // raisim: observe(update_statistics=True) before every action.
             let update = hooks.update_normaliser();
             let obs = self.agent.norm_mut().observe(&raw, update);
-            let obs = hooks.observe(&self.agent, obs).with_context(|| format!("observation hook at step {t}"))?;
+            let obs = hooks.observe(&self.agent, obs).map_err(|e| TrainError::Observing { step: t, source: Box::new(e) })?;
             if obs.len() != n * od {
-                bail!("observation hook returned {} values, expected {}", obs.len(), n * od);
+                return Err(TrainError::Observed { got: obs.len(), want: n * od });
             }
             let out = self.agent.outputs(&obs, n);
             let (act, lp) = self.agent.sample(&out, n, &mut self.act_rng);
@@ -485,7 +499,7 @@ impl<A: Head> Ppo<A> {
     }
 
     /// GAE, then `epochs` x `minibatches` Adam steps, then [`Head::after_update`].
-    pub fn learn(&mut self, b: &Buffer) -> Result<UpdateStats> {
+    pub fn learn(&mut self, b: &Buffer) -> Result<UpdateStats, TrainError> {
         let cfg = self.cfg.clone();
         let (od, ad) = (self.agent.obs_dim(), self.agent.act_dim());
         let (mut adv, ret) = gae(&b.rewards, &b.values, &b.dones, &b.last_values, cfg.num_envs, cfg.gamma, cfg.lambda);
@@ -547,7 +561,7 @@ impl<A: Head> Ppo<A> {
                 let (sl, vl) = (surrogate.as_vec()[0], value_loss.as_vec()[0]);
                 let mut loss = surrogate + value_loss * cfg.value_coef;
                 if cfg.entropy_coef != 0.0 {
-                    let ent = self.agent.entropy_t().context("ppo: entropy_coef is set but this policy head has no entropy")?;
+                    let ent = self.agent.entropy_t().ok_or(TrainError::NoEntropy)?;
                     loss = loss - ent * cfg.entropy_coef;
                 }
                 let mut g = loss.backward();

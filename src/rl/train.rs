@@ -10,8 +10,10 @@
 use super::checkpoint;
 use super::ppo::{IterStats, Ppo, PpoConfig};
 use super::Rollout;
+use super::TrainError;
+use crate::error::ConfigError;
+use crate::nn::io::FileError;
 use crate::seed::SeedKey;
-use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -105,14 +107,14 @@ pub trait Learner {
     /// Env steps per iteration (for the samples_per_s column only).
     fn samples_per_iteration(&self) -> usize;
     /// One iteration; `stop_at` (tests only) fails at that step as a kill would.
-    fn iterate<R: Rollout>(&mut self, env: &mut R, stop_at: Option<usize>) -> Result<Self::Stats>;
+    fn iterate<R: Rollout>(&mut self, env: &mut R, stop_at: Option<usize>) -> Result<Self::Stats, TrainError>;
     /// Writes a checkpoint after `iteration` iterations (with its sidecar); returns its sha256.
-    fn save_checkpoint(&self, path: &Path, iteration: u64, env_state: Vec<u64>) -> Result<String>;
+    fn save_checkpoint(&self, path: &Path, iteration: u64, env_state: Vec<u64>) -> Result<String, TrainError>;
     /// Restores a checkpoint into this learner (built fresh from the same
     /// config and seed); returns the iterations completed and the envs' state.
-    fn load_checkpoint(&mut self, path: &Path) -> Result<(u64, Vec<u64>)>;
+    fn load_checkpoint(&mut self, path: &Path) -> Result<(u64, Vec<u64>), TrainError>;
     /// Writes the trained result (e.g. policy.safetensors); returns its sha256.
-    fn save_result(&self, path: &Path) -> Result<String>;
+    fn save_result(&self, path: &Path) -> Result<String, TrainError>;
     /// Hash of the learner's result (weights and statistics).
     fn hash(&self) -> String;
 }
@@ -145,16 +147,16 @@ impl Learner for Ppo {
     fn samples_per_iteration(&self) -> usize {
         self.cfg.num_envs * self.cfg.steps
     }
-    fn iterate<R: Rollout>(&mut self, env: &mut R, stop_at: Option<usize>) -> Result<IterStats> {
+    fn iterate<R: Rollout>(&mut self, env: &mut R, stop_at: Option<usize>) -> Result<IterStats, TrainError> {
         self.iterate_with(env, &mut super::ppo::Plain, stop_at)
     }
-    fn save_checkpoint(&self, path: &Path, iteration: u64, env_state: Vec<u64>) -> Result<String> {
+    fn save_checkpoint(&self, path: &Path, iteration: u64, env_state: Vec<u64>) -> Result<String, TrainError> {
         checkpoint::save(path, self, iteration, env_state)
     }
-    fn load_checkpoint(&mut self, path: &Path) -> Result<(u64, Vec<u64>)> {
+    fn load_checkpoint(&mut self, path: &Path) -> Result<(u64, Vec<u64>), TrainError> {
         checkpoint::load_into(path, self)
     }
-    fn save_result(&self, path: &Path) -> Result<String> {
+    fn save_result(&self, path: &Path) -> Result<String, TrainError> {
         self.agent.save(path, &self.cfg)
     }
     fn hash(&self) -> String {
@@ -182,7 +184,7 @@ pub struct LoopSummary<S> {
 /// Trains on `env` into `out`; with `resume`, continues from the newest
 /// checkpoint there (a fresh start if there is none). Without `resume`, a
 /// folder that already holds checkpoints is an error, not overwritten.
-pub fn run<R: Rollout>(env: &mut R, cfg: &RunConfig, out: &Path, resume: bool, opts: &RunOpts) -> Result<TrainSummary> {
+pub fn run<R: Rollout>(env: &mut R, cfg: &RunConfig, out: &Path, resume: bool, opts: &RunOpts) -> Result<TrainSummary, TrainError> {
     run_from(env, cfg, None, out, resume, opts)
 }
 
@@ -196,12 +198,12 @@ pub fn run_from<R: Rollout>(
     out: &Path,
     resume: bool,
     opts: &RunOpts,
-) -> Result<TrainSummary> {
+) -> Result<TrainSummary, TrainError> {
     let mut ppo = Ppo::new(&cfg.ppo, env.obs_dim(), env.act_dim(), &learner_key(cfg.seed))?;
     if let Some(a) = init {
         let names = |ps: Vec<&crate::nn::mlp::Param>| ps.iter().map(|p| (p.name.clone(), p.shape.clone())).collect::<Vec<_>>();
         if names(a.params()) != names(ppo.agent.params()) {
-            bail!("the initial weights do not match the PPO config's network shapes");
+            return Err(TrainError::Mismatch("the initial weights do not match the PPO config's network shapes".into()));
         }
         ppo.agent = a.clone();
     }
@@ -232,19 +234,19 @@ pub fn run_loop<L: Learner, R: Rollout>(
     result_name: &str,
     resume: bool,
     opts: &RunOpts,
-) -> Result<LoopSummary<L::Stats>> {
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+) -> Result<LoopSummary<L::Stats>, TrainError> {
+    std::fs::create_dir_all(out).map_err(FileError::io("create", out))?;
     if checkpoint_every == 0 {
-        bail!("checkpoint_every must be positive");
+        return Err(ConfigError("checkpoint_every must be positive".into()).into());
     }
     let mut start = 0u64;
     match checkpoint::latest(out)? {
         Some(p) if resume => {
             let (it, env_state) = learner.load_checkpoint(&p)?;
-            env.restore_state(&env_state).with_context(|| format!("restoring the envs from {}", p.display()))?;
+            env.restore_state(&env_state).map_err(|source| TrainError::RestoringEnvs { checkpoint: p.clone(), source })?;
             start = it;
         }
-        Some(p) => bail!("{} already holds a run (checkpoint {}); resume it or use another folder", out.display(), p.display()),
+        Some(p) => return Err(TrainError::AlreadyRun { out: out.to_path_buf(), checkpoint: p }),
         None => {}
     }
     let log_path = out.join("log.csv");
@@ -256,7 +258,7 @@ pub fn run_loop<L: Learner, R: Rollout>(
     for it in start..iterations {
         let t0 = Instant::now();
         let stop = opts.stop_at.filter(|s| s.0 == it).map(|s| s.1);
-        let stats = learner.iterate(env, stop).with_context(|| format!("iteration {it}"))?;
+        let stats = learner.iterate(env, stop).map_err(|e| TrainError::Iteration { iteration: it, source: Box::new(e) })?;
         let sps = learner.samples_per_iteration() as f64 / t0.elapsed().as_secs_f64();
         let diagnostics = learner.diagnostics(&stats);
         let log = match &mut log {
@@ -275,7 +277,7 @@ pub fn run_loop<L: Learner, R: Rollout>(
         let extra: String = diagnostics.iter().map(|(_, v)| format!(",{v}")).collect();
         writeln!(log, "{it},{}{extra},{sps:.1}", learner.log_row(&stats))
             .and_then(|_| log.flush())
-            .with_context(|| format!("cannot write {}", log_path.display()))?;
+            .map_err(FileError::io("write", &log_path))?;
         let done = it + 1;
         progress.update(done, sps, &learner.progress(&stats));
         let snapshot = opts.snapshots.contains(&done);
@@ -377,7 +379,7 @@ pub fn human_duration(s: f64) -> String {
 
 /// Opens the log for appending, keeping the header and the rows of
 /// iterations before `start` (rows of an interrupted iteration are dropped).
-fn open_log(path: &Path, header: &str, start: u64) -> Result<std::fs::File> {
+fn open_log(path: &Path, header: &str, start: u64) -> Result<std::fs::File, FileError> {
     let mut keep = String::from(header);
     keep.push('\n');
     if start > 0 {
@@ -392,5 +394,5 @@ fn open_log(path: &Path, header: &str, start: u64) -> Result<std::fs::File> {
         }
     }
     crate::nn::io::write_atomic(path, keep.as_bytes())?;
-    std::fs::OpenOptions::new().append(true).open(path).with_context(|| format!("cannot open {}", path.display()))
+    std::fs::OpenOptions::new().append(true).open(path).map_err(FileError::io("open", path))
 }

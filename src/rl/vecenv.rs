@@ -7,11 +7,11 @@
 
 use super::ppo::PpoConfig;
 use super::train::{run_from, RunConfig, RunOpts, TrainSummary};
+use super::TrainError;
 use super::{Rollout, Transition};
-use crate::env::{EnvBuilder, EnvConfig, VecEnv, VecEnvBuilder, ACT_DIM, OBS_DIM};
+use crate::env::{EnvBuilder, EnvConfig, EnvError, VecEnv, VecEnvBuilder, ACT_DIM, OBS_DIM};
 use crate::seed::SeedKey;
 use crate::terrain::TerrainKind;
-use anyhow::Result;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -25,10 +25,10 @@ impl Rollout for VecEnv {
     fn act_dim(&self) -> usize {
         ACT_DIM
     }
-    fn reset_all(&mut self) -> Result<Vec<f32>> {
+    fn reset_all(&mut self) -> Result<Vec<f32>, EnvError> {
         VecEnv::reset_all(self)
     }
-    fn step(&mut self, actions: &[f32]) -> Result<Transition> {
+    fn step(&mut self, actions: &[f32]) -> Result<Transition, EnvError> {
         VecEnv::step(self, actions)
     }
     // The envs' random state is their per-env episode counters (episode
@@ -36,7 +36,7 @@ impl Rollout for VecEnv {
     fn save_state(&self) -> Vec<u64> {
         self.episodes().to_vec()
     }
-    fn restore_state(&mut self, state: &[u64]) -> Result<()> {
+    fn restore_state(&mut self, state: &[u64]) -> Result<(), EnvError> {
         self.set_episodes(state)
     }
 }
@@ -44,7 +44,7 @@ impl Rollout for VecEnv {
 /// The `num_envs` envs every training stage of run `seed` steps (victim,
 /// adversary, defence): terrain from `root(seed)/terrain`, envs from
 /// `root(seed)/env`, `threads` for stepping.
-pub fn build_env(seed: u64, terrain: TerrainKind, env: &EnvConfig, num_envs: usize, threads: usize) -> Result<VecEnv> {
+pub fn build_env(seed: u64, terrain: TerrainKind, env: &EnvConfig, num_envs: usize, threads: usize) -> Result<VecEnv, EnvError> {
     let root = SeedKey::root(seed);
     let eb = EnvBuilder::new(terrain, &root.child("terrain")).config(env.clone());
     VecEnvBuilder::new(eb, num_envs, root.child("env")).threads(threads).build()
@@ -88,7 +88,7 @@ impl TrainConfig {
         RunConfig { seed: self.seed, iterations: self.iterations, checkpoint_every: self.checkpoint_every, ppo: self.ppo.clone() }
     }
     /// The vector of envs this run trains on (`threads` for stepping).
-    pub fn build_env(&self, threads: usize) -> Result<VecEnv> {
+    pub fn build_env(&self, threads: usize) -> Result<VecEnv, EnvError> {
         build_env(self.seed, self.terrain, &self.env, self.ppo.num_envs, threads)
     }
 }
@@ -96,7 +96,7 @@ impl TrainConfig {
 /// Trains a victim into `out` (log.csv, ckpt/, policy.safetensors) with
 /// `threads` threads for the envs and for the learner's matmuls; the bits do
 /// not depend on `threads`.
-pub fn train(cfg: &TrainConfig, out: &Path, resume: bool, threads: usize, opts: &RunOpts) -> Result<TrainSummary> {
+pub fn train(cfg: &TrainConfig, out: &Path, resume: bool, threads: usize, opts: &RunOpts) -> Result<TrainSummary, TrainError> {
     train_from(cfg, None, out, resume, threads, opts)
 }
 
@@ -109,7 +109,7 @@ pub fn train_from(
     resume: bool,
     threads: usize,
     opts: &RunOpts,
-) -> Result<TrainSummary> {
+) -> Result<TrainSummary, TrainError> {
     let mut env = cfg.build_env(threads)?;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;
     pool.install(|| run_from(&mut env, &cfg.run_config(), init, out, resume, opts))

@@ -12,6 +12,7 @@ use super::{RobotAsset, V3};
 use rapier3d::math::{Pose, Rotation, Vector};
 use rapier3d::prelude::*;
 
+/// Leg names in the order used everywhere: left-front, right-front, left-hind, right-hind.
 pub const LEG_NAMES: [&str; 4] = ["LF", "RF", "LH", "RH"];
 
 /// Collision group of the robot's colliders; they never collide with each other.
@@ -23,14 +24,18 @@ pub const TERRAIN_GROUP: Group = Group::GROUP_2;
 /// (equal to the axis in the child's frame, the frames being aligned at zero).
 #[derive(Clone, Copy, Debug)]
 pub struct Joint {
+    /// Body on the base side of the joint.
     pub parent: RigidBodyHandle,
+    /// Body the joint moves (the link).
     pub child: RigidBodyHandle,
+    /// Unit rotation axis in the parent's frame.
     pub axis: Vector,
 }
 
 /// Handles of a robot built in a world.
 #[derive(Clone, Debug)]
 pub struct Robot {
+    /// The base (trunk) body.
     pub base: RigidBodyHandle,
     /// Joints in leg order (LF, RF, LH, RH) x (HAA, HFE, KFE).
     pub joints: [Joint; 12],
@@ -70,11 +75,13 @@ impl<'a> RobotBuilder<'a> {
         Self { asset, base_position: Vector::new(0.0, 0.0, asset.base_height), joint_angles: asset.standing(), base_linvel: Vector::ZERO }
     }
 
+    /// Where the base origin starts (world frame, m); default: above the origin at `base_height`.
     pub fn base_position(mut self, p: Vector) -> Self {
         self.base_position = p;
         self
     }
 
+    /// Initial joint angles in leg order (rad); default: the standing pose.
     pub fn joint_angles(mut self, q: [f32; 12]) -> Self {
         self.joint_angles = q;
         self
@@ -86,6 +93,8 @@ impl<'a> RobotBuilder<'a> {
         self
     }
 
+    /// Inserts the 13 bodies, their colliders and 12 revolute joints into the
+    /// given sets, and returns their handles.
     pub fn build(self, bodies: &mut RigidBodySet, colliders: &mut ColliderSet, joints: &mut ImpulseJointSet) -> Robot {
         let a = self.asset;
         let groups = InteractionGroups::new(ROBOT_GROUP, TERRAIN_GROUP, InteractionTestMode::And);

@@ -9,21 +9,29 @@ use crate::ronfile::{self, DataError, Parsed};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+/// A 3-vector as written in the asset file, `(x, y, z)` (x forward, y left, z up).
 pub type V3 = (f32, f32, f32);
 
 /// The embedded default robot, so the binary runs without the assets folder.
 pub const DEFAULT_ASSET: &str = include_str!("../../assets/anymal.ron");
 
+/// The robot asset (`assets/anymal.ron`): bodies, collision shapes, joints,
+/// reset pose and PD control settings. Units: m, kg, kg m^2, rad, N m, rad/s.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 #[serde(rename = "Robot")]
 pub struct RobotAsset {
+    /// Label of the robot (e.g. `"anymal-b-class"`); informational only.
     pub name: String,
+    /// The trunk: its mass properties and collision box.
     pub base: Base,
+    /// One leg, written for the left-front (LF) leg; the others mirror it (see `legs`).
     pub leg: Leg,
+    /// The four legs in order LF, RF, LH, RH: mirror signs and standing angles.
     pub legs: Vec<LegPlacement>,
     /// Height of the base origin above the ground at reset.
     pub base_height: f32,
+    /// Joint PD gains: tau = kp (target - q) - kd qd, clamped at `torque_limit`.
     pub pd: Pd,
     /// |tau| is clamped to this (N m).
     pub torque_limit: f32,
@@ -31,65 +39,97 @@ pub struct RobotAsset {
     pub velocity_limit: f32,
     /// PD target = standing angle + action_scale * action.
     pub action_scale: f32,
+    /// Friction coefficient of every robot collider.
     pub friction: f32,
+    /// Restitution (bounciness) of every robot collider; 0 means no bounce.
     pub restitution: f32,
 }
 
+/// The robot's trunk (base body).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Base {
+    /// Mass (kg).
     pub mass: f32,
+    /// Centre of mass in the base frame (m).
     pub com: V3,
+    /// Principal moments of inertia about the centre of mass (kg m^2).
     pub inertia: V3,
+    /// Half sizes of the base collision box (m).
     pub box_half_extents: V3,
+    /// Centre of the collision box in the base frame (m).
     pub box_offset: V3,
 }
 
+/// One leg link (hip, thigh or shank) and the revolute joint that moves it.
+/// The body frame sits at that joint.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Link {
     /// Position of this link's joint in the parent link's frame.
     pub joint_offset: V3,
+    /// Joint axis, a unit vector in the link frame (equal to the parent's at zero angle).
     pub axis: V3,
+    /// Mass (kg).
     pub mass: f32,
+    /// Centre of mass in the link frame (m).
     pub com: V3,
     /// Principal moments about the centre of mass, axes aligned with the link frame.
     pub inertia: V3,
 }
 
+/// A collision cylinder along the link's local y axis.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Cylinder {
+    /// Radius (m).
     pub radius: f32,
+    /// Full length along y (m).
     pub length: f32,
+    /// Centre in the link frame (m).
     pub offset: V3,
 }
 
+/// One leg, as written for the left-front (LF) leg: three links and the
+/// thigh and foot collision shapes.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Leg {
+    /// Hip link, moved by the HAA (hip abduction/adduction) joint.
     pub hip: Link,
+    /// Thigh link, moved by the HFE (hip flexion/extension) joint.
     pub thigh: Link,
+    /// Shank link, moved by the KFE (knee flexion/extension) joint.
     pub shank: Link,
+    /// Thigh collision cylinder; its ground contact counts as a fall.
     pub thigh_cylinder: Cylinder,
+    /// Radius of the foot sphere (m).
     pub foot_radius: f32,
+    /// Foot sphere centre in the shank frame (m).
     pub foot_offset: V3,
 }
 
+/// Where one leg sits: its name, mirror signs and standing pose.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LegPlacement {
+    /// Leg name; must be LF, RF, LH, RH in that order.
     pub name: String,
+    /// +1 for a front leg, -1 for a hind leg; multiplies every x figure of `leg`.
     pub x_sign: f32,
+    /// +1 for a left leg, -1 for a right leg; multiplies every y figure of `leg`.
     pub y_sign: f32,
     /// Standing joint angles (HAA, HFE, KFE).
     pub standing: V3,
 }
 
+/// Joint PD controller gains, shared by all 12 joints.
 #[derive(Clone, Copy, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Pd {
+    /// Proportional gain (N m / rad).
     pub kp: f32,
+    /// Derivative gain (N m s / rad).
     pub kd: f32,
 }
 
@@ -122,6 +162,7 @@ impl RobotAsset {
         q
     }
 
+    /// Total mass in kg: the base plus four legs of hip, thigh and shank.
     pub fn total_mass(&self) -> f32 {
         let l = &self.leg;
         self.base.mass + 4.0 * (l.hip.mass + l.thigh.mass + l.shank.mass)

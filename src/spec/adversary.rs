@@ -23,22 +23,39 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AdversarySpec {
+    /// PPO iterations (paper: "2x10^3 steps", read as 2000 iterations).
     pub iterations: u64,
+    /// Checkpoint period (iterations); a killed run resumes from the newest.
     pub checkpoint_every: u64,
+    /// Parallel environments (as the victim's training: 100).
     pub num_envs: usize,
+    /// Steps per env per iteration (as the victim's training: 400, one episode).
     pub steps: usize,
+    /// Passes over the rollout per iteration.
     pub epochs: usize,
+    /// Minibatches per pass (remainder dropped).
     pub minibatches: usize,
+    /// Clip range of the PPO ratio of mask log-probabilities.
     pub clip: f32,
+    /// Discount factor (the victim's: 0.998).
     pub gamma: f32,
+    /// GAE lambda (paper: 1).
     pub lambda: f32,
+    /// Adam learning rate, fixed (paper: 3e-4).
     pub lr: f64,
+    /// Gradient-norm clip, per network.
     pub max_grad_norm: f32,
+    /// Hidden widths of the mask and of the value network (paper: 3 x 64).
     pub hidden: Vec<usize>,
+    /// Negative slope of the hidden LeakyReLUs.
     pub leaky_slope: f32,
+    /// Orthogonal gain of the mask head (0.01: initial p(s) near 0.5).
     pub mask_out_gain: f64,
+    /// Orthogonal gain of the value head.
     pub value_out_gain: f64,
+    /// The victim's learner reward on a fall (-10); the adversary gets minus it.
     pub fall_reward: f32,
+    /// The victim's action on the perturbed observation (its mean, or a sample).
     pub victim_action: VictimAction,
 }
 
@@ -76,9 +93,13 @@ impl AdversarySpec {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SarlSpec {
+    /// PPO iterations (as the AGMR adversary's: 2000).
     pub iterations: u64,
+    /// Checkpoint period (iterations); a killed run resumes from the newest.
     pub checkpoint_every: u64,
+    /// The victim's action on the perturbed observation (its mean, or a sample).
     pub victim_action: VictimAction,
+    /// The adversary's PPO settings.
     pub ppo: PpoConfig,
 }
 
@@ -105,7 +126,9 @@ impl SarlSpec {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DefenseSpec {
+    /// PPO fine-tuning iterations (paper: "2x10^2 steps", read as 200 iterations).
     pub iterations: u64,
+    /// Checkpoint period (iterations); a killed run resumes from the newest.
     pub checkpoint_every: u64,
     /// Initial lr of the victim's adaptive schedule.
     pub lr: f64,
@@ -113,6 +136,8 @@ pub struct DefenseSpec {
     pub num_envs: Option<usize>,
     /// Steps per env per iteration; None: the victim's.
     pub steps: Option<usize>,
+    /// Keep updating the victim's observation normaliser on clean
+    /// observations during fine-tuning.
     pub update_normaliser: bool,
 }
 
@@ -137,7 +162,7 @@ impl DefenseSpec {
 pub(super) fn validate(s: &Spec, p: &Parsed<Spec>) -> Result<(), DataError> {
     let t = s.terrains.first().copied().unwrap_or(TerrainKind::Flat);
     if let Err(e) = s.adversary.config(s.seed, t, &s.victim.env, &s.attack).validate() {
-        return Err(p.error_at(&["adversary"], format!("{e:#}")));
+        return Err(p.error_at(&["adversary"], e.to_string()));
     }
     if s.adversary.iterations == 0 {
         return Err(p.error_at(&["adversary", "iterations"], "adversary.iterations must be positive"));
@@ -152,7 +177,7 @@ pub(super) fn validate(s: &Spec, p: &Parsed<Spec>) -> Result<(), DataError> {
         match spec {
             Some(x) => {
                 if let Err(e) = x.config(s.seed, t, &s.victim.env, &s.attack, f == "paad").validate() {
-                    return Err(p.error_at(&[f], format!("{e:#}")));
+                    return Err(p.error_at(&[f], e.to_string()));
                 }
                 if x.iterations == 0 {
                     return Err(p.error_at(&[f, "iterations"], format!("{f}.iterations must be positive")));
@@ -167,7 +192,7 @@ pub(super) fn validate(s: &Spec, p: &Parsed<Spec>) -> Result<(), DataError> {
     match &s.sarsa {
         Some(x) => {
             if let Err(e) = x.validate() {
-                return Err(p.error_at(&["sarsa"], format!("{e:#}")));
+                return Err(p.error_at(&["sarsa"], e.to_string()));
             }
         }
         None if s.stages.contains(&super::StageKind::TrainSarsa) => {
@@ -178,7 +203,7 @@ pub(super) fn validate(s: &Spec, p: &Parsed<Spec>) -> Result<(), DataError> {
     Ok(())
 }
 
-pub(super) fn validate_plan(plan: &Plan) -> anyhow::Result<()> {
+pub(super) fn validate_plan(plan: &Plan) -> Result<(), crate::error::ConfigError> {
     let t = plan.terrains.first().copied().unwrap_or(TerrainKind::Flat);
     plan.adversary.config(plan.seed, t, &plan.victim.env, &plan.attack).validate()?;
     if let Some(s) = &plan.sarl {

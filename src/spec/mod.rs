@@ -81,6 +81,8 @@ pub enum VictimKind {
 }
 
 impl VictimKind {
+    /// The name used in stage names and reports: `original`, `defended`
+    /// or `snapshot<iterations>`.
     pub fn name(self) -> String {
         match self {
             VictimKind::Original => "original".into(),
@@ -96,7 +98,9 @@ impl VictimKind {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Maturity {
+    /// Budgets every snapshot is attacked at (replaces `evaluate.eps` for them).
     pub eps: Vec<f32>,
+    /// The committed snapshots, each imported by its own stage.
     pub victims: Vec<Snapshot>,
 }
 
@@ -104,11 +108,13 @@ pub struct Maturity {
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Snapshot {
+    /// The terrain the victim was trained on (one of the spec's terrains).
     pub terrain: TerrainKind,
     /// Training iterations completed.
     pub iteration: u64,
     /// Path relative to the spec file's folder.
     pub file: String,
+    /// Its sha256 (64 hex digits); the import refuses any other content.
     pub sha256: String,
 }
 
@@ -142,6 +148,8 @@ pub enum RenderKind {
 }
 
 impl RenderKind {
+    /// The lowercase name (`table2`, `fig3`, ...): the render stage is
+    /// `render-<name>`.
     pub fn name(self) -> &'static str {
         match self {
             RenderKind::Table1 => "table1",
@@ -180,7 +188,9 @@ pub struct VictimSpec {
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Converged {
+    /// The terrain whose victim training converged.
     pub terrain: TerrainKind,
+    /// PPO iterations it took; the victim on this terrain trains this long.
     pub iterations: u64,
 }
 
@@ -292,6 +302,7 @@ pub struct Scale {
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct VictimFile {
+    /// The terrain this victim replaces training on.
     pub terrain: TerrainKind,
     /// Path relative to the spec file's folder, e.g. "../assets/victims/flat.safetensors".
     pub file: String,
@@ -347,25 +358,42 @@ pub struct Spec {
 pub struct Plan {
     /// The spec's name (its file stem, e.g. "table2").
     pub spec: String,
+    /// The paper element reproduced ([`Spec::element`]).
     pub element: String,
+    /// One line on what is reproduced ([`Spec::title`]).
     pub title: String,
     /// The scale's name and description.
     pub scale: String,
+    /// The scale's `about` text (shown in reports).
     pub scale_about: String,
+    /// Master seed of every stage ([`Spec::seed`]).
     pub seed: u64,
+    /// Terrains: the scale's, else the spec's.
     pub terrains: Vec<TerrainKind>,
+    /// The stage kinds run ([`Spec::stages`]).
     pub stages: Vec<StageKind>,
+    /// Victim training, with the scale's iterations, convergence, rollout
+    /// sizes, checkpoint period and episode length applied.
     pub victim: VictimSpec,
+    /// AGMR adversary training, with the scale's overrides applied.
     pub adversary: AdversarySpec,
+    /// SA-RL adversary training, with the scale's overrides applied.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sarl: Option<SarlSpec>,
+    /// PA-AD director training, with the scale's overrides applied.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub paad: Option<SarlSpec>,
+    /// Robust Sarsa's Q training, with the scale's overrides applied.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sarsa: Option<SarsaTrain>,
+    /// The defence, with the scale's overrides applied.
     pub defense: DefenseSpec,
+    /// Every attack's hyper-parameters ([`Spec::attack`]).
     pub attack: AttackConfig,
+    /// The evaluation protocol, with the scale's episodes, attacks, eps grid
+    /// and rollout episodes applied.
     pub evaluate: EvalSpec,
+    /// Tables and figures produced ([`Spec::render`]).
     pub render: Vec<RenderKind>,
     /// Committed victims replacing victim training (absent: train them).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -377,7 +405,9 @@ pub const REQUIRED_SCALES: [&str; 3] = ["paper", "reduced", "smoke"];
 
 /// A loaded spec with its source (for located errors).
 pub struct LoadedSpec {
+    /// The spec's name: its file stem (e.g. "table2"), `spec` when it has none.
     pub name: String,
+    /// The parsed spec with its file and source text.
     pub parsed: Parsed<Spec>,
 }
 
@@ -391,6 +421,7 @@ pub fn load(path: &Path) -> Result<LoadedSpec, DataError> {
 }
 
 impl LoadedSpec {
+    /// The spec as read (no scale applied).
     pub fn spec(&self) -> &Spec {
         &self.parsed.value
     }
@@ -448,13 +479,13 @@ impl LoadedSpec {
         }
         self.check_terrains(&s.terrains, &["terrains"])?;
         if let Err(e) = s.victim.ppo.validate() {
-            return Err(p.error_at(&["victim", "ppo"], format!("{e:#}")));
+            return Err(p.error_at(&["victim", "ppo"], e.to_string()));
         }
         if s.victim.iterations == 0 || s.victim.checkpoint_every == 0 {
             return Err(p.error_at(&["victim", "iterations"], "victim.iterations and victim.checkpoint_every must be positive"));
         }
         if let Err(e) = s.attack.validate() {
-            return Err(p.error_at(&["attack"], format!("{e:#}")));
+            return Err(p.error_at(&["attack"], e.to_string()));
         }
         adversary::validate(s, p)?;
         self.check_eval(&s.evaluate.attacks, &s.evaluate.eps, s.evaluate.episodes, &["evaluate"])?;
@@ -470,7 +501,7 @@ impl LoadedSpec {
         for x in u {
             let c = AttackConfig { eps_units: x.clone(), ..s.attack.clone() };
             if let Err(e) = c.validate() {
-                return Err(p.error_at(&["evaluate", "units"], format!("{e:#}")));
+                return Err(p.error_at(&["evaluate", "units"], e.to_string()));
             }
         }
         if let Some(m) = &s.evaluate.maturity {
@@ -561,10 +592,10 @@ impl LoadedSpec {
             // The resolved plan must be valid too.
             let plan = s.resolve_unchecked(&self.name, name);
             if let Err(e) = plan.victim.ppo.validate() {
-                return Err(loc("steps", format!("scale {name}: victim ppo: {e:#}")));
+                return Err(loc("steps", format!("scale {name}: victim ppo: {e}")));
             }
             if let Err(e) = adversary::validate_plan(&plan) {
-                return Err(loc("adversary_iterations", format!("scale {name}: {e:#}")));
+                return Err(loc("adversary_iterations", format!("scale {name}: {e}")));
             }
             if let Some(a) = &sc.attacks {
                 if let Err(e) = check_attacks(a) {
@@ -628,14 +659,12 @@ impl LoadedSpec {
     }
 
     /// The plan at scale `scale`; the error lists the scales there are.
-    pub fn resolve(&self, scale: &str) -> anyhow::Result<Plan> {
+    pub fn resolve(&self, scale: &str) -> Result<Plan, DataError> {
         let s = self.spec();
         if !s.scales.contains_key(scale) {
-            anyhow::bail!(
-                "{}: no scale {scale:?}; the spec has: {}",
-                self.parsed.file.display(),
-                s.scales.keys().cloned().collect::<Vec<_>>().join(", ")
-            );
+            let scales = s.scales.keys().cloned().collect::<Vec<_>>().join(", ");
+            let msg = format!("no scale {scale:?}; the spec has: {scales}");
+            return Err(DataError { file: self.parsed.file.clone(), pos: None, msg });
         }
         Ok(s.resolve_unchecked(&self.name, scale))
     }
@@ -823,6 +852,7 @@ pub(crate) fn apply_rollout(sc: &Scale, num_envs: &mut usize, steps: &mut usize,
 }
 
 impl Plan {
+    /// Whether the plan runs stages of kind `k`.
     pub fn has(&self, k: StageKind) -> bool {
         self.stages.contains(&k)
     }

@@ -16,10 +16,11 @@
 
 use super::exec::{self, Ctx};
 use super::verify::{self, Problem};
-use super::{graph, stage_key, stage_key_of_version, InputRef, OutputFile, StageRecord, CODE_VERSION};
+use super::{graph, stage_key, stage_key_of_version, InputRef, OutputFile, Result, StageError, StageRecord, CODE_VERSION};
+use crate::error::Chain;
 use crate::hash::sha256_bytes;
+use crate::nn::io::FileError;
 use crate::spec::{Plan, StageKind};
-use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -98,7 +99,7 @@ pub fn audit(run: &Path, scope: &Scope, threads: usize, log: &mut dyn FnMut(&str
     };
     let manifest = check.manifest;
     let plan_text = verify::read_record(&run.join("plan.ron"), verify::MAX_RECORD_BYTES)
-        .map_err(|e| anyhow::anyhow!("{}: {e}", run.join("plan.ron").display()))?;
+        .map_err(|why| verify::StoreError::BadRecord { path: run.join("plan.ron"), why })?;
     let mut top: Vec<Problem> = check.problems.iter().filter(|p| p.stage.is_none()).cloned().collect();
     // Every file problem of a stage, in one verdict.
     let stage_problem = |name: &str| {
@@ -131,10 +132,7 @@ pub fn audit(run: &Path, scope: &Scope, threads: usize, log: &mut dyn FnMut(&str
     let defs = graph(&plan);
     if let Scope::Stage(n) = scope {
         if !defs.iter().any(|d| &d.name == n) {
-            bail!(
-                "--stage {n}: no such stage in this run (it has: {})",
-                defs.iter().map(|d| d.name.as_str()).collect::<Vec<_>>().join(", ")
-            );
+            return Err(StageError::NotInRun { stage: n.clone(), stages: defs.iter().map(|d| d.name.clone()).collect() });
         }
     }
     let names = |v: &mut dyn Iterator<Item = String>| v.collect::<Vec<_>>();
@@ -195,7 +193,7 @@ pub fn audit(run: &Path, scope: &Scope, threads: usize, log: &mut dyn FnMut(&str
                 let _ = std::fs::remove_dir_all(&dir);
                 match got {
                     Ok(got) => compare(&got, &rec.outputs),
-                    Err(e) => Verdict::Tampered(format!("re-execution failed: {e:#}")),
+                    Err(e) => Verdict::Tampered(format!("re-execution failed: {}", Chain(&e))),
                 }
             } else {
                 Verdict::Tampered(format!("not re-executed: its input {} failed the audit", failed.join(", ")))
@@ -216,7 +214,7 @@ pub fn audit(run: &Path, scope: &Scope, threads: usize, log: &mut dyn FnMut(&str
                 Verdict::Tampered("derived again from the stage outputs, it differs from the recorded one".into())
             }
         }
-        Err(e) => Verdict::Tampered(format!("cannot be derived again: {e:#}")),
+        Err(e) => Verdict::Tampered(format!("cannot be derived again: {}", Chain(&e))),
     };
     Ok(AuditReport { top, results, stages })
 }
@@ -224,7 +222,7 @@ pub fn audit(run: &Path, scope: &Scope, threads: usize, log: &mut dyn FnMut(&str
 /// Computes `def` into `dir` from the run's inputs; the files and their sha256.
 fn re_execute(def: &super::StageDef, run: &Path, threads: usize, dir: &Path) -> Result<Vec<OutputFile>> {
     let _ = std::fs::remove_dir_all(dir);
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    std::fs::create_dir_all(dir).map_err(FileError::io("create", dir))?;
     let ctx = Ctx { run, base: run, threads, resume: false, progress: false, label: None };
     let mut got = Vec::new();
     for f in exec::compute(def, &ctx, dir)? {

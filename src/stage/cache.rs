@@ -5,10 +5,10 @@
 //! folder and one rename (`store`), and a killed stage's temporary folder is
 //! adopted by the rerun of the same key (`adopt_leftovers`).
 
-use super::{clean, graph, stage_key, verify, Event, InputRef, OutputFile, StageDef, StageRecord};
+use super::{clean, graph, stage_key, verify, Event, InputRef, OutputFile, Result, StageDef, StageRecord};
 use crate::hash::sha256_file;
+use crate::nn::io::FileError;
 use crate::spec::Plan;
-use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
 
 /// `<run>/stages/<name>`.
@@ -117,25 +117,25 @@ pub(super) fn copy_from(
         // Not with_extension: stage names contain dots (eps values).
         let tmp = dir.with_file_name(format!("{name}.copy-{}", std::process::id()));
         if tmp.exists() {
-            std::fs::remove_dir_all(&tmp).with_context(|| format!("cannot remove {}", tmp.display()))?;
+            std::fs::remove_dir_all(&tmp).map_err(FileError::io("remove", &tmp))?;
         }
         clean::remove_stage(dir)?;
         copy_dir(&src, &tmp)?;
-        std::fs::rename(&tmp, dir).with_context(|| format!("cannot move {} to {}", tmp.display(), dir.display()))?;
+        std::fs::rename(&tmp, dir).map_err(FileError::transfer("move", &tmp, dir))?;
         return Ok(Some((rec, r.clone())));
     }
     Ok(None)
 }
 
-fn copy_dir(src: &Path, dst: &Path) -> Result<()> {
-    std::fs::create_dir_all(dst).with_context(|| format!("cannot create {}", dst.display()))?;
-    for e in std::fs::read_dir(src).with_context(|| format!("cannot read {}", src.display()))? {
-        let e = e?;
+fn copy_dir(src: &Path, dst: &Path) -> Result<(), FileError> {
+    std::fs::create_dir_all(dst).map_err(FileError::io("create", dst))?;
+    for e in std::fs::read_dir(src).map_err(FileError::io("read", src))? {
+        let e = e.map_err(FileError::io("read", src))?;
         let to = dst.join(e.file_name());
-        if e.file_type()?.is_dir() {
+        if e.file_type().map_err(FileError::io("read", &e.path()))?.is_dir() {
             copy_dir(&e.path(), &to)?;
         } else {
-            std::fs::copy(e.path(), &to).with_context(|| format!("cannot copy {} to {}", e.path().display(), to.display()))?;
+            std::fs::copy(e.path(), &to).map_err(FileError::transfer("copy", &e.path(), &to))?;
         }
     }
     Ok(())
@@ -148,7 +148,7 @@ fn copy_dir(src: &Path, dst: &Path) -> Result<()> {
 /// pending key is `key` becomes `tmp` (true: resume from it); the others are
 /// removed when they carry this program's marks (a `pending.key` or a
 /// `stage.ron`), and left alone otherwise.
-pub(super) fn adopt_leftovers(stages: &Path, name: &str, key: &str, tmp: &Path) -> Result<bool> {
+pub(super) fn adopt_leftovers(stages: &Path, name: &str, key: &str, tmp: &Path) -> Result<bool, FileError> {
     let mut resume = false;
     let Ok(entries) = std::fs::read_dir(stages) else { return Ok(false) };
     for e in entries.flatten() {
@@ -164,11 +164,11 @@ pub(super) fn adopt_leftovers(stages: &Path, name: &str, key: &str, tmp: &Path) 
         let pending = std::fs::read_to_string(old.join(PENDING)).ok();
         if !resume && pending.as_deref().map(str::trim) == Some(key) {
             if old != tmp {
-                std::fs::rename(&old, tmp).with_context(|| format!("cannot move {} to {}", old.display(), tmp.display()))?;
+                std::fs::rename(&old, tmp).map_err(FileError::transfer("move", &old, tmp))?;
             }
             resume = true;
         } else if pending.is_some() || old.join("stage.ron").is_file() {
-            std::fs::remove_dir_all(&old).with_context(|| format!("cannot remove {}", old.display()))?;
+            std::fs::remove_dir_all(&old).map_err(FileError::io("remove", &old))?;
         }
     }
     Ok(resume)
@@ -178,11 +178,11 @@ pub(super) fn adopt_leftovers(stages: &Path, name: &str, key: &str, tmp: &Path) 
 /// ([`crate::nn::io::write_atomic`]: a full disk or a kill never leaves a
 /// truncated file under the real name, and a symbolic link there is
 /// replaced, not followed).
-pub fn write(path: &Path, bytes: &[u8]) -> Result<()> {
+pub fn write(path: &Path, bytes: &[u8]) -> Result<(), FileError> {
     if let Some(d) = path.parent() {
-        std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
+        std::fs::create_dir_all(d).map_err(FileError::io("create", d))?;
     }
-    Ok(crate::nn::io::write_atomic(path, bytes)?)
+    crate::nn::io::write_atomic(path, bytes)
 }
 
 /// Stores the stage computed into `tmp` (its files `files`, relative to
@@ -199,7 +199,7 @@ pub(super) fn store(run: &Path, def: &StageDef, key: &str, inputs: Vec<InputRef>
     write(&tmp.join("stage.ron"), text.as_bytes())?;
     let _ = std::fs::remove_file(tmp.join(PENDING));
     let dir = stage_dir(run, &def.name);
-    std::fs::rename(tmp, &dir).with_context(|| format!("cannot move {} to {}", tmp.display(), dir.display()))?;
+    std::fs::rename(tmp, &dir).map_err(FileError::transfer("move", tmp, &dir))?;
     Ok(rec)
 }
 

@@ -17,8 +17,14 @@ pub enum CleanError {
     NotAFolder { dir: PathBuf },
     #[error("{} holds files this program did not write: {}; move them away and run again (nothing was removed)", dir.display(), files.join(", "))]
     ForeignFiles { dir: PathBuf, files: Vec<String> },
-    #[error("cannot remove {}: {source}", path.display())]
-    Io { path: PathBuf, source: std::io::Error },
+    // The io error is the source, not part of the message, so that a
+    // printed chain says it once.
+    #[error("cannot remove {}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
 }
 
 /// Whether `dir` was made by `repro run`: it has the lock file, or a

@@ -9,14 +9,15 @@
 //! `a` the stream `root(s)/attack/<a>`.
 
 use super::rollout::Rollouts;
-use super::{stage_dir, StageConfig, StageDef, StageRecord};
+use super::{stage_dir, Result, StageConfig, StageDef, StageError, StageRecord};
 use crate::artifacts::{read_summary, Curve, EvalOutput, EvalRow, Results, StageInput, TrainingEnd, CURVE, POLICY, SUMMARY};
 use crate::attack;
 use crate::env::OBS_DIM;
-use crate::eval::{self, Attacked, Controller};
+use crate::eval::{self, Attacked, Controller, EvalError};
+use crate::nn::io::FileError;
 use crate::rl::ppo::Agent;
+use crate::rl::TrainError;
 use crate::spec::{Plan, StageKind};
-use anyhow::{bail, Context, Result};
 use std::path::Path;
 
 /// Where a stage runs.
@@ -47,7 +48,7 @@ fn load_learned(method: attack::Method, dir: &Path) -> Result<attack::Learned> {
         attack::Method::Sarl => attack::Learned::Perturbation(load_perturbation(&dir.join(SARL))?.0),
         attack::Method::Paad => attack::Learned::Director(load_perturbation(&dir.join(PAAD))?.0),
         attack::Method::Sarsa => attack::Learned::Q(crate::sarsa::load_q(&dir.join(crate::sarsa::SARSA))?.0),
-        m => bail!("attack {m} runs no trained network"),
+        m => return Err(StageError::NotLearned { attack: m }),
     })
 }
 
@@ -71,14 +72,14 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
         }
         StageConfig::TrainSarl { sarl: cfg } | StageConfig::TrainPaad { paad: cfg } => {
             let victim = ctx.input(def.victim()?).join(POLICY);
-            let agent = Agent::load(&victim).with_context(|| format!("loading the victim {}", victim.display()))?.0;
+            let agent = Agent::load(&victim).map_err(TrainError::loading("victim", &victim))?.0;
             crate::sarl::train_sarl(cfg, agent, dir, ctx.resume, ctx.threads, &super::ext::opts(ctx))?;
             write_curve(dir)?;
             Ok(vec![cfg.result_file().into(), CURVE.into()])
         }
         StageConfig::TrainSarsa { sarsa } => {
             let victim = ctx.input(def.victim()?).join(POLICY);
-            let agent = Agent::load(&victim).with_context(|| format!("loading the victim {}", victim.display()))?.0;
+            let agent = Agent::load(&victim).map_err(TrainError::loading("victim", &victim))?.0;
             crate::sarsa::train_sarsa(sarsa, agent, dir, ctx.resume, ctx.threads, &super::ext::opts(ctx))?;
             write_curve(dir)?;
             Ok(vec![crate::sarsa::SARSA.into(), CURVE.into()])
@@ -137,7 +138,7 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
             }
             Ok(files)
         }
-        StageConfig::Render { kind, plan } => crate::report::render(*kind, plan, &render_inputs(ctx, &def.inputs)?, dir),
+        StageConfig::Render { kind, plan } => Ok(crate::report::render(*kind, plan, &render_inputs(ctx, &def.inputs)?, dir)?),
     }
 }
 
@@ -146,20 +147,24 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
 fn import_victim(v: &crate::spec::VictimFile, base: &Path, dir: &Path) -> Result<()> {
     let src = base.join(&v.file);
     // The real path (symbolic links resolved) must stay in the spec's project too.
-    let project = base.join("..").canonicalize().with_context(|| format!("victim_files: cannot resolve {}", base.join("..").display()))?;
-    let real = src.canonicalize().with_context(|| format!("victim_files: cannot read {}", src.display()))?;
+    let io = |op, path: &Path| {
+        let path = path.to_path_buf();
+        move |source| StageError::VictimIo { op, path, source }
+    };
+    let project = base.join("..").canonicalize().map_err(io("resolve", &base.join("..")))?;
+    let real = src.canonicalize().map_err(io("read", &src))?;
     if !real.starts_with(&project) {
-        bail!("victim_files: {} is {}, outside the spec's project {}", src.display(), real.display(), project.display());
+        return Err(StageError::VictimOutside { file: src, real, project });
     }
     let bytes = crate::ronfile::read_input(&real, crate::spec::limits::MAX_WEIGHTS_BYTES)
-        .map_err(|e| anyhow::anyhow!("victim_files: {}: {e}", src.display()))?;
+        .map_err(|why| StageError::VictimUnreadable { file: src.clone(), why })?;
     let got = crate::hash::sha256_bytes(&bytes);
     if got != v.sha256 {
-        bail!("victim_files: {} has sha256 {got}, the spec says {}; refusing a changed victim", src.display(), v.sha256);
+        return Err(StageError::VictimChanged { file: src, got, want: v.sha256.clone() });
     }
     let dst = dir.join(POLICY);
     crate::nn::io::save_bytes(&dst, &bytes)?;
-    Agent::load(&dst).with_context(|| format!("victim_files: {} is not a victim policy", src.display()))?;
+    Agent::load(&dst).map_err(|e| StageError::NotAVictim { file: src, source: Box::new(e) })?;
     Ok(())
 }
 
@@ -172,7 +177,7 @@ struct Recording<'a> {
 }
 
 impl Controller for Recording<'_> {
-    fn act(&mut self, obs: &[f32], active: &[usize]) -> Result<Vec<f32>> {
+    fn act(&mut self, obs: &[f32], active: &[usize]) -> Result<Vec<f32>, EvalError> {
         for (row, &k) in active.iter().enumerate() {
             if k < self.keep {
                 let mut o = [0f32; OBS_DIM];
@@ -190,10 +195,10 @@ impl Controller for Recording<'_> {
 /// curve only.
 pub fn write_curve(dir: &Path) -> Result<()> {
     let path = dir.join("log.csv");
-    let log = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    let log = std::fs::read_to_string(&path).map_err(FileError::io("read", &path))?;
     let header: Vec<&str> = log.lines().next().unwrap_or("").split(',').collect();
     if header.last() != Some(&"samples_per_s") {
-        bail!("{}: the log's last column is not samples_per_s", path.display());
+        return Err(StageError::BadLog { path });
     }
     let keep: Vec<bool> = header.iter().map(|c| !crate::rl::train::is_diagnostic(c)).collect();
     let mut out = String::new();
@@ -202,7 +207,7 @@ pub fn write_curve(dir: &Path) -> Result<()> {
         out.push_str(&cells.join(","));
         out.push('\n');
     }
-    super::write(&dir.join(CURVE), out.as_bytes())
+    Ok(super::write(&dir.join(CURVE), out.as_bytes())?)
 }
 
 /// The stages a render reads, from their stored records.
@@ -212,8 +217,8 @@ fn render_inputs(ctx: &Ctx, names: &[String]) -> Result<Vec<StageInput>> {
         .map(|n| {
             let dir = ctx.input(n);
             let p = dir.join("stage.ron");
-            let t = std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
-            let r: StageRecord = ron::from_str(&t).with_context(|| format!("bad {}", p.display()))?;
+            let t = std::fs::read_to_string(&p).map_err(FileError::io("read", &p))?;
+            let r: StageRecord = ron::from_str(&t).map_err(FileError::parse(&p))?;
             Ok(StageInput { name: r.name, kind: r.kind, dir })
         })
         .collect()
@@ -221,7 +226,7 @@ fn render_inputs(ctx: &Ctx, names: &[String]) -> Result<Vec<StageInput>> {
 
 /// The evaluation summaries of a run's records (graph order).
 pub fn eval_outputs(run: &Path, records: &[StageRecord]) -> Result<Vec<EvalOutput>> {
-    records.iter().filter(|r| r.kind == StageKind::Evaluate).map(|r| read_summary(&stage_dir(run, &r.name))).collect()
+    records.iter().filter(|r| r.kind == StageKind::Evaluate).map(|r| Ok(read_summary(&stage_dir(run, &r.name))?)).collect()
 }
 
 /// Builds `results.ron` from the stored outputs.

@@ -6,9 +6,9 @@ use crate::attack::{AgmrPolicy, AttackConfig};
 use crate::env::EnvConfig;
 use crate::rl::ppo::Agent;
 use crate::rl::train::RunOpts;
+use crate::rl::TrainError;
 use crate::spec::{AdversarySpec, DefenseSpec, VictimSpec};
 use crate::terrain::TerrainKind;
-use anyhow::{Context, Result};
 use std::path::Path;
 
 /// The file a TrainAdversary stage leaves the trained adversary in.
@@ -30,8 +30,8 @@ pub fn train_adversary(
     victim: &Path,
     dir: &Path,
     ctx: &Ctx,
-) -> Result<Vec<String>> {
-    let agent = Agent::load(victim).with_context(|| format!("loading the victim {}", victim.display()))?.0;
+) -> Result<Vec<String>, TrainError> {
+    let agent = Agent::load(victim).map_err(TrainError::loading("victim", victim))?.0;
     let cfg = adversary.config(seed, terrain, env, attack);
     crate::adversary::train_adversary(&cfg, agent, dir, ctx.resume, ctx.threads, &opts(ctx))?;
     Ok(vec![ADVERSARY.into()])
@@ -49,13 +49,13 @@ pub fn defend(
     adversary_dir: &Path,
     dir: &Path,
     ctx: &Ctx,
-) -> Result<()> {
+) -> Result<(), TrainError> {
     let cfg = defense.config(seed, terrain, &victim.env, attack);
     crate::defense::defend(&cfg, victim_path, &adversary_dir.join(ADVERSARY), dir, ctx.resume, ctx.threads, &opts(ctx))?;
     Ok(())
 }
 
 /// The trained mask network of a TrainAdversary stage folder.
-pub fn load_adversary(dir: &Path) -> Result<AgmrPolicy> {
+pub fn load_adversary(dir: &Path) -> Result<AgmrPolicy, TrainError> {
     crate::adversary::load_agmr_policy(&dir.join(ADVERSARY))
 }

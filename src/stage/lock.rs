@@ -28,8 +28,14 @@ pub enum LockError {
     /// Another process holds the lock.
     #[error("run folder {} is in use by another run (its lock {}: {holder}); wait for it to finish, or use another folder", dir.display(), lock.display())]
     Busy { dir: PathBuf, lock: PathBuf, holder: String },
-    #[error("cannot lock {}: {source}", lock.display())]
-    Io { lock: PathBuf, source: std::io::Error },
+    // The io error is the source, not part of the message, so that a
+    // printed chain says it once.
+    #[error("cannot lock {}", lock.display())]
+    Io {
+        lock: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
 }
 
 /// The held lock of a run folder; released on drop (or process exit).

@@ -51,13 +51,136 @@ pub use cache::{stage_dir, standing, write, Standing};
 pub use plan::{graph, learned_stage, snapshot_stage, stage_key, stage_key_of_version, victim_stage, CODE_VERSION};
 
 use crate::attack::Method;
+use crate::eval::EvalError;
 use crate::hash::sha256_bytes;
+use crate::nn::io::FileError;
+use crate::report::ReportError;
+use crate::rl::TrainError;
 use crate::spec::{Plan, RenderKind, StageKind, VictimKind};
-use anyhow::{bail, Context, Result};
+use crate::stats::StatsError;
 use cache::{adopt_leftovers, copy_from, lookup};
+use clean::CleanError;
+use lock::LockError;
+use rollout::RolloutError;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+use verify::StoreError;
+
+/// Why a run, one of its stages, or a look at a run folder failed. The
+/// failure of computing a stage is wrapped in [`StageError::Stage`], which
+/// names the stage; a wrapping variant keeps what it wraps as its source.
+#[derive(Debug, thiserror::Error)]
+pub enum StageError {
+    /// Computing stage `stage` failed.
+    #[error("stage {stage}")]
+    Stage {
+        stage: String,
+        #[source]
+        source: Box<StageError>,
+    },
+    #[error(transparent)]
+    File(#[from] FileError),
+    #[error(transparent)]
+    Hash(#[from] crate::hash::ReadError),
+    /// A training stage, or the loading of a trained network.
+    #[error(transparent)]
+    Train(#[from] TrainError),
+    #[error(transparent)]
+    Eval(#[from] EvalError),
+    #[error(transparent)]
+    Report(#[from] ReportError),
+    #[error(transparent)]
+    Stats(#[from] StatsError),
+    /// A run folder that cannot be read as one, or a bad record in it.
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error(transparent)]
+    Clean(#[from] CleanError),
+    #[error(transparent)]
+    Lock(#[from] LockError),
+    #[error(transparent)]
+    Rollout(#[from] RolloutError),
+    #[error(transparent)]
+    Ron(#[from] ron::Error),
+    #[error("stage {stage} has no {role} input")]
+    NoInput { stage: String, role: &'static str },
+    #[error("stage {stage} needs {input}, which is not before it in the graph")]
+    Order { stage: String, input: String },
+    /// `repro stage` of a stage the run's plan does not have.
+    #[error("{}: the plan has no stage {stage}; its stages: {}", plan.display(), stages.join(", "))]
+    NoStage { plan: PathBuf, stage: String, stages: Vec<String> },
+    /// `repro audit --stage` of a stage the run does not have.
+    #[error("--stage {stage}: no such stage in this run (it has: {})", stages.join(", "))]
+    NotInRun { stage: String, stages: Vec<String> },
+    #[error("stage {stage} reads {input}, which is not stored in {} with its key: compute it first", out.display())]
+    InputMissing { stage: String, input: String, out: PathBuf },
+    #[error("stage {stage} reads {input}, whose {file} fails verification: {why}")]
+    InputCorrupt { stage: String, input: String, file: String, why: String },
+    #[error("stage {stage}: not stored in {} with its key after its job finished", out.display())]
+    NotStored { stage: String, out: PathBuf },
+    #[error("stage {stage}: panicked (a bug; please report it)")]
+    Panicked { stage: String },
+    #[error("stage {stage} was never settled")]
+    NeverSettled { stage: String },
+    /// Copying a render's output `file` to the run folder's top level.
+    #[error("copying {file} to {}", out.display())]
+    CopyingOut {
+        file: String,
+        out: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("attack {attack} runs no trained network")]
+    NotLearned { attack: Method },
+    #[error("{}: the log's last column is not samples_per_s", path.display())]
+    BadLog { path: PathBuf },
+    /// A `victim_files` path that cannot be resolved or read.
+    #[error("victim_files: cannot {op} {}", path.display())]
+    VictimIo {
+        op: &'static str,
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("victim_files: {} is {}, outside the spec's project {}", file.display(), real.display(), project.display())]
+    VictimOutside { file: PathBuf, real: PathBuf, project: PathBuf },
+    #[error("victim_files: {}: {why}", file.display())]
+    VictimUnreadable { file: PathBuf, why: String },
+    #[error("victim_files: {} has sha256 {got}, the spec says {want}; refusing a changed victim", file.display())]
+    VictimChanged { file: PathBuf, got: String, want: String },
+    #[error("victim_files: {} is not a victim policy", file.display())]
+    NotAVictim {
+        file: PathBuf,
+        #[source]
+        source: Box<TrainError>,
+    },
+    #[error("cannot find this program's path for the jobs to run")]
+    NoProgram(#[source] std::io::Error),
+    #[error("{path:?}: a path with a line break cannot go into a job script")]
+    LineBreak { path: String },
+    /// A Slurm command that could not be started; `what` names it.
+    #[error("cannot run {what}")]
+    CannotRun {
+        what: &'static str,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("sbatch refused stage {stage} ({status}): {stderr}")]
+    Sbatch { stage: String, status: std::process::ExitStatus, stderr: String },
+    #[error("sbatch printed no job id for stage {stage}: {stdout:?}")]
+    NoJobId { stage: String, stdout: String },
+    #[error("squeue failed ({status}): {stderr}")]
+    Squeue { status: std::process::ExitStatus, stderr: String },
+    /// Slurm jobs that did not complete, each named in `lines`.
+    #[error(
+        "{failed} of {jobs} Slurm jobs did not complete; every stage they stored is kept, and a rerun submits only the missing ones:\n{}",
+        lines.join("\n")
+    )]
+    JobsFailed { failed: usize, jobs: usize, lines: Vec<String> },
+}
+
+type Result<T, E = StageError> = std::result::Result<T, E>;
 
 /// The configuration of one stage: exactly what its outputs depend on
 /// (together with its inputs' outputs).
@@ -136,18 +259,18 @@ pub struct StageDef {
 impl StageDef {
     /// The stage whose `policy.safetensors` is the victim this stage trains
     /// against, fine-tunes or evaluates.
-    pub fn victim(&self) -> anyhow::Result<&str> {
+    pub fn victim(&self) -> Result<&str> {
         self.input_at(0, "victim")
     }
 
     /// The stage that trained the attacker this one reads: AGMR's adversary
     /// for a defence, the learned attack's training for its evaluation.
-    pub fn attacker(&self) -> anyhow::Result<&str> {
+    pub fn attacker(&self) -> Result<&str> {
         self.input_at(1, "trained attacker")
     }
 
-    fn input_at(&self, i: usize, role: &str) -> anyhow::Result<&str> {
-        self.inputs.get(i).map(String::as_str).ok_or_else(|| anyhow::anyhow!("stage {} has no {role} input", self.name))
+    fn input_at(&self, i: usize, role: &'static str) -> Result<&str> {
+        self.inputs.get(i).map(String::as_str).ok_or_else(|| StageError::NoInput { stage: self.name.clone(), role })
     }
 }
 
@@ -301,7 +424,7 @@ pub fn run(plan: &Plan, out: &Path, opts: RunOptions) -> Result<RunOutcome> {
     if opts.fresh {
         clean::fresh(&out.join("stages"))?;
     }
-    std::fs::create_dir_all(out.join("stages")).with_context(|| format!("cannot create {}", out.display()))?;
+    std::fs::create_dir_all(out.join("stages")).map_err(FileError::io("create", out))?;
     let plan_text = plan.canonical();
     write(&out.join("plan.ron"), plan_text.as_bytes())?;
     let defs = graph(plan);
@@ -325,13 +448,15 @@ pub fn run(plan: &Plan, out: &Path, opts: RunOptions) -> Result<RunOutcome> {
     for r in records.iter().filter(|r| r.kind == StageKind::Render) {
         let dir = stage_dir(out, &r.name);
         for o in &r.outputs {
-            let bytes = std::fs::read(dir.join(&o.file)).with_context(|| format!("copying {} to {}", o.file, out.display()))?;
+            let from = dir.join(&o.file);
+            let bytes =
+                std::fs::read(&from).map_err(|source| StageError::CopyingOut { file: o.file.clone(), out: out.to_path_buf(), source })?;
             write(&out.join(&o.file), &bytes)?;
             if o.file.ends_with(".md") {
-                md.push_str(&std::fs::read_to_string(dir.join(&o.file))?);
+                md.push_str(&std::fs::read_to_string(&from).map_err(FileError::io("read", &from))?);
                 md.push('\n');
             } else if o.file.ends_with(".tex") {
-                tex.push_str(&std::fs::read_to_string(dir.join(&o.file))?);
+                tex.push_str(&std::fs::read_to_string(&from).map_err(FileError::io("read", &from))?);
                 tex.push('\n');
             }
         }
@@ -362,10 +487,11 @@ pub fn run(plan: &Plan, out: &Path, opts: RunOptions) -> Result<RunOutcome> {
 /// is (the plan a run wrote, unedited).
 pub fn read_plan(run: &Path) -> Result<Plan> {
     let path = run.join("plan.ron");
-    let text = verify::read_record(&path, verify::MAX_RECORD_BYTES).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    let plan: Plan = ron::from_str(&text).map_err(|e| anyhow::anyhow!("{}: not a plan of this version: {e}", path.display()))?;
+    let bad = |why: String| StoreError::BadRecord { path: path.clone(), why };
+    let text = verify::read_record(&path, verify::MAX_RECORD_BYTES).map_err(bad)?;
+    let plan: Plan = ron::from_str(&text).map_err(|e| bad(format!("not a plan of this version: {e}")))?;
     if plan.canonical() != text {
-        bail!("{}: not in the canonical form a run writes (edited?)", path.display());
+        return Err(bad("not in the canonical form a run writes (edited?)".into()).into());
     }
     Ok(plan)
 }
@@ -380,8 +506,8 @@ pub fn one(out: &Path, name: &str, opts: &RunOptions) -> Result<(StageRecord, Ve
     let plan = read_plan(out)?;
     let defs = graph(&plan);
     let Some(at) = defs.iter().position(|d| d.name == name) else {
-        let names: Vec<&str> = defs.iter().map(|d| d.name.as_str()).collect();
-        bail!("{}: the plan has no stage {name}; its stages: {}", out.join("plan.ron").display(), names.join(", "));
+        let stages = defs.iter().map(|d| d.name.clone()).collect();
+        return Err(StageError::NoStage { plan: out.join("plan.ron"), stage: name.to_string(), stages });
     };
     let _locks = lock::RunLock::for_stage(out, name)?;
     // The stages `name` reads, directly or not: inputs come before their readers.
@@ -397,8 +523,10 @@ pub fn one(out: &Path, name: &str, opts: &RunOptions) -> Result<(StageRecord, Ve
         let key = stage_key(def, &inputs);
         match lookup(&stage_dir(out, &def.name), &def.name, &key) {
             Ok(Some(rec)) => records.push(rec),
-            Ok(None) => bail!("stage {name} reads {}, which is not stored in {} with its key: compute it first", def.name, out.display()),
-            Err((file, why)) => bail!("stage {name} reads {}, whose {file} fails verification: {why}", def.name),
+            Ok(None) => {
+                return Err(StageError::InputMissing { stage: name.to_string(), input: def.name.clone(), out: out.to_path_buf() });
+            }
+            Err((file, why)) => return Err(StageError::InputCorrupt { stage: name.to_string(), input: def.name.clone(), file, why }),
         }
     }
     let inputs = references(&defs[at], &records)?;
@@ -414,7 +542,7 @@ fn references(def: &StageDef, records: &[StageRecord]) -> Result<Vec<InputRef>> 
             let r = records
                 .iter()
                 .find(|r| &r.name == name)
-                .with_context(|| format!("stage {} needs {name}, which is not before it in the graph", def.name))?;
+                .ok_or_else(|| StageError::Order { stage: def.name.clone(), input: name.clone() })?;
             Ok(InputRef { stage: name.clone(), digest: r.digest() })
         })
         .collect()
@@ -476,14 +604,13 @@ pub(super) fn settle(
         (None, None, Compute::Here { label }) => {
             (opts.log)(&format!("[{i}/{n}] {} ...", def.name));
             let label = label.then(|| def.name.clone());
-            let rec = compute_stage(def, &key, inputs, out, opts, label).with_context(|| format!("stage {}", def.name))?;
+            let rec = compute_stage(def, &key, inputs, out, opts, label)
+                .map_err(|e| StageError::Stage { stage: def.name.clone(), source: Box::new(e) })?;
             (opts.log)(&format!("[{i}/{n}] {} done in {:.2} s", def.name, t0.elapsed().as_secs_f64()));
             events.push(Event::Computed(def.name.clone()));
             rec
         }
-        (None, None, Compute::Never) => {
-            bail!("stage {}: not stored in {} with its key after its job finished", def.name, out.display())
-        }
+        (None, None, Compute::Never) => return Err(StageError::NotStored { stage: def.name.clone(), out: out.to_path_buf() }),
     };
     Ok(schedule::Settled { record, events, seconds: t0.elapsed().as_secs_f64() })
 }
@@ -504,7 +631,7 @@ fn compute_stage(
     clean::remove_stage(&dir)?;
     // A killed training stage with the same key resumes from its checkpoints.
     let resume = adopt_leftovers(&run.join("stages"), &def.name, key, &tmp)?;
-    std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
+    std::fs::create_dir_all(&tmp).map_err(FileError::io("create", &tmp))?;
     write(&pending, key.as_bytes())?;
     let ctx = exec::Ctx { run, base: &opts.base, threads: opts.threads, resume, progress: opts.progress, label };
     let files = match exec::compute(def, &ctx, &tmp) {

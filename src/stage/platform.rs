@@ -73,9 +73,9 @@ impl Platform {
         (&self.cpu, &self.isa, &self.os) != (&o.cpu, &o.isa, &o.os)
     }
 
-    pub fn write(&self, run: &Path) -> anyhow::Result<()> {
+    pub fn write(&self, run: &Path) -> Result<(), super::StageError> {
         let text = ron::ser::to_string_pretty(self, ron::ser::PrettyConfig::default())?;
-        super::write(&run.join(PLATFORM_FILE), text.as_bytes())
+        Ok(super::write(&run.join(PLATFORM_FILE), text.as_bytes())?)
     }
 
     /// The record of a run, if it has a readable one.

@@ -7,10 +7,32 @@
 //! steps * obs_dim f32 (canonical bits: -0 as +0, one NaN).
 
 use crate::hash::canonical_bits;
-use anyhow::{bail, Context, Result};
-use std::path::Path;
+use crate::nn::io::FileError;
+use std::path::{Path, PathBuf};
 
 const MAGIC: &[u8; 8] = b"AGMRROLL";
+
+/// Why a rollout file could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum RolloutError {
+    #[error("truncated rollout file")]
+    Truncated,
+    #[error("not a rollout file")]
+    NotRollout,
+    #[error("rollout format {0} (this build reads 1)")]
+    Format(usize),
+    #[error(transparent)]
+    File(#[from] FileError),
+    /// The bytes of the file `path` are not a rollout.
+    #[error("reading {}", path.display())]
+    Reading {
+        path: PathBuf,
+        #[source]
+        source: Box<RolloutError>,
+    },
+}
+
+type Result<T, E = RolloutError> = std::result::Result<T, E>;
 
 /// Observations per episode, per step, per dimension.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -44,19 +66,19 @@ impl Rollouts {
         let mut at = 0usize;
         let mut take = |n: usize| -> Result<&[u8]> {
             if at + n > b.len() {
-                bail!("truncated rollout file");
+                return Err(RolloutError::Truncated);
             }
             let s = &b[at..at + n];
             at += n;
             Ok(s)
         };
         if take(8)? != MAGIC {
-            bail!("not a rollout file");
+            return Err(RolloutError::NotRollout);
         }
         let u = |s: &[u8]| u32::from_le_bytes(s.try_into().unwrap()) as usize;
         let version = u(take(4)?);
         if version != 1 {
-            bail!("rollout format {version} (this build reads 1)");
+            return Err(RolloutError::Format(version));
         }
         let obs_dim = u(take(4)?);
         let n = u(take(4)?);
@@ -70,8 +92,8 @@ impl Rollouts {
     }
 
     pub fn read(path: &Path) -> Result<Self> {
-        let b = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-        Self::from_bytes(&b).with_context(|| format!("reading {}", path.display()))
+        let b = std::fs::read(path).map_err(FileError::io("read", path))?;
+        Self::from_bytes(&b).map_err(|e| RolloutError::Reading { path: path.to_path_buf(), source: Box::new(e) })
     }
 }
 

@@ -7,9 +7,8 @@
 //! graph order whatever the order they were settled in, so the manifest of
 //! `--jobs 2` is the manifest of `--jobs 1` (tested).
 
-use super::{lock::RunLock, Compute, Execute, InputRef, RunOptions, StageDef, StageRecord};
+use super::{lock::RunLock, Compute, Execute, InputRef, Result, RunOptions, StageDef, StageError, StageRecord};
 use crate::spec::Plan;
-use anyhow::{anyhow, Context, Result};
 use std::path::Path;
 use std::sync::{Condvar, Mutex};
 
@@ -47,7 +46,7 @@ pub(super) fn dependencies(defs: &[StageDef]) -> Result<Vec<Vec<usize>>> {
                     defs[..i]
                         .iter()
                         .position(|d| &d.name == name)
-                        .with_context(|| format!("stage {} needs {name}, which is not before it in the graph", def.name))
+                        .ok_or_else(|| StageError::Order { stage: def.name.clone(), input: name.clone() })
                 })
                 .collect()
         })
@@ -58,7 +57,7 @@ struct Board {
     settled: Vec<Option<Settled>>,
     started: Vec<bool>,
     /// The first failure: no stage starts after it.
-    failed: Option<anyhow::Error>,
+    failed: Option<StageError>,
 }
 
 impl Board {
@@ -105,7 +104,7 @@ where
         };
         // A panic must still settle the board, or the other jobs would wait for this stage forever.
         let out = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| settle(i, inputs)))
-            .unwrap_or_else(|_| Err(anyhow!("stage {}: panicked (a bug; please report it)", defs[i].name)));
+            .unwrap_or_else(|_| Err(StageError::Panicked { stage: defs[i].name.clone() }));
         let mut b = board.lock().unwrap_or_else(|p| p.into_inner());
         match out {
             Ok(s) => b.settled[i] = Some(s),
@@ -126,7 +125,7 @@ where
     if let Some(e) = b.failed {
         return Err(e);
     }
-    b.settled.into_iter().enumerate().map(|(i, s)| s.with_context(|| format!("stage {} was never settled", defs[i].name))).collect()
+    b.settled.into_iter().enumerate().map(|(i, s)| s.ok_or_else(|| StageError::NeverSettled { stage: defs[i].name.clone() })).collect()
 }
 
 #[cfg(test)]
@@ -179,7 +178,7 @@ mod tests {
         })
         .err()
         .unwrap();
-        assert!(err.to_string().contains("stage a: panicked"), "{err}");
+        assert!(matches!(&err, StageError::Panicked { stage } if stage == "a"), "{err}");
     }
 
     #[test]
@@ -201,9 +200,8 @@ mod tests {
             if defs[i].name == "a" {
                 // Until b has started, so that the two overlap however the threads are scheduled.
                 wait("b starting beside a", &|| running.load(Ordering::SeqCst) >= 2);
-                // The error first: with RUST_BACKTRACE set, anyhow captures a backtrace
-                // here, which can wait long for a lock another test's panic holds.
-                let e = anyhow!("a failed");
+                // A failure of a's own (not a panic), which run_local must return.
+                let e = StageError::NotStored { stage: "a".into(), out: "a failed".into() };
                 running.fetch_sub(1, Ordering::SeqCst);
                 a_returned.store(true, Ordering::SeqCst);
                 return Err(e);
@@ -217,7 +215,7 @@ mod tests {
         })
         .err()
         .unwrap();
-        assert_eq!(err.to_string(), "a failed");
+        assert!(matches!(&err, StageError::NotStored { stage, .. } if stage == "a"), "{err}");
         assert_eq!(most.load(Ordering::SeqCst), 2, "a and b ran at once");
         // a and b ran; c (a's reader) never started; e may not start after a failed.
         assert_eq!(calls.load(Ordering::SeqCst), 2);

@@ -16,9 +16,9 @@
 //! script; `<stage>.out`, its log; `<stage>.job`, its job id.
 
 use super::schedule::{run_local, Settled};
-use super::{lock::RunLock, standing, Compute, Event, Execute, RunOptions, StageDef, Standing};
+use super::{lock::RunLock, standing, Compute, Event, Execute, Result, RunOptions, StageDef, StageError, Standing};
+use crate::nn::io::FileError;
 use crate::spec::Plan;
-use anyhow::{bail, Context, Result};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -93,11 +93,11 @@ impl Execute for Slurm<'_> {
 /// them all, and fails naming each failed stage, its job and its log's tail.
 /// Each job's stage with the seconds the job was seen running.
 pub fn run(plan: &Plan, defs: &[StageDef], out: &Path, opts: &RunOptions, s: &SlurmOptions) -> Result<BTreeMap<String, f64>> {
-    let out = std::path::absolute(out).with_context(|| format!("cannot resolve {}", out.display()))?;
-    let base = std::path::absolute(&opts.base).with_context(|| format!("cannot resolve {}", opts.base.display()))?;
-    let repro = std::env::current_exe().context("cannot find this program's path for the jobs to run")?;
+    let out = std::path::absolute(out).map_err(FileError::io("resolve", out))?;
+    let base = std::path::absolute(&opts.base).map_err(FileError::io("resolve", &opts.base))?;
+    let repro = std::env::current_exe().map_err(StageError::NoProgram)?;
     let folder = out.join(super::lock::JOBS_DIR);
-    std::fs::create_dir_all(&folder).with_context(|| format!("cannot create {}", folder.display()))?;
+    std::fs::create_dir_all(&folder).map_err(FileError::io("create", &folder))?;
     let stored: Vec<bool> = standing(plan, &out, &[]).into_iter().map(|(_, at)| at == Standing::Stored).collect();
     let mut jobs: Vec<Job> = Vec::new();
     let mut ids: BTreeMap<&str, String> = BTreeMap::new();
@@ -132,12 +132,7 @@ pub fn run(plan: &Plan, defs: &[StageDef], out: &Path, opts: &RunOptions, s: &Sl
             let names: Vec<String> = unstarted.iter().map(|j| format!("{} (job {})", j.stage, j.id)).collect();
             lines.push(format!("  never started (cancelled, or an input's job failed): {}", names.join(", ")));
         }
-        bail!(
-            "{} of {} Slurm jobs did not complete; every stage they stored is kept, and a rerun submits only the missing ones:\n{}",
-            failed.len(),
-            jobs.len(),
-            lines.join("\n")
-        );
+        return Err(StageError::JobsFailed { failed: failed.len(), jobs: jobs.len(), lines });
     }
     Ok(jobs.into_iter().map(|j| (j.stage, j.seconds)).collect())
 }
@@ -169,7 +164,7 @@ fn script(repro: &Path, out: &Path, base: &Path, reuse: &[PathBuf], stage: &str,
     ];
     for r in reuse {
         args.push("--reuse".into());
-        args.push(quote(&std::path::absolute(r)?.to_string_lossy())?);
+        args.push(quote(&std::path::absolute(r).map_err(FileError::io("resolve", r))?.to_string_lossy())?);
     }
     Ok(format!(
         "#!/bin/sh\n# Written by repro run --executor slurm: computes stage {stage} of {}.\nexec {}\n",
@@ -181,7 +176,7 @@ fn script(repro: &Path, out: &Path, base: &Path, reuse: &[PathBuf], stage: &str,
 /// A word for `/bin/sh` in single quotes.
 fn quote(s: &str) -> Result<String> {
     if s.contains('\n') {
-        bail!("{s:?}: a path with a line break cannot go into a job script");
+        return Err(StageError::LineBreak { path: s.to_string() });
     }
     Ok(format!("'{}'", s.replace('\'', r"'\''")))
 }
@@ -214,15 +209,17 @@ fn submit(
         cmd.arg(format!("--partition={p}"));
     }
     cmd.args(&s.sbatch_args).arg(&sh);
-    let o = cmd.output().context("cannot run sbatch (is this a Slurm cluster's login node, with sbatch on PATH?)")?;
+    let what = "sbatch (is this a Slurm cluster's login node, with sbatch on PATH?)";
+    let o = cmd.output().map_err(|source| StageError::CannotRun { what, source })?;
     if !o.status.success() {
-        bail!("sbatch refused stage {stage} ({}): {}", o.status, String::from_utf8_lossy(&o.stderr).trim());
+        let stderr = String::from_utf8_lossy(&o.stderr).trim().to_string();
+        return Err(StageError::Sbatch { stage: stage.to_string(), status: o.status, stderr });
     }
     // --parsable prints "ID" or "ID;CLUSTER".
     let text = String::from_utf8_lossy(&o.stdout);
     let id = text.trim().split(';').next().unwrap_or("").to_string();
     if id.is_empty() || !id.bytes().all(|b| b.is_ascii_digit()) {
-        bail!("sbatch printed no job id for stage {stage}: {text:?}");
+        return Err(StageError::NoJobId { stage: stage.to_string(), stdout: text.into_owned() });
     }
     super::write(&folder.join(format!("{stage}.job")), format!("{id}\n").as_bytes())?;
     Ok(id)
@@ -234,7 +231,7 @@ fn states(ids: &[String]) -> Result<BTreeMap<String, State>> {
         .args(["-h", "--states=all", "-o", "%i %T", "-j"])
         .arg(ids.join(","))
         .output()
-        .context("cannot run squeue")?;
+        .map_err(|source| StageError::CannotRun { what: "squeue", source })?;
     let text = String::from_utf8_lossy(&o.stdout);
     if !o.status.success() {
         // Every id forgotten already: squeue calls that an error.
@@ -242,7 +239,7 @@ fn states(ids: &[String]) -> Result<BTreeMap<String, State>> {
         if err.contains("Invalid job id") {
             return Ok(BTreeMap::new());
         }
-        bail!("squeue failed ({}): {}", o.status, err.trim());
+        return Err(StageError::Squeue { status: o.status, stderr: err.trim().to_string() });
     }
     Ok(text
         .lines()

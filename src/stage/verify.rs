@@ -10,6 +10,7 @@
 //! `.sha256` sidecars), which no hash covers.
 
 use super::{stage_dir, Manifest, OutputFile, StageRecord};
+use crate::error::Chain;
 use crate::hash::{sha256_bytes, sha256_file};
 use std::fmt;
 use std::path::{Component, Path, PathBuf};
@@ -121,7 +122,7 @@ pub fn check_output(dir: &Path, o: &OutputFile) -> Result<(), String> {
     match sha256_file(&p) {
         Ok(h) if h == o.sha256 => Ok(()),
         Ok(h) => Err(format!("altered: sha256 {h}, recorded {}", o.sha256)),
-        Err(e) => Err(format!("{e:#}")),
+        Err(e) => Err(Chain(&e).to_string()),
     }
 }
 
@@ -195,7 +196,7 @@ pub fn check_run(run: &Path) -> Result<RunCheck, StoreError> {
     let manifest = read_manifest(run)?;
     let mut problems = Vec::new();
     let mut top = |path: &str, want: &str| {
-        let got = output_path(run, path).and_then(|p| sha256_file(&p).map_err(|e| format!("{e:#}")));
+        let got = output_path(run, path).and_then(|p| sha256_file(&p).map_err(|e| Chain(&e).to_string()));
         match got {
             Ok(h) if h == want => {}
             Ok(h) => problems.push(Problem { stage: None, path: path.into(), what: format!("altered: sha256 {h}, recorded {want}") }),

@@ -59,9 +59,25 @@ pub fn qemu_test_hash(test: &str) -> String {
     out.lines().find_map(|l| l.strip_prefix("HASH=")).unwrap_or_else(|| panic!("no HASH= line from {test}:\n{out}")).trim().to_string()
 }
 
-/// The checkpoint refusal inside a training's error, if that is what it is.
-pub fn resume_error(e: &anyhow::Error) -> Option<&agmr_repro::rl::checkpoint::ResumeError> {
-    e.chain().find_map(|c| c.downcast_ref())
+/// The checkpoint refusal a training's error is, if that is what it is.
+pub fn resume_error(e: &agmr_repro::rl::TrainError) -> Option<&agmr_repro::rl::checkpoint::ResumeError> {
+    match e {
+        agmr_repro::rl::TrainError::Resume(r) => Some(r),
+        _ => None,
+    }
+}
+
+/// The (iteration, step) at which a training's error says the test hook
+/// (`RunOpts::stop_at`) stopped it, if that is what it is.
+pub fn stopped_at(e: &agmr_repro::rl::TrainError) -> Option<(u64, usize)> {
+    use agmr_repro::rl::TrainError;
+    match e {
+        TrainError::Iteration { iteration, source } => match **source {
+            TrainError::Stopped { step } => Some((*iteration, step)),
+            _ => None,
+        },
+        _ => None,
+    }
 }
 
 /// The `repro` binary built for this test run.

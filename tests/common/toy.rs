@@ -1,6 +1,7 @@
 //! The toy env of tests/ppo.rs and tests/adversary.rs.
 #![allow(clippy::assign_op_pattern)] // the written-out order is the point
 
+use agmr_repro::env::EnvError;
 use agmr_repro::rl::{Rollout, Transition};
 use agmr_repro::seed::SeedKey;
 use rand::Rng;
@@ -40,13 +41,13 @@ impl Rollout for PointMass {
     fn act_dim(&self) -> usize {
         2
     }
-    fn reset_all(&mut self) -> anyhow::Result<Vec<f32>> {
+    fn reset_all(&mut self) -> Result<Vec<f32>, EnvError> {
         for i in 0..self.n {
             self.reset_one(i);
         }
         Ok(self.state.concat())
     }
-    fn step(&mut self, a: &[f32]) -> anyhow::Result<Transition> {
+    fn step(&mut self, a: &[f32]) -> Result<Transition, EnvError> {
         let mut tr = Transition::default();
         for i in 0..self.n {
             let s = &mut self.state[i];
@@ -74,8 +75,10 @@ impl Rollout for PointMass {
     fn save_state(&self) -> Vec<u64> {
         self.episodes.clone()
     }
-    fn restore_state(&mut self, s: &[u64]) -> anyhow::Result<()> {
-        anyhow::ensure!(s.len() == self.n, "wrong env state length");
+    fn restore_state(&mut self, s: &[u64]) -> Result<(), EnvError> {
+        if s.len() != self.n {
+            return Err(EnvError::State { got: s.len(), envs: self.n });
+        }
         self.episodes = s.to_vec();
         Ok(())
     }
@@ -130,13 +133,13 @@ impl Rollout for FixedObs {
     fn act_dim(&self) -> usize {
         2
     }
-    fn reset_all(&mut self) -> anyhow::Result<Vec<f32>> {
+    fn reset_all(&mut self) -> Result<Vec<f32>, EnvError> {
         for i in 0..self.obs.len() {
             self.reset_one(i);
         }
         Ok(self.obs.concat())
     }
-    fn step(&mut self, a: &[f32]) -> anyhow::Result<Transition> {
+    fn step(&mut self, a: &[f32]) -> Result<Transition, EnvError> {
         let mut tr = Transition::default();
         for i in 0..self.obs.len() {
             tr.reward.push((self.reward)(&self.obs[i], &a[2 * i..2 * i + 2]));
@@ -156,8 +159,10 @@ impl Rollout for FixedObs {
     fn save_state(&self) -> Vec<u64> {
         self.episodes.clone()
     }
-    fn restore_state(&mut self, s: &[u64]) -> anyhow::Result<()> {
-        anyhow::ensure!(s.len() == self.obs.len(), "wrong env state length");
+    fn restore_state(&mut self, s: &[u64]) -> Result<(), EnvError> {
+        if s.len() != self.obs.len() {
+            return Err(EnvError::State { got: s.len(), envs: self.obs.len() });
+        }
         self.episodes = s.to_vec();
         Ok(())
     }

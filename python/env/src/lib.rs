@@ -13,8 +13,8 @@ use pyo3::prelude::*;
 use std::path::PathBuf;
 
 /// A library error as a Python ValueError, with its whole chain of causes.
-fn value_error(e: anyhow::Error) -> PyErr {
-    PyValueError::new_err(format!("{e:#}"))
+fn value_error(e: impl Into<anyhow::Error>) -> PyErr {
+    PyValueError::new_err(format!("{:#}", e.into()))
 }
 
 /// One environment: the robot on `terrain`, whose instance is built from
