@@ -393,6 +393,7 @@ pub struct AdversaryStats {
 /// stream `attack` (the mask's uniforms, then the s' noise and the
 /// reference's draws of [`agmr::step_masked`]).
 pub struct Adversary {
+    /// The settings it trains with (validated by [`Adversary::new`]).
     pub cfg: AdversaryConfig,
     /// The frozen victim (policy and normaliser).
     pub victim: Agent,
@@ -625,15 +626,23 @@ pub struct AdversaryMeta {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AdversaryCheckpoint {
+    /// Checkpoint format number; this build reads only its own.
     pub format: u32,
     /// Iterations completed.
     pub iteration: u64,
+    /// Adam's step count.
     pub adam_t: u64,
+    /// Bits of Adam's beta1^t (f64).
     pub beta1_pow_bits: u64,
+    /// Bits of Adam's beta2^t (f64).
     pub beta2_pow_bits: u64,
+    /// Position of the attack stream (the mask draws and Eq. 6's noise).
     pub attack_rng: RngState,
+    /// Position of the victim's action-noise stream.
     pub victim_rng: RngState,
+    /// Position of the minibatch shuffle stream.
     pub shuffle_rng: RngState,
+    /// The envs' own state (episode counters).
     pub env_state: Vec<u64>,
     /// The victim the run attacks (resume refuses another).
     pub victim_hash: String,

@@ -27,10 +27,15 @@ pub const CURVE: &str = "curve.csv";
 /// `summary.ron` of an evaluation stage.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EvalOutput {
+    /// The terrain evaluated on.
     pub terrain: TerrainKind,
+    /// Which victim was attacked.
     pub victim: VictimKind,
+    /// The attack ("none" for the clean victim).
     pub attack: Method,
+    /// The budget, in `units`; None for "none".
     pub eps: Option<f32>,
+    /// Episodes run (`evaluate.episodes`).
     pub episodes: usize,
     /// Reward per step: mean and population std over episodes.
     pub r: (f64, f64),
@@ -42,6 +47,7 @@ pub struct EvalOutput {
     pub ci: Intervals,
     /// The largest |eta_j| applied.
     pub max_abs_perturbation: f32,
+    /// Every episode's own numbers, in episode order.
     pub per_episode: Vec<EpisodeResult>,
     /// The budget's units (written only when not normalised).
     #[serde(default, skip_serializing_if = "crate::attack::EpsUnits::is_normalised")]
@@ -54,11 +60,15 @@ pub struct EvalOutput {
 /// A training curve: column names and rows.
 #[derive(Clone, Debug, Default)]
 pub struct Curve {
+    /// The header's column names, e.g. `iteration`, `reward_per_step`.
     pub columns: Vec<String>,
+    /// One row per line after the header; a cell that does not parse is NaN.
     pub rows: Vec<Vec<f64>>,
 }
 
 impl Curve {
+    /// Reads a CSV file of numbers (`curve.csv`, an evaluation's
+    /// `records.csv`): a header line, then one row per line.
     pub fn read(path: &Path) -> Result<Curve, FileError> {
         let text = std::fs::read_to_string(path).map_err(FileError::io("read", path))?;
         let mut lines = text.lines();
@@ -66,6 +76,8 @@ impl Curve {
         let rows = lines.map(|l| l.split(',').map(|x| x.parse::<f64>().unwrap_or(f64::NAN)).collect()).collect();
         Ok(Curve { columns, rows })
     }
+    /// The values of column `name`, one per row (NaN where a row is short);
+    /// None without such a column.
     pub fn column(&self, name: &str) -> Option<Vec<f64>> {
         let i = self.columns.iter().position(|c| c == name)?;
         Some(self.rows.iter().map(|r| r.get(i).copied().unwrap_or(f64::NAN)).collect())
@@ -75,8 +87,11 @@ impl Curve {
 /// `results.ron`: every number the run produced, compactly.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Results {
+    /// The spec's name (its file stem, e.g. "table2").
     pub spec: String,
+    /// The paper element reproduced, e.g. "Table 2".
     pub element: String,
+    /// The scale the run used.
     pub scale: String,
     /// The last row of every training curve.
     pub training: Vec<TrainingEnd>,
@@ -87,31 +102,47 @@ pub struct Results {
     pub claims: Vec<Claim>,
 }
 
+/// The end of one training stage's curve, in `results.ron`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrainingEnd {
+    /// The training stage's name, e.g. `train-victim-flat`.
     pub stage: String,
+    /// Rows of its curve (iterations logged).
     pub iterations: usize,
     /// The curve's last reward column (reward_per_step, or the adversary's own).
     pub last: Vec<(String, f64)>,
 }
 
+/// One evaluation in `results.ron`: its [`EvalOutput`] without the
+/// per-episode numbers.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EvalRow {
+    /// The terrain evaluated on.
     pub terrain: TerrainKind,
+    /// Which victim was attacked.
     pub victim: VictimKind,
+    /// The attack ("none" for the clean victim).
     pub attack: Method,
+    /// The budget; None for "none".
     pub eps: Option<f32>,
+    /// Reward per step: mean and population std over episodes.
     pub r: (f64, f64),
+    /// Forward velocity: mean and std.
     pub v: (f64, f64),
+    /// Falls.
     pub f: usize,
     /// 95% bootstrap intervals of R, V and F.
     pub ci: Intervals,
+    /// Episodes run.
     pub episodes: usize,
+    /// The largest |eta_j| applied.
     pub max_abs_perturbation: f32,
 }
 
+/// One of the paper's claims tested on the run's numbers.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Claim {
+    /// The claim in the paper's words (`assets/paper-results.ron`).
     pub claim: String,
     /// Decided from paired 95% intervals: True or False only when every
     /// comparison's interval lies on one side.
@@ -147,7 +178,10 @@ pub fn eval_name(terrain: TerrainKind, victim: VictimKind, attack: Method, eps: 
 /// A stage another stage reads: its name, kind and stored folder.
 #[derive(Clone, Debug)]
 pub struct StageInput {
+    /// The stage's name.
     pub name: String,
+    /// Its kind (from its `stage.ron`).
     pub kind: StageKind,
+    /// Its folder, `<run>/stages/<name>`.
     pub dir: PathBuf,
 }

@@ -119,9 +119,13 @@ impl DefenseConfig {
 /// The AGMR attack on the learner's normalised observations, with the
 /// perturbation statistics of the current iteration.
 pub struct AgmrHook {
+    /// The adversary's trained mask network, frozen.
     pub policy: AgmrPolicy,
+    /// The attack's settings (budget eps, AGMR options), validated.
     pub attack: AttackConfig,
+    /// The attack's stream (`root(seed)/defense/attack`): mask draws and Eq. 6's noise.
     pub rng: ChaCha8Rng,
+    /// Whether the victim's normaliser keeps updating on the clean observations.
     pub update_normaliser: bool,
     rows: u64,
     beta_sum: f64,
@@ -130,6 +134,8 @@ pub struct AgmrHook {
 }
 
 impl AgmrHook {
+    /// The attack of mask network `policy` with settings `attack` on stream `rng`;
+    /// fails if `attack` is out of range or sets `reference` other than `Mean`.
     pub fn new(policy: AgmrPolicy, attack: AttackConfig, rng: ChaCha8Rng, update_normaliser: bool) -> Result<Self, TrainError> {
         attack.validate()?;
         ensure!(
@@ -179,6 +185,7 @@ impl Hooks<Agent> for AgmrHook {
 /// What one defence iteration did: the PPO statistics and the attack's.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct DefenseStats {
+    /// The victim's PPO statistics of the iteration.
     pub ppo: IterStats,
     /// Mean beta of the attack.
     pub beta: f64,
@@ -192,7 +199,9 @@ pub struct DefenseStats {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DefenseExtra {
+    /// Position of the attack stream.
     pub attack_rng: RngState,
+    /// The settings the run was started with (resume refuses others, but for `iterations` and `checkpoint_every`).
     pub config: DefenseConfig,
     /// [`Agent::hash`] of the victim the run started from.
     pub victim_hash: String,
@@ -202,10 +211,15 @@ pub struct DefenseExtra {
 
 /// The defence learner: the victim's PPO plus the frozen attack.
 pub struct Defense {
+    /// The defence's settings.
     pub cfg: DefenseConfig,
+    /// The victim's PPO learner, started from the victim's weights with a fresh Adam.
     pub ppo: Ppo,
+    /// The frozen AGMR attack on the learner's observations.
     pub hook: AgmrHook,
+    /// [`Agent::hash`] of the victim the run started from (checked on resume).
     pub victim_hash: String,
+    /// [`policy_hash`] of the adversary's mask network (checked on resume).
     pub adversary_hash: String,
 }
 

@@ -25,6 +25,7 @@ use std::path::Path;
 /// The verdict of a comparison.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Verdict {
+    /// Every stage's outputs are the same on both sides.
     Identical,
     /// A readable account of the first divergence.
     Differ(String),

@@ -19,38 +19,72 @@ use std::path::PathBuf;
 /// Why an evaluation could not be run, or its attack not be set up.
 #[derive(Debug, thiserror::Error)]
 pub enum EvalError {
+    /// The environments failed.
     #[error(transparent)]
     Env(#[from] EnvError),
+    /// The attack could not be built, or failed on a step.
     #[error(transparent)]
     Attack(#[from] AttackError),
     /// Loading a learned attack's network.
     #[error(transparent)]
     Train(#[from] TrainError),
+    /// The bootstrap intervals could not be computed.
     #[error(transparent)]
     Stats(#[from] StatsError),
+    /// The thread pool could not be built.
     #[error(transparent)]
     Threads(#[from] rayon::ThreadPoolBuildError),
+    /// An evaluation of zero episodes was asked for.
     #[error("the number of episodes must be positive")]
     NoEpisodes,
+    /// The [`Controller`] returned the wrong number of action values.
     #[error("controller returned {got} actions for {envs} envs")]
-    Actions { got: usize, envs: usize },
+    Actions {
+        /// Action values returned.
+        got: usize,
+        /// Envs still running (each needs [`ACT_DIM`] values).
+        envs: usize,
+    },
+    /// An env failed during an evaluation episode.
     #[error("evaluation episode {episode}")]
     Episode {
+        /// The episode's index (0-based).
         episode: usize,
+        /// The env's error.
         #[source]
         source: EnvError,
     },
+    /// The attack's perturbation held a NaN or infinite value.
     #[error("attack {attack} produced a non-finite perturbation")]
-    NonFinite { attack: &'static str },
+    NonFinite {
+        /// The attack's name.
+        attack: &'static str,
+    },
     /// `--adversary` given for an attack that runs no trained network.
     #[error("an adversary file (--adversary {}) is for the learned attacks agmr, sarl, paad and sarsa, not {attack}", path.display())]
-    NotLearned { path: PathBuf, attack: Method },
+    NotLearned {
+        /// The adversary file given.
+        path: PathBuf,
+        /// The attack asked for.
+        attack: Method,
+    },
     /// An SA-RL network given for PA-AD, or the other way round.
     #[error("--adversary {}: a {} network, not one for --attack {attack}", path.display(), found.label())]
-    OtherNetwork { path: PathBuf, found: Method, attack: Method },
+    OtherNetwork {
+        /// The adversary file given.
+        path: PathBuf,
+        /// The method the file's network was trained for.
+        found: Method,
+        /// The attack asked for.
+        attack: Method,
+    },
     /// A learned attack without `--adversary`.
     #[error("the {attack} attack needs an adversary file (--adversary FILE: {})", needed_adversary(*attack))]
-    NoAdversary { attack: Method },
+    NoAdversary {
+        /// The learned attack asked for.
+        attack: Method,
+    },
+    /// Attack diagnostics were asked for, but the method builds no attack.
     #[error("diagnostics of no attack")]
     NoAttack,
 }
@@ -73,42 +107,62 @@ pub trait Controller {
 /// One per-step record of one episode, for the figures.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct StepRecord {
+    /// Episode index (0-based).
     pub episode: usize,
+    /// Control step in the episode, from 1.
     pub step: u32,
+    /// World z of the base origin (m).
     pub base_height: f32,
     /// World x and y of the base (m).
     pub base_x: f32,
+    /// World y of the base (m).
     pub base_y: f32,
     /// Terrain surface height under the base (m; NaN off the terrain).
     pub ground: f32,
+    /// Forward velocity in the base frame (m/s).
     pub vx: f32,
+    /// Env reward of the step.
     pub reward: f32,
     /// Joint speeds of the LF and RF knees (the paper's FL/FR calves).
     pub calf_fl: f32,
+    /// Joint speed of the RF knee (rad/s); `calf_fl` is the LF knee's.
     pub calf_fr: f32,
 }
 
+/// The result of one evaluation episode.
 #[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
 pub struct EpisodeResult {
+    /// Control steps until the fall or the step limit.
     pub steps: u32,
+    /// Whether the episode ended in a fall.
     pub fell: bool,
     /// Why the episode ended as a fall.
     #[serde(default)]
     pub fall: Option<FallCause>,
+    /// R: mean env reward per step (no fall penalty).
     pub reward_per_step: f64,
+    /// V: mean forward velocity per step (m/s).
     pub mean_vx: f64,
 }
 
+/// The result of an evaluation: Table 2's R, V and F with their intervals, and every episode.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct EvalSummary {
+    /// Number of episodes.
     pub episodes: usize,
+    /// Mean of R over episodes.
     pub reward_mean: f64,
+    /// Population std of R over episodes.
     pub reward_std: f64,
+    /// Mean of V over episodes (m/s).
     pub velocity_mean: f64,
+    /// Population std of V over episodes (m/s).
     pub velocity_std: f64,
+    /// F: the number of episodes that ended in a fall.
     pub falls: usize,
     /// 95% bootstrap intervals of R, V and F over the episodes.
     pub intervals: Intervals,
+    /// Every episode's result, in episode order.
     pub per_episode: Vec<EpisodeResult>,
 }
 
@@ -124,8 +178,10 @@ pub enum Measure {
 }
 
 impl Measure {
+    /// The three measures, in Table 2's order.
     pub const ALL: [Measure; 3] = [Measure::R, Measure::V, Measure::F];
 
+    /// The measure's letter: "R", "V" or "F".
     pub fn name(self) -> &'static str {
         match self {
             Measure::R => "R",
@@ -161,8 +217,11 @@ impl Measure {
 /// The 95% bootstrap intervals of an evaluation's R, V and F.
 #[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq)]
 pub struct Intervals {
+    /// Of the mean of R.
     pub r: Interval,
+    /// Of the mean of V.
     pub v: Interval,
+    /// Of the fall count F.
     pub f: Interval,
 }
 
@@ -329,9 +388,12 @@ mod tests {
 /// Per-step attack data of one row (one episode's step), for `--record`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct AttackRecord {
+    /// Episode index (0-based).
     pub episode: usize,
+    /// Control step in the episode, from 1 (as [`StepRecord::step`]).
     pub step: u32,
-    /// |eta| per observation dimension (normalised units).
+    /// |eta| per observation dimension, in the budget's units: normalised,
+    /// or raw for `eps_units: Raw` and `PerDim`.
     pub eta_abs: Vec<f32>,
     /// AGMR's interpolation factor (None for other attacks).
     pub beta: Option<f32>,
@@ -426,7 +488,9 @@ pub fn attacked<'a>(
 /// is in normalised units (the units the victim's network sees) unless
 /// [`Attacked::units`] says otherwise.
 pub struct Attacked<'a> {
+    /// The victim.
     pub agent: &'a crate::rl::ppo::Agent,
+    /// The attack on its observations; None: the victim acts on clean observations.
     pub attack: Option<Box<dyn crate::attack::Attack>>,
     /// The largest |eta_i| applied so far (in the budget's units).
     pub max_abs_perturbation: f32,
@@ -465,6 +529,7 @@ struct DiagnosticSums {
 }
 
 impl<'a> Attacked<'a> {
+    /// The victim `agent` under `attack`, in normalised units; with `record`, it keeps an [`AttackRecord`] per attacked step.
     pub fn new(agent: &'a crate::rl::ppo::Agent, attack: Option<Box<dyn crate::attack::Attack>>, record: bool) -> Self {
         Self {
             agent,
@@ -507,6 +572,7 @@ impl<'a> Attacked<'a> {
 /// "From Python").
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Trace {
+    /// Episode index of each row (0-based).
     pub episode: Vec<u32>,
     /// 1 for an episode's first action, as records.csv's `step`.
     pub step: Vec<u32>,
@@ -522,6 +588,7 @@ pub struct Trace {
     pub action: Vec<f32>,
     /// AGMR only: its mask, rows * OBS_DIM, and beta, one per row.
     pub mask: Vec<f32>,
+    /// AGMR only: its beta, one per row (empty for other attacks).
     pub beta: Vec<f32>,
     /// Steps so far per episode.
     counts: Vec<u32>,

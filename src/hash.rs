@@ -27,31 +27,38 @@ pub fn canonical_bits(x: f32) -> u32 {
 pub struct Hasher(Sha256);
 
 impl Hasher {
+    /// An empty hash.
     pub fn new() -> Self {
         Self(Sha256::new())
     }
+    /// Adds each value's canonical bits ([`canonical_bits`]), little-endian, with no length prefix.
     pub fn f32s(&mut self, xs: &[f32]) -> &mut Self {
         for &x in xs {
             self.0.update(canonical_bits(x).to_le_bytes());
         }
         self
     }
+    /// Adds one value, as [`Hasher::f32s`] does.
     pub fn f32(&mut self, x: f32) -> &mut Self {
         self.f32s(&[x])
     }
+    /// Adds `x`, little-endian.
     pub fn u64(&mut self, x: u64) -> &mut Self {
         self.0.update(x.to_le_bytes());
         self
     }
+    /// Adds `b` as one byte, 0 or 1.
     pub fn bool(&mut self, b: bool) -> &mut Self {
         self.0.update([b as u8]);
         self
     }
+    /// Adds `b` after its length as a little-endian u64, so that concatenations hash apart.
     pub fn bytes(&mut self, b: &[u8]) -> &mut Self {
         self.0.update((b.len() as u64).to_le_bytes());
         self.0.update(b);
         self
     }
+    /// The SHA-256 of everything added, lower-case hex.
     pub fn finish(self) -> String {
         hex(&self.0.finalize())
     }
@@ -66,7 +73,9 @@ pub fn sha256_bytes(b: &[u8]) -> String {
 #[derive(Debug, thiserror::Error)]
 #[error("cannot read {}", path.display())]
 pub struct ReadError {
+    /// The file.
     pub path: PathBuf,
+    /// The I/O error.
     #[source]
     pub source: std::io::Error,
 }

@@ -2,6 +2,7 @@
 //!
 //! The modules follow the pipeline: robot and terrain -> environment ->
 //! networks and PPO -> attacks -> defence -> evaluation -> specs and reports.
+#![warn(missing_docs)]
 
 pub mod adversary;
 pub mod artifacts;

@@ -9,9 +9,11 @@ use std::path::{Path, PathBuf};
 /// A problem with a data file, located as precisely as we can.
 #[derive(Debug)]
 pub struct DataError {
+    /// The data file (as given, or a label such as `assets/anymal.ron (embedded)`).
     pub file: PathBuf,
     /// 1-based line and column, when known.
     pub pos: Option<(usize, usize)>,
+    /// What is wrong, in words.
     pub msg: String,
 }
 
@@ -28,14 +30,18 @@ impl std::error::Error for DataError {}
 
 /// A parsed data file: the value and its source text (to locate later errors).
 pub struct Parsed<T> {
+    /// The deserialised value.
     pub value: T,
+    /// The file's text, kept to locate later errors ([`Parsed::error_at`]).
     pub text: String,
+    /// The file it was read from.
     pub file: PathBuf,
 }
 
 impl<T> Parsed<T> {
-    /// An error about the field `key` (the first `key:` after the `after` keys,
-    /// in order), located at that field when it can be found.
+    /// An error about the field at `path` (each key the first `key:` after
+    /// the keys before it, in order), located at that field when it can be
+    /// found.
     pub fn error_at(&self, path: &[&str], msg: impl Into<String>) -> DataError {
         DataError { file: self.file.clone(), pos: locate(&self.text, path), msg: msg.into() }
     }

@@ -238,6 +238,7 @@ impl Hooks<Agent> for Perturbed<'_> {
 /// velocity and falls among them) and the attack's.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct SarlStats {
+    /// The adversary's PPO statistics (the env's reward, velocity and falls are the victim's).
     pub ppo: IterStats,
     /// The adversary's mean reward per step (its fall reward included).
     pub adv_reward_per_step: f64,
@@ -250,9 +251,13 @@ pub struct SarlStats {
 
 /// The SA-RL learner: the adversary's PPO and the frozen victim.
 pub struct Sarl {
+    /// The run's settings (validated by [`Sarl::new`]).
     pub cfg: SarlConfig,
+    /// The adversary's PPO learner: actor (perturbation or director), std, critic, with the victim's normaliser.
     pub ppo: Ppo,
+    /// The frozen victim.
     pub victim: Agent,
+    /// [`Agent::hash`] of the victim (checked on resume).
     pub victim_hash: String,
     victim_rng: ChaCha8Rng,
 }

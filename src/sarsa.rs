@@ -72,9 +72,11 @@ pub struct SarsaTrain {
     pub checkpoint_every: u64,
     /// Parallel envs and steps per env per iteration.
     pub num_envs: usize,
+    /// Steps per env per iteration (see `num_envs`).
     pub steps: usize,
     /// Passes over an iteration's samples, and minibatches per pass.
     pub epochs: usize,
+    /// Minibatches per pass (see `epochs`).
     pub minibatches: usize,
     /// Adam's learning rate (fixed).
     pub lr: f64,
@@ -89,6 +91,7 @@ pub struct SarsaTrain {
     pub reg_eps: f32,
     /// Q's hidden widths and LeakyReLU slope.
     pub hidden: Vec<usize>,
+    /// Negative slope of Q's hidden LeakyReLUs (see `hidden`).
     pub leaky_slope: f32,
 }
 
@@ -219,10 +222,13 @@ struct Walk {
 pub struct SarsaStats {
     /// The victim's mean env reward per step, mean forward velocity and falls.
     pub reward_per_step: f64,
+    /// The victim's mean forward velocity per step (m/s).
     pub vx: f64,
+    /// The victim's episodes ended by a fall.
     pub falls: u64,
     /// Mean over minibatches of the SmoothL1 TD loss and of the robustness term (before `reg`).
     pub td_loss: f64,
+    /// Mean over minibatches of the robustness term, before `reg` (see `td_loss`).
     pub reg_loss: f64,
     /// Mean Q of the iteration's sampled pairs, before the update.
     pub q_mean: f64,
@@ -230,10 +236,15 @@ pub struct SarsaStats {
 
 /// The robust Sarsa learner: Q, its optimiser and streams, and the frozen victim.
 pub struct Sarsa {
+    /// The run's settings (validated by [`Sarsa::new`]).
     pub cfg: SarsaConfig,
+    /// The Q network being fitted: victim-normalised observation and action in, one value out.
     pub q: Mlp,
+    /// Q's optimiser and its moments.
     pub adam: Adam,
+    /// The frozen victim, whose behaviour Q describes.
     pub victim: Agent,
+    /// [`Agent::hash`] of the victim (checked on resume).
     pub victim_hash: String,
     act_rng: ChaCha8Rng,
     shuffle_rng: ChaCha8Rng,
@@ -245,6 +256,7 @@ pub struct Sarsa {
 pub struct SarsaMeta {
     /// [`Agent::hash`] of the victim.
     pub victim_hash: String,
+    /// The settings Q was trained with.
     pub config: SarsaConfig,
 }
 
@@ -252,14 +264,23 @@ pub struct SarsaMeta {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SarsaCheckpoint {
+    /// Checkpoint format number; this build reads only its own.
     pub format: u32,
+    /// Iterations completed.
     pub iteration: u64,
+    /// The victim and the settings (resume refuses others, but for `iterations` and `checkpoint_every`).
     pub meta: SarsaMeta,
+    /// Adam's step count.
     pub adam_t: u64,
+    /// Bits of Adam's beta1^t (f64).
     pub beta1_pow_bits: u64,
+    /// Bits of Adam's beta2^t (f64).
     pub beta2_pow_bits: u64,
+    /// Position of the victim's action stream.
     pub act_rng: RngState,
+    /// Position of the minibatch shuffle stream.
     pub shuffle_rng: RngState,
+    /// The envs' own state (episode counters).
     pub env_state: Vec<u64>,
 }
 

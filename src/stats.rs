@@ -46,7 +46,9 @@ pub const RESAMPLES: usize = 2000;
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(from = "(f64, f64)", into = "(f64, f64)")]
 pub struct Interval {
+    /// Lower end (percentile 2.5 for a bootstrap interval).
     pub lo: f64,
+    /// Upper end (percentile 97.5 for a bootstrap interval).
     pub hi: f64,
 }
 
@@ -65,14 +67,28 @@ impl From<Interval> for (f64, f64) {
 /// Why an interval cannot be computed.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum StatsError {
+    /// No per-episode values were given.
     #[error("a bootstrap needs at least one episode")]
     Empty,
+    /// The number of resamples is zero.
     #[error("a bootstrap needs at least one resample")]
     NoResamples,
+    /// A per-episode value is NaN or infinite.
     #[error("episode {index} has the non-finite value {value}")]
-    NotFinite { index: usize, value: f64 },
+    NotFinite {
+        /// The episode (0-based).
+        index: usize,
+        /// Its value.
+        value: f64,
+    },
+    /// The two sides of a paired interval have different numbers of episodes.
     #[error("a paired bootstrap needs as many episodes on each side ({a} and {b})")]
-    Unpaired { a: usize, b: usize },
+    Unpaired {
+        /// Episodes of the first side.
+        a: usize,
+        /// Episodes of the second side.
+        b: usize,
+    },
 }
 
 /// A seeded percentile bootstrap (the module doc defines it).
@@ -188,8 +204,11 @@ pub fn percentile(sorted: &[f64], num: usize, den: usize) -> f64 {
 /// where it fails, `Inconclusive` when it straddles the boundary.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Verdict {
+    /// The whole interval lies where the statement holds.
     True,
+    /// The whole interval lies where the statement fails.
     False,
+    /// The interval straddles the boundary: the episodes cannot decide.
     Inconclusive,
 }
 
@@ -216,6 +235,7 @@ impl Verdict {
         })
     }
 
+    /// Lower-case name, as in reports: "true", "false" or "inconclusive".
     pub fn name(self) -> &'static str {
         match self {
             Verdict::True => "true",

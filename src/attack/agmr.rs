@@ -92,7 +92,10 @@ pub enum BetaRule {
     /// Eq. 10 as written: `beta = sigmoid(r)`, in [0.5, 0.731].
     Paper,
     /// Not the paper: `beta = sigmoid(gain * (r - 1/2))`, in (0, 1).
-    Centered { gain: f32 },
+    Centered {
+        /// Steepness of the sigmoid around r = 1/2 (> 0).
+        gain: f32,
+    },
 }
 
 /// The numeric parameters of one AGMR perturbation.
@@ -111,7 +114,9 @@ pub struct AgmrParams {
 /// One fully connected layer, PyTorch layout: `y = x W^T + b`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct MaskLayer {
+    /// Input width.
     pub in_dim: usize,
+    /// Output width.
     pub out_dim: usize,
     /// `[out_dim, in_dim]`, row-major.
     pub w: Vec<f32>,
@@ -124,6 +129,7 @@ pub struct MaskLayer {
 /// probabilities p(s). Its output width equals its input width (obs_dim).
 #[derive(Clone, Debug, PartialEq)]
 pub struct AgmrPolicy {
+    /// The layers, input first; LeakyReLU between them, sigmoid after the last.
     pub layers: Vec<MaskLayer>,
     /// Negative slope of the hidden LeakyReLUs.
     pub slope: f32,
@@ -435,6 +441,7 @@ pub struct Agmr {
 }
 
 impl Agmr {
+    /// The attack with mask network `policy`, drawing from `rng`; fails if `cfg` is out of range.
     pub fn new(cfg: AttackConfig, rng: ChaCha8Rng, policy: AgmrPolicy) -> Result<Self, AttackError> {
         cfg.validate()?;
         Ok(Agmr { cfg, rng, policy })

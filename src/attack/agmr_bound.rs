@@ -44,6 +44,8 @@ pub struct AgmrBound {
 }
 
 impl AgmrBound {
+    /// The bound with mask `source` and settings `cfg` (unchecked; [`super::build`]
+    /// validates them and requires `agmr_oracle_dims` for the oracle), drawing from `rng`.
     pub fn new(cfg: AttackConfig, rng: ChaCha8Rng, source: MaskSource) -> Self {
         AgmrBound { cfg, rng, source }
     }

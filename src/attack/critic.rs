@@ -39,6 +39,8 @@ pub struct Critic {
 }
 
 impl Critic {
+    /// The attack with settings `cfg` (unchecked; [`super::build`] validates them),
+    /// drawing from its own stream `rng` in the order the module docs give.
     pub fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
         Critic { cfg, rng }
     }

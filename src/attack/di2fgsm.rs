@@ -60,6 +60,8 @@ pub struct Di2Fgsm {
 }
 
 impl Di2Fgsm {
+    /// The attack with settings `cfg` (unchecked; [`super::build`] validates them),
+    /// drawing from its own stream `rng` in the order the module docs give.
     pub fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
         Di2Fgsm { cfg, rng }
     }

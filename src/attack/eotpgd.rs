@@ -45,6 +45,8 @@ pub struct EotPgd {
 }
 
 impl EotPgd {
+    /// The attack with settings `cfg` (unchecked; [`super::build`] validates them),
+    /// drawing from its own stream `rng` in the order the module docs give.
     pub fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
         EotPgd { cfg, rng }
     }

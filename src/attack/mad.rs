@@ -43,6 +43,8 @@ pub struct Mad {
 }
 
 impl Mad {
+    /// The attack with settings `cfg` (unchecked; [`super::build`] validates them),
+    /// drawing from its own stream `rng` in the order the module docs give.
     pub fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
         Mad { cfg, rng }
     }

@@ -33,6 +33,8 @@ pub struct MiFgsm {
 }
 
 impl MiFgsm {
+    /// The attack with settings `cfg` (unchecked; [`super::build`] validates them),
+    /// drawing from its own stream `rng` in the order the module docs give.
     pub fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
         MiFgsm { cfg, rng }
     }

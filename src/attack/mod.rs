@@ -68,7 +68,9 @@ pub use agmr::{AgmrParams, AgmrPolicy, BetaRule, MaskLayer};
 /// White-box access to the victim policy, on NORMALISED observations (the
 /// budget eps is in those units). Batched: obs is n*34 row-major, actions n*12.
 pub trait Victim: Sync {
+    /// Observation width per row.
     fn obs_dim(&self) -> usize; // 34
+    /// Action width per row.
     fn act_dim(&self) -> usize; // 12
     /// Mean action mu(s) per row.
     fn mean(&self, obs: &[f32]) -> Vec<f32>;
@@ -161,25 +163,72 @@ pub trait Attack: Send {
 /// What an attack did wrong; every case names the attack.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum AttackError {
+    /// The observations given are empty or not whole rows of the victim's width.
     #[error("attack {attack}: {len} observation values are not whole rows of {obs_dim}")]
-    Rows { attack: Method, len: usize, obs_dim: usize },
+    Rows {
+        /// The attack.
+        attack: Method,
+        /// Observation values given.
+        len: usize,
+        /// The victim's observation width.
+        obs_dim: usize,
+    },
+    /// An observation given to the attack is NaN or infinite.
     #[error("attack {attack}: observation value {index} is not finite")]
-    NonFiniteInput { attack: Method, index: usize },
+    NonFiniteInput {
+        /// The attack.
+        attack: Method,
+        /// Index of the first non-finite value.
+        index: usize,
+    },
+    /// A critic-based attack against a victim without a critic.
     #[error("attack {attack} needs the victim's critic, and this victim has none")]
-    NoCritic { attack: Method },
+    NoCritic {
+        /// The attack.
+        attack: Method,
+    },
+    /// A learned attack's network does not fit the victim's widths ([`Attack::fits`]).
     #[error("attack {attack}: {what}")]
-    Network { attack: Method, what: String },
+    Network {
+        /// The attack.
+        attack: Method,
+        /// The widths that differ, in words.
+        what: String,
+    },
+    /// The attack returned a perturbation, mask or beta of the wrong length.
     #[error("attack {attack} returned {got} values for {want}")]
-    Length { attack: Method, got: usize, want: usize },
+    Length {
+        /// The attack.
+        attack: Method,
+        /// Values returned.
+        got: usize,
+        /// Values expected.
+        want: usize,
+    },
+    /// The attack left the eps-ball, or returned a non-finite value.
     #[error("attack {attack} produced a perturbation of {delta} at value {index}, outside the budget {eps} (or not finite)")]
-    OutsideBall { attack: Method, index: usize, delta: f32, eps: f32 },
+    OutsideBall {
+        /// The attack.
+        attack: Method,
+        /// Index of the first offending value.
+        index: usize,
+        /// Its perturbation `adv - s`.
+        delta: f32,
+        /// The budget.
+        eps: f32,
+    },
     /// A setting out of its range ([`AttackConfig::validate`]).
     #[error(transparent)]
     Config(#[from] ConfigError),
     /// A learned attack built without its trained network; `given` says
     /// what was given instead ("none", or another attack's network).
     #[error("attack \"{attack}\" needs {}, given {given}", needed_network(*attack))]
-    NoNetwork { attack: Method, given: &'static str },
+    NoNetwork {
+        /// The learned attack.
+        attack: Method,
+        /// What was given instead.
+        given: &'static str,
+    },
     /// A trained network whose layers do not make the network an attack needs.
     #[error("{0}")]
     BadNetwork(String),
@@ -486,14 +535,23 @@ impl AttackConfig {
 pub enum Method {
     /// The clean victim.
     None,
+    /// Uniform noise in the L-inf ball (the paper's naive baseline).
     Random,
+    /// FGSM: one signed-gradient step of size eps (Goodfellow et al. 2015).
     Fgsm,
+    /// DI2-FGSM: iterative FGSM on randomly transformed inputs (Xie et al. 2019).
     Di2fgsm,
+    /// MI-FGSM: iterative FGSM with momentum (Dong et al. 2018).
     Mifgsm,
+    /// NI-FGSM: MI-FGSM with a Nesterov look-ahead gradient (Lin et al. 2020).
     Nifgsm,
+    /// R+FGSM: a random signed step, then signed-gradient steps (Tramer et al. 2018).
     Rfgsm,
+    /// PGD: random start, signed-gradient steps, projection (Madry et al. 2018).
     Pgd,
+    /// TPGD: PGD on the KL between the perturbed and the clean policy (TRADES, Zhang et al. 2019).
     Tpgd,
+    /// EOT-PGD: PGD with the gradient summed over stochastic passes (Liu et al. 2019).
     Eotpgd,
     /// AGMR with its trained mask network.
     Agmr,

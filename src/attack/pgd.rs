@@ -28,6 +28,8 @@ pub struct Pgd {
 }
 
 impl Pgd {
+    /// The attack with settings `cfg` (unchecked; [`super::build`] validates them),
+    /// drawing from its own stream `rng` in the order the module docs give.
     pub fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
         Pgd { cfg, rng }
     }

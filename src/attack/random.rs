@@ -25,6 +25,8 @@ pub struct RandomAttack {
 }
 
 impl RandomAttack {
+    /// The attack with settings `cfg` (unchecked; [`super::build`] validates them),
+    /// drawing from its own stream `rng` in the order the module docs give.
     pub fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
         RandomAttack { cfg, rng }
     }

@@ -33,6 +33,8 @@ pub struct RFgsm {
 }
 
 impl RFgsm {
+    /// The attack with settings `cfg` (unchecked; [`super::build`] validates them),
+    /// drawing from its own stream `rng` in the order the module docs give.
     pub fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
         RFgsm { cfg, rng }
     }

@@ -34,6 +34,8 @@ pub struct Tpgd {
 }
 
 impl Tpgd {
+    /// The attack with settings `cfg` (unchecked; [`super::build`] validates them),
+    /// drawing from its own stream `rng` in the order the module docs give.
     pub fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
         Tpgd { cfg, rng }
     }

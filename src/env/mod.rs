@@ -17,7 +17,9 @@ use rapier3d::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
+/// Length of the observation vector (see [`OBS_NAMES`]).
 pub const OBS_DIM: usize = 34;
+/// Length of the action vector: one PD target offset per joint, leg order.
 pub const ACT_DIM: usize = 12;
 
 /// Names of the observation's dimensions, in order (for reports and figures).
@@ -72,6 +74,7 @@ pub struct EnvConfig {
     pub torque_coef: f32,
     /// Coefficient of min(v_x, velocity_cap) in the reward.
     pub velocity_coef: f32,
+    /// Cap on v_x in the reward (m/s): faster running earns nothing more.
     pub velocity_cap: f32,
     /// Reset perturbation: each joint angle gets U(-a, a) rad added.
     pub reset_joint_noise: f32,
@@ -163,37 +166,62 @@ impl StepInfo {
     }
 }
 
+/// The outcome of one control step of an [`Env`].
 #[derive(Clone, Debug)]
 pub struct Step {
+    /// Observation after the step (all zeros when the physics went non-finite).
     pub obs: [f32; OBS_DIM],
+    /// Env reward: `torque_coef` sum(tau^2) + `velocity_coef` min(v_x, `velocity_cap`); 0 on a non-finite state.
     pub reward: f32,
+    /// The episode ended: a fall, or the step limit was reached.
     pub done: bool,
+    /// Velocity, torques, contacts and the fall cause of the step.
     pub info: StepInfo,
 }
 
 /// An error of the physics stage: of one env, or of a vector of them.
 #[derive(Debug, thiserror::Error)]
 pub enum EnvError {
+    /// A single env's action does not have [`ACT_DIM`] values.
     #[error("action has {got} values, expected {ACT_DIM}")]
-    ActionSize { got: usize },
+    ActionSize {
+        /// Number of action values given.
+        got: usize,
+    },
+    /// An action value (at this index) is NaN or infinite.
     #[error("non-finite action value at index {0}")]
     ActionNonFinite(usize),
+    /// A vector of envs was asked for with zero envs.
     #[error("the number of envs must be positive")]
     NoEnvs,
     /// The actions of a whole vector, of the wrong length.
     #[error("expected {want} action values, got {got}")]
-    Actions { got: usize, want: usize },
+    Actions {
+        /// Number of action values given.
+        got: usize,
+        /// Number expected: envs x [`ACT_DIM`].
+        want: usize,
+    },
     /// Saved env state of another vector's size.
     #[error("saved env state has {got} episode counters, the vector has {envs} envs")]
-    State { got: usize, envs: usize },
+    State {
+        /// Episode counters in the saved state.
+        got: usize,
+        /// Envs in this vector.
+        envs: usize,
+    },
     /// An error of env `env` of a vector, during its episode `episode`.
     #[error("env {env} (episode {episode})")]
     InEnv {
+        /// Index of the env in the vector.
         env: usize,
+        /// Episode counter of that env when it failed.
         episode: u64,
+        /// What went wrong in that env.
         #[source]
         source: Box<EnvError>,
     },
+    /// The thread pool of a vector of envs could not be built.
     #[error(transparent)]
     Threads(#[from] rayon::ThreadPoolBuildError),
 }
@@ -201,11 +229,13 @@ pub enum EnvError {
 /// Builder of single environments: robot, terrain and settings.
 #[derive(Clone)]
 pub struct EnvBuilder {
+    /// The robot every env builds.
     pub asset: Arc<RobotAsset>,
     /// The run's instance, used when `config.terrain_draw` is `Fixed` (and before the first reset).
     pub terrain: Arc<Terrain>,
     /// What per-episode instances are built from.
     pub params: Arc<TerrainParams>,
+    /// Physics, reward and reset settings of every env.
     pub config: EnvConfig,
 }
 
@@ -218,6 +248,7 @@ impl EnvBuilder {
         Self { asset: Arc::new(asset), terrain: Arc::new(terrain), params: Arc::new(params), config: EnvConfig::default() }
     }
 
+    /// Replaces the robot asset.
     pub fn asset(mut self, asset: RobotAsset) -> Self {
         self.asset = Arc::new(asset);
         self
@@ -230,11 +261,13 @@ impl EnvBuilder {
         self
     }
 
+    /// Replaces the env settings.
     pub fn config(mut self, config: EnvConfig) -> Self {
         self.config = config;
         self
     }
 
+    /// Builds one env on the run's terrain instance, reset to the exact standing pose at rest.
     pub fn build(&self) -> Env {
         let mut env = Env {
             cfg: self.config.clone(),
@@ -269,6 +302,7 @@ pub struct Env {
 }
 
 impl Env {
+    /// The env's settings.
     pub fn config(&self) -> &EnvConfig {
         &self.cfg
     }
@@ -429,6 +463,7 @@ impl Env {
         &self.terrain
     }
 
+    /// Control steps taken in the current episode.
     pub fn steps_taken(&self) -> u32 {
         self.step
     }

@@ -14,15 +14,19 @@ pub struct StepBatch {
     pub obs: Vec<f32>,
     /// Env reward (without any fall penalty, which is the learner's business).
     pub reward: Vec<f32>,
+    /// Whether the env's episode ended this step (a fall or the step limit).
     pub done: Vec<bool>,
+    /// Whether the env's episode ended as a fall.
     pub fell: Vec<bool>,
     /// len*34: the observation at the step's end, before any auto-reset.
     pub terminal_obs: Vec<f32>,
+    /// Forward base velocity at the step's end (m/s).
     pub vx: Vec<f32>,
     /// Per-env step details.
     pub info: Vec<StepInfo>,
 }
 
+/// Builder of a [`VecEnv`]: the env builder, the number of envs, threads and the seed key.
 pub struct VecEnvBuilder {
     env: EnvBuilder,
     num_envs: usize,
@@ -31,15 +35,18 @@ pub struct VecEnvBuilder {
 }
 
 impl VecEnvBuilder {
+    /// `num_envs` copies of `env`, one thread; env `i`'s episode seeds derive from `seed`'s child `env/<i>`.
     pub fn new(env: EnvBuilder, num_envs: usize, seed: SeedKey) -> Self {
         Self { env, num_envs, threads: 1, seed }
     }
 
+    /// Threads of the pool (at least 1); the results do not depend on it.
     pub fn threads(mut self, threads: usize) -> Self {
         self.threads = threads.max(1);
         self
     }
 
+    /// Builds the envs and the thread pool; fails on zero envs or a pool error.
     pub fn build(self) -> Result<VecEnv, EnvError> {
         if self.num_envs == 0 {
             return Err(EnvError::NoEnvs);
@@ -55,6 +62,7 @@ impl VecEnvBuilder {
     }
 }
 
+/// N environments stepped together, with auto-reset (see the module docs).
 pub struct VecEnv {
     envs: Vec<Env>,
     /// Episodes started so far, per env (indexes the episode seeds).
@@ -64,14 +72,17 @@ pub struct VecEnv {
 }
 
 impl VecEnv {
+    /// Number of envs.
     pub fn len(&self) -> usize {
         self.envs.len()
     }
 
+    /// Whether the vector has no envs (never true for a built one).
     pub fn is_empty(&self) -> bool {
         self.envs.is_empty()
     }
 
+    /// The envs themselves, e.g. to change one's PD gains.
     pub fn envs_mut(&mut self) -> &mut [Env] {
         &mut self.envs
     }

@@ -30,9 +30,13 @@ pub struct AdamState {
 pub struct Adam {
     /// Learning rate (f64, as PyTorch keeps it; only used in exact IEEE ops).
     pub lr: f64,
+    /// Decay rate of the first moments (PyTorch default 0.9).
     pub beta1: f32,
+    /// Decay rate of the second moments (PyTorch default 0.999).
     pub beta2: f32,
+    /// Added to the bias-corrected sqrt(v) in the denominator (PyTorch default 1e-8).
     pub eps: f32,
+    /// Step count, bias-correction products and moments (checkpointed).
     pub state: AdamState,
 }
 

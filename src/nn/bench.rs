@@ -13,13 +13,16 @@ use std::time::Instant;
 pub struct BenchRow {
     /// e.g. "fwd 4096x34x128" (m x k x n).
     pub case: String,
+    /// Our fixed-order kernel's speed (GFLOP/s).
     pub ours_gflops: f64,
+    /// dfdx's `gemm` speed on the same product (GFLOP/s).
     pub gemm_gflops: f64,
 }
 
 /// The whole benchmark.
 #[derive(Clone, Debug)]
 pub struct BenchReport {
+    /// Three rows per layer shape of the victim: forward, dx and dW.
     pub rows: Vec<BenchRow>,
     /// Total flops / total time, ours.
     pub ours_gflops: f64,

@@ -19,11 +19,14 @@ use std::path::{Path, PathBuf};
 /// not be read or written; every case names the file.
 #[derive(Debug, thiserror::Error)]
 pub enum FileError {
+    /// An I/O operation on one path failed.
     #[error("cannot {op} {}", path.display())]
     Io {
         /// What failed: "read", "create", "write", "sync", "list", ...
         op: &'static str,
+        /// The file or folder operated on.
         path: PathBuf,
+        /// The operating system's error.
         #[source]
         source: std::io::Error,
     },
@@ -32,53 +35,135 @@ pub enum FileError {
     Transfer {
         /// What failed: "rename", "move", "copy".
         op: &'static str,
+        /// The source path.
         from: PathBuf,
+        /// The destination path.
         to: PathBuf,
+        /// The operating system's error.
         #[source]
         source: std::io::Error,
     },
     /// A RON file of this program's that does not parse as what it should hold.
     #[error("bad {}", path.display())]
     Parse {
+        /// The RON file.
         path: PathBuf,
+        /// The parser's error, with its line and column.
         // Boxed, as every large cause, to keep the error small to return.
         #[source]
         source: Box<ron::error::SpannedError>,
     },
+    /// The `.sha256` sidecar of a file of tensors cannot be read (a file
+    /// is only loaded after its checksum is checked).
     #[error("cannot read the checksum file {} of {}", sidecar.display(), path.display())]
     NoSidecar {
+        /// The sidecar, `<path>.sha256`.
         sidecar: PathBuf,
+        /// The file of tensors it belongs to.
         path: PathBuf,
+        /// The operating system's error.
         #[source]
         source: std::io::Error,
     },
     /// The bytes do not match the sidecar: a damaged or edited file.
     #[error("{} is corrupt or was changed: its sha256 is {got}, but {} says {want}", path.display(), sidecar.display())]
-    Corrupt { path: PathBuf, sidecar: PathBuf, got: String, want: String },
+    Corrupt {
+        /// The file of tensors.
+        path: PathBuf,
+        /// Its sidecar, `<path>.sha256`.
+        sidecar: PathBuf,
+        /// The sha256 of the bytes read (hex).
+        got: String,
+        /// The sha256 the sidecar gives (hex).
+        want: String,
+    },
+    /// The bytes (which match their sidecar) do not parse as safetensors.
     #[error("{} is not a valid safetensors file: {detail}", path.display())]
-    NotSafetensors { path: PathBuf, detail: String },
+    NotSafetensors {
+        /// The file.
+        path: PathBuf,
+        /// The safetensors parser's error.
+        detail: String,
+    },
+    /// The safetensors header (its metadata) does not parse.
     #[error("{}: bad header: {detail}", path.display())]
-    BadHeader { path: PathBuf, detail: String },
+    BadHeader {
+        /// The file.
+        path: PathBuf,
+        /// The safetensors parser's error.
+        detail: String,
+    },
+    /// A tensor of an element type other than F32, F64 or U32.
     #[error("{}: tensor {name} has unsupported dtype {dtype}", path.display())]
-    Dtype { path: PathBuf, name: String, dtype: String },
+    Dtype {
+        /// The file.
+        path: PathBuf,
+        /// The tensor's name.
+        name: String,
+        /// Its element type, as safetensors names it.
+        dtype: String,
+    },
+    /// A tensor the reader needs is not in the file.
     #[error("{}: no tensor named {name}", path.display())]
-    Missing { path: PathBuf, name: String },
+    Missing {
+        /// The file.
+        path: PathBuf,
+        /// The tensor's name (PyTorch's, e.g. `actor.0.weight`).
+        name: String,
+    },
+    /// A tensor of the wrong shape (a network of other sizes, say).
     #[error("{}: tensor {name} has shape {got:?}, expected {want:?}", path.display())]
-    Shape { path: PathBuf, name: String, got: Vec<usize>, want: Vec<usize> },
+    Shape {
+        /// The file.
+        path: PathBuf,
+        /// The tensor's name.
+        name: String,
+        /// Its shape in the file.
+        got: Vec<usize>,
+        /// The shape the reader needs.
+        want: Vec<usize>,
+    },
+    /// A tensor of another element type than the reader needs.
     #[error("{}: tensor {name} is not {want}", path.display())]
-    Type { path: PathBuf, name: String, want: &'static str },
+    Type {
+        /// The file.
+        path: PathBuf,
+        /// The tensor's name.
+        name: String,
+        /// The element type needed: "F32" or "F64".
+        want: &'static str,
+    },
+    /// A tensor to save whose value count is not the product of its shape.
     #[error("tensor {name} has {len} values but shape {shape:?}")]
-    Length { name: String, len: usize, shape: Vec<usize> },
+    Length {
+        /// The tensor's name.
+        name: String,
+        /// Its value count.
+        len: usize,
+        /// Its declared shape.
+        shape: Vec<usize>,
+    },
     /// A readable file of tensors, but not of the kind asked for: its
     /// metadata is missing or another part's (a victim file given as an
     /// attack's network, say).
     #[error("{}: not {expected} ({why})", path.display())]
-    NotOfKind { path: PathBuf, expected: &'static str, why: String },
+    NotOfKind {
+        /// The file.
+        path: PathBuf,
+        /// What the reader wanted, e.g. "a robust Sarsa file".
+        expected: &'static str,
+        /// What is missing or different.
+        why: String,
+    },
+    /// The safetensors library refused the tensors; the text is its error.
     #[error("safetensors serialisation failed: {0}")]
     Serialise(String),
+    /// Serialising the tensors of a file to save failed.
     #[error("while saving {}", path.display())]
     Saving {
+        /// The file that was being saved (nothing was written).
         path: PathBuf,
+        /// Why the tensors could not be serialised.
         #[source]
         source: Box<FileError>,
     },
@@ -109,29 +194,39 @@ impl FileError {
 /// Tensor data of the element types we store (U32: indices of records).
 #[derive(Clone, Debug, PartialEq)]
 pub enum Data {
+    /// 32-bit floats (network parameters, PyTorch's normaliser copy).
     F32(Vec<f32>),
+    /// 64-bit floats (the exact normaliser statistics).
     F64(Vec<f64>),
+    /// 32-bit unsigned integers (episode and step indices of records).
     U32(Vec<u32>),
 }
 
 /// One named tensor.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Named {
+    /// The tensor's name in the file (PyTorch's, e.g. `actor.0.weight`).
     pub name: String,
+    /// Its shape, row-major (e.g. [out, in] for a weight).
     pub shape: Vec<usize>,
+    /// Its values, flat in row-major order.
     pub data: Data,
 }
 
 impl Named {
+    /// An f32 tensor (values row-major).
     pub fn f32(name: impl Into<String>, shape: Vec<usize>, v: Vec<f32>) -> Self {
         Named { name: name.into(), shape, data: Data::F32(v) }
     }
+    /// An f64 tensor (values row-major).
     pub fn f64(name: impl Into<String>, shape: Vec<usize>, v: Vec<f64>) -> Self {
         Named { name: name.into(), shape, data: Data::F64(v) }
     }
+    /// A u32 tensor (values row-major).
     pub fn u32(name: impl Into<String>, shape: Vec<usize>, v: Vec<u32>) -> Self {
         Named { name: name.into(), shape, data: Data::U32(v) }
     }
+    /// The f32 tensor of a network parameter, under its name and shape.
     pub fn from_param(p: &Param) -> Self {
         Named::f32(p.name.clone(), p.shape.clone(), p.values())
     }
@@ -140,8 +235,11 @@ impl Named {
 /// A loaded file: tensors by name and the `agmr` metadata string, if any.
 #[derive(Clone, Debug, Default)]
 pub struct Loaded {
+    /// The file it was read from (named in errors).
     pub path: PathBuf,
+    /// Every tensor of the file, by name.
     pub tensors: BTreeMap<String, Named>,
+    /// The `agmr` entry of the header's `__metadata__`, if any.
     pub meta: Option<String>,
 }
 

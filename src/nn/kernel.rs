@@ -25,8 +25,11 @@ pub enum Init<'a> {
 /// so a transposed operand needs no copy.
 #[derive(Clone, Copy)]
 pub struct Lhs<'a> {
+    /// The values; element (i, k) is `data[i*rs + k*cs]`.
     pub data: &'a [f32],
+    /// Row stride: distance in `data` between (i, k) and (i + 1, k).
     pub rs: usize,
+    /// Column stride: distance in `data` between (i, k) and (i, k + 1).
     pub cs: usize,
 }
 
@@ -74,8 +77,11 @@ pub fn matmul_serial(m: usize, kk: usize, n: usize, lhs: Lhs, b: &[f32], init: I
 /// time. FMA is deliberately never enabled.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Isa {
+    /// The portable body (16-column tiles; SSE2 on x86_64).
     Baseline,
+    /// AVX2 (32-column tiles).
     Avx2,
+    /// AVX-512F (64-column tiles).
     Avx512,
 }
 

@@ -26,10 +26,13 @@ use serde::{Deserialize, Serialize};
 /// An activation function.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Act {
+    /// No activation (`y = x`).
     Identity,
     /// LeakyReLU with this negative slope (PyTorch's default 0.01).
     LeakyRelu(f32),
+    /// Hyperbolic tangent ([`ops::tanh`], through libm).
     Tanh,
+    /// Logistic sigmoid ([`ops::sigmoid`], through libm).
     Sigmoid,
 }
 
@@ -47,20 +50,27 @@ impl Act {
 /// One named parameter, stored flat; `shape` is its PyTorch shape.
 #[derive(Clone, Debug)]
 pub struct Param {
+    /// PyTorch name, e.g. `actor.0.weight` (also the safetensors name).
     pub name: String,
+    /// PyTorch shape, e.g. [out, in] for a weight.
     pub shape: Vec<usize>,
+    /// The values, flat in row-major order (gradients are keyed by its id).
     pub t: Vec1,
 }
 
 impl Param {
+    /// A parameter holding `data` (row-major); panics unless its length is
+    /// the product of `shape`.
     pub fn new(name: impl Into<String>, shape: Vec<usize>, data: Vec<f32>) -> Self {
         let n: usize = shape.iter().product();
         assert_eq!(n, data.len(), "parameter data does not match its shape");
         Param { name: name.into(), shape, t: dev().tensor_from_vec(data, (n,)) }
     }
+    /// Number of values.
     pub fn len(&self) -> usize {
         self.t.shape().0
     }
+    /// Whether it holds no values.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
@@ -79,9 +89,13 @@ impl Param {
 /// A fully connected layer: `y = x W^T + b`.
 #[derive(Clone, Debug)]
 pub struct Linear {
+    /// Input width.
     pub in_dim: usize,
+    /// Output width.
     pub out_dim: usize,
+    /// Weight W, [out, in] row-major (PyTorch's layout).
     pub w: Param,
+    /// Bias b, shape `[out]`.
     pub b: Param,
 }
 
@@ -89,9 +103,13 @@ pub struct Linear {
 /// the last one.
 #[derive(Clone, Debug)]
 pub struct Mlp {
+    /// The parameter-name prefix (`actor`, `critic`, `mask`, ...).
     pub name: String,
+    /// The linear layers, input side first.
     pub layers: Vec<Linear>,
+    /// Activation after every layer but the last.
     pub hidden_act: Act,
+    /// Activation after the last layer.
     pub out_act: Act,
 }
 
@@ -130,18 +148,22 @@ impl MlpBuilder {
         self.hidden = h.to_vec();
         self
     }
+    /// Activation between layers (default LeakyReLU 0.01).
     pub fn hidden_act(mut self, a: Act) -> Self {
         self.hidden_act = a;
         self
     }
+    /// Activation after the last layer (default identity).
     pub fn out_act(mut self, a: Act) -> Self {
         self.out_act = a;
         self
     }
+    /// Orthogonal gain of every layer but the last (default sqrt(2)).
     pub fn hidden_gain(mut self, g: f64) -> Self {
         self.hidden_gain = g;
         self
     }
+    /// Orthogonal gain of the last layer (default sqrt(2)).
     pub fn out_gain(mut self, g: f64) -> Self {
         self.out_gain = g;
         self
@@ -223,9 +245,11 @@ pub fn orthogonal(rows: usize, cols: usize, gain: f64, rng: &mut ChaCha8Rng) -> 
 }
 
 impl Mlp {
+    /// Input width (of the first layer).
     pub fn input_dim(&self) -> usize {
         self.layers[0].in_dim
     }
+    /// Output width (of the last layer).
     pub fn output_dim(&self) -> usize {
         self.layers.last().unwrap().out_dim
     }
@@ -266,6 +290,7 @@ impl Mlp {
     pub fn params(&self) -> Vec<&Param> {
         self.layers.iter().flat_map(|l| [&l.w, &l.b]).collect()
     }
+    /// The parameters, mutable, in the order of [`Mlp::params`].
     pub fn params_mut(&mut self) -> Vec<&mut Param> {
         self.layers.iter_mut().flat_map(|l| [&mut l.w, &mut l.b]).collect()
     }
@@ -277,7 +302,9 @@ impl Mlp {
 /// the parameter after each update ([`GaussianPolicy::enforce_min_std`]).
 #[derive(Clone, Debug)]
 pub struct GaussianPolicy {
+    /// The mean network mu(s).
     pub mean: Mlp,
+    /// The std per action dimension (the parameter is the std itself), named `std`.
     pub std: Param,
 }
 
@@ -285,10 +312,12 @@ pub struct GaussianPolicy {
 pub const HALF_LN_2PI: f32 = 0.918_938_5;
 
 impl GaussianPolicy {
+    /// The policy with mean network `mean` and every std at `init_std`.
     pub fn new(mean: Mlp, init_std: f32) -> Self {
         let d = mean.output_dim();
         GaussianPolicy { mean, std: Param::new("std", vec![d], vec![init_std; d]) }
     }
+    /// Action dimensions (the mean network's output width).
     pub fn act_dim(&self) -> usize {
         self.mean.output_dim()
     }
@@ -329,6 +358,7 @@ impl GaussianPolicy {
         p.push(&self.std);
         p
     }
+    /// All parameters, mutable, in the order of [`GaussianPolicy::params`].
     pub fn params_mut(&mut self) -> Vec<&mut Param> {
         let mut p = self.mean.params_mut();
         p.push(&mut self.std);

@@ -10,31 +10,57 @@ use std::path::Path;
 
 /// A figure: panels on a grid of `cols` columns.
 pub struct Figure {
+    /// Title drawn above every panel.
     pub title: String,
+    /// Panels per row (0 counts as 1); rows follow from the panel count.
     pub cols: usize,
+    /// The panels, row by row; each gets a 640 x 400 cell.
     pub panels: Vec<Panel>,
 }
 
+/// One panel of a [`Figure`]: a line plot, grouped bars or a heatmap.
 pub struct Panel {
+    /// Caption above the panel.
     pub title: String,
+    /// Label of the x axis (unused by bars, whose axis shows their labels).
     pub x_label: String,
+    /// Label of the y axis (unused by heatmaps, whose axis shows their row labels).
     pub y_label: String,
+    /// What the panel draws.
     pub kind: PanelKind,
 }
 
+/// What a [`Panel`] draws.
 pub enum PanelKind {
     /// Line series.
     Lines(Vec<Series>),
     /// Grouped bars: one value per label per group.
-    Bars { labels: Vec<String>, groups: Vec<Group> },
+    Bars {
+        /// One label per bar position, written under the x axis.
+        labels: Vec<String>,
+        /// The groups, one colour each, side by side at every label.
+        groups: Vec<Group>,
+    },
     /// `cells[row][col]`, drawn with row 0 at the bottom; colour relative to
     /// the largest cell, named `colour` in the caption; `col_labels` empty:
     /// the column index.
-    Heatmap { cells: Vec<Vec<f64>>, row_labels: Vec<String>, col_labels: Vec<String>, colour: String },
+    Heatmap {
+        /// The values, `cells[row][col]`; non-finite ones do not set the scale.
+        cells: Vec<Vec<f64>>,
+        /// One label per row, on the y axis.
+        row_labels: Vec<String>,
+        /// One label per column, on the x axis; empty: the column index.
+        col_labels: Vec<String>,
+        /// What the colour shows, named in the caption.
+        colour: String,
+    },
 }
 
+/// One line of a [`PanelKind::Lines`] panel.
 pub struct Series {
+    /// Legend entry.
     pub label: String,
+    /// The (x, y) points, joined in order; non-finite points are skipped.
     pub points: Vec<(f64, f64)>,
     /// An error bar (lo, hi) per point, or none.
     pub errors: Vec<(f64, f64)>,
@@ -50,8 +76,11 @@ impl Series {
 /// One group of bars: a value per label, with an error bar (lo, hi) per
 /// value or none.
 pub struct Group {
+    /// Legend entry.
     pub name: String,
+    /// One bar height per label of the panel.
     pub values: Vec<f64>,
+    /// Error bar (lo, hi) per value, or empty for none.
     pub errors: Vec<(f64, f64)>,
 }
 
@@ -77,6 +106,7 @@ fn failed<E: std::fmt::Debug>(what: &'static str, path: &Path) -> impl FnOnce(E)
     move |e| ReportError::Figure { what, path, detail: format!("{e:?}") }
 }
 
+/// Draws `fig` as an SVG file at `path`.
 pub fn write_svg(fig: &Figure, path: &Path) -> Result<(), ReportError> {
     register_font();
     let root = SVGBackend::new(path, size(fig)).into_drawing_area();
@@ -84,6 +114,7 @@ pub fn write_svg(fig: &Figure, path: &Path) -> Result<(), ReportError> {
     root.present().map_err(failed("writing", path))
 }
 
+/// Draws `fig` as a PNG file at `path` (text in the embedded DejaVu Sans).
 pub fn write_png(fig: &Figure, path: &Path) -> Result<(), ReportError> {
     register_font();
     let root = BitMapBackend::new(path, size(fig)).into_drawing_area();

@@ -24,15 +24,21 @@ use std::path::Path;
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PaperResults {
+    /// Table 2's cells by terrain name, then attack name (`"flat"`, `"agmr"`).
     pub table2: BTreeMap<String, BTreeMap<String, PaperCell>>,
+    /// The paper's claims in its words, in the order `claims::decide` tests them.
     pub claims: Vec<String>,
 }
 
+/// One cell of the paper's Table 2 (10 episodes, eps 0.125).
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PaperCell {
+    /// Reward per step: (mean, std) over episodes.
     pub r: (f64, f64),
+    /// Forward velocity (m/s): (mean, std) over episodes.
     pub v: (f64, f64),
+    /// Episodes (of 10) that ended in a fall.
     pub f: u32,
 }
 
@@ -111,23 +117,37 @@ fn bootstrap(plan: &Plan) -> Bootstrap {
 /// Why a render failed.
 #[derive(Debug, thiserror::Error)]
 pub enum ReportError {
+    /// Reading an input or writing an output file.
     #[error(transparent)]
     File(#[from] FileError),
+    /// A bootstrap interval could not be drawn.
     #[error(transparent)]
     Stats(#[from] StatsError),
+    /// Writing a config as RON for Table 1.
     #[error(transparent)]
     Ron(#[from] ron::Error),
+    /// Reading back the RON of a config for Table 1.
     #[error(transparent)]
     RonValue(#[from] ron::error::SpannedError),
     /// An evaluation whose records the render needs is not among its inputs.
     #[error("the render does not read the stage {stage}")]
-    NotRead { stage: String },
+    NotRead {
+        /// The missing stage's name.
+        stage: String,
+    },
     /// A figure without the evaluation it is drawn from; the message says which.
     #[error("{0}")]
     Needs(&'static str),
     /// Drawing or writing a figure; `what` is "drawing" or "writing".
     #[error("{what} {}: {detail}", path.display())]
-    Figure { what: &'static str, path: std::path::PathBuf, detail: String },
+    Figure {
+        /// "drawing" or "writing".
+        what: &'static str,
+        /// The figure file (SVG or PNG).
+        path: std::path::PathBuf,
+        /// The plotting backend's error.
+        detail: String,
+    },
 }
 
 type Result<T, E = ReportError> = std::result::Result<T, E>;

@@ -24,25 +24,76 @@ use std::path::{Path, PathBuf};
 /// test) can tell a refusal from a failure to read the file.
 #[derive(Debug, thiserror::Error)]
 pub enum ResumeError {
+    /// The file has no checkpoint metadata at all.
     #[error("{}: no checkpoint metadata", path.display())]
-    NoMetadata { path: PathBuf },
+    NoMetadata {
+        /// The checkpoint file.
+        path: PathBuf,
+    },
     /// The metadata is another learner's, or unreadable.
     #[error("{}: not a checkpoint of {learner} ({why})", path.display())]
-    OtherKind { path: PathBuf, learner: &'static str, why: String },
+    OtherKind {
+        /// The checkpoint file.
+        path: PathBuf,
+        /// The learner that tried to resume ("PPO training", ...).
+        learner: &'static str,
+        /// Why its metadata was refused (the parse error, or what it is instead).
+        why: String,
+    },
+    /// A checkpoint format other than the one this build reads.
     #[error("{}: checkpoint format {found} (this build reads {reads})", path.display())]
-    Format { path: PathBuf, found: u32, reads: u32 },
+    Format {
+        /// The checkpoint file.
+        path: PathBuf,
+        /// The format number in the file.
+        found: u32,
+        /// The format number this build reads.
+        reads: u32,
+    },
+    /// The run is being resumed with other settings than it was started with.
     #[error("{}: the checkpoint was made with other {learner} settings; resume with the original ones (only iterations and checkpoint_every may change)", path.display())]
-    OtherSettings { path: PathBuf, learner: &'static str },
+    OtherSettings {
+        /// The checkpoint file.
+        path: PathBuf,
+        /// The learner whose settings differ ("PPO", ...).
+        learner: &'static str,
+    },
     /// The checkpoint was made against another input: `victim` or `adversary`.
     #[error("{}: the checkpoint was made against another {input} (hash {found}, given {given})", path.display())]
-    OtherInput { path: PathBuf, input: &'static str, found: String, given: String },
+    OtherInput {
+        /// The checkpoint file.
+        path: PathBuf,
+        /// Which input differs (`victim` or `adversary`).
+        input: &'static str,
+        /// The input's hash recorded in the checkpoint.
+        found: String,
+        /// The hash of the input given now.
+        given: String,
+    },
+    /// A saved stream position is for a stream of another seed.
     #[error("checkpoint: the {stream} stream has another seed (was the run's seed changed?)")]
-    StreamSeed { stream: String },
+    StreamSeed {
+        /// Which stream ("action", "shuffle", ...).
+        stream: String,
+    },
+    /// A saved stream position that is not a u128 in decimal.
     #[error("checkpoint: bad {stream} word_pos {word_pos:?}")]
-    StreamPosition { stream: String, word_pos: String },
+    StreamPosition {
+        /// Which stream.
+        stream: String,
+        /// The text found.
+        word_pos: String,
+    },
     /// A stage's state without the position of one of its streams.
     #[error("{}: no {stream} stream in the {learner} state", path.display())]
-    NoStream { path: PathBuf, stream: &'static str, learner: &'static str },
+    NoStream {
+        /// The checkpoint file.
+        path: PathBuf,
+        /// The missing stream.
+        stream: &'static str,
+        /// The stage whose state it is.
+        learner: &'static str,
+    },
 }
 
 impl ResumeError {
@@ -88,13 +139,16 @@ pub fn read_stage_state<T: serde::de::DeserializeOwned>(path: &Path, extra: Opti
 /// Position of a ChaCha8 stream: seed, stream id and word position.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct RngState {
+    /// The stream's 32-byte seed, in hex.
     pub seed: String,
+    /// ChaCha stream id.
     pub stream: u64,
     /// u128 in decimal (RON has no u128 everywhere).
     pub word_pos: String,
 }
 
 impl RngState {
+    /// The current position of `r`.
     pub fn of(r: &ChaCha8Rng) -> Self {
         RngState { seed: crate::hash::hex(&r.get_seed()), stream: r.get_stream(), word_pos: r.get_word_pos().to_string() }
     }
@@ -117,16 +171,25 @@ impl RngState {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Meta {
+    /// Checkpoint format number; this build reads only its own.
     pub format: u32,
     /// Iterations completed.
     pub iteration: u64,
+    /// Bits of the adaptive learning rate (f64).
     pub lr_bits: u64,
+    /// Adam's step count.
     pub adam_t: u64,
+    /// Bits of Adam's beta1^t (f64).
     pub beta1_pow_bits: u64,
+    /// Bits of Adam's beta2^t (f64).
     pub beta2_pow_bits: u64,
+    /// Bits of the normaliser's observation count (f64).
     pub obs_count_bits: u64,
+    /// Position of the action stream.
     pub act_rng: RngState,
+    /// Position of the minibatch shuffle stream.
     pub shuffle_rng: RngState,
+    /// The envs' own state ([`Rollout::save_state`](super::Rollout::save_state): episode counters).
     pub env_state: Vec<u64>,
     /// The PPO settings the run was started with (resume refuses others).
     pub config: PpoConfig,

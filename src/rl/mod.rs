@@ -26,13 +26,17 @@ use std::path::PathBuf;
 /// keeps the error it wraps as its source, not in its own message.
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
+    /// The environments failed (see [`EnvError`]).
     #[error(transparent)]
     Env(#[from] EnvError),
+    /// A file could not be read or written, or does not hold what it should
+    /// (see [`FileError`]).
     #[error(transparent)]
     File(#[from] FileError),
     /// A checkpoint this learner refuses to resume from.
     #[error(transparent)]
     Resume(#[from] ResumeError),
+    /// The thread pool could not be built.
     #[error(transparent)]
     Threads(#[from] rayon::ThreadPoolBuildError),
     /// A setting out of its range.
@@ -42,19 +46,31 @@ pub enum TrainError {
     /// adversary and a victim), or a network file of the wrong make.
     #[error("{0}")]
     Mismatch(String),
+    /// A config or metadata could not be written as RON.
     #[error("serialising {what}")]
     Serialise {
+        /// What was being written ("checkpoint metadata", "the PPO config").
         what: String,
+        /// The RON error.
         #[source]
         source: ron::Error,
     },
     /// A file of networks without the metadata `what`.
     #[error("{}: no {what}", path.display())]
-    NoMetadata { path: PathBuf, what: &'static str },
+    NoMetadata {
+        /// The file read.
+        path: PathBuf,
+        /// The metadata expected ("PPO config in the metadata", ...).
+        what: &'static str,
+    },
+    /// A file of networks whose metadata `what` does not parse.
     #[error("{}: bad {what}", path.display())]
     BadMetadata {
+        /// The file read.
         path: PathBuf,
+        /// The metadata expected.
         what: &'static str,
+        /// The RON parse error, with its position.
         // Boxed, as every large cause, to keep the error small to return.
         #[source]
         source: Box<ron::error::SpannedError>,
@@ -62,57 +78,103 @@ pub enum TrainError {
     /// A file whose tensors are not the network `what` ("a robust Sarsa Q network").
     #[error("{}: not {what}", path.display())]
     NotNetwork {
+        /// The file read.
         path: PathBuf,
+        /// The network expected.
         what: String,
+        /// Which tensor is missing or of the wrong shape.
         #[source]
         source: Box<FileError>,
     },
     /// An adversary file whose mask layers do not make a mask network
     /// (`why`, the attack's own words: it has no cause of its own).
     #[error("{}: bad mask network: {why}", path.display())]
-    BadMask { path: PathBuf, why: String },
+    BadMask {
+        /// The adversary file read.
+        path: PathBuf,
+        /// What is wrong with its layers.
+        why: String,
+    },
     /// Envs of other sizes than the learner's; `expects` names the learner.
     #[error(
         "env has {} envs x ({}, {}), {expects} {} x ({}, {})",
         got.0, got.1, got.2, want.0, want.1, want.2
     )]
-    EnvShape { got: (usize, usize, usize), want: (usize, usize, usize), expects: &'static str },
+    EnvShape {
+        /// The envs' (number of envs, observation size, action size).
+        got: (usize, usize, usize),
+        /// The learner's (number of envs, observation size, action size).
+        want: (usize, usize, usize),
+        /// Who expects `want`, for the message ("PPO expects").
+        expects: &'static str,
+    },
     /// The kill of a test (`RunOpts::stop_at`).
     #[error("stopped at step {step} (test hook)")]
-    Stopped { step: usize },
+    Stopped {
+        /// Rollout step at which the test stopped the run.
+        step: usize,
+    },
+    /// The rollout's observation hook (the defence's attack) failed.
     #[error("observation hook at step {step}")]
     Observing {
+        /// Rollout step at which it failed.
         step: usize,
+        /// The hook's error.
         #[source]
         source: Box<TrainError>,
     },
+    /// The rollout's observation hook returned the wrong number of values.
     #[error("observation hook returned {got} values, expected {want}")]
-    Observed { got: usize, want: usize },
+    Observed {
+        /// Values returned.
+        got: usize,
+        /// Values expected: envs x observation size.
+        want: usize,
+    },
+    /// `entropy_coef` is non-zero for a policy head that has no entropy term.
     #[error("ppo: entropy_coef is set but this policy head has no entropy")]
     NoEntropy,
+    /// A training iteration failed.
     #[error("iteration {iteration}")]
     Iteration {
+        /// The iteration (0-based) that failed.
         iteration: u64,
+        /// What went wrong in it.
         #[source]
         source: Box<TrainError>,
     },
+    /// The envs' saved state in a checkpoint did not fit the envs on resume.
     #[error("restoring the envs from {}", checkpoint.display())]
     RestoringEnvs {
+        /// The checkpoint resumed from.
         checkpoint: PathBuf,
+        /// The envs' error.
         #[source]
         source: EnvError,
     },
     /// A fresh training into a folder that holds one already.
     #[error("{} already holds a run (checkpoint {}); resume it or use another folder", out.display(), checkpoint.display())]
-    AlreadyRun { out: PathBuf, checkpoint: PathBuf },
+    AlreadyRun {
+        /// The run folder.
+        out: PathBuf,
+        /// Its newest checkpoint.
+        checkpoint: PathBuf,
+    },
+    /// A checkpoint to keep whose path has no file name.
     #[error("a checkpoint path without a file name")]
-    NoFileName { path: PathBuf },
+    NoFileName {
+        /// The path given.
+        path: PathBuf,
+    },
     /// Loading an input of a stage or a command: `what` is "victim",
     /// "adversary", "SA-RL adversary", "robust Sarsa Q", ...
     #[error("loading the {what} {}", path.display())]
     Loading {
+        /// What was being loaded ("victim", "adversary", ...).
         what: String,
+        /// The file it was loaded from.
         path: PathBuf,
+        /// Why loading it failed.
         #[source]
         source: Box<TrainError>,
     },

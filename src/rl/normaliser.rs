@@ -21,18 +21,23 @@ use serde::{Deserialize, Serialize};
 /// Running mean and variance per observation dimension.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Normaliser {
+    /// Running mean per dimension (starts at 0).
     pub mean: Vec<f64>,
+    /// Running population variance per dimension (starts at 1).
     pub var: Vec<f64>,
+    /// Observations folded in so far (starts at 1e-4, as raisim's).
     pub count: f64,
     /// Normalised values are clamped to [-clip, clip] when set.
     pub clip: Option<f32>,
 }
 
 impl Normaliser {
+    /// Fresh statistics for `dim`-wide observations: mean 0, var 1, count 1e-4.
     pub fn new(dim: usize, clip: Option<f32>) -> Self {
         Normaliser { mean: vec![0.0; dim], var: vec![1.0; dim], count: 1e-4, clip }
     }
 
+    /// Observation width.
     pub fn dim(&self) -> usize {
         self.mean.len()
     }

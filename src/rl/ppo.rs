@@ -156,9 +156,11 @@ impl Agent {
         let critic = MlpBuilder::new("critic", obs_dim, 1).hidden(&cfg.hidden).hidden_act(act).build(rng);
         Agent { policy: GaussianPolicy::new(mean, cfg.init_std), critic, norm: Normaliser::new(obs_dim, cfg.obs_clip) }
     }
+    /// Observation width the networks take.
     pub fn obs_dim(&self) -> usize {
         self.norm.dim()
     }
+    /// Action width the actor gives.
     pub fn act_dim(&self) -> usize {
         self.policy.act_dim()
     }
@@ -168,6 +170,7 @@ impl Agent {
         p.extend(self.critic.params());
         p
     }
+    /// [`Agent::params`], mutable, in the same order.
     pub fn params_mut(&mut self) -> Vec<&mut Param> {
         let mut p = self.policy.params_mut();
         p.extend(self.critic.params_mut());
@@ -246,11 +249,15 @@ pub struct Buffer {
     pub out: Vec<f32>,
     /// [`Head::frozen`] at collection (the Gaussian's std, the same for every sample).
     pub frozen: Vec<f32>,
+    /// Log-probability of each sampled action under the policy at collection.
     pub log_prob: Vec<f32>,
+    /// Critic value of each observation at collection.
     pub values: Vec<f32>,
     /// Learner reward: [`Hooks::reward`] + fall reward + gamma V(terminal) on a time-limit end.
     pub rewards: Vec<f32>,
+    /// Whether the env's episode ended at that step (a fall or the time limit).
     pub dones: Vec<bool>,
+    /// Critic values of the observations after the last step, one per env (GAE's bootstrap).
     pub last_values: Vec<f32>,
 }
 
@@ -366,8 +373,11 @@ impl<A: Head> Hooks<A> for Plain {}
 /// The PPO learner: the networks behind a [`Head`], the optimiser, the
 /// adaptive lr and the random streams. `Ppo` alone is the victim's.
 pub struct Ppo<A: Head = Agent> {
+    /// The PPO settings, validated.
     pub cfg: PpoConfig,
+    /// The networks being trained.
     pub agent: A,
+    /// The optimiser and its moments, over [`Head::params`] in order.
     pub adam: Adam,
     /// Current learning rate of the adaptive schedule.
     pub lr: f64,

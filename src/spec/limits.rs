@@ -16,7 +16,7 @@
 //! | PPO iterations, checkpoint periods          | [`MAX_ITERATIONS`] |
 //! | PPO epochs and minibatches                  | [`MAX_EPOCHS`], [`MAX_MINIBATCHES`] |
 //! | hidden layers and their widths              | [`MAX_LAYERS`], [`MAX_WIDTH`] |
-//! | episode length (`max_steps`, `sim --steps`) | [`MAX_EPISODE_STEPS`] |
+//! | episode length (`max_steps`) | [`MAX_EPISODE_STEPS`] |
 //! | evaluation episodes (`episodes`, `--episodes`) | [`MAX_EPISODES`] |
 //! | stored rollout steps (rollout_episodes x max_steps) | [`MAX_ROLLOUT_STEPS`] |
 //! | attack iterations (`steps`, `eot_iter`)     | [`MAX_ATTACK_STEPS`] |
@@ -31,23 +31,39 @@ use super::{Plan, Spec};
 use crate::env::EnvConfig;
 use crate::rl::ppo::PpoConfig;
 
+/// The most parallel environments of a training stage (`num_envs`, `--envs`).
 pub const MAX_ENVS: usize = 4096;
+/// The most rollout steps per env and iteration (`steps`, `--steps`).
 pub const MAX_STEPS: usize = 100_000;
+/// The most samples per iteration (envs x steps); also the rows of a benchmark batch.
 pub const MAX_SAMPLES: usize = 1 << 22;
+/// The most PPO iterations; also bounds convergence iterations and checkpoint periods.
 pub const MAX_ITERATIONS: u64 = 1_000_000;
+/// The most PPO epochs (passes over the rollout per iteration).
 pub const MAX_EPOCHS: usize = 1000;
+/// The most PPO minibatches per epoch.
 pub const MAX_MINIBATCHES: usize = 1 << 16;
+/// The most hidden layers of a network (`hidden`); at least one is needed.
 pub const MAX_LAYERS: usize = 16;
+/// The widest hidden layer.
 pub const MAX_WIDTH: usize = 4096;
+/// The longest episode in control steps (`env.max_steps`, a scale's `max_steps`).
 pub const MAX_EPISODE_STEPS: u32 = 100_000;
+/// The most evaluation episodes (`evaluate.episodes`, `--episodes`).
 pub const MAX_EPISODES: usize = 100_000;
+/// The most stored observation steps per evaluation (`rollout_episodes` x `max_steps`).
 pub const MAX_ROLLOUT_STEPS: usize = 1 << 20;
+/// The most iterations of an attack (`attack.steps`, `attack.eot_iter`).
 pub const MAX_ATTACK_STEPS: usize = 10_000;
+/// The most values in the eps grid (`evaluate.eps`).
 pub const MAX_GRID: usize = 64;
 /// Bootstrap resamples of an interval (`evaluate.resamples`; default 2000).
 pub const MAX_RESAMPLES: usize = 1_000_000;
+/// The most physics substeps per control step (`env.substeps`).
 pub const MAX_SUBSTEPS: u32 = 1000;
+/// The most physics solver iterations per physics step (`env.solver_iterations`).
 pub const MAX_SOLVER_ITERATIONS: usize = 1000;
+/// The most worker threads (`--threads`).
 pub const MAX_THREADS: usize = 1024;
 /// The largest weights file read (a 2 x 128 victim is about 100 KB).
 pub const MAX_WEIGHTS_BYTES: u64 = 64 << 20;
@@ -56,7 +72,9 @@ pub const MAX_WEIGHTS_BYTES: u64 = 64 << 20;
 /// and what is wrong.
 #[derive(Debug)]
 pub struct Bad {
+    /// The spec keys from the top down to the field, e.g. `["victim", "ppo", "steps"]`.
     pub field: Vec<&'static str>,
+    /// What is wrong, with the value and its bounds.
     pub msg: String,
 }
 
@@ -66,7 +84,6 @@ fn bad(field: &[&'static str], msg: String) -> Bad {
     Bad { field: field.to_vec(), msg }
 }
 
-/// `v` in `1..=max`.
 /// The sizes of a learner's section `f` (the adversary's, robust Sarsa's):
 /// (iterations, checkpoint_every), (num_envs, steps, epochs, minibatches)
 /// and the hidden widths.
@@ -82,6 +99,7 @@ fn learner(f: &'static str, (iterations, every): (u64, u64), sizes: (usize, usiz
     hidden(&[f, "hidden"], h)
 }
 
+/// `v` in `1..=max`.
 fn count<T: PartialOrd + Copy + std::fmt::Display + From<u8>>(field: &[&'static str], v: T, max: T) -> Check {
     if v < T::from(1) || v > max {
         return Err(bad(field, format!("{} = {v} is out of bounds (1 to {max})", field.join("."))));

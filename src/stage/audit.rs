@@ -38,6 +38,7 @@ pub enum Verdict {
 }
 
 impl Verdict {
+    /// Whether the stage passed: verified or recomputed identical.
     pub fn ok(&self) -> bool {
         matches!(self, Verdict::Verified | Verdict::RecomputedIdentical)
     }
@@ -65,22 +66,32 @@ pub enum Scope {
     Stage(String),
 }
 
+/// The audit of one stage of the run.
 pub struct StageAudit {
+    /// The stage's name, e.g. `train-victim-flat`.
     pub name: String,
+    /// Its kind.
     pub kind: StageKind,
+    /// What the audit found.
     pub verdict: Verdict,
+    /// Wall-clock seconds its audit took (re-execution included).
     pub secs: f64,
 }
 
+/// The outcome of `repro audit`: problems outside the stages, the verdict
+/// on `results.ron` and one verdict per stage.
 pub struct AuditReport {
     /// Problems outside the stages (plan, results, top-level copies).
     pub top: Vec<Problem>,
     /// `results.ron` derived again from the stage outputs.
     pub results: Verdict,
+    /// One audit per recorded stage, in graph order.
     pub stages: Vec<StageAudit>,
 }
 
 impl AuditReport {
+    /// Whether the whole run passed: no top-level problem, `results.ron`
+    /// derived identically and every stage ok.
     pub fn ok(&self) -> bool {
         self.top.is_empty() && self.results.ok() && self.stages.iter().all(|s| s.verdict.ok())
     }
@@ -249,6 +260,6 @@ fn compare(got: &[OutputFile], want: &[OutputFile]) -> Verdict {
 }
 
 /// Where re-executed stages are computed (removed afterwards).
-pub fn scratch_dir() -> PathBuf {
+pub(crate) fn scratch_dir() -> PathBuf {
     std::env::temp_dir().join(format!("agmr-audit-{}", std::process::id()))
 }

@@ -11,17 +11,35 @@ use std::path::{Path, PathBuf};
 /// Why a folder may not be written or cleaned.
 #[derive(Debug, thiserror::Error)]
 pub enum CleanError {
+    /// The run's output folder (`--out`) is neither empty nor a run folder.
     #[error("{} is not empty and is not a run folder (no {LOCK_FILE}, manifest.ron or plan.ron of a run in it); give --out a new or empty folder, or a run folder", dir.display())]
-    NotARunFolder { dir: PathBuf },
+    NotARunFolder {
+        /// The folder.
+        dir: PathBuf,
+    },
+    /// The run's output folder (`--out`) exists but is not a folder.
     #[error("{} is not a folder", dir.display())]
-    NotAFolder { dir: PathBuf },
+    NotAFolder {
+        /// The path given.
+        dir: PathBuf,
+    },
+    /// A stage folder (or, for `--fresh`, `stages/`) holds files no stage
+    /// record lists; nothing was removed.
     #[error("{} holds files this program did not write: {}; move them away and run again (nothing was removed)", dir.display(), files.join(", "))]
-    ForeignFiles { dir: PathBuf, files: Vec<String> },
+    ForeignFiles {
+        /// The folder checked.
+        dir: PathBuf,
+        /// The foreign files, relative to `dir`.
+        files: Vec<String>,
+    },
+    /// Removing a folder this program wrote failed.
     // The io error is the source, not part of the message, so that a
     // printed chain says it once.
     #[error("cannot remove {}", path.display())]
     Io {
+        /// The folder being removed.
         path: PathBuf,
+        /// The operating system's error.
         #[source]
         source: std::io::Error,
     },

@@ -22,9 +22,11 @@ use std::path::Path;
 
 /// Where a stage runs.
 pub struct Ctx<'a> {
+    /// The run folder; stage `n`'s outputs are in `<run>/stages/<n>`.
     pub run: &'a Path,
     /// The spec's folder (committed victim paths are relative to it).
     pub base: &'a Path,
+    /// Worker threads of the stage (results do not depend on it).
     pub threads: usize,
     /// A killed stage with the same key left checkpoints to resume from.
     pub resume: bool,
@@ -35,6 +37,7 @@ pub struct Ctx<'a> {
 }
 
 impl Ctx<'_> {
+    /// The folder of the stored stage `name` (an input of this one).
     pub fn input(&self, name: &str) -> std::path::PathBuf {
         stage_dir(self.run, name)
     }

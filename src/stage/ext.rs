@@ -14,7 +14,8 @@ use std::path::Path;
 /// The file a TrainAdversary stage leaves the trained adversary in.
 pub const ADVERSARY: &str = "adversary.safetensors";
 
-pub fn opts(ctx: &Ctx) -> RunOpts {
+/// The training options of a stage: progress reporting and its label from `ctx`.
+pub(crate) fn opts(ctx: &Ctx) -> RunOpts {
     RunOpts { progress: ctx.progress, label: ctx.label.clone(), ..Default::default() }
 }
 

@@ -27,12 +27,23 @@ const MAX_HOLDER_BYTES: u64 = 4096;
 pub enum LockError {
     /// Another process holds the lock.
     #[error("run folder {} is in use by another run (its lock {}: {holder}); wait for it to finish, or use another folder", dir.display(), lock.display())]
-    Busy { dir: PathBuf, lock: PathBuf, holder: String },
+    Busy {
+        /// The run folder.
+        dir: PathBuf,
+        /// The lock file held (`repro.lock`, or one under `jobs/`).
+        lock: PathBuf,
+        /// Who holds it: the holder's pid, command and start time, one
+        /// comma-separated line, or a guess when it wrote none.
+        holder: String,
+    },
+    /// Creating, opening, locking or writing the lock file failed.
     // The io error is the source, not part of the message, so that a
     // printed chain says it once.
     #[error("cannot lock {}", lock.display())]
     Io {
+        /// The lock file.
         lock: PathBuf,
+        /// The operating system's error.
         #[source]
         source: std::io::Error,
     },
@@ -107,6 +118,7 @@ impl RunLock {
         Ok(RunLock { file, path, shared })
     }
 
+    /// The lock file held.
     pub fn path(&self) -> &Path {
         &self.path
     }

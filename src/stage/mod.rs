@@ -75,109 +75,254 @@ pub enum StageError {
     /// Computing stage `stage` failed.
     #[error("stage {stage}")]
     Stage {
+        /// The stage's name.
         stage: String,
+        /// Why computing it failed.
         #[source]
         source: Box<StageError>,
     },
+    /// Reading or writing a file of the run.
     #[error(transparent)]
     File(#[from] FileError),
+    /// Reading a file to hash it.
     #[error(transparent)]
     Hash(#[from] crate::hash::ReadError),
     /// A training stage, or the loading of a trained network.
     #[error(transparent)]
     Train(#[from] TrainError),
+    /// An evaluation stage.
     #[error(transparent)]
     Eval(#[from] EvalError),
+    /// A render stage.
     #[error(transparent)]
     Report(#[from] ReportError),
+    /// A bootstrap interval of a claim in `results.ron` could not be drawn.
     #[error(transparent)]
     Stats(#[from] StatsError),
     /// A run folder that cannot be read as one, or a bad record in it.
     #[error(transparent)]
     Store(#[from] StoreError),
+    /// The output folder may not be written, or a stage folder not removed.
     #[error(transparent)]
     Clean(#[from] CleanError),
+    /// The run folder (or a stage of it) is locked by another process.
     #[error(transparent)]
     Lock(#[from] LockError),
+    /// A stored rollout could not be read.
     #[error(transparent)]
     Rollout(#[from] RolloutError),
+    /// Serialising a record (summary, results, manifest, timings) as RON.
     #[error(transparent)]
     Ron(#[from] ron::Error),
+    /// A stage lacks the input its kind reads (a bug in the planner).
     #[error("stage {stage} has no {role} input")]
-    NoInput { stage: String, role: &'static str },
+    NoInput {
+        /// The stage's name.
+        stage: String,
+        /// The input missing: "victim" or "trained attacker".
+        role: &'static str,
+    },
+    /// A stage reads a stage that is not listed before it (a bug in the planner).
     #[error("stage {stage} needs {input}, which is not before it in the graph")]
-    Order { stage: String, input: String },
+    Order {
+        /// The reading stage.
+        stage: String,
+        /// The stage it reads.
+        input: String,
+    },
     /// `repro stage` of a stage the run's plan does not have.
     #[error("{}: the plan has no stage {stage}; its stages: {}", plan.display(), stages.join(", "))]
-    NoStage { plan: PathBuf, stage: String, stages: Vec<String> },
+    NoStage {
+        /// The run's `plan.ron`.
+        plan: PathBuf,
+        /// The stage asked for.
+        stage: String,
+        /// Every stage of the plan, in graph order.
+        stages: Vec<String>,
+    },
     /// `repro audit --stage` of a stage the run does not have.
     #[error("--stage {stage}: no such stage in this run (it has: {})", stages.join(", "))]
-    NotInRun { stage: String, stages: Vec<String> },
+    NotInRun {
+        /// The stage asked for.
+        stage: String,
+        /// Every stage of the run's plan, in graph order.
+        stages: Vec<String>,
+    },
+    /// `repro stage` of a stage whose input is not stored under its key yet.
     #[error("stage {stage} reads {input}, which is not stored in {} with its key: compute it first", out.display())]
-    InputMissing { stage: String, input: String, out: PathBuf },
+    InputMissing {
+        /// The stage asked for.
+        stage: String,
+        /// The input stage (direct or not) that is missing.
+        input: String,
+        /// The run folder.
+        out: PathBuf,
+    },
+    /// `repro stage` of a stage whose stored input fails verification.
     #[error("stage {stage} reads {input}, whose {file} fails verification: {why}")]
-    InputCorrupt { stage: String, input: String, file: String, why: String },
+    InputCorrupt {
+        /// The stage asked for.
+        stage: String,
+        /// The input stage whose outputs fail.
+        input: String,
+        /// The failing file, relative to the input's folder.
+        file: String,
+        /// What is wrong with it (missing, another sha256, ...).
+        why: String,
+    },
+    /// A stage a cluster job should have computed is not stored under its key.
     #[error("stage {stage}: not stored in {} with its key after its job finished", out.display())]
-    NotStored { stage: String, out: PathBuf },
+    NotStored {
+        /// The stage's name.
+        stage: String,
+        /// The run folder.
+        out: PathBuf,
+    },
+    /// Computing a stage panicked in the local executor (a bug); the run
+    /// stops with this error instead of waiting for the stage.
     #[error("stage {stage}: panicked (a bug; please report it)")]
-    Panicked { stage: String },
+    Panicked {
+        /// The stage's name.
+        stage: String,
+    },
+    /// The local scheduler finished without settling a stage (a bug).
     #[error("stage {stage} was never settled")]
-    NeverSettled { stage: String },
+    NeverSettled {
+        /// The stage's name.
+        stage: String,
+    },
     /// Copying a render's output `file` to the run folder's top level.
     #[error("copying {file} to {}", out.display())]
     CopyingOut {
+        /// The output file, e.g. `table2.md`.
         file: String,
+        /// The run folder.
         out: PathBuf,
+        /// The operating system's error.
         #[source]
         source: std::io::Error,
     },
+    /// A trained network was asked for an attack that has none (a bug).
     #[error("attack {attack} runs no trained network")]
-    NotLearned { attack: Method },
+    NotLearned {
+        /// The attack.
+        attack: Method,
+    },
+    /// A training's `log.csv` does not end with its wall-clock column, so
+    /// its curve cannot be cut from it.
     #[error("{}: the log's last column is not samples_per_s", path.display())]
-    BadLog { path: PathBuf },
+    BadLog {
+        /// The `log.csv`.
+        path: PathBuf,
+    },
     /// A `victim_files` path that cannot be resolved or read.
     #[error("victim_files: cannot {op} {}", path.display())]
     VictimIo {
+        /// What failed: "resolve" or "read".
         op: &'static str,
+        /// The path.
         path: PathBuf,
+        /// The operating system's error.
         #[source]
         source: std::io::Error,
     },
+    /// A committed victim whose real path (links resolved) leaves the
+    /// spec's project (the folder above the spec's folder).
     #[error("victim_files: {} is {}, outside the spec's project {}", file.display(), real.display(), project.display())]
-    VictimOutside { file: PathBuf, real: PathBuf, project: PathBuf },
+    VictimOutside {
+        /// The path as the spec gives it (joined to the spec's folder).
+        file: PathBuf,
+        /// Its real path.
+        real: PathBuf,
+        /// The project folder.
+        project: PathBuf,
+    },
+    /// A committed victim that cannot be read (too large, not a regular file, ...).
     #[error("victim_files: {}: {why}", file.display())]
-    VictimUnreadable { file: PathBuf, why: String },
+    VictimUnreadable {
+        /// The victim file.
+        file: PathBuf,
+        /// Why it cannot be read.
+        why: String,
+    },
+    /// A committed victim whose sha256 is not the one the spec gives.
     #[error("victim_files: {} has sha256 {got}, the spec says {want}; refusing a changed victim", file.display())]
-    VictimChanged { file: PathBuf, got: String, want: String },
+    VictimChanged {
+        /// The victim file.
+        file: PathBuf,
+        /// Its sha256 (hex).
+        got: String,
+        /// The sha256 the spec gives (hex).
+        want: String,
+    },
+    /// A committed victim with the right sha256 that does not load as a policy.
     #[error("victim_files: {} is not a victim policy", file.display())]
     NotAVictim {
+        /// The victim file.
         file: PathBuf,
+        /// Why it does not load.
         #[source]
         source: Box<TrainError>,
     },
+    /// The Slurm executor cannot find this program's own path to put in its
+    /// job scripts.
     #[error("cannot find this program's path for the jobs to run")]
     NoProgram(#[source] std::io::Error),
+    /// A path with a line break, which a job script cannot quote.
     #[error("{path:?}: a path with a line break cannot go into a job script")]
-    LineBreak { path: String },
+    LineBreak {
+        /// The path.
+        path: String,
+    },
     /// A Slurm command that could not be started; `what` names it.
     #[error("cannot run {what}")]
     CannotRun {
+        /// The command ("sbatch ...", "squeue").
         what: &'static str,
+        /// The operating system's error.
         #[source]
         source: std::io::Error,
     },
+    /// `sbatch` refused a stage's job.
     #[error("sbatch refused stage {stage} ({status}): {stderr}")]
-    Sbatch { stage: String, status: std::process::ExitStatus, stderr: String },
+    Sbatch {
+        /// The stage's name.
+        stage: String,
+        /// sbatch's exit status.
+        status: std::process::ExitStatus,
+        /// What sbatch wrote to stderr.
+        stderr: String,
+    },
+    /// `sbatch` accepted a stage's job but printed no numeric job id.
     #[error("sbatch printed no job id for stage {stage}: {stdout:?}")]
-    NoJobId { stage: String, stdout: String },
+    NoJobId {
+        /// The stage's name.
+        stage: String,
+        /// What sbatch printed.
+        stdout: String,
+    },
+    /// `squeue` failed while the jobs were watched.
     #[error("squeue failed ({status}): {stderr}")]
-    Squeue { status: std::process::ExitStatus, stderr: String },
+    Squeue {
+        /// squeue's exit status.
+        status: std::process::ExitStatus,
+        /// What squeue wrote to stderr.
+        stderr: String,
+    },
     /// Slurm jobs that did not complete, each named in `lines`.
     #[error(
         "{failed} of {jobs} Slurm jobs did not complete; every stage they stored is kept, and a rerun submits only the missing ones:\n{}",
         lines.join("\n")
     )]
-    JobsFailed { failed: usize, jobs: usize, lines: Vec<String> },
+    JobsFailed {
+        /// Jobs that did not complete.
+        failed: usize,
+        /// Jobs submitted or waited for.
+        jobs: usize,
+        /// One entry per failed job that ran (its state and the end of its
+        /// log), and one naming the jobs that never started.
+        lines: Vec<String>,
+    },
 }
 
 type Result<T, E = StageError> = std::result::Result<T, E>;
@@ -186,58 +331,89 @@ type Result<T, E = StageError> = std::result::Result<T, E>;
 /// (together with its inputs' outputs).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum StageConfig {
+    /// PPO training of the victim on one terrain.
     TrainVictim {
+        /// The whole training config (seed, terrain, env, PPO, iterations).
         train: crate::rl::vecenv::TrainConfig,
     },
     /// A committed victim, copied in after its sha256 is checked.
     ImportVictim {
+        /// The committed file and its sha256 (a scale's `victim_files`, or a
+        /// maturity snapshot).
         victim: crate::spec::VictimFile,
     },
+    /// AGMR adversary training against the victim on one terrain.
     TrainAdversary {
+        /// Master seed of the run.
         seed: u64,
+        /// The terrain.
         terrain: crate::terrain::TerrainKind,
+        /// Environment settings (the victim's, `victim.env`).
         env: crate::env::EnvConfig,
+        /// The attack's settings (the spec's `attack`).
         attack: crate::attack::AttackConfig,
+        /// The adversary's training (the plan's `adversary`).
         adversary: crate::spec::AdversarySpec,
     },
+    /// SA-RL adversary training against the victim on one terrain.
     TrainSarl {
+        /// The whole training config.
         sarl: crate::sarl::SarlConfig,
     },
     /// PA-AD's director: the same trainer with an actor.
     TrainPaad {
+        /// The whole training config (with its actor).
         paad: crate::sarl::SarlConfig,
     },
     /// Robust Sarsa's Q function of the victim.
     TrainSarsa {
+        /// The whole training config.
         sarsa: crate::sarsa::SarsaConfig,
     },
+    /// Adversarial fine-tuning of the victim under AGMR on one terrain.
     Defend {
+        /// Master seed of the run.
         seed: u64,
+        /// The terrain.
         terrain: crate::terrain::TerrainKind,
+        /// The victim's training settings (its env is the defence's).
         victim: crate::spec::VictimSpec,
+        /// The AGMR attack's settings (the spec's `attack`).
         attack: crate::attack::AttackConfig,
+        /// The defence (the plan's `defense`).
         defense: crate::spec::DefenseSpec,
     },
+    /// One evaluation: a victim under one attack at one budget.
     Evaluate {
+        /// Master seed of the run (episode seeds, bootstrap, attack streams).
         seed: u64,
+        /// The terrain.
         terrain: crate::terrain::TerrainKind,
+        /// Environment settings (the victim's, `victim.env`).
         env: crate::env::EnvConfig,
+        /// Which victim is attacked.
         victim: VictimKind,
         /// No attack, or one.
         attack: Method,
         /// The attack's settings with its eps (None for "none").
         config: Option<crate::attack::AttackConfig>,
+        /// Episodes run (`evaluate.episodes`).
         episodes: usize,
         /// Bootstrap resamples of the intervals.
         resamples: usize,
+        /// Also write the per-step records as `records.csv` (`evaluate.record`).
         record: bool,
+        /// Episodes whose observations are stored in `rollout.bin`.
         rollout_episodes: usize,
         /// `evaluate.diagnostics` (not written when off, so older keys stay).
         #[serde(default, skip_serializing_if = "std::ops::Not::not")]
         diagnostics: bool,
     },
+    /// One table or figure of the run.
     Render {
+        /// What is rendered.
         kind: RenderKind,
+        /// The whole plan: titles, scale, seeds, and Table 1's hyper-parameters.
         plan: Box<Plan>,
     },
 }
@@ -247,7 +423,9 @@ pub enum StageConfig {
 pub struct StageDef {
     /// Unique within a run, e.g. `eval-flat-original-pgd-0.125`.
     pub name: String,
+    /// What kind of stage it is.
     pub kind: StageKind,
+    /// Everything its outputs depend on besides its inputs (hashed into its key).
     pub config: StageConfig,
     /// Names of the stages whose outputs this one reads: a training, defence
     /// or evaluation stage reads its victim first ([`StageDef::victim`]),
@@ -279,23 +457,31 @@ impl StageDef {
 pub struct OutputFile {
     /// Path relative to the stage folder.
     pub file: String,
+    /// sha256 of its bytes (hex).
     pub sha256: String,
 }
 
 /// An input of a stage: the stage's name and its output digest.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct InputRef {
+    /// The input stage's name.
     pub stage: String,
+    /// Its output digest ([`StageRecord::digest`]).
     pub digest: String,
 }
 
 /// What `stage.ron` and the manifest record of a stage.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct StageRecord {
+    /// The stage's name.
     pub name: String,
+    /// Its kind.
     pub kind: StageKind,
+    /// Its key (hex; the module doc gives the formula).
     pub key: String,
+    /// Its inputs with the output digests they had when it was computed.
     pub inputs: Vec<InputRef>,
+    /// Its output files with their sha256, in the order the stage wrote them.
     pub outputs: Vec<OutputFile>,
 }
 
@@ -306,7 +492,9 @@ impl StageRecord {
     }
 }
 
-pub fn output_digest(outputs: &[OutputFile]) -> String {
+/// The output digest of a stage with these outputs: sha256 over the
+/// (file, sha256) pairs, in order.
+pub(crate) fn output_digest(outputs: &[OutputFile]) -> String {
     let mut h = crate::hash::Hasher::new();
     for o in outputs {
         h.bytes(o.file.as_bytes()).bytes(o.sha256.as_bytes());
@@ -317,12 +505,17 @@ pub fn output_digest(outputs: &[OutputFile]) -> String {
 /// `<run>/manifest.ron`: the plan's hash and every stage. No times.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Manifest {
+    /// Format version of the manifest (1).
     pub format: u32,
+    /// The spec's name (its file stem, e.g. "table2").
     pub spec: String,
+    /// The paper element reproduced, e.g. "Table 2".
     pub element: String,
+    /// The scale the run used.
     pub scale: String,
     /// sha256 of `<run>/plan.ron` (the canonical resolved spec).
     pub plan_sha256: String,
+    /// Every stage's record, in graph order.
     pub stages: Vec<StageRecord>,
     /// sha256 of `<run>/results.ron`.
     pub results_sha256: String,
@@ -331,8 +524,11 @@ pub struct Manifest {
 /// `<run>/timings.ron`: wall time per stage, kept out of every hash.
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct Timings {
+    /// Threads of each stage (`--threads`).
     pub threads: usize,
+    /// Wall-clock seconds of the whole run.
     pub total_s: f64,
+    /// Per stage, in graph order: (name, seconds, "reused" or "computed").
     pub stages: Vec<(String, f64, String)>,
 }
 
@@ -344,19 +540,43 @@ pub enum Event {
     /// Computed (no previous outputs, or another key).
     Computed(String),
     /// Previous outputs had the same key but failed verification.
-    Corrupted { stage: String, file: String, why: String },
+    Corrupted {
+        /// The stage's name.
+        stage: String,
+        /// The output that failed, relative to the stage folder.
+        file: String,
+        /// What is wrong with it.
+        why: String,
+    },
     /// Taken, verified, from another run folder (`RunOptions::reuse`).
-    Copied { stage: String, from: PathBuf },
+    Copied {
+        /// The stage's name.
+        stage: String,
+        /// The run folder it was copied from.
+        from: PathBuf,
+    },
     /// Another run folder had this stage with the same key, but it failed
     /// verification there, so it was not taken.
-    Rejected { stage: String, from: PathBuf, file: String, why: String },
+    Rejected {
+        /// The stage's name.
+        stage: String,
+        /// The other run folder.
+        from: PathBuf,
+        /// The output that failed there, relative to the stage folder.
+        file: String,
+        /// What is wrong with it.
+        why: String,
+    },
 }
 
 /// Where the stages of a run are computed. No choice changes a result.
 #[derive(Clone, Debug)]
 pub enum Executor {
     /// In this process, up to `jobs` stages at once (`repro run --jobs`).
-    Local { jobs: usize },
+    Local {
+        /// The most stages computed at once.
+        jobs: usize,
+    },
     /// One Slurm job per stage (`repro run --executor slurm`).
     Slurm(slurm::SlurmOptions),
 }
@@ -389,6 +609,7 @@ pub trait Execute {
 pub struct RunOptions {
     /// Threads of each stage.
     pub threads: usize,
+    /// Where the stages are computed (here, or as Slurm jobs).
     pub executor: Executor,
     /// The spec file's folder: `victim_files` paths are relative to it.
     pub base: PathBuf,
@@ -406,10 +627,15 @@ pub struct RunOptions {
 
 /// What a run produced.
 pub struct RunOutcome {
+    /// The run's manifest, as written.
     pub manifest: Manifest,
+    /// The text of `manifest.ron`.
     pub manifest_text: String,
+    /// The text of `results.ron`.
     pub results_text: String,
+    /// What happened to every stage, in graph order.
     pub events: Vec<Event>,
+    /// Wall-clock times, as written to `timings.ron`.
     pub timings: Timings,
 }
 

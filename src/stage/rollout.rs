@@ -15,18 +15,24 @@ const MAGIC: &[u8; 8] = b"AGMRROLL";
 /// Why a rollout file could not be read.
 #[derive(Debug, thiserror::Error)]
 pub enum RolloutError {
+    /// The bytes end before the counts in the header say they should.
     #[error("truncated rollout file")]
     Truncated,
+    /// The file does not start with the magic `AGMRROLL`.
     #[error("not a rollout file")]
     NotRollout,
+    /// A format version other than 1 (the only one this build reads).
     #[error("rollout format {0} (this build reads 1)")]
     Format(usize),
+    /// The file could not be read.
     #[error(transparent)]
     File(#[from] FileError),
     /// The bytes of the file `path` are not a rollout.
     #[error("reading {}", path.display())]
     Reading {
+        /// The rollout file.
         path: PathBuf,
+        /// What is wrong with its bytes.
         #[source]
         source: Box<RolloutError>,
     },
@@ -37,16 +43,19 @@ type Result<T, E = RolloutError> = std::result::Result<T, E>;
 /// Observations per episode, per step, per dimension.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Rollouts {
+    /// Observation dimensions per step (`env::OBS_DIM` for a stage's rollouts).
     pub obs_dim: usize,
     /// episodes[e][t * obs_dim + j].
     pub episodes: Vec<Vec<f32>>,
 }
 
 impl Rollouts {
+    /// Stored steps of episode `e` (its reset observation included).
     pub fn steps(&self, e: usize) -> usize {
         self.episodes[e].len() / self.obs_dim.max(1)
     }
 
+    /// The `rollout.bin` bytes (format in the module doc; values in canonical bits).
     pub fn to_bytes(&self) -> Vec<u8> {
         let mut b = Vec::new();
         b.extend_from_slice(MAGIC);
@@ -62,6 +71,7 @@ impl Rollouts {
         b
     }
 
+    /// Parses `rollout.bin` bytes.
     pub fn from_bytes(b: &[u8]) -> Result<Self> {
         let mut at = 0usize;
         let mut take = |n: usize| -> Result<&[u8]> {
@@ -91,6 +101,7 @@ impl Rollouts {
         Ok(Rollouts { obs_dim, episodes })
     }
 
+    /// Reads and parses the rollout file `path`.
     pub fn read(path: &Path) -> Result<Self> {
         let b = std::fs::read(path).map_err(FileError::io("read", path))?;
         Self::from_bytes(&b).map_err(|e| RolloutError::Reading { path: path.to_path_buf(), source: Box::new(e) })
@@ -100,13 +111,32 @@ impl Rollouts {
 /// Where two rollouts first differ.
 #[derive(Clone, Debug, PartialEq)]
 pub enum RolloutDiff {
-    /// Different numbers of stored episodes.
+    /// Different numbers of stored episodes (the two counts), or rollouts
+    /// of different observation sizes.
     Episodes(usize, usize),
     /// Episode `episode` ended after different numbers of steps (values equal before).
-    Length { episode: usize, a: usize, b: usize },
-    /// The first differing value: episode, step (1-based, the step whose
-    /// observation this is: 0 = the reset observation), dimension.
-    Value { episode: usize, step: usize, dim: usize, a: f32, b: f32 },
+    Length {
+        /// The episode (0-based).
+        episode: usize,
+        /// Its stored steps in the first rollout.
+        a: usize,
+        /// Its stored steps in the second rollout.
+        b: usize,
+    },
+    /// The first differing value: episode, stored step (0 = the reset
+    /// observation, k = the observation after control step k), dimension.
+    Value {
+        /// The episode (0-based).
+        episode: usize,
+        /// The stored step (0: the reset observation).
+        step: usize,
+        /// The observation dimension (0-based).
+        dim: usize,
+        /// The value in the first rollout.
+        a: f32,
+        /// The value in the second rollout.
+        b: f32,
+    },
 }
 
 /// The first difference, scanning step by step across episodes (the

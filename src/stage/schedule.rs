@@ -15,6 +15,7 @@ use std::sync::{Condvar, Mutex};
 /// The local executor: every stage in this process, up to `jobs` at once,
 /// under the run folder's one lock.
 pub struct Local {
+    /// The most stages computed at once (`--jobs`; 1: one after another).
     pub jobs: usize,
 }
 
@@ -30,8 +31,11 @@ impl Execute for Local {
 
 /// One settled stage: its record, what happened to it and how long it took.
 pub struct Settled {
+    /// The stage's record, as written to its `stage.ron`.
     pub record: StageRecord,
+    /// What happened to it (reused, computed, copied, ...), in order.
     pub events: Vec<super::Event>,
+    /// Wall-clock seconds settling it took (for `timings.ron` only).
     pub seconds: f64,
 }
 

@@ -34,10 +34,23 @@ pub const TOP_LEVEL: [&str; 9] = [
 /// A run folder that cannot be checked at all.
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {
+    /// The folder is missing or has no readable `manifest.ron`.
     #[error("{}: not a run folder ({why})", dir.display())]
-    NotARun { dir: PathBuf, why: String },
+    NotARun {
+        /// The folder given as a run.
+        dir: PathBuf,
+        /// Why it is not one.
+        why: String,
+    },
+    /// A record of the run (`manifest.ron`, `plan.ron`, ...) is unreadable
+    /// or does not parse.
     #[error("{}: {why}", path.display())]
-    BadRecord { path: PathBuf, why: String },
+    BadRecord {
+        /// The record file.
+        path: PathBuf,
+        /// What is wrong with it.
+        why: String,
+    },
 }
 
 /// One way a run folder departs from its records.
@@ -47,6 +60,7 @@ pub struct Problem {
     pub stage: Option<String>,
     /// The path relative to the run folder.
     pub path: String,
+    /// What is wrong: missing, altered (with both hashes), extra, ...
     pub what: String,
 }
 
@@ -61,6 +75,7 @@ impl fmt::Display for Problem {
 
 /// The result of [`check_run`].
 pub struct RunCheck {
+    /// The run's `manifest.ron`, as read.
     pub manifest: Manifest,
     /// Missing, altered and extra files, in manifest order.
     pub problems: Vec<Problem>,

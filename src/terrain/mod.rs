@@ -15,19 +15,28 @@ use rapier3d::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+/// The embedded default terrain parameters (`assets/terrains.ron`), so the binary
+/// runs without the assets folder.
 pub const DEFAULT_PARAMS: &str = include_str!("../../assets/terrains.ron");
 
+/// The three terrains of the study; a run's terrain is named by one of these
+/// (`flat`, `hill`, `obstacle` in specs and on the command line).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum TerrainKind {
+    /// The ground plane z = 0, unbounded.
     Flat,
+    /// Smooth random hills: a height field of fractal value noise, level near the start.
     Hill,
+    /// A grid of low boxes of random heights on the ground plane.
     Obstacle,
 }
 
 impl TerrainKind {
+    /// Every terrain, in the order used for tables and loops.
     pub const ALL: [TerrainKind; 3] = [TerrainKind::Flat, TerrainKind::Hill, TerrainKind::Obstacle];
 
+    /// Lower-case name, as in specs, file names and seed streams (`"terrain/<name>"`).
     pub fn name(self) -> &'static str {
         match self {
             TerrainKind::Flat => "flat",
@@ -50,13 +59,18 @@ impl std::str::FromStr for TerrainKind {
     }
 }
 
+/// The parameters of every terrain (`assets/terrains.ron`), validated on load.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 #[serde(rename = "Terrains")]
 pub struct TerrainParams {
+    /// How far a robot can get in one episode; bounded terrains must cover it.
     pub reach: Reach,
+    /// Flat ground (no parameters).
     pub flat: Flat,
+    /// The hill height field.
     pub hill: Hill,
+    /// The box-obstacle grid.
     pub obstacle: Obstacle,
 }
 
@@ -80,6 +94,7 @@ impl Reach {
     }
 }
 
+/// Flat ground: the plane z = 0; it has no parameters.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Flat {}
@@ -90,12 +105,19 @@ pub struct Flat {}
 pub struct Hill {
     /// Half the side of the field (m).
     pub half_size: f32,
+    /// Spacing of the height field's grid points (m, at least 0.01).
     pub resolution: f32,
+    /// Peak height of the noise (m): heights lie in [-amplitude, amplitude].
     pub amplitude: f32,
+    /// Lattice frequency of the first octave (1/m).
     pub frequency: f32,
+    /// Number of noise octaves (1..=8).
     pub octaves: u32,
+    /// Frequency factor from one octave to the next.
     pub lacunarity: f32,
+    /// Weight factor from one octave to the next (weights are then normalised to sum 1).
     pub gain: f32,
+    /// Radius around the start kept level (m); the hills fade in over the next `flat_radius`.
     pub flat_radius: f32,
 }
 
@@ -103,9 +125,13 @@ pub struct Hill {
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Obstacle {
+    /// Distance between box centres on both axes (m); must exceed `size`.
     pub spacing: f32,
+    /// Side of each box's square footprint (m).
     pub size: f32,
+    /// Lowest box height (m); heights are drawn uniformly in [height_min, height_max].
     pub height_min: f32,
+    /// Highest box height (m), below 1 m.
     pub height_max: f32,
     /// Half the side of the grid (m).
     pub half_size: f32,
@@ -114,17 +140,20 @@ pub struct Obstacle {
 }
 
 impl TerrainParams {
+    /// The embedded default parameters.
     pub fn default_params() -> Self {
         Self::parse(Path::new("assets/terrains.ron (embedded)"), DEFAULT_PARAMS.to_string())
             .expect("the embedded terrain parameters are valid")
     }
 
+    /// Reads and validates a terrain parameter file.
     pub fn load(file: &Path) -> Result<Self, DataError> {
         let p = ronfile::load(file)?;
         validate(&p)?;
         Ok(p.value)
     }
 
+    /// Parses and validates parameter text (`file` names it in errors).
     pub fn parse(file: &Path, text: String) -> Result<Self, DataError> {
         let p = ronfile::parse(file, text)?;
         validate(&p)?;
@@ -174,6 +203,7 @@ fn validate(p: &Parsed<TerrainParams>) -> Result<(), DataError> {
 /// A terrain ready to be inserted into worlds.
 #[derive(Clone)]
 pub struct Terrain {
+    /// Which terrain this is.
     pub kind: TerrainKind,
     colliders: Vec<Collider>,
     /// Ground height under the start position (the robot's base spawns this much higher).
@@ -266,10 +296,6 @@ impl Terrain {
         for c in &self.colliders {
             set.insert(c.clone());
         }
-    }
-
-    pub fn num_colliders(&self) -> usize {
-        self.colliders.len()
     }
 
     /// Whether world point (x, y) lies on the terrain's extent.
