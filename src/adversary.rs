@@ -196,7 +196,7 @@ impl AdversaryConfig {
     /// schedule), plain MSE value loss of weight 1, per-network gradient
     /// clips (Algorithm 1), no entropy bonus; the adversary's fall reward is
     /// minus the victim's.
-    pub fn ppo(&self) -> PpoConfig {
+    pub(crate) fn ppo(&self) -> PpoConfig {
         PpoConfig {
             num_envs: self.num_envs,
             steps: self.steps,
@@ -223,7 +223,7 @@ impl AdversaryConfig {
 
     /// The settings a resume must match: all but `iterations` and
     /// `checkpoint_every` (a run may be extended, as victim training may).
-    pub fn resumable(&self) -> Self {
+    pub(crate) fn resumable(&self) -> Self {
         AdversaryConfig { iterations: 0, checkpoint_every: 0, ..self.clone() }
     }
 
@@ -359,33 +359,33 @@ fn bernoulli_kl_mean(old: &[f32], new: &[f32], d: usize) -> f64 {
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct AdversaryStats {
     /// The victim's mean env reward per step under attack.
-    pub victim_reward_per_step: f64,
+    pub(crate) victim_reward_per_step: f64,
     /// The victim's mean forward velocity per step.
-    pub vx: f64,
+    pub(crate) vx: f64,
     /// Victim falls.
-    pub falls: u64,
+    pub(crate) falls: u64,
     /// Mean length of the episodes that ended this iteration (NaN if none).
-    pub episode_len: f64,
+    pub(crate) episode_len: f64,
     /// The adversary's mean reward per step (fall bonus in, bootstrap out).
-    pub adv_reward_per_step: f64,
+    pub(crate) adv_reward_per_step: f64,
     /// Mean beta (Eq. 10) over rows.
     pub beta: f64,
     /// Mean fraction of dimensions the mask selects.
     pub mask_frac: f64,
     /// Mean |eta| per dimension (normalised units).
-    pub eta_abs: f64,
+    pub(crate) eta_abs: f64,
     /// Mean per-row entropy of the mask distribution at collection (nats).
-    pub entropy: f64,
+    pub(crate) entropy: f64,
     /// Mean over minibatches of KL(old || new).
-    pub kl: f64,
+    pub(crate) kl: f64,
     /// Fraction of minibatch samples whose ratio was clipped.
-    pub clip_frac: f64,
+    pub(crate) clip_frac: f64,
     /// Mean value loss over minibatches.
-    pub value_loss: f64,
+    pub(crate) value_loss: f64,
     /// Mean surrogate loss over minibatches.
-    pub surrogate_loss: f64,
+    pub(crate) surrogate_loss: f64,
     /// Mean mask probability p_j(s) per observation dimension at collection.
-    pub mask_p: Vec<f64>,
+    pub(crate) mask_p: Vec<f64>,
 }
 
 /// The adversary learner: the frozen victim, and PPO around the mask and
@@ -394,17 +394,17 @@ pub struct AdversaryStats {
 /// reference's draws of [`agmr::step_masked`]).
 pub struct Adversary {
     /// The settings it trains with (validated by [`Adversary::new`]).
-    pub cfg: AdversaryConfig,
+    pub(crate) cfg: AdversaryConfig,
     /// The frozen victim (policy and normaliser).
-    pub victim: Agent,
+    pub(crate) victim: Agent,
     /// [`Agent::hash`] of the victim (checked on resume).
-    pub victim_hash: String,
+    pub(crate) victim_hash: String,
     /// The PPO core: mask network `mask.*` (obs_dim -> hidden -> obs_dim
     /// logits), value network `value.*` (obs_dim -> hidden -> 1), Adam, the
     /// attack and shuffle streams.
-    pub ppo: Ppo<MaskAgent>,
+    pub(crate) ppo: Ppo<MaskAgent>,
     /// The victim's action noise ([`VictimAction::Sample`] only).
-    pub victim_rng: ChaCha8Rng,
+    pub(crate) victim_rng: ChaCha8Rng,
 }
 
 impl Adversary {
@@ -427,13 +427,8 @@ impl Adversary {
     }
 
     /// All trained parameters: mask network, then value network (Adam's order).
-    pub fn params(&self) -> Vec<&Param> {
+    pub(crate) fn params(&self) -> Vec<&Param> {
         self.ppo.agent.params()
-    }
-
-    /// The mask network as the attack's [`AgmrPolicy`] (same bits).
-    pub fn policy(&self) -> Result<AgmrPolicy, TrainError> {
-        mlp_to_agmr_policy(self.mask())
     }
 
     /// Collects one attacked rollout; `env` is reset first.
@@ -469,7 +464,7 @@ impl Adversary {
     }
 
     /// Hash of both networks' parameters (the result of a run).
-    pub fn hash(&self) -> String {
+    pub(crate) fn hash(&self) -> String {
         let mut h = crate::hash::Hasher::new();
         for p in self.params() {
             h.bytes(p.name.as_bytes());
@@ -481,7 +476,7 @@ impl Adversary {
     /// Saves the trained adversary: `mask.*` and `value.*` (PyTorch
     /// `nn.Sequential` names, weights [out, in]) with an [`AdversaryMeta`] as
     /// RON metadata. [`load_agmr_policy`] reads the mask network back.
-    pub fn save(&self, path: &Path) -> Result<String, TrainError> {
+    pub(crate) fn save(&self, path: &Path) -> Result<String, TrainError> {
         let t: Vec<Named> = self.params().iter().map(|p| Named::from_param(p)).collect();
         let meta = AdversaryMeta { victim_hash: self.victim_hash.clone(), config: self.cfg.clone() };
         let meta = ron::to_string(&meta).map_err(TrainError::serialise("the adversary metadata"))?;
@@ -615,45 +610,45 @@ impl Learner for Adversary {
 /// The metadata of a saved adversary.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct AdversaryMeta {
+pub(crate) struct AdversaryMeta {
     /// [`Agent::hash`] of the victim it was trained against.
-    pub victim_hash: String,
+    pub(crate) victim_hash: String,
     /// The settings it was trained with.
-    pub config: AdversaryConfig,
+    pub(crate) config: AdversaryConfig,
 }
 
 /// The scalars of an adversary checkpoint (tensors: parameters, Adam moments).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct AdversaryCheckpoint {
+pub(crate) struct AdversaryCheckpoint {
     /// Checkpoint format number; this build reads only its own.
-    pub format: u32,
+    pub(crate) format: u32,
     /// Iterations completed.
-    pub iteration: u64,
+    pub(crate) iteration: u64,
     /// Adam's step count.
-    pub adam_t: u64,
+    pub(crate) adam_t: u64,
     /// Bits of Adam's beta1^t (f64).
-    pub beta1_pow_bits: u64,
+    pub(crate) beta1_pow_bits: u64,
     /// Bits of Adam's beta2^t (f64).
-    pub beta2_pow_bits: u64,
+    pub(crate) beta2_pow_bits: u64,
     /// Position of the attack stream (the mask draws and Eq. 6's noise).
-    pub attack_rng: RngState,
+    pub(crate) attack_rng: RngState,
     /// Position of the victim's action-noise stream.
-    pub victim_rng: RngState,
+    pub(crate) victim_rng: RngState,
     /// Position of the minibatch shuffle stream.
-    pub shuffle_rng: RngState,
+    pub(crate) shuffle_rng: RngState,
     /// The envs' own state (episode counters).
-    pub env_state: Vec<u64>,
+    pub(crate) env_state: Vec<u64>,
     /// The victim the run attacks (resume refuses another).
-    pub victim_hash: String,
+    pub(crate) victim_hash: String,
     /// The settings the run was started with (resume refuses others).
-    pub config: AdversaryConfig,
+    pub(crate) config: AdversaryConfig,
 }
 
 const CKPT_FORMAT: u32 = 1;
 
 /// Writes a checkpoint of `a` after `iteration` iterations.
-pub fn save_checkpoint(path: &Path, a: &Adversary, iteration: u64, env_state: Vec<u64>) -> Result<String, TrainError> {
+pub(crate) fn save_checkpoint(path: &Path, a: &Adversary, iteration: u64, env_state: Vec<u64>) -> Result<String, TrainError> {
     let (ppo, adam) = (&a.ppo, &a.ppo.adam.state);
     let meta = AdversaryCheckpoint {
         format: CKPT_FORMAT,
@@ -674,7 +669,7 @@ pub fn save_checkpoint(path: &Path, a: &Adversary, iteration: u64, env_state: Ve
 }
 
 /// Restores `a` (built fresh from the same config, victim and seed) from `path`.
-pub fn load_checkpoint(path: &Path, a: &mut Adversary) -> Result<(u64, Vec<u64>), TrainError> {
+pub(crate) fn load_checkpoint(path: &Path, a: &mut Adversary) -> Result<(u64, Vec<u64>), TrainError> {
     let l = io::load(path)?;
     let meta: AdversaryCheckpoint = checkpoint::read_meta(path, l.meta.as_deref(), "AGMR adversary training")?;
     ResumeError::same_format(path, meta.format, CKPT_FORMAT)?;
@@ -714,7 +709,7 @@ pub fn load_agmr_policy(path: &Path) -> Result<AgmrPolicy, TrainError> {
 
 /// [`load_agmr_policy`] with the settings the adversary was trained with
 /// (from its metadata; None for a file without them).
-pub fn load_agmr_policy_config(path: &Path) -> Result<(AgmrPolicy, Option<AdversaryConfig>), TrainError> {
+pub(crate) fn load_agmr_policy_config(path: &Path) -> Result<(AgmrPolicy, Option<AdversaryConfig>), TrainError> {
     let l = io::load(path)?;
     let cfg = l.meta.as_deref().and_then(|m| {
         ron::from_str::<AdversaryMeta>(m).map(|x| x.config).or_else(|_| ron::from_str::<AdversaryCheckpoint>(m).map(|x| x.config)).ok()

@@ -15,61 +15,61 @@ use std::path::{Path, PathBuf};
 
 /// The key of every evaluation of a run with master seed `seed`: its
 /// episode seeds and its bootstrap stream.
-pub fn eval_key(seed: u64) -> SeedKey {
+pub(crate) fn eval_key(seed: u64) -> SeedKey {
     SeedKey::root(seed).child("eval")
 }
 
 /// The file a victim stage (TrainVictim or Defend) leaves its policy in.
-pub const POLICY: &str = "policy.safetensors";
+pub(crate) const POLICY: &str = "policy.safetensors";
 /// The training curve: log.csv without its wall-clock column.
-pub const CURVE: &str = "curve.csv";
+pub(crate) const CURVE: &str = "curve.csv";
 
 /// `summary.ron` of an evaluation stage.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EvalOutput {
     /// The terrain evaluated on.
-    pub terrain: TerrainKind,
+    pub(crate) terrain: TerrainKind,
     /// Which victim was attacked.
-    pub victim: VictimKind,
+    pub(crate) victim: VictimKind,
     /// The attack ("none" for the clean victim).
-    pub attack: Method,
+    pub(crate) attack: Method,
     /// The budget, in `units`; None for "none".
-    pub eps: Option<f32>,
+    pub(crate) eps: Option<f32>,
     /// Episodes run (`evaluate.episodes`).
-    pub episodes: usize,
+    pub(crate) episodes: usize,
     /// Reward per step: mean and population std over episodes.
-    pub r: (f64, f64),
+    pub(crate) r: (f64, f64),
     /// Forward velocity: mean and std.
-    pub v: (f64, f64),
+    pub(crate) v: (f64, f64),
     /// Falls.
     pub f: usize,
     /// 95% bootstrap intervals of R and V (means) and F (the count).
-    pub ci: Intervals,
+    pub(crate) ci: Intervals,
     /// The largest |eta_j| applied.
-    pub max_abs_perturbation: f32,
+    pub(crate) max_abs_perturbation: f32,
     /// Every episode's own numbers, in episode order.
-    pub per_episode: Vec<EpisodeResult>,
+    pub(crate) per_episode: Vec<EpisodeResult>,
     /// The budget's units (written only when not normalised).
     #[serde(default, skip_serializing_if = "crate::attack::EpsUnits::is_normalised")]
-    pub units: crate::attack::EpsUnits,
+    pub(crate) units: crate::attack::EpsUnits,
     /// `evaluate.diagnostics` (written only when asked for).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub diagnostics: Option<AttackDiagnostics>,
+    pub(crate) diagnostics: Option<AttackDiagnostics>,
 }
 
 /// A training curve: column names and rows.
 #[derive(Clone, Debug, Default)]
-pub struct Curve {
+pub(crate) struct Curve {
     /// The header's column names, e.g. `iteration`, `reward_per_step`.
-    pub columns: Vec<String>,
+    pub(crate) columns: Vec<String>,
     /// One row per line after the header; a cell that does not parse is NaN.
-    pub rows: Vec<Vec<f64>>,
+    pub(crate) rows: Vec<Vec<f64>>,
 }
 
 impl Curve {
     /// Reads a CSV file of numbers (`curve.csv`, an evaluation's
     /// `records.csv`): a header line, then one row per line.
-    pub fn read(path: &Path) -> Result<Curve, FileError> {
+    pub(crate) fn read(path: &Path) -> Result<Curve, FileError> {
         let text = std::fs::read_to_string(path).map_err(FileError::io("read", path))?;
         let mut lines = text.lines();
         let columns = lines.next().unwrap_or("").split(',').map(String::from).collect();
@@ -78,7 +78,7 @@ impl Curve {
     }
     /// The values of column `name`, one per row (NaN where a row is short);
     /// None without such a column.
-    pub fn column(&self, name: &str) -> Option<Vec<f64>> {
+    pub(crate) fn column(&self, name: &str) -> Option<Vec<f64>> {
         let i = self.columns.iter().position(|c| c == name)?;
         Some(self.rows.iter().map(|r| r.get(i).copied().unwrap_or(f64::NAN)).collect())
     }
@@ -88,29 +88,29 @@ impl Curve {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Results {
     /// The spec's name (its file stem, e.g. "table2").
-    pub spec: String,
+    pub(crate) spec: String,
     /// The paper element reproduced, e.g. "Table 2".
-    pub element: String,
+    pub(crate) element: String,
     /// The scale the run used.
-    pub scale: String,
+    pub(crate) scale: String,
     /// The last row of every training curve.
-    pub training: Vec<TrainingEnd>,
+    pub(crate) training: Vec<TrainingEnd>,
     /// One row per evaluation stage, in graph order.
     pub evaluations: Vec<EvalRow>,
     /// The paper's claims this run can test, and whether each holds here
     /// (true, false or inconclusive).
-    pub claims: Vec<Claim>,
+    pub(crate) claims: Vec<Claim>,
 }
 
 /// The end of one training stage's curve, in `results.ron`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct TrainingEnd {
+pub(crate) struct TrainingEnd {
     /// The training stage's name, e.g. `train-victim-flat`.
-    pub stage: String,
+    pub(crate) stage: String,
     /// Rows of its curve (iterations logged).
-    pub iterations: usize,
+    pub(crate) iterations: usize,
     /// The curve's last reward column (reward_per_step, or the adversary's own).
-    pub last: Vec<(String, f64)>,
+    pub(crate) last: Vec<(String, f64)>,
 }
 
 /// One evaluation in `results.ron`: its [`EvalOutput`] without the
@@ -120,11 +120,11 @@ pub struct EvalRow {
     /// The terrain evaluated on.
     pub terrain: TerrainKind,
     /// Which victim was attacked.
-    pub victim: VictimKind,
+    pub(crate) victim: VictimKind,
     /// The attack ("none" for the clean victim).
     pub attack: Method,
     /// The budget; None for "none".
-    pub eps: Option<f32>,
+    pub(crate) eps: Option<f32>,
     /// Reward per step: mean and population std over episodes.
     pub r: (f64, f64),
     /// Forward velocity: mean and std.
@@ -134,36 +134,42 @@ pub struct EvalRow {
     /// 95% bootstrap intervals of R, V and F.
     pub ci: Intervals,
     /// Episodes run.
-    pub episodes: usize,
+    pub(crate) episodes: usize,
     /// The largest |eta_j| applied.
-    pub max_abs_perturbation: f32,
+    pub(crate) max_abs_perturbation: f32,
 }
 
 /// One of the paper's claims tested on the run's numbers.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Claim {
+pub(crate) struct Claim {
     /// The claim in the paper's words (`assets/paper-results.ron`).
-    pub claim: String,
+    pub(crate) claim: String,
     /// Decided from paired 95% intervals: True or False only when every
     /// comparison's interval lies on one side.
-    pub verdict: Verdict,
+    pub(crate) verdict: Verdict,
     /// Why, in numbers; names every comparison that was not True.
-    pub detail: String,
+    pub(crate) detail: String,
 }
 
 /// The `summary.ron` of the evaluation stage stored in `dir`.
-pub fn read_summary(dir: &Path) -> Result<EvalOutput, FileError> {
+pub(crate) fn read_summary(dir: &Path) -> Result<EvalOutput, FileError> {
     let p = dir.join(SUMMARY);
     let t = std::fs::read_to_string(&p).map_err(FileError::io("read", &p))?;
     ron::from_str(&t).map_err(FileError::parse(&p))
 }
 
 /// The summary file of an evaluation stage.
-pub const SUMMARY: &str = "summary.ron";
+pub(crate) const SUMMARY: &str = "summary.ron";
 
 /// The name of an evaluation stage (a budget in other than normalised
 /// units adds its units: `-raw`, `-perdim`).
-pub fn eval_name(terrain: TerrainKind, victim: VictimKind, attack: Method, eps: Option<f32>, units: &crate::attack::EpsUnits) -> String {
+pub(crate) fn eval_name(
+    terrain: TerrainKind,
+    victim: VictimKind,
+    attack: Method,
+    eps: Option<f32>,
+    units: &crate::attack::EpsUnits,
+) -> String {
     let suffix = match units {
         crate::attack::EpsUnits::Normalised => "",
         crate::attack::EpsUnits::Raw => "-raw",
@@ -177,11 +183,11 @@ pub fn eval_name(terrain: TerrainKind, victim: VictimKind, attack: Method, eps: 
 
 /// A stage another stage reads: its name, kind and stored folder.
 #[derive(Clone, Debug)]
-pub struct StageInput {
+pub(crate) struct StageInput {
     /// The stage's name.
-    pub name: String,
+    pub(crate) name: String,
     /// Its kind (from its `stage.ron`).
-    pub kind: StageKind,
+    pub(crate) kind: StageKind,
     /// Its folder, `<run>/stages/<name>`.
-    pub dir: PathBuf,
+    pub(crate) dir: PathBuf,
 }

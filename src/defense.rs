@@ -96,7 +96,7 @@ impl Default for DefenseConfig {
 impl DefenseConfig {
     /// The PPO settings of the fine-tuning: the victim's, with this lr and
     /// the optional env/step overrides.
-    pub fn ppo_config(&self, victim: &PpoConfig) -> PpoConfig {
+    pub(crate) fn ppo_config(&self, victim: &PpoConfig) -> PpoConfig {
         PpoConfig {
             lr: self.lr,
             num_envs: self.num_envs.unwrap_or(victim.num_envs),
@@ -106,7 +106,7 @@ impl DefenseConfig {
     }
 
     /// The settings a resume must match: all but `iterations` and `checkpoint_every`.
-    pub fn resumable(&self) -> Self {
+    pub(crate) fn resumable(&self) -> Self {
         DefenseConfig { iterations: 0, checkpoint_every: 0, ..self.clone() }
     }
 
@@ -120,13 +120,13 @@ impl DefenseConfig {
 /// perturbation statistics of the current iteration.
 pub struct AgmrHook {
     /// The adversary's trained mask network, frozen.
-    pub policy: AgmrPolicy,
+    pub(crate) policy: AgmrPolicy,
     /// The attack's settings (budget eps, AGMR options), validated.
-    pub attack: AttackConfig,
+    pub(crate) attack: AttackConfig,
     /// The attack's stream (`root(seed)/defense/attack`): mask draws and Eq. 6's noise.
-    pub rng: ChaCha8Rng,
+    pub(crate) rng: ChaCha8Rng,
     /// Whether the victim's normaliser keeps updating on the clean observations.
-    pub update_normaliser: bool,
+    pub(crate) update_normaliser: bool,
     rows: u64,
     beta_sum: f64,
     mask_sum: f64,
@@ -147,7 +147,7 @@ impl AgmrHook {
     }
 
     /// Mean beta, mask fraction and |eta| since the last call, and a reset.
-    pub fn take_stats(&mut self) -> (f64, f64, f64) {
+    pub(crate) fn take_stats(&mut self) -> (f64, f64, f64) {
         let d = self.policy.obs_dim() as f64;
         let r = self.rows.max(1) as f64;
         let s = (self.beta_sum / r, self.mask_sum / (r * d), self.eta_sum / (r * d));
@@ -186,45 +186,45 @@ impl Hooks<Agent> for AgmrHook {
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct DefenseStats {
     /// The victim's PPO statistics of the iteration.
-    pub ppo: IterStats,
+    pub(crate) ppo: IterStats,
     /// Mean beta of the attack.
-    pub beta: f64,
+    pub(crate) beta: f64,
     /// Mean fraction of dimensions masked.
-    pub mask_frac: f64,
+    pub(crate) mask_frac: f64,
     /// Mean |eta| per dimension.
-    pub eta_abs: f64,
+    pub(crate) eta_abs: f64,
 }
 
 /// The stage state a defence checkpoint carries beside the PPO learner's.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct DefenseExtra {
+pub(crate) struct DefenseExtra {
     /// Position of the attack stream.
-    pub attack_rng: RngState,
+    pub(crate) attack_rng: RngState,
     /// The settings the run was started with (resume refuses others, but for `iterations` and `checkpoint_every`).
-    pub config: DefenseConfig,
+    pub(crate) config: DefenseConfig,
     /// [`Agent::hash`] of the victim the run started from.
-    pub victim_hash: String,
+    pub(crate) victim_hash: String,
     /// Hash of the adversary's mask network.
-    pub adversary_hash: String,
+    pub(crate) adversary_hash: String,
 }
 
 /// The defence learner: the victim's PPO plus the frozen attack.
-pub struct Defense {
+pub(crate) struct Defense {
     /// The defence's settings.
-    pub cfg: DefenseConfig,
+    pub(crate) cfg: DefenseConfig,
     /// The victim's PPO learner, started from the victim's weights with a fresh Adam.
-    pub ppo: Ppo,
+    pub(crate) ppo: Ppo,
     /// The frozen AGMR attack on the learner's observations.
-    pub hook: AgmrHook,
+    pub(crate) hook: AgmrHook,
     /// [`Agent::hash`] of the victim the run started from (checked on resume).
-    pub victim_hash: String,
+    pub(crate) victim_hash: String,
     /// [`policy_hash`] of the adversary's mask network (checked on resume).
-    pub adversary_hash: String,
+    pub(crate) adversary_hash: String,
 }
 
 /// Hash of a mask network's layers.
-pub fn policy_hash(p: &AgmrPolicy) -> String {
+pub(crate) fn policy_hash(p: &AgmrPolicy) -> String {
     let mut h = crate::hash::Hasher::new();
     for l in &p.layers {
         h.u64(l.in_dim as u64).u64(l.out_dim as u64).f32s(&l.w).f32s(&l.b);
@@ -235,7 +235,7 @@ pub fn policy_hash(p: &AgmrPolicy) -> String {
 
 impl Defense {
     /// Starts from `victim` (trained with `victim_cfg`) and the adversary's mask network.
-    pub fn new(cfg: &DefenseConfig, victim: Agent, victim_cfg: &PpoConfig, adversary: AgmrPolicy) -> Result<Self, TrainError> {
+    pub(crate) fn new(cfg: &DefenseConfig, victim: Agent, victim_cfg: &PpoConfig, adversary: AgmrPolicy) -> Result<Self, TrainError> {
         let pcfg = cfg.ppo_config(victim_cfg);
         let key = SeedKey::root(cfg.seed).child("defense");
         let mut ppo = Ppo::new(&pcfg, victim.obs_dim(), victim.act_dim(), &key)?;

@@ -1,6 +1,6 @@
 //! `repro diff DIR_A DIR_B`: are two runs identical, and if not, where do
 //! they first part? Each side is first checked against its own records
-//! ([`crate::stage::verify::check_run`]: every listed file rehashed, every
+//! (`crate::stage::verify::check_run`: every listed file rehashed, every
 //! `stage.ron` compared with the manifest, files the run did not write
 //! named), so a deleted, edited or truncated file is reported by stage and
 //! path even where the two manifests agree. Then The stages are compared in the manifest's (dependency)
@@ -32,7 +32,7 @@ pub enum Verdict {
 }
 
 /// The first differing line of two texts (1-based), with both lines.
-pub fn first_line_difference(a: &str, b: &str) -> Option<(usize, String, String)> {
+pub(crate) fn first_line_difference(a: &str, b: &str) -> Option<(usize, String, String)> {
     let (mut la, mut lb) = (a.lines(), b.lines());
     let mut n = 0;
     loop {
@@ -45,12 +45,7 @@ pub fn first_line_difference(a: &str, b: &str) -> Option<(usize, String, String)
     }
 }
 
-/// Compares two run folders.
-pub fn diff_dirs(a: &Path, b: &Path) -> Result<Verdict, StoreError> {
-    diff_dirs_noting(a, b, &mut |_| {})
-}
-
-/// [`diff_dirs`], telling `note` of what does not make the runs differ:
+/// Compares two run folders, telling `note` of what does not make the runs differ:
 /// stage folders a manifest does not list (left by runs of other plans).
 pub fn diff_dirs_noting(a: &Path, b: &Path, note: &mut dyn FnMut(&str)) -> Result<Verdict, StoreError> {
     let (ca, cb) = (check_run(a)?, check_run(b)?);

@@ -120,13 +120,13 @@ pub struct StepRecord {
     /// Terrain surface height under the base (m; NaN off the terrain).
     pub ground: f32,
     /// Forward velocity in the base frame (m/s).
-    pub vx: f32,
+    pub(crate) vx: f32,
     /// Env reward of the step.
-    pub reward: f32,
+    pub(crate) reward: f32,
     /// Joint speeds of the LF and RF knees (the paper's FL/FR calves).
-    pub calf_fl: f32,
+    pub(crate) calf_fl: f32,
     /// Joint speed of the RF knee (rad/s); `calf_fl` is the LF knee's.
-    pub calf_fr: f32,
+    pub(crate) calf_fr: f32,
 }
 
 /// The result of one evaluation episode.
@@ -138,11 +138,11 @@ pub struct EpisodeResult {
     pub fell: bool,
     /// Why the episode ended as a fall.
     #[serde(default)]
-    pub fall: Option<FallCause>,
+    pub(crate) fall: Option<FallCause>,
     /// R: mean env reward per step (no fall penalty).
-    pub reward_per_step: f64,
+    pub(crate) reward_per_step: f64,
     /// V: mean forward velocity per step (m/s).
-    pub mean_vx: f64,
+    pub(crate) mean_vx: f64,
 }
 
 /// The result of an evaluation: Table 2's R, V and F with their intervals, and every episode.
@@ -168,7 +168,7 @@ pub struct EvalSummary {
 
 /// A per-episode quantity of Table 2.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Measure {
+pub(crate) enum Measure {
     /// Reward per step (its interval: of the mean over episodes).
     R,
     /// Mean forward velocity (of the mean).
@@ -179,10 +179,10 @@ pub enum Measure {
 
 impl Measure {
     /// The three measures, in Table 2's order.
-    pub const ALL: [Measure; 3] = [Measure::R, Measure::V, Measure::F];
+    pub(crate) const ALL: [Measure; 3] = [Measure::R, Measure::V, Measure::F];
 
     /// The measure's letter: "R", "V" or "F".
-    pub fn name(self) -> &'static str {
+    pub(crate) fn name(self) -> &'static str {
         match self {
             Measure::R => "R",
             Measure::V => "V",
@@ -191,7 +191,7 @@ impl Measure {
     }
 
     /// The value of one episode.
-    pub fn of(self, e: &EpisodeResult) -> f64 {
+    pub(crate) fn of(self, e: &EpisodeResult) -> f64 {
         match self {
             Measure::R => e.reward_per_step,
             Measure::V => e.mean_vx,
@@ -200,13 +200,13 @@ impl Measure {
     }
 
     /// The values of every episode, in episode order.
-    pub fn column(self, episodes: &[EpisodeResult]) -> Vec<f64> {
+    pub(crate) fn column(self, episodes: &[EpisodeResult]) -> Vec<f64> {
         episodes.iter().map(|e| self.of(e)).collect()
     }
 
     /// The interval of this measure's statistic (mean, or sum for F) of
     /// per-episode values `xs` (one evaluation's, or paired differences).
-    pub fn interval(self, b: &Bootstrap, xs: &[f64]) -> Result<Interval, StatsError> {
+    pub(crate) fn interval(self, b: &Bootstrap, xs: &[f64]) -> Result<Interval, StatsError> {
         match self {
             Measure::F => b.sum(xs),
             _ => b.mean(xs),
@@ -218,17 +218,17 @@ impl Measure {
 #[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq)]
 pub struct Intervals {
     /// Of the mean of R.
-    pub r: Interval,
+    pub(crate) r: Interval,
     /// Of the mean of V.
-    pub v: Interval,
+    pub(crate) v: Interval,
     /// Of the fall count F.
-    pub f: Interval,
+    pub(crate) f: Interval,
 }
 
 impl Intervals {
     /// The intervals of `episodes` by the bootstrap of the evaluation key
     /// `key` with `resamples` resamples.
-    pub fn of(episodes: &[EpisodeResult], key: &SeedKey, resamples: usize) -> Result<Self, StatsError> {
+    pub(crate) fn of(episodes: &[EpisodeResult], key: &SeedKey, resamples: usize) -> Result<Self, StatsError> {
         let b = Bootstrap::new(key, resamples);
         let [r, v, f] = Measure::ALL.map(|m| m.interval(&b, &m.column(episodes)));
         Ok(Intervals { r: r?, v: v?, f: f? })
@@ -241,7 +241,7 @@ pub fn episode_seed(key: &SeedKey, k: usize) -> u64 {
 }
 
 /// Mean and population standard deviation.
-pub fn mean_std(xs: &[f64]) -> (f64, f64) {
+pub(crate) fn mean_std(xs: &[f64]) -> (f64, f64) {
     let n = xs.len().max(1) as f64;
     let m = xs.iter().sum::<f64>() / n;
     let v = xs.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / n;
@@ -389,16 +389,16 @@ mod tests {
 #[derive(Clone, Debug, PartialEq)]
 pub struct AttackRecord {
     /// Episode index (0-based).
-    pub episode: usize,
+    pub(crate) episode: usize,
     /// Control step in the episode, from 1 (as [`StepRecord::step`]).
-    pub step: u32,
+    pub(crate) step: u32,
     /// |eta| per observation dimension, in the budget's units: normalised,
     /// or raw for `eps_units: Raw` and `PerDim`.
-    pub eta_abs: Vec<f32>,
+    pub(crate) eta_abs: Vec<f32>,
     /// AGMR's interpolation factor (None for other attacks).
-    pub beta: Option<f32>,
+    pub(crate) beta: Option<f32>,
     /// AGMR's binary mask (None for other attacks).
-    pub mask: Option<Vec<f32>>,
+    pub(crate) mask: Option<Vec<f32>>,
 }
 
 /// The settings of `repro eval --attack method --eps eps` (None for
@@ -486,12 +486,12 @@ pub fn attacked<'a>(
 /// The victim acting with its deterministic mean on its normalised
 /// observation, perturbed by `attack` when there is one. The attack's budget
 /// is in normalised units (the units the victim's network sees) unless
-/// [`Attacked::units`] says otherwise.
+/// `Attacked::units` says otherwise.
 pub struct Attacked<'a> {
     /// The victim.
-    pub agent: &'a crate::rl::ppo::Agent,
+    pub(crate) agent: &'a crate::rl::ppo::Agent,
     /// The attack on its observations; None: the victim acts on clean observations.
-    pub attack: Option<Box<dyn crate::attack::Attack>>,
+    pub(crate) attack: Option<Box<dyn crate::attack::Attack>>,
     /// The largest |eta_i| applied so far (in the budget's units).
     pub max_abs_perturbation: f32,
     /// Per-step records when `Some`.
@@ -544,7 +544,7 @@ impl<'a> Attacked<'a> {
     }
 
     /// Measures the budget in `units` (the attack's `eps_units`, with its `eps`).
-    pub fn units(mut self, units: &crate::attack::EpsUnits, eps: f32) -> Self {
+    pub(crate) fn units(mut self, units: &crate::attack::EpsUnits, eps: f32) -> Self {
         self.raw = units.raw_weights(OBS_DIM).map(|w| (w, eps));
         self
     }
@@ -573,23 +573,23 @@ impl<'a> Attacked<'a> {
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Trace {
     /// Episode index of each row (0-based).
-    pub episode: Vec<u32>,
+    pub(crate) episode: Vec<u32>,
     /// 1 for an episode's first action, as records.csv's `step`.
-    pub step: Vec<u32>,
+    pub(crate) step: Vec<u32>,
     /// The env's observations, rows * OBS_DIM.
-    pub obs_raw: Vec<f32>,
+    pub(crate) obs_raw: Vec<f32>,
     /// Normalised (clamped) observations: the true state s.
-    pub obs: Vec<f32>,
+    pub(crate) obs: Vec<f32>,
     /// What the victim's network was fed: `s + eta` (s without an attack).
-    pub obs_adv: Vec<f32>,
+    pub(crate) obs_adv: Vec<f32>,
     /// The signed perturbation `obs_adv - obs` (f32 difference, inside the eps-ball).
-    pub eta: Vec<f32>,
+    pub(crate) eta: Vec<f32>,
     /// The victim's mean actions, rows * ACT_DIM.
-    pub action: Vec<f32>,
+    pub(crate) action: Vec<f32>,
     /// AGMR only: its mask, rows * OBS_DIM, and beta, one per row.
-    pub mask: Vec<f32>,
+    pub(crate) mask: Vec<f32>,
     /// AGMR only: its beta, one per row (empty for other attacks).
-    pub beta: Vec<f32>,
+    pub(crate) beta: Vec<f32>,
     /// Steps so far per episode.
     counts: Vec<u32>,
 }

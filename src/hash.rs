@@ -6,13 +6,13 @@ use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 
 /// Lower-case hex of bytes.
-pub fn hex(bytes: &[u8]) -> String {
+pub(crate) fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
 /// The canonical bits of an f32.
 #[inline]
-pub fn canonical_bits(x: f32) -> u32 {
+pub(crate) fn canonical_bits(x: f32) -> u32 {
     if x.is_nan() {
         0x7fc0_0000
     } else if x == 0.0 {
@@ -31,7 +31,7 @@ impl Hasher {
     pub fn new() -> Self {
         Self(Sha256::new())
     }
-    /// Adds each value's canonical bits ([`canonical_bits`]), little-endian, with no length prefix.
+    /// Adds each value's canonical bits (`canonical_bits`), little-endian, with no length prefix.
     pub fn f32s(&mut self, xs: &[f32]) -> &mut Self {
         for &x in xs {
             self.0.update(canonical_bits(x).to_le_bytes());
@@ -43,7 +43,7 @@ impl Hasher {
         self.f32s(&[x])
     }
     /// Adds `x`, little-endian.
-    pub fn u64(&mut self, x: u64) -> &mut Self {
+    pub(crate) fn u64(&mut self, x: u64) -> &mut Self {
         self.0.update(x.to_le_bytes());
         self
     }
@@ -74,10 +74,10 @@ pub fn sha256_bytes(b: &[u8]) -> String {
 #[error("cannot read {}", path.display())]
 pub struct ReadError {
     /// The file.
-    pub path: PathBuf,
+    pub(crate) path: PathBuf,
     /// The I/O error.
     #[source]
-    pub source: std::io::Error,
+    pub(crate) source: std::io::Error,
 }
 
 /// SHA-256 of a file's bytes, hex; the error names the file.

@@ -10,11 +10,11 @@ use std::path::{Path, PathBuf};
 #[derive(Debug)]
 pub struct DataError {
     /// The data file (as given, or a label such as `assets/anymal.ron (embedded)`).
-    pub file: PathBuf,
+    pub(crate) file: PathBuf,
     /// 1-based line and column, when known.
-    pub pos: Option<(usize, usize)>,
+    pub(crate) pos: Option<(usize, usize)>,
     /// What is wrong, in words.
-    pub msg: String,
+    pub(crate) msg: String,
 }
 
 impl fmt::Display for DataError {
@@ -29,26 +29,26 @@ impl fmt::Display for DataError {
 impl std::error::Error for DataError {}
 
 /// A parsed data file: the value and its source text (to locate later errors).
-pub struct Parsed<T> {
+pub(crate) struct Parsed<T> {
     /// The deserialised value.
-    pub value: T,
+    pub(crate) value: T,
     /// The file's text, kept to locate later errors ([`Parsed::error_at`]).
-    pub text: String,
+    pub(crate) text: String,
     /// The file it was read from.
-    pub file: PathBuf,
+    pub(crate) file: PathBuf,
 }
 
 impl<T> Parsed<T> {
     /// An error about the field at `path` (each key the first `key:` after
     /// the keys before it, in order), located at that field when it can be
     /// found.
-    pub fn error_at(&self, path: &[&str], msg: impl Into<String>) -> DataError {
+    pub(crate) fn error_at(&self, path: &[&str], msg: impl Into<String>) -> DataError {
         DataError { file: self.file.clone(), pos: locate(&self.text, path), msg: msg.into() }
     }
 }
 
 /// Parses RON text read from `file`.
-pub fn parse<T: DeserializeOwned>(file: &Path, text: String) -> Result<Parsed<T>, DataError> {
+pub(crate) fn parse<T: DeserializeOwned>(file: &Path, text: String) -> Result<Parsed<T>, DataError> {
     match ron::from_str::<T>(&text) {
         Ok(value) => Ok(Parsed { value, text, file: file.to_path_buf() }),
         Err(e) => Err(DataError { file: file.to_path_buf(), pos: Some((e.position.line, e.position.col)), msg: e.code.to_string() }),
@@ -61,7 +61,7 @@ pub const MAX_DATA_BYTES: u64 = 1 << 20;
 /// Reads a regular file of at most `max` bytes: a device, a FIFO or a
 /// folder is refused before it is opened (reading /dev/zero never ends,
 /// opening a FIFO blocks).
-pub fn read_input(file: &Path, max: u64) -> Result<Vec<u8>, String> {
+pub(crate) fn read_input(file: &Path, max: u64) -> Result<Vec<u8>, String> {
     let m = std::fs::metadata(file).map_err(|e| format!("cannot read: {e}"))?;
     if !m.file_type().is_file() {
         return Err("not a regular file".into());
@@ -79,7 +79,7 @@ pub fn read_input(file: &Path, max: u64) -> Result<Vec<u8>, String> {
 }
 
 /// Reads and parses a RON file (at most [`MAX_DATA_BYTES`], a regular file).
-pub fn load<T: DeserializeOwned>(file: &Path) -> Result<Parsed<T>, DataError> {
+pub(crate) fn load<T: DeserializeOwned>(file: &Path) -> Result<Parsed<T>, DataError> {
     let err = |msg: String| DataError { file: file.to_path_buf(), pos: None, msg };
     let bytes = read_input(file, MAX_DATA_BYTES).map_err(err)?;
     let text = String::from_utf8(bytes).map_err(|e| err(format!("not UTF-8 text: {e}")))?;
@@ -88,7 +88,7 @@ pub fn load<T: DeserializeOwned>(file: &Path) -> Result<Parsed<T>, DataError> {
 
 /// Line and column (1-based) of the field named by the last element of `path`,
 /// searched for after each earlier element in turn (comments skipped).
-pub fn locate(text: &str, path: &[&str]) -> Option<(usize, usize)> {
+pub(crate) fn locate(text: &str, path: &[&str]) -> Option<(usize, usize)> {
     let code = strip_comments(text);
     let mut from = 0;
     let mut at = None;

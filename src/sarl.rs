@@ -124,7 +124,7 @@ impl Default for SarlConfig {
 
 impl SarlConfig {
     /// Checks the settings; errors name the field.
-    pub fn validate(&self) -> Result<(), ConfigError> {
+    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
         let f = self.field();
         ensure!(self.eps.is_finite() && self.eps > 0.0, ConfigError, "{f}.eps must be finite and > 0, got {}", self.eps);
         ensure!(self.checkpoint_every > 0, ConfigError, "{f}.checkpoint_every must be positive");
@@ -162,18 +162,18 @@ impl SarlConfig {
     }
 
     /// The settings a resume must match: all but `iterations` and `checkpoint_every`.
-    pub fn resumable(&self) -> Self {
+    pub(crate) fn resumable(&self) -> Self {
         SarlConfig { iterations: 0, checkpoint_every: 0, ..self.clone() }
     }
 
     /// The vector of envs this run trains on (`threads` for stepping).
-    pub fn build_env(&self, threads: usize) -> Result<VecEnv, EnvError> {
+    pub(crate) fn build_env(&self, threads: usize) -> Result<VecEnv, EnvError> {
         crate::rl::vecenv::build_env(self.seed, self.terrain, &self.env, self.ppo.num_envs, threads)
     }
 }
 
 /// The seed-tree node of the adversary of run `seed`: `sarl` or `paad`.
-pub fn adversary_key(cfg: &SarlConfig) -> SeedKey {
+pub(crate) fn adversary_key(cfg: &SarlConfig) -> SeedKey {
     SeedKey::root(cfg.seed).child(cfg.field())
 }
 
@@ -239,45 +239,45 @@ impl Hooks<Agent> for Perturbed<'_> {
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct SarlStats {
     /// The adversary's PPO statistics (the env's reward, velocity and falls are the victim's).
-    pub ppo: IterStats,
+    pub(crate) ppo: IterStats,
     /// The adversary's mean reward per step (its fall reward included).
-    pub adv_reward_per_step: f64,
+    pub(crate) adv_reward_per_step: f64,
     /// Mean |eta| per observation value.
-    pub eta_abs: f64,
+    pub(crate) eta_abs: f64,
     /// Share of sampled action values at or past the squash (|a| >= 1; for
     /// PA-AD's direction, which is not squashed, a measure of its spread).
-    pub saturated: f64,
+    pub(crate) saturated: f64,
 }
 
 /// The SA-RL learner: the adversary's PPO and the frozen victim.
-pub struct Sarl {
+pub(crate) struct Sarl {
     /// The run's settings (validated by [`Sarl::new`]).
-    pub cfg: SarlConfig,
+    pub(crate) cfg: SarlConfig,
     /// The adversary's PPO learner: actor (perturbation or director), std, critic, with the victim's normaliser.
-    pub ppo: Ppo,
+    pub(crate) ppo: Ppo,
     /// The frozen victim.
-    pub victim: Agent,
+    pub(crate) victim: Agent,
     /// [`Agent::hash`] of the victim (checked on resume).
-    pub victim_hash: String,
+    pub(crate) victim_hash: String,
     victim_rng: ChaCha8Rng,
 }
 
 /// What a checkpoint carries beside the PPO learner's state, and the metadata of a result file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct SarlMeta {
+pub(crate) struct SarlMeta {
     /// [`Agent::hash`] of the victim it attacks.
-    pub victim_hash: String,
+    pub(crate) victim_hash: String,
     /// The settings it was trained with.
-    pub config: SarlConfig,
+    pub(crate) config: SarlConfig,
     /// The victim stream's position (checkpoints only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub victim_rng: Option<RngState>,
+    pub(crate) victim_rng: Option<RngState>,
 }
 
 impl Sarl {
     /// A fresh adversary against `victim` (frozen), with the victim's normaliser.
-    pub fn new(cfg: &SarlConfig, victim: Agent) -> Result<Self, TrainError> {
+    pub(crate) fn new(cfg: &SarlConfig, victim: Agent) -> Result<Self, TrainError> {
         cfg.validate()?;
         let key = adversary_key(cfg);
         let d = victim.obs_dim();
@@ -298,7 +298,7 @@ impl Sarl {
     /// Saves the trained adversary: `actor.*` (the perturbation or director
     /// network), `std`, `critic.*` (PyTorch `nn.Sequential` names, weights
     /// [out, in]) with a [`SarlMeta`] as RON metadata; [`load_perturbation`] reads it.
-    pub fn save(&self, path: &Path) -> Result<String, TrainError> {
+    pub(crate) fn save(&self, path: &Path) -> Result<String, TrainError> {
         let t: Vec<Named> = self.ppo.agent.params().iter().map(|p| Named::from_param(p)).collect();
         let meta =
             ron::to_string(&self.meta(false)).map_err(TrainError::serialise(format!("the {} metadata", self.cfg.method().label())))?;

@@ -75,24 +75,24 @@ pub struct SarsaTrain {
     /// Steps per env per iteration (see `num_envs`).
     pub steps: usize,
     /// Passes over an iteration's samples, and minibatches per pass.
-    pub epochs: usize,
+    pub(crate) epochs: usize,
     /// Minibatches per pass (see `epochs`).
-    pub minibatches: usize,
+    pub(crate) minibatches: usize,
     /// Adam's learning rate (fixed).
     pub lr: f64,
     /// Discount of the victim's return (the victim's training gamma).
     pub gamma: f32,
     /// Reward of a fall (the victim's), at the transition that falls.
-    pub fall_reward: f32,
+    pub(crate) fall_reward: f32,
     /// Weight of the robustness term (SA-PPO's `sarsa_reg`).
     pub reg: f32,
     /// Half-width of the action box of the robustness term, in units of the
     /// victim's action std (SA-PPO's `sarsa_eps`).
     pub reg_eps: f32,
     /// Q's hidden widths and LeakyReLU slope.
-    pub hidden: Vec<usize>,
+    pub(crate) hidden: Vec<usize>,
     /// Negative slope of Q's hidden LeakyReLUs (see `hidden`).
-    pub leaky_slope: f32,
+    pub(crate) leaky_slope: f32,
 }
 
 impl Default for SarsaTrain {
@@ -137,7 +137,7 @@ impl Default for SarsaConfig {
 
 impl SarsaTrain {
     /// Checks the settings; errors name the field.
-    pub fn validate(&self) -> Result<(), ConfigError> {
+    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
         ensure!(self.iterations > 0, ConfigError, "sarsa.iterations must be positive");
         ensure!(self.checkpoint_every > 0, ConfigError, "sarsa.checkpoint_every must be positive");
         ensure!(self.num_envs > 0 && self.steps > 0, ConfigError, "sarsa.num_envs and sarsa.steps must be positive");
@@ -171,20 +171,20 @@ impl SarsaTrain {
 
 impl SarsaConfig {
     /// The settings a resume must match: all but `iterations` and `checkpoint_every`.
-    pub fn resumable(&self) -> Self {
+    pub(crate) fn resumable(&self) -> Self {
         let mut c = self.clone();
         (c.train.iterations, c.train.checkpoint_every) = (0, 0);
         c
     }
 
     /// The vector of envs this run trains on (`threads` for stepping).
-    pub fn build_env(&self, threads: usize) -> Result<VecEnv, EnvError> {
+    pub(crate) fn build_env(&self, threads: usize) -> Result<VecEnv, EnvError> {
         crate::rl::vecenv::build_env(self.seed, self.terrain, &self.env, self.train.num_envs, threads)
     }
 }
 
 /// The seed-tree node of the learner of run `seed`.
-pub fn learner_key(seed: u64) -> SeedKey {
+pub(crate) fn learner_key(seed: u64) -> SeedKey {
     SeedKey::root(seed).child("sarsa")
 }
 
@@ -221,31 +221,31 @@ struct Walk {
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct SarsaStats {
     /// The victim's mean env reward per step, mean forward velocity and falls.
-    pub reward_per_step: f64,
+    pub(crate) reward_per_step: f64,
     /// The victim's mean forward velocity per step (m/s).
-    pub vx: f64,
+    pub(crate) vx: f64,
     /// The victim's episodes ended by a fall.
-    pub falls: u64,
+    pub(crate) falls: u64,
     /// Mean over minibatches of the SmoothL1 TD loss and of the robustness term (before `reg`).
-    pub td_loss: f64,
+    pub(crate) td_loss: f64,
     /// Mean over minibatches of the robustness term, before `reg` (see `td_loss`).
-    pub reg_loss: f64,
+    pub(crate) reg_loss: f64,
     /// Mean Q of the iteration's sampled pairs, before the update.
-    pub q_mean: f64,
+    pub(crate) q_mean: f64,
 }
 
 /// The robust Sarsa learner: Q, its optimiser and streams, and the frozen victim.
-pub struct Sarsa {
+pub(crate) struct Sarsa {
     /// The run's settings (validated by [`Sarsa::new`]).
-    pub cfg: SarsaConfig,
+    pub(crate) cfg: SarsaConfig,
     /// The Q network being fitted: victim-normalised observation and action in, one value out.
-    pub q: Mlp,
+    pub(crate) q: Mlp,
     /// Q's optimiser and its moments.
-    pub adam: Adam,
+    pub(crate) adam: Adam,
     /// The frozen victim, whose behaviour Q describes.
-    pub victim: Agent,
+    pub(crate) victim: Agent,
     /// [`Agent::hash`] of the victim (checked on resume).
-    pub victim_hash: String,
+    pub(crate) victim_hash: String,
     act_rng: ChaCha8Rng,
     shuffle_rng: ChaCha8Rng,
 }
@@ -253,42 +253,42 @@ pub struct Sarsa {
 /// The metadata of a result file: the victim it was fitted to and the settings.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct SarsaMeta {
+pub(crate) struct SarsaMeta {
     /// [`Agent::hash`] of the victim.
-    pub victim_hash: String,
+    pub(crate) victim_hash: String,
     /// The settings Q was trained with.
-    pub config: SarsaConfig,
+    pub(crate) config: SarsaConfig,
 }
 
 /// The metadata of a checkpoint: [`SarsaMeta`] and the learner's state.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct SarsaCheckpoint {
+pub(crate) struct SarsaCheckpoint {
     /// Checkpoint format number; this build reads only its own.
-    pub format: u32,
+    pub(crate) format: u32,
     /// Iterations completed.
-    pub iteration: u64,
+    pub(crate) iteration: u64,
     /// The victim and the settings (resume refuses others, but for `iterations` and `checkpoint_every`).
-    pub meta: SarsaMeta,
+    pub(crate) meta: SarsaMeta,
     /// Adam's step count.
-    pub adam_t: u64,
+    pub(crate) adam_t: u64,
     /// Bits of Adam's beta1^t (f64).
-    pub beta1_pow_bits: u64,
+    pub(crate) beta1_pow_bits: u64,
     /// Bits of Adam's beta2^t (f64).
-    pub beta2_pow_bits: u64,
+    pub(crate) beta2_pow_bits: u64,
     /// Position of the victim's action stream.
-    pub act_rng: RngState,
+    pub(crate) act_rng: RngState,
     /// Position of the minibatch shuffle stream.
-    pub shuffle_rng: RngState,
+    pub(crate) shuffle_rng: RngState,
     /// The envs' own state (episode counters).
-    pub env_state: Vec<u64>,
+    pub(crate) env_state: Vec<u64>,
 }
 
 const FORMAT: u32 = 1;
 
 impl Sarsa {
     /// A fresh Q for `victim` (frozen, its normaliser included).
-    pub fn new(cfg: &SarsaConfig, victim: Agent) -> Result<Self, TrainError> {
+    pub(crate) fn new(cfg: &SarsaConfig, victim: Agent) -> Result<Self, TrainError> {
         cfg.train.validate()?;
         let key = learner_key(cfg.seed);
         let q = q_net(&cfg.train, victim.obs_dim(), victim.act_dim(), &mut key.stream("init"));
@@ -426,7 +426,7 @@ impl Sarsa {
 
     /// Saves Q: `q.0.weight`, `q.0.bias`, ... (PyTorch `nn.Sequential` names,
     /// weights [out, in]) with a [`SarsaMeta`] as RON metadata; [`load_q`] reads it.
-    pub fn save(&self, path: &Path) -> Result<String, TrainError> {
+    pub(crate) fn save(&self, path: &Path) -> Result<String, TrainError> {
         let t: Vec<Named> = self.q.params().iter().map(|p| Named::from_param(p)).collect();
         let meta = ron::to_string(&self.meta()).map_err(TrainError::serialise("the robust Sarsa metadata"))?;
         Ok(io::save(path, &t, Some(&meta))?)

@@ -45,11 +45,11 @@ pub const RESAMPLES: usize = 2000;
 /// A closed interval [lo, hi]; written as the pair `(lo, hi)`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(from = "(f64, f64)", into = "(f64, f64)")]
-pub struct Interval {
+pub(crate) struct Interval {
     /// Lower end (percentile 2.5 for a bootstrap interval).
-    pub lo: f64,
+    pub(crate) lo: f64,
     /// Upper end (percentile 97.5 for a bootstrap interval).
-    pub hi: f64,
+    pub(crate) hi: f64,
 }
 
 impl From<(f64, f64)> for Interval {
@@ -93,7 +93,7 @@ pub enum StatsError {
 
 /// A seeded percentile bootstrap (the module doc defines it).
 #[derive(Clone, Debug)]
-pub struct Bootstrap {
+pub(crate) struct Bootstrap {
     key: SeedKey,
     resamples: usize,
 }
@@ -101,22 +101,22 @@ pub struct Bootstrap {
 impl Bootstrap {
     /// The bootstrap of the evaluation with key `key` (its stream is the
     /// child `bootstrap` of that key).
-    pub fn new(key: &SeedKey, resamples: usize) -> Self {
+    pub(crate) fn new(key: &SeedKey, resamples: usize) -> Self {
         Bootstrap { key: *key, resamples }
     }
 
     /// The interval of the mean of `xs`.
-    pub fn mean(&self, xs: &[f64]) -> Result<Interval, StatsError> {
+    pub(crate) fn mean(&self, xs: &[f64]) -> Result<Interval, StatsError> {
         self.interval(xs, true)
     }
 
     /// The interval of the sum of `xs` (of 0/1 fall indicators: the fall count).
-    pub fn sum(&self, xs: &[f64]) -> Result<Interval, StatsError> {
+    pub(crate) fn sum(&self, xs: &[f64]) -> Result<Interval, StatsError> {
         self.interval(xs, false)
     }
 
     /// The paired interval of mean(a) - mean(b): the mean of `a[k] - b[k]`.
-    pub fn paired(&self, a: &[f64], b: &[f64]) -> Result<Interval, StatsError> {
+    pub(crate) fn paired(&self, a: &[f64], b: &[f64]) -> Result<Interval, StatsError> {
         self.mean(&differences(a, b)?)
     }
 
@@ -153,7 +153,7 @@ impl Bootstrap {
 
 /// `a[k] - b[k]` of two evaluations over the same episodes (the values a
 /// paired bootstrap resamples).
-pub fn differences(a: &[f64], b: &[f64]) -> Result<Vec<f64>, StatsError> {
+pub(crate) fn differences(a: &[f64], b: &[f64]) -> Result<Vec<f64>, StatsError> {
     if a.len() != b.len() {
         return Err(StatsError::Unpaired { a: a.len(), b: b.len() });
     }
@@ -176,7 +176,7 @@ fn check(xs: &[f64]) -> Result<(), StatsError> {
 /// An index in 0..n (n > 0) by Lemire's multiply-shift with rejection
 /// ("Fast random integer generation in an interval", 2019): unbiased, and
 /// defined here so the draws do not depend on the rand crate's version.
-pub fn index_below(rng: &mut impl RngCore, n: u64) -> u64 {
+pub(crate) fn index_below(rng: &mut impl RngCore, n: u64) -> u64 {
     // 2^64 mod n: the low words below it would over-represent some indices.
     let reject = n.wrapping_neg() % n;
     loop {
@@ -189,7 +189,7 @@ pub fn index_below(rng: &mut impl RngCore, n: u64) -> u64 {
 
 /// The percentile num/den of `sorted` (non-empty, increasing) by type 7:
 /// h = (len - 1) num / den, linear between the order statistics around h.
-pub fn percentile(sorted: &[f64], num: usize, den: usize) -> f64 {
+pub(crate) fn percentile(sorted: &[f64], num: usize, den: usize) -> f64 {
     let h = (sorted.len() - 1) * num;
     let (j, rem) = (h / den, h % den);
     if rem == 0 {
@@ -203,7 +203,7 @@ pub fn percentile(sorted: &[f64], num: usize, den: usize) -> f64 {
 /// interval lies where the statement holds, `False` when it lies entirely
 /// where it fails, `Inconclusive` when it straddles the boundary.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub enum Verdict {
+pub(crate) enum Verdict {
     /// The whole interval lies where the statement holds.
     True,
     /// The whole interval lies where the statement fails.
@@ -215,7 +215,7 @@ pub enum Verdict {
 impl Verdict {
     /// "x < 0" from the interval of x (e.g. a paired difference "A lower
     /// than B"): True when hi < 0, False when lo >= 0.
-    pub fn negative(x: Interval) -> Verdict {
+    pub(crate) fn negative(x: Interval) -> Verdict {
         if x.hi < 0.0 {
             Verdict::True
         } else if x.lo >= 0.0 {
@@ -227,7 +227,7 @@ impl Verdict {
 
     /// All statements together: False if one is False, else Inconclusive if
     /// one is, else True (True for none).
-    pub fn all(vs: impl IntoIterator<Item = Verdict>) -> Verdict {
+    pub(crate) fn all(vs: impl IntoIterator<Item = Verdict>) -> Verdict {
         vs.into_iter().fold(Verdict::True, |acc, v| match (acc, v) {
             (Verdict::False, _) | (_, Verdict::False) => Verdict::False,
             (Verdict::Inconclusive, _) | (_, Verdict::Inconclusive) => Verdict::Inconclusive,
@@ -236,7 +236,7 @@ impl Verdict {
     }
 
     /// Lower-case name, as in reports: "true", "false" or "inconclusive".
-    pub fn name(self) -> &'static str {
+    pub(crate) fn name(self) -> &'static str {
         match self {
             Verdict::True => "true",
             Verdict::False => "false",

@@ -82,9 +82,9 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 /// Hidden widths of the paper's mask network (3 x 64 FC layers).
-pub const PAPER_HIDDEN: [usize; 3] = [64, 64, 64];
+pub(crate) const PAPER_HIDDEN: [usize; 3] = [64, 64, 64];
 /// Negative slope of the hidden LeakyReLU (PyTorch's default).
-pub const LEAKY_SLOPE: f32 = 0.01;
+pub(crate) const LEAKY_SLOPE: f32 = 0.01;
 
 /// How beta is computed from the norm ratio `r = gc / (gc + gr)` in [0, 1].
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -132,7 +132,7 @@ pub struct AgmrPolicy {
     /// The layers, input first; LeakyReLU between them, sigmoid after the last.
     pub layers: Vec<MaskLayer>,
     /// Negative slope of the hidden LeakyReLUs.
-    pub slope: f32,
+    pub(crate) slope: f32,
 }
 
 impl AgmrPolicy {
@@ -192,7 +192,7 @@ impl AgmrPolicy {
     }
 
     /// Input (= output) width.
-    pub fn obs_dim(&self) -> usize {
+    pub(crate) fn obs_dim(&self) -> usize {
         self.layers[0].in_dim
     }
 
@@ -248,7 +248,7 @@ pub fn sigmoid(x: f32) -> f32 {
 
 /// `softplus(x) = log(1 + e^x) = max(x, 0) + log1pf(expf(-|x|))` (libm, stable).
 #[inline]
-pub fn softplus(x: f32) -> f32 {
+pub(crate) fn softplus(x: f32) -> f32 {
     let m = if x > 0.0 { x } else { 0.0 };
     m + libm::log1pf(libm::expf(-x.abs()))
 }
@@ -285,7 +285,7 @@ pub fn bernoulli_entropy(logits: &[f32], dim: usize) -> Vec<f32> {
         .collect()
 }
 
-/// `M_j = 1.0` if `u_j < p_j` else `0.0`, one [`uniform01`] per element in order.
+/// `M_j = 1.0` if `u_j < p_j` else `0.0`, one `uniform01` per element in order.
 pub fn sample_mask(probs: &[f32], rng: &mut ChaCha8Rng) -> Vec<f32> {
     probs.iter().map(|&p| if uniform01(rng) < p { 1.0 } else { 0.0 }).collect()
 }
@@ -393,7 +393,7 @@ pub fn agmr_perturb(
 
 /// Eqs. 8-10 and 6 from the gradient `g` (Eq. 7) and the 0/1 `mask`, both
 /// n * dim: beta per row, then `s + eta` projected onto the ball.
-pub fn agmr_apply(obs: &[f32], g: &[f32], mask: &[f32], params: &AgmrParams, dim: usize) -> (Vec<f32>, Vec<f32>) {
+pub(crate) fn agmr_apply(obs: &[f32], g: &[f32], mask: &[f32], params: &AgmrParams, dim: usize) -> (Vec<f32>, Vec<f32>) {
     let n = obs.len() / dim;
     let beta: Vec<f32> =
         (0..n).map(|i| agmr_beta(&g[i * dim..(i + 1) * dim], &mask[i * dim..(i + 1) * dim], params.p, params.beta)).collect();
@@ -416,7 +416,7 @@ pub struct AgmrStep {
 /// The one AGMR step every user of the attack takes (evaluation, adversary
 /// training, the defence): the mask from the probabilities `probs` (drawn
 /// from `rng` when `cfg.agmr_sample`, else the mode), then [`step_masked`].
-pub fn step(victim: &dyn Victim, probs: &[f32], obs: &[f32], cfg: &AttackConfig, rng: &mut ChaCha8Rng) -> AgmrStep {
+pub(crate) fn step(victim: &dyn Victim, probs: &[f32], obs: &[f32], cfg: &AttackConfig, rng: &mut ChaCha8Rng) -> AgmrStep {
     let mask = if cfg.agmr_sample { sample_mask(probs, rng) } else { mode_mask(probs) };
     step_masked(victim, mask, obs, cfg, rng)
 }
@@ -434,7 +434,7 @@ pub fn step_masked(victim: &dyn Victim, mask: Vec<f32>, obs: &[f32], cfg: &Attac
 }
 
 /// The AGMR attack: a mask network plus its random stream.
-pub struct Agmr {
+pub(crate) struct Agmr {
     cfg: AttackConfig,
     rng: ChaCha8Rng,
     policy: AgmrPolicy,
@@ -442,19 +442,9 @@ pub struct Agmr {
 
 impl Agmr {
     /// The attack with mask network `policy`, drawing from `rng`; fails if `cfg` is out of range.
-    pub fn new(cfg: AttackConfig, rng: ChaCha8Rng, policy: AgmrPolicy) -> Result<Self, AttackError> {
+    pub(crate) fn new(cfg: AttackConfig, rng: ChaCha8Rng, policy: AgmrPolicy) -> Result<Self, AttackError> {
         cfg.validate()?;
         Ok(Agmr { cfg, rng, policy })
-    }
-
-    /// The mask network.
-    pub fn policy(&self) -> &AgmrPolicy {
-        &self.policy
-    }
-
-    /// Replaces the mask network (e.g. after a PPO update).
-    pub fn set_policy(&mut self, policy: AgmrPolicy) {
-        self.policy = policy;
     }
 }
 

@@ -29,7 +29,7 @@ use rand_chacha::ChaCha8Rng;
 
 /// Where an [`AgmrBound`]'s mask comes from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum MaskSource {
+pub(crate) enum MaskSource {
     /// `agmr_oracle_dims`, fixed.
     Oracle,
     /// The `agmr_topk` largest |g_j| of each row.
@@ -37,7 +37,7 @@ pub enum MaskSource {
 }
 
 /// AGMR with an oracle or top-k mask.
-pub struct AgmrBound {
+pub(crate) struct AgmrBound {
     cfg: AttackConfig,
     rng: ChaCha8Rng,
     source: MaskSource,
@@ -46,13 +46,13 @@ pub struct AgmrBound {
 impl AgmrBound {
     /// The bound with mask `source` and settings `cfg` (unchecked; [`super::build`]
     /// validates them and requires `agmr_oracle_dims` for the oracle), drawing from `rng`.
-    pub fn new(cfg: AttackConfig, rng: ChaCha8Rng, source: MaskSource) -> Self {
+    pub(crate) fn new(cfg: AttackConfig, rng: ChaCha8Rng, source: MaskSource) -> Self {
         AgmrBound { cfg, rng, source }
     }
 }
 
 /// The mask of `source` for every row of `g` (n * dim).
-pub fn bound_mask(source: MaskSource, g: &[f32], dim: usize, cfg: &AttackConfig) -> Vec<f32> {
+pub(crate) fn bound_mask(source: MaskSource, g: &[f32], dim: usize, cfg: &AttackConfig) -> Vec<f32> {
     let mut mask = vec![0.0f32; g.len()];
     for (row, m) in g.chunks(dim).zip(mask.chunks_mut(dim)) {
         match source {

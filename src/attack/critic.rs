@@ -33,7 +33,7 @@ use super::{project, rows, sign_step, uniform_sym, Attack, AttackConfig, Method,
 use rand_chacha::ChaCha8Rng;
 
 /// Value-descent attack on the victim's critic.
-pub struct Critic {
+pub(crate) struct Critic {
     cfg: AttackConfig,
     rng: ChaCha8Rng,
 }
@@ -41,7 +41,7 @@ pub struct Critic {
 impl Critic {
     /// The attack with settings `cfg` (unchecked; [`super::build`] validates them),
     /// drawing from its own stream `rng` in the order the module docs give.
-    pub fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
+    pub(crate) fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
         Critic { cfg, rng }
     }
 }

@@ -54,7 +54,7 @@ use super::{
 use rand_chacha::ChaCha8Rng;
 
 /// Diverse-input iterative FGSM.
-pub struct Di2Fgsm {
+pub(crate) struct Di2Fgsm {
     cfg: AttackConfig,
     rng: ChaCha8Rng,
 }
@@ -62,7 +62,7 @@ pub struct Di2Fgsm {
 impl Di2Fgsm {
     /// The attack with settings `cfg` (unchecked; [`super::build`] validates them),
     /// drawing from its own stream `rng` in the order the module docs give.
-    pub fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
+    pub(crate) fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
         Di2Fgsm { cfg, rng }
     }
 }

@@ -39,7 +39,7 @@ use super::{normals, rows, sign_step, sqdist_grad_unit, uniform_start, Attack, A
 use rand_chacha::ChaCha8Rng;
 
 /// PGD with an expectation over random passes.
-pub struct EotPgd {
+pub(crate) struct EotPgd {
     cfg: AttackConfig,
     rng: ChaCha8Rng,
 }
@@ -47,7 +47,7 @@ pub struct EotPgd {
 impl EotPgd {
     /// The attack with settings `cfg` (unchecked; [`super::build`] validates them),
     /// drawing from its own stream `rng` in the order the module docs give.
-    pub fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
+    pub(crate) fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
         EotPgd { cfg, rng }
     }
 }

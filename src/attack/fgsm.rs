@@ -28,7 +28,7 @@ use super::{gaussian_start, project, rows, sign, sqdist_grad_unit, Attack, Attac
 use rand_chacha::ChaCha8Rng;
 
 /// Single-step FGSM.
-pub struct Fgsm {
+pub(crate) struct Fgsm {
     cfg: AttackConfig,
     rng: ChaCha8Rng,
 }
@@ -36,7 +36,7 @@ pub struct Fgsm {
 impl Fgsm {
     /// The attack with settings `cfg` (unchecked; [`super::build`] validates them),
     /// drawing from its own stream `rng` in the order the module docs give.
-    pub fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
+    pub(crate) fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
         Fgsm { cfg, rng }
     }
 }

@@ -37,7 +37,7 @@ use super::{normals, rows, sign_step, Attack, AttackConfig, Method, Perturbation
 use rand_chacha::ChaCha8Rng;
 
 /// SA-PPO's maximal action difference attack.
-pub struct Mad {
+pub(crate) struct Mad {
     cfg: AttackConfig,
     rng: ChaCha8Rng,
 }
@@ -45,7 +45,7 @@ pub struct Mad {
 impl Mad {
     /// The attack with settings `cfg` (unchecked; [`super::build`] validates them),
     /// drawing from its own stream `rng` in the order the module docs give.
-    pub fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
+    pub(crate) fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
         Mad { cfg, rng }
     }
 }

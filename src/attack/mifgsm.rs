@@ -27,7 +27,7 @@ use super::{gaussian_start, normalise_rows_l1mean, rows, sign_step, sqdist_grad_
 use rand_chacha::ChaCha8Rng;
 
 /// Momentum iterative FGSM.
-pub struct MiFgsm {
+pub(crate) struct MiFgsm {
     cfg: AttackConfig,
     rng: ChaCha8Rng,
 }
@@ -35,7 +35,7 @@ pub struct MiFgsm {
 impl MiFgsm {
     /// The attack with settings `cfg` (unchecked; [`super::build`] validates them),
     /// drawing from its own stream `rng` in the order the module docs give.
-    pub fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
+    pub(crate) fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
         MiFgsm { cfg, rng }
     }
 }

@@ -23,11 +23,11 @@
 //!   the two Gaussians, i.e. weights `1 / (2 std_j^2)`); the reference action
 //!   is the clean mean, a constant (not differentiated) like torchattacks'
 //!   labels. With `reference: Sample` it is a sample of the victim's policy
-//!   ([`reference()`]), whose n * act_dim normals every baseline draws first,
+//!   (`reference()`), whose n * act_dim normals every baseline draws first,
 //!   before the draws its file lists.
-//! - `sign(0) = 0` and `sign(NaN) = 0` ([`sign`]).
+//! - `sign(0) = 0` and `sign(NaN) = 0` (`sign`).
 //! - Randomness comes only from the attack's own ChaCha8 stream, in the draw
-//!   order its file documents: uniforms by [`uniform01`] (24 random bits),
+//!   order its file documents: uniforms by `uniform01` (24 random bits),
 //!   normals by rand_distr's `StandardNormal` as f32 (portable per
 //!   REPRODUCE.md, "Determinism contract").
 //! - Per-row sums run in index order on one thread; no transcendental goes
@@ -45,23 +45,23 @@ use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
 pub mod agmr;
-pub mod agmr_bound;
-pub mod critic;
-pub mod di2fgsm;
-pub mod eotpgd;
-pub mod fgsm;
+pub(crate) mod agmr_bound;
+pub(crate) mod critic;
+pub(crate) mod di2fgsm;
+pub(crate) mod eotpgd;
+pub(crate) mod fgsm;
 pub mod mad;
-pub mod mifgsm;
-pub mod nifgsm;
+pub(crate) mod mifgsm;
+pub(crate) mod nifgsm;
 pub mod paad;
-pub mod pgd;
-pub mod random;
-pub mod rfgsm;
-pub mod sarl;
+pub(crate) mod pgd;
+pub(crate) mod random;
+pub(crate) mod rfgsm;
+pub(crate) mod sarl;
 pub mod sarsa;
-pub mod tpgd;
+pub(crate) mod tpgd;
 pub mod units;
-pub mod victim;
+pub(crate) mod victim;
 
 pub use agmr::{AgmrParams, AgmrPolicy, BetaRule, MaskLayer};
 
@@ -217,7 +217,7 @@ pub enum AttackError {
         /// The budget.
         eps: f32,
     },
-    /// A setting out of its range ([`AttackConfig::validate`]).
+    /// A setting out of its range (`AttackConfig::validate`).
     #[error(transparent)]
     Config(#[from] ConfigError),
     /// A learned attack built without its trained network; `given` says
@@ -258,7 +258,7 @@ pub struct Perturbation {
 
 impl Perturbation {
     /// A perturbation without AGMR extras.
-    pub fn plain(obs: Vec<f32>) -> Self {
+    pub(crate) fn plain(obs: Vec<f32>) -> Self {
         Perturbation { obs, beta: None, mask: None }
     }
 }
@@ -356,7 +356,7 @@ pub enum EpsUnits {
 
 impl EpsUnits {
     /// Whether this is the default, normalised units.
-    pub fn is_normalised(&self) -> bool {
+    pub(crate) fn is_normalised(&self) -> bool {
         *self == EpsUnits::Normalised
     }
 
@@ -453,7 +453,7 @@ impl AttackConfig {
     }
 
     /// Checks every field's range; the error names the field.
-    pub fn validate(&self) -> Result<(), ConfigError> {
+    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
         let fin = |x: f32| x.is_finite();
         ensure!(fin(self.eps) && self.eps > 0.0, ConfigError, "attack.eps must be finite and > 0, got {}", self.eps);
         ensure!(self.steps >= 1, ConfigError, "attack.steps must be >= 1");
@@ -514,7 +514,7 @@ impl AttackConfig {
     }
 
     /// AGMR's reference action: a sample when `agmr_sample_action` or `reference` asks for one.
-    pub fn agmr_reference(&self) -> Reference {
+    pub(crate) fn agmr_reference(&self) -> Reference {
         if self.agmr_sample_action {
             Reference::Sample
         } else {
@@ -523,7 +523,7 @@ impl AttackConfig {
     }
 
     /// The AGMR parameters of this config.
-    pub fn agmr_params(&self) -> AgmrParams {
+    pub(crate) fn agmr_params(&self) -> AgmrParams {
         AgmrParams { eps: self.eps, scale: self.agmr_scale, p: self.agmr_p, beta: self.agmr_beta }
     }
 }
@@ -590,7 +590,7 @@ impl Method {
     /// The robust-RL literature's attacks on continuous control, beyond the paper.
     pub const RL: [Method; 2] = [Method::Mad, Method::Critic];
     /// The robust-RL literature's learned attacks (a trained network each).
-    pub const LEARNED: [Method; 3] = [Method::Sarl, Method::Paad, Method::Sarsa];
+    pub(crate) const LEARNED: [Method; 3] = [Method::Sarl, Method::Paad, Method::Sarsa];
 
     /// Every method: none, the paper's attacks, the variants, the RL attacks.
     pub fn all() -> impl Iterator<Item = Method> {
@@ -651,13 +651,13 @@ impl Method {
     }
 
     /// Whether it needs the victim's critic ([`Victim::value_grad`]).
-    pub fn needs_critic(self) -> bool {
+    pub(crate) fn needs_critic(self) -> bool {
         self == Method::Critic
     }
 
     /// Whether the attack runs a network trained against the victim (AGMR's
     /// mask, SA-RL's perturbation, PA-AD's director, robust Sarsa's Q).
-    pub fn is_learned(self) -> bool {
+    pub(crate) fn is_learned(self) -> bool {
         matches!(self, Method::Agmr | Method::Sarl | Method::Paad | Method::Sarsa)
     }
 
@@ -787,7 +787,7 @@ impl Learned {
 
 /// sign(x): 1 for x > 0, -1 for x < 0, 0 for 0 and NaN.
 #[inline]
-pub fn sign(x: f32) -> f32 {
+pub(crate) fn sign(x: f32) -> f32 {
     if x > 0.0 {
         1.0
     } else if x < 0.0 {
@@ -825,16 +825,8 @@ pub fn project(s: f32, x: f32, eps: f32) -> f32 {
     y
 }
 
-/// Projects every element of `adv` onto the ball around `s` ([`project`]).
-pub fn project_all(s: &[f32], adv: &mut [f32], eps: f32) {
-    assert_eq!(s.len(), adv.len());
-    for (a, &x) in adv.iter_mut().zip(s) {
-        *a = project(x, *a, eps);
-    }
-}
-
 /// `adv <- project(adv + step * sign(dir))`, element-wise.
-pub fn sign_step(s: &[f32], adv: &mut [f32], dir: &[f32], step: f32, eps: f32) {
+pub(crate) fn sign_step(s: &[f32], adv: &mut [f32], dir: &[f32], step: f32, eps: f32) {
     assert_eq!(s.len(), adv.len());
     assert_eq!(dir.len(), adv.len());
     for i in 0..adv.len() {
@@ -845,7 +837,7 @@ pub fn sign_step(s: &[f32], adv: &mut [f32], dir: &[f32], step: f32, eps: f32) {
 /// A uniform f32 in [0, 1): the top 24 bits of one `next_u32`, times 2^-24
 /// (exact; independent of rand's float conversion).
 #[inline]
-pub fn uniform01(rng: &mut ChaCha8Rng) -> f32 {
+pub(crate) fn uniform01(rng: &mut ChaCha8Rng) -> f32 {
     (rng.next_u32() >> 8) as f32 * (1.0 / 16_777_216.0)
 }
 
@@ -867,7 +859,7 @@ pub fn normals(rng: &mut ChaCha8Rng, count: usize) -> Vec<f32> {
 }
 
 /// Checks the batch shape and returns the row count.
-pub fn rows(victim: &dyn Victim, obs: &[f32]) -> usize {
+pub(crate) fn rows(victim: &dyn Victim, obs: &[f32]) -> usize {
     let d = victim.obs_dim();
     assert!(d > 0, "victim obs_dim is 0");
     assert_eq!(obs.len() % d, 0, "obs length {} is not a multiple of obs_dim {d}", obs.len());
@@ -877,7 +869,7 @@ pub fn rows(victim: &dyn Victim, obs: &[f32]) -> usize {
 /// The reference action `a` of an attack's loss for every row of `obs`:
 /// `mu(s)`, or with [`Reference::Sample`] `mu(s) + std * xi`, `xi` being
 /// n * act_dim normals drawn from `rng` (row-major).
-pub fn reference(victim: &dyn Victim, obs: &[f32], how: Reference, rng: &mut ChaCha8Rng) -> Vec<f32> {
+pub(crate) fn reference(victim: &dyn Victim, obs: &[f32], how: Reference, rng: &mut ChaCha8Rng) -> Vec<f32> {
     let mut a = victim.mean(obs);
     if how == Reference::Sample {
         let std = victim.std();
@@ -892,14 +884,14 @@ pub fn reference(victim: &dyn Victim, obs: &[f32], how: Reference, rng: &mut Cha
 }
 
 /// The gradient of the squared distance `sum_j (mu_j(x) - target_j)^2` at `x`.
-pub fn sqdist_grad_unit(victim: &dyn Victim, x: &[f32], target: &[f32]) -> Vec<f32> {
+pub(crate) fn sqdist_grad_unit(victim: &dyn Victim, x: &[f32], target: &[f32]) -> Vec<f32> {
     let w = vec![1.0f32; victim.act_dim()];
     victim.sqdist_grad(x, target, &w).1
 }
 
 /// `s + std * N(0, I)` projected onto the ball (row-major draws); with
 /// `std = 0` it is `s` and draws nothing.
-pub fn gaussian_start(rng: &mut ChaCha8Rng, s: &[f32], std: f32, eps: f32) -> Vec<f32> {
+pub(crate) fn gaussian_start(rng: &mut ChaCha8Rng, s: &[f32], std: f32, eps: f32) -> Vec<f32> {
     if std == 0.0 {
         return s.to_vec();
     }
@@ -907,7 +899,7 @@ pub fn gaussian_start(rng: &mut ChaCha8Rng, s: &[f32], std: f32, eps: f32) -> Ve
 }
 
 /// `s + U(-eps, eps)` projected (row-major draws): PGD's random start.
-pub fn uniform_start(rng: &mut ChaCha8Rng, s: &[f32], eps: f32) -> Vec<f32> {
+pub(crate) fn uniform_start(rng: &mut ChaCha8Rng, s: &[f32], eps: f32) -> Vec<f32> {
     s.iter().map(|&x| project(x, x + uniform_sym(rng, eps), eps)).collect()
 }
 

@@ -28,7 +28,7 @@ use super::{gaussian_start, normalise_rows_l1mean, rows, sign_step, sqdist_grad_
 use rand_chacha::ChaCha8Rng;
 
 /// Nesterov iterative FGSM.
-pub struct NiFgsm {
+pub(crate) struct NiFgsm {
     cfg: AttackConfig,
     rng: ChaCha8Rng,
 }
@@ -36,7 +36,7 @@ pub struct NiFgsm {
 impl NiFgsm {
     /// The attack with settings `cfg` (unchecked; [`super::build`] validates them),
     /// drawing from its own stream `rng` in the order the module docs give.
-    pub fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
+    pub(crate) fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
         NiFgsm { cfg, rng }
     }
 }

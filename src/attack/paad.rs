@@ -35,14 +35,14 @@ use crate::nn::mlp::Mlp;
 const NORM_FLOOR: f32 = 1e-8;
 
 /// The PA-AD attack around a trained director network.
-pub struct Paad {
+pub(crate) struct Paad {
     cfg: AttackConfig,
     net: Mlp,
 }
 
 impl Paad {
     /// `net` maps a victim-normalised observation to a direction in the victim's action space.
-    pub fn new(cfg: AttackConfig, net: Mlp) -> Result<Self, AttackError> {
+    pub(crate) fn new(cfg: AttackConfig, net: Mlp) -> Result<Self, AttackError> {
         Ok(Paad { cfg, net })
     }
 }

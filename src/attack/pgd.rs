@@ -22,7 +22,7 @@ use super::{rows, sign_step, sqdist_grad_unit, uniform_start, Attack, AttackConf
 use rand_chacha::ChaCha8Rng;
 
 /// Projected gradient descent (ascent on the loss), L-inf.
-pub struct Pgd {
+pub(crate) struct Pgd {
     cfg: AttackConfig,
     rng: ChaCha8Rng,
 }
@@ -30,7 +30,7 @@ pub struct Pgd {
 impl Pgd {
     /// The attack with settings `cfg` (unchecked; [`super::build`] validates them),
     /// drawing from its own stream `rng` in the order the module docs give.
-    pub fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
+    pub(crate) fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
         Pgd { cfg, rng }
     }
 }

@@ -19,7 +19,7 @@ use super::{project, rows, uniform_sym, Attack, AttackConfig, Perturbation, Vict
 use rand_chacha::ChaCha8Rng;
 
 /// Uniform noise in the ball.
-pub struct RandomAttack {
+pub(crate) struct RandomAttack {
     cfg: AttackConfig,
     rng: ChaCha8Rng,
 }
@@ -27,7 +27,7 @@ pub struct RandomAttack {
 impl RandomAttack {
     /// The attack with settings `cfg` (unchecked; [`super::build`] validates them),
     /// drawing from its own stream `rng` in the order the module docs give.
-    pub fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
+    pub(crate) fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
         RandomAttack { cfg, rng }
     }
 }

@@ -27,7 +27,7 @@ use super::{project, rows, sign, sign_step, sqdist_grad_unit, std_normal, Attack
 use rand_chacha::ChaCha8Rng;
 
 /// Random-step iterative FGSM.
-pub struct RFgsm {
+pub(crate) struct RFgsm {
     cfg: AttackConfig,
     rng: ChaCha8Rng,
 }
@@ -35,7 +35,7 @@ pub struct RFgsm {
 impl RFgsm {
     /// The attack with settings `cfg` (unchecked; [`super::build`] validates them),
     /// drawing from its own stream `rng` in the order the module docs give.
-    pub fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
+    pub(crate) fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
         RFgsm { cfg, rng }
     }
 }

@@ -29,14 +29,14 @@ use super::{project, rows, Attack, AttackConfig, AttackError, Method, Perturbati
 use crate::nn::mlp::Mlp;
 
 /// The SA-RL attack around a trained perturbation network.
-pub struct Sarl {
+pub(crate) struct Sarl {
     cfg: AttackConfig,
     net: Mlp,
 }
 
 impl Sarl {
     /// `net` maps a victim-normalised observation to the pre-squash perturbation.
-    pub fn new(cfg: AttackConfig, net: Mlp) -> Result<Self, AttackError> {
+    pub(crate) fn new(cfg: AttackConfig, net: Mlp) -> Result<Self, AttackError> {
         if net.input_dim() != net.output_dim() {
             return Err(AttackError::BadNetwork(format!(
                 "{}: an SA-RL perturbation network maps {} observation values to {}, not to as many",
@@ -51,7 +51,7 @@ impl Sarl {
 
 /// `s + eps * hardtanh(out)`, projected onto the ball: the SA-RL
 /// perturbation of training and evaluation alike.
-pub fn apply(s: &[f32], out: &[f32], eps: f32) -> Vec<f32> {
+pub(crate) fn apply(s: &[f32], out: &[f32], eps: f32) -> Vec<f32> {
     s.iter().zip(out).map(|(&x, &u)| project(x, x + eps * u.clamp(-1.0, 1.0), eps)).collect()
 }
 

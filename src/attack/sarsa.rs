@@ -32,7 +32,7 @@ use crate::nn::mlp::Mlp;
 use rand_chacha::ChaCha8Rng;
 
 /// The robust Sarsa attack around a trained Q network.
-pub struct Sarsa {
+pub(crate) struct Sarsa {
     cfg: AttackConfig,
     q: Mlp,
     rng: ChaCha8Rng,
@@ -40,7 +40,7 @@ pub struct Sarsa {
 
 impl Sarsa {
     /// `q` maps a victim-normalised observation and an action to one value.
-    pub fn new(cfg: AttackConfig, rng: ChaCha8Rng, q: Mlp) -> Self {
+    pub(crate) fn new(cfg: AttackConfig, rng: ChaCha8Rng, q: Mlp) -> Self {
         Sarsa { cfg, q, rng }
     }
 }

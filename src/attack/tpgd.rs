@@ -28,7 +28,7 @@ use super::{gaussian_start, rows, sign_step, Attack, AttackConfig, Perturbation,
 use rand_chacha::ChaCha8Rng;
 
 /// KL-loss PGD.
-pub struct Tpgd {
+pub(crate) struct Tpgd {
     cfg: AttackConfig,
     rng: ChaCha8Rng,
 }
@@ -36,13 +36,13 @@ pub struct Tpgd {
 impl Tpgd {
     /// The attack with settings `cfg` (unchecked; [`super::build`] validates them),
     /// drawing from its own stream `rng` in the order the module docs give.
-    pub fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
+    pub(crate) fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
         Tpgd { cfg, rng }
     }
 }
 
 /// The KL weights `1 / (2 std_j^2)` of a Gaussian policy with std `std`.
-pub fn kl_weights(std: &[f32]) -> Vec<f32> {
+pub(crate) fn kl_weights(std: &[f32]) -> Vec<f32> {
     std.iter().map(|&s| 1.0 / (2.0 * (s * s))).collect()
 }
 

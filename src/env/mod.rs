@@ -106,7 +106,7 @@ pub enum TerrainDraw {
 
 /// Why an episode ended as a fall.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub enum FallCause {
+pub(crate) enum FallCause {
     /// A body other than the shanks and feet touches the ground.
     Contact,
     /// The base origin is less than `base_clearance` above the surface under it.
@@ -144,17 +144,17 @@ pub struct StepInfo {
     /// Forward velocity in the base frame (m/s).
     pub vx: f32,
     /// Joint torques of the last physics step (N m), joint order.
-    pub torques: [f32; 12],
+    pub(crate) torques: [f32; 12],
     /// World z of the base origin (m).
     pub base_height: f32,
     /// World position of the base origin (m).
-    pub base_pos: [f32; 3],
+    pub(crate) base_pos: [f32; 3],
     /// Terrain surface height under the base (m); None off the terrain.
-    pub ground: Option<f32>,
+    pub(crate) ground: Option<f32>,
     /// Foot contacts, leg order.
-    pub feet_contact: [bool; 4],
+    pub(crate) feet_contact: [bool; 4],
     /// Why the episode ended as a fall; None when it did not.
-    pub fall: Option<FallCause>,
+    pub(crate) fall: Option<FallCause>,
     /// The episode reached its step limit.
     pub truncated: bool,
 }
@@ -248,19 +248,6 @@ impl EnvBuilder {
         Self { asset: Arc::new(asset), terrain: Arc::new(terrain), params: Arc::new(params), config: EnvConfig::default() }
     }
 
-    /// Replaces the robot asset.
-    pub fn asset(mut self, asset: RobotAsset) -> Self {
-        self.asset = Arc::new(asset);
-        self
-    }
-
-    /// The run's terrain instance and the parameters per-episode instances are drawn with.
-    pub fn terrain(mut self, terrain: Terrain, params: TerrainParams) -> Self {
-        self.terrain = Arc::new(terrain);
-        self.params = Arc::new(params);
-        self
-    }
-
     /// Replaces the env settings.
     pub fn config(mut self, config: EnvConfig) -> Self {
         self.config = config;
@@ -302,11 +289,6 @@ pub struct Env {
 }
 
 impl Env {
-    /// The env's settings.
-    pub fn config(&self) -> &EnvConfig {
-        &self.cfg
-    }
-
     /// Starts a new episode: the standing pose with a small perturbation drawn
     /// from `seed` (joint angles U(-a, a), base velocity U(-b, b) per axis),
     /// on the terrain instance of key `root(seed)` when terrains are drawn per episode.
@@ -355,7 +337,7 @@ impl Env {
     }
 
     /// The 34-d observation (see `OBS_NAMES`).
-    pub fn observe(&self) -> [f32; OBS_DIM] {
+    pub(crate) fn observe(&self) -> [f32; OBS_DIM] {
         let robot = self.robot();
         let bodies = &self.world.bodies;
         let base = &bodies[robot.base];

@@ -73,13 +73,8 @@ pub struct VecEnv {
 
 impl VecEnv {
     /// Number of envs.
-    pub fn len(&self) -> usize {
+    pub(crate) fn len(&self) -> usize {
         self.envs.len()
-    }
-
-    /// Whether the vector has no envs (never true for a built one).
-    pub fn is_empty(&self) -> bool {
-        self.envs.is_empty()
     }
 
     /// The envs themselves, e.g. to change one's PD gains.
@@ -87,20 +82,15 @@ impl VecEnv {
         &mut self.envs
     }
 
-    /// Runs `f` on the pool (so that other work can share its threads).
-    pub fn install<R: Send>(&self, f: impl FnOnce() -> R + Send) -> R {
-        self.pool.install(f)
-    }
-
     /// Episodes started so far, per env: with the seed tree, the whole random
     /// state of the vector (what a checkpoint must keep).
-    pub fn episodes(&self) -> &[u64] {
+    pub(crate) fn episodes(&self) -> &[u64] {
         &self.episodes
     }
 
     /// Restores episode counters saved by [`VecEnv::episodes`]; the envs must
     /// then be reset (`reset_all`) before stepping, as at an iteration start.
-    pub fn set_episodes(&mut self, episodes: &[u64]) -> Result<(), EnvError> {
+    pub(crate) fn set_episodes(&mut self, episodes: &[u64]) -> Result<(), EnvError> {
         if episodes.len() != self.len() {
             return Err(EnvError::State { got: episodes.len(), envs: self.len() });
         }
@@ -109,7 +99,7 @@ impl VecEnv {
     }
 
     /// The seed of env `i`'s episode `k`.
-    pub fn episode_seed(&self, i: usize, k: u64) -> u64 {
+    pub(crate) fn episode_seed(&self, i: usize, k: u64) -> u64 {
         seed_of(&self.keys[i], k)
     }
 

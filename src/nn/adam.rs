@@ -14,28 +14,28 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct AdamState {
     /// Steps taken.
-    pub t: u64,
+    pub(crate) t: u64,
     /// beta1^t as a running f64 product.
-    pub beta1_pow: f64,
+    pub(crate) beta1_pow: f64,
     /// beta2^t as a running f64 product.
-    pub beta2_pow: f64,
+    pub(crate) beta2_pow: f64,
     /// First moments, one vector per parameter, in parameter order.
     pub m: Vec<Vec<f32>>,
     /// Second moments, likewise.
-    pub v: Vec<Vec<f32>>,
+    pub(crate) v: Vec<Vec<f32>>,
 }
 
 /// The Adam optimiser over a fixed, ordered list of parameters.
 #[derive(Clone, Debug)]
 pub struct Adam {
     /// Learning rate (f64, as PyTorch keeps it; only used in exact IEEE ops).
-    pub lr: f64,
+    pub(crate) lr: f64,
     /// Decay rate of the first moments (PyTorch default 0.9).
-    pub beta1: f32,
+    pub(crate) beta1: f32,
     /// Decay rate of the second moments (PyTorch default 0.999).
-    pub beta2: f32,
+    pub(crate) beta2: f32,
     /// Added to the bias-corrected sqrt(v) in the denominator (PyTorch default 1e-8).
-    pub eps: f32,
+    pub(crate) eps: f32,
     /// Step count, bias-correction products and moments (checkpointed).
     pub state: AdamState,
 }

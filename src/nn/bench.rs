@@ -10,26 +10,26 @@ use std::time::Instant;
 
 /// One measured product.
 #[derive(Clone, Debug)]
-pub struct BenchRow {
+pub(crate) struct BenchRow {
     /// e.g. "fwd 4096x34x128" (m x k x n).
-    pub case: String,
+    pub(crate) case: String,
     /// Our fixed-order kernel's speed (GFLOP/s).
-    pub ours_gflops: f64,
+    pub(crate) ours_gflops: f64,
     /// dfdx's `gemm` speed on the same product (GFLOP/s).
-    pub gemm_gflops: f64,
+    pub(crate) gemm_gflops: f64,
 }
 
 /// The whole benchmark.
 #[derive(Clone, Debug)]
 pub struct BenchReport {
     /// Three rows per layer shape of the victim: forward, dx and dW.
-    pub rows: Vec<BenchRow>,
+    pub(crate) rows: Vec<BenchRow>,
     /// Total flops / total time, ours.
-    pub ours_gflops: f64,
+    pub(crate) ours_gflops: f64,
     /// Total flops / total time, dfdx gemm.
-    pub gemm_gflops: f64,
+    pub(crate) gemm_gflops: f64,
     /// The instruction set our kernel ran with.
-    pub isa: String,
+    pub(crate) isa: String,
 }
 
 impl std::fmt::Display for BenchReport {
@@ -67,7 +67,7 @@ fn time_it(min_s: f64, mut f: impl FnMut()) -> f64 {
 
 /// Runs the benchmark on one thread; `min_s` seconds per measurement
 /// (0.2 is plenty). Wall-clock numbers: for logs only, never hashed.
-/// The dW product runs through [`super::ops::weight_grad`] (with its
+/// The dW product runs through `super::ops::weight_grad` (with its
 /// orientation choice and transpose, as training does it).
 pub fn bench_matmul(batch: usize, min_s: f64) -> BenchReport {
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("rayon pool");

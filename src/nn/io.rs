@@ -173,19 +173,19 @@ type Result<T> = std::result::Result<T, FileError>;
 
 impl FileError {
     /// The [`FileError::Io`] of `op` on `path`, for `map_err`.
-    pub fn io(op: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> FileError {
+    pub(crate) fn io(op: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> FileError {
         let path = path.to_path_buf();
         move |source| FileError::Io { op, path, source }
     }
 
     /// The [`FileError::Transfer`] of `op` from `from` to `to`, for `map_err`.
-    pub fn transfer(op: &'static str, from: &Path, to: &Path) -> impl FnOnce(std::io::Error) -> FileError {
+    pub(crate) fn transfer(op: &'static str, from: &Path, to: &Path) -> impl FnOnce(std::io::Error) -> FileError {
         let (from, to) = (from.to_path_buf(), to.to_path_buf());
         move |source| FileError::Transfer { op, from, to, source }
     }
 
     /// The [`FileError::Parse`] of `path`, for `map_err`.
-    pub fn parse(path: &Path) -> impl FnOnce(ron::error::SpannedError) -> FileError {
+    pub(crate) fn parse(path: &Path) -> impl FnOnce(ron::error::SpannedError) -> FileError {
         let path = path.to_path_buf();
         move |source| FileError::Parse { path, source: Box::new(source) }
     }
@@ -206,9 +206,9 @@ pub enum Data {
 #[derive(Clone, Debug, PartialEq)]
 pub struct Named {
     /// The tensor's name in the file (PyTorch's, e.g. `actor.0.weight`).
-    pub name: String,
+    pub(crate) name: String,
     /// Its shape, row-major (e.g. [out, in] for a weight).
-    pub shape: Vec<usize>,
+    pub(crate) shape: Vec<usize>,
     /// Its values, flat in row-major order.
     pub data: Data,
 }
@@ -219,15 +219,15 @@ impl Named {
         Named { name: name.into(), shape, data: Data::F32(v) }
     }
     /// An f64 tensor (values row-major).
-    pub fn f64(name: impl Into<String>, shape: Vec<usize>, v: Vec<f64>) -> Self {
+    pub(crate) fn f64(name: impl Into<String>, shape: Vec<usize>, v: Vec<f64>) -> Self {
         Named { name: name.into(), shape, data: Data::F64(v) }
     }
     /// A u32 tensor (values row-major).
-    pub fn u32(name: impl Into<String>, shape: Vec<usize>, v: Vec<u32>) -> Self {
+    pub(crate) fn u32(name: impl Into<String>, shape: Vec<usize>, v: Vec<u32>) -> Self {
         Named { name: name.into(), shape, data: Data::U32(v) }
     }
     /// The f32 tensor of a network parameter, under its name and shape.
-    pub fn from_param(p: &Param) -> Self {
+    pub(crate) fn from_param(p: &Param) -> Self {
         Named::f32(p.name.clone(), p.shape.clone(), p.values())
     }
 }
@@ -236,7 +236,7 @@ impl Named {
 #[derive(Clone, Debug, Default)]
 pub struct Loaded {
     /// The file it was read from (named in errors).
-    pub path: PathBuf,
+    pub(crate) path: PathBuf,
     /// Every tensor of the file, by name.
     pub tensors: BTreeMap<String, Named>,
     /// The `agmr` entry of the header's `__metadata__`, if any.
@@ -285,7 +285,7 @@ pub fn sha_path(path: &Path) -> PathBuf {
 }
 
 /// Writes `bytes` to `path` atomically (temp file in the same folder, fsync, rename).
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     use std::io::Write;
     // Per process, so that two writers never share a temporary file.
     let mut tmp = path.as_os_str().to_owned();
@@ -305,7 +305,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 }
 
 /// The bytes of a safetensors file holding `tensors` (and `meta`).
-pub fn to_bytes(tensors: &[Named], meta: Option<&str>) -> Result<Vec<u8>> {
+pub(crate) fn to_bytes(tensors: &[Named], meta: Option<&str>) -> Result<Vec<u8>> {
     let mut raw: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::with_capacity(tensors.len());
     for t in tensors {
         let n: usize = t.shape.iter().product();
@@ -328,13 +328,13 @@ pub fn to_bytes(tensors: &[Named], meta: Option<&str>) -> Result<Vec<u8>> {
 }
 
 /// Saves `tensors` to `path` with its `.sha256` sidecar; returns the hex hash.
-pub fn save(path: &Path, tensors: &[Named], meta: Option<&str>) -> Result<String> {
+pub(crate) fn save(path: &Path, tensors: &[Named], meta: Option<&str>) -> Result<String> {
     let bytes = to_bytes(tensors, meta).map_err(|e| FileError::Saving { path: path.to_path_buf(), source: Box::new(e) })?;
     save_bytes(path, &bytes)
 }
 
 /// Writes a serialised file to `path` with its `.sha256` sidecar; returns the hex hash.
-pub fn save_bytes(path: &Path, bytes: &[u8]) -> Result<String> {
+pub(crate) fn save_bytes(path: &Path, bytes: &[u8]) -> Result<String> {
     let hex = crate::hash::sha256_bytes(bytes);
     write_atomic(path, bytes)?;
     let fname = path.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
@@ -364,7 +364,7 @@ pub fn load(path: &Path) -> Result<Loaded> {
 }
 
 /// Parses safetensors bytes (`path` only names them in errors).
-pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<Loaded> {
+pub(crate) fn from_bytes(path: &Path, bytes: &[u8]) -> Result<Loaded> {
     let st =
         SafeTensors::deserialize(bytes).map_err(|e| FileError::NotSafetensors { path: path.to_path_buf(), detail: format!("{e:?}") })?;
     let (_, md) =

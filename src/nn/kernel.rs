@@ -64,7 +64,7 @@ pub fn matmul(m: usize, kk: usize, n: usize, lhs: Lhs, b: &[f32], init: Init, ou
 
 /// The same product on the calling thread only (for benchmarks and callers
 /// that already run inside a parallel loop).
-pub fn matmul_serial(m: usize, kk: usize, n: usize, lhs: Lhs, b: &[f32], init: Init, out: &mut [f32]) {
+pub(crate) fn matmul_serial(m: usize, kk: usize, n: usize, lhs: Lhs, b: &[f32], init: Init, out: &mut [f32]) {
     assert_eq!(out.len(), m * n);
     assert!(b.len() >= kk * n);
     if m == 0 || n == 0 {
@@ -86,7 +86,7 @@ pub enum Isa {
 }
 
 /// The widest kernel this CPU runs.
-pub fn detected_isa() -> Isa {
+pub(crate) fn detected_isa() -> Isa {
     #[cfg(target_arch = "x86_64")]
     {
         if std::is_x86_feature_detected!("avx512f") {
@@ -291,7 +291,7 @@ fn cols_at<const C: usize>(m: usize, kk: usize, n: usize, lhs: Lhs, t: Tile, ini
 
 /// Column sums in row order: `out[j] += sum_i x[i, j]` for i = 0, 1, ...
 /// (the bias gradient). Sequential: the order is the definition.
-pub fn col_sums_into(m: usize, n: usize, x: &[f32], out: &mut [f32]) {
+pub(crate) fn col_sums_into(m: usize, n: usize, x: &[f32], out: &mut [f32]) {
     assert_eq!(x.len(), m * n);
     assert_eq!(out.len(), n);
     let mut acc = vec![0.0f32; n];

@@ -53,7 +53,7 @@ pub struct Param {
     /// PyTorch name, e.g. `actor.0.weight` (also the safetensors name).
     pub name: String,
     /// PyTorch shape, e.g. [out, in] for a weight.
-    pub shape: Vec<usize>,
+    pub(crate) shape: Vec<usize>,
     /// The values, flat in row-major order (gradients are keyed by its id).
     pub t: Vec1,
 }
@@ -90,13 +90,13 @@ impl Param {
 #[derive(Clone, Debug)]
 pub struct Linear {
     /// Input width.
-    pub in_dim: usize,
+    pub(crate) in_dim: usize,
     /// Output width.
-    pub out_dim: usize,
+    pub(crate) out_dim: usize,
     /// Weight W, [out, in] row-major (PyTorch's layout).
     pub w: Param,
     /// Bias b, shape `[out]`.
-    pub b: Param,
+    pub(crate) b: Param,
 }
 
 /// An MLP: linear layers with `hidden_act` between them and `out_act` after
@@ -104,13 +104,13 @@ pub struct Linear {
 #[derive(Clone, Debug)]
 pub struct Mlp {
     /// The parameter-name prefix (`actor`, `critic`, `mask`, ...).
-    pub name: String,
+    pub(crate) name: String,
     /// The linear layers, input side first.
     pub layers: Vec<Linear>,
     /// Activation after every layer but the last.
-    pub hidden_act: Act,
+    pub(crate) hidden_act: Act,
     /// Activation after the last layer.
-    pub out_act: Act,
+    pub(crate) out_act: Act,
 }
 
 /// Builder for [`Mlp`]; defaults are raisimGymTorch's (LeakyReLU 0.01,
@@ -123,9 +123,7 @@ pub struct MlpBuilder {
     output: usize,
     hidden_act: Act,
     out_act: Act,
-    hidden_gain: f64,
     out_gain: f64,
-    zero_bias: bool,
 }
 
 impl MlpBuilder {
@@ -138,9 +136,7 @@ impl MlpBuilder {
             output,
             hidden_act: Act::LeakyRelu(0.01),
             out_act: Act::Identity,
-            hidden_gain: std::f64::consts::SQRT_2,
             out_gain: std::f64::consts::SQRT_2,
-            zero_bias: false,
         }
     }
     /// Hidden layer widths, input side first.
@@ -158,19 +154,9 @@ impl MlpBuilder {
         self.out_act = a;
         self
     }
-    /// Orthogonal gain of every layer but the last (default sqrt(2)).
-    pub fn hidden_gain(mut self, g: f64) -> Self {
-        self.hidden_gain = g;
-        self
-    }
     /// Orthogonal gain of the last layer (default sqrt(2)).
     pub fn out_gain(mut self, g: f64) -> Self {
         self.out_gain = g;
-        self
-    }
-    /// Zero biases instead of PyTorch's default uniform ones (CleanRL style).
-    pub fn zero_bias(mut self, z: bool) -> Self {
-        self.zero_bias = z;
         self
     }
     /// Draws the weights from `rng` (layer by layer: weight then bias).
@@ -182,19 +168,11 @@ impl MlpBuilder {
         let mut layers = Vec::with_capacity(nl);
         for l in 0..nl {
             let (i, o) = (dims[l], dims[l + 1]);
-            let gain = if l + 1 == nl { self.out_gain } else { self.hidden_gain };
+            // Hidden layers take the orthogonal gain sqrt(2), the usual one for ReLU-like layers.
+            let gain = if l + 1 == nl { self.out_gain } else { std::f64::consts::SQRT_2 };
             let w = orthogonal(o, i, gain, rng);
             let bound = 1.0 / (i as f64).sqrt();
-            let b: Vec<f32> = (0..o)
-                .map(|_| {
-                    let u: f64 = rng.gen::<f64>();
-                    if self.zero_bias {
-                        0.0
-                    } else {
-                        ((2.0 * u - 1.0) * bound) as f32
-                    }
-                })
-                .collect();
+            let b: Vec<f32> = (0..o).map(|_| ((2.0 * rng.gen::<f64>() - 1.0) * bound) as f32).collect();
             layers.push(Linear {
                 in_dim: i,
                 out_dim: o,
@@ -246,7 +224,7 @@ pub fn orthogonal(rows: usize, cols: usize, gain: f64, rng: &mut ChaCha8Rng) -> 
 
 impl Mlp {
     /// Input width (of the first layer).
-    pub fn input_dim(&self) -> usize {
+    pub(crate) fn input_dim(&self) -> usize {
         self.layers[0].in_dim
     }
     /// Output width (of the last layer).
@@ -291,7 +269,7 @@ impl Mlp {
         self.layers.iter().flat_map(|l| [&l.w, &l.b]).collect()
     }
     /// The parameters, mutable, in the order of [`Mlp::params`].
-    pub fn params_mut(&mut self) -> Vec<&mut Param> {
+    pub(crate) fn params_mut(&mut self) -> Vec<&mut Param> {
         self.layers.iter_mut().flat_map(|l| [&mut l.w, &mut l.b]).collect()
     }
 }
@@ -309,7 +287,7 @@ pub struct GaussianPolicy {
 }
 
 /// 0.5 * ln(2 pi), as f32 (the constant raisim's sampler uses).
-pub const HALF_LN_2PI: f32 = 0.918_938_5;
+pub(crate) const HALF_LN_2PI: f32 = 0.918_938_5;
 
 impl GaussianPolicy {
     /// The policy with mean network `mean` and every std at `init_std`.
@@ -318,7 +296,7 @@ impl GaussianPolicy {
         GaussianPolicy { mean, std: Param::new("std", vec![d], vec![init_std; d]) }
     }
     /// Action dimensions (the mean network's output width).
-    pub fn act_dim(&self) -> usize {
+    pub(crate) fn act_dim(&self) -> usize {
         self.mean.output_dim()
     }
     /// `std = max(std, floor)` element-wise.
@@ -341,15 +319,6 @@ impl GaussianPolicy {
         let z = (mu - actions.clone()) / std_b;
         let per = z.square() * (-0.5f32) - ln_std_b - HALF_LN_2PI;
         per.sum::<(usize,), dfdx::shapes::Axis<1>>()
-    }
-
-    /// Entropy of the distribution (no tape): `sum_j 0.5 + 0.5 ln(2 pi) + ln std`.
-    pub fn entropy(&self) -> f32 {
-        let mut e = 0.0f32;
-        for s in self.std.values() {
-            e = e + (0.5 + HALF_LN_2PI + libm::logf(s));
-        }
-        e
     }
 
     /// All parameters: the mean network's, then `std`.

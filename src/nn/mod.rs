@@ -20,10 +20,10 @@ pub mod kernel;
 pub mod mlp;
 pub mod ops;
 
-pub use dfdx::prelude::{Cpu, Gradients, NoneTape, OwnedTape, Tape, Tensor};
+pub(crate) use dfdx::prelude::{Cpu, NoneTape, OwnedTape, Tensor};
 
 /// The dfdx device (CPU).
-pub type Dev = Cpu;
+pub(crate) type Dev = Cpu;
 /// A 1-D f32 tensor of run-time length (every parameter is stored flat).
 pub type Vec1<T = NoneTape> = Tensor<(usize,), f32, Dev, T>;
 /// A 2-D f32 tensor [rows, cols] of run-time size (batches).

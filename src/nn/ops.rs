@@ -15,7 +15,7 @@ use dfdx::prelude::*;
 /// The values of a contiguous tensor (a physical copy; dfdx's `as_vec`
 /// walks an index per element and cost 15% of a PPO update). Debug builds
 /// check it against `as_vec`, which catches a broadcast or permuted input.
-pub fn data<S: Shape, T>(t: &Tensor<S, f32, Dev, T>) -> Vec<f32> {
+pub(crate) fn data<S: Shape, T>(t: &Tensor<S, f32, Dev, T>) -> Vec<f32> {
     let mut v = vec![0.0f32; t.shape().num_elements()];
     t.copy_into(&mut v);
     debug_assert!(v == t.as_vec() || v.iter().any(|x| x.is_nan()), "ops: input tensor is not contiguous");
@@ -83,7 +83,7 @@ pub fn linear<T: Tape<f32, Dev>>(x: Mat<T>, w: &Vec1, b: &Vec1, out_dim: usize, 
 /// is taken in whichever orientation has the wider rows (the transposed one,
 /// `dW^T = x^T gy`, when out > in) and transposed after; `gy*x` and `x*gy`
 /// are the same IEEE product, so both orientations give the same bits.
-pub fn weight_grad(bsz: usize, in_dim: usize, out_dim: usize, x: &[f32], gy: &[f32]) -> Vec<f32> {
+pub(crate) fn weight_grad(bsz: usize, in_dim: usize, out_dim: usize, x: &[f32], gy: &[f32]) -> Vec<f32> {
     let mut dw = vec![0.0f32; out_dim * in_dim];
     if out_dim > in_dim {
         kernel::matmul(in_dim, bsz, out_dim, Lhs { data: x, rs: 1, cs: in_dim }, gy, Init::Zero, &mut dw);
@@ -145,14 +145,14 @@ pub fn sigmoid<S: Shape, T: Tape<f32, Dev>>(x: Tensor<S, f32, Dev, T>) -> Tensor
 }
 
 /// The scalar sigmoid used everywhere (libm, no std).
-pub fn sigmoid_f32(x: f32) -> f32 {
+pub(crate) fn sigmoid_f32(x: f32) -> f32 {
     1.0 / (1.0 + libm::expf(-x))
 }
 
 /// LeakyReLU as PyTorch: `x > 0 ? x : slope * x`, gradient `x > 0 ? 1 : slope`.
 /// Our own because dfdx's prelu (built from compare + choose) cost a third of
 /// a PPO update.
-pub fn leaky_relu<S: Shape, T: Tape<f32, Dev>>(x: Tensor<S, f32, Dev, T>, slope: f32) -> Tensor<S, f32, Dev, T> {
+pub(crate) fn leaky_relu<S: Shape, T: Tape<f32, Dev>>(x: Tensor<S, f32, Dev, T>, slope: f32) -> Tensor<S, f32, Dev, T> {
     unary(x, move |v| if v > 0.0 { v } else { slope * v }, move |v, _| if v > 0.0 { 1.0 } else { slope })
 }
 

@@ -53,7 +53,7 @@ fn settle(claim: &str, checks: &[Check], all_true: &str) -> Option<Claim> {
 /// from two means alone: a comparison is true when its interval lies
 /// entirely on the claimed side of 0, false when entirely on the other,
 /// inconclusive when it contains 0.
-pub fn decide(plan: &Plan, evals: &[EvalOutput]) -> Result<Vec<Claim>, StatsError> {
+pub(crate) fn decide(plan: &Plan, evals: &[EvalOutput]) -> Result<Vec<Claim>, StatsError> {
     let paper = paper();
     let boot = bootstrap(plan);
     let get = |t: TerrainKind, v: VictimKind, a: Method, eps: Option<f32>| find(evals, t, v, a, eps);

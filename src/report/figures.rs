@@ -9,29 +9,29 @@ use plotters::prelude::*;
 use std::path::Path;
 
 /// A figure: panels on a grid of `cols` columns.
-pub struct Figure {
+pub(crate) struct Figure {
     /// Title drawn above every panel.
-    pub title: String,
+    pub(crate) title: String,
     /// Panels per row (0 counts as 1); rows follow from the panel count.
-    pub cols: usize,
+    pub(crate) cols: usize,
     /// The panels, row by row; each gets a 640 x 400 cell.
-    pub panels: Vec<Panel>,
+    pub(crate) panels: Vec<Panel>,
 }
 
 /// One panel of a [`Figure`]: a line plot, grouped bars or a heatmap.
-pub struct Panel {
+pub(crate) struct Panel {
     /// Caption above the panel.
-    pub title: String,
+    pub(crate) title: String,
     /// Label of the x axis (unused by bars, whose axis shows their labels).
-    pub x_label: String,
+    pub(crate) x_label: String,
     /// Label of the y axis (unused by heatmaps, whose axis shows their row labels).
-    pub y_label: String,
+    pub(crate) y_label: String,
     /// What the panel draws.
-    pub kind: PanelKind,
+    pub(crate) kind: PanelKind,
 }
 
 /// What a [`Panel`] draws.
-pub enum PanelKind {
+pub(crate) enum PanelKind {
     /// Line series.
     Lines(Vec<Series>),
     /// Grouped bars: one value per label per group.
@@ -57,31 +57,31 @@ pub enum PanelKind {
 }
 
 /// One line of a [`PanelKind::Lines`] panel.
-pub struct Series {
+pub(crate) struct Series {
     /// Legend entry.
-    pub label: String,
+    pub(crate) label: String,
     /// The (x, y) points, joined in order; non-finite points are skipped.
-    pub points: Vec<(f64, f64)>,
+    pub(crate) points: Vec<(f64, f64)>,
     /// An error bar (lo, hi) per point, or none.
-    pub errors: Vec<(f64, f64)>,
+    pub(crate) errors: Vec<(f64, f64)>,
 }
 
 impl Series {
     /// A series without error bars.
-    pub fn line(label: impl Into<String>, points: Vec<(f64, f64)>) -> Self {
+    pub(crate) fn line(label: impl Into<String>, points: Vec<(f64, f64)>) -> Self {
         Series { label: label.into(), points, errors: Vec::new() }
     }
 }
 
 /// One group of bars: a value per label, with an error bar (lo, hi) per
 /// value or none.
-pub struct Group {
+pub(crate) struct Group {
     /// Legend entry.
-    pub name: String,
+    pub(crate) name: String,
     /// One bar height per label of the panel.
-    pub values: Vec<f64>,
+    pub(crate) values: Vec<f64>,
     /// Error bar (lo, hi) per value, or empty for none.
-    pub errors: Vec<(f64, f64)>,
+    pub(crate) errors: Vec<(f64, f64)>,
 }
 
 const FONT: &str = "sans-serif";
@@ -107,7 +107,7 @@ fn failed<E: std::fmt::Debug>(what: &'static str, path: &Path) -> impl FnOnce(E)
 }
 
 /// Draws `fig` as an SVG file at `path`.
-pub fn write_svg(fig: &Figure, path: &Path) -> Result<(), ReportError> {
+pub(crate) fn write_svg(fig: &Figure, path: &Path) -> Result<(), ReportError> {
     register_font();
     let root = SVGBackend::new(path, size(fig)).into_drawing_area();
     draw(fig, &root).map_err(failed("drawing", path))?;
@@ -115,7 +115,7 @@ pub fn write_svg(fig: &Figure, path: &Path) -> Result<(), ReportError> {
 }
 
 /// Draws `fig` as a PNG file at `path` (text in the embedded DejaVu Sans).
-pub fn write_png(fig: &Figure, path: &Path) -> Result<(), ReportError> {
+pub(crate) fn write_png(fig: &Figure, path: &Path) -> Result<(), ReportError> {
     register_font();
     let root = BitMapBackend::new(path, size(fig)).into_drawing_area();
     draw(fig, &root).map_err(failed("drawing", path))?;

@@ -3,8 +3,8 @@
 //! its numbers. The paper's numbers are embedded from
 //! `assets/paper-results.ron` (a copy of the transcription in shared/).
 
-pub mod claims;
-pub mod figures;
+pub(crate) mod claims;
+pub(crate) mod figures;
 
 use crate::artifacts::{eval_key, eval_name, read_summary, Curve, EvalOutput, StageInput, CURVE};
 use crate::attack::{EpsUnits, Method};
@@ -23,27 +23,27 @@ use std::path::Path;
 /// The paper's results (Table 2 and its claims).
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct PaperResults {
+pub(crate) struct PaperResults {
     /// Table 2's cells by terrain name, then attack name (`"flat"`, `"agmr"`).
-    pub table2: BTreeMap<String, BTreeMap<String, PaperCell>>,
+    pub(crate) table2: BTreeMap<String, BTreeMap<String, PaperCell>>,
     /// The paper's claims in its words, in the order `claims::decide` tests them.
-    pub claims: Vec<String>,
+    pub(crate) claims: Vec<String>,
 }
 
 /// One cell of the paper's Table 2 (10 episodes, eps 0.125).
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct PaperCell {
+pub(crate) struct PaperCell {
     /// Reward per step: (mean, std) over episodes.
-    pub r: (f64, f64),
+    pub(crate) r: (f64, f64),
     /// Forward velocity (m/s): (mean, std) over episodes.
-    pub v: (f64, f64),
+    pub(crate) v: (f64, f64),
     /// Episodes (of 10) that ended in a fall.
-    pub f: u32,
+    pub(crate) f: u32,
 }
 
 /// The embedded transcription of the paper's numbers.
-pub fn paper() -> PaperResults {
+pub(crate) fn paper() -> PaperResults {
     ron::from_str(include_str!("../../assets/paper-results.ron")).expect("assets/paper-results.ron parses")
 }
 
@@ -162,7 +162,7 @@ fn ci_note(plan: &Plan) -> String {
 
 /// Renders `kind` from its input stages `inputs` (graph order) into `dir`;
 /// returns the files written. It reads only the inputs' stored files.
-pub fn render(kind: RenderKind, plan: &Plan, inputs: &[StageInput], dir: &Path) -> Result<Vec<String>> {
+pub(crate) fn render(kind: RenderKind, plan: &Plan, inputs: &[StageInput], dir: &Path) -> Result<Vec<String>> {
     let evals: Vec<EvalOutput> =
         inputs.iter().filter(|i| i.kind == StageKind::Evaluate).map(|i| read_summary(&i.dir)).collect::<Result<_, _>>()?;
     let name = kind.name();

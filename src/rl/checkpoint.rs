@@ -3,7 +3,7 @@
 //! normaliser, the adaptive lr, the word positions of the action and
 //! shuffle streams, the envs' own state, and the iteration. One safetensors
 //! file (tensors exact: f32 parameters and moments, f64 statistics) whose
-//! `agmr` metadata is a RON [`Meta`]; scalars are stored as bit patterns.
+//! `agmr` metadata is a RON `Meta`; scalars are stored as bit patterns.
 //!
 //! Layout in a run folder: `ckpt/iter-000012.safetensors` (+ `.sha256`) and
 //! `ckpt/latest`, a one-line file naming the newest complete checkpoint,
@@ -98,7 +98,7 @@ pub enum ResumeError {
 
 impl ResumeError {
     /// [`ResumeError::OtherInput`] unless `found` equals `given`.
-    pub fn same_input(path: &Path, input: &'static str, found: &str, given: &str) -> Result<(), ResumeError> {
+    pub(crate) fn same_input(path: &Path, input: &'static str, found: &str, given: &str) -> Result<(), ResumeError> {
         if found == given {
             return Ok(());
         }
@@ -106,7 +106,7 @@ impl ResumeError {
     }
 
     /// [`ResumeError::OtherSettings`] unless the settings are equal.
-    pub fn same_settings<T: PartialEq>(path: &Path, learner: &'static str, found: &T, given: &T) -> Result<(), ResumeError> {
+    pub(crate) fn same_settings<T: PartialEq>(path: &Path, learner: &'static str, found: &T, given: &T) -> Result<(), ResumeError> {
         if found == given {
             return Ok(());
         }
@@ -114,7 +114,7 @@ impl ResumeError {
     }
 
     /// [`ResumeError::Format`] unless `found` is `reads`.
-    pub fn same_format(path: &Path, found: u32, reads: u32) -> Result<(), ResumeError> {
+    pub(crate) fn same_format(path: &Path, found: u32, reads: u32) -> Result<(), ResumeError> {
         if found == reads {
             return Ok(());
         }
@@ -123,7 +123,7 @@ impl ResumeError {
 }
 
 /// The RON metadata `T` of the checkpoint `path` of `learner`.
-pub fn read_meta<T: serde::de::DeserializeOwned>(path: &Path, meta: Option<&str>, learner: &'static str) -> Result<T, ResumeError> {
+pub(crate) fn read_meta<T: serde::de::DeserializeOwned>(path: &Path, meta: Option<&str>, learner: &'static str) -> Result<T, ResumeError> {
     let text = meta.ok_or_else(|| ResumeError::NoMetadata { path: path.to_path_buf() })?;
     ron::from_str(text).map_err(|e| ResumeError::OtherKind { path: path.to_path_buf(), learner, why: e.to_string() })
 }
@@ -131,29 +131,33 @@ pub fn read_meta<T: serde::de::DeserializeOwned>(path: &Path, meta: Option<&str>
 /// The stage's own state `T` (RON, [`Meta::extra`]) of the victim-training
 /// checkpoint `path`, which `learner` resumes from: a plain victim
 /// checkpoint has none.
-pub fn read_stage_state<T: serde::de::DeserializeOwned>(path: &Path, extra: Option<&str>, learner: &'static str) -> Result<T, ResumeError> {
+pub(crate) fn read_stage_state<T: serde::de::DeserializeOwned>(
+    path: &Path,
+    extra: Option<&str>,
+    learner: &'static str,
+) -> Result<T, ResumeError> {
     let why = || "a victim-training checkpoint".to_string();
     read_meta(path, Some(extra.ok_or_else(|| ResumeError::OtherKind { path: path.to_path_buf(), learner, why: why() })?), learner)
 }
 
 /// Position of a ChaCha8 stream: seed, stream id and word position.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub struct RngState {
+pub(crate) struct RngState {
     /// The stream's 32-byte seed, in hex.
-    pub seed: String,
+    pub(crate) seed: String,
     /// ChaCha stream id.
-    pub stream: u64,
+    pub(crate) stream: u64,
     /// u128 in decimal (RON has no u128 everywhere).
-    pub word_pos: String,
+    pub(crate) word_pos: String,
 }
 
 impl RngState {
     /// The current position of `r`.
-    pub fn of(r: &ChaCha8Rng) -> Self {
+    pub(crate) fn of(r: &ChaCha8Rng) -> Self {
         RngState { seed: crate::hash::hex(&r.get_seed()), stream: r.get_stream(), word_pos: r.get_word_pos().to_string() }
     }
     /// Moves `r` (created from the same seed) to this position.
-    pub fn restore(&self, r: &mut ChaCha8Rng, what: &str) -> Result<(), ResumeError> {
+    pub(crate) fn restore(&self, r: &mut ChaCha8Rng, what: &str) -> Result<(), ResumeError> {
         if crate::hash::hex(&r.get_seed()) != self.seed {
             return Err(ResumeError::StreamSeed { stream: what.to_string() });
         }
@@ -170,46 +174,46 @@ impl RngState {
 /// The scalars of a checkpoint.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct Meta {
+pub(crate) struct Meta {
     /// Checkpoint format number; this build reads only its own.
-    pub format: u32,
+    pub(crate) format: u32,
     /// Iterations completed.
-    pub iteration: u64,
+    pub(crate) iteration: u64,
     /// Bits of the adaptive learning rate (f64).
-    pub lr_bits: u64,
+    pub(crate) lr_bits: u64,
     /// Adam's step count.
-    pub adam_t: u64,
+    pub(crate) adam_t: u64,
     /// Bits of Adam's beta1^t (f64).
-    pub beta1_pow_bits: u64,
+    pub(crate) beta1_pow_bits: u64,
     /// Bits of Adam's beta2^t (f64).
-    pub beta2_pow_bits: u64,
+    pub(crate) beta2_pow_bits: u64,
     /// Bits of the normaliser's observation count (f64).
-    pub obs_count_bits: u64,
+    pub(crate) obs_count_bits: u64,
     /// Position of the action stream.
-    pub act_rng: RngState,
+    pub(crate) act_rng: RngState,
     /// Position of the minibatch shuffle stream.
-    pub shuffle_rng: RngState,
+    pub(crate) shuffle_rng: RngState,
     /// The envs' own state ([`Rollout::save_state`](super::Rollout::save_state): episode counters).
-    pub env_state: Vec<u64>,
+    pub(crate) env_state: Vec<u64>,
     /// The PPO settings the run was started with (resume refuses others).
-    pub config: PpoConfig,
+    pub(crate) config: PpoConfig,
     /// A stage's own state on top of the learner's, as RON (the defence's
     /// attack stream and settings); absent for plain victim training, whose
     /// checkpoint bytes it leaves unchanged.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub extra: Option<String>,
+    pub(crate) extra: Option<String>,
 }
 
 const FORMAT: u32 = 1;
 
 /// Writes a checkpoint of `ppo` after `iteration` iterations to `path`.
-pub fn save(path: &Path, ppo: &Ppo, iteration: u64, env_state: Vec<u64>) -> Result<String, TrainError> {
+pub(crate) fn save(path: &Path, ppo: &Ppo, iteration: u64, env_state: Vec<u64>) -> Result<String, TrainError> {
     save_with(path, ppo, iteration, env_state, None)
 }
 
 /// The tensors of every learner's checkpoint: the parameters, then Adam's
 /// moments `adam.m.<name>` and `adam.v.<name>` of each in turn.
-pub fn learner_tensors(params: &[&Param], adam: &Adam) -> Vec<Named> {
+pub(crate) fn learner_tensors(params: &[&Param], adam: &Adam) -> Vec<Named> {
     let mut t: Vec<Named> = params.iter().map(|p| Named::from_param(p)).collect();
     for (k, p) in params.iter().enumerate() {
         t.push(Named::f32(format!("adam.m.{}", p.name), p.shape.clone(), adam.state.m[k].clone()));
@@ -220,7 +224,7 @@ pub fn learner_tensors(params: &[&Param], adam: &Adam) -> Vec<Named> {
 
 /// Restores what [`learner_tensors`] wrote into `params` and `adam`, with
 /// Adam's step count and the bit patterns of its two beta powers.
-pub fn restore_learner(
+pub(crate) fn restore_learner(
     l: &io::Loaded,
     params: &mut [&mut Param],
     adam: &mut Adam,
@@ -238,7 +242,7 @@ pub fn restore_learner(
 }
 
 /// [`save`] with a stage's own state `extra` (RON) in the metadata.
-pub fn save_with(path: &Path, ppo: &Ppo, iteration: u64, env_state: Vec<u64>, extra: Option<String>) -> Result<String, TrainError> {
+pub(crate) fn save_with(path: &Path, ppo: &Ppo, iteration: u64, env_state: Vec<u64>, extra: Option<String>) -> Result<String, TrainError> {
     let a = &ppo.agent;
     let mut t = learner_tensors(&a.params(), &ppo.adam);
     let d = a.obs_dim();
@@ -270,7 +274,7 @@ pub fn load_into(path: &Path, ppo: &mut Ppo) -> Result<(u64, Vec<u64>), TrainErr
 }
 
 /// [`load_into`] that also returns the stage's `extra` state, if any.
-pub fn load_into_with(path: &Path, ppo: &mut Ppo) -> Result<(u64, Vec<u64>, Option<String>), TrainError> {
+pub(crate) fn load_into_with(path: &Path, ppo: &mut Ppo) -> Result<(u64, Vec<u64>, Option<String>), TrainError> {
     let l = io::load(path)?;
     let meta: Meta = read_meta(path, l.meta.as_deref(), "PPO training")?;
     ResumeError::same_format(path, meta.format, FORMAT)?;
@@ -288,12 +292,12 @@ pub fn load_into_with(path: &Path, ppo: &mut Ppo) -> Result<(u64, Vec<u64>, Opti
 }
 
 /// `<run>/ckpt`.
-pub fn dir(run: &Path) -> PathBuf {
+pub(crate) fn dir(run: &Path) -> PathBuf {
     run.join("ckpt")
 }
 
 /// Path of the checkpoint after `iteration` iterations.
-pub fn path_for(run: &Path, iteration: u64) -> PathBuf {
+pub(crate) fn path_for(run: &Path, iteration: u64) -> PathBuf {
     dir(run).join(format!("iter-{iteration:06}.safetensors"))
 }
 
@@ -307,15 +311,14 @@ pub fn latest(run: &Path) -> Result<Option<PathBuf>, FileError> {
     }
 }
 
-/// Saves the checkpoint, points `latest` at it and drops all but the two newest.
-pub fn commit(run: &Path, ppo: &Ppo, iteration: u64, env_state: Vec<u64>) -> Result<PathBuf, TrainError> {
-    commit_with(run, iteration, |p| save(p, ppo, iteration, env_state))
-}
-
-/// [`commit`] for any learner: `save` writes the checkpoint file (with its
+/// Commits a checkpoint of any learner: `save` writes the checkpoint file (with its
 /// sidecar) at the path it is given; then `latest` is pointed at it and all
 /// but the two newest are dropped.
-pub fn commit_with(run: &Path, iteration: u64, save: impl FnOnce(&Path) -> Result<String, TrainError>) -> Result<PathBuf, TrainError> {
+pub(crate) fn commit_with(
+    run: &Path,
+    iteration: u64,
+    save: impl FnOnce(&Path) -> Result<String, TrainError>,
+) -> Result<PathBuf, TrainError> {
     let d = dir(run);
     std::fs::create_dir_all(&d).map_err(FileError::io("create", &d))?;
     let p = path_for(run, iteration);
@@ -339,7 +342,7 @@ pub fn commit_with(run: &Path, iteration: u64, save: impl FnOnce(&Path) -> Resul
 
 /// Copies checkpoint `p` (and its sidecar) to `<run>/snapshots/`, where
 /// [`commit_with`] never removes it.
-pub fn keep(run: &Path, p: &Path) -> Result<PathBuf, TrainError> {
+pub(crate) fn keep(run: &Path, p: &Path) -> Result<PathBuf, TrainError> {
     let d = run.join("snapshots");
     std::fs::create_dir_all(&d).map_err(FileError::io("create", &d))?;
     let q = d.join(p.file_name().ok_or_else(|| TrainError::NoFileName { path: p.to_path_buf() })?);

@@ -182,13 +182,13 @@ pub enum TrainError {
 
 impl TrainError {
     /// [`TrainError::Loading`] of `what` from `path`, for `map_err`.
-    pub fn loading(what: impl Into<String>, path: &std::path::Path) -> impl FnOnce(TrainError) -> TrainError {
+    pub(crate) fn loading(what: impl Into<String>, path: &std::path::Path) -> impl FnOnce(TrainError) -> TrainError {
         let (what, path) = (what.into(), path.to_path_buf());
         move |e| TrainError::Loading { what, path, source: Box::new(e) }
     }
 
     /// [`TrainError::Serialise`] of `what`, for `map_err`.
-    pub fn serialise(what: impl Into<String>) -> impl FnOnce(ron::Error) -> TrainError {
+    pub(crate) fn serialise(what: impl Into<String>) -> impl FnOnce(ron::Error) -> TrainError {
         let what = what.into();
         move |source| TrainError::Serialise { what, source }
     }

@@ -6,7 +6,7 @@
 //!
 //! Clipping: the current raisimGymTorch does not clip; older versions and
 //! most PPO codes clip normalised observations to +-10, and so do we
-//! ([`Normaliser::clip`], default 10; `None` turns it off). On its own
+//! (`Normaliser::clip`, default 10; `None` turns it off). On its own
 //! terrain a committed victim stays within about 6 sigma, but off it the
 //! clamp is hit: on the hill, `repro eval --episodes 10` (seed 0) gives the
 //! obstacle victim 19 of 3,229 observations beyond 10 sigma (up to 24) and
@@ -28,7 +28,7 @@ pub struct Normaliser {
     /// Observations folded in so far (starts at 1e-4, as raisim's).
     pub count: f64,
     /// Normalised values are clamped to [-clip, clip] when set.
-    pub clip: Option<f32>,
+    pub(crate) clip: Option<f32>,
 }
 
 impl Normaliser {
@@ -38,7 +38,7 @@ impl Normaliser {
     }
 
     /// Observation width.
-    pub fn dim(&self) -> usize {
+    pub(crate) fn dim(&self) -> usize {
         self.mean.len()
     }
 
@@ -111,7 +111,7 @@ impl Normaliser {
     }
 
     /// `update` (when training) then `normalise`, as raisim's `observe`.
-    pub fn observe(&mut self, x: &[f32], update: bool) -> Vec<f32> {
+    pub(crate) fn observe(&mut self, x: &[f32], update: bool) -> Vec<f32> {
         if update {
             self.update(x);
         }

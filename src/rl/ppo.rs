@@ -118,7 +118,7 @@ impl Default for PpoConfig {
 
 impl PpoConfig {
     /// Checks the settings; errors say which field is wrong.
-    pub fn validate(&self) -> Result<(), ConfigError> {
+    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
         let positive = self.num_envs > 0 && self.steps > 0 && self.epochs > 0 && self.minibatches > 0;
         ensure!(positive, ConfigError, "ppo: num_envs, steps, epochs and minibatches must be positive");
         ensure!(
@@ -143,7 +143,7 @@ pub struct Agent {
     /// The actor: mean network `actor.*` and the `std` parameter.
     pub policy: GaussianPolicy,
     /// The critic `critic.*`, one output.
-    pub critic: Mlp,
+    pub(crate) critic: Mlp,
     /// Observation normaliser (both networks see normalised observations).
     pub norm: Normaliser,
 }
@@ -157,21 +157,21 @@ impl Agent {
         Agent { policy: GaussianPolicy::new(mean, cfg.init_std), critic, norm: Normaliser::new(obs_dim, cfg.obs_clip) }
     }
     /// Observation width the networks take.
-    pub fn obs_dim(&self) -> usize {
+    pub(crate) fn obs_dim(&self) -> usize {
         self.norm.dim()
     }
     /// Action width the actor gives.
-    pub fn act_dim(&self) -> usize {
+    pub(crate) fn act_dim(&self) -> usize {
         self.policy.act_dim()
     }
     /// All trained parameters: actor, std, critic (the optimiser's order).
-    pub fn params(&self) -> Vec<&Param> {
+    pub(crate) fn params(&self) -> Vec<&Param> {
         let mut p = self.policy.params();
         p.extend(self.critic.params());
         p
     }
     /// [`Agent::params`], mutable, in the same order.
-    pub fn params_mut(&mut self) -> Vec<&mut Param> {
+    pub(crate) fn params_mut(&mut self) -> Vec<&mut Param> {
         let mut p = self.policy.params_mut();
         p.extend(self.critic.params_mut());
         p
@@ -181,11 +181,6 @@ impl Agent {
     pub fn act(&self, raw_obs: &[f32]) -> Vec<f32> {
         let n = raw_obs.len() / self.obs_dim();
         self.policy.mean.infer(&self.norm.normalise(raw_obs), n)
-    }
-    /// Critic values of raw observations (no statistics update).
-    pub fn value(&self, raw_obs: &[f32]) -> Vec<f32> {
-        let n = raw_obs.len() / self.obs_dim();
-        self.critic.infer(&self.norm.normalise(raw_obs), n)
     }
     /// Hash of every parameter and the normaliser (the result of a run).
     pub fn hash(&self) -> String {
@@ -246,75 +241,75 @@ pub struct Buffer {
     /// The learner's sampled actions (the victim's actions, the adversary's masks).
     pub actions: Vec<f32>,
     /// The actor's outputs (the Gaussian's means, the mask's logits).
-    pub out: Vec<f32>,
+    pub(crate) out: Vec<f32>,
     /// [`Head::frozen`] at collection (the Gaussian's std, the same for every sample).
-    pub frozen: Vec<f32>,
+    pub(crate) frozen: Vec<f32>,
     /// Log-probability of each sampled action under the policy at collection.
     pub log_prob: Vec<f32>,
     /// Critic value of each observation at collection.
-    pub values: Vec<f32>,
+    pub(crate) values: Vec<f32>,
     /// Learner reward: [`Hooks::reward`] + fall reward + gamma V(terminal) on a time-limit end.
-    pub rewards: Vec<f32>,
+    pub(crate) rewards: Vec<f32>,
     /// Whether the env's episode ended at that step (a fall or the time limit).
-    pub dones: Vec<bool>,
+    pub(crate) dones: Vec<bool>,
     /// Critic values of the observations after the last step, one per env (GAE's bootstrap).
-    pub last_values: Vec<f32>,
+    pub(crate) last_values: Vec<f32>,
 }
 
 /// What one rollout saw of the env.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct RolloutStats {
     /// Mean env reward per step (before [`Hooks::reward`], fall reward and bootstrap).
-    pub reward_per_step: f64,
+    pub(crate) reward_per_step: f64,
     /// Mean forward velocity per step.
-    pub vx: f64,
+    pub(crate) vx: f64,
     /// Episodes ended by a fall.
-    pub falls: u64,
+    pub(crate) falls: u64,
     /// Mean length of the episodes that ended (NaN if none).
-    pub episode_len: f64,
+    pub(crate) episode_len: f64,
     /// RMS joint torque (N m) over the steps and joints (0 for an env that reports no step details).
-    pub torque_rms: f64,
+    pub(crate) torque_rms: f64,
 }
 
 /// What one update did.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct UpdateStats {
     /// Mean over minibatches of the KL estimate.
-    pub kl: f64,
+    pub(crate) kl: f64,
     /// Learning rate after the update.
-    pub lr: f64,
+    pub(crate) lr: f64,
     /// Mean value loss over minibatches.
-    pub value_loss: f64,
+    pub(crate) value_loss: f64,
     /// Mean surrogate loss over minibatches.
-    pub surrogate_loss: f64,
+    pub(crate) surrogate_loss: f64,
     /// Fraction of minibatch samples whose ratio was clipped.
-    pub clip_frac: f64,
+    pub(crate) clip_frac: f64,
 }
 
 /// What one victim PPO iteration did, for the log.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct IterStats {
     /// Mean env reward per step (without fall reward and bootstrap).
-    pub reward_per_step: f64,
+    pub(crate) reward_per_step: f64,
     /// Mean forward velocity per step.
-    pub vx: f64,
+    pub(crate) vx: f64,
     /// Episodes ended by a fall.
-    pub falls: u64,
+    pub(crate) falls: u64,
     /// Mean length of the episodes that ended this iteration (NaN if none).
-    pub episode_len: f64,
+    pub(crate) episode_len: f64,
     /// Mean over minibatches of the KL estimate.
-    pub kl: f64,
+    pub(crate) kl: f64,
     /// Learning rate after the update.
-    pub lr: f64,
+    pub(crate) lr: f64,
     /// Mean action std after the update (and floor).
-    pub std: f64,
+    pub(crate) std: f64,
     /// Mean value loss over minibatches.
-    pub value_loss: f64,
+    pub(crate) value_loss: f64,
     /// Mean surrogate loss over minibatches.
-    pub surrogate_loss: f64,
+    pub(crate) surrogate_loss: f64,
     /// RMS joint torque (N m) over the rollout's steps and joints (0 for an
     /// env that reports no step details).
-    pub torque_rms: f64,
+    pub(crate) torque_rms: f64,
 }
 
 impl IterStats {
@@ -374,17 +369,17 @@ impl<A: Head> Hooks<A> for Plain {}
 /// adaptive lr and the random streams. `Ppo` alone is the victim's.
 pub struct Ppo<A: Head = Agent> {
     /// The PPO settings, validated.
-    pub cfg: PpoConfig,
+    pub(crate) cfg: PpoConfig,
     /// The networks being trained.
     pub agent: A,
     /// The optimiser and its moments, over [`Head::params`] in order.
-    pub adam: Adam,
+    pub(crate) adam: Adam,
     /// Current learning rate of the adaptive schedule.
-    pub lr: f64,
+    pub(crate) lr: f64,
     /// Action draws ([`Head::sample`], then [`Hooks::actuate`]'s).
-    pub act_rng: ChaCha8Rng,
+    pub(crate) act_rng: ChaCha8Rng,
     /// Minibatch shuffling.
-    pub shuffle_rng: ChaCha8Rng,
+    pub(crate) shuffle_rng: ChaCha8Rng,
 }
 
 impl Ppo {
@@ -416,7 +411,7 @@ impl Ppo {
 
 impl<A: Head> Ppo<A> {
     /// A learner around `agent` (its parameters as they are), with fresh Adam moments.
-    pub fn with(cfg: &PpoConfig, agent: A, act_rng: ChaCha8Rng, shuffle_rng: ChaCha8Rng) -> Result<Self, TrainError> {
+    pub(crate) fn with(cfg: &PpoConfig, agent: A, act_rng: ChaCha8Rng, shuffle_rng: ChaCha8Rng) -> Result<Self, TrainError> {
         cfg.validate()?;
         let sizes: Vec<usize> = agent.params().iter().map(|p| p.len()).collect();
         Ok(Ppo { cfg: cfg.clone(), adam: Adam::new(&sizes, cfg.lr), lr: cfg.lr, agent, act_rng, shuffle_rng })

@@ -73,13 +73,13 @@ pub struct TrainSummary {
 /// Columns of `<out>/log.csv` that are diagnostics, not part of the training
 /// curve a stage pins (`curve.csv` leaves them out): the torque RMS of a
 /// victim's rollouts, an adversary's mask probability per dimension
-/// ([`MASK_P_PREFIX`]) and the wall-clock throughput.
+/// (`MASK_P_PREFIX`) and the wall-clock throughput.
 pub fn is_diagnostic(column: &str) -> bool {
     ["torque_rms", "samples_per_s"].contains(&column) || column.starts_with(MASK_P_PREFIX)
 }
 
 /// The prefix of an adversary's mask probability columns, `mask_p_<observation name>`.
-pub const MASK_P_PREFIX: &str = "mask_p_";
+pub(crate) const MASK_P_PREFIX: &str = "mask_p_";
 
 /// The seed-tree node of the learner of run `seed`.
 pub fn learner_key(seed: u64) -> SeedKey {
@@ -90,7 +90,7 @@ pub fn learner_key(seed: u64) -> SeedKey {
 /// row per iteration, checkpoints and the final result file. Victim PPO
 /// ([`Ppo`]), the AGMR adversary (`adversary`) and the defence
 /// (`defense`) all run through [`run_loop`].
-pub trait Learner {
+pub(crate) trait Learner {
     /// Per-iteration statistics.
     type Stats;
     /// CSV columns between `iteration` and `samples_per_s`.
@@ -164,19 +164,19 @@ impl Learner for Ppo {
     }
 }
 
-/// What [`run_loop`] produced.
+/// What `run_loop` produced.
 #[derive(Clone, Debug)]
 pub struct LoopSummary<S> {
     /// Iterations completed.
     pub iterations: u64,
-    /// [`Learner::hash`] at the end.
+    /// `Learner::hash` at the end.
     pub weights_hash: String,
     /// `<out>/<result name>`.
     pub result_path: PathBuf,
     /// sha256 of that file.
     pub result_sha256: String,
     /// The last iteration's statistics (None if nothing ran).
-    pub last: Option<S>,
+    pub(crate) last: Option<S>,
     /// Iteration the run resumed from (0 for a fresh run).
     pub resumed_from: u64,
 }
@@ -191,7 +191,7 @@ pub fn run<R: Rollout>(env: &mut R, cfg: &RunConfig, out: &Path, resume: bool, o
 /// [`run`], starting from the weights and normaliser of `init` instead of a
 /// fresh initialisation (a fresh optimiser either way); a resumed run takes
 /// everything from its checkpoint.
-pub fn run_from<R: Rollout>(
+pub(crate) fn run_from<R: Rollout>(
     env: &mut R,
     cfg: &RunConfig,
     init: Option<&super::ppo::Agent>,
@@ -225,7 +225,7 @@ pub fn run_from<R: Rollout>(
 /// result file `out/result_name`. Wall-clock time appears only in the log's
 /// last column and the bar.
 #[allow(clippy::too_many_arguments)]
-pub fn run_loop<L: Learner, R: Rollout>(
+pub(crate) fn run_loop<L: Learner, R: Rollout>(
     learner: &mut L,
     env: &mut R,
     iterations: u64,

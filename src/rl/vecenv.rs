@@ -44,7 +44,7 @@ impl Rollout for VecEnv {
 /// The `num_envs` envs every training stage of run `seed` steps (victim,
 /// adversary, defence): terrain from `root(seed)/terrain`, envs from
 /// `root(seed)/env`, `threads` for stepping.
-pub fn build_env(seed: u64, terrain: TerrainKind, env: &EnvConfig, num_envs: usize, threads: usize) -> Result<VecEnv, EnvError> {
+pub(crate) fn build_env(seed: u64, terrain: TerrainKind, env: &EnvConfig, num_envs: usize, threads: usize) -> Result<VecEnv, EnvError> {
     let root = SeedKey::root(seed);
     let eb = EnvBuilder::new(terrain, &root.child("terrain")).config(env.clone());
     VecEnvBuilder::new(eb, num_envs, root.child("env")).threads(threads).build()
@@ -84,7 +84,7 @@ impl Default for TrainConfig {
 
 impl TrainConfig {
     /// The learner's part.
-    pub fn run_config(&self) -> RunConfig {
+    pub(crate) fn run_config(&self) -> RunConfig {
         RunConfig { seed: self.seed, iterations: self.iterations, checkpoint_every: self.checkpoint_every, ppo: self.ppo.clone() }
     }
     /// The vector of envs this run trains on (`threads` for stepping).

@@ -13,36 +13,36 @@ use rapier3d::math::{Pose, Rotation, Vector};
 use rapier3d::prelude::*;
 
 /// Leg names in the order used everywhere: left-front, right-front, left-hind, right-hind.
-pub const LEG_NAMES: [&str; 4] = ["LF", "RF", "LH", "RH"];
+pub(crate) const LEG_NAMES: [&str; 4] = ["LF", "RF", "LH", "RH"];
 
 /// Collision group of the robot's colliders; they never collide with each other.
-pub const ROBOT_GROUP: Group = Group::GROUP_1;
+pub(crate) const ROBOT_GROUP: Group = Group::GROUP_1;
 /// Collision group of the terrain.
-pub const TERRAIN_GROUP: Group = Group::GROUP_2;
+pub(crate) const TERRAIN_GROUP: Group = Group::GROUP_2;
 
 /// One revolute joint: which bodies, and its axis in the parent's frame
 /// (equal to the axis in the child's frame, the frames being aligned at zero).
 #[derive(Clone, Copy, Debug)]
-pub struct Joint {
+pub(crate) struct Joint {
     /// Body on the base side of the joint.
-    pub parent: RigidBodyHandle,
+    pub(crate) parent: RigidBodyHandle,
     /// Body the joint moves (the link).
-    pub child: RigidBodyHandle,
+    pub(crate) child: RigidBodyHandle,
     /// Unit rotation axis in the parent's frame.
-    pub axis: Vector,
+    pub(crate) axis: Vector,
 }
 
 /// Handles of a robot built in a world.
 #[derive(Clone, Debug)]
-pub struct Robot {
+pub(crate) struct Robot {
     /// The base (trunk) body.
-    pub base: RigidBodyHandle,
+    pub(crate) base: RigidBodyHandle,
     /// Joints in leg order (LF, RF, LH, RH) x (HAA, HFE, KFE).
-    pub joints: [Joint; 12],
+    pub(crate) joints: [Joint; 12],
     /// Colliders whose touching the ground is a fall: the base box and the thighs.
-    pub fall_colliders: [ColliderHandle; 5],
+    pub(crate) fall_colliders: [ColliderHandle; 5],
     /// Foot spheres, leg order.
-    pub feet: [ColliderHandle; 4],
+    pub(crate) feet: [ColliderHandle; 4],
 }
 
 fn v(t: V3) -> Vector {
@@ -55,14 +55,14 @@ fn mirror(t: V3, sx: f32, sy: f32) -> Vector {
 
 /// Rotation by `angle` about the unit `axis`, through libm so the bits do not
 /// depend on the platform's trigonometry.
-pub fn axis_angle(axis: Vector, angle: f32) -> Rotation {
+pub(crate) fn axis_angle(axis: Vector, angle: f32) -> Rotation {
     let (s, c) = (libm::sinf(0.5 * angle), libm::cosf(0.5 * angle));
     Rotation::from_xyzw(axis.x * s, axis.y * s, axis.z * s, c)
 }
 
 /// Builder of a robot in a world: where its base starts, its joint angles and
 /// its initial velocity.
-pub struct RobotBuilder<'a> {
+pub(crate) struct RobotBuilder<'a> {
     asset: &'a RobotAsset,
     base_position: Vector,
     joint_angles: [f32; 12],
@@ -71,31 +71,31 @@ pub struct RobotBuilder<'a> {
 
 impl<'a> RobotBuilder<'a> {
     /// A robot at the origin, standing pose, at rest.
-    pub fn new(asset: &'a RobotAsset) -> Self {
+    pub(crate) fn new(asset: &'a RobotAsset) -> Self {
         Self { asset, base_position: Vector::new(0.0, 0.0, asset.base_height), joint_angles: asset.standing(), base_linvel: Vector::ZERO }
     }
 
     /// Where the base origin starts (world frame, m); default: above the origin at `base_height`.
-    pub fn base_position(mut self, p: Vector) -> Self {
+    pub(crate) fn base_position(mut self, p: Vector) -> Self {
         self.base_position = p;
         self
     }
 
     /// Initial joint angles in leg order (rad); default: the standing pose.
-    pub fn joint_angles(mut self, q: [f32; 12]) -> Self {
+    pub(crate) fn joint_angles(mut self, q: [f32; 12]) -> Self {
         self.joint_angles = q;
         self
     }
 
     /// Initial linear velocity of every body (a rigid translation of the robot).
-    pub fn linvel(mut self, v: Vector) -> Self {
+    pub(crate) fn linvel(mut self, v: Vector) -> Self {
         self.base_linvel = v;
         self
     }
 
     /// Inserts the 13 bodies, their colliders and 12 revolute joints into the
     /// given sets, and returns their handles.
-    pub fn build(self, bodies: &mut RigidBodySet, colliders: &mut ColliderSet, joints: &mut ImpulseJointSet) -> Robot {
+    pub(crate) fn build(self, bodies: &mut RigidBodySet, colliders: &mut ColliderSet, joints: &mut ImpulseJointSet) -> Robot {
         let a = self.asset;
         let groups = InteractionGroups::new(ROBOT_GROUP, TERRAIN_GROUP, InteractionTestMode::And);
         let dynamic = |pose: Pose, mass: f32, com: Vector, inertia: Vector| {
@@ -169,7 +169,7 @@ impl<'a> RobotBuilder<'a> {
 
 impl Robot {
     /// Joint angles and speeds, leg order.
-    pub fn joint_state(&self, bodies: &RigidBodySet) -> ([f32; 12], [f32; 12]) {
+    pub(crate) fn joint_state(&self, bodies: &RigidBodySet) -> ([f32; 12], [f32; 12]) {
         let mut q = [0.0; 12];
         let mut qd = [0.0; 12];
         for (k, jt) in self.joints.iter().enumerate() {
@@ -193,7 +193,7 @@ impl Robot {
     }
 
     /// Applies joint torques for the next physics step (replacing any earlier ones).
-    pub fn set_torques(&self, bodies: &mut RigidBodySet, tau: &[f32; 12]) {
+    pub(crate) fn set_torques(&self, bodies: &mut RigidBodySet, tau: &[f32; 12]) {
         for b in self.body_handles() {
             bodies[b].reset_torques(false);
         }
@@ -205,7 +205,7 @@ impl Robot {
     }
 
     /// The 13 bodies: base, then each joint's child.
-    pub fn body_handles(&self) -> impl Iterator<Item = RigidBodyHandle> + '_ {
+    pub(crate) fn body_handles(&self) -> impl Iterator<Item = RigidBodyHandle> + '_ {
         std::iter::once(self.base).chain(self.joints.iter().map(|j| j.child))
     }
 }

@@ -1,19 +1,19 @@
 //! The robot as data: the asset schema (`assets/anymal.ron`), its validation,
 //! and (in `build`) its construction in a rapier world.
 
-pub mod build;
+pub(crate) mod build;
 
-pub use build::{Robot, RobotBuilder, LEG_NAMES, ROBOT_GROUP, TERRAIN_GROUP};
+pub(crate) use build::{Robot, RobotBuilder, LEG_NAMES, ROBOT_GROUP, TERRAIN_GROUP};
 
 use crate::ronfile::{self, DataError, Parsed};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// A 3-vector as written in the asset file, `(x, y, z)` (x forward, y left, z up).
-pub type V3 = (f32, f32, f32);
+pub(crate) type V3 = (f32, f32, f32);
 
 /// The embedded default robot, so the binary runs without the assets folder.
-pub const DEFAULT_ASSET: &str = include_str!("../../assets/anymal.ron");
+pub(crate) const DEFAULT_ASSET: &str = include_str!("../../assets/anymal.ron");
 
 /// The robot asset (`assets/anymal.ron`): bodies, collision shapes, joints,
 /// reset pose and PD control settings. Units: m, kg, kg m^2, rad, N m, rad/s.
@@ -22,115 +22,115 @@ pub const DEFAULT_ASSET: &str = include_str!("../../assets/anymal.ron");
 #[serde(rename = "Robot")]
 pub struct RobotAsset {
     /// Label of the robot (e.g. `"anymal-b-class"`); informational only.
-    pub name: String,
+    pub(crate) name: String,
     /// The trunk: its mass properties and collision box.
-    pub base: Base,
+    pub(crate) base: Base,
     /// One leg, written for the left-front (LF) leg; the others mirror it (see `legs`).
-    pub leg: Leg,
+    pub(crate) leg: Leg,
     /// The four legs in order LF, RF, LH, RH: mirror signs and standing angles.
-    pub legs: Vec<LegPlacement>,
+    pub(crate) legs: Vec<LegPlacement>,
     /// Height of the base origin above the ground at reset.
-    pub base_height: f32,
+    pub(crate) base_height: f32,
     /// Joint PD gains: tau = kp (target - q) - kd qd, clamped at `torque_limit`.
-    pub pd: Pd,
+    pub(crate) pd: Pd,
     /// |tau| is clamped to this (N m).
-    pub torque_limit: f32,
+    pub(crate) torque_limit: f32,
     /// Documented joint speed limit (rad/s); not enforced by the physics (RaiSim's example does not either).
-    pub velocity_limit: f32,
+    pub(crate) velocity_limit: f32,
     /// PD target = standing angle + action_scale * action.
-    pub action_scale: f32,
+    pub(crate) action_scale: f32,
     /// Friction coefficient of every robot collider.
     pub friction: f32,
     /// Restitution (bounciness) of every robot collider; 0 means no bounce.
-    pub restitution: f32,
+    pub(crate) restitution: f32,
 }
 
 /// The robot's trunk (base body).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct Base {
+pub(crate) struct Base {
     /// Mass (kg).
-    pub mass: f32,
+    pub(crate) mass: f32,
     /// Centre of mass in the base frame (m).
-    pub com: V3,
+    pub(crate) com: V3,
     /// Principal moments of inertia about the centre of mass (kg m^2).
-    pub inertia: V3,
+    pub(crate) inertia: V3,
     /// Half sizes of the base collision box (m).
-    pub box_half_extents: V3,
+    pub(crate) box_half_extents: V3,
     /// Centre of the collision box in the base frame (m).
-    pub box_offset: V3,
+    pub(crate) box_offset: V3,
 }
 
 /// One leg link (hip, thigh or shank) and the revolute joint that moves it.
 /// The body frame sits at that joint.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct Link {
+pub(crate) struct Link {
     /// Position of this link's joint in the parent link's frame.
-    pub joint_offset: V3,
+    pub(crate) joint_offset: V3,
     /// Joint axis, a unit vector in the link frame (equal to the parent's at zero angle).
-    pub axis: V3,
+    pub(crate) axis: V3,
     /// Mass (kg).
-    pub mass: f32,
+    pub(crate) mass: f32,
     /// Centre of mass in the link frame (m).
-    pub com: V3,
+    pub(crate) com: V3,
     /// Principal moments about the centre of mass, axes aligned with the link frame.
-    pub inertia: V3,
+    pub(crate) inertia: V3,
 }
 
 /// A collision cylinder along the link's local y axis.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct Cylinder {
+pub(crate) struct Cylinder {
     /// Radius (m).
-    pub radius: f32,
+    pub(crate) radius: f32,
     /// Full length along y (m).
-    pub length: f32,
+    pub(crate) length: f32,
     /// Centre in the link frame (m).
-    pub offset: V3,
+    pub(crate) offset: V3,
 }
 
 /// One leg, as written for the left-front (LF) leg: three links and the
 /// thigh and foot collision shapes.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct Leg {
+pub(crate) struct Leg {
     /// Hip link, moved by the HAA (hip abduction/adduction) joint.
-    pub hip: Link,
+    pub(crate) hip: Link,
     /// Thigh link, moved by the HFE (hip flexion/extension) joint.
-    pub thigh: Link,
+    pub(crate) thigh: Link,
     /// Shank link, moved by the KFE (knee flexion/extension) joint.
-    pub shank: Link,
+    pub(crate) shank: Link,
     /// Thigh collision cylinder; its ground contact counts as a fall.
-    pub thigh_cylinder: Cylinder,
+    pub(crate) thigh_cylinder: Cylinder,
     /// Radius of the foot sphere (m).
-    pub foot_radius: f32,
+    pub(crate) foot_radius: f32,
     /// Foot sphere centre in the shank frame (m).
-    pub foot_offset: V3,
+    pub(crate) foot_offset: V3,
 }
 
 /// Where one leg sits: its name, mirror signs and standing pose.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct LegPlacement {
+pub(crate) struct LegPlacement {
     /// Leg name; must be LF, RF, LH, RH in that order.
-    pub name: String,
+    pub(crate) name: String,
     /// +1 for a front leg, -1 for a hind leg; multiplies every x figure of `leg`.
-    pub x_sign: f32,
+    pub(crate) x_sign: f32,
     /// +1 for a left leg, -1 for a right leg; multiplies every y figure of `leg`.
-    pub y_sign: f32,
+    pub(crate) y_sign: f32,
     /// Standing joint angles (HAA, HFE, KFE).
-    pub standing: V3,
+    pub(crate) standing: V3,
 }
 
 /// Joint PD controller gains, shared by all 12 joints.
 #[derive(Clone, Copy, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct Pd {
+pub(crate) struct Pd {
     /// Proportional gain (N m / rad).
-    pub kp: f32,
+    pub(crate) kp: f32,
     /// Derivative gain (N m s / rad).
-    pub kd: f32,
+    pub(crate) kd: f32,
 }
 
 impl RobotAsset {
@@ -147,14 +147,14 @@ impl RobotAsset {
     }
 
     /// Parses and validates asset text (`file` names it in errors).
-    pub fn parse(file: &Path, text: String) -> Result<Self, DataError> {
+    pub(crate) fn parse(file: &Path, text: String) -> Result<Self, DataError> {
         let parsed = ronfile::parse::<RobotAsset>(file, text)?;
         validate(&parsed)?;
         Ok(parsed.value)
     }
 
     /// The 12 standing joint angles in leg order (LF, RF, LH, RH) x (HAA, HFE, KFE).
-    pub fn standing(&self) -> [f32; 12] {
+    pub(crate) fn standing(&self) -> [f32; 12] {
         let mut q = [0.0; 12];
         for (i, l) in self.legs.iter().enumerate() {
             q[3 * i..3 * i + 3].copy_from_slice(&[l.standing.0, l.standing.1, l.standing.2]);

@@ -26,37 +26,37 @@ pub struct AdversarySpec {
     /// PPO iterations (paper: "2x10^3 steps", read as 2000 iterations).
     pub iterations: u64,
     /// Checkpoint period (iterations); a killed run resumes from the newest.
-    pub checkpoint_every: u64,
+    pub(crate) checkpoint_every: u64,
     /// Parallel environments (as the victim's training: 100).
-    pub num_envs: usize,
+    pub(crate) num_envs: usize,
     /// Steps per env per iteration (as the victim's training: 400, one episode).
-    pub steps: usize,
+    pub(crate) steps: usize,
     /// Passes over the rollout per iteration.
-    pub epochs: usize,
+    pub(crate) epochs: usize,
     /// Minibatches per pass (remainder dropped).
-    pub minibatches: usize,
+    pub(crate) minibatches: usize,
     /// Clip range of the PPO ratio of mask log-probabilities.
-    pub clip: f32,
+    pub(crate) clip: f32,
     /// Discount factor (the victim's: 0.998).
-    pub gamma: f32,
+    pub(crate) gamma: f32,
     /// GAE lambda (paper: 1).
-    pub lambda: f32,
+    pub(crate) lambda: f32,
     /// Adam learning rate, fixed (paper: 3e-4).
-    pub lr: f64,
+    pub(crate) lr: f64,
     /// Gradient-norm clip, per network.
-    pub max_grad_norm: f32,
+    pub(crate) max_grad_norm: f32,
     /// Hidden widths of the mask and of the value network (paper: 3 x 64).
-    pub hidden: Vec<usize>,
+    pub(crate) hidden: Vec<usize>,
     /// Negative slope of the hidden LeakyReLUs.
-    pub leaky_slope: f32,
+    pub(crate) leaky_slope: f32,
     /// Orthogonal gain of the mask head (0.01: initial p(s) near 0.5).
-    pub mask_out_gain: f64,
+    pub(crate) mask_out_gain: f64,
     /// Orthogonal gain of the value head.
-    pub value_out_gain: f64,
+    pub(crate) value_out_gain: f64,
     /// The victim's learner reward on a fall (-10); the adversary gets minus it.
-    pub fall_reward: f32,
+    pub(crate) fall_reward: f32,
     /// The victim's action on the perturbed observation (its mean, or a sample).
-    pub victim_action: VictimAction,
+    pub(crate) victim_action: VictimAction,
 }
 
 impl AdversarySpec {
@@ -94,13 +94,13 @@ impl AdversarySpec {
 #[serde(deny_unknown_fields)]
 pub struct SarlSpec {
     /// PPO iterations (as the AGMR adversary's: 2000).
-    pub iterations: u64,
+    pub(crate) iterations: u64,
     /// Checkpoint period (iterations); a killed run resumes from the newest.
-    pub checkpoint_every: u64,
+    pub(crate) checkpoint_every: u64,
     /// The victim's action on the perturbed observation (its mean, or a sample).
-    pub victim_action: VictimAction,
+    pub(crate) victim_action: VictimAction,
     /// The adversary's PPO settings.
-    pub ppo: PpoConfig,
+    pub(crate) ppo: PpoConfig,
 }
 
 impl SarlSpec {
@@ -127,23 +127,23 @@ impl SarlSpec {
 #[serde(deny_unknown_fields)]
 pub struct DefenseSpec {
     /// PPO fine-tuning iterations (paper: "2x10^2 steps", read as 200 iterations).
-    pub iterations: u64,
+    pub(crate) iterations: u64,
     /// Checkpoint period (iterations); a killed run resumes from the newest.
-    pub checkpoint_every: u64,
+    pub(crate) checkpoint_every: u64,
     /// Initial lr of the victim's adaptive schedule.
-    pub lr: f64,
+    pub(crate) lr: f64,
     /// Parallel envs; None: the victim's.
-    pub num_envs: Option<usize>,
+    pub(crate) num_envs: Option<usize>,
     /// Steps per env per iteration; None: the victim's.
-    pub steps: Option<usize>,
+    pub(crate) steps: Option<usize>,
     /// Keep updating the victim's observation normaliser on clean
     /// observations during fine-tuning.
-    pub update_normaliser: bool,
+    pub(crate) update_normaliser: bool,
 }
 
 impl DefenseSpec {
     /// The defence's config for one terrain.
-    pub fn config(&self, seed: u64, terrain: TerrainKind, env: &EnvConfig, attack: &AttackConfig) -> DefenseConfig {
+    pub(crate) fn config(&self, seed: u64, terrain: TerrainKind, env: &EnvConfig, attack: &AttackConfig) -> DefenseConfig {
         DefenseConfig {
             seed,
             terrain,

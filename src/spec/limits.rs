@@ -14,15 +14,15 @@
 //! | rollout steps per env and iteration         | [`MAX_STEPS`] |
 //! | samples per iteration (envs x steps)        | [`MAX_SAMPLES`] |
 //! | PPO iterations, checkpoint periods          | [`MAX_ITERATIONS`] |
-//! | PPO epochs and minibatches                  | [`MAX_EPOCHS`], [`MAX_MINIBATCHES`] |
-//! | hidden layers and their widths              | [`MAX_LAYERS`], [`MAX_WIDTH`] |
-//! | episode length (`max_steps`) | [`MAX_EPISODE_STEPS`] |
+//! | PPO epochs and minibatches                  | `MAX_EPOCHS`, `MAX_MINIBATCHES` |
+//! | hidden layers and their widths              | `MAX_LAYERS`, `MAX_WIDTH` |
+//! | episode length (`max_steps`) | `MAX_EPISODE_STEPS` |
 //! | evaluation episodes (`episodes`, `--episodes`) | [`MAX_EPISODES`] |
-//! | stored rollout steps (rollout_episodes x max_steps) | [`MAX_ROLLOUT_STEPS`] |
+//! | stored rollout steps (rollout_episodes x max_steps) | `MAX_ROLLOUT_STEPS` |
 //! | attack iterations (`steps`, `eot_iter`)     | [`MAX_ATTACK_STEPS`] |
-//! | eps grid values                             | [`MAX_GRID`] |
-//! | bootstrap resamples (`evaluate.resamples`)  | [`MAX_RESAMPLES`] |
-//! | physics substeps, solver iterations         | [`MAX_SUBSTEPS`], [`MAX_SOLVER_ITERATIONS`] |
+//! | eps grid values                             | `MAX_GRID` |
+//! | bootstrap resamples (`evaluate.resamples`)  | `MAX_RESAMPLES` |
+//! | physics substeps, solver iterations         | `MAX_SUBSTEPS`, `MAX_SOLVER_ITERATIONS` |
 //! | threads (`--threads`)                       | [`MAX_THREADS`] |
 //! | a spec or data file                         | [`crate::ronfile::MAX_DATA_BYTES`] |
 //! | a weights file (victim, adversary, checkpoint) | [`MAX_WEIGHTS_BYTES`] |
@@ -40,29 +40,29 @@ pub const MAX_SAMPLES: usize = 1 << 22;
 /// The most PPO iterations; also bounds convergence iterations and checkpoint periods.
 pub const MAX_ITERATIONS: u64 = 1_000_000;
 /// The most PPO epochs (passes over the rollout per iteration).
-pub const MAX_EPOCHS: usize = 1000;
+pub(crate) const MAX_EPOCHS: usize = 1000;
 /// The most PPO minibatches per epoch.
-pub const MAX_MINIBATCHES: usize = 1 << 16;
+pub(crate) const MAX_MINIBATCHES: usize = 1 << 16;
 /// The most hidden layers of a network (`hidden`); at least one is needed.
-pub const MAX_LAYERS: usize = 16;
+pub(crate) const MAX_LAYERS: usize = 16;
 /// The widest hidden layer.
-pub const MAX_WIDTH: usize = 4096;
+pub(crate) const MAX_WIDTH: usize = 4096;
 /// The longest episode in control steps (`env.max_steps`, a scale's `max_steps`).
-pub const MAX_EPISODE_STEPS: u32 = 100_000;
+pub(crate) const MAX_EPISODE_STEPS: u32 = 100_000;
 /// The most evaluation episodes (`evaluate.episodes`, `--episodes`).
 pub const MAX_EPISODES: usize = 100_000;
 /// The most stored observation steps per evaluation (`rollout_episodes` x `max_steps`).
-pub const MAX_ROLLOUT_STEPS: usize = 1 << 20;
+pub(crate) const MAX_ROLLOUT_STEPS: usize = 1 << 20;
 /// The most iterations of an attack (`attack.steps`, `attack.eot_iter`).
 pub const MAX_ATTACK_STEPS: usize = 10_000;
 /// The most values in the eps grid (`evaluate.eps`).
-pub const MAX_GRID: usize = 64;
+pub(crate) const MAX_GRID: usize = 64;
 /// Bootstrap resamples of an interval (`evaluate.resamples`; default 2000).
-pub const MAX_RESAMPLES: usize = 1_000_000;
+pub(crate) const MAX_RESAMPLES: usize = 1_000_000;
 /// The most physics substeps per control step (`env.substeps`).
-pub const MAX_SUBSTEPS: u32 = 1000;
+pub(crate) const MAX_SUBSTEPS: u32 = 1000;
 /// The most physics solver iterations per physics step (`env.solver_iterations`).
-pub const MAX_SOLVER_ITERATIONS: usize = 1000;
+pub(crate) const MAX_SOLVER_ITERATIONS: usize = 1000;
 /// The most worker threads (`--threads`).
 pub const MAX_THREADS: usize = 1024;
 /// The largest weights file read (a 2 x 128 victim is about 100 KB).
@@ -71,11 +71,11 @@ pub const MAX_WEIGHTS_BYTES: u64 = 64 << 20;
 /// A value out of bounds: the field (a path of spec keys, for locating it)
 /// and what is wrong.
 #[derive(Debug)]
-pub struct Bad {
+pub(crate) struct Bad {
     /// The spec keys from the top down to the field, e.g. `["victim", "ppo", "steps"]`.
-    pub field: Vec<&'static str>,
+    pub(crate) field: Vec<&'static str>,
     /// What is wrong, with the value and its bounds.
-    pub msg: String,
+    pub(crate) msg: String,
 }
 
 type Check = Result<(), Bad>;
@@ -136,7 +136,7 @@ fn hidden(field: &[&'static str], h: &[usize]) -> Check {
 
 /// Every environment setting: sizes within bounds, every float finite, the
 /// physics step positive.
-pub fn check_env(at: &[&'static str], e: &EnvConfig) -> Check {
+pub(crate) fn check_env(at: &[&'static str], e: &EnvConfig) -> Check {
     let f = |name: &'static str| -> Vec<&'static str> { at.iter().copied().chain([name]).collect() };
     real(&f("dt"), e.dt, |x| x > 0.0 && x <= 0.1, "in (0, 0.1] s")?;
     count(&f("substeps"), e.substeps, MAX_SUBSTEPS)?;
@@ -154,7 +154,7 @@ pub fn check_env(at: &[&'static str], e: &EnvConfig) -> Check {
 
 /// Every PPO setting of the victim (sizes and floats; the learning-rate
 /// order is [`PpoConfig::validate`]'s).
-pub fn check_ppo(at: &[&'static str], p: &PpoConfig) -> Check {
+pub(crate) fn check_ppo(at: &[&'static str], p: &PpoConfig) -> Check {
     let f = |name: &'static str| -> Vec<&'static str> { at.iter().copied().chain([name]).collect() };
     count(&f("num_envs"), p.num_envs, MAX_ENVS)?;
     count(&f("steps"), p.steps, MAX_STEPS)?;
@@ -187,7 +187,7 @@ pub fn check_ppo(at: &[&'static str], p: &PpoConfig) -> Check {
 
 /// Every size and float of a plan (a spec at one scale, or the spec as
 /// written). The field paths are the spec's.
-pub fn check_plan(p: &Plan) -> Check {
+pub(crate) fn check_plan(p: &Plan) -> Check {
     let v = &p.victim;
     count(&["victim", "iterations"], v.iterations, MAX_ITERATIONS)?;
     for c in &v.converged {
@@ -255,7 +255,7 @@ pub fn check_plan(p: &Plan) -> Check {
 
 /// Where a scale's override of a plan field is written: the scale's field
 /// name for a spec path it can override.
-pub fn scale_field(field: &[&str]) -> Option<&'static str> {
+pub(crate) fn scale_field(field: &[&str]) -> Option<&'static str> {
     Some(match field {
         ["victim", "iterations"] => "victim_iterations",
         ["victim", "converged"] => "converged",
@@ -277,7 +277,7 @@ pub fn scale_field(field: &[&str]) -> Option<&'static str> {
 }
 
 /// Whether scale `sc` sets the field a scale writes as `name`.
-pub fn scale_sets(sc: &super::Scale, name: &str) -> bool {
+pub(crate) fn scale_sets(sc: &super::Scale, name: &str) -> bool {
     match name {
         "victim_iterations" => sc.victim_iterations.is_some(),
         "converged" => sc.converged.is_some(),
@@ -299,7 +299,7 @@ pub fn scale_sets(sc: &super::Scale, name: &str) -> bool {
 }
 
 /// The spec as written (no scale) and at every scale.
-pub fn plans(s: &Spec, name: &str) -> Vec<(Option<String>, Plan)> {
+pub(crate) fn plans(s: &Spec, name: &str) -> Vec<(Option<String>, Plan)> {
     std::iter::once((None, s.resolve_unchecked(name, "\u{0}no scale")))
         .chain(s.scales.keys().map(|k| (Some(k.clone()), s.resolve_unchecked(name, k))))
         .collect()

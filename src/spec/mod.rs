@@ -24,7 +24,7 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;
 
-pub mod adversary;
+pub(crate) mod adversary;
 pub mod limits;
 
 pub use adversary::{AdversarySpec, DefenseSpec, SarlSpec};
@@ -55,7 +55,7 @@ pub enum StageKind {
 
 impl StageKind {
     /// A training stage: it checkpoints, resumes, and leaves a learning curve.
-    pub fn is_training(self) -> bool {
+    pub(crate) fn is_training(self) -> bool {
         matches!(
             self,
             StageKind::TrainVictim
@@ -83,7 +83,7 @@ pub enum VictimKind {
 impl VictimKind {
     /// The name used in stage names and reports: `original`, `defended`
     /// or `snapshot<iterations>`.
-    pub fn name(self) -> String {
+    pub(crate) fn name(self) -> String {
         match self {
             VictimKind::Original => "original".into(),
             VictimKind::Defended => "defended".into(),
@@ -97,30 +97,30 @@ impl VictimKind {
 /// at the budgets `eps`, in every unit of `evaluate.units`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct Maturity {
+pub(crate) struct Maturity {
     /// Budgets every snapshot is attacked at (replaces `evaluate.eps` for them).
-    pub eps: Vec<f32>,
+    pub(crate) eps: Vec<f32>,
     /// The committed snapshots, each imported by its own stage.
-    pub victims: Vec<Snapshot>,
+    pub(crate) victims: Vec<Snapshot>,
 }
 
 /// A committed checkpoint of a victim's training, addressed by its content.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct Snapshot {
+pub(crate) struct Snapshot {
     /// The terrain the victim was trained on (one of the spec's terrains).
-    pub terrain: TerrainKind,
+    pub(crate) terrain: TerrainKind,
     /// Training iterations completed.
-    pub iteration: u64,
+    pub(crate) iteration: u64,
     /// Path relative to the spec file's folder.
-    pub file: String,
+    pub(crate) file: String,
     /// Its sha256 (64 hex digits); the import refuses any other content.
-    pub sha256: String,
+    pub(crate) sha256: String,
 }
 
 impl Snapshot {
     /// The file as an import.
-    pub fn file(&self) -> VictimFile {
+    pub(crate) fn file(&self) -> VictimFile {
         VictimFile { terrain: self.terrain, file: self.file.clone(), sha256: self.sha256.clone() }
     }
 }
@@ -150,7 +150,7 @@ pub enum RenderKind {
 impl RenderKind {
     /// The lowercase name (`table2`, `fig3`, ...): the render stage is
     /// `render-<name>`.
-    pub fn name(self) -> &'static str {
+    pub(crate) fn name(self) -> &'static str {
         match self {
             RenderKind::Table1 => "table1",
             RenderKind::Table2 => "table2",
@@ -172,7 +172,7 @@ pub struct VictimSpec {
     /// PPO iterations.
     pub iterations: u64,
     /// Checkpoint period (iterations); a killed run resumes from the newest.
-    pub checkpoint_every: u64,
+    pub(crate) checkpoint_every: u64,
     /// Environment settings (also used by every evaluation).
     pub env: EnvConfig,
     /// PPO settings.
@@ -191,7 +191,7 @@ pub struct Converged {
     /// The terrain whose victim training converged.
     pub terrain: TerrainKind,
     /// PPO iterations it took; the victim on this terrain trains this long.
-    pub iterations: u64,
+    pub(crate) iterations: u64,
 }
 
 impl VictimSpec {
@@ -213,19 +213,19 @@ impl VictimSpec {
 #[serde(deny_unknown_fields)]
 pub struct EvalSpec {
     /// Episodes per evaluation (paper: 10).
-    pub episodes: usize,
+    pub(crate) episodes: usize,
     /// Bootstrap resamples of every 95% interval (see `stats::RESAMPLES`).
-    pub resamples: usize,
+    pub(crate) resamples: usize,
     /// Which victims are evaluated.
-    pub victims: Vec<VictimKind>,
+    pub(crate) victims: Vec<VictimKind>,
     /// "none" and attack names ([`attack::Method`]), in table order.
-    pub attacks: Vec<attack::Method>,
+    pub(crate) attacks: Vec<attack::Method>,
     /// Budgets; every attack but "none" is run at each (paper: [0.125]).
-    pub eps: Vec<f32>,
+    pub(crate) eps: Vec<f32>,
     /// Keep the per-step records (gait, |eta|, mask) as records.csv.
-    pub record: bool,
+    pub(crate) record: bool,
     /// Episodes whose per-step observations are stored (for `repro diff`).
-    pub rollout_episodes: usize,
+    pub(crate) rollout_episodes: usize,
     /// The units every attack's budget is measured in, each evaluated over the
     /// whole eps grid (default: normalised only). Not written at its default,
     /// like every setting added after the paper's specs, so their keys stay.
@@ -237,7 +237,7 @@ pub struct EvalSpec {
     pub diagnostics: bool,
     /// Victims at several training lengths (the sensitivity study).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub maturity: Option<Maturity>,
+    pub(crate) maturity: Option<Maturity>,
 }
 
 fn normalised_only() -> Vec<crate::attack::EpsUnits> {
@@ -253,48 +253,48 @@ fn is_normalised_only(u: &[crate::attack::EpsUnits]) -> bool {
 #[serde(deny_unknown_fields, default)]
 pub struct Scale {
     /// What this scale is and what it cuts (shown in reports).
-    pub about: String,
+    pub(crate) about: String,
     /// Terrains (default: the spec's).
-    pub terrains: Option<Vec<TerrainKind>>,
+    pub(crate) terrains: Option<Vec<TerrainKind>>,
     /// Victim PPO iterations.
-    pub victim_iterations: Option<u64>,
+    pub(crate) victim_iterations: Option<u64>,
     /// Per terrain, the iteration its victim's training converged at
     /// (replacing the victim's `iterations` on that terrain).
-    pub converged: Option<Vec<Converged>>,
+    pub(crate) converged: Option<Vec<Converged>>,
     /// Adversary PPO iterations.
-    pub adversary_iterations: Option<u64>,
+    pub(crate) adversary_iterations: Option<u64>,
     /// SA-RL adversary PPO iterations.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub sarl_iterations: Option<u64>,
+    pub(crate) sarl_iterations: Option<u64>,
     /// PA-AD director PPO iterations.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub paad_iterations: Option<u64>,
+    pub(crate) paad_iterations: Option<u64>,
     /// Robust Sarsa TD iterations.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub sarsa_iterations: Option<u64>,
+    pub(crate) sarsa_iterations: Option<u64>,
     /// Defence fine-tuning iterations.
-    pub defense_iterations: Option<u64>,
+    pub(crate) defense_iterations: Option<u64>,
     /// Parallel envs of every training stage.
-    pub num_envs: Option<usize>,
+    pub(crate) num_envs: Option<usize>,
     /// Rollout steps per env per iteration of every training stage.
-    pub steps: Option<usize>,
+    pub(crate) steps: Option<usize>,
     /// Minibatches per epoch of every training stage.
-    pub minibatches: Option<usize>,
+    pub(crate) minibatches: Option<usize>,
     /// Checkpoint period of every training stage.
-    pub checkpoint_every: Option<u64>,
+    pub(crate) checkpoint_every: Option<u64>,
     /// Episode length in control steps (training and evaluation).
-    pub max_steps: Option<u32>,
+    pub(crate) max_steps: Option<u32>,
     /// Evaluation episodes.
-    pub episodes: Option<usize>,
+    pub(crate) episodes: Option<usize>,
     /// Attacks evaluated.
-    pub attacks: Option<Vec<attack::Method>>,
+    pub(crate) attacks: Option<Vec<attack::Method>>,
     /// The eps grid.
-    pub eps: Option<Vec<f32>>,
+    pub(crate) eps: Option<Vec<f32>>,
     /// Stored rollout episodes per evaluation.
-    pub rollout_episodes: Option<usize>,
+    pub(crate) rollout_episodes: Option<usize>,
     /// Committed victims to use instead of training them (one per terrain
     /// of the scale): the TrainVictim stages become ImportVictim stages.
-    pub victim_files: Option<Vec<VictimFile>>,
+    pub(crate) victim_files: Option<Vec<VictimFile>>,
 }
 
 /// A committed victim policy, addressed by its content: the run refuses a
@@ -303,11 +303,11 @@ pub struct Scale {
 #[serde(deny_unknown_fields)]
 pub struct VictimFile {
     /// The terrain this victim replaces training on.
-    pub terrain: TerrainKind,
+    pub(crate) terrain: TerrainKind,
     /// Path relative to the spec file's folder, e.g. "../assets/victims/flat.safetensors".
-    pub file: String,
+    pub(crate) file: String,
     /// Its sha256 (hex), as in the `.sha256` file beside it.
-    pub sha256: String,
+    pub(crate) sha256: String,
 }
 
 /// A spec file.
@@ -315,39 +315,39 @@ pub struct VictimFile {
 #[serde(deny_unknown_fields)]
 pub struct Spec {
     /// The paper element reproduced, e.g. "Table 2".
-    pub element: String,
+    pub(crate) element: String,
     /// One line on what is reproduced.
-    pub title: String,
+    pub(crate) title: String,
     /// The scale `repro run` uses without `--scale`.
     pub default_scale: String,
     /// Master seed of every stage.
-    pub seed: u64,
+    pub(crate) seed: u64,
     /// Terrains (one victim, adversary and defended victim per terrain).
-    pub terrains: Vec<TerrainKind>,
+    pub(crate) terrains: Vec<TerrainKind>,
     /// The stage kinds this spec runs.
-    pub stages: Vec<StageKind>,
+    pub(crate) stages: Vec<StageKind>,
     /// Victim training.
-    pub victim: VictimSpec,
+    pub(crate) victim: VictimSpec,
     /// AGMR adversary training.
-    pub adversary: AdversarySpec,
+    pub(crate) adversary: AdversarySpec,
     /// SA-RL adversary training (needed by stage TrainSarl).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub sarl: Option<SarlSpec>,
+    pub(crate) sarl: Option<SarlSpec>,
     /// PA-AD director training (needed by stage TrainPaad); its actor takes
     /// `attack.steps` and `attack.alpha_frac`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub paad: Option<SarlSpec>,
+    pub(crate) paad: Option<SarlSpec>,
     /// Robust Sarsa's Q training (needed by stage TrainSarsa).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub sarsa: Option<SarsaTrain>,
+    pub(crate) sarsa: Option<SarsaTrain>,
     /// The defence (adversarial fine-tuning).
-    pub defense: DefenseSpec,
+    pub(crate) defense: DefenseSpec,
     /// Every attack's hyper-parameters (eps is replaced by each grid value).
-    pub attack: AttackConfig,
+    pub(crate) attack: AttackConfig,
     /// The evaluation protocol.
-    pub evaluate: EvalSpec,
+    pub(crate) evaluate: EvalSpec,
     /// Tables and figures produced.
-    pub render: Vec<RenderKind>,
+    pub(crate) render: Vec<RenderKind>,
     /// Named scales; `paper`, `reduced` and `smoke` are required.
     pub scales: BTreeMap<String, Scale>,
 }
@@ -357,21 +357,21 @@ pub struct Spec {
 #[serde(deny_unknown_fields)]
 pub struct Plan {
     /// The spec's name (its file stem, e.g. "table2").
-    pub spec: String,
+    pub(crate) spec: String,
     /// The paper element reproduced ([`Spec::element`]).
-    pub element: String,
+    pub(crate) element: String,
     /// One line on what is reproduced ([`Spec::title`]).
-    pub title: String,
+    pub(crate) title: String,
     /// The scale's name and description.
-    pub scale: String,
+    pub(crate) scale: String,
     /// The scale's `about` text (shown in reports).
-    pub scale_about: String,
-    /// Master seed of every stage ([`Spec::seed`]).
+    pub(crate) scale_about: String,
+    /// Master seed of every stage (`Spec::seed`).
     pub seed: u64,
     /// Terrains: the scale's, else the spec's.
     pub terrains: Vec<TerrainKind>,
     /// The stage kinds run ([`Spec::stages`]).
-    pub stages: Vec<StageKind>,
+    pub(crate) stages: Vec<StageKind>,
     /// Victim training, with the scale's iterations, convergence, rollout
     /// sizes, checkpoint period and episode length applied.
     pub victim: VictimSpec,
@@ -385,16 +385,16 @@ pub struct Plan {
     pub paad: Option<SarlSpec>,
     /// Robust Sarsa's Q training, with the scale's overrides applied.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub sarsa: Option<SarsaTrain>,
+    pub(crate) sarsa: Option<SarsaTrain>,
     /// The defence, with the scale's overrides applied.
     pub defense: DefenseSpec,
-    /// Every attack's hyper-parameters ([`Spec::attack`]).
+    /// Every attack's hyper-parameters (`Spec::attack`).
     pub attack: AttackConfig,
     /// The evaluation protocol, with the scale's episodes, attacks, eps grid
     /// and rollout episodes applied.
     pub evaluate: EvalSpec,
     /// Tables and figures produced ([`Spec::render`]).
-    pub render: Vec<RenderKind>,
+    pub(crate) render: Vec<RenderKind>,
     /// Committed victims replacing victim training (absent: train them).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub victim_files: Option<Vec<VictimFile>>,
@@ -408,7 +408,7 @@ pub struct LoadedSpec {
     /// The spec's name: its file stem (e.g. "table2"), `spec` when it has none.
     pub name: String,
     /// The parsed spec with its file and source text.
-    pub parsed: Parsed<Spec>,
+    pub(crate) parsed: Parsed<Spec>,
 }
 
 /// Reads and validates a spec file.
@@ -718,7 +718,7 @@ fn check_victim_files(files: &[VictimFile], terrains: &[TerrainKind], trains_vic
 /// Whether `file`, relative to the spec's folder, stays inside the folder
 /// above it (the project: specs/, golden/, assets/), read lexically; the
 /// import checks the real path too (symbolic links).
-pub fn within_project(file: &str) -> bool {
+pub(crate) fn within_project(file: &str) -> bool {
     let mut depth: i64 = 1;
     for c in Path::new(file).components() {
         match c {
@@ -840,7 +840,7 @@ impl Spec {
 }
 
 /// The scale's rollout-size overrides applied to one PPO config.
-pub fn apply_ppo(ppo: &mut PpoConfig, sc: &Scale) {
+pub(crate) fn apply_ppo(ppo: &mut PpoConfig, sc: &Scale) {
     apply_rollout(sc, &mut ppo.num_envs, &mut ppo.steps, &mut ppo.minibatches);
 }
 
@@ -858,7 +858,7 @@ impl Plan {
     }
 
     /// The committed victim that replaces training on `terrain`, if any.
-    pub fn victim_file(&self, terrain: TerrainKind) -> Option<&VictimFile> {
+    pub(crate) fn victim_file(&self, terrain: TerrainKind) -> Option<&VictimFile> {
         self.victim_files.as_ref()?.iter().find(|f| f.terrain == terrain)
     }
 

@@ -1,6 +1,6 @@
 //! `repro audit RUN_DIR`: does a run folder hold what this code computes?
 //!
-//! 1. Every file is checked against the records ([`verify::check_run`]).
+//! 1. Every file is checked against the records (`verify::check_run`).
 //! 2. Every stage key is recomputed from `plan.ron`, the code version and
 //!    the inputs' output digests; a key of an older code version is told
 //!    apart from a tampered one.
@@ -69,7 +69,7 @@ pub enum Scope {
 /// The audit of one stage of the run.
 pub struct StageAudit {
     /// The stage's name, e.g. `train-victim-flat`.
-    pub name: String,
+    pub(crate) name: String,
     /// Its kind.
     pub kind: StageKind,
     /// What the audit found.

@@ -175,7 +175,7 @@ pub(super) fn adopt_leftovers(stages: &Path, name: &str, key: &str, tmp: &Path) 
 }
 
 /// Writes `bytes` to `path` whole or not at all, creating its folder
-/// ([`crate::nn::io::write_atomic`]: a full disk or a kill never leaves a
+/// (`crate::nn::io::write_atomic`: a full disk or a kill never leaves a
 /// truncated file under the real name, and a symbolic link there is
 /// replaced, not followed).
 pub fn write(path: &Path, bytes: &[u8]) -> Result<(), FileError> {

@@ -1,6 +1,6 @@
 //! No data loss: a run writes only into an empty folder or a run folder, and
 //! removes only files it wrote and listed — a stage's `stage.ron`, the
-//! outputs it lists, a training stage's scratch ([`verify::is_scratch`]) and
+//! outputs it lists, a training stage's scratch (`verify::is_scratch`) and
 //! its own temporary folders. A stage folder holding anything else is left
 //! as it is and the run stops, naming the files.
 
@@ -55,7 +55,7 @@ pub fn is_run_folder(dir: &Path) -> bool {
 }
 
 /// `dir` may be a run's output folder: missing, empty, or a run folder.
-pub fn check_out_folder(dir: &Path) -> Result<(), CleanError> {
+pub(crate) fn check_out_folder(dir: &Path) -> Result<(), CleanError> {
     match std::fs::symlink_metadata(dir) {
         Err(_) => Ok(()),
         Ok(m) if !m.is_dir() => Err(CleanError::NotAFolder { dir: dir.to_path_buf() }),
@@ -72,7 +72,7 @@ pub fn check_out_folder(dir: &Path) -> Result<(), CleanError> {
 
 /// The files of stage folder `dir` that this program did not write (by its
 /// `stage.ron`; without a readable record, every file is foreign).
-pub fn foreign_files(dir: &Path) -> Vec<String> {
+pub(crate) fn foreign_files(dir: &Path) -> Vec<String> {
     let rec =
         verify::read_record(&dir.join("stage.ron"), verify::MAX_RECORD_BYTES).ok().and_then(|t| ron::from_str::<StageRecord>(&t).ok());
     list_files(dir)
@@ -86,7 +86,7 @@ pub fn foreign_files(dir: &Path) -> Vec<String> {
 
 /// Removes stage folder `dir` (if there), refusing when it holds a file the
 /// program did not write.
-pub fn remove_stage(dir: &Path) -> Result<(), CleanError> {
+pub(crate) fn remove_stage(dir: &Path) -> Result<(), CleanError> {
     if std::fs::symlink_metadata(dir).is_err() {
         return Ok(());
     }
@@ -99,7 +99,7 @@ pub fn remove_stage(dir: &Path) -> Result<(), CleanError> {
 
 /// Whether `name` (an entry of `stages/`) is a temporary folder of this
 /// program: `<stage>.tmp`, `<stage>.tmp-<pid>` or `<stage>.copy-<pid>`.
-pub fn is_temporary(name: &str) -> bool {
+pub(crate) fn is_temporary(name: &str) -> bool {
     let digits = |s: &str| !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit());
     name.ends_with(".tmp")
         || name.rsplit_once(".tmp-").is_some_and(|(_, p)| digits(p))
@@ -109,7 +109,7 @@ pub fn is_temporary(name: &str) -> bool {
 /// `repro run --fresh`: removes every stage folder and temporary folder of
 /// `stages` that this program wrote, after checking that none holds a
 /// foreign file; folders without a stage record are left alone.
-pub fn fresh(stages: &Path) -> Result<(), CleanError> {
+pub(crate) fn fresh(stages: &Path) -> Result<(), CleanError> {
     let Ok(entries) = std::fs::read_dir(stages) else { return Ok(()) };
     let mut ours = Vec::new();
     let mut foreign = Vec::new();

@@ -38,7 +38,7 @@ pub struct Ctx<'a> {
 
 impl Ctx<'_> {
     /// The folder of the stored stage `name` (an input of this one).
-    pub fn input(&self, name: &str) -> std::path::PathBuf {
+    pub(crate) fn input(&self, name: &str) -> std::path::PathBuf {
         stage_dir(self.run, name)
     }
 }
@@ -228,12 +228,12 @@ fn render_inputs(ctx: &Ctx, names: &[String]) -> Result<Vec<StageInput>> {
 }
 
 /// The evaluation summaries of a run's records (graph order).
-pub fn eval_outputs(run: &Path, records: &[StageRecord]) -> Result<Vec<EvalOutput>> {
+pub(crate) fn eval_outputs(run: &Path, records: &[StageRecord]) -> Result<Vec<EvalOutput>> {
     records.iter().filter(|r| r.kind == StageKind::Evaluate).map(|r| Ok(read_summary(&stage_dir(run, &r.name))?)).collect()
 }
 
 /// Builds `results.ron` from the stored outputs.
-pub fn results(plan: &Plan, run: &Path, records: &[StageRecord]) -> Result<Results> {
+pub(crate) fn results(plan: &Plan, run: &Path, records: &[StageRecord]) -> Result<Results> {
     let mut training = Vec::new();
     for r in records.iter().filter(|r| r.kind.is_training()) {
         let c = Curve::read(&stage_dir(run, &r.name).join(CURVE))?;

@@ -12,7 +12,7 @@ use crate::terrain::TerrainKind;
 use std::path::Path;
 
 /// The file a TrainAdversary stage leaves the trained adversary in.
-pub const ADVERSARY: &str = "adversary.safetensors";
+pub(crate) const ADVERSARY: &str = "adversary.safetensors";
 
 /// The training options of a stage: progress reporting and its label from `ctx`.
 pub(crate) fn opts(ctx: &Ctx) -> RunOpts {
@@ -22,7 +22,7 @@ pub(crate) fn opts(ctx: &Ctx) -> RunOpts {
 /// Trains the AGMR adversary against the victim at `victim` into `dir`
 /// (log.csv, ckpt/, adversary.safetensors); returns the result files.
 #[allow(clippy::too_many_arguments)]
-pub fn train_adversary(
+pub(crate) fn train_adversary(
     seed: u64,
     terrain: TerrainKind,
     env: &EnvConfig,
@@ -40,7 +40,7 @@ pub fn train_adversary(
 
 /// Fine-tunes the victim under AGMR into `dir` (log.csv, ckpt/, policy.safetensors).
 #[allow(clippy::too_many_arguments)]
-pub fn defend(
+pub(crate) fn defend(
     seed: u64,
     terrain: TerrainKind,
     victim: &VictimSpec,
@@ -57,6 +57,6 @@ pub fn defend(
 }
 
 /// The trained mask network of a TrainAdversary stage folder.
-pub fn load_adversary(dir: &Path) -> Result<AgmrPolicy, TrainError> {
+pub(crate) fn load_adversary(dir: &Path) -> Result<AgmrPolicy, TrainError> {
     crate::adversary::load_agmr_policy(&dir.join(ADVERSARY))
 }

@@ -12,12 +12,12 @@ use std::io::{Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
 /// The lock file's name inside a run folder.
-pub const LOCK_FILE: &str = "repro.lock";
+pub(crate) const LOCK_FILE: &str = "repro.lock";
 
 /// The folder of a run folder that cluster jobs and `repro stage` use:
 /// job scripts, logs and ids, and the locks of the submission and of each
 /// stage. Outside every hash; nothing a result depends on.
-pub const JOBS_DIR: &str = "jobs";
+pub(crate) const JOBS_DIR: &str = "jobs";
 
 /// The largest holder record read back from a lock file.
 const MAX_HOLDER_BYTES: u64 = 4096;
@@ -53,7 +53,6 @@ pub enum LockError {
 #[derive(Debug)]
 pub struct RunLock {
     file: File,
-    path: PathBuf,
     shared: bool,
 }
 
@@ -67,7 +66,7 @@ impl RunLock {
     /// (`--executor slurm`): the submission's own lock (`jobs/submit.lock`,
     /// one submitter at a time), and the run's lock shared with those jobs
     /// ([`Self::for_stage`]), so no local run writes the folder meanwhile.
-    pub fn acquire_for_jobs(dir: &Path) -> Result<Vec<RunLock>, LockError> {
+    pub(crate) fn acquire_for_jobs(dir: &Path) -> Result<Vec<RunLock>, LockError> {
         let submit = Self::take(dir, &dir.join(JOBS_DIR).join("submit.lock"), false)?;
         Ok(vec![submit, Self::take(dir, &dir.join(LOCK_FILE), true)?])
     }
@@ -77,7 +76,7 @@ impl RunLock {
     /// shared (with a Slurm submitter and the other jobs; a local run holds
     /// it alone and refuses them all), and that stage's own lock
     /// (`jobs/<name>.lock`), so two jobs of one stage never write at once.
-    pub fn for_stage(dir: &Path, name: &str) -> Result<Vec<RunLock>, LockError> {
+    pub(crate) fn for_stage(dir: &Path, name: &str) -> Result<Vec<RunLock>, LockError> {
         let run = Self::take(dir, &dir.join(LOCK_FILE), true)?;
         Ok(vec![run, Self::take(dir, &dir.join(JOBS_DIR).join(format!("{name}.lock")), false)?])
     }
@@ -115,12 +114,7 @@ impl RunLock {
             file.seek(SeekFrom::Start(0)).map_err(io)?;
             file.write_all(holder_record().as_bytes()).and_then(|_| file.flush()).map_err(io)?;
         }
-        Ok(RunLock { file, path, shared })
-    }
-
-    /// The lock file held.
-    pub fn path(&self) -> &Path {
-        &self.path
+        Ok(RunLock { file, shared })
     }
 }
 
@@ -142,7 +136,7 @@ fn holder_record() -> String {
 }
 
 /// A Unix time as `YYYY-MM-DD HH:MM:SS UTC` (proleptic Gregorian calendar).
-pub fn utc(secs: u64) -> String {
+pub(crate) fn utc(secs: u64) -> String {
     let (days, rem) = ((secs / 86_400) as i64, secs % 86_400);
     // Howard Hinnant's days-to-civil.
     let z = days + 719_468;

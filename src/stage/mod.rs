@@ -16,11 +16,11 @@
 //! the same rule a stage may be taken from another run folder
 //! ([`RunOptions::reuse`], `repro run --reuse`).
 //!
-//! The pieces, each in its own module: [`plan`], the pure planner (the graph
-//! and the keys); [`cache`], which finds a stored stage under its key,
+//! The pieces, each in its own module: `plan`, the pure planner (the graph
+//! and the keys); `cache`, which finds a stored stage under its key,
 //! copies one from another run folder, and stores a computed one; the
-//! executors behind [`Execute`] ([`schedule::Local`] in this process, up to
-//! `--jobs` at once; [`slurm::Slurm`], a cluster job per stage running
+//! executors behind `Execute` (`schedule::Local` in this process, up to
+//! `--jobs` at once; `slurm::Slurm`, a cluster job per stage running
 //! [`one`]); [`exec`], what each kind of stage computes. This module ties
 //! them together ([`run`], [`one`]) and writes the run's top-level files.
 //!
@@ -34,21 +34,21 @@
 //! run's temporary folder).
 
 pub mod audit;
-pub mod cache;
+pub(crate) mod cache;
 pub mod clean;
 pub mod estimate;
 pub mod exec;
-pub mod ext;
+pub(crate) mod ext;
 pub mod lock;
-pub mod plan;
+pub(crate) mod plan;
 pub mod platform;
 pub mod rollout;
-pub mod schedule;
+pub(crate) mod schedule;
 pub mod slurm;
 pub mod verify;
 
 pub use cache::{stage_dir, standing, write, Standing};
-pub use plan::{graph, learned_stage, snapshot_stage, stage_key, stage_key_of_version, victim_stage, CODE_VERSION};
+pub use plan::{graph, learned_stage, stage_key, stage_key_of_version, CODE_VERSION};
 
 use crate::attack::Method;
 use crate::eval::EvalError;
@@ -424,14 +424,14 @@ pub struct StageDef {
     /// Unique within a run, e.g. `eval-flat-original-pgd-0.125`.
     pub name: String,
     /// What kind of stage it is.
-    pub kind: StageKind,
+    pub(crate) kind: StageKind,
     /// Everything its outputs depend on besides its inputs (hashed into its key).
     pub config: StageConfig,
     /// Names of the stages whose outputs this one reads: a training, defence
     /// or evaluation stage reads its victim first ([`StageDef::victim`]),
     /// then the trained attacker it needs ([`StageDef::attacker`]); a render
     /// reads every stage before it.
-    pub inputs: Vec<String>,
+    pub(crate) inputs: Vec<String>,
 }
 
 impl StageDef {
@@ -443,7 +443,7 @@ impl StageDef {
 
     /// The stage that trained the attacker this one reads: AGMR's adversary
     /// for a defence, the learned attack's training for its evaluation.
-    pub fn attacker(&self) -> Result<&str> {
+    pub(crate) fn attacker(&self) -> Result<&str> {
         self.input_at(1, "trained attacker")
     }
 
@@ -456,7 +456,7 @@ impl StageDef {
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct OutputFile {
     /// Path relative to the stage folder.
-    pub file: String,
+    pub(crate) file: String,
     /// sha256 of its bytes (hex).
     pub sha256: String,
 }
@@ -467,7 +467,7 @@ pub struct InputRef {
     /// The input stage's name.
     pub stage: String,
     /// Its output digest ([`StageRecord::digest`]).
-    pub digest: String,
+    pub(crate) digest: String,
 }
 
 /// What `stage.ron` and the manifest record of a stage.
@@ -476,7 +476,7 @@ pub struct StageRecord {
     /// The stage's name.
     pub name: String,
     /// Its kind.
-    pub kind: StageKind,
+    pub(crate) kind: StageKind,
     /// Its key (hex; the module doc gives the formula).
     pub key: String,
     /// Its inputs with the output digests they had when it was computed.
@@ -506,15 +506,15 @@ pub(crate) fn output_digest(outputs: &[OutputFile]) -> String {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Manifest {
     /// Format version of the manifest (1).
-    pub format: u32,
+    pub(crate) format: u32,
     /// The spec's name (its file stem, e.g. "table2").
-    pub spec: String,
+    pub(crate) spec: String,
     /// The paper element reproduced, e.g. "Table 2".
-    pub element: String,
+    pub(crate) element: String,
     /// The scale the run used.
-    pub scale: String,
+    pub(crate) scale: String,
     /// sha256 of `<run>/plan.ron` (the canonical resolved spec).
-    pub plan_sha256: String,
+    pub(crate) plan_sha256: String,
     /// Every stage's record, in graph order.
     pub stages: Vec<StageRecord>,
     /// sha256 of `<run>/results.ron`.
@@ -525,7 +525,7 @@ pub struct Manifest {
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct Timings {
     /// Threads of each stage (`--threads`).
-    pub threads: usize,
+    pub(crate) threads: usize,
     /// Wall-clock seconds of the whole run.
     pub total_s: f64,
     /// Per stage, in graph order: (name, seconds, "reused" or "computed").
@@ -598,7 +598,7 @@ impl Executor {
 /// stage, each running [`one`]. The planner ([`plan`]) and the cache
 /// ([`cache`]) are the same for every executor, so no executor changes a
 /// key, a record or a manifest.
-pub trait Execute {
+pub(crate) trait Execute {
     /// The locks on `out` the run holds from its start to its end.
     fn lock(&self, out: &Path) -> Result<Vec<lock::RunLock>>;
     /// Settles every stage of `defs` (the graph of `plan`) in the run folder `out`.
@@ -617,7 +617,7 @@ pub struct RunOptions {
     /// in instead of being recomputed.
     pub reuse: Vec<PathBuf>,
     /// Delete the run folder's stages first (only what this program wrote:
-    /// [`clean::fresh`]).
+    /// `clean::fresh`).
     pub fresh: bool,
     /// Progress lines (stage started/finished), from any stage's thread.
     pub log: Box<dyn Fn(&str) + Send + Sync>,
@@ -711,7 +711,7 @@ pub fn run(plan: &Plan, out: &Path, opts: RunOptions) -> Result<RunOutcome> {
 
 /// `<run>/plan.ron`, which must read back as a plan whose canonical text it
 /// is (the plan a run wrote, unedited).
-pub fn read_plan(run: &Path) -> Result<Plan> {
+pub(crate) fn read_plan(run: &Path) -> Result<Plan> {
     let path = run.join("plan.ron");
     let bad = |why: String| StoreError::BadRecord { path: path.clone(), why };
     let text = verify::read_record(&path, verify::MAX_RECORD_BYTES).map_err(bad)?;
@@ -726,7 +726,7 @@ pub fn read_plan(run: &Path) -> Result<Plan> {
 /// (`repro stage`, what each cluster job runs): its plan is `plan.ron`, and
 /// every stage it reads must be stored there and verify. Under the run
 /// folder's rules (key, temporary folder, atomic rename, record) and locks
-/// ([`lock::RunLock::for_stage`]); a stage already stored with its key is
+/// (`lock::RunLock::for_stage`); a stage already stored with its key is
 /// only verified.
 pub fn one(out: &Path, name: &str, opts: &RunOptions) -> Result<(StageRecord, Vec<Event>)> {
     let plan = read_plan(out)?;

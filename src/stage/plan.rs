@@ -128,7 +128,7 @@ pub fn learned_stage(method: Method, terrain: crate::terrain::TerrainKind) -> St
 }
 
 /// The name of the stage that imports the snapshot of `terrain`'s victim after `iteration` iterations.
-pub fn snapshot_stage(terrain: crate::terrain::TerrainKind, iteration: u64) -> String {
+pub(crate) fn snapshot_stage(terrain: crate::terrain::TerrainKind, iteration: u64) -> String {
     format!("import-snapshot-{}-{iteration}", terrain.name())
 }
 
@@ -172,7 +172,7 @@ fn eval_stage(
 }
 
 /// The name of the stage that provides the original victim on `terrain`.
-pub fn victim_stage(plan: &Plan, terrain: crate::terrain::TerrainKind) -> String {
+pub(crate) fn victim_stage(plan: &Plan, terrain: crate::terrain::TerrainKind) -> String {
     match plan.victim_file(terrain) {
         Some(_) => format!("import-victim-{}", terrain.name()),
         None => format!("train-victim-{}", terrain.name()),

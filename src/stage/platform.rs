@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// The platform record's name inside a run folder.
-pub const PLATFORM_FILE: &str = "platform.ron";
+pub(crate) const PLATFORM_FILE: &str = "platform.ron";
 
 /// The crates whose versions are recorded (from Cargo.lock at build time).
 const CRATES: [&str; 8] = ["rapier3d", "parry3d", "nalgebra", "dfdx", "rand_chacha", "ron", "sha2", "plotters"];
@@ -17,26 +17,26 @@ const CRATES: [&str; 8] = ["rapier3d", "parry3d", "nalgebra", "dfdx", "rand_chac
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Platform {
     /// The CPU model (`model name` of /proc/cpuinfo), or "unknown".
-    pub cpu: String,
+    pub(crate) cpu: String,
     /// The SIMD features the CPU reports (x86-64: sse4.2, avx, avx2, fma, avx512f).
-    pub isa: Vec<String>,
+    pub(crate) isa: Vec<String>,
     /// OS and architecture, distribution name and kernel release, comma-separated.
-    pub os: String,
+    pub(crate) os: String,
     /// The rustc version the binary was built with.
-    pub rustc: String,
+    pub(crate) rustc: String,
     /// This crate's version (Cargo.toml).
-    pub agmr_repro: String,
+    pub(crate) agmr_repro: String,
     /// (name, version) of the key dependencies (rapier3d, dfdx, ron, ...), from Cargo.lock.
-    pub crates: Vec<(String, String)>,
+    pub(crate) crates: Vec<(String, String)>,
     /// `git rev-parse HEAD` of the source tree the binary was built from, read when the run ran.
-    pub git_commit: String,
+    pub(crate) git_commit: String,
     /// Whether that tree had uncommitted changes to tracked files then.
-    pub git_dirty: Option<bool>,
+    pub(crate) git_dirty: Option<bool>,
 }
 
 impl Platform {
     /// This machine and build.
-    pub fn here() -> Platform {
+    pub(crate) fn here() -> Platform {
         let cpu = std::fs::read_to_string("/proc/cpuinfo")
             .ok()
             .and_then(|t| {
@@ -81,7 +81,7 @@ impl Platform {
     }
 
     /// Writes the record as `<run>/platform.ron`.
-    pub fn write(&self, run: &Path) -> Result<(), super::StageError> {
+    pub(crate) fn write(&self, run: &Path) -> Result<(), super::StageError> {
         let text = ron::ser::to_string_pretty(self, ron::ser::PrettyConfig::default())?;
         Ok(super::write(&run.join(PLATFORM_FILE), text.as_bytes())?)
     }

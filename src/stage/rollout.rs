@@ -42,21 +42,21 @@ type Result<T, E = RolloutError> = std::result::Result<T, E>;
 
 /// Observations per episode, per step, per dimension.
 #[derive(Clone, Debug, Default, PartialEq)]
-pub struct Rollouts {
+pub(crate) struct Rollouts {
     /// Observation dimensions per step (`env::OBS_DIM` for a stage's rollouts).
-    pub obs_dim: usize,
+    pub(crate) obs_dim: usize,
     /// episodes[e][t * obs_dim + j].
-    pub episodes: Vec<Vec<f32>>,
+    pub(crate) episodes: Vec<Vec<f32>>,
 }
 
 impl Rollouts {
     /// Stored steps of episode `e` (its reset observation included).
-    pub fn steps(&self, e: usize) -> usize {
+    pub(crate) fn steps(&self, e: usize) -> usize {
         self.episodes[e].len() / self.obs_dim.max(1)
     }
 
     /// The `rollout.bin` bytes (format in the module doc; values in canonical bits).
-    pub fn to_bytes(&self) -> Vec<u8> {
+    pub(crate) fn to_bytes(&self) -> Vec<u8> {
         let mut b = Vec::new();
         b.extend_from_slice(MAGIC);
         b.extend_from_slice(&1u32.to_le_bytes());
@@ -72,7 +72,7 @@ impl Rollouts {
     }
 
     /// Parses `rollout.bin` bytes.
-    pub fn from_bytes(b: &[u8]) -> Result<Self> {
+    pub(crate) fn from_bytes(b: &[u8]) -> Result<Self> {
         let mut at = 0usize;
         let mut take = |n: usize| -> Result<&[u8]> {
             if at + n > b.len() {
@@ -102,7 +102,7 @@ impl Rollouts {
     }
 
     /// Reads and parses the rollout file `path`.
-    pub fn read(path: &Path) -> Result<Self> {
+    pub(crate) fn read(path: &Path) -> Result<Self> {
         let b = std::fs::read(path).map_err(FileError::io("read", path))?;
         Self::from_bytes(&b).map_err(|e| RolloutError::Reading { path: path.to_path_buf(), source: Box::new(e) })
     }
@@ -110,7 +110,7 @@ impl Rollouts {
 
 /// Where two rollouts first differ.
 #[derive(Clone, Debug, PartialEq)]
-pub enum RolloutDiff {
+pub(crate) enum RolloutDiff {
     /// Different numbers of stored episodes (the two counts), or rollouts
     /// of different observation sizes.
     Episodes(usize, usize),
@@ -141,7 +141,7 @@ pub enum RolloutDiff {
 
 /// The first difference, scanning step by step across episodes (the
 /// earliest step of any episode wins; ties go to the lower episode).
-pub fn first_difference(a: &Rollouts, b: &Rollouts) -> Option<RolloutDiff> {
+pub(crate) fn first_difference(a: &Rollouts, b: &Rollouts) -> Option<RolloutDiff> {
     if a.episodes.len() != b.episodes.len() || a.obs_dim != b.obs_dim {
         return Some(RolloutDiff::Episodes(a.episodes.len(), b.episodes.len()));
     }

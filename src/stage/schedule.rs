@@ -14,9 +14,9 @@ use std::sync::{Condvar, Mutex};
 
 /// The local executor: every stage in this process, up to `jobs` at once,
 /// under the run folder's one lock.
-pub struct Local {
+pub(crate) struct Local {
     /// The most stages computed at once (`--jobs`; 1: one after another).
-    pub jobs: usize,
+    pub(crate) jobs: usize,
 }
 
 impl Execute for Local {
@@ -30,13 +30,13 @@ impl Execute for Local {
 }
 
 /// One settled stage: its record, what happened to it and how long it took.
-pub struct Settled {
+pub(crate) struct Settled {
     /// The stage's record, as written to its `stage.ron`.
-    pub record: StageRecord,
+    pub(crate) record: StageRecord,
     /// What happened to it (reused, computed, copied, ...), in order.
-    pub events: Vec<super::Event>,
+    pub(crate) events: Vec<super::Event>,
     /// Wall-clock seconds settling it took (for `timings.ron` only).
-    pub seconds: f64,
+    pub(crate) seconds: f64,
 }
 
 /// The input stages of each stage, as indices into `defs`.
@@ -84,7 +84,7 @@ impl Board {
 /// Settles every stage of `defs` with `settle(index, inputs)`, at most
 /// `jobs` at once; the results in graph order. On a failure no further
 /// stage starts, the running ones finish, and the first error is returned.
-pub fn run_local<F>(defs: &[StageDef], jobs: usize, settle: F) -> Result<Vec<Settled>>
+pub(crate) fn run_local<F>(defs: &[StageDef], jobs: usize, settle: F) -> Result<Vec<Settled>>
 where
     F: Fn(usize, Vec<InputRef>) -> Result<Settled> + Sync,
 {

@@ -65,7 +65,7 @@ struct Job {
 /// The Slurm executor: one cluster job per stage not stored yet (`repro
 /// stage`, [`super::one`]), each after the jobs of its inputs; then every
 /// stage verified here. The run holds the folder's lock for its jobs.
-pub struct Slurm<'a>(pub &'a SlurmOptions);
+pub(crate) struct Slurm<'a>(pub(crate) &'a SlurmOptions);
 
 impl Execute for Slurm<'_> {
     fn lock(&self, out: &Path) -> Result<Vec<RunLock>> {
@@ -92,7 +92,7 @@ impl Execute for Slurm<'_> {
 /// Submits a job for every stage of `defs` not stored in `out`, waits for
 /// them all, and fails naming each failed stage, its job and its log's tail.
 /// Each job's stage with the seconds the job was seen running.
-pub fn run(plan: &Plan, defs: &[StageDef], out: &Path, opts: &RunOptions, s: &SlurmOptions) -> Result<BTreeMap<String, f64>> {
+pub(crate) fn run(plan: &Plan, defs: &[StageDef], out: &Path, opts: &RunOptions, s: &SlurmOptions) -> Result<BTreeMap<String, f64>> {
     let out = std::path::absolute(out).map_err(FileError::io("resolve", out))?;
     let base = std::path::absolute(&opts.base).map_err(FileError::io("resolve", &opts.base))?;
     let repro = std::env::current_exe().map_err(StageError::NoProgram)?;

@@ -6,7 +6,7 @@
 //! `timings.ron`, `platform.ron` and `repro.lock`; the render stages' outputs, copied to the
 //! top level, with `table.md` / `table.tex` (their Markdown and LaTeX outputs
 //! joined); `stages/<name>/` per stage with `stage.ron`, the listed outputs
-//! and a training stage's scratch ([`is_scratch`]: `log.csv`, `ckpt/`,
+//! and a training stage's scratch (`is_scratch`: `log.csv`, `ckpt/`,
 //! `.sha256` sidecars), which no hash covers.
 
 use super::{stage_dir, Manifest, OutputFile, StageRecord};
@@ -16,10 +16,10 @@ use std::fmt;
 use std::path::{Component, Path, PathBuf};
 
 /// The largest `manifest.ron` or `stage.ron` read (a real one is a few KB).
-pub const MAX_RECORD_BYTES: u64 = 16 << 20;
+pub(crate) const MAX_RECORD_BYTES: u64 = 16 << 20;
 
 /// The files of a run folder's top level that are not render outputs.
-pub const TOP_LEVEL: [&str; 9] = [
+pub(crate) const TOP_LEVEL: [&str; 9] = [
     "manifest.ron",
     "plan.ron",
     "results.ron",
@@ -57,11 +57,11 @@ pub enum StoreError {
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Problem {
     /// The stage, or None for the folder's top level.
-    pub stage: Option<String>,
+    pub(crate) stage: Option<String>,
     /// The path relative to the run folder.
-    pub path: String,
+    pub(crate) path: String,
     /// What is wrong: missing, altered (with both hashes), extra, ...
-    pub what: String,
+    pub(crate) what: String,
 }
 
 impl fmt::Display for Problem {
@@ -74,19 +74,19 @@ impl fmt::Display for Problem {
 }
 
 /// The result of [`check_run`].
-pub struct RunCheck {
+pub(crate) struct RunCheck {
     /// The run's `manifest.ron`, as read.
-    pub manifest: Manifest,
+    pub(crate) manifest: Manifest,
     /// Missing, altered and extra files, in manifest order.
-    pub problems: Vec<Problem>,
+    pub(crate) problems: Vec<Problem>,
     /// Stage folders the manifest does not list (left by runs of other plans
     /// into this folder; not part of this run).
-    pub unlisted_stages: Vec<String>,
+    pub(crate) unlisted_stages: Vec<String>,
 }
 
 /// Reads a small file of this program's (a record), refusing anything that
 /// is not a regular file or is larger than `max` bytes.
-pub fn read_record(path: &Path, max: u64) -> Result<String, String> {
+pub(crate) fn read_record(path: &Path, max: u64) -> Result<String, String> {
     let m = std::fs::symlink_metadata(path).map_err(|e| format!("cannot read: {e}"))?;
     if !m.file_type().is_file() {
         return Err("not a regular file".into());
@@ -98,7 +98,7 @@ pub fn read_record(path: &Path, max: u64) -> Result<String, String> {
 }
 
 /// Reads and parses `<dir>/manifest.ron`.
-pub fn read_manifest(dir: &Path) -> Result<Manifest, StoreError> {
+pub(crate) fn read_manifest(dir: &Path) -> Result<Manifest, StoreError> {
     let p = dir.join("manifest.ron");
     if !dir.is_dir() {
         return Err(StoreError::NotARun { dir: dir.to_path_buf(), why: "no such folder".into() });
@@ -111,7 +111,7 @@ pub fn read_manifest(dir: &Path) -> Result<Manifest, StoreError> {
 /// `file` (a stage record's output path) inside `dir`, or why it may not be
 /// used: it must be relative, without `..`, and no part of it may be a
 /// symbolic link or anything but a folder (a file at the end).
-pub fn output_path(dir: &Path, file: &str) -> Result<PathBuf, String> {
+pub(crate) fn output_path(dir: &Path, file: &str) -> Result<PathBuf, String> {
     let rel = Path::new(file);
     if file.is_empty() || rel.is_absolute() || !rel.components().all(|c| matches!(c, Component::Normal(_))) {
         return Err(format!("output path {file:?} leaves the stage folder (only plain relative paths are allowed)"));
@@ -132,7 +132,7 @@ pub fn output_path(dir: &Path, file: &str) -> Result<PathBuf, String> {
 }
 
 /// Rehashes one listed output: Ok, or what is wrong with it.
-pub fn check_output(dir: &Path, o: &OutputFile) -> Result<(), String> {
+pub(crate) fn check_output(dir: &Path, o: &OutputFile) -> Result<(), String> {
     let p = output_path(dir, &o.file)?;
     match sha256_file(&p) {
         Ok(h) if h == o.sha256 => Ok(()),
@@ -143,7 +143,7 @@ pub fn check_output(dir: &Path, o: &OutputFile) -> Result<(), String> {
 
 /// A file a stage leaves beside its outputs that no hash covers: a training
 /// log, checkpoints, `.sha256` sidecars of outputs, an unfinished key.
-pub fn is_scratch(file: &str, outputs: &[OutputFile]) -> bool {
+pub(crate) fn is_scratch(file: &str, outputs: &[OutputFile]) -> bool {
     let iter_ckpt = |n: &str| {
         n.strip_prefix("iter-")
             .and_then(|r| r.strip_suffix(".safetensors.sha256").or_else(|| r.strip_suffix(".safetensors")))
@@ -160,7 +160,7 @@ pub fn is_scratch(file: &str, outputs: &[OutputFile]) -> bool {
 
 /// Every file under `dir` (relative paths with `/`), symbolic links
 /// included as files, not followed.
-pub fn list_files(dir: &Path) -> Vec<String> {
+pub(crate) fn list_files(dir: &Path) -> Vec<String> {
     fn walk(root: &Path, at: &Path, out: &mut Vec<String>) {
         let Ok(entries) = std::fs::read_dir(at) else { return };
         for e in entries.flatten() {
@@ -179,7 +179,7 @@ pub fn list_files(dir: &Path) -> Vec<String> {
 }
 
 /// Checks a stage folder against `rec` (the manifest's record of it).
-pub fn check_stage(run: &Path, rec: &StageRecord, problems: &mut Vec<Problem>) {
+pub(crate) fn check_stage(run: &Path, rec: &StageRecord, problems: &mut Vec<Problem>) {
     let dir = stage_dir(run, &rec.name);
     let rel = |f: &str| format!("stages/{}/{f}", rec.name);
     let mut push = |path: String, what: String| problems.push(Problem { stage: Some(rec.name.clone()), path, what });
@@ -207,7 +207,7 @@ pub fn check_stage(run: &Path, rec: &StageRecord, problems: &mut Vec<Problem>) {
 }
 
 /// Checks a whole run folder against its manifest.
-pub fn check_run(run: &Path) -> Result<RunCheck, StoreError> {
+pub(crate) fn check_run(run: &Path) -> Result<RunCheck, StoreError> {
     let manifest = read_manifest(run)?;
     let mut problems = Vec::new();
     let mut top = |path: &str, want: &str| {

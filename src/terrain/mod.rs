@@ -17,7 +17,7 @@ use std::path::Path;
 
 /// The embedded default terrain parameters (`assets/terrains.ron`), so the binary
 /// runs without the assets folder.
-pub const DEFAULT_PARAMS: &str = include_str!("../../assets/terrains.ron");
+pub(crate) const DEFAULT_PARAMS: &str = include_str!("../../assets/terrains.ron");
 
 /// The three terrains of the study; a run's terrain is named by one of these
 /// (`flat`, `hill`, `obstacle` in specs and on the command line).
@@ -67,11 +67,11 @@ pub struct TerrainParams {
     /// How far a robot can get in one episode; bounded terrains must cover it.
     pub reach: Reach,
     /// Flat ground (no parameters).
-    pub flat: Flat,
+    pub(crate) flat: Flat,
     /// The hill height field.
-    pub hill: Hill,
+    pub(crate) hill: Hill,
     /// The box-obstacle grid.
-    pub obstacle: Obstacle,
+    pub(crate) obstacle: Obstacle,
 }
 
 /// How far a robot can get from the start in one episode: every bounded
@@ -80,11 +80,11 @@ pub struct TerrainParams {
 #[serde(deny_unknown_fields)]
 pub struct Reach {
     /// The fastest mean speed over an episode that a policy can reach (m/s).
-    pub max_speed: f32,
+    pub(crate) max_speed: f32,
     /// The longest episode (s).
-    pub duration: f32,
+    pub(crate) duration: f32,
     /// Extra distance beyond `max_speed * duration` (m).
-    pub margin: f32,
+    pub(crate) margin: f32,
 }
 
 impl Reach {
@@ -97,46 +97,46 @@ impl Reach {
 /// Flat ground: the plane z = 0; it has no parameters.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct Flat {}
+pub(crate) struct Flat {}
 
 /// A square height field centred on the start.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct Hill {
+pub(crate) struct Hill {
     /// Half the side of the field (m).
-    pub half_size: f32,
+    pub(crate) half_size: f32,
     /// Spacing of the height field's grid points (m, at least 0.01).
-    pub resolution: f32,
+    pub(crate) resolution: f32,
     /// Peak height of the noise (m): heights lie in [-amplitude, amplitude].
-    pub amplitude: f32,
+    pub(crate) amplitude: f32,
     /// Lattice frequency of the first octave (1/m).
-    pub frequency: f32,
+    pub(crate) frequency: f32,
     /// Number of noise octaves (1..=8).
-    pub octaves: u32,
+    pub(crate) octaves: u32,
     /// Frequency factor from one octave to the next.
-    pub lacunarity: f32,
+    pub(crate) lacunarity: f32,
     /// Weight factor from one octave to the next (weights are then normalised to sum 1).
-    pub gain: f32,
+    pub(crate) gain: f32,
     /// Radius around the start kept level (m); the hills fade in over the next `flat_radius`.
-    pub flat_radius: f32,
+    pub(crate) flat_radius: f32,
 }
 
 /// A square grid of boxes centred on the start, on the ground plane.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct Obstacle {
+pub(crate) struct Obstacle {
     /// Distance between box centres on both axes (m); must exceed `size`.
-    pub spacing: f32,
+    pub(crate) spacing: f32,
     /// Side of each box's square footprint (m).
-    pub size: f32,
+    pub(crate) size: f32,
     /// Lowest box height (m); heights are drawn uniformly in [height_min, height_max].
-    pub height_min: f32,
+    pub(crate) height_min: f32,
     /// Highest box height (m), below 1 m.
-    pub height_max: f32,
+    pub(crate) height_max: f32,
     /// Half the side of the grid (m).
-    pub half_size: f32,
+    pub(crate) half_size: f32,
     /// Boxes coming closer than this to the start on both axes are left out (m).
-    pub start_clear: f32,
+    pub(crate) start_clear: f32,
 }
 
 impl TerrainParams {
@@ -204,12 +204,12 @@ fn validate(p: &Parsed<TerrainParams>) -> Result<(), DataError> {
 #[derive(Clone)]
 pub struct Terrain {
     /// Which terrain this is.
-    pub kind: TerrainKind,
+    pub(crate) kind: TerrainKind,
     colliders: Vec<Collider>,
     /// Ground height under the start position (the robot's base spawns this much higher).
-    pub start_height: f32,
+    pub(crate) start_height: f32,
     /// Half the side of the square the terrain covers around the start (None: unbounded).
-    pub half_size: Option<f32>,
+    pub(crate) half_size: Option<f32>,
     surface: Surface,
 }
 
@@ -292,14 +292,14 @@ impl Terrain {
     }
 
     /// Inserts the terrain's colliders (shapes shared, not copied).
-    pub fn insert(&self, set: &mut ColliderSet) {
+    pub(crate) fn insert(&self, set: &mut ColliderSet) {
         for c in &self.colliders {
             set.insert(c.clone());
         }
     }
 
     /// Whether world point (x, y) lies on the terrain's extent.
-    pub fn contains(&self, x: f32, y: f32) -> bool {
+    pub(crate) fn contains(&self, x: f32, y: f32) -> bool {
         self.half_size.is_none_or(|h| x.abs() <= h && y.abs() <= h)
     }
 
