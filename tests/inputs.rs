@@ -185,6 +185,24 @@ fn bad_inputs_are_errors_naming_the_file_line_or_flag() {
     let _ = std::fs::remove_dir_all(&d);
 }
 
+/// A victim file changed after it was written is refused by its sha256,
+/// once: it is not tried again as a checkpoint, which repeated the refusal.
+#[test]
+fn a_corrupt_victim_is_refused_once_naming_its_sidecar() {
+    let d = tmp("corrupt-victim");
+    let src = common::runs::root().join("assets/victims/flat.safetensors");
+    let v = d.join("flat.safetensors");
+    let mut bytes = std::fs::read(&src).unwrap();
+    *bytes.last_mut().unwrap() ^= 1;
+    std::fs::write(&v, bytes).unwrap();
+    std::fs::copy(src.with_extension("safetensors.sha256"), d.join("flat.safetensors.sha256")).unwrap();
+    let (code, msg) = run_bounded(&["eval", "--victim", v.to_str().unwrap(), "--terrain", "flat", "--episodes", "1"]);
+    let want = [v.to_str().unwrap(), "is corrupt or was changed", "flat.safetensors.sha256 says"];
+    assert_usage_error("corrupt victim", code, &msg, &want);
+    assert_eq!(msg.matches("is corrupt or was changed").count(), 1, "{msg}");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
 /// A committed victim reached through a symbolic link that leaves the
 /// spec's project is refused, naming the stage and the real path; a
 /// `victim_files` path that leaves it lexically is a located spec error.

@@ -5,6 +5,7 @@ use agmr_repro::eval;
 use agmr_repro::rl::checkpoint;
 use agmr_repro::rl::ppo::Agent;
 use agmr_repro::rl::vecenv::{train_from, TrainConfig};
+use agmr_repro::rl::TrainError;
 use agmr_repro::terrain::TerrainKind;
 use anyhow::Context;
 use clap::Args;
@@ -81,7 +82,11 @@ pub fn load_victim(path: &std::path::Path) -> anyhow::Result<Agent> {
 /// [`load_victim`] with the PPO settings it was trained with.
 pub fn load_victim_config(path: &std::path::Path) -> anyhow::Result<(Agent, agmr_repro::rl::ppo::PpoConfig)> {
     Agent::load(path)
-        .or_else(|e| checkpoint::load_agent(path).map_err(|e2| anyhow::anyhow!("{}; as a checkpoint: {}", Chain(&e), Chain(&e2))))
+        .or_else(|e| match e {
+            // A missing, unreadable or corrupt file is no checkpoint either: say it once.
+            TrainError::File(_) => Err(anyhow::Error::new(e)),
+            e => checkpoint::load_agent(path).map_err(|e2| anyhow::anyhow!("{}; as a checkpoint: {}", Chain(&e), Chain(&e2))),
+        })
         .with_context(|| format!("loading the victim {}", path.display()))
 }
 
