@@ -617,6 +617,16 @@ pub(crate) struct AdversaryMeta {
     pub(crate) config: AdversaryConfig,
 }
 
+/// The victim and the settings of a trained adversary (the result file of
+/// `repro train-adversary`; a checkpoint, possibly of an unfinished run, is
+/// refused).
+pub(crate) fn read_meta(path: &Path, bytes: &[u8]) -> Result<AdversaryMeta, TrainError> {
+    let l = io::from_bytes(path, bytes)?;
+    let what = "adversary metadata (victim and settings)";
+    let m = l.meta.as_deref().ok_or_else(|| TrainError::NoMetadata { path: path.to_path_buf(), what })?;
+    ron::from_str(m).map_err(|e| TrainError::BadMetadata { path: path.to_path_buf(), what, source: Box::new(e) })
+}
+
 /// The scalars of an adversary checkpoint (tensors: parameters, Adam moments).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -233,6 +233,17 @@ pub(crate) fn policy_hash(p: &AgmrPolicy) -> String {
     h.finish()
 }
 
+/// A defence's checkpoint read from its bytes (`path` names it in errors):
+/// the iterations it completed, the run's state (settings, victim,
+/// adversary), and the fine-tuned agent with its PPO settings.
+pub(crate) fn read_checkpoint(path: &Path, bytes: &[u8]) -> Result<(u64, DefenseExtra, Agent, PpoConfig), TrainError> {
+    let l = crate::nn::io::from_bytes(path, bytes)?;
+    let meta: checkpoint::Meta = checkpoint::read_meta(path, l.meta.as_deref(), "defence")?;
+    let extra: DefenseExtra = checkpoint::read_stage_state(path, meta.extra.as_deref(), "the defence")?;
+    let (agent, ppo) = checkpoint::agent_of(path, &l)?;
+    Ok((meta.iteration, extra, agent, ppo))
+}
+
 impl Defense {
     /// Starts from `victim` (trained with `victim_cfg`) and the adversary's mask network.
     pub(crate) fn new(cfg: &DefenseConfig, victim: Agent, victim_cfg: &PpoConfig, adversary: AgmrPolicy) -> Result<Self, TrainError> {

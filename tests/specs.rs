@@ -247,6 +247,22 @@ fn malformed_specs_are_errors_with_file_line_col() {
     let (code, err) = bad_spec("sarsaenvs", &format!("{}{}", &t2x[..at], t2x[at..].replacen("num_envs: 100,", "num_envs: 1000000000,", 1)));
     assert_eq!(code, Some(2));
     assert!(err.contains("sarsaenvs.ron:") && err.contains("sarsa.num_envs") && err.contains("out of bounds"), "{err}");
+    // Committed adversaries for a spec that trains none (fig1 has no
+    // Defend stage), or an import stage listed in stages.
+    let sha = "0".repeat(64);
+    let at = "max_steps: Some(40), episodes: Some(2),";
+    assert!(f1.contains(at));
+    let files = format!("{at} defended_files: Some([(terrain: flat, file: \"../assets/d.safetensors\", sha256: \"{sha}\")]),");
+    let (code, err) = bad_spec("nodefend", &f1.replacen(at, &files, 1));
+    assert_eq!(code, Some(2));
+    assert!(err.contains("nodefend.ron:") && err.contains("defended_files: the spec has no Defend stage to replace"), "{err}");
+    let (code, err) = bad_spec("liststage", &good.replacen("Defend, Evaluate", "Defend, ImportDefended, Evaluate", 1));
+    assert_eq!(code, Some(2));
+    assert!(
+        err.contains("liststage.ron:")
+            && err.contains("ImportDefended is not listed in stages: list Defend and give a scale defended_files"),
+        "{err}"
+    );
     // A scale that does not exist.
     let o = repro(&["run", spec_path("smoke").to_str().unwrap(), "--scale", "huge", "--out", tmp("noscale").to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2));
@@ -395,6 +411,101 @@ fn a_committed_victim_is_imported_by_its_sha256() {
     let (code, err) = bad_spec("nofile", &text);
     assert_eq!(code, Some(2));
     assert!(err.contains("nofile.ron:") && err.contains("no file for terrain flat"), "{err}");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// A scale's `adversary_files` and `defended_files` replace adversary
+/// training and the defence by committed files, as `victim_files` does for
+/// the victims: a run that imports a smoke run's victim, adversary and
+/// final defence checkpoint gives every evaluation the trained run gave, bit
+/// for bit. An import refuses a changed file, an adversary trained against
+/// another victim or with other settings, and a defence checkpoint before
+/// its last iteration, each naming the stage, the scale's field and the file.
+#[test]
+fn committed_adversaries_and_defences_give_the_trained_runs_evaluations() {
+    let d = tmp("import-all");
+    let trained = d.join("trained");
+    run_spec(&spec_path("smoke"), &trained, 1, &[]);
+    let assets = d.join("assets");
+    std::fs::create_dir_all(&assets).unwrap();
+    let stage = |s: &str| trained.join("stages").join(s);
+    for (from, to) in [
+        (stage("train-victim-flat").join("policy.safetensors"), "victim"),
+        (stage("train-adversary-flat").join("adversary.safetensors"), "adversary"),
+        (stage("defend-flat").join("ckpt/iter-000002.safetensors"), "defended"),
+        (stage("defend-flat").join("ckpt/iter-000001.safetensors"), "defended-1"),
+        (root().join("assets/victims/flat.safetensors"), "other-victim"),
+    ] {
+        std::fs::copy(from, assets.join(format!("{to}.safetensors"))).unwrap();
+    }
+    let sha = |f: &str| agmr_repro::hash::sha256_file(&assets.join(format!("{f}.safetensors"))).unwrap();
+    let entry = |field: &str, f: &str| {
+        format!("\n            {field}: Some([(terrain: flat, file: \"../assets/{f}.safetensors\", sha256: \"{}\")]),", sha(f))
+    };
+    let from = "max_steps: Some(40), episodes: Some(2), rollout_episodes: Some(1),";
+    let files = |v: &str, a: &str, def: &str| {
+        format!("{from}{}{}{}", entry("victim_files", v), entry("adversary_files", a), entry("defended_files", def))
+    };
+    let spec = modified_smoke(&d, from, &files("victim", "adversary", "defended"));
+    let imported = d.join("imported");
+    run_spec(&spec, &imported, 1, &[]);
+    let manifest = |run: &std::path::Path| -> agmr_repro::stage::Manifest { ron::from_str(&read(&run.join("manifest.ron"))).unwrap() };
+    let (t, i) = (manifest(&trained), manifest(&imported));
+    let names: Vec<&str> = i.stages.iter().map(|s| s.name.as_str()).collect();
+    for n in ["import-victim-flat", "import-adversary-flat", "import-defended-flat"] {
+        assert!(names.contains(&n), "no stage {n} in {names:?}");
+    }
+    assert!(!names.iter().any(|n| n.starts_with("train-") || n.starts_with("defend-")), "trained anyway: {names:?}");
+    let outputs = |m: &agmr_repro::stage::Manifest, n: &str| m.stages.iter().find(|s| s.name == n).unwrap().outputs.clone();
+    let defended = agmr_repro::hash::sha256_file(&stage("defend-flat").join("policy.safetensors")).unwrap();
+    assert_eq!(outputs(&i, "import-defended-flat")[0].sha256, defended, "the imported defence's policy is not the Defend stage's");
+    let evals: Vec<&str> = t.stages.iter().filter(|s| s.name.starts_with("eval-")).map(|s| s.name.as_str()).collect();
+    assert_eq!(evals.len(), 6);
+    for n in evals {
+        assert_eq!(outputs(&i, n), outputs(&t, n), "{n} differs between the trained and the imported run");
+    }
+    let o = repro(&["audit", imported.to_str().unwrap(), "--threads", "1"]);
+    assert!(o.status.success(), "{}", common::runs::text(&o));
+
+    let refused = |text: String, want: &[&str]| {
+        std::fs::write(&spec, text).unwrap();
+        let out = d.join("refused");
+        let o = repro(&["run", spec.to_str().unwrap(), "--scale", "smoke", "--out", out.to_str().unwrap(), "-q", "--fresh"]);
+        let err = String::from_utf8_lossy(&o.stderr).into_owned();
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        assert!(!err.contains("panicked"), "{err}");
+        for w in want {
+            assert!(err.contains(w), "wanted {w:?} in: {err}");
+        }
+    };
+    let smoke = read(&spec_path("smoke"));
+    let with = |v: &str, a: &str, def: &str| smoke.replacen(from, &files(v, a, def), 1);
+    refused(
+        with("victim", "adversary", "defended-1"),
+        &["stage import-defended-flat", "defended_files:", "defended-1.safetensors is a checkpoint after 1 of its 2 iterations"],
+    );
+    refused(
+        with("other-victim", "adversary", "defended"),
+        &["stage import-adversary-flat", "adversary_files:", "adversary.safetensors was trained against the victim of hash"],
+    );
+    let lr = "        lr: 3e-4,                       // paper Table 1\n";
+    assert!(smoke.contains(lr), "specs/smoke.ron's adversary lr line moved");
+    refused(
+        with("victim", "adversary", "defended").replacen(lr, "        lr: 1e-4,\n", 1),
+        &[
+            "stage import-adversary-flat",
+            "other settings than the plan's TrainAdversary stage",
+            "the file has `lr: 0.0003,`, the plan `lr: 0.0001,`",
+        ],
+    );
+    // The spec names the file's sha256 before a byte of it changes.
+    let text = with("victim", "adversary", "defended");
+    let a = assets.join("adversary.safetensors");
+    let mut b = std::fs::read(&a).unwrap();
+    let k = b.len() - 3;
+    b[k] ^= 1;
+    std::fs::write(&a, b).unwrap();
+    refused(text, &["stage import-adversary-flat", "adversary.safetensors has sha256", "refusing a changed adversary"]);
     let _ = std::fs::remove_dir_all(&d);
 }
 

@@ -356,7 +356,11 @@ pub(crate) fn keep(run: &Path, p: &Path) -> Result<PathBuf, TrainError> {
 /// The agent (networks and normaliser) of a checkpoint, e.g. to evaluate a
 /// run while it trains.
 pub fn load_agent(path: &Path) -> Result<(crate::rl::ppo::Agent, PpoConfig), TrainError> {
-    let l = io::load(path)?;
+    agent_of(path, &io::load(path)?)
+}
+
+/// The agent of the loaded checkpoint `l` (`path` names it in errors).
+pub(crate) fn agent_of(path: &Path, l: &io::Loaded) -> Result<(crate::rl::ppo::Agent, PpoConfig), TrainError> {
     let what = "checkpoint metadata";
     let text = l.meta.as_deref().ok_or_else(|| TrainError::NoMetadata { path: path.to_path_buf(), what })?;
     let meta: Meta = ron::from_str(text).map_err(|e| TrainError::BadMetadata { path: path.to_path_buf(), what, source: Box::new(e) })?;

@@ -39,6 +39,9 @@ pub enum StageKind {
     ImportVictim,
     /// AGMR adversary training against the victim, one per terrain.
     TrainAdversary,
+    /// A committed adversary instead of training (a scale's
+    /// `adversary_files`); never listed in a spec's `stages`.
+    ImportAdversary,
     /// SA-RL adversary training against the victim, one per terrain.
     TrainSarl,
     /// PA-AD director training against the victim, one per terrain.
@@ -47,6 +50,9 @@ pub enum StageKind {
     TrainSarsa,
     /// Adversarial fine-tuning of the victim under AGMR, one per terrain.
     Defend,
+    /// A committed defence instead of fine-tuning (a scale's
+    /// `defended_files`); never listed in a spec's `stages`.
+    ImportDefended,
     /// One evaluation per (terrain, victim, attack, eps).
     Evaluate,
     /// Tables and figures from the evaluations and training curves.
@@ -120,8 +126,8 @@ pub(crate) struct Snapshot {
 
 impl Snapshot {
     /// The file as an import.
-    pub(crate) fn file(&self) -> VictimFile {
-        VictimFile { terrain: self.terrain, file: self.file.clone(), sha256: self.sha256.clone() }
+    pub(crate) fn file(&self) -> CommittedFile {
+        CommittedFile { terrain: self.terrain, file: self.file.clone(), sha256: self.sha256.clone() }
     }
 }
 
@@ -294,15 +300,28 @@ pub struct Scale {
     pub(crate) rollout_episodes: Option<usize>,
     /// Committed victims to use instead of training them (one per terrain
     /// of the scale): the TrainVictim stages become ImportVictim stages.
-    pub(crate) victim_files: Option<Vec<VictimFile>>,
+    pub(crate) victim_files: Option<Vec<CommittedFile>>,
+    /// Committed AGMR adversaries (the `adversary.safetensors` of
+    /// `repro train-adversary`, one per terrain of the scale): the
+    /// TrainAdversary stages become ImportAdversary stages, which also check
+    /// that each was trained against the plan's victim with the plan's settings.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(crate) adversary_files: Option<Vec<CommittedFile>>,
+    /// Committed defences (the final checkpoint of `repro defend`, one per
+    /// terrain of the scale): the Defend stages become ImportDefended stages,
+    /// which check the checkpoint's victim, adversary and settings against
+    /// the plan's and write its policy, byte for byte the Defend stage's.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(crate) defended_files: Option<Vec<CommittedFile>>,
 }
 
-/// A committed victim policy, addressed by its content: the run refuses a
-/// file whose sha256 is not the one written here.
+/// A committed file (a victim, an adversary or a defence), addressed by its
+/// content: the run refuses a file whose sha256 is not the one written here.
+// Serialised under its first name, so the plans that import victims keep their text.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct VictimFile {
-    /// The terrain this victim replaces training on.
+#[serde(deny_unknown_fields, rename = "VictimFile")]
+pub struct CommittedFile {
+    /// The terrain whose training this file replaces.
     pub(crate) terrain: TerrainKind,
     /// Path relative to the spec file's folder, e.g. "../assets/victims/flat.safetensors".
     pub(crate) file: String,
@@ -397,7 +416,13 @@ pub struct Plan {
     pub(crate) render: Vec<RenderKind>,
     /// Committed victims replacing victim training (absent: train them).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub victim_files: Option<Vec<VictimFile>>,
+    pub victim_files: Option<Vec<CommittedFile>>,
+    /// Committed adversaries replacing adversary training (absent: train them).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub adversary_files: Option<Vec<CommittedFile>>,
+    /// Committed defences replacing the Defend stages (absent: run them).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub defended_files: Option<Vec<CommittedFile>>,
 }
 
 /// The scales every spec must define.
@@ -447,8 +472,14 @@ impl LoadedSpec {
         if s.stages.is_empty() {
             return Err(p.error_at(&["stages"], "no stages"));
         }
-        if s.stages.contains(&StageKind::ImportVictim) {
-            return Err(p.error_at(&["stages"], "ImportVictim is not listed in stages: list TrainVictim and give a scale victim_files"));
+        for (import, stage, field) in [
+            (StageKind::ImportVictim, "TrainVictim", "victim_files"),
+            (StageKind::ImportAdversary, "TrainAdversary", "adversary_files"),
+            (StageKind::ImportDefended, "Defend", "defended_files"),
+        ] {
+            if s.stages.contains(&import) {
+                return Err(p.error_at(&["stages"], format!("{import:?} is not listed in stages: list {stage} and give a scale {field}")));
+            }
         }
         let mut sorted = s.stages.clone();
         sorted.sort();
@@ -583,10 +614,15 @@ impl LoadedSpec {
                     return Err(loc("converged", format!("scale {name}: converged: {e}")));
                 }
             }
-            if let Some(files) = &sc.victim_files {
+            for (field, files, stage) in [
+                ("victim_files", &sc.victim_files, StageKind::TrainVictim),
+                ("adversary_files", &sc.adversary_files, StageKind::TrainAdversary),
+                ("defended_files", &sc.defended_files, StageKind::Defend),
+            ] {
+                let Some(files) = files else { continue };
                 let terrains = sc.terrains.as_ref().unwrap_or(&s.terrains);
-                if let Err(e) = check_victim_files(files, terrains, has(StageKind::TrainVictim)) {
-                    return Err(loc("victim_files", format!("scale {name}: victim_files: {e}")));
+                if let Err(e) = check_files(files, terrains, stage, has(stage)) {
+                    return Err(loc(field, format!("scale {name}: {field}: {e}")));
                 }
             }
             // The resolved plan must be valid too.
@@ -683,10 +719,11 @@ fn check_attacks(attacks: &[attack::Method]) -> Result<(), String> {
     Ok(())
 }
 
-/// One well-formed entry per terrain of the scale, for a spec that has victims.
-fn check_victim_files(files: &[VictimFile], terrains: &[TerrainKind], trains_victims: bool) -> Result<(), String> {
-    if !trains_victims {
-        return Err("the spec has no TrainVictim stage to replace".into());
+/// One well-formed entry per terrain of the scale, for a spec that runs
+/// the `stage` the files replace.
+fn check_files(files: &[CommittedFile], terrains: &[TerrainKind], stage: StageKind, runs_stage: bool) -> Result<(), String> {
+    if !runs_stage {
+        return Err(format!("the spec has no {stage:?} stage to replace"));
     }
     for f in files {
         if !terrains.contains(&f.terrain) {
@@ -835,6 +872,8 @@ impl Spec {
             evaluate,
             render: self.render.clone(),
             victim_files: sc.victim_files.clone(),
+            adversary_files: sc.adversary_files.clone(),
+            defended_files: sc.defended_files.clone(),
         }
     }
 }
@@ -851,6 +890,10 @@ pub(crate) fn apply_rollout(sc: &Scale, num_envs: &mut usize, steps: &mut usize,
     *minibatches = sc.minibatches.unwrap_or(*minibatches);
 }
 
+fn find_file(files: &Option<Vec<CommittedFile>>, terrain: TerrainKind) -> Option<&CommittedFile> {
+    files.as_ref()?.iter().find(|f| f.terrain == terrain)
+}
+
 impl Plan {
     /// Whether the plan runs stages of kind `k`.
     pub fn has(&self, k: StageKind) -> bool {
@@ -858,8 +901,18 @@ impl Plan {
     }
 
     /// The committed victim that replaces training on `terrain`, if any.
-    pub(crate) fn victim_file(&self, terrain: TerrainKind) -> Option<&VictimFile> {
-        self.victim_files.as_ref()?.iter().find(|f| f.terrain == terrain)
+    pub(crate) fn victim_file(&self, terrain: TerrainKind) -> Option<&CommittedFile> {
+        find_file(&self.victim_files, terrain)
+    }
+
+    /// The committed adversary that replaces training on `terrain`, if any.
+    pub(crate) fn adversary_file(&self, terrain: TerrainKind) -> Option<&CommittedFile> {
+        find_file(&self.adversary_files, terrain)
+    }
+
+    /// The committed defence that replaces the Defend stage on `terrain`, if any.
+    pub(crate) fn defended_file(&self, terrain: TerrainKind) -> Option<&CommittedFile> {
+        find_file(&self.defended_files, terrain)
     }
 
     /// The canonical text of the plan (what is hashed).

@@ -182,15 +182,16 @@ pub fn audit(run: &Path, scope: &Scope, threads: usize, log: &mut dyn FnMut(&str
                 Some(v) => Verdict::StaleCode(v),
                 None => Verdict::Tampered("its key is not the key of its config and inputs".into()),
             }
-        } else if def.kind == StageKind::ImportVictim {
-            let want = match &def.config {
-                crate::stage::StageConfig::ImportVictim { victim } => Some(victim),
-                _ => None,
-            };
-            match (want, rec.outputs.iter().find(|o| o.file == crate::artifacts::POLICY)) {
-                (Some(w), Some(o)) if w.sha256 == o.sha256 => Verdict::Verified,
-                _ => Verdict::Tampered("the imported policy is not the committed victim the plan names".into()),
+        } else if let Some((want, file)) = copied_import(def) {
+            match rec.outputs.iter().find(|o| o.file == file) {
+                Some(o) if want.sha256 == o.sha256 => Verdict::Verified,
+                _ => Verdict::Tampered(format!("the imported {file} is not the committed file the plan names")),
             }
+        } else if def.kind == StageKind::ImportDefended {
+            // Its committed checkpoint lives in the spec's project, not in the
+            // run folder: its key (which holds the file's sha256) and its
+            // record's sha256s are what the folder can show.
+            Verdict::Verified
         } else if run_it {
             let failed: Vec<&str> = def
                 .inputs
@@ -231,6 +232,17 @@ pub fn audit(run: &Path, scope: &Scope, threads: usize, log: &mut dyn FnMut(&str
 }
 
 /// Computes `def` into `dir` from the run's inputs; the files and their sha256.
+/// The committed file an import stage copies as it is, and the output it
+/// becomes (a defence's checkpoint is not copied: its policy is re-written,
+/// which its key and the sha256 of its record pin).
+fn copied_import(def: &super::StageDef) -> Option<(&crate::spec::CommittedFile, &'static str)> {
+    match &def.config {
+        crate::stage::StageConfig::ImportVictim { victim } => Some((victim, crate::artifacts::POLICY)),
+        crate::stage::StageConfig::ImportAdversary { file, .. } => Some((file, super::ext::ADVERSARY)),
+        _ => None,
+    }
+}
+
 fn re_execute(def: &super::StageDef, run: &Path, threads: usize, dir: &Path) -> Result<Vec<OutputFile>> {
     let _ = std::fs::remove_dir_all(dir);
     std::fs::create_dir_all(dir).map_err(FileError::io("create", dir))?;

@@ -66,7 +66,10 @@ pub fn seconds(def: &StageDef, threads: usize) -> f64 {
             let draws = if *diagnostics && attack.is_attack() { 2.0 } else { 1.0 };
             draws * (*episodes as f64) * env.max_steps as f64 / rate
         }
-        StageConfig::ImportVictim { .. } | StageConfig::Render { .. } => 0.1,
+        StageConfig::ImportVictim { .. }
+        | StageConfig::ImportAdversary { .. }
+        | StageConfig::ImportDefended { .. }
+        | StageConfig::Render { .. } => 0.1,
     };
     one / speedup(def, threads)
 }

@@ -64,7 +64,18 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
             Ok(vec![POLICY.into(), CURVE.into()])
         }
         StageConfig::ImportVictim { victim } => {
-            import_victim(victim, ctx.base, dir)?;
+            super::import::victim(victim, ctx.base, dir)?;
+            Ok(vec![POLICY.into()])
+        }
+        StageConfig::ImportAdversary { file, seed, terrain, env, attack, adversary } => {
+            let victim = ctx.input(def.victim()?).join(POLICY);
+            super::import::adversary(file, &adversary.config(*seed, *terrain, env, attack), &victim, ctx.base, dir)?;
+            Ok(vec![super::ext::ADVERSARY.into()])
+        }
+        StageConfig::ImportDefended { file, seed, terrain, victim, attack, defense } => {
+            let victim_path = ctx.input(def.victim()?).join(POLICY);
+            let want = defense.config(*seed, *terrain, &victim.env, attack);
+            super::import::defended(file, &want, &victim_path, &ctx.input(def.attacker()?), ctx.base, dir)?;
             Ok(vec![POLICY.into()])
         }
         StageConfig::TrainAdversary { seed, terrain, env, attack, adversary } => {
@@ -143,32 +154,6 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
         }
         StageConfig::Render { kind, plan } => Ok(crate::report::render(*kind, plan, &render_inputs(ctx, &def.inputs)?, dir)?),
     }
-}
-
-/// Copies a committed victim into `dir` after checking its sha256 and that
-/// it loads as a policy.
-fn import_victim(v: &crate::spec::VictimFile, base: &Path, dir: &Path) -> Result<()> {
-    let src = base.join(&v.file);
-    // The real path (symbolic links resolved) must stay in the spec's project too.
-    let io = |op, path: &Path| {
-        let path = path.to_path_buf();
-        move |source| StageError::VictimIo { op, path, source }
-    };
-    let project = base.join("..").canonicalize().map_err(io("resolve", &base.join("..")))?;
-    let real = src.canonicalize().map_err(io("read", &src))?;
-    if !real.starts_with(&project) {
-        return Err(StageError::VictimOutside { file: src, real, project });
-    }
-    let bytes = crate::ronfile::read_input(&real, crate::spec::limits::MAX_WEIGHTS_BYTES)
-        .map_err(|why| StageError::VictimUnreadable { file: src.clone(), why })?;
-    let got = crate::hash::sha256_bytes(&bytes);
-    if got != v.sha256 {
-        return Err(StageError::VictimChanged { file: src, got, want: v.sha256.clone() });
-    }
-    let dst = dir.join(POLICY);
-    crate::nn::io::save_bytes(&dst, &bytes)?;
-    Agent::load(&dst).map_err(|e| StageError::NotAVictim { file: src, source: Box::new(e) })?;
-    Ok(())
 }
 
 /// The victim's controller, storing the raw observations of the first

@@ -39,6 +39,7 @@ pub mod clean;
 pub mod estimate;
 pub mod exec;
 pub(crate) mod ext;
+pub(crate) mod import;
 pub mod lock;
 pub(crate) mod plan;
 pub mod platform;
@@ -215,9 +216,12 @@ pub enum StageError {
         /// The `log.csv`.
         path: PathBuf,
     },
-    /// A `victim_files` path that cannot be resolved or read.
-    #[error("victim_files: cannot {op} {}", path.display())]
-    VictimIo {
+    /// A committed file's path (a scale's `field`: `victim_files`, ...)
+    /// that cannot be resolved or read.
+    #[error("{field}: cannot {op} {}", path.display())]
+    ImportIo {
+        /// The scale's field that names the file.
+        field: &'static str,
         /// What failed: "resolve" or "read".
         op: &'static str,
         /// The path.
@@ -226,10 +230,12 @@ pub enum StageError {
         #[source]
         source: std::io::Error,
     },
-    /// A committed victim whose real path (links resolved) leaves the
+    /// A committed file whose real path (links resolved) leaves the
     /// spec's project (the folder above the spec's folder).
-    #[error("victim_files: {} is {}, outside the spec's project {}", file.display(), real.display(), project.display())]
-    VictimOutside {
+    #[error("{field}: {} is {}, outside the spec's project {}", file.display(), real.display(), project.display())]
+    ImportOutside {
+        /// The scale's field that names the file.
+        field: &'static str,
         /// The path as the spec gives it (joined to the spec's folder).
         file: PathBuf,
         /// Its real path.
@@ -237,32 +243,82 @@ pub enum StageError {
         /// The project folder.
         project: PathBuf,
     },
-    /// A committed victim that cannot be read (too large, not a regular file, ...).
-    #[error("victim_files: {}: {why}", file.display())]
-    VictimUnreadable {
-        /// The victim file.
+    /// A committed file that cannot be read (too large, not a regular file, ...).
+    #[error("{field}: {}: {why}", file.display())]
+    ImportUnreadable {
+        /// The scale's field that names the file.
+        field: &'static str,
+        /// The committed file.
         file: PathBuf,
         /// Why it cannot be read.
         why: String,
     },
-    /// A committed victim whose sha256 is not the one the spec gives.
-    #[error("victim_files: {} has sha256 {got}, the spec says {want}; refusing a changed victim", file.display())]
-    VictimChanged {
-        /// The victim file.
+    /// A committed file whose sha256 is not the one the spec gives.
+    #[error("{field}: {} has sha256 {got}, the spec says {want}; refusing a changed {what}", file.display())]
+    ImportChanged {
+        /// The scale's field that names the file.
+        field: &'static str,
+        /// What the file holds: "victim", "adversary", "defence".
+        what: &'static str,
+        /// The committed file.
         file: PathBuf,
         /// Its sha256 (hex).
         got: String,
         /// The sha256 the spec gives (hex).
         want: String,
     },
-    /// A committed victim with the right sha256 that does not load as a policy.
-    #[error("victim_files: {} is not a victim policy", file.display())]
-    NotAVictim {
-        /// The victim file.
+    /// A committed file with the right sha256 that does not load as what it should hold.
+    #[error("{field}: {} is not {what}", file.display())]
+    ImportNotA {
+        /// The scale's field that names the file.
+        field: &'static str,
+        /// What it should hold: "a victim policy", "an AGMR adversary", ...
+        what: &'static str,
+        /// The committed file.
         file: PathBuf,
         /// Why it does not load.
         #[source]
         source: Box<TrainError>,
+    },
+    /// A committed adversary or defence that was trained from another input
+    /// than the plan's (another victim, another adversary).
+    #[error("{field}: {} was trained against the {input} of hash {found}, not the plan's ({given}); refusing it", file.display())]
+    ImportOtherInput {
+        /// The scale's field that names the file.
+        field: &'static str,
+        /// The committed file.
+        file: PathBuf,
+        /// Which input: "victim" or "adversary".
+        input: &'static str,
+        /// The input's hash the file records.
+        found: String,
+        /// The hash of the plan's input.
+        given: String,
+    },
+    /// A committed defence checkpoint that is not its run's last.
+    #[error("{field}: {} is a checkpoint after {iteration} of its {iterations} iterations, not the final one; refusing it", file.display())]
+    ImportUnfinished {
+        /// The scale's field that names the file.
+        field: &'static str,
+        /// The committed file.
+        file: PathBuf,
+        /// Iterations it completed.
+        iteration: u64,
+        /// Iterations of the run.
+        iterations: u64,
+    },
+    /// A committed adversary or defence that was trained with other settings
+    /// than the plan's stage would use.
+    #[error("{field}: {} was trained with other settings than the plan's {stage} stage ({why}); refusing it", file.display())]
+    ImportOtherSettings {
+        /// The scale's field that names the file.
+        field: &'static str,
+        /// The committed file.
+        file: PathBuf,
+        /// The stage kind it replaces.
+        stage: &'static str,
+        /// The first setting that differs, or what the file lacks.
+        why: String,
     },
     /// The Slurm executor cannot find this program's own path to put in its
     /// job scripts.
@@ -340,10 +396,26 @@ pub enum StageConfig {
     ImportVictim {
         /// The committed file and its sha256 (a scale's `victim_files`, or a
         /// maturity snapshot).
-        victim: crate::spec::VictimFile,
+        victim: crate::spec::CommittedFile,
     },
     /// AGMR adversary training against the victim on one terrain.
     TrainAdversary {
+        /// Master seed of the run.
+        seed: u64,
+        /// The terrain.
+        terrain: crate::terrain::TerrainKind,
+        /// Environment settings (the victim's, `victim.env`).
+        env: crate::env::EnvConfig,
+        /// The attack's settings (the spec's `attack`).
+        attack: crate::attack::AttackConfig,
+        /// The adversary's training (the plan's `adversary`).
+        adversary: crate::spec::AdversarySpec,
+    },
+    /// A committed AGMR adversary, copied in after its sha256, its victim
+    /// and its settings (those TrainAdversary would train with) are checked.
+    ImportAdversary {
+        /// The committed file and its sha256 (a scale's `adversary_files`).
+        file: crate::spec::CommittedFile,
         /// Master seed of the run.
         seed: u64,
         /// The terrain.
@@ -372,6 +444,23 @@ pub enum StageConfig {
     },
     /// Adversarial fine-tuning of the victim under AGMR on one terrain.
     Defend {
+        /// Master seed of the run.
+        seed: u64,
+        /// The terrain.
+        terrain: crate::terrain::TerrainKind,
+        /// The victim's training settings (its env is the defence's).
+        victim: crate::spec::VictimSpec,
+        /// The AGMR attack's settings (the spec's `attack`).
+        attack: crate::attack::AttackConfig,
+        /// The defence (the plan's `defense`).
+        defense: crate::spec::DefenseSpec,
+    },
+    /// A committed defence (the final checkpoint of the fine-tuning): its
+    /// sha256, victim, adversary and settings (those Defend would run with)
+    /// are checked, and its policy written.
+    ImportDefended {
+        /// The committed checkpoint and its sha256 (a scale's `defended_files`).
+        file: crate::spec::CommittedFile,
         /// Master seed of the run.
         seed: u64,
         /// The terrain.

@@ -10,7 +10,6 @@ use crate::spec::{Plan, StageKind, VictimKind};
 /// The stage graph of a plan, in dependency order.
 pub fn graph(plan: &Plan) -> Vec<StageDef> {
     let mut out = Vec::new();
-    let t = |k: crate::terrain::TerrainKind| k.name();
     for &terrain in &plan.terrains {
         if plan.has(StageKind::TrainVictim) {
             let (kind, config) = match plan.victim_file(terrain) {
@@ -22,18 +21,14 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
     }
     for &terrain in &plan.terrains {
         if plan.has(StageKind::TrainAdversary) {
-            out.push(StageDef {
-                name: format!("train-adversary-{}", t(terrain)),
-                kind: StageKind::TrainAdversary,
-                config: StageConfig::TrainAdversary {
-                    seed: plan.seed,
-                    terrain,
-                    env: plan.victim.env.clone(),
-                    attack: plan.attack.clone(),
-                    adversary: plan.adversary.clone(),
-                },
-                inputs: vec![victim_stage(plan, terrain)],
-            });
+            let (seed, env, attack, adversary) = (plan.seed, plan.victim.env.clone(), plan.attack.clone(), plan.adversary.clone());
+            let (kind, config) = match plan.adversary_file(terrain) {
+                Some(f) => {
+                    (StageKind::ImportAdversary, StageConfig::ImportAdversary { file: f.clone(), seed, terrain, env, attack, adversary })
+                }
+                None => (StageKind::TrainAdversary, StageConfig::TrainAdversary { seed, terrain, env, attack, adversary }),
+            };
+            out.push(StageDef { name: adversary_stage(plan, terrain), kind, config, inputs: vec![victim_stage(plan, terrain)] });
         }
     }
     for (method, kind, spec) in [(Method::Sarl, StageKind::TrainSarl, &plan.sarl), (Method::Paad, StageKind::TrainPaad, &plan.paad)] {
@@ -56,18 +51,15 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
     }
     for &terrain in &plan.terrains {
         if plan.has(StageKind::Defend) {
-            out.push(StageDef {
-                name: format!("defend-{}", t(terrain)),
-                kind: StageKind::Defend,
-                config: StageConfig::Defend {
-                    seed: plan.seed,
-                    terrain,
-                    victim: plan.victim.clone(),
-                    attack: plan.attack.clone(),
-                    defense: plan.defense.clone(),
-                },
-                inputs: vec![victim_stage(plan, terrain), format!("train-adversary-{}", t(terrain))],
-            });
+            let (seed, victim, attack, defense) = (plan.seed, plan.victim.clone(), plan.attack.clone(), plan.defense.clone());
+            let (kind, config) = match plan.defended_file(terrain) {
+                Some(f) => {
+                    (StageKind::ImportDefended, StageConfig::ImportDefended { file: f.clone(), seed, terrain, victim, attack, defense })
+                }
+                None => (StageKind::Defend, StageConfig::Defend { seed, terrain, victim, attack, defense }),
+            };
+            let inputs = vec![victim_stage(plan, terrain), adversary_stage(plan, terrain)];
+            out.push(StageDef { name: defended_stage(plan, terrain), kind, config, inputs });
         }
     }
     if plan.has(StageKind::Evaluate) {
@@ -77,11 +69,11 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
                     for (eps, units) in budgets(attack, &plan.evaluate.eps, &plan.evaluate.units) {
                         let mut inputs = vec![match victim {
                             VictimKind::Original => victim_stage(plan, terrain),
-                            VictimKind::Defended => format!("defend-{}", t(terrain)),
+                            VictimKind::Defended => defended_stage(plan, terrain),
                             VictimKind::Snapshot(it) => snapshot_stage(terrain, it),
                         }];
                         match attack {
-                            Method::Agmr => inputs.push(format!("train-adversary-{}", t(terrain))),
+                            Method::Agmr => inputs.push(adversary_stage(plan, terrain)),
                             Method::Sarl | Method::Paad | Method::Sarsa => inputs.push(learned_stage(attack, terrain)),
                             _ => {}
                         }
@@ -176,6 +168,22 @@ pub(crate) fn victim_stage(plan: &Plan, terrain: crate::terrain::TerrainKind) ->
     match plan.victim_file(terrain) {
         Some(_) => format!("import-victim-{}", terrain.name()),
         None => format!("train-victim-{}", terrain.name()),
+    }
+}
+
+/// The name of the stage that provides the AGMR adversary on `terrain`.
+pub(crate) fn adversary_stage(plan: &Plan, terrain: crate::terrain::TerrainKind) -> String {
+    match plan.adversary_file(terrain) {
+        Some(_) => format!("import-adversary-{}", terrain.name()),
+        None => format!("train-adversary-{}", terrain.name()),
+    }
+}
+
+/// The name of the stage that provides the defended victim on `terrain`.
+pub(crate) fn defended_stage(plan: &Plan, terrain: crate::terrain::TerrainKind) -> String {
+    match plan.defended_file(terrain) {
+        Some(_) => format!("import-defended-{}", terrain.name()),
+        None => format!("defend-{}", terrain.name()),
     }
 }
 

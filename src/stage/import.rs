@@ -1,0 +1,129 @@
+//! The stages that take a committed file instead of computing it: a victim
+//! (a scale's `victim_files`, or a maturity snapshot), an AGMR adversary
+//! (`adversary_files`) or a defence (`defended_files`).
+//!
+//! Every file is addressed by its content: its real path must stay inside
+//! the spec's project and its sha256 must be the one the spec gives. An
+//! adversary or a defence must also record the inputs this plan gives it
+//! (the victim's weights hash; the defence's adversary too) and exactly the
+//! settings the stage it replaces would train with, so an import is that
+//! stage's result or an error, never a file trained otherwise.
+
+use super::ext::ADVERSARY;
+use super::{Result, StageError};
+use crate::adversary::AdversaryConfig;
+use crate::artifacts::POLICY;
+use crate::defense::DefenseConfig;
+use crate::rl::ppo::Agent;
+use crate::rl::TrainError;
+use crate::spec::CommittedFile;
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+
+/// The bytes of committed file `f` (relative to the spec's folder `base`),
+/// named in errors by the scale's `field`, holding a `what`.
+fn read(f: &CommittedFile, field: &'static str, what: &'static str, base: &Path) -> Result<(PathBuf, Vec<u8>)> {
+    let src = base.join(&f.file);
+    let io = |op, path: &Path| {
+        let path = path.to_path_buf();
+        move |source| StageError::ImportIo { field, op, path, source }
+    };
+    // The real path (symbolic links resolved) must stay in the spec's project too.
+    let project = base.join("..").canonicalize().map_err(io("resolve", &base.join("..")))?;
+    let real = src.canonicalize().map_err(io("read", &src))?;
+    if !real.starts_with(&project) {
+        return Err(StageError::ImportOutside { field, file: src, real, project });
+    }
+    let bytes = crate::ronfile::read_input(&real, crate::spec::limits::MAX_WEIGHTS_BYTES).map_err(|why| StageError::ImportUnreadable {
+        field,
+        file: src.clone(),
+        why,
+    })?;
+    let got = crate::hash::sha256_bytes(&bytes);
+    if got != f.sha256 {
+        return Err(StageError::ImportChanged { field, what, file: src, got, want: f.sha256.clone() });
+    }
+    Ok((src, bytes))
+}
+
+/// Copies a committed victim into `dir` as its policy, after checking its
+/// sha256 and that it loads as a policy.
+pub(crate) fn victim(v: &CommittedFile, base: &Path, dir: &Path) -> Result<()> {
+    let field = "victim_files";
+    let (src, bytes) = read(v, field, "victim", base)?;
+    let dst = dir.join(POLICY);
+    crate::nn::io::save_bytes(&dst, &bytes)?;
+    Agent::load(&dst).map_err(|e| StageError::ImportNotA { field, what: "a victim policy", file: src, source: Box::new(e) })?;
+    Ok(())
+}
+
+/// Copies a committed AGMR adversary into `dir`, after checking its sha256,
+/// that it loads as a mask network, that it was trained against the victim
+/// at `victim` and with exactly the settings `want`.
+pub(crate) fn adversary(f: &CommittedFile, want: &AdversaryConfig, victim: &Path, base: &Path, dir: &Path) -> Result<()> {
+    let field = "adversary_files";
+    let (src, bytes) = read(f, field, "adversary", base)?;
+    let not_a = |e: TrainError| StageError::ImportNotA { field, what: "an AGMR adversary", file: src.clone(), source: Box::new(e) };
+    let meta = crate::adversary::read_meta(&src, &bytes).map_err(not_a)?;
+    let victim_hash = Agent::load(victim).map_err(TrainError::loading("victim", victim))?.0.hash();
+    same_input(field, &src, "victim", &meta.victim_hash, &victim_hash)?;
+    same_settings(field, &src, "TrainAdversary", &meta.config, want)?;
+    let dst = dir.join(ADVERSARY);
+    crate::nn::io::save_bytes(&dst, &bytes)?;
+    crate::adversary::load_agmr_policy(&dst).map_err(not_a)?;
+    Ok(())
+}
+
+/// Writes the policy of a committed defence (its final checkpoint) into
+/// `dir`, after checking its sha256, that it completed `want.iterations`
+/// with exactly the settings `want`, and that it started from the victim at
+/// `victim` under the adversary in `adversary_dir`. The policy is the one
+/// `repro export` writes from that checkpoint: byte for byte the Defend
+/// stage's.
+pub(crate) fn defended(
+    f: &CommittedFile,
+    want: &DefenseConfig,
+    victim: &Path,
+    adversary_dir: &Path,
+    base: &Path,
+    dir: &Path,
+) -> Result<()> {
+    let field = "defended_files";
+    let (src, bytes) = read(f, field, "defence", base)?;
+    let not_a = |e: TrainError| StageError::ImportNotA { field, what: "a defence checkpoint", file: src.clone(), source: Box::new(e) };
+    let (iteration, run, agent, ppo) = crate::defense::read_checkpoint(&src, &bytes).map_err(not_a)?;
+    let victim_hash = Agent::load(victim).map_err(TrainError::loading("victim", victim))?.0.hash();
+    same_input(field, &src, "victim", &run.victim_hash, &victim_hash)?;
+    let adversary = adversary_dir.join(ADVERSARY);
+    let mask = crate::adversary::load_agmr_policy(&adversary).map_err(TrainError::loading("adversary", &adversary))?;
+    same_input(field, &src, "adversary", &run.adversary_hash, &crate::defense::policy_hash(&mask))?;
+    same_settings(field, &src, "Defend", &run.config, want)?;
+    if iteration != want.iterations {
+        return Err(StageError::ImportUnfinished { field, file: src, iteration, iterations: want.iterations });
+    }
+    agent.save(&dir.join(POLICY), &ppo)?;
+    Ok(())
+}
+
+/// [`StageError::ImportOtherInput`] unless the recorded hash is the plan's.
+fn same_input(field: &'static str, file: &Path, input: &'static str, found: &str, given: &str) -> Result<()> {
+    if found == given {
+        return Ok(());
+    }
+    Err(StageError::ImportOtherInput { field, file: file.to_path_buf(), input, found: found.into(), given: given.into() })
+}
+
+/// [`StageError::ImportOtherSettings`] naming the first setting that
+/// differs, unless `found` equals `want`.
+fn same_settings<T: Serialize + PartialEq>(field: &'static str, file: &Path, stage: &'static str, found: &T, want: &T) -> Result<()> {
+    if found == want {
+        return Ok(());
+    }
+    let pretty = |x: &T| ron::ser::to_string_pretty(x, Default::default()).unwrap_or_default();
+    let (a, b) = (pretty(found), pretty(want));
+    let why = match a.lines().zip(b.lines()).find(|(x, y)| x != y) {
+        Some((x, y)) => format!("the file has `{}`, the plan `{}`", x.trim(), y.trim()),
+        None => "their settings differ".into(),
+    };
+    Err(StageError::ImportOtherSettings { field, file: file.to_path_buf(), stage, why })
+}
