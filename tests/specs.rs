@@ -205,7 +205,8 @@ fn malformed_specs_are_errors_with_file_line_col() {
     assert!(err.contains("perdim.ron:") && err.contains("PerDim needs 34 weights"), "{err}");
     // A converged training listed twice, or on a terrain the scale does not have.
     let t2 = read(&spec_path("table2"));
-    let conv = "converged: Some([(terrain: flat, iterations: 1430), (terrain: hill, iterations: 1070)])";
+    let conv =
+        "converged: Some([(terrain: flat, iterations: 1430), (terrain: hill, iterations: 1070), (terrain: obstacle, iterations: 1320)])";
     let twice = "converged: Some([(terrain: flat, iterations: 1430), (terrain: flat, iterations: 20)])";
     let (code, err) = bad_spec("twice", &t2.replacen(conv, twice, 1));
     assert_eq!(code, Some(2));
@@ -279,7 +280,11 @@ fn the_paper_scale_trains_each_victim_to_its_convergence() {
     let paper = l.resolve("paper").unwrap();
     assert_eq!(paper.victim.train_config(0, TerrainKind::Flat).iterations, 1430);
     assert_eq!(paper.victim.train_config(0, TerrainKind::Hill).iterations, 1070);
-    assert_eq!(paper.victim.train_config(0, TerrainKind::Obstacle).iterations, paper.victim.iterations);
+    assert_eq!(paper.victim.train_config(0, TerrainKind::Obstacle).iterations, 1320);
+    // A terrain without a converged training keeps `iterations`.
+    let mut victim = paper.victim.clone();
+    victim.converged.retain(|c| c.terrain != TerrainKind::Obstacle);
+    assert_eq!(victim.train_config(0, TerrainKind::Obstacle).iterations, victim.iterations);
     let smoke = l.resolve("smoke").unwrap();
     assert!(TerrainKind::ALL.iter().all(|&t| smoke.victim.train_config(0, t).iterations == 2));
 }
@@ -522,22 +527,30 @@ fn committed_victims_were_trained_with_the_specs_settings() {
     assert_eq!(plan.victim.env, agmr_repro::env::EnvConfig::default(), "the committed victims were trained with EnvConfig::default()");
 }
 
-/// `repro train-adversary --terrain T` (its defaults, seed 0) trains with
-/// exactly the settings of the paper scale's adversary stage of every spec
-/// that trains one, so the long adversary trainings run with the CLI are
-/// those stages.
+/// `repro train-adversary --terrain T` and `repro defend --terrain T` (their
+/// defaults, seed 0) train with exactly the settings of the paper scale's
+/// adversary and defence stages of every spec that runs them, so the long
+/// trainings run with the CLI are those stages.
 #[test]
-fn the_cli_adversary_is_the_paper_scales_adversary_stage() {
+fn the_cli_adversary_and_defence_are_the_paper_scales_stages() {
     use agmr_repro::adversary::AdversaryConfig;
     use agmr_repro::terrain::TerrainKind;
+    let mut checked_defence = false;
     for name in ["table2", "table2x", "fig5", "fig6"] {
         let plan = spec::load(&spec_path(name)).unwrap().resolve("paper").unwrap();
         for t in TerrainKind::ALL {
             let stage = plan.adversary.config(plan.seed, t, &plan.victim.env, &plan.attack);
             let cli = AdversaryConfig { seed: 0, terrain: t, ..AdversaryConfig::default() };
             assert_eq!(stage, cli, "{name} {t:?}: the paper-scale adversary stage differs from `repro train-adversary`");
+            if plan.has(spec::StageKind::Defend) {
+                let stage = plan.defense.config(plan.seed, t, &plan.victim.env, &plan.attack);
+                let cli = agmr_repro::defense::DefenseConfig { seed: 0, terrain: t, ..Default::default() };
+                assert_eq!(stage, cli, "{name} {t:?}: the paper-scale defence stage differs from `repro defend`");
+                checked_defence = true;
+            }
         }
     }
+    assert!(checked_defence, "no spec of the list has a Defend stage");
 }
 
 /// `repro train-sarl`, `repro train-paad` and `repro train-sarsa` with their
@@ -569,7 +582,8 @@ fn the_cli_learned_attacks_are_the_paper_scales_stages() {
 
 /// Each committed converged victim (assets/victims/paper/) is its
 /// training's committed checkpoint exported (so the paper scale's victim
-/// stage writes it), and walks 50 fresh evaluation episodes without a fall.
+/// stage writes it), and walks 50 fresh evaluation episodes without a fall
+/// at 3 m/s or more.
 #[test]
 fn the_converged_victims_are_their_trainings_checkpoints_and_do_not_fall() {
     let dir = root().join("assets/victims/paper");
@@ -593,10 +607,12 @@ fn the_converged_victims_are_their_trainings_checkpoints_and_do_not_fall() {
         let eval =
             common::run(&common::repro(), &["eval", "--victim", victim.to_str().unwrap(), "--terrain", t, "--episodes", "50"], false);
         assert!(eval.contains("falls: 0,"), "{t}: the converged victim falls:\n{eval}");
+        let v: f64 = eval.split("velocity_mean: ").nth(1).and_then(|r| r.split(',').next()).and_then(|x| x.parse().ok()).unwrap();
+        assert!(v >= 3.0, "{t}: the converged victim walks at {v} m/s, under the 3 m/s a converged victim must reach");
         checked += 1;
         let _ = std::fs::remove_dir_all(&out);
     }
-    assert!(checked >= 1, "no converged victim in {}", dir.display());
+    assert_eq!(checked, 3, "not every terrain has its converged victim in {}", dir.display());
 }
 
 /// `repro run --reuse OTHER_RUN` takes verified stages with matching keys

@@ -143,7 +143,7 @@ pub struct DefenseSpec {
 
 impl DefenseSpec {
     /// The defence's config for one terrain.
-    pub(crate) fn config(&self, seed: u64, terrain: TerrainKind, env: &EnvConfig, attack: &AttackConfig) -> DefenseConfig {
+    pub fn config(&self, seed: u64, terrain: TerrainKind, env: &EnvConfig, attack: &AttackConfig) -> DefenseConfig {
         DefenseConfig {
             seed,
             terrain,
