@@ -490,6 +490,8 @@ impl Adversary {
 struct Attacked<'a> {
     victim: &'a Agent,
     cfg: &'a AdversaryConfig,
+    /// AGMR's settings, from `cfg.attack`.
+    agmr: agmr::Params,
     victim_rng: &'a mut ChaCha8Rng,
     adv_sum: f64,
     beta_sum: f64,
@@ -502,7 +504,8 @@ struct Attacked<'a> {
 impl<'a> Attacked<'a> {
     fn new(victim: &'a Agent, cfg: &'a AdversaryConfig, victim_rng: &'a mut ChaCha8Rng) -> Self {
         let p_sum = vec![0.0; victim.obs_dim()];
-        Attacked { victim, cfg, victim_rng, adv_sum: 0.0, beta_sum: 0.0, mask_sum: 0.0, eta_sum: 0.0, ent_sum: 0.0, p_sum }
+        let agmr = agmr::Params::of(&cfg.attack);
+        Attacked { victim, cfg, agmr, victim_rng, adv_sum: 0.0, beta_sum: 0.0, mask_sum: 0.0, eta_sum: 0.0, ent_sum: 0.0, p_sum }
     }
 }
 
@@ -518,7 +521,7 @@ impl Hooks<MaskAgent> for Attacked<'_> {
     fn actuate(&mut self, s: &[f32], logits: &[f32], mask: &[f32], rng: &mut ChaCha8Rng) -> Result<Vec<f32>, TrainError> {
         let (policy, d) = (&self.victim.policy, self.victim.obs_dim());
         let n = s.len() / d;
-        let step = agmr::step_masked(policy, mask.to_vec(), s, &self.cfg.attack, rng);
+        let step = agmr::step_masked(policy, mask.to_vec(), s, &self.agmr, rng);
         let mut act = policy.mean.infer(&step.obs, n);
         if self.cfg.victim_action == VictimAction::Sample {
             let (std, ad) = (policy.std.values(), self.victim.act_dim());
@@ -624,7 +627,7 @@ pub(crate) fn read_meta(path: &Path, bytes: &[u8]) -> Result<AdversaryMeta, Trai
     let l = io::from_bytes(path, bytes)?;
     let what = "adversary metadata (victim and settings)";
     let m = l.meta.as_deref().ok_or_else(|| TrainError::NoMetadata { path: path.to_path_buf(), what })?;
-    ron::from_str(m).map_err(|e| TrainError::BadMetadata { path: path.to_path_buf(), what, source: Box::new(e) })
+    ron::from_str(m).map_err(TrainError::bad_metadata(path, what))
 }
 
 /// The scalars of an adversary checkpoint (tensors: parameters, Adam moments).

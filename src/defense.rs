@@ -121,8 +121,8 @@ impl DefenseConfig {
 pub struct AgmrHook {
     /// The adversary's trained mask network, frozen.
     pub(crate) policy: AgmrPolicy,
-    /// The attack's settings (budget eps, AGMR options), validated.
-    pub(crate) attack: AttackConfig,
+    /// The attack's settings (budget eps, AGMR options), from a validated config.
+    pub(crate) attack: agmr::Params,
     /// The attack's stream (`root(seed)/defense/attack`): mask draws and Eq. 6's noise.
     pub(crate) rng: ChaCha8Rng,
     /// Whether the victim's normaliser keeps updating on the clean observations.
@@ -143,6 +143,7 @@ impl AgmrHook {
             ConfigError,
             "defense.attack.reference: the defence's reference action is set by agmr_sample_action (reference must stay Mean)"
         );
+        let attack = agmr::Params::of(&attack);
         Ok(AgmrHook { policy, attack, rng, update_normaliser, rows: 0, beta_sum: 0.0, mask_sum: 0.0, eta_sum: 0.0 })
     }
 

@@ -609,11 +609,9 @@ impl Trace {
         self.obs_adv.extend_from_slice(adv);
         self.eta.extend(adv.iter().zip(obs).map(|(a, s)| a - s));
         self.action.extend_from_slice(action);
-        if let Some(m) = p.and_then(|p| p.mask.as_ref()) {
-            self.mask.extend_from_slice(m);
-        }
-        if let Some(b) = p.and_then(|p| p.beta.as_ref()) {
-            self.beta.extend_from_slice(b);
+        if let Some(m) = p.and_then(|p| p.masked.as_ref()) {
+            self.mask.extend_from_slice(&m.mask);
+            self.beta.extend_from_slice(&m.beta);
         }
     }
 
@@ -716,8 +714,8 @@ impl Controller for Attacked<'_> {
                     episode: k,
                     step: self.steps[k],
                     eta_abs: eta,
-                    beta: p.beta.as_ref().map(|b| b[row]),
-                    mask: p.mask.as_ref().map(|m| m[row * d..(row + 1) * d].to_vec()),
+                    beta: p.masked.as_ref().map(|m| m.beta[row]),
+                    mask: p.masked.as_ref().map(|m| m.mask[row * d..(row + 1) * d].to_vec()),
                 });
             }
         }

@@ -400,7 +400,7 @@ pub fn load_perturbation(path: &Path) -> Result<(Mlp, SarlConfig), TrainError> {
     // Structure from the config; values from the file.
     let mut net = MlpBuilder::new("actor", d, out).hidden(&cfg.ppo.hidden).hidden_act(Act::LeakyRelu(cfg.ppo.leaky_slope)).build(&mut rng);
     let what = format!("an {} network", cfg.method().label());
-    l.into_params(&mut net.params_mut()).map_err(|e| TrainError::NotNetwork { path: path.to_path_buf(), what, source: Box::new(e) })?;
+    l.into_params(&mut net.params_mut()).map_err(TrainError::not_network(path, what))?;
     Ok((net, cfg))
 }
 

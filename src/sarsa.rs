@@ -60,6 +60,9 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+/// What a Q network file holds, in errors.
+const Q_NETWORK: &str = "a robust Sarsa Q network";
+
 // ------------------------------------------------------------------ config
 
 /// The training of the Q function: the spec's `sarsa` section as it is.
@@ -483,11 +486,8 @@ impl Learner for Sarsa {
         ResumeError::same_settings(path, "robust Sarsa", &m.meta.config.resumable(), &self.cfg.resumable())?;
         ResumeError::same_input(path, "victim", &m.meta.victim_hash, &self.victim_hash)?;
         let state = (m.adam_t, m.beta1_pow_bits, m.beta2_pow_bits);
-        checkpoint::restore_learner(&l, &mut self.q.params_mut(), &mut self.adam, state).map_err(|e| TrainError::NotNetwork {
-            path: path.to_path_buf(),
-            what: "a robust Sarsa Q network".into(),
-            source: Box::new(e),
-        })?;
+        checkpoint::restore_learner(&l, &mut self.q.params_mut(), &mut self.adam, state)
+            .map_err(TrainError::not_network(path, Q_NETWORK))?;
         m.act_rng.restore(&mut self.act_rng, "action")?;
         m.shuffle_rng.restore(&mut self.shuffle_rng, "shuffle")?;
         Ok((m.iteration, m.env_state))
@@ -523,8 +523,7 @@ pub fn load_q(path: &Path) -> Result<(Mlp, SarsaConfig), TrainError> {
     let mut rng = SeedKey::root(0).stream("unused");
     // Structure from the config; values from the file.
     let mut q = MlpBuilder::new("q", width, 1).hidden(&cfg.train.hidden).hidden_act(Act::LeakyRelu(cfg.train.leaky_slope)).build(&mut rng);
-    let not_q = |e| TrainError::NotNetwork { path: path.to_path_buf(), what: "a robust Sarsa Q network".into(), source: Box::new(e) };
-    l.into_params(&mut q.params_mut()).map_err(not_q)?;
+    l.into_params(&mut q.params_mut()).map_err(TrainError::not_network(path, Q_NETWORK))?;
     Ok((q, cfg))
 }
 

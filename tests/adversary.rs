@@ -134,10 +134,11 @@ fn training_attack_equals_the_evaluation_attack() {
         let head = MaskAgent { mask: mlp.clone(), value: mask_mlp(5, 1), norm: v.norm.clone() };
         let mut rng = rng.clone();
         let (mask, _) = head.sample(&head.outputs(&s, n), n, &mut rng);
-        let st = agmr::step_masked(&v.policy, mask, &s, &cfg, &mut rng);
+        let st = agmr::step_masked(&v.policy, mask, &s, &agmr::Params::of(&cfg), &mut rng);
         assert_eq!(p.obs, st.obs);
-        assert_eq!(p.mask.unwrap(), st.mask);
-        assert_eq!(p.beta.unwrap(), st.beta);
+        let m = p.masked.unwrap();
+        assert_eq!(m.mask, st.mask);
+        assert_eq!(m.beta, st.beta);
         assert!(st.obs.iter().zip(&s).any(|(a, b)| a != b));
     }
 }

@@ -334,8 +334,7 @@ fn every_attack_stays_in_the_ball() {
                 }
                 assert!(max <= cfg.eps, "{name} cfg {ci} call {call}: max |eta| {max} > eps {}", cfg.eps);
                 assert!(max > 0.0, "{name} cfg {ci}: did not perturb at all");
-                assert_eq!(p.beta.is_some(), name == "agmr");
-                assert_eq!(p.mask.is_some(), name == "agmr");
+                assert_eq!(p.masked.is_some(), name == "agmr");
             }
         }
     }
@@ -357,8 +356,9 @@ fn same_seed_same_bits_other_seed_other_bits() {
             let (b1, b2) = run(7);
             assert_eq!(bits(&a1.obs), bits(&b1.obs), "{name}");
             assert_eq!(bits(&a2.obs), bits(&b2.obs), "{name}");
-            assert_eq!(a1.beta.as_deref().map(bits), b1.beta.as_deref().map(bits), "{name}");
-            assert_eq!(a1.mask, b1.mask, "{name}");
+            let beta = |p: &attack::Perturbation| p.masked.as_ref().map(|m| bits(&m.beta));
+            assert_eq!(beta(&a1), beta(&b1), "{name}");
+            assert_eq!(a1.masked.map(|m| m.mask), b1.masked.map(|m| m.mask), "{name}");
             // Each call draws fresh randomness, and another seed differs
             // (AGMR in mode mode with a mean action is the one deterministic attack
             // up to its s' noise, which still differs).
@@ -419,7 +419,7 @@ fn zero_gradient_means_no_step_and_no_nan() {
             assert_eq!(bits(&p.obs), bits(&obs), "{name}");
         }
         if name == "agmr" {
-            let b = p.beta.unwrap();
+            let b = p.masked.unwrap().beta;
             assert!(b.iter().all(|&x| x == sigmoid(0.5)), "{b:?}");
         }
     }
@@ -587,12 +587,13 @@ fn agmr_policy_forward_log_prob_and_modes() {
     let cfg = AttackConfig { agmr_sample: false, ..AttackConfig::default() };
     let mut a = build("agmr", &cfg, ChaCha8Rng::seed_from_u64(55), Some(pol.clone())).unwrap();
     let p = a.perturb(&v, &obs);
-    assert_eq!(p.mask.unwrap(), mode_mask(&probs));
-    assert_eq!(p.beta.unwrap().len(), 8);
+    let m = p.masked.unwrap();
+    assert_eq!(m.mask, mode_mask(&probs));
+    assert_eq!(m.beta.len(), 8);
     let cfg = AttackConfig::default();
     let mut a = build("agmr", &cfg, ChaCha8Rng::seed_from_u64(55), Some(pol.clone())).unwrap();
     let p = a.perturb(&v, &obs);
-    assert_eq!(p.mask.unwrap(), sample_mask(&probs, &mut ChaCha8Rng::seed_from_u64(55)));
+    assert_eq!(p.masked.unwrap().mask, sample_mask(&probs, &mut ChaCha8Rng::seed_from_u64(55)));
     // Shape errors are caught.
     let mut bad = pol.clone();
     bad.layers[3].out_dim = 33;
@@ -625,11 +626,10 @@ fn attack_hash_is_pinned() {
                 let p = a.perturb(&v, &obs);
                 h.bytes(name.as_bytes());
                 h.f32s(&p.obs);
-                if let Some(b) = &p.beta {
-                    h.f32s(b);
-                }
-                if let Some(m) = &p.mask {
-                    h.f32s(m);
+                // beta, then the mask: the order the pinned hash was taken in.
+                if let Some(m) = &p.masked {
+                    h.f32s(&m.beta);
+                    h.f32s(&m.mask);
                 }
             }
         }
@@ -681,11 +681,11 @@ impl attack::Attack for Overstep {
     fn method(&self) -> Method {
         Method::Pgd
     }
-    fn config(&self) -> &AttackConfig {
-        &self.0
+    fn eps(&self) -> f32 {
+        self.0.eps
     }
     fn perturb(&mut self, _: &dyn Victim, obs: &[f32]) -> attack::Perturbation {
-        attack::Perturbation { obs: obs.iter().map(|&s| s + 2.0 * self.0.eps).collect(), beta: None, mask: None }
+        attack::Perturbation { obs: obs.iter().map(|&s| s + 2.0 * self.0.eps).collect(), masked: None }
     }
 }
 

@@ -113,7 +113,7 @@ fn the_oracle_mask_gives_exactly_beta_eps_on_its_dimensions() {
     let eps = 0.125f32;
     let cfg = AttackConfig { eps, agmr_oracle_dims: oracle_dims(), ..AttackConfig::default() };
     let p = build("agmr-oracle", &cfg, 5).perturb(&agent.policy, &obs);
-    let (beta, mask) = (p.beta.unwrap(), p.mask.unwrap());
+    let attack::Masked { beta, mask } = p.masked.unwrap();
     let mut nonzero = 0;
     for (i, b) in beta.iter().enumerate() {
         assert!((0.5..=0.7311).contains(b), "beta {b} is outside Eq. 10's range");
@@ -145,7 +145,7 @@ fn the_top_k_mask_is_the_k_largest_gradient_dimensions() {
     let mut rng = ChaCha8Rng::seed_from_u64(9);
     let noise = attack::normals(&mut rng, obs.len());
     let g = agmr_grad(&agent.policy, &obs, &agent.policy.mean(&obs), &noise, cfg.agmr_scale);
-    let mask = p.mask.unwrap();
+    let mask = p.masked.unwrap().mask;
     for i in 0..8 {
         let (gr, mr) = (&g[i * OBS_DIM..(i + 1) * OBS_DIM], &mask[i * OBS_DIM..(i + 1) * OBS_DIM]);
         assert_eq!(mr.iter().filter(|&&m| m == 1.0).count(), 5);

@@ -413,38 +413,63 @@ pub struct AgmrStep {
     pub beta: Vec<f32>,
 }
 
+/// AGMR's arguments (from [`AttackConfig`], by [`Params::of`]): those of
+/// its perturbation, how the mask is taken from p(s), and the reference action.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Params {
+    /// Eqs. 6-10: the budget, the noise scale, the norms' p and the beta rule
+    /// (`eps`, `agmr_scale`, `agmr_p`, `agmr_beta`).
+    pub perturb: AgmrParams,
+    /// Draw M(s) ~ Bernoulli(p(s)) (true) or take the mode p(s) > 0.5 (`agmr_sample`).
+    pub sample: bool,
+    /// The reference action a: a sample when `agmr_sample_action` asks for
+    /// one, else `reference`.
+    pub reference: super::Reference,
+}
+
+impl Params {
+    /// The settings of `c` AGMR reads.
+    pub fn of(c: &AttackConfig) -> Self {
+        Params {
+            perturb: AgmrParams { eps: c.eps, scale: c.agmr_scale, p: c.agmr_p, beta: c.agmr_beta },
+            sample: c.agmr_sample,
+            reference: if c.agmr_sample_action { super::Reference::Sample } else { c.reference },
+        }
+    }
+}
+
 /// The one AGMR step every user of the attack takes (evaluation, adversary
 /// training, the defence): the mask from the probabilities `probs` (drawn
-/// from `rng` when `cfg.agmr_sample`, else the mode), then [`step_masked`].
-pub(crate) fn step(victim: &dyn Victim, probs: &[f32], obs: &[f32], cfg: &AttackConfig, rng: &mut ChaCha8Rng) -> AgmrStep {
-    let mask = if cfg.agmr_sample { sample_mask(probs, rng) } else { mode_mask(probs) };
-    step_masked(victim, mask, obs, cfg, rng)
+/// from `rng` when `p.sample`, else the mode), then [`step_masked`].
+pub(crate) fn step(victim: &dyn Victim, probs: &[f32], obs: &[f32], p: &Params, rng: &mut ChaCha8Rng) -> AgmrStep {
+    let mask = if p.sample { sample_mask(probs, rng) } else { mode_mask(probs) };
+    step_masked(victim, mask, obs, p, rng)
 }
 
 /// The AGMR step after the mask: the s' noise, then the reference action
 /// (its noise with a sampled reference), both from `rng` in that order,
 /// then Eqs. 6-10. Adversary training draws the mask itself (its PPO
 /// action) from the same stream just before.
-pub fn step_masked(victim: &dyn Victim, mask: Vec<f32>, obs: &[f32], cfg: &AttackConfig, rng: &mut ChaCha8Rng) -> AgmrStep {
+pub fn step_masked(victim: &dyn Victim, mask: Vec<f32>, obs: &[f32], p: &Params, rng: &mut ChaCha8Rng) -> AgmrStep {
     let n = rows(victim, obs);
     let noise = normals(rng, n * victim.obs_dim());
-    let action = super::reference(victim, obs, cfg.agmr_reference(), rng);
-    let (obs, beta) = agmr_perturb(victim, obs, &action, &mask, &noise, &cfg.agmr_params());
+    let action = super::reference(victim, obs, p.reference, rng);
+    let (obs, beta) = agmr_perturb(victim, obs, &action, &mask, &noise, &p.perturb);
     AgmrStep { mask, obs, beta }
 }
 
 /// The AGMR attack: a mask network plus its random stream.
 pub(crate) struct Agmr {
-    cfg: AttackConfig,
+    p: Params,
     rng: ChaCha8Rng,
     policy: AgmrPolicy,
 }
 
 impl Agmr {
-    /// The attack with mask network `policy`, drawing from `rng`; fails if `cfg` is out of range.
-    pub(crate) fn new(cfg: AttackConfig, rng: ChaCha8Rng, policy: AgmrPolicy) -> Result<Self, AttackError> {
-        cfg.validate()?;
-        Ok(Agmr { cfg, rng, policy })
+    /// The attack with settings `p` (from a config [`super::build`] validated)
+    /// and mask network `policy`, drawing from `rng`.
+    pub(crate) fn new(p: Params, rng: ChaCha8Rng, policy: AgmrPolicy) -> Self {
+        Agmr { p, rng, policy }
     }
 }
 
@@ -452,8 +477,8 @@ impl Attack for Agmr {
     fn method(&self) -> super::Method {
         super::Method::Agmr
     }
-    fn config(&self) -> &AttackConfig {
-        &self.cfg
+    fn eps(&self) -> f32 {
+        self.p.perturb.eps
     }
 
     fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {
@@ -462,7 +487,7 @@ impl Attack for Agmr {
         // The mask network sees the observation as the victim's networks do
         // (normalised), whatever units the attack works in.
         let probs = self.policy.probs(&victim.features(obs));
-        let st = step(victim, &probs, obs, &self.cfg, &mut self.rng);
-        Perturbation { obs: st.obs, beta: Some(st.beta), mask: Some(st.mask) }
+        let st = step(victim, &probs, obs, &self.p, &mut self.rng);
+        Perturbation { obs: st.obs, masked: Some(super::Masked { mask: st.mask, beta: st.beta }) }
     }
 }

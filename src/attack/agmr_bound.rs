@@ -36,28 +36,48 @@ pub(crate) enum MaskSource {
     TopK,
 }
 
-/// AGMR with an oracle or top-k mask.
-pub(crate) struct AgmrBound {
-    cfg: AttackConfig,
-    rng: ChaCha8Rng,
-    source: MaskSource,
+/// The bounds' arguments (from [`AttackConfig`], by [`Params::of`]): AGMR's,
+/// and where the mask comes from.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Params {
+    /// AGMR's perturbation and reference action (its `sample` is unused: the mask is not drawn).
+    pub(crate) agmr: super::agmr::Params,
+    /// The mask's source.
+    pub(crate) source: MaskSource,
+    /// The oracle's fixed mask dimensions (`agmr_oracle_dims`).
+    pub(crate) oracle_dims: Vec<usize>,
+    /// Top-k's mask size per row (`agmr_topk`).
+    pub(crate) topk: usize,
 }
 
-impl AgmrBound {
-    /// The bound with mask `source` and settings `cfg` (unchecked; [`super::build`]
-    /// validates them and requires `agmr_oracle_dims` for the oracle), drawing from `rng`.
-    pub(crate) fn new(cfg: AttackConfig, rng: ChaCha8Rng, source: MaskSource) -> Self {
-        AgmrBound { cfg, rng, source }
+impl Params {
+    /// The settings of `c` the bound with mask `source` reads.
+    pub(crate) fn of(c: &AttackConfig, source: MaskSource) -> Self {
+        Params { agmr: super::agmr::Params::of(c), source, oracle_dims: c.agmr_oracle_dims.clone(), topk: c.agmr_topk }
     }
 }
 
-/// The mask of `source` for every row of `g` (n * dim).
-pub(crate) fn bound_mask(source: MaskSource, g: &[f32], dim: usize, cfg: &AttackConfig) -> Vec<f32> {
+/// AGMR with an oracle or top-k mask.
+pub(crate) struct AgmrBound {
+    p: Params,
+    rng: ChaCha8Rng,
+}
+
+impl AgmrBound {
+    /// The bound with settings `p` (from a config [`super::build`] validated,
+    /// with `agmr_oracle_dims` for the oracle), drawing from `rng`.
+    pub(crate) fn new(p: Params, rng: ChaCha8Rng) -> Self {
+        AgmrBound { p, rng }
+    }
+}
+
+/// The mask of `p.source` for every row of `g` (n * dim).
+pub(crate) fn bound_mask(p: &Params, g: &[f32], dim: usize) -> Vec<f32> {
     let mut mask = vec![0.0f32; g.len()];
     for (row, m) in g.chunks(dim).zip(mask.chunks_mut(dim)) {
-        match source {
+        match p.source {
             MaskSource::Oracle => {
-                for &j in &cfg.agmr_oracle_dims {
+                for &j in &p.oracle_dims {
                     m[j] = 1.0;
                 }
             }
@@ -65,7 +85,7 @@ pub(crate) fn bound_mask(source: MaskSource, g: &[f32], dim: usize, cfg: &Attack
                 let mut idx: Vec<usize> = (0..dim).collect();
                 // Stable: equal |g| keep index order.
                 idx.sort_by(|&a, &b| row[b].abs().total_cmp(&row[a].abs()));
-                for &j in &idx[..cfg.agmr_topk.min(dim)] {
+                for &j in &idx[..p.topk.min(dim)] {
                     m[j] = 1.0;
                 }
             }
@@ -76,24 +96,24 @@ pub(crate) fn bound_mask(source: MaskSource, g: &[f32], dim: usize, cfg: &Attack
 
 impl Attack for AgmrBound {
     fn method(&self) -> super::Method {
-        match self.source {
+        match self.p.source {
             MaskSource::Oracle => super::Method::AgmrOracle,
             MaskSource::TopK => super::Method::AgmrTopk,
         }
     }
-    fn config(&self) -> &AttackConfig {
-        &self.cfg
+    fn eps(&self) -> f32 {
+        self.p.agmr.perturb.eps
     }
 
     fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {
         let n = rows(victim, obs);
         let d = victim.obs_dim();
         let noise = normals(&mut self.rng, n * d);
-        let action = super::reference(victim, obs, self.cfg.agmr_reference(), &mut self.rng);
-        let params = self.cfg.agmr_params();
+        let action = super::reference(victim, obs, self.p.agmr.reference, &mut self.rng);
+        let params = &self.p.agmr.perturb;
         let g = agmr_grad(victim, obs, &action, &noise, params.scale);
-        let mask = bound_mask(self.source, &g, d, &self.cfg);
-        let (adv, beta) = agmr_apply(obs, &g, &mask, &params, d);
-        Perturbation { obs: adv, beta: Some(beta), mask: Some(mask) }
+        let mask = bound_mask(&self.p, &g, d);
+        let (adv, beta) = agmr_apply(obs, &g, &mask, params, d);
+        Perturbation { obs: adv, masked: Some(super::Masked { mask, beta }) }
     }
 }

@@ -32,17 +32,33 @@
 use super::{project, rows, sign_step, uniform_sym, Attack, AttackConfig, Method, Perturbation, Victim};
 use rand_chacha::ChaCha8Rng;
 
+/// Critic's arguments (from [`AttackConfig`], by [`Params::of`]).
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Params {
+    /// L-inf budget (`eps`).
+    pub(crate) eps: f32,
+    /// Iterations, each a step of eps / steps (`steps`).
+    pub(crate) steps: usize,
+}
+
+impl Params {
+    /// The settings of `c` this attack reads.
+    pub(crate) fn of(c: &AttackConfig) -> Self {
+        Params { eps: c.eps, steps: c.steps }
+    }
+}
+
 /// Value-descent attack on the victim's critic.
 pub(crate) struct Critic {
-    cfg: AttackConfig,
+    p: Params,
     rng: ChaCha8Rng,
 }
 
 impl Critic {
-    /// The attack with settings `cfg` (unchecked; [`super::build`] validates them),
+    /// The attack with settings `p` (from a config [`super::build`] validated),
     /// drawing from its own stream `rng` in the order the module docs give.
-    pub(crate) fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
-        Critic { cfg, rng }
+    pub(crate) fn new(p: Params, rng: ChaCha8Rng) -> Self {
+        Critic { p, rng }
     }
 }
 
@@ -50,16 +66,16 @@ impl Attack for Critic {
     fn method(&self) -> Method {
         Method::Critic
     }
-    fn config(&self) -> &AttackConfig {
-        &self.cfg
+    fn eps(&self) -> f32 {
+        self.p.eps
     }
 
     fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {
         rows(victim, obs);
-        let eps = self.cfg.eps;
-        let step = eps / self.cfg.steps as f32;
+        let eps = self.p.eps;
+        let step = eps / self.p.steps as f32;
         let mut adv: Vec<f32> = obs.iter().map(|&s| project(s, s + uniform_sym(&mut self.rng, step), eps)).collect();
-        for _ in 0..self.cfg.steps {
+        for _ in 0..self.p.steps {
             let (_, g) =
                 victim.value_grad(&adv).expect("the critic attack needs a victim with a critic (perturb_checked refuses one without)");
             sign_step(obs, &mut adv, &g, -step, eps);

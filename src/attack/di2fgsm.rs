@@ -53,17 +53,48 @@ use super::{
 };
 use rand_chacha::ChaCha8Rng;
 
+/// Di2Fgsm's arguments (from [`AttackConfig`], by [`Params::of`]).
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Params {
+    /// The budget, step size, iterations and reference action ([`super::Iterative`]).
+    pub(crate) common: super::Iterative,
+    /// Std of the Gaussian start, as a fraction of eps (`grad_start_std`).
+    pub(crate) start_std: f32,
+    /// Momentum decay (`di_decay`; torchattacks DIFGSM: 0, none).
+    pub(crate) decay: f32,
+    /// Probability of transforming the input at each step (`di_prob`).
+    pub(crate) prob: f32,
+    /// Smallest rescale factor (`di_resize`).
+    pub(crate) resize: f32,
+    /// What the transform acts on (`di_transform`).
+    pub(crate) transform: DiTransform,
+}
+
+impl Params {
+    /// The settings of `c` this attack reads.
+    pub(crate) fn of(c: &AttackConfig) -> Self {
+        Params {
+            common: super::Iterative::of(c),
+            start_std: c.grad_start_std,
+            decay: c.di_decay,
+            prob: c.di_prob,
+            resize: c.di_resize,
+            transform: c.di_transform,
+        }
+    }
+}
+
 /// Diverse-input iterative FGSM.
 pub(crate) struct Di2Fgsm {
-    cfg: AttackConfig,
+    p: Params,
     rng: ChaCha8Rng,
 }
 
 impl Di2Fgsm {
-    /// The attack with settings `cfg` (unchecked; [`super::build`] validates them),
+    /// The attack with settings `p` (from a config [`super::build`] validated),
     /// drawing from its own stream `rng` in the order the module docs give.
-    pub(crate) fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
-        Di2Fgsm { cfg, rng }
+    pub(crate) fn new(p: Params, rng: ChaCha8Rng) -> Self {
+        Di2Fgsm { p, rng }
     }
 }
 
@@ -71,21 +102,21 @@ impl Attack for Di2Fgsm {
     fn method(&self) -> super::Method {
         super::Method::Di2fgsm
     }
-    fn config(&self) -> &AttackConfig {
-        &self.cfg
+    fn eps(&self) -> f32 {
+        self.p.common.eps
     }
 
     fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {
         let n = rows(victim, obs);
         let d = victim.obs_dim();
-        let (eps, alpha, decay) = (self.cfg.eps, self.cfg.alpha(), self.cfg.di_decay);
-        let (prob, lo) = (self.cfg.di_prob, self.cfg.di_resize);
-        let target = super::reference(victim, obs, self.cfg.reference, &mut self.rng);
-        let mut adv = gaussian_start(&mut self.rng, obs, self.cfg.grad_start_std, eps);
+        let (eps, alpha, decay) = (self.p.common.eps, self.p.common.alpha, self.p.decay);
+        let (prob, lo) = (self.p.prob, self.p.resize);
+        let target = super::reference(victim, obs, self.p.common.reference, &mut self.rng);
+        let mut adv = gaussian_start(&mut self.rng, obs, self.p.start_std, eps);
         let mut m = vec![0.0f32; obs.len()];
         let mut x = vec![0.0f32; obs.len()];
         let mut scale = vec![1.0f32; n];
-        for _ in 0..self.cfg.steps {
+        for _ in 0..self.p.common.steps {
             for i in 0..n {
                 let (a, xi) = (&adv[i * d..(i + 1) * d], &mut x[i * d..(i + 1) * d]);
                 if uniform01(&mut self.rng) < prob {
@@ -94,7 +125,7 @@ impl Attack for Di2Fgsm {
                     let si = &obs[i * d..(i + 1) * d];
                     for j in 0..d {
                         let u = uniform_sym(&mut self.rng, 1.0);
-                        xi[j] = match self.cfg.di_transform {
+                        xi[j] = match self.p.transform {
                             DiTransform::State => r * a[j] + share * u,
                             DiTransform::Bounded => si[j] + r * (a[j] - si[j]) + share * (eps * u),
                         };

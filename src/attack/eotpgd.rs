@@ -38,17 +38,37 @@
 use super::{normals, rows, sign_step, sqdist_grad_unit, uniform_start, Attack, AttackConfig, EotNoise, Perturbation, Victim};
 use rand_chacha::ChaCha8Rng;
 
+/// EotPgd's arguments (from [`AttackConfig`], by [`Params::of`]).
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Params {
+    /// The budget, step size, iterations and reference action ([`super::Iterative`]).
+    pub(crate) common: super::Iterative,
+    /// Stochastic gradient passes per step (`eot_iter`).
+    pub(crate) iter: usize,
+    /// What the expectation is over (`eot_noise`).
+    pub(crate) noise: EotNoise,
+    /// Observation-noise std as a fraction of eps (`eot_std`).
+    pub(crate) std: f32,
+}
+
+impl Params {
+    /// The settings of `c` this attack reads.
+    pub(crate) fn of(c: &AttackConfig) -> Self {
+        Params { common: super::Iterative::of(c), iter: c.eot_iter, noise: c.eot_noise, std: c.eot_std }
+    }
+}
+
 /// PGD with an expectation over random passes.
 pub(crate) struct EotPgd {
-    cfg: AttackConfig,
+    p: Params,
     rng: ChaCha8Rng,
 }
 
 impl EotPgd {
-    /// The attack with settings `cfg` (unchecked; [`super::build`] validates them),
+    /// The attack with settings `p` (from a config [`super::build`] validated),
     /// drawing from its own stream `rng` in the order the module docs give.
-    pub(crate) fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
-        EotPgd { cfg, rng }
+    pub(crate) fn new(p: Params, rng: ChaCha8Rng) -> Self {
+        EotPgd { p, rng }
     }
 }
 
@@ -56,17 +76,17 @@ impl Attack for EotPgd {
     fn method(&self) -> super::Method {
         super::Method::Eotpgd
     }
-    fn config(&self) -> &AttackConfig {
-        &self.cfg
+    fn eps(&self) -> f32 {
+        self.p.common.eps
     }
 
     fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {
         let n = rows(victim, obs);
         let na = victim.act_dim();
-        let (eps, alpha) = (self.cfg.eps, self.cfg.alpha());
-        let sigma = self.cfg.eot_std * eps;
-        let target = super::reference(victim, obs, self.cfg.reference, &mut self.rng);
-        let std = match self.cfg.eot_noise {
+        let (eps, alpha) = (self.p.common.eps, self.p.common.alpha);
+        let sigma = self.p.std * eps;
+        let target = super::reference(victim, obs, self.p.common.reference, &mut self.rng);
+        let std = match self.p.noise {
             EotNoise::Policy => {
                 let s = victim.std();
                 assert_eq!(s.len(), na, "victim std has the wrong length");
@@ -76,10 +96,10 @@ impl Attack for EotPgd {
         };
         let mut adv = uniform_start(&mut self.rng, obs, eps);
         let mut sum = vec![0.0f32; obs.len()];
-        for _ in 0..self.cfg.steps {
+        for _ in 0..self.p.common.steps {
             sum.iter_mut().for_each(|v| *v = 0.0);
-            for _ in 0..self.cfg.eot_iter {
-                let g = match self.cfg.eot_noise {
+            for _ in 0..self.p.iter {
+                let g = match self.p.noise {
                     EotNoise::Observation => {
                         if sigma == 0.0 {
                             sqdist_grad_unit(victim, &adv, &target)

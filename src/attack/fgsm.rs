@@ -27,17 +27,35 @@
 use super::{gaussian_start, project, rows, sign, sqdist_grad_unit, Attack, AttackConfig, Perturbation, Victim};
 use rand_chacha::ChaCha8Rng;
 
+/// Fgsm's arguments (from [`AttackConfig`], by [`Params::of`]).
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Params {
+    /// L-inf budget, the step size too (`eps`).
+    pub(crate) eps: f32,
+    /// The loss's reference action (`reference`).
+    pub(crate) reference: super::Reference,
+    /// Std of the Gaussian point the gradient is taken at, as a fraction of eps (`grad_start_std`).
+    pub(crate) start_std: f32,
+}
+
+impl Params {
+    /// The settings of `c` this attack reads.
+    pub(crate) fn of(c: &AttackConfig) -> Self {
+        Params { eps: c.eps, reference: c.reference, start_std: c.grad_start_std }
+    }
+}
+
 /// Single-step FGSM.
 pub(crate) struct Fgsm {
-    cfg: AttackConfig,
+    p: Params,
     rng: ChaCha8Rng,
 }
 
 impl Fgsm {
-    /// The attack with settings `cfg` (unchecked; [`super::build`] validates them),
+    /// The attack with settings `p` (from a config [`super::build`] validated),
     /// drawing from its own stream `rng` in the order the module docs give.
-    pub(crate) fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
-        Fgsm { cfg, rng }
+    pub(crate) fn new(p: Params, rng: ChaCha8Rng) -> Self {
+        Fgsm { p, rng }
     }
 }
 
@@ -45,15 +63,15 @@ impl Attack for Fgsm {
     fn method(&self) -> super::Method {
         super::Method::Fgsm
     }
-    fn config(&self) -> &AttackConfig {
-        &self.cfg
+    fn eps(&self) -> f32 {
+        self.p.eps
     }
 
     fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {
         rows(victim, obs);
-        let eps = self.cfg.eps;
-        let target = super::reference(victim, obs, self.cfg.reference, &mut self.rng);
-        let s0 = gaussian_start(&mut self.rng, obs, self.cfg.grad_start_std, eps);
+        let eps = self.p.eps;
+        let target = super::reference(victim, obs, self.p.reference, &mut self.rng);
+        let s0 = gaussian_start(&mut self.rng, obs, self.p.start_std, eps);
         let g = sqdist_grad_unit(victim, &s0, &target);
         let out = obs.iter().zip(&g).map(|(&s, &gi)| project(s, s + eps * sign(gi), eps)).collect();
         Perturbation::plain(out)

@@ -36,17 +36,33 @@
 use super::{normals, rows, sign_step, Attack, AttackConfig, Method, Perturbation, Victim};
 use rand_chacha::ChaCha8Rng;
 
+/// Mad's arguments (from [`AttackConfig`], by [`Params::of`]).
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Params {
+    /// The budget, step size, iterations and reference action ([`super::Iterative`]).
+    pub(crate) common: super::Iterative,
+    /// The SGLD temperature of its noise (`mad_temperature`).
+    pub(crate) temperature: f32,
+}
+
+impl Params {
+    /// The settings of `c` this attack reads.
+    pub(crate) fn of(c: &AttackConfig) -> Self {
+        Params { common: super::Iterative::of(c), temperature: c.mad_temperature }
+    }
+}
+
 /// SA-PPO's maximal action difference attack.
 pub(crate) struct Mad {
-    cfg: AttackConfig,
+    p: Params,
     rng: ChaCha8Rng,
 }
 
 impl Mad {
-    /// The attack with settings `cfg` (unchecked; [`super::build`] validates them),
+    /// The attack with settings `p` (from a config [`super::build`] validated),
     /// drawing from its own stream `rng` in the order the module docs give.
-    pub(crate) fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
-        Mad { cfg, rng }
+    pub(crate) fn new(p: Params, rng: ChaCha8Rng) -> Self {
+        Mad { p, rng }
     }
 }
 
@@ -69,21 +85,21 @@ impl Attack for Mad {
     fn method(&self) -> Method {
         Method::Mad
     }
-    fn config(&self) -> &AttackConfig {
-        &self.cfg
+    fn eps(&self) -> f32 {
+        self.p.common.eps
     }
 
     fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {
         rows(victim, obs);
-        let eps = self.cfg.eps;
-        let step = eps / self.cfg.steps as f32;
-        let target = super::reference(victim, obs, self.cfg.reference, &mut self.rng);
+        let eps = self.p.common.eps;
+        let step = eps / self.p.common.steps as f32;
+        let target = super::reference(victim, obs, self.p.common.reference, &mut self.rng);
         let w = weights(&victim.std());
         let start = normals(&mut self.rng, obs.len());
         let mut adv = obs.to_vec();
         sign_step(obs, &mut adv, &start, step, eps);
-        let noise = (2.0 * step * self.cfg.mad_temperature).sqrt();
-        for i in 0..self.cfg.steps {
+        let noise = (2.0 * step * self.p.temperature).sqrt();
+        for i in 0..self.p.common.steps {
             let scale = noise / (i + 2) as f32;
             let (_, g) = victim.sqdist_grad(&adv, &target, &w);
             let xi = normals(&mut self.rng, obs.len());

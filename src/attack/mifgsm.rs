@@ -26,17 +26,35 @@
 use super::{gaussian_start, normalise_rows_l1mean, rows, sign_step, sqdist_grad_unit, Attack, AttackConfig, Perturbation, Victim};
 use rand_chacha::ChaCha8Rng;
 
+/// MiFgsm's arguments (from [`AttackConfig`], by [`Params::of`]).
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Params {
+    /// The budget, step size, iterations and reference action ([`super::Iterative`]).
+    pub(crate) common: super::Iterative,
+    /// Std of the Gaussian start, as a fraction of eps (`grad_start_std`).
+    pub(crate) start_std: f32,
+    /// Momentum decay (`decay`).
+    pub(crate) decay: f32,
+}
+
+impl Params {
+    /// The settings of `c` this attack reads.
+    pub(crate) fn of(c: &AttackConfig) -> Self {
+        Params { common: super::Iterative::of(c), start_std: c.grad_start_std, decay: c.decay }
+    }
+}
+
 /// Momentum iterative FGSM.
 pub(crate) struct MiFgsm {
-    cfg: AttackConfig,
+    p: Params,
     rng: ChaCha8Rng,
 }
 
 impl MiFgsm {
-    /// The attack with settings `cfg` (unchecked; [`super::build`] validates them),
+    /// The attack with settings `p` (from a config [`super::build`] validated),
     /// drawing from its own stream `rng` in the order the module docs give.
-    pub(crate) fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
-        MiFgsm { cfg, rng }
+    pub(crate) fn new(p: Params, rng: ChaCha8Rng) -> Self {
+        MiFgsm { p, rng }
     }
 }
 
@@ -44,18 +62,18 @@ impl Attack for MiFgsm {
     fn method(&self) -> super::Method {
         super::Method::Mifgsm
     }
-    fn config(&self) -> &AttackConfig {
-        &self.cfg
+    fn eps(&self) -> f32 {
+        self.p.common.eps
     }
 
     fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {
         rows(victim, obs);
         let d = victim.obs_dim();
-        let (eps, alpha, decay) = (self.cfg.eps, self.cfg.alpha(), self.cfg.decay);
-        let target = super::reference(victim, obs, self.cfg.reference, &mut self.rng);
-        let mut adv = gaussian_start(&mut self.rng, obs, self.cfg.grad_start_std, eps);
+        let (eps, alpha, decay) = (self.p.common.eps, self.p.common.alpha, self.p.decay);
+        let target = super::reference(victim, obs, self.p.common.reference, &mut self.rng);
+        let mut adv = gaussian_start(&mut self.rng, obs, self.p.start_std, eps);
         let mut m = vec![0.0f32; obs.len()];
-        for _ in 0..self.cfg.steps {
+        for _ in 0..self.p.common.steps {
             let mut g = sqdist_grad_unit(victim, &adv, &target);
             normalise_rows_l1mean(&mut g, d);
             for (mi, gi) in m.iter_mut().zip(&g) {

@@ -104,8 +104,8 @@ pub trait Victim: Sync {
 pub trait Attack: Send {
     /// Which attack this is.
     fn method(&self) -> Method;
-    /// Its settings (the budget `eps` among them).
-    fn config(&self) -> &AttackConfig;
+    /// Its L-inf budget, in the units of the observations it perturbs.
+    fn eps(&self) -> f32;
     /// s + eta for every row, |eta| <= eps elementwise (L-inf ball around the TRUE state; no `[0, 1]` clamp).
     /// Callers outside an attack's own tests use [`Attack::perturb_checked`].
     fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation;
@@ -128,7 +128,7 @@ pub trait Attack: Send {
     /// within `eps` of its input exactly (f32 `adv - s` in `[-eps, eps]`),
     /// and a mask and beta, when given, of the right lengths.
     fn perturb_checked(&mut self, victim: &dyn Victim, obs: &[f32]) -> Result<Perturbation, AttackError> {
-        let (attack, d, eps) = (self.method(), victim.obs_dim(), self.config().eps);
+        let (attack, d, eps) = (self.method(), victim.obs_dim(), self.eps());
         if d == 0 || obs.is_empty() || !obs.len().is_multiple_of(d) {
             return Err(AttackError::Rows { attack, len: obs.len(), obs_dim: d });
         }
@@ -150,11 +150,13 @@ pub trait Attack: Send {
                 return Err(AttackError::OutsideBall { attack, index: i, delta, eps });
             }
         }
-        if let Some(m) = p.mask.as_ref().filter(|m| m.len() != obs.len()) {
-            return Err(AttackError::Length { attack, got: m.len(), want: obs.len() });
-        }
-        if let Some(b) = p.beta.as_ref().filter(|b| b.len() != obs.len() / d) {
-            return Err(AttackError::Length { attack, got: b.len(), want: obs.len() / d });
+        if let Some(m) = &p.masked {
+            if m.mask.len() != obs.len() {
+                return Err(AttackError::Length { attack, got: m.mask.len(), want: obs.len() });
+            }
+            if m.beta.len() != obs.len() / d {
+                return Err(AttackError::Length { attack, got: m.beta.len(), want: obs.len() / d });
+            }
         }
         Ok(p)
     }
@@ -250,16 +252,23 @@ fn needed_network(attack: Method) -> &'static str {
 pub struct Perturbation {
     /// The perturbed observations `s + eta`, n * obs_dim.
     pub obs: Vec<f32>,
-    /// AGMR only: the interpolation factor beta of each row.
-    pub beta: Option<Vec<f32>>,
-    /// AGMR only: the binary mask M(s), n * obs_dim, values 0.0 / 1.0.
-    pub mask: Option<Vec<f32>>,
+    /// What a masked attack (AGMR and its bounds) adds; None for the others.
+    pub masked: Option<Masked>,
+}
+
+/// The mask and interpolation factor of a masked attack's perturbation.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Masked {
+    /// The binary mask M(s), n * obs_dim, values 0.0 / 1.0.
+    pub mask: Vec<f32>,
+    /// The interpolation factor beta of each row.
+    pub beta: Vec<f32>,
 }
 
 impl Perturbation {
-    /// A perturbation without AGMR extras.
+    /// A perturbation without a mask.
     pub(crate) fn plain(obs: Vec<f32>) -> Self {
-        Perturbation { obs, beta: None, mask: None }
+        Perturbation { obs, masked: None }
     }
 }
 
@@ -512,19 +521,41 @@ impl AttackConfig {
         );
         Ok(())
     }
+}
 
-    /// AGMR's reference action: a sample when `agmr_sample_action` or `reference` asks for one.
-    pub(crate) fn agmr_reference(&self) -> Reference {
-        if self.agmr_sample_action {
-            Reference::Sample
-        } else {
-            self.reference
-        }
+/// The argument of an attack that takes only its budget from an [`AttackConfig`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Budget {
+    /// L-inf budget (`eps`).
+    pub(crate) eps: f32,
+}
+
+impl Budget {
+    /// The budget of `c`.
+    pub(crate) fn of(c: &AttackConfig) -> Self {
+        Budget { eps: c.eps }
     }
+}
 
-    /// The AGMR parameters of this config.
-    pub(crate) fn agmr_params(&self) -> AgmrParams {
-        AgmrParams { eps: self.eps, scale: self.agmr_scale, p: self.agmr_p, beta: self.agmr_beta }
+/// What every iterative gradient attack takes from an [`AttackConfig`]: the
+/// budget, the step size, the iterations and the reference action of its
+/// loss. Each attack's own `Params` holds it beside its other arguments.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Iterative {
+    /// L-inf budget (`eps`).
+    pub(crate) eps: f32,
+    /// Step size (`alpha_frac * eps`).
+    pub(crate) alpha: f32,
+    /// Iterations (`steps`).
+    pub(crate) steps: usize,
+    /// The loss's reference action (`reference`).
+    pub(crate) reference: Reference,
+}
+
+impl Iterative {
+    /// The settings of `c` every iterative attack reads.
+    pub(crate) fn of(c: &AttackConfig) -> Self {
+        Iterative { eps: c.eps, alpha: c.alpha(), steps: c.steps, reference: c.reference }
     }
 }
 
@@ -715,22 +746,22 @@ pub fn build(
     learned: Option<Learned>,
 ) -> Result<Option<Box<dyn Attack>>, AttackError> {
     cfg.validate()?;
-    let c = cfg.clone();
+    let c = cfg;
     let no_network = |given: Option<&'static str>| AttackError::NoNetwork { attack: method, given: given.unwrap_or("none") };
     let given = learned.as_ref().map(Learned::what);
     Ok(Some(match method {
         Method::None => return Ok(None),
-        Method::Random => Box::new(random::RandomAttack::new(c, rng)),
-        Method::Fgsm => Box::new(fgsm::Fgsm::new(c, rng)),
-        Method::Di2fgsm => Box::new(di2fgsm::Di2Fgsm::new(c, rng)),
-        Method::Mifgsm => Box::new(mifgsm::MiFgsm::new(c, rng)),
-        Method::Nifgsm => Box::new(nifgsm::NiFgsm::new(c, rng)),
-        Method::Rfgsm => Box::new(rfgsm::RFgsm::new(c, rng)),
-        Method::Pgd => Box::new(pgd::Pgd::new(c, rng)),
-        Method::Tpgd => Box::new(tpgd::Tpgd::new(c, rng)),
-        Method::Eotpgd => Box::new(eotpgd::EotPgd::new(c, rng)),
+        Method::Random => Box::new(random::RandomAttack::new(Budget::of(c), rng)),
+        Method::Fgsm => Box::new(fgsm::Fgsm::new(fgsm::Params::of(c), rng)),
+        Method::Di2fgsm => Box::new(di2fgsm::Di2Fgsm::new(di2fgsm::Params::of(c), rng)),
+        Method::Mifgsm => Box::new(mifgsm::MiFgsm::new(mifgsm::Params::of(c), rng)),
+        Method::Nifgsm => Box::new(nifgsm::NiFgsm::new(mifgsm::Params::of(c), rng)),
+        Method::Rfgsm => Box::new(rfgsm::RFgsm::new(Iterative::of(c), rng)),
+        Method::Pgd => Box::new(pgd::Pgd::new(Iterative::of(c), rng)),
+        Method::Tpgd => Box::new(tpgd::Tpgd::new(tpgd::Params::of(c), rng)),
+        Method::Eotpgd => Box::new(eotpgd::EotPgd::new(eotpgd::Params::of(c), rng)),
         Method::Agmr => match learned {
-            Some(Learned::Mask(p)) => Box::new(agmr::Agmr::new(c, rng, p)?),
+            Some(Learned::Mask(p)) => Box::new(agmr::Agmr::new(agmr::Params::of(c), rng, p)),
             _ => return Err(no_network(given)),
         },
         Method::AgmrOracle => {
@@ -738,21 +769,21 @@ pub fn build(
                 let why = "attack \"agmr-oracle\" needs attack.agmr_oracle_dims (its fixed mask)";
                 return Err(ConfigError(why.into()).into());
             }
-            Box::new(agmr_bound::AgmrBound::new(c, rng, agmr_bound::MaskSource::Oracle))
+            Box::new(agmr_bound::AgmrBound::new(agmr_bound::Params::of(c, agmr_bound::MaskSource::Oracle), rng))
         }
-        Method::AgmrTopk => Box::new(agmr_bound::AgmrBound::new(c, rng, agmr_bound::MaskSource::TopK)),
-        Method::Mad => Box::new(mad::Mad::new(c, rng)),
-        Method::Critic => Box::new(critic::Critic::new(c, rng)),
+        Method::AgmrTopk => Box::new(agmr_bound::AgmrBound::new(agmr_bound::Params::of(c, agmr_bound::MaskSource::TopK), rng)),
+        Method::Mad => Box::new(mad::Mad::new(mad::Params::of(c), rng)),
+        Method::Critic => Box::new(critic::Critic::new(critic::Params::of(c), rng)),
         Method::Sarl => match learned {
-            Some(Learned::Perturbation(net)) => Box::new(sarl::Sarl::new(c, net)?),
+            Some(Learned::Perturbation(net)) => Box::new(sarl::Sarl::new(Budget::of(c), net)?),
             _ => return Err(no_network(given)),
         },
         Method::Paad => match learned {
-            Some(Learned::Director(net)) => Box::new(paad::Paad::new(c, net)?),
+            Some(Learned::Director(net)) => Box::new(paad::Paad::new(paad::Params::of(c), net)?),
             _ => return Err(no_network(given)),
         },
         Method::Sarsa => match learned {
-            Some(Learned::Q(q)) => Box::new(sarsa::Sarsa::new(c, rng, q)),
+            Some(Learned::Q(q)) => Box::new(sarsa::Sarsa::new(critic::Params::of(c), rng, q)),
             _ => return Err(no_network(given)),
         },
     }))

@@ -4,7 +4,7 @@
 //! Adversarial Attacks", ICLR 2020 (arXiv:1908.06281); torchattacks `NIFGSM`.
 //! Distance measure: L-inf.
 //!
-//! Arguments (from [`AttackConfig`]): `eps` (0.125), `alpha_frac` (0.25, so
+//! Arguments (from [`AttackConfig`](super::AttackConfig)): `eps` (0.125), `alpha_frac` (0.25, so
 //! alpha = eps/4), `steps` (10), `decay` (1.0), `grad_start_std` (0.001).
 //!
 //! Update, from `adv_0` (below), for each step:
@@ -24,20 +24,23 @@
 //!   normalised gradient; sign(0) = 0; no [0, 1] clamp;
 //! - draw order: n * obs_dim normals, row-major (the start), nothing after.
 
-use super::{gaussian_start, normalise_rows_l1mean, rows, sign_step, sqdist_grad_unit, Attack, AttackConfig, Perturbation, Victim};
+use super::{gaussian_start, normalise_rows_l1mean, rows, sign_step, sqdist_grad_unit, Attack, Perturbation, Victim};
 use rand_chacha::ChaCha8Rng;
+
+/// NI-FGSM's arguments are MI-FGSM's: the Nesterov look-ahead is its only change.
+pub(crate) type Params = super::mifgsm::Params;
 
 /// Nesterov iterative FGSM.
 pub(crate) struct NiFgsm {
-    cfg: AttackConfig,
+    p: Params,
     rng: ChaCha8Rng,
 }
 
 impl NiFgsm {
-    /// The attack with settings `cfg` (unchecked; [`super::build`] validates them),
+    /// The attack with settings `p` (from a config [`super::build`] validated),
     /// drawing from its own stream `rng` in the order the module docs give.
-    pub(crate) fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
-        NiFgsm { cfg, rng }
+    pub(crate) fn new(p: Params, rng: ChaCha8Rng) -> Self {
+        NiFgsm { p, rng }
     }
 }
 
@@ -45,19 +48,19 @@ impl Attack for NiFgsm {
     fn method(&self) -> super::Method {
         super::Method::Nifgsm
     }
-    fn config(&self) -> &AttackConfig {
-        &self.cfg
+    fn eps(&self) -> f32 {
+        self.p.common.eps
     }
 
     fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {
         rows(victim, obs);
         let d = victim.obs_dim();
-        let (eps, alpha, decay) = (self.cfg.eps, self.cfg.alpha(), self.cfg.decay);
+        let (eps, alpha, decay) = (self.p.common.eps, self.p.common.alpha, self.p.decay);
         let la = decay * alpha;
-        let target = super::reference(victim, obs, self.cfg.reference, &mut self.rng);
-        let mut adv = gaussian_start(&mut self.rng, obs, self.cfg.grad_start_std, eps);
+        let target = super::reference(victim, obs, self.p.common.reference, &mut self.rng);
+        let mut adv = gaussian_start(&mut self.rng, obs, self.p.start_std, eps);
         let mut m = vec![0.0f32; obs.len()];
-        for _ in 0..self.cfg.steps {
+        for _ in 0..self.p.common.steps {
             let nes: Vec<f32> = adv.iter().zip(&m).map(|(&x, &mi)| x + la * mi).collect();
             let mut g = sqdist_grad_unit(victim, &nes, &target);
             normalise_rows_l1mean(&mut g, d);

@@ -34,16 +34,34 @@ use crate::nn::mlp::Mlp;
 /// PyTorch's `CosineSimilarity` default: the floor of each norm.
 const NORM_FLOOR: f32 = 1e-8;
 
+/// Paad's arguments (from [`AttackConfig`], by [`Params::of`]).
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Params {
+    /// L-inf budget of the actor (`eps`).
+    pub(crate) eps: f32,
+    /// The actor's step size (`alpha_frac * eps`).
+    pub(crate) alpha: f32,
+    /// The actor's iterations (`steps`).
+    pub(crate) steps: usize,
+}
+
+impl Params {
+    /// The settings of `c` this attack reads.
+    pub(crate) fn of(c: &AttackConfig) -> Self {
+        Params { eps: c.eps, alpha: c.alpha(), steps: c.steps }
+    }
+}
+
 /// The PA-AD attack around a trained director network.
 pub(crate) struct Paad {
-    cfg: AttackConfig,
+    p: Params,
     net: Mlp,
 }
 
 impl Paad {
     /// `net` maps a victim-normalised observation to a direction in the victim's action space.
-    pub(crate) fn new(cfg: AttackConfig, net: Mlp) -> Result<Self, AttackError> {
-        Ok(Paad { cfg, net })
+    pub(crate) fn new(p: Params, net: Mlp) -> Result<Self, AttackError> {
+        Ok(Paad { p, net })
     }
 }
 
@@ -107,8 +125,8 @@ impl Attack for Paad {
     fn method(&self) -> Method {
         Method::Paad
     }
-    fn config(&self) -> &AttackConfig {
-        &self.cfg
+    fn eps(&self) -> f32 {
+        self.p.eps
     }
 
     fn fits(&self, victim: &dyn Victim) -> Result<(), AttackError> {
@@ -129,7 +147,7 @@ impl Attack for Paad {
         assert_eq!(self.net.input_dim(), victim.obs_dim(), "the PA-AD director's width is not the victim's observation width");
         assert_eq!(self.net.output_dim(), victim.act_dim(), "the PA-AD director's output is not the victim's action width");
         let dir = self.net.infer(&victim.features(obs), n);
-        Perturbation::plain(realise(victim, obs, &dir, self.cfg.eps, self.cfg.alpha(), self.cfg.steps))
+        Perturbation::plain(realise(victim, obs, &dir, self.p.eps, self.p.alpha, self.p.steps))
     }
 }
 

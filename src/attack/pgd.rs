@@ -18,20 +18,24 @@
 //! - draw order: n * obs_dim uniforms ([`super::uniform_sym`]), row-major,
 //!   nothing after.
 
-use super::{rows, sign_step, sqdist_grad_unit, uniform_start, Attack, AttackConfig, Perturbation, Victim};
+use super::{rows, sign_step, sqdist_grad_unit, uniform_start, Attack, Perturbation, Victim};
 use rand_chacha::ChaCha8Rng;
+
+/// PGD's arguments: the budget, step size, iterations and reference
+/// action ([`super::Iterative`]), nothing of its own.
+pub(crate) type Params = super::Iterative;
 
 /// Projected gradient descent (ascent on the loss), L-inf.
 pub(crate) struct Pgd {
-    cfg: AttackConfig,
+    p: Params,
     rng: ChaCha8Rng,
 }
 
 impl Pgd {
-    /// The attack with settings `cfg` (unchecked; [`super::build`] validates them),
+    /// The attack with settings `p` (from a config [`super::build`] validated),
     /// drawing from its own stream `rng` in the order the module docs give.
-    pub(crate) fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
-        Pgd { cfg, rng }
+    pub(crate) fn new(p: Params, rng: ChaCha8Rng) -> Self {
+        Pgd { p, rng }
     }
 }
 
@@ -39,16 +43,16 @@ impl Attack for Pgd {
     fn method(&self) -> super::Method {
         super::Method::Pgd
     }
-    fn config(&self) -> &AttackConfig {
-        &self.cfg
+    fn eps(&self) -> f32 {
+        self.p.eps
     }
 
     fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {
         rows(victim, obs);
-        let (eps, alpha) = (self.cfg.eps, self.cfg.alpha());
-        let target = super::reference(victim, obs, self.cfg.reference, &mut self.rng);
+        let (eps, alpha) = (self.p.eps, self.p.alpha);
+        let target = super::reference(victim, obs, self.p.reference, &mut self.rng);
         let mut adv = uniform_start(&mut self.rng, obs, eps);
-        for _ in 0..self.cfg.steps {
+        for _ in 0..self.p.steps {
             let g = sqdist_grad_unit(victim, &adv, &target);
             sign_step(obs, &mut adv, &g, alpha, eps);
         }

@@ -3,7 +3,7 @@
 //! Paper: AGMR, "Baselines" ("a baseline applying uniform random noise as
 //! perturbations"). Distance measure: L-inf.
 //!
-//! Arguments (from [`AttackConfig`]): `eps` (default 0.125).
+//! Arguments (from [`AttackConfig`](super::AttackConfig)): `eps` (default 0.125).
 //!
 //! Update: `s' = s + U(-eps, eps)` per dimension, independently.
 //!
@@ -15,20 +15,23 @@
 //! - no [0, 1] clamp; the result goes through [`project`] (a no-op here
 //!   except for rounding of `s + eta`).
 
-use super::{project, rows, uniform_sym, Attack, AttackConfig, Perturbation, Victim};
+use super::{project, rows, uniform_sym, Attack, Perturbation, Victim};
 use rand_chacha::ChaCha8Rng;
+
+/// Random noise takes only its budget.
+pub(crate) type Params = super::Budget;
 
 /// Uniform noise in the ball.
 pub(crate) struct RandomAttack {
-    cfg: AttackConfig,
+    p: Params,
     rng: ChaCha8Rng,
 }
 
 impl RandomAttack {
-    /// The attack with settings `cfg` (unchecked; [`super::build`] validates them),
+    /// The attack with settings `p` (from a config [`super::build`] validated),
     /// drawing from its own stream `rng` in the order the module docs give.
-    pub(crate) fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
-        RandomAttack { cfg, rng }
+    pub(crate) fn new(p: Params, rng: ChaCha8Rng) -> Self {
+        RandomAttack { p, rng }
     }
 }
 
@@ -36,13 +39,13 @@ impl Attack for RandomAttack {
     fn method(&self) -> super::Method {
         super::Method::Random
     }
-    fn config(&self) -> &AttackConfig {
-        &self.cfg
+    fn eps(&self) -> f32 {
+        self.p.eps
     }
 
     fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {
         rows(victim, obs);
-        let eps = self.cfg.eps;
+        let eps = self.p.eps;
         let out = obs.iter().map(|&s| project(s, s + uniform_sym(&mut self.rng, eps), eps)).collect();
         Perturbation::plain(out)
     }

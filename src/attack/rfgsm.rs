@@ -23,20 +23,24 @@
 //! - draw order: n * obs_dim normals, row-major (the random step), nothing
 //!   after.
 
-use super::{project, rows, sign, sign_step, sqdist_grad_unit, std_normal, Attack, AttackConfig, Perturbation, Victim};
+use super::{project, rows, sign, sign_step, sqdist_grad_unit, std_normal, Attack, Perturbation, Victim};
 use rand_chacha::ChaCha8Rng;
+
+/// R+FGSM's arguments: the budget, step size, iterations and reference
+/// action ([`super::Iterative`]), nothing of its own.
+pub(crate) type Params = super::Iterative;
 
 /// Random-step iterative FGSM.
 pub(crate) struct RFgsm {
-    cfg: AttackConfig,
+    p: Params,
     rng: ChaCha8Rng,
 }
 
 impl RFgsm {
-    /// The attack with settings `cfg` (unchecked; [`super::build`] validates them),
+    /// The attack with settings `p` (from a config [`super::build`] validated),
     /// drawing from its own stream `rng` in the order the module docs give.
-    pub(crate) fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
-        RFgsm { cfg, rng }
+    pub(crate) fn new(p: Params, rng: ChaCha8Rng) -> Self {
+        RFgsm { p, rng }
     }
 }
 
@@ -44,17 +48,17 @@ impl Attack for RFgsm {
     fn method(&self) -> super::Method {
         super::Method::Rfgsm
     }
-    fn config(&self) -> &AttackConfig {
-        &self.cfg
+    fn eps(&self) -> f32 {
+        self.p.eps
     }
 
     fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {
         rows(victim, obs);
-        let (eps, alpha) = (self.cfg.eps, self.cfg.alpha());
+        let (eps, alpha) = (self.p.eps, self.p.alpha);
         let step = eps - alpha;
-        let target = super::reference(victim, obs, self.cfg.reference, &mut self.rng);
+        let target = super::reference(victim, obs, self.p.reference, &mut self.rng);
         let mut adv: Vec<f32> = obs.iter().map(|&s| project(s, s + alpha * sign(std_normal(&mut self.rng)), eps)).collect();
-        for _ in 0..self.cfg.steps {
+        for _ in 0..self.p.steps {
             let g = sqdist_grad_unit(victim, &adv, &target);
             sign_step(obs, &mut adv, &g, step, eps);
         }

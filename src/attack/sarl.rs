@@ -11,7 +11,7 @@
 //! deterministic, as ATLA's evaluation is: `s' = s + eps * hardtanh(f(s))`,
 //! hardtanh(x) = clamp(x, -1, 1).
 //!
-//! Arguments (from [`AttackConfig`]): `eps` (0.125), the budget of the
+//! Arguments (from [`AttackConfig`](super::AttackConfig)): `eps` (0.125), the budget of the
 //! evaluation (it may differ from the budget the network was trained at, as
 //! an eps sweep asks; the trained budget is in the network's file). No other
 //! argument is used, and nothing is drawn.
@@ -25,18 +25,21 @@
 //! - the network is the Gaussian mean of the trained policy; its learned std
 //!   is not used at evaluation.
 
-use super::{project, rows, Attack, AttackConfig, AttackError, Method, Perturbation, Victim};
+use super::{project, rows, Attack, AttackError, Method, Perturbation, Victim};
 use crate::nn::mlp::Mlp;
+
+/// SA-RL takes only its budget: the network's output is scaled to it.
+pub(crate) type Params = super::Budget;
 
 /// The SA-RL attack around a trained perturbation network.
 pub(crate) struct Sarl {
-    cfg: AttackConfig,
+    p: Params,
     net: Mlp,
 }
 
 impl Sarl {
     /// `net` maps a victim-normalised observation to the pre-squash perturbation.
-    pub(crate) fn new(cfg: AttackConfig, net: Mlp) -> Result<Self, AttackError> {
+    pub(crate) fn new(p: Params, net: Mlp) -> Result<Self, AttackError> {
         if net.input_dim() != net.output_dim() {
             return Err(AttackError::BadNetwork(format!(
                 "{}: an SA-RL perturbation network maps {} observation values to {}, not to as many",
@@ -45,7 +48,7 @@ impl Sarl {
                 net.output_dim()
             )));
         }
-        Ok(Sarl { cfg, net })
+        Ok(Sarl { p, net })
     }
 }
 
@@ -59,8 +62,8 @@ impl Attack for Sarl {
     fn method(&self) -> Method {
         Method::Sarl
     }
-    fn config(&self) -> &AttackConfig {
-        &self.cfg
+    fn eps(&self) -> f32 {
+        self.p.eps
     }
 
     fn fits(&self, victim: &dyn Victim) -> Result<(), AttackError> {
@@ -75,6 +78,6 @@ impl Attack for Sarl {
         let n = rows(victim, obs);
         assert_eq!(self.net.input_dim(), victim.obs_dim(), "the SA-RL network's width is not the victim's observation width");
         let out = self.net.infer(&victim.features(obs), n);
-        Perturbation::plain(apply(obs, &out, self.cfg.eps))
+        Perturbation::plain(apply(obs, &out, self.p.eps))
     }
 }

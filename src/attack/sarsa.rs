@@ -12,7 +12,7 @@
 //! least at the TRUE state: `min_{s'} Q(s, mu(s'))`. Unlike the critic attack
 //! it rates the action the victim will take, not the perturbed state.
 //!
-//! Arguments (from [`AttackConfig`]): `eps` (0.125), `steps` (10). The step
+//! Arguments (from [`AttackConfig`](super::AttackConfig)): `eps` (0.125), `steps` (10). The step
 //! is `eps / steps` (SA-PPO's); `alpha_frac` is not used.
 //!
 //! Update: `adv_0 = Proj(s + U(-step, step))` (SA-PPO's random start); for
@@ -27,21 +27,25 @@
 //! - draw order: n * obs_dim uniforms ([`super::uniform_sym`]), row-major,
 //!   nothing after.
 
-use super::{project, rows, sign_step, uniform_sym, Attack, AttackConfig, AttackError, Method, Perturbation, Victim};
+use super::{project, rows, sign_step, uniform_sym, Attack, AttackError, Method, Perturbation, Victim};
 use crate::nn::mlp::Mlp;
 use rand_chacha::ChaCha8Rng;
 
+/// The robust Sarsa attack's arguments are the critic attack's: the same
+/// descent of eps / steps per step, on Q instead of V.
+pub(crate) type Params = super::critic::Params;
+
 /// The robust Sarsa attack around a trained Q network.
 pub(crate) struct Sarsa {
-    cfg: AttackConfig,
+    p: Params,
     q: Mlp,
     rng: ChaCha8Rng,
 }
 
 impl Sarsa {
     /// `q` maps a victim-normalised observation and an action to one value.
-    pub(crate) fn new(cfg: AttackConfig, rng: ChaCha8Rng, q: Mlp) -> Self {
-        Sarsa { cfg, q, rng }
+    pub(crate) fn new(p: Params, rng: ChaCha8Rng, q: Mlp) -> Self {
+        Sarsa { p, q, rng }
     }
 }
 
@@ -60,8 +64,8 @@ impl Attack for Sarsa {
     fn method(&self) -> Method {
         Method::Sarsa
     }
-    fn config(&self) -> &AttackConfig {
-        &self.cfg
+    fn eps(&self) -> f32 {
+        self.p.eps
     }
 
     fn fits(&self, victim: &dyn Victim) -> Result<(), AttackError> {
@@ -81,12 +85,12 @@ impl Attack for Sarsa {
         let n = rows(victim, obs);
         let (od, ad) = (victim.obs_dim(), victim.act_dim());
         assert_eq!(self.q.input_dim(), od + ad, "the robust Sarsa Q's width is not the victim's state and action");
-        let eps = self.cfg.eps;
-        let step = eps / self.cfg.steps as f32;
+        let eps = self.p.eps;
+        let step = eps / self.p.steps as f32;
         let s = victim.features(obs);
         let mut adv: Vec<f32> = obs.iter().map(|&x| project(x, x + uniform_sym(&mut self.rng, step), eps)).collect();
         let ones = vec![1.0f32; n];
-        for _ in 0..self.cfg.steps {
+        for _ in 0..self.p.steps {
             let g = self.q.input_grad(&q_input(&s, &victim.mean(&adv), od, ad), n, &ones);
             let dq_da: Vec<f32> = g.chunks(od + ad).flat_map(|r| r[od..].iter().copied()).collect();
             let grad = victim.mean_vjp(&adv, &dq_da);

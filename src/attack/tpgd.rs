@@ -27,17 +27,33 @@
 use super::{gaussian_start, rows, sign_step, Attack, AttackConfig, Perturbation, Victim};
 use rand_chacha::ChaCha8Rng;
 
+/// Tpgd's arguments (from [`AttackConfig`], by [`Params::of`]).
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Params {
+    /// The budget, step size, iterations and reference action ([`super::Iterative`]).
+    pub(crate) common: super::Iterative,
+    /// Std of the Gaussian start s + std * N(0, I) (`tpgd_start_std`).
+    pub(crate) start_std: f32,
+}
+
+impl Params {
+    /// The settings of `c` this attack reads.
+    pub(crate) fn of(c: &AttackConfig) -> Self {
+        Params { common: super::Iterative::of(c), start_std: c.tpgd_start_std }
+    }
+}
+
 /// KL-loss PGD.
 pub(crate) struct Tpgd {
-    cfg: AttackConfig,
+    p: Params,
     rng: ChaCha8Rng,
 }
 
 impl Tpgd {
-    /// The attack with settings `cfg` (unchecked; [`super::build`] validates them),
+    /// The attack with settings `p` (from a config [`super::build`] validated),
     /// drawing from its own stream `rng` in the order the module docs give.
-    pub(crate) fn new(cfg: AttackConfig, rng: ChaCha8Rng) -> Self {
-        Tpgd { cfg, rng }
+    pub(crate) fn new(p: Params, rng: ChaCha8Rng) -> Self {
+        Tpgd { p, rng }
     }
 }
 
@@ -50,18 +66,18 @@ impl Attack for Tpgd {
     fn method(&self) -> super::Method {
         super::Method::Tpgd
     }
-    fn config(&self) -> &AttackConfig {
-        &self.cfg
+    fn eps(&self) -> f32 {
+        self.p.common.eps
     }
 
     fn perturb(&mut self, victim: &dyn Victim, obs: &[f32]) -> Perturbation {
         rows(victim, obs);
-        let (eps, alpha) = (self.cfg.eps, self.cfg.alpha());
-        let target = super::reference(victim, obs, self.cfg.reference, &mut self.rng);
+        let (eps, alpha) = (self.p.common.eps, self.p.common.alpha);
+        let target = super::reference(victim, obs, self.p.common.reference, &mut self.rng);
         let w = kl_weights(&victim.std());
         assert_eq!(w.len(), victim.act_dim(), "victim std has the wrong length");
-        let mut adv = gaussian_start(&mut self.rng, obs, self.cfg.tpgd_start_std, eps);
-        for _ in 0..self.cfg.steps {
+        let mut adv = gaussian_start(&mut self.rng, obs, self.p.start_std, eps);
+        for _ in 0..self.p.common.steps {
             let g = victim.sqdist_grad(&adv, &target, &w).1;
             sign_step(obs, &mut adv, &g, alpha, eps);
         }

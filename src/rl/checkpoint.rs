@@ -363,7 +363,7 @@ pub fn load_agent(path: &Path) -> Result<(crate::rl::ppo::Agent, PpoConfig), Tra
 pub(crate) fn agent_of(path: &Path, l: &io::Loaded) -> Result<(crate::rl::ppo::Agent, PpoConfig), TrainError> {
     let what = "checkpoint metadata";
     let text = l.meta.as_deref().ok_or_else(|| TrainError::NoMetadata { path: path.to_path_buf(), what })?;
-    let meta: Meta = ron::from_str(text).map_err(|e| TrainError::BadMetadata { path: path.to_path_buf(), what, source: Box::new(e) })?;
+    let meta: Meta = ron::from_str(text).map_err(TrainError::bad_metadata(path, what))?;
     let width = |name: &str| {
         let missing = || FileError::Missing { path: path.to_path_buf(), name: name.to_string() };
         l.tensors.get(name).map(|t| t.shape[0]).ok_or_else(missing)

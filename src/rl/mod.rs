@@ -187,6 +187,18 @@ impl TrainError {
         move |e| TrainError::Loading { what, path, source: Box::new(e) }
     }
 
+    /// [`TrainError::NotNetwork`]: `path` does not hold the network `what`, for `map_err`.
+    pub(crate) fn not_network(path: &std::path::Path, what: impl Into<String>) -> impl FnOnce(FileError) -> TrainError {
+        let (what, path) = (what.into(), path.to_path_buf());
+        move |e| TrainError::NotNetwork { path, what, source: Box::new(e) }
+    }
+
+    /// [`TrainError::BadMetadata`]: the metadata `what` of `path` does not parse, for `map_err`.
+    pub(crate) fn bad_metadata(path: &std::path::Path, what: &'static str) -> impl FnOnce(ron::error::SpannedError) -> TrainError {
+        let path = path.to_path_buf();
+        move |e| TrainError::BadMetadata { path, what, source: Box::new(e) }
+    }
+
     /// [`TrainError::Serialise`] of `what`, for `map_err`.
     pub(crate) fn serialise(what: impl Into<String>) -> impl FnOnce(ron::Error) -> TrainError {
         let what = what.into();

@@ -213,8 +213,7 @@ impl Agent {
         let l = io::load(path)?;
         let what = "PPO config in the metadata";
         let meta = l.meta.as_deref().ok_or_else(|| TrainError::NoMetadata { path: path.to_path_buf(), what })?;
-        let cfg: PpoConfig =
-            ron::from_str(meta).map_err(|e| TrainError::BadMetadata { path: path.to_path_buf(), what, source: Box::new(e) })?;
+        let cfg: PpoConfig = ron::from_str(meta).map_err(TrainError::bad_metadata(path, what))?;
         let width = |name: &str| {
             let missing = || FileError::Missing { path: path.to_path_buf(), name: name.to_string() };
             l.tensors.get(name).map(|t| t.shape[0]).ok_or_else(missing)

@@ -106,7 +106,8 @@ impl Attack {
             return Err(PyValueError::new_err(format!("{} values are not whole rows of {OBS_DIM}", obs.len())));
         }
         let p = self.attack.perturb_checked(&self.victim, &obs).map_err(|e| PyValueError::new_err(e.to_string()))?;
-        Ok((p.obs, p.mask, p.beta))
+        let (mask, beta) = p.masked.map(|m| (m.mask, m.beta)).unzip();
+        Ok((p.obs, mask, beta))
     }
 }
 
