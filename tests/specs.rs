@@ -32,7 +32,7 @@ fn check_code_version(name: &str, manifest: &str) {
     }
 }
 
-const SPECS: [&str; 10] = ["table1", "table2", "table2x", "fig1", "fig3", "fig4", "fig5", "fig6", "smoke", "sensitivity"];
+const SPECS: [&str; 11] = ["table1", "table2", "table2x", "fig1", "fig3", "fig4", "fig5", "fig6", "smoke", "sensitivity", "maturity"];
 
 /// SPECS lists every spec of specs/, so none escapes the goldens.
 #[test]
