@@ -751,17 +751,19 @@ fn blessing_a_stored_run_keeps_the_timings_of_the_run_that_computed_it() {
 }
 
 /// The paper scale trains what the committed paper-scale trainings trained:
-/// its victim and AGMR adversary stages (table2), run for one iteration
-/// exactly as `repro run --scale paper` runs them, write the first row of
-/// each committed training's log bit for bit (every column but the
-/// wall-clock and torque diagnostics). An adversary stage reads the
-/// committed converged victim, which is what its victim stage writes
-/// (`the_converged_victims_are_their_trainings_checkpoints_and_do_not_fall`).
+/// its victim and AGMR adversary stages (table2) and its defence stages
+/// (fig5), run for one iteration exactly as `repro run --scale paper` runs
+/// them, write the first row of each committed training's log bit for bit
+/// (every column but the wall-clock and torque diagnostics). An adversary
+/// stage reads the committed converged victim, which is what its victim
+/// stage writes (`the_converged_victims_are_their_trainings_checkpoints_and_do_not_fall`),
+/// and a defence stage also the committed finished adversary.
 #[test]
 fn the_paper_scales_training_stages_start_as_the_committed_trainings() {
     use agmr_repro::rl::train::is_diagnostic;
     use agmr_repro::stage::{exec, graph, stage_dir, StageConfig};
-    let plan = spec::load(&spec_path("table2")).unwrap().resolve("paper").unwrap();
+    let table2 = spec::load(&spec_path("table2")).unwrap().resolve("paper").unwrap();
+    let fig5 = spec::load(&spec_path("fig5")).unwrap().resolve("paper").unwrap();
     let run = tmp("paper-first");
     let ctx = exec::Ctx { run: &run, base: &root().join("specs"), threads: 2, resume: false, progress: false, label: None };
     // Every column of the first row but the diagnostic ones, by header name.
@@ -772,26 +774,37 @@ fn the_paper_scales_training_stages_start_as_the_committed_trainings() {
         let row = lines.next().unwrap_or_else(|| panic!("{}: no rows", log.display()));
         header.into_iter().zip(row.split(',').map(String::from)).filter(|(h, _)| !is_diagnostic(h)).collect()
     };
+    // A committed file (with its sidecar) as the output `name` of stage `stage`.
+    let provide = |stage: &str, file: &str, name: &str| {
+        let dir = stage_dir(&run, stage);
+        std::fs::create_dir_all(&dir).unwrap();
+        for ext in ["", ".sha256"] {
+            std::fs::copy(root().join(format!("{file}{ext}")), dir.join(format!("{name}{ext}"))).unwrap();
+        }
+    };
     let mut checked = 0;
     for t in ["flat", "hill", "obstacle"] {
-        for (stage, committed) in [
-            (format!("train-victim-{t}"), root().join(format!("assets/victims/training/paper/{t}/log.csv"))),
-            (format!("train-adversary-{t}"), root().join(format!("assets/adversaries/training/paper/{t}/log.csv"))),
+        for (plan, stage, committed) in [
+            (&table2, format!("train-victim-{t}"), format!("assets/victims/training/paper/{t}/log.csv")),
+            (&table2, format!("train-adversary-{t}"), format!("assets/adversaries/training/paper/{t}/log.csv")),
+            (&fig5, format!("defend-{t}"), format!("assets/defences/training/paper/{t}/log.csv")),
         ] {
+            let committed = root().join(committed);
             if !committed.exists() {
                 continue;
             }
-            let mut def = graph(&plan).into_iter().find(|d| d.name == stage).unwrap_or_else(|| panic!("no stage {stage}"));
+            let mut def = graph(plan).into_iter().find(|d| d.name == stage).unwrap_or_else(|| panic!("no stage {stage}"));
+            let victim = format!("assets/victims/paper/{t}.safetensors");
             match &mut def.config {
                 StageConfig::TrainVictim { train } => train.iterations = 1,
                 StageConfig::TrainAdversary { adversary, .. } => {
                     adversary.iterations = 1;
-                    let victim = stage_dir(&run, def.victim().unwrap());
-                    std::fs::create_dir_all(&victim).unwrap();
-                    for ext in ["", ".sha256"] {
-                        let file = root().join(format!("assets/victims/paper/{t}.safetensors{ext}"));
-                        std::fs::copy(file, victim.join(format!("policy.safetensors{ext}"))).unwrap();
-                    }
+                    provide(def.victim().unwrap(), &victim, "policy.safetensors");
+                }
+                StageConfig::Defend { defense, .. } => {
+                    defense.iterations = 1;
+                    provide(def.victim().unwrap(), &victim, "policy.safetensors");
+                    provide(def.attacker().unwrap(), &format!("assets/adversaries/paper/{t}.safetensors"), "adversary.safetensors");
                 }
                 c => panic!("{stage}: {c:?}"),
             }
@@ -806,8 +819,9 @@ fn the_paper_scales_training_stages_start_as_the_committed_trainings() {
             checked += 1;
         }
     }
-    // Three victims and at least the flat and hill adversaries are committed.
-    assert!(checked >= 5, "only {checked} committed trainings compared");
+    // The three victims and at least the three adversaries are committed.
+    assert!(checked >= 6, "only {checked} committed trainings compared");
+    let _ = std::fs::remove_dir_all(&run);
 }
 
 /// `repro eval` reproduces the evaluation stages of a spec: on the committed

@@ -127,7 +127,7 @@ impl SarlSpec {
 #[serde(deny_unknown_fields)]
 pub struct DefenseSpec {
     /// PPO fine-tuning iterations (paper: "2x10^2 steps", read as 200 iterations).
-    pub(crate) iterations: u64,
+    pub iterations: u64,
     /// Checkpoint period (iterations); a killed run resumes from the newest.
     pub(crate) checkpoint_every: u64,
     /// Initial lr of the victim's adaptive schedule.

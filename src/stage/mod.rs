@@ -532,7 +532,7 @@ impl StageDef {
 
     /// The stage that trained the attacker this one reads: AGMR's adversary
     /// for a defence, the learned attack's training for its evaluation.
-    pub(crate) fn attacker(&self) -> Result<&str> {
+    pub fn attacker(&self) -> Result<&str> {
         self.input_at(1, "trained attacker")
     }
 
