@@ -231,3 +231,30 @@ fn victim_files_stay_in_the_specs_project() {
     }
     common::runs::remove([d, outside]);
 }
+
+/// `repro curves` draws the given columns of training logs, each point a
+/// window's mean; a log without the column, a figure format it cannot
+/// write and a `--log` without its label are errors naming them.
+#[test]
+fn repro_curves_draws_training_logs_and_names_what_is_wrong() {
+    let d = tmp("curves");
+    let log = d.join("log.csv");
+    std::fs::write(&log, "iteration,reward_per_step,falls\n0,0.5,3\n1,0.7,1\n2,0.9,0\n").unwrap();
+    let arg = format!("a={}", log.display());
+    let svg = d.join("c.svg");
+    let (code, out) =
+        run_bounded(&["curves", "--log", &arg, "--columns", "reward_per_step,falls", "--window", "2", "--out", svg.to_str().unwrap()]);
+    assert_eq!(code, Some(0), "{out}");
+    let drawn = read(&svg);
+    for title in ["reward_per_step, means over 2 iterations", "falls, means over 2 iterations"] {
+        assert!(drawn.contains(title), "no panel {title:?} in {}", svg.display());
+    }
+    let (code, out) = run_bounded(&["curves", "--log", &arg, "--columns", "vx", "--out", svg.to_str().unwrap()]);
+    assert_usage_error("missing column", code, &out, &[log.to_str().unwrap(), "no column vx"]);
+    let pdf = d.join("c.pdf");
+    let (code, out) = run_bounded(&["curves", "--log", &arg, "--columns", "falls", "--out", pdf.to_str().unwrap()]);
+    assert_usage_error("format", code, &out, &["c.pdf", "written as .svg or .png"]);
+    let (code, out) = run_bounded(&["curves", "--log", log.to_str().unwrap(), "--columns", "falls", "--out", svg.to_str().unwrap()]);
+    assert_usage_error("no label", code, &out, &["--log", "give LABEL=PATH"]);
+    let _ = std::fs::remove_dir_all(&d);
+}

@@ -286,8 +286,11 @@ pub enum EotNoise {
     Policy,
 }
 
-/// Every attack's hyper-parameters in one struct. Defaults follow
-/// torchattacks (REPRODUCE.md, "The attacks"); adaptations are documented in each attack's file.
+/// Every attack's hyper-parameters in one struct: the spec's `attack` block,
+/// one for all methods as in the paper's table of settings. Each attack
+/// takes the fields it reads into its own `Params` (`Params::of`), so none
+/// sees another's settings. Defaults follow torchattacks (REPRODUCE.md, "The
+/// attacks"); adaptations are documented in each attack's file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct AttackConfig {
@@ -746,44 +749,43 @@ pub fn build(
     learned: Option<Learned>,
 ) -> Result<Option<Box<dyn Attack>>, AttackError> {
     cfg.validate()?;
-    let c = cfg;
     let no_network = |given: Option<&'static str>| AttackError::NoNetwork { attack: method, given: given.unwrap_or("none") };
     let given = learned.as_ref().map(Learned::what);
     Ok(Some(match method {
         Method::None => return Ok(None),
-        Method::Random => Box::new(random::RandomAttack::new(Budget::of(c), rng)),
-        Method::Fgsm => Box::new(fgsm::Fgsm::new(fgsm::Params::of(c), rng)),
-        Method::Di2fgsm => Box::new(di2fgsm::Di2Fgsm::new(di2fgsm::Params::of(c), rng)),
-        Method::Mifgsm => Box::new(mifgsm::MiFgsm::new(mifgsm::Params::of(c), rng)),
-        Method::Nifgsm => Box::new(nifgsm::NiFgsm::new(mifgsm::Params::of(c), rng)),
-        Method::Rfgsm => Box::new(rfgsm::RFgsm::new(Iterative::of(c), rng)),
-        Method::Pgd => Box::new(pgd::Pgd::new(Iterative::of(c), rng)),
-        Method::Tpgd => Box::new(tpgd::Tpgd::new(tpgd::Params::of(c), rng)),
-        Method::Eotpgd => Box::new(eotpgd::EotPgd::new(eotpgd::Params::of(c), rng)),
+        Method::Random => Box::new(random::RandomAttack::new(Budget::of(cfg), rng)),
+        Method::Fgsm => Box::new(fgsm::Fgsm::new(fgsm::Params::of(cfg), rng)),
+        Method::Di2fgsm => Box::new(di2fgsm::Di2Fgsm::new(di2fgsm::Params::of(cfg), rng)),
+        Method::Mifgsm => Box::new(mifgsm::MiFgsm::new(mifgsm::Params::of(cfg), rng)),
+        Method::Nifgsm => Box::new(nifgsm::NiFgsm::new(mifgsm::Params::of(cfg), rng)),
+        Method::Rfgsm => Box::new(rfgsm::RFgsm::new(Iterative::of(cfg), rng)),
+        Method::Pgd => Box::new(pgd::Pgd::new(Iterative::of(cfg), rng)),
+        Method::Tpgd => Box::new(tpgd::Tpgd::new(tpgd::Params::of(cfg), rng)),
+        Method::Eotpgd => Box::new(eotpgd::EotPgd::new(eotpgd::Params::of(cfg), rng)),
         Method::Agmr => match learned {
-            Some(Learned::Mask(p)) => Box::new(agmr::Agmr::new(agmr::Params::of(c), rng, p)),
+            Some(Learned::Mask(p)) => Box::new(agmr::Agmr::new(agmr::Params::of(cfg), rng, p)),
             _ => return Err(no_network(given)),
         },
         Method::AgmrOracle => {
-            if c.agmr_oracle_dims.is_empty() {
+            if cfg.agmr_oracle_dims.is_empty() {
                 let why = "attack \"agmr-oracle\" needs attack.agmr_oracle_dims (its fixed mask)";
                 return Err(ConfigError(why.into()).into());
             }
-            Box::new(agmr_bound::AgmrBound::new(agmr_bound::Params::of(c, agmr_bound::MaskSource::Oracle), rng))
+            Box::new(agmr_bound::AgmrBound::new(agmr_bound::Params::of(cfg, agmr_bound::MaskSource::Oracle), rng))
         }
-        Method::AgmrTopk => Box::new(agmr_bound::AgmrBound::new(agmr_bound::Params::of(c, agmr_bound::MaskSource::TopK), rng)),
-        Method::Mad => Box::new(mad::Mad::new(mad::Params::of(c), rng)),
-        Method::Critic => Box::new(critic::Critic::new(critic::Params::of(c), rng)),
+        Method::AgmrTopk => Box::new(agmr_bound::AgmrBound::new(agmr_bound::Params::of(cfg, agmr_bound::MaskSource::TopK), rng)),
+        Method::Mad => Box::new(mad::Mad::new(mad::Params::of(cfg), rng)),
+        Method::Critic => Box::new(critic::Critic::new(critic::Params::of(cfg), rng)),
         Method::Sarl => match learned {
-            Some(Learned::Perturbation(net)) => Box::new(sarl::Sarl::new(Budget::of(c), net)?),
+            Some(Learned::Perturbation(net)) => Box::new(sarl::Sarl::new(Budget::of(cfg), net)?),
             _ => return Err(no_network(given)),
         },
         Method::Paad => match learned {
-            Some(Learned::Director(net)) => Box::new(paad::Paad::new(paad::Params::of(c), net)?),
+            Some(Learned::Director(net)) => Box::new(paad::Paad::new(paad::Params::of(cfg), net)?),
             _ => return Err(no_network(given)),
         },
         Method::Sarsa => match learned {
-            Some(Learned::Q(q)) => Box::new(sarsa::Sarsa::new(critic::Params::of(c), rng, q)),
+            Some(Learned::Q(q)) => Box::new(sarsa::Sarsa::new(critic::Params::of(cfg), rng, q)),
             _ => return Err(no_network(given)),
         },
     }))

@@ -51,6 +51,8 @@ enum Cmd {
     Audit(run::AuditArgs),
     /// Write the policy of a training checkpoint as a victim file.
     Export(train::ExportArgs),
+    /// Draw training curves (columns of log.csv files, means over windows of iterations) as SVG or PNG.
+    Curves(train::CurvesArgs),
     /// Measure throughput.
     #[command(subcommand)]
     Bench(BenchCmd),
@@ -155,6 +157,7 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
         Cmd::Train(a) => done(train::train_cmd(a)),
         Cmd::Eval(a) => done(train::eval_cmd(a)),
         Cmd::Export(a) => done(train::export_cmd(a)),
+        Cmd::Curves(a) => done(train::curves_cmd(a)),
         Cmd::TrainAdversary(a) => done(adversary::train_adversary_cmd(a)),
         Cmd::TrainSarl(a) => done(adversary::train_sarl_cmd(a)),
         Cmd::TrainPaad(a) => done(adversary::train_paad_cmd(a)),

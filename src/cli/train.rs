@@ -180,3 +180,35 @@ pub fn export_cmd(a: ExportArgs) -> anyhow::Result<()> {
     println!("(policy: {:?}, sha256: \"{sha}\", weights_hash: \"{}\")", a.out.display().to_string(), agent.hash());
     Ok(())
 }
+
+#[derive(Args)]
+pub struct CurvesArgs {
+    /// A training log to draw, as LABEL=PATH (e.g. flat=assets/victims/training/paper/flat/log.csv); repeatable.
+    #[arg(long = "log", required = true, value_parser = parse_log)]
+    logs: Vec<(String, PathBuf)>,
+    /// The log columns to draw, one panel each (e.g. reward_per_step,vx,falls,std,torque_rms).
+    #[arg(long, value_delimiter = ',', required = true)]
+    columns: Vec<String>,
+    /// Each point is the mean over this many iterations.
+    #[arg(long, default_value_t = 10, value_parser = super::bounds::iterations())]
+    window: u64,
+    /// The figure to write: FILE.svg or FILE.png.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// `LABEL=PATH`.
+fn parse_log(s: &str) -> Result<(String, PathBuf), String> {
+    match s.split_once('=') {
+        Some((label, path)) if !label.is_empty() && !path.is_empty() => Ok((label.to_string(), PathBuf::from(path))),
+        _ => Err(format!("{s:?}: give LABEL=PATH, e.g. flat=runs/train/log.csv")),
+    }
+}
+
+/// Draws training curves from log files.
+pub fn curves_cmd(a: CurvesArgs) -> anyhow::Result<()> {
+    let window = usize::try_from(a.window)?;
+    agmr_repro::report::curves::draw(&a.logs, &a.columns, window, &a.out)?;
+    println!("(figure: {:?}, logs: {}, columns: {:?})", a.out.display().to_string(), a.logs.len(), a.columns);
+    Ok(())
+}

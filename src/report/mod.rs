@@ -4,6 +4,7 @@
 //! `assets/paper-results.ron` (a copy of the transcription in shared/).
 
 pub(crate) mod claims;
+pub mod curves;
 pub(crate) mod figures;
 
 use crate::artifacts::{eval_key, eval_name, read_summary, Curve, EvalOutput, StageInput, CURVE};
@@ -138,6 +139,20 @@ pub enum ReportError {
     /// A figure without the evaluation it is drawn from; the message says which.
     #[error("{0}")]
     Needs(&'static str),
+    /// A figure file whose name ends neither in .svg nor in .png.
+    #[error("{}: a figure is written as .svg or .png", path.display())]
+    FigureFormat {
+        /// The file asked for.
+        path: std::path::PathBuf,
+    },
+    /// A training log without a column asked for.
+    #[error("{}: no column {column}", path.display())]
+    NoColumn {
+        /// The log.
+        path: std::path::PathBuf,
+        /// The column asked for.
+        column: String,
+    },
     /// Drawing or writing a figure; `what` is "drawing" or "writing".
     #[error("{what} {}: {detail}", path.display())]
     Figure {
