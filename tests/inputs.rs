@@ -258,3 +258,19 @@ fn repro_curves_draws_training_logs_and_names_what_is_wrong() {
     assert_usage_error("no label", code, &out, &["--log", "give LABEL=PATH"]);
     let _ = std::fs::remove_dir_all(&d);
 }
+
+#[test]
+fn repro_eval_offers_every_attack_by_its_name() {
+    // The list comes from the method registry, so an attack added there is
+    // offered by --help and named by the usage error of a misspelt one.
+    let help = std::process::Command::new(common::repro()).args(["eval", "--help"]).output().unwrap();
+    let help = text(&help);
+    let values = help.lines().find(|l| l.contains("[possible values:")).unwrap_or_else(|| panic!("no possible values in:\n{help}"));
+    let (code, err) = run_bounded(&["eval", "--victim", "assets/victims/flat.safetensors", "--terrain", "flat", "--attack", "pgdd"]);
+    assert_usage_error("eval_attack_unknown", code, &err, &["--attack", "'pgdd'", "'pgd'"]);
+    for m in agmr_repro::attack::Method::all() {
+        let name = m.name();
+        assert!(values.split([' ', ',', ']']).any(|w| w == name), "--attack's help leaves out {name}: {values}");
+        assert!(err.split([' ', ',', ']']).any(|w| w == name), "the usage error leaves out {name}:\n{err}");
+    }
+}

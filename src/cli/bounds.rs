@@ -3,8 +3,9 @@
 //! (exit 2) before anything is allocated; input files must be regular files
 //! of bounded size.
 
+use agmr_repro::attack::Method;
 use agmr_repro::spec::limits::*;
-use clap::builder::RangedU64ValueParser;
+use clap::builder::{PossibleValuesParser, RangedU64ValueParser, TypedValueParser};
 use std::path::PathBuf;
 
 fn ranged<T>(max: u64) -> RangedU64ValueParser<T>
@@ -37,6 +38,13 @@ pub fn attack_steps() -> RangedU64ValueParser<usize> {
 /// Batch rows of a benchmark.
 pub fn rows() -> RangedU64ValueParser<usize> {
     ranged(MAX_SAMPLES as u64)
+}
+
+/// A method by its registry name; `--help` and a usage error list every
+/// name, taken from [`Method::all`] so that no attack is left out.
+pub fn method() -> impl TypedValueParser<Value = Method> {
+    PossibleValuesParser::new(Method::all().map(Method::name))
+        .map(|name| Method::parse(&name).expect("every possible value is a method's name"))
 }
 
 /// Seconds of a measurement: finite, in (0, 3600].

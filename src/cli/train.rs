@@ -59,10 +59,12 @@ pub struct EvalArgs {
     seed: u64,
     #[arg(long, value_parser = super::bounds::threads())]
     threads: Option<usize>,
-    /// none, or one of the attacks: random fgsm di2fgsm mifgsm nifgsm rfgsm pgd tpgd eotpgd agmr agmr-oracle agmr-topk mad critic sarl.
-    #[arg(long, default_value = "none", value_parser = agmr_repro::attack::Method::parse)]
+    /// none (the clean victim), or an attack.
+    #[arg(long, default_value = "none", value_parser = super::bounds::method())]
     attack: agmr_repro::attack::Method,
-    /// Trained adversary: AGMR's (`repro train-adversary`) for --attack agmr, SA-RL's (`repro train-sarl`) for --attack sarl.
+    /// The trained network of a learned attack: AGMR's mask (`repro train-adversary`) for --attack agmr,
+    /// SA-RL's (`repro train-sarl`) for sarl, PA-AD's (`repro train-paad`) for paad, robust Sarsa's Q
+    /// (`repro train-sarsa`) for sarsa.
     #[arg(long, value_parser = super::bounds::weights_file)]
     adversary: Option<PathBuf>,
     /// L-inf budget in normalised-observation units.
