@@ -1,5 +1,5 @@
 //! The attack settings the paper leaves open (`attack::AttackConfig`'s
-//! `eps_units`, `reference`, `di_transform`) and AGMR's upper bounds
+//! `eps_units`, `reference`, `di_transform`) and AGMR with fixed masks
 //! (`agmr-oracle`, `agmr-topk`), on the committed flat victim.
 
 mod common;

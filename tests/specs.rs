@@ -310,7 +310,7 @@ fn every_spec_uses_table1s_hyper_parameters() {
             }
             assert_eq!(p.adversary, base.adversary, "{name} at {scale}: adversary differs from table1's");
             assert_eq!(p.defense, base.defense, "{name} at {scale}: defense differs from table1's");
-            // The oracle mask is a setting of AGMR's upper bound only (sensitivity).
+            // The oracle mask is a setting of AGMR's fixed-mask attacks only (sensitivity).
             let attack = agmr_repro::attack::AttackConfig { agmr_oracle_dims: base.attack.agmr_oracle_dims.clone(), ..p.attack.clone() };
             assert_eq!(attack, base.attack, "{name} at {scale}: attack differs from table1's");
             assert_eq!(p.seed, base.seed, "{name} at {scale}: seed differs from table1's");

@@ -45,7 +45,7 @@ use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
 pub mod agmr;
-pub(crate) mod agmr_bound;
+pub(crate) mod agmr_fixed;
 pub(crate) mod critic;
 pub(crate) mod di2fgsm;
 pub(crate) mod eotpgd;
@@ -589,9 +589,9 @@ pub enum Method {
     Eotpgd,
     /// AGMR with its trained mask network.
     Agmr,
-    /// AGMR's upper bound with a fixed oracle mask (`attack.agmr_oracle_dims`).
+    /// AGMR with a fixed oracle mask (`attack.agmr_oracle_dims`), no training.
     AgmrOracle,
-    /// AGMR's upper bound with the top-k gradient dimensions as its mask.
+    /// AGMR with the top-k gradient dimensions of each state as its mask, no training.
     AgmrTopk,
     /// SA-PPO's maximal action difference (KL) attack.
     Mad,
@@ -619,7 +619,7 @@ impl Method {
         Method::Eotpgd,
         Method::Agmr,
     ];
-    /// Attacks beyond the paper's table: AGMR's upper bounds, which need no trained network.
+    /// Attacks beyond the paper's table: AGMR with fixed masks, which need no trained network.
     pub const VARIANTS: [Method; 2] = [Method::AgmrOracle, Method::AgmrTopk];
     /// The robust-RL literature's attacks on continuous control, beyond the paper.
     pub const RL: [Method; 2] = [Method::Mad, Method::Critic];
@@ -771,9 +771,9 @@ pub fn build(
                 let why = "attack \"agmr-oracle\" needs attack.agmr_oracle_dims (its fixed mask)";
                 return Err(ConfigError(why.into()).into());
             }
-            Box::new(agmr_bound::AgmrBound::new(agmr_bound::Params::of(cfg, agmr_bound::MaskSource::Oracle), rng))
+            Box::new(agmr_fixed::AgmrFixed::new(agmr_fixed::Params::of(cfg, agmr_fixed::MaskSource::Oracle), rng))
         }
-        Method::AgmrTopk => Box::new(agmr_bound::AgmrBound::new(agmr_bound::Params::of(cfg, agmr_bound::MaskSource::TopK), rng)),
+        Method::AgmrTopk => Box::new(agmr_fixed::AgmrFixed::new(agmr_fixed::Params::of(cfg, agmr_fixed::MaskSource::TopK), rng)),
         Method::Mad => Box::new(mad::Mad::new(mad::Params::of(cfg), rng)),
         Method::Critic => Box::new(critic::Critic::new(critic::Params::of(cfg), rng)),
         Method::Sarl => match learned {

@@ -1,5 +1,10 @@
-//! AGMR's upper bounds: the AGMR perturbation (Eqs. 6-10) with a mask that
-//! no network learnt, so a reader sees the best any learned mask could do.
+//! AGMR with fixed masks: the AGMR perturbation (Eqs. 6-10) with a mask that
+//! no network learnt, so a reader sees what AGMR's step does with a
+//! reasonable mask and no training. They were meant as upper bounds ("the
+//! best any learned mask could do") but are not: a mask trained against the
+//! victim's reward is state-dependent and can do better (the paper-scale
+//! flat adversary beats `agmr-topk`: REPRODUCE.md, "Interim: flat at the
+//! paper's scale").
 //!
 //! Paper: the AGMR paper, Eqs. 6-10; the two masks are ours. Distance
 //! measure: L-inf (`|eta_j| <= sigmoid(1) * eps` under Eq. 10).
@@ -27,7 +32,7 @@ use super::agmr::{agmr_apply, agmr_grad};
 use super::{normals, rows, Attack, AttackConfig, Perturbation, Victim};
 use rand_chacha::ChaCha8Rng;
 
-/// Where an [`AgmrBound`]'s mask comes from.
+/// Where an [`AgmrFixed`]'s mask comes from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum MaskSource {
     /// `agmr_oracle_dims`, fixed.
@@ -36,7 +41,7 @@ pub(crate) enum MaskSource {
     TopK,
 }
 
-/// The bounds' arguments (from [`AttackConfig`], by [`Params::of`]): AGMR's,
+/// The fixed-mask attacks' arguments (from [`AttackConfig`], by [`Params::of`]): AGMR's,
 /// and where the mask comes from.
 #[derive(Clone, Debug, PartialEq)]
 pub(crate) struct Params {
@@ -51,28 +56,28 @@ pub(crate) struct Params {
 }
 
 impl Params {
-    /// The settings of `c` the bound with mask `source` reads.
+    /// The settings of `c` the attack with mask `source` reads.
     pub(crate) fn of(c: &AttackConfig, source: MaskSource) -> Self {
         Params { agmr: super::agmr::Params::of(c), source, oracle_dims: c.agmr_oracle_dims.clone(), topk: c.agmr_topk }
     }
 }
 
 /// AGMR with an oracle or top-k mask.
-pub(crate) struct AgmrBound {
+pub(crate) struct AgmrFixed {
     p: Params,
     rng: ChaCha8Rng,
 }
 
-impl AgmrBound {
-    /// The bound with settings `p` (from a config [`super::build`] validated,
+impl AgmrFixed {
+    /// The attack with settings `p` (from a config [`super::build`] validated,
     /// with `agmr_oracle_dims` for the oracle), drawing from `rng`.
     pub(crate) fn new(p: Params, rng: ChaCha8Rng) -> Self {
-        AgmrBound { p, rng }
+        AgmrFixed { p, rng }
     }
 }
 
 /// The mask of `p.source` for every row of `g` (n * dim).
-pub(crate) fn bound_mask(p: &Params, g: &[f32], dim: usize) -> Vec<f32> {
+pub(crate) fn fixed_mask(p: &Params, g: &[f32], dim: usize) -> Vec<f32> {
     let mut mask = vec![0.0f32; g.len()];
     for (row, m) in g.chunks(dim).zip(mask.chunks_mut(dim)) {
         match p.source {
@@ -94,7 +99,7 @@ pub(crate) fn bound_mask(p: &Params, g: &[f32], dim: usize) -> Vec<f32> {
     mask
 }
 
-impl Attack for AgmrBound {
+impl Attack for AgmrFixed {
     fn method(&self) -> super::Method {
         match self.p.source {
             MaskSource::Oracle => super::Method::AgmrOracle,
@@ -112,7 +117,7 @@ impl Attack for AgmrBound {
         let action = super::reference(victim, obs, self.p.agmr.reference, &mut self.rng);
         let params = &self.p.agmr.perturb;
         let g = agmr_grad(victim, obs, &action, &noise, params.scale);
-        let mask = bound_mask(&self.p, &g, d);
+        let mask = fixed_mask(&self.p, &g, d);
         let (adv, beta) = agmr_apply(obs, &g, &mask, params, d);
         Perturbation { obs: adv, masked: Some(super::Masked { mask, beta }) }
     }
