@@ -514,6 +514,36 @@ fn committed_adversaries_and_defences_give_the_trained_runs_evaluations() {
     let _ = std::fs::remove_dir_all(&d);
 }
 
+/// The specs whose `paper-committed` scale runs the paper scale's
+/// evaluations from its committed artifacts; each has goldens blessed from
+/// the run REPRODUCE.md reports.
+const COMMITTED: [&str; 4] = ["table2", "fig1", "fig4", "fig6"];
+
+/// `paper-committed` reruns the paper scale's evaluations from the committed
+/// converged victims, finished adversaries and defences (assets/*/paper/),
+/// each imported by sha256: a fresh run trains nothing and passes `--check`
+/// against its goldens, so a reviewer gets the paper-scale numbers in
+/// minutes, bit for bit.
+#[test]
+fn the_committed_paper_scale_reruns_to_its_goldens() {
+    for name in COMMITTED {
+        let out = tmp(&format!("committed-{name}"));
+        let spec = spec_path(name);
+        let args = ["run", spec.to_str().unwrap(), "--scale", "paper-committed", "--out", out.to_str().unwrap(), "--threads", "2", "-q"];
+        let o = repro(&[&args[..], &["--check"]].concat());
+        assert!(o.status.success(), "{name}: --check failed:\n{}", common::runs::text(&o));
+        let m: agmr_repro::stage::Manifest = ron::from_str(&read(&out.join("manifest.ron"))).unwrap();
+        let trained: Vec<&str> = m
+            .stages
+            .iter()
+            .map(|s| s.name.as_str())
+            .filter(|n| !["import-", "eval-", "render-"].iter().any(|p| n.starts_with(p)))
+            .collect();
+        assert!(trained.is_empty(), "{name}: the committed scale computed {trained:?}");
+        let _ = std::fs::remove_dir_all(&out);
+    }
+}
+
 /// The committed victims were trained with the specs' victim settings (the
 /// paper scale: 100 envs x 400 steps), so a spec that imports them runs its
 /// defence and evaluations with the settings the victims learnt under.

@@ -48,6 +48,20 @@ fn settle(claim: &str, checks: &[Check], all_true: &str) -> Option<Claim> {
     Some(Claim { claim: claim.into(), verdict, detail })
 }
 
+/// Claim 1 is about all three terrains: a run on fewer can refute it (a
+/// false comparison stays false) but not establish it, so "true" on the
+/// terrains it has is inconclusive, and the detail names those it lacks.
+fn on_every_terrain(mut c: Claim, plan: &Plan) -> Claim {
+    let missing: Vec<&str> = TerrainKind::ALL.iter().filter(|t| !plan.terrains.contains(t)).map(|t| t.name()).collect();
+    if !missing.is_empty() {
+        if c.verdict == Verdict::True {
+            c.verdict = Verdict::Inconclusive;
+        }
+        c.detail = format!("{} | untested: the run has no {} terrain", c.detail, missing.join(" or "));
+    }
+    c
+}
+
 /// The paper's claims that the run's evaluations can test, each decided
 /// from paired 95% bootstrap intervals over the run's shared episodes, never
 /// from two means alone: a comparison is true when its interval lies
@@ -79,7 +93,7 @@ pub(crate) fn decide(plan: &Plan, evals: &[EvalOutput]) -> Result<Vec<Claim>, St
                 }
             }
         }
-        out.extend(settle(&paper.claims[0], &checks, "AGMR lower R and V and at least as many falls"));
+        out.extend(settle(&paper.claims[0], &checks, "AGMR lower R and V and at least as many falls").map(|c| on_every_terrain(c, plan)));
     }
     // 2. Defended reward drop smaller than the original's under every attack:
     // per episode, (Rd(none) - Rd(a)) - (Ro(none) - Ro(a)) < 0.
@@ -215,21 +229,37 @@ mod tests {
         let mut attacks = vec!["none"];
         attacks.extend(Method::PAPER.map(Method::name));
         attacks.extend(Method::RL.map(Method::name));
-        let p = plan(&attacks, &[0.125], &[VictimKind::Original]);
+        let mut p = plan(&attacks, &[0.125], &[VictimKind::Original]);
+        p.terrains = TerrainKind::ALL.to_vec();
         let no = [false; 10];
-        let mut evals = vec![eval(VictimKind::Original, "none", None, &BASE, &no)];
-        for &a in &attacks[1..] {
-            let by = match a {
-                "agmr" => -0.1,
-                "mad" | "critic" => -0.2,
-                _ => 0.0,
-            };
-            evals.push(eval(VictimKind::Original, a, Some(0.125), &shifted(by, 0.0), &no));
+        let mut evals = Vec::new();
+        for t in TerrainKind::ALL {
+            let mut e = vec![eval(VictimKind::Original, "none", None, &BASE, &no)];
+            for &a in &attacks[1..] {
+                let by = match a {
+                    "agmr" => -0.1,
+                    "mad" | "critic" => -0.2,
+                    _ => 0.0,
+                };
+                e.push(eval(VictimKind::Original, a, Some(0.125), &shifted(by, 0.0), &no));
+            }
+            evals.extend(e.into_iter().map(|x| EvalOutput { terrain: t, ..x }));
         }
         let c = decide(&p, &evals).unwrap();
         assert_eq!(c[0].verdict, Verdict::True, "{c:?}");
-        assert!(c[0].detail.contains("all 27 paired 95% intervals"), "{}", c[0].detail);
+        assert!(c[0].detail.contains("all 81 paired 95% intervals"), "{}", c[0].detail);
         assert!(!c[0].detail.contains("mad") && !c[0].detail.contains("critic"), "{}", c[0].detail);
+
+        // The same evaluations on flat alone cannot establish a claim about
+        // all three terrains; a false comparison on flat would still refute it.
+        p.terrains = vec![TerrainKind::Flat];
+        let c = decide(&p, &evals).unwrap();
+        assert_eq!(c[0].verdict, Verdict::Inconclusive, "{c:?}");
+        assert!(
+            c[0].detail.ends_with("all 27 paired 95% intervals | untested: the run has no hill or obstacle terrain"),
+            "{}",
+            c[0].detail
+        );
     }
 
     #[test]
@@ -255,6 +285,7 @@ mod tests {
         // FGSM falls in 9 more episodes of 10: the difference's interval is negative.
         assert!(c[0].detail.starts_with("false (1 of 27): flat: F(AGMR) - F(fgsm) [-"), "{}", c[0].detail);
         assert!(!c[0].detail.contains(';') && !c[0].detail.contains("inconclusive"), "{}", c[0].detail);
+        assert!(c[0].detail.ends_with("untested: the run has no hill or obstacle terrain"), "{}", c[0].detail);
     }
 
     #[test]
