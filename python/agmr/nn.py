@@ -232,7 +232,10 @@ class Adversary:
         """p(s) = 1 / (1 + exp(-f(s))). Rust takes exp from libm's expf and
         numpy from its own float32 exp, so these may differ in the last bit."""
         z = self.logits(obs)
-        return F32(1) / (F32(1) + np.exp(-z))
+        # exp(-z) overflows to inf for z below about -88, giving p = 0
+        # exactly, as Rust's expf does: the overflow is the answer, not an error.
+        with np.errstate(over="ignore"):
+            return F32(1) / (F32(1) + np.exp(-z))
 
 
 def load_adversary(path, check: bool = True) -> Adversary:

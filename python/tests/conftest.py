@@ -11,6 +11,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 VICTIMS = ROOT / "assets" / "victims"
 ADVERSARIES = ROOT / "assets" / "adversaries" / "training"
+# The finished paper-scale AGMR adversaries (2000 iterations), by terrain.
+PAPER_ADVERSARIES = ROOT / "assets" / "adversaries" / "paper"
 # Episodes per recorded evaluation: up to 400 steps each.
 EPISODES = int(os.environ.get("AGMR_TEST_EPISODES", "10"))
 
@@ -31,14 +33,14 @@ def repro() -> Path:
 def record(repro, tmp_path_factory):
     """``record(terrain, attack="none", adversary=None, victim=terrain)``: the
     folder of a ``repro eval --record`` of the committed victim ``victim`` on
-    ``terrain``."""
+    ``terrain`` (``victim="paper/flat"`` for a paper-scale one)."""
     done = {}
 
     def run(terrain: str, attack: str = "none", adversary=None, victim=None, eps: float = 0.125) -> Path:
         victim = victim or terrain
         key = (terrain, attack, adversary, victim, eps)
         if key not in done:
-            out = tmp_path_factory.mktemp(f"{victim}-on-{terrain}-{attack}")
+            out = tmp_path_factory.mktemp(f"{victim.replace('/', '-')}-on-{terrain}-{attack}")
             cmd = [str(repro), "eval", "--victim", str(VICTIMS / f"{victim}.safetensors"), "--terrain", terrain,
                    "--episodes", str(EPISODES), "--threads", "1", "--attack", attack, "--eps", str(eps),
                    "--record", str(out)]

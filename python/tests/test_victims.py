@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import agmr
-from conftest import ADVERSARIES, VICTIMS
+from conftest import ADVERSARIES, PAPER_ADVERSARIES, VICTIMS
 
 F32 = np.float32
 TERRAINS = ["flat", "hill", "obstacle"]
@@ -22,10 +22,14 @@ def first_difference(a, b) -> str:
     return f"{len(i)} of {np.size(a)} differ; first at flat index {i[0]}: {a.flat[i[0]]!r} vs {b.flat[i[0]]!r}" if len(i) else "equal"
 
 
-@pytest.mark.parametrize("terrain", TERRAINS)
-def test_clean_rollout_is_reproduced_bit_for_bit(record, terrain):
-    rec = agmr.read_records(record(terrain))
-    v = agmr.load_victim(VICTIMS / f"{terrain}.safetensors")
+# Every committed victim: the reduced scale's and the converged paper-scale ones.
+VICTIM_FILES = [(t, v) for t in TERRAINS for v in (t, f"paper/{t}")]
+
+
+@pytest.mark.parametrize("terrain,victim", VICTIM_FILES)
+def test_clean_rollout_is_reproduced_bit_for_bit(record, terrain, victim):
+    rec = agmr.read_records(record(terrain, victim=victim))
+    v = agmr.load_victim(VICTIMS / f"{victim}.safetensors")
     assert rec.meta["victim_sha256"] == v.sha256 and rec.meta["attack"] == "none"
     assert len(rec) >= 400, "at least one whole episode's worth of observations"
     z = v.normalise(rec.obs_raw)
@@ -76,14 +80,17 @@ def test_attacked_rollout_is_inside_the_ball_and_reproduced(record, terrain, att
     assert same_bits(eta_csv, np.abs(rec.eta))
 
 
-def test_agmr_rollout_is_its_documented_step(record):
+@pytest.mark.parametrize("victim,adv", [
+    ("flat", ADVERSARIES / "flat" / "iter-000500.safetensors"),
+    ("paper/flat", PAPER_ADVERSARIES / "flat.safetensors"),
+])
+def test_agmr_rollout_is_its_documented_step(record, victim, adv):
     """AGMR's step (src/attack/agmr.rs): eta = eps * M_soft * sign(g) with
     M_soft = beta M + (1 - beta)(1 - M), then projected; the signs of g are
     read off the recorded eta."""
     eps = F32(0.125)
-    adv = ADVERSARIES / "flat" / "iter-000500.safetensors"
-    rec = agmr.read_records(record("flat", "agmr", adv))
-    v = agmr.load_victim(VICTIMS / "flat.safetensors")
+    rec = agmr.read_records(record("flat", "agmr", adv, victim=victim))
+    v = agmr.load_victim(VICTIMS / f"{victim}.safetensors")
     assert set(np.unique(rec.mask)) <= {0.0, 1.0} and rec.eta.any()
     b = rec.beta[:, None]
     soft = b * rec.mask + (F32(1) - b) * (F32(1) - rec.mask)
@@ -92,7 +99,10 @@ def test_agmr_rollout_is_its_documented_step(record):
     assert same_bits(v.actor(rec.obs_adv), rec.action)
     # The adversary's mask network loads and runs on the same inputs.
     p = agmr.load_adversary(adv).probs(rec.obs)
-    assert p.shape == rec.obs.shape and np.all((p > 0) & (p < 1))
+    assert p.shape == rec.obs.shape and np.all((p >= 0) & (p <= 1))
+    # A trained mask saturates (the paper-scale one to exactly 0 or 1 in
+    # float32 on most dimensions): there the recorded draw is certain.
+    assert np.all(rec.mask[p == 1] == 1) and np.all(rec.mask[p == 0] == 0)
 
 
 def test_to_torch_agrees_to_float32_rounding():
