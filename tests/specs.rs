@@ -526,11 +526,13 @@ const COMMITTED: [&str; 4] = ["table2", "fig1", "fig4", "fig6"];
 /// minutes, bit for bit.
 #[test]
 fn the_committed_paper_scale_reruns_to_its_goldens() {
+    let with: Vec<&str> =
+        SPECS.into_iter().filter(|n| spec::load(&spec_path(n)).unwrap().spec().scales.contains_key("paper-committed")).collect();
+    assert_eq!(with, COMMITTED, "the specs with a paper-committed scale");
     for name in COMMITTED {
-        let out = tmp(&format!("committed-{name}"));
-        let spec = spec_path(name);
-        let args = ["run", spec.to_str().unwrap(), "--scale", "paper-committed", "--out", out.to_str().unwrap(), "--threads", "2", "-q"];
-        let o = repro(&[&args[..], &["--check"]].concat());
+        let (spec, out) = (spec_path(name), tmp(&format!("committed-{name}")));
+        let (s, d) = (spec.to_str().unwrap(), out.to_str().unwrap());
+        let o = repro(&["run", s, "--scale", "paper-committed", "--out", d, "--threads", "2", "-q", "--check"]);
         assert!(o.status.success(), "{name}: --check failed:\n{}", common::runs::text(&o));
         let m: agmr_repro::stage::Manifest = ron::from_str(&read(&out.join("manifest.ron"))).unwrap();
         let trained: Vec<&str> = m
