@@ -14,6 +14,7 @@ use crate::terrain::TerrainKind;
 /// One comparison of a claim: the statement tested, the interval of its
 /// paired difference, and the verdict.
 struct Check {
+    terrain: TerrainKind,
     what: String,
     diff: Interval,
     verdict: Verdict,
@@ -26,17 +27,26 @@ struct Check {
 fn compare(boot: &Bootstrap, m: Measure, a: &EvalOutput, b: &EvalOutput, lower: bool, what: String) -> Result<Check, StatsError> {
     let diff = m.interval(boot, &stats::differences(&m.column(&a.per_episode), &m.column(&b.per_episode))?)?;
     let v = Verdict::negative(diff);
-    Ok(Check { what, diff, verdict: if lower { v } else { !v } })
+    Ok(Check { terrain: a.terrain, what, diff, verdict: if lower { v } else { !v } })
 }
 
 /// A claim decided by all its checks together; the detail names every
 /// check that was false or inconclusive, with its interval. None without
 /// checks: the run cannot test the claim.
+///
+/// The paper makes each claim on all three terrains (Table 2, Fig. 5 and
+/// Fig. 6 each show the three), so checks on fewer can refute a claim (a
+/// false comparison stays false) but not establish it: "true" on the
+/// terrains checked is inconclusive, and the detail names those missing.
 fn settle(claim: &str, checks: &[Check], all_true: &str) -> Option<Claim> {
     if checks.is_empty() {
         return None;
     }
-    let verdict = Verdict::all(checks.iter().map(|c| c.verdict));
+    let missing: Vec<&str> = TerrainKind::ALL.iter().filter(|&&t| checks.iter().all(|c| c.terrain != t)).map(|t| t.name()).collect();
+    let mut verdict = Verdict::all(checks.iter().map(|c| c.verdict));
+    if !missing.is_empty() && verdict == Verdict::True {
+        verdict = Verdict::Inconclusive;
+    }
     let parts: Vec<String> = [Verdict::False, Verdict::Inconclusive]
         .into_iter()
         .filter_map(|v| {
@@ -44,22 +54,11 @@ fn settle(claim: &str, checks: &[Check], all_true: &str) -> Option<Claim> {
             (!these.is_empty()).then(|| format!("{} ({} of {}): {}", v.name(), these.len(), checks.len(), these.join("; ")))
         })
         .collect();
-    let detail = if parts.is_empty() { format!("{all_true}: all {} paired 95% intervals", checks.len()) } else { parts.join(" | ") };
-    Some(Claim { claim: claim.into(), verdict, detail })
-}
-
-/// Claim 1 is about all three terrains: a run on fewer can refute it (a
-/// false comparison stays false) but not establish it, so "true" on the
-/// terrains it has is inconclusive, and the detail names those it lacks.
-fn on_every_terrain(mut c: Claim, plan: &Plan) -> Claim {
-    let missing: Vec<&str> = TerrainKind::ALL.iter().filter(|t| !plan.terrains.contains(t)).map(|t| t.name()).collect();
+    let mut detail = if parts.is_empty() { format!("{all_true}: all {} paired 95% intervals", checks.len()) } else { parts.join(" | ") };
     if !missing.is_empty() {
-        if c.verdict == Verdict::True {
-            c.verdict = Verdict::Inconclusive;
-        }
-        c.detail = format!("{} | untested: the run has no {} terrain", c.detail, missing.join(" or "));
+        detail.push_str(&format!(" | untested: the run has no {} terrain", missing.join(" or ")));
     }
-    c
+    Some(Claim { claim: claim.into(), verdict, detail })
 }
 
 /// The paper's claims that the run's evaluations can test, each decided
@@ -93,7 +92,7 @@ pub(crate) fn decide(plan: &Plan, evals: &[EvalOutput]) -> Result<Vec<Claim>, St
                 }
             }
         }
-        out.extend(settle(&paper.claims[0], &checks, "AGMR lower R and V and at least as many falls").map(|c| on_every_terrain(c, plan)));
+        out.extend(settle(&paper.claims[0], &checks, "AGMR lower R and V and at least as many falls"));
     }
     // 2. Defended reward drop smaller than the original's under every attack:
     // per episode, (Rd(none) - Rd(a)) - (Ro(none) - Ro(a)) < 0.
@@ -110,7 +109,7 @@ pub(crate) fn decide(plan: &Plan, evals: &[EvalOutput]) -> Result<Vec<Claim>, St
                 let drop = |base, e| stats::differences(&r(base), &r(e));
                 let diff = boot.mean(&stats::differences(&drop(bd, d)?, &drop(bo, o)?)?)?;
                 let what = format!("{}: {a} drop(defended) - drop(original)", t.name());
-                checks.push(Check { what, diff, verdict: Verdict::negative(diff) });
+                checks.push(Check { terrain: t, what, diff, verdict: Verdict::negative(diff) });
             }
         }
         out.extend(settle(&paper.claims[1], &checks, "defended drop smaller"));
@@ -188,11 +187,17 @@ mod tests {
         BASE.iter().zip(NOISE).map(|(b, n)| b + by + noise * n).collect()
     }
 
+    /// `evals` (flat) repeated on each of the three terrains, and `p` given them.
+    fn everywhere(p: &mut Plan, evals: &[EvalOutput]) -> Vec<EvalOutput> {
+        p.terrains = TerrainKind::ALL.to_vec();
+        TerrainKind::ALL.into_iter().flat_map(|t| evals.iter().map(move |e| EvalOutput { terrain: t, ..e.clone() })).collect()
+    }
+
     /// Claim 3 (AGMR lower R than DI2-FGSM and EOT-PGD at every budget) with
     /// AGMR's per-episode rewards shifted by `by` (plus `noise` times a
     /// zero-mean pattern) from the others'.
     fn claim3(by: f64, noise: f64) -> Claim {
-        let p = plan(&["none", "agmr", "di2fgsm", "eotpgd"], &[0.1, 0.2], &[VictimKind::Original]);
+        let mut p = plan(&["none", "agmr", "di2fgsm", "eotpgd"], &[0.1, 0.2], &[VictimKind::Original]);
         let no = [false; 10];
         let mut evals = vec![eval(VictimKind::Original, "none", None, &BASE, &no)];
         for eps in [0.1, 0.2] {
@@ -201,6 +206,7 @@ mod tests {
                 evals.push(eval(VictimKind::Original, a, Some(eps), &BASE, &no));
             }
         }
+        let evals = everywhere(&mut p, &evals);
         let c = decide(&p, &evals).unwrap();
         assert_eq!(c.len(), 1, "{c:?}");
         c.into_iter().next().unwrap()
@@ -210,15 +216,15 @@ mod tests {
     fn a_claim_is_true_false_or_inconclusive_by_its_paired_intervals() {
         let c = claim3(-0.1, 0.0);
         assert_eq!(c.verdict, Verdict::True, "{c:?}");
-        assert!(c.detail.contains("all 4 paired 95% intervals"), "{}", c.detail);
+        assert!(c.detail.contains("all 12 paired 95% intervals"), "{}", c.detail);
         let c = claim3(0.1, 0.0);
         assert_eq!(c.verdict, Verdict::False, "{c:?}");
-        assert!(c.detail.starts_with("false (4 of 4): flat eps 0.1: R(AGMR) - R(di2fgsm) [0.100, 0.100]"), "{}", c.detail);
+        assert!(c.detail.starts_with("false (12 of 12): flat eps 0.1: R(AGMR) - R(di2fgsm) [0.100, 0.100]"), "{}", c.detail);
         // AGMR's mean is lower (by 0.02), but its episodes scatter around
         // the others' by up to 0.2: the intervals contain 0.
         let c = claim3(-0.02, 1.0);
         assert_eq!(c.verdict, Verdict::Inconclusive, "{c:?}");
-        assert!(c.detail.starts_with("inconclusive (4 of 4): flat eps 0.1: R(AGMR) - R(di2fgsm) [-"), "{}", c.detail);
+        assert!(c.detail.starts_with("inconclusive (12 of 12): flat eps 0.1: R(AGMR) - R(di2fgsm) [-"), "{}", c.detail);
         assert!(!c.detail.contains("false"), "{}", c.detail);
     }
 
@@ -230,28 +236,25 @@ mod tests {
         attacks.extend(Method::PAPER.map(Method::name));
         attacks.extend(Method::RL.map(Method::name));
         let mut p = plan(&attacks, &[0.125], &[VictimKind::Original]);
-        p.terrains = TerrainKind::ALL.to_vec();
         let no = [false; 10];
-        let mut evals = Vec::new();
-        for t in TerrainKind::ALL {
-            let mut e = vec![eval(VictimKind::Original, "none", None, &BASE, &no)];
-            for &a in &attacks[1..] {
-                let by = match a {
-                    "agmr" => -0.1,
-                    "mad" | "critic" => -0.2,
-                    _ => 0.0,
-                };
-                e.push(eval(VictimKind::Original, a, Some(0.125), &shifted(by, 0.0), &no));
-            }
-            evals.extend(e.into_iter().map(|x| EvalOutput { terrain: t, ..x }));
+        let mut evals = vec![eval(VictimKind::Original, "none", None, &BASE, &no)];
+        for &a in &attacks[1..] {
+            let by = match a {
+                "agmr" => -0.1,
+                "mad" | "critic" => -0.2,
+                _ => 0.0,
+            };
+            evals.push(eval(VictimKind::Original, a, Some(0.125), &shifted(by, 0.0), &no));
         }
+        let evals = everywhere(&mut p, &evals);
         let c = decide(&p, &evals).unwrap();
         assert_eq!(c[0].verdict, Verdict::True, "{c:?}");
         assert!(c[0].detail.contains("all 81 paired 95% intervals"), "{}", c[0].detail);
         assert!(!c[0].detail.contains("mad") && !c[0].detail.contains("critic"), "{}", c[0].detail);
 
-        // The same evaluations on flat alone cannot establish a claim about
-        // all three terrains; a false comparison on flat would still refute it.
+        // The same evaluations on flat alone cannot establish a claim the
+        // paper makes on all three terrains; a false comparison on flat
+        // would still refute it (the next test).
         p.terrains = vec![TerrainKind::Flat];
         let c = decide(&p, &evals).unwrap();
         assert_eq!(c[0].verdict, Verdict::Inconclusive, "{c:?}");
@@ -291,14 +294,18 @@ mod tests {
     #[test]
     fn the_defended_drop_is_compared_per_episode() {
         // Claim 2: the defended victim loses 0.05 under FGSM, the original 0.2.
-        let p = plan(&["none", "fgsm"], &[0.125], &[VictimKind::Original, VictimKind::Defended]);
+        let mut p = plan(&["none", "fgsm"], &[0.125], &[VictimKind::Original, VictimKind::Defended]);
         let no = [false; 10];
-        let evals = vec![
+        let flat = vec![
             eval(VictimKind::Original, "none", None, &BASE, &no),
             eval(VictimKind::Original, "fgsm", Some(0.125), &shifted(-0.2, 0.1), &no),
             eval(VictimKind::Defended, "none", None, &BASE, &no),
             eval(VictimKind::Defended, "fgsm", Some(0.125), &shifted(-0.05, 0.1), &no),
         ];
+        let c = decide(&p, &flat).unwrap();
+        assert_eq!(c[0].verdict, Verdict::Inconclusive, "flat alone: {c:?}");
+        assert_eq!(c[0].detail, "defended drop smaller: all 1 paired 95% intervals | untested: the run has no hill or obstacle terrain");
+        let evals = everywhere(&mut p, &flat);
         let c = decide(&p, &evals).unwrap();
         assert_eq!(c[0].verdict, Verdict::True, "{c:?}");
         // Fewer episodes in one evaluation cannot be paired: an error, not a verdict.
