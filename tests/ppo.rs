@@ -11,15 +11,18 @@ use common::toy::PointMass;
 use agmr_repro::rl::gae::{gae, normalise_advantages};
 use agmr_repro::rl::normaliser::Normaliser;
 use agmr_repro::rl::ppo::{Agent, PpoConfig};
-use agmr_repro::rl::train::{run, RunConfig, RunOpts};
+use agmr_repro::rl::train::{run, RunOpts};
+use agmr_repro::rl::vecenv::TrainConfig;
 use std::path::PathBuf;
 
-fn small_cfg(num_envs: usize, steps: usize, hidden: usize, iterations: u64) -> RunConfig {
-    RunConfig {
+/// The toy env is given to `run` as it is, so the config's terrain and env are not read.
+fn small_cfg(num_envs: usize, steps: usize, hidden: usize, iterations: u64) -> TrainConfig {
+    TrainConfig {
         seed: 3,
         iterations,
         checkpoint_every: 1,
         ppo: PpoConfig { num_envs, steps, hidden: vec![hidden, hidden], gamma: 0.99, ..PpoConfig::default() },
+        ..TrainConfig::default()
     }
 }
 
@@ -29,7 +32,7 @@ fn tmp(name: &str) -> PathBuf {
     d
 }
 
-fn train_hash(cfg: &RunConfig, limit: u32, name: &str) -> String {
+fn train_hash(cfg: &TrainConfig, limit: u32, name: &str) -> String {
     let out = tmp(name);
     let mut env = PointMass::new(cfg.ppo.num_envs, limit, 11);
     let s = run(&mut env, cfg, &out, false, &RunOpts::default()).unwrap();

@@ -8,36 +8,16 @@
 //! same bits as an uninterrupted run's (tests/ppo.rs checks it).
 
 use super::checkpoint;
-use super::ppo::{IterStats, Ppo, PpoConfig};
+use super::ppo::{IterStats, Ppo};
+use super::vecenv::TrainConfig;
 use super::Rollout;
 use super::TrainError;
 use crate::error::ConfigError;
 use crate::nn::io::FileError;
 use crate::seed::SeedKey;
-use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
-
-/// The learner's part of a training run (the env's part lives with the env).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct RunConfig {
-    /// Master seed; the learner uses the seed tree's `ppo` child.
-    pub seed: u64,
-    /// PPO iterations in total.
-    pub iterations: u64,
-    /// Checkpoint every this many iterations (and always after the last).
-    pub checkpoint_every: u64,
-    /// PPO settings.
-    pub ppo: PpoConfig,
-}
-
-impl Default for RunConfig {
-    fn default() -> Self {
-        RunConfig { seed: 0, iterations: 1000, checkpoint_every: 10, ppo: PpoConfig::default() }
-    }
-}
 
 /// Non-result options of a run.
 #[derive(Clone, Debug, Default)]
@@ -181,10 +161,13 @@ pub struct LoopSummary<S> {
     pub resumed_from: u64,
 }
 
-/// Trains on `env` into `out`; with `resume`, continues from the newest
-/// checkpoint there (a fresh start if there is none). Without `resume`, a
-/// folder that already holds checkpoints is an error, not overwritten.
-pub fn run<R: Rollout>(env: &mut R, cfg: &RunConfig, out: &Path, resume: bool, opts: &RunOpts) -> Result<TrainSummary, TrainError> {
+/// Trains on `env` into `out` with the seed, iterations, checkpoint period
+/// and PPO settings of `cfg` (`cfg.terrain` and `cfg.env` say how
+/// [`super::vecenv::train`] builds its envs; here `env` is taken as given);
+/// with `resume`, continues from the newest checkpoint there (a fresh start
+/// if there is none). Without `resume`, a folder that already holds
+/// checkpoints is an error, not overwritten.
+pub fn run<R: Rollout>(env: &mut R, cfg: &TrainConfig, out: &Path, resume: bool, opts: &RunOpts) -> Result<TrainSummary, TrainError> {
     run_from(env, cfg, None, out, resume, opts)
 }
 
@@ -193,7 +176,7 @@ pub fn run<R: Rollout>(env: &mut R, cfg: &RunConfig, out: &Path, resume: bool, o
 /// everything from its checkpoint.
 pub(crate) fn run_from<R: Rollout>(
     env: &mut R,
-    cfg: &RunConfig,
+    cfg: &TrainConfig,
     init: Option<&super::ppo::Agent>,
     out: &Path,
     resume: bool,

@@ -6,7 +6,7 @@
 //! `root(s)/ppo` (streams `init`, `action`, `shuffle`).
 
 use super::ppo::PpoConfig;
-use super::train::{run_from, RunConfig, RunOpts, TrainSummary};
+use super::train::{run_from, RunOpts, TrainSummary};
 use super::TrainError;
 use super::{Rollout, Transition};
 use crate::env::{EnvBuilder, EnvConfig, EnvError, VecEnv, VecEnvBuilder, ACT_DIM, OBS_DIM};
@@ -70,23 +70,18 @@ pub struct TrainConfig {
 
 impl Default for TrainConfig {
     fn default() -> Self {
-        let r = RunConfig::default();
         TrainConfig {
-            seed: r.seed,
+            seed: 0,
             terrain: TerrainKind::Flat,
             env: EnvConfig::default(),
-            iterations: r.iterations,
-            checkpoint_every: r.checkpoint_every,
-            ppo: r.ppo,
+            iterations: 1000,
+            checkpoint_every: 10,
+            ppo: PpoConfig::default(),
         }
     }
 }
 
 impl TrainConfig {
-    /// The learner's part.
-    pub(crate) fn run_config(&self) -> RunConfig {
-        RunConfig { seed: self.seed, iterations: self.iterations, checkpoint_every: self.checkpoint_every, ppo: self.ppo.clone() }
-    }
     /// The vector of envs this run trains on (`threads` for stepping).
     pub fn build_env(&self, threads: usize) -> Result<VecEnv, EnvError> {
         build_env(self.seed, self.terrain, &self.env, self.ppo.num_envs, threads)
@@ -112,5 +107,5 @@ pub fn train_from(
 ) -> Result<TrainSummary, TrainError> {
     let mut env = cfg.build_env(threads)?;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;
-    pool.install(|| run_from(&mut env, &cfg.run_config(), init, out, resume, opts))
+    pool.install(|| run_from(&mut env, cfg, init, out, resume, opts))
 }
