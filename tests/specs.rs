@@ -529,10 +529,19 @@ fn the_committed_paper_scale_reruns_to_its_goldens() {
     let with: Vec<&str> =
         SPECS.into_iter().filter(|n| spec::load(&spec_path(n)).unwrap().spec().scales.contains_key("paper-committed")).collect();
     assert_eq!(with, COMMITTED, "the specs with a paper-committed scale");
+    // Each run may take the stages the runs before it computed (table2's
+    // evaluations are also fig5's and fig6's, under the same keys), so
+    // every stage is computed once here and every spec is still checked
+    // whole against its goldens.
+    let mut earlier: Vec<std::path::PathBuf> = Vec::new();
     for name in COMMITTED {
         let (spec, out) = (spec_path(name), tmp(&format!("committed-{name}")));
         let (s, d) = (spec.to_str().unwrap(), out.to_str().unwrap());
-        let o = repro(&["run", s, "--scale", "paper-committed", "--out", d, "--threads", "2", "-q", "--check"]);
+        let mut args = vec!["run", s, "--scale", "paper-committed", "--out", d, "--threads", "2", "-q", "--check"];
+        for e in &earlier {
+            args.extend(["--reuse", e.to_str().unwrap()]);
+        }
+        let o = repro(&args);
         assert!(o.status.success(), "{name}: --check failed:\n{}", common::runs::text(&o));
         let m: agmr_repro::stage::Manifest = ron::from_str(&read(&out.join("manifest.ron"))).unwrap();
         let trained: Vec<&str> = m
@@ -542,6 +551,9 @@ fn the_committed_paper_scale_reruns_to_its_goldens() {
             .filter(|n| !["import-", "eval-", "render-"].iter().any(|p| n.starts_with(p)))
             .collect();
         assert!(trained.is_empty(), "{name}: the committed scale computed {trained:?}");
+        earlier.push(out);
+    }
+    for out in earlier {
         let _ = std::fs::remove_dir_all(&out);
     }
 }
