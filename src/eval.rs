@@ -635,7 +635,7 @@ impl Trace {
         if !self.beta.is_empty() {
             t.push(Named::f32("beta", vec![n], self.beta.clone()));
         }
-        io::save(path, &t, Some(meta))
+        io::save_json(path, &t, meta)
     }
 }
 

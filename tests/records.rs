@@ -24,10 +24,10 @@ fn record_tensors_are_the_csv_rows_and_what_the_victim_saw_and_did() {
     let (raw, obs, adv, eta, action) =
         (t("obs_raw", OBS_DIM), t("obs", OBS_DIM), t("obs_adv", OBS_DIM), t("eta", OBS_DIM), t("action", ACT_DIM));
     assert!(!l.tensors.contains_key("mask") && !l.tensors.contains_key("beta"), "mask and beta are AGMR's");
-    let meta: serde_json::Value = serde_json::from_str(l.meta.as_deref().unwrap()).unwrap();
+    let meta: serde_json::Value = serde_json::from_str(l.meta_json.as_deref().unwrap()).unwrap();
     assert_eq!(
         (meta["format"].as_str(), meta["attack"].as_str(), meta["eps"].as_f64()),
-        (Some("agmr-records/1"), Some("pgd"), Some(0.125))
+        (Some("agmr-records/2"), Some("pgd"), Some(0.125))
     );
     assert_eq!(meta["victim_sha256"].as_str().unwrap(), agmr_repro::hash::sha256_file(&victim).unwrap());
 

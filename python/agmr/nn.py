@@ -21,6 +21,7 @@ agrees only to a few 1e-6; :meth:`Mlp.to_torch` is for convenience
 
 import hashlib
 import itertools
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -59,14 +60,20 @@ def check_sha256(path) -> str:
 
 def load_tensors(path, check: bool = True):
     """``(tensors, metadata)`` of a safetensors file: a dict of numpy arrays and
-    the header's ``agmr`` metadata string (None without one). With ``check``
-    the ``.sha256`` sidecar is verified first, as the Rust loader does."""
+    the header's metadata parsed (None without any). That is the RON entry
+    ``agmr`` where there is one (read exactly, ``inf`` as a float), else the
+    JSON entry ``agmr_json`` (records). With ``check`` the ``.sha256``
+    sidecar is verified first, as the Rust loader does."""
     if check:
         check_sha256(path)
     with safe_open(str(path), framework="np") as f:
         tensors = {k: f.get_tensor(k) for k in f.keys()}
-        meta = (f.metadata() or {}).get("agmr")
-    return tensors, meta
+        header = f.metadata() or {}
+    if "agmr" in header:
+        return tensors, ron.loads(header["agmr"])
+    if "agmr_json" in header:
+        return tensors, json.loads(header["agmr_json"])
+    return tensors, None
 
 
 def linear(x: np.ndarray, w: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -194,10 +201,9 @@ class Victim:
 def load_victim(path, check: bool = True) -> Victim:
     """A victim file (``assets/victims/*.safetensors``, a stage's ``policy.safetensors``)."""
     sha = check_sha256(path) if check else hashlib.sha256(Path(path).read_bytes()).hexdigest()
-    tensors, meta = load_tensors(path, check=False)
-    if meta is None:
+    tensors, cfg = load_tensors(path, check=False)
+    if cfg is None:
         raise FormatError(f"{path}: no PPO config in the metadata (a checkpoint? write a policy file with `repro export`)")
-    cfg = ron.loads(meta)
     if not isinstance(cfg, dict) or "leaky_slope" not in cfg or "obs_clip" not in cfg:
         raise FormatError(f"{path}: the metadata is not a PPO config (a checkpoint? write a policy file with `repro export`)")
     try:
@@ -239,8 +245,8 @@ class Adversary:
 
 
 def load_adversary(path, check: bool = True) -> Adversary:
-    tensors, meta = load_tensors(path, check)
-    info = ron.loads(meta) if meta else {}
+    tensors, info = load_tensors(path, check)
+    info = info or {}
     cfg = info.get("config", {}) if isinstance(info, dict) else {}
     try:
         mask = Mlp.from_tensors(tensors, "mask", cfg.get("leaky_slope", 0.01))

@@ -18,22 +18,22 @@ tensor                shape       meaning
 ``beta``              [n] f32     AGMR only: its interpolation factor
 ====================  ==========  =============================================
 
-The header's metadata ``agmr`` is JSON: ``format``, ``victim_sha256``,
+The header's metadata ``agmr_json`` is JSON: ``format``, ``victim_sha256``,
 ``terrain``, ``attack``, ``eps``, ``seed``, ``episodes``, ``obs_names``.
 """
 
 import csv
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from .nn import FormatError, load_tensors
+from .ron import RonError
 
 __all__ = ["Records", "read_records"]
 
-FORMAT = "agmr-records/1"
+FORMAT = "agmr-records/2"
 
 
 @dataclass
@@ -69,8 +69,12 @@ def _read_csv(path: Path) -> dict:
 def read_records(folder, check: bool = True) -> Records:
     """The records written by ``repro eval --record folder``."""
     folder = Path(folder)
-    tensors, meta = load_tensors(folder / "records.safetensors", check)
-    info = json.loads(meta) if meta else {}
+    try:
+        tensors, info = load_tensors(folder / "records.safetensors", check)
+    except RonError:
+        # Format 1 kept its JSON under the RON key `agmr`.
+        raise FormatError(f"{folder}/records.safetensors: not records of format {FORMAT!r} (rerun `repro eval --record`)") from None
+    info = info or {}
     if info.get("format") != FORMAT:
         raise FormatError(f"{folder}/records.safetensors: format {info.get('format')!r}, expected {FORMAT!r}")
     return Records(tensors, info, _read_csv(folder / "records.csv"))

@@ -1,4 +1,7 @@
-"""The RON metadata reader on the committed files and on the syntax it covers."""
+"""The RON metadata reader on the committed files and on the syntax it covers,
+and which header entry `load_tensors` reads."""
+
+import hashlib
 
 import pytest
 
@@ -9,9 +12,9 @@ from conftest import ADVERSARIES, VICTIMS
 
 def test_reads_every_committed_config():
     for t in ["flat", "hill", "obstacle"]:
-        cfg = ron.loads(agmr.load_tensors(VICTIMS / f"{t}.safetensors")[1])
+        cfg = agmr.load_tensors(VICTIMS / f"{t}.safetensors")[1]
         assert cfg["hidden"] == [128, 128] and cfg["obs_clip"] == 10.0 and cfg["target_kl"] == 0.01
-    meta = ron.loads(agmr.load_tensors(ADVERSARIES / "flat" / "iter-000500.safetensors")[1])
+    meta = agmr.load_tensors(ADVERSARIES / "flat" / "iter-000500.safetensors")[1]
     assert meta["config"]["hidden"] == [64, 64, 64] and meta["config"]["terrain"] == "flat"
 
 
@@ -23,3 +26,31 @@ def test_syntax():
         ron.loads("(a:1")
     with pytest.raises(agmr.RonError):
         ron.loads("(a:1) x")
+
+
+def _with_header(tmp_path, name, metadata):
+    """A copy of the committed flat victim's tensors under other metadata."""
+    from safetensors.numpy import save_file
+    tensors, _ = agmr.load_tensors(VICTIMS / "flat.safetensors")
+    path = tmp_path / name
+    save_file(tensors, str(path), metadata=metadata)
+    return path
+
+
+def test_metadata_is_the_ron_where_there_is_one_else_the_json(tmp_path):
+    ron_text = '(hidden:[128,128],obs_clip:10.0,agmr_p:inf)'
+    both = _with_header(tmp_path, "both.safetensors", {"agmr": ron_text, "agmr_json": '{"hidden":[1],"agmr_p":"inf"}'})
+    # The RON is exact (inf a float); its JSON twin is for readers without a RON parser.
+    assert agmr.load_tensors(both, check=False)[1] == {"hidden": [128, 128], "obs_clip": 10.0, "agmr_p": float("inf")}
+    json_only = _with_header(tmp_path, "json.safetensors", {"agmr_json": '{"format":"agmr-records/2"}'})
+    assert agmr.load_tensors(json_only, check=False)[1] == {"format": "agmr-records/2"}
+    assert agmr.load_tensors(_with_header(tmp_path, "none.safetensors", None), check=False)[1] is None
+
+
+def test_records_of_format_1_are_refused_by_name(tmp_path):
+    folder = tmp_path / "old"
+    folder.mkdir()
+    path = _with_header(folder, "records.safetensors", {"agmr": '{"format":"agmr-records/1"}'})
+    (folder / "records.safetensors.sha256").write_text(hashlib.sha256(path.read_bytes()).hexdigest() + "  records.safetensors\n")
+    with pytest.raises(agmr.FormatError, match="agmr-records/2"):
+        agmr.read_records(folder)

@@ -146,10 +146,12 @@ struct EvalReport {
 
 /// The JSON metadata of records.safetensors: what was evaluated, so that a
 /// reader can tell one file from another (the header's metadata is a string
-/// map; JSON is what Python reads without a RON parser).
+/// map; JSON is what Python reads without a RON parser). Format 2: under
+/// `agmr_json`, the key of JSON metadata in every file (format 1 had it under
+/// `agmr`, which elsewhere holds RON).
 fn records_meta(a: &EvalArgs) -> anyhow::Result<String> {
     let m = serde_json::json!({
-        "format": "agmr-records/1",
+        "format": "agmr-records/2",
         "victim_sha256": agmr_repro::hash::sha256_file(&a.victim)?,
         "terrain": a.terrain.to_string(),
         "attack": a.attack,

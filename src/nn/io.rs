@@ -7,8 +7,11 @@
 //! data before sidecar.
 //!
 //! The header is deterministic: safetensors orders tensors by dtype then
-//! name, and we put at most one `__metadata__` entry (key `agmr`), so equal
-//! contents give equal bytes and equal hashes.
+//! name, and writes a `__metadata__` of one entry as given; a second entry
+//! (`agmr_json`, the same metadata as JSON, see [`super::json`]) we splice in
+//! ourselves right after the first, because safetensors takes the metadata
+//! as a `HashMap` and would order two entries at random. So equal contents
+//! give equal bytes and equal hashes.
 
 use super::mlp::Param;
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
@@ -158,6 +161,9 @@ pub enum FileError {
     /// The safetensors library refused the tensors; the text is its error.
     #[error("safetensors serialisation failed: {0}")]
     Serialise(String),
+    /// The RON metadata to save does not translate to JSON.
+    #[error("the metadata does not translate to JSON")]
+    MetaJson(#[source] super::json::JsonError),
     /// Serialising the tensors of a file to save failed.
     #[error("while saving {}", path.display())]
     Saving {
@@ -232,15 +238,18 @@ impl Named {
     }
 }
 
-/// A loaded file: tensors by name and the `agmr` metadata string, if any.
+/// A loaded file: tensors by name and the metadata strings, if any.
 #[derive(Clone, Debug, Default)]
 pub struct Loaded {
     /// The file it was read from (named in errors).
     pub(crate) path: PathBuf,
     /// Every tensor of the file, by name.
     pub tensors: BTreeMap<String, Named>,
-    /// The `agmr` entry of the header's `__metadata__`, if any.
+    /// The `agmr` entry of the header's `__metadata__` (RON), if any.
     pub meta: Option<String>,
+    /// The `agmr_json` entry (JSON), if any: records' metadata, and the
+    /// JSON twin of `agmr` where the writer added one (`nn::io::JSON_METADATA`).
+    pub meta_json: Option<String>,
 }
 
 impl Loaded {
@@ -304,8 +313,31 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     Ok(())
 }
 
-/// The bytes of a safetensors file holding `tensors` (and `meta`).
+/// Whether a file with RON metadata (`agmr`) also carries it as JSON
+/// (`agmr_json`). Off for now: the second entry changes every weights file's
+/// bytes, hence every training stage's outputs and every golden, so it is
+/// switched on together with a [`crate::stage::CODE_VERSION`] bump and a
+/// re-bless of the goldens (REPRODUCE.md, "Metadata as JSON").
+pub(crate) const JSON_METADATA: bool = false;
+
+/// The bytes of a safetensors file holding `tensors` and the RON `meta`
+/// (with its JSON twin when [`JSON_METADATA`]).
 pub(crate) fn to_bytes(tensors: &[Named], meta: Option<&str>) -> Result<Vec<u8>> {
+    to_bytes_with(tensors, meta, JSON_METADATA)
+}
+
+/// [`to_bytes`], with the JSON twin of `meta` (`agmr_json`) or without.
+pub(crate) fn to_bytes_with(tensors: &[Named], meta: Option<&str>, json: bool) -> Result<Vec<u8>> {
+    match meta {
+        None => serialise(tensors, &[]),
+        Some(m) if json => serialise(tensors, &[("agmr", m), ("agmr_json", &super::json::from_ron(m).map_err(FileError::MetaJson)?)]),
+        Some(m) => serialise(tensors, &[("agmr", m)]),
+    }
+}
+
+/// The bytes of a safetensors file holding `tensors` and the metadata
+/// entries `meta`, in their order.
+fn serialise(tensors: &[Named], meta: &[(&str, &str)]) -> Result<Vec<u8>> {
     let mut raw: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::with_capacity(tensors.len());
     for t in tensors {
         let n: usize = t.shape.iter().product();
@@ -323,8 +355,45 @@ pub(crate) fn to_bytes(tensors: &[Named], meta: Option<&str>) -> Result<Vec<u8>>
     for (name, dt, shape, bytes) in &raw {
         views.push((name.clone(), TensorView::new(*dt, shape.clone(), bytes).map_err(|e| FileError::Serialise(format!("{e:?}")))?));
     }
-    let info = meta.map(|m| HashMap::from([("agmr".to_string(), m.to_string())]));
-    safetensors::serialize(views, &info).map_err(|e| FileError::Serialise(format!("{e:?}")))
+    let info = meta.first().map(|(k, v)| HashMap::from([(k.to_string(), v.to_string())]));
+    let bytes = safetensors::serialize(views, &info).map_err(|e| FileError::Serialise(format!("{e:?}")))?;
+    match meta {
+        [] | [_] => Ok(bytes),
+        [(k, v), rest @ ..] => splice(&bytes, k, v, rest),
+    }
+}
+
+/// `bytes` (a safetensors file whose one metadata entry is `k: v`) with the
+/// entries `rest` after that one, and the header padded again to 8 bytes as
+/// safetensors pads it. The tensors' offsets count from the data's start,
+/// so the data is unchanged.
+fn splice(bytes: &[u8], k: &str, v: &str, rest: &[(&str, &str)]) -> Result<Vec<u8>> {
+    let quoted = |s: &str| serde_json::Value::String(s.to_string()).to_string();
+    let n = u64::from_le_bytes(bytes[..8].try_into().expect("8 bytes")) as usize;
+    let header = std::str::from_utf8(&bytes[8..8 + n]).map_err(|e| FileError::Serialise(format!("header not UTF-8: {e}")))?;
+    let first = format!("{{\"__metadata__\":{{{}:{}", quoted(k), quoted(v));
+    let Some(tail) = header.strip_prefix(&first) else {
+        return Err(FileError::Serialise("the safetensors header does not start with its metadata".into()));
+    };
+    let mut h = first;
+    for (k, v) in rest {
+        h.push_str(&format!(",{}:{}", quoted(k), quoted(v)));
+    }
+    h.push_str(tail.trim_end_matches(' '));
+    h.push_str(&" ".repeat((8 - h.len() % 8) % 8));
+    let mut out = Vec::with_capacity(8 + h.len() + bytes.len() - 8 - n);
+    out.extend_from_slice(&(h.len() as u64).to_le_bytes());
+    out.extend_from_slice(h.as_bytes());
+    out.extend_from_slice(&bytes[8 + n..]);
+    Ok(out)
+}
+
+/// Saves `tensors` with the JSON text `json` as their only metadata
+/// (`agmr_json`: records, whose metadata no Rust type reads back).
+pub(crate) fn save_json(path: &Path, tensors: &[Named], json: &str) -> Result<String> {
+    let bytes =
+        serialise(tensors, &[("agmr_json", json)]).map_err(|e| FileError::Saving { path: path.to_path_buf(), source: Box::new(e) })?;
+    save_bytes(path, &bytes)
 }
 
 /// Saves `tensors` to `path` with its `.sha256` sidecar; returns the hex hash.
@@ -369,7 +438,8 @@ pub(crate) fn from_bytes(path: &Path, bytes: &[u8]) -> Result<Loaded> {
         SafeTensors::deserialize(bytes).map_err(|e| FileError::NotSafetensors { path: path.to_path_buf(), detail: format!("{e:?}") })?;
     let (_, md) =
         SafeTensors::read_metadata(bytes).map_err(|e| FileError::BadHeader { path: path.to_path_buf(), detail: format!("{e:?}") })?;
-    let meta = md.metadata().as_ref().and_then(|m| m.get("agmr").cloned());
+    let entry = |k: &str| md.metadata().as_ref().and_then(|m| m.get(k).cloned());
+    let (meta, meta_json) = (entry("agmr"), entry("agmr_json"));
     let mut tensors = BTreeMap::new();
     for (name, view) in st.tensors() {
         let shape = view.shape().to_vec();
@@ -382,5 +452,78 @@ pub(crate) fn from_bytes(path: &Path, bytes: &[u8]) -> Result<Loaded> {
         };
         tensors.insert(name.clone(), Named { name, shape, data });
     }
-    Ok(Loaded { path: path.to_path_buf(), tensors, meta })
+    Ok(Loaded { path: path.to_path_buf(), tensors, meta, meta_json })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tensors() -> Vec<Named> {
+        vec![
+            Named::f32("b", vec![3], vec![1.0, -2.5, 3.0]),
+            Named::f64("a", vec![2], vec![0.25, 1e-8]),
+            Named::u32("c", vec![1, 2], vec![7, u32::MAX]),
+        ]
+    }
+
+    /// The header's JSON text (padding trimmed).
+    fn header(bytes: &[u8]) -> &str {
+        let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+        assert_eq!(n % 8, 0, "the header is not padded to 8 bytes");
+        std::str::from_utf8(&bytes[8..8 + n]).unwrap().trim_end_matches(' ')
+    }
+
+    #[test]
+    fn the_json_twin_follows_the_ron_in_a_fixed_place_and_leaves_the_data() {
+        let meta = "(seed:18446744073709551615,p:inf,name:\"x\\\"y\",act:Mean)";
+        let ron_only = to_bytes_with(&tensors(), Some(meta), false).unwrap();
+        let both = to_bytes_with(&tensors(), Some(meta), true).unwrap();
+        // Always the same bytes (a HashMap of two entries would not be).
+        for _ in 0..8 {
+            assert_eq!(to_bytes_with(&tensors(), Some(meta), true).unwrap(), both);
+        }
+        let json = super::super::json::from_ron(meta).unwrap();
+        let quoted = |s: &str| serde_json::Value::String(s.into()).to_string();
+        let want = format!("{{\"__metadata__\":{{\"agmr\":{},\"agmr_json\":{}}},", quoted(meta), quoted(&json));
+        assert!(header(&both).starts_with(&want), "{}", header(&both));
+        // Less that entry, the header is the RON-only file's; so is every data byte.
+        assert_eq!(header(&both).replacen(&format!(",\"agmr_json\":{}", quoted(&json)), "", 1), header(&ron_only));
+        let data = |b: &[u8]| b[8 + u64::from_le_bytes(b[..8].try_into().unwrap()) as usize..].to_vec();
+        assert_eq!(data(&both), data(&ron_only));
+        // safetensors reads it back, and so do we: the same tensors, both entries.
+        let l = from_bytes(Path::new("t.safetensors"), &both).unwrap();
+        let r = from_bytes(Path::new("t.safetensors"), &ron_only).unwrap();
+        assert_eq!(l.tensors, r.tensors);
+        assert_eq!((l.meta.as_deref(), l.meta_json.as_deref()), (Some(meta), Some(json.as_str())));
+        assert_eq!((r.meta.as_deref(), r.meta_json), (Some(meta), None));
+        let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+        assert_eq!((v["seed"].as_u64(), v["p"].as_str(), v["name"].as_str()), (Some(u64::MAX), Some("inf"), Some("x\"y")));
+    }
+
+    #[test]
+    fn every_header_length_pads_to_eight() {
+        // Metadata of every length modulo 8, each read back whole.
+        for k in 0..16 {
+            let meta = format!("(s:\"{}\")", "a".repeat(k));
+            let b = to_bytes_with(&tensors(), Some(&meta), true).unwrap();
+            let l = from_bytes(Path::new("t.safetensors"), &b).unwrap();
+            assert_eq!(l.meta.as_deref(), Some(meta.as_str()));
+            assert_eq!(
+                l.tensors,
+                from_bytes(Path::new("t.safetensors"), &to_bytes_with(&tensors(), None, false).unwrap()).unwrap().tensors
+            );
+        }
+    }
+
+    #[test]
+    fn json_only_files_and_untranslatable_metadata() {
+        let b = serialise(&tensors(), &[("agmr_json", "{\"format\":\"agmr-records/2\"}")]).unwrap();
+        let l = from_bytes(Path::new("r.safetensors"), &b).unwrap();
+        assert_eq!((l.meta, l.meta_json.as_deref()), (None, Some("{\"format\":\"agmr-records/2\"}")));
+        let e = to_bytes_with(&tensors(), Some("(a:1"), true).unwrap_err();
+        assert!(matches!(e, FileError::MetaJson(super::super::json::JsonError { offset: 4, .. })), "{e:?}");
+        // Without the twin any text is stored as given, as before.
+        assert!(to_bytes_with(&tensors(), Some("(a:1"), false).is_ok());
+    }
 }

@@ -16,6 +16,7 @@
 pub mod adam;
 pub mod bench;
 pub mod io;
+pub mod json;
 pub mod kernel;
 pub mod mlp;
 pub mod ops;
