@@ -316,7 +316,7 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 /// Whether a file with RON metadata (`agmr`) also carries it as JSON
 /// (`agmr_json`). Off for now: the second entry changes every weights file's
 /// bytes, hence every training stage's outputs and every golden, so it is
-/// switched on together with a [`crate::stage::CODE_VERSION`] bump and a
+/// switched on together with a `stage::CODE_VERSION` bump and a
 /// re-bless of the goldens (REPRODUCE.md, "Metadata as JSON").
 pub(crate) const JSON_METADATA: bool = false;
 

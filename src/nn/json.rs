@@ -359,11 +359,44 @@ mod tests {
     }
 
     #[test]
-    fn a_checkpoint_config_translates() {
-        // The largest metadata we write: a PPO config with every field.
-        let cfg = crate::rl::ppo::PpoConfig::default();
-        let text = ron::to_string(&cfg).unwrap();
-        let v = json(&text);
-        assert_eq!(v["hidden"], serde_json::json!(cfg.hidden));
+    fn a_nested_config_translates() {
+        // The shape of our largest metadata (a training config): nested
+        // structs, options, enums with and without data, lists of tuples.
+        #[derive(serde::Serialize)]
+        enum Kind {
+            Plain,
+            Sized { n: u32 },
+        }
+        #[derive(serde::Serialize)]
+        struct Inner {
+            lr: f32,
+            kind: Kind,
+        }
+        #[derive(serde::Serialize)]
+        struct Config {
+            hidden: Vec<usize>,
+            inner: Inner,
+            clip: Option<f64>,
+            pairs: Vec<(String, i64)>,
+            kinds: Vec<Kind>,
+        }
+        let cfg = Config {
+            hidden: vec![256, 128],
+            inner: Inner { lr: 0.25, kind: Kind::Plain },
+            clip: None,
+            pairs: vec![("a".into(), -3)],
+            kinds: vec![Kind::Sized { n: 7 }],
+        };
+        let v = json(&ron::to_string(&cfg).unwrap());
+        assert_eq!(
+            v,
+            serde_json::json!({
+                "hidden": [256, 128],
+                "inner": { "lr": 0.25, "kind": "Plain" },
+                "clip": null,
+                "pairs": [["a", -3]],
+                "kinds": [{ "Sized": { "n": 7 } }],
+            })
+        );
     }
 }
