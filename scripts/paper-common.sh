@@ -6,6 +6,7 @@
 # gives the same bits as an unbroken run.
 
 RUNS=${RUNS:-runs}
+THREADS=${THREADS:-1}
 repro=target/release/repro
 
 die() { echo "$(basename "$0"): $*" >&2; exit 2; }
