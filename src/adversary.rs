@@ -85,19 +85,16 @@ pub enum VictimAction {
     Sample,
 }
 
-/// Every setting of an adversary training run.
+/// The adversary's training: the spec's `adversary` section as it is (the
+/// paper: 2e3 iterations, 3 x 64 mask and value networks, lr 3e-4, GAE
+/// lambda 1). The seed, terrain, env and attack come from the spec once for
+/// all stages ([`AdversaryConfig`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct AdversaryConfig {
-    /// Master seed of the run (terrain, envs and the adversary's streams).
-    pub seed: u64,
-    /// Terrain the adversary is trained on.
-    pub terrain: TerrainKind,
-    /// Environment settings (as the victim's training).
-    pub env: EnvConfig,
+#[serde(deny_unknown_fields)]
+pub struct AdversaryTrain {
     /// PPO iterations; the paper's "2x10^3 steps" read as 2000 iterations of num_envs x steps.
     pub iterations: u64,
-    /// Checkpoint every this many iterations (and after the last).
+    /// Checkpoint every this many iterations (and after the last); a killed run resumes from the newest.
     pub checkpoint_every: u64,
     /// Parallel environments (as the victim's training: 100).
     pub num_envs: usize,
@@ -129,16 +126,11 @@ pub struct AdversaryConfig {
     pub fall_reward: f32,
     /// The victim's action on the perturbed observation (default: its mean).
     pub victim_action: VictimAction,
-    /// The AGMR attack's settings (eps 0.125, agmr_scale, agmr_p, ...); agmr_sample must be true.
-    pub attack: AttackConfig,
 }
 
-impl Default for AdversaryConfig {
+impl Default for AdversaryTrain {
     fn default() -> Self {
-        AdversaryConfig {
-            seed: 0,
-            terrain: TerrainKind::Flat,
-            env: EnvConfig::default(),
+        AdversaryTrain {
             iterations: 2000,
             checkpoint_every: 10,
             num_envs: 100,
@@ -156,14 +148,46 @@ impl Default for AdversaryConfig {
             value_out_gain: 1.0,
             fall_reward: -10.0,
             victim_action: VictimAction::Mean,
-            attack: AttackConfig::default(),
         }
     }
 }
 
-impl AdversaryConfig {
+/// Every setting of an adversary training run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AdversaryConfig {
+    /// Master seed of the run (terrain, envs and the adversary's streams).
+    pub seed: u64,
+    /// Terrain the adversary is trained on.
+    pub terrain: TerrainKind,
+    /// Environment settings (as the victim's training).
+    pub env: EnvConfig,
+    /// The AGMR attack's settings (eps 0.125, agmr_scale, agmr_p, ...); agmr_sample must be true.
+    pub attack: AttackConfig,
+    /// The training's own settings.
+    pub train: AdversaryTrain,
+}
+
+impl Default for AdversaryConfig {
+    fn default() -> Self {
+        AdversaryConfig {
+            seed: 0,
+            terrain: TerrainKind::Flat,
+            env: EnvConfig::default(),
+            attack: AttackConfig::default(),
+            train: AdversaryTrain::default(),
+        }
+    }
+}
+
+impl AdversaryTrain {
+    /// The whole run's settings: these on one terrain of a spec.
+    pub fn config(&self, seed: u64, terrain: TerrainKind, env: &EnvConfig, attack: &AttackConfig) -> AdversaryConfig {
+        AdversaryConfig { seed, terrain, env: env.clone(), attack: attack.clone(), train: self.clone() }
+    }
+
     /// Checks the settings; errors name the field.
-    pub fn validate(&self) -> Result<(), ConfigError> {
+    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
         ensure!(
             self.num_envs > 0 && self.steps > 0 && self.epochs > 0 && self.minibatches > 0,
             ConfigError,
@@ -178,18 +202,7 @@ impl AdversaryConfig {
             ConfigError,
             "adversary: gamma and lambda must be in [0, 1]"
         );
-        ensure!(self.attack.agmr_sample, ConfigError, "adversary.attack.agmr_sample must be true: PPO trains on sampled masks");
-        ensure!(
-            self.attack.reference == Reference::Mean || self.attack.agmr_sample_action,
-            ConfigError,
-            "adversary.attack.reference: a trained adversary's reference action is set by agmr_sample_action (reference must stay Mean)"
-        );
-        ensure!(
-            self.attack.eps_units == crate::attack::EpsUnits::Normalised,
-            ConfigError,
-            "adversary.attack.eps_units must be Normalised: the adversary trains in normalised units (evaluate a trained mask in raw units instead)"
-        );
-        self.attack.validate()
+        Ok(())
     }
 
     /// The PPO core's settings for this run: the fixed lr (no adaptive
@@ -220,16 +233,36 @@ impl AdversaryConfig {
             ..PpoConfig::default()
         }
     }
+}
+
+impl AdversaryConfig {
+    /// Checks the settings; errors name the field.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        self.train.validate()?;
+        ensure!(self.attack.agmr_sample, ConfigError, "adversary.attack.agmr_sample must be true: PPO trains on sampled masks");
+        ensure!(
+            self.attack.reference == Reference::Mean || self.attack.agmr_sample_action,
+            ConfigError,
+            "adversary.attack.reference: a trained adversary's reference action is set by agmr_sample_action (reference must stay Mean)"
+        );
+        ensure!(
+            self.attack.eps_units == crate::attack::EpsUnits::Normalised,
+            ConfigError,
+            "adversary.attack.eps_units must be Normalised: the adversary trains in normalised units (evaluate a trained mask in raw units instead)"
+        );
+        self.attack.validate()
+    }
 
     /// The settings a resume must match: all but `iterations` and
     /// `checkpoint_every` (a run may be extended, as victim training may).
     pub(crate) fn resumable(&self) -> Self {
-        AdversaryConfig { iterations: 0, checkpoint_every: 0, ..self.clone() }
+        let train = AdversaryTrain { iterations: 0, checkpoint_every: 0, ..self.train.clone() };
+        AdversaryConfig { train, ..self.clone() }
     }
 
     /// The vector of envs this run trains on (`threads` for stepping).
     pub fn build_env(&self, threads: usize) -> Result<VecEnv, EnvError> {
-        crate::rl::vecenv::build_env(self.seed, self.terrain, &self.env, self.num_envs, threads)
+        crate::rl::vecenv::build_env(self.seed, self.terrain, &self.env, self.train.num_envs, threads)
     }
 }
 
@@ -412,12 +445,14 @@ impl Adversary {
     pub fn new(cfg: &AdversaryConfig, victim: Agent, key: &SeedKey) -> Result<Self, TrainError> {
         cfg.validate()?;
         let d = victim.obs_dim();
-        let act = Act::LeakyRelu(cfg.leaky_slope);
+        let act = Act::LeakyRelu(cfg.train.leaky_slope);
         let mut init = key.stream("init");
-        let mask = MlpBuilder::new("mask", d, d).hidden(&cfg.hidden).hidden_act(act).out_gain(cfg.mask_out_gain).build(&mut init);
-        let value = MlpBuilder::new("value", d, 1).hidden(&cfg.hidden).hidden_act(act).out_gain(cfg.value_out_gain).build(&mut init);
+        let mask =
+            MlpBuilder::new("mask", d, d).hidden(&cfg.train.hidden).hidden_act(act).out_gain(cfg.train.mask_out_gain).build(&mut init);
+        let value =
+            MlpBuilder::new("value", d, 1).hidden(&cfg.train.hidden).hidden_act(act).out_gain(cfg.train.value_out_gain).build(&mut init);
         let agent = MaskAgent { mask, value, norm: victim.norm.clone() };
-        let ppo = Ppo::with(&cfg.ppo(), agent, key.stream("attack"), key.stream("shuffle"))?;
+        let ppo = Ppo::with(&cfg.train.ppo(), agent, key.stream("attack"), key.stream("shuffle"))?;
         Ok(Adversary { cfg: cfg.clone(), victim_hash: victim.hash(), victim, ppo, victim_rng: key.stream("victim") })
     }
 
@@ -435,7 +470,7 @@ impl Adversary {
     pub fn collect<R: Rollout>(&mut self, env: &mut R, stats: &mut AdversaryStats, stop_at: Option<usize>) -> Result<Buffer, TrainError> {
         let mut hooks = Attacked::new(&self.victim, &self.cfg, &mut self.victim_rng);
         let (b, r) = self.ppo.rollout(env, &mut hooks, stop_at)?;
-        let rows = (self.cfg.num_envs * self.cfg.steps) as f64;
+        let rows = (self.cfg.train.num_envs * self.cfg.train.steps) as f64;
         let d = self.victim.obs_dim() as f64;
         *stats = AdversaryStats {
             victim_reward_per_step: r.reward_per_step,
@@ -523,7 +558,7 @@ impl Hooks<MaskAgent> for Attacked<'_> {
         let n = s.len() / d;
         let step = agmr::step_masked(policy, mask.to_vec(), s, &self.agmr, rng);
         let mut act = policy.mean.infer(&step.obs, n);
-        if self.cfg.victim_action == VictimAction::Sample {
+        if self.cfg.train.victim_action == VictimAction::Sample {
             let (std, ad) = (policy.std.values(), self.victim.act_dim());
             for k in 0..n * ad {
                 let z: f32 = self.victim_rng.sample(StandardNormal);
@@ -545,7 +580,7 @@ impl Hooks<MaskAgent> for Attacked<'_> {
     fn reward(&mut self, tr: &Transition) -> Vec<f32> {
         let r: Vec<f32> = tr.reward.iter().map(|&x| -x).collect();
         for (e, &x) in r.iter().enumerate() {
-            let adv = if tr.fell[e] { x - self.cfg.fall_reward } else { x };
+            let adv = if tr.fell[e] { x - self.cfg.train.fall_reward } else { x };
             self.adv_sum += adv as f64;
         }
         r
@@ -586,7 +621,7 @@ impl Learner for Adversary {
         format!("victim r/step {:.3}  vx {:.2}  falls {}  mask {:.2}", s.victim_reward_per_step, s.vx, s.falls, s.mask_frac)
     }
     fn samples_per_iteration(&self) -> usize {
-        self.cfg.num_envs * self.cfg.steps
+        self.cfg.train.num_envs * self.cfg.train.steps
     }
     fn iterate<R: Rollout>(&mut self, env: &mut R, stop_at: Option<usize>) -> Result<AdversaryStats, TrainError> {
         let mut stats = AdversaryStats::default();
@@ -727,7 +762,7 @@ pub(crate) fn load_agmr_policy_config(path: &Path) -> Result<(AgmrPolicy, Option
     let cfg = l.meta.as_deref().and_then(|m| {
         ron::from_str::<AdversaryMeta>(m).map(|x| x.config).or_else(|_| ron::from_str::<AdversaryCheckpoint>(m).map(|x| x.config)).ok()
     });
-    let slope = cfg.as_ref().map(|c| c.leaky_slope).unwrap_or(agmr::LEAKY_SLOPE);
+    let slope = cfg.as_ref().map(|c| c.train.leaky_slope).unwrap_or(agmr::LEAKY_SLOPE);
     let mut layers = Vec::new();
     for k in (0..).step_by(2) {
         let wn = format!("mask.{k}.weight");
@@ -756,7 +791,7 @@ pub fn run_adversary<R: Rollout>(
     opts: &RunOpts,
 ) -> Result<LoopSummary<AdversaryStats>, TrainError> {
     let mut a = Adversary::new(cfg, victim, &adversary_key(cfg.seed))?;
-    run_loop(&mut a, env, cfg.iterations, cfg.checkpoint_every, out, "adversary.safetensors", resume, opts)
+    run_loop(&mut a, env, cfg.train.iterations, cfg.train.checkpoint_every, out, "adversary.safetensors", resume, opts)
 }
 
 /// `repro train-adversary`: the envs of `cfg`, `threads` threads for them

@@ -10,7 +10,7 @@
 //!   the victim's unchanged adaptive-KL schedule ("all other hyperparameters
 //!   constant"); every other PPO setting (envs, steps, epochs, clip, gamma,
 //!   lambda, std floor, ...) is the victim's own, read from its file, unless
-//!   [`DefenseConfig::num_envs`] / [`DefenseConfig::steps`] override them;
+//!   [`DefenseTrain::num_envs`] / [`DefenseTrain::steps`] override them;
 //! - the fine-tuning starts from the victim's weights, action std and
 //!   normaliser, with a fresh Adam (a policy file has no optimiser state);
 //! - at every rollout step the victim-normalised observation `s` is replaced
@@ -25,7 +25,7 @@
 //! - the normaliser keeps updating during the fine-tuning, on the CLEAN raw
 //!   observations (raisim updates it during training; the attack sits after
 //!   normalisation, so the statistics keep describing the true states);
-//!   [`DefenseConfig::update_normaliser`] = false freezes it.
+//!   [`DefenseTrain::update_normaliser`] = false freezes it.
 //!
 //! Seed tree of a run with master seed `s`: terrain `root(s)/terrain`, envs
 //! `root(s)/env`, learner `root(s)/defense` (streams `action`, `shuffle`;
@@ -50,19 +50,16 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
-/// Every setting of a defence run.
+/// The defence's own settings: the spec's `defense` section as it is
+/// (paper: 200 iterations at lr 3e-4, everything else as the victim's
+/// training). The seed, terrain, env and attack come from the spec once for
+/// all stages ([`DefenseConfig`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct DefenseConfig {
-    /// Master seed of the run (terrain, envs, PPO and attack streams).
-    pub seed: u64,
-    /// Terrain the victim is fine-tuned on.
-    pub terrain: TerrainKind,
-    /// Environment settings (as the victim's training).
-    pub env: EnvConfig,
-    /// PPO iterations (paper: "2x10^2 steps", read as 200 iterations).
+#[serde(deny_unknown_fields)]
+pub struct DefenseTrain {
+    /// PPO fine-tuning iterations (paper: "2x10^2 steps", read as 200 iterations).
     pub iterations: u64,
-    /// Checkpoint every this many iterations (and after the last).
+    /// Checkpoint every this many iterations (and after the last); a killed run resumes from the newest.
     pub checkpoint_every: u64,
     /// Initial lr of the victim's adaptive schedule (paper: 3e-4).
     pub lr: f64,
@@ -70,30 +67,23 @@ pub struct DefenseConfig {
     pub num_envs: Option<usize>,
     /// Steps per env per iteration; None: the victim's own (400).
     pub steps: Option<usize>,
-    /// Keep updating the normaliser on clean observations (raisim's training does).
+    /// Keep updating the victim's observation normaliser on clean
+    /// observations during fine-tuning (raisim's training does).
     pub update_normaliser: bool,
-    /// The AGMR attack (paper: eps 0.125; the mask network comes from the adversary file).
-    pub attack: AttackConfig,
 }
 
-impl Default for DefenseConfig {
+impl Default for DefenseTrain {
     fn default() -> Self {
-        DefenseConfig {
-            seed: 0,
-            terrain: TerrainKind::Flat,
-            env: EnvConfig::default(),
-            iterations: 200,
-            checkpoint_every: 10,
-            lr: 3e-4,
-            num_envs: None,
-            steps: None,
-            update_normaliser: true,
-            attack: AttackConfig::default(),
-        }
+        DefenseTrain { iterations: 200, checkpoint_every: 10, lr: 3e-4, num_envs: None, steps: None, update_normaliser: true }
     }
 }
 
-impl DefenseConfig {
+impl DefenseTrain {
+    /// The whole run's settings: these on one terrain of a spec.
+    pub fn config(&self, seed: u64, terrain: TerrainKind, env: &EnvConfig, attack: &AttackConfig) -> DefenseConfig {
+        DefenseConfig { seed, terrain, env: env.clone(), attack: attack.clone(), train: self.clone() }
+    }
+
     /// The PPO settings of the fine-tuning: the victim's, with this lr and
     /// the optional env/step overrides.
     pub(crate) fn ppo_config(&self, victim: &PpoConfig) -> PpoConfig {
@@ -104,10 +94,41 @@ impl DefenseConfig {
             ..victim.clone()
         }
     }
+}
 
+/// Every setting of a defence run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DefenseConfig {
+    /// Master seed of the run (terrain, envs, PPO and attack streams).
+    pub seed: u64,
+    /// Terrain the victim is fine-tuned on.
+    pub terrain: TerrainKind,
+    /// Environment settings (as the victim's training).
+    pub env: EnvConfig,
+    /// The AGMR attack (paper: eps 0.125; the mask network comes from the adversary file).
+    pub attack: AttackConfig,
+    /// The fine-tuning's own settings.
+    pub train: DefenseTrain,
+}
+
+impl Default for DefenseConfig {
+    fn default() -> Self {
+        DefenseConfig {
+            seed: 0,
+            terrain: TerrainKind::Flat,
+            env: EnvConfig::default(),
+            attack: AttackConfig::default(),
+            train: DefenseTrain::default(),
+        }
+    }
+}
+
+impl DefenseConfig {
     /// The settings a resume must match: all but `iterations` and `checkpoint_every`.
     pub(crate) fn resumable(&self) -> Self {
-        DefenseConfig { iterations: 0, checkpoint_every: 0, ..self.clone() }
+        let train = DefenseTrain { iterations: 0, checkpoint_every: 0, ..self.train.clone() };
+        DefenseConfig { train, ..self.clone() }
     }
 
     /// The vector of `num_envs` envs this run trains on.
@@ -248,7 +269,7 @@ pub(crate) fn read_checkpoint(path: &Path, bytes: &[u8]) -> Result<(u64, Defense
 impl Defense {
     /// Starts from `victim` (trained with `victim_cfg`) and the adversary's mask network.
     pub(crate) fn new(cfg: &DefenseConfig, victim: Agent, victim_cfg: &PpoConfig, adversary: AgmrPolicy) -> Result<Self, TrainError> {
-        let pcfg = cfg.ppo_config(victim_cfg);
+        let pcfg = cfg.train.ppo_config(victim_cfg);
         let key = SeedKey::root(cfg.seed).child("defense");
         let mut ppo = Ppo::new(&pcfg, victim.obs_dim(), victim.act_dim(), &key)?;
         let fresh: Vec<(String, Vec<usize>)> = ppo.agent.params().iter().map(|p| (p.name.clone(), p.shape.clone())).collect();
@@ -257,7 +278,7 @@ impl Defense {
         let victim_hash = victim.hash();
         ppo.agent = victim;
         let adversary_hash = policy_hash(&adversary);
-        let hook = AgmrHook::new(adversary, cfg.attack.clone(), key.stream("attack"), cfg.update_normaliser)?;
+        let hook = AgmrHook::new(adversary, cfg.attack.clone(), key.stream("attack"), cfg.train.update_normaliser)?;
         Ok(Defense { cfg: cfg.clone(), ppo, hook, victim_hash, adversary_hash })
     }
 
@@ -326,7 +347,7 @@ pub fn run_defense<R: Rollout>(
     opts: &RunOpts,
 ) -> Result<LoopSummary<DefenseStats>, TrainError> {
     let mut d = Defense::new(cfg, victim, victim_cfg, adversary)?;
-    run_loop(&mut d, env, cfg.iterations, cfg.checkpoint_every, out, "policy.safetensors", resume, opts)
+    run_loop(&mut d, env, cfg.train.iterations, cfg.train.checkpoint_every, out, "policy.safetensors", resume, opts)
 }
 
 /// `repro defend`: loads the victim (a policy file of `repro train`) and the
@@ -343,7 +364,7 @@ pub fn defend(
 ) -> Result<LoopSummary<DefenseStats>, TrainError> {
     let (agent, vcfg) = Agent::load(victim).map_err(TrainError::loading("victim", victim))?;
     let policy = load_agmr_policy(adversary).map_err(TrainError::loading("adversary", adversary))?;
-    let pcfg = cfg.ppo_config(&vcfg);
+    let pcfg = cfg.train.ppo_config(&vcfg);
     let mut env = cfg.build_env(pcfg.num_envs, threads)?;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;
     pool.install(|| run_defense(&mut env, cfg, agent, &vcfg, policy, out, resume, opts))

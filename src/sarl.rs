@@ -41,7 +41,7 @@
 //! `init` (actor, then critic), `action`, `shuffle` and `victim`.
 
 use crate::adversary::VictimAction;
-use crate::attack::{paad, sarl::apply};
+use crate::attack::{paad, sarl::apply, AttackConfig};
 use crate::env::EnvError;
 use crate::env::{EnvConfig, VecEnv};
 use crate::error::{ensure, ConfigError};
@@ -62,6 +62,44 @@ use std::path::Path;
 
 // ------------------------------------------------------------------ config
 
+/// An SA-RL or PA-AD training's own settings: the spec's `sarl` or `paad`
+/// section as it is (its PPO is the AGMR adversary's by default). The seed,
+/// terrain, env and budget come from the spec once for all stages
+/// ([`SarlConfig`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SarlTrain {
+    /// PPO iterations (as the AGMR adversary's: 2000).
+    pub iterations: u64,
+    /// Checkpoint every this many iterations (and after the last); a killed run resumes from the newest.
+    pub checkpoint_every: u64,
+    /// The victim's action on the perturbed observation (default: its mean).
+    pub victim_action: VictimAction,
+    /// The adversary's PPO (defaults: the AGMR adversary's, see the file's head).
+    pub ppo: PpoConfig,
+}
+
+impl Default for SarlTrain {
+    fn default() -> Self {
+        SarlTrain {
+            iterations: 2000,
+            checkpoint_every: 10,
+            victim_action: VictimAction::Mean,
+            ppo: crate::adversary::AdversaryTrain::default().ppo(),
+        }
+    }
+}
+
+impl SarlTrain {
+    /// The whole run's settings: these on one terrain of a spec, at the
+    /// budget of `attack`; PA-AD (`paad`) with an actor of `attack.steps`
+    /// and `attack.alpha_frac`.
+    pub fn config(&self, seed: u64, terrain: TerrainKind, env: &EnvConfig, attack: &AttackConfig, paad: bool) -> SarlConfig {
+        let actor = paad.then_some(Actor { steps: attack.steps, alpha_frac: attack.alpha_frac });
+        SarlConfig { seed, terrain, env: env.clone(), eps: attack.eps, actor, train: self.clone() }
+    }
+}
+
 /// Every setting of an SA-RL or PA-AD training run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -72,20 +110,14 @@ pub struct SarlConfig {
     pub terrain: TerrainKind,
     /// Environment settings (as the victim's training).
     pub env: EnvConfig,
-    /// PPO iterations (as the AGMR adversary's: 2000).
-    pub iterations: u64,
-    /// Checkpoint every this many iterations (and after the last).
-    pub checkpoint_every: u64,
     /// L-inf budget in the victim's normalised units (the paper's 0.125).
     pub eps: f32,
-    /// The victim's action on the perturbed observation (default: its mean).
-    pub victim_action: VictimAction,
-    /// The adversary's PPO (defaults: the AGMR adversary's, see the file's head).
-    pub ppo: PpoConfig,
     /// PA-AD instead of SA-RL: the adversary's action is a direction in the
     /// victim's action space, realised by this actor. None: SA-RL.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub actor: Option<Actor>,
+    /// The training's own settings.
+    pub train: SarlTrain,
 }
 
 /// PA-AD's actor: sign-gradient steps on `cos(mu(s') - mu(s), d) + |mu(s') - mu(s)|`
@@ -108,17 +140,7 @@ impl Default for Actor {
 
 impl Default for SarlConfig {
     fn default() -> Self {
-        SarlConfig {
-            seed: 0,
-            terrain: TerrainKind::Flat,
-            env: EnvConfig::default(),
-            iterations: 2000,
-            checkpoint_every: 10,
-            eps: 0.125,
-            victim_action: VictimAction::Mean,
-            ppo: crate::adversary::AdversaryConfig::default().ppo(),
-            actor: None,
-        }
+        SarlConfig { seed: 0, terrain: TerrainKind::Flat, env: EnvConfig::default(), eps: 0.125, actor: None, train: SarlTrain::default() }
     }
 }
 
@@ -127,15 +149,15 @@ impl SarlConfig {
     pub(crate) fn validate(&self) -> Result<(), ConfigError> {
         let f = self.field();
         ensure!(self.eps.is_finite() && self.eps > 0.0, ConfigError, "{f}.eps must be finite and > 0, got {}", self.eps);
-        ensure!(self.checkpoint_every > 0, ConfigError, "{f}.checkpoint_every must be positive");
-        ensure!(self.ppo.lr.is_finite() && self.ppo.lr > 0.0, ConfigError, "{f}.ppo.lr must be finite and > 0");
-        ensure!(self.ppo.fall_reward.is_finite(), ConfigError, "{f}.ppo.fall_reward must be finite");
+        ensure!(self.train.checkpoint_every > 0, ConfigError, "{f}.checkpoint_every must be positive");
+        ensure!(self.train.ppo.lr.is_finite() && self.train.ppo.lr > 0.0, ConfigError, "{f}.ppo.lr must be finite and > 0");
+        ensure!(self.train.ppo.fall_reward.is_finite(), ConfigError, "{f}.ppo.fall_reward must be finite");
         if let Some(a) = self.actor {
             ensure!(a.steps > 0, ConfigError, "{f}.actor.steps must be positive");
             ensure!(a.alpha_frac.is_finite() && a.alpha_frac > 0.0, ConfigError, "{f}.actor.alpha_frac must be finite and > 0");
         }
         // One sentence, as every settings error: a spec error quotes it whole.
-        self.ppo.validate().map_err(|e| ConfigError(format!("{f}.ppo: {e}")))
+        self.train.ppo.validate().map_err(|e| ConfigError(format!("{f}.ppo: {e}")))
     }
 
     /// The attack trained: SA-RL, or PA-AD with an actor.
@@ -163,12 +185,13 @@ impl SarlConfig {
 
     /// The settings a resume must match: all but `iterations` and `checkpoint_every`.
     pub(crate) fn resumable(&self) -> Self {
-        SarlConfig { iterations: 0, checkpoint_every: 0, ..self.clone() }
+        let train = SarlTrain { iterations: 0, checkpoint_every: 0, ..self.train.clone() };
+        SarlConfig { train, ..self.clone() }
     }
 
     /// The vector of envs this run trains on (`threads` for stepping).
     pub(crate) fn build_env(&self, threads: usize) -> Result<VecEnv, EnvError> {
-        crate::rl::vecenv::build_env(self.seed, self.terrain, &self.env, self.ppo.num_envs, threads)
+        crate::rl::vecenv::build_env(self.seed, self.terrain, &self.env, self.train.ppo.num_envs, threads)
     }
 }
 
@@ -209,7 +232,7 @@ impl Hooks<Agent> for Perturbed<'_> {
             Some(ac) => paad::realise(self.victim, s, a, eps, ac.alpha_frac * eps, ac.steps),
         };
         let mut act = policy.mean.infer(&adv, n);
-        if self.cfg.victim_action == VictimAction::Sample {
+        if self.cfg.train.victim_action == VictimAction::Sample {
             let (std, ad) = (policy.std.values(), self.victim.act_dim());
             for k in 0..n * ad {
                 let z: f32 = self.victim_rng.sample(StandardNormal);
@@ -226,7 +249,7 @@ impl Hooks<Agent> for Perturbed<'_> {
     fn reward(&mut self, tr: &Transition) -> Vec<f32> {
         let r: Vec<f32> = tr.reward.iter().map(|&x| -x).collect();
         for (e, &x) in r.iter().enumerate() {
-            self.adv_sum += if tr.fell[e] { x + self.cfg.ppo.fall_reward } else { x } as f64;
+            self.adv_sum += if tr.fell[e] { x + self.cfg.train.ppo.fall_reward } else { x } as f64;
         }
         r
     }
@@ -282,7 +305,7 @@ impl Sarl {
         let key = adversary_key(cfg);
         let d = victim.obs_dim();
         let out = if cfg.actor.is_some() { victim.act_dim() } else { d };
-        let mut ppo = Ppo::new(&cfg.ppo, d, out, &key)?;
+        let mut ppo = Ppo::new(&cfg.train.ppo, d, out, &key)?;
         ppo.agent.norm = victim.norm.clone();
         Ok(Sarl { cfg: cfg.clone(), ppo, victim_hash: victim.hash(), victim, victim_rng: key.stream("victim") })
     }
@@ -333,13 +356,13 @@ impl Learner for Sarl {
         format!("victim r/step {:.3}  vx {:.2}  falls {}  |eta| {:.3}", s.ppo.reward_per_step, s.ppo.vx, s.ppo.falls, s.eta_abs)
     }
     fn samples_per_iteration(&self) -> usize {
-        self.cfg.ppo.num_envs * self.cfg.ppo.steps
+        self.cfg.train.ppo.num_envs * self.cfg.train.ppo.steps
     }
     fn iterate<R: Rollout>(&mut self, env: &mut R, stop_at: Option<usize>) -> Result<SarlStats, TrainError> {
         let mut hooks =
             Perturbed { victim: &self.victim, cfg: &self.cfg, victim_rng: &mut self.victim_rng, adv_sum: 0.0, eta_sum: 0.0, saturated: 0 };
         let ppo = self.ppo.iterate_with(env, &mut hooks, stop_at)?;
-        let values = (self.cfg.ppo.num_envs * self.cfg.ppo.steps) as f64;
+        let values = (self.cfg.train.ppo.num_envs * self.cfg.train.ppo.steps) as f64;
         let d = self.victim.obs_dim() as f64;
         let out = self.ppo.agent.act_dim() as f64;
         Ok(SarlStats {
@@ -398,7 +421,10 @@ pub fn load_perturbation(path: &Path) -> Result<(Mlp, SarlConfig), TrainError> {
     let (d, out) = (width("actor.0.weight", 1)?, width("std", 0)?);
     let mut rng = SeedKey::root(0).stream("unused");
     // Structure from the config; values from the file.
-    let mut net = MlpBuilder::new("actor", d, out).hidden(&cfg.ppo.hidden).hidden_act(Act::LeakyRelu(cfg.ppo.leaky_slope)).build(&mut rng);
+    let mut net = MlpBuilder::new("actor", d, out)
+        .hidden(&cfg.train.ppo.hidden)
+        .hidden_act(Act::LeakyRelu(cfg.train.ppo.leaky_slope))
+        .build(&mut rng);
     let what = format!("an {} network", cfg.method().label());
     l.into_params(&mut net.params_mut()).map_err(TrainError::not_network(path, what))?;
     Ok((net, cfg))
@@ -418,7 +444,7 @@ pub fn run_sarl<R: Rollout>(
     opts: &RunOpts,
 ) -> Result<LoopSummary<SarlStats>, TrainError> {
     let mut s = Sarl::new(cfg, victim)?;
-    run_loop(&mut s, env, cfg.iterations, cfg.checkpoint_every, out, cfg.result_file(), resume, opts)
+    run_loop(&mut s, env, cfg.train.iterations, cfg.train.checkpoint_every, out, cfg.result_file(), resume, opts)
 }
 
 /// The result file of an SA-RL training.

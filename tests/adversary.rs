@@ -12,11 +12,11 @@ use common::toy::{FixedObs, PointMass};
 
 use agmr_repro::adversary::{bernoulli_log_prob_t, MaskAgent};
 use agmr_repro::adversary::{
-    load_agmr_policy, mlp_to_agmr_policy, run_adversary, train_adversary, Adversary, AdversaryConfig, AdversaryStats,
+    load_agmr_policy, mlp_to_agmr_policy, run_adversary, train_adversary, Adversary, AdversaryConfig, AdversaryStats, AdversaryTrain,
 };
 use agmr_repro::attack::agmr::{self, bernoulli_log_prob, AgmrPolicy};
 use agmr_repro::attack::{self, AttackConfig};
-use agmr_repro::defense::{defend, run_defense, DefenseConfig};
+use agmr_repro::defense::{defend, run_defense, DefenseConfig, DefenseTrain};
 use agmr_repro::env::EnvConfig;
 use agmr_repro::nn::dev;
 use agmr_repro::nn::mlp::Mlp;
@@ -49,17 +49,15 @@ fn victim(obs_dim: usize, act_dim: usize, seed: u64) -> (Agent, PpoConfig) {
 
 /// Adversary settings for the toy env.
 fn toy_cfg(envs: usize, steps: usize, iterations: u64) -> AdversaryConfig {
-    AdversaryConfig { num_envs: envs, steps, iterations, checkpoint_every: 1, gamma: 0.99, ..AdversaryConfig::default() }
+    let train = AdversaryTrain { num_envs: envs, steps, iterations, checkpoint_every: 1, gamma: 0.99, ..AdversaryTrain::default() };
+    AdversaryConfig { train, ..AdversaryConfig::default() }
 }
 
 /// Adversary settings for the real env: short episodes so time-limit ends occur.
 fn real_cfg(envs: usize, steps: usize, iterations: u64) -> AdversaryConfig {
     AdversaryConfig {
-        num_envs: envs,
-        steps,
-        iterations,
-        checkpoint_every: 1,
         env: EnvConfig { max_steps: 15, ..EnvConfig::default() },
+        train: AdversaryTrain { num_envs: envs, steps, iterations, checkpoint_every: 1, ..AdversaryTrain::default() },
         ..AdversaryConfig::default()
     }
 }
@@ -70,7 +68,14 @@ fn strip_log(dir: &Path) -> Vec<String> {
 
 fn mask_mlp(seed: u64, d: usize) -> Mlp {
     let (v, _) = victim(d, 2, seed);
-    Adversary::new(&AdversaryConfig { mask_out_gain: 1.4, ..AdversaryConfig::default() }, v, &SeedKey::root(seed)).unwrap().mask().clone()
+    Adversary::new(
+        &AdversaryConfig { train: AdversaryTrain { mask_out_gain: 1.4, ..AdversaryTrain::default() }, ..AdversaryConfig::default() },
+        v,
+        &SeedKey::root(seed),
+    )
+    .unwrap()
+    .mask()
+    .clone()
 }
 
 // ------------------------------------------------------------------ numerics
@@ -177,7 +182,8 @@ fn toy_defense_hash(envs: usize, steps: usize, iterations: u64, name: &str) -> S
     let pol = AgmrPolicy::init(4, &mut SeedKey::root(8).stream("mask"));
     let out = tmp(name);
     let mut env = PointMass::new(envs, 10, 11);
-    let cfg = DefenseConfig { iterations, checkpoint_every: 1, ..DefenseConfig::default() };
+    let cfg =
+        DefenseConfig { train: DefenseTrain { iterations, checkpoint_every: 1, ..DefenseTrain::default() }, ..DefenseConfig::default() };
     let s = run_defense(&mut env, &cfg, v, &vcfg, pol, &out, false, &RunOpts::default()).unwrap();
     let _ = std::fs::remove_dir_all(&out);
     s.weights_hash
@@ -239,7 +245,7 @@ fn adversary_resume_after_kill_is_bit_exact() {
     let e = train_adversary(&cfg, other, &killed, true, 1, &RunOpts::default()).unwrap_err();
     assert!(matches!(common::resume_error(&e), Some(ResumeError::OtherInput { input: "victim", .. })), "{e:#}");
     let mut changed = cfg.clone();
-    changed.lr *= 2.0;
+    changed.train.lr *= 2.0;
     let e = train_adversary(&changed, v.clone(), &killed, true, 1, &RunOpts::default()).unwrap_err();
     assert!(matches!(common::resume_error(&e), Some(ResumeError::OtherSettings { learner: "adversary", .. })), "{e:#}");
     let b = train_adversary(&cfg, v, &killed, true, 1, &RunOpts::default()).unwrap();
@@ -304,11 +310,8 @@ fn real_defense(
     let (v, vcfg) = victim(34, 12, 3);
     let pol = AgmrPolicy::init(34, &mut SeedKey::root(8).stream("mask"));
     let cfg = DefenseConfig {
-        iterations: 3,
-        checkpoint_every: 1,
-        num_envs: Some(2),
-        steps: Some(20),
         env: EnvConfig { max_steps: 15, ..EnvConfig::default() },
+        train: DefenseTrain { iterations: 3, checkpoint_every: 1, num_envs: Some(2), steps: Some(20), ..DefenseTrain::default() },
         ..DefenseConfig::default()
     };
     let mut env = cfg.build_env(2, threads)?;
@@ -375,7 +378,8 @@ fn victim_adversary_defense_pipeline_through_files() {
     let ck = agmr_repro::rl::checkpoint::latest(&adv_out).unwrap().unwrap();
     assert_eq!(load_agmr_policy(&ck).unwrap(), pol);
     // The defence: 1 iteration from the files.
-    let dcfg = DefenseConfig { iterations: 1, num_envs: Some(2), steps: Some(20), ..DefenseConfig::default() };
+    let train = DefenseTrain { iterations: 1, num_envs: Some(2), steps: Some(20), ..DefenseTrain::default() };
+    let dcfg = DefenseConfig { train, ..DefenseConfig::default() };
     let d = defend(&dcfg, &vs.policy_path, &s.result_path, &root.join("defend"), false, 1, &RunOpts::default()).unwrap();
     let (def, pcfg) = Agent::load(&d.result_path).unwrap();
     assert_eq!(def.hash(), d.weights_hash);
@@ -454,7 +458,7 @@ fn the_adversary_learns_where_its_reward_is_j() {
     let mut env = FixedObs::new(32, 20, 12, deviation);
     let mut cfg = toy_cfg(32, 40, 30);
     cfg.attack.eps = 0.5;
-    cfg.lr = 3e-3;
+    cfg.train.lr = 3e-3;
     run_adversary(&mut env, &cfg, v, &out, false, &RunOpts::default()).unwrap();
     let log = std::fs::read_to_string(out.join("log.csv")).unwrap();
     let mut lines = log.lines();

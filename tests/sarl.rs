@@ -51,9 +51,10 @@ fn victim(obs_dim: usize, act_dim: usize, hidden: Vec<usize>, seed: u64) -> Agen
 }
 
 fn cfg(envs: usize, steps: usize, iterations: u64) -> SarlConfig {
-    let mut c = SarlConfig { iterations, checkpoint_every: 1, ..SarlConfig::default() };
-    c.ppo.num_envs = envs;
-    c.ppo.steps = steps;
+    let mut c = SarlConfig::default();
+    (c.train.iterations, c.train.checkpoint_every) = (iterations, 1);
+    c.train.ppo.num_envs = envs;
+    c.train.ppo.steps = steps;
     c
 }
 
@@ -105,8 +106,8 @@ const OPTIMUM_EPS: f32 = 0.5;
 fn train_where_the_optimum_is_known(mut cfg: SarlConfig, name: &str) -> Optimum {
     let (v, mut world) = linear_world();
     cfg.eps = OPTIMUM_EPS;
-    (cfg.ppo.lr, cfg.ppo.lr_min, cfg.ppo.lr_max) = (3e-3, 3e-3, 3e-3);
-    cfg.ppo.gamma = 0.9;
+    (cfg.train.ppo.lr, cfg.train.ppo.lr_min, cfg.train.ppo.lr_max) = (3e-3, 3e-3, 3e-3);
+    cfg.train.ppo.gamma = 0.9;
     let out = fresh(name);
     run_sarl(&mut world, &cfg, v.clone(), &out, false, &RunOpts::default()).unwrap();
     let a = trained_attack(cfg.method(), &out, OPTIMUM_EPS);

@@ -249,7 +249,10 @@ def load_adversary(path, check: bool = True) -> Adversary:
     info = info or {}
     cfg = info.get("config", {}) if isinstance(info, dict) else {}
     try:
-        mask = Mlp.from_tensors(tensors, "mask", cfg.get("leaky_slope", 0.01))
+        # The training's settings are under `train` (AdversaryConfig); files
+        # from before that fold kept them at the top level.
+        train = cfg.get("train", cfg)
+        mask = Mlp.from_tensors(tensors, "mask", train.get("leaky_slope", 0.01))
     except FormatError as e:
         raise FormatError(f"{path}: {e} (not an adversary file)") from None
     return Adversary(mask, cfg)

@@ -58,7 +58,8 @@ pub fn train_paad_cmd(a: TrainPaadArgs) -> anyhow::Result<()> {
 fn train_learned(a: &LearnedArgs, actor: Option<Actor>) -> anyhow::Result<()> {
     let r = &a.run;
     let mut cfg = SarlConfig { seed: r.seed, terrain: r.terrain, eps: a.eps, actor, ..SarlConfig::default() };
-    r.set(&mut cfg.iterations, &mut cfg.ppo.num_envs, &mut cfg.ppo.steps, &mut cfg.checkpoint_every)?;
+    let t = &mut cfg.train;
+    r.set(&mut t.iterations, &mut t.ppo.num_envs, &mut t.ppo.steps, &mut t.checkpoint_every)?;
     let victim = super::train::load_victim(&a.victim)?;
     let m = cfg.method();
     let s = train_sarl(&cfg, victim, &r.out, r.resume, super::threads(r.threads), &r.opts())
@@ -123,7 +124,8 @@ pub struct TrainAdversaryArgs {
 pub fn train_adversary_cmd(a: TrainAdversaryArgs) -> anyhow::Result<()> {
     let r = &a.run;
     let mut cfg = AdversaryConfig { seed: r.seed, terrain: r.terrain, ..AdversaryConfig::default() };
-    r.set(&mut cfg.iterations, &mut cfg.num_envs, &mut cfg.steps, &mut cfg.checkpoint_every)?;
+    let t = &mut cfg.train;
+    r.set(&mut t.iterations, &mut t.num_envs, &mut t.steps, &mut t.checkpoint_every)?;
     if let Some(gain) = a.agmr_beta_gain {
         cfg.attack.agmr_beta = agmr_repro::attack::agmr::BetaRule::Centered { gain };
     }
@@ -155,12 +157,14 @@ pub struct DefendArgs {
 pub fn defend_cmd(a: DefendArgs) -> anyhow::Result<()> {
     let r = &a.run;
     r.check(r.envs.unwrap_or(1), r.steps.unwrap_or(1))?;
-    let mut cfg = DefenseConfig { seed: r.seed, terrain: r.terrain, num_envs: r.envs, steps: r.steps, ..DefenseConfig::default() };
+    let mut cfg = DefenseConfig { seed: r.seed, terrain: r.terrain, ..DefenseConfig::default() };
+    let t = &mut cfg.train;
+    (t.num_envs, t.steps) = (r.envs, r.steps);
     if let Some(n) = r.iterations {
-        cfg.iterations = n;
+        t.iterations = n;
     }
     if let Some(n) = r.checkpoint_every {
-        cfg.checkpoint_every = n;
+        t.checkpoint_every = n;
     }
     let opts = r.opts();
     let s = defend(&cfg, &a.victim, &a.adversary, &r.out, r.resume, super::threads(r.threads), &opts).context("defence stage")?;

@@ -265,7 +265,8 @@ pub fn adversary(args: BenchAdversaryArgs) -> anyhow::Result<()> {
     use agmr_repro::adversary::{adversary_key, Adversary, AdversaryConfig, AdversaryStats};
     let (a, victim) = (args.size, args.victim);
     let threads = super::threads(a.threads);
-    let cfg = AdversaryConfig { terrain: a.terrain, num_envs: a.envs, steps: a.steps, ..AdversaryConfig::default() };
+    let train = agmr_repro::adversary::AdversaryTrain { num_envs: a.envs, steps: a.steps, ..Default::default() };
+    let cfg = AdversaryConfig { terrain: a.terrain, train, ..AdversaryConfig::default() };
     let agent = agmr_repro::rl::ppo::Agent::load(&victim)?.0;
     let mut env = cfg.build_env(threads)?;
     let mut adv = Adversary::new(&cfg, agent, &adversary_key(cfg.seed))?;

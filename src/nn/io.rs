@@ -248,7 +248,7 @@ pub struct Loaded {
     /// The `agmr` entry of the header's `__metadata__` (RON), if any.
     pub meta: Option<String>,
     /// The `agmr_json` entry (JSON), if any: records' metadata, and the
-    /// JSON twin of `agmr` where the writer added one (`nn::io::JSON_METADATA`).
+    /// JSON twin of `agmr` where the writer added one (every file since `stage::CODE_VERSION` 3).
     pub meta_json: Option<String>,
 }
 
@@ -313,17 +313,10 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     Ok(())
 }
 
-/// Whether a file with RON metadata (`agmr`) also carries it as JSON
-/// (`agmr_json`). Off for now: the second entry changes every weights file's
-/// bytes, hence every training stage's outputs and every golden, so it is
-/// switched on together with a `stage::CODE_VERSION` bump and a
-/// re-bless of the goldens (REPRODUCE.md, "Metadata as JSON").
-pub(crate) const JSON_METADATA: bool = false;
-
 /// The bytes of a safetensors file holding `tensors` and the RON `meta`
-/// (with its JSON twin when [`JSON_METADATA`]).
+/// with its JSON twin (`agmr_json`: what Python and jq read).
 pub(crate) fn to_bytes(tensors: &[Named], meta: Option<&str>) -> Result<Vec<u8>> {
-    to_bytes_with(tensors, meta, JSON_METADATA)
+    to_bytes_with(tensors, meta, true)
 }
 
 /// [`to_bytes`], with the JSON twin of `meta` (`agmr_json`) or without.

@@ -13,11 +13,14 @@
 //! is a set of overrides ([`Scale`]); a field it leaves out keeps the spec's
 //! value.
 
+use crate::adversary::AdversaryTrain;
 use crate::attack::{self, AttackConfig};
+use crate::defense::DefenseTrain;
 use crate::env::EnvConfig;
 use crate::rl::ppo::PpoConfig;
 use crate::rl::vecenv::TrainConfig;
 use crate::ronfile::{self, DataError, Parsed};
+use crate::sarl::SarlTrain;
 use crate::sarsa::SarsaTrain;
 use crate::terrain::TerrainKind;
 use serde::{Deserialize, Serialize};
@@ -26,8 +29,6 @@ use std::path::Path;
 
 pub(crate) mod adversary;
 pub mod limits;
-
-pub use adversary::{AdversarySpec, DefenseSpec, SarlSpec};
 
 /// The stage kinds a run is made of, in pipeline order.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
@@ -348,19 +349,19 @@ pub struct Spec {
     /// Victim training.
     pub(crate) victim: VictimSpec,
     /// AGMR adversary training.
-    pub(crate) adversary: AdversarySpec,
+    pub(crate) adversary: AdversaryTrain,
     /// SA-RL adversary training (needed by stage TrainSarl).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub(crate) sarl: Option<SarlSpec>,
+    pub(crate) sarl: Option<SarlTrain>,
     /// PA-AD director training (needed by stage TrainPaad); its actor takes
     /// `attack.steps` and `attack.alpha_frac`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub(crate) paad: Option<SarlSpec>,
+    pub(crate) paad: Option<SarlTrain>,
     /// Robust Sarsa's Q training (needed by stage TrainSarsa).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub(crate) sarsa: Option<SarsaTrain>,
     /// The defence (adversarial fine-tuning).
-    pub(crate) defense: DefenseSpec,
+    pub(crate) defense: DefenseTrain,
     /// Every attack's hyper-parameters (eps is replaced by each grid value).
     pub(crate) attack: AttackConfig,
     /// The evaluation protocol.
@@ -395,18 +396,18 @@ pub struct Plan {
     /// sizes, checkpoint period and episode length applied.
     pub victim: VictimSpec,
     /// AGMR adversary training, with the scale's overrides applied.
-    pub adversary: AdversarySpec,
+    pub adversary: AdversaryTrain,
     /// SA-RL adversary training, with the scale's overrides applied.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub sarl: Option<SarlSpec>,
+    pub sarl: Option<SarlTrain>,
     /// PA-AD director training, with the scale's overrides applied.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub paad: Option<SarlSpec>,
+    pub paad: Option<SarlTrain>,
     /// Robust Sarsa's Q training, with the scale's overrides applied.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub(crate) sarsa: Option<SarsaTrain>,
     /// The defence, with the scale's overrides applied.
-    pub defense: DefenseSpec,
+    pub defense: DefenseTrain,
     /// Every attack's hyper-parameters (`Spec::attack`).
     pub attack: AttackConfig,
     /// The evaluation protocol, with the scale's episodes, attacks, eps grid

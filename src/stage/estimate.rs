@@ -47,9 +47,11 @@ pub fn seconds(def: &StageDef, threads: usize) -> f64 {
         StageConfig::TrainVictim { train } => (train.iterations as f64) * (train.ppo.num_envs * train.ppo.steps) as f64 / VICTIM_SPS,
         StageConfig::TrainAdversary { adversary: a, .. } => (a.iterations as f64) * (a.num_envs * a.steps) as f64 / ADVERSARY_SPS,
         // The same rollout as the AGMR adversary's, without the attack's gradient: its rate bounds it.
-        StageConfig::TrainSarl { sarl: s } => (s.iterations as f64) * (s.ppo.num_envs * s.ppo.steps) as f64 / ADVERSARY_SPS,
+        StageConfig::TrainSarl { sarl: s } => {
+            (s.train.iterations as f64) * (s.train.ppo.num_envs * s.train.ppo.steps) as f64 / ADVERSARY_SPS
+        }
         // The actor's 10 gradient steps per env step: about PGD-10's cost on top.
-        StageConfig::TrainPaad { paad: s } => (s.iterations as f64) * (s.ppo.num_envs * s.ppo.steps) as f64 / PAAD_SPS,
+        StageConfig::TrainPaad { paad: s } => (s.train.iterations as f64) * (s.train.ppo.num_envs * s.train.ppo.steps) as f64 / PAAD_SPS,
         StageConfig::TrainSarsa { sarsa: s } => (s.train.iterations as f64) * (s.train.num_envs * s.train.steps) as f64 / SARSA_SPS,
         StageConfig::Defend { victim, defense: d, .. } => {
             let envs = d.num_envs.unwrap_or(victim.ppo.num_envs);

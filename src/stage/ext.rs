@@ -2,12 +2,14 @@
 //! defence (`defense`).
 
 use super::exec::Ctx;
+use crate::adversary::AdversaryTrain;
 use crate::attack::{AgmrPolicy, AttackConfig};
+use crate::defense::DefenseTrain;
 use crate::env::EnvConfig;
 use crate::rl::ppo::Agent;
 use crate::rl::train::RunOpts;
 use crate::rl::TrainError;
-use crate::spec::{AdversarySpec, DefenseSpec, VictimSpec};
+use crate::spec::VictimSpec;
 use crate::terrain::TerrainKind;
 use std::path::Path;
 
@@ -27,7 +29,7 @@ pub(crate) fn train_adversary(
     terrain: TerrainKind,
     env: &EnvConfig,
     attack: &AttackConfig,
-    adversary: &AdversarySpec,
+    adversary: &AdversaryTrain,
     victim: &Path,
     dir: &Path,
     ctx: &Ctx,
@@ -45,7 +47,7 @@ pub(crate) fn defend(
     terrain: TerrainKind,
     victim: &VictimSpec,
     attack: &AttackConfig,
-    defense: &DefenseSpec,
+    defense: &DefenseTrain,
     victim_path: &Path,
     adversary_dir: &Path,
     dir: &Path,

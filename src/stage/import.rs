@@ -98,8 +98,8 @@ pub(crate) fn defended(
     let mask = crate::adversary::load_agmr_policy(&adversary).map_err(TrainError::loading("adversary", &adversary))?;
     same_input(field, &src, "adversary", &run.adversary_hash, &crate::defense::policy_hash(&mask))?;
     same_settings(field, &src, "Defend", &run.config, want)?;
-    if iteration != want.iterations {
-        return Err(StageError::ImportUnfinished { field, file: src, iteration, iterations: want.iterations });
+    if iteration != want.train.iterations {
+        return Err(StageError::ImportUnfinished { field, file: src, iteration, iterations: want.train.iterations });
     }
     agent.save(&dir.join(POLICY), &ppo)?;
     Ok(())

@@ -409,7 +409,7 @@ pub enum StageConfig {
         /// The attack's settings (the spec's `attack`).
         attack: crate::attack::AttackConfig,
         /// The adversary's training (the plan's `adversary`).
-        adversary: crate::spec::AdversarySpec,
+        adversary: crate::adversary::AdversaryTrain,
     },
     /// A committed AGMR adversary, copied in after its sha256, its victim
     /// and its settings (those TrainAdversary would train with) are checked.
@@ -425,7 +425,7 @@ pub enum StageConfig {
         /// The attack's settings (the spec's `attack`).
         attack: crate::attack::AttackConfig,
         /// The adversary's training (the plan's `adversary`).
-        adversary: crate::spec::AdversarySpec,
+        adversary: crate::adversary::AdversaryTrain,
     },
     /// SA-RL adversary training against the victim on one terrain.
     TrainSarl {
@@ -453,7 +453,7 @@ pub enum StageConfig {
         /// The AGMR attack's settings (the spec's `attack`).
         attack: crate::attack::AttackConfig,
         /// The defence (the plan's `defense`).
-        defense: crate::spec::DefenseSpec,
+        defense: crate::defense::DefenseTrain,
     },
     /// A committed defence (the final checkpoint of the fine-tuning): its
     /// sha256, victim, adversary and settings (those Defend would run with)
@@ -470,7 +470,7 @@ pub enum StageConfig {
         /// The AGMR attack's settings (the spec's `attack`).
         attack: crate::attack::AttackConfig,
         /// The defence (the plan's `defense`).
-        defense: crate::spec::DefenseSpec,
+        defense: crate::defense::DefenseTrain,
     },
     /// One evaluation: a victim under one attack at one budget.
     Evaluate {

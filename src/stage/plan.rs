@@ -191,7 +191,7 @@ pub(crate) fn defended_stage(plan: &Plan, terrain: crate::terrain::TerrainKind) 
 /// a change of the code (not of a spec) changes any stage's outputs, so that
 /// stored stages of older code are never reused. (`cargo test` catches a
 /// forgotten bump: the golden manifests then differ.)
-pub const CODE_VERSION: u32 = 2;
+pub const CODE_VERSION: u32 = 3;
 
 /// The key of a stage with the given inputs.
 pub fn stage_key(def: &StageDef, inputs: &[InputRef]) -> String {
