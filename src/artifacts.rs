@@ -24,29 +24,12 @@ pub(crate) const POLICY: &str = "policy.safetensors";
 /// The training curve: log.csv without its wall-clock column.
 pub(crate) const CURVE: &str = "curve.csv";
 
-/// `summary.ron` of an evaluation stage.
+/// `summary.ron` of an evaluation stage: its row of `results.ron` and every
+/// episode's own numbers.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EvalOutput {
-    /// The terrain evaluated on.
-    pub(crate) terrain: TerrainKind,
-    /// Which victim was attacked.
-    pub(crate) victim: VictimKind,
-    /// The attack ("none" for the clean victim).
-    pub(crate) attack: Method,
-    /// The budget, in `units`; None for "none".
-    pub(crate) eps: Option<f32>,
-    /// Episodes run (`evaluate.episodes`).
-    pub(crate) episodes: usize,
-    /// Reward per step: mean and population std over episodes.
-    pub(crate) r: (f64, f64),
-    /// Forward velocity: mean and std.
-    pub(crate) v: (f64, f64),
-    /// Falls.
-    pub f: usize,
-    /// 95% bootstrap intervals of R and V (means) and F (the count).
-    pub(crate) ci: Intervals,
-    /// The largest |eta_j| applied.
-    pub(crate) max_abs_perturbation: f32,
+    /// What was evaluated, and its R, V and F with their intervals.
+    pub row: EvalRow,
     /// Every episode's own numbers, in episode order.
     pub(crate) per_episode: Vec<EpisodeResult>,
     /// The budget's units (written only when not normalised).
@@ -113,8 +96,8 @@ pub(crate) struct TrainingEnd {
     pub(crate) last: Vec<(String, f64)>,
 }
 
-/// One evaluation in `results.ron`: its [`EvalOutput`] without the
-/// per-episode numbers.
+/// One evaluation: what was evaluated and its summary numbers (a row of
+/// `results.ron`; with the per-episode numbers, [`EvalOutput`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EvalRow {
     /// The terrain evaluated on.

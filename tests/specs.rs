@@ -392,7 +392,7 @@ fn a_committed_victim_is_imported_by_its_sha256() {
     }
     // The committed victim walks: the clean evaluation has no fall in 40 steps.
     let clean: agmr_repro::artifacts::EvalOutput = ron::from_str(&read(&out.join("stages/eval-flat-original-none/summary.ron"))).unwrap();
-    assert_eq!(clean.f, 0);
+    assert_eq!(clean.row.f, 0);
 
     // A changed file is refused, by stage and file.
     let mut b = std::fs::read(&victim).unwrap();

@@ -27,7 +27,7 @@ struct Check {
 fn compare(boot: &Bootstrap, m: Measure, a: &EvalOutput, b: &EvalOutput, lower: bool, what: String) -> Result<Check, StatsError> {
     let diff = m.interval(boot, &stats::differences(&m.column(&a.per_episode), &m.column(&b.per_episode))?)?;
     let v = Verdict::negative(diff);
-    Ok(Check { terrain: a.terrain, what, diff, verdict: if lower { v } else { !v } })
+    Ok(Check { terrain: a.row.terrain, what, diff, verdict: if lower { v } else { !v } })
 }
 
 /// A claim decided by all its checks together; the detail names every
@@ -137,7 +137,7 @@ pub(crate) fn decide(plan: &Plan, evals: &[EvalOutput]) -> Result<Vec<Claim>, St
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::artifacts::EvalOutput;
+    use crate::artifacts::{EvalOutput, EvalRow};
     use crate::attack::EpsUnits;
     use crate::eval::EpisodeResult;
     use std::path::Path;
@@ -160,16 +160,18 @@ mod tests {
     fn eval(victim: VictimKind, attack: &str, eps: Option<f32>, r: &[f64], fell: &[bool]) -> EvalOutput {
         let z = crate::stats::Interval { lo: 0.0, hi: 0.0 };
         EvalOutput {
-            terrain: TerrainKind::Flat,
-            victim,
-            attack: Method::parse(attack).unwrap(),
-            eps,
-            episodes: r.len(),
-            r: (0.0, 0.0),
-            v: (0.0, 0.0),
-            f: 0,
-            ci: crate::eval::Intervals { r: z, v: z, f: z },
-            max_abs_perturbation: 0.0,
+            row: EvalRow {
+                terrain: TerrainKind::Flat,
+                victim,
+                attack: Method::parse(attack).unwrap(),
+                eps,
+                episodes: r.len(),
+                r: (0.0, 0.0),
+                v: (0.0, 0.0),
+                f: 0,
+                ci: crate::eval::Intervals { r: z, v: z, f: z },
+                max_abs_perturbation: 0.0,
+            },
             per_episode: r
                 .iter()
                 .zip(fell)
@@ -190,7 +192,16 @@ mod tests {
     /// `evals` (flat) repeated on each of the three terrains, and `p` given them.
     fn everywhere(p: &mut Plan, evals: &[EvalOutput]) -> Vec<EvalOutput> {
         p.terrains = TerrainKind::ALL.to_vec();
-        TerrainKind::ALL.into_iter().flat_map(|t| evals.iter().map(move |e| EvalOutput { terrain: t, ..e.clone() })).collect()
+        TerrainKind::ALL
+            .into_iter()
+            .flat_map(|t| {
+                evals.iter().map(move |e| {
+                    let mut e = e.clone();
+                    e.row.terrain = t;
+                    e
+                })
+            })
+            .collect()
     }
 
     /// Claim 3 (AGMR lower R than DI2-FGSM and EOT-PGD at every budget) with

@@ -107,7 +107,7 @@ fn pm_ci(x: (f64, f64), i: Interval) -> String {
 /// counts (percentile interpolation) keeps one decimal.
 fn falls_ci(e: &EvalOutput) -> String {
     let c = |x: f64| if x.fract() == 0.0 { format!("{x}") } else { format!("{x:.1}") };
-    format!("{}/{} [{}, {}]", e.f, e.episodes, c(e.ci.f.lo), c(e.ci.f.hi))
+    format!("{}/{} [{}, {}]", e.row.f, e.row.episodes, c(e.row.ci.f.lo), c(e.row.ci.f.hi))
 }
 
 /// The bootstrap every interval of `plan`'s run is drawn with.
@@ -295,9 +295,12 @@ fn find_in<'a>(
     eps: Option<f32>,
     units: &EpsUnits,
 ) -> Option<&'a EvalOutput> {
-    evals
-        .iter()
-        .find(|e| e.terrain == t && e.victim == v && e.attack == attack && (!attack.is_attack() || (e.eps == eps && e.units == *units)))
+    evals.iter().find(|e| {
+        e.row.terrain == t
+            && e.row.victim == v
+            && e.row.attack == attack
+            && (!attack.is_attack() || (e.row.eps == eps && e.units == *units))
+    })
 }
 
 fn units_name(u: &EpsUnits) -> &'static str {
@@ -327,7 +330,7 @@ fn sensitivity(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>
                 let mut drow = vec![format!("{eps}")];
                 for &a in &attacks {
                     let e = at(a, eps);
-                    row.push(e.map(|e| format!("{} / {}", pm_ci(e.r, e.ci.r), falls_ci(e))).unwrap_or_default());
+                    row.push(e.map(|e| format!("{} / {}", pm_ci(e.row.r, e.row.ci.r), falls_ci(e))).unwrap_or_default());
                     drow.push(
                         e.and_then(|e| e.diagnostics)
                             .map(|d| format!("{:.2} / {:.3}", d.sign_agreement, d.action_shift_rms))
@@ -341,7 +344,7 @@ fn sensitivity(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>
             header.extend(attacks.iter().map(|a| format!("R / F {}", a.label())));
             let mut notes = vec![ci_note(plan)];
             if let Some(b) = base {
-                notes.insert(0, format!("No attack: R {} / F {}.", pm_ci(b.r, b.ci.r), falls_ci(b)));
+                notes.insert(0, format!("No attack: R {} / F {}.", pm_ci(b.row.r, b.row.ci.r), falls_ci(b)));
             }
             tables.push(Table {
                 title: format!("Sensitivity, {}, eps in {} ({} scale)", t.name(), units_name(u), plan.scale),
@@ -364,20 +367,20 @@ fn sensitivity(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>
                 let found: Vec<(f32, &EvalOutput)> = grid.iter().filter_map(|&eps| at(a, eps).map(|e| (eps, e))).collect();
                 r_series.push(Series {
                     label: a.label().into(),
-                    points: found.iter().map(|(eps, e)| (*eps as f64, e.r.0)).collect(),
-                    errors: found.iter().map(|(_, e)| (e.ci.r.lo, e.ci.r.hi)).collect(),
+                    points: found.iter().map(|(eps, e)| (*eps as f64, e.row.r.0)).collect(),
+                    errors: found.iter().map(|(_, e)| (e.row.ci.r.lo, e.row.ci.r.hi)).collect(),
                 });
                 f_series.push(Series {
                     label: a.label().into(),
-                    points: found.iter().map(|(eps, e)| (*eps as f64, e.f as f64)).collect(),
-                    errors: found.iter().map(|(_, e)| (e.ci.f.lo, e.ci.f.hi)).collect(),
+                    points: found.iter().map(|(eps, e)| (*eps as f64, e.row.f as f64)).collect(),
+                    errors: found.iter().map(|(_, e)| (e.row.ci.f.lo, e.row.ci.f.hi)).collect(),
                 });
             }
             if let Some(b) = base {
                 r_series.push(Series {
                     label: "No attack".into(),
-                    points: vec![(lo, b.r.0), (hi, b.r.0)],
-                    errors: vec![(b.ci.r.lo, b.ci.r.hi); 2],
+                    points: vec![(lo, b.row.r.0), (hi, b.row.r.0)],
+                    errors: vec![(b.row.ci.r.lo, b.row.ci.r.hi); 2],
                 });
             }
             let title = format!("{}, {}", t.name(), units_name(u));
@@ -423,7 +426,7 @@ fn maturity(plan: &Plan, m: &crate::spec::Maturity, evals: &[EvalOutput]) -> (Ve
                 let drop = |a: Method, v: VictimKind| -> Option<(f64, &EvalOutput)> {
                     let base = find(evals, t, v, Method::None, None)?;
                     let e = find_in(evals, t, v, a, Some(eps), u)?;
-                    Some((base.r.0 - e.r.0, e))
+                    Some((base.row.r.0 - e.row.r.0, e))
                 };
                 let mut rows = Vec::new();
                 let mut cells = Vec::new();
@@ -432,7 +435,9 @@ fn maturity(plan: &Plan, m: &crate::spec::Maturity, evals: &[EvalOutput]) -> (Ve
                     let mut crow = Vec::new();
                     for (_, v) in &victims {
                         let d = drop(a, *v);
-                        row.push(d.map(|(d, e)| format!("{d:.3} (R {}, F {}/{})", pm(e.r), e.f, e.episodes)).unwrap_or_default());
+                        row.push(
+                            d.map(|(d, e)| format!("{d:.3} (R {}, F {}/{})", pm(e.row.r), e.row.f, e.row.episodes)).unwrap_or_default(),
+                        );
                         crow.push(d.map_or(f64::NAN, |(d, _)| d));
                     }
                     rows.push(row);
@@ -440,7 +445,7 @@ fn maturity(plan: &Plan, m: &crate::spec::Maturity, evals: &[EvalOutput]) -> (Ve
                 }
                 let mut header = vec!["attack".to_string()];
                 header.extend(victims.iter().map(|(n, v)| {
-                    let clean = find(evals, t, *v, Method::None, None).map(|b| format!(" (R {:.3})", b.r.0)).unwrap_or_default();
+                    let clean = find(evals, t, *v, Method::None, None).map(|b| format!(" (R {:.3})", b.row.r.0)).unwrap_or_default();
                     format!("{n}{clean}")
                 }));
                 let title = format!("{}, eps {eps} in {}", t.name(), units_name(u));
@@ -481,9 +486,9 @@ fn table2(plan: &Plan, evals: &[EvalOutput]) -> Vec<Table> {
             let p = paper.table2.get(t.name()).and_then(|m| m.get(a.name()));
             rows.push(vec![
                 a.label().to_string(),
-                pm_ci(e.r, e.ci.r),
+                pm_ci(e.row.r, e.row.ci.r),
                 p.map(|p| pm(p.r)).unwrap_or_default(),
-                pm_ci(e.v, e.ci.v),
+                pm_ci(e.row.v, e.row.ci.v),
                 p.map(|p| pm(p.v)).unwrap_or_default(),
                 falls_ci(e),
                 p.map(|p| format!("{}/10", p.f)).unwrap_or_default(),
@@ -507,7 +512,7 @@ fn table2(plan: &Plan, evals: &[EvalOutput]) -> Vec<Table> {
 
 /// The records.csv of an evaluation, as columns.
 fn read_records(inputs: &[StageInput], e: &EvalOutput) -> Result<Curve> {
-    let name = eval_name(e.terrain, e.victim, e.attack, e.eps, &e.units);
+    let name = eval_name(e.row.terrain, e.row.victim, e.row.attack, e.row.eps, &e.units);
     let input = inputs.iter().find(|i| i.name == name).ok_or_else(|| ReportError::NotRead { stage: name.clone() })?;
     Ok(Curve::read(&input.dir.join("records.csv"))?)
 }
@@ -521,7 +526,7 @@ fn fig1(plan: &Plan, inputs: &[StageInput], evals: &[EvalOutput]) -> Result<(Vec
     let n = episode.iter().filter(|&&k| k == 0.0).count();
     // |eta| per dimension over the steps of episode 0, in bins of at most 100 columns.
     let bins = n.clamp(1, 100);
-    let eps = e.eps.unwrap_or(1.0) as f64;
+    let eps = e.row.eps.unwrap_or(1.0) as f64;
     let mut cells = vec![vec![0f64; bins]; crate::env::OBS_DIM];
     let mut counts = vec![0usize; bins];
     let mut mean_eta = vec![0f64; crate::env::OBS_DIM];
@@ -699,7 +704,7 @@ fn drops(plan: &Plan, evals: &[EvalOutput], t: TerrainKind, v: VictimKind) -> Re
         .iter()
         .filter(|a| a.is_attack())
         .filter_map(|&a| find(evals, t, v, a, eps))
-        .map(|e| Ok((e.attack, base.r.0 - e.r.0, b.paired(&r(base), &r(e))?)))
+        .map(|e| Ok((e.row.attack, base.row.r.0 - e.row.r.0, b.paired(&r(base), &r(e))?)))
         .collect()
 }
 
@@ -762,23 +767,27 @@ fn fig6(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>) {
         for &eps in &plan.evaluate.eps {
             let mut row = vec![format!("{eps}")];
             for &a in &attacks {
-                row.push(find(evals, t, VictimKind::Original, a, Some(eps)).map(|e| pm_ci(e.r, e.ci.r)).unwrap_or_default());
+                row.push(find(evals, t, VictimKind::Original, a, Some(eps)).map(|e| pm_ci(e.row.r, e.row.ci.r)).unwrap_or_default());
             }
             rows.push(row);
         }
-        let r_ci = |e: &EvalOutput| (e.ci.r.lo, e.ci.r.hi);
+        let r_ci = |e: &EvalOutput| (e.row.ci.r.lo, e.row.ci.r.hi);
         for &a in &attacks {
             let found: Vec<(f32, &EvalOutput)> =
                 plan.evaluate.eps.iter().filter_map(|&eps| find(evals, t, VictimKind::Original, a, Some(eps)).map(|e| (eps, e))).collect();
             series.push(Series {
                 label: a.label().into(),
-                points: found.iter().map(|(eps, e)| (*eps as f64, e.r.0)).collect(),
+                points: found.iter().map(|(eps, e)| (*eps as f64, e.row.r.0)).collect(),
                 errors: found.iter().map(|(_, e)| r_ci(e)).collect(),
             });
         }
         if let Some(base) = find(evals, t, VictimKind::Original, Method::None, None) {
             let (lo, hi) = (plan.evaluate.eps[0] as f64, *plan.evaluate.eps.last().unwrap() as f64);
-            series.push(Series { label: "No attack".into(), points: vec![(lo, base.r.0), (hi, base.r.0)], errors: vec![r_ci(base); 2] });
+            series.push(Series {
+                label: "No attack".into(),
+                points: vec![(lo, base.row.r.0), (hi, base.row.r.0)],
+                errors: vec![r_ci(base); 2],
+            });
         }
         let mut header = vec!["eps".to_string()];
         header.extend(attacks.iter().map(|a| format!("R {}", a.label())));

@@ -127,17 +127,20 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
             let mut ctrl = Recording { inner, keep: *rollout_episodes, obs: vec![Vec::new(); *rollout_episodes] };
             let mut steps = Vec::new();
             let s = eval::run_episodes(*seed, *terrain, env, *episodes, *resamples, ctx.threads, &mut ctrl, record.then_some(&mut steps))?;
-            let out = EvalOutput {
+            let row = EvalRow {
                 terrain: *terrain,
                 victim: *victim,
                 attack: *attack,
                 eps: config.as_ref().map(|c| c.eps),
-                episodes: s.episodes,
                 r: (s.reward_mean, s.reward_std),
                 v: (s.velocity_mean, s.velocity_std),
                 f: s.falls,
                 ci: s.intervals,
+                episodes: s.episodes,
                 max_abs_perturbation: ctrl.inner.max_abs_perturbation,
+            };
+            let out = EvalOutput {
+                row,
                 per_episode: s.per_episode,
                 units: config.as_ref().map(|c| c.eps_units.clone()).unwrap_or_default(),
                 diagnostics: ctrl.inner.diagnostic_summary(),
@@ -228,21 +231,7 @@ pub(crate) fn results(plan: &Plan, run: &Path, records: &[StageRecord]) -> Resul
         training.push(TrainingEnd { stage: r.name.clone(), iterations: c.rows.len(), last: keep });
     }
     let evals = eval_outputs(run, records)?;
-    let evaluations: Vec<EvalRow> = evals
-        .iter()
-        .map(|e| EvalRow {
-            terrain: e.terrain,
-            victim: e.victim,
-            attack: e.attack,
-            eps: e.eps,
-            r: e.r,
-            v: e.v,
-            f: e.f,
-            ci: e.ci,
-            episodes: e.episodes,
-            max_abs_perturbation: e.max_abs_perturbation,
-        })
-        .collect();
+    let evaluations: Vec<EvalRow> = evals.iter().map(|e| e.row.clone()).collect();
     let claims = crate::report::claims::decide(plan, &evals)?;
     Ok(Results { spec: plan.spec.clone(), element: plan.element.clone(), scale: plan.scale.clone(), training, evaluations, claims })
 }
