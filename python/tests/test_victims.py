@@ -129,3 +129,37 @@ def test_tampered_file_is_refused(tmp_path):
 def test_adversary_is_not_a_victim():
     with pytest.raises(agmr.FormatError):
         agmr.load_victim(ADVERSARIES / "flat" / "iter-000500.safetensors")
+
+
+def _json_form(v):
+    """A value parsed from RON as the JSON twin writes it: non-finite floats
+    as the strings "inf", "-inf" and "NaN" (JSON has no such numbers)."""
+    if isinstance(v, float) and not np.isfinite(v):
+        return "NaN" if np.isnan(v) else ("inf" if v > 0 else "-inf")
+    if isinstance(v, dict):
+        return {k: _json_form(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_json_form(x) for x in v]
+    return v
+
+
+def test_exported_file_says_the_same_in_json_as_in_ron(repro, tmp_path):
+    """A file the Rust code writes now carries its metadata twice: RON under
+    ``agmr``, JSON under ``agmr_json``; both say the same, and the export of
+    the converged flat victim's last checkpoint is that victim, bit for bit."""
+    import json
+    import subprocess
+
+    from safetensors import safe_open
+
+    ckpt = VICTIMS / "training" / "paper" / "flat" / "iter-001430.safetensors"
+    out = tmp_path / "flat.safetensors"
+    subprocess.run([str(repro), "export", "--checkpoint", str(ckpt), "--out", str(out)], check=True, capture_output=True)
+    with safe_open(str(out), framework="np") as f:
+        header = f.metadata()
+    assert set(header) == {"agmr", "agmr_json"}, header.keys()
+    assert json.loads(header["agmr_json"]) == _json_form(agmr.ron.loads(header["agmr"]))
+    new, old = agmr.load_victim(out), agmr.load_victim(VICTIMS / "paper" / "flat.safetensors")
+    assert new.config == old.config
+    x = np.random.default_rng(1).normal(size=(64, 34)).astype(F32)
+    assert same_bits(new.act(x), old.act(x)) and same_bits(new.normalise(x), old.normalise(x))
