@@ -390,7 +390,8 @@ fn audit_re_executes_and_catches_consistent_tampering() {
     copy_run(&clean, &a);
     let s = a.join("stages/eval-flat-original-fgsm-0.125/summary.ron");
     let t = read(&s);
-    let (i, j) = (t.find("r: (").unwrap() + 4, t.find("),\n    v:").unwrap());
+    let i = t.find("r: (").unwrap() + 4;
+    let j = i + t[i..].find(')').unwrap();
     let mean_end = i + t[i..j].find(',').unwrap();
     forge(&a, "eval-flat-original-fgsm-0.125", "summary.ron", format!("{}0.971{}", &t[..i], &t[mean_end..]).as_bytes());
     assert!(read(&a.join("results.ron")).contains("r: (0.971"), "the forged R did not reach the results");
