@@ -15,7 +15,7 @@ def test_reads_every_committed_config():
         cfg = agmr.load_tensors(VICTIMS / f"{t}.safetensors")[1]
         assert cfg["hidden"] == [128, 128] and cfg["obs_clip"] == 10.0 and cfg["target_kl"] == 0.01
     meta = agmr.load_tensors(ADVERSARIES / "flat" / "iter-000500.safetensors")[1]
-    assert meta["config"]["hidden"] == [64, 64, 64] and meta["config"]["terrain"] == "flat"
+    assert meta["config"]["train"]["hidden"] == [64, 64, 64] and meta["config"]["terrain"] == "flat"
 
 
 def test_syntax():
