@@ -28,7 +28,7 @@
 //!    are bootstrapped from the adversary's critic, as everywhere.
 //!
 //! PPO settings (our choice, where ATLA's MuJoCo settings do not carry
-//! over): those of the AGMR adversary (`AdversaryConfig::ppo`: 100 envs x
+//! over): those of the AGMR adversary (`AdversaryTrain::ppo`: 100 envs x
 //! 400 steps, 4 epochs x 4 minibatches, fixed lr 3e-4, gamma 0.998, GAE
 //! lambda 1, per-network gradient clip 0.5, plain MSE value loss, no entropy
 //! bonus, 3 x 64 LeakyReLU networks) with the Gaussian's initial std 1
