@@ -7,6 +7,7 @@
 
 mod common;
 
+use agmr_repro::nn::io;
 use agmr_repro::spec;
 
 use common::runs::{modified_smoke, read, repro, root, run_spec, spec_path, tmp};
@@ -626,8 +627,10 @@ fn the_cli_learned_attacks_are_the_paper_scales_stages() {
 
 /// Each committed converged victim (assets/victims/paper/) is its
 /// training's committed checkpoint exported (so the paper scale's victim
-/// stage writes it), and walks 50 fresh evaluation episodes without a fall
-/// at 3 m/s or more.
+/// stage writes its weights and metadata), and walks 50 fresh evaluation
+/// episodes without a fall at 3 m/s or more. The committed victims predate
+/// the JSON twin, which the export now adds: the tensors and the RON must
+/// be equal, and the JSON is the export's alone.
 #[test]
 fn the_converged_victims_are_their_trainings_checkpoints_and_do_not_fall() {
     let dir = root().join("assets/victims/paper");
@@ -643,11 +646,9 @@ fn the_converged_victims_are_their_trainings_checkpoints_and_do_not_fall() {
         std::fs::create_dir_all(&out).unwrap();
         let exported = out.join("policy.safetensors");
         common::run(&common::repro(), &["export", "--checkpoint", ckpt.to_str().unwrap(), "--out", exported.to_str().unwrap()], false);
-        assert!(
-            std::fs::read(&exported).unwrap() == std::fs::read(&victim).unwrap(),
-            "{t}: the victim is not the export of {}",
-            ckpt.display()
-        );
+        let (e, v) = (io::load(&exported).unwrap(), io::load(&victim).unwrap());
+        assert!(e.tensors == v.tensors && e.meta == v.meta, "{t}: the victim is not the export of {}", ckpt.display());
+        assert!(e.meta_json.is_some() && v.meta_json.is_none(), "{t}: the JSON twin is the new export's alone");
         let eval =
             common::run(&common::repro(), &["eval", "--victim", victim.to_str().unwrap(), "--terrain", t, "--episodes", "50"], false);
         assert!(eval.contains("falls: 0,"), "{t}: the converged victim falls:\n{eval}");
