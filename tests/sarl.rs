@@ -51,9 +51,10 @@ fn victim(obs_dim: usize, act_dim: usize, hidden: Vec<usize>, seed: u64) -> Agen
 }
 
 fn cfg(envs: usize, steps: usize, iterations: u64) -> SarlConfig {
-    let mut c = SarlConfig { iterations, checkpoint_every: 1, ..SarlConfig::default() };
-    c.ppo.num_envs = envs;
-    c.ppo.steps = steps;
+    let mut c = SarlConfig::default();
+    (c.train.iterations, c.train.checkpoint_every) = (iterations, 1);
+    c.train.ppo.num_envs = envs;
+    c.train.ppo.steps = steps;
     c
 }
 
@@ -105,8 +106,8 @@ const OPTIMUM_EPS: f32 = 0.5;
 fn train_where_the_optimum_is_known(mut cfg: SarlConfig, name: &str) -> Optimum {
     let (v, mut world) = linear_world();
     cfg.eps = OPTIMUM_EPS;
-    (cfg.ppo.lr, cfg.ppo.lr_min, cfg.ppo.lr_max) = (3e-3, 3e-3, 3e-3);
-    cfg.ppo.gamma = 0.9;
+    (cfg.train.ppo.lr, cfg.train.ppo.lr_min, cfg.train.ppo.lr_max) = (3e-3, 3e-3, 3e-3);
+    cfg.train.ppo.gamma = 0.9;
     let out = fresh(name);
     run_sarl(&mut world, &cfg, v.clone(), &out, false, &RunOpts::default()).unwrap();
     let a = trained_attack(cfg.method(), &out, OPTIMUM_EPS);
@@ -372,11 +373,11 @@ fn learned_attacks_native_equal_qemu_nehalem() {
 }
 
 const SARL_HASH: &str =
-    "1f7c51756a1b0c73adc7f0303840e20d9a52e9d07fd4366855fb1a1bbc03f2c4-8877f4d183c7f06603a7a15ff4c78f7801c61b4857242ccf67c92823fd821d68";
+    "1f7c51756a1b0c73adc7f0303840e20d9a52e9d07fd4366855fb1a1bbc03f2c4-08d582c225632dacdd87b5c99c9ed39c9276e757e401ab262d6505ca156fabda";
 const PAAD_HASH: &str =
-    "0fd31ac26b88847ddb0fb5599028f2305758d3fd87d9af71fc66e33e797181f8-58dc061fe2b8f4960d3d7b45f22273f583d22f2a9c5fe31be6726d6c3af8492c";
+    "0fd31ac26b88847ddb0fb5599028f2305758d3fd87d9af71fc66e33e797181f8-64935c8ad8a8a359c3aa10f50d81c0cfeb824e591063f6c5d6518887f7e4992c";
 const SARSA_HASH: &str =
-    "3ffedd3e38f4f6e12deb1060ab96daffa5310ed1d8fdff0aa9c47c29b8eb7fde-e8965576de7f44961b516ad3b25f944b1c19b79fa3ba59b29a10b46d8f63f209";
+    "3ffedd3e38f4f6e12deb1060ab96daffa5310ed1d8fdff0aa9c47c29b8eb7fde-6b29ab926ec642a1c9a28d996357102c8f9a383859b13dd33bfce02e18814598";
 
 #[test]
 fn sarl_same_bits_on_threads_and_after_a_kill() {
