@@ -488,6 +488,56 @@ mod tests {
         e.fall_cause(&obs, [p.x, p.y, p.z], e.terrain.surface(p.x, p.y))
     }
 
+    /// The torques as rapier's own API applies them: through mutable
+    /// access, which puts every body in the modified set at every step.
+    fn set_torques_tracked(robot: &Robot, bodies: &mut RigidBodySet, tau: &[f32; 12]) {
+        for b in robot.body_handles() {
+            bodies[b].reset_torques(false);
+        }
+        for (jt, &t) in robot.joints.iter().zip(tau) {
+            let axis_world = *bodies[jt.parent].rotation() * jt.axis;
+            bodies[jt.child].add_torque(axis_world * t, false);
+            bodies[jt.parent].add_torque(axis_world * -t, false);
+        }
+    }
+
+    #[test]
+    fn untracked_torques_give_the_bits_of_rapiers_own_api() {
+        // The same episode twice: once through `Env::step`, once with the
+        // PD loop written out and the torques applied the tracked way. The
+        // bodies' states must agree bit for bit at every control step, on
+        // every terrain, with actions that saturate the torque limit too.
+        for kind in TerrainKind::ALL {
+            let (mut a, mut b) = (env(kind), env(kind));
+            let mut rng = ChaCha8Rng::seed_from_u64(7);
+            for t in 0..200 {
+                let act: Vec<f32> = (0..ACT_DIM).map(|_| 3.0 * (2.0 * rng.gen::<f32>() - 1.0)).collect();
+                a.step(&act).unwrap();
+                let robot = b.robot.take().unwrap();
+                let (kp, kd, limit, scale) = (b.asset.pd.kp, b.asset.pd.kd, b.asset.torque_limit, b.asset.action_scale);
+                for _ in 0..b.cfg.substeps {
+                    let (q, qd) = robot.joint_state(&b.world.bodies);
+                    let mut tau = [0.0; 12];
+                    for k in 0..ACT_DIM {
+                        tau[k] = (kp * (b.standing[k] + scale * act[k] - q[k]) - kd * qd[k]).clamp(-limit, limit);
+                    }
+                    set_torques_tracked(&robot, &mut b.world.bodies, &tau);
+                    b.world.step();
+                }
+                b.robot = Some(robot);
+                for ((_, x), (_, y)) in a.world.bodies.iter().zip(b.world.bodies.iter()) {
+                    let bits = |r: &RigidBody| {
+                        let p = r.position();
+                        let v = [p.translation.x, p.translation.y, p.translation.z, p.rotation.x, p.rotation.y, p.rotation.z, p.rotation.w];
+                        let w = [r.linvel(), r.angvel(), r.user_torque()].map(|v| [v.x, v.y, v.z]);
+                        v.into_iter().chain(w.into_iter().flatten()).map(f32::to_bits).collect::<Vec<_>>()
+                    };
+                    assert_eq!(bits(x), bits(y), "{kind}, control step {t}");
+                }
+            }
+        }
+    }
+
     #[test]
     fn standing_is_no_fall() {
         for kind in TerrainKind::ALL {

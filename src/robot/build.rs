@@ -30,6 +30,8 @@ pub(crate) struct Joint {
     pub(crate) child: RigidBodyHandle,
     /// Unit rotation axis in the parent's frame.
     pub(crate) axis: Vector,
+    /// The parent's place in [`Robot::body_handles`] (0 for the base).
+    pub(crate) parent_slot: usize,
 }
 
 /// Handles of a robot built in a world.
@@ -124,7 +126,7 @@ impl<'a> RobotBuilder<'a> {
             bodies,
         );
 
-        let mut joint_list = Vec::with_capacity(12);
+        let mut joint_list: Vec<Joint> = Vec::with_capacity(12);
         let mut thighs = Vec::with_capacity(4);
         let mut feet = Vec::with_capacity(4);
         let leg = &a.leg;
@@ -140,7 +142,9 @@ impl<'a> RobotBuilder<'a> {
                 let body = bodies.insert(dynamic(pose, link.mass, mirror(link.com, sx, sy), v(link.inertia)));
                 let joint = RevoluteJointBuilder::new(axis).local_anchor1(offset).local_anchor2(Vector::ZERO);
                 joints.insert(parent, body, joint, true);
-                joint_list.push(Joint { parent, child: body, axis });
+                // Body slots: the base is 0, joint k's child is k + 1.
+                let parent_slot = if parent == base { 0 } else { joint_list.len() };
+                joint_list.push(Joint { parent, child: body, axis, parent_slot });
                 match j {
                     1 => {
                         let c = &leg.thigh_cylinder;
@@ -193,14 +197,32 @@ impl Robot {
     }
 
     /// Applies joint torques for the next physics step (replacing any earlier ones).
+    ///
+    /// Each body's torque is summed here exactly as rapier's `reset_torques`
+    /// then `add_torque` would sum it (same order, zero vectors skipped, a
+    /// torque equal to zero kept as it is), and written with the vendored
+    /// `set_user_torque_untracked`: reaching the bodies mutably instead
+    /// would put them in rapier's modified set, which regenerates the joint
+    /// solver's colouring and builders at every physics step.
     pub(crate) fn set_torques(&self, bodies: &mut RigidBodySet, tau: &[f32; 12]) {
-        for b in self.body_handles() {
-            bodies[b].reset_torques(false);
+        let mut sums = [Vector::ZERO; 13];
+        for (sum, b) in sums.iter_mut().zip(self.body_handles()) {
+            let old = bodies[b].user_torque();
+            // `reset_torques` leaves a torque that compares equal to zero (a -0.0) as it is.
+            *sum = if old != Vector::ZERO { Vector::ZERO } else { old };
         }
-        for (jt, &t) in self.joints.iter().zip(tau) {
+        let add = |sum: &mut Vector, t: Vector| {
+            if t != Vector::ZERO {
+                *sum += t;
+            }
+        };
+        for (k, (jt, &t)) in self.joints.iter().zip(tau).enumerate() {
             let axis_world = *bodies[jt.parent].rotation() * jt.axis;
-            bodies[jt.child].add_torque(axis_world * t, false);
-            bodies[jt.parent].add_torque(axis_world * -t, false);
+            add(&mut sums[k + 1], axis_world * t);
+            add(&mut sums[jt.parent_slot], axis_world * -t);
+        }
+        for (sum, b) in sums.into_iter().zip(self.body_handles()) {
+            bodies.set_user_torque_untracked(b, sum);
         }
     }
 
