@@ -33,7 +33,8 @@ fn check_code_version(name: &str, manifest: &str) {
     }
 }
 
-const SPECS: [&str; 11] = ["table1", "table2", "table2x", "fig1", "fig3", "fig4", "fig5", "fig6", "smoke", "sensitivity", "maturity"];
+const SPECS: [&str; 12] =
+    ["table1", "table2", "table2x", "fig1", "fig3", "fig4", "fig5", "fig6", "smoke", "sensitivity", "maturity", "physics"];
 
 /// SPECS lists every spec of specs/, so none escapes the goldens.
 #[test]
@@ -299,8 +300,19 @@ fn every_spec_uses_table1s_hyper_parameters() {
         for name in SPECS {
             let l = spec::load(&spec_path(name)).unwrap();
             let p = l.resolve(scale).unwrap();
-            // Victim training settings matter only where the victims are trained.
-            if p.has(spec::StageKind::TrainVictim) && p.victim_files.is_none() {
+            // The physics check trains under a candidate solver setting for
+            // its own length; the rest of its victim settings are table1's.
+            if name == "physics" {
+                let (env, want) = (&p.victim.env, &base.victim.env);
+                assert!(
+                    env.solver_iterations != want.solver_iterations || env.passes != want.passes,
+                    "physics at {scale}: no candidate setting"
+                );
+                let same = agmr_repro::env::EnvConfig { solver_iterations: want.solver_iterations, passes: want.passes, ..env.clone() };
+                assert_eq!(&same, want, "physics at {scale}: env differs from table1's beyond the solver setting");
+                assert_eq!(p.victim.ppo, base.victim.ppo, "physics at {scale}: victim PPO differs from table1's");
+            } else if p.has(spec::StageKind::TrainVictim) && p.victim_files.is_none() {
+                // Victim training settings matter only where the victims are trained.
                 // A scale lists the converged trainings of its own terrains only.
                 let mut want = base.victim.clone();
                 want.converged.retain(|c| p.terrains.contains(&c.terrain));

@@ -8,6 +8,7 @@ mod adversary;
 mod bench;
 mod bounds;
 mod golden;
+mod physics;
 mod run;
 mod sim;
 mod train;
@@ -70,6 +71,8 @@ enum BenchCmd {
     Ppo(bench::BenchPpoArgs),
     /// Where an AGMR adversary iteration's time goes: envs (physics), victim and attack, learner.
     Adversary(bench::BenchAdversaryArgs),
+    /// Candidate solver settings beside rapier's defaults: speed, joint drift, penetration, gait.
+    Physics(physics::BenchPhysicsArgs),
 }
 
 /// Threads to use: the flag, or every core (at most `limits::MAX_THREADS`).
@@ -172,5 +175,6 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
         Cmd::Bench(BenchCmd::Attacks(a)) => done(bench::attacks(a)),
         Cmd::Bench(BenchCmd::Ppo(a)) => done(bench::ppo(a)),
         Cmd::Bench(BenchCmd::Adversary(a)) => done(bench::adversary(a)),
+        Cmd::Bench(BenchCmd::Physics(a)) => done(physics::bench(a)),
     }
 }

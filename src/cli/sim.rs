@@ -1,6 +1,6 @@
 //! `repro sim` and `repro bench sim`.
 
-use agmr_repro::env::{EnvBuilder, EnvConfig, VecEnvBuilder, ACT_DIM};
+use agmr_repro::env::{trot_action, EnvBuilder, EnvConfig, VecEnvBuilder, ACT_DIM};
 use agmr_repro::hash::Hasher;
 use agmr_repro::robot::RobotAsset;
 use agmr_repro::seed::SeedKey;
@@ -101,7 +101,7 @@ pub fn sim(a: SimArgs) -> anyhow::Result<()> {
         match a.policy {
             Policy::Zero => {}
             Policy::Random => actions.iter_mut().for_each(|x| *x = 2.0 * rng.gen::<f32>() - 1.0),
-            Policy::Trot => actions.chunks_mut(ACT_DIM).enumerate().for_each(|(i, x)| trot(t as usize, i, x)),
+            Policy::Trot => actions.chunks_mut(ACT_DIM).enumerate().for_each(|(i, x)| trot_action(t as usize, i, x)),
         }
         let b = venv.step(&actions).with_context(|| format!("sim stage, control step {t}"))?;
         h.f32s(&b.obs).f32s(&b.reward);
@@ -156,27 +156,15 @@ pub struct BenchSimArgs {
     seed: u64,
 }
 
-/// A walking-like open-loop action: a trot rhythm on the hip and knee
-/// flexion joints, diagonal legs in phase, 2 Hz, amplitude 0.5.
-fn trot(t: usize, env: usize, out: &mut [f32]) {
-    let phase = 2.0 * std::f32::consts::PI * 2.0 * (t as f32 * 0.01) + env as f32 * 0.1;
-    for leg in 0..4 {
-        let s = if leg == 0 || leg == 3 { 1.0 } else { -1.0 };
-        let w = s * libm::sinf(phase);
-        out[3 * leg] = 0.0;
-        out[3 * leg + 1] = 0.5 * w;
-        out[3 * leg + 2] = -0.5 * w;
-    }
-}
-
-fn measure(builder: &EnvBuilder, envs: usize, threads: usize, steps: usize, seed: &SeedKey) -> anyhow::Result<f64> {
+/// Control steps per second of `envs` envs on `threads` threads stepping the trot.
+pub fn measure(builder: &EnvBuilder, envs: usize, threads: usize, steps: usize, seed: &SeedKey) -> anyhow::Result<f64> {
     let mut venv = VecEnvBuilder::new(builder.clone(), envs, seed.child("bench")).threads(threads).build()?;
     venv.reset_all()?;
     let mut actions = vec![0.0f32; envs * ACT_DIM];
     let start = Instant::now();
     for t in 0..steps {
         for (i, a) in actions.chunks_mut(ACT_DIM).enumerate() {
-            trot(t, i, a);
+            trot_action(t, i, a);
         }
         venv.step(&actions)?;
     }

@@ -3,8 +3,10 @@
 //! episodes, reward -4e-5 sum(tau^2) + 0.3 min(v_x, 4), and a fall when any
 //! body other than the shanks and feet touches the ground.
 
+mod check;
 mod vec;
 
+pub use check::{check_episode, trot_action, EpisodeCheck};
 pub use vec::{StepBatch, VecEnv, VecEnvBuilder};
 
 use crate::robot::{Robot, RobotAsset, RobotBuilder};
@@ -83,8 +85,15 @@ pub struct EnvConfig {
     /// A body counts as touching the ground when its deepest contact point is
     /// at most this far apart (m); rapier keeps resting contacts within ~5 mm.
     pub contact_tolerance: f32,
-    /// rapier solver iterations per physics step.
+    /// rapier solver iterations per physics step: its substeps, each of
+    /// which rebuilds every constraint row.
     pub solver_iterations: usize,
+    /// rapier's other passes inside a physics step. Written only when they
+    /// differ from [`SolverPasses::V3`], the passes every file before the
+    /// setting was made with, so that those keep their keys and bytes and a
+    /// spec or file without it reads as them.
+    #[serde(skip_serializing_if = "SolverPasses::is_v3")]
+    pub passes: SolverPasses,
     /// Which terrain instance an episode runs on.
     pub terrain_draw: TerrainDraw,
     /// The base origin must stay at least this high above the terrain
@@ -92,6 +101,40 @@ pub struct EnvConfig {
     /// the trunk box reaches 0.04 m below it, so only a body sunk into or
     /// through the ground gets this low without touching it.
     pub base_clearance: f32,
+}
+
+/// rapier's passes inside each of its solver iterations, and its CCD.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SolverPasses {
+    /// Projected Gauss-Seidel iterations per solver iteration, without a
+    /// rebuild of the constraint rows (rapier's `num_internal_pgs_iterations`).
+    pub pgs_iterations: usize,
+    /// Position-stabilisation iterations per solver iteration
+    /// (`num_internal_stabilization_iterations`).
+    pub stabilization_iterations: usize,
+    /// Warm-start the joint constraints with the previous step's impulses
+    /// (`warmstart_joints`).
+    pub warmstart_joints: bool,
+    /// The most CCD substeps; 0 turns continuous collision detection off
+    /// (`max_ccd_substeps`).
+    pub ccd_substeps: usize,
+}
+
+impl SolverPasses {
+    /// rapier 0.36's defaults, with which every result up to `CODE_VERSION` 3 was made.
+    pub const V3: SolverPasses = SolverPasses { pgs_iterations: 1, stabilization_iterations: 1, warmstart_joints: false, ccd_substeps: 1 };
+
+    /// Whether these are [`SolverPasses::V3`].
+    pub fn is_v3(&self) -> bool {
+        *self == Self::V3
+    }
+}
+
+impl Default for SolverPasses {
+    fn default() -> Self {
+        Self::V3
+    }
 }
 
 /// Which terrain instance an episode runs on (flat has only one).
@@ -132,6 +175,7 @@ impl Default for EnvConfig {
             reset_velocity_noise: 0.05,
             contact_tolerance: 0.002,
             solver_iterations: 4,
+            passes: SolverPasses::V3,
             terrain_draw: TerrainDraw::PerEpisode,
             base_clearance: 0.05,
         }
@@ -318,7 +362,12 @@ impl Env {
         let mut w = PhysicsWorld::new();
         w.gravity = Vector::new(0.0, 0.0, -9.81);
         w.integration_parameters.dt = self.cfg.dt;
-        w.integration_parameters.num_solver_iterations = self.cfg.solver_iterations;
+        let (ip, passes) = (&mut w.integration_parameters, self.cfg.passes);
+        ip.num_solver_iterations = self.cfg.solver_iterations;
+        ip.num_internal_pgs_iterations = passes.pgs_iterations;
+        ip.num_internal_stabilization_iterations = passes.stabilization_iterations;
+        ip.warmstart_joints = passes.warmstart_joints;
+        ip.max_ccd_substeps = passes.ccd_substeps;
         self.terrain.insert(&mut w.colliders);
         let robot = RobotBuilder::new(&self.asset)
             .base_position(Vector::new(0.0, 0.0, self.terrain.start_height + self.asset.base_height))
@@ -438,6 +487,26 @@ impl Env {
             .narrow_phase
             .contact_pairs_with(c)
             .any(|pair| pair.find_deepest_contact().is_some_and(|(_, pt)| pt.dist <= self.cfg.contact_tolerance))
+    }
+
+    /// The largest distance between a joint's two anchors (m): how far the
+    /// solver lets the joint constraint come apart.
+    pub(crate) fn anchor_drift(&self) -> f32 {
+        let bodies = &self.world.bodies;
+        let gap = |j: &crate::robot::build::Joint| {
+            let at_parent = bodies[j.parent].position().transform_point(j.anchor);
+            (at_parent - bodies[j.child].translation()).length()
+        };
+        self.robot().joints.iter().map(gap).fold(0.0, f32::max)
+    }
+
+    /// The deepest a foot is inside the ground (m, 0 when none is).
+    pub(crate) fn foot_penetration(&self) -> f32 {
+        let deepest = |c: ColliderHandle| {
+            let pairs = self.world.narrow_phase.contact_pairs_with(c);
+            pairs.filter_map(|pair| pair.find_deepest_contact().map(|(_, pt)| -pt.dist)).fold(0.0, f32::max)
+        };
+        self.robot().feet.iter().map(|&c| deepest(c)).fold(0.0, f32::max)
     }
 
     /// The current episode's terrain instance.

@@ -32,6 +32,8 @@ pub(crate) struct Joint {
     pub(crate) axis: Vector,
     /// The parent's place in [`Robot::body_handles`] (0 for the base).
     pub(crate) parent_slot: usize,
+    /// The joint's anchor in the parent's frame (the child's origin is the other anchor).
+    pub(crate) anchor: Vector,
 }
 
 /// Handles of a robot built in a world.
@@ -144,7 +146,7 @@ impl<'a> RobotBuilder<'a> {
                 joints.insert(parent, body, joint, true);
                 // Body slots: the base is 0, joint k's child is k + 1.
                 let parent_slot = if parent == base { 0 } else { joint_list.len() };
-                joint_list.push(Joint { parent, child: body, axis, parent_slot });
+                joint_list.push(Joint { parent, child: body, axis, parent_slot, anchor: offset });
                 match j {
                     1 => {
                         let c = &leg.thigh_cylinder;

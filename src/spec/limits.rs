@@ -107,6 +107,14 @@ fn count<T: PartialOrd + Copy + std::fmt::Display + From<u8>>(field: &[&'static 
     Ok(())
 }
 
+/// A size from 0 to `max`.
+fn at_most(field: &[&'static str], v: usize, max: usize) -> Check {
+    if v > max {
+        return Err(bad(field, format!("{} = {v} is out of bounds (0 to {max})", field.join("."))));
+    }
+    Ok(())
+}
+
 /// A finite float with `ok`, described by `want`.
 fn real<T: Into<f64> + Copy>(field: &[&'static str], v: T, ok: impl Fn(f64) -> bool, want: &str) -> Check {
     let x: f64 = v.into();
@@ -142,6 +150,11 @@ pub(crate) fn check_env(at: &[&'static str], e: &EnvConfig) -> Check {
     count(&f("substeps"), e.substeps, MAX_SUBSTEPS)?;
     count(&f("max_steps"), e.max_steps, MAX_EPISODE_STEPS)?;
     count(&f("solver_iterations"), e.solver_iterations, MAX_SOLVER_ITERATIONS)?;
+    let g = |name: &'static str| -> Vec<&'static str> { at.iter().copied().chain(["passes", name]).collect() };
+    count(&g("pgs_iterations"), e.passes.pgs_iterations, MAX_SOLVER_ITERATIONS)?;
+    // Zero is rapier's "none" for these two: no stabilisation pass, no CCD.
+    at_most(&g("stabilization_iterations"), e.passes.stabilization_iterations, MAX_SOLVER_ITERATIONS)?;
+    at_most(&g("ccd_substeps"), e.passes.ccd_substeps, MAX_SOLVER_ITERATIONS)?;
     real(&f("torque_coef"), e.torque_coef, |_| true, "a number")?;
     real(&f("velocity_coef"), e.velocity_coef, |_| true, "a number")?;
     real(&f("velocity_cap"), e.velocity_cap, |x| x > 0.0, "> 0")?;
