@@ -356,12 +356,11 @@ pub fn bernoulli_log_prob_t<T: Tape<f32, Dev>>(z: Mat<T>, mask: &[f32]) -> Tenso
         tape.add_backward_op(move |grads| {
             let gy: Vec<f32> = grads.get_or_alloc_mut(&og)?.to_vec();
             let gz = grads.get_or_alloc_mut(&zg)?;
-            for i in 0..b {
-                for j in 0..d {
-                    let k = i * d + j;
-                    gz[k] = gz[k] + (m[k] - agmr::sigmoid(zv[k])) * gy[i];
+            ops::for_chunks(gz, |at, gz| {
+                for (k, g) in (at..).zip(gz.iter_mut()) {
+                    *g = *g + (m[k] - agmr::sigmoid(zv[k])) * gy[k / d];
                 }
-            }
+            });
             Ok(())
         });
     }
@@ -373,17 +372,16 @@ pub fn bernoulli_log_prob_t<T: Tape<f32, Dev>>(z: Mat<T>, mask: &[f32]) -> Tenso
 /// per row (libm softplus), rows summed in f64.
 fn bernoulli_kl_mean(old: &[f32], new: &[f32], d: usize) -> f64 {
     let rows = old.len() / d;
-    let mut tot = 0.0f64;
-    for i in 0..rows {
+    let per = ops::per_row(rows, d, |i| {
         let mut k = 0.0f32;
         for j in i * d..(i + 1) * d {
             let (zo, zn) = (old[j], new[j]);
             let po = agmr::sigmoid(zo);
             k = k + (po * (agmr::softplus(-zn) - agmr::softplus(-zo)) + (1.0 - po) * (agmr::softplus(zn) - agmr::softplus(zo)));
         }
-        tot += k as f64;
-    }
-    tot / rows as f64
+        k
+    });
+    per.iter().map(|&k| k as f64).fold(0.0, |tot, k| tot + k) / rows as f64
 }
 
 // ------------------------------------------------------------------ the learner

@@ -257,17 +257,14 @@ pub(crate) fn softplus(x: f32) -> f32 {
 /// (`log p = -softplus(-z)`, `log(1 - p) = -softplus(z)`), summed in index order.
 pub fn bernoulli_log_prob(logits: &[f32], mask: &[f32], dim: usize) -> Vec<f32> {
     assert_eq!(logits.len(), mask.len(), "log_prob: mask and logits differ in length");
-    logits
-        .chunks(dim)
-        .zip(mask.chunks(dim))
-        .map(|(z, m)| {
-            let mut acc = 0.0f32;
-            for j in 0..dim {
-                acc = acc - (m[j] * softplus(-z[j]) + (1.0 - m[j]) * softplus(z[j]));
-            }
-            acc
-        })
-        .collect()
+    crate::nn::ops::per_row(logits.len() / dim, dim, |i| {
+        let (z, m) = (&logits[i * dim..(i + 1) * dim], &mask[i * dim..(i + 1) * dim]);
+        let mut acc = 0.0f32;
+        for j in 0..dim {
+            acc = acc - (m[j] * softplus(-z[j]) + (1.0 - m[j]) * softplus(z[j]));
+        }
+        acc
+    })
 }
 
 /// Per-row entropy `sum_j p_j softplus(-z_j) + (1 - p_j) softplus(z_j)`.

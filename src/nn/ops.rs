@@ -11,6 +11,7 @@
 use super::kernel::{self, Init, Lhs};
 use super::{Dev, Mat, Vec1};
 use dfdx::prelude::*;
+use rayon::prelude::*;
 
 /// The values of a contiguous tensor (a physical copy; dfdx's `as_vec`
 /// walks an index per element and cost 15% of a PPO update). Debug builds
@@ -22,12 +23,48 @@ pub(crate) fn data<S: Shape, T>(t: &Tensor<S, f32, Dev, T>) -> Vec<f32> {
     v
 }
 
+/// Element-wise work on at least this many elements is split over the
+/// current rayon pool, in chunks of [`PAR_CHUNK`]: each element is computed
+/// on its own, so the split cannot change a bit. (The PPO update's hidden
+/// activations are 10,000 x 128; the test minibatches 256 x 64.)
+const PAR_MIN_ELEMS: usize = 1 << 14;
+/// Elements per task of a split element-wise op.
+const PAR_CHUNK: usize = 1 << 12;
+
+/// Whether element-wise work on `n` elements is split over threads.
+fn split(n: usize) -> bool {
+    n >= PAR_MIN_ELEMS && rayon::current_num_threads() > 1
+}
+
+/// Runs `f(offset, chunk)` over `out`: on chunks of [`PAR_CHUNK`] in
+/// parallel when [`split`] says so, else once on the whole of it.
+pub(crate) fn for_chunks(out: &mut [f32], f: impl Fn(usize, &mut [f32]) + Sync) {
+    if split(out.len()) {
+        out.par_chunks_mut(PAR_CHUNK).enumerate().for_each(|(c, o)| f(c * PAR_CHUNK, o));
+    } else {
+        f(0, out);
+    }
+}
+
+/// `f(i)` for each of `rows` rows of `width` elements, in row order; the
+/// rows are computed in parallel when [`split`] says so for `rows * width`
+/// elements. A caller that sums the results does so afterwards, in order.
+pub(crate) fn per_row(rows: usize, width: usize, f: impl Fn(usize) -> f32 + Sync) -> Vec<f32> {
+    if split(rows * width) {
+        (0..rows).into_par_iter().with_min_len(PAR_CHUNK / width.max(1)).map(&f).collect()
+    } else {
+        (0..rows).map(f).collect()
+    }
+}
+
 /// `g[i] = g[i] + d[i]` (gradient accumulation; separate add, fixed order).
 fn add_into(g: &mut [f32], d: &[f32]) {
     assert_eq!(g.len(), d.len(), "gradient length mismatch");
-    for (g, d) in g.iter_mut().zip(d) {
-        *g = *g + *d;
-    }
+    for_chunks(g, |at, g| {
+        for (g, d) in g.iter_mut().zip(&d[at..]) {
+            *g = *g + *d;
+        }
+    });
 }
 
 /// Transpose of a row-major `rows x cols` matrix.
@@ -97,11 +134,16 @@ pub(crate) fn weight_grad(bsz: usize, in_dim: usize, out_dim: usize, x: &[f32], 
 /// An element-wise op `y = f(x)` with derivative `df(x, y)`.
 fn unary<S: Shape, T: Tape<f32, Dev>>(
     x: Tensor<S, f32, Dev, T>,
-    f: impl Fn(f32) -> f32,
-    df: impl Fn(f32, f32) -> f32 + 'static,
+    f: impl Fn(f32) -> f32 + Sync,
+    df: impl Fn(f32, f32) -> f32 + Sync + 'static,
 ) -> Tensor<S, f32, Dev, T> {
     let xv = data(&x);
-    let yv: Vec<f32> = xv.iter().map(|&v| f(v)).collect();
+    let mut yv = vec![0.0f32; xv.len()];
+    for_chunks(&mut yv, |at, y| {
+        for (y, &v) in y.iter_mut().zip(&xv[at..]) {
+            *y = f(v);
+        }
+    });
     let dev = x.device().clone();
     let shape = *x.shape();
     let (x, mut tape) = x.split_tape();
@@ -113,9 +155,11 @@ fn unary<S: Shape, T: Tape<f32, Dev>>(
             let gy: Vec<f32> = grads.get_or_alloc_mut(&og)?.to_vec();
             let gx = grads.get_or_alloc_mut(&xg)?;
             assert_eq!(gx.len(), gy.len(), "element-wise op on a non-contiguous tensor");
-            for i in 0..gy.len() {
-                gx[i] = gx[i] + df(xv[i], y2[i]) * gy[i];
-            }
+            for_chunks(gx, |at, gx| {
+                for (i, g) in (at..).zip(gx.iter_mut()) {
+                    *g = *g + df(xv[i], y2[i]) * gy[i];
+                }
+            });
             Ok(())
         });
         out.put_tape(tape)
@@ -159,4 +203,49 @@ pub(crate) fn leaky_relu<S: Shape, T: Tape<f32, Dev>>(x: Tensor<S, f32, Dev, T>,
 /// Reads a gradient as a plain vector (zeros if the tensor got none).
 pub fn grad_of<S: Shape, T>(grads: &mut Gradients<f32, Dev>, t: &Tensor<S, f32, Dev, T>) -> Vec<f32> {
     grads.get_or_alloc_mut(t).expect("cpu allocation cannot fail").to_vec()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::dev;
+    use rand_distr::{Distribution, StandardNormal};
+
+    fn on_threads<R: Send>(t: usize, f: impl FnOnce() -> R + Send) -> R {
+        rayon::ThreadPoolBuilder::new().num_threads(t).build().unwrap().install(f)
+    }
+
+    fn bits(v: &[f32]) -> Vec<u32> {
+        v.iter().map(|x| x.to_bits()).collect()
+    }
+
+    #[test]
+    fn split_elementwise_work_keeps_the_bits() {
+        // Above the split threshold, with a tail chunk: the forward values,
+        // the accumulated input gradient of an element-wise op and a per-row
+        // reduction are the same on one thread and on two.
+        let (rows, cols) = (333, 128);
+        assert!(rows * cols >= PAR_MIN_ELEMS && (rows * cols) % PAR_CHUNK != 0);
+        let mut rng = crate::seed::SeedKey::root(3).stream("ops");
+        let xv: Vec<f32> = (0..rows * cols).map(|_| StandardNormal.sample(&mut rng)).collect();
+        let run = || {
+            let x: Mat = dev().tensor_from_vec(xv.clone(), (rows, cols));
+            // Three uses of x, so that its gradient is accumulated by the
+            // element-wise ops and by the linear layer's input gradient (add_into).
+            let w: Vec1 = dev().tensor_from_vec(xv[..cols * cols].to_vec(), (cols * cols,));
+            let b: Vec1 = dev().tensor_from_vec(xv[..cols].to_vec(), (cols,));
+            let y = leaky_relu(x.leaky_trace(), 0.01) + linear(x.leaky_trace(), &w, &b, cols, true);
+            let z = exp(tanh(x.leaky_trace()));
+            let (yv, zv) = (data(&y), data(&z));
+            // A weight per element, so that no two rows' gradients are alike.
+            let c: Mat = dev().tensor_from_vec(xv.iter().rev().copied().collect(), (rows, cols));
+            let mut g = ((y + z) * c).sum::<(), _>().backward();
+            let gx = grad_of(&mut g, &x);
+            let sums = per_row(rows, cols, |i| xv[i * cols..(i + 1) * cols].iter().fold(0.0f32, |a, &b| a + b * b));
+            (bits(&yv), bits(&zv), bits(&gx), bits(&sums))
+        };
+        let one = on_threads(1, run);
+        assert_eq!(one, on_threads(2, run));
+        assert_eq!(one, on_threads(3, run));
+    }
 }

@@ -131,15 +131,14 @@ impl Head for Agent {
 /// (f32 per row with libm's log; rows summed in f64).
 fn gaussian_kl_mean(old_sigma: &[f32], old_mu: &[f32], sigma: &[f32], mu: &[f32], ad: usize) -> f64 {
     let rows = mu.len() / ad;
-    let mut tot = 0.0f64;
-    for i in 0..rows {
+    let per = ops::per_row(rows, ad, |i| {
         let mut k = 0.0f32;
         for j in 0..ad {
             let (s, so) = (sigma[j], old_sigma[j]);
             let d = old_mu[i * ad + j] - mu[i * ad + j];
             k = k + (libm::logf(s / so + 1e-5) + (so * so + d * d) / (2.0 * (s * s)) - 0.5);
         }
-        tot += k as f64;
-    }
-    tot / rows as f64
+        k
+    });
+    per.iter().map(|&k| k as f64).fold(0.0, |tot, k| tot + k) / rows as f64
 }
