@@ -28,7 +28,7 @@ pub fn nn(a: BenchNnArgs) -> anyhow::Result<()> {
     // One thread: the figures compare kernels, not thread pools.
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
     let r = pool.install(|| agmr_repro::nn::bench::bench_matmul(a.batch, a.secs));
-    println!("{r}");
+    outln!("{r}");
     Ok(())
 }
 
@@ -61,14 +61,14 @@ pub fn attacks(a: BenchAttacksArgs) -> anyhow::Result<()> {
     let obs: Vec<f32> = (0..a.rows * OBS_DIM).map(|_| StandardNormal.sample(&mut rng)).collect();
     let pool = rayon::ThreadPoolBuilder::new().num_threads(super::threads(a.threads)).build()?;
     let rows = pool.install(|| attack::bench(&policy, &AttackConfig::default(), &obs, None, a.secs))?;
-    println!("(");
-    println!("    rows_per_call: {},", a.rows);
-    println!("    perturbations_per_s: {{");
+    outln!("(");
+    outln!("    rows_per_call: {},", a.rows);
+    outln!("    perturbations_per_s: {{");
     for r in rows {
-        println!("        \"{}\": {:.0},", r.name, r.per_sec);
+        outln!("        \"{}\": {:.0},", r.name, r.per_sec);
     }
-    println!("    }},");
-    println!(")");
+    outln!("    }},");
+    outln!(")");
     Ok(())
 }
 
@@ -219,7 +219,7 @@ fn report(terrain: TerrainKind, from: Option<PathBuf>, samples: usize, threads: 
     };
     let out =
         Bench { terrain, from: from.map(|p| p.display().to_string()), samples_per_iteration: samples, threads, iterations: its, median };
-    println!("{}", ron::ser::to_string_pretty(&out, ron::ser::PrettyConfig::default())?);
+    outln!("{}", ron::ser::to_string_pretty(&out, ron::ser::PrettyConfig::default())?);
     Ok(())
 }
 

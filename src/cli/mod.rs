@@ -4,6 +4,18 @@
 // (`runs/<spec>-<scale>`), not rustdoc's HTML.
 #![allow(rustdoc::invalid_html_tags)]
 
+/// `println!` that hands a failed write back as an error instead of
+/// panicking: a reader that closes the pipe early (`repro diff A B | head -1`)
+/// ends the command quietly with exit code 0 (`main`).
+macro_rules! outln {
+    () => {
+        ::std::io::Write::write_all(&mut ::std::io::stdout().lock(), b"\n")?
+    };
+    ($($arg:tt)*) => {
+        ::std::io::Write::write_fmt(&mut ::std::io::stdout().lock(), format_args!("{}\n", format_args!($($arg)*)))?
+    };
+}
+
 mod adversary;
 mod bench;
 mod bounds;
@@ -141,14 +153,22 @@ pub struct RunArgs {
 
 /// Prints the RON summary of a training stage; `result` is the key of the
 /// file it wrote (`policy` or `adversary`).
-fn print_run_summary(iterations: u64, resumed_from: u64, weights_hash: &str, result: &str, path: &Path, sha256: &str) {
-    println!("(");
-    println!("    iterations: {iterations},");
-    println!("    resumed_from: {resumed_from},");
-    println!("    weights_hash: \"{weights_hash}\",");
-    println!("    {result}: \"{}\",", path.display());
-    println!("    {result}_sha256: \"{sha256}\",");
-    println!(")");
+fn print_run_summary(
+    iterations: u64,
+    resumed_from: u64,
+    weights_hash: &str,
+    result: &str,
+    path: &Path,
+    sha256: &str,
+) -> anyhow::Result<()> {
+    outln!("(");
+    outln!("    iterations: {iterations},");
+    outln!("    resumed_from: {resumed_from},");
+    outln!("    weights_hash: \"{weights_hash}\",");
+    outln!("    {result}: \"{}\",", path.display());
+    outln!("    {result}_sha256: \"{sha256}\",");
+    outln!(")");
+    Ok(())
 }
 
 /// Runs the command; Ok holds the exit code (0, or 1 for a negative answer:

@@ -135,11 +135,14 @@ pub fn bench(a: BenchPhysicsArgs) -> anyhow::Result<()> {
         rows.push((c, row));
     }
     let v3 = &rows[0].1;
-    println!(
+    outln!(
         "terrain {}; speed: one env, one thread, the trot, median of {} x {} control steps; episodes of {} steps from the standing pose",
-        a.terrain, a.reps, a.speed_steps, a.steps
+        a.terrain,
+        a.reps,
+        a.speed_steps,
+        a.steps
     );
-    println!();
+    outln!();
     let (vh, vs) = match &victim {
         Some(_) => (
             format!(
@@ -150,8 +153,8 @@ pub fn bench(a: BenchPhysicsArgs) -> anyhow::Result<()> {
         ),
         None => (String::new(), ""),
     };
-    println!("| setting | control steps/s | versus_v3 | stand: height (m) | stand: drift (mm) | stand: penetration (mm) | trot: steps | trot: drift (mm) | trot: torque RMS (N m) |{vh}");
-    println!("|---|---|---|---|---|---|---|---|---|{vs}");
+    outln!("| setting | control steps/s | versus_v3 | stand: height (m) | stand: drift (mm) | stand: penetration (mm) | trot: steps | trot: drift (mm) | trot: torque RMS (N m) |{vh}");
+    outln!("|---|---|---|---|---|---|---|---|---|{vs}");
     for (c, r) in &rows {
         let name = c.name;
         let fell = if r.trot.fell { " (fell)" } else { "" };
@@ -166,7 +169,7 @@ pub fn bench(a: BenchPhysicsArgs) -> anyhow::Result<()> {
             }
             None => String::new(),
         };
-        println!(
+        outln!(
             "| {name} | {:.0} | {:.2} | {:.4} | {:.3} | {:.2} | {}{fell} | {:.3} | {:.2} |{v}",
             r.speed,
             r.speed / v3.speed,

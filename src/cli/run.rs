@@ -91,12 +91,20 @@ fn warn_if_long(loaded: &spec::LoadedSpec, scale: &str, plan: &spec::Plan, threa
 }
 
 /// `--plan`: every stage with where it stands and its estimated wall time.
-fn print_plan(spec: &Path, scale: &str, plan: &spec::Plan, out: &Path, reuse: &[PathBuf], threads: usize, jobs: usize) {
+fn print_plan(
+    spec: &Path,
+    scale: &str,
+    plan: &spec::Plan,
+    out: &Path,
+    reuse: &[PathBuf],
+    threads: usize,
+    jobs: usize,
+) -> anyhow::Result<()> {
     let rows = stage::standing(plan, out, reuse);
     let width = rows.iter().map(|(d, _)| d.name.len()).max().unwrap_or(5);
     let at_once = if jobs > 1 { format!(", up to {jobs} stages at once") } else { String::new() };
-    println!("plan of repro run {} --scale {scale} --out {} ({threads} threads{at_once})", spec.display(), out.display());
-    println!("{:<width$}  {:<10}  estimate", "stage", "status");
+    outln!("plan of repro run {} --scale {scale} --out {} ({threads} threads{at_once})", spec.display(), out.display());
+    outln!("{:<width$}  {:<10}  estimate", "stage", "status");
     let (mut todo, mut all) = (Vec::new(), Vec::new());
     for (def, at) in &rows {
         let est = estimate::seconds(def, threads);
@@ -107,17 +115,18 @@ fn print_plan(spec: &Path, scale: &str, plan: &spec::Plan, out: &Path, reuse: &[
             stage::Standing::ToRun => "to run".to_string(),
         };
         todo.push(if *at == stage::Standing::ToRun { est } else { 0.0 });
-        println!("{:<width$}  {status:<10}  {}", def.name, estimate::human(est));
+        outln!("{:<width$}  {status:<10}  {}", def.name, estimate::human(est));
     }
     let defs: Vec<stage::StageDef> = rows.iter().map(|(d, _)| d.clone()).collect();
     let (todo, all) = (estimate::makespan(&defs, &todo, jobs), estimate::makespan(&defs, &all, jobs));
     let stored = rows.iter().filter(|(_, at)| *at != stage::Standing::ToRun).count();
-    println!(
+    outln!(
         "{} stages, {stored} stored; to run: about {} (all from scratch: {}), estimated from rates measured on a 2-core machine",
         rows.len(),
         estimate::human(todo),
         estimate::human(all)
     );
+    Ok(())
 }
 
 /// The run options of `repro run` and `repro stage`; every `--reuse` folder must be a run folder.
@@ -172,7 +181,7 @@ pub fn stage_cmd(a: StageArgs) -> anyhow::Result<()> {
     let (rec, events) = stage::one(&a.run, &a.name, &opts)?;
     warn(&events);
     let done = if events.iter().any(|e| matches!(e, Event::Computed(_))) { "computed" } else { "stored" };
-    println!(
+    outln!(
         "{}",
         ron::ser::to_string_pretty(&StageLine { stage: &rec.name, key: &rec.key, status: done, digest: rec.digest() }, Default::default())?
     );
@@ -237,7 +246,7 @@ pub fn run_cmd(a: RunArgs) -> anyhow::Result<i32> {
     let base = a.spec.parent().map(Path::to_path_buf).unwrap_or_default();
     let opts = options(threads, executor, base, &a.reuse, a.fresh, a.quiet)?;
     if a.plan {
-        print_plan(&a.spec, &scale, &plan, &out, &a.reuse, threads, a.jobs);
+        print_plan(&a.spec, &scale, &plan, &out, &a.reuse, threads, a.jobs)?;
         return Ok(0);
     }
     let per = |what: &str| format!("{threads} {what}{}", if threads == 1 { "" } else { "s" });
@@ -251,15 +260,15 @@ pub fn run_cmd(a: RunArgs) -> anyhow::Result<i32> {
     let o = stage::run(&plan, &out, opts)?;
     warn(&o.events);
     let reused = o.events.iter().filter(|e| matches!(e, Event::Reused(_) | Event::Copied { .. })).count();
-    println!("(");
-    println!("    spec: {:?},", loaded.name);
-    println!("    scale: {scale:?},");
-    println!("    out: {:?},", out.display().to_string());
-    println!("    stages: {}, reused: {reused},", o.manifest.stages.len());
-    println!("    manifest_sha256: {:?},", agmr_repro::hash::sha256_bytes(o.manifest_text.as_bytes()));
-    println!("    results_sha256: {:?},", o.manifest.results_sha256);
-    println!("    wall_s: {:.2},", o.timings.total_s);
-    println!(")");
+    outln!("(");
+    outln!("    spec: {:?},", loaded.name);
+    outln!("    scale: {scale:?},");
+    outln!("    out: {:?},", out.display().to_string());
+    outln!("    stages: {}, reused: {reused},", o.manifest.stages.len());
+    outln!("    manifest_sha256: {:?},", agmr_repro::hash::sha256_bytes(o.manifest_text.as_bytes()));
+    outln!("    results_sha256: {:?},", o.manifest.results_sha256);
+    outln!("    wall_s: {:.2},", o.timings.total_s);
+    outln!(")");
     let golden = super::golden::Golden::new(&a.spec, &loaded.name, &scale);
     if a.bless {
         golden.bless(&o, &out)?;
@@ -291,7 +300,7 @@ pub fn diff_cmd(a: DiffArgs) -> anyhow::Result<i32> {
     }
     match verdict {
         Verdict::Identical => {
-            println!("identical");
+            outln!("identical");
             Ok(0)
         }
         Verdict::Differ(s) => {
@@ -325,13 +334,16 @@ pub fn audit_cmd(a: AuditArgs) -> anyhow::Result<i32> {
         (None, false) => Scope::Default,
     };
     let t0 = std::time::Instant::now();
-    let r = audit(&a.dir, &scope, super::threads(a.threads), &mut |l: &str| println!("{l}"))?;
+    let r = audit(&a.dir, &scope, super::threads(a.threads), &mut |l: &str| {
+        // A closed pipe shows at the next line printed below, which ends the command.
+        let _ = std::io::Write::write_fmt(&mut std::io::stdout().lock(), format_args!("{l}\n"));
+    })?;
     for p in &r.top {
-        println!("{p}");
+        outln!("{p}");
     }
-    println!("{:<40} {}", "results.ron", r.results);
+    outln!("{:<40} {}", "results.ron", r.results);
     let count = |f: &dyn Fn(&Verdict) -> bool| r.stages.iter().filter(|s| f(&s.verdict)).count();
-    println!(
+    outln!(
         "audit of {}: {} stages: {} verified, {} recomputed-identical, {} tampered, {} stale code version; {} other problem(s); {:.1} s",
         a.dir.display(),
         r.stages.len(),

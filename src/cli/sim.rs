@@ -135,7 +135,7 @@ pub fn sim(a: SimArgs) -> anyhow::Result<()> {
         min_base_height: hmin,
         max_base_height: hmax,
     };
-    println!("{}", ron::ser::to_string_pretty(&report, ron::ser::PrettyConfig::default())?);
+    outln!("{}", ron::ser::to_string_pretty(&report, ron::ser::PrettyConfig::default())?);
     Ok(())
 }
 
@@ -179,15 +179,15 @@ pub fn bench(a: BenchSimArgs) -> anyhow::Result<()> {
     let one = measure(&builder, 1, 1, a.steps, &root)?;
     let many_1t = measure(&builder, envs, 1, a.steps / 2, &root)?;
     let many = measure(&builder, envs, threads, a.steps / 2, &root)?;
-    println!("(");
-    println!("    terrain: \"{}\",", a.terrain);
-    println!("    control_steps_per_s: {one:.0},");
-    println!("    physics_steps_per_s: {:.0},", 4.0 * one);
-    println!("    envs: {envs},");
-    println!("    threads: {threads},");
-    println!("    control_steps_per_s_envs_1_thread: {many_1t:.0},");
-    println!("    control_steps_per_s_envs_threads: {many:.0},");
-    println!("    speedup: {:.2},", many / many_1t);
-    println!(")");
+    outln!("(");
+    outln!("    terrain: \"{}\",", a.terrain);
+    outln!("    control_steps_per_s: {one:.0},");
+    outln!("    physics_steps_per_s: {:.0},", 4.0 * one);
+    outln!("    envs: {envs},");
+    outln!("    threads: {threads},");
+    outln!("    control_steps_per_s_envs_1_thread: {many_1t:.0},");
+    outln!("    control_steps_per_s_envs_threads: {many:.0},");
+    outln!("    speedup: {:.2},", many / many_1t);
+    outln!(")");
     Ok(())
 }

@@ -39,7 +39,7 @@ pub fn train_cmd(a: TrainArgs) -> anyhow::Result<()> {
         None => None,
     };
     let s = train_from(&cfg, init.as_ref(), &r.out, r.resume, super::threads(r.threads), &r.opts()).context("training stage")?;
-    super::print_run_summary(s.iterations, s.resumed_from, &s.weights_hash, "policy", &s.policy_path, &s.policy_sha256);
+    super::print_run_summary(s.iterations, s.resumed_from, &s.weights_hash, "policy", &s.policy_path, &s.policy_sha256)?;
     Ok(())
 }
 
@@ -124,7 +124,7 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
         falls: s.falls,
         intervals: s.intervals,
     };
-    println!("{}", ron::ser::to_string_pretty(&out, ron::ser::PrettyConfig::default())?);
+    outln!("{}", ron::ser::to_string_pretty(&out, ron::ser::PrettyConfig::default())?);
     Ok(())
 }
 
@@ -181,7 +181,7 @@ pub fn export_cmd(a: ExportArgs) -> anyhow::Result<()> {
         std::fs::create_dir_all(dir)?;
     }
     let sha = agent.save(&a.out, &cfg)?;
-    println!("(policy: {:?}, sha256: \"{sha}\", weights_hash: \"{}\")", a.out.display().to_string(), agent.hash());
+    outln!("(policy: {:?}, sha256: \"{sha}\", weights_hash: \"{}\")", a.out.display().to_string(), agent.hash());
     Ok(())
 }
 
@@ -213,6 +213,6 @@ fn parse_log(s: &str) -> Result<(String, PathBuf), String> {
 pub fn curves_cmd(a: CurvesArgs) -> anyhow::Result<()> {
     let window = usize::try_from(a.window)?;
     agmr_repro::report::curves::draw(&a.logs, &a.columns, window, &a.out)?;
-    println!("(figure: {:?}, logs: {}, columns: {:?})", a.out.display().to_string(), a.logs.len(), a.columns);
+    outln!("(figure: {:?}, logs: {}, columns: {:?})", a.out.display().to_string(), a.logs.len(), a.columns);
     Ok(())
 }
