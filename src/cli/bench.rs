@@ -150,16 +150,27 @@ struct Phases {
     samples_per_s: f64,
 }
 
+/// The iterations measured under one physics setting.
+#[derive(Serialize)]
+struct Measured {
+    /// Each measured iteration, in order.
+    iterations: Vec<Phases>,
+    /// The per-phase medians over them.
+    median: Phases,
+}
+
 #[derive(Serialize)]
 struct Bench {
     terrain: TerrainKind,
     from: Option<String>,
     samples_per_iteration: usize,
     threads: usize,
-    /// Each measured iteration, in order.
-    iterations: Vec<Phases>,
-    /// The per-phase medians over them.
-    median: Phases,
+    /// rapier's defaults, the physics of every committed artifact.
+    v3: Measured,
+    /// The candidate solver setting (`EnvConfig::with_candidate_solver`).
+    candidate: Measured,
+    /// The median iteration's time under v3 over the candidate's.
+    versus_v3: f64,
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -207,8 +218,8 @@ fn measure<L: Send, R: Rollout + Send, B>(
     Ok(its)
 }
 
-/// Prints the RON of a benchmark's iterations and their medians.
-fn report(terrain: TerrainKind, from: Option<PathBuf>, samples: usize, threads: usize, its: Vec<Phases>) -> anyhow::Result<()> {
+/// The iterations and their per-phase medians.
+fn summarise(its: Vec<Phases>) -> Measured {
     let m = |f: fn(&Phases) -> f64| median(its.iter().map(f).collect());
     let median = Phases {
         envs_s: m(|p| p.envs_s),
@@ -217,10 +228,34 @@ fn report(terrain: TerrainKind, from: Option<PathBuf>, samples: usize, threads: 
         total_s: m(|p| p.total_s),
         samples_per_s: m(|p| p.samples_per_s),
     };
+    Measured { iterations: its, median }
+}
+
+/// Prints the RON of a benchmark's iterations under v3 and the candidate physics, and their ratio.
+fn report(
+    terrain: TerrainKind,
+    from: Option<PathBuf>,
+    samples: usize,
+    threads: usize,
+    (v3, candidate): (Vec<Phases>, Vec<Phases>),
+) -> anyhow::Result<()> {
+    let (v3, candidate) = (summarise(v3), summarise(candidate));
+    let versus_v3 = v3.median.total_s / candidate.median.total_s;
     let out =
-        Bench { terrain, from: from.map(|p| p.display().to_string()), samples_per_iteration: samples, threads, iterations: its, median };
+        Bench { terrain, from: from.map(|p| p.display().to_string()), samples_per_iteration: samples, threads, v3, candidate, versus_v3 };
     outln!("{}", ron::ser::to_string_pretty(&out, ron::ser::PrettyConfig::default())?);
     Ok(())
+}
+
+/// `f` under v3's env settings, then under the candidate solver setting's.
+fn both<T>(
+    env: &agmr_repro::env::EnvConfig,
+    mut f: impl FnMut(&agmr_repro::env::EnvConfig) -> anyhow::Result<T>,
+) -> anyhow::Result<(T, T)> {
+    eprintln!("v3 physics:");
+    let v3 = f(env)?;
+    eprintln!("candidate physics:");
+    Ok((v3, f(&env.with_candidate_solver())?))
 }
 
 /// `repro bench ppo`: where a victim PPO iteration's time goes.
@@ -228,24 +263,27 @@ pub fn ppo(args: BenchPpoArgs) -> anyhow::Result<()> {
     let (a, from) = (args.size, args.from);
     use agmr_repro::rl::{checkpoint, ppo::Plain, ppo::Ppo, train::learner_key, vecenv::TrainConfig};
     let threads = super::threads(a.threads);
-    let mut cfg = TrainConfig { terrain: a.terrain, ..TrainConfig::default() };
-    cfg.ppo.num_envs = a.envs;
-    cfg.ppo.steps = a.steps;
-    let mut env = cfg.build_env(threads)?;
-    let mut ppo = Ppo::new(&cfg.ppo, OBS_DIM, ACT_DIM, &learner_key(cfg.seed))?;
-    if let Some(p) = &from {
-        // The checkpoint's own PPO settings are checked: --envs and --steps must be its.
-        let (_, state) = checkpoint::load_into(p, &mut ppo)?;
-        env.restore_state(&state)?;
-    }
+    let mut base = TrainConfig { terrain: a.terrain, ..TrainConfig::default() };
+    base.ppo.num_envs = a.envs;
+    base.ppo.steps = a.steps;
     let samples = a.envs * a.steps;
-    let its = measure(
-        &mut ppo,
-        &mut env,
-        (a.iterations, samples, threads),
-        |p, e| p.rollout(e, &mut Plain, None).map(|(b, _)| b),
-        |p, b| p.learn(b).map(drop),
-    )?;
+    let its = both(&base.env, |physics| {
+        let cfg = TrainConfig { env: physics.clone(), ..base.clone() };
+        let mut env = cfg.build_env(threads)?;
+        let mut ppo = Ppo::new(&cfg.ppo, OBS_DIM, ACT_DIM, &learner_key(cfg.seed))?;
+        if let Some(p) = &from {
+            // The checkpoint's own PPO settings are checked: --envs and --steps must be its.
+            let (_, state) = checkpoint::load_into(p, &mut ppo)?;
+            env.restore_state(&state)?;
+        }
+        measure(
+            &mut ppo,
+            &mut env,
+            (a.iterations, samples, threads),
+            |p, e| p.rollout(e, &mut Plain, None).map(|(b, _)| b),
+            |p, b| p.learn(b).map(drop),
+        )
+    })?;
     report(a.terrain, from, samples, threads, its)
 }
 
@@ -266,17 +304,20 @@ pub fn adversary(args: BenchAdversaryArgs) -> anyhow::Result<()> {
     let (a, victim) = (args.size, args.victim);
     let threads = super::threads(a.threads);
     let train = agmr_repro::adversary::AdversaryTrain { num_envs: a.envs, steps: a.steps, ..Default::default() };
-    let cfg = AdversaryConfig { terrain: a.terrain, train, ..AdversaryConfig::default() };
+    let base = AdversaryConfig { terrain: a.terrain, train, ..AdversaryConfig::default() };
     let agent = agmr_repro::rl::ppo::Agent::load(&victim)?.0;
-    let mut env = cfg.build_env(threads)?;
-    let mut adv = Adversary::new(&cfg, agent, &adversary_key(cfg.seed))?;
     let samples = a.envs * a.steps;
-    let its = measure(
-        &mut adv,
-        &mut env,
-        (a.iterations, samples, threads),
-        |p, e| p.collect(e, &mut AdversaryStats::default(), None),
-        |p, b| p.update(b, &mut AdversaryStats::default()),
-    )?;
+    let its = both(&base.env, |physics| {
+        let cfg = AdversaryConfig { env: physics.clone(), ..base.clone() };
+        let mut env = cfg.build_env(threads)?;
+        let mut adv = Adversary::new(&cfg, agent.clone(), &adversary_key(cfg.seed))?;
+        measure(
+            &mut adv,
+            &mut env,
+            (a.iterations, samples, threads),
+            |p, e| p.collect(e, &mut AdversaryStats::default(), None),
+            |p, b| p.update(b, &mut AdversaryStats::default()),
+        )
+    })?;
     report(a.terrain, Some(victim), samples, threads, its)
 }

@@ -73,15 +73,15 @@ enum Cmd {
 
 #[derive(Subcommand)]
 enum BenchCmd {
-    /// Control steps per second of the simulator: one env on one thread, and E envs on T threads.
+    /// Control steps per second of the simulator under v3 and the candidate solver setting: one env on one thread, and E envs on T threads.
     Sim(sim::BenchSimArgs),
     /// GFLOP/s of our portable matmul vs dfdx's gemm path on the network's shapes (one thread).
     Nn(bench::BenchNnArgs),
     /// Perturbations per second of every attack against a 2x128 victim.
     Attacks(bench::BenchAttacksArgs),
-    /// Where a victim PPO iteration's time goes: envs (physics), policy, learner; medians of iterations.
+    /// Where a victim PPO iteration's time goes under v3 and the candidate physics: envs, policy, learner; medians of iterations.
     Ppo(bench::BenchPpoArgs),
-    /// Where an AGMR adversary iteration's time goes: envs (physics), victim and attack, learner.
+    /// Where an AGMR adversary iteration's time goes under v3 and the candidate physics: envs, victim and attack, learner.
     Adversary(bench::BenchAdversaryArgs),
     /// Candidate solver settings beside rapier's defaults: speed, joint drift, penetration, gait.
     Physics(physics::BenchPhysicsArgs),

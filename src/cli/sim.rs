@@ -171,23 +171,52 @@ pub fn measure(builder: &EnvBuilder, envs: usize, threads: usize, steps: usize, 
     Ok((envs * steps) as f64 / start.elapsed().as_secs_f64())
 }
 
+/// What `repro bench sim` measures of one physics setting.
+#[derive(Serialize)]
+struct SimRates {
+    /// One env on one thread.
+    control_steps_per_s: f64,
+    /// `envs` envs on one thread.
+    envs_1_thread: f64,
+    /// `envs` envs on `threads` threads.
+    envs_threads: f64,
+    /// `envs_threads / envs_1_thread`.
+    speedup: f64,
+}
+
+#[derive(Serialize)]
+struct SimBench {
+    terrain: String,
+    envs: usize,
+    threads: usize,
+    /// rapier's defaults, the physics of every committed artifact.
+    v3: SimRates,
+    /// The candidate solver setting (`EnvConfig::with_candidate_solver`).
+    candidate: SimRates,
+    /// One env on one thread, the candidate against v3.
+    versus_v3: f64,
+}
+
 pub fn bench(a: BenchSimArgs) -> anyhow::Result<()> {
     let threads = super::threads(a.threads);
     let envs = a.envs.unwrap_or(4 * threads);
     let root = SeedKey::root(a.seed);
-    let builder = env_builder(a.terrain, &root, None, None)?;
-    let one = measure(&builder, 1, 1, a.steps, &root)?;
-    let many_1t = measure(&builder, envs, 1, a.steps / 2, &root)?;
-    let many = measure(&builder, envs, threads, a.steps / 2, &root)?;
-    outln!("(");
-    outln!("    terrain: \"{}\",", a.terrain);
-    outln!("    control_steps_per_s: {one:.0},");
-    outln!("    physics_steps_per_s: {:.0},", 4.0 * one);
-    outln!("    envs: {envs},");
-    outln!("    threads: {threads},");
-    outln!("    control_steps_per_s_envs_1_thread: {many_1t:.0},");
-    outln!("    control_steps_per_s_envs_threads: {many:.0},");
-    outln!("    speedup: {:.2},", many / many_1t);
-    outln!(")");
+    let v3 = env_builder(a.terrain, &root, None, None)?;
+    let candidate = v3.clone().config(v3.config.with_candidate_solver());
+    let rates = |b: &EnvBuilder| -> anyhow::Result<SimRates> {
+        let one = measure(b, 1, 1, a.steps, &root)?;
+        let many_1t = measure(b, envs, 1, a.steps / 2, &root)?;
+        let many = measure(b, envs, threads, a.steps / 2, &root)?;
+        Ok(SimRates {
+            control_steps_per_s: one.round(),
+            envs_1_thread: many_1t.round(),
+            envs_threads: many.round(),
+            speedup: many / many_1t,
+        })
+    };
+    let (v3, candidate) = (rates(&v3)?, rates(&candidate)?);
+    let versus_v3 = candidate.control_steps_per_s / v3.control_steps_per_s;
+    let report = SimBench { terrain: a.terrain.to_string(), envs, threads, v3, candidate, versus_v3 };
+    outln!("{}", ron::ser::to_string_pretty(&report, ron::ser::PrettyConfig::default())?);
     Ok(())
 }
