@@ -1,10 +1,10 @@
 #!/usr/bin/env python3
-"""The bootstrap intervals of src/stats.rs, recomputed from their definition.
+"""The bootstrap intervals of src/eval/stats.rs, recomputed from their definition.
 
 Pure Python (hashlib for the seed tree, ChaCha8 written out below); numpy,
 when installed, only cross-checks the percentile rule.
 
-    python3 scripts/bootstrap.py                      # the values pinned by src/stats.rs's tests
+    python3 scripts/bootstrap.py                      # the values pinned by src/eval/stats.rs's tests
     python3 scripts/bootstrap.py SEED mean|sum X...   # the 95% interval of X's episodes, run seed SEED
 
 A run with master seed SEED bootstraps with the key root(SEED)/eval.
@@ -116,7 +116,7 @@ def interval(eval_key, xs, mean, resamples=RESAMPLES):
     return lo, hi
 
 
-# The fixed data of src/stats.rs's test `matches_the_independent_python_values`.
+# The fixed data of src/eval/stats.rs's test `matches_the_independent_python_values`.
 R = [0.31, 0.27, 0.35, 0.12, 0.44, 0.29, 0.38, 0.05, 0.41, 0.33]
 R2 = [0.22, 0.30, 0.18, 0.10, 0.35, 0.31, 0.20, 0.02, 0.30, 0.29]
 FELL = [0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0]

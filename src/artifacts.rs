@@ -4,11 +4,11 @@
 //! other's internals.
 
 use crate::attack::Method;
+use crate::eval::stats::ClaimVerdict;
 use crate::eval::{AttackDiagnostics, EpisodeResult, Intervals};
 use crate::nn::io::FileError;
 use crate::seed::SeedKey;
 use crate::spec::{StageKind, VictimKind};
-use crate::stats::Verdict;
 use crate::terrain::TerrainKind;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -129,7 +129,7 @@ pub(crate) struct Claim {
     pub(crate) claim: String,
     /// Decided from paired 95% intervals: True or False only when every
     /// comparison's interval lies on one side.
-    pub(crate) verdict: Verdict,
+    pub(crate) verdict: ClaimVerdict,
     /// Why, in numbers; names every comparison that was not True.
     pub(crate) detail: String,
 }

@@ -4,11 +4,8 @@
 //! networks and PPO -> attacks -> defence -> evaluation -> specs and reports.
 #![warn(missing_docs)]
 
-pub mod adversary;
 pub mod artifacts;
 pub mod attack;
-pub mod defense;
-pub mod diff;
 pub mod env;
 pub mod error;
 pub mod eval;
@@ -18,10 +15,8 @@ pub mod report;
 pub mod rl;
 pub mod robot;
 pub mod ronfile;
-pub mod sarl;
-pub mod sarsa;
 pub mod seed;
 pub mod spec;
 pub mod stage;
-pub mod stats;
 pub mod terrain;
+pub mod train;

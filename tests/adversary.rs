@@ -10,13 +10,8 @@ mod common;
 
 use common::toy::{FixedObs, PointMass};
 
-use agmr_repro::adversary::{bernoulli_log_prob_t, MaskAgent};
-use agmr_repro::adversary::{
-    load_agmr_policy, mlp_to_agmr_policy, run_adversary, train_adversary, Adversary, AdversaryConfig, AdversaryStats, AdversaryTrain,
-};
 use agmr_repro::attack::agmr::{self, bernoulli_log_prob, AgmrPolicy};
 use agmr_repro::attack::{self, AttackConfig};
-use agmr_repro::defense::{defend, run_defense, DefenseConfig, DefenseTrain};
 use agmr_repro::env::EnvConfig;
 use agmr_repro::nn::dev;
 use agmr_repro::nn::mlp::Mlp;
@@ -25,6 +20,11 @@ use agmr_repro::rl::head::Head;
 use agmr_repro::rl::ppo::{Agent, Hooks, Plain, Ppo, PpoConfig};
 use agmr_repro::rl::train::RunOpts;
 use agmr_repro::seed::SeedKey;
+use agmr_repro::train::adversary::{bernoulli_log_prob_t, MaskAgent};
+use agmr_repro::train::adversary::{
+    load_agmr_policy, mlp_to_agmr_policy, run_adversary, train_adversary, Adversary, AdversaryConfig, AdversaryStats, AdversaryTrain,
+};
+use agmr_repro::train::defense::{defend, run_defense, DefenseConfig, DefenseTrain};
 use dfdx::prelude::*;
 use rand::Rng;
 use std::path::{Path, PathBuf};
@@ -306,7 +306,7 @@ fn real_defense(
     threads: usize,
     resume: bool,
     opts: &RunOpts,
-) -> Result<agmr_repro::rl::train::LoopSummary<agmr_repro::defense::DefenseStats>, agmr_repro::rl::TrainError> {
+) -> Result<agmr_repro::rl::train::LoopSummary<agmr_repro::train::defense::DefenseStats>, agmr_repro::rl::TrainError> {
     let (v, vcfg) = victim(34, 12, 3);
     let pol = AgmrPolicy::init(34, &mut SeedKey::root(8).stream("mask"));
     let cfg = DefenseConfig {
@@ -490,6 +490,6 @@ fn training_refuses_a_reference_that_evaluation_would_take_otherwise() {
     let ok = AttackConfig { agmr_sample_action: true, ..attack.clone() };
     AdversaryConfig { attack: ok, ..AdversaryConfig::default() }.validate().unwrap();
     let pol = mlp_to_agmr_policy(&mask_mlp(4, 34)).unwrap();
-    let e = agmr_repro::defense::AgmrHook::new(pol, attack, SeedKey::root(1).stream("attack"), true).err().unwrap();
+    let e = agmr_repro::train::defense::AgmrHook::new(pol, attack, SeedKey::root(1).stream("attack"), true).err().unwrap();
     assert!(format!("{e:#}").contains("defense.attack.reference"), "{e:#}");
 }

@@ -86,3 +86,57 @@ fn the_scan_sees_a_cycle_when_there_is_one() {
     assert_eq!(cycle(&g, &mut vec!["report".into()], &mut BTreeSet::new()).unwrap(), ["report", "stage", "report"]);
     assert_eq!(named_modules("use crate::stage::exec; // not_crate::x"), BTreeSet::from(["stage".to_string()]));
 }
+
+/// The `.rs` files of a folder of `src/`, by stem.
+fn files(dir: &str) -> BTreeSet<String> {
+    let d = Path::new(env!("CARGO_MANIFEST_DIR")).join("src").join(dir);
+    std::fs::read_dir(d)
+        .unwrap()
+        .filter_map(|e| {
+            let p = e.unwrap().path();
+            (p.extension()? == "rs").then(|| p.file_stem().unwrap().to_string_lossy().into_owned())
+        })
+        .collect()
+}
+
+#[test]
+fn src_root_holds_only_the_leaves() {
+    // Trainers live in train/, the evaluation in eval/, run comparison beside
+    // the audit in stage/; the root keeps what every layer uses.
+    let want: BTreeSet<String> = ["artifacts", "error", "hash", "lib", "main", "ronfile", "seed"].map(String::from).into();
+    assert_eq!(files(""), want);
+    assert!(files("train").is_superset(&["adversary", "defense", "sarl", "sarsa"].map(String::from).into()));
+    assert!(files("eval").contains("stats") && files("stage").contains("diff"));
+}
+
+#[test]
+fn no_type_name_is_defined_twice() {
+    // A name that means two things (a learner and an attack, two verdicts)
+    // makes every `use` a question. Each attack's own `Params` is the one
+    // deliberate exception: it is always read as `fgsm::Params` and so on.
+    fn walk(dir: &Path, seen: &mut BTreeMap<String, Vec<String>>) {
+        for e in std::fs::read_dir(dir).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                walk(&p, seen);
+            } else if p.extension().is_some_and(|x| x == "rs") {
+                for line in std::fs::read_to_string(&p).unwrap().lines() {
+                    let words: Vec<&str> = line.split_whitespace().collect();
+                    let at = words.iter().position(|w| ["struct", "enum", "trait"].contains(w));
+                    let Some(name) = at.and_then(|i| words.get(i + 1)) else { continue };
+                    let name: String = name.chars().take_while(|c| c.is_ascii_alphanumeric() || *c == '_').collect();
+                    if name.starts_with(|c: char| c.is_ascii_uppercase()) && name != "Params" {
+                        seen.entry(name).or_default().push(p.display().to_string());
+                    }
+                }
+            }
+        }
+    }
+    let mut seen = BTreeMap::new();
+    walk(&Path::new(env!("CARGO_MANIFEST_DIR")).join("src"), &mut seen);
+    let twice: Vec<_> = seen.iter().filter(|(_, at)| at.len() > 1).collect();
+    assert!(twice.is_empty(), "defined more than once: {twice:?}");
+    for name in ["SarlLearner", "SarsaLearner", "ClaimVerdict", "DiffVerdict", "StageVerdict", "MaskedVictim"] {
+        assert!(seen.contains_key(name), "{name} is gone: update this test");
+    }
+}

@@ -590,8 +590,8 @@ fn committed_victims_were_trained_with_the_specs_settings() {
 /// trainings run with the CLI are those stages.
 #[test]
 fn the_cli_adversary_and_defence_are_the_paper_scales_stages() {
-    use agmr_repro::adversary::AdversaryConfig;
     use agmr_repro::terrain::TerrainKind;
+    use agmr_repro::train::adversary::AdversaryConfig;
     let mut checked_defence = false;
     for name in ["table2", "table2x", "fig5", "fig6"] {
         let plan = spec::load(&spec_path(name)).unwrap().resolve("paper").unwrap();
@@ -601,7 +601,7 @@ fn the_cli_adversary_and_defence_are_the_paper_scales_stages() {
             assert_eq!(stage, cli, "{name} {t:?}: the paper-scale adversary stage differs from `repro train-adversary`");
             if plan.has(spec::StageKind::Defend) {
                 let stage = plan.defense.config(plan.seed, t, &plan.victim.env, &plan.attack);
-                let cli = agmr_repro::defense::DefenseConfig { seed: 0, terrain: t, ..Default::default() };
+                let cli = agmr_repro::train::defense::DefenseConfig { seed: 0, terrain: t, ..Default::default() };
                 assert_eq!(stage, cli, "{name} {t:?}: the paper-scale defence stage differs from `repro defend`");
                 checked_defence = true;
             }
@@ -615,9 +615,9 @@ fn the_cli_adversary_and_defence_are_the_paper_scales_stages() {
 /// stages train (table2x), so a committed training of any is that stage's.
 #[test]
 fn the_cli_learned_attacks_are_the_paper_scales_stages() {
-    use agmr_repro::sarl::{Actor, SarlConfig};
-    use agmr_repro::sarsa::SarsaConfig;
     use agmr_repro::terrain::TerrainKind;
+    use agmr_repro::train::sarl::{Actor, SarlConfig};
+    use agmr_repro::train::sarsa::SarsaConfig;
     let plan = spec::load(&spec_path("table2x")).unwrap().resolve("paper").unwrap();
     for t in TerrainKind::ALL {
         let stage = plan.sarl.as_ref().unwrap().config(plan.seed, t, &plan.victim.env, &plan.attack, false);

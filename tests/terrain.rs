@@ -23,7 +23,8 @@ fn eval_records(victim: &str, kind: TerrainKind, episodes: usize, seed: u64) -> 
     let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
     let mut ctrl = Attacked::new(&agent, None, false);
     let mut rec = Vec::new();
-    let s = evaluate(&builder, episodes, agmr_repro::stats::RESAMPLES, &root.child("eval"), &pool, &mut ctrl, Some(&mut rec)).unwrap();
+    let s =
+        evaluate(&builder, episodes, agmr_repro::eval::stats::RESAMPLES, &root.child("eval"), &pool, &mut ctrl, Some(&mut rec)).unwrap();
     (s, rec)
 }
 

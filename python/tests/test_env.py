@@ -66,7 +66,7 @@ def test_rollout_hash_equals_repro_sim(repro, terrain):
 
 
 def evaluate(terrain: str, episodes: int, victim, attack=None):
-    """`repro eval`'s loop (src/eval.rs): all episodes side by side, the
+    """`repro eval`'s loop (src/eval/mod.rs): all episodes side by side, the
     running ones batched in episode order at every step."""
     envs = [AgmrEnv(terrain, seed=0) for _ in range(episodes)]
     obs = [e.reset(seed=eval_seed(0, k))[0] for k, e in enumerate(envs)]

@@ -963,7 +963,7 @@ pub fn normalise_rows_l1mean(g: &mut [f32], dim: usize) {
 
 /// One line of [`bench()`]'s result.
 #[derive(Clone, Debug, Serialize)]
-pub struct BenchRow {
+pub struct AttackRate {
     /// The attack's registry name.
     pub name: &'static str,
     /// Perturbed observations (rows) per second, wall clock.
@@ -988,7 +988,7 @@ pub fn bench(
     obs: &[f32],
     agmr: Option<AgmrPolicy>,
     min_secs: f64,
-) -> Result<Vec<BenchRow>, AttackError> {
+) -> Result<Vec<AttackRate>, AttackError> {
     use rand_chacha::rand_core::SeedableRng;
     let n = rows(victim, obs);
     let policy = match agmr {
@@ -1026,7 +1026,7 @@ pub fn bench(
             }
         }
         let secs = t0.elapsed().as_secs_f64().max(1e-12);
-        out.push(BenchRow { name: m.name(), per_sec: (calls * n) as f64 / secs, calls, rows: n });
+        out.push(AttackRate { name: m.name(), per_sec: (calls * n) as f64 / secs, calls, rows: n });
     }
     Ok(out)
 }

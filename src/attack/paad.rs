@@ -6,7 +6,7 @@
 //! its continuous-action form. Distance measure: L-inf.
 //!
 //! The director is a policy trained by PPO on the negated victim reward with
-//! the victim frozen (`src/sarl.rs` with a PA-AD actor, behind `repro
+//! the victim frozen (`src/train/sarl.rs` with a PA-AD actor, behind `repro
 //! train-paad` and the TrainPaad stage); its ACTION `d` is a direction in
 //! the victim's action space (12 values). The actor finds the state in the
 //! ball whose mean action moves the most along `d`:

@@ -6,7 +6,7 @@
 //!
 //! The adversary is a policy whose ACTION is the perturbation: a network
 //! `f` (observation -> one value per observation dimension) trained by PPO on
-//! the negated victim reward with the victim frozen (`src/sarl.rs`, behind
+//! the negated victim reward with the victim frozen (`src/train/sarl.rs`, behind
 //! `repro train-sarl` and the TrainSarl stage). At evaluation it is
 //! deterministic, as ATLA's evaluation is: `s' = s + eps * hardtanh(f(s))`,
 //! hardtanh(x) = clamp(x, -1, 1).

@@ -7,7 +7,7 @@
 //!
 //! Q(s, a) is the victim's return after action `a` at `s`, fitted by Sarsa
 //! TD on the frozen victim's own rollouts with a term that keeps it smooth
-//! in `a` (`src/sarsa.rs`, behind `repro train-sarsa` and the TrainSarsa
+//! in `a` (`src/train/sarsa.rs`, behind `repro train-sarsa` and the TrainSarsa
 //! stage). The attack looks for the state in the ball whose action is worth
 //! least at the TRUE state: `min_{s'} Q(s, mu(s'))`. Unlike the critic attack
 //! it rates the action the victim will take, not the perturbed state.

@@ -1,9 +1,9 @@
 //! `repro train-adversary`, `repro train-sarl`, `repro train-paad`, `repro train-sarsa` and `repro defend`.
 
-use agmr_repro::adversary::{train_adversary, AdversaryConfig};
-use agmr_repro::defense::{defend, DefenseConfig};
-use agmr_repro::sarl::{train_sarl, Actor, SarlConfig};
-use agmr_repro::sarsa::{train_sarsa, SarsaConfig};
+use agmr_repro::train::adversary::{train_adversary, AdversaryConfig};
+use agmr_repro::train::defense::{defend, DefenseConfig};
+use agmr_repro::train::sarl::{train_sarl, Actor, SarlConfig};
+use agmr_repro::train::sarsa::{train_sarsa, SarsaConfig};
 use anyhow::Context;
 use clap::Args;
 use std::path::PathBuf;
@@ -23,7 +23,7 @@ pub struct LearnedArgs {
     #[arg(long, default_value_t = 0.125, value_parser = super::bounds::budget)]
     eps: f32,
     #[command(flatten)]
-    run: super::RunArgs,
+    run: super::TrainingArgs,
 }
 
 #[derive(Args)]
@@ -86,7 +86,7 @@ pub struct TrainSarsaArgs {
     #[arg(long, default_value_t = 0.1, value_parser = super::bounds::non_negative)]
     reg_eps: f32,
     #[command(flatten)]
-    run: super::RunArgs,
+    run: super::TrainingArgs,
 }
 
 /// Robust Sarsa's Q of the victim of `a`.
@@ -118,7 +118,7 @@ pub struct TrainAdversaryArgs {
     #[arg(long, value_name = "G", value_parser = super::bounds::finite)]
     agmr_beta_gain: Option<f32>,
     #[command(flatten)]
-    run: super::RunArgs,
+    run: super::TrainingArgs,
 }
 
 pub fn train_adversary_cmd(a: TrainAdversaryArgs) -> anyhow::Result<()> {
@@ -151,7 +151,7 @@ pub struct DefendArgs {
     #[arg(long, value_parser = super::bounds::weights_file)]
     adversary: PathBuf,
     #[command(flatten)]
-    run: super::RunArgs,
+    run: super::TrainingArgs,
 }
 
 pub fn defend_cmd(a: DefendArgs) -> anyhow::Result<()> {

@@ -300,10 +300,10 @@ pub struct BenchAdversaryArgs {
 /// ("policy" is the victim's forward passes, the attack's gradients and the
 /// mask network during collection).
 pub fn adversary(args: BenchAdversaryArgs) -> anyhow::Result<()> {
-    use agmr_repro::adversary::{adversary_key, Adversary, AdversaryConfig, AdversaryStats};
+    use agmr_repro::train::adversary::{adversary_key, Adversary, AdversaryConfig, AdversaryStats};
     let (a, victim) = (args.size, args.victim);
     let threads = super::threads(a.threads);
-    let train = agmr_repro::adversary::AdversaryTrain { num_envs: a.envs, steps: a.steps, ..Default::default() };
+    let train = agmr_repro::train::adversary::AdversaryTrain { num_envs: a.envs, steps: a.steps, ..Default::default() };
     let base = AdversaryConfig { terrain: a.terrain, train, ..AdversaryConfig::default() };
     let agent = agmr_repro::rl::ppo::Agent::load(&victim)?.0;
     let samples = a.envs * a.steps;

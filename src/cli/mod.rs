@@ -93,7 +93,7 @@ pub fn threads(flag: Option<usize>) -> usize {
     flag.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).clamp(1, max)
 }
 
-impl RunArgs {
+impl TrainingArgs {
     /// The run options of a training command: progress on, `--snapshots`.
     fn opts(&self) -> agmr_repro::rl::train::RunOpts {
         agmr_repro::rl::train::RunOpts { progress: true, snapshots: self.snapshots.clone(), ..Default::default() }
@@ -125,7 +125,7 @@ impl RunArgs {
 /// default of `--out` differ per stage: each command sets them with
 /// `#[command(mut_arg(..))]`.
 #[derive(Args)]
-pub struct RunArgs {
+pub struct TrainingArgs {
     #[arg(long, value_enum)]
     terrain: TerrainKind,
     #[arg(long, value_parser = bounds::iterations())]

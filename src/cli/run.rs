@@ -1,7 +1,7 @@
 //! `repro run SPEC`, `repro diff DIR_A DIR_B` and `repro audit RUN_DIR`.
 
-use agmr_repro::diff::{diff_dirs_noting, Verdict};
 use agmr_repro::spec;
+use agmr_repro::stage::diff::{diff_dirs_noting, DiffVerdict};
 use agmr_repro::stage::{self, estimate, Event, Executor, RunOptions};
 use anyhow::bail;
 use clap::Args;
@@ -299,11 +299,11 @@ pub fn diff_cmd(a: DiffArgs) -> anyhow::Result<i32> {
         }
     }
     match verdict {
-        Verdict::Identical => {
+        DiffVerdict::Identical => {
             outln!("identical");
             Ok(0)
         }
-        Verdict::Differ(s) => {
+        DiffVerdict::Differ(s) => {
             print!("{s}");
             Ok(1)
         }
@@ -327,7 +327,7 @@ pub struct AuditArgs {
 
 /// Prints a verdict per stage; exit 0 when every one holds, 1 otherwise.
 pub fn audit_cmd(a: AuditArgs) -> anyhow::Result<i32> {
-    use agmr_repro::stage::audit::{audit, Scope, Verdict};
+    use agmr_repro::stage::audit::{audit, Scope, StageVerdict};
     let scope = match (&a.stage, a.all) {
         (Some(n), _) => Scope::Stage(n.clone()),
         (None, true) => Scope::All,
@@ -342,15 +342,15 @@ pub fn audit_cmd(a: AuditArgs) -> anyhow::Result<i32> {
         outln!("{p}");
     }
     outln!("{:<40} {}", "results.ron", r.results);
-    let count = |f: &dyn Fn(&Verdict) -> bool| r.stages.iter().filter(|s| f(&s.verdict)).count();
+    let count = |f: &dyn Fn(&StageVerdict) -> bool| r.stages.iter().filter(|s| f(&s.verdict)).count();
     outln!(
         "audit of {}: {} stages: {} verified, {} recomputed-identical, {} tampered, {} stale code version; {} other problem(s); {:.1} s",
         a.dir.display(),
         r.stages.len(),
-        count(&|v| *v == Verdict::Verified),
-        count(&|v| *v == Verdict::RecomputedIdentical),
-        count(&|v| matches!(v, Verdict::Tampered(_))),
-        count(&|v| matches!(v, Verdict::StaleCode(_))),
+        count(&|v| *v == StageVerdict::Verified),
+        count(&|v| *v == StageVerdict::RecomputedIdentical),
+        count(&|v| matches!(v, StageVerdict::Tampered(_))),
+        count(&|v| matches!(v, StageVerdict::StaleCode(_))),
         r.top.len() + usize::from(!r.results.ok()),
         t0.elapsed().as_secs_f64()
     );

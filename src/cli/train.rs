@@ -19,7 +19,7 @@ use std::path::PathBuf;
 )]
 pub struct TrainArgs {
     #[command(flatten)]
-    run: super::RunArgs,
+    run: super::TrainingArgs,
     /// Start from these weights and normaliser (policy file or checkpoint) instead of a fresh init.
     #[arg(long, value_parser = super::bounds::weights_file)]
     init: Option<PathBuf>,
@@ -53,7 +53,7 @@ pub struct EvalArgs {
     #[arg(long, default_value_t = 10, value_parser = super::bounds::episodes())]
     episodes: usize,
     /// Bootstrap resamples of the 95% intervals.
-    #[arg(long, default_value_t = agmr_repro::stats::RESAMPLES)]
+    #[arg(long, default_value_t = agmr_repro::eval::stats::RESAMPLES)]
     resamples: usize,
     #[arg(long, default_value_t = 0)]
     seed: u64,

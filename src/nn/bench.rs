@@ -10,7 +10,7 @@ use std::time::Instant;
 
 /// One measured product.
 #[derive(Clone, Debug)]
-pub(crate) struct BenchRow {
+pub(crate) struct MatmulRow {
     /// e.g. "fwd 4096x34x128" (m x k x n).
     pub(crate) case: String,
     /// Our fixed-order kernel's speed (GFLOP/s).
@@ -23,7 +23,7 @@ pub(crate) struct BenchRow {
 #[derive(Clone, Debug)]
 pub struct BenchReport {
     /// Three rows per layer shape of the victim: forward, dx and dW.
-    pub(crate) rows: Vec<BenchRow>,
+    pub(crate) rows: Vec<MatmulRow>,
     /// Total flops / total time, ours.
     pub(crate) ours_gflops: f64,
     /// Total flops / total time, dfdx gemm.
@@ -120,7 +120,7 @@ fn run(batch: usize, min_s: f64) -> BenchReport {
             fl += flops;
             t_ours += ours;
             t_gemm += gemm;
-            rows.push(BenchRow { case: name.clone(), ours_gflops: flops / ours / 1e9, gemm_gflops: flops / gemm / 1e9 });
+            rows.push(MatmulRow { case: name.clone(), ours_gflops: flops / ours / 1e9, gemm_gflops: flops / gemm / 1e9 });
         }
     }
     BenchReport { rows, ours_gflops: fl / t_ours / 1e9, gemm_gflops: fl / t_gemm / 1e9, isa: format!("{:?}", kernel::detected_isa()) }

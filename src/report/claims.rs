@@ -6,9 +6,9 @@
 use super::{bootstrap, ci, find, first_eps, paper};
 use crate::artifacts::{Claim, EvalOutput};
 use crate::attack::Method;
+use crate::eval::stats::{self, Bootstrap, ClaimVerdict, Interval, StatsError};
 use crate::eval::Measure;
 use crate::spec::{Plan, VictimKind};
-use crate::stats::{self, Bootstrap, Interval, StatsError, Verdict};
 use crate::terrain::TerrainKind;
 
 /// One comparison of a claim: the statement tested, the interval of its
@@ -17,7 +17,7 @@ struct Check {
     terrain: TerrainKind,
     what: String,
     diff: Interval,
-    verdict: Verdict,
+    verdict: ClaimVerdict,
 }
 
 /// The paired comparison of measure `m` of `a` against `b` (the same
@@ -26,7 +26,7 @@ struct Check {
 /// `lower`, else for "a at least b".
 fn compare(boot: &Bootstrap, m: Measure, a: &EvalOutput, b: &EvalOutput, lower: bool, what: String) -> Result<Check, StatsError> {
     let diff = m.interval(boot, &stats::differences(&m.column(&a.per_episode), &m.column(&b.per_episode))?)?;
-    let v = Verdict::negative(diff);
+    let v = ClaimVerdict::negative(diff);
     Ok(Check { terrain: a.row.terrain, what, diff, verdict: if lower { v } else { !v } })
 }
 
@@ -43,11 +43,11 @@ fn settle(claim: &str, checks: &[Check], all_true: &str) -> Option<Claim> {
         return None;
     }
     let missing: Vec<&str> = TerrainKind::ALL.iter().filter(|&&t| checks.iter().all(|c| c.terrain != t)).map(|t| t.name()).collect();
-    let mut verdict = Verdict::all(checks.iter().map(|c| c.verdict));
-    if !missing.is_empty() && verdict == Verdict::True {
-        verdict = Verdict::Inconclusive;
+    let mut verdict = ClaimVerdict::all(checks.iter().map(|c| c.verdict));
+    if !missing.is_empty() && verdict == ClaimVerdict::True {
+        verdict = ClaimVerdict::Inconclusive;
     }
-    let parts: Vec<String> = [Verdict::False, Verdict::Inconclusive]
+    let parts: Vec<String> = [ClaimVerdict::False, ClaimVerdict::Inconclusive]
         .into_iter()
         .filter_map(|v| {
             let these: Vec<String> = checks.iter().filter(|c| c.verdict == v).map(|c| format!("{} {}", c.what, ci(c.diff))).collect();
@@ -109,7 +109,7 @@ pub(crate) fn decide(plan: &Plan, evals: &[EvalOutput]) -> Result<Vec<Claim>, St
                 let drop = |base, e| stats::differences(&r(base), &r(e));
                 let diff = boot.mean(&stats::differences(&drop(bd, d)?, &drop(bo, o)?)?)?;
                 let what = format!("{}: {a} drop(defended) - drop(original)", t.name());
-                checks.push(Check { terrain: t, what, diff, verdict: Verdict::negative(diff) });
+                checks.push(Check { terrain: t, what, diff, verdict: ClaimVerdict::negative(diff) });
             }
         }
         out.extend(settle(&paper.claims[1], &checks, "defended drop smaller"));
@@ -158,7 +158,7 @@ mod tests {
     /// fall when `fell[k]`; its summary numbers are left at 0, since claims
     /// must not read them.
     fn eval(victim: VictimKind, attack: &str, eps: Option<f32>, r: &[f64], fell: &[bool]) -> EvalOutput {
-        let z = crate::stats::Interval { lo: 0.0, hi: 0.0 };
+        let z = crate::eval::stats::Interval { lo: 0.0, hi: 0.0 };
         EvalOutput {
             row: EvalRow {
                 terrain: TerrainKind::Flat,
@@ -226,15 +226,15 @@ mod tests {
     #[test]
     fn a_claim_is_true_false_or_inconclusive_by_its_paired_intervals() {
         let c = claim3(-0.1, 0.0);
-        assert_eq!(c.verdict, Verdict::True, "{c:?}");
+        assert_eq!(c.verdict, ClaimVerdict::True, "{c:?}");
         assert!(c.detail.contains("all 12 paired 95% intervals"), "{}", c.detail);
         let c = claim3(0.1, 0.0);
-        assert_eq!(c.verdict, Verdict::False, "{c:?}");
+        assert_eq!(c.verdict, ClaimVerdict::False, "{c:?}");
         assert!(c.detail.starts_with("false (12 of 12): flat eps 0.1: R(AGMR) - R(di2fgsm) [0.100, 0.100]"), "{}", c.detail);
         // AGMR's mean is lower (by 0.02), but its episodes scatter around
         // the others' by up to 0.2: the intervals contain 0.
         let c = claim3(-0.02, 1.0);
-        assert_eq!(c.verdict, Verdict::Inconclusive, "{c:?}");
+        assert_eq!(c.verdict, ClaimVerdict::Inconclusive, "{c:?}");
         assert!(c.detail.starts_with("inconclusive (12 of 12): flat eps 0.1: R(AGMR) - R(di2fgsm) [-"), "{}", c.detail);
         assert!(!c.detail.contains("false"), "{}", c.detail);
     }
@@ -259,7 +259,7 @@ mod tests {
         }
         let evals = everywhere(&mut p, &evals);
         let c = decide(&p, &evals).unwrap();
-        assert_eq!(c[0].verdict, Verdict::True, "{c:?}");
+        assert_eq!(c[0].verdict, ClaimVerdict::True, "{c:?}");
         assert!(c[0].detail.contains("all 81 paired 95% intervals"), "{}", c[0].detail);
         assert!(!c[0].detail.contains("mad") && !c[0].detail.contains("critic"), "{}", c[0].detail);
 
@@ -268,7 +268,7 @@ mod tests {
         // would still refute it (the next test).
         p.terrains = vec![TerrainKind::Flat];
         let c = decide(&p, &evals).unwrap();
-        assert_eq!(c[0].verdict, Verdict::Inconclusive, "{c:?}");
+        assert_eq!(c[0].verdict, ClaimVerdict::Inconclusive, "{c:?}");
         assert!(
             c[0].detail.ends_with("all 27 paired 95% intervals | untested: the run has no hill or obstacle terrain"),
             "{}",
@@ -295,7 +295,7 @@ mod tests {
             evals.push(eval(VictimKind::Original, a, Some(0.125), &r, &f));
         }
         let c = decide(&p, &evals).unwrap();
-        assert_eq!(c[0].verdict, Verdict::False, "{c:?}");
+        assert_eq!(c[0].verdict, ClaimVerdict::False, "{c:?}");
         // FGSM falls in 9 more episodes of 10: the difference's interval is negative.
         assert!(c[0].detail.starts_with("false (1 of 27): flat: F(AGMR) - F(fgsm) [-"), "{}", c[0].detail);
         assert!(!c[0].detail.contains(';') && !c[0].detail.contains("inconclusive"), "{}", c[0].detail);
@@ -314,11 +314,11 @@ mod tests {
             eval(VictimKind::Defended, "fgsm", Some(0.125), &shifted(-0.05, 0.1), &no),
         ];
         let c = decide(&p, &flat).unwrap();
-        assert_eq!(c[0].verdict, Verdict::Inconclusive, "flat alone: {c:?}");
+        assert_eq!(c[0].verdict, ClaimVerdict::Inconclusive, "flat alone: {c:?}");
         assert_eq!(c[0].detail, "defended drop smaller: all 1 paired 95% intervals | untested: the run has no hill or obstacle terrain");
         let evals = everywhere(&mut p, &flat);
         let c = decide(&p, &evals).unwrap();
-        assert_eq!(c[0].verdict, Verdict::True, "{c:?}");
+        assert_eq!(c[0].verdict, ClaimVerdict::True, "{c:?}");
         // Fewer episodes in one evaluation cannot be paired: an error, not a verdict.
         let mut short = evals.clone();
         short[3].per_episode.pop();

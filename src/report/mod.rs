@@ -9,11 +9,11 @@ pub(crate) mod figures;
 
 use crate::artifacts::{eval_key, eval_name, read_summary, Curve, EvalOutput, StageInput, CURVE};
 use crate::attack::{EpsUnits, Method};
+use crate::eval::stats::{Bootstrap, Interval, StatsError};
 use crate::eval::Measure;
 use crate::nn::io::FileError;
 use crate::spec::StageKind;
 use crate::spec::{Plan, RenderKind, VictimKind};
-use crate::stats::{Bootstrap, Interval, StatsError};
 use crate::terrain::TerrainKind;
 use figures::{Figure, Group, Panel, PanelKind, Series};
 use serde::Deserialize;

@@ -6,12 +6,12 @@
 //! `victim.env` and `attack`).
 
 use super::{Plan, Scale, Spec};
-use crate::adversary::AdversaryTrain;
-use crate::defense::DefenseTrain;
 use crate::ronfile::{DataError, Parsed};
-use crate::sarl::SarlTrain;
-use crate::sarsa::SarsaTrain;
 use crate::terrain::TerrainKind;
+use crate::train::adversary::AdversaryTrain;
+use crate::train::defense::DefenseTrain;
+use crate::train::sarl::SarlTrain;
+use crate::train::sarsa::SarsaTrain;
 
 pub(super) fn validate(s: &Spec, p: &Parsed<Spec>) -> Result<(), DataError> {
     let t = s.terrains.first().copied().unwrap_or(TerrainKind::Flat);

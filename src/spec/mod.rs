@@ -13,16 +13,16 @@
 //! is a set of overrides ([`Scale`]); a field it leaves out keeps the spec's
 //! value.
 
-use crate::adversary::AdversaryTrain;
 use crate::attack::{self, AttackConfig};
-use crate::defense::DefenseTrain;
 use crate::env::EnvConfig;
 use crate::rl::ppo::PpoConfig;
 use crate::rl::vecenv::TrainConfig;
 use crate::ronfile::{self, DataError, Parsed};
-use crate::sarl::SarlTrain;
-use crate::sarsa::SarsaTrain;
 use crate::terrain::TerrainKind;
+use crate::train::adversary::AdversaryTrain;
+use crate::train::defense::DefenseTrain;
+use crate::train::sarl::SarlTrain;
+use crate::train::sarsa::SarsaTrain;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;

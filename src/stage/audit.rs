@@ -26,7 +26,7 @@ use std::time::Instant;
 
 /// The verdict on one stage.
 #[derive(Clone, Debug, PartialEq, Eq)]
-pub enum Verdict {
+pub enum StageVerdict {
     /// Files, record and key check; not re-executed.
     Verified,
     /// Re-executed: every output identical, bit for bit.
@@ -37,20 +37,20 @@ pub enum Verdict {
     StaleCode(u32),
 }
 
-impl Verdict {
+impl StageVerdict {
     /// Whether the stage passed: verified or recomputed identical.
     pub fn ok(&self) -> bool {
-        matches!(self, Verdict::Verified | Verdict::RecomputedIdentical)
+        matches!(self, StageVerdict::Verified | StageVerdict::RecomputedIdentical)
     }
 }
 
-impl std::fmt::Display for Verdict {
+impl std::fmt::Display for StageVerdict {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            Verdict::Verified => write!(f, "verified"),
-            Verdict::RecomputedIdentical => write!(f, "recomputed-identical"),
-            Verdict::Tampered(why) => write!(f, "tampered: {why}"),
-            Verdict::StaleCode(v) => write!(f, "stale code version (keyed by code version {v}; this code is {CODE_VERSION})"),
+            StageVerdict::Verified => write!(f, "verified"),
+            StageVerdict::RecomputedIdentical => write!(f, "recomputed-identical"),
+            StageVerdict::Tampered(why) => write!(f, "tampered: {why}"),
+            StageVerdict::StaleCode(v) => write!(f, "stale code version (keyed by code version {v}; this code is {CODE_VERSION})"),
         }
     }
 }
@@ -73,7 +73,7 @@ pub struct StageAudit {
     /// Its kind.
     pub kind: StageKind,
     /// What the audit found.
-    pub verdict: Verdict,
+    pub verdict: StageVerdict,
     /// Wall-clock seconds its audit took (re-execution included).
     pub secs: f64,
 }
@@ -84,7 +84,7 @@ pub struct AuditReport {
     /// Problems outside the stages (plan, results, top-level copies).
     pub top: Vec<Problem>,
     /// `results.ron` derived again from the stage outputs.
-    pub results: Verdict,
+    pub results: StageVerdict,
     /// One audit per recorded stage, in graph order.
     pub stages: Vec<StageAudit>,
 }
@@ -133,11 +133,11 @@ pub fn audit(run: &Path, scope: &Scope, threads: usize, log: &mut dyn FnMut(&str
                 .map(|r| StageAudit {
                     name: r.name.clone(),
                     kind: r.kind,
-                    verdict: stage_problem(&r.name).map_or(Verdict::Verified, Verdict::Tampered),
+                    verdict: stage_problem(&r.name).map_or(StageVerdict::Verified, StageVerdict::Tampered),
                     secs: 0.0,
                 })
                 .collect();
-            return Ok(AuditReport { top, results: Verdict::Tampered("not derived again (no plan)".into()), stages });
+            return Ok(AuditReport { top, results: StageVerdict::Tampered("not derived again (no plan)".into()), stages });
         }
     };
     let defs = graph(&plan);
@@ -174,24 +174,24 @@ pub fn audit(run: &Path, scope: &Scope, threads: usize, log: &mut dyn FnMut(&str
             Scope::Stage(n) => *n == def.name,
         };
         let verdict = if let Some(why) = stage_problem(&def.name) {
-            Verdict::Tampered(why)
+            StageVerdict::Tampered(why)
         } else if rec.inputs != inputs {
-            Verdict::Tampered("its recorded inputs are not its inputs' outputs".into())
+            StageVerdict::Tampered("its recorded inputs are not its inputs' outputs".into())
         } else if rec.key != stage_key(def, &inputs) {
             match (0..CODE_VERSION).rev().find(|&v| stage_key_of_version(def, &inputs, v) == rec.key) {
-                Some(v) => Verdict::StaleCode(v),
-                None => Verdict::Tampered("its key is not the key of its config and inputs".into()),
+                Some(v) => StageVerdict::StaleCode(v),
+                None => StageVerdict::Tampered("its key is not the key of its config and inputs".into()),
             }
         } else if let Some((want, file)) = copied_import(def) {
             match rec.outputs.iter().find(|o| o.file == file) {
-                Some(o) if want.sha256 == o.sha256 => Verdict::Verified,
-                _ => Verdict::Tampered(format!("the imported {file} is not the committed file the plan names")),
+                Some(o) if want.sha256 == o.sha256 => StageVerdict::Verified,
+                _ => StageVerdict::Tampered(format!("the imported {file} is not the committed file the plan names")),
             }
         } else if def.kind == StageKind::ImportDefended {
             // Its committed checkpoint lives in the spec's project, not in the
             // run folder: its key (which holds the file's sha256) and its
             // record's sha256s are what the folder can show.
-            Verdict::Verified
+            StageVerdict::Verified
         } else if run_it {
             let failed: Vec<&str> = def
                 .inputs
@@ -205,13 +205,13 @@ pub fn audit(run: &Path, scope: &Scope, threads: usize, log: &mut dyn FnMut(&str
                 let _ = std::fs::remove_dir_all(&dir);
                 match got {
                     Ok(got) => compare(&got, &rec.outputs),
-                    Err(e) => Verdict::Tampered(format!("re-execution failed: {}", Chain(&e))),
+                    Err(e) => StageVerdict::Tampered(format!("re-execution failed: {}", Chain(&e))),
                 }
             } else {
-                Verdict::Tampered(format!("not re-executed: its input {} failed the audit", failed.join(", ")))
+                StageVerdict::Tampered(format!("not re-executed: its input {} failed the audit", failed.join(", ")))
             }
         } else {
-            Verdict::Verified
+            StageVerdict::Verified
         };
         log(&format!("{:<40} {verdict} ({:.2} s)", def.name, t0.elapsed().as_secs_f64()));
         stages.push(StageAudit { name: def.name.clone(), kind: def.kind, verdict, secs: t0.elapsed().as_secs_f64() });
@@ -221,12 +221,12 @@ pub fn audit(run: &Path, scope: &Scope, threads: usize, log: &mut dyn FnMut(&str
         Ok(r) => {
             let text = ron::ser::to_string_pretty(&r, ron::ser::PrettyConfig::default().struct_names(true))?;
             if sha256_bytes(text.as_bytes()) == manifest.results_sha256 {
-                Verdict::RecomputedIdentical
+                StageVerdict::RecomputedIdentical
             } else {
-                Verdict::Tampered("derived again from the stage outputs, it differs from the recorded one".into())
+                StageVerdict::Tampered("derived again from the stage outputs, it differs from the recorded one".into())
             }
         }
-        Err(e) => Verdict::Tampered(format!("cannot be derived again: {}", Chain(&e))),
+        Err(e) => StageVerdict::Tampered(format!("cannot be derived again: {}", Chain(&e))),
     };
     Ok(AuditReport { top, results, stages })
 }
@@ -238,7 +238,7 @@ pub fn audit(run: &Path, scope: &Scope, threads: usize, log: &mut dyn FnMut(&str
 fn copied_import(def: &super::StageDef) -> Option<(&crate::spec::CommittedFile, &'static str)> {
     match &def.config {
         crate::stage::StageConfig::ImportVictim { victim } => Some((victim, crate::artifacts::POLICY)),
-        crate::stage::StageConfig::ImportAdversary { file, .. } => Some((file, super::ext::ADVERSARY)),
+        crate::stage::StageConfig::ImportAdversary { file, .. } => Some((file, super::adversarial::ADVERSARY)),
         _ => None,
     }
 }
@@ -255,19 +255,24 @@ fn re_execute(def: &super::StageDef, run: &Path, threads: usize, dir: &Path) -> 
 }
 
 /// Re-executed outputs against the recorded ones.
-fn compare(got: &[OutputFile], want: &[OutputFile]) -> Verdict {
+fn compare(got: &[OutputFile], want: &[OutputFile]) -> StageVerdict {
     for w in want {
         match got.iter().find(|g| g.file == w.file) {
-            None => return Verdict::Tampered(format!("re-executed, it does not write {}", w.file)),
+            None => return StageVerdict::Tampered(format!("re-executed, it does not write {}", w.file)),
             Some(g) if g.sha256 != w.sha256 => {
-                return Verdict::Tampered(format!("re-executed, {} has sha256 {}, recorded {}", w.file, &g.sha256[..16], &w.sha256[..16]))
+                return StageVerdict::Tampered(format!(
+                    "re-executed, {} has sha256 {}, recorded {}",
+                    w.file,
+                    &g.sha256[..16],
+                    &w.sha256[..16]
+                ))
             }
             Some(_) => {}
         }
     }
     match got.iter().find(|g| !want.iter().any(|w| w.file == g.file)) {
-        Some(g) => Verdict::Tampered(format!("re-executed, it writes {}, which the record does not list", g.file)),
-        None => Verdict::RecomputedIdentical,
+        Some(g) => StageVerdict::Tampered(format!("re-executed, it writes {}, which the record does not list", g.file)),
+        None => StageVerdict::RecomputedIdentical,
     }
 }
 

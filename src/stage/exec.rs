@@ -45,12 +45,12 @@ impl Ctx<'_> {
 
 /// The trained network of the learned attack `method` from its training stage's folder.
 fn load_learned(method: attack::Method, dir: &Path) -> Result<attack::Learned> {
-    use crate::sarl::{load_perturbation, PAAD, SARL};
+    use crate::train::sarl::{load_perturbation, PAAD, SARL};
     Ok(match method {
-        attack::Method::Agmr => attack::Learned::Mask(super::ext::load_adversary(dir)?),
+        attack::Method::Agmr => attack::Learned::Mask(super::adversarial::load_adversary(dir)?),
         attack::Method::Sarl => attack::Learned::Perturbation(load_perturbation(&dir.join(SARL))?.0),
         attack::Method::Paad => attack::Learned::Director(load_perturbation(&dir.join(PAAD))?.0),
-        attack::Method::Sarsa => attack::Learned::Q(crate::sarsa::load_q(&dir.join(crate::sarsa::SARSA))?.0),
+        attack::Method::Sarsa => attack::Learned::Q(crate::train::sarsa::load_q(&dir.join(crate::train::sarsa::SARSA))?.0),
         m => return Err(StageError::NotLearned { attack: m }),
     })
 }
@@ -59,7 +59,7 @@ fn load_learned(method: attack::Method, dir: &Path) -> Result<attack::Learned> {
 pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
     match &def.config {
         StageConfig::TrainVictim { train } => {
-            crate::rl::vecenv::train(train, dir, ctx.resume, ctx.threads, &super::ext::opts(ctx))?;
+            crate::rl::vecenv::train(train, dir, ctx.resume, ctx.threads, &super::adversarial::opts(ctx))?;
             write_curve(dir)?;
             Ok(vec![POLICY.into(), CURVE.into()])
         }
@@ -70,7 +70,7 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
         StageConfig::ImportAdversary { file, seed, terrain, env, attack, adversary } => {
             let victim = ctx.input(def.victim()?).join(POLICY);
             super::import::adversary(file, &adversary.config(*seed, *terrain, env, attack), &victim, ctx.base, dir)?;
-            Ok(vec![super::ext::ADVERSARY.into()])
+            Ok(vec![super::adversarial::ADVERSARY.into()])
         }
         StageConfig::ImportDefended { file, seed, terrain, victim, attack, defense } => {
             let victim_path = ctx.input(def.victim()?).join(POLICY);
@@ -80,28 +80,28 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
         }
         StageConfig::TrainAdversary { seed, terrain, env, attack, adversary } => {
             let victim = ctx.input(def.victim()?).join(POLICY);
-            let files = super::ext::train_adversary(*seed, *terrain, env, attack, adversary, &victim, dir, ctx)?;
+            let files = super::adversarial::train_adversary(*seed, *terrain, env, attack, adversary, &victim, dir, ctx)?;
             write_curve(dir)?;
             Ok(files.into_iter().chain([CURVE.to_string()]).collect())
         }
         StageConfig::TrainSarl { sarl: cfg } | StageConfig::TrainPaad { paad: cfg } => {
             let victim = ctx.input(def.victim()?).join(POLICY);
             let agent = Agent::load(&victim).map_err(TrainError::loading("victim", &victim))?.0;
-            crate::sarl::train_sarl(cfg, agent, dir, ctx.resume, ctx.threads, &super::ext::opts(ctx))?;
+            crate::train::sarl::train_sarl(cfg, agent, dir, ctx.resume, ctx.threads, &super::adversarial::opts(ctx))?;
             write_curve(dir)?;
             Ok(vec![cfg.result_file().into(), CURVE.into()])
         }
         StageConfig::TrainSarsa { sarsa } => {
             let victim = ctx.input(def.victim()?).join(POLICY);
             let agent = Agent::load(&victim).map_err(TrainError::loading("victim", &victim))?.0;
-            crate::sarsa::train_sarsa(sarsa, agent, dir, ctx.resume, ctx.threads, &super::ext::opts(ctx))?;
+            crate::train::sarsa::train_sarsa(sarsa, agent, dir, ctx.resume, ctx.threads, &super::adversarial::opts(ctx))?;
             write_curve(dir)?;
-            Ok(vec![crate::sarsa::SARSA.into(), CURVE.into()])
+            Ok(vec![crate::train::sarsa::SARSA.into(), CURVE.into()])
         }
         StageConfig::Defend { seed, terrain, victim, attack, defense } => {
             let victim_path = ctx.input(def.victim()?).join(POLICY);
             let adversary_dir = ctx.input(def.attacker()?);
-            super::ext::defend(*seed, *terrain, victim, attack, defense, &victim_path, &adversary_dir, dir, ctx)?;
+            super::adversarial::defend(*seed, *terrain, victim, attack, defense, &victim_path, &adversary_dir, dir, ctx)?;
             write_curve(dir)?;
             Ok(vec![POLICY.into(), CURVE.into()])
         }

@@ -9,14 +9,14 @@
 //! settings the stage it replaces would train with, so an import is that
 //! stage's result or an error, never a file trained otherwise.
 
-use super::ext::ADVERSARY;
+use super::adversarial::ADVERSARY;
 use super::{Result, StageError};
-use crate::adversary::AdversaryConfig;
 use crate::artifacts::POLICY;
-use crate::defense::DefenseConfig;
 use crate::rl::ppo::Agent;
 use crate::rl::TrainError;
 use crate::spec::CommittedFile;
+use crate::train::adversary::AdversaryConfig;
+use crate::train::defense::DefenseConfig;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 
@@ -64,13 +64,13 @@ pub(crate) fn adversary(f: &CommittedFile, want: &AdversaryConfig, victim: &Path
     let field = "adversary_files";
     let (src, bytes) = read(f, field, "adversary", base)?;
     let not_a = |e: TrainError| StageError::ImportNotA { field, what: "an AGMR adversary", file: src.clone(), source: Box::new(e) };
-    let meta = crate::adversary::read_meta(&src, &bytes).map_err(not_a)?;
+    let meta = crate::train::adversary::read_meta(&src, &bytes).map_err(not_a)?;
     let victim_hash = Agent::load(victim).map_err(TrainError::loading("victim", victim))?.0.hash();
     same_input(field, &src, "victim", &meta.victim_hash, &victim_hash)?;
     same_settings(field, &src, "TrainAdversary", &meta.config, want)?;
     let dst = dir.join(ADVERSARY);
     crate::nn::io::save_bytes(&dst, &bytes)?;
-    crate::adversary::load_agmr_policy(&dst).map_err(not_a)?;
+    crate::train::adversary::load_agmr_policy(&dst).map_err(not_a)?;
     Ok(())
 }
 
@@ -91,12 +91,12 @@ pub(crate) fn defended(
     let field = "defended_files";
     let (src, bytes) = read(f, field, "defence", base)?;
     let not_a = |e: TrainError| StageError::ImportNotA { field, what: "a defence checkpoint", file: src.clone(), source: Box::new(e) };
-    let (iteration, run, agent, ppo) = crate::defense::read_checkpoint(&src, &bytes).map_err(not_a)?;
+    let (iteration, run, agent, ppo) = crate::train::defense::read_checkpoint(&src, &bytes).map_err(not_a)?;
     let victim_hash = Agent::load(victim).map_err(TrainError::loading("victim", victim))?.0.hash();
     same_input(field, &src, "victim", &run.victim_hash, &victim_hash)?;
     let adversary = adversary_dir.join(ADVERSARY);
-    let mask = crate::adversary::load_agmr_policy(&adversary).map_err(TrainError::loading("adversary", &adversary))?;
-    same_input(field, &src, "adversary", &run.adversary_hash, &crate::defense::policy_hash(&mask))?;
+    let mask = crate::train::adversary::load_agmr_policy(&adversary).map_err(TrainError::loading("adversary", &adversary))?;
+    same_input(field, &src, "adversary", &run.adversary_hash, &crate::train::defense::policy_hash(&mask))?;
     same_settings(field, &src, "Defend", &run.config, want)?;
     if iteration != want.train.iterations {
         return Err(StageError::ImportUnfinished { field, file: src, iteration, iterations: want.train.iterations });

@@ -33,12 +33,13 @@
 //! rerun has the same key (the rerun, holding the lock, adopts the dead
 //! run's temporary folder).
 
+pub(crate) mod adversarial;
 pub mod audit;
 pub(crate) mod cache;
 pub mod clean;
+pub mod diff;
 pub mod estimate;
 pub mod exec;
-pub(crate) mod ext;
 pub(crate) mod import;
 pub mod lock;
 pub(crate) mod plan;
@@ -52,13 +53,13 @@ pub use cache::{stage_dir, standing, write, Standing};
 pub use plan::{graph, learned_stage, stage_key, stage_key_of_version, CODE_VERSION};
 
 use crate::attack::Method;
+use crate::eval::stats::StatsError;
 use crate::eval::EvalError;
 use crate::hash::sha256_bytes;
 use crate::nn::io::FileError;
 use crate::report::ReportError;
 use crate::rl::TrainError;
 use crate::spec::{Plan, RenderKind, StageKind, VictimKind};
-use crate::stats::StatsError;
 use cache::{adopt_leftovers, copy_from, lookup};
 use clean::CleanError;
 use lock::LockError;
@@ -409,7 +410,7 @@ pub enum StageConfig {
         /// The attack's settings (the spec's `attack`).
         attack: crate::attack::AttackConfig,
         /// The adversary's training (the plan's `adversary`).
-        adversary: crate::adversary::AdversaryTrain,
+        adversary: crate::train::adversary::AdversaryTrain,
     },
     /// A committed AGMR adversary, copied in after its sha256, its victim
     /// and its settings (those TrainAdversary would train with) are checked.
@@ -425,22 +426,22 @@ pub enum StageConfig {
         /// The attack's settings (the spec's `attack`).
         attack: crate::attack::AttackConfig,
         /// The adversary's training (the plan's `adversary`).
-        adversary: crate::adversary::AdversaryTrain,
+        adversary: crate::train::adversary::AdversaryTrain,
     },
     /// SA-RL adversary training against the victim on one terrain.
     TrainSarl {
         /// The whole training config.
-        sarl: crate::sarl::SarlConfig,
+        sarl: crate::train::sarl::SarlConfig,
     },
     /// PA-AD's director: the same trainer with an actor.
     TrainPaad {
         /// The whole training config (with its actor).
-        paad: crate::sarl::SarlConfig,
+        paad: crate::train::sarl::SarlConfig,
     },
     /// Robust Sarsa's Q function of the victim.
     TrainSarsa {
         /// The whole training config.
-        sarsa: crate::sarsa::SarsaConfig,
+        sarsa: crate::train::sarsa::SarsaConfig,
     },
     /// Adversarial fine-tuning of the victim under AGMR on one terrain.
     Defend {
@@ -453,7 +454,7 @@ pub enum StageConfig {
         /// The AGMR attack's settings (the spec's `attack`).
         attack: crate::attack::AttackConfig,
         /// The defence (the plan's `defense`).
-        defense: crate::defense::DefenseTrain,
+        defense: crate::train::defense::DefenseTrain,
     },
     /// A committed defence (the final checkpoint of the fine-tuning): its
     /// sha256, victim, adversary and settings (those Defend would run with)
@@ -470,7 +471,7 @@ pub enum StageConfig {
         /// The AGMR attack's settings (the spec's `attack`).
         attack: crate::attack::AttackConfig,
         /// The defence (the plan's `defense`).
-        defense: crate::defense::DefenseTrain,
+        defense: crate::train::defense::DefenseTrain,
     },
     /// One evaluation: a victim under one attack at one budget.
     Evaluate {

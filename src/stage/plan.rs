@@ -41,7 +41,7 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
     }
     for &terrain in plan.terrains.iter().filter(|_| plan.has(StageKind::TrainSarsa)) {
         let Some(train) = &plan.sarsa else { continue };
-        let sarsa = crate::sarsa::SarsaConfig { seed: plan.seed, terrain, env: plan.victim.env.clone(), train: train.clone() };
+        let sarsa = crate::train::sarsa::SarsaConfig { seed: plan.seed, terrain, env: plan.victim.env.clone(), train: train.clone() };
         out.push(StageDef {
             name: learned_stage(Method::Sarsa, terrain),
             kind: StageKind::TrainSarsa,

@@ -24,7 +24,7 @@ use std::path::Path;
 
 /// The verdict of a comparison.
 #[derive(Clone, Debug, PartialEq)]
-pub enum Verdict {
+pub enum DiffVerdict {
     /// Every stage's outputs are the same on both sides.
     Identical,
     /// A readable account of the first divergence.
@@ -47,7 +47,7 @@ pub(crate) fn first_line_difference(a: &str, b: &str) -> Option<(usize, String, 
 
 /// Compares two run folders, telling `note` of what does not make the runs differ:
 /// stage folders a manifest does not list (left by runs of other plans).
-pub fn diff_dirs_noting(a: &Path, b: &Path, note: &mut dyn FnMut(&str)) -> Result<Verdict, StoreError> {
+pub fn diff_dirs_noting(a: &Path, b: &Path, note: &mut dyn FnMut(&str)) -> Result<DiffVerdict, StoreError> {
     let (ca, cb) = (check_run(a)?, check_run(b)?);
     for (side, c) in [("A", &ca), ("B", &cb)] {
         if !c.unlisted_stages.is_empty() {
@@ -80,7 +80,7 @@ pub fn diff_dirs_noting(a: &Path, b: &Path, note: &mut dyn FnMut(&str)) -> Resul
     for ra in &ma.stages {
         let Some(rb) = mb.stages.iter().find(|r| r.name == ra.name) else {
             let _ = writeln!(s, "first divergence: stage {} is in A only", ra.name);
-            return Ok(Verdict::Differ(s));
+            return Ok(DiffVerdict::Differ(s));
         };
         if ra.outputs == rb.outputs {
             continue;
@@ -109,11 +109,11 @@ pub fn diff_dirs_noting(a: &Path, b: &Path, note: &mut dyn FnMut(&str)) -> Resul
             let names: Vec<&str> = later.iter().map(|(x, _)| x.name.as_str()).collect();
             let _ = writeln!(s, "{} later stage(s) differ as well: {}", names.len(), names.join(", "));
         }
-        return Ok(Verdict::Differ(s));
+        return Ok(DiffVerdict::Differ(s));
     }
     if let Some(rb) = mb.stages.iter().find(|r| !ma.stages.iter().any(|x| x.name == r.name)) {
         let _ = writeln!(s, "first divergence: stage {} is in B only", rb.name);
-        return Ok(Verdict::Differ(s));
+        return Ok(DiffVerdict::Differ(s));
     }
     if ma.results_sha256 != mb.results_sha256 {
         let ta = std::fs::read_to_string(a.join("results.ron")).unwrap_or_default();
@@ -122,16 +122,16 @@ pub fn diff_dirs_noting(a: &Path, b: &Path, note: &mut dyn FnMut(&str)) -> Resul
         if let Some((n, x, y)) = first_line_difference(&ta, &tb) {
             let _ = writeln!(s, "  line {n}:\n  A: {}\n  B: {}", x.trim(), y.trim());
         }
-        return Ok(Verdict::Differ(s));
+        return Ok(DiffVerdict::Differ(s));
     }
     if damaged {
-        return Ok(Verdict::Differ(s));
+        return Ok(DiffVerdict::Differ(s));
     }
     if !s.is_empty() {
         let _ = writeln!(s, "yet every stage output is identical");
-        return Ok(Verdict::Differ(s));
+        return Ok(DiffVerdict::Differ(s));
     }
-    Ok(Verdict::Identical)
+    Ok(DiffVerdict::Identical)
 }
 
 /// [`explain`], or why the files cannot be compared (one side damaged).

@@ -238,8 +238,8 @@ pub struct SarsaStats {
 }
 
 /// The robust Sarsa learner: Q, its optimiser and streams, and the frozen victim.
-pub(crate) struct Sarsa {
-    /// The run's settings (validated by [`Sarsa::new`]).
+pub(crate) struct SarsaLearner {
+    /// The run's settings (validated by [`SarsaLearner::new`]).
     pub(crate) cfg: SarsaConfig,
     /// The Q network being fitted: victim-normalised observation and action in, one value out.
     pub(crate) q: Mlp,
@@ -289,14 +289,14 @@ pub(crate) struct SarsaCheckpoint {
 
 const FORMAT: u32 = 1;
 
-impl Sarsa {
+impl SarsaLearner {
     /// A fresh Q for `victim` (frozen, its normaliser included).
     pub(crate) fn new(cfg: &SarsaConfig, victim: Agent) -> Result<Self, TrainError> {
         cfg.train.validate()?;
         let key = learner_key(cfg.seed);
         let q = q_net(&cfg.train, victim.obs_dim(), victim.act_dim(), &mut key.stream("init"));
         let sizes: Vec<usize> = q.params().iter().map(|p| p.len()).collect();
-        Ok(Sarsa {
+        Ok(SarsaLearner {
             cfg: cfg.clone(),
             adam: Adam::new(&sizes, cfg.train.lr),
             q,
@@ -436,7 +436,7 @@ impl Sarsa {
     }
 }
 
-impl Learner for Sarsa {
+impl Learner for SarsaLearner {
     type Stats = SarsaStats;
     fn log_columns(&self) -> &'static str {
         "victim_reward_per_step,vx,falls,td_loss,reg_loss,q_mean"
@@ -542,7 +542,7 @@ pub fn run_sarsa<R: Rollout>(
     resume: bool,
     opts: &RunOpts,
 ) -> Result<LoopSummary<SarsaStats>, TrainError> {
-    let mut s = Sarsa::new(cfg, victim)?;
+    let mut s = SarsaLearner::new(cfg, victim)?;
     run_loop(&mut s, env, cfg.train.iterations, cfg.train.checkpoint_every, out, SARSA, resume, opts)
 }
 

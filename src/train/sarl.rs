@@ -40,7 +40,6 @@
 //! `root(s)/env`, learner `root(s)/sarl` (PA-AD: `root(s)/paad`) with streams
 //! `init` (actor, then critic), `action`, `shuffle` and `victim`.
 
-use crate::adversary::VictimAction;
 use crate::attack::{paad, sarl::apply, AttackConfig};
 use crate::env::EnvError;
 use crate::env::{EnvConfig, VecEnv};
@@ -54,6 +53,7 @@ use crate::rl::TrainError;
 use crate::rl::{Rollout, Transition};
 use crate::seed::SeedKey;
 use crate::terrain::TerrainKind;
+use crate::train::adversary::VictimAction;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -85,7 +85,7 @@ impl Default for SarlTrain {
             iterations: 2000,
             checkpoint_every: 10,
             victim_action: VictimAction::Mean,
-            ppo: crate::adversary::AdversaryTrain::default().ppo(),
+            ppo: crate::train::adversary::AdversaryTrain::default().ppo(),
         }
     }
 }
@@ -273,8 +273,8 @@ pub struct SarlStats {
 }
 
 /// The SA-RL learner: the adversary's PPO and the frozen victim.
-pub(crate) struct Sarl {
-    /// The run's settings (validated by [`Sarl::new`]).
+pub(crate) struct SarlLearner {
+    /// The run's settings (validated by [`SarlLearner::new`]).
     pub(crate) cfg: SarlConfig,
     /// The adversary's PPO learner: actor (perturbation or director), std, critic, with the victim's normaliser.
     pub(crate) ppo: Ppo,
@@ -298,7 +298,7 @@ pub(crate) struct SarlMeta {
     pub(crate) victim_rng: Option<RngState>,
 }
 
-impl Sarl {
+impl SarlLearner {
     /// A fresh adversary against `victim` (frozen), with the victim's normaliser.
     pub(crate) fn new(cfg: &SarlConfig, victim: Agent) -> Result<Self, TrainError> {
         cfg.validate()?;
@@ -307,7 +307,7 @@ impl Sarl {
         let out = if cfg.actor.is_some() { victim.act_dim() } else { d };
         let mut ppo = Ppo::new(&cfg.train.ppo, d, out, &key)?;
         ppo.agent.norm = victim.norm.clone();
-        Ok(Sarl { cfg: cfg.clone(), ppo, victim_hash: victim.hash(), victim, victim_rng: key.stream("victim") })
+        Ok(SarlLearner { cfg: cfg.clone(), ppo, victim_hash: victim.hash(), victim, victim_rng: key.stream("victim") })
     }
 
     fn meta(&self, with_rng: bool) -> SarlMeta {
@@ -329,7 +329,7 @@ impl Sarl {
     }
 }
 
-impl Learner for Sarl {
+impl Learner for SarlLearner {
     type Stats = SarlStats;
     fn log_columns(&self) -> &'static str {
         "victim_reward_per_step,vx,falls,episode_len,kl,lr,std,value_loss,surrogate_loss,adv_reward_per_step,eta_abs,saturated"
@@ -443,7 +443,7 @@ pub fn run_sarl<R: Rollout>(
     resume: bool,
     opts: &RunOpts,
 ) -> Result<LoopSummary<SarlStats>, TrainError> {
-    let mut s = Sarl::new(cfg, victim)?;
+    let mut s = SarlLearner::new(cfg, victim)?;
     run_loop(&mut s, env, cfg.train.iterations, cfg.train.checkpoint_every, out, cfg.result_file(), resume, opts)
 }
 

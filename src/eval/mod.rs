@@ -4,14 +4,16 @@
 //! step (the -10 fall penalty of training is not included), V = mean forward
 //! velocity; over episodes: mean and population std (numpy's default), and
 //! F = the number of episodes that ended in a fall; each with its 95%
-//! bootstrap interval over episodes ([`crate::stats`]).
+//! bootstrap interval over episodes ([`crate::eval::stats`]).
+
+pub mod stats;
 
 use crate::attack::{AttackError, Learned, Method};
 use crate::env::{Env, EnvBuilder, EnvError, FallCause, ACT_DIM, OBS_DIM};
+use crate::eval::stats::{Bootstrap, Interval, StatsError};
 use crate::nn::io::FileError;
 use crate::rl::TrainError;
 use crate::seed::SeedKey;
-use crate::stats::{Bootstrap, Interval, StatsError};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
@@ -421,7 +423,7 @@ pub fn cli_attack(
     let mut cfg = crate::attack::AttackConfig { eps, ..Default::default() };
     let learned = match (adversary, method) {
         (Some(p), Method::Agmr) => {
-            let (policy, trained) = crate::adversary::load_agmr_policy_config(p).map_err(TrainError::loading("adversary", p))?;
+            let (policy, trained) = crate::train::adversary::load_agmr_policy_config(p).map_err(TrainError::loading("adversary", p))?;
             if let Some(t) = trained {
                 cfg = crate::attack::AttackConfig { eps, ..t.attack };
             }
@@ -429,14 +431,14 @@ pub fn cli_attack(
         }
         (Some(p), Method::Sarl | Method::Paad) => {
             let (net, trained) =
-                crate::sarl::load_perturbation(p).map_err(TrainError::loading(format!("{} adversary", method.label()), p))?;
+                crate::train::sarl::load_perturbation(p).map_err(TrainError::loading(format!("{} adversary", method.label()), p))?;
             if trained.method() != method {
                 return Err(EvalError::OtherNetwork { path: p.to_path_buf(), found: trained.method(), attack: method });
             }
             Some(if method == Method::Sarl { Learned::Perturbation(net) } else { Learned::Director(net) })
         }
         (Some(p), Method::Sarsa) => {
-            let (q, _) = crate::sarsa::load_q(p).map_err(TrainError::loading("robust Sarsa Q", p))?;
+            let (q, _) = crate::train::sarsa::load_q(p).map_err(TrainError::loading("robust Sarsa Q", p))?;
             Some(Learned::Q(q))
         }
         (None, Method::Agmr | Method::Sarl | Method::Paad | Method::Sarsa) => return Err(EvalError::NoAdversary { attack: method }),

@@ -203,7 +203,7 @@ pub(crate) fn percentile(sorted: &[f64], num: usize, den: usize) -> f64 {
 /// interval lies where the statement holds, `False` when it lies entirely
 /// where it fails, `Inconclusive` when it straddles the boundary.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub(crate) enum Verdict {
+pub(crate) enum ClaimVerdict {
     /// The whole interval lies where the statement holds.
     True,
     /// The whole interval lies where the statement fails.
@@ -212,47 +212,47 @@ pub(crate) enum Verdict {
     Inconclusive,
 }
 
-impl Verdict {
+impl ClaimVerdict {
     /// "x < 0" from the interval of x (e.g. a paired difference "A lower
     /// than B"): True when hi < 0, False when lo >= 0.
-    pub(crate) fn negative(x: Interval) -> Verdict {
+    pub(crate) fn negative(x: Interval) -> ClaimVerdict {
         if x.hi < 0.0 {
-            Verdict::True
+            ClaimVerdict::True
         } else if x.lo >= 0.0 {
-            Verdict::False
+            ClaimVerdict::False
         } else {
-            Verdict::Inconclusive
+            ClaimVerdict::Inconclusive
         }
     }
 
     /// All statements together: False if one is False, else Inconclusive if
     /// one is, else True (True for none).
-    pub(crate) fn all(vs: impl IntoIterator<Item = Verdict>) -> Verdict {
-        vs.into_iter().fold(Verdict::True, |acc, v| match (acc, v) {
-            (Verdict::False, _) | (_, Verdict::False) => Verdict::False,
-            (Verdict::Inconclusive, _) | (_, Verdict::Inconclusive) => Verdict::Inconclusive,
-            _ => Verdict::True,
+    pub(crate) fn all(vs: impl IntoIterator<Item = ClaimVerdict>) -> ClaimVerdict {
+        vs.into_iter().fold(ClaimVerdict::True, |acc, v| match (acc, v) {
+            (ClaimVerdict::False, _) | (_, ClaimVerdict::False) => ClaimVerdict::False,
+            (ClaimVerdict::Inconclusive, _) | (_, ClaimVerdict::Inconclusive) => ClaimVerdict::Inconclusive,
+            _ => ClaimVerdict::True,
         })
     }
 
     /// Lower-case name, as in reports: "true", "false" or "inconclusive".
     pub(crate) fn name(self) -> &'static str {
         match self {
-            Verdict::True => "true",
-            Verdict::False => "false",
-            Verdict::Inconclusive => "inconclusive",
+            ClaimVerdict::True => "true",
+            ClaimVerdict::False => "false",
+            ClaimVerdict::Inconclusive => "inconclusive",
         }
     }
 }
 
 /// The negated statement ("x >= 0" from "x < 0").
-impl std::ops::Not for Verdict {
-    type Output = Verdict;
-    fn not(self) -> Verdict {
+impl std::ops::Not for ClaimVerdict {
+    type Output = ClaimVerdict;
+    fn not(self) -> ClaimVerdict {
         match self {
-            Verdict::True => Verdict::False,
-            Verdict::False => Verdict::True,
-            Verdict::Inconclusive => Verdict::Inconclusive,
+            ClaimVerdict::True => ClaimVerdict::False,
+            ClaimVerdict::False => ClaimVerdict::True,
+            ClaimVerdict::Inconclusive => ClaimVerdict::Inconclusive,
         }
     }
 }
@@ -380,15 +380,15 @@ mod tests {
 
     #[test]
     fn verdicts_follow_the_interval() {
-        use Verdict::*;
+        use ClaimVerdict::*;
         let i = |lo, hi| Interval { lo, hi };
-        assert_eq!(Verdict::negative(i(-0.3, -0.1)), True);
-        assert_eq!(Verdict::negative(i(0.1, 0.3)), False);
-        assert_eq!(Verdict::negative(i(0.0, 0.0)), False);
-        assert_eq!(Verdict::negative(i(-0.1, 0.2)), Inconclusive);
-        assert_eq!(!Verdict::negative(i(0.0, 2.0)), True);
-        assert_eq!(Verdict::all([True, Inconclusive, True]), Inconclusive);
-        assert_eq!(Verdict::all([Inconclusive, False]), False);
-        assert_eq!(Verdict::all([True, True]), True);
+        assert_eq!(ClaimVerdict::negative(i(-0.3, -0.1)), True);
+        assert_eq!(ClaimVerdict::negative(i(0.1, 0.3)), False);
+        assert_eq!(ClaimVerdict::negative(i(0.0, 0.0)), False);
+        assert_eq!(ClaimVerdict::negative(i(-0.1, 0.2)), Inconclusive);
+        assert_eq!(!ClaimVerdict::negative(i(0.0, 2.0)), True);
+        assert_eq!(ClaimVerdict::all([True, Inconclusive, True]), Inconclusive);
+        assert_eq!(ClaimVerdict::all([Inconclusive, False]), False);
+        assert_eq!(ClaimVerdict::all([True, True]), True);
     }
 }

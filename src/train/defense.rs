@@ -33,7 +33,6 @@
 
 #![allow(clippy::needless_range_loop)] // index loops show the fixed order
 
-use crate::adversary::load_agmr_policy;
 use crate::attack::agmr::{self, AgmrPolicy};
 use crate::attack::{AttackConfig, Reference};
 use crate::env::EnvError;
@@ -46,6 +45,7 @@ use crate::rl::Rollout;
 use crate::rl::TrainError;
 use crate::seed::SeedKey;
 use crate::terrain::TerrainKind;
+use crate::train::adversary::load_agmr_policy;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::path::Path;

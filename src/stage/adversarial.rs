@@ -2,15 +2,15 @@
 //! defence (`defense`).
 
 use super::exec::Ctx;
-use crate::adversary::AdversaryTrain;
 use crate::attack::{AgmrPolicy, AttackConfig};
-use crate::defense::DefenseTrain;
 use crate::env::EnvConfig;
 use crate::rl::ppo::Agent;
 use crate::rl::train::RunOpts;
 use crate::rl::TrainError;
 use crate::spec::VictimSpec;
 use crate::terrain::TerrainKind;
+use crate::train::adversary::AdversaryTrain;
+use crate::train::defense::DefenseTrain;
 use std::path::Path;
 
 /// The file a TrainAdversary stage leaves the trained adversary in.
@@ -36,7 +36,7 @@ pub(crate) fn train_adversary(
 ) -> Result<Vec<String>, TrainError> {
     let agent = Agent::load(victim).map_err(TrainError::loading("victim", victim))?.0;
     let cfg = adversary.config(seed, terrain, env, attack);
-    crate::adversary::train_adversary(&cfg, agent, dir, ctx.resume, ctx.threads, &opts(ctx))?;
+    crate::train::adversary::train_adversary(&cfg, agent, dir, ctx.resume, ctx.threads, &opts(ctx))?;
     Ok(vec![ADVERSARY.into()])
 }
 
@@ -54,11 +54,11 @@ pub(crate) fn defend(
     ctx: &Ctx,
 ) -> Result<(), TrainError> {
     let cfg = defense.config(seed, terrain, &victim.env, attack);
-    crate::defense::defend(&cfg, victim_path, &adversary_dir.join(ADVERSARY), dir, ctx.resume, ctx.threads, &opts(ctx))?;
+    crate::train::defense::defend(&cfg, victim_path, &adversary_dir.join(ADVERSARY), dir, ctx.resume, ctx.threads, &opts(ctx))?;
     Ok(())
 }
 
 /// The trained mask network of a TrainAdversary stage folder.
 pub(crate) fn load_adversary(dir: &Path) -> Result<AgmrPolicy, TrainError> {
-    crate::adversary::load_agmr_policy(&dir.join(ADVERSARY))
+    crate::train::adversary::load_agmr_policy(&dir.join(ADVERSARY))
 }

@@ -466,7 +466,7 @@ impl Adversary {
 
     /// Collects one attacked rollout; `env` is reset first.
     pub fn collect<R: Rollout>(&mut self, env: &mut R, stats: &mut AdversaryStats, stop_at: Option<usize>) -> Result<Buffer, TrainError> {
-        let mut hooks = Attacked::new(&self.victim, &self.cfg, &mut self.victim_rng);
+        let mut hooks = MaskedVictim::new(&self.victim, &self.cfg, &mut self.victim_rng);
         let (b, r) = self.ppo.rollout(env, &mut hooks, stop_at)?;
         let rows = (self.cfg.train.num_envs * self.cfg.train.steps) as f64;
         let d = self.victim.obs_dim() as f64;
@@ -520,7 +520,7 @@ impl Adversary {
 /// The adversary's world in PPO's rollout: the mask becomes the AGMR
 /// perturbation and the frozen victim's action on it; the adversary's reward
 /// is the victim's loss. Also sums the attack's statistics.
-struct Attacked<'a> {
+struct MaskedVictim<'a> {
     victim: &'a Agent,
     cfg: &'a AdversaryConfig,
     /// AGMR's settings, from `cfg.attack`.
@@ -534,15 +534,15 @@ struct Attacked<'a> {
     p_sum: Vec<f64>,
 }
 
-impl<'a> Attacked<'a> {
+impl<'a> MaskedVictim<'a> {
     fn new(victim: &'a Agent, cfg: &'a AdversaryConfig, victim_rng: &'a mut ChaCha8Rng) -> Self {
         let p_sum = vec![0.0; victim.obs_dim()];
         let agmr = agmr::Params::of(&cfg.attack);
-        Attacked { victim, cfg, agmr, victim_rng, adv_sum: 0.0, beta_sum: 0.0, mask_sum: 0.0, eta_sum: 0.0, ent_sum: 0.0, p_sum }
+        MaskedVictim { victim, cfg, agmr, victim_rng, adv_sum: 0.0, beta_sum: 0.0, mask_sum: 0.0, eta_sum: 0.0, ent_sum: 0.0, p_sum }
     }
 }
 
-impl Hooks<MaskAgent> for Attacked<'_> {
+impl Hooks<MaskAgent> for MaskedVictim<'_> {
     /// 1. The adversary sees the victim-normalised observation; the victim's statistics are frozen.
     fn update_normaliser(&self) -> bool {
         false
