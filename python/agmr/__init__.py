@@ -13,3 +13,15 @@ __all__ = [
     "linear", "load_adversary", "load_tensors", "load_victim", "project", "read_records",
     "ron", "sign", "sign_step",
 ]
+
+# `agmr/Anymal-v0` for gymnasium.make. The entry point is a string, so
+# neither agmr.anymal nor the compiled module is imported before a make; the
+# numpy-only parts need neither gymnasium nor agmr_env.
+try:
+    import gymnasium as _gym
+except ImportError:
+    pass
+else:
+    if "agmr/Anymal-v0" not in _gym.registry:
+        _gym.register(id="agmr/Anymal-v0", entry_point="agmr.anymal:AnymalEnv")
+    del _gym
