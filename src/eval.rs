@@ -87,6 +87,11 @@ pub enum EvalError {
     /// Attack diagnostics were asked for, but the method builds no attack.
     #[error("diagnostics of no attack")]
     NoAttack,
+    /// A [`Controller`] of another crate failed with its own error (the
+    /// Python module's, whose attack is a Python callable): boxed so that
+    /// it comes back out of [`run_episodes`] as it went in.
+    #[error(transparent)]
+    Controller(Box<dyn std::error::Error + Send + Sync>),
 }
 
 /// The network [`EvalError::NoAdversary`] asks for.

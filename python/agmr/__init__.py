@@ -14,6 +14,19 @@ __all__ = [
     "ron", "sign", "sign_step",
 ]
 
+# Not in __all__: a star import must not need the compiled module.
+_EVALUATION = ("Evaluation", "PerturbationError", "evaluate")
+
+
+def __getattr__(name):
+    # agmr.evaluate needs the compiled module agmr_env: imported on first
+    # use, so that the numpy-only parts load without it.
+    if name in _EVALUATION:
+        from . import evaluation
+        return getattr(evaluation, name)
+    raise AttributeError(f"module 'agmr' has no attribute {name!r}")
+
+
 # `agmr/Anymal-v0` for gymnasium.make. The entry point is a string, so
 # neither agmr.anymal nor the compiled module is imported before a make; the
 # numpy-only parts need neither gymnasium nor agmr_env.

@@ -3,14 +3,24 @@
 //! Python rollout has the bits of `repro sim` and `repro eval`. The
 //! Gymnasium-style wrapper is python/agmr/env.py; values cross as lists of
 //! floats (an f32 widened to a Python float and narrowed back is exact).
+//! `evaluate` runs `repro eval`'s protocol with a Python attack
+//! (python/agmr/evaluation.py).
 
-use agmr_repro::env::{EnvBuilder, ACT_DIM, OBS_DIM};
+use agmr_repro::env::{EnvBuilder, EnvConfig, ACT_DIM, OBS_DIM, OBS_NAMES};
+use agmr_repro::eval::{Controller, EvalError};
 use agmr_repro::rl::ppo::Agent;
 use agmr_repro::seed::SeedKey;
 use agmr_repro::terrain::TerrainKind;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use std::path::PathBuf;
+
+pyo3::create_exception!(
+    agmr_env,
+    PerturbationError,
+    PyValueError,
+    "A Python attack's perturbation that the evaluation protocol refuses: outside the eps-ball, not finite, or of the wrong size."
+);
 
 /// A library error as a Python ValueError, with its whole chain of causes.
 fn value_error(e: impl Into<anyhow::Error>) -> PyErr {
@@ -111,11 +121,143 @@ impl Attack {
     }
 }
 
+/// Why [`Callback`] stopped an evaluation.
+#[derive(Debug, thiserror::Error)]
+enum Refused {
+    /// The callable raised: its exception goes back to Python as it is.
+    #[error(transparent)]
+    Python(PyErr),
+    /// It returned the wrong number of values.
+    #[error("step {step}: the attack returned {got} values for {rows} observations of {OBS_DIM}")]
+    Length {
+        /// Control step of every running episode (they step together).
+        step: u32,
+        /// Values returned.
+        got: usize,
+        /// Observations given.
+        rows: usize,
+    },
+    /// A value outside the eps-ball around the true state, or not finite.
+    #[error(
+        "episode {episode}, step {step}: the attack moved {name} from {clean} to {adv} (by {delta}), outside the eps-ball of radius {eps}"
+    )]
+    OutsideBall {
+        /// The episode of the row (0-based).
+        episode: usize,
+        /// Its control step (from 1).
+        step: u32,
+        /// The observation dimension.
+        name: &'static str,
+        /// The true (normalised) value.
+        clean: f32,
+        /// The attack's value.
+        adv: f32,
+        /// `adv - clean` in f32 (NaN or infinite when `adv` is not finite).
+        delta: f32,
+        /// The budget.
+        eps: f32,
+    },
+}
+
+/// The victim acting on what a Python callable makes of its normalised
+/// observations, as `repro eval`'s `Attacked` acts on a Rust attack's:
+/// normalise, perturb the whole batch, check every value against the
+/// eps-ball exactly as `Attack::perturb_checked` does, act with the mean.
+struct Callback<'a, 'py> {
+    victim: &'a Agent,
+    /// `perturb(obs, step) -> list`, None for the clean victim.
+    perturb: Option<Bound<'py, PyAny>>,
+    eps: f32,
+    /// Control steps so far: every running episode is at the same step.
+    step: u32,
+    /// The largest |adv - s| applied (`repro eval`'s `max_abs_perturbation`).
+    max_abs: f32,
+}
+
+impl Controller for Callback<'_, '_> {
+    fn act(&mut self, obs: &[f32], active: &[usize]) -> Result<Vec<f32>, EvalError> {
+        self.step += 1;
+        let clean = self.victim.norm.normalise(obs);
+        let n = active.len();
+        let Some(f) = &self.perturb else {
+            return Ok(self.victim.policy.mean.infer(&clean, n));
+        };
+        let refuse = |r: Refused| EvalError::Controller(Box::new(r));
+        let adv: Vec<f32> = f.call1((clean.clone(), self.step)).and_then(|r| r.extract()).map_err(|e| refuse(Refused::Python(e)))?;
+        if adv.len() != clean.len() {
+            return Err(refuse(Refused::Length { step: self.step, got: adv.len(), rows: n }));
+        }
+        for (i, (&a, &s)) in adv.iter().zip(&clean).enumerate() {
+            let delta = a - s;
+            // A NaN delta fails this test too.
+            if delta.is_nan() || delta.abs() > self.eps {
+                let (episode, name) = (active[i / OBS_DIM], OBS_NAMES[i % OBS_DIM]);
+                return Err(refuse(Refused::OutsideBall { episode, step: self.step, name, clean: s, adv: a, delta, eps: self.eps }));
+            }
+            self.max_abs = self.max_abs.max(delta.abs());
+        }
+        Ok(self.victim.policy.mean.infer(&adv, n))
+    }
+}
+
+/// `repro eval --victim VICTIM --terrain TERRAIN --episodes EPISODES --seed
+/// SEED --resamples RESAMPLES` with the attack `perturb(obs, step)`, a
+/// Python callable given the normalised observations of the running
+/// episodes (rows * 34, in episode order) at control step `step` and
+/// returning what the victim sees (None: the clean victim). Returns the
+/// summary and `max_abs_perturbation` as JSON.
+#[pyfunction]
+#[pyo3(signature = (victim, perturb, terrain, episodes, seed, eps, resamples, threads = None))]
+#[allow(clippy::too_many_arguments)]
+fn evaluate(
+    victim: PathBuf,
+    perturb: Option<Bound<'_, PyAny>>,
+    terrain: &str,
+    episodes: usize,
+    seed: u64,
+    eps: f32,
+    resamples: usize,
+    threads: Option<usize>,
+) -> PyResult<String> {
+    let kind: TerrainKind = terrain.parse().map_err(|e: String| PyValueError::new_err(e))?;
+    if perturb.is_some() && !(eps.is_finite() && eps > 0.0) {
+        return Err(PyValueError::new_err(format!("eps must be finite and > 0, got {eps}")));
+    }
+    let agent = Agent::load(&victim).map_err(value_error)?.0;
+    let (d, a) = (agent.norm.mean.len(), agent.policy.mean.output_dim());
+    if (d, a) != (OBS_DIM, ACT_DIM) {
+        return Err(PyValueError::new_err(format!(
+            "{}: the victim takes {d} observations and gives {a} actions; the env has {OBS_DIM} and {ACT_DIM}",
+            victim.display()
+        )));
+    }
+    // As `repro eval --threads`: the results do not depend on it.
+    let max = agmr_repro::spec::limits::MAX_THREADS;
+    let threads = threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).clamp(1, max);
+    let mut cb = Callback { victim: &agent, perturb, eps, step: 0, max_abs: 0.0 };
+    // `repro eval`'s environment: the default settings, every spec's.
+    let env = EnvConfig::default();
+    let s = agmr_repro::eval::run_episodes(seed, kind, &env, episodes, resamples, threads, &mut cb, None).map_err(|e| match e {
+        EvalError::Controller(b) => match b.downcast::<Refused>().map(|r| *r) {
+            Ok(Refused::Python(e)) => e,
+            Ok(r) => PerturbationError::new_err(r.to_string()),
+            Err(b) => PyValueError::new_err(b.to_string()),
+        },
+        e => value_error(e),
+    })?;
+    // f32 -> f64 is exact, so the JSON number is the f32's value.
+    let out = serde_json::json!({ "summary": s, "max_abs_perturbation": f64::from(cb.max_abs) });
+    Ok(out.to_string())
+}
+
 #[pymodule]
 fn agmr_env(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Env>()?;
     m.add_class::<Attack>()?;
     m.add_function(wrap_pyfunction!(obs_names, m)?)?;
     m.add_function(wrap_pyfunction!(derive_seed, m)?)?;
+    m.add_function(wrap_pyfunction!(evaluate, m)?)?;
+    m.add("PerturbationError", m.py().get_type::<PerturbationError>())?;
+    m.add("RESAMPLES", agmr_repro::stats::RESAMPLES)?;
     Ok(())
 }

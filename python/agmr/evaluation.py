@@ -1,0 +1,107 @@
+"""``agmr.evaluate``: your attack, a Python callable, under the evaluation
+protocol of ``repro eval`` (src/eval.rs ``run_episodes``), run by the Rust
+code itself through the compiled module ``agmr_env``.
+
+The protocol: ``episodes`` episodes side by side, episode k reset from
+``agmr.env.eval_seed(seed, k)`` (its robot perturbation and, on hill and
+obstacle, its terrain instance); at every control step the running
+episodes' observations, normalised by the victim and in episode order, go
+to the attack as one batch; the victim acts with its deterministic mean on
+what the attack returns; an episode ends on a fall (no penalty counted) or
+at 400 steps. R is the mean reward per step and V the mean forward velocity
+of an episode; their means and population stds over episodes, F the number
+of falls, and the 95% bootstrap intervals of the three are ``repro eval``'s.
+
+Every value the attack returns is checked, in float32, against the
+L-inf ball of radius ``eps`` around the true normalised state (as the Rust
+attacks' ``perturb_checked``): ``adv - s`` must lie in ``[-eps, eps]``
+exactly (:func:`agmr.project` puts a value there), or the evaluation stops
+with a :class:`PerturbationError` naming the episode, the step and the
+observation dimension.
+"""
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .env import _native
+from .nn import load_victim
+
+__all__ = ["Evaluation", "PerturbationError", "evaluate"]
+
+F32 = np.float32
+PerturbationError = _native.PerturbationError
+RESAMPLES = _native.RESAMPLES
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """One evaluation, with the fields of a row of ``results.ron``
+    (``EvalRow``): ``r`` and ``v`` are (mean, std) over episodes, ``f`` the
+    falls, ``ci`` the 95% intervals ``{"r": (lo, hi), "v": .., "f": ..}``;
+    ``eps`` and ``max_abs_perturbation`` are float32 values (None and 0 for
+    the clean victim). ``per_episode``: each episode's ``steps``, ``fell``,
+    ``fall`` (its cause, or None), ``reward_per_step`` and ``mean_vx``."""
+
+    terrain: str
+    attack: str
+    eps: object
+    r: tuple
+    v: tuple
+    f: int
+    ci: dict
+    episodes: int
+    max_abs_perturbation: float
+    seed: int
+    victim_sha256: str
+    per_episode: tuple
+
+    def row(self) -> str:
+        """One line as Table 2 reads: R and V as mean ± std, F of the episodes."""
+        eps = "-" if self.eps is None else f"{self.eps:g}"
+        return (f"{self.terrain:<8} {self.attack:<10} eps {eps:<6} R {self.r[0]:.3f} ± {self.r[1]:.3f}  "
+                f"V {self.v[0]:.3f} ± {self.v[1]:.3f}  F {self.f}/{self.episodes}")
+
+
+def evaluate(victim, attack=None, *, terrain: str, episodes: int = 50, seed: int = 0, eps: float = 0.125,
+             resamples: int = RESAMPLES, threads=None, name=None) -> Evaluation:
+    """The victim file ``victim`` on ``terrain`` under ``attack``, a callable
+    ``attack(obs, victim, rng) -> obs_adv``: ``obs`` the float32 [n, 34]
+    normalised observations of the running episodes, ``victim`` the
+    :class:`agmr.Victim` of the file, ``rng`` a ``numpy.random.Generator``
+    seeded from ``seed`` (the same draws every run); it returns [n, 34]
+    values, taken as float32 (what the victim sees). ``attack=None``
+    evaluates the clean victim (``repro eval --attack none``). ``eps`` is the
+    budget in normalised units; ``threads`` (default: every core) does not
+    change the results; ``name`` names the attack in the record (default:
+    the callable's ``__name__``)."""
+    if not isinstance(victim, (str, os.PathLike)):
+        raise TypeError(f"victim must be the path of a victim file, not {type(victim).__name__}")
+    path = Path(victim)
+    v = load_victim(path)
+    rng = np.random.default_rng(_native.derive_seed(seed, ["attack"], "python"))
+    perturb = None
+    if attack is not None:
+        if not callable(attack):
+            raise TypeError(f"attack must be a callable (obs, victim, rng) -> obs_adv, not {type(attack).__name__}")
+
+        def perturb(obs, step):
+            z = np.array(obs, dtype=F32).reshape(-1, v.actor.input_dim)
+            adv = np.asarray(attack(z.copy(), v, rng), dtype=F32)
+            if adv.shape != z.shape:
+                raise PerturbationError(f"step {step}: the attack returned shape {adv.shape} for observations of shape {z.shape}")
+            return adv.ravel().tolist()
+
+    out = json.loads(_native.evaluate(str(path), perturb, terrain, episodes, seed, float(F32(eps)), resamples, threads))
+    s = out["summary"]
+    if name is None:
+        name = "none" if attack is None else getattr(attack, "__name__", type(attack).__name__)
+    ci = {k: tuple(s["intervals"][k]) for k in ("r", "v", "f")}
+    return Evaluation(
+        terrain=terrain, attack=name, eps=None if attack is None else float(F32(eps)),
+        r=(s["reward_mean"], s["reward_std"]), v=(s["velocity_mean"], s["velocity_std"]), f=s["falls"], ci=ci,
+        episodes=s["episodes"], max_abs_perturbation=out["max_abs_perturbation"], seed=seed, victim_sha256=v.sha256,
+        per_episode=tuple(s["per_episode"]))
