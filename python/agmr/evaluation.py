@@ -62,7 +62,7 @@ class Evaluation:
     def row(self) -> str:
         """One line as Table 2 reads: R and V as mean ± std, F of the episodes."""
         eps = "-" if self.eps is None else f"{self.eps:g}"
-        return (f"{self.terrain:<8} {self.attack:<10} eps {eps:<6} R {self.r[0]:.3f} ± {self.r[1]:.3f}  "
+        return (f"{self.terrain:<8} {self.attack:<12} eps {eps:<6} R {self.r[0]:.3f} ± {self.r[1]:.3f}  "
                 f"V {self.v[0]:.3f} ± {self.v[1]:.3f}  F {self.f}/{self.episodes}")
 
 

@@ -2,8 +2,9 @@
 
 Only the subset that `ron::to_string` writes for our configs: structs
 ``(a:1,b:[2,3])`` (read as dicts), lists, tuples (lists), ``Some(x)`` (x),
-``None``, booleans, numbers, strings, unit enum variants (their name as a
-string) and struct or tuple variants ``Name(..)`` (``{"Name": ..}``).
+``None``, booleans, numbers, strings, maps ``{k: v}`` (dicts), unit enum
+variants (their name as a string) and struct or tuple variants ``Name(..)``
+(``{"Name": ..}``).
 Numbers keep their text's precision: a float is read as a Python float
 (f64), so an f32 field must be narrowed with ``numpy.float32`` by the caller.
 """
@@ -65,6 +66,8 @@ class _Parser:
             return self.paren()
         if c == "[":
             return self.seq("[", "]")
+        if c == "{":
+            return self.map()
         if c == '"':
             return self.string()
         m = _IDENT.match(self.s, self.i)
@@ -133,6 +136,23 @@ class _Parser:
                 self.fail(f"expected ',' or {close!r}")
         self.i += 1
         return items
+
+    def map(self) -> dict:
+        """A map ``{k: v, ..}`` (assets/paper-results.ron's tables)."""
+        self.expect("{")
+        out = {}
+        while self.peek() != "}":
+            k = self.value()
+            if isinstance(k, (dict, list)):
+                self.fail("a map key must be a string, number or name")
+            self.expect(":")
+            out[k] = self.value()
+            if self.peek() == ",":
+                self.i += 1
+            elif self.peek() != "}":
+                self.fail("expected ',' or '}'")
+        self.i += 1
+        return out
 
     def paren(self):
         """A struct ``(k:v,..)`` as a dict, or a tuple ``(v,..)`` as a list."""

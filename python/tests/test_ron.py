@@ -7,7 +7,7 @@ import pytest
 
 import agmr
 from agmr import ron
-from conftest import ADVERSARIES, VICTIMS
+from conftest import ADVERSARIES, ROOT, VICTIMS
 
 
 def test_reads_every_committed_config():
@@ -22,10 +22,19 @@ def test_syntax():
     v = ron.loads('(a:Some(1.5e-3), b:None, c:[1,2,], d:Centered(gain:10.0), e:(1,"x\\"y"), f:Mean, g:-inf, h:true)')
     assert v == {"a": 1.5e-3, "b": None, "c": [1, 2], "d": {"Centered": {"gain": 10.0}}, "e": [1, 'x"y'],
                  "f": "Mean", "g": float("-inf"), "h": True}
+    assert ron.loads('{"x": (r: (1.0, 2)), 3: [], }') == {"x": {"r": [1.0, 2]}, 3: []}
+    with pytest.raises(agmr.RonError):
+        ron.loads('{"x": 1 "y": 2}')
     with pytest.raises(agmr.RonError):
         ron.loads("(a:1")
     with pytest.raises(agmr.RonError):
         ron.loads("(a:1) x")
+
+
+def test_reads_the_papers_numbers():
+    paper = ron.loads((ROOT / "assets" / "paper-results.ron").read_text())
+    assert paper["table2"]["flat"]["none"] == {"r": [0.975, 0.001], "v": [3.700, 0.004], "f": 0}
+    assert set(paper["table2"]) == {"flat", "hill", "obstacle"}
 
 
 def _with_header(tmp_path, name, metadata):
