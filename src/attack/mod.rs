@@ -742,6 +742,22 @@ impl<'de> Deserialize<'de> for Method {
 /// [`Method::Sarl`], PA-AD's director for [`Method::Paad`], the Q network
 /// for [`Method::Sarsa`]; the other
 /// attacks ignore it.
+///
+/// ```
+/// use agmr_repro::attack::{self, AttackConfig, Method};
+/// use agmr_repro::nn::mlp::{GaussianPolicy, MlpBuilder};
+/// use agmr_repro::seed::SeedKey;
+///
+/// let key = SeedKey::root(0);
+/// let victim = GaussianPolicy::new(MlpBuilder::new("actor", 34, 12).hidden(&[16]).build(&mut key.stream("init")), 1.0);
+/// let cfg = AttackConfig { eps: 0.125, ..AttackConfig::default() };
+/// let mut pgd = attack::build(Method::Pgd, &cfg, key.stream("attack"), None)?.expect("PGD is an attack");
+/// let obs = vec![0.5f32; 34];
+/// let p = pgd.perturb_checked(&victim, &obs)?;
+/// // Every perturbation is checked to lie in the eps-ball, exactly.
+/// assert!(p.obs.iter().zip(&obs).all(|(x, s)| (x - s).abs() <= 0.125));
+/// # Ok::<(), agmr_repro::attack::AttackError>(())
+/// ```
 pub fn build(
     method: Method,
     cfg: &AttackConfig,

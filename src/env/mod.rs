@@ -281,6 +281,7 @@ pub enum EnvError {
 
 /// Builder of single environments: robot, terrain and settings.
 #[derive(Clone)]
+#[must_use]
 pub struct EnvBuilder {
     /// The robot every env builds.
     pub asset: Arc<RobotAsset>,
@@ -302,6 +303,7 @@ impl EnvBuilder {
     }
 
     /// Replaces the env settings.
+    #[must_use]
     pub fn config(mut self, config: EnvConfig) -> Self {
         self.config = config;
         self

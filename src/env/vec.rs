@@ -27,6 +27,22 @@ pub struct StepBatch {
 }
 
 /// Builder of a [`VecEnv`]: the env builder, the number of envs, threads and the seed key.
+///
+/// ```
+/// use agmr_repro::env::{EnvBuilder, VecEnvBuilder, ACT_DIM, OBS_DIM};
+/// use agmr_repro::seed::SeedKey;
+/// use agmr_repro::terrain::TerrainKind;
+///
+/// let root = SeedKey::root(0);
+/// let env = EnvBuilder::new(TerrainKind::Flat, &root.child("terrain"));
+/// let mut envs = VecEnvBuilder::new(env, 2, root.child("sim")).threads(2).build()?;
+/// assert_eq!(envs.reset_all()?.len(), 2 * OBS_DIM);
+/// // Zero actions hold the standing pose; the bits do not depend on the threads.
+/// let step = envs.step(&[0.0; 2 * ACT_DIM])?;
+/// assert!(!step.fell.iter().any(|&f| f));
+/// # Ok::<(), agmr_repro::env::EnvError>(())
+/// ```
+#[must_use]
 pub struct VecEnvBuilder {
     env: EnvBuilder,
     num_envs: usize,
@@ -41,6 +57,7 @@ impl VecEnvBuilder {
     }
 
     /// Threads of the pool (at least 1); the results do not depend on it.
+    #[must_use]
     pub fn threads(mut self, threads: usize) -> Self {
         self.threads = threads.max(1);
         self

@@ -551,6 +551,7 @@ impl<'a> Attacked<'a> {
     }
 
     /// Measures the budget in `units` (the attack's `eps_units`, with its `eps`).
+    #[must_use]
     pub(crate) fn units(mut self, units: &crate::attack::EpsUnits, eps: f32) -> Self {
         self.raw = units.raw_weights(OBS_DIM).map(|w| (w, eps));
         self
@@ -558,6 +559,7 @@ impl<'a> Attacked<'a> {
 
     /// Also measures [`AttackDiagnostics`], with `second` an independent
     /// draw of the same attack (its own stream; the evaluation's results do not change).
+    #[must_use]
     pub fn diagnostics(mut self, second: Box<dyn crate::attack::Attack>) -> Self {
         self.diagnostics = Some((second, DiagnosticSums::default()));
         self

@@ -140,21 +140,25 @@ impl MlpBuilder {
         }
     }
     /// Hidden layer widths, input side first.
+    #[must_use]
     pub fn hidden(mut self, h: &[usize]) -> Self {
         self.hidden = h.to_vec();
         self
     }
     /// Activation between layers (default LeakyReLU 0.01).
+    #[must_use]
     pub fn hidden_act(mut self, a: Act) -> Self {
         self.hidden_act = a;
         self
     }
     /// Activation after the last layer (default identity).
+    #[must_use]
     pub fn out_act(mut self, a: Act) -> Self {
         self.out_act = a;
         self
     }
     /// Orthogonal gain of the last layer (default sqrt(2)).
+    #[must_use]
     pub fn out_gain(mut self, g: f64) -> Self {
         self.out_gain = g;
         self

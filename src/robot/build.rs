@@ -80,18 +80,21 @@ impl<'a> RobotBuilder<'a> {
     }
 
     /// Where the base origin starts (world frame, m); default: above the origin at `base_height`.
+    #[must_use]
     pub(crate) fn base_position(mut self, p: Vector) -> Self {
         self.base_position = p;
         self
     }
 
     /// Initial joint angles in leg order (rad); default: the standing pose.
+    #[must_use]
     pub(crate) fn joint_angles(mut self, q: [f32; 12]) -> Self {
         self.joint_angles = q;
         self
     }
 
     /// Initial linear velocity of every body (a rigid translation of the robot).
+    #[must_use]
     pub(crate) fn linvel(mut self, v: Vector) -> Self {
         self.base_linvel = v;
         self
