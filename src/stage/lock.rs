@@ -85,6 +85,9 @@ impl RunLock {
     /// the holder's record) or shared (with no record of its own).
     fn take(dir: &Path, path: &Path, shared: bool) -> Result<RunLock, LockError> {
         let path = path.to_path_buf();
+        // Made before the file is, so that nothing between creating the
+        // lock and writing its record can fail but the writes themselves.
+        let record = if shared { String::new() } else { holder_record() };
         let io = |source| LockError::Io { lock: path.clone(), source };
         std::fs::create_dir_all(path.parent().unwrap_or(dir)).map_err(io)?;
         if let Ok(m) = std::fs::symlink_metadata(&path) {
@@ -112,7 +115,7 @@ impl RunLock {
         if !shared {
             file.set_len(0).map_err(io)?;
             file.seek(SeekFrom::Start(0)).map_err(io)?;
-            file.write_all(holder_record().as_bytes()).and_then(|_| file.flush()).map_err(io)?;
+            file.write_all(record.as_bytes()).and_then(|_| file.flush()).map_err(io)?;
         }
         Ok(RunLock { file, shared })
     }
@@ -129,8 +132,10 @@ impl Drop for RunLock {
 }
 
 /// `pid: N`, `command: ...`, `started: YYYY-MM-DD HH:MM:SS UTC`, one per line.
+/// An argument that is no UTF-8 (a path may be any bytes) is written with
+/// U+FFFD for its bad bytes: the record is for people, and `args()` panics.
 fn holder_record() -> String {
-    let command: Vec<String> = std::env::args().collect();
+    let command: Vec<String> = std::env::args_os().map(|a| a.to_string_lossy().into_owned()).collect();
     let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
     format!("pid: {}\ncommand: {}\nstarted: {}\n", std::process::id(), command.join(" "), utc(secs))
 }

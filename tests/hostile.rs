@@ -1,0 +1,103 @@
+//! Hostile input at the command line: paths that are no UTF-8, files that
+//! are no regular files (FIFOs, devices) or never end, and outputs that
+//! would replace an input or a file of the user's. Each must give a clear
+//! error (exit 2) or the documented safe behaviour: never a panic (101), an
+//! abort (134), a kill (137) or a hang. Every command runs with a deadline
+//! and a cap on its address space, so that a hang or an unbounded read fails
+//! the test instead of stalling or exhausting the machine.
+
+mod common;
+
+use common::runs::{spec_path, tmp};
+use std::ffi::{OsStr, OsString};
+use std::os::unix::ffi::OsStrExt;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+/// The address space a command may use (KiB, as `ulimit -v` takes it):
+/// far above what any case needs, far below what an unbounded read takes.
+const MEMORY_KIB: u64 = 4 << 20;
+
+/// How long a command may take; every case here takes a few seconds.
+const DEADLINE: Duration = Duration::from_secs(60);
+
+/// Runs `repro args` under [`MEMORY_KIB`] and [`DEADLINE`]; panics (after
+/// killing it) if it outlives the deadline.
+fn repro<S: AsRef<OsStr>>(args: &[S]) -> Output {
+    let mut child = Command::new("sh")
+        .arg("-c")
+        .arg(format!("ulimit -v {MEMORY_KIB} && exec \"$0\" \"$@\""))
+        .arg(common::repro())
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("repro starts");
+    let t0 = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if t0.elapsed() > DEADLINE {
+            let _ = child.kill();
+            let o = child.wait_with_output().unwrap();
+            panic!("repro {:?} hung (killed after {DEADLINE:?}):\n{}", os(args), text(&o));
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.wait_with_output().unwrap()
+}
+
+fn os<S: AsRef<OsStr>>(args: &[S]) -> Vec<OsString> {
+    args.iter().map(|a| a.as_ref().to_owned()).collect()
+}
+
+fn text(o: &Output) -> String {
+    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+}
+
+/// Asserts exit `code`; returns stderr.
+fn exits(o: &Output, code: i32, what: &str) -> String {
+    assert_eq!(o.status.code(), Some(code), "{what}: {}\n{}", o.status, text(o));
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// `dir/name` with `name` given as raw bytes.
+fn raw(dir: &Path, name: &[u8]) -> PathBuf {
+    dir.join(OsStr::from_bytes(name))
+}
+
+/// `repro run specs/smoke.ron` at smoke scale into `out`, quietly, with `extra`.
+fn run_smoke(out: &Path, extra: &[&OsStr]) -> Output {
+    let spec = spec_path("smoke");
+    let mut args: Vec<&OsStr> = vec!["run".as_ref(), spec.as_os_str()];
+    args.extend(["--scale", "smoke", "--threads", "2", "-q", "--out"].map(OsStr::new));
+    args.push(out.as_os_str());
+    args.extend_from_slice(extra);
+    repro(&args)
+}
+
+/// A run folder, a `--reuse` folder and `repro stage`'s folder whose names
+/// are no UTF-8: each command works, as with any other name (the lock's
+/// holder record writes the bad bytes as U+FFFD).
+#[test]
+fn paths_that_are_no_utf8_work_as_any_other() {
+    let d = tmp("hostile-utf8");
+    let out = raw(&d, b"run\xff");
+    exits(&run_smoke(&out, &[]), 0, "run --out (no UTF-8)");
+    assert!(out.join("manifest.ron").is_file(), "no manifest in the run folder");
+    let other = d.join("other");
+    let o = run_smoke(&other, &["--reuse".as_ref(), out.as_os_str()]);
+    exits(&o, 0, "run --reuse (no UTF-8)");
+    assert!(String::from_utf8_lossy(&o.stdout).contains("reused: 11"), "{}", text(&o));
+    let manifest = std::fs::read_to_string(out.join("manifest.ron")).unwrap();
+    let o = repro(&["stage".as_ref(), out.as_os_str(), OsStr::new(first_stage(&manifest)), "-q".as_ref()]);
+    let err = exits(&o, 0, "stage (no UTF-8)");
+    assert!(String::from_utf8_lossy(&o.stdout).contains("stored"), "{}{err}", text(&o));
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// The first stage's name in a manifest.ron (`name: "..."`).
+fn first_stage(manifest: &str) -> &str {
+    let at = manifest.find("name: \"").expect("manifest.ron names its stages") + "name: \"".len();
+    &manifest[at..at + manifest[at..].find('"').unwrap()]
+}
