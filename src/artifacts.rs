@@ -53,7 +53,7 @@ impl Curve {
     /// Reads a CSV file of numbers (`curve.csv`, an evaluation's
     /// `records.csv`): a header line, then one row per line.
     pub(crate) fn read(path: &Path) -> Result<Curve, FileError> {
-        let text = std::fs::read_to_string(path).map_err(FileError::io("read", path))?;
+        let text = crate::fsio::read_text(path, crate::fsio::MAX_CSV_BYTES, "CSV file")?;
         let mut lines = text.lines();
         let columns = lines.next().unwrap_or("").split(',').map(String::from).collect();
         let rows = lines.map(|l| l.split(',').map(|x| x.parse::<f64>().unwrap_or(f64::NAN)).collect()).collect();

@@ -12,6 +12,7 @@ pub mod diff;
 pub mod env;
 pub mod error;
 pub mod eval;
+pub mod fsio;
 pub mod hash;
 pub mod nn;
 pub mod report;

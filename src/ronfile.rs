@@ -58,30 +58,18 @@ pub(crate) fn parse<T: DeserializeOwned>(file: &Path, text: String) -> Result<Pa
 /// The largest data file read (a spec is about 10 KB).
 pub const MAX_DATA_BYTES: u64 = 1 << 20;
 
-/// Reads a regular file of at most `max` bytes: a device, a FIFO or a
-/// folder is refused before it is opened (reading /dev/zero never ends,
-/// opening a FIFO blocks).
-pub(crate) fn read_input(file: &Path, max: u64) -> Result<Vec<u8>, String> {
-    let m = std::fs::metadata(file).map_err(|e| format!("cannot read: {e}"))?;
-    if !m.file_type().is_file() {
-        return Err("not a regular file".into());
-    }
-    if m.len() > max {
-        return Err(format!("{} bytes, more than the {max} this file may have", m.len()));
-    }
-    let mut bytes = Vec::new();
-    use std::io::Read;
-    std::fs::File::open(file).and_then(|f| f.take(max + 1).read_to_end(&mut bytes)).map_err(|e| format!("cannot read: {e}"))?;
-    if bytes.len() as u64 > max {
-        return Err(format!("grew past the {max} bytes this file may have while it was read"));
-    }
-    Ok(bytes)
+/// Reads a regular file of at most `max` bytes (a `what`, [`crate::fsio::read`]): a
+/// device, a FIFO or a folder is refused before it is opened (reading
+/// /dev/zero never ends, opening a FIFO blocks). The error says why, without
+/// the file's name (the caller's error names it).
+pub(crate) fn read_input(file: &Path, max: u64, what: &'static str) -> Result<Vec<u8>, String> {
+    crate::fsio::read(file, max, what).map_err(|e| e.why())
 }
 
 /// Reads and parses a RON file (at most [`MAX_DATA_BYTES`], a regular file).
 pub(crate) fn load<T: DeserializeOwned>(file: &Path) -> Result<Parsed<T>, DataError> {
     let err = |msg: String| DataError { file: file.to_path_buf(), pos: None, msg };
-    let bytes = read_input(file, MAX_DATA_BYTES).map_err(err)?;
+    let bytes = read_input(file, MAX_DATA_BYTES, "data file").map_err(err)?;
     let text = String::from_utf8(bytes).map_err(|e| err(format!("not UTF-8 text: {e}")))?;
     parse(file, text)
 }

@@ -101,3 +101,73 @@ fn first_stage(manifest: &str) -> &str {
     let at = manifest.find("name: \"").expect("manifest.ron names its stages") + "name: \"".len();
     &manifest[at..at + manifest[at..].find('"').unwrap()]
 }
+
+/// Arguments of mixed kinds (text, paths) as one list.
+fn a(parts: &[&dyn AsRef<OsStr>]) -> Vec<OsString> {
+    parts.iter().map(|p| p.as_ref().to_owned()).collect()
+}
+
+fn mkfifo(p: &Path) {
+    assert!(Command::new("mkfifo").arg(p).status().expect("mkfifo runs").success(), "mkfifo {}", p.display());
+}
+
+/// A copy of the committed flat victim in `dir`, with its sidecar.
+fn victim(dir: &Path) -> PathBuf {
+    let from = common::runs::root().join("assets/victims/flat.safetensors");
+    let to = dir.join("v.safetensors");
+    std::fs::copy(&from, &to).unwrap();
+    std::fs::copy(agmr_repro::nn::io::sha_path(&from), agmr_repro::nn::io::sha_path(&to)).unwrap();
+    to
+}
+
+/// A training log that is a device (its read never ends) or a FIFO (its
+/// open blocks until a writer comes): `repro curves` refuses it at once,
+/// naming it.
+#[test]
+fn a_log_that_is_no_regular_file_is_refused() {
+    let d = tmp("hostile-log");
+    let fifo = d.join("log.csv");
+    mkfifo(&fifo);
+    for (log, kind) in [(Path::new("/dev/zero"), "a character device"), (&fifo, "a FIFO")] {
+        let label = OsString::from_iter([OsStr::new("a="), log.as_os_str()]);
+        let o = repro(&a(&[&"curves", &"--log", &label, &"--columns", &"reward", &"--out", &d.join("c.svg")]));
+        let err = exits(&o, 2, &format!("curves --log a={}", log.display()));
+        assert!(err.contains(&format!("{}: it is {kind}, not a regular file", log.display())), "{err}");
+        assert!(!d.join("c.svg").exists(), "a figure was drawn");
+    }
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// No hash covers a weights file's `.sha256` sidecar, so it is read before
+/// anything is checked: as a FIFO, or a link to /dev/zero, it is refused at
+/// once, naming it (`repro eval --victim`, and `repro audit` re-executing
+/// the stages that load a stored policy).
+#[test]
+fn a_sidecar_that_is_no_regular_file_is_refused() {
+    let d = tmp("hostile-sidecar");
+    let v = victim(&d);
+    let side = agmr_repro::nn::io::sha_path(&v);
+    std::fs::remove_file(&side).unwrap();
+    mkfifo(&side);
+    let eval = |what: &str| {
+        let o = repro(&a(&[&"eval", &"--victim", &v, &"--terrain", &"flat", &"--episodes", &"1", &"--threads", &"1"]));
+        exits(&o, 2, what)
+    };
+    let err = eval("eval, the sidecar a FIFO");
+    assert!(err.contains(&format!("{}: it is a FIFO, not a regular file", side.display())), "{err}");
+    std::fs::remove_file(&side).unwrap();
+    std::os::unix::fs::symlink("/dev/zero", &side).unwrap();
+    let err = eval("eval, the sidecar /dev/zero");
+    assert!(err.contains(&format!("{}: it is a character device", side.display())), "{err}");
+
+    let out = d.join("run");
+    exits(&run_smoke(&out, &[]), 0, "run");
+    let side = out.join("stages/train-victim-flat/policy.safetensors.sha256");
+    std::fs::remove_file(&side).unwrap();
+    mkfifo(&side);
+    let o = repro(&a(&[&"audit", &out, &"--threads", &"2"]));
+    assert_eq!(o.status.code(), Some(1), "audit, a policy's sidecar a FIFO: {}", text(&o));
+    let said = String::from_utf8_lossy(&o.stdout);
+    assert!(said.contains("tampered") && said.contains("it is a FIFO, not a regular file"), "{said}");
+    let _ = std::fs::remove_dir_all(&d);
+}

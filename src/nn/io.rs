@@ -14,6 +14,7 @@
 //! give equal bytes and equal hashes.
 
 use super::mlp::Param;
+use crate::fsio::{MAX_SIDECAR_BYTES, MAX_TENSORS_BYTES};
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -22,6 +23,10 @@ use std::path::{Path, PathBuf};
 /// not be read or written; every case names the file.
 #[derive(Debug, thiserror::Error)]
 pub enum FileError {
+    /// A read refused or failed at [`crate::fsio`], the door every read
+    /// goes through (no regular file, past its bound, an I/O error).
+    #[error(transparent)]
+    Read(#[from] crate::fsio::ReadError),
     /// An I/O operation on one path failed.
     #[error("cannot {op} {}", path.display())]
     Io {
@@ -58,15 +63,15 @@ pub enum FileError {
     },
     /// The `.sha256` sidecar of a file of tensors cannot be read (a file
     /// is only loaded after its checksum is checked).
-    #[error("cannot read the checksum file {} of {}", sidecar.display(), path.display())]
+    #[error("cannot check {} against its checksum file", path.display())]
     NoSidecar {
         /// The sidecar, `<path>.sha256`.
         sidecar: PathBuf,
         /// The file of tensors it belongs to.
         path: PathBuf,
-        /// The operating system's error.
+        /// Why: missing, no regular file, too large, ...
         #[source]
-        source: std::io::Error,
+        source: crate::fsio::ReadError,
     },
     /// The bytes do not match the sidecar: a damaged or edited file.
     #[error("{} is corrupt or was changed: its sha256 is {got}, but {} says {want}", path.display(), sidecar.display())]
@@ -414,9 +419,14 @@ pub fn save_params(path: &Path, params: &[&Param], extra: &[Named]) -> Result<St
 /// Loads `path`, checking it against its `.sha256` sidecar first.
 pub fn load(path: &Path) -> Result<Loaded> {
     let sp = sha_path(path);
-    let bytes = std::fs::read(path).map_err(FileError::io("read", path))?;
-    let side =
-        std::fs::read_to_string(&sp).map_err(|source| FileError::NoSidecar { sidecar: sp.clone(), path: path.to_path_buf(), source })?;
+    let bytes = crate::fsio::read(path, MAX_TENSORS_BYTES, "file of tensors")?;
+    // No hash covers the sidecar: a FIFO or a device there must not hang or
+    // fill memory before the comparison says whether it holds.
+    let side = crate::fsio::read_text(&sp, MAX_SIDECAR_BYTES, "checksum file").map_err(|source| FileError::NoSidecar {
+        sidecar: sp.clone(),
+        path: path.to_path_buf(),
+        source,
+    })?;
     let want = side.split_whitespace().next().unwrap_or("").to_ascii_lowercase();
     let got = crate::hash::sha256_bytes(&bytes);
     if want != got {

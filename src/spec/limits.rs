@@ -24,8 +24,18 @@
 //! | bootstrap resamples (`evaluate.resamples`)  | `MAX_RESAMPLES` |
 //! | physics substeps, solver iterations         | `MAX_SUBSTEPS`, `MAX_SOLVER_ITERATIONS` |
 //! | threads (`--threads`)                       | [`MAX_THREADS`] |
-//! | a spec or data file                         | [`crate::ronfile::MAX_DATA_BYTES`] |
-//! | a weights file (victim, adversary, checkpoint) | [`MAX_WEIGHTS_BYTES`] |
+//!
+//! The files the program reads back, each through [`crate::fsio`] (a
+//! regular file, read no further than its bound):
+//!
+//! | file                                        | limit |
+//! |---------------------------------------------|-------|
+//! | a spec, asset or other data file (RON)      | [`crate::ronfile::MAX_DATA_BYTES`] |
+//! | a weights file (victim, adversary, checkpoint) given or imported | [`MAX_WEIGHTS_BYTES`] |
+//! | any file of tensors (checkpoints included)  | [`crate::fsio::MAX_TENSORS_BYTES`] |
+//! | a `.sha256` sidecar                         | [`crate::fsio::MAX_SIDECAR_BYTES`] |
+//! | a CSV file (training log, records)          | [`crate::fsio::MAX_CSV_BYTES`] |
+//! | a record of a run folder (stage.ron, plan.ron, manifest.ron, ...) | `stage::verify::MAX_RECORD_BYTES` |
 
 use super::{Plan, Spec};
 use crate::env::EnvConfig;

@@ -161,7 +161,7 @@ pub(super) fn adopt_leftovers(stages: &Path, name: &str, key: &str, tmp: &Path) 
         if !e.file_type().is_ok_and(|t| t.is_dir()) {
             continue;
         }
-        let pending = std::fs::read_to_string(old.join(PENDING)).ok();
+        let pending = crate::fsio::read_own_text(&old.join(PENDING), verify::MAX_RECORD_BYTES, "record").ok();
         if !resume && pending.as_deref().map(str::trim) == Some(key) {
             if old != tmp {
                 std::fs::rename(&old, tmp).map_err(FileError::transfer("move", &old, tmp))?;

@@ -186,7 +186,7 @@ impl Controller for Recording<'_> {
 /// curve only.
 pub fn write_curve(dir: &Path) -> Result<()> {
     let path = dir.join("log.csv");
-    let log = std::fs::read_to_string(&path).map_err(FileError::io("read", &path))?;
+    let log = crate::fsio::read_own_text(&path, crate::fsio::MAX_CSV_BYTES, "training log").map_err(FileError::from)?;
     let header: Vec<&str> = log.lines().next().unwrap_or("").split(',').collect();
     if header.last() != Some(&"samples_per_s") {
         return Err(StageError::BadLog { path });
@@ -208,7 +208,7 @@ fn render_inputs(ctx: &Ctx, names: &[String]) -> Result<Vec<StageInput>> {
         .map(|n| {
             let dir = ctx.input(n);
             let p = dir.join("stage.ron");
-            let t = std::fs::read_to_string(&p).map_err(FileError::io("read", &p))?;
+            let t = crate::fsio::read_own_text(&p, super::verify::MAX_RECORD_BYTES, "record").map_err(FileError::from)?;
             let r: StageRecord = ron::from_str(&t).map_err(FileError::parse(&p))?;
             Ok(StageInput { name: r.name, kind: r.kind, dir })
         })

@@ -34,11 +34,8 @@ fn read(f: &CommittedFile, field: &'static str, what: &'static str, base: &Path)
     if !real.starts_with(&project) {
         return Err(StageError::ImportOutside { field, file: src, real, project });
     }
-    let bytes = crate::ronfile::read_input(&real, crate::spec::limits::MAX_WEIGHTS_BYTES).map_err(|why| StageError::ImportUnreadable {
-        field,
-        file: src.clone(),
-        why,
-    })?;
+    let bytes = crate::ronfile::read_input(&real, crate::spec::limits::MAX_WEIGHTS_BYTES, "weights file")
+        .map_err(|why| StageError::ImportUnreadable { field, file: src.clone(), why })?;
     let got = crate::hash::sha256_bytes(&bytes);
     if got != f.sha256 {
         return Err(StageError::ImportChanged { field, what, file: src, got, want: f.sha256.clone() });

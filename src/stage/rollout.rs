@@ -103,7 +103,7 @@ impl Rollouts {
 
     /// Reads and parses the rollout file `path`.
     pub(crate) fn read(path: &Path) -> Result<Self> {
-        let b = std::fs::read(path).map_err(FileError::io("read", path))?;
+        let b = crate::fsio::read_own(path, crate::fsio::MAX_TENSORS_BYTES, "rollout file").map_err(FileError::from)?;
         Self::from_bytes(&b).map_err(|e| RolloutError::Reading { path: path.to_path_buf(), source: Box::new(e) })
     }
 }

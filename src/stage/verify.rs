@@ -87,14 +87,7 @@ pub(crate) struct RunCheck {
 /// Reads a small file of this program's (a record), refusing anything that
 /// is not a regular file or is larger than `max` bytes.
 pub(crate) fn read_record(path: &Path, max: u64) -> Result<String, String> {
-    let m = std::fs::symlink_metadata(path).map_err(|e| format!("cannot read: {e}"))?;
-    if !m.file_type().is_file() {
-        return Err("not a regular file".into());
-    }
-    if m.len() > max {
-        return Err(format!("{} bytes, more than the {max} a record may have", m.len()));
-    }
-    std::fs::read_to_string(path).map_err(|e| format!("cannot read: {e}"))
+    crate::fsio::read_own_text(path, max, "record").map_err(|e| e.why())
 }
 
 /// Reads and parses `<dir>/manifest.ron`.

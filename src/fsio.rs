@@ -1,0 +1,253 @@
+//! The one door for reading a file: only a regular file, and at most a
+//! stated bound of bytes for its kind (each bound is listed with every
+//! other size limit in `spec::limits`; this module depends on no other, so
+//! that every layer may read through it).
+//!
+//! A path's type is checked before it is opened, since opening a FIFO blocks
+//! until a writer comes and reading a device such as `/dev/zero` never ends;
+//! the opened file is checked again (the same regular file, by device and
+//! inode), so that a file swapped after the first check is refused too, and
+//! the read stops one byte past the bound, so that a file that grows while
+//! it is read (or a sparse one) costs no more than the bound. Every error
+//! names the file, and the bound when it is the bound that was passed.
+
+use std::io::Read;
+use std::path::{Path, PathBuf};
+
+/// The largest `.sha256` sidecar read: `"<64 hex digits>  <file name>\n"`,
+/// a file name being at most 255 bytes.
+pub const MAX_SIDECAR_BYTES: u64 = 4096;
+
+/// The largest file of tensors read: above the largest checkpoint the size
+/// limits allow (16 layers of 4096 in actor and critic, with Adam's two
+/// moments: about 6 GB); a paper-scale one is about 0.5 MB.
+pub const MAX_TENSORS_BYTES: u64 = 8 << 30;
+
+/// The largest CSV file read (a training log, an evaluation's records):
+/// above a log of the most iterations or the records of the most stored
+/// rollout steps the limits allow, each a line of about a kilobyte.
+pub const MAX_CSV_BYTES: u64 = 4 << 30;
+
+/// Why a file was not read; every case names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum ReadError {
+    /// The operating system could not stat, open or read it.
+    #[error("cannot read {}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The operating system's error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// Not a regular file: a folder, a FIFO, a device, a socket, or (where
+    /// links are refused) a symbolic link.
+    #[error("cannot read {}: it is {kind}, not a regular file", path.display())]
+    NotFile {
+        /// The path.
+        path: PathBuf,
+        /// What it is, e.g. "a FIFO".
+        kind: &'static str,
+    },
+    /// More bytes than a file of its kind may have.
+    #[error("cannot read {}: more than the {bound} bytes a {what} may have", path.display())]
+    TooLarge {
+        /// The file.
+        path: PathBuf,
+        /// What kind of file was read, e.g. "training log".
+        what: &'static str,
+        /// The bound, in bytes.
+        bound: u64,
+    },
+    /// Text that is not UTF-8.
+    #[error("cannot read {}: not UTF-8 text", path.display())]
+    NotText {
+        /// The file.
+        path: PathBuf,
+        /// Where the text breaks.
+        #[source]
+        source: std::string::FromUtf8Error,
+    },
+}
+
+impl ReadError {
+    /// What is wrong, without the file's name: for a message that names it
+    /// already (a data file's `file: why`).
+    pub fn why(&self) -> String {
+        match self {
+            ReadError::Io { source, .. } => format!("cannot read: {source}"),
+            ReadError::NotFile { kind, .. } => format!("{kind}, not a regular file"),
+            ReadError::TooLarge { what, bound, .. } => format!("more than the {bound} bytes a {what} may have"),
+            ReadError::NotText { source, .. } => format!("not UTF-8 text: {source}"),
+        }
+    }
+}
+
+/// Whether a symbolic link is followed or refused.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Links {
+    /// A path the user gave: a link to a regular file is that file.
+    Follow,
+    /// A file of this program's inside a folder it wrote: a link there is
+    /// no file it wrote, and may point anywhere.
+    Refuse,
+}
+
+/// The bytes of the regular file `path` (a symbolic link followed), at most
+/// `bound` of them; `what` names its kind in the error.
+pub fn read(path: &Path, bound: u64, what: &'static str) -> Result<Vec<u8>, ReadError> {
+    read_with(path, bound, what, Links::Follow)
+}
+
+/// [`read`] as UTF-8 text.
+pub fn read_text(path: &Path, bound: u64, what: &'static str) -> Result<String, ReadError> {
+    text(path, read(path, bound, what)?)
+}
+
+/// [`read`] of a file this program wrote into one of its folders: a
+/// symbolic link is refused.
+pub fn read_own(path: &Path, bound: u64, what: &'static str) -> Result<Vec<u8>, ReadError> {
+    read_with(path, bound, what, Links::Refuse)
+}
+
+/// [`read_own`] as UTF-8 text.
+pub fn read_own_text(path: &Path, bound: u64, what: &'static str) -> Result<String, ReadError> {
+    text(path, read_own(path, bound, what)?)
+}
+
+fn text(path: &Path, bytes: Vec<u8>) -> Result<String, ReadError> {
+    String::from_utf8(bytes).map_err(|source| ReadError::NotText { path: path.to_path_buf(), source })
+}
+
+fn read_with(path: &Path, bound: u64, what: &'static str, links: Links) -> Result<Vec<u8>, ReadError> {
+    let io = |source| ReadError::Io { path: path.to_path_buf(), source };
+    let too_large = || ReadError::TooLarge { path: path.to_path_buf(), what, bound };
+    let before = match links {
+        Links::Follow => std::fs::metadata(path),
+        Links::Refuse => std::fs::symlink_metadata(path),
+    }
+    .map_err(io)?;
+    regular(path, &before)?;
+    if before.len() > bound {
+        return Err(too_large());
+    }
+    let file = std::fs::File::open(path).map_err(io)?;
+    let after = file.metadata().map_err(io)?;
+    regular(path, &after)?;
+    if !same_file(&before, &after) {
+        return Err(io(std::io::Error::other("the file was replaced while it was opened")));
+    }
+    let mut bytes = Vec::with_capacity(after.len().min(bound) as usize);
+    file.take(bound.saturating_add(1)).read_to_end(&mut bytes).map_err(io)?;
+    if bytes.len() as u64 > bound {
+        return Err(too_large());
+    }
+    Ok(bytes)
+}
+
+/// Ok for a regular file; otherwise what it is.
+fn regular(path: &Path, m: &std::fs::Metadata) -> Result<(), ReadError> {
+    let t = m.file_type();
+    if t.is_file() {
+        return Ok(());
+    }
+    Err(ReadError::NotFile { path: path.to_path_buf(), kind: kind(&t) })
+}
+
+/// A file type in words, for errors.
+fn kind(t: &std::fs::FileType) -> &'static str {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::FileTypeExt;
+        if t.is_fifo() {
+            return "a FIFO";
+        }
+        if t.is_char_device() {
+            return "a character device";
+        }
+        if t.is_block_device() {
+            return "a block device";
+        }
+        if t.is_socket() {
+            return "a socket";
+        }
+    }
+    if t.is_dir() {
+        "a folder"
+    } else if t.is_symlink() {
+        "a symbolic link"
+    } else {
+        "no regular file"
+    }
+}
+
+#[cfg(unix)]
+fn same_file(a: &std::fs::Metadata, b: &std::fs::Metadata) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    (a.dev(), a.ino()) == (b.dev(), b.ino())
+}
+
+#[cfg(not(unix))]
+fn same_file(_: &std::fs::Metadata, _: &std::fs::Metadata) -> bool {
+    true
+}
+
+#[cfg(all(test, unix))]
+mod tests {
+    use super::*;
+    use std::process::Command;
+
+    fn dir(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("agmr-fsio-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    #[test]
+    fn a_regular_file_within_its_bound_is_read() {
+        let d = dir("ok");
+        let p = d.join("a.txt");
+        std::fs::write(&p, "abc").unwrap();
+        assert_eq!(read_text(&p, 3, "test file").unwrap(), "abc");
+        assert_eq!(read_own(&p, 3, "test file").unwrap(), b"abc");
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn a_file_past_its_bound_is_refused_naming_file_and_bound() {
+        let d = dir("large");
+        let p = d.join("a.txt");
+        std::fs::write(&p, "abcd").unwrap();
+        let e = read(&p, 3, "test file").unwrap_err().to_string();
+        assert!(e.contains("a.txt") && e.contains("the 3 bytes a test file may have"), "{e}");
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn devices_folders_and_fifos_are_refused_without_blocking() {
+        let e = read(Path::new("/dev/zero"), 1 << 20, "test file").unwrap_err();
+        assert!(matches!(e, ReadError::NotFile { kind: "a character device", .. }), "{e}");
+        let d = dir("fifo");
+        assert!(matches!(read(&d, 10, "test file"), Err(ReadError::NotFile { kind: "a folder", .. })));
+        let fifo = d.join("fifo");
+        assert!(Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+        // Opening it would block until a writer came: this returns at once.
+        let e = read(&fifo, 10, "test file").unwrap_err().to_string();
+        assert!(e.contains("fifo") && e.contains("a FIFO, not a regular file"), "{e}");
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn a_link_is_followed_for_a_path_given_and_refused_for_an_own_file() {
+        let d = dir("link");
+        let (p, l) = (d.join("a.txt"), d.join("l.txt"));
+        std::fs::write(&p, "abc").unwrap();
+        std::os::unix::fs::symlink(&p, &l).unwrap();
+        assert_eq!(read(&l, 3, "test file").unwrap(), b"abc");
+        assert!(matches!(read_own(&l, 3, "test file"), Err(ReadError::NotFile { kind: "a symbolic link", .. })));
+        std::os::unix::fs::symlink("/dev/zero", d.join("z")).unwrap();
+        assert!(matches!(read(&d.join("z"), 3, "test file"), Err(ReadError::NotFile { kind: "a character device", .. })));
+        let _ = std::fs::remove_dir_all(&d);
+    }
+}
