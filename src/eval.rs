@@ -726,12 +726,16 @@ impl Controller for Attacked<'_> {
     }
 }
 
+/// The start of `records.csv`'s header, before the columns of each
+/// observation dimension: what tells a records file this program wrote.
+pub const RECORDS_CSV_HEAD: &str = "episode,step,base_height,base_x,base_y,ground,vx,reward,calf_fl,calf_fr,beta";
+
 /// Writes the per-step records of an evaluation as CSV (one row per episode
 /// step): the gait data of Fig. 4 and the perturbation data of Fig. 1.
 pub fn write_records_csv(path: &std::path::Path, steps: &[StepRecord], attack: &[AttackRecord]) -> Result<(), FileError> {
     // Writing to a String cannot fail: the `fmt::Result`s are dropped.
     use std::fmt::Write;
-    let mut s = String::from("episode,step,base_height,base_x,base_y,ground,vx,reward,calf_fl,calf_fr,beta");
+    let mut s = String::from(RECORDS_CSV_HEAD);
     for name in crate::env::OBS_NAMES {
         let _ = write!(s, ",eta_{name}");
     }
@@ -774,5 +778,6 @@ pub fn write_records_csv(path: &std::path::Path, steps: &[StepRecord], attack: &
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir).map_err(FileError::io("create", dir))?;
     }
-    std::fs::write(path, s).map_err(FileError::io("write", path))
+    // Atomic, and onto a link's own place rather than through it.
+    crate::nn::io::write_atomic(path, s.as_bytes())
 }

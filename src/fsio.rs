@@ -96,7 +96,7 @@ enum Links {
 /// The bytes of the regular file `path` (a symbolic link followed), at most
 /// `bound` of them; `what` names its kind in the error.
 pub fn read(path: &Path, bound: u64, what: &'static str) -> Result<Vec<u8>, ReadError> {
-    read_with(path, bound, what, Links::Follow)
+    read_with(path, bound, what, Links::Follow, Past::Refuse)
 }
 
 /// [`read`] as UTF-8 text.
@@ -104,10 +104,26 @@ pub fn read_text(path: &Path, bound: u64, what: &'static str) -> Result<String, 
     text(path, read(path, bound, what)?)
 }
 
+/// The first bytes of the regular file `path`, at most `n` of them: enough
+/// to tell what a file is (a header) without reading all of it.
+pub fn read_head(path: &Path, n: u64) -> Result<Vec<u8>, ReadError> {
+    read_with(path, n, "file", Links::Follow, Past::Cut)
+}
+
+/// Whether `a` and `b` name one existing file: the same device and inode,
+/// whether through a link, a hard link or another spelling of the path.
+pub fn same_file(a: &Path, b: &Path) -> bool {
+    #[cfg(unix)]
+    let same = matches!((std::fs::metadata(a), std::fs::metadata(b)), (Ok(a), Ok(b)) if same_inode(&a, &b));
+    #[cfg(not(unix))]
+    let same = matches!((a.canonicalize(), b.canonicalize()), (Ok(a), Ok(b)) if a == b);
+    same
+}
+
 /// [`read`] of a file this program wrote into one of its folders: a
 /// symbolic link is refused.
 pub fn read_own(path: &Path, bound: u64, what: &'static str) -> Result<Vec<u8>, ReadError> {
-    read_with(path, bound, what, Links::Refuse)
+    read_with(path, bound, what, Links::Refuse, Past::Refuse)
 }
 
 /// [`read_own`] as UTF-8 text.
@@ -119,7 +135,16 @@ fn text(path: &Path, bytes: Vec<u8>) -> Result<String, ReadError> {
     String::from_utf8(bytes).map_err(|source| ReadError::NotText { path: path.to_path_buf(), source })
 }
 
-fn read_with(path: &Path, bound: u64, what: &'static str, links: Links) -> Result<Vec<u8>, ReadError> {
+/// What a file longer than the bound gives.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Past {
+    /// An error: the file is read whole or not at all.
+    Refuse,
+    /// Its first bytes, up to the bound.
+    Cut,
+}
+
+fn read_with(path: &Path, bound: u64, what: &'static str, links: Links, past: Past) -> Result<Vec<u8>, ReadError> {
     let io = |source| ReadError::Io { path: path.to_path_buf(), source };
     let too_large = || ReadError::TooLarge { path: path.to_path_buf(), what, bound };
     let before = match links {
@@ -128,17 +153,18 @@ fn read_with(path: &Path, bound: u64, what: &'static str, links: Links) -> Resul
     }
     .map_err(io)?;
     regular(path, &before)?;
-    if before.len() > bound {
+    if before.len() > bound && past == Past::Refuse {
         return Err(too_large());
     }
     let file = std::fs::File::open(path).map_err(io)?;
     let after = file.metadata().map_err(io)?;
     regular(path, &after)?;
-    if !same_file(&before, &after) {
+    if !same_inode(&before, &after) {
         return Err(io(std::io::Error::other("the file was replaced while it was opened")));
     }
     let mut bytes = Vec::with_capacity(after.len().min(bound) as usize);
-    file.take(bound.saturating_add(1)).read_to_end(&mut bytes).map_err(io)?;
+    let most = if past == Past::Cut { bound } else { bound.saturating_add(1) };
+    file.take(most).read_to_end(&mut bytes).map_err(io)?;
     if bytes.len() as u64 > bound {
         return Err(too_large());
     }
@@ -182,13 +208,13 @@ fn kind(t: &std::fs::FileType) -> &'static str {
 }
 
 #[cfg(unix)]
-fn same_file(a: &std::fs::Metadata, b: &std::fs::Metadata) -> bool {
+fn same_inode(a: &std::fs::Metadata, b: &std::fs::Metadata) -> bool {
     use std::os::unix::fs::MetadataExt;
     (a.dev(), a.ino()) == (b.dev(), b.ino())
 }
 
 #[cfg(not(unix))]
-fn same_file(_: &std::fs::Metadata, _: &std::fs::Metadata) -> bool {
+fn same_inode(_: &std::fs::Metadata, _: &std::fs::Metadata) -> bool {
     true
 }
 
@@ -235,6 +261,20 @@ mod tests {
         // Opening it would block until a writer came: this returns at once.
         let e = read(&fifo, 10, "test file").unwrap_err().to_string();
         assert!(e.contains("fifo") && e.contains("a FIFO, not a regular file"), "{e}");
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn a_head_is_cut_and_one_file_is_one_under_any_name() {
+        let d = dir("head");
+        let (p, l) = (d.join("a.txt"), d.join("l.txt"));
+        std::fs::write(&p, "abcd").unwrap();
+        assert_eq!(read_head(&p, 2).unwrap(), b"ab");
+        assert!(matches!(read_head(Path::new("/dev/zero"), 2), Err(ReadError::NotFile { .. })));
+        std::os::unix::fs::symlink(&p, &l).unwrap();
+        assert!(same_file(&p, &l) && same_file(&p, &d.join(".").join("a.txt")));
+        std::fs::write(d.join("b.txt"), "abcd").unwrap();
+        assert!(!same_file(&p, &d.join("b.txt")) && !same_file(&p, &d.join("missing")));
         let _ = std::fs::remove_dir_all(&d);
     }
 

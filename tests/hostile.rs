@@ -171,3 +171,94 @@ fn a_sidecar_that_is_no_regular_file_is_refused() {
     assert!(said.contains("tampered") && said.contains("it is a FIFO, not a regular file"), "{said}");
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// `path` and its sidecar's bytes, to tell whether they were touched.
+fn bytes(path: &Path) -> (Vec<u8>, Vec<u8>) {
+    (std::fs::read(path).unwrap(), std::fs::read(agmr_repro::nn::io::sha_path(path)).unwrap())
+}
+
+/// A copy of the committed paper-scale flat training's last checkpoint (Adam
+/// state and all) in `dir`, with its sidecar.
+fn checkpoint(dir: &Path, name: &str) -> PathBuf {
+    let training = common::runs::root().join("assets/victims/training/paper/flat");
+    let from = training.join(std::fs::read_to_string(training.join("latest")).unwrap().trim());
+    let to = dir.join(name);
+    std::fs::copy(&from, &to).unwrap();
+    std::fs::copy(agmr_repro::nn::io::sha_path(&from), agmr_repro::nn::io::sha_path(&to)).unwrap();
+    to
+}
+
+/// `repro export` never writes over the checkpoint it reads (under any
+/// name), and replaces an existing --out only when it is a policy file an
+/// export wrote, or with --force: a checkpoint or any other file there is
+/// left as it was, with exit 2.
+#[test]
+fn export_keeps_its_input_and_every_file_it_did_not_write() {
+    let d = tmp("hostile-export");
+    let ck = checkpoint(&d, "ck.safetensors");
+    let want = bytes(&ck);
+    let link = d.join("link.safetensors");
+    std::os::unix::fs::symlink(&ck, &link).unwrap();
+    let export = |out: &Path, force: bool| {
+        let mut args = a(&[&"export", &"--checkpoint", &ck, &"--out", &out]);
+        if force {
+            args.push("--force".into());
+        }
+        repro(&args)
+    };
+    for (out, what) in [(&ck, "the checkpoint"), (&link, "a link to the checkpoint")] {
+        for force in [false, true] {
+            let err = exits(&export(out, force), 2, &format!("export --out {what} (--force: {force})"));
+            assert!(err.contains("is the checkpoint read"), "{err}");
+            assert_eq!(bytes(&ck), want, "export --out {what} (--force: {force}) changed the checkpoint");
+        }
+    }
+    // Another checkpoint, and a file of the user's, are no export's.
+    let other = checkpoint(&d, "other.safetensors");
+    let notes = d.join("notes.safetensors");
+    std::fs::write(&notes, "the user's notes").unwrap();
+    for out in [&other, &notes] {
+        let before = std::fs::read(out).unwrap();
+        let err = exits(&export(out, false), 2, &format!("export --out {}", out.display()));
+        assert!(err.contains("exists and is no policy file written by repro") && err.contains("--force"), "{err}");
+        assert_eq!(std::fs::read(out).unwrap(), before, "export replaced {}", out.display());
+    }
+    // An export's own file is replaced; any with --force.
+    let policy = d.join("policy.safetensors");
+    exits(&export(&policy, false), 0, "export to a new file");
+    exits(&export(&policy, false), 0, "export over an export");
+    exits(&export(&notes, true), 0, "export --force over a file of the user's");
+    // The same policy (each sidecar names its own file).
+    assert_eq!(bytes(&notes).0, bytes(&policy).0);
+    assert_eq!(bytes(&ck), want);
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// `repro eval --record DIR` replaces only the records an earlier --record
+/// wrote: a records.csv of the user's there is left as it was (exit 2),
+/// unless --force.
+#[test]
+fn eval_record_keeps_files_it_did_not_write() {
+    let d = tmp("hostile-record");
+    let v = victim(&d);
+    let eval = |dir: &Path, force: bool| {
+        let mut args = a(&[&"eval", &"--victim", &v, &"--terrain", &"flat", &"--episodes", &"1", &"--threads", &"1", &"--record", &dir]);
+        if force {
+            args.push("--force".into());
+        }
+        repro(&args)
+    };
+    let rec = d.join("rec");
+    exits(&eval(&rec, false), 0, "eval --record into a new folder");
+    exits(&eval(&rec, false), 0, "eval --record over its own records");
+    let mine = d.join("mine");
+    std::fs::create_dir_all(&mine).unwrap();
+    std::fs::write(mine.join("records.csv"), "the user's table\n").unwrap();
+    let err = exits(&eval(&mine, false), 2, "eval --record over a user's records.csv");
+    assert!(err.contains("records.csv exists and is no record written by repro") && err.contains("--force"), "{err}");
+    assert_eq!(std::fs::read_to_string(mine.join("records.csv")).unwrap(), "the user's table\n");
+    assert!(!mine.join("records.safetensors").exists(), "a refused --record wrote records");
+    exits(&eval(&mine, true), 0, "eval --record --force");
+    assert_eq!(std::fs::read(mine.join("records.csv")).unwrap(), std::fs::read(rec.join("records.csv")).unwrap());
+    let _ = std::fs::remove_dir_all(&d);
+}

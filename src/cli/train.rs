@@ -2,14 +2,16 @@
 
 use agmr_repro::error::Chain;
 use agmr_repro::eval;
+use agmr_repro::fsio;
+use agmr_repro::nn::io;
 use agmr_repro::rl::checkpoint;
 use agmr_repro::rl::ppo::Agent;
 use agmr_repro::rl::vecenv::{train_from, TrainConfig};
 use agmr_repro::rl::TrainError;
 use agmr_repro::terrain::TerrainKind;
-use anyhow::Context;
+use anyhow::{bail, Context};
 use clap::Args;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 #[derive(Args)]
 #[command(
@@ -74,6 +76,9 @@ pub struct EvalArgs {
     /// DIR/records.safetensors (raw and normalised observations, signed eta, actions, mask, beta).
     #[arg(long)]
     record: Option<PathBuf>,
+    /// Replace records in --record that this program did not write (or cannot tell it did).
+    #[arg(long, requires = "record")]
+    force: bool,
 }
 
 /// A victim from a policy file, or from a training checkpoint (`ckpt/iter-*.safetensors`).
@@ -93,6 +98,9 @@ pub fn load_victim_config(path: &std::path::Path) -> anyhow::Result<(Agent, agmr
 }
 
 pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
+    if let Some(dir) = &a.record {
+        guard_records(&a, dir)?;
+    }
     let agent = load_victim(&a.victim)?;
     let (config, learned) = eval::cli_attack(a.attack, a.eps, a.adversary.as_deref())?;
     let mut ctrl = eval::attacked(&agent, a.attack, config.as_ref(), learned, a.seed, a.record.is_some(), false)?;
@@ -169,13 +177,80 @@ pub struct ExportArgs {
     /// A training checkpoint (`ckpt/iter-*.safetensors`) or policy file.
     #[arg(long, value_parser = super::bounds::weights_file)]
     checkpoint: PathBuf,
-    /// The policy file to write (safetensors + .sha256).
+    /// The policy file to write (safetensors + .sha256); never the checkpoint.
     #[arg(long)]
     out: PathBuf,
+    /// Replace an existing --out that is no policy file written by this program.
+    #[arg(long)]
+    force: bool,
+}
+
+/// The input of `inputs` that one of `outs` is, under any name (a link,
+/// a hard link, another spelling): writing there would destroy it.
+fn clash<'a>(outs: &'a [PathBuf], inputs: &[PathBuf]) -> Option<&'a PathBuf> {
+    outs.iter().find(|o| inputs.iter().any(|i| fsio::same_file(o, i)))
+}
+
+/// Whether a path is taken (a file, a link, anything).
+fn taken(p: &Path) -> bool {
+    std::fs::symlink_metadata(p).is_ok()
+}
+
+/// `--out` must not be the checkpoint read or its sidecar, and may replace
+/// only a policy file (with its matching sidecar): what an earlier export
+/// wrote. Anything else there may be the user's, a checkpoint with its Adam
+/// state say, and is replaced only with --force.
+fn guard_export(a: &ExportArgs) -> anyhow::Result<()> {
+    let outs = [a.out.clone(), io::sha_path(&a.out)];
+    if let Some(o) = clash(&outs, &[a.checkpoint.clone(), io::sha_path(&a.checkpoint)]) {
+        bail!(
+            "--out {}: {} is the checkpoint read (--checkpoint {}); write the policy to another file",
+            a.out.display(),
+            o.display(),
+            a.checkpoint.display()
+        );
+    }
+    if !a.force && outs.iter().any(|o| taken(o)) && Agent::load(&a.out).is_err() {
+        bail!(
+            "--out {} exists and is no policy file written by repro (a policy with its matching .sha256); give --force to replace it",
+            a.out.display()
+        );
+    }
+    Ok(())
+}
+
+/// `--record DIR`'s files must not be an input (victim, adversary, their
+/// sidecars), and replace only records an earlier `--record` wrote (a CSV
+/// with this program's header, a records.safetensors of its format with a
+/// matching sidecar) unless --force.
+fn guard_records(a: &EvalArgs, dir: &Path) -> anyhow::Result<()> {
+    let (csv, st) = (dir.join("records.csv"), dir.join("records.safetensors"));
+    let outs = [csv.clone(), st.clone(), io::sha_path(&st)];
+    let mut inputs = vec![a.victim.clone(), io::sha_path(&a.victim)];
+    if let Some(p) = &a.adversary {
+        inputs.extend([p.clone(), io::sha_path(p)]);
+    }
+    if let Some(o) = clash(&outs, &inputs) {
+        bail!("--record {}: {} is an input of this evaluation; record into another folder", dir.display(), o.display());
+    }
+    let csv_ours = || fsio::read_head(&csv, eval::RECORDS_CSV_HEAD.len() as u64).is_ok_and(|h| h == eval::RECORDS_CSV_HEAD.as_bytes());
+    let st_ours = || io::load(&st).is_ok_and(|l| l.meta_json.is_some_and(|m| m.contains("\"format\":\"agmr-records/")));
+    let foreign = if taken(&csv) && !csv_ours() {
+        Some(&csv)
+    } else if (taken(&st) || taken(&outs[2])) && !st_ours() {
+        Some(&st)
+    } else {
+        None
+    };
+    if let (Some(f), false) = (foreign, a.force) {
+        bail!("--record {}: {} exists and is no record written by repro; give --force to replace it", dir.display(), f.display());
+    }
+    Ok(())
 }
 
 /// Writes the policy of a checkpoint as a victim file.
 pub fn export_cmd(a: ExportArgs) -> anyhow::Result<()> {
+    guard_export(&a)?;
     let (agent, cfg) = load_victim_config(&a.checkpoint)?;
     if let Some(dir) = a.out.parent() {
         std::fs::create_dir_all(dir)?;

@@ -298,14 +298,20 @@ pub fn sha_path(path: &Path) -> PathBuf {
     PathBuf::from(s)
 }
 
-/// Writes `bytes` to `path` atomically (temp file in the same folder, fsync, rename).
+/// Writes `bytes` to `path` atomically (temp file in the same folder, fsync,
+/// rename). Neither write follows a symbolic link: the temp file is created
+/// new (a link in its place is removed, not written through), and the
+/// rename replaces a link at `path` itself, never the file it points to.
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     use std::io::Write;
     // Per process, so that two writers never share a temporary file.
     let mut tmp = path.as_os_str().to_owned();
     tmp.push(format!(".tmp-{}", std::process::id()));
     let tmp = PathBuf::from(tmp);
-    let written = std::fs::File::create(&tmp).map_err(FileError::io("create", &tmp)).and_then(|mut f| {
+    // A leftover of a killed writer that had this pid, or a planted link.
+    let _ = std::fs::remove_file(&tmp);
+    let create = std::fs::OpenOptions::new().write(true).create_new(true).open(&tmp);
+    let written = create.map_err(FileError::io("create", &tmp)).and_then(|mut f| {
         f.write_all(bytes).map_err(FileError::io("write", &tmp))?;
         f.sync_all().map_err(FileError::io("sync", &tmp))
     });
