@@ -262,3 +262,39 @@ fn eval_record_keeps_files_it_did_not_write() {
     assert_eq!(std::fs::read(mine.join("records.csv")).unwrap(), std::fs::read(rec.join("records.csv")).unwrap());
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// The names in a folder, sorted (nothing written there shows as a change).
+fn names(dir: &Path) -> Vec<OsString> {
+    let mut v: Vec<OsString> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name()).collect();
+    v.sort();
+    v
+}
+
+/// `stages/`, or one stage folder, a symbolic link to a folder outside the
+/// run folder: `repro run` writes nothing there, and `repro diff` and
+/// `repro audit` refuse the folder (exit 2), naming the link.
+#[test]
+fn a_run_folder_whose_stages_are_links_is_refused() {
+    let d = tmp("hostile-layout");
+    let clean = d.join("clean");
+    exits(&run_smoke(&clean, &[]), 0, "run");
+    let stage = "eval-flat-original-none";
+    for (case, moved) in [("stages", "stages".to_string()), ("stage", format!("stages/{stage}"))] {
+        let run = d.join(case);
+        exits(&run_smoke(&run, &[]), 0, "run");
+        let (from, outside) = (run.join(&moved), d.join(format!("outside-{case}")));
+        std::fs::rename(&from, &outside).unwrap();
+        std::os::unix::fs::symlink(&outside, &from).unwrap();
+        let before = names(&outside);
+        let said = |o: &Output, what: &str| {
+            let err = exits(o, 2, &format!("{what}, {moved} a link"));
+            assert!(err.contains(&format!("{}: a symbolic link", from.display())), "{what}: {err}");
+        };
+        said(&repro(&a(&[&"diff", &clean, &run])), "diff");
+        said(&repro(&a(&[&"audit", &run, &"--threads", &"2"])), "audit");
+        said(&run_smoke(&run, &["--fresh".as_ref()]), "run --fresh");
+        said(&run_smoke(&run, &[]), "run");
+        assert_eq!(names(&outside), before, "{case}: a run wrote through the link");
+    }
+    let _ = std::fs::remove_dir_all(&d);
+}

@@ -736,6 +736,7 @@ pub fn run(plan: &Plan, out: &Path, opts: RunOptions) -> Result<RunOutcome> {
     clean::check_out_folder(out)?;
     let executor = opts.executor.execute();
     let _lock = executor.lock(out)?;
+    verify::check_layout(out)?;
     if opts.fresh {
         clean::fresh(&out.join("stages"))?;
     }
@@ -825,6 +826,7 @@ pub fn one(out: &Path, name: &str, opts: &RunOptions) -> Result<(StageRecord, Ve
         return Err(StageError::NoStage { plan: out.join("plan.ron"), stage: name.to_string(), stages });
     };
     let _locks = lock::RunLock::for_stage(out, name)?;
+    verify::check_layout(out)?;
     // The stages `name` reads, directly or not: inputs come before their readers.
     let mut needed: std::collections::BTreeSet<&str> = defs[at].inputs.iter().map(String::as_str).collect();
     for d in defs[..at].iter().rev() {

@@ -51,6 +51,16 @@ pub enum StoreError {
         /// What is wrong with it.
         why: String,
     },
+    /// `stages/`, or a folder in it, is no folder of the run's own (a
+    /// symbolic link, a file): a run would write there, and diff and audit
+    /// would read, files that may lie outside the run folder.
+    #[error("{}: {what}; stages/ and each stage folder in it must be folders inside the run folder", path.display())]
+    Layout {
+        /// `stages/` or the stage folder.
+        path: PathBuf,
+        /// What it is instead, e.g. "a symbolic link".
+        what: &'static str,
+    },
 }
 
 /// One way a run folder departs from its records.
@@ -88,6 +98,28 @@ pub(crate) struct RunCheck {
 /// is not a regular file or is larger than `max` bytes.
 pub(crate) fn read_record(path: &Path, max: u64) -> Result<String, String> {
     crate::fsio::read_own_text(path, max, "record").map_err(|e| e.why())
+}
+
+/// `<run>/stages` (when there) and every folder in it are real folders: no
+/// symbolic link, which would take a stage's files out of the run folder.
+/// Files in `stages/` are left to the checks of stage folders.
+pub(crate) fn check_layout(run: &Path) -> Result<(), StoreError> {
+    let stages = run.join("stages");
+    let bad = |path: PathBuf, what| Err(StoreError::Layout { path, what });
+    match std::fs::symlink_metadata(&stages) {
+        Err(_) => return Ok(()),
+        Ok(m) if m.file_type().is_symlink() => return bad(stages, "a symbolic link"),
+        Ok(m) if !m.is_dir() => return bad(stages, "not a folder"),
+        Ok(_) => {}
+    }
+    let entries =
+        std::fs::read_dir(&stages).map_err(|e| StoreError::BadRecord { path: stages.clone(), why: format!("cannot list: {e}") })?;
+    for e in entries.flatten() {
+        if e.file_type().is_ok_and(|t| t.is_symlink()) {
+            return bad(e.path(), "a symbolic link");
+        }
+    }
+    Ok(())
 }
 
 /// Reads and parses `<dir>/manifest.ron`.
@@ -202,6 +234,7 @@ pub(crate) fn check_stage(run: &Path, rec: &StageRecord, problems: &mut Vec<Prob
 /// Checks a whole run folder against its manifest.
 pub(crate) fn check_run(run: &Path) -> Result<RunCheck, StoreError> {
     let manifest = read_manifest(run)?;
+    check_layout(run)?;
     let mut problems = Vec::new();
     let mut top = |path: &str, want: &str| {
         let got = output_path(run, path).and_then(|p| sha256_file(&p).map_err(|e| Chain(&e).to_string()));
