@@ -126,6 +126,13 @@ pub fn read_own(path: &Path, bound: u64, what: &'static str) -> Result<Vec<u8>, 
     read_with(path, bound, what, Links::Refuse, Past::Refuse)
 }
 
+/// [`read_own`]'s checks, and the file opened for a caller that streams it
+/// (a large file, to copy): at most `bound` + 1 bytes can be read from it,
+/// so more than `bound` read means it is larger than its kind may be.
+pub fn open_own(path: &Path, bound: u64, what: &'static str) -> Result<std::io::Take<std::fs::File>, ReadError> {
+    open_with(path, bound, what, Links::Refuse, Past::Refuse).map(|(f, _)| f)
+}
+
 /// [`read_own`] as UTF-8 text.
 pub fn read_own_text(path: &Path, bound: u64, what: &'static str) -> Result<String, ReadError> {
     text(path, read_own(path, bound, what)?)
@@ -145,6 +152,24 @@ enum Past {
 }
 
 fn read_with(path: &Path, bound: u64, what: &'static str, links: Links, past: Past) -> Result<Vec<u8>, ReadError> {
+    let (mut file, len) = open_with(path, bound, what, links, past)?;
+    let mut bytes = Vec::with_capacity(len.min(bound) as usize);
+    file.read_to_end(&mut bytes).map_err(|source| ReadError::Io { path: path.to_path_buf(), source })?;
+    if bytes.len() as u64 > bound {
+        return Err(ReadError::TooLarge { path: path.to_path_buf(), what, bound });
+    }
+    Ok(bytes)
+}
+
+/// The checked regular file `path`, opened to read at most `bound` bytes
+/// (`bound` + 1 with [`Past::Refuse`], to see a file past it), and its size.
+fn open_with(
+    path: &Path,
+    bound: u64,
+    what: &'static str,
+    links: Links,
+    past: Past,
+) -> Result<(std::io::Take<std::fs::File>, u64), ReadError> {
     let io = |source| ReadError::Io { path: path.to_path_buf(), source };
     let too_large = || ReadError::TooLarge { path: path.to_path_buf(), what, bound };
     let before = match links {
@@ -162,13 +187,8 @@ fn read_with(path: &Path, bound: u64, what: &'static str, links: Links, past: Pa
     if !same_inode(&before, &after) {
         return Err(io(std::io::Error::other("the file was replaced while it was opened")));
     }
-    let mut bytes = Vec::with_capacity(after.len().min(bound) as usize);
     let most = if past == Past::Cut { bound } else { bound.saturating_add(1) };
-    file.take(most).read_to_end(&mut bytes).map_err(io)?;
-    if bytes.len() as u64 > bound {
-        return Err(too_large());
-    }
-    Ok(bytes)
+    Ok((file.take(most), after.len()))
 }
 
 /// Ok for a regular file; otherwise what it is.

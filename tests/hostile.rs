@@ -298,3 +298,37 @@ fn a_run_folder_whose_stages_are_links_is_refused() {
     }
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// `--reuse` copies a stage's record and the outputs it lists, each a
+/// regular file checked against its sha256, and nothing else: a FIFO
+/// training log (which would hang the copy) or a log linked to a file
+/// outside is left where it is, and the copy leaves no temporary folder.
+#[test]
+fn reuse_copies_only_what_the_stage_record_lists() {
+    let d = tmp("hostile-reuse");
+    let other = d.join("other");
+    exits(&run_smoke(&other, &[]), 0, "run");
+    let stages = other.join("stages");
+    let log = stages.join("train-victim-flat/log.csv");
+    std::fs::remove_file(&log).unwrap();
+    mkfifo(&log);
+    let secret = d.join("secret.txt");
+    std::fs::write(&secret, "not the run's").unwrap();
+    let linked = stages.join("train-adversary-flat/log.csv");
+    std::fs::remove_file(&linked).unwrap();
+    std::os::unix::fs::symlink(&secret, &linked).unwrap();
+    let out = d.join("out");
+    let o = run_smoke(&out, &["--reuse".as_ref(), other.as_os_str()]);
+    exits(&o, 0, "run --reuse");
+    assert!(String::from_utf8_lossy(&o.stdout).contains("reused: 11"), "{}", text(&o));
+    let mine = out.join("stages");
+    for stage in ["train-victim-flat", "train-adversary-flat"] {
+        let log = mine.join(stage).join("log.csv");
+        assert!(std::fs::symlink_metadata(&log).is_err(), "{} was copied", log.display());
+    }
+    let left: Vec<OsString> = names(&mine).into_iter().filter(|n| n.to_string_lossy().contains(".copy")).collect();
+    assert!(left.is_empty(), "left behind: {left:?}");
+    // The copies load as the originals do: outputs with their sidecars.
+    exits(&repro(&a(&[&"audit", &out, &"--threads", &"2"])), 0, "audit of the copies");
+    let _ = std::fs::remove_dir_all(&d);
+}

@@ -9,6 +9,7 @@ use super::{clean, graph, stage_key, verify, Event, InputRef, OutputFile, Result
 use crate::hash::sha256_file;
 use crate::nn::io::FileError;
 use crate::spec::Plan;
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// `<run>/stages/<name>`.
@@ -105,40 +106,120 @@ pub(super) fn copy_from(
     events: &mut Vec<Event>,
 ) -> Result<Option<(StageRecord, PathBuf)>> {
     for r in runs {
+        let reject = |events: &mut Vec<Event>, (file, why): (String, String)| {
+            events.push(Event::Rejected { stage: name.to_string(), from: r.clone(), file, why });
+        };
+        if let Err(e) = verify::check_layout(r) {
+            reject(events, ("stages".into(), e.to_string()));
+            continue;
+        }
         let src = stage_dir(r, name);
         let rec = match lookup(&src, name, key) {
             Ok(Some(rec)) => rec,
             Ok(None) => continue,
-            Err((file, why)) => {
-                events.push(Event::Rejected { stage: name.to_string(), from: r.clone(), file, why });
+            Err(e) => {
+                reject(events, e);
                 continue;
             }
         };
         // Not with_extension: stage names contain dots (eps values).
         let tmp = dir.with_file_name(format!("{name}.copy-{}", std::process::id()));
-        if tmp.exists() {
+        if std::fs::symlink_metadata(&tmp).is_ok() {
             std::fs::remove_dir_all(&tmp).map_err(FileError::io("remove", &tmp))?;
         }
+        if let Some(e) = copy_stage(&src, &tmp, &rec)? {
+            // The other run's folder changed since it was verified.
+            std::fs::remove_dir_all(&tmp).map_err(FileError::io("remove", &tmp))?;
+            reject(events, e);
+            continue;
+        }
         clean::remove_stage(dir)?;
-        copy_dir(&src, &tmp)?;
         std::fs::rename(&tmp, dir).map_err(FileError::transfer("move", &tmp, dir))?;
         return Ok(Some((rec, r.clone())));
     }
     Ok(None)
 }
 
-fn copy_dir(src: &Path, dst: &Path) -> Result<(), FileError> {
+/// Copies stage `rec`, verified in `src`, into the new folder `dst`: its
+/// record and each output it lists, as new regular files, each hashed
+/// again as it is copied (the other run's folder may change between its
+/// verification and the copy), and the `.sha256` sidecar of each output
+/// that has one, written from that hash as every writer writes it. Nothing
+/// else: no hash covers a training's log or checkpoints, which stay in the
+/// run that computed them, and a FIFO there would hang the copy, a link
+/// bring in a file from outside. Some((file, why)) when a file of `src` is
+/// not the one verified; an error when `dst` cannot be written.
+fn copy_stage(src: &Path, dst: &Path, rec: &StageRecord) -> Result<Option<(String, String)>, FileError> {
     std::fs::create_dir_all(dst).map_err(FileError::io("create", dst))?;
-    for e in std::fs::read_dir(src).map_err(FileError::io("read", src))? {
-        let e = e.map_err(FileError::io("read", src))?;
-        let to = dst.join(e.file_name());
-        if e.file_type().map_err(FileError::io("read", &e.path()))?.is_dir() {
-            copy_dir(&e.path(), &to)?;
-        } else {
-            std::fs::copy(e.path(), &to).map_err(FileError::transfer("copy", &e.path(), &to))?;
+    let record = src.join("stage.ron");
+    let text = match crate::fsio::read_own_text(&record, verify::MAX_RECORD_BYTES, "record") {
+        Ok(t) if ron::from_str::<StageRecord>(&t).is_ok_and(|r| r == *rec) => t,
+        Ok(_) => return Ok(Some(("stage.ron".into(), "changed since it was verified".into()))),
+        Err(e) => return Ok(Some(("stage.ron".into(), e.why()))),
+    };
+    new_file(&dst.join("stage.ron"), |f| f.write_all(text.as_bytes()))?;
+    for o in &rec.outputs {
+        let from = match verify::output_path(src, &o.file) {
+            Ok(p) => p,
+            Err(why) => return Ok(Some((o.file.clone(), why))),
+        };
+        let to = dst.join(&o.file);
+        if let Some(parent) = to.parent() {
+            std::fs::create_dir_all(parent).map_err(FileError::io("create", parent))?;
+        }
+        match copy_hashed(&from, &to)? {
+            Ok(got) if got == o.sha256 => {}
+            Ok(got) => return Ok(Some((o.file.clone(), format!("sha256 {got} as it was copied, recorded {}", o.sha256)))),
+            Err(why) => return Ok(Some((o.file.clone(), why))),
+        }
+        if std::fs::symlink_metadata(crate::nn::io::sha_path(&from)).is_ok() {
+            let fname = to.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+            new_file(&crate::nn::io::sha_path(&to), |f| f.write_all(format!("{}  {fname}\n", o.sha256).as_bytes()))?;
         }
     }
-    Ok(())
+    Ok(None)
+}
+
+/// Creates the new file `path` (never through a link, never over a file)
+/// and has `fill` write it.
+fn new_file(path: &Path, fill: impl FnOnce(&mut std::fs::File) -> std::io::Result<()>) -> Result<(), FileError> {
+    let mut f = std::fs::OpenOptions::new().write(true).create_new(true).open(path).map_err(FileError::io("create", path))?;
+    fill(&mut f).map_err(FileError::io("write", path))
+}
+
+/// Copies the regular file `from` (at most `fsio::MAX_TENSORS_BYTES`) to the
+/// new file `to`; Ok(Ok(sha256)) of the bytes copied, Ok(Err(why)) when
+/// `from` cannot be read as such.
+fn copy_hashed(from: &Path, to: &Path) -> Result<Result<String, String>, FileError> {
+    use sha2::{Digest, Sha256};
+    use std::io::Read;
+    let bound = crate::fsio::MAX_TENSORS_BYTES;
+    let mut r = match crate::fsio::open_own(from, bound, "stage output") {
+        Ok(r) => r,
+        Err(e) => return Ok(Err(e.why())),
+    };
+    let mut h = Sha256::new();
+    let (mut n, mut buf) = (0u64, vec![0u8; 1 << 16]);
+    let mut read = Ok(());
+    new_file(to, |f| loop {
+        match r.read(&mut buf) {
+            Ok(0) => return Ok(()),
+            Ok(k) => {
+                n += k as u64;
+                h.update(&buf[..k]);
+                f.write_all(&buf[..k])?;
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => {
+                read = Err(format!("cannot read: {e}"));
+                return Ok(());
+            }
+        }
+    })?;
+    if n > bound {
+        read = Err(format!("more than the {bound} bytes a stage output may have"));
+    }
+    Ok(read.map(|()| crate::hash::hex(&h.finalize())))
 }
 
 /// The temporary folders of stage `name` that killed runs left in `stages`
