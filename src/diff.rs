@@ -45,6 +45,12 @@ pub(crate) fn first_line_difference(a: &str, b: &str) -> Option<(usize, String, 
     }
 }
 
+/// A record of a run folder as text, to show where two differ; empty when
+/// it cannot be read (the check of the folder has said why).
+fn record(path: &Path) -> String {
+    crate::fsio::read_own_text(path, crate::stage::verify::MAX_RECORD_BYTES, "record").unwrap_or_default()
+}
+
 /// Compares two run folders, telling `note` of what does not make the runs differ:
 /// stage folders a manifest does not list (left by runs of other plans).
 pub fn diff_dirs_noting(a: &Path, b: &Path, note: &mut dyn FnMut(&str)) -> Result<Verdict, StoreError> {
@@ -66,8 +72,8 @@ pub fn diff_dirs_noting(a: &Path, b: &Path, note: &mut dyn FnMut(&str)) -> Resul
     let damaged = !s.is_empty();
     let (ma, mb): (Manifest, Manifest) = (ca.manifest, cb.manifest);
     if ma.plan_sha256 != mb.plan_sha256 {
-        let pa = std::fs::read_to_string(a.join("plan.ron")).unwrap_or_default();
-        let pb = std::fs::read_to_string(b.join("plan.ron")).unwrap_or_default();
+        let pa = record(&a.join("plan.ron"));
+        let pb = record(&b.join("plan.ron"));
         match first_line_difference(&pa, &pb) {
             Some((n, x, y)) => {
                 let _ = writeln!(s, "the resolved specs differ (plan.ron line {n}):\n  A: {}\n  B: {}", x.trim(), y.trim());
@@ -116,8 +122,8 @@ pub fn diff_dirs_noting(a: &Path, b: &Path, note: &mut dyn FnMut(&str)) -> Resul
         return Ok(Verdict::Differ(s));
     }
     if ma.results_sha256 != mb.results_sha256 {
-        let ta = std::fs::read_to_string(a.join("results.ron")).unwrap_or_default();
-        let tb = std::fs::read_to_string(b.join("results.ron")).unwrap_or_default();
+        let ta = record(&a.join("results.ron"));
+        let tb = record(&b.join("results.ron"));
         let _ = writeln!(s, "every stage output is identical, but results.ron differs");
         if let Some((n, x, y)) = first_line_difference(&ta, &tb) {
             let _ = writeln!(s, "  line {n}:\n  A: {}\n  B: {}", x.trim(), y.trim());
@@ -142,7 +148,7 @@ fn explain_or_say(s: &mut String, a: &Path, b: &Path, ra: &StageRecord, rb: &Sta
 }
 
 fn explain(s: &mut String, a: &Path, b: &Path, ra: &StageRecord, rb: &StageRecord) -> Result<(), StageError> {
-    let read = |p: &Path| std::fs::read(p).map_err(FileError::io("read", p));
+    let read = |p: &Path| crate::fsio::read_own(p, crate::fsio::MAX_TENSORS_BYTES, "stage output").map_err(FileError::from);
     let (da, db) = (stage_dir(a, &ra.name), stage_dir(b, &rb.name));
     for oa in &ra.outputs {
         let Some(ob) = rb.outputs.iter().find(|o| o.file == oa.file) else {

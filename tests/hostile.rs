@@ -332,3 +332,24 @@ fn reuse_copies_only_what_the_stage_record_lists() {
     exits(&repro(&a(&[&"audit", &out, &"--threads", &"2"])), 0, "audit of the copies");
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// `repro diff` of runs whose victims differ, one victim's policy replaced
+/// by a FIFO: the diff says the runs differ and that the file is no regular
+/// file, without opening it (which would block).
+#[test]
+fn diff_opens_no_fifo_to_show_a_divergence() {
+    let d = tmp("hostile-diff");
+    let (a_run, b_run) = (d.join("a"), d.join("b"));
+    exits(&run_smoke(&a_run, &[]), 0, "run a");
+    let spec = common::runs::modified_smoke(&d, "clip: 0.2,", "clip: 0.25,");
+    let o = repro(&a(&[&"run", &spec, &"--scale", &"smoke", &"--threads", &"2", &"-q", &"--out", &b_run]));
+    exits(&o, 0, "run b");
+    let policy = b_run.join("stages/train-victim-flat/policy.safetensors");
+    std::fs::remove_file(&policy).unwrap();
+    mkfifo(&policy);
+    let o = repro(&a(&[&"diff", &a_run, &b_run]));
+    exits(&o, 1, "diff");
+    let said = text(&o);
+    assert!(said.contains("policy.safetensors") && said.contains("a FIFO, not a regular file"), "{said}");
+    let _ = std::fs::remove_dir_all(&d);
+}

@@ -199,9 +199,9 @@ pub enum StageError {
         file: String,
         /// The run folder.
         out: PathBuf,
-        /// The operating system's error.
+        /// Why it could not be read.
         #[source]
-        source: std::io::Error,
+        source: crate::fsio::ReadError,
     },
     /// A trained network was asked for an attack that has none (a bug).
     #[error("attack {attack} runs no trained network")]
@@ -765,16 +765,20 @@ pub fn run(plan: &Plan, out: &Path, opts: RunOptions) -> Result<RunOutcome> {
         let dir = stage_dir(out, &r.name);
         for o in &r.outputs {
             let from = dir.join(&o.file);
-            let bytes =
-                std::fs::read(&from).map_err(|source| StageError::CopyingOut { file: o.file.clone(), out: out.to_path_buf(), source })?;
+            let bytes = crate::fsio::read_own(&from, crate::fsio::MAX_TENSORS_BYTES, "render output")
+                .map_err(|source| StageError::CopyingOut { file: o.file.clone(), out: out.to_path_buf(), source })?;
             write(&out.join(&o.file), &bytes)?;
-            if o.file.ends_with(".md") {
-                md.push_str(&std::fs::read_to_string(&from).map_err(FileError::io("read", &from))?);
-                md.push('\n');
+            let all = if o.file.ends_with(".md") {
+                &mut md
             } else if o.file.ends_with(".tex") {
-                tex.push_str(&std::fs::read_to_string(&from).map_err(FileError::io("read", &from))?);
-                tex.push('\n');
-            }
+                &mut tex
+            } else {
+                continue;
+            };
+            let text =
+                String::from_utf8(bytes).map_err(|source| FileError::from(crate::fsio::ReadError::NotText { path: from, source }))?;
+            all.push_str(&text);
+            all.push('\n');
         }
     }
     if !md.is_empty() {
