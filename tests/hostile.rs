@@ -353,3 +353,30 @@ fn diff_opens_no_fifo_to_show_a_divergence() {
     assert!(said.contains("policy.safetensors") && said.contains("a FIFO, not a regular file"), "{said}");
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// Input files whose paths are no UTF-8 (a spec, a victim, a training log)
+/// are read as any other: the flags take paths as bytes.
+#[test]
+fn input_paths_that_are_no_utf8_are_read() {
+    let d = tmp("hostile-utf8-in");
+    let specs = raw(&d, b"specs\xff");
+    std::fs::create_dir_all(&specs).unwrap();
+    let spec = specs.join("smoke.ron");
+    std::fs::copy(spec_path("smoke"), &spec).unwrap();
+    let o = repro(&a(&[&"run", &spec, &"--scale", &"smoke", &"--threads", &"2", &"-q", &"--out", &d.join("run")]));
+    exits(&o, 0, "run SPEC (no UTF-8)");
+    let v = victim(&d);
+    let odd = raw(&d, b"v\xff.safetensors");
+    std::fs::rename(&v, &odd).unwrap();
+    std::fs::rename(agmr_repro::nn::io::sha_path(&v), agmr_repro::nn::io::sha_path(&odd)).unwrap();
+    // The sidecar names the file it was written for; only the hash is checked.
+    let o = repro(&a(&[&"eval", &"--victim", &odd, &"--terrain", &"flat", &"--episodes", &"1", &"--threads", &"1"]));
+    exits(&o, 0, "eval --victim (no UTF-8)");
+    let log = raw(&d, b"log\xff.csv");
+    std::fs::copy(common::runs::root().join("assets/victims/training/paper/flat/log.csv"), &log).unwrap();
+    let label = OsString::from_iter([OsStr::new("flat="), log.as_os_str()]);
+    let o = repro(&a(&[&"curves", &"--log", &label, &"--columns", &"reward_per_step", &"--out", &d.join("c.svg")]));
+    exits(&o, 0, "curves --log (no UTF-8)");
+    assert!(d.join("c.svg").is_file());
+    let _ = std::fs::remove_dir_all(&d);
+}

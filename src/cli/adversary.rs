@@ -17,7 +17,7 @@ use std::path::PathBuf;
 )]
 pub struct LearnedArgs {
     /// Victim weights (policy.safetensors of `repro train`, or one of its checkpoints).
-    #[arg(long, value_parser = super::bounds::weights_file)]
+    #[arg(long, value_parser = super::bounds::weights_file())]
     victim: PathBuf,
     /// L-inf budget in normalised-observation units.
     #[arg(long, default_value_t = 0.125, value_parser = super::bounds::budget)]
@@ -77,7 +77,7 @@ fn train_learned(a: &LearnedArgs, actor: Option<Actor>) -> anyhow::Result<()> {
 )]
 pub struct TrainSarsaArgs {
     /// Victim weights (policy.safetensors of `repro train`, or one of its checkpoints).
-    #[arg(long, value_parser = super::bounds::weights_file)]
+    #[arg(long, value_parser = super::bounds::weights_file())]
     victim: PathBuf,
     /// Weight of the robustness term (SA-PPO's sarsa_reg).
     #[arg(long, default_value_t = 1.0, value_parser = super::bounds::non_negative)]
@@ -111,7 +111,7 @@ pub fn train_sarsa_cmd(a: TrainSarsaArgs) -> anyhow::Result<()> {
 )]
 pub struct TrainAdversaryArgs {
     /// Victim weights (policy.safetensors of `repro train`, or one of its checkpoints).
-    #[arg(long, value_parser = super::bounds::weights_file)]
+    #[arg(long, value_parser = super::bounds::weights_file())]
     victim: PathBuf,
     /// Not the paper: beta = sigmoid(G (r - 1/2)) instead of Eq. 10's
     /// sigmoid(r) (which keeps beta in [0.5, 0.731]); default: Eq. 10 as written.
@@ -145,10 +145,10 @@ pub fn train_adversary_cmd(a: TrainAdversaryArgs) -> anyhow::Result<()> {
 )]
 pub struct DefendArgs {
     /// Victim weights (policy.safetensors of `repro train`).
-    #[arg(long, value_parser = super::bounds::weights_file)]
+    #[arg(long, value_parser = super::bounds::weights_file())]
     victim: PathBuf,
     /// Trained adversary (adversary.safetensors of `repro train-adversary`).
-    #[arg(long, value_parser = super::bounds::weights_file)]
+    #[arg(long, value_parser = super::bounds::weights_file())]
     adversary: PathBuf,
     #[command(flatten)]
     run: super::RunArgs,

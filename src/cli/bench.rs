@@ -35,7 +35,7 @@ pub fn nn(a: BenchNnArgs) -> anyhow::Result<()> {
 #[derive(Args)]
 pub struct BenchAttacksArgs {
     /// Victim weights; default: a freshly initialised 2x128 policy (same cost).
-    #[arg(long, value_parser = super::bounds::weights_file)]
+    #[arg(long, value_parser = super::bounds::weights_file())]
     victim: Option<PathBuf>,
     /// Rows per perturb call (the paper's evaluation batch is 10 episodes).
     #[arg(long, default_value_t = 100, value_parser = super::bounds::rows())]
@@ -96,7 +96,7 @@ pub struct BenchPpoArgs {
     /// trained gait (e.g. the newest in assets/victims/training/paper/flat/);
     /// default: a fresh policy (early training: flailing and many falls). Its
     /// PPO settings must be the benchmark's (--envs, --steps).
-    #[arg(long, value_parser = super::bounds::weights_file)]
+    #[arg(long, value_parser = super::bounds::weights_file())]
     from: Option<PathBuf>,
 }
 
@@ -254,7 +254,7 @@ pub struct BenchAdversaryArgs {
     #[command(flatten)]
     size: LearnerBenchArgs,
     /// The victim attacked (a policy file, e.g. assets/victims/flat.safetensors).
-    #[arg(long, value_parser = super::bounds::weights_file)]
+    #[arg(long, value_parser = super::bounds::weights_file())]
     victim: PathBuf,
 }
 

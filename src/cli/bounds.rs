@@ -5,7 +5,7 @@
 
 use agmr_repro::attack::Method;
 use agmr_repro::spec::limits::*;
-use clap::builder::{PossibleValuesParser, RangedU64ValueParser, TypedValueParser};
+use clap::builder::{PathBufValueParser, PossibleValuesParser, RangedU64ValueParser, TypedValueParser};
 use std::path::PathBuf;
 
 fn ranged<T>(max: u64) -> RangedU64ValueParser<T>
@@ -87,14 +87,15 @@ pub fn non_negative(s: &str) -> Result<f32, String> {
     }
 }
 
-/// A weights file: a regular file of at most [`MAX_WEIGHTS_BYTES`].
-pub fn weights_file(s: &str) -> Result<PathBuf, String> {
-    input_file(PathBuf::from(s), MAX_WEIGHTS_BYTES)
+/// A weights file: a regular file of at most [`MAX_WEIGHTS_BYTES`]. Its
+/// path may be any bytes (not only UTF-8), as every path flag's.
+pub fn weights_file() -> impl TypedValueParser<Value = PathBuf> {
+    PathBufValueParser::new().try_map(|p| input_file(p, MAX_WEIGHTS_BYTES))
 }
 
 /// A data file (RON): a regular file of at most `ronfile::MAX_DATA_BYTES`.
-pub fn data_file(s: &str) -> Result<PathBuf, String> {
-    input_file(PathBuf::from(s), agmr_repro::ronfile::MAX_DATA_BYTES)
+pub fn data_file() -> impl TypedValueParser<Value = PathBuf> {
+    PathBufValueParser::new().try_map(|p| input_file(p, agmr_repro::ronfile::MAX_DATA_BYTES))
 }
 
 fn input_file(p: PathBuf, max: u64) -> Result<PathBuf, String> {

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 #[derive(Args)]
 pub struct RunArgs {
     /// The spec file (e.g. specs/smoke.ron).
-    #[arg(value_parser = super::bounds::data_file)]
+    #[arg(value_parser = super::bounds::data_file())]
     spec: PathBuf,
     /// Scale: paper, reduced, smoke (default: the spec's default_scale).
     #[arg(long)]

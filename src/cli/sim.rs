@@ -42,10 +42,10 @@ pub struct SimArgs {
     #[arg(long)]
     passive: bool,
     /// Robot asset file (default: the embedded assets/anymal.ron).
-    #[arg(long, value_parser = super::bounds::data_file)]
+    #[arg(long, value_parser = super::bounds::data_file())]
     asset: Option<PathBuf>,
     /// Terrain parameter file (default: the embedded assets/terrains.ron).
-    #[arg(long, value_parser = super::bounds::data_file)]
+    #[arg(long, value_parser = super::bounds::data_file())]
     terrain_params: Option<PathBuf>,
 }
 

@@ -23,7 +23,7 @@ pub struct TrainArgs {
     #[command(flatten)]
     run: super::RunArgs,
     /// Start from these weights and normaliser (policy file or checkpoint) instead of a fresh init.
-    #[arg(long, value_parser = super::bounds::weights_file)]
+    #[arg(long, value_parser = super::bounds::weights_file())]
     init: Option<PathBuf>,
 }
 
@@ -48,7 +48,7 @@ pub fn train_cmd(a: TrainArgs) -> anyhow::Result<()> {
 #[derive(Args)]
 pub struct EvalArgs {
     /// Victim weights (safetensors written by `repro train`).
-    #[arg(long, value_parser = super::bounds::weights_file)]
+    #[arg(long, value_parser = super::bounds::weights_file())]
     victim: PathBuf,
     #[arg(long, value_enum)]
     terrain: TerrainKind,
@@ -67,7 +67,7 @@ pub struct EvalArgs {
     /// The trained network of a learned attack: AGMR's mask (`repro train-adversary`) for --attack agmr,
     /// SA-RL's (`repro train-sarl`) for sarl, PA-AD's (`repro train-paad`) for paad, robust Sarsa's Q
     /// (`repro train-sarsa`) for sarsa.
-    #[arg(long, value_parser = super::bounds::weights_file)]
+    #[arg(long, value_parser = super::bounds::weights_file())]
     adversary: Option<PathBuf>,
     /// L-inf budget in normalised-observation units.
     #[arg(long, default_value_t = 0.125, value_parser = super::bounds::budget)]
@@ -175,7 +175,7 @@ fn records_meta(a: &EvalArgs) -> anyhow::Result<String> {
 #[derive(Args)]
 pub struct ExportArgs {
     /// A training checkpoint (`ckpt/iter-*.safetensors`) or policy file.
-    #[arg(long, value_parser = super::bounds::weights_file)]
+    #[arg(long, value_parser = super::bounds::weights_file())]
     checkpoint: PathBuf,
     /// The policy file to write (safetensors + .sha256); never the checkpoint.
     #[arg(long)]
@@ -263,7 +263,7 @@ pub fn export_cmd(a: ExportArgs) -> anyhow::Result<()> {
 #[derive(Args)]
 pub struct CurvesArgs {
     /// A training log to draw, as LABEL=PATH (e.g. flat=assets/victims/training/paper/flat/log.csv); repeatable.
-    #[arg(long = "log", required = true, value_parser = parse_log)]
+    #[arg(long = "log", required = true, value_parser = parse_log())]
     logs: Vec<(String, PathBuf)>,
     /// The log columns to draw, one panel each (e.g. reward_per_step,vx,falls,std,torque_rms).
     #[arg(long, value_delimiter = ',', required = true)]
@@ -276,12 +276,30 @@ pub struct CurvesArgs {
     out: PathBuf,
 }
 
-/// `LABEL=PATH`.
-fn parse_log(s: &str) -> Result<(String, PathBuf), String> {
-    match s.split_once('=') {
-        Some((label, path)) if !label.is_empty() && !path.is_empty() => Ok((label.to_string(), PathBuf::from(path))),
-        _ => Err(format!("{s:?}: give LABEL=PATH, e.g. flat=runs/train/log.csv")),
+/// `LABEL=PATH`: the label text, the path any bytes (as every path flag's).
+fn parse_log() -> impl clap::builder::TypedValueParser<Value = (String, PathBuf)> {
+    use clap::builder::TypedValueParser;
+    clap::builder::OsStringValueParser::new().try_map(|s| split_log(&s))
+}
+
+fn split_log(s: &std::ffi::OsStr) -> Result<(String, PathBuf), String> {
+    let bad = || format!("{s:?}: give LABEL=PATH, e.g. flat=runs/train/log.csv");
+    #[cfg(unix)]
+    let (label, path) = {
+        use std::os::unix::ffi::OsStrExt;
+        let b = s.as_bytes();
+        let i = b.iter().position(|&c| c == b'=').ok_or_else(bad)?;
+        (std::str::from_utf8(&b[..i]).map_err(|_| bad())?, PathBuf::from(std::ffi::OsStr::from_bytes(&b[i + 1..])))
+    };
+    #[cfg(not(unix))]
+    let (label, path) = {
+        let (label, path) = s.to_str().and_then(|t| t.split_once('=')).ok_or_else(bad)?;
+        (label, PathBuf::from(path))
+    };
+    if label.is_empty() || path.as_os_str().is_empty() {
+        return Err(bad());
     }
+    Ok((label.to_string(), path))
 }
 
 /// Draws training curves from log files.
