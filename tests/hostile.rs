@@ -380,3 +380,36 @@ fn input_paths_that_are_no_utf8_are_read() {
     assert!(d.join("c.svg").is_file());
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// A link at an output's place (`curves --out`, the timings `--bless`
+/// writes) is replaced by the file, never written through: the file it
+/// points to is left as it was.
+#[test]
+fn outputs_replace_a_link_and_never_write_through_it() {
+    let d = tmp("hostile-links-out");
+    let secret = d.join("secret.txt");
+    std::fs::write(&secret, "the user's").unwrap();
+    let link_to_secret = |p: &Path| std::os::unix::fs::symlink(&secret, p).unwrap();
+    let untouched = |p: &Path, what: &str| {
+        assert_eq!(std::fs::read_to_string(&secret).unwrap(), "the user's", "{what} wrote through the link");
+        assert!(std::fs::symlink_metadata(p).unwrap().file_type().is_file(), "{what}: {} is no file", p.display());
+    };
+    let log = common::runs::root().join("assets/victims/training/paper/flat/log.csv");
+    let label = OsString::from_iter([OsStr::new("flat="), log.as_os_str()]);
+    for ext in ["svg", "png"] {
+        let fig = d.join(format!("c.{ext}"));
+        link_to_secret(&fig);
+        let o = repro(&a(&[&"curves", &"--log", &label, &"--columns", &"reward_per_step", &"--out", &fig]));
+        exits(&o, 0, &format!("curves --out a link (.{ext})"));
+        untouched(&fig, "curves --out");
+    }
+    let spec = common::runs::modified_smoke(&d, "seed: 0,", "seed: 0,");
+    let golden = d.join("golden");
+    std::fs::create_dir_all(&golden).unwrap();
+    let timings = golden.join("smoke.smoke.timings.ron");
+    link_to_secret(&timings);
+    let o = repro(&a(&[&"run", &spec, &"--scale", &"smoke", &"--threads", &"2", &"-q", &"--out", &d.join("run"), &"--bless"]));
+    exits(&o, 0, "run --bless");
+    untouched(&timings, "--bless");
+    let _ = std::fs::remove_dir_all(&d);
+}

@@ -36,7 +36,9 @@ impl Golden {
         stage::write(&self.manifest, snapshot_file(&o.manifest_text, "manifest").as_bytes())?;
         stage::write(&self.results, snapshot_file(&o.results_text, "results").as_bytes())?;
         if o.timings.stages.iter().any(|(_, _, how)| how == "computed") {
-            std::fs::copy(out.join("timings.ron"), &self.timings).with_context(|| format!("cannot write {}", self.timings.display()))?;
+            // Read as a file of the run's, written as every file is (not through a link).
+            let t = agmr_repro::fsio::read_own(&out.join("timings.ron"), agmr_repro::ronfile::MAX_DATA_BYTES, "timings file")?;
+            stage::write(&self.timings, &t).with_context(|| format!("cannot write {}", self.timings.display()))?;
         } else {
             eprintln!("every stage was stored: {} keeps the timings of the run that computed them", self.timings.display());
         }

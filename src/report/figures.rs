@@ -3,10 +3,11 @@
 //! pixels do not depend on the fonts of the machine.
 
 use super::ReportError;
+use crate::nn::io::FileError;
 use plotters::coord::Shift;
 use plotters::element::ErrorBarOrientV;
 use plotters::prelude::*;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// A figure: panels on a grid of `cols` columns.
 pub(crate) struct Figure {
@@ -109,17 +110,39 @@ fn failed<E: std::fmt::Debug>(what: &'static str, path: &Path) -> impl FnOnce(E)
 /// Draws `fig` as an SVG file at `path`.
 pub(crate) fn write_svg(fig: &Figure, path: &Path) -> Result<(), ReportError> {
     register_font();
-    let root = SVGBackend::new(path, size(fig)).into_drawing_area();
-    draw(fig, &root).map_err(failed("drawing", path))?;
-    root.present().map_err(failed("writing", path))
+    via_temp(path, |tmp| {
+        let root = SVGBackend::new(tmp, size(fig)).into_drawing_area();
+        draw(fig, &root).map_err(failed("drawing", path))?;
+        root.present().map_err(failed("writing", path))
+    })
 }
 
 /// Draws `fig` as a PNG file at `path` (text in the embedded DejaVu Sans).
 pub(crate) fn write_png(fig: &Figure, path: &Path) -> Result<(), ReportError> {
     register_font();
-    let root = BitMapBackend::new(path, size(fig)).into_drawing_area();
-    draw(fig, &root).map_err(failed("drawing", path))?;
-    root.present().map_err(failed("writing", path))
+    via_temp(path, |tmp| {
+        let root = BitMapBackend::new(tmp, size(fig)).into_drawing_area();
+        draw(fig, &root).map_err(failed("drawing", path))?;
+        root.present().map_err(failed("writing", path))
+    })
+}
+
+/// Has `write` draw into a temporary file beside `path`, then renames it
+/// into place, as every other file is written: a link at `path` is
+/// replaced, never written through, and a failed drawing leaves neither a
+/// partial figure nor its temporary file.
+fn via_temp(path: &Path, write: impl FnOnce(&Path) -> Result<(), ReportError>) -> Result<(), ReportError> {
+    // The name ends as the figure's does: the PNG encoder goes by it.
+    let mut name = std::ffi::OsString::from(format!("tmp-{}-", std::process::id()));
+    name.push(path.file_name().unwrap_or_default());
+    let tmp: PathBuf = path.with_file_name(name);
+    // A leftover of a killed writer that had this pid, or a planted link.
+    let _ = std::fs::remove_file(&tmp);
+    let done = write(&tmp).and_then(|()| std::fs::rename(&tmp, path).map_err(|e| FileError::transfer("rename", &tmp, path)(e).into()));
+    if done.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    done
 }
 
 type DrawResult<DB> = std::result::Result<(), DrawingAreaErrorKind<<DB as DrawingBackend>::ErrorType>>;
