@@ -81,6 +81,15 @@ impl ReadError {
             ReadError::NotText { source, .. } => format!("not UTF-8 text: {source}"),
         }
     }
+
+    /// As an I/O error, for a caller whose error holds one: the operating
+    /// system's own, or [`ReadError::why`].
+    pub fn into_io(self) -> std::io::Error {
+        match self {
+            ReadError::Io { source, .. } => source,
+            e => std::io::Error::other(e.why()),
+        }
+    }
 }
 
 /// Whether a symbolic link is followed or refused.
@@ -124,6 +133,13 @@ pub fn same_file(a: &Path, b: &Path) -> bool {
 /// symbolic link is refused.
 pub fn read_own(path: &Path, bound: u64, what: &'static str) -> Result<Vec<u8>, ReadError> {
     read_with(path, bound, what, Links::Refuse, Past::Refuse)
+}
+
+/// [`read`]'s checks, and the file opened for a caller that streams it (to
+/// hash it): at most `bound` + 1 bytes can be read from it, so more than
+/// `bound` read means it is larger than its kind may be.
+pub fn open(path: &Path, bound: u64, what: &'static str) -> Result<std::io::Take<std::fs::File>, ReadError> {
+    open_with(path, bound, what, Links::Follow, Past::Refuse).map(|(f, _)| f)
 }
 
 /// [`read_own`]'s checks, and the file opened for a caller that streams it

@@ -80,10 +80,19 @@ pub struct ReadError {
     pub(crate) source: std::io::Error,
 }
 
-/// SHA-256 of a file's bytes, hex; the error names the file.
+/// SHA-256 of a file's bytes, hex; the error names the file. Only a
+/// regular file (a FIFO or a device never ends), streamed, so that memory
+/// does not grow with the file, and at most `fsio::MAX_TENSORS_BYTES`.
 pub fn sha256_file(path: &Path) -> Result<String, ReadError> {
-    let b = std::fs::read(path).map_err(|source| ReadError { path: path.to_path_buf(), source })?;
-    Ok(sha256_bytes(&b))
+    let bound = crate::fsio::MAX_TENSORS_BYTES;
+    let err = |source| ReadError { path: path.to_path_buf(), source };
+    let mut r = crate::fsio::open(path, bound, "file").map_err(|e| err(e.into_io()))?;
+    let mut h = Sha256::new();
+    let n = std::io::copy(&mut r, &mut h).map_err(err)?;
+    if n > bound {
+        return Err(err(std::io::Error::other(format!("more than the {bound} bytes a file may have"))));
+    }
+    Ok(hex(&h.finalize()))
 }
 
 #[cfg(test)]

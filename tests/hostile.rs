@@ -413,3 +413,23 @@ fn outputs_replace_a_link_and_never_write_through_it() {
     untouched(&timings, "--bless");
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// A stage output made a sparse file far larger than any the program writes:
+/// `repro diff` reports it from its size, without reading it into memory.
+#[test]
+fn a_huge_sparse_output_is_reported_unread() {
+    let d = tmp("hostile-sparse");
+    let (clean, run) = (d.join("clean"), d.join("run"));
+    exits(&run_smoke(&clean, &[]), 0, "run");
+    exits(&run_smoke(&run, &[]), 0, "run");
+    let out = run.join("stages/eval-flat-original-none/rollout.bin");
+    std::fs::File::options().write(true).open(&out).unwrap().set_len(16 << 30).unwrap();
+    let o = repro(&a(&[&"diff", &clean, &run]));
+    exits(&o, 1, "diff");
+    let said = text(&o);
+    assert!(
+        said.contains("rollout.bin") && said.contains(&format!("more than the {} bytes", agmr_repro::fsio::MAX_TENSORS_BYTES)),
+        "{said}"
+    );
+    let _ = std::fs::remove_dir_all(&d);
+}
