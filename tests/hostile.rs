@@ -382,7 +382,7 @@ fn input_paths_that_are_no_utf8_are_read() {
 }
 
 /// A link at an output's place (`curves --out`, the timings `--bless`
-/// writes) is replaced by the file, never written through: the file it
+/// writes, `train --init`'s init.ron) is replaced by the file, never written through: the file it
 /// points to is left as it was.
 #[test]
 fn outputs_replace_a_link_and_never_write_through_it() {
@@ -411,6 +411,15 @@ fn outputs_replace_a_link_and_never_write_through_it() {
     let o = repro(&a(&[&"run", &spec, &"--scale", &"smoke", &"--threads", &"2", &"-q", &"--out", &d.join("run"), &"--bless"]));
     exits(&o, 0, "run --bless");
     untouched(&timings, "--bless");
+    let train = d.join("train");
+    std::fs::create_dir_all(&train).unwrap();
+    link_to_secret(&train.join("init.ron"));
+    let init = common::runs::root().join("assets/victims/flat.safetensors");
+    let mut args = a(&[&"train", &"--terrain", &"flat", &"--iterations", &"1", &"--envs", &"2", &"--steps", &"16"]);
+    args.extend(a(&[&"--threads", &"1", &"--init", &init, &"--out", &train]));
+    let o = repro(&args);
+    exits(&o, 0, "train --init");
+    untouched(&train.join("init.ron"), "train --init");
     let _ = std::fs::remove_dir_all(&d);
 }
 

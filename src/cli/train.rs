@@ -34,8 +34,11 @@ pub fn train_cmd(a: TrainArgs) -> anyhow::Result<()> {
     let init = match &a.init {
         Some(p) => {
             let sha = agmr_repro::hash::sha256_file(p)?;
-            std::fs::create_dir_all(&r.out)?;
-            std::fs::write(r.out.join("init.ron"), format!("(file: {:?}, sha256: \"{sha}\")\n", p.display().to_string()))?;
+            // Whole or not at all, and onto a link's own place, not through it.
+            agmr_repro::stage::write(
+                &r.out.join("init.ron"),
+                format!("(file: {:?}, sha256: \"{sha}\")\n", p.display().to_string()).as_bytes(),
+            )?;
             Some(load_victim(p)?)
         }
         None => None,
