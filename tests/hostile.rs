@@ -442,3 +442,19 @@ fn a_huge_sparse_output_is_reported_unread() {
     );
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// An export that cannot put its file in place (a folder is there, and
+/// --force asks to replace it) fails naming it and leaves no temporary file.
+#[test]
+fn a_failed_export_leaves_no_temporary_file() {
+    let d = tmp("hostile-export-fails");
+    let ck = checkpoint(&d, "ck.safetensors");
+    let out = d.join("out.safetensors");
+    std::fs::create_dir_all(out.join("inside")).unwrap();
+    let o = repro(&a(&[&"export", &"--checkpoint", &ck, &"--out", &out, &"--force"]));
+    let err = exits(&o, 2, "export --force onto a folder");
+    assert!(err.contains("out.safetensors"), "{err}");
+    let left: Vec<OsString> = names(&d).into_iter().filter(|n| n.to_string_lossy().contains(".tmp")).collect();
+    assert!(left.is_empty(), "left behind: {left:?}");
+    let _ = std::fs::remove_dir_all(&d);
+}

@@ -315,13 +315,12 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
         f.write_all(bytes).map_err(FileError::io("write", &tmp))?;
         f.sync_all().map_err(FileError::io("sync", &tmp))
     });
-    if let Err(e) = written {
-        // A full disk leaves no partial file behind.
+    let placed = written.and_then(|()| std::fs::rename(&tmp, path).map_err(FileError::transfer("rename", &tmp, path)));
+    if placed.is_err() {
+        // A full disk, or a folder in the way, leaves no temporary file behind.
         let _ = std::fs::remove_file(&tmp);
-        return Err(e);
     }
-    std::fs::rename(&tmp, path).map_err(FileError::transfer("rename", &tmp, path))?;
-    Ok(())
+    placed
 }
 
 /// The bytes of a safetensors file holding `tensors` and the RON `meta`
