@@ -137,7 +137,7 @@ pub(crate) struct Claim {
 /// The `summary.ron` of the evaluation stage stored in `dir`.
 pub(crate) fn read_summary(dir: &Path) -> Result<EvalOutput, FileError> {
     let p = dir.join(SUMMARY);
-    let t = std::fs::read_to_string(&p).map_err(FileError::io("read", &p))?;
+    let t = crate::fsio::read_own_text(&p, crate::fsio::MAX_SUMMARY_BYTES, "summary")?;
     ron::from_str(&t).map_err(FileError::parse(&p))
 }
 

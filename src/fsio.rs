@@ -23,6 +23,15 @@ pub const MAX_SIDECAR_BYTES: u64 = 4096;
 /// moments: about 6 GB); a paper-scale one is about 0.5 MB.
 pub const MAX_TENSORS_BYTES: u64 = 8 << 30;
 
+/// The largest record of a run folder read (`manifest.ron`, `stage.ron`,
+/// `plan.ron`, a table): a real one is a few KB.
+pub const MAX_RECORD_BYTES: u64 = 16 << 20;
+
+/// The largest evaluation summary read (`summary.ron`): about 150 bytes
+/// per episode, more with diagnostics, and at most the 100,000 episodes the
+/// limits allow, some 15 MB; a paper-scale one is about 10 KB.
+pub const MAX_SUMMARY_BYTES: u64 = 256 << 20;
+
 /// The largest CSV file read (a training log, an evaluation's records):
 /// above a log of the most iterations or the records of the most stored
 /// rollout steps the limits allow, each a line of about a kilobyte.

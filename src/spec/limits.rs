@@ -35,7 +35,8 @@
 //! | any file of tensors (checkpoints included)  | [`crate::fsio::MAX_TENSORS_BYTES`] |
 //! | a `.sha256` sidecar                         | [`crate::fsio::MAX_SIDECAR_BYTES`] |
 //! | a CSV file (training log, records)          | [`crate::fsio::MAX_CSV_BYTES`] |
-//! | a record of a run folder (stage.ron, plan.ron, manifest.ron, ...) | `stage::verify::MAX_RECORD_BYTES` |
+//! | a record of a run folder (stage.ron, plan.ron, manifest.ron, tables) | [`crate::fsio::MAX_RECORD_BYTES`] |
+//! | an evaluation's summary.ron                 | [`crate::fsio::MAX_SUMMARY_BYTES`] |
 
 use super::{Plan, Spec};
 use crate::env::EnvConfig;

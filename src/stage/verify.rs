@@ -16,7 +16,7 @@ use std::fmt;
 use std::path::{Component, Path, PathBuf};
 
 /// The largest `manifest.ron` or `stage.ron` read (a real one is a few KB).
-pub(crate) const MAX_RECORD_BYTES: u64 = 16 << 20;
+pub(crate) const MAX_RECORD_BYTES: u64 = crate::fsio::MAX_RECORD_BYTES;
 
 /// The files of a run folder's top level that are not render outputs.
 pub(crate) const TOP_LEVEL: [&str; 9] = [
@@ -253,8 +253,10 @@ pub(crate) fn check_run(run: &Path) -> Result<RunCheck, StoreError> {
         for o in &r.outputs {
             top(&o.file, &o.sha256);
             expected.push(o.file.clone());
-            let text =
-                || output_path(&stage_dir(run, &r.name), &o.file).ok().and_then(|p| std::fs::read_to_string(p).ok()).unwrap_or_default();
+            let text = || {
+                let p = output_path(&stage_dir(run, &r.name), &o.file).ok();
+                p.and_then(|p| crate::fsio::read_own_text(&p, MAX_RECORD_BYTES, "table").ok()).unwrap_or_default()
+            };
             if o.file.ends_with(".md") {
                 md.push_str(&text());
                 md.push('\n');
