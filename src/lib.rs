@@ -9,6 +9,7 @@ pub mod attack;
 pub mod env;
 pub mod error;
 pub mod eval;
+pub mod fsio;
 pub mod hash;
 pub mod nn;
 pub mod report;

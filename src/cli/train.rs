@@ -2,14 +2,16 @@
 
 use agmr_repro::error::Chain;
 use agmr_repro::eval;
+use agmr_repro::fsio;
+use agmr_repro::nn::io;
 use agmr_repro::rl::checkpoint;
 use agmr_repro::rl::ppo::Agent;
 use agmr_repro::rl::vecenv::{train_from, TrainConfig};
 use agmr_repro::rl::TrainError;
 use agmr_repro::terrain::TerrainKind;
-use anyhow::Context;
+use anyhow::{bail, Context};
 use clap::Args;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 #[derive(Args)]
 #[command(
@@ -21,7 +23,7 @@ pub struct TrainArgs {
     #[command(flatten)]
     run: super::TrainingArgs,
     /// Start from these weights and normaliser (policy file or checkpoint) instead of a fresh init.
-    #[arg(long, value_parser = super::bounds::weights_file)]
+    #[arg(long, value_parser = super::bounds::weights_file())]
     init: Option<PathBuf>,
 }
 
@@ -32,8 +34,11 @@ pub fn train_cmd(a: TrainArgs) -> anyhow::Result<()> {
     let init = match &a.init {
         Some(p) => {
             let sha = agmr_repro::hash::sha256_file(p)?;
-            std::fs::create_dir_all(&r.out)?;
-            std::fs::write(r.out.join("init.ron"), format!("(file: {:?}, sha256: \"{sha}\")\n", p.display().to_string()))?;
+            // Whole or not at all, and onto a link's own place, not through it.
+            agmr_repro::stage::write(
+                &r.out.join("init.ron"),
+                format!("(file: {:?}, sha256: \"{sha}\")\n", p.display().to_string()).as_bytes(),
+            )?;
             Some(load_victim(p)?)
         }
         None => None,
@@ -46,7 +51,7 @@ pub fn train_cmd(a: TrainArgs) -> anyhow::Result<()> {
 #[derive(Args)]
 pub struct EvalArgs {
     /// Victim weights (safetensors written by `repro train`).
-    #[arg(long, value_parser = super::bounds::weights_file)]
+    #[arg(long, value_parser = super::bounds::weights_file())]
     victim: PathBuf,
     #[arg(long, value_enum)]
     terrain: TerrainKind,
@@ -65,7 +70,7 @@ pub struct EvalArgs {
     /// The trained network of a learned attack: AGMR's mask (`repro train-adversary`) for --attack agmr,
     /// SA-RL's (`repro train-sarl`) for sarl, PA-AD's (`repro train-paad`) for paad, robust Sarsa's Q
     /// (`repro train-sarsa`) for sarsa.
-    #[arg(long, value_parser = super::bounds::weights_file)]
+    #[arg(long, value_parser = super::bounds::weights_file())]
     adversary: Option<PathBuf>,
     /// L-inf budget in normalised-observation units.
     #[arg(long, default_value_t = 0.125, value_parser = super::bounds::budget)]
@@ -74,6 +79,9 @@ pub struct EvalArgs {
     /// DIR/records.safetensors (raw and normalised observations, signed eta, actions, mask, beta).
     #[arg(long)]
     record: Option<PathBuf>,
+    /// Replace records in --record that this program did not write (or cannot tell it did).
+    #[arg(long, requires = "record")]
+    force: bool,
 }
 
 /// A victim from a policy file, or from a training checkpoint (`ckpt/iter-*.safetensors`).
@@ -93,6 +101,9 @@ pub fn load_victim_config(path: &std::path::Path) -> anyhow::Result<(Agent, agmr
 }
 
 pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
+    if let Some(dir) = &a.record {
+        guard_records(&a, dir)?;
+    }
     let agent = load_victim(&a.victim)?;
     let (config, learned) = eval::cli_attack(a.attack, a.eps, a.adversary.as_deref())?;
     let mut ctrl = eval::attacked(&agent, a.attack, config.as_ref(), learned, a.seed, a.record.is_some(), false)?;
@@ -167,15 +178,82 @@ fn records_meta(a: &EvalArgs) -> anyhow::Result<String> {
 #[derive(Args)]
 pub struct ExportArgs {
     /// A training checkpoint (`ckpt/iter-*.safetensors`) or policy file.
-    #[arg(long, value_parser = super::bounds::weights_file)]
+    #[arg(long, value_parser = super::bounds::weights_file())]
     checkpoint: PathBuf,
-    /// The policy file to write (safetensors + .sha256).
+    /// The policy file to write (safetensors + .sha256); never the checkpoint.
     #[arg(long)]
     out: PathBuf,
+    /// Replace an existing --out that is no policy file written by this program.
+    #[arg(long)]
+    force: bool,
+}
+
+/// The input of `inputs` that one of `outs` is, under any name (a link,
+/// a hard link, another spelling): writing there would destroy it.
+fn clash<'a>(outs: &'a [PathBuf], inputs: &[PathBuf]) -> Option<&'a PathBuf> {
+    outs.iter().find(|o| inputs.iter().any(|i| fsio::same_file(o, i)))
+}
+
+/// Whether a path is taken (a file, a link, anything).
+fn taken(p: &Path) -> bool {
+    std::fs::symlink_metadata(p).is_ok()
+}
+
+/// `--out` must not be the checkpoint read or its sidecar, and may replace
+/// only a policy file (with its matching sidecar): what an earlier export
+/// wrote. Anything else there may be the user's, a checkpoint with its Adam
+/// state say, and is replaced only with --force.
+fn guard_export(a: &ExportArgs) -> anyhow::Result<()> {
+    let outs = [a.out.clone(), io::sha_path(&a.out)];
+    if let Some(o) = clash(&outs, &[a.checkpoint.clone(), io::sha_path(&a.checkpoint)]) {
+        bail!(
+            "--out {}: {} is the checkpoint read (--checkpoint {}); write the policy to another file",
+            a.out.display(),
+            o.display(),
+            a.checkpoint.display()
+        );
+    }
+    if !a.force && outs.iter().any(|o| taken(o)) && Agent::load(&a.out).is_err() {
+        bail!(
+            "--out {} exists and is no policy file written by repro (a policy with its matching .sha256); give --force to replace it",
+            a.out.display()
+        );
+    }
+    Ok(())
+}
+
+/// `--record DIR`'s files must not be an input (victim, adversary, their
+/// sidecars), and replace only records an earlier `--record` wrote (a CSV
+/// with this program's header, a records.safetensors of its format with a
+/// matching sidecar) unless --force.
+fn guard_records(a: &EvalArgs, dir: &Path) -> anyhow::Result<()> {
+    let (csv, st) = (dir.join("records.csv"), dir.join("records.safetensors"));
+    let outs = [csv.clone(), st.clone(), io::sha_path(&st)];
+    let mut inputs = vec![a.victim.clone(), io::sha_path(&a.victim)];
+    if let Some(p) = &a.adversary {
+        inputs.extend([p.clone(), io::sha_path(p)]);
+    }
+    if let Some(o) = clash(&outs, &inputs) {
+        bail!("--record {}: {} is an input of this evaluation; record into another folder", dir.display(), o.display());
+    }
+    let csv_ours = || fsio::read_head(&csv, eval::RECORDS_CSV_HEAD.len() as u64).is_ok_and(|h| h == eval::RECORDS_CSV_HEAD.as_bytes());
+    let st_ours = || io::load(&st).is_ok_and(|l| l.meta_json.is_some_and(|m| m.contains("\"format\":\"agmr-records/")));
+    let foreign = if taken(&csv) && !csv_ours() {
+        Some(&csv)
+    } else if (taken(&st) || taken(&outs[2])) && !st_ours() {
+        Some(&st)
+    } else {
+        None
+    };
+    if let (Some(f), false) = (foreign, a.force) {
+        bail!("--record {}: {} exists and is no record written by repro; give --force to replace it", dir.display(), f.display());
+    }
+    Ok(())
 }
 
 /// Writes the policy of a checkpoint as a victim file.
 pub fn export_cmd(a: ExportArgs) -> anyhow::Result<()> {
+    guard_export(&a)?;
     let (agent, cfg) = load_victim_config(&a.checkpoint)?;
     if let Some(dir) = a.out.parent() {
         std::fs::create_dir_all(dir)?;
@@ -188,7 +266,7 @@ pub fn export_cmd(a: ExportArgs) -> anyhow::Result<()> {
 #[derive(Args)]
 pub struct CurvesArgs {
     /// A training log to draw, as LABEL=PATH (e.g. flat=assets/victims/training/paper/flat/log.csv); repeatable.
-    #[arg(long = "log", required = true, value_parser = parse_log)]
+    #[arg(long = "log", required = true, value_parser = parse_log())]
     logs: Vec<(String, PathBuf)>,
     /// The log columns to draw, one panel each (e.g. reward_per_step,vx,falls,std,torque_rms).
     #[arg(long, value_delimiter = ',', required = true)]
@@ -201,12 +279,30 @@ pub struct CurvesArgs {
     out: PathBuf,
 }
 
-/// `LABEL=PATH`.
-fn parse_log(s: &str) -> Result<(String, PathBuf), String> {
-    match s.split_once('=') {
-        Some((label, path)) if !label.is_empty() && !path.is_empty() => Ok((label.to_string(), PathBuf::from(path))),
-        _ => Err(format!("{s:?}: give LABEL=PATH, e.g. flat=runs/train/log.csv")),
+/// `LABEL=PATH`: the label text, the path any bytes (as every path flag's).
+fn parse_log() -> impl clap::builder::TypedValueParser<Value = (String, PathBuf)> {
+    use clap::builder::TypedValueParser;
+    clap::builder::OsStringValueParser::new().try_map(|s| split_log(&s))
+}
+
+fn split_log(s: &std::ffi::OsStr) -> Result<(String, PathBuf), String> {
+    let bad = || format!("{s:?}: give LABEL=PATH, e.g. flat=runs/train/log.csv");
+    #[cfg(unix)]
+    let (label, path) = {
+        use std::os::unix::ffi::OsStrExt;
+        let b = s.as_bytes();
+        let i = b.iter().position(|&c| c == b'=').ok_or_else(bad)?;
+        (std::str::from_utf8(&b[..i]).map_err(|_| bad())?, PathBuf::from(std::ffi::OsStr::from_bytes(&b[i + 1..])))
+    };
+    #[cfg(not(unix))]
+    let (label, path) = {
+        let (label, path) = s.to_str().and_then(|t| t.split_once('=')).ok_or_else(bad)?;
+        (label, PathBuf::from(path))
+    };
+    if label.is_empty() || path.as_os_str().is_empty() {
+        return Err(bad());
     }
+    Ok((label.to_string(), path))
 }
 
 /// Draws training curves from log files.

@@ -16,7 +16,7 @@ use std::fmt;
 use std::path::{Component, Path, PathBuf};
 
 /// The largest `manifest.ron` or `stage.ron` read (a real one is a few KB).
-pub(crate) const MAX_RECORD_BYTES: u64 = 16 << 20;
+pub(crate) const MAX_RECORD_BYTES: u64 = crate::fsio::MAX_RECORD_BYTES;
 
 /// The files of a run folder's top level that are not render outputs.
 pub(crate) const TOP_LEVEL: [&str; 9] = [
@@ -50,6 +50,16 @@ pub enum StoreError {
         path: PathBuf,
         /// What is wrong with it.
         why: String,
+    },
+    /// `stages/`, or a folder in it, is no folder of the run's own (a
+    /// symbolic link, a file): a run would write there, and diff and audit
+    /// would read, files that may lie outside the run folder.
+    #[error("{}: {what}; stages/ and each stage folder in it must be folders inside the run folder", path.display())]
+    Layout {
+        /// `stages/` or the stage folder.
+        path: PathBuf,
+        /// What it is instead, e.g. "a symbolic link".
+        what: &'static str,
     },
 }
 
@@ -87,14 +97,29 @@ pub(crate) struct RunCheck {
 /// Reads a small file of this program's (a record), refusing anything that
 /// is not a regular file or is larger than `max` bytes.
 pub(crate) fn read_record(path: &Path, max: u64) -> Result<String, String> {
-    let m = std::fs::symlink_metadata(path).map_err(|e| format!("cannot read: {e}"))?;
-    if !m.file_type().is_file() {
-        return Err("not a regular file".into());
+    crate::fsio::read_own_text(path, max, "record").map_err(|e| e.why())
+}
+
+/// `<run>/stages` (when there) and every folder in it are real folders: no
+/// symbolic link, which would take a stage's files out of the run folder.
+/// Files in `stages/` are left to the checks of stage folders.
+pub(crate) fn check_layout(run: &Path) -> Result<(), StoreError> {
+    let stages = run.join("stages");
+    let bad = |path: PathBuf, what| Err(StoreError::Layout { path, what });
+    match std::fs::symlink_metadata(&stages) {
+        Err(_) => return Ok(()),
+        Ok(m) if m.file_type().is_symlink() => return bad(stages, "a symbolic link"),
+        Ok(m) if !m.is_dir() => return bad(stages, "not a folder"),
+        Ok(_) => {}
     }
-    if m.len() > max {
-        return Err(format!("{} bytes, more than the {max} a record may have", m.len()));
+    let entries =
+        std::fs::read_dir(&stages).map_err(|e| StoreError::BadRecord { path: stages.clone(), why: format!("cannot list: {e}") })?;
+    for e in entries.flatten() {
+        if e.file_type().is_ok_and(|t| t.is_symlink()) {
+            return bad(e.path(), "a symbolic link");
+        }
     }
-    std::fs::read_to_string(path).map_err(|e| format!("cannot read: {e}"))
+    Ok(())
 }
 
 /// Reads and parses `<dir>/manifest.ron`.
@@ -209,6 +234,7 @@ pub(crate) fn check_stage(run: &Path, rec: &StageRecord, problems: &mut Vec<Prob
 /// Checks a whole run folder against its manifest.
 pub(crate) fn check_run(run: &Path) -> Result<RunCheck, StoreError> {
     let manifest = read_manifest(run)?;
+    check_layout(run)?;
     let mut problems = Vec::new();
     let mut top = |path: &str, want: &str| {
         let got = output_path(run, path).and_then(|p| sha256_file(&p).map_err(|e| Chain(&e).to_string()));
@@ -227,8 +253,10 @@ pub(crate) fn check_run(run: &Path) -> Result<RunCheck, StoreError> {
         for o in &r.outputs {
             top(&o.file, &o.sha256);
             expected.push(o.file.clone());
-            let text =
-                || output_path(&stage_dir(run, &r.name), &o.file).ok().and_then(|p| std::fs::read_to_string(p).ok()).unwrap_or_default();
+            let text = || {
+                let p = output_path(&stage_dir(run, &r.name), &o.file).ok();
+                p.and_then(|p| crate::fsio::read_own_text(&p, MAX_RECORD_BYTES, "table").ok()).unwrap_or_default()
+            };
             if o.file.ends_with(".md") {
                 md.push_str(&text());
                 md.push('\n');
