@@ -24,7 +24,7 @@ pub struct BenchPhysicsArgs {
     #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u32).range(1..=100))]
     reps: u32,
     /// A victim to evaluate under each setting (no attack, the evaluation protocol).
-    #[arg(long, value_parser = super::bounds::weights_file)]
+    #[arg(long, value_parser = super::bounds::weights_file())]
     victim: Option<PathBuf>,
     /// Evaluation episodes of the victim.
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=1000))]

@@ -303,7 +303,6 @@ impl EnvBuilder {
     }
 
     /// Replaces the env settings.
-    #[must_use]
     pub fn config(mut self, config: EnvConfig) -> Self {
         self.config = config;
         self

@@ -57,7 +57,6 @@ impl VecEnvBuilder {
     }
 
     /// Threads of the pool (at least 1); the results do not depend on it.
-    #[must_use]
     pub fn threads(mut self, threads: usize) -> Self {
         self.threads = threads.max(1);
         self
