@@ -72,7 +72,7 @@ pub fn sha256_bytes(b: &[u8]) -> String {
 /// A file that could not be read to be hashed.
 #[derive(Debug, thiserror::Error)]
 #[error("cannot read {}", path.display())]
-pub struct ReadError {
+pub struct HashError {
     /// The file.
     pub(crate) path: PathBuf,
     /// The I/O error.
@@ -83,9 +83,9 @@ pub struct ReadError {
 /// SHA-256 of a file's bytes, hex; the error names the file. Only a
 /// regular file (a FIFO or a device never ends), streamed, so that memory
 /// does not grow with the file, and at most `fsio::MAX_TENSORS_BYTES`.
-pub fn sha256_file(path: &Path) -> Result<String, ReadError> {
+pub fn sha256_file(path: &Path) -> Result<String, HashError> {
     let bound = crate::fsio::MAX_TENSORS_BYTES;
-    let err = |source| ReadError { path: path.to_path_buf(), source };
+    let err = |source| HashError { path: path.to_path_buf(), source };
     let mut r = crate::fsio::open(path, bound, "file").map_err(|e| err(e.into_io()))?;
     let mut h = Sha256::new();
     let n = std::io::copy(&mut r, &mut h).map_err(err)?;

@@ -88,7 +88,7 @@ pub enum StageError {
     File(#[from] FileError),
     /// Reading a file to hash it.
     #[error(transparent)]
-    Hash(#[from] crate::hash::ReadError),
+    Hash(#[from] crate::hash::HashError),
     /// A training stage, or the loading of a trained network.
     #[error(transparent)]
     Train(#[from] TrainError),
