@@ -2,7 +2,7 @@
 //! defaults (the v3 physics), by speed and by the physics check of
 //! `env::check_episode`, and the committed victim walking under it.
 
-use agmr_repro::env::{check_episode, trot_action, EnvBuilder, EnvConfig, EpisodeCheck, SolverPasses, ACT_DIM};
+use agmr_repro::env::{check_episode, trot_action, EnvBuilder, EnvConfig, EpisodeCheck, SolverPasses, ACT_DIM, OBS_DIM};
 use agmr_repro::eval;
 use agmr_repro::seed::SeedKey;
 use agmr_repro::terrain::TerrainKind;
@@ -105,6 +105,14 @@ struct Row {
 pub fn bench(a: BenchPhysicsArgs) -> anyhow::Result<()> {
     let root = SeedKey::root(0);
     let victim = a.victim.as_deref().map(super::train::load_victim).transpose()?;
+    if let (Some(agent), Some(path)) = (&victim, &a.victim) {
+        let dims = (agent.norm.mean.len(), agent.policy.mean.output_dim());
+        anyhow::ensure!(
+            dims == (OBS_DIM, ACT_DIM),
+            "--victim {}: a network of {dims:?} (observation, action) dimensions, not the env's ({OBS_DIM}, {ACT_DIM})",
+            path.display()
+        );
+    }
     let steps = a.steps as u32;
     let mut rows = Vec::new();
     for c in candidates() {
@@ -121,8 +129,12 @@ pub fn bench(a: BenchPhysicsArgs) -> anyhow::Result<()> {
         .with_context(|| format!("{}: trot", c.name))?;
         let victim = match &victim {
             Some(agent) => {
-                let gait = check_episode(&builder, steps, |_, obs| agent.act(obs).try_into().expect("the victim acts in 12 dimensions"))
-                    .with_context(|| format!("{}: the victim's gait", c.name))?;
+                let gait = check_episode(&builder, steps, |_, obs| {
+                    let mut act = [0.0; ACT_DIM];
+                    act.copy_from_slice(&agent.act(obs));
+                    act
+                })
+                .with_context(|| format!("{}: the victim's gait", c.name))?;
                 let mut ctrl = eval::attacked(agent, agmr_repro::attack::Method::None, None, None, 0, false, false)?;
                 let s = eval::run_episodes(0, a.terrain, &c.config, a.episodes as usize, 1000, 1, &mut ctrl, None)
                     .with_context(|| format!("{}: the victim's evaluation", c.name))?;

@@ -258,6 +258,6 @@ fn agmr_env(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(derive_seed, m)?)?;
     m.add_function(wrap_pyfunction!(evaluate, m)?)?;
     m.add("PerturbationError", m.py().get_type::<PerturbationError>())?;
-    m.add("RESAMPLES", agmr_repro::stats::RESAMPLES)?;
+    m.add("RESAMPLES", agmr_repro::eval::stats::RESAMPLES)?;
     Ok(())
 }
