@@ -1,9 +1,9 @@
 //! `repro train-adversary`, `repro train-sarl`, `repro train-paad`, `repro train-sarsa` and `repro defend`.
 
-use agmr_repro::train::adversary::{train_adversary, AdversaryConfig};
-use agmr_repro::train::defense::{defend, DefenseConfig};
-use agmr_repro::train::sarl::{train_sarl, Actor, SarlConfig};
-use agmr_repro::train::sarsa::{train_sarsa, SarsaConfig};
+use agmr_repro::train::adversary::{train_adversary, AdversaryConfig, AdversaryTrain};
+use agmr_repro::train::defense::{defend, DefenseConfig, DefenseTrain};
+use agmr_repro::train::sarl::{train_sarl, Actor, SarlConfig, SarlTrain};
+use agmr_repro::train::sarsa::{train_sarsa, SarsaConfig, SarsaTrain};
 use anyhow::Context;
 use clap::Args;
 use std::path::PathBuf;
@@ -11,9 +11,9 @@ use std::path::PathBuf;
 /// What SA-RL and PA-AD training share: the victim, the budget, the run.
 #[derive(Args)]
 #[command(
-    mut_arg("iterations", |a| a.help("PPO iterations (default 2000, as the AGMR adversary's)")),
-    mut_arg("envs", |a| a.help("Parallel environments (default 100)")),
-    mut_arg("steps", |a| a.help("Steps per env per iteration (default 400)")),
+    mut_arg("iterations", |a| a.help(format!("PPO iterations (default {}, as the AGMR adversary's)", SarlTrain::default().iterations))),
+    mut_arg("envs", |a| a.help(format!("Parallel environments (default {})", SarlTrain::default().ppo.num_envs))),
+    mut_arg("steps", |a| a.help(format!("Steps per env per iteration (default {})", SarlTrain::default().ppo.steps))),
 )]
 pub struct LearnedArgs {
     /// Victim weights (policy.safetensors of `repro train`, or one of its checkpoints).
@@ -70,9 +70,9 @@ fn train_learned(a: &LearnedArgs, actor: Option<Actor>) -> anyhow::Result<()> {
 
 #[derive(Args)]
 #[command(
-    mut_arg("iterations", |a| a.help("TD iterations (default 2000, as the AGMR adversary's)")),
-    mut_arg("envs", |a| a.help("Parallel environments (default 100)")),
-    mut_arg("steps", |a| a.help("Steps per env per iteration (default 400)")),
+    mut_arg("iterations", |a| a.help(format!("TD iterations (default {}, as the AGMR adversary's)", SarsaTrain::default().iterations))),
+    mut_arg("envs", |a| a.help(format!("Parallel environments (default {})", SarsaTrain::default().num_envs))),
+    mut_arg("steps", |a| a.help(format!("Steps per env per iteration (default {})", SarsaTrain::default().steps))),
     mut_arg("out", |a| a.required(false).default_value("runs/sarsa")),
 )]
 pub struct TrainSarsaArgs {
@@ -104,9 +104,9 @@ pub fn train_sarsa_cmd(a: TrainSarsaArgs) -> anyhow::Result<()> {
 
 #[derive(Args)]
 #[command(
-    mut_arg("iterations", |a| a.help("PPO iterations (default 2000: the paper's \"2x10^3 steps\")")),
-    mut_arg("envs", |a| a.help("Parallel environments (default 100)")),
-    mut_arg("steps", |a| a.help("Steps per env per iteration (default 400)")),
+    mut_arg("iterations", |a| a.help(format!("PPO iterations (default {}: the paper's \"2x10^3 steps\")", AdversaryTrain::default().iterations))),
+    mut_arg("envs", |a| a.help(format!("Parallel environments (default {})", AdversaryTrain::default().num_envs))),
+    mut_arg("steps", |a| a.help(format!("Steps per env per iteration (default {})", AdversaryTrain::default().steps))),
     mut_arg("out", |a| a.required(false).default_value("runs/adversary")),
 )]
 pub struct TrainAdversaryArgs {
@@ -138,7 +138,7 @@ pub fn train_adversary_cmd(a: TrainAdversaryArgs) -> anyhow::Result<()> {
 
 #[derive(Args)]
 #[command(
-    mut_arg("iterations", |a| a.help("PPO iterations (default 200: the paper's \"2x10^2 steps\")")),
+    mut_arg("iterations", |a| a.help(format!("PPO iterations (default {}: the paper's \"2x10^2 steps\")", DefenseTrain::default().iterations))),
     mut_arg("envs", |a| a.help("Parallel environments (default: the victim's)")),
     mut_arg("steps", |a| a.help("Steps per env per iteration (default: the victim's)")),
     mut_arg("out", |a| a.required(false).default_value("runs/defend")),

@@ -15,8 +15,8 @@ use std::path::{Path, PathBuf};
 
 #[derive(Args)]
 #[command(
-    mut_arg("envs", |a| a.help("Parallel environments (default: the PPO config's 100)")),
-    mut_arg("steps", |a| a.help("Steps per env per iteration (default 400)")),
+    mut_arg("envs", |a| a.help(format!("Parallel environments (default {})", agmr_repro::rl::ppo::PpoConfig::default().num_envs))),
+    mut_arg("steps", |a| a.help(format!("Steps per env per iteration (default {})", agmr_repro::rl::ppo::PpoConfig::default().steps))),
     mut_arg("out", |a| a.required(false).default_value("runs/train")),
 )]
 pub struct TrainArgs {
