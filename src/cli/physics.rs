@@ -47,7 +47,8 @@ fn candidates() -> Vec<Candidate> {
         c("2 iterations", 2, SolverPasses::V3),
         c("2 iterations, joints warm-started", 2, passes(1, true)),
         c("1 iteration", 1, SolverPasses::V3),
-        c("1 iteration, 2 PGS", 1, passes(2, false)),
+        // The candidate of `EnvConfig::with_candidate_solver`, which the benchmarks compare with v3.
+        Candidate { name: "1 iteration, 2 PGS", config: v3.with_candidate_solver() },
         c("1 iteration, joints warm-started", 1, passes(1, true)),
         c("1 iteration, 2 PGS, joints warm-started", 1, passes(2, true)),
         c("1 iteration, 3 PGS", 1, passes(3, false)),
