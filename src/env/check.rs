@@ -21,7 +21,7 @@ pub fn trot_action(t: usize, env: usize, out: &mut [f32]) {
 }
 
 /// What one episode showed of the physics.
-#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct EpisodeCheck {
     /// Control steps taken (fewer than asked when the robot fell).
     pub steps: u32,

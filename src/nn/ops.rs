@@ -51,7 +51,7 @@ pub(crate) fn for_chunks(out: &mut [f32], f: impl Fn(usize, &mut [f32]) + Sync) 
 /// elements. A caller that sums the results does so afterwards, in order.
 pub(crate) fn per_row(rows: usize, width: usize, f: impl Fn(usize) -> f32 + Sync) -> Vec<f32> {
     if split(rows * width) {
-        (0..rows).into_par_iter().with_min_len(PAR_CHUNK / width.max(1)).map(&f).collect()
+        (0..rows).into_par_iter().with_min_len((PAR_CHUNK / width.max(1)).max(1)).map(&f).collect()
     } else {
         (0..rows).map(f).collect()
     }
