@@ -120,6 +120,9 @@ pub struct EvalRow {
     pub(crate) episodes: usize,
     /// The largest |eta_j| applied.
     pub(crate) max_abs_perturbation: f32,
+    /// The training chain evaluated (not written for chain 0).
+    #[serde(default, skip_serializing_if = "crate::stage::is_zero")]
+    pub(crate) chain: u32,
 }
 
 /// One of the paper's claims tested on the run's numbers.
@@ -132,6 +135,9 @@ pub(crate) struct Claim {
     pub(crate) verdict: ClaimVerdict,
     /// Why, in numbers; names every comparison that was not True.
     pub(crate) detail: String,
+    /// The training chain whose evaluations decided it (not written for chain 0).
+    #[serde(default, skip_serializing_if = "crate::stage::is_zero")]
+    pub(crate) chain: u32,
 }
 
 /// The `summary.ron` of the evaluation stage stored in `dir`.

@@ -24,7 +24,7 @@ use agmr_repro::train::adversary::{bernoulli_log_prob_t, MaskAgent};
 use agmr_repro::train::adversary::{
     load_agmr_policy, mlp_to_agmr_policy, run_adversary, train_adversary, Adversary, AdversaryConfig, AdversaryStats, AdversaryTrain,
 };
-use agmr_repro::train::defense::{defend, run_defense, DefenseConfig, DefenseTrain};
+use agmr_repro::train::defense::{defend, run_defense, Control, DefenseConfig, DefenseTrain};
 use dfdx::prelude::*;
 use rand::Rng;
 use std::path::{Path, PathBuf};
@@ -184,7 +184,7 @@ fn toy_defense_hash(envs: usize, steps: usize, iterations: u64, name: &str) -> S
     let mut env = PointMass::new(envs, 10, 11);
     let cfg =
         DefenseConfig { train: DefenseTrain { iterations, checkpoint_every: 1, ..DefenseTrain::default() }, ..DefenseConfig::default() };
-    let s = run_defense(&mut env, &cfg, v, &vcfg, pol, &out, false, &RunOpts::default()).unwrap();
+    let s = run_defense(&mut env, &cfg, v, &vcfg, Some(pol), &out, false, &RunOpts::default()).unwrap();
     let _ = std::fs::remove_dir_all(&out);
     s.weights_hash
 }
@@ -307,16 +307,65 @@ fn real_defense(
     resume: bool,
     opts: &RunOpts,
 ) -> Result<agmr_repro::rl::train::LoopSummary<agmr_repro::train::defense::DefenseStats>, agmr_repro::rl::TrainError> {
+    real_tuning(None, out, threads, resume, opts)
+}
+
+/// The defence (`control` None) or one of its controls on the real env.
+fn real_tuning(
+    control: Option<Control>,
+    out: &Path,
+    threads: usize,
+    resume: bool,
+    opts: &RunOpts,
+) -> Result<agmr_repro::rl::train::LoopSummary<agmr_repro::train::defense::DefenseStats>, agmr_repro::rl::TrainError> {
     let (v, vcfg) = victim(34, 12, 3);
-    let pol = AgmrPolicy::init(34, &mut SeedKey::root(8).stream("mask"));
-    let cfg = DefenseConfig {
-        env: EnvConfig { max_steps: 15, ..EnvConfig::default() },
-        train: DefenseTrain { iterations: 3, checkpoint_every: 1, num_envs: Some(2), steps: Some(20), ..DefenseTrain::default() },
-        ..DefenseConfig::default()
-    };
+    let pol = control.is_none().then(|| AgmrPolicy::init(34, &mut SeedKey::root(8).stream("mask")));
+    let train = DefenseTrain { iterations: 3, checkpoint_every: 1, num_envs: Some(2), steps: Some(20), control, ..DefenseTrain::default() };
+    let cfg = DefenseConfig { env: EnvConfig { max_steps: 15, ..EnvConfig::default() }, train, ..DefenseConfig::default() };
     let mut env = cfg.build_env(2, threads)?;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
     pool.install(|| run_defense(&mut env, &cfg, v, &vcfg, pol, out, resume, opts))
+}
+
+/// The defence's controls: the same bits on 1 and 2 threads and after a
+/// kill; the clean one perturbs nothing, the random one every dimension by
+/// |U(-eps, eps)| = eps / 2 on average; and each is its own training.
+#[test]
+fn controls_perturb_as_named_and_keep_their_bits() {
+    let eps = f64::from(agmr_repro::attack::AttackConfig::default().eps);
+    let mut hashes = vec![real_defense(&tmp("ctl-defence"), 1, false, &RunOpts::default()).unwrap().weights_hash];
+    for (control, eta, moved) in [(Control::Clean, (0.0, 0.0), (0.0, 0.0)), (Control::Random, (0.45 * eps, 0.55 * eps), (0.99, 1.0))] {
+        let name = control.name();
+        let straight = tmp(&format!("ctl-{name}"));
+        let a = real_tuning(Some(control), &straight, 1, false, &RunOpts::default()).unwrap();
+        let two = tmp(&format!("ctl-{name}-two"));
+        assert_eq!(
+            real_tuning(Some(control), &two, 2, false, &RunOpts::default()).unwrap().weights_hash,
+            a.weights_hash,
+            "{name}: threads"
+        );
+        let killed = tmp(&format!("ctl-{name}-killed"));
+        let e = real_tuning(Some(control), &killed, 1, false, &RunOpts { stop_at: Some((1, 5)), ..RunOpts::default() }).unwrap_err();
+        assert_eq!(common::stopped_at(&e), Some((1, 5)), "{e:?}");
+        let b = real_tuning(Some(control), &killed, 1, true, &RunOpts::default()).unwrap();
+        assert_eq!((b.resumed_from, &b.weights_hash), (1, &a.weights_hash), "{name}: resumed");
+        assert_eq!(strip_log(&straight), strip_log(&killed));
+        let log = std::fs::read_to_string(straight.join("log.csv")).unwrap();
+        let header: Vec<&str> = log.lines().next().unwrap().split(',').collect();
+        for row in log.lines().skip(1) {
+            let row: Vec<&str> = row.split(',').collect();
+            let col = |c: &str| row[header.iter().position(|h| *h == c).unwrap()].parse::<f64>().unwrap();
+            assert!((eta.0..=eta.1).contains(&col("eta_abs")) && (moved.0..=moved.1).contains(&col("mask_frac")), "{name}: {log}");
+            assert_eq!(col("beta"), 0.0);
+        }
+        hashes.push(a.weights_hash);
+        for d in [straight, two, killed] {
+            let _ = std::fs::remove_dir_all(d);
+        }
+    }
+    hashes.sort();
+    hashes.dedup();
+    assert_eq!(hashes.len(), 3, "the defence and its controls are three trainings");
 }
 
 #[test]
@@ -380,7 +429,7 @@ fn victim_adversary_defense_pipeline_through_files() {
     // The defence: 1 iteration from the files.
     let train = DefenseTrain { iterations: 1, num_envs: Some(2), steps: Some(20), ..DefenseTrain::default() };
     let dcfg = DefenseConfig { train, ..DefenseConfig::default() };
-    let d = defend(&dcfg, &vs.policy_path, &s.result_path, &root.join("defend"), false, 1, &RunOpts::default()).unwrap();
+    let d = defend(&dcfg, &vs.policy_path, Some(&s.result_path), &root.join("defend"), false, 1, &RunOpts::default()).unwrap();
     let (def, pcfg) = Agent::load(&d.result_path).unwrap();
     assert_eq!(def.hash(), d.weights_hash);
     assert_eq!((pcfg.num_envs, pcfg.steps, pcfg.lr, pcfg.hidden.clone()), (2, 20, 3e-4, vec![32, 32]));

@@ -26,7 +26,7 @@ fn check_code_version(name: &str, manifest: &str) {
         if let Some(n) = new.stages.iter().find(|n| n.key == o.key) {
             assert_eq!(
                 n.outputs, o.outputs,
-                "{name}: stage {} has the golden key but other outputs: the code changed its results; bump agmr_repro::stage::CODE_VERSION, then update the goldens",
+                "{name}: stage {} has the golden key but other outputs: the code changed its results; bump the part of agmr_repro::stage::CODE_VERSION for its kind, then update the goldens",
                 o.name
             );
         }
@@ -266,6 +266,25 @@ fn malformed_specs_are_errors_with_file_line_col() {
             && err.contains("ImportDefended is not listed in stages: list Defend and give a scale defended_files"),
         "{err}"
     );
+    // Training seeds: two victims for three chains, no chain, too many, a
+    // terrain listed twice; each error names the scale's seeds.
+    let seeds = "seeds: Some([(terrain: flat, chains: 3, victims: 3), (terrain: hill, chains: 3, victims: 1), (terrain: obstacle, chains: 3, victims: 1)])";
+    assert!(t2.contains(seeds));
+    let seeds_line = t2[..t2.find(seeds).unwrap()].matches('\n').count() + 1;
+    for (case, with, says) in [
+        ("seedvictims", "seeds: Some([(terrain: flat, chains: 3, victims: 2)])", "flat: victims = 2 (1, or one per chain: 3)"),
+        ("seedzero", "seeds: Some([(terrain: hill, chains: 0, victims: 1)])", "hill: chains = 0 (1 to 64)"),
+        ("seedmany", "seeds: Some([(terrain: hill, chains: 65, victims: 1)])", "hill: chains = 65 (1 to 64)"),
+        (
+            "seedtwice",
+            "seeds: Some([(terrain: flat, chains: 2, victims: 1), (terrain: flat, chains: 3, victims: 1)])",
+            "flat is listed twice",
+        ),
+    ] {
+        let (code, err) = bad_spec(case, &t2.replacen(seeds, with, 1));
+        assert_eq!(code, Some(2), "{err}");
+        assert!(err.contains(&format!("{case}.ron:{seeds_line}:")) && err.contains("scale paper: seeds: ") && err.contains(says), "{err}");
+    }
     // A scale that does not exist.
     let o = repro(&["run", spec_path("smoke").to_str().unwrap(), "--scale", "huge", "--out", tmp("noscale").to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2));
@@ -289,6 +308,78 @@ fn the_paper_scale_trains_each_victim_to_its_convergence() {
     assert_eq!(victim.train_config(0, TerrainKind::Obstacle).iterations, victim.iterations);
     let smoke = l.resolve("smoke").unwrap();
     assert!(TerrainKind::ALL.iter().all(|&t| smoke.victim.train_config(0, t).iterations == 2));
+}
+
+/// The paper scale's training seeds add chains and leave chain 0 alone:
+/// every stage of the plan without seeds is in the seeded graph under its
+/// name with the same config and inputs (so the same key), chain k trains
+/// with seed k, hill's three adversaries attack its one victim, and an
+/// evaluation of a shared victim under an attack no chain trained exists once.
+#[test]
+fn training_seeds_add_chains_and_keep_chain_zero() {
+    use agmr_repro::stage::{graph, StageConfig};
+    let seeded = spec::load(&spec_path("table2")).unwrap().resolve("paper").unwrap();
+    assert_eq!(seeded.seeds.len(), 3, "table2's paper scale names three terrains' seeds");
+    let mut one = seeded.clone();
+    one.seeds.clear();
+    let (g1, g3) = (graph(&one), graph(&seeded));
+    let find = |name: &str| g3.iter().find(|d| d.name == name);
+    let cfg = |c: &StageConfig| ron::to_string(c).unwrap();
+    for d in g1.iter().filter(|d| !d.name.starts_with("render-")) {
+        let s = find(&d.name).unwrap_or_else(|| panic!("{}: not in the seeded graph", d.name));
+        assert_eq!(cfg(&s.config), cfg(&d.config), "{}: chain 0's config changed", d.name);
+        assert_eq!(s.victim().ok(), d.victim().ok(), "{}: chain 0's victim changed", d.name);
+        assert_eq!(s.attacker().ok(), d.attacker().ok(), "{}: chain 0's attacker changed", d.name);
+    }
+    for k in 1..3u64 {
+        let name = format!("train-victim-flat-s{k}");
+        let StageConfig::TrainVictim { train } = &find(&name).unwrap_or_else(|| panic!("no {name}")).config else { panic!("{name}") };
+        assert_eq!((train.seed, train.iterations), (k, 1430), "{name}: seed k, seed 0's training length");
+        let adv = find(&format!("train-adversary-hill-s{k}")).unwrap();
+        assert_eq!(adv.victim().unwrap(), "train-victim-hill", "hill's chains share its victim");
+        let StageConfig::TrainAdversary { seed, .. } = &adv.config else { panic!("{}", adv.name) };
+        assert_eq!(*seed, k);
+        assert_eq!(find(&format!("train-adversary-flat-s{k}")).unwrap().victim().unwrap(), format!("train-victim-flat-s{k}"));
+        let agmr = find(&format!("eval-hill-original-agmr-0.125-s{k}")).unwrap();
+        assert_eq!(
+            (agmr.victim().unwrap(), agmr.attacker().unwrap()),
+            ("train-victim-hill", format!("train-adversary-hill-s{k}").as_str())
+        );
+        assert!(find(&format!("eval-hill-original-pgd-0.125-s{k}")).is_none(), "hill's victim under PGD is evaluated once");
+        assert_eq!(find(&format!("eval-flat-original-pgd-0.125-s{k}")).unwrap().victim().unwrap(), format!("train-victim-flat-s{k}"));
+    }
+    assert!(find("train-victim-hill-s1").is_none() && find("train-victim-flat-s3").is_none());
+    // 11 evaluations per flat chain, 10 shared + 3 AGMR on hill and obstacle.
+    let evals = g3.iter().filter(|d| d.name.starts_with("eval-")).count();
+    assert_eq!(evals, 3 * 11 + 2 * (10 + 3));
+}
+
+/// The defence's controls, named as victims, are trained as Defend stages
+/// of their own from the victim alone (no adversary) and evaluated under
+/// every attack like the defence; the run completes with their rows.
+#[test]
+fn the_defences_controls_train_from_the_victim_and_are_evaluated() {
+    use agmr_repro::stage::{graph, StageConfig};
+    let d = tmp("controls");
+    let spec = modified_smoke(&d, "victims: [Original, Defended],", "victims: [Original, Defended, Control(Clean), Control(Random)],");
+    let plan = spec::load(&spec).unwrap().resolve("smoke").unwrap();
+    let g = graph(&plan);
+    let find = |n: &str| g.iter().find(|s| s.name == n).unwrap_or_else(|| panic!("no stage {n}"));
+    for (name, control) in [("control-clean-flat", "Clean"), ("control-random-flat", "Random")] {
+        let s = find(name);
+        assert_eq!((s.victim().unwrap(), s.attacker().ok()), ("train-victim-flat", None), "{name} reads the victim alone");
+        let StageConfig::Defend { defense, .. } = &s.config else { panic!("{name} is not a Defend stage") };
+        assert_eq!(format!("{:?}", defense.control), format!("Some({control})"));
+    }
+    let agmr = find("eval-flat-control-random-agmr-0.125");
+    assert_eq!((agmr.victim().unwrap(), agmr.attacker().unwrap()), ("control-random-flat", "train-adversary-flat"));
+    let out = d.join("run");
+    run_spec(&spec, &out, 2, &[]);
+    let results = read(&out.join("results.ron"));
+    for v in ["Control(Clean)", "Control(Random)"] {
+        assert!(results.matches(&format!("victim: {v},")).count() >= 2, "{v}: {results}");
+    }
+    let _ = std::fs::remove_dir_all(&d);
 }
 
 /// Table 1 is rendered from the same configuration the other specs run with.

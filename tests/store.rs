@@ -426,7 +426,7 @@ fn audit_re_executes_and_catches_consistent_tampering() {
     let m: agmr_repro::stage::Manifest = ron::from_str(&read(&c.join("manifest.ron"))).unwrap();
     let def = agmr_repro::stage::graph(&plan).into_iter().find(|s| s.name == "eval-flat-original-none").unwrap();
     let rec = m.stages.iter().find(|s| s.name == def.name).unwrap();
-    let v = agmr_repro::stage::CODE_VERSION - 1;
+    let v = agmr_repro::stage::CODE_VERSION.eval - 1;
     rewrite_records(&c, &def.name, &rec.key, &agmr_repro::stage::stage_key_of_version(&def, &rec.inputs, v));
     let (code, out) = audit(&c, &[]);
     assert_eq!(code, Some(1), "{out}");
@@ -495,6 +495,51 @@ fn audit_refuses_a_folder_being_written() {
     drop(held);
     assert_eq!(audit(&a, &[]).0, Some(0));
     remove([a]);
+}
+
+/// A run folder carried to another path mid-training (as a committed run
+/// folder is checked out on another machine: its lock file still names the
+/// process of the machine it left) resumes there from the newest checkpoint
+/// to the manifest of the run that never stopped, and says whose lock it
+/// found.
+#[test]
+fn a_run_folder_moved_mid_training_resumes_to_the_same_manifest() {
+    let clean = tmp("moved-clean");
+    run_spec(&spec_path("smoke"), &clean, 2, &[]);
+    let want = read(&clean.join("manifest.ron"));
+    let a = tmp("moved-a");
+    copy_run(&clean, &a);
+    // As a run stopped after the victim's first of two checkpoints leaves it.
+    let stage = a.join("stages/train-victim-flat");
+    let left = a.join("stages/train-victim-flat.tmp-4000001");
+    let rec: agmr_repro::stage::StageRecord = ron::from_str(&read(&stage.join("stage.ron"))).unwrap();
+    std::fs::rename(&stage, &left).unwrap();
+    for f in [
+        "stage.ron",
+        "curve.csv",
+        "policy.safetensors",
+        "policy.safetensors.sha256",
+        "ckpt/iter-000002.safetensors",
+        "ckpt/iter-000002.safetensors.sha256",
+    ] {
+        std::fs::remove_file(left.join(f)).unwrap();
+    }
+    std::fs::write(left.join("ckpt/latest"), "iter-000001.safetensors\n").unwrap();
+    std::fs::write(left.join("pending.key"), &rec.key).unwrap();
+    std::fs::remove_file(a.join("manifest.ron")).unwrap();
+    let holder = "pid: 4000001\nhost: another-machine\ncommand: repro run specs/smoke.ron\nstarted: 2026-12-24 09:00:00 UTC\n";
+    std::fs::write(a.join("repro.lock"), holder).unwrap();
+    let b = tmp("moved-b").join("elsewhere/run");
+    std::fs::create_dir_all(b.parent().unwrap()).unwrap();
+    std::fs::rename(&a, &b).unwrap();
+    let o = repro(&["run", spec_path("smoke").to_str().unwrap(), "--scale", "smoke", "--out", b.to_str().unwrap(), "--threads", "2"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("was left by a run that no longer holds it (pid: 4000001, host: another-machine,"), "{err}");
+    assert!(String::from_utf8_lossy(&o.stdout).contains("stages: 11, reused: 10"), "{}", text(&o));
+    assert_eq!(read(&b.join("manifest.ron")), want, "the moved run resumed to other bits");
+    assert!(leftovers(&b).is_empty(), "{:?}", leftovers(&b));
+    remove([clean, b.parent().unwrap().parent().unwrap().to_path_buf()]);
 }
 
 /// A training stage a killed run left in its temporary folder (another,

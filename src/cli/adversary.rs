@@ -167,7 +167,7 @@ pub fn defend_cmd(a: DefendArgs) -> anyhow::Result<()> {
         t.checkpoint_every = n;
     }
     let opts = r.opts();
-    let s = defend(&cfg, &a.victim, &a.adversary, &r.out, r.resume, super::threads(r.threads), &opts).context("defence stage")?;
+    let s = defend(&cfg, &a.victim, Some(&a.adversary), &r.out, r.resume, super::threads(r.threads), &opts).context("defence stage")?;
     super::print_run_summary(s.iterations, s.resumed_from, &s.weights_hash, "policy", &s.result_path, &s.result_sha256)?;
     Ok(())
 }

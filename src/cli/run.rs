@@ -350,7 +350,7 @@ pub fn audit_cmd(a: AuditArgs) -> anyhow::Result<i32> {
         count(&|v| *v == StageVerdict::Verified),
         count(&|v| *v == StageVerdict::RecomputedIdentical),
         count(&|v| matches!(v, StageVerdict::Tampered(_))),
-        count(&|v| matches!(v, StageVerdict::StaleCode(_))),
+        count(&|v| matches!(v, StageVerdict::StaleCode { .. })),
         r.top.len() + usize::from(!r.results.ok()),
         t0.elapsed().as_secs_f64()
     );

@@ -58,7 +58,7 @@ fn settle(claim: &str, checks: &[Check], all_true: &str) -> Option<Claim> {
     if !missing.is_empty() {
         detail.push_str(&format!(" | untested: the run has no {} terrain", missing.join(" or ")));
     }
-    Some(Claim { claim: claim.into(), verdict, detail })
+    Some(Claim { claim: claim.into(), verdict, detail, chain: 0 })
 }
 
 /// The paper's claims that the run's evaluations can test, each decided
@@ -171,6 +171,7 @@ mod tests {
                 f: 0,
                 ci: crate::eval::Intervals { r: z, v: z, f: z },
                 max_abs_perturbation: 0.0,
+                chain: 0,
             },
             per_episode: r
                 .iter()

@@ -167,6 +167,20 @@ pub enum ReportError {
 
 type Result<T, E = ReportError> = std::result::Result<T, E>;
 
+/// The evaluations of training chain `k` (`crate::spec::Chains`): its own,
+/// and those it shares with its victim's chain (its victim under the attacks
+/// no chain trained), each once.
+pub(crate) fn of_chain(plan: &Plan, evals: Vec<EvalOutput>, k: u32) -> Vec<EvalOutput> {
+    evals
+        .into_iter()
+        .filter(|e| {
+            let r = &e.row;
+            let shared = r.victim == VictimKind::Original && !r.attack.is_learned();
+            r.chain == if shared { plan.victim_of(r.terrain, k) } else { k }
+        })
+        .collect()
+}
+
 /// The note under every table with intervals.
 fn ci_note(plan: &Plan) -> String {
     format!(
@@ -178,8 +192,11 @@ fn ci_note(plan: &Plan) -> String {
 /// Renders `kind` from its input stages `inputs` (graph order) into `dir`;
 /// returns the files written. It reads only the inputs' stored files.
 pub(crate) fn render(kind: RenderKind, plan: &Plan, inputs: &[StageInput], dir: &Path) -> Result<Vec<String>> {
-    let evals: Vec<EvalOutput> =
+    let all: Vec<EvalOutput> =
         inputs.iter().filter(|i| i.kind == StageKind::Evaluate).map(|i| read_summary(&i.dir)).collect::<Result<_, _>>()?;
+    // The tables and figures are chain 0's, as the paper's are of its one
+    // training; every chain's numbers are in results.ron.
+    let evals = of_chain(plan, all, 0);
     let name = kind.name();
     let (tables, figure) = match kind {
         RenderKind::Table1 => (vec![table1(plan)?], None),

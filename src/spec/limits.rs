@@ -21,6 +21,7 @@
 //! | stored rollout steps (rollout_episodes x max_steps) | `MAX_ROLLOUT_STEPS` |
 //! | attack iterations (`steps`, `eot_iter`)     | [`MAX_ATTACK_STEPS`] |
 //! | eps grid values                             | `MAX_GRID` |
+//! | training chains (seeds) per terrain         | [`MAX_CHAINS`] |
 //! | bootstrap resamples (`evaluate.resamples`)  | `MAX_RESAMPLES` |
 //! | physics substeps, solver iterations         | `MAX_SUBSTEPS`, `MAX_SOLVER_ITERATIONS` |
 //! | threads (`--threads`)                       | [`MAX_THREADS`] |
@@ -48,6 +49,8 @@ pub const MAX_ENVS: usize = 4096;
 pub const MAX_STEPS: usize = 100_000;
 /// The most samples per iteration (envs x steps); also the rows of a benchmark batch.
 pub const MAX_SAMPLES: usize = 1 << 22;
+/// The most training chains (seeds) of a terrain (`seeds`).
+pub const MAX_CHAINS: u32 = 64;
 /// The most PPO iterations; also bounds convergence iterations and checkpoint periods.
 pub const MAX_ITERATIONS: u64 = 1_000_000;
 /// The most PPO epochs (passes over the rollout per iteration).

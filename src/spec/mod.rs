@@ -85,6 +85,9 @@ pub enum VictimKind {
     /// A snapshot of the original victim's training after this many
     /// iterations (`evaluate.maturity`).
     Snapshot(u64),
+    /// The victim fine-tuned as the defence is, but under a control's
+    /// perturbation instead of AGMR's (stage Defend, `control-<kind>-<terrain>`).
+    Control(crate::train::defense::Control),
 }
 
 impl VictimKind {
@@ -95,6 +98,7 @@ impl VictimKind {
             VictimKind::Original => "original".into(),
             VictimKind::Defended => "defended".into(),
             VictimKind::Snapshot(it) => format!("snapshot{it}"),
+            VictimKind::Control(c) => format!("control-{}", c.name()),
         }
     }
 }
@@ -299,6 +303,9 @@ pub struct Scale {
     pub(crate) eps: Option<Vec<f32>>,
     /// Stored rollout episodes per evaluation.
     pub(crate) rollout_episodes: Option<usize>,
+    /// Training seeds: the chains of trainings per terrain (default: one).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(crate) seeds: Option<Vec<Chains>>,
     /// Committed victims to use instead of training them (one per terrain
     /// of the scale): the TrainVictim stages become ImportVictim stages.
     pub(crate) victim_files: Option<Vec<CommittedFile>>,
@@ -328,6 +335,25 @@ pub struct CommittedFile {
     pub(crate) file: String,
     /// Its sha256 (hex), as in the `.sha256` file beside it.
     pub(crate) sha256: String,
+}
+
+/// The training chains of one terrain. Chain `k` trains with master seed
+/// `seed + k`: its AGMR adversary (and every other learned attack), its
+/// defence, and its own victim where there are as many victims as chains;
+/// with one victim, every chain attacks and defends that one. Chain 0 is
+/// the chain of a spec without `seeds`: the same stages under the same keys,
+/// so adding seeds leaves every stored stage of chain 0 valid. Every chain
+/// is evaluated on the same episodes (the evaluation seed is the master
+/// seed), so chains compare episode by episode.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Chains {
+    /// The terrain.
+    pub(crate) terrain: TerrainKind,
+    /// Chains: training seeds of the adversary and the defence.
+    pub(crate) chains: u32,
+    /// Victims: 1 (shared by every chain) or `chains` (one per chain).
+    pub(crate) victims: u32,
 }
 
 /// A spec file.
@@ -415,6 +441,9 @@ pub struct Plan {
     pub evaluate: EvalSpec,
     /// Tables and figures produced ([`Spec::render`]).
     pub(crate) render: Vec<RenderKind>,
+    /// The training chains per terrain (empty: one chain on every terrain).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub seeds: Vec<Chains>,
     /// Committed victims replacing victim training (absent: train them).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub victim_files: Option<Vec<CommittedFile>>,
@@ -556,8 +585,11 @@ impl LoadedSpec {
         if s.evaluate.victims.is_empty() {
             return Err(p.error_at(&["evaluate", "victims"], "no victims"));
         }
-        if s.evaluate.victims.contains(&VictimKind::Defended) && !has(StageKind::Defend) {
-            return Err(p.error_at(&["evaluate", "victims"], "the Defended victim needs the Defend stage"));
+        if s.evaluate.victims.iter().any(|v| matches!(v, VictimKind::Defended | VictimKind::Control(_))) && !has(StageKind::Defend) {
+            return Err(p.error_at(&["evaluate", "victims"], "the Defended and Control victims need the Defend stage"));
+        }
+        if s.evaluate.victims.iter().any(|v| matches!(v, VictimKind::Snapshot(_))) {
+            return Err(p.error_at(&["evaluate", "victims"], "snapshots are evaluated through evaluate.maturity"));
         }
         let agmr = s.evaluate.attacks.contains(&attack::Method::Agmr);
         if agmr && has(StageKind::Evaluate) && !has(StageKind::TrainAdversary) {
@@ -613,6 +645,12 @@ impl LoadedSpec {
                 let terrains = sc.terrains.as_ref().unwrap_or(&s.terrains);
                 if let Err(e) = check_converged(c, terrains, sc.victim_iterations.is_some()) {
                     return Err(loc("converged", format!("scale {name}: converged: {e}")));
+                }
+            }
+            if let Some(c) = &sc.seeds {
+                let terrains = sc.terrains.as_ref().unwrap_or(&s.terrains);
+                if let Err(e) = check_chains(c, terrains, has(StageKind::TrainVictim)) {
+                    return Err(loc("seeds", format!("scale {name}: seeds: {e}")));
                 }
             }
             for (field, files, stage) in [
@@ -772,6 +810,30 @@ pub(crate) fn within_project(file: &str) -> bool {
     true
 }
 
+/// A scale's `seeds`: each terrain of the scale at most once, between 1
+/// and [`limits::MAX_CHAINS`] chains, and one victim or one per chain.
+fn check_chains(c: &[Chains], terrains: &[TerrainKind], trains_victims: bool) -> Result<(), String> {
+    if !trains_victims {
+        return Err("the spec has no TrainVictim stage to seed".into());
+    }
+    for (i, x) in c.iter().enumerate() {
+        let t = x.terrain.name();
+        if !terrains.contains(&x.terrain) {
+            return Err(format!("{t} is not a terrain of the scale"));
+        }
+        if c[..i].iter().any(|y| y.terrain == x.terrain) {
+            return Err(format!("{t} is listed twice"));
+        }
+        if x.chains == 0 || x.chains > limits::MAX_CHAINS {
+            return Err(format!("{t}: chains = {} (1 to {})", x.chains, limits::MAX_CHAINS));
+        }
+        if x.victims != 1 && x.victims != x.chains {
+            return Err(format!("{t}: victims = {} (1, or one per chain: {})", x.victims, x.chains));
+        }
+    }
+    Ok(())
+}
+
 fn check_eps(eps: &[f32]) -> Result<(), String> {
     if eps.is_empty() {
         return Err("the eps grid is empty".into());
@@ -872,6 +934,7 @@ impl Spec {
             attack: self.attack.clone(),
             evaluate,
             render: self.render.clone(),
+            seeds: sc.seeds.clone().unwrap_or_default(),
             victim_files: sc.victim_files.clone(),
             adversary_files: sc.adversary_files.clone(),
             defended_files: sc.defended_files.clone(),
@@ -899,6 +962,20 @@ impl Plan {
     /// Whether the plan runs stages of kind `k`.
     pub fn has(&self, k: StageKind) -> bool {
         self.stages.contains(&k)
+    }
+
+    /// The training chains on `terrain`: 1 where `seeds` names none.
+    pub(crate) fn chains(&self, terrain: TerrainKind) -> u32 {
+        self.seeds.iter().find(|c| c.terrain == terrain).map_or(1, |c| c.chains)
+    }
+
+    /// The victim chain `k` attacks and defends on `terrain`: its own, or
+    /// chain 0's where the terrain has one victim.
+    pub(crate) fn victim_of(&self, terrain: TerrainKind, k: u32) -> u32 {
+        match self.seeds.iter().find(|c| c.terrain == terrain) {
+            Some(c) if c.victims == c.chains => k,
+            _ => 0,
+        }
     }
 
     /// The committed victim that replaces training on `terrain`, if any.

@@ -49,12 +49,13 @@ pub(crate) fn defend(
     attack: &AttackConfig,
     defense: &DefenseTrain,
     victim_path: &Path,
-    adversary_dir: &Path,
+    adversary_dir: Option<&Path>,
     dir: &Path,
     ctx: &Ctx,
 ) -> Result<(), TrainError> {
     let cfg = defense.config(seed, terrain, &victim.env, attack);
-    crate::train::defense::defend(&cfg, victim_path, &adversary_dir.join(ADVERSARY), dir, ctx.resume, ctx.threads, &opts(ctx))?;
+    let adversary = adversary_dir.map(|d| d.join(ADVERSARY));
+    crate::train::defense::defend(&cfg, victim_path, adversary.as_deref(), dir, ctx.resume, ctx.threads, &opts(ctx))?;
     Ok(())
 }
 

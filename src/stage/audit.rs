@@ -33,8 +33,13 @@ pub enum StageVerdict {
     RecomputedIdentical,
     /// A file, record, key or re-executed output disagrees.
     Tampered(String),
-    /// The recorded key is that of an older code version.
-    StaleCode(u32),
+    /// The recorded key is that of an older version of the code of its kind.
+    StaleCode {
+        /// The version the key was made with.
+        keyed: u32,
+        /// This code's version for the stage's kind.
+        current: u32,
+    },
 }
 
 impl StageVerdict {
@@ -50,7 +55,9 @@ impl std::fmt::Display for StageVerdict {
             StageVerdict::Verified => write!(f, "verified"),
             StageVerdict::RecomputedIdentical => write!(f, "recomputed-identical"),
             StageVerdict::Tampered(why) => write!(f, "tampered: {why}"),
-            StageVerdict::StaleCode(v) => write!(f, "stale code version (keyed by code version {v}; this code is {CODE_VERSION})"),
+            StageVerdict::StaleCode { keyed, current } => {
+                write!(f, "stale code version (keyed by code version {keyed}; this code is {current})")
+            }
         }
     }
 }
@@ -178,8 +185,9 @@ pub fn audit(run: &Path, scope: &Scope, threads: usize, log: &mut dyn FnMut(&str
         } else if rec.inputs != inputs {
             StageVerdict::Tampered("its recorded inputs are not its inputs' outputs".into())
         } else if rec.key != stage_key(def, &inputs) {
-            match (0..CODE_VERSION).rev().find(|&v| stage_key_of_version(def, &inputs, v) == rec.key) {
-                Some(v) => StageVerdict::StaleCode(v),
+            let current = CODE_VERSION.of(def.kind);
+            match (0..current).rev().find(|&v| stage_key_of_version(def, &inputs, v) == rec.key) {
+                Some(keyed) => StageVerdict::StaleCode { keyed, current },
                 None => StageVerdict::Tampered("its key is not the key of its config and inputs".into()),
             }
         } else if let Some((want, file)) = copied_import(def) {

@@ -100,8 +100,12 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
         }
         StageConfig::Defend { seed, terrain, victim, attack, defense } => {
             let victim_path = ctx.input(def.victim()?).join(POLICY);
-            let adversary_dir = ctx.input(def.attacker()?);
-            super::adversarial::defend(*seed, *terrain, victim, attack, defense, &victim_path, &adversary_dir, dir, ctx)?;
+            // A control fine-tunes without the adversary; it has no such input.
+            let adversary_dir = match defense.control {
+                None => Some(ctx.input(def.attacker()?)),
+                Some(_) => None,
+            };
+            super::adversarial::defend(*seed, *terrain, victim, attack, defense, &victim_path, adversary_dir.as_deref(), dir, ctx)?;
             write_curve(dir)?;
             Ok(vec![POLICY.into(), CURVE.into()])
         }
@@ -117,6 +121,7 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
             record,
             rollout_episodes,
             diagnostics,
+            chain,
         } => {
             let agent = Agent::load(&ctx.input(def.victim()?).join(POLICY))?.0;
             let learned = match config {
@@ -138,6 +143,7 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
                 ci: s.intervals,
                 episodes: s.episodes,
                 max_abs_perturbation: ctrl.inner.max_abs_perturbation,
+                chain: *chain,
             };
             let out = EvalOutput {
                 row,
@@ -232,6 +238,13 @@ pub(crate) fn results(plan: &Plan, run: &Path, records: &[StageRecord]) -> Resul
     }
     let evals = eval_outputs(run, records)?;
     let evaluations: Vec<EvalRow> = evals.iter().map(|e| e.row.clone()).collect();
-    let claims = crate::report::claims::decide(plan, &evals)?;
+    // Each chain's claims from its own evaluations (chain 0 first), for the
+    // chains every terrain has: a claim spans the terrains.
+    let chains = plan.terrains.iter().map(|&t| plan.chains(t)).min().unwrap_or(1);
+    let mut claims = Vec::new();
+    for k in 0..chains {
+        let mine = crate::report::of_chain(plan, evals.clone(), k);
+        claims.extend(crate::report::claims::decide(plan, &mine)?.into_iter().map(|c| crate::artifacts::Claim { chain: k, ..c }));
+    }
     Ok(Results { spec: plan.spec.clone(), element: plan.element.clone(), scale: plan.scale.clone(), training, evaluations, claims })
 }

@@ -54,6 +54,7 @@ pub enum LockError {
 pub struct RunLock {
     file: File,
     shared: bool,
+    left: Option<String>,
 }
 
 impl RunLock {
@@ -112,12 +113,24 @@ impl RunLock {
             }
             Err(TryLockError::Error(e)) => return Err(io(e)),
         }
+        // A record no process holds: a run killed before it could clear it,
+        // or the lock file of a run folder carried from another machine.
+        let mut left = None;
         if !shared {
+            let mut text = String::new();
+            let _ = (&mut file).take(MAX_HOLDER_BYTES).read_to_string(&mut text);
+            left = Some(text.trim().replace('\n', ", ")).filter(|t| !t.is_empty());
             file.set_len(0).map_err(io)?;
             file.seek(SeekFrom::Start(0)).map_err(io)?;
             file.write_all(record.as_bytes()).and_then(|_| file.flush()).map_err(io)?;
         }
-        Ok(RunLock { file, shared })
+        Ok(RunLock { file, shared, left })
+    }
+
+    /// The record of a holder that had gone when this lock was taken (it was
+    /// killed, or held the folder on another machine), if the file kept one.
+    pub fn left(&self) -> Option<&str> {
+        self.left.as_deref()
     }
 }
 
@@ -131,13 +144,15 @@ impl Drop for RunLock {
     }
 }
 
-/// `pid: N`, `command: ...`, `started: YYYY-MM-DD HH:MM:SS UTC`, one per line.
+/// `pid: N`, `host: ...`, `command: ...`, `started: YYYY-MM-DD HH:MM:SS UTC`, one per line.
 /// An argument that is no UTF-8 (a path may be any bytes) is written with
 /// U+FFFD for its bad bytes: the record is for people, and `args()` panics.
 fn holder_record() -> String {
     let command: Vec<String> = std::env::args_os().map(|a| a.to_string_lossy().into_owned()).collect();
     let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
-    format!("pid: {}\ncommand: {}\nstarted: {}\n", std::process::id(), command.join(" "), utc(secs))
+    // The host tells a reader of a folder carried between machines whose pid it is.
+    let host = std::fs::read_to_string("/proc/sys/kernel/hostname").map_or_else(|_| "unknown".into(), |h| h.trim().to_string());
+    format!("pid: {}\nhost: {host}\ncommand: {}\nstarted: {}\n", std::process::id(), command.join(" "), utc(secs))
 }
 
 /// A Unix time as `YYYY-MM-DD HH:MM:SS UTC` (proleptic Gregorian calendar).

@@ -5,7 +5,7 @@
 //! training, defence, one evaluation per (terrain, victim, attack, eps), and
 //! the renders. A stage's key is
 //!
-//! `sha256("agmr-repro/stage/v1" || CODE_VERSION || len || canonical RON of its config || for each input: len || name || len || output digest)`
+//! `sha256("agmr-repro/stage/v1" || the CODE_VERSION part of its kind || len || canonical RON of its config || for each input: len || name || len || output digest)`
 //!
 //! where an input's output digest is the sha256 over its `(file, sha256)`
 //! pairs. Nothing else enters a key: no wall-clock time, no thread count, no
@@ -50,7 +50,7 @@ pub mod slurm;
 pub mod verify;
 
 pub use cache::{stage_dir, standing, write, Standing};
-pub use plan::{graph, learned_stage, stage_key, stage_key_of_version, CODE_VERSION};
+pub use plan::{graph, learned_stage, stage_key, stage_key_of_version, CodeVersion, CODE_VERSION};
 
 use crate::attack::Method;
 use crate::eval::stats::StatsError;
@@ -498,6 +498,10 @@ pub enum StageConfig {
         /// `evaluate.diagnostics` (not written when off, so older keys stay).
         #[serde(default, skip_serializing_if = "std::ops::Not::not")]
         diagnostics: bool,
+        /// The training chain whose victim and attacker are evaluated
+        /// (`crate::spec::Chains`); not written for chain 0, so its keys stay.
+        #[serde(default, skip_serializing_if = "crate::stage::is_zero")]
+        chain: u32,
     },
     /// One table or figure of the run.
     Render {
@@ -506,6 +510,11 @@ pub enum StageConfig {
         /// The whole plan: titles, scale, seeds, and Table 1's hyper-parameters.
         plan: Box<Plan>,
     },
+}
+
+/// Whether `n` is 0 (a setting not written at its default).
+pub(crate) fn is_zero(n: &u32) -> bool {
+    *n == 0
 }
 
 /// One node of the graph.
@@ -736,7 +745,14 @@ pub fn run(plan: &Plan, out: &Path, opts: RunOptions) -> Result<RunOutcome> {
     let t_run = Instant::now();
     clean::check_out_folder(out)?;
     let executor = opts.executor.execute();
-    let _lock = executor.lock(out)?;
+    let locks = executor.lock(out)?;
+    for left in locks.iter().filter_map(|l| l.left()).filter(|_| opts.progress) {
+        eprintln!(
+            "note: {} was left by a run that no longer holds it ({left}): killed, or run on another machine; \
+             its unfinished stages resume from their newest checkpoints",
+            out.join(lock::LOCK_FILE).display()
+        );
+    }
     verify::check_layout(out)?;
     if opts.fresh {
         clean::fresh(&out.join("stages"))?;

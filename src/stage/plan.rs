@@ -7,83 +7,127 @@ use super::{InputRef, StageConfig, StageDef};
 use crate::attack::Method;
 use crate::spec::{Plan, StageKind, VictimKind};
 
-/// The stage graph of a plan, in dependency order.
+/// The stage graph of a plan, in dependency order. Every terrain has one
+/// chain of trainings per training seed (`Plan::seeds`, [`crate::spec::Chains`]);
+/// chain 0's stages are named and keyed as in a plan without seeds, chain
+/// `k`'s carry the suffix `-s<k>` ([`chain_suffix`]).
 pub fn graph(plan: &Plan) -> Vec<StageDef> {
     let mut out = Vec::new();
-    for &terrain in &plan.terrains {
-        if plan.has(StageKind::TrainVictim) {
-            let (kind, config) = match plan.victim_file(terrain) {
+    let chains = |t: crate::terrain::TerrainKind| 0..plan.chains(t);
+    let victims = |t: crate::terrain::TerrainKind| chains(t).filter(move |&k| plan.victim_of(t, k) == k);
+    for &terrain in plan.terrains.iter().filter(|_| plan.has(StageKind::TrainVictim)) {
+        for v in victims(terrain) {
+            let (kind, config) = match plan.victim_file(terrain).filter(|_| v == 0) {
                 Some(f) => (StageKind::ImportVictim, StageConfig::ImportVictim { victim: f.clone() }),
-                None => (StageKind::TrainVictim, StageConfig::TrainVictim { train: plan.victim.train_config(plan.seed, terrain) }),
+                None => (StageKind::TrainVictim, StageConfig::TrainVictim { train: plan.victim.train_config(seed_of(plan, v), terrain) }),
             };
-            out.push(StageDef { name: victim_stage(plan, terrain), kind, config, inputs: vec![] });
+            out.push(StageDef { name: victim_stage(plan, terrain, v), kind, config, inputs: vec![] });
         }
     }
-    for &terrain in &plan.terrains {
-        if plan.has(StageKind::TrainAdversary) {
-            let (seed, env, attack, adversary) = (plan.seed, plan.victim.env.clone(), plan.attack.clone(), plan.adversary.clone());
-            let (kind, config) = match plan.adversary_file(terrain) {
+    for &terrain in plan.terrains.iter().filter(|_| plan.has(StageKind::TrainAdversary)) {
+        for k in chains(terrain) {
+            let (seed, env, attack, adversary) = (seed_of(plan, k), plan.victim.env.clone(), plan.attack.clone(), plan.adversary.clone());
+            let (kind, config) = match plan.adversary_file(terrain).filter(|_| k == 0) {
                 Some(f) => {
                     (StageKind::ImportAdversary, StageConfig::ImportAdversary { file: f.clone(), seed, terrain, env, attack, adversary })
                 }
                 None => (StageKind::TrainAdversary, StageConfig::TrainAdversary { seed, terrain, env, attack, adversary }),
             };
-            out.push(StageDef { name: adversary_stage(plan, terrain), kind, config, inputs: vec![victim_stage(plan, terrain)] });
+            let inputs = vec![victim_stage(plan, terrain, plan.victim_of(terrain, k))];
+            out.push(StageDef { name: adversary_stage(plan, terrain, k), kind, config, inputs });
         }
     }
     for (method, kind, spec) in [(Method::Sarl, StageKind::TrainSarl, &plan.sarl), (Method::Paad, StageKind::TrainPaad, &plan.paad)] {
-        for &terrain in plan.terrains.iter().filter(|_| plan.has(kind)) {
-            let Some(spec) = spec else { continue };
-            let cfg = spec.config(plan.seed, terrain, &plan.victim.env, &plan.attack, method == Method::Paad);
-            let config = if method == Method::Sarl { StageConfig::TrainSarl { sarl: cfg } } else { StageConfig::TrainPaad { paad: cfg } };
-            out.push(StageDef { name: learned_stage(method, terrain), kind, config, inputs: vec![victim_stage(plan, terrain)] });
+        let Some(spec) = spec.as_ref().filter(|_| plan.has(kind)) else { continue };
+        for &terrain in &plan.terrains {
+            for k in chains(terrain) {
+                let cfg = spec.config(seed_of(plan, k), terrain, &plan.victim.env, &plan.attack, method == Method::Paad);
+                let config =
+                    if method == Method::Sarl { StageConfig::TrainSarl { sarl: cfg } } else { StageConfig::TrainPaad { paad: cfg } };
+                let inputs = vec![victim_stage(plan, terrain, plan.victim_of(terrain, k))];
+                out.push(StageDef { name: learned_stage_of(method, terrain, k), kind, config, inputs });
+            }
         }
     }
-    for &terrain in plan.terrains.iter().filter(|_| plan.has(StageKind::TrainSarsa)) {
-        let Some(train) = &plan.sarsa else { continue };
-        let sarsa = crate::train::sarsa::SarsaConfig { seed: plan.seed, terrain, env: plan.victim.env.clone(), train: train.clone() };
-        out.push(StageDef {
-            name: learned_stage(Method::Sarsa, terrain),
-            kind: StageKind::TrainSarsa,
-            config: StageConfig::TrainSarsa { sarsa },
-            inputs: vec![victim_stage(plan, terrain)],
-        });
+    if let Some(train) = plan.sarsa.as_ref().filter(|_| plan.has(StageKind::TrainSarsa)) {
+        for &terrain in &plan.terrains {
+            for k in chains(terrain) {
+                let sarsa = crate::train::sarsa::SarsaConfig {
+                    seed: seed_of(plan, k),
+                    terrain,
+                    env: plan.victim.env.clone(),
+                    train: train.clone(),
+                };
+                out.push(StageDef {
+                    name: learned_stage_of(Method::Sarsa, terrain, k),
+                    kind: StageKind::TrainSarsa,
+                    config: StageConfig::TrainSarsa { sarsa },
+                    inputs: vec![victim_stage(plan, terrain, plan.victim_of(terrain, k))],
+                });
+            }
+        }
     }
-    for &terrain in &plan.terrains {
-        if plan.has(StageKind::Defend) {
-            let (seed, victim, attack, defense) = (plan.seed, plan.victim.clone(), plan.attack.clone(), plan.defense.clone());
-            let (kind, config) = match plan.defended_file(terrain) {
+    for &terrain in plan.terrains.iter().filter(|_| plan.has(StageKind::Defend)) {
+        for k in chains(terrain) {
+            let (seed, victim, attack, defense) = (seed_of(plan, k), plan.victim.clone(), plan.attack.clone(), plan.defense.clone());
+            let (kind, config) = match plan.defended_file(terrain).filter(|_| k == 0) {
                 Some(f) => {
                     (StageKind::ImportDefended, StageConfig::ImportDefended { file: f.clone(), seed, terrain, victim, attack, defense })
                 }
                 None => (StageKind::Defend, StageConfig::Defend { seed, terrain, victim, attack, defense }),
             };
-            let inputs = vec![victim_stage(plan, terrain), adversary_stage(plan, terrain)];
-            out.push(StageDef { name: defended_stage(plan, terrain), kind, config, inputs });
+            let inputs = vec![victim_stage(plan, terrain, plan.victim_of(terrain, k)), adversary_stage(plan, terrain, k)];
+            out.push(StageDef { name: defended_stage(plan, terrain, k), kind, config, inputs });
+            // The controls of chain k's defence: its fine-tuning without the adversary.
+            for control in plan.evaluate.victims.iter().filter_map(|v| match v {
+                VictimKind::Control(c) => Some(*c),
+                _ => None,
+            }) {
+                let defense = crate::train::defense::DefenseTrain { control: Some(control), ..plan.defense.clone() };
+                let config = StageConfig::Defend {
+                    seed: seed_of(plan, k),
+                    terrain,
+                    victim: plan.victim.clone(),
+                    attack: plan.attack.clone(),
+                    defense,
+                };
+                let inputs = vec![victim_stage(plan, terrain, plan.victim_of(terrain, k))];
+                out.push(StageDef { name: control_stage(terrain, control, k), kind: StageKind::Defend, config, inputs });
+            }
         }
     }
     if plan.has(StageKind::Evaluate) {
         for &terrain in &plan.terrains {
-            for &victim in &plan.evaluate.victims {
-                for &attack in &plan.evaluate.attacks {
-                    for (eps, units) in budgets(attack, &plan.evaluate.eps, &plan.evaluate.units) {
-                        let mut inputs = vec![match victim {
-                            VictimKind::Original => victim_stage(plan, terrain),
-                            VictimKind::Defended => defended_stage(plan, terrain),
-                            VictimKind::Snapshot(it) => snapshot_stage(terrain, it),
-                        }];
-                        match attack {
-                            Method::Agmr => inputs.push(adversary_stage(plan, terrain)),
-                            Method::Sarl | Method::Paad | Method::Sarsa => inputs.push(learned_stage(attack, terrain)),
-                            _ => {}
+            for k in chains(terrain) {
+                let v = plan.victim_of(terrain, k);
+                for &victim in &plan.evaluate.victims {
+                    for &attack in &plan.evaluate.attacks {
+                        // An evaluation of chain k's victim under an attack no
+                        // chain trained is its victim's chain's: one stage.
+                        let chain = if victim == VictimKind::Original && !attack.is_learned() { v } else { k };
+                        for (eps, units) in budgets(attack, &plan.evaluate.eps, &plan.evaluate.units) {
+                            let mut inputs = vec![match victim {
+                                VictimKind::Original => victim_stage(plan, terrain, v),
+                                VictimKind::Defended => defended_stage(plan, terrain, k),
+                                VictimKind::Control(c) => control_stage(terrain, c, k),
+                                VictimKind::Snapshot(it) => snapshot_stage(terrain, it),
+                            }];
+                            match attack {
+                                Method::Agmr => inputs.push(adversary_stage(plan, terrain, k)),
+                                Method::Sarl | Method::Paad | Method::Sarsa => inputs.push(learned_stage_of(attack, terrain, k)),
+                                _ => {}
+                            }
+                            let def = eval_stage(plan, terrain, victim, attack, (eps, units), chain, inputs);
+                            if !out.iter().any(|d: &StageDef| d.name == def.name) {
+                                out.push(def);
+                            }
                         }
-                        out.push(eval_stage(plan, terrain, victim, attack, eps, units, inputs));
                     }
                 }
             }
         }
         // Victims at several training lengths: every attack but the learned ones
-        // (their networks were trained against the final victim).
+        // (their networks were trained against the final victim); chain 0 alone.
         for snap in plan.evaluate.maturity.iter().flat_map(|m| &m.victims).filter(|s| plan.terrains.contains(&s.terrain)) {
             let import = snapshot_stage(snap.terrain, snap.iteration);
             out.push(StageDef {
@@ -94,8 +138,8 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
             });
             let eps = &plan.evaluate.maturity.as_ref().expect("a snapshot comes from maturity").eps;
             for &attack in plan.evaluate.attacks.iter().filter(|a| !a.is_learned()) {
-                for (e, units) in budgets(attack, eps, &plan.evaluate.units) {
-                    out.push(eval_stage(plan, snap.terrain, VictimKind::Snapshot(snap.iteration), attack, e, units, vec![import.clone()]));
+                for budget in budgets(attack, eps, &plan.evaluate.units) {
+                    out.push(eval_stage(plan, snap.terrain, VictimKind::Snapshot(snap.iteration), attack, budget, 0, vec![import.clone()]));
                 }
             }
         }
@@ -112,6 +156,30 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
         }
     }
     out
+}
+
+/// The name of chain `k`'s `control` fine-tuning on `terrain`.
+fn control_stage(terrain: crate::terrain::TerrainKind, control: crate::train::defense::Control, k: u32) -> String {
+    format!("control-{}-{}{}", control.name(), terrain.name(), chain_suffix(k))
+}
+
+/// The master seed of chain `k`'s trainings.
+fn seed_of(plan: &Plan, k: u32) -> u64 {
+    plan.seed.wrapping_add(u64::from(k))
+}
+
+/// What chain `k`'s stage names end with: nothing for chain 0, `-s<k>` otherwise.
+pub(crate) fn chain_suffix(k: u32) -> String {
+    if k == 0 {
+        String::new()
+    } else {
+        format!("-s{k}")
+    }
+}
+
+/// The name of chain `k`'s SA-RL, PA-AD or robust Sarsa training stage on `terrain`.
+fn learned_stage_of(method: Method, terrain: crate::terrain::TerrainKind, k: u32) -> String {
+    learned_stage(method, terrain) + &chain_suffix(k)
 }
 
 /// The name of the SA-RL (`train-sarl-T`), PA-AD (`train-paad-T`) or robust Sarsa (`train-sarsa-T`) training stage of `terrain`.
@@ -133,18 +201,18 @@ fn budgets<'a>(attack: Method, eps: &[f32], units: &'a [crate::attack::EpsUnits]
     units.iter().flat_map(|u| eps.iter().map(move |&e| (Some(e), u))).collect()
 }
 
-/// One evaluation stage of `plan`.
+/// One evaluation stage of `plan`, of chain `chain`, at budget `(eps, units)`.
 fn eval_stage(
     plan: &Plan,
     terrain: crate::terrain::TerrainKind,
     victim: VictimKind,
     attack: Method,
-    eps: Option<f32>,
-    units: &crate::attack::EpsUnits,
+    (eps, units): (Option<f32>, &crate::attack::EpsUnits),
+    chain: u32,
     inputs: Vec<String>,
 ) -> StageDef {
     StageDef {
-        name: crate::artifacts::eval_name(terrain, victim, attack, eps, units),
+        name: crate::artifacts::eval_name(terrain, victim, attack, eps, units) + &chain_suffix(chain),
         kind: StageKind::Evaluate,
         config: StageConfig::Evaluate {
             seed: plan.seed,
@@ -158,44 +226,70 @@ fn eval_stage(
             record: plan.evaluate.record,
             rollout_episodes: plan.evaluate.rollout_episodes,
             diagnostics: plan.evaluate.diagnostics,
+            chain,
         },
         inputs,
     }
 }
 
-/// The name of the stage that provides the original victim on `terrain`.
-pub(crate) fn victim_stage(plan: &Plan, terrain: crate::terrain::TerrainKind) -> String {
-    match plan.victim_file(terrain) {
+/// The name of the stage that provides victim `v` (its chain) on `terrain`.
+pub(crate) fn victim_stage(plan: &Plan, terrain: crate::terrain::TerrainKind, v: u32) -> String {
+    match plan.victim_file(terrain).filter(|_| v == 0) {
         Some(_) => format!("import-victim-{}", terrain.name()),
-        None => format!("train-victim-{}", terrain.name()),
+        None => format!("train-victim-{}{}", terrain.name(), chain_suffix(v)),
     }
 }
 
-/// The name of the stage that provides the AGMR adversary on `terrain`.
-pub(crate) fn adversary_stage(plan: &Plan, terrain: crate::terrain::TerrainKind) -> String {
-    match plan.adversary_file(terrain) {
+/// The name of the stage that provides chain `k`'s AGMR adversary on `terrain`.
+pub(crate) fn adversary_stage(plan: &Plan, terrain: crate::terrain::TerrainKind, k: u32) -> String {
+    match plan.adversary_file(terrain).filter(|_| k == 0) {
         Some(_) => format!("import-adversary-{}", terrain.name()),
-        None => format!("train-adversary-{}", terrain.name()),
+        None => format!("train-adversary-{}{}", terrain.name(), chain_suffix(k)),
     }
 }
 
-/// The name of the stage that provides the defended victim on `terrain`.
-pub(crate) fn defended_stage(plan: &Plan, terrain: crate::terrain::TerrainKind) -> String {
-    match plan.defended_file(terrain) {
+/// The name of the stage that provides chain `k`'s defended victim on `terrain`.
+pub(crate) fn defended_stage(plan: &Plan, terrain: crate::terrain::TerrainKind, k: u32) -> String {
+    match plan.defended_file(terrain).filter(|_| k == 0) {
         Some(_) => format!("import-defended-{}", terrain.name()),
-        None => format!("defend-{}", terrain.name()),
+        None => format!("defend-{}{}", terrain.name(), chain_suffix(k)),
     }
 }
 
-/// The version of the result-bearing code, part of every key: bump it when
-/// a change of the code (not of a spec) changes any stage's outputs, so that
-/// stored stages of older code are never reused. (`cargo test` catches a
-/// forgotten bump: the golden manifests then differ.)
-pub const CODE_VERSION: u32 = 3;
+/// The version of the result-bearing code, part of every stage's key: bump
+/// the part whose code changed some stage's outputs, so that stored stages of
+/// older code are never reused. (`cargo test` catches a forgotten bump: the
+/// golden manifests then differ.) It has one part per side of the pipeline
+/// because the sides cost so differently: a change to how evaluations are
+/// computed or summarised must not make a paper-scale training, days of
+/// compute, look stale when its own code did not change.
+pub const CODE_VERSION: CodeVersion = CodeVersion { train: 3, eval: 3, render: 3 };
+
+/// [`CODE_VERSION`]'s parts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct CodeVersion {
+    /// Trainings, and the imports that stand in for them.
+    pub train: u32,
+    /// Evaluations.
+    pub eval: u32,
+    /// Tables and figures.
+    pub render: u32,
+}
+
+impl CodeVersion {
+    /// The part that keys stages of `kind`.
+    pub const fn of(self, kind: StageKind) -> u32 {
+        match kind {
+            StageKind::Evaluate => self.eval,
+            StageKind::Render => self.render,
+            _ => self.train,
+        }
+    }
+}
 
 /// The key of a stage with the given inputs.
 pub fn stage_key(def: &StageDef, inputs: &[InputRef]) -> String {
-    stage_key_of_version(def, inputs, CODE_VERSION)
+    stage_key_of_version(def, inputs, CODE_VERSION.of(def.kind))
 }
 
 /// The key the code of version `code_version` gave the stage (for telling a

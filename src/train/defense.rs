@@ -27,6 +27,12 @@
 //!   normalisation, so the statistics keep describing the true states);
 //!   [`DefenseTrain::update_normaliser`] = false freezes it.
 //!
+//! The controls ([`DefenseTrain::control`]) are the same fine-tuning with
+//! the adversary replaced: by nothing (the victim trained on for as long,
+//! clean) or by uniform noise of the attack's eps on every dimension (the
+//! Random attack's draws, in its order). They tell what the defence owes to
+//! AGMR from what any further training, or any noise, would give.
+//!
 //! Seed tree of a run with master seed `s`: terrain `root(s)/terrain`, envs
 //! `root(s)/env`, learner `root(s)/defense` (streams `action`, `shuffle`;
 //! `init` is drawn and then replaced by the victim) and `attack`.
@@ -70,11 +76,43 @@ pub struct DefenseTrain {
     /// Keep updating the victim's observation normaliser on clean
     /// observations during fine-tuning (raisim's training does).
     pub update_normaliser: bool,
+    /// A control instead of the defence: the same fine-tuning without the
+    /// AGMR adversary (None: the defence). Not written for the defence, so
+    /// its keys stay.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub control: Option<Control>,
+}
+
+/// What a control fine-tuning perturbs the victim's observations with.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+pub enum Control {
+    /// Nothing: plain PPO fine-tuning.
+    Clean,
+    /// Uniform noise in the eps ball, as the Random attack draws it.
+    Random,
+}
+
+impl Control {
+    /// `clean` or `random`, as in stage names.
+    pub fn name(self) -> &'static str {
+        match self {
+            Control::Clean => "clean",
+            Control::Random => "random",
+        }
+    }
 }
 
 impl Default for DefenseTrain {
     fn default() -> Self {
-        DefenseTrain { iterations: 200, checkpoint_every: 10, lr: 3e-4, num_envs: None, steps: None, update_normaliser: true }
+        DefenseTrain {
+            iterations: 200,
+            checkpoint_every: 10,
+            lr: 3e-4,
+            num_envs: None,
+            steps: None,
+            update_normaliser: true,
+            control: None,
+        }
     }
 }
 
@@ -204,6 +242,90 @@ impl Hooks<Agent> for AgmrHook {
     }
 }
 
+/// A control's perturbation of the learner's normalised observations.
+pub(crate) struct ControlHook {
+    control: Control,
+    eps: f32,
+    /// The noise stream (`root(seed)/defense/attack`, as the defence's attack).
+    rng: ChaCha8Rng,
+    update_normaliser: bool,
+    rows: u64,
+    moved_sum: f64,
+    eta_sum: f64,
+}
+
+impl Hooks<Agent> for ControlHook {
+    fn observe(&mut self, _learner: &Agent, obs: Vec<f32>) -> Result<Vec<f32>, TrainError> {
+        let out: Vec<f32> = match self.control {
+            Control::Clean => obs.clone(),
+            Control::Random => {
+                obs.iter().map(|&s| crate::attack::project(s, s + crate::attack::uniform_sym(&mut self.rng, self.eps), self.eps)).collect()
+            }
+        };
+        for (&a, &b) in out.iter().zip(&obs) {
+            self.eta_sum += f64::from((a - b).abs());
+            self.moved_sum += f64::from(u8::from(a != b));
+        }
+        self.rows += 1;
+        Ok(out)
+    }
+    fn update_normaliser(&self) -> bool {
+        self.update_normaliser
+    }
+}
+
+/// What perturbs the learner's observations: the defence's AGMR or a control's.
+pub(crate) enum Hook {
+    /// The defence.
+    Agmr(AgmrHook),
+    /// A control.
+    Control(ControlHook),
+}
+
+impl Hook {
+    fn rng(&mut self) -> &mut ChaCha8Rng {
+        match self {
+            Hook::Agmr(h) => &mut h.rng,
+            Hook::Control(h) => &mut h.rng,
+        }
+    }
+
+    /// Mean beta, share of dimensions perturbed and mean |eta| per dimension
+    /// since the last call, and a reset (beta is 0 for a control).
+    fn take_stats(&mut self, obs_dim: usize) -> (f64, f64, f64) {
+        match self {
+            Hook::Agmr(h) => h.take_stats(),
+            Hook::Control(h) => {
+                let cells = (h.rows.max(1) as f64) * obs_dim as f64;
+                let s = (0.0, h.moved_sum / cells, h.eta_sum / cells);
+                (h.rows, h.moved_sum, h.eta_sum) = (0, 0.0, 0.0);
+                s
+            }
+        }
+    }
+}
+
+impl Hooks<Agent> for Hook {
+    fn observe(&mut self, learner: &Agent, obs: Vec<f32>) -> Result<Vec<f32>, TrainError> {
+        match self {
+            Hook::Agmr(h) => h.observe(learner, obs),
+            Hook::Control(h) => {
+                // Counted per row, as AGMR's statistics are.
+                let rows = obs.len() / learner.obs_dim().max(1);
+                let out = h.observe(learner, obs)?;
+                h.rows += rows as u64 - 1;
+                Ok(out)
+            }
+        }
+    }
+    fn update_normaliser(&self) -> bool {
+        match self {
+            Hook::Agmr(h) => h.update_normaliser,
+            Hook::Control(h) => h.update_normaliser,
+        }
+    }
+}
+
 /// What one defence iteration did: the PPO statistics and the attack's.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct DefenseStats {
@@ -237,8 +359,8 @@ pub(crate) struct Defense {
     pub(crate) cfg: DefenseConfig,
     /// The victim's PPO learner, started from the victim's weights with a fresh Adam.
     pub(crate) ppo: Ppo,
-    /// The frozen AGMR attack on the learner's observations.
-    pub(crate) hook: AgmrHook,
+    /// The frozen AGMR attack on the learner's observations (or a control's perturbation).
+    pub(crate) hook: Hook,
     /// [`Agent::hash`] of the victim the run started from (checked on resume).
     pub(crate) victim_hash: String,
     /// [`policy_hash`] of the adversary's mask network (checked on resume).
@@ -267,8 +389,14 @@ pub(crate) fn read_checkpoint(path: &Path, bytes: &[u8]) -> Result<(u64, Defense
 }
 
 impl Defense {
-    /// Starts from `victim` (trained with `victim_cfg`) and the adversary's mask network.
-    pub(crate) fn new(cfg: &DefenseConfig, victim: Agent, victim_cfg: &PpoConfig, adversary: AgmrPolicy) -> Result<Self, TrainError> {
+    /// Starts from `victim` (trained with `victim_cfg`) and the adversary's
+    /// mask network (None for a control, which has none).
+    pub(crate) fn new(
+        cfg: &DefenseConfig,
+        victim: Agent,
+        victim_cfg: &PpoConfig,
+        adversary: Option<AgmrPolicy>,
+    ) -> Result<Self, TrainError> {
         let pcfg = cfg.train.ppo_config(victim_cfg);
         let key = SeedKey::root(cfg.seed).child("defense");
         let mut ppo = Ppo::new(&pcfg, victim.obs_dim(), victim.act_dim(), &key)?;
@@ -277,17 +405,38 @@ impl Defense {
         ensure!(fresh == given, TrainError::Mismatch, "the victim's networks do not match its own PPO config");
         let victim_hash = victim.hash();
         ppo.agent = victim;
-        let adversary_hash = policy_hash(&adversary);
-        let hook = AgmrHook::new(adversary, cfg.attack.clone(), key.stream("attack"), cfg.train.update_normaliser)?;
+        let (rng, update_normaliser) = (key.stream("attack"), cfg.train.update_normaliser);
+        let (hook, adversary_hash) = match (cfg.train.control, adversary) {
+            (None, Some(a)) => {
+                let hash = policy_hash(&a);
+                (Hook::Agmr(AgmrHook::new(a, cfg.attack.clone(), rng, update_normaliser)?), hash)
+            }
+            (Some(control), None) => {
+                cfg.attack.validate()?;
+                let h = ControlHook { control, eps: cfg.attack.eps, rng, update_normaliser, rows: 0, moved_sum: 0.0, eta_sum: 0.0 };
+                (Hook::Control(h), format!("none ({} control)", control.name()))
+            }
+            (None, None) => return Err(ConfigError("the defence needs the AGMR adversary's mask network".into()).into()),
+            (Some(c), Some(_)) => return Err(ConfigError(format!("the {} control takes no adversary", c.name())).into()),
+        };
         Ok(Defense { cfg: cfg.clone(), ppo, hook, victim_hash, adversary_hash })
     }
 
     fn extra(&self) -> DefenseExtra {
         DefenseExtra {
-            attack_rng: RngState::of(&self.hook.rng),
+            attack_rng: RngState::of(self.hook_rng()),
             config: self.cfg.clone(),
             victim_hash: self.victim_hash.clone(),
             adversary_hash: self.adversary_hash.clone(),
+        }
+    }
+}
+
+impl Defense {
+    fn hook_rng(&self) -> &ChaCha8Rng {
+        match &self.hook {
+            Hook::Agmr(h) => &h.rng,
+            Hook::Control(h) => &h.rng,
         }
     }
 }
@@ -307,9 +456,10 @@ impl Learner for Defense {
         self.ppo.cfg.num_envs * self.ppo.cfg.steps
     }
     fn iterate<R: Rollout>(&mut self, env: &mut R, stop_at: Option<usize>) -> Result<DefenseStats, TrainError> {
-        self.hook.take_stats();
+        let d = self.ppo.agent.obs_dim();
+        self.hook.take_stats(d);
         let ppo = self.ppo.iterate_with(env, &mut self.hook, stop_at)?;
-        let (beta, mask_frac, eta_abs) = self.hook.take_stats();
+        let (beta, mask_frac, eta_abs) = self.hook.take_stats(d);
         Ok(DefenseStats { ppo, beta, mask_frac, eta_abs })
     }
     fn save_checkpoint(&self, path: &Path, iteration: u64, env_state: Vec<u64>) -> Result<String, TrainError> {
@@ -322,7 +472,7 @@ impl Learner for Defense {
         ResumeError::same_settings(path, "defence", &e.config.resumable(), &self.cfg.resumable())?;
         ResumeError::same_input(path, "victim", &e.victim_hash, &self.victim_hash)?;
         ResumeError::same_input(path, "adversary", &e.adversary_hash, &self.adversary_hash)?;
-        e.attack_rng.restore(&mut self.hook.rng, "attack")?;
+        e.attack_rng.restore(self.hook.rng(), "attack")?;
         Ok((it, env))
     }
     fn save_result(&self, path: &Path) -> Result<String, TrainError> {
@@ -341,7 +491,7 @@ pub fn run_defense<R: Rollout>(
     cfg: &DefenseConfig,
     victim: Agent,
     victim_cfg: &PpoConfig,
-    adversary: AgmrPolicy,
+    adversary: Option<AgmrPolicy>,
     out: &Path,
     resume: bool,
     opts: &RunOpts,
@@ -351,19 +501,19 @@ pub fn run_defense<R: Rollout>(
 }
 
 /// `repro defend`: loads the victim (a policy file of `repro train`) and the
-/// adversary (a file of `repro train-adversary`), builds the envs, and runs
-/// with `threads` threads; the bits do not depend on `threads`.
+/// adversary (a file of `repro train-adversary`; None for a control), builds
+/// the envs, and runs with `threads` threads; the bits do not depend on `threads`.
 pub fn defend(
     cfg: &DefenseConfig,
     victim: &Path,
-    adversary: &Path,
+    adversary: Option<&Path>,
     out: &Path,
     resume: bool,
     threads: usize,
     opts: &RunOpts,
 ) -> Result<LoopSummary<DefenseStats>, TrainError> {
     let (agent, vcfg) = Agent::load(victim).map_err(TrainError::loading("victim", victim))?;
-    let policy = load_agmr_policy(adversary).map_err(TrainError::loading("adversary", adversary))?;
+    let policy = adversary.map(|a| load_agmr_policy(a).map_err(TrainError::loading("adversary", a))).transpose()?;
     let pcfg = cfg.train.ppo_config(&vcfg);
     let mut env = cfg.build_env(pcfg.num_envs, threads)?;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;
