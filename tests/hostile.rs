@@ -458,3 +458,40 @@ fn a_failed_export_leaves_no_temporary_file() {
     assert!(left.is_empty(), "left behind: {left:?}");
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// An evaluation's summary.ron edited (R of the other sign) with its new sha256 put
+/// in its stage.ron, and the run's manifest.ron deleted: every file still
+/// hashes as its stage's record says, and the stage still has its key. The
+/// render computed from it names its old digest, so `--reuse` takes it no
+/// more: it is computed again, with a warning, and the run is the clean
+/// one; the render stages, which only the deleted manifest vouched for, are
+/// computed again too.
+#[test]
+fn reuse_refuses_a_stage_edited_with_its_record() {
+    let d = tmp("hostile-reuse-edited");
+    let other = d.join("other");
+    exits(&run_smoke(&other, &[]), 0, "run");
+    let want = std::fs::read_to_string(other.join("manifest.ron")).unwrap();
+    let s = other.join("stages/eval-flat-original-none");
+    let summary = std::fs::read_to_string(s.join("summary.ron")).unwrap();
+    let fake = summary.replacen("r: (-", "r: (", 1);
+    assert_ne!(fake, summary, "summary.ron has no negative r");
+    std::fs::write(s.join("summary.ron"), &fake).unwrap();
+    let (old, new) = (agmr_repro::hash::sha256_bytes(summary.as_bytes()), agmr_repro::hash::sha256_bytes(fake.as_bytes()));
+    let rec = std::fs::read_to_string(s.join("stage.ron")).unwrap();
+    std::fs::write(s.join("stage.ron"), rec.replace(&old, &new)).unwrap();
+    std::fs::remove_file(other.join("manifest.ron")).unwrap();
+    let out = d.join("out");
+    let o = run_smoke(&out, &["--reuse".as_ref(), other.as_os_str()]);
+    let err = exits(&o, 0, "run --reuse");
+    assert!(String::from_utf8_lossy(&o.stdout).contains("reused: 8"), "{}", text(&o));
+    assert!(
+        err.contains("warning: stage eval-flat-original-none: stage.ron in")
+            && err.contains("names another output digest for it")
+            && err.contains("not reused"),
+        "{err}"
+    );
+    assert!(err.contains("no other record of the run vouches for its outputs"), "{err}");
+    assert_eq!(std::fs::read_to_string(out.join("manifest.ron")).unwrap(), want, "the edited stage was taken");
+    let _ = std::fs::remove_dir_all(&d);
+}

@@ -260,7 +260,9 @@ fn a_stage_is_reused_only_with_confined_outputs_matching_the_manifest() {
         // Through --reuse: passed over, recomputed.
         let o = run_spec(&spec_path("smoke"), &b, 2, &["--reuse", a.to_str().unwrap()]);
         let out = text(&o);
-        assert!(out.contains("stages: 11, reused: 10"), "{name}: {out}");
+        // Without a manifest the two renders, which only it vouches for, are computed again too.
+        let reused = if name == "path-leaves" { 8 } else { 10 };
+        assert!(out.contains(&format!("stages: 11, reused: {reused}")), "{name}: {out}");
         assert!(out.contains(&format!("warning: stage {stage}")) && out.contains(why) && out.contains("not reused"), "{name}: {out}");
         assert_eq!(read(&b.join("manifest.ron")), want, "{name}: --reuse");
         // In place: recomputed. A record that no longer lists rollout.bin

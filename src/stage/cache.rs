@@ -1,7 +1,8 @@
 //! The stage cache of a run folder: a stored stage is found only under its
 //! key with every output's sha256 verified ([`standing`] before a run,
 //! `lookup` during one); a stage is taken from another run folder under the
-//! same rule (`copy_from`); a computed stage is stored through a temporary
+//! same rule, and only where another record of that folder vouches for its
+//! outputs (`copy_from`, `vouched`); a computed stage is stored through a temporary
 //! folder and one rename (`store`), and a killed stage's temporary folder is
 //! adopted by the rerun of the same key (`adopt_leftovers`).
 
@@ -66,6 +67,66 @@ pub enum Standing {
     ToRun,
 }
 
+/// Whether a record of the other run folder `run`, besides the stage's own
+/// `stage.ron`, pins the outputs of `rec` (found there by [`lookup`] under
+/// the key this run computes from the stage's config and its inputs'
+/// digests, and with the inputs this run gives it).
+///
+/// Why this is needed: a stage's key covers its config and inputs, never its
+/// own outputs, and its `stage.ron` is the one record that lists their
+/// sha256s; an output edited with its `stage.ron` still hashes as recorded
+/// and still has its key, so the stage's folder alone cannot show the
+/// edit. Every later record of the run can: the manifest lists each stage's
+/// outputs, and the record of each stage computed from this one lists the
+/// output digest it read. So a stage is taken only when one of them agrees:
+/// `manifest.ron` lists it under this key (its outputs were compared in
+/// [`lookup`]), or a stage stored in `run` names its digest as an input. An
+/// edit must then reach a second record too: a consumer's, whose own key
+/// covers the digest it names, or the manifest, whose `results_sha256`
+/// covers the results; only re-execution (`repro audit`) catches edits
+/// carried through every record. What nothing vouches for (the stage a
+/// stopped run computed last, a render: only the manifest follows those) is
+/// computed again here; a stopped run is resumed in its own folder instead.
+fn vouched(run: &Path, rec: &StageRecord) -> std::result::Result<(), (String, String)> {
+    if verify::read_manifest(run).is_ok_and(|m| m.stages.iter().any(|r| r.name == rec.name && r.key == rec.key)) {
+        return Ok(());
+    }
+    let digest = rec.digest();
+    let mut other = None;
+    for e in std::fs::read_dir(run.join("stages")).into_iter().flatten().flatten() {
+        if e.file_name() == rec.name.as_str() || !e.file_type().is_ok_and(|t| t.is_dir()) {
+            continue;
+        }
+        let path = e.path().join("stage.ron");
+        let Ok(text) = verify::read_record(&path, verify::MAX_RECORD_BYTES) else { continue };
+        let Ok(r) = ron::from_str::<StageRecord>(&text) else { continue };
+        for i in r.inputs.iter().filter(|i| i.stage == rec.name) {
+            if i.digest == digest {
+                return Ok(());
+            }
+            other.get_or_insert(r.name.clone());
+        }
+    }
+    let why = match other {
+        Some(by) => format!("stages/{by}/stage.ron names another output digest for it (edited?)"),
+        None => "no other record of the run vouches for its outputs: manifest.ron does not list it with this key, \
+                 and no stage stored there was computed from it"
+            .into(),
+    };
+    Err(("stage.ron".into(), why))
+}
+
+/// [`lookup`] of stage `name` with `key` and `inputs` in the other run
+/// folder `run`, and [`vouched`] there.
+fn lookup_other(run: &Path, name: &str, key: &str, inputs: &[InputRef]) -> std::result::Result<Option<StageRecord>, (String, String)> {
+    let Some(rec) = lookup(&stage_dir(run, name), name, key)? else { return Ok(None) };
+    if rec.inputs != inputs {
+        return Err(("stage.ron".into(), "its recorded inputs are not the ones its key is computed from here (edited?)".into()));
+    }
+    vouched(run, &rec)?;
+    Ok(Some(rec))
+}
+
 /// What `run` would do with each stage of `plan` into `out` (reusing
 /// `reuse`), without writing anything: the stages whose inputs are all
 /// stored get their keys and are looked up; the others are to run.
@@ -83,7 +144,9 @@ pub fn standing(plan: &Plan, out: &Path, reuse: &[PathBuf]) -> Vec<(StageDef, St
             let key = stage_key(&def, &inputs);
             let places = std::iter::once(out).chain(reuse.iter().map(PathBuf::as_path));
             for (i, run) in places.enumerate() {
-                if let Ok(Some(rec)) = lookup(&stage_dir(run, &def.name), &def.name, &key) {
+                let found =
+                    if i == 0 { lookup(&stage_dir(run, &def.name), &def.name, &key) } else { lookup_other(run, &def.name, &key, &inputs) };
+                if let Ok(Some(rec)) = found {
                     records.push(rec);
                     at = if i == 0 { Standing::Stored } else { Standing::In(run.to_path_buf()) };
                     break;
@@ -95,14 +158,16 @@ pub fn standing(plan: &Plan, out: &Path, reuse: &[PathBuf]) -> Vec<(StageDef, St
     rows
 }
 
-/// The first of `runs` holding a verified stage `name` with `key`, copied
-/// to `dir` (through `<name>.copy`, so a killed copy never looks whole). A
-/// stage there that fails verification is passed over (an [`Event::Rejected`]).
+/// The first of `runs` holding a verified and vouched-for stage `name` with
+/// `key` and `inputs` ([`lookup_other`]), copied to `dir` (through
+/// `<name>.copy`, so a killed copy never looks whole). A stage there that
+/// fails either is passed over (an [`Event::Rejected`]).
 pub(super) fn copy_from(
     runs: &[PathBuf],
     dir: &Path,
     name: &str,
     key: &str,
+    inputs: &[InputRef],
     events: &mut Vec<Event>,
 ) -> Result<Option<(StageRecord, PathBuf)>> {
     for r in runs {
@@ -114,7 +179,7 @@ pub(super) fn copy_from(
             continue;
         }
         let src = stage_dir(r, name);
-        let rec = match lookup(&src, name, key) {
+        let rec = match lookup_other(r, name, key, inputs) {
             Ok(Some(rec)) => rec,
             Ok(None) => continue,
             Err(e) => {

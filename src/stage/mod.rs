@@ -909,7 +909,7 @@ pub(super) fn settle(
     };
     let copied = match reused {
         Some(_) => None,
-        None => copy_from(&opts.reuse, &dir, &def.name, &key, &mut events)?,
+        None => copy_from(&opts.reuse, &dir, &def.name, &key, &inputs, &mut events)?,
     };
     let record = match (reused, copied, compute) {
         (Some(rec), _, _) => {
