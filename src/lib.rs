@@ -11,6 +11,7 @@ pub mod error;
 pub mod eval;
 pub mod fsio;
 pub mod hash;
+pub mod interrupt;
 pub mod nn;
 pub mod report;
 pub mod rl;

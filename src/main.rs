@@ -13,6 +13,11 @@ use std::process::ExitCode;
 
 fn main() -> ExitCode {
     let args = cli::Cli::parse();
+    // Without it an interrupt ends the program as before, leaving its
+    // temporary files: no reason to refuse the command.
+    if let Err(e) = agmr_repro::interrupt::install() {
+        eprintln!("warning: temporary files will stay if the program is interrupted: {e}");
+    }
     match cli::run(args) {
         Ok(code) => ExitCode::from(u8::try_from(code).unwrap_or(2)),
         // The reader has what it wanted (`repro diff A B | head -1`): not an error.

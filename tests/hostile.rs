@@ -25,16 +25,27 @@ const DEADLINE: Duration = Duration::from_secs(60);
 /// Runs `repro args` under [`MEMORY_KIB`] and [`DEADLINE`]; panics (after
 /// killing it) if it outlives the deadline.
 fn repro<S: AsRef<OsStr>>(args: &[S]) -> Output {
-    let mut child = Command::new("sh")
+    wait(args, spawn(args, &[]))
+}
+
+/// Starts `repro args` under [`MEMORY_KIB`] with the variables `env` set
+/// (`exec`: the child's pid is repro's).
+fn spawn<S: AsRef<OsStr>>(args: &[S], env: &[(&str, &OsStr)]) -> std::process::Child {
+    Command::new("sh")
         .arg("-c")
         .arg(format!("ulimit -v {MEMORY_KIB} && exec \"$0\" \"$@\""))
         .arg(common::repro())
         .args(args)
+        .envs(env.iter().copied())
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
-        .expect("repro starts");
+        .expect("repro starts")
+}
+
+/// Waits for the started `repro args` under [`DEADLINE`].
+fn wait<S: AsRef<OsStr>>(args: &[S], mut child: std::process::Child) -> Output {
     let t0 = Instant::now();
     while child.try_wait().unwrap().is_none() {
         if t0.elapsed() > DEADLINE {
@@ -493,5 +504,115 @@ fn reuse_refuses_a_stage_edited_with_its_record() {
     );
     assert!(err.contains("no other record of the run vouches for its outputs"), "{err}");
     assert_eq!(std::fs::read_to_string(out.join("manifest.ron")).unwrap(), want, "the edited stage was taken");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// Training logs with nothing to draw in the column asked for (only a
+/// header; every value NaN or text; every value infinite): `repro curves`
+/// refuses each, naming the log and the column, and draws no empty figure.
+#[test]
+fn curves_refuses_a_column_with_nothing_to_draw() {
+    let d = tmp("hostile-curves");
+    let fig = d.join("c.svg");
+    for (case, body) in [("header", ""), ("nan", "0,NaN\n1,x\n2,\n"), ("inf", "0,inf\n1,-inf\n")] {
+        let log = d.join(format!("{case}.csv"));
+        std::fs::write(&log, format!("iteration,reward\n{body}")).unwrap();
+        let label = OsString::from_iter([OsStr::new("a="), log.as_os_str()]);
+        let o = repro(&a(&[&"curves", &"--log", &label, &"--columns", &"reward", &"--out", &fig]));
+        let err = exits(&o, 2, &format!("curves of a log of {case}"));
+        assert!(err.contains(&format!("{}: column reward has no finite value", log.display())), "{case}: {err}");
+        assert!(!fig.exists(), "{case}: a figure was drawn");
+    }
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// `repro audit` interrupted (Ctrl-C's SIGINT, or SIGTERM) while it
+/// re-executes a stage in its scratch folder: the folder is removed and the
+/// process ends as the signal ends it.
+#[test]
+fn an_interrupted_audit_removes_its_scratch_folder() {
+    use std::os::unix::process::ExitStatusExt;
+    let d = tmp("hostile-audit-signal");
+    let run = d.join("run");
+    exits(&run_smoke(&run, &[]), 0, "run");
+    let temp = d.join("tmp");
+    std::fs::create_dir_all(&temp).unwrap();
+    for (sig, number) in [("INT", 2), ("TERM", 15)] {
+        let args = a(&[&"audit", &run, &"--threads", &"1"]);
+        let child = spawn(&args, &[("TMPDIR", temp.as_os_str())]);
+        let scratch = temp.join(format!("agmr-audit-{}", child.id()));
+        // Signalled once a stage is being re-executed in it.
+        let t0 = Instant::now();
+        while !std::fs::read_dir(&scratch).is_ok_and(|mut e| e.next().is_some()) {
+            assert!(t0.elapsed() < DEADLINE, "no scratch folder {}", scratch.display());
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        let kill = Command::new("kill").arg(format!("-{sig}")).arg(child.id().to_string()).status().unwrap();
+        assert!(kill.success(), "kill -{sig}");
+        let o = wait(&args, child);
+        assert_eq!(o.status.signal(), Some(number), "audit, SIG{sig}: {}\n{}", o.status, text(&o));
+        assert!(std::fs::symlink_metadata(&scratch).is_err(), "SIG{sig} left {}", scratch.display());
+    }
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// `repro audit` with a `TMPDIR` that names no folder: an error naming it
+/// (exit 2), and the folder is not created.
+#[test]
+fn audit_does_not_create_a_missing_tmpdir() {
+    let d = tmp("hostile-audit-tmpdir");
+    let run = d.join("run");
+    exits(&run_smoke(&run, &[]), 0, "run");
+    let missing = d.join("missing");
+    let args = a(&[&"audit", &run, &"--threads", &"2"]);
+    let o = wait(&args, spawn(&args, &[("TMPDIR", missing.as_os_str())]));
+    let err = exits(&o, 2, "audit, TMPDIR missing");
+    assert!(err.contains(&format!("the temporary folder {} (TMPDIR) is no folder", missing.display())), "{err}");
+    assert!(std::fs::symlink_metadata(&missing).is_err(), "audit created {}", missing.display());
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// A spec in a folder just below the root (`/tmp/x.ron`) would make the
+/// whole file system the project its committed files must stay in: a
+/// victim it imports is refused (exit 2), whatever path it takes.
+#[test]
+fn a_spec_without_a_project_folder_imports_nothing() {
+    let d = tmp("hostile-no-project");
+    // The folder below the root that holds the temporary folder.
+    let top = d.ancestors().filter(|p| p.parent().is_some_and(|q| q.parent().is_none())).last().unwrap().to_path_buf();
+    let victim = victim(&d);
+    let via_root = format!("..{}", victim.display());
+    let text = std::fs::read_to_string(spec_path("smoke")).unwrap();
+    let scale = "rollout_episodes: Some(1),";
+    assert_eq!(text.matches(scale).count(), 1, "specs/smoke.ron's smoke scale");
+    let sha = agmr_repro::hash::sha256_file(&victim).unwrap();
+    let files = format!("{scale} victim_files: Some([(terrain: flat, file: \"{via_root}\", sha256: \"{sha}\")]),");
+    let spec = top.join(format!("agmr-hostile-{}.ron", std::process::id()));
+    std::fs::write(&spec, text.replacen(scale, &files, 1)).unwrap();
+    let o = repro(&a(&[&"run", &spec, &"--scale", &"smoke", &"--threads", &"2", &"-q", &"--out", &d.join("run")]));
+    let _ = std::fs::remove_file(&spec);
+    let err = exits(&o, 2, "run of a spec in a top-level folder");
+    assert!(err.contains(&format!("victim_files: the spec's folder {} has no project folder above it", top.display())), "{err}");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// A training asked for a snapshot past its last iteration, or to resume
+/// a folder that holds no checkpoint: each is refused (exit 2), naming the
+/// flag, instead of training without it.
+#[test]
+fn snapshots_past_the_end_and_resuming_nothing_are_refused() {
+    let d = tmp("hostile-train-flags");
+    let train = |extra: &[&dyn AsRef<OsStr>]| {
+        let mut args = a(&[&"train", &"--terrain", &"flat", &"--iterations", &"2", &"--envs", &"2", &"--steps", &"16", &"--threads", &"1"]);
+        args.extend(a(extra));
+        repro(&args)
+    };
+    let err = exits(&train(&[&"--snapshots", &"1,5", &"--out", &d.join("snap")]), 2, "train --snapshots 1,5 --iterations 2");
+    assert!(err.contains("a snapshot after iteration 5: the training runs iterations 1 to 2"), "{err}");
+    let empty = d.join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let err = exits(&train(&[&"--resume", &"--out", &empty]), 2, "train --resume of an empty folder");
+    assert!(err.contains(&format!("--resume: {} holds no checkpoint", empty.display())), "{err}");
+    assert!(names(&empty).is_empty(), "a refused --resume wrote into {}", empty.display());
     let _ = std::fs::remove_dir_all(&d);
 }

@@ -62,7 +62,7 @@ fn train_learned(a: &LearnedArgs, actor: Option<Actor>) -> anyhow::Result<()> {
     r.set(&mut t.iterations, &mut t.ppo.num_envs, &mut t.ppo.steps, &mut t.checkpoint_every)?;
     let victim = super::train::load_victim(&a.victim)?;
     let m = cfg.method();
-    let s = train_sarl(&cfg, victim, &r.out, r.resume, super::threads(r.threads), &r.opts())
+    let s = train_sarl(&cfg, victim, &r.out, r.resume()?, super::threads(r.threads), &r.opts())
         .with_context(|| format!("{} training stage", m.label()))?;
     super::print_run_summary(s.iterations, s.resumed_from, &s.weights_hash, m.name(), &s.result_path, &s.result_sha256)?;
     Ok(())
@@ -97,7 +97,7 @@ pub fn train_sarsa_cmd(a: TrainSarsaArgs) -> anyhow::Result<()> {
     let t = &mut cfg.train;
     r.set(&mut t.iterations, &mut t.num_envs, &mut t.steps, &mut t.checkpoint_every)?;
     let victim = super::train::load_victim(&a.victim)?;
-    let s = train_sarsa(&cfg, victim, &r.out, r.resume, super::threads(r.threads), &r.opts()).context("robust Sarsa training stage")?;
+    let s = train_sarsa(&cfg, victim, &r.out, r.resume()?, super::threads(r.threads), &r.opts()).context("robust Sarsa training stage")?;
     super::print_run_summary(s.iterations, s.resumed_from, &s.weights_hash, "sarsa", &s.result_path, &s.result_sha256)?;
     Ok(())
 }
@@ -131,7 +131,7 @@ pub fn train_adversary_cmd(a: TrainAdversaryArgs) -> anyhow::Result<()> {
     }
     let victim = super::train::load_victim(&a.victim)?;
     let opts = r.opts();
-    let s = train_adversary(&cfg, victim, &r.out, r.resume, super::threads(r.threads), &opts).context("adversary training stage")?;
+    let s = train_adversary(&cfg, victim, &r.out, r.resume()?, super::threads(r.threads), &opts).context("adversary training stage")?;
     super::print_run_summary(s.iterations, s.resumed_from, &s.weights_hash, "adversary", &s.result_path, &s.result_sha256)?;
     Ok(())
 }
@@ -167,7 +167,7 @@ pub fn defend_cmd(a: DefendArgs) -> anyhow::Result<()> {
         t.checkpoint_every = n;
     }
     let opts = r.opts();
-    let s = defend(&cfg, &a.victim, &a.adversary, &r.out, r.resume, super::threads(r.threads), &opts).context("defence stage")?;
+    let s = defend(&cfg, &a.victim, &a.adversary, &r.out, r.resume()?, super::threads(r.threads), &opts).context("defence stage")?;
     super::print_run_summary(s.iterations, s.resumed_from, &s.weights_hash, "policy", &s.result_path, &s.result_sha256)?;
     Ok(())
 }

@@ -94,6 +94,20 @@ pub fn threads(flag: Option<usize>) -> usize {
 }
 
 impl TrainingArgs {
+    /// `--resume`, which needs a checkpoint in `--out` to resume from: the
+    /// library starts afresh without one (a killed stage's folder may have
+    /// none yet), but a user who asks to resume a folder that holds none
+    /// has named the wrong one.
+    fn resume(&self) -> anyhow::Result<bool> {
+        if self.resume && agmr_repro::rl::checkpoint::latest(&self.out)?.is_none() {
+            anyhow::bail!(
+                "--resume: {} holds no checkpoint (no ckpt/latest) to resume from; leave --resume out to start a training",
+                self.out.display()
+            );
+        }
+        Ok(self.resume)
+    }
+
     /// The run options of a training command: progress on, `--snapshots`.
     fn opts(&self) -> agmr_repro::rl::train::RunOpts {
         agmr_repro::rl::train::RunOpts { progress: true, snapshots: self.snapshots.clone(), ..Default::default() }

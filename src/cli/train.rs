@@ -43,7 +43,7 @@ pub fn train_cmd(a: TrainArgs) -> anyhow::Result<()> {
         }
         None => None,
     };
-    let s = train_from(&cfg, init.as_ref(), &r.out, r.resume, super::threads(r.threads), &r.opts()).context("training stage")?;
+    let s = train_from(&cfg, init.as_ref(), &r.out, r.resume()?, super::threads(r.threads), &r.opts()).context("training stage")?;
     super::print_run_summary(s.iterations, s.resumed_from, &s.weights_hash, "policy", &s.policy_path, &s.policy_sha256)?;
     Ok(())
 }

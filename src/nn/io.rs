@@ -308,6 +308,7 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let mut tmp = path.as_os_str().to_owned();
     tmp.push(format!(".tmp-{}", std::process::id()));
     let tmp = PathBuf::from(tmp);
+    let _listed = crate::interrupt::list(&tmp);
     // A leftover of a killed writer that had this pid, or a planted link.
     let _ = std::fs::remove_file(&tmp);
     let create = std::fs::OpenOptions::new().write(true).create_new(true).open(&tmp);

@@ -24,6 +24,12 @@ pub fn draw(logs: &[(String, PathBuf)], columns: &[String], window: usize, out: 
         let mut series = Vec::new();
         for (label, path, c) in &curves {
             let ys = c.column(column).ok_or_else(|| ReportError::NoColumn { path: path.to_path_buf(), column: column.clone() })?;
+            // A header-only log, or a column of NaN or infinities (a diverged
+            // training, text that is no number), would draw an empty panel
+            // that looks like a figure.
+            if !ys.iter().any(|y| y.is_finite()) {
+                return Err(ReportError::NoValues { path: path.to_path_buf(), column: column.clone(), rows: ys.len() });
+            }
             let points = ys
                 .chunks(window)
                 .scan(0, |done, w| {

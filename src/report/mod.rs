@@ -153,6 +153,16 @@ pub enum ReportError {
         /// The column asked for.
         column: String,
     },
+    /// A training log's column with no finite number to draw.
+    #[error("{}: column {column} has no finite value in its {rows} rows: nothing to draw", path.display())]
+    NoValues {
+        /// The log.
+        path: std::path::PathBuf,
+        /// The column asked for.
+        column: String,
+        /// Its rows (0 for a log that is only its header).
+        rows: usize,
+    },
     /// Drawing or writing a figure; `what` is "drawing" or "writing".
     #[error("{what} {}: {detail}", path.display())]
     Figure {

@@ -218,10 +218,15 @@ pub(crate) fn run_loop<L: Learner, R: Rollout>(
     resume: bool,
     opts: &RunOpts,
 ) -> Result<LoopSummary<L::Stats>, TrainError> {
+    // A snapshot past the end would never be written, and nothing would say so.
+    if let Some(s) = opts.snapshots.iter().find(|&&s| s == 0 || s > iterations) {
+        return Err(ConfigError(format!("a snapshot after iteration {s}: the training runs iterations 1 to {iterations}")).into());
+    }
     std::fs::create_dir_all(out).map_err(FileError::io("create", out))?;
     if checkpoint_every == 0 {
         return Err(ConfigError("checkpoint_every must be positive".into()).into());
     }
+
     let mut start = 0u64;
     match checkpoint::latest(out)? {
         Some(p) if resume => {

@@ -155,7 +155,16 @@ pub fn audit(run: &Path, scope: &Scope, threads: usize, log: &mut dyn FnMut(&str
             what: format!("its stages are not those plan.ron gives: {recorded:?}, planned {planned:?}"),
         });
     }
+    let run_it = |def: &super::StageDef| match scope {
+        Scope::Default => matches!(def.kind, StageKind::Evaluate | StageKind::Render),
+        Scope::All => true,
+        Scope::Stage(n) => *n == def.name,
+    };
     let scratch = scratch_dir();
+    let _listed = crate::interrupt::list(&scratch);
+    if defs.iter().any(run_it) {
+        make_scratch(&scratch)?;
+    }
     let mut stages = Vec::new();
     for def in &defs {
         let t0 = Instant::now();
@@ -168,11 +177,7 @@ pub fn audit(run: &Path, scope: &Scope, threads: usize, log: &mut dyn FnMut(&str
                 digest: manifest.stages.iter().find(|r| &r.name == n).map(StageRecord::digest).unwrap_or_default(),
             })
             .collect();
-        let run_it = match scope {
-            Scope::Default => matches!(def.kind, StageKind::Evaluate | StageKind::Render),
-            Scope::All => true,
-            Scope::Stage(n) => *n == def.name,
-        };
+        let run_it = run_it(def);
         let verdict = if let Some(why) = stage_problem(&def.name) {
             StageVerdict::Tampered(why)
         } else if rec.inputs != inputs {
@@ -245,7 +250,7 @@ fn copied_import(def: &super::StageDef) -> Option<(&crate::spec::CommittedFile, 
 
 fn re_execute(def: &super::StageDef, run: &Path, threads: usize, dir: &Path) -> Result<Vec<OutputFile>> {
     let _ = std::fs::remove_dir_all(dir);
-    std::fs::create_dir_all(dir).map_err(FileError::io("create", dir))?;
+    std::fs::create_dir(dir).map_err(FileError::io("create", dir))?;
     let ctx = Ctx { run, base: run, threads, resume: false, progress: false, label: None };
     let mut got = Vec::new();
     for f in exec::compute(def, &ctx, dir)? {
@@ -279,4 +284,17 @@ fn compare(got: &[OutputFile], want: &[OutputFile]) -> StageVerdict {
 /// Where re-executed stages are computed (removed afterwards).
 pub(crate) fn scratch_dir() -> PathBuf {
     std::env::temp_dir().join(format!("agmr-audit-{}", std::process::id()))
+}
+
+/// Makes the new folder `scratch` in the temporary folder, which must be
+/// there: a `TMPDIR` that names no folder (a typo, a folder removed) is an
+/// error, never a folder tree the audit leaves behind.
+fn make_scratch(scratch: &Path) -> Result<()> {
+    let tmp = std::env::temp_dir();
+    if !tmp.is_dir() {
+        return Err(StageError::NoTempDir { path: tmp });
+    }
+    let _ = std::fs::remove_dir_all(scratch);
+    std::fs::create_dir(scratch).map_err(FileError::io("create", scratch))?;
+    Ok(())
 }

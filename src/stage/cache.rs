@@ -189,6 +189,7 @@ pub(super) fn copy_from(
         };
         // Not with_extension: stage names contain dots (eps values).
         let tmp = dir.with_file_name(format!("{name}.copy-{}", std::process::id()));
+        let _listed = crate::interrupt::list(&tmp);
         if std::fs::symlink_metadata(&tmp).is_ok() {
             std::fs::remove_dir_all(&tmp).map_err(FileError::io("remove", &tmp))?;
         }

@@ -30,6 +30,14 @@ fn read(f: &CommittedFile, field: &'static str, what: &'static str, base: &Path)
     };
     // The real path (symbolic links resolved) must stay in the spec's project too.
     let project = base.join("..").canonicalize().map_err(io("resolve", &base.join("..")))?;
+    // A spec in a folder just below the root (/tmp/x.ron) would make the
+    // whole file system its project. Refused rather than confined to the
+    // spec's own folder: the paths a spec gives are relative to its folder
+    // and lead through `..` into the project (`../assets/...`), so a
+    // narrower boundary would only refuse them later, less clearly.
+    if project.parent().is_none() {
+        return Err(StageError::ImportNoProject { field, base: base.to_path_buf() });
+    }
     let real = src.canonicalize().map_err(io("read", &src))?;
     if !real.starts_with(&project) {
         return Err(StageError::ImportOutside { field, file: src, real, project });

@@ -231,6 +231,21 @@ pub enum StageError {
         #[source]
         source: std::io::Error,
     },
+    /// The temporary folder (`TMPDIR`, else /tmp) is no folder.
+    #[error("the temporary folder {} (TMPDIR) is no folder: set TMPDIR to an existing folder", path.display())]
+    NoTempDir {
+        /// The folder.
+        path: PathBuf,
+    },
+    /// A spec whose folder is at the top of the file system (`/tmp`, `/`),
+    /// so that the project above it would be the whole file system.
+    #[error("{field}: the spec's folder {} has no project folder above it, so no committed file can be confined to one: put the spec in a project's specs/ folder", base.display())]
+    ImportNoProject {
+        /// The scale's field that names a committed file.
+        field: &'static str,
+        /// The spec's folder.
+        base: PathBuf,
+    },
     /// A committed file whose real path (links resolved) leaves the
     /// spec's project (the folder above the spec's folder).
     #[error("{field}: {} is {}, outside the spec's project {}", file.display(), real.display(), project.display())]

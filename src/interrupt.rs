@@ -1,0 +1,99 @@
+//! Temporary files and folders this process is writing, removed when a
+//! signal ends it (SIGINT from Ctrl-C, SIGTERM, SIGHUP): an audit's scratch
+//! folder, a file's `NAME.tmp-PID` before its rename, a stage's
+//! `NAME.copy-PID` from another run folder. Each is named for this process,
+//! so no later run would remove it. A stage's own `NAME.tmp-PID` folder is
+//! not listed: a killed training resumes from it.
+//!
+//! The signals are taken by a thread (`install`, called once by the
+//! command line), not by a handler that interrupts the program: removing
+//! files is no work for a signal handler. The thread removes what is
+//! listed, then ends the process as the signal would have, so a shell
+//! still sees it ended by Ctrl-C.
+
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+/// The paths being written, one entry per guard.
+static LISTED: Mutex<Vec<PathBuf>> = Mutex::new(Vec::new());
+
+/// A path listed for removal at a signal while the guard lives; dropping it
+/// takes the path off the list and removes nothing (its writer removes it
+/// or renames it).
+#[must_use = "the path is listed only while the guard lives"]
+pub struct Listed(PathBuf);
+
+/// Lists `path` (a file or a folder, which need not exist yet) for removal
+/// if a signal ends the process before the guard is dropped.
+pub fn list(path: &Path) -> Listed {
+    LISTED.lock().unwrap_or_else(|e| e.into_inner()).push(path.to_path_buf());
+    Listed(path.to_path_buf())
+}
+
+impl Drop for Listed {
+    fn drop(&mut self) {
+        let mut l = LISTED.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(i) = l.iter().rposition(|p| *p == self.0) {
+            l.swap_remove(i);
+        }
+    }
+}
+
+/// Removes every listed path; the list's lock is kept, so that no writer
+/// lists another one while the process ends.
+fn remove_listed() -> std::sync::MutexGuard<'static, Vec<PathBuf>> {
+    let l = LISTED.lock().unwrap_or_else(|e| e.into_inner());
+    for p in l.iter() {
+        match std::fs::symlink_metadata(p) {
+            Ok(m) if m.is_dir() => {
+                let _ = std::fs::remove_dir_all(p);
+            }
+            Ok(_) => {
+                let _ = std::fs::remove_file(p);
+            }
+            Err(_) => {}
+        }
+    }
+    l
+}
+
+/// Starts the thread that, at SIGINT, SIGTERM or SIGHUP, removes the listed
+/// paths and ends the process as that signal does by default.
+#[cfg(unix)]
+pub fn install() -> std::io::Result<()> {
+    use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
+    let mut signals = signal_hook::iterator::Signals::new([SIGINT, SIGTERM, SIGHUP])?;
+    std::thread::Builder::new().name("interrupt".into()).spawn(move || {
+        if let Some(sig) = signals.forever().next() {
+            let _held = remove_listed();
+            // Unregisters this thread's hook and raises the signal again.
+            let _ = signal_hook::low_level::emulate_default_handler(sig);
+            std::process::exit(128 + sig);
+        }
+    })?;
+    Ok(())
+}
+
+/// Without Unix signals there is nothing to install.
+#[cfg(not(unix))]
+pub fn install() -> std::io::Result<()> {
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_path_is_listed_while_its_guard_lives() {
+        let p = std::env::temp_dir().join(format!("agmr-interrupt-{}", std::process::id()));
+        let listed = || LISTED.lock().unwrap().iter().filter(|q| **q == p).count();
+        let a = list(&p);
+        let b = list(&p);
+        assert_eq!(listed(), 2);
+        drop(a);
+        assert_eq!(listed(), 1);
+        drop(b);
+        assert_eq!(listed(), 0);
+    }
+}
