@@ -18,6 +18,19 @@ use std::path::{Path, PathBuf};
 /// a file name being at most 255 bytes.
 pub const MAX_SIDECAR_BYTES: u64 = 4096;
 
+/// The largest file that holds one name or id read (a training's
+/// `ckpt/latest`, a Slurm stage's `<stage>.job`): a file name is at most
+/// 255 bytes.
+pub const MAX_NAME_BYTES: u64 = 4096;
+
+/// The most of a log's end read to show it (a Slurm job's log, which its
+/// training's progress lines can make long).
+pub const MAX_LOG_TAIL_BYTES: u64 = 64 << 10;
+
+/// The largest text file of the system read for a run's platform record
+/// (`/proc/cpuinfo`, some 1 KB per core; `/etc/os-release`).
+pub const MAX_SYSTEM_BYTES: u64 = 4 << 20;
+
 /// The largest file of tensors read: above the largest checkpoint the size
 /// limits allow (16 layers of 4096 in actor and critic, with Adam's two
 /// moments: about 6 GB); a paper-scale one is about 0.5 MB.
@@ -156,6 +169,20 @@ pub fn open(path: &Path, bound: u64, what: &'static str) -> Result<std::io::Take
 /// so more than `bound` read means it is larger than its kind may be.
 pub fn open_own(path: &Path, bound: u64, what: &'static str) -> Result<std::io::Take<std::fs::File>, ReadError> {
     open_with(path, bound, what, Links::Refuse, Past::Refuse).map(|(f, _)| f)
+}
+
+/// The last `n` bytes (at most) of the file `path` this program, or a job
+/// it started, wrote into one of its folders: a symbolic link is refused,
+/// and a file of any size costs at most `n` bytes.
+pub fn read_own_tail(path: &Path, n: u64) -> Result<Vec<u8>, ReadError> {
+    use std::io::{Seek, SeekFrom};
+    let io = |source| ReadError::Io { path: path.to_path_buf(), source };
+    let (file, len) = open_with(path, u64::MAX, "log", Links::Refuse, Past::Cut)?;
+    let mut file = file.into_inner();
+    file.seek(SeekFrom::Start(len.saturating_sub(n))).map_err(io)?;
+    let mut bytes = Vec::with_capacity(len.min(n) as usize);
+    file.take(n).read_to_end(&mut bytes).map_err(io)?;
+    Ok(bytes)
 }
 
 /// [`read_own`] as UTF-8 text.
@@ -320,6 +347,19 @@ mod tests {
         assert!(same_file(&p, &l) && same_file(&p, &d.join(".").join("a.txt")));
         std::fs::write(d.join("b.txt"), "abcd").unwrap();
         assert!(!same_file(&p, &d.join("b.txt")) && !same_file(&p, &d.join("missing")));
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn a_tail_is_the_end_of_a_file_of_any_size() {
+        let d = dir("tail");
+        let p = d.join("a.log");
+        std::fs::write(&p, "abcdef").unwrap();
+        assert_eq!(read_own_tail(&p, 2).unwrap(), b"ef");
+        assert_eq!(read_own_tail(&p, 100).unwrap(), b"abcdef");
+        std::fs::File::options().write(true).open(&p).unwrap().set_len(16 << 30).unwrap();
+        assert_eq!(read_own_tail(&p, 3).unwrap(), [0, 0, 0]);
+        assert!(matches!(read_own_tail(Path::new("/dev/zero"), 3), Err(ReadError::NotFile { .. })));
         let _ = std::fs::remove_dir_all(&d);
     }
 

@@ -51,7 +51,7 @@ impl Golden {
     pub fn check(&self, o: &RunOutcome) -> anyhow::Result<Option<String>> {
         let mut report = String::new();
         for (path, ours, what) in [(&self.manifest, &o.manifest_text, "manifest"), (&self.results, &o.results_text, "results")] {
-            let want = std::fs::read_to_string(path)
+            let want = agmr_repro::fsio::read_text(path, agmr_repro::fsio::MAX_RECORD_BYTES, "golden file")
                 .with_context(|| format!("--check: no golden {what} for spec {} ({})", self.what, path.display()))?;
             let want = snapshot_body(&want);
             let ours = ours.trim_end();

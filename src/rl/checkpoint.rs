@@ -304,10 +304,10 @@ pub(crate) fn path_for(run: &Path, iteration: u64) -> PathBuf {
 /// The newest complete checkpoint of a run, if any.
 pub fn latest(run: &Path) -> Result<Option<PathBuf>, FileError> {
     let p = dir(run).join("latest");
-    match std::fs::read_to_string(&p) {
+    match crate::fsio::read_own_text(&p, crate::fsio::MAX_NAME_BYTES, "checkpoint pointer") {
         Ok(s) => Ok(Some(dir(run).join(s.trim()))),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
-        Err(source) => Err(FileError::Io { op: "read", path: p, source }),
+        Err(crate::fsio::ReadError::Io { source, .. }) if source.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(e) => Err(e.into()),
     }
 }
 
@@ -346,8 +346,12 @@ pub(crate) fn keep(run: &Path, p: &Path) -> Result<PathBuf, TrainError> {
     let d = run.join("snapshots");
     std::fs::create_dir_all(&d).map_err(FileError::io("create", &d))?;
     let q = d.join(p.file_name().ok_or_else(|| TrainError::NoFileName { path: p.to_path_buf() })?);
-    for (from, to) in [(p.to_path_buf(), q.clone()), (io::sha_path(p), io::sha_path(&q))] {
-        let bytes = std::fs::read(&from).map_err(FileError::io("read", &from))?;
+    let files = [
+        (p.to_path_buf(), q.clone(), crate::fsio::MAX_TENSORS_BYTES, "checkpoint"),
+        (io::sha_path(p), io::sha_path(&q), crate::fsio::MAX_SIDECAR_BYTES, "checksum file"),
+    ];
+    for (from, to, bound, what) in files {
+        let bytes = crate::fsio::read_own(&from, bound, what).map_err(FileError::from)?;
         io::write_atomic(&to, &bytes)?;
     }
     Ok(q)

@@ -371,7 +371,7 @@ fn open_log(path: &Path, header: &str, start: u64) -> Result<std::fs::File, File
     let mut keep = String::from(header);
     keep.push('\n');
     if start > 0 {
-        if let Ok(old) = std::fs::read_to_string(path) {
+        if let Ok(old) = crate::fsio::read_own_text(path, crate::fsio::MAX_CSV_BYTES, "training log") {
             for line in old.lines().skip(1) {
                 let it: Option<u64> = line.split(',').next().and_then(|s| s.parse().ok());
                 if matches!(it, Some(i) if i < start) {

@@ -35,8 +35,11 @@
 //! | any file of tensors (checkpoints included)  | [`crate::fsio::MAX_TENSORS_BYTES`] |
 //! | a `.sha256` sidecar                         | [`crate::fsio::MAX_SIDECAR_BYTES`] |
 //! | a CSV file (training log, records)          | [`crate::fsio::MAX_CSV_BYTES`] |
-//! | a record of a run folder (stage.ron, plan.ron, manifest.ron, tables) | [`crate::fsio::MAX_RECORD_BYTES`] |
+//! | a record of a run folder (stage.ron, plan.ron, manifest.ron, tables), a golden file | [`crate::fsio::MAX_RECORD_BYTES`] |
 //! | an evaluation's summary.ron                 | [`crate::fsio::MAX_SUMMARY_BYTES`] |
+//! | one name or id (`ckpt/latest`, a Slurm `<stage>.job`) | [`crate::fsio::MAX_NAME_BYTES`] |
+//! | the end of a Slurm job's log (shown when it fails) | [`crate::fsio::MAX_LOG_TAIL_BYTES`] |
+//! | `/proc/cpuinfo`, `/etc/os-release` (a run's platform.ron) | [`crate::fsio::MAX_SYSTEM_BYTES`] |
 
 use super::{Plan, Spec};
 use crate::env::EnvConfig;

@@ -37,16 +37,17 @@ pub struct Platform {
 impl Platform {
     /// This machine and build.
     pub(crate) fn here() -> Platform {
-        let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        let system = |p: &str| crate::fsio::read_text(Path::new(p), crate::fsio::MAX_SYSTEM_BYTES, "system file");
+        let cpu = system("/proc/cpuinfo")
             .ok()
             .and_then(|t| {
                 t.lines().find(|l| l.starts_with("model name")).and_then(|l| l.split_once(':')).map(|(_, v)| v.trim().to_string())
             })
             .unwrap_or_else(|| "unknown".into());
-        let os_release = std::fs::read_to_string("/etc/os-release")
+        let os_release = system("/etc/os-release")
             .ok()
             .and_then(|t| t.lines().find_map(|l| l.strip_prefix("PRETTY_NAME=")).map(|v| v.trim_matches('"').to_string()));
-        let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease").ok().map(|s| s.trim().to_string());
+        let kernel = system("/proc/sys/kernel/osrelease").ok().map(|s| s.trim().to_string());
         let os = [Some(format!("{} {}", std::env::consts::OS, std::env::consts::ARCH)), os_release, kernel]
             .into_iter()
             .flatten()

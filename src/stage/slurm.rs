@@ -139,7 +139,9 @@ pub(crate) fn run(plan: &Plan, defs: &[StageDef], out: &Path, opts: &RunOptions,
 
 /// The job id in `<stage>.job` when that job is still queued or running.
 fn adoptable(folder: &Path, stage: &str) -> Result<Option<String>> {
-    let Ok(id) = std::fs::read_to_string(folder.join(format!("{stage}.job"))) else { return Ok(None) };
+    let Ok(id) = crate::fsio::read_own_text(&folder.join(format!("{stage}.job")), crate::fsio::MAX_NAME_BYTES, "job id") else {
+        return Ok(None);
+    };
     let id = id.trim().to_string();
     if id.is_empty() || !id.bytes().all(|b| b.is_ascii_digit()) {
         return Ok(None);
@@ -287,8 +289,14 @@ fn failure(j: &Job, log: &Path) -> String {
         State::Ended(s) | State::Active(s) => s.as_str(),
         State::Gone => "gone",
     };
-    let text = std::fs::read_to_string(log).unwrap_or_default();
-    let lines: Vec<&str> = text.lines().collect();
+    // Only its end is shown; a log that is no UTF-8 is still shown.
+    let bytes = crate::fsio::read_own_tail(log, crate::fsio::MAX_LOG_TAIL_BYTES).unwrap_or_default();
+    let text = String::from_utf8_lossy(&bytes);
+    let mut lines: Vec<&str> = text.lines().collect();
+    if bytes.len() as u64 == crate::fsio::MAX_LOG_TAIL_BYTES && lines.len() > 1 {
+        // The first line read may be the end of a longer one.
+        lines.remove(0);
+    }
     let tail: Vec<String> = lines[lines.len().saturating_sub(LOG_TAIL)..].iter().map(|l| format!("    | {l}")).collect();
     format!("  stage {}: job {} {state}; the end of {}:\n{}", j.stage, j.id, log.display(), tail.join("\n"))
 }
