@@ -64,6 +64,12 @@ impl Hasher {
     }
 }
 
+/// The first 16 characters of a digest, to show it: a recorded one read
+/// back from an edited file may be shorter, or no ASCII at all.
+pub(crate) fn short(hex: &str) -> &str {
+    hex.char_indices().nth(16).map_or(hex, |(i, _)| &hex[..i])
+}
+
 /// SHA-256 of raw bytes, hex.
 pub fn sha256_bytes(b: &[u8]) -> String {
     hex(&Sha256::digest(b))

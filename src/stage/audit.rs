@@ -268,8 +268,8 @@ fn compare(got: &[OutputFile], want: &[OutputFile]) -> StageVerdict {
                 return StageVerdict::Tampered(format!(
                     "re-executed, {} has sha256 {}, recorded {}",
                     w.file,
-                    &g.sha256[..16],
-                    &w.sha256[..16]
+                    crate::hash::short(&g.sha256),
+                    crate::hash::short(&w.sha256)
                 ))
             }
             Some(_) => {}

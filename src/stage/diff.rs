@@ -93,7 +93,12 @@ pub fn diff_dirs_noting(a: &Path, b: &Path, note: &mut dyn FnMut(&str)) -> Resul
         }
         let _ = writeln!(s, "first stage whose outputs differ: {} ({:?})", ra.name, ra.kind);
         if ra.key != rb.key {
-            let _ = writeln!(s, "  its keys differ too (its config or its inputs differ): {} vs {}", &ra.key[..16], &rb.key[..16]);
+            let _ = writeln!(
+                s,
+                "  its keys differ too (its config or its inputs differ): {} vs {}",
+                crate::hash::short(&ra.key),
+                crate::hash::short(&rb.key)
+            );
         }
         explain_or_say(&mut s, a, b, ra, rb);
         // Every later stage that differs, and the first differing rollout.
@@ -159,7 +164,7 @@ fn explain(s: &mut String, a: &Path, b: &Path, ra: &StageRecord, rb: &StageRecor
             continue;
         }
         let (pa, pb) = (da.join(&oa.file), db.join(&ob.file));
-        let _ = writeln!(s, "  {} differs (sha256 {} vs {})", oa.file, &oa.sha256[..16], &ob.sha256[..16]);
+        let _ = writeln!(s, "  {} differs (sha256 {} vs {})", oa.file, crate::hash::short(&oa.sha256), crate::hash::short(&ob.sha256));
         if oa.file.ends_with("rollout.bin") {
             let (x, y) = (Rollouts::read(&pa)?, Rollouts::read(&pb)?);
             match first_difference(&x, &y) {
