@@ -218,10 +218,15 @@ pub(crate) fn run_loop<L: Learner, R: Rollout>(
     resume: bool,
     opts: &RunOpts,
 ) -> Result<LoopSummary<L::Stats>, TrainError> {
+    // A snapshot past the end would never be written, and nothing would say so.
+    if let Some(s) = opts.snapshots.iter().find(|&&s| s == 0 || s > iterations) {
+        return Err(ConfigError(format!("a snapshot after iteration {s}: the training runs iterations 1 to {iterations}")).into());
+    }
     std::fs::create_dir_all(out).map_err(FileError::io("create", out))?;
     if checkpoint_every == 0 {
         return Err(ConfigError("checkpoint_every must be positive".into()).into());
     }
+
     let mut start = 0u64;
     match checkpoint::latest(out)? {
         Some(p) if resume => {
@@ -366,7 +371,7 @@ fn open_log(path: &Path, header: &str, start: u64) -> Result<std::fs::File, File
     let mut keep = String::from(header);
     keep.push('\n');
     if start > 0 {
-        if let Ok(old) = std::fs::read_to_string(path) {
+        if let Ok(old) = crate::fsio::read_own_text(path, crate::fsio::MAX_CSV_BYTES, "training log") {
             for line in old.lines().skip(1) {
                 let it: Option<u64> = line.split(',').next().and_then(|s| s.parse().ok());
                 if matches!(it, Some(i) if i < start) {
