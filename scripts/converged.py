@@ -3,7 +3,7 @@
 
     python3 scripts/converged.py LOG.csv [--window 100] [--min-std 0.2]
 
-The criterion (REPRODUCE.md, "Paper-scale victims"), checked at every
+The criterion (docs/training.md, "Paper-scale victims"), checked at every
 iteration t >= 2 * window, on the two windows A = (t - 2w, t - w] and
 B = (t - w, t]:
   1. reward: mean reward_per_step over B exceeds that over A by less than

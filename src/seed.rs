@@ -1,7 +1,7 @@
 //! The seed tree: every random stream of a run is a ChaCha8 generator whose
 //! 32-byte seed is derived from the run's master seed by a chain of labels.
 //!
-//! Derivation (documented in REPRODUCE.md): `root(s) = sha256("agmr-repro/seed/v1" || s as u64 LE)`,
+//! Derivation (documented in docs/determinism.md): `root(s) = sha256("agmr-repro/seed/v1" || s as u64 LE)`,
 //! `child(k, label) = sha256(k || 0x00 || label)`. A stream for label `l` is
 //! `ChaCha8Rng::from_seed(child(k, l))`. Labels are plain strings such as
 //! `"env/3/reset"`, so a reviewer can recompute any stream by hand.

@@ -1,6 +1,6 @@
-//! The code's shape that review asks to keep: the top-level modules of
-//! `src/` import each other without a cycle, so data flows one way
-//! (spec -> plan -> stage -> artifact -> report) and each layer can be read
+//! The code's shape to keep: the top-level modules of `src/` import each
+//! other without a cycle, so data flows one way (spec -> stage -> report,
+//! both reading the file schemas of `artifacts`) and each layer can be read
 //! without the ones above it.
 
 use std::collections::{BTreeMap, BTreeSet};

@@ -1,5 +1,5 @@
 //! `repro bench physics`: the candidates' physics and the screen that picks
-//! the solver setting (REPRODUCE.md, "Choosing the solver setting"). The
+//! the solver setting (docs/performance.md, "Choosing the solver setting"). The
 //! physics columns are exact, so the verdicts are the same on any machine.
 
 mod common;

@@ -529,7 +529,7 @@ fn committed_adversaries_and_defences_give_the_trained_runs_evaluations() {
 
 /// The specs whose `paper-committed` scale runs the paper scale's
 /// evaluations from its committed artifacts; each has goldens blessed from
-/// the run REPRODUCE.md reports.
+/// the run docs/results.md reports.
 const COMMITTED: [&str; 5] = ["table2", "fig1", "fig4", "fig5", "fig6"];
 
 /// `paper-committed` reruns the paper scale's evaluations from the committed

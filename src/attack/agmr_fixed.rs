@@ -3,8 +3,8 @@
 //! reasonable mask and no training. They were meant as upper bounds ("the
 //! best any learned mask could do") but are not: a mask trained against the
 //! victim's reward is state-dependent and can do better (the paper-scale
-//! flat adversary beats `agmr-topk`: REPRODUCE.md, "Interim: flat at the
-//! paper's scale").
+//! flat adversary beats `agmr-topk`: docs/training.md, "The flat adversary
+//! over its training").
 //!
 //! Paper: the AGMR paper, Eqs. 6-10; the two masks are ours. Distance
 //! measure: L-inf (`|eta_j| <= sigmoid(1) * eps` under Eq. 10).

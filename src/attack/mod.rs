@@ -5,7 +5,7 @@
 //!
 //! One file per attack, each opening with a doc comment that names the paper,
 //! the distance measure, every argument with its default, and the adaptation
-//! choices made for a continuous-control state vector (REPRODUCE.md, "The
+//! choices made for a continuous-control state vector (docs/choices.md, "The
 //! attacks").
 //!
 //! Conventions shared by every attack:
@@ -29,7 +29,7 @@
 //! - Randomness comes only from the attack's own ChaCha8 stream, in the draw
 //!   order its file documents: uniforms by `uniform01` (24 random bits),
 //!   normals by rand_distr's `StandardNormal` as f32 (portable per
-//!   REPRODUCE.md, "Determinism contract").
+//!   docs/determinism.md).
 //! - Per-row sums run in index order on one thread; no transcendental goes
 //!   through std (only `libm`), so the bits do not depend on the CPU.
 //!
@@ -289,7 +289,7 @@ pub enum EotNoise {
 /// Every attack's hyper-parameters in one struct: the spec's `attack` block,
 /// one for all methods as in the paper's table of settings. Each attack
 /// takes the fields it reads into its own `Params` (`Params::of`), so none
-/// sees another's settings. Defaults follow torchattacks (REPRODUCE.md, "The
+/// sees another's settings. Defaults follow torchattacks (docs/choices.md, "The
 /// attacks"); adaptations are documented in each attack's file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]

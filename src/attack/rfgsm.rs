@@ -8,7 +8,7 @@
 //! Arguments (from [`AttackConfig`]): `eps` (0.125), `alpha_frac` (0.25, so
 //! alpha = eps/4), `steps` (10). (torchattacks' own defaults are alpha =
 //! eps/2 and 1 step; we fix eps/4 and 10 steps for all iterative
-//! baselines: REPRODUCE.md, "The attacks".)
+//! baselines: docs/choices.md, "The attacks".)
 //!
 //! Update: `adv_0 = Proj(s + alpha * sign(N(0, I)))`; then for each step
 //! `adv <- Proj(adv + (eps - alpha) * sign(grad J(adv, a)))`, as torchattacks

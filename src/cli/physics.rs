@@ -63,7 +63,7 @@ fn candidates() -> Vec<Candidate> {
 }
 
 /// The screen a candidate must pass against rapier's defaults before a
-/// victim is trained under it (REPRODUCE.md, "Choosing the solver setting").
+/// victim is trained under it (docs/performance.md, "Choosing the solver setting").
 /// Standing: the height within the fall rule's 2 mm contact tolerance of
 /// v3's, the feet at most 1 mm deeper. The victim's gait: joints at most
 /// 10 mm apart at any step, feet at most 2 mm deeper than under v3. The

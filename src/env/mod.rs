@@ -140,7 +140,7 @@ impl Default for SolverPasses {
 impl EnvConfig {
     /// These settings with the candidate solver setting, the fastest that
     /// passed `repro bench physics`' screen: one solver iteration of two
-    /// internal PGS iterations (REPRODUCE.md, "Choosing the solver setting").
+    /// internal PGS iterations (docs/performance.md, "Choosing the solver setting").
     pub fn with_candidate_solver(&self) -> EnvConfig {
         EnvConfig { solver_iterations: 1, passes: SolverPasses { pgs_iterations: 2, ..SolverPasses::V3 }, ..self.clone() }
     }

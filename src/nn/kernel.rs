@@ -1,7 +1,7 @@
 //! The one matrix-multiply kernel behind every linear layer, forward and
 //! backward: `out[i, j] = init[j] + a[i,0]*b[0,j] + a[i,1]*b[1,j] + ...`.
 //!
-//! Why it gives the same bits on every CPU (see REPRODUCE.md, "Determinism contract"):
+//! Why it gives the same bits on every CPU (see docs/determinism.md):
 //! each output element is one accumulator that starts at `init` and takes
 //! `acc = acc + a*b` for k = 0, 1, 2, ... in that order, with the multiply and
 //! the add as two separately rounded IEEE operations (Rust never fuses them;

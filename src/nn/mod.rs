@@ -2,7 +2,7 @@
 //! Adam optimiser, safetensors I/O and a matmul benchmark.
 //!
 //! Every result-bearing number goes through code whose bits do not depend on
-//! the CPU, the thread count or the build profile (REPRODUCE.md, "Determinism contract"):
+//! the CPU, the thread count or the build profile (docs/determinism.md):
 //! matmuls through [`kernel`] (fixed k order, no FMA), transcendentals through
 //! the `libm` crate ([`ops`]), and only dfdx element-wise / reduction ops that
 //! have no CPU dispatch (add, mul, sub, div, square, clamp, maximum,

@@ -1,6 +1,6 @@
 //! Training curves from `log.csv` files, as a figure: one panel per column,
 //! one line per log, each point the mean of a window of iterations (the
-//! paper-scale trainings' curves in REPRODUCE.md are drawn this way).
+//! paper-scale trainings' curves in docs/training.md are drawn this way).
 
 use super::figures::{self, Figure, Panel, PanelKind, Series};
 use super::{ReportError, Result};

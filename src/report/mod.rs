@@ -1,7 +1,7 @@
 //! Tables (Markdown and LaTeX, the paper's numbers beside ours) and figures
 //! (SVG and PNG through plotters) of a run, and the paper's claims tested on
 //! its numbers. The paper's numbers are embedded from
-//! `assets/paper-results.ron` (a copy of the transcription in shared/).
+//! `assets/paper-results.ron`, transcribed from the paper's Table 2 and text.
 
 pub(crate) mod claims;
 pub mod curves;

@@ -31,7 +31,7 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// Every PPO setting; defaults are raisimGymTorch's ANYmal example with the
-/// paper's gamma (REPRODUCE.md, "The victim: networks and PPO").
+/// paper's gamma (docs/choices.md, "The victim: networks and PPO").
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PpoConfig {

@@ -184,7 +184,7 @@ pub struct VictimSpec {
     pub env: EnvConfig,
     /// PPO settings.
     pub ppo: PpoConfig,
-    /// Terrains whose training converged (REPRODUCE.md, "Paper-scale
+    /// Terrains whose training converged (docs/training.md, "Paper-scale
     /// victims") and the iteration it converged at, which replaces
     /// `iterations` there; set by a scale (`converged`), empty otherwise.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]

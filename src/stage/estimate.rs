@@ -1,5 +1,5 @@
 //! A rough wall-time estimate of a run's stages, from rates measured on the
-//! project's 2-core build machine (REPRODUCE.md, Performance; the reduced
+//! 2-vCPU Intel Xeon machine the project was built on (docs/performance.md; the reduced
 //! goldens' `timings.ron`). Good to about a factor of 2 on a machine of that
 //! kind: it is there to say "hours" or "days" before a run starts, not to
 //! schedule one.

@@ -29,7 +29,7 @@
 //! box `|delta_j| <= reg_eps * std_j`, with the bounds there from CROWN-IBP;
 //! here `delta` is one FGSM step to the box's corner along `sign(dQ/da)`
 //! (held fixed in the update), a first-order stand-in for the bound (our
-//! choice; REPRODUCE.md, Robust Sarsa). Each transition's target is its own
+//! choice; docs/choices.md, "Robust Sarsa training"). Each transition's target is its own
 //! successor; SA-PPO pairs each row of a SHUFFLED minibatch with the row
 //! after it, which is not its successor, and that is not copied.
 //!
