@@ -6,6 +6,7 @@
 
 pub mod artifacts;
 pub mod attack;
+pub mod docs;
 pub mod env;
 pub mod error;
 pub mod eval;

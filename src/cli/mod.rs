@@ -19,6 +19,7 @@ macro_rules! outln {
 mod adversary;
 mod bench;
 mod bounds;
+mod docs;
 mod golden;
 mod physics;
 mod run;
@@ -64,6 +65,8 @@ enum Cmd {
     Audit(run::AuditArgs),
     /// Write the policy of a training checkpoint as a victim file.
     Export(train::ExportArgs),
+    /// Write the documentation's tables and hashes from the goldens (REPRODUCE.md, docs/results.md); --check compares.
+    Docs(docs::DocsArgs),
     /// Draw training curves (columns of log.csv files, means over windows of iterations) as SVG or PNG.
     Curves(train::CurvesArgs),
     /// Measure throughput.
@@ -181,6 +184,7 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
         Cmd::Eval(a) => done(train::eval_cmd(a)),
         Cmd::Export(a) => done(train::export_cmd(a)),
         Cmd::Curves(a) => done(train::curves_cmd(a)),
+        Cmd::Docs(a) => docs::docs_cmd(a),
         Cmd::TrainAdversary(a) => done(adversary::train_adversary_cmd(a)),
         Cmd::TrainSarl(a) => done(adversary::train_sarl_cmd(a)),
         Cmd::TrainPaad(a) => done(adversary::train_paad_cmd(a)),
