@@ -719,7 +719,7 @@ fn first_difference(file: &Path, want: &str, found: &str) -> Option<Difference> 
 }
 
 /// The first line of the documentation under `root` that differs from what
-/// [`write`] would make of it; None when every block is as generated.
+/// [`write()`] would make of it; None when every block is as generated.
 pub fn check(root: &Path) -> Result<Option<Difference>> {
     for (file, found, want) in generated(root)? {
         if let Some(d) = first_difference(&file, &want, &found) {

@@ -10,7 +10,7 @@ use crate::spec::{Plan, StageKind, VictimKind};
 /// The stage graph of a plan, in dependency order. Every terrain has one
 /// chain of trainings per training seed (`Plan::seeds`, [`crate::spec::Chains`]);
 /// chain 0's stages are named and keyed as in a plan without seeds, chain
-/// `k`'s carry the suffix `-s<k>` ([`chain_suffix`]).
+/// `k`'s carry the suffix `-s<k>` (`chain_suffix`).
 pub fn graph(plan: &Plan) -> Vec<StageDef> {
     let mut out = Vec::new();
     let chains = |t: crate::terrain::TerrainKind| 0..plan.chains(t);
