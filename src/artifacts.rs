@@ -121,7 +121,7 @@ pub struct EvalRow {
     /// The largest |eta_j| applied.
     pub(crate) max_abs_perturbation: f32,
     /// The training chain evaluated (not written for chain 0).
-    #[serde(default, skip_serializing_if = "crate::stage::is_zero")]
+    #[serde(default, skip_serializing_if = "crate::ronfile::is_zero")]
     pub(crate) chain: u32,
 }
 
@@ -136,7 +136,7 @@ pub(crate) struct Claim {
     /// Why, in numbers; names every comparison that was not True.
     pub(crate) detail: String,
     /// The training chain whose evaluations decided it (not written for chain 0).
-    #[serde(default, skip_serializing_if = "crate::stage::is_zero")]
+    #[serde(default, skip_serializing_if = "crate::ronfile::is_zero")]
     pub(crate) chain: u32,
 }
 

@@ -126,6 +126,12 @@ fn strip_comments(text: &str) -> String {
     out
 }
 
+/// Whether `n` is 0: for a setting not written at its default, so that
+/// adding it leaves the text (and the keys) of what has it at 0 unchanged.
+pub(crate) fn is_zero(n: &u32) -> bool {
+    *n == 0
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -103,8 +103,10 @@ fn files(dir: &str) -> BTreeSet<String> {
 fn src_root_holds_only_the_leaves() {
     // Trainers live in train/, the evaluation in eval/, run comparison beside
     // the audit in stage/; the root keeps what every layer uses (fsio: the
-    // one door through which files are read and written).
-    let want: BTreeSet<String> = ["artifacts", "error", "fsio", "hash", "lib", "main", "ronfile", "seed"].map(String::from).into();
+    // one door through which files are read and written; interrupt: the
+    // temporary files a signal removes).
+    let want: BTreeSet<String> =
+        ["artifacts", "error", "fsio", "hash", "interrupt", "lib", "main", "ronfile", "seed"].map(String::from).into();
     assert_eq!(files(""), want);
     assert!(files("train").is_superset(&["adversary", "defense", "sarl", "sarsa"].map(String::from).into()));
     assert!(files("eval").contains("stats") && files("stage").contains("diff"));

@@ -499,6 +499,24 @@ fn audit_refuses_a_folder_being_written() {
     remove([a]);
 }
 
+/// A copy at `a` of the finished smoke run `clean` as a run killed while
+/// training the flat victim leaves it: that stage back in the temporary
+/// folder of process `pid` with its outputs and `extra` files removed, and
+/// no manifest. Returns the temporary folder.
+fn killed_in_training(clean: &Path, a: &Path, pid: &str, extra: &[&str]) -> std::path::PathBuf {
+    copy_run(clean, a);
+    let stage = a.join("stages/train-victim-flat");
+    let left = a.join(format!("stages/train-victim-flat.tmp-{pid}"));
+    let rec: agmr_repro::stage::StageRecord = ron::from_str(&read(&stage.join("stage.ron"))).unwrap();
+    std::fs::rename(&stage, &left).unwrap();
+    for f in ["stage.ron", "curve.csv", "policy.safetensors", "policy.safetensors.sha256"].iter().chain(extra) {
+        std::fs::remove_file(left.join(f)).unwrap();
+    }
+    std::fs::write(left.join("pending.key"), &rec.key).unwrap();
+    std::fs::remove_file(a.join("manifest.ron")).unwrap();
+    left
+}
+
 /// A run folder carried to another path mid-training (as a committed run
 /// folder is checked out on another machine: its lock file still names the
 /// process of the machine it left) resumes there from the newest checkpoint
@@ -510,25 +528,9 @@ fn a_run_folder_moved_mid_training_resumes_to_the_same_manifest() {
     run_spec(&spec_path("smoke"), &clean, 2, &[]);
     let want = read(&clean.join("manifest.ron"));
     let a = tmp("moved-a");
-    copy_run(&clean, &a);
     // As a run stopped after the victim's first of two checkpoints leaves it.
-    let stage = a.join("stages/train-victim-flat");
-    let left = a.join("stages/train-victim-flat.tmp-4000001");
-    let rec: agmr_repro::stage::StageRecord = ron::from_str(&read(&stage.join("stage.ron"))).unwrap();
-    std::fs::rename(&stage, &left).unwrap();
-    for f in [
-        "stage.ron",
-        "curve.csv",
-        "policy.safetensors",
-        "policy.safetensors.sha256",
-        "ckpt/iter-000002.safetensors",
-        "ckpt/iter-000002.safetensors.sha256",
-    ] {
-        std::fs::remove_file(left.join(f)).unwrap();
-    }
+    let left = killed_in_training(&clean, &a, "4000001", &["ckpt/iter-000002.safetensors", "ckpt/iter-000002.safetensors.sha256"]);
     std::fs::write(left.join("ckpt/latest"), "iter-000001.safetensors\n").unwrap();
-    std::fs::write(left.join("pending.key"), &rec.key).unwrap();
-    std::fs::remove_file(a.join("manifest.ron")).unwrap();
     let holder = "pid: 4000001\nhost: another-machine\ncommand: repro run specs/smoke.ron\nstarted: 2026-12-24 09:00:00 UTC\n";
     std::fs::write(a.join("repro.lock"), holder).unwrap();
     let b = tmp("moved-b").join("elsewhere/run");
@@ -553,17 +555,8 @@ fn a_killed_runs_training_is_resumed_from_its_temporary_folder() {
     run_spec(&spec_path("smoke"), &clean, 2, &[]);
     let want = read(&clean.join("manifest.ron"));
     let a = tmp("resume-a");
-    copy_run(&clean, &a);
     // As a run killed after the victim's last checkpoint leaves it.
-    let stage = a.join("stages/train-victim-flat");
-    let left = a.join("stages/train-victim-flat.tmp-4000000");
-    let rec: agmr_repro::stage::StageRecord = ron::from_str(&read(&stage.join("stage.ron"))).unwrap();
-    std::fs::rename(&stage, &left).unwrap();
-    for f in ["stage.ron", "curve.csv", "policy.safetensors", "policy.safetensors.sha256"] {
-        std::fs::remove_file(left.join(f)).unwrap();
-    }
-    std::fs::write(left.join("pending.key"), &rec.key).unwrap();
-    std::fs::remove_file(a.join("manifest.ron")).unwrap();
+    let left = killed_in_training(&clean, &a, "4000000", &[]);
     // The last checkpoint, dated long ago: resumed from, it is not written again.
     let then = std::time::UNIX_EPOCH + Duration::from_secs(1_000_000_000);
     std::fs::File::options().write(true).open(left.join("ckpt/iter-000002.safetensors")).unwrap().set_modified(then).unwrap();

@@ -515,7 +515,7 @@ pub enum StageConfig {
         diagnostics: bool,
         /// The training chain whose victim and attacker are evaluated
         /// (`crate::spec::Chains`); not written for chain 0, so its keys stay.
-        #[serde(default, skip_serializing_if = "crate::stage::is_zero")]
+        #[serde(default, skip_serializing_if = "crate::ronfile::is_zero")]
         chain: u32,
     },
     /// One table or figure of the run.
@@ -525,11 +525,6 @@ pub enum StageConfig {
         /// The whole plan: titles, scale, seeds, and Table 1's hyper-parameters.
         plan: Box<Plan>,
     },
-}
-
-/// Whether `n` is 0 (a setting not written at its default).
-pub(crate) fn is_zero(n: &u32) -> bool {
-    *n == 0
 }
 
 /// One node of the graph.
