@@ -255,7 +255,7 @@ pub(crate) struct ControlHook {
 }
 
 impl Hooks<Agent> for ControlHook {
-    fn observe(&mut self, _learner: &Agent, obs: Vec<f32>) -> Result<Vec<f32>, TrainError> {
+    fn observe(&mut self, learner: &Agent, obs: Vec<f32>) -> Result<Vec<f32>, TrainError> {
         let out: Vec<f32> = match self.control {
             Control::Clean => obs.clone(),
             Control::Random => {
@@ -266,7 +266,8 @@ impl Hooks<Agent> for ControlHook {
             self.eta_sum += f64::from((a - b).abs());
             self.moved_sum += f64::from(u8::from(a != b));
         }
-        self.rows += 1;
+        // Counted per row, as AGMR's statistics are.
+        self.rows += (obs.len() / learner.obs_dim().max(1)) as u64;
         Ok(out)
     }
     fn update_normaliser(&self) -> bool {
@@ -283,7 +284,15 @@ pub(crate) enum Hook {
 }
 
 impl Hook {
-    fn rng(&mut self) -> &mut ChaCha8Rng {
+    /// The attack or noise stream (checkpointed with the learner).
+    fn rng(&self) -> &ChaCha8Rng {
+        match self {
+            Hook::Agmr(h) => &h.rng,
+            Hook::Control(h) => &h.rng,
+        }
+    }
+
+    fn rng_mut(&mut self) -> &mut ChaCha8Rng {
         match self {
             Hook::Agmr(h) => &mut h.rng,
             Hook::Control(h) => &mut h.rng,
@@ -309,13 +318,7 @@ impl Hooks<Agent> for Hook {
     fn observe(&mut self, learner: &Agent, obs: Vec<f32>) -> Result<Vec<f32>, TrainError> {
         match self {
             Hook::Agmr(h) => h.observe(learner, obs),
-            Hook::Control(h) => {
-                // Counted per row, as AGMR's statistics are.
-                let rows = obs.len() / learner.obs_dim().max(1);
-                let out = h.observe(learner, obs)?;
-                h.rows += rows as u64 - 1;
-                Ok(out)
-            }
+            Hook::Control(h) => h.observe(learner, obs),
         }
     }
     fn update_normaliser(&self) -> bool {
@@ -424,19 +427,10 @@ impl Defense {
 
     fn extra(&self) -> DefenseExtra {
         DefenseExtra {
-            attack_rng: RngState::of(self.hook_rng()),
+            attack_rng: RngState::of(self.hook.rng()),
             config: self.cfg.clone(),
             victim_hash: self.victim_hash.clone(),
             adversary_hash: self.adversary_hash.clone(),
-        }
-    }
-}
-
-impl Defense {
-    fn hook_rng(&self) -> &ChaCha8Rng {
-        match &self.hook {
-            Hook::Agmr(h) => &h.rng,
-            Hook::Control(h) => &h.rng,
         }
     }
 }
@@ -472,7 +466,7 @@ impl Learner for Defense {
         ResumeError::same_settings(path, "defence", &e.config.resumable(), &self.cfg.resumable())?;
         ResumeError::same_input(path, "victim", &e.victim_hash, &self.victim_hash)?;
         ResumeError::same_input(path, "adversary", &e.adversary_hash, &self.adversary_hash)?;
-        e.attack_rng.restore(self.hook.rng(), "attack")?;
+        e.attack_rng.restore(self.hook.rng_mut(), "attack")?;
         Ok((it, env))
     }
     fn save_result(&self, path: &Path) -> Result<String, TrainError> {
