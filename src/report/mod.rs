@@ -4,6 +4,7 @@
 //! `assets/paper-results.ron`, transcribed from the paper's Table 2 and text.
 
 pub(crate) mod claims;
+pub mod exact;
 pub mod curves;
 pub(crate) mod figures;
 
