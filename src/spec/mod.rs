@@ -249,6 +249,39 @@ pub struct EvalSpec {
     /// Victims at several training lengths (the sensitivity study).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub(crate) maturity: Option<Maturity>,
+    /// The practical margins of the claims' comparisons (not written at
+    /// the defaults, so the keys of earlier plans stay).
+    #[serde(default, skip_serializing_if = "Margins::is_default")]
+    pub(crate) margins: Margins,
+}
+
+/// The smallest differences that matter, per quantity: a claim's comparison
+/// whose whole 95% interval lies within +-margin is "equivalent", and it
+/// holds or is refuted only by an interval entirely beyond the margin
+/// (`report::claims`). The defaults are about 1% of the clean victim's R
+/// (about 0.9-1.0 per step in the paper) and V (about 3.6-3.7 m/s), and no
+/// fall at all.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Margins {
+    /// Of R, reward per step (also of reward drops).
+    pub r: f64,
+    /// Of V, forward velocity (m/s).
+    pub v: f64,
+    /// Of F, as a share of the episodes (0.1 of 50 episodes: 5 falls).
+    pub f: f64,
+}
+
+impl Default for Margins {
+    fn default() -> Self {
+        Margins { r: 0.01, v: 0.05, f: 0.0 }
+    }
+}
+
+impl Margins {
+    fn is_default(&self) -> bool {
+        *self == Margins::default()
+    }
 }
 
 fn normalised_only() -> Vec<crate::attack::EpsUnits> {
@@ -552,6 +585,12 @@ impl LoadedSpec {
         self.check_eval(&s.evaluate.attacks, &s.evaluate.eps, s.evaluate.episodes, &["evaluate"])?;
         if s.evaluate.resamples == 0 {
             return Err(p.error_at(&["evaluate", "resamples"], "resamples must be positive"));
+        }
+        let m = s.evaluate.margins;
+        if ![m.r, m.v].iter().all(|x| x.is_finite() && *x >= 0.0) || !(0.0..=1.0).contains(&m.f) {
+            return Err(
+                p.error_at(&["evaluate", "margins"], "margins must be finite and at least 0 (f, a share of the episodes, at most 1)")
+            );
         }
         let u = &s.evaluate.units;
         // One of each kind: the kind names the evaluation stages (`-raw`, `-perdim`).
@@ -996,5 +1035,42 @@ impl Plan {
     /// The canonical text of the plan (what is hashed).
     pub fn canonical(&self) -> String {
         ron::ser::to_string_pretty(self, ron::ser::PrettyConfig::default().struct_names(true)).expect("a plan always serialises")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// specs/table2.ron with `evaluate` ending in `extra`, loaded from a temp file.
+    fn table2_with(name: &str, extra: &str) -> Result<LoadedSpec, DataError> {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("specs/table2.ron");
+        let text = std::fs::read_to_string(&path).unwrap();
+        let at = "        rollout_episodes: 1,";
+        assert!(text.contains(at));
+        let d = std::env::temp_dir().join(format!("agmr-margins-{}-{name}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        let p = d.join("table2.ron");
+        std::fs::write(&p, text.replacen(at, &format!("{at}\n        {extra}"), 1)).unwrap();
+        let l = load(&p);
+        std::fs::remove_dir_all(&d).unwrap();
+        l
+    }
+
+    /// Margins at their defaults are not written, so the plans (and the
+    /// keys) of specs without them stay; others are, and bad ones refused.
+    #[test]
+    fn margins_are_written_only_off_their_defaults() {
+        let plan = |l: LoadedSpec| ron::to_string(&l.resolve("smoke").unwrap().evaluate).unwrap();
+        let plain = plan(table2_with("plain", "").unwrap());
+        assert!(!plain.contains("margins"), "{plain}");
+        assert_eq!(plan(table2_with("default", "margins: (r: 0.01, v: 0.05, f: 0.0),").unwrap()), plain);
+        let l = table2_with("set", "margins: (r: 0.02),").unwrap();
+        assert_eq!(l.spec().evaluate.margins, Margins { r: 0.02, ..Margins::default() });
+        assert!(plan(l).contains("margins:(r:0.02,v:0.05,f:0.0)"));
+        for bad in ["margins: (r: -0.01),", "margins: (v: inf),", "margins: (f: 1.5),"] {
+            let e = table2_with("bad", bad).err().map(|e| e.to_string()).unwrap_or_default();
+            assert!(e.contains("margins must be finite"), "{bad}: {e}");
+        }
     }
 }
