@@ -4,8 +4,8 @@
 //! `assets/paper-results.ron`, transcribed from the paper's Table 2 and text.
 
 pub(crate) mod claims;
-pub mod exact;
 pub mod curves;
+pub mod exact;
 pub(crate) mod figures;
 
 use crate::artifacts::{eval_key, eval_name, read_summary, Curve, EvalOutput, StageInput, CURVE};
@@ -104,11 +104,27 @@ fn pm_ci(x: (f64, f64), i: Interval) -> String {
     format!("{} {}", pm(x), ci(i))
 }
 
-/// Falls/episodes [95% interval of the count]; an interval end between two
-/// counts (percentile interpolation) keeps one decimal.
-fn falls_ci(e: &EvalOutput) -> String {
-    let c = |x: f64| if x.fract() == 0.0 { format!("{x}") } else { format!("{x:.1}") };
-    format!("{}/{} [{}, {}]", e.row.f, e.row.episodes, c(e.row.ci.f.lo), c(e.row.ci.f.hi))
+/// The exact (Clopper-Pearson) 95% interval of an evaluation's falls, in
+/// episodes (the proportion's interval times the episodes).
+fn falls_interval(e: &EvalOutput) -> Result<Interval> {
+    let n = e.row.episodes;
+    let (lo, hi) = exact::clopper_pearson(e.row.f as u64, n as u64, 0.95)?;
+    Ok(Interval { lo: lo * n as f64, hi: hi * n as f64 })
+}
+
+/// A count of episodes: whole, or to one decimal.
+fn episodes(x: f64) -> String {
+    if x.fract() == 0.0 {
+        format!("{x}")
+    } else {
+        format!("{x:.1}")
+    }
+}
+
+/// Falls/episodes [exact 95% interval, in episodes].
+fn falls_ci(e: &EvalOutput) -> Result<String> {
+    let i = falls_interval(e)?;
+    Ok(format!("{}/{} [{}, {}]", e.row.f, e.row.episodes, episodes(i.lo), episodes(i.hi)))
 }
 
 /// The bootstrap every interval of `plan`'s run is drawn with.
@@ -125,6 +141,9 @@ pub enum ReportError {
     /// A bootstrap interval could not be drawn.
     #[error(transparent)]
     Stats(#[from] StatsError),
+    /// An exact interval or test could not be computed.
+    #[error(transparent)]
+    Exact(#[from] exact::ExactError),
     /// Writing a config as RON for Table 1.
     #[error(transparent)]
     Ron(#[from] ron::Error),
@@ -192,10 +211,11 @@ pub(crate) fn of_chain(plan: &Plan, evals: Vec<EvalOutput>, k: u32) -> Vec<EvalO
         .collect()
 }
 
-/// The note under every table with intervals.
-fn ci_note(plan: &Plan) -> String {
+/// The note under every table with intervals; `falls` when it has an F column.
+fn ci_note(plan: &Plan, falls: bool) -> String {
+    let f = if falls { "; F: falls/episodes [exact Clopper-Pearson 95% interval, in episodes]" } else { "" };
     format!(
-        "Ours: mean ± population std over episodes [95% percentile-bootstrap interval, {} resamples over episodes]; the paper reports 10 episodes without intervals.",
+        "Ours: R and V as mean ± population std over episodes [95% percentile bootstrap over episodes, {} resamples, the same resampled episodes in every row]{f}; the paper reports 10 episodes without intervals.",
         plan.evaluate.resamples
     )
 }
@@ -211,13 +231,13 @@ pub(crate) fn render(kind: RenderKind, plan: &Plan, inputs: &[StageInput], dir: 
     let name = kind.name();
     let (tables, figure) = match kind {
         RenderKind::Table1 => (vec![table1(plan)?], None),
-        RenderKind::Table2 => (table2(plan, &evals), None),
+        RenderKind::Table2 => (table2(plan, &evals)?, None),
         RenderKind::Fig1 => fig1(plan, inputs, &evals)?,
         RenderKind::Fig3 => fig3(plan, inputs)?,
         RenderKind::Fig4 => fig4(plan, inputs, &evals)?,
         RenderKind::Fig5 => fig5(plan, &evals)?,
         RenderKind::Fig6 => fig6(plan, &evals),
-        RenderKind::Sensitivity => sensitivity(plan, &evals),
+        RenderKind::Sensitivity => sensitivity(plan, &evals)?,
     };
     let mut files = Vec::new();
     let md: String = tables.iter().map(|t| t.md()).collect::<Vec<_>>().join("\n");
@@ -341,7 +361,7 @@ fn units_name(u: &EpsUnits) -> &'static str {
 
 /// The sensitivity study: per terrain and budget unit, R and falls of every
 /// attack over the eps grid (with intervals), and the attacks' diagnostics.
-fn sensitivity(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>) {
+fn sensitivity(plan: &Plan, evals: &[EvalOutput]) -> Result<(Vec<Table>, Option<Figure>)> {
     let mut tables = Vec::new();
     let mut panels = Vec::new();
     let attacks: Vec<Method> = plan.evaluate.attacks.iter().copied().filter(|a| a.is_attack()).collect();
@@ -358,7 +378,10 @@ fn sensitivity(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>
                 let mut drow = vec![format!("{eps}")];
                 for &a in &attacks {
                     let e = at(a, eps);
-                    row.push(e.map(|e| format!("{} / {}", pm_ci(e.row.r, e.row.ci.r), falls_ci(e))).unwrap_or_default());
+                    row.push(match e {
+                        Some(e) => format!("{} / {}", pm_ci(e.row.r, e.row.ci.r), falls_ci(e)?),
+                        None => String::new(),
+                    });
                     drow.push(
                         e.and_then(|e| e.diagnostics)
                             .map(|d| format!("{:.2} / {:.3}", d.sign_agreement, d.action_shift_rms))
@@ -370,9 +393,9 @@ fn sensitivity(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>
             }
             let mut header = vec!["eps".to_string()];
             header.extend(attacks.iter().map(|a| format!("R / F {}", a.label())));
-            let mut notes = vec![ci_note(plan)];
+            let mut notes = vec![ci_note(plan, true)];
             if let Some(b) = base {
-                notes.insert(0, format!("No attack: R {} / F {}.", pm_ci(b.row.r, b.row.ci.r), falls_ci(b)));
+                notes.insert(0, format!("No attack: R {} / F {}.", pm_ci(b.row.r, b.row.ci.r), falls_ci(b)?));
             }
             tables.push(Table {
                 title: format!("Sensitivity, {}, eps in {} ({} scale)", t.name(), units_name(u), plan.scale),
@@ -401,7 +424,7 @@ fn sensitivity(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>
                 f_series.push(Series {
                     label: a.label().into(),
                     points: found.iter().map(|(eps, e)| (*eps as f64, e.row.f as f64)).collect(),
-                    errors: found.iter().map(|(_, e)| (e.row.ci.f.lo, e.row.ci.f.hi)).collect(),
+                    errors: found.iter().map(|(_, e)| falls_interval(e).map(|i| (i.lo, i.hi))).collect::<Result<_>>()?,
                 });
             }
             if let Some(b) = base {
@@ -432,7 +455,7 @@ fn sensitivity(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>
         panels.extend(p2);
     }
     let cols = (2 * plan.evaluate.units.len()).max(1);
-    (tables, Some(Figure { title: "Attack strength over the budget, per terrain and unit".into(), cols, panels }))
+    Ok((tables, Some(Figure { title: "Attack strength over the budget, per terrain and unit".into(), cols, panels })))
 }
 
 /// Attack strength against victim maturity: the reward drop R(no attack) -
@@ -483,7 +506,7 @@ fn maturity(plan: &Plan, m: &crate::spec::Maturity, evals: &[EvalOutput]) -> (Ve
                     rows,
                     notes: vec![
                         "R(no attack) - R(attack) of the same victim; the clean R of each victim in its column's header.".into(),
-                        ci_note(plan),
+                        ci_note(plan, false),
                     ],
                 });
                 panels.push(Panel {
@@ -503,7 +526,7 @@ fn maturity(plan: &Plan, m: &crate::spec::Maturity, evals: &[EvalOutput]) -> (Ve
     (tables, panels)
 }
 
-fn table2(plan: &Plan, evals: &[EvalOutput]) -> Vec<Table> {
+fn table2(plan: &Plan, evals: &[EvalOutput]) -> Result<Vec<Table>> {
     let paper = paper();
     let eps = first_eps(plan);
     let mut out = Vec::new();
@@ -518,7 +541,7 @@ fn table2(plan: &Plan, evals: &[EvalOutput]) -> Vec<Table> {
                 p.map(|p| pm(p.r)).unwrap_or_default(),
                 pm_ci(e.row.v, e.row.ci.v),
                 p.map(|p| pm(p.v)).unwrap_or_default(),
-                falls_ci(e),
+                falls_ci(e)?,
                 p.map(|p| format!("{}/10", p.f)).unwrap_or_default(),
             ]);
         }
@@ -532,10 +555,10 @@ fn table2(plan: &Plan, evals: &[EvalOutput]) -> Vec<Table> {
             ),
             header: ["method", "R ours", "R paper", "V ours", "V paper", "F ours", "F paper"].map(String::from).to_vec(),
             rows,
-            notes: vec![ci_note(plan)],
+            notes: vec![ci_note(plan, true)],
         });
     }
-    out
+    Ok(out)
 }
 
 /// The records.csv of an evaluation, as columns.
@@ -825,7 +848,7 @@ fn fig6(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>) {
             rows,
             notes: vec![
                 "Paper (text): AGMR beats DI2-FGSM and EOT-PGD at every budget, most clearly at moderate and high budgets; the budgets are not given.".into(),
-                ci_note(plan),
+                ci_note(plan, false),
             ],
         });
         panels.push(Panel {
