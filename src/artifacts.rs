@@ -125,19 +125,105 @@ pub struct EvalRow {
     pub(crate) chain: u32,
 }
 
-/// One of the paper's claims tested on the run's numbers.
+/// One of the paper's claims tested on the run's numbers: one family of
+/// comparisons (`report::claims` gives the rules).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub(crate) struct Claim {
     /// The claim in the paper's words (`assets/paper-results.ron`).
     pub(crate) claim: String,
-    /// Decided from paired 95% intervals: True or False only when every
-    /// comparison's interval lies on one side.
+    /// True when every comparison holds (or is equivalent where the
+    /// statement allows a tie) on all three terrains, False when one is
+    /// refuted, else Inconclusive.
     pub(crate) verdict: ClaimVerdict,
-    /// Why, in numbers; names every comparison that was not True.
+    /// The verdicts counted, and the terrains the run could not test.
     pub(crate) detail: String,
     /// The training chain whose evaluations decided it (not written for chain 0).
     #[serde(default, skip_serializing_if = "crate::ronfile::is_zero")]
     pub(crate) chain: u32,
+    /// Every comparison, in the order tested.
+    pub(crate) comparisons: Vec<Comparison>,
+}
+
+/// What a comparison compares, a - b per episode.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub(crate) enum Quantity {
+    /// Reward per step: the mean difference.
+    R,
+    /// Forward velocity: the mean difference.
+    V,
+    /// Falls: the difference of the fall counts.
+    F,
+    /// The reward drop R(no attack) - R(attack) under this attack: the mean
+    /// difference of the two victims' drops.
+    Drop(Method),
+}
+
+/// The statement a comparison tests about a - b.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub(crate) enum Statement {
+    /// a lower than b (a - b < 0).
+    Lower,
+    /// a at least b (a - b >= 0: a tie holds).
+    AtLeast,
+}
+
+/// The outcome of one comparison, at 5% and the spec's margin.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub(crate) enum Verdict {
+    /// Significant after Holm, and the interval beyond the margin on the
+    /// statement's side.
+    Holds,
+    /// Significant after Holm, and the interval beyond the margin on the
+    /// other side.
+    Refuted,
+    /// The whole interval within the margin.
+    Equivalent,
+    /// None of these.
+    Inconclusive,
+}
+
+impl Verdict {
+    /// Lower-case name, as in reports.
+    pub(crate) fn name(self) -> &'static str {
+        match self {
+            Verdict::Holds => "holds",
+            Verdict::Refuted => "refuted",
+            Verdict::Equivalent => "equivalent",
+            Verdict::Inconclusive => "inconclusive",
+        }
+    }
+}
+
+/// One comparison of a claim: a row of its table.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub(crate) struct Comparison {
+    /// The terrain of both evaluations.
+    pub(crate) terrain: TerrainKind,
+    /// The budget of both (None: the claim's attacks at several budgets
+    /// are not compared here, or it has none).
+    pub(crate) eps: Option<f32>,
+    /// What is compared.
+    pub(crate) quantity: Quantity,
+    /// The first side: an attack (claims 1 and 3) or a victim (claim 2).
+    pub(crate) a: String,
+    /// The second side.
+    pub(crate) b: String,
+    /// The statement tested about a - b.
+    pub(crate) statement: Statement,
+    /// a - b: the mean per episode, or the difference of fall counts.
+    pub(crate) estimate: f64,
+    /// Its 95% interval: paired percentile bootstrap over episodes, or for
+    /// F exact given the discordant episodes.
+    pub(crate) interval: crate::eval::stats::Interval,
+    /// F: the episodes where only a fell, and where only b fell.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(crate) discordant: Option<(usize, usize)>,
+    /// Two-sided p of "no difference": bootstrap, or exact McNemar for F.
+    pub(crate) p: f64,
+    /// `p` adjusted by Holm's step-down within the claim.
+    pub(crate) p_holm: f64,
+    /// The outcome.
+    pub(crate) verdict: Verdict,
 }
 
 /// The `summary.ron` of the evaluation stage stored in `dir`.

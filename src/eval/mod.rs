@@ -188,15 +188,6 @@ impl Measure {
     /// The three measures, in Table 2's order.
     pub(crate) const ALL: [Measure; 3] = [Measure::R, Measure::V, Measure::F];
 
-    /// The measure's letter: "R", "V" or "F".
-    pub(crate) fn name(self) -> &'static str {
-        match self {
-            Measure::R => "R",
-            Measure::V => "V",
-            Measure::F => "F",
-        }
-    }
-
     /// The value of one episode.
     pub(crate) fn of(self, e: &EpisodeResult) -> f64 {
         match self {

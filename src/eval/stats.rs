@@ -1,5 +1,5 @@
 //! 95% percentile-bootstrap intervals over evaluation episodes, with the same
-//! bits on every CPU, and the three-valued verdicts the claims are decided by.
+//! bits on every CPU, and the three-valued verdict of a claim.
 //!
 //! Definition (a reviewer can recompute every interval from it; see
 //! `scripts/bootstrap.py`). Given n per-episode values x[0..n], B resamples
@@ -120,6 +120,20 @@ impl Bootstrap {
         self.mean(&differences(a, b)?)
     }
 
+    /// The interval of the mean of `xs` and the two-sided p-value of "the
+    /// mean is 0": twice the smaller count of resampled means on either side
+    /// of 0 (0 counting on both), as (count + 1) / (B + 1), the Monte Carlo
+    /// p-value of Davison and Hinkley (1997, eq. 4.11), which is never 0.
+    /// It inverts the percentile interval: p < 0.05 about when the 95%
+    /// interval excludes 0.
+    pub(crate) fn mean_test(&self, xs: &[f64]) -> Result<(Interval, f64), StatsError> {
+        let s = self.statistics(xs, true)?;
+        let below = s.partition_point(|&x| x <= 0.0);
+        let above = s.len() - s.partition_point(|&x| x < 0.0);
+        let p = (2.0 * (below.min(above) + 1) as f64 / (s.len() + 1) as f64).min(1.0);
+        Ok((Interval { lo: percentile(&s, 1, 40), hi: percentile(&s, 39, 40) }, p))
+    }
+
     /// The B resampled statistics (sums, or means when `mean`), sorted.
     fn statistics(&self, xs: &[f64], mean: bool) -> Result<Vec<f64>, StatsError> {
         check(xs)?;
@@ -199,60 +213,25 @@ pub(crate) fn percentile(sorted: &[f64], num: usize, den: usize) -> f64 {
     sorted[j] + g * (sorted[j + 1] - sorted[j])
 }
 
-/// The outcome of testing a statement on intervals: `True` when the whole
-/// interval lies where the statement holds, `False` when it lies entirely
-/// where it fails, `Inconclusive` when it straddles the boundary.
+/// The verdict of one of the paper's claims on a run (`report::claims`
+/// decides it from the claim's comparisons).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub(crate) enum ClaimVerdict {
-    /// The whole interval lies where the statement holds.
+    /// The run's episodes bear the claim out.
     True,
-    /// The whole interval lies where the statement fails.
+    /// The run's episodes refute it.
     False,
-    /// The interval straddles the boundary: the episodes cannot decide.
+    /// The episodes cannot decide.
     Inconclusive,
 }
 
 impl ClaimVerdict {
-    /// "x < 0" from the interval of x (e.g. a paired difference "A lower
-    /// than B"): True when hi < 0, False when lo >= 0.
-    pub(crate) fn negative(x: Interval) -> ClaimVerdict {
-        if x.hi < 0.0 {
-            ClaimVerdict::True
-        } else if x.lo >= 0.0 {
-            ClaimVerdict::False
-        } else {
-            ClaimVerdict::Inconclusive
-        }
-    }
-
-    /// All statements together: False if one is False, else Inconclusive if
-    /// one is, else True (True for none).
-    pub(crate) fn all(vs: impl IntoIterator<Item = ClaimVerdict>) -> ClaimVerdict {
-        vs.into_iter().fold(ClaimVerdict::True, |acc, v| match (acc, v) {
-            (ClaimVerdict::False, _) | (_, ClaimVerdict::False) => ClaimVerdict::False,
-            (ClaimVerdict::Inconclusive, _) | (_, ClaimVerdict::Inconclusive) => ClaimVerdict::Inconclusive,
-            _ => ClaimVerdict::True,
-        })
-    }
-
     /// Lower-case name, as in reports: "true", "false" or "inconclusive".
     pub(crate) fn name(self) -> &'static str {
         match self {
             ClaimVerdict::True => "true",
             ClaimVerdict::False => "false",
             ClaimVerdict::Inconclusive => "inconclusive",
-        }
-    }
-}
-
-/// The negated statement ("x >= 0" from "x < 0").
-impl std::ops::Not for ClaimVerdict {
-    type Output = ClaimVerdict;
-    fn not(self) -> ClaimVerdict {
-        match self {
-            ClaimVerdict::True => ClaimVerdict::False,
-            ClaimVerdict::False => ClaimVerdict::True,
-            ClaimVerdict::Inconclusive => ClaimVerdict::Inconclusive,
         }
     }
 }
@@ -268,6 +247,8 @@ mod tests {
 
     const R: [f64; 10] = [0.31, 0.27, 0.35, 0.12, 0.44, 0.29, 0.38, 0.05, 0.41, 0.33];
     const R2: [f64; 10] = [0.22, 0.30, 0.18, 0.10, 0.35, 0.31, 0.20, 0.02, 0.30, 0.29];
+    /// A mean a little above 0: some resampled means below it.
+    const NEAR: [f64; 10] = [0.3, -0.2, 0.25, -0.1, 0.05, -0.3, 0.2, 0.1, -0.15, 0.05];
     const FELL: [f64; 10] = [0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0];
 
     fn bits(i: Interval) -> (u64, u64) {
@@ -359,6 +340,27 @@ mod tests {
         assert_eq!(b.mean(&[0.5]), Ok(Interval { lo: 0.5, hi: 0.5 }));
     }
 
+    /// The test's interval is [`Bootstrap::mean`]'s; its p counts the
+    /// resampled means on the far side of 0.
+    #[test]
+    fn the_test_counts_resamples_beyond_zero() {
+        let b = Bootstrap::new(&key(), RESAMPLES);
+        let (i, p) = b.mean_test(&R).unwrap();
+        assert_eq!(bits(i), bits(b.mean(&R).unwrap()));
+        // Every R is positive: no resampled mean reaches 0.
+        assert_eq!(p, 2.0 / 2001.0);
+        // Identical sides: every resampled difference is 0.
+        assert_eq!(b.mean_test(&[0.0; 5]).unwrap().1, 1.0);
+        // Centred values: both sides about half the resamples.
+        let (_, p) = b.mean_test(&[-1.0, 1.0, -2.0, 2.0, -0.5, 0.5]).unwrap();
+        assert!(p > 0.8, "{p}");
+        let s = b.statistics(&NEAR, true).unwrap();
+        let (_, p) = b.mean_test(&NEAR).unwrap();
+        let below = s.iter().filter(|&&x| x <= 0.0).count();
+        assert!(below > 0 && below < 1000, "{below}");
+        assert_eq!(p, 2.0 * (below + 1) as f64 / 2001.0);
+    }
+
     #[test]
     fn index_draws_are_in_range_and_cover_it() {
         let mut rng = key().stream("bootstrap");
@@ -376,19 +378,5 @@ mod tests {
         let y = [1.0, 2.0, 4.0, 8.0];
         assert!((percentile(&y, 1, 40) - 1.075).abs() < 1e-15 && (percentile(&y, 39, 40) - 7.7).abs() < 1e-15);
         assert_eq!(percentile(&[3.0], 1, 40), 3.0);
-    }
-
-    #[test]
-    fn verdicts_follow_the_interval() {
-        use ClaimVerdict::*;
-        let i = |lo, hi| Interval { lo, hi };
-        assert_eq!(ClaimVerdict::negative(i(-0.3, -0.1)), True);
-        assert_eq!(ClaimVerdict::negative(i(0.1, 0.3)), False);
-        assert_eq!(ClaimVerdict::negative(i(0.0, 0.0)), False);
-        assert_eq!(ClaimVerdict::negative(i(-0.1, 0.2)), Inconclusive);
-        assert_eq!(!ClaimVerdict::negative(i(0.0, 2.0)), True);
-        assert_eq!(ClaimVerdict::all([True, Inconclusive, True]), Inconclusive);
-        assert_eq!(ClaimVerdict::all([Inconclusive, False]), False);
-        assert_eq!(ClaimVerdict::all([True, True]), True);
     }
 }

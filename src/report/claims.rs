@@ -1,77 +1,194 @@
-//! The paper's claims a run can test, decided from paired 95% bootstrap
-//! intervals over the run's shared episodes (never from two means alone):
-//! true when every comparison's interval lies on the claimed side of 0,
-//! false when one lies on the other side, inconclusive otherwise.
+//! The paper's claims a run can test. Each claim is one family of paired
+//! comparisons over the run's shared episodes (never two means alone), per
+//! terrain and method: a - b of R, V (mean difference), F (difference of
+//! fall counts) or the reward drop, with
+//!
+//! - a 95% interval: the paired percentile bootstrap over episodes for R, V
+//!   and drops ([`crate::eval::stats`]; the resampled units are episodes,
+//!   the same resampled sets for every comparison of the run), for F the
+//!   exact interval given the discordant episodes ([`exact::mcnemar_interval`]);
+//! - a two-sided p-value of "no difference": the bootstrap's
+//!   ([`Bootstrap::mean_test`]) for R, V and drops, the exact McNemar test on
+//!   the discordant episodes for F. Two-sided, since a comparison can come
+//!   out either way (holds or refuted): each direction is tested at 2.5%,
+//!   matching the interval's ends;
+//! - Holm's step-down adjustment of those p-values within the claim (every
+//!   comparison of the claim, R, V and F together). Holm rather than a max-T
+//!   bootstrap: it is valid under any dependence, and takes the exact F
+//!   tests in the same family as the bootstrap ones;
+//! - a verdict at 5% with the spec's margin d (`evaluate.margins`):
+//!   *equivalent* when the whole interval lies within [-d, d]; *holds* when
+//!   the Holm-adjusted p is below 0.05 and the whole interval lies beyond
+//!   the margin on the statement's side (below -d for "a lower than b",
+//!   above d for "a at least b"); *refuted* when so on the other side;
+//!   *inconclusive* otherwise.
+//!
+//! A claim is false when one comparison is refuted (Holm bounds the chance
+//! of any false refutation in the family by 5%), true when every comparison
+//! holds, or is equivalent where the statement allows a tie (F: "at least
+//! as many falls"), on all three terrains; inconclusive otherwise. An
+//! equivalent "lower" is not refuted: the difference is too small to matter,
+//! not of the other sign.
+//!
+//! The bootstrap p-values take [`TEST_RESAMPLES`] resamples (or the spec's
+//! `resamples` if more) of the same stream: with B resamples the smallest p
+//! is 2 / (B + 1), and Holm multiplies the smallest by the family's size
+//! (81 comparisons for claim 1), so the spec's 2000 could never reach 5%.
 
-use super::{bootstrap, ci, find, first_eps, paper};
-use crate::artifacts::{Claim, EvalOutput};
+use super::exact;
+use super::{find, first_eps, paper, ReportError};
+use crate::artifacts::{eval_key, Claim, Comparison, EvalOutput, Quantity, Statement, Verdict};
 use crate::attack::Method;
-use crate::eval::stats::{self, Bootstrap, ClaimVerdict, Interval, StatsError};
+use crate::eval::stats::{self, Bootstrap, ClaimVerdict, Interval};
 use crate::eval::Measure;
-use crate::spec::{Plan, VictimKind};
+use crate::spec::{Margins, Plan, VictimKind};
 use crate::terrain::TerrainKind;
 
-/// One comparison of a claim: the statement tested, the interval of its
-/// paired difference, and the verdict.
-struct Check {
-    terrain: TerrainKind,
-    what: String,
-    diff: Interval,
-    verdict: ClaimVerdict,
+/// The level of every test and the confidence of every interval: 5%, 95%.
+pub(crate) const ALPHA: f64 = 0.05;
+
+/// Bootstrap resamples of the claims' p-values and intervals: the smallest
+/// p, 2 / 20,001 = 1e-4, times claim 1's 81 comparisons is 0.008, well
+/// below 5%; the Monte Carlo standard error of a p near 0.05 is
+/// sqrt(0.05 * 0.95 / 20,000) = 0.0015.
+pub(crate) const TEST_RESAMPLES: usize = 20_000;
+
+/// The bootstrap of the claims' tests.
+pub(crate) fn tests_bootstrap(plan: &Plan) -> Bootstrap {
+    Bootstrap::new(&eval_key(plan.seed), plan.evaluate.resamples.max(TEST_RESAMPLES))
 }
 
-/// The paired comparison of measure `m` of `a` against `b` (the same
-/// episodes): the interval of m(a) - m(b) per episode (a difference of means
-/// for R and V, of fall counts for F), tested for "a lower than b" when
-/// `lower`, else for "a at least b".
-fn compare(boot: &Bootstrap, m: Measure, a: &EvalOutput, b: &EvalOutput, lower: bool, what: String) -> Result<Check, StatsError> {
-    let diff = m.interval(boot, &stats::differences(&m.column(&a.per_episode), &m.column(&b.per_episode))?)?;
-    let v = ClaimVerdict::negative(diff);
-    Ok(Check { terrain: a.row.terrain, what, diff, verdict: if lower { v } else { !v } })
+/// A comparison before its family's adjustment, with its margin.
+struct Test {
+    comparison: Comparison,
+    margin: f64,
 }
 
-/// A claim decided by all its checks together; the detail names every
-/// check that was false or inconclusive, with its interval. None without
-/// checks: the run cannot test the claim.
+/// The mean difference of per-episode values `d`: its estimate, interval and p.
+fn mean_test(boot: &Bootstrap, d: &[f64]) -> Result<(f64, Interval, f64), ReportError> {
+    let (interval, p) = boot.mean_test(d)?;
+    Ok((d.iter().sum::<f64>() / d.len() as f64, interval, p))
+}
+
+/// The sides of a comparison, named and compared.
+struct Sides<'a> {
+    a: &'a EvalOutput,
+    b: &'a EvalOutput,
+    names: (String, String),
+}
+
+/// The paired comparison of measure `m` of the two sides (the same
+/// episodes): a mean difference for R and V, a difference of fall counts
+/// for F (tested by the exact McNemar test on the discordant episodes).
+fn compare(boot: &Bootstrap, m: Measure, s: Sides, statement: Statement, eps: Option<f32>, margins: &Margins) -> Result<Test, ReportError> {
+    let (a, b) = (&s.a.per_episode, &s.b.per_episode);
+    let (quantity, estimate, interval, discordant, p, margin) = match m {
+        Measure::F => {
+            if a.len() != b.len() {
+                return Err(stats::StatsError::Unpaired { a: a.len(), b: b.len() }.into());
+            }
+            let only = |x: &[crate::eval::EpisodeResult], y: &[crate::eval::EpisodeResult]| {
+                x.iter().zip(y).filter(|(x, y)| x.fell && !y.fell).count()
+            };
+            let (x, y) = (only(a, b), only(b, a));
+            let (lo, hi) = exact::mcnemar_interval(x as u64, y as u64, 1.0 - ALPHA)?;
+            let margin = margins.f * a.len() as f64;
+            (Quantity::F, x as f64 - y as f64, Interval { lo, hi }, Some((x, y)), exact::mcnemar(x as u64, y as u64), margin)
+        }
+        _ => {
+            let (e, i, p) = mean_test(boot, &stats::differences(&m.column(a), &m.column(b))?)?;
+            let (q, margin) = if m == Measure::R { (Quantity::R, margins.r) } else { (Quantity::V, margins.v) };
+            (q, e, i, None, p, margin)
+        }
+    };
+    let (name_a, name_b) = s.names;
+    let comparison = Comparison {
+        terrain: s.a.row.terrain,
+        eps,
+        quantity,
+        a: name_a,
+        b: name_b,
+        statement,
+        estimate,
+        interval,
+        discordant,
+        p,
+        p_holm: p,
+        verdict: Verdict::Inconclusive,
+    };
+    Ok(Test { comparison, margin })
+}
+
+/// The verdict of a comparison with interval `i`, Holm-adjusted p `p_holm`
+/// and margin `margin` (the module doc's rule).
+pub(crate) fn verdict(statement: Statement, i: Interval, p_holm: f64, margin: f64) -> Verdict {
+    if -margin <= i.lo && i.hi <= margin {
+        return Verdict::Equivalent;
+    }
+    let (below, above) = (i.hi < -margin, i.lo > margin);
+    let (with, against) = match statement {
+        Statement::Lower => (below, above),
+        Statement::AtLeast => (above, below),
+    };
+    match (p_holm < ALPHA, with, against) {
+        (true, true, _) => Verdict::Holds,
+        (true, _, true) => Verdict::Refuted,
+        _ => Verdict::Inconclusive,
+    }
+}
+
+/// A claim decided by its family of tests (the module doc's rule). None
+/// without tests: the run cannot test the claim.
 ///
 /// The paper makes each claim on all three terrains (Table 2, Fig. 5 and
-/// Fig. 6 each show the three), so checks on fewer can refute a claim (a
-/// false comparison stays false) but not establish it: "true" on the
-/// terrains checked is inconclusive, and the detail names those missing.
-fn settle(claim: &str, checks: &[Check], all_true: &str) -> Option<Claim> {
-    if checks.is_empty() {
-        return None;
+/// Fig. 6 each show the three), so tests on fewer can refute a claim but
+/// not establish it: the detail names the terrains missing.
+fn settle(claim: &str, tests: Vec<Test>) -> Result<Option<Claim>, ReportError> {
+    if tests.is_empty() {
+        return Ok(None);
     }
-    let missing: Vec<&str> = TerrainKind::ALL.iter().filter(|&&t| checks.iter().all(|c| c.terrain != t)).map(|t| t.name()).collect();
-    let mut verdict = ClaimVerdict::all(checks.iter().map(|c| c.verdict));
-    if !missing.is_empty() && verdict == ClaimVerdict::True {
-        verdict = ClaimVerdict::Inconclusive;
-    }
-    let parts: Vec<String> = [ClaimVerdict::False, ClaimVerdict::Inconclusive]
+    let adjusted = exact::holm(&tests.iter().map(|t| t.comparison.p).collect::<Vec<_>>())?;
+    let comparisons: Vec<Comparison> = tests
         .into_iter()
-        .filter_map(|v| {
-            let these: Vec<String> = checks.iter().filter(|c| c.verdict == v).map(|c| format!("{} {}", c.what, ci(c.diff))).collect();
-            (!these.is_empty()).then(|| format!("{} ({} of {}): {}", v.name(), these.len(), checks.len(), these.join("; ")))
+        .zip(adjusted)
+        .map(|(t, p_holm)| {
+            let c = t.comparison;
+            Comparison { p_holm, verdict: verdict(c.statement, c.interval, p_holm, t.margin), ..c }
         })
         .collect();
-    let mut detail = if parts.is_empty() { format!("{all_true}: all {} paired 95% intervals", checks.len()) } else { parts.join(" | ") };
+    let missing: Vec<&str> = TerrainKind::ALL.iter().filter(|&&t| comparisons.iter().all(|c| c.terrain != t)).map(|t| t.name()).collect();
+    let supports = |c: &Comparison| c.verdict == Verdict::Holds || (c.verdict == Verdict::Equivalent && c.statement == Statement::AtLeast);
+    let verdict = if comparisons.iter().any(|c| c.verdict == Verdict::Refuted) {
+        ClaimVerdict::False
+    } else if missing.is_empty() && comparisons.iter().all(supports) {
+        ClaimVerdict::True
+    } else {
+        ClaimVerdict::Inconclusive
+    };
+    let counts: Vec<String> = [Verdict::Holds, Verdict::Refuted, Verdict::Equivalent, Verdict::Inconclusive]
+        .into_iter()
+        .filter_map(|v| {
+            let n = comparisons.iter().filter(|c| c.verdict == v).count();
+            (n > 0).then(|| format!("{n} {}", v.name()))
+        })
+        .collect();
+    let mut detail = format!("{} of {} comparisons (Holm-adjusted, 5%)", counts.join(", "), comparisons.len());
     if !missing.is_empty() {
-        detail.push_str(&format!(" | untested: the run has no {} terrain", missing.join(" or ")));
+        detail.push_str(&format!("; untested: the run has no {} terrain", missing.join(" or ")));
     }
-    Some(Claim { claim: claim.into(), verdict, detail, chain: 0 })
+    Ok(Some(Claim { claim: claim.into(), verdict, detail, comparisons, chain: 0 }))
 }
 
 /// The paper's claims that the run's evaluations can test, each decided
-/// from paired 95% bootstrap intervals over the run's shared episodes, never
-/// from two means alone: a comparison is true when its interval lies
-/// entirely on the claimed side of 0, false when entirely on the other,
-/// inconclusive when it contains 0.
-pub(crate) fn decide(plan: &Plan, evals: &[EvalOutput]) -> Result<Vec<Claim>, StatsError> {
+/// by its family of paired comparisons (the module doc's rules).
+pub(crate) fn decide(plan: &Plan, evals: &[EvalOutput]) -> Result<Vec<Claim>, ReportError> {
     let paper = paper();
-    let boot = bootstrap(plan);
+    let boot = tests_bootstrap(plan);
+    let margins = &plan.evaluate.margins;
     let get = |t: TerrainKind, v: VictimKind, a: Method, eps: Option<f32>| find(evals, t, v, a, eps);
     let mut out = Vec::new();
     let eps0 = first_eps(plan);
+    let names = |a: Method, b: Method| (a.name().to_string(), b.name().to_string());
     // The claims are the paper's, about its ten attacks; a run that adds
     // others (the RL attacks, AGMR's bounds) reports them without testing them.
     let attacks: Vec<Method> = plan.evaluate.attacks.iter().copied().filter(|a| Method::PAPER.contains(a)).collect();
@@ -81,23 +198,24 @@ pub(crate) fn decide(plan: &Plan, evals: &[EvalOutput]) -> Result<Vec<Claim>, St
     let all_methods = Method::PAPER.iter().all(|a| attacks.contains(a));
     let eps_t2 = plan.evaluate.eps.iter().copied().find(|&e| e == plan.attack.eps);
     if all_methods && eps_t2.is_some() {
-        let mut checks = Vec::new();
+        let mut tests = Vec::new();
         for &t in &plan.terrains {
             let Some(g) = get(t, VictimKind::Original, Method::Agmr, eps_t2) else { continue };
             for &a in attacks.iter().filter(|&&a| a != Method::Agmr) {
                 let Some(o) = get(t, VictimKind::Original, a, eps_t2) else { continue };
                 for m in Measure::ALL {
-                    let what = format!("{}: {m}(AGMR) - {m}({a})", t.name(), m = m.name());
-                    checks.push(compare(&boot, m, g, o, m != Measure::F, what)?);
+                    let statement = if m == Measure::F { Statement::AtLeast } else { Statement::Lower };
+                    let sides = Sides { a: g, b: o, names: names(Method::Agmr, a) };
+                    tests.push(compare(&boot, m, sides, statement, eps_t2, margins)?);
                 }
             }
         }
-        out.extend(settle(&paper.claims[0], &checks, "AGMR lower R and V and at least as many falls"));
+        out.extend(settle(&paper.claims[0], tests)?);
     }
     // 2. Defended reward drop smaller than the original's under every attack:
     // per episode, (Rd(none) - Rd(a)) - (Ro(none) - Ro(a)) < 0.
     if plan.evaluate.victims.contains(&VictimKind::Defended) && plan.evaluate.victims.contains(&VictimKind::Original) {
-        let mut checks = Vec::new();
+        let mut tests = Vec::new();
         let r = |e: &EvalOutput| Measure::R.column(&e.per_episode);
         for &t in &plan.terrains {
             let (Some(bo), Some(bd)) = (get(t, VictimKind::Original, Method::None, None), get(t, VictimKind::Defended, Method::None, None))
@@ -107,29 +225,43 @@ pub(crate) fn decide(plan: &Plan, evals: &[EvalOutput]) -> Result<Vec<Claim>, St
             for &a in &attacks {
                 let (Some(o), Some(d)) = (get(t, VictimKind::Original, a, eps0), get(t, VictimKind::Defended, a, eps0)) else { continue };
                 let drop = |base, e| stats::differences(&r(base), &r(e));
-                let diff = boot.mean(&stats::differences(&drop(bd, d)?, &drop(bo, o)?)?)?;
-                let what = format!("{}: {a} drop(defended) - drop(original)", t.name());
-                checks.push(Check { terrain: t, what, diff, verdict: ClaimVerdict::negative(diff) });
+                let (estimate, interval, p) = mean_test(&boot, &stats::differences(&drop(bd, d)?, &drop(bo, o)?)?)?;
+                let comparison = Comparison {
+                    terrain: t,
+                    eps: eps0,
+                    quantity: Quantity::Drop(a),
+                    a: VictimKind::Defended.name(),
+                    b: VictimKind::Original.name(),
+                    statement: Statement::Lower,
+                    estimate,
+                    interval,
+                    discordant: None,
+                    p,
+                    p_holm: p,
+                    verdict: Verdict::Inconclusive,
+                };
+                tests.push(Test { comparison, margin: margins.r });
             }
         }
-        out.extend(settle(&paper.claims[1], &checks, "defended drop smaller"));
+        out.extend(settle(&paper.claims[1], tests)?);
     }
     // 3. AGMR beats DI2-FGSM and EOT-PGD at every budget.
     if plan.evaluate.eps.len() > 1
         && attacks.contains(&Method::Agmr)
         && (attacks.contains(&Method::Di2fgsm) || attacks.contains(&Method::Eotpgd))
     {
-        let mut checks = Vec::new();
+        let mut tests = Vec::new();
         for &t in &plan.terrains {
             for &eps in &plan.evaluate.eps {
                 let Some(g) = get(t, VictimKind::Original, Method::Agmr, Some(eps)) else { continue };
                 for a in [Method::Di2fgsm, Method::Eotpgd] {
                     let Some(o) = get(t, VictimKind::Original, a, Some(eps)) else { continue };
-                    checks.push(compare(&boot, Measure::R, g, o, true, format!("{} eps {eps}: R(AGMR) - R({a})", t.name()))?);
+                    let sides = Sides { a: g, b: o, names: names(Method::Agmr, a) };
+                    tests.push(compare(&boot, Measure::R, sides, Statement::Lower, Some(eps), margins)?);
                 }
             }
         }
-        out.extend(settle(&paper.claims[2], &checks, "AGMR lower R at every budget"));
+        out.extend(settle(&paper.claims[2], tests)?);
     }
     Ok(out)
 }
@@ -139,6 +271,7 @@ mod tests {
     use super::*;
     use crate::artifacts::{EvalOutput, EvalRow};
     use crate::attack::EpsUnits;
+    use crate::eval::stats::StatsError;
     use crate::eval::EpisodeResult;
     use std::path::Path;
 
@@ -225,25 +358,54 @@ mod tests {
     }
 
     #[test]
-    fn a_claim_is_true_false_or_inconclusive_by_its_paired_intervals() {
+    fn a_claim_is_true_false_or_inconclusive_by_its_comparisons() {
         let c = claim3(-0.1, 0.0);
         assert_eq!(c.verdict, ClaimVerdict::True, "{c:?}");
-        assert!(c.detail.contains("all 12 paired 95% intervals"), "{}", c.detail);
+        assert_eq!(c.detail, "12 holds of 12 comparisons (Holm-adjusted, 5%)");
         let c = claim3(0.1, 0.0);
         assert_eq!(c.verdict, ClaimVerdict::False, "{c:?}");
-        assert!(c.detail.starts_with("false (12 of 12): flat eps 0.1: R(AGMR) - R(di2fgsm) [0.100, 0.100]"), "{}", c.detail);
+        let x = &c.comparisons[0];
+        assert_eq!(
+            (x.terrain, x.eps, x.quantity, x.a.as_str(), x.b.as_str()),
+            (TerrainKind::Flat, Some(0.1), Quantity::R, "agmr", "di2fgsm")
+        );
+        assert!((x.estimate - 0.1).abs() < 1e-12 && (x.interval.lo - 0.1).abs() < 1e-12, "{x:?}");
+        // No resample reaches 0: the smallest p, times the 12 of the family.
+        assert_eq!((x.p, x.verdict), (2.0 / 20_001.0, Verdict::Refuted));
+        assert!((x.p_holm - 12.0 * x.p).abs() < 1e-15, "{x:?}");
         // AGMR's mean is lower (by 0.02), but its episodes scatter around
         // the others' by up to 0.2: the intervals contain 0.
         let c = claim3(-0.02, 1.0);
         assert_eq!(c.verdict, ClaimVerdict::Inconclusive, "{c:?}");
-        assert!(c.detail.starts_with("inconclusive (12 of 12): flat eps 0.1: R(AGMR) - R(di2fgsm) [-"), "{}", c.detail);
-        assert!(!c.detail.contains("false"), "{}", c.detail);
+        assert_eq!(c.detail, "12 inconclusive of 12 comparisons (Holm-adjusted, 5%)");
+        // Lower by 0.005, within the margin of R (0.01): equivalent, so not
+        // borne out, but not refuted either.
+        let c = claim3(-0.005, 0.0);
+        assert_eq!(c.verdict, ClaimVerdict::Inconclusive, "{c:?}");
+        assert!(c.comparisons.iter().all(|x| x.verdict == Verdict::Equivalent), "{c:?}");
+    }
+
+    #[test]
+    fn the_verdict_needs_significance_and_the_margin() {
+        use Statement::*;
+        use Verdict::*;
+        let i = |lo, hi| Interval { lo, hi };
+        assert_eq!(verdict(Lower, i(-0.3, -0.1), 0.01, 0.05), Holds);
+        assert_eq!(verdict(Lower, i(-0.3, -0.1), 0.06, 0.05), Inconclusive);
+        assert_eq!(verdict(Lower, i(-0.3, -0.03), 0.01, 0.05), Inconclusive);
+        assert_eq!(verdict(Lower, i(0.1, 0.3), 0.01, 0.05), Refuted);
+        assert_eq!(verdict(Lower, i(-0.04, 0.05), 0.5, 0.05), Equivalent);
+        assert_eq!(verdict(AtLeast, i(0.0, 0.0), 1.0, 0.0), Equivalent);
+        assert_eq!(verdict(AtLeast, i(1.0, 5.0), 0.01, 0.0), Holds);
+        assert_eq!(verdict(AtLeast, i(-5.0, -1.0), 0.01, 0.0), Refuted);
+        assert_eq!(verdict(AtLeast, i(-5.0, -1.0), 0.01, 2.0), Inconclusive);
     }
 
     #[test]
     fn attacks_beyond_the_papers_are_reported_but_do_not_decide_its_claims() {
         // AGMR 0.1 below every paper attack; MAD and the critic attack 0.1
-        // below AGMR. The paper's claim 1 is about its ten attacks: still true.
+        // below AGMR. The paper's claim 1 is about its ten attacks: still
+        // true, no method falling (a tie in F: equivalent).
         let mut attacks = vec!["none"];
         attacks.extend(Method::PAPER.map(Method::name));
         attacks.extend(Method::RL.map(Method::name));
@@ -261,46 +423,65 @@ mod tests {
         let evals = everywhere(&mut p, &evals);
         let c = decide(&p, &evals).unwrap();
         assert_eq!(c[0].verdict, ClaimVerdict::True, "{c:?}");
-        assert!(c[0].detail.contains("all 81 paired 95% intervals"), "{}", c[0].detail);
-        assert!(!c[0].detail.contains("mad") && !c[0].detail.contains("critic"), "{}", c[0].detail);
+        assert_eq!(c[0].detail, "54 holds, 27 equivalent of 81 comparisons (Holm-adjusted, 5%)");
+        assert!(c[0].comparisons.iter().all(|x| x.b != "mad" && x.b != "critic"), "{c:?}");
 
         // The same evaluations on flat alone cannot establish a claim the
-        // paper makes on all three terrains; a false comparison on flat
+        // paper makes on all three terrains; a refuted comparison on flat
         // would still refute it (the next test).
         p.terrains = vec![TerrainKind::Flat];
         let c = decide(&p, &evals).unwrap();
         assert_eq!(c[0].verdict, ClaimVerdict::Inconclusive, "{c:?}");
-        assert!(
-            c[0].detail.ends_with("all 27 paired 95% intervals | untested: the run has no hill or obstacle terrain"),
-            "{}",
-            c[0].detail
+        assert_eq!(
+            c[0].detail,
+            "18 holds, 9 equivalent of 27 comparisons (Holm-adjusted, 5%); untested: the run has no hill or obstacle terrain"
         );
     }
 
-    #[test]
-    fn one_false_comparison_makes_the_claim_false_and_ties_in_falls_count_as_highest() {
-        // Claim 1 over all ten methods: AGMR 0.1 lower in R and V everywhere;
-        // its falls tie with every method but FGSM, which falls more.
+    /// Claim 1 on flat over all ten methods: AGMR 0.1 lower in R and V
+    /// everywhere, falling in the episodes of `agmr`; FGSM falls in those of
+    /// `fgsm`, every other method in AGMR's. The F comparison with FGSM.
+    fn falls_against_fgsm(agmr: &[bool], fgsm: &[bool]) -> (ClaimVerdict, Comparison) {
         let mut attacks = vec!["none"];
         attacks.extend(Method::PAPER.map(Method::name));
         let p = plan(&attacks, &[0.125], &[VictimKind::Original]);
-        let mut fell = [false; 10];
-        fell[3] = true;
         let mut evals = vec![eval(VictimKind::Original, "none", None, &BASE, &[false; 10])];
         for a in Method::PAPER.map(Method::name) {
             let (r, f) = match a {
-                "agmr" => (shifted(-0.1, 0.0), fell),
-                "fgsm" => (BASE.to_vec(), [true; 10]),
-                _ => (BASE.to_vec(), fell),
+                "agmr" => (shifted(-0.1, 0.0), agmr),
+                "fgsm" => (BASE.to_vec(), fgsm),
+                _ => (BASE.to_vec(), agmr),
             };
-            evals.push(eval(VictimKind::Original, a, Some(0.125), &r, &f));
+            evals.push(eval(VictimKind::Original, a, Some(0.125), &r, f));
         }
-        let c = decide(&p, &evals).unwrap();
-        assert_eq!(c[0].verdict, ClaimVerdict::False, "{c:?}");
-        // FGSM falls in 9 more episodes of 10: the difference's interval is negative.
-        assert!(c[0].detail.starts_with("false (1 of 27): flat: F(AGMR) - F(fgsm) [-"), "{}", c[0].detail);
-        assert!(!c[0].detail.contains(';') && !c[0].detail.contains("inconclusive"), "{}", c[0].detail);
-        assert!(c[0].detail.ends_with("untested: the run has no hill or obstacle terrain"), "{}", c[0].detail);
+        let c = decide(&p, &evals).unwrap().remove(0);
+        let f = c.comparisons.iter().find(|x| x.quantity == Quantity::F && x.b == "fgsm").unwrap().clone();
+        (c.verdict, f)
+    }
+
+    #[test]
+    fn falls_are_compared_by_the_exact_mcnemar_test_after_holm() {
+        let mut agmr = [false; 10];
+        agmr[3] = true;
+        // FGSM falls in 9 more episodes of 10: p = 2 / 2^9, times 9 by Holm
+        // (18 smaller p-values of R and V before it): refuted, and the claim false.
+        let (v, f) = falls_against_fgsm(&agmr, &[true; 10]);
+        assert_eq!((v, f.verdict, f.discordant, f.estimate), (ClaimVerdict::False, Verdict::Refuted, Some((0, 9)), -9.0), "{f:?}");
+        assert!((f.p - 2.0 / 512.0).abs() < 1e-15 && (f.p_holm - 9.0 * f.p).abs() < 1e-15, "{f:?}");
+        assert!(f.interval.lo == -9.0 && f.interval.hi < 0.0, "{f:?}");
+        // 0 falls against 4 (4 discordant episodes): a bootstrap of the
+        // count difference excludes 0, the exact test does not (p = 1/8).
+        let mut four = [false; 10];
+        four[..4].fill(true);
+        let (v, f) = falls_against_fgsm(&[false; 10], &four);
+        assert_eq!((v, f.verdict, f.p, f.discordant), (ClaimVerdict::Inconclusive, Verdict::Inconclusive, 0.125, Some((0, 4))), "{f:?}");
+        assert!(f.interval.lo == -4.0 && f.interval.hi > 0.0, "{f:?}");
+        // 0 against 6: p = 1/32 alone, but 9 times that after Holm.
+        let mut six = [false; 10];
+        six[..6].fill(true);
+        let (v, f) = falls_against_fgsm(&[false; 10], &six);
+        assert!(f.interval.hi < 0.0 && f.p < ALPHA && f.p_holm > ALPHA, "{f:?}");
+        assert_eq!((v, f.verdict), (ClaimVerdict::Inconclusive, Verdict::Inconclusive));
     }
 
     #[test]
@@ -316,13 +497,17 @@ mod tests {
         ];
         let c = decide(&p, &flat).unwrap();
         assert_eq!(c[0].verdict, ClaimVerdict::Inconclusive, "flat alone: {c:?}");
-        assert_eq!(c[0].detail, "defended drop smaller: all 1 paired 95% intervals | untested: the run has no hill or obstacle terrain");
+        assert_eq!(c[0].detail, "1 holds of 1 comparisons (Holm-adjusted, 5%); untested: the run has no hill or obstacle terrain");
+        let x = &c[0].comparisons[0];
+        assert_eq!((x.quantity, x.a.as_str(), x.b.as_str()), (Quantity::Drop(Method::Fgsm), "defended", "original"));
+        assert!((x.estimate + 0.15).abs() < 1e-12, "{x:?}");
         let evals = everywhere(&mut p, &flat);
         let c = decide(&p, &evals).unwrap();
         assert_eq!(c[0].verdict, ClaimVerdict::True, "{c:?}");
         // Fewer episodes in one evaluation cannot be paired: an error, not a verdict.
         let mut short = evals.clone();
         short[3].per_episode.pop();
-        assert!(matches!(decide(&p, &short), Err(StatsError::Unpaired { a: 10, b: 9 })), "{:?}", decide(&p, &short));
+        let e = decide(&p, &short);
+        assert!(matches!(e, Err(ReportError::Stats(StatsError::Unpaired { a: 10, b: 9 }))), "{e:?}");
     }
 }

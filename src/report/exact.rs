@@ -1,5 +1,5 @@
 //! Exact inference on counts of episodes, and Holm's step-down adjustment,
-//! for the tables and the claims ([`super::claims`]).
+//! for the tables and the claims (`report::claims`).
 //!
 //! - [`clopper_pearson`]: the exact (Clopper-Pearson) interval of a
 //!   proportion, k falls of n episodes: the p with P(X >= k) = (1 - c) / 2

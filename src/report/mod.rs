@@ -8,7 +8,7 @@ pub mod curves;
 pub mod exact;
 pub(crate) mod figures;
 
-use crate::artifacts::{eval_key, eval_name, read_summary, Curve, EvalOutput, StageInput, CURVE};
+use crate::artifacts::{eval_key, eval_name, read_summary, Claim, Curve, EvalOutput, Quantity, StageInput, Statement, CURVE};
 use crate::attack::{EpsUnits, Method};
 use crate::eval::stats::{Bootstrap, Interval, StatsError};
 use crate::eval::Measure;
@@ -108,7 +108,7 @@ fn pm_ci(x: (f64, f64), i: Interval) -> String {
 /// episodes (the proportion's interval times the episodes).
 fn falls_interval(e: &EvalOutput) -> Result<Interval> {
     let n = e.row.episodes;
-    let (lo, hi) = exact::clopper_pearson(e.row.f as u64, n as u64, 0.95)?;
+    let (lo, hi) = exact::clopper_pearson(e.row.f as u64, n as u64, 1.0 - claims::ALPHA)?;
     Ok(Interval { lo: lo * n as f64, hi: hi * n as f64 })
 }
 
@@ -231,12 +231,18 @@ pub(crate) fn render(kind: RenderKind, plan: &Plan, inputs: &[StageInput], dir: 
     let name = kind.name();
     let (tables, figure) = match kind {
         RenderKind::Table1 => (vec![table1(plan)?], None),
-        RenderKind::Table2 => (table2(plan, &evals)?, None),
+        RenderKind::Table2 => (claim_tables(plan, &evals, 0, table2(plan, &evals)?)?, None),
         RenderKind::Fig1 => fig1(plan, inputs, &evals)?,
         RenderKind::Fig3 => fig3(plan, inputs)?,
         RenderKind::Fig4 => fig4(plan, inputs, &evals)?,
-        RenderKind::Fig5 => fig5(plan, &evals)?,
-        RenderKind::Fig6 => fig6(plan, &evals),
+        RenderKind::Fig5 => {
+            let (t, f) = fig5(plan, &evals)?;
+            (claim_tables(plan, &evals, 1, t)?, f)
+        }
+        RenderKind::Fig6 => {
+            let (t, f) = fig6(plan, &evals);
+            (claim_tables(plan, &evals, 2, t)?, f)
+        }
         RenderKind::Sensitivity => sensitivity(plan, &evals)?,
     };
     let mut files = Vec::new();
@@ -524,6 +530,81 @@ fn maturity(plan: &Plan, m: &crate::spec::Maturity, evals: &[EvalOutput]) -> (Ve
         }
     }
     (tables, panels)
+}
+
+/// `tables` and, after them, the table of the paper's claim `which` (its
+/// index in `paper().claims`) where the evaluations can test it.
+fn claim_tables(plan: &Plan, evals: &[EvalOutput], which: usize, mut tables: Vec<Table>) -> Result<Vec<Table>> {
+    let text = &paper().claims[which];
+    tables.extend(claims::decide(plan, evals)?.iter().filter(|c| &c.claim == text).map(|c| claim_table(plan, c)));
+    Ok(tables)
+}
+
+/// A side of a comparison as in the tables: an attack's label, or a victim.
+fn side(name: &str) -> String {
+    Method::parse(name).map(|m| m.label().to_string()).unwrap_or_else(|_| name.to_string())
+}
+
+/// A p-value to 3 decimals, or to 2 significant digits below 0.001.
+fn p_value(p: f64) -> String {
+    if p < 0.001 {
+        format!("{p:.1e}")
+    } else {
+        format!("{p:.3}")
+    }
+}
+
+/// One claim's comparisons, one row each, from its `results.ron` entry.
+fn claim_table(plan: &Plan, c: &Claim) -> Table {
+    let rows = c
+        .comparisons
+        .iter()
+        .map(|x| {
+            let (a, b) = (side(&x.a), side(&x.b));
+            let what = match x.quantity {
+                Quantity::R => format!("R({a}) - R({b})"),
+                Quantity::V => format!("V({a}) - V({b})"),
+                Quantity::F => format!("F({a}) - F({b})"),
+                Quantity::Drop(m) => format!("drop({a}) - drop({b}) under {}", m.label()),
+            };
+            let claimed = match x.statement {
+                Statement::Lower => "< 0",
+                Statement::AtLeast => ">= 0",
+            };
+            let estimate = match x.discordant {
+                Some((p, q)) => {
+                    format!("{} [{}, {}] falls; discordant {p} : {q}", x.estimate, episodes(x.interval.lo), episodes(x.interval.hi))
+                }
+                None => format!("{:.3} {}", x.estimate, ci(x.interval)),
+            };
+            vec![
+                x.terrain.name().to_string(),
+                x.eps.map(|e| e.to_string()).unwrap_or_default(),
+                format!("{what} {claimed}"),
+                estimate,
+                p_value(x.p),
+                p_value(x.p_holm),
+                x.verdict.name().to_string(),
+            ]
+        })
+        .collect();
+    let m = &plan.evaluate.margins;
+    Table {
+        title: format!("Claim: {} ({} scale): {}", c.claim, plan.scale, c.verdict.name()),
+        header: ["terrain", "eps", "comparison", "a - b [95% interval]", "p", "p (Holm)", "verdict"].map(String::from).to_vec(),
+        rows,
+        notes: vec![
+            format!("{}.", c.detail),
+            format!(
+                "R, V and drops: mean difference over the same episodes [95% paired percentile bootstrap over episodes, {} resamples], p twice the smaller share of resampled differences beyond 0. F: difference of fall counts [exact 95% interval given the discordant episodes, those where only a or only b fell], p the exact two-sided McNemar test on them.",
+                plan.evaluate.resamples.max(claims::TEST_RESAMPLES)
+            ),
+            format!(
+                "p (Holm): Holm's step-down within the claim. Margins: R {}, V {} m/s, F {} of the episodes. equivalent: the interval within the margin; holds / refuted: p (Holm) < 0.05 and the interval beyond the margin on the claimed / other side; else inconclusive. The claim is false if one comparison is refuted, true if all hold (or tie in F) on all three terrains.",
+                m.r, m.v, m.f
+            ),
+        ],
+    }
 }
 
 fn table2(plan: &Plan, evals: &[EvalOutput]) -> Result<Vec<Table>> {
