@@ -4,7 +4,9 @@
 //! Gymnasium-style wrapper is python/agmr/env.py; values cross as lists of
 //! floats (an f32 widened to a Python float and narrowed back is exact).
 //! `evaluate` runs `repro eval`'s protocol with a Python attack
-//! (python/agmr/evaluation.py).
+//! (python/agmr/evaluation.py); `clopper_pearson`, `mcnemar` and `holm` are
+//! the report's exact inference (python/tests/test_stats.py checks them
+//! against SciPy).
 
 use agmr_repro::env::{EnvBuilder, EnvConfig, ACT_DIM, OBS_DIM, OBS_NAMES};
 use agmr_repro::eval::{Controller, EvalError};
@@ -250,6 +252,27 @@ fn evaluate(
     Ok(out.to_string())
 }
 
+/// The exact (Clopper-Pearson) interval of the proportion of `k` events in
+/// `n` trials, as the report's tables give falls.
+#[pyfunction]
+#[pyo3(signature = (k, n, confidence = 0.95))]
+fn clopper_pearson(k: u64, n: u64, confidence: f64) -> PyResult<(f64, f64)> {
+    agmr_repro::report::exact::clopper_pearson(k, n, confidence).map_err(value_error)
+}
+
+/// The two-sided exact McNemar p-value of `b` episodes where only the first
+/// evaluation fell against `c` where only the second did.
+#[pyfunction]
+fn mcnemar(b: u64, c: u64) -> f64 {
+    agmr_repro::report::exact::mcnemar(b, c)
+}
+
+/// Holm's step-down adjusted p-values of one family, in the order given.
+#[pyfunction]
+fn holm(ps: Vec<f64>) -> PyResult<Vec<f64>> {
+    agmr_repro::report::exact::holm(&ps).map_err(value_error)
+}
+
 #[pymodule]
 fn agmr_env(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Env>()?;
@@ -257,6 +280,9 @@ fn agmr_env(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(obs_names, m)?)?;
     m.add_function(wrap_pyfunction!(derive_seed, m)?)?;
     m.add_function(wrap_pyfunction!(evaluate, m)?)?;
+    m.add_function(wrap_pyfunction!(clopper_pearson, m)?)?;
+    m.add_function(wrap_pyfunction!(mcnemar, m)?)?;
+    m.add_function(wrap_pyfunction!(holm, m)?)?;
     m.add("PerturbationError", m.py().get_type::<PerturbationError>())?;
     m.add("RESAMPLES", agmr_repro::eval::stats::RESAMPLES)?;
     Ok(())
