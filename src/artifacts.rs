@@ -120,6 +120,9 @@ pub struct EvalRow {
     pub(crate) episodes: usize,
     /// The largest |eta_j| applied.
     pub(crate) max_abs_perturbation: f32,
+    /// The norms of the perturbations applied (none for the clean victim).
+    #[serde(default)]
+    pub(crate) realised: crate::eval::Realised,
     /// The training chain evaluated (not written for chain 0).
     #[serde(default, skip_serializing_if = "crate::ronfile::is_zero")]
     pub(crate) chain: u32,

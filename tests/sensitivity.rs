@@ -305,3 +305,53 @@ fn rl_attacks_move_their_objective_on_the_victims_own_states() {
     );
     println!("{n} states; MAD: mean KL {m:.4} vs random corner {r:.4}; critic: V below clean on {lower:.2}, drop {drop:.3} vs random {drop_random:.3}");
 }
+
+/// The realised perturbation of an evaluation: every step's L-inf within the
+/// budget and its largest equal to the largest |eta_j|, Random moving every
+/// dimension (its L-inf near eps, the max of 34 uniforms) and PGD fewer at a
+/// larger L2, the raw norms the normalised ones scaled by the normaliser,
+/// and a raw budget measured in raw units; nothing for the clean victim.
+#[test]
+fn the_realised_perturbation_is_measured_in_both_units() {
+    use agmr_repro::env::{EnvBuilder, EnvConfig};
+    use agmr_repro::eval::{evaluate, Attacked};
+    use agmr_repro::seed::SeedKey;
+    use agmr_repro::terrain::TerrainKind;
+    let agent = victim();
+    let root = SeedKey::root(0);
+    let builder = EnvBuilder::new(TerrainKind::Flat, &root.child("terrain")).config(EnvConfig { max_steps: 30, ..EnvConfig::default() });
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+    let run = |name: Option<&str>, cfg: &AttackConfig| {
+        let mut ctrl = Attacked::new(&agent, name.map(|n| build(n, cfg, 1)), false);
+        if name.is_some() {
+            ctrl = ctrl.units(&cfg.eps_units, cfg.eps);
+        }
+        evaluate(&builder, 2, 100, &root.child("eval"), &pool, &mut ctrl, None).unwrap();
+        (ctrl.realised(), ctrl.max_abs_perturbation)
+    };
+    let cfg = AttackConfig::default();
+    let eps = f64::from(cfg.eps);
+    let (none, _) = run(None, &cfg);
+    assert_eq!(none.steps, 0);
+    let scales: Vec<f64> = agent.norm.var.iter().map(|v| (v + 1e-8).sqrt()).collect();
+    let (lo, hi) = (scales.iter().cloned().fold(f64::MAX, f64::min), scales.iter().cloned().fold(0.0, f64::max));
+    let mut l2 = Vec::new();
+    for name in ["random", "pgd"] {
+        let (r, max_abs) = run(Some(name), &cfg);
+        assert_eq!(r.steps, 60, "{name}: 2 episodes of 30 attacked steps");
+        assert_eq!(r.linf_max, f64::from(max_abs), "{name}");
+        assert!(r.linf_mean > 0.0 && r.linf_mean <= r.linf_max && r.linf_max <= eps * (1.0 + 1e-6), "{name}: {r:?}");
+        assert!(r.l2_mean >= r.linf_mean && r.l2_max <= eps * (OBS_DIM as f64).sqrt() * (1.0 + 1e-6), "{name}: {r:?}");
+        assert!(r.raw_linf_mean >= lo * r.linf_mean * 0.999 && r.raw_linf_mean <= hi * r.linf_mean * 1.001, "{name}: {r:?}");
+        if name == "random" {
+            assert!(r.moved_frac > 0.99 && r.linf_mean > 0.9 * eps, "random: {r:?}");
+        }
+        l2.push(r.l2_mean);
+    }
+    assert_ne!(l2[0], l2[1]);
+    // A raw budget: eps in raw units, so the raw L-inf is the budget's.
+    let raw = AttackConfig { eps_units: EpsUnits::Raw, eps: 0.05, ..AttackConfig::default() };
+    let (r, _) = run(Some("pgd"), &raw);
+    assert_eq!((r.raw_linf_mean, r.raw_linf_max), (r.linf_mean, r.linf_max));
+    assert!(r.raw_linf_max <= 0.05 * (1.0 + 1e-6) && r.raw_linf_mean > 0.0, "{r:?}");
+}

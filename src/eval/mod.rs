@@ -492,6 +492,8 @@ pub struct Attacked<'a> {
     pub(crate) attack: Option<Box<dyn crate::attack::Attack>>,
     /// The largest |eta_i| applied so far (in the budget's units).
     pub max_abs_perturbation: f32,
+    /// The norms of every perturbation applied so far ([`Realised`]).
+    realised: RealisedSums,
     /// Per-step records when `Some`.
     pub records: Option<Vec<AttackRecord>>,
     /// Per-step tensors when `Some` (`repro eval --record` only; no stage
@@ -502,6 +504,82 @@ pub struct Attacked<'a> {
     /// A second draw of the attack and what it is compared by, when asked for.
     diagnostics: Option<(Box<dyn crate::attack::Attack>, DiagnosticSums)>,
     steps: Vec<u32>,
+}
+
+/// The perturbations an evaluation applied, over its attacked steps (one
+/// env's observation at one control step): the mean and the largest L-inf
+/// and L2 norm of eta, in the budget's units and in raw observation units,
+/// and the mean share of dimensions moved. The budget's normalised units are
+/// each victim's own normaliser's; raw units are the same for every victim,
+/// so they compare the original, defended and fine-tuned victims' budgets.
+/// A normalised eta is taken to raw units by the normaliser's scale,
+/// `sqrt(var + 1e-8)` per dimension (exact but where the clip bites).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Realised {
+    /// Attacked steps.
+    pub steps: u64,
+    /// Mean over steps of max_j |eta_j| (budget's units).
+    pub linf_mean: f64,
+    /// Largest max_j |eta_j| (budget's units).
+    pub linf_max: f64,
+    /// Mean over steps of ||eta||_2 (budget's units).
+    pub l2_mean: f64,
+    /// Largest ||eta||_2 (budget's units).
+    pub l2_max: f64,
+    /// Mean over steps of max_j |eta_j| (raw units).
+    pub raw_linf_mean: f64,
+    /// Largest max_j |eta_j| (raw units).
+    pub raw_linf_max: f64,
+    /// Mean over steps of ||eta||_2 (raw units).
+    pub raw_l2_mean: f64,
+    /// Largest ||eta||_2 (raw units).
+    pub raw_l2_max: f64,
+    /// Mean over steps of the share of dimensions with eta_j != 0.
+    pub moved_frac: f64,
+}
+
+/// Running sums behind [`Realised`], in the order the steps came.
+#[derive(Clone, Copy, Debug, Default)]
+struct RealisedSums {
+    steps: u64,
+    sums: [f64; 5],
+    maxes: [f64; 4],
+}
+
+impl RealisedSums {
+    /// One step's eta in the budget's units and in raw units.
+    fn add(&mut self, eta: &[f32], raw: &[f64]) {
+        let linf = eta.iter().fold(0.0f64, |m, &e| m.max(f64::from(e)));
+        let l2 = eta.iter().map(|&e| f64::from(e) * f64::from(e)).sum::<f64>().sqrt();
+        let raw_linf = raw.iter().fold(0.0f64, |m, &e| m.max(e));
+        let raw_l2 = raw.iter().map(|e| e * e).sum::<f64>().sqrt();
+        let moved = eta.iter().filter(|&&e| e != 0.0).count() as f64 / eta.len().max(1) as f64;
+        for (s, x) in self.sums.iter_mut().zip([linf, l2, raw_linf, raw_l2, moved]) {
+            *s += x;
+        }
+        for (m, x) in self.maxes.iter_mut().zip([linf, l2, raw_linf, raw_l2]) {
+            *m = m.max(x);
+        }
+        self.steps += 1;
+    }
+
+    fn summary(&self) -> Realised {
+        let n = self.steps.max(1) as f64;
+        let [linf, l2, raw_linf, raw_l2, moved] = self.sums.map(|x| x / n);
+        let [linf_max, l2_max, raw_linf_max, raw_l2_max] = self.maxes;
+        Realised {
+            steps: self.steps,
+            linf_mean: linf,
+            linf_max,
+            l2_mean: l2,
+            l2_max,
+            raw_linf_mean: raw_linf,
+            raw_linf_max,
+            raw_l2_mean: raw_l2,
+            raw_l2_max,
+            moved_frac: moved,
+        }
+    }
 }
 
 /// How an attack behaved over an evaluation (`evaluate.diagnostics`).
@@ -533,6 +611,7 @@ impl<'a> Attacked<'a> {
             agent,
             attack,
             max_abs_perturbation: 0.0,
+            realised: RealisedSums::default(),
             records: record.then(Vec::new),
             trace: None,
             raw: None,
@@ -543,7 +622,7 @@ impl<'a> Attacked<'a> {
 
     /// Measures the budget in `units` (the attack's `eps_units`, with its `eps`).
     #[must_use]
-    pub(crate) fn units(mut self, units: &crate::attack::EpsUnits, eps: f32) -> Self {
+    pub fn units(mut self, units: &crate::attack::EpsUnits, eps: f32) -> Self {
         self.raw = units.raw_weights(OBS_DIM).map(|w| (w, eps));
         self
     }
@@ -554,6 +633,11 @@ impl<'a> Attacked<'a> {
     pub fn diagnostics(mut self, second: Box<dyn crate::attack::Attack>) -> Self {
         self.diagnostics = Some((second, DiagnosticSums::default()));
         self
+    }
+
+    /// The norms of the perturbations applied so far.
+    pub fn realised(&self) -> Realised {
+        self.realised.summary()
     }
 
     /// The diagnostics so far (None unless asked for, or before any attacked step).
@@ -705,6 +789,11 @@ impl Controller for Attacked<'_> {
                 return Err(EvalError::NonFinite { attack: attack.name() });
             }
             self.max_abs_perturbation = self.max_abs_perturbation.max(m);
+            let raw: Vec<f64> = match self.raw {
+                Some(_) => eta.iter().map(|&e| f64::from(e)).collect(),
+                None => eta.iter().zip(&self.agent.norm.var).map(|(&e, v)| f64::from(e) * (v + 1e-8).sqrt()).collect(),
+            };
+            self.realised.add(&eta, &raw);
             if let Some(rec) = self.records.as_mut() {
                 if self.steps.len() <= k {
                     self.steps.resize(k + 1, 0);

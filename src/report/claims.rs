@@ -304,6 +304,7 @@ mod tests {
                 f: 0,
                 ci: crate::eval::Intervals { r: z, v: z, f: z },
                 max_abs_perturbation: 0.0,
+                realised: Default::default(),
                 chain: 0,
             },
             per_episode: r

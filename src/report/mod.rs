@@ -624,6 +624,7 @@ fn table2(plan: &Plan, evals: &[EvalOutput]) -> Result<Vec<Table>> {
                 p.map(|p| pm(p.v)).unwrap_or_default(),
                 falls_ci(e)?,
                 p.map(|p| format!("{}/10", p.f)).unwrap_or_default(),
+                norms(&e.row.realised),
             ]);
         }
         out.push(Table {
@@ -634,12 +635,32 @@ fn table2(plan: &Plan, evals: &[EvalOutput]) -> Result<Vec<Table>> {
                 plan.scale,
                 plan.evaluate.episodes
             ),
-            header: ["method", "R ours", "R paper", "V ours", "V paper", "F ours", "F paper"].map(String::from).to_vec(),
+            header: ["method", "R ours", "R paper", "V ours", "V paper", "F ours", "F paper", "eta ours"].map(String::from).to_vec(),
             rows,
-            notes: vec![ci_note(plan, true)],
+            notes: vec![ci_note(plan, true), NORMS_NOTE.into()],
         });
     }
     Ok(out)
+}
+
+/// What the `eta ours` column of Table 2 holds.
+const NORMS_NOTE: &str = "eta ours: the perturbation each attacked step applied, as L-inf mean / max, L2 mean / max (in the budget's units: \
+the victim's normalised observation), the share of the 34 dimensions moved, and the L-inf mean in raw observation units (the same unit for every victim).";
+
+/// One evaluation's realised perturbation, as the `eta ours` column writes it.
+fn norms(r: &crate::eval::Realised) -> String {
+    if r.steps == 0 {
+        return "-".into();
+    }
+    format!(
+        "Linf {:.3} / {:.3}, L2 {:.3} / {:.3}, {:.0}% moved, raw Linf {:.3}",
+        r.linf_mean,
+        r.linf_max,
+        r.l2_mean,
+        r.l2_max,
+        100.0 * r.moved_frac,
+        r.raw_linf_mean
+    )
 }
 
 /// The records.csv of an evaluation, as columns.

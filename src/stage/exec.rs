@@ -143,6 +143,7 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
                 ci: s.intervals,
                 episodes: s.episodes,
                 max_abs_perturbation: ctrl.inner.max_abs_perturbation,
+                realised: ctrl.inner.realised(),
                 chain: *chain,
             };
             let out = EvalOutput {
