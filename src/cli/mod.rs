@@ -22,6 +22,7 @@ mod bounds;
 mod docs;
 mod golden;
 mod physics;
+mod report;
 mod run;
 mod sim;
 mod train;
@@ -63,6 +64,8 @@ enum Cmd {
     Diff(run::DiffArgs),
     /// Audit a run folder: every sha256, every stage key, and evaluation and render stages re-executed bit for bit.
     Audit(run::AuditArgs),
+    /// Write a run folder's HTML page: claims, tables, figures, each stage's key, hashes and time, platform, plan, audit.
+    Report(report::ReportArgs),
     /// Write the policy of a training checkpoint as a victim file.
     Export(train::ExportArgs),
     /// Write the documentation's tables and hashes from the goldens (REPRODUCE.md, docs/results.md); --check compares.
@@ -208,6 +211,7 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
         Cmd::Stage(a) => done(run::stage_cmd(a)),
         Cmd::Diff(a) => run::diff_cmd(a),
         Cmd::Audit(a) => run::audit_cmd(a),
+        Cmd::Report(a) => report::report_cmd(a),
         Cmd::Bench(BenchCmd::Sim(a)) => done(sim::bench(a)),
         Cmd::Bench(BenchCmd::Nn(a)) => done(bench::nn(a)),
         Cmd::Bench(BenchCmd::Attacks(a)) => done(bench::attacks(a)),

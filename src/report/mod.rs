@@ -7,6 +7,7 @@ pub(crate) mod claims;
 pub mod curves;
 pub mod exact;
 pub(crate) mod figures;
+pub mod page;
 
 use crate::artifacts::{eval_key, eval_name, read_summary, Claim, Curve, EvalOutput, Quantity, StageInput, Statement, CURVE};
 use crate::attack::{EpsUnits, Method};
@@ -53,12 +54,16 @@ fn tex_escape(s: &str) -> String {
     s.replace('\\', "\\textbackslash{}").replace('_', "\\_").replace('&', "\\&").replace('%', "\\%").replace('#', "\\#")
 }
 
-/// A simple table written both as Markdown and as LaTeX.
-struct Table {
-    title: String,
-    header: Vec<String>,
-    rows: Vec<Vec<String>>,
-    notes: Vec<String>,
+/// A simple table written as Markdown, as LaTeX and on the HTML page.
+pub(crate) struct Table {
+    /// Its heading.
+    pub(crate) title: String,
+    /// Column names.
+    pub(crate) header: Vec<String>,
+    /// The cells, row by row.
+    pub(crate) rows: Vec<Vec<String>>,
+    /// Paragraphs under it (what the intervals are, the paper's numbers).
+    pub(crate) notes: Vec<String>,
 }
 
 impl Table {
@@ -193,6 +198,15 @@ pub enum ReportError {
         /// The plotting backend's error.
         detail: String,
     },
+    /// The HTML page's template failed to render.
+    #[error("rendering the HTML page: {0}")]
+    Page(String),
+    /// The page's file exists and is not a page `repro report` wrote.
+    #[error("{}: exists and is not a page repro report wrote; not replaced (remove it, or give another --out)", path.display())]
+    NotAPage {
+        /// The file named by --out.
+        path: std::path::PathBuf,
+    },
 }
 
 type Result<T, E = ReportError> = std::result::Result<T, E>;
@@ -220,31 +234,46 @@ fn ci_note(plan: &Plan, falls: bool) -> String {
     )
 }
 
-/// Renders `kind` from its input stages `inputs` (graph order) into `dir`;
-/// returns the files written. It reads only the inputs' stored files.
-pub(crate) fn render(kind: RenderKind, plan: &Plan, inputs: &[StageInput], dir: &Path) -> Result<Vec<String>> {
+/// The tables and the figure of render `kind` from its input stages
+/// `inputs` (graph order), with the table of the paper's claim it tests
+/// when `claims`. It reads only the inputs' stored files.
+pub(crate) fn contents(kind: RenderKind, plan: &Plan, inputs: &[StageInput], claims: bool) -> Result<(Vec<Table>, Option<Figure>)> {
     let all: Vec<EvalOutput> =
         inputs.iter().filter(|i| i.kind == StageKind::Evaluate).map(|i| read_summary(&i.dir)).collect::<Result<_, _>>()?;
     // The tables and figures are chain 0's, as the paper's are of its one
     // training; every chain's numbers are in results.ron.
     let evals = of_chain(plan, all, 0);
-    let name = kind.name();
     let (tables, figure) = match kind {
         RenderKind::Table1 => (vec![table1(plan)?], None),
-        RenderKind::Table2 => (claim_tables(plan, &evals, 0, table2(plan, &evals)?)?, None),
+        RenderKind::Table2 => (table2(plan, &evals)?, None),
         RenderKind::Fig1 => fig1(plan, inputs, &evals)?,
         RenderKind::Fig3 => fig3(plan, inputs)?,
         RenderKind::Fig4 => fig4(plan, inputs, &evals)?,
-        RenderKind::Fig5 => {
-            let (t, f) = fig5(plan, &evals)?;
-            (claim_tables(plan, &evals, 1, t)?, f)
-        }
-        RenderKind::Fig6 => {
-            let (t, f) = fig6(plan, &evals);
-            (claim_tables(plan, &evals, 2, t)?, f)
-        }
+        RenderKind::Fig5 => fig5(plan, &evals)?,
+        RenderKind::Fig6 => fig6(plan, &evals),
         RenderKind::Sensitivity => sensitivity(plan, &evals)?,
     };
+    match tested_claim(kind) {
+        Some(which) if claims => Ok((claim_tables(plan, &evals, which, tables)?, figure)),
+        _ => Ok((tables, figure)),
+    }
+}
+
+/// The paper's claim (its index in `paper().claims`) render `kind` tests.
+fn tested_claim(kind: RenderKind) -> Option<usize> {
+    match kind {
+        RenderKind::Table2 => Some(0),
+        RenderKind::Fig5 => Some(1),
+        RenderKind::Fig6 => Some(2),
+        _ => None,
+    }
+}
+
+/// Renders `kind` from its input stages `inputs` (graph order) into `dir`;
+/// returns the files written.
+pub(crate) fn render(kind: RenderKind, plan: &Plan, inputs: &[StageInput], dir: &Path) -> Result<Vec<String>> {
+    let (tables, figure) = contents(kind, plan, inputs, true)?;
+    let name = kind.name();
     let mut files = Vec::new();
     let md: String = tables.iter().map(|t| t.md()).collect::<Vec<_>>().join("\n");
     let tex: String = tables.iter().map(|t| t.tex()).collect::<Vec<_>>().join("\n");
@@ -555,7 +584,7 @@ fn p_value(p: f64) -> String {
 }
 
 /// One claim's comparisons, one row each, from its `results.ron` entry.
-fn claim_table(plan: &Plan, c: &Claim) -> Table {
+pub(crate) fn claim_table(plan: &Plan, c: &Claim) -> Table {
     let rows = c
         .comparisons
         .iter()

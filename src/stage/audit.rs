@@ -65,6 +65,9 @@ impl std::fmt::Display for StageVerdict {
 /// Which stages are re-executed.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum Scope {
+    /// None: files, records and keys are checked and `results.ron` is
+    /// derived again, in seconds (what `repro report` does by default).
+    Records,
     /// Evaluations and renders.
     Default,
     /// Every stage, training included.
@@ -163,6 +166,7 @@ pub fn audit(run: &Path, scope: &Scope, threads: usize, log: &mut dyn FnMut(&str
         });
     }
     let run_it = |def: &super::StageDef| match scope {
+        Scope::Records => false,
         Scope::Default => matches!(def.kind, StageKind::Evaluate | StageKind::Render),
         Scope::All => true,
         Scope::Stage(n) => *n == def.name,

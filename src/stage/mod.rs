@@ -42,6 +42,7 @@ pub mod estimate;
 pub mod exec;
 pub(crate) mod import;
 pub mod lock;
+pub mod page;
 pub(crate) mod plan;
 pub mod platform;
 pub mod rollout;

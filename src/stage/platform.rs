@@ -87,6 +87,28 @@ impl Platform {
         Ok(super::write(&run.join(PLATFORM_FILE), text.as_bytes())?)
     }
 
+    /// (field, value) rows, as `repro report` shows them.
+    pub(crate) fn rows(&self) -> Vec<(String, String)> {
+        let crates = self.crates.iter().map(|(n, v)| format!("{n} {v}")).collect::<Vec<_>>().join(", ");
+        let dirty = match self.git_dirty {
+            Some(true) => "yes",
+            Some(false) => "no",
+            None => "unknown",
+        };
+        [
+            ("cpu", self.cpu.clone()),
+            ("isa", self.isa.join(" ")),
+            ("os", self.os.clone()),
+            ("rustc", self.rustc.clone()),
+            ("agmr-repro", self.agmr_repro.clone()),
+            ("crates", crates),
+            ("git commit", self.git_commit.clone()),
+            ("uncommitted changes", dirty.to_string()),
+        ]
+        .map(|(k, v)| (k.to_string(), v))
+        .to_vec()
+    }
+
     /// The record of a run, if it has a readable one.
     pub fn read(run: &Path) -> Option<Platform> {
         let t = super::verify::read_record(&run.join(PLATFORM_FILE), 1 << 16).ok()?;
