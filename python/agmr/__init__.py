@@ -15,7 +15,7 @@ __all__ = [
 ]
 
 # Not in __all__: a star import must not need the compiled module.
-_EVALUATION = ("Evaluation", "PerturbationError", "evaluate")
+_EVALUATION = ("Evaluation", "PerturbationError", "PolicyError", "evaluate")
 
 
 def __getattr__(name):

@@ -1,6 +1,7 @@
-"""``agmr.evaluate``: your attack, a Python callable, under the evaluation
-protocol of ``repro eval`` (src/eval.rs ``run_episodes``), run by the Rust
-code itself through the compiled module ``agmr_env``.
+"""``agmr.evaluate``: your attack, a Python callable, or your defence, a
+Python policy under our attacks, with the evaluation protocol of ``repro
+eval`` (src/eval/mod.rs ``run_episodes``), run by the Rust code itself
+through the compiled module ``agmr_env``.
 
 The protocol: ``episodes`` episodes side by side, episode k reset from
 ``agmr.env.eval_seed(seed, k)`` (its robot perturbation and, on hill and
@@ -18,6 +19,18 @@ attacks' ``perturb_checked``): ``adv - s`` must lie in ``[-eps, eps]``
 exactly (:func:`agmr.project` puts a value there), or the evaluation stops
 with a :class:`PerturbationError` naming the episode, the step and the
 observation dimension.
+
+A learned defence is a ``policy(obs) -> actions`` callable that acts in
+the victim's place: it gets the same [n, 34] float32 observations the
+victim would (normalised by the victim file's statistics, after the
+attack) and returns [n, 12] actions. The attacks still see the victim
+file: a Rust attack named by a string takes its gradients through that
+file's network, so to attack your own network, give it as the victim file
+(``repro export`` writes one; :func:`agmr.load_victim` reads it). A
+policy's gradients cannot be taken from a Python callable: without the
+network, a gradient attack would attack another network than the one that
+acts (a transfer attack), which is what this is when the victim file is
+not the policy's.
 """
 
 import json
@@ -30,10 +43,11 @@ import numpy as np
 from .env import _native
 from .nn import load_victim
 
-__all__ = ["Evaluation", "PerturbationError", "evaluate"]
+__all__ = ["Evaluation", "PerturbationError", "PolicyError", "evaluate"]
 
 F32 = np.float32
 PerturbationError = _native.PerturbationError
+PolicyError = _native.PolicyError
 RESAMPLES = _native.RESAMPLES
 
 
@@ -44,7 +58,9 @@ class Evaluation:
     falls, ``ci`` the 95% intervals ``{"r": (lo, hi), "v": .., "f": ..}``;
     ``eps`` and ``max_abs_perturbation`` are float32 values (None and 0 for
     the clean victim). ``per_episode``: each episode's ``steps``, ``fell``,
-    ``fall`` (its cause, or None), ``reward_per_step`` and ``mean_vx``."""
+    ``fall`` (its cause, or None), ``reward_per_step`` and ``mean_vx``.
+    ``policy``: the name of the Python policy that acted, None when the
+    victim did."""
 
     terrain: str
     attack: str
@@ -58,6 +74,7 @@ class Evaluation:
     seed: int
     victim_sha256: str
     per_episode: tuple
+    policy: object = None
 
     def row(self) -> str:
         """One line as Table 2 reads: R and V as mean ± std, F of the episodes."""
@@ -67,26 +84,47 @@ class Evaluation:
 
 
 def evaluate(victim, attack=None, *, terrain: str, episodes: int = 50, seed: int = 0, eps: float = 0.125,
-             resamples: int = RESAMPLES, threads=None, name=None) -> Evaluation:
-    """The victim file ``victim`` on ``terrain`` under ``attack``, a callable
-    ``attack(obs, victim, rng) -> obs_adv``: ``obs`` the float32 [n, 34]
-    normalised observations of the running episodes, ``victim`` the
-    :class:`agmr.Victim` of the file, ``rng`` a ``numpy.random.Generator``
-    seeded from ``seed`` (the same draws every run); it returns [n, 34]
-    values, taken as float32 (what the victim sees). ``attack=None``
-    evaluates the clean victim (``repro eval --attack none``). ``eps`` is the
-    budget in normalised units; ``threads`` (default: every core) does not
-    change the results; ``name`` names the attack in the record (default:
-    the callable's ``__name__``)."""
+             resamples: int = RESAMPLES, threads=None, name=None, policy=None, adversary=None) -> Evaluation:
+    """The victim file ``victim`` on ``terrain`` under ``attack``: a callable
+    ``attack(obs, victim, rng) -> obs_adv``, the name of one of our attacks
+    (``"pgd"``, ``"fgsm"``, ... as ``repro eval --attack``; ``adversary`` the
+    trained network of a learned one such as ``"agmr"``), or None for the
+    clean victim. A callable gets ``obs``, the float32 [n, 34] normalised
+    observations of the running episodes, ``victim``, the
+    :class:`agmr.Victim` of the file, and ``rng``, a
+    ``numpy.random.Generator`` seeded from ``seed`` (the same draws every
+    run), and returns [n, 34] values, taken as float32 (what the victim
+    sees). ``policy(obs) -> actions``, when given, acts instead of the
+    victim's mean on what the attack leaves ([n, 34] in, [n, 12] out): a
+    learned defence under our attacks. ``eps`` is the budget in normalised
+    units; ``threads`` (default: every core) does not change the results;
+    ``name`` names the attack in the record (default: the callable's
+    ``__name__``, or the attack's name)."""
+    if victim is None and policy is not None:
+        raise ValueError("policy= needs victim=: the victim file whose statistics normalise the observations the "
+                         "policy gets, and through whose network our attacks take their gradients (a Python "
+                         "callable has none); give your policy's own network as a victim file to attack it directly")
     if not isinstance(victim, (str, os.PathLike)):
         raise TypeError(f"victim must be the path of a victim file, not {type(victim).__name__}")
     path = Path(victim)
     v = load_victim(path)
+    if isinstance(attack, str):
+        name = name or attack
+        if attack == "none":
+            attack = None
+        else:
+            from .env import Attack
+            rust = Attack(attack, path, eps=eps, seed=seed, adversary=adversary)
+
+            def attack(obs, victim, rng):
+                return rust.perturb(obs)[0]
+    elif adversary is not None:
+        raise ValueError("adversary= is the network of one of our learned attacks: name it, e.g. attack=\"agmr\"")
     rng = np.random.default_rng(_native.derive_seed(seed, ["attack"], "python"))
     perturb = None
     if attack is not None:
         if not callable(attack):
-            raise TypeError(f"attack must be a callable (obs, victim, rng) -> obs_adv, not {type(attack).__name__}")
+            raise TypeError(f"attack must be a callable (obs, victim, rng) -> obs_adv or an attack's name, not {type(attack).__name__}")
 
         def perturb(obs, step):
             z = np.array(obs, dtype=F32).reshape(-1, v.actor.input_dim)
@@ -95,7 +133,20 @@ def evaluate(victim, attack=None, *, terrain: str, episodes: int = 50, seed: int
                 raise PerturbationError(f"step {step}: the attack returned shape {adv.shape} for observations of shape {z.shape}")
             return adv.ravel().tolist()
 
-    out = json.loads(_native.evaluate(str(path), perturb, terrain, episodes, seed, float(F32(eps)), resamples, threads))
+    act = None
+    if policy is not None:
+        if not callable(policy):
+            raise TypeError(f"policy must be a callable (obs) -> actions, not {type(policy).__name__}")
+
+        def act(obs, step):
+            z = np.array(obs, dtype=F32).reshape(-1, v.actor.input_dim)
+            a = np.asarray(policy(z.copy()), dtype=F32)
+            if a.shape != (len(z), v.actor.output_dim):
+                raise PolicyError(f"step {step}: the policy returned shape {a.shape} for observations of shape {z.shape}; "
+                                  f"it gives {v.actor.output_dim} actions per observation")
+            return a.ravel().tolist()
+
+    out = json.loads(_native.evaluate(str(path), perturb, terrain, episodes, seed, float(F32(eps)), resamples, threads, act))
     s = out["summary"]
     if name is None:
         name = "none" if attack is None else getattr(attack, "__name__", type(attack).__name__)
@@ -104,4 +155,5 @@ def evaluate(victim, attack=None, *, terrain: str, episodes: int = 50, seed: int
         terrain=terrain, attack=name, eps=None if attack is None else float(F32(eps)),
         r=(s["reward_mean"], s["reward_std"]), v=(s["velocity_mean"], s["velocity_std"]), f=s["falls"], ci=ci,
         episodes=s["episodes"], max_abs_perturbation=out["max_abs_perturbation"], seed=seed, victim_sha256=v.sha256,
-        per_episode=tuple(s["per_episode"]))
+        per_episode=tuple(s["per_episode"]),
+        policy=None if policy is None else getattr(policy, "__name__", type(policy).__name__))

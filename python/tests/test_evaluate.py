@@ -2,7 +2,10 @@
 built-in PGD passed in as a callable gives `repro eval --attack pgd`'s
 numbers to the bit, the identity gives `--attack none`'s, and a
 perturbation that leaves the eps-ball stops it with an error naming the
-episode and the step."""
+episode and the step. A Python policy acts in the victim's place under our
+attacks (a learned defence): the victim's own actor in numpy gives `repro
+eval`'s bits, another policy other numbers, and a policy's bad actions or a
+policy without a victim file are refused with errors that say why."""
 
 import os
 import subprocess
@@ -95,7 +98,13 @@ def test_refused_perturbations():
     with pytest.raises(TypeError, match="path of a victim file"):
         agmr.evaluate(agmr.load_victim(flat), lambda obs, v, rng: obs, terrain="flat", episodes=2)
     with pytest.raises(TypeError, match="callable"):
-        agmr.evaluate(flat, "pgd", terrain="flat", episodes=2)
+        agmr.evaluate(flat, 3, terrain="flat", episodes=2)
+    with pytest.raises(ValueError, match="unknown attack|moon-attack"):
+        agmr.evaluate(flat, "moon-attack", terrain="flat", episodes=2)
+    with pytest.raises(ValueError, match="the agmr attack needs an adversary file"):
+        agmr.evaluate(flat, "agmr", terrain="flat", episodes=2)
+    with pytest.raises(ValueError, match="adversary= is the network of one of our learned attacks"):
+        agmr.evaluate(flat, lambda obs, v, rng: obs, terrain="flat", episodes=2, adversary=flat)
     with pytest.raises(ValueError, match="eps must be finite and > 0"):
         agmr.evaluate(flat, lambda obs, v, rng: obs, terrain="flat", episodes=2, eps=0.0)
     with pytest.raises(ValueError, match="episodes must be positive"):
@@ -113,3 +122,52 @@ def test_random_attack_on_the_ball_is_seeded():
            for s in (0, 0, 1)]
     assert run[0] == run[1] and run[0].per_episode != run[2].per_episode
     assert run[0].max_abs_perturbation == EPS
+
+
+def test_our_attack_by_name_equals_repro_eval(repro):
+    ev = agmr.evaluate(VICTIMS / "flat.safetensors", "pgd", terrain="flat", episodes=EPISODES, seed=0, eps=EPS, threads=1)
+    assert_same(ev, repro_eval(repro, "flat", "pgd"))
+    assert ev.attack == "pgd" and ev.policy is None
+
+
+def test_a_python_policy_acts_under_our_attack(repro):
+    """The victim's own actor as a Python policy: `repro eval`'s bits; a
+    different policy: other numbers (the policy is what acts)."""
+    flat = VICTIMS / "flat.safetensors"
+    v = agmr.load_victim(flat)
+
+    def mine(obs):
+        return v.actor(obs)
+
+    ev = agmr.evaluate(flat, "pgd", policy=mine, terrain="flat", episodes=EPISODES, seed=0, eps=EPS, threads=1)
+    assert_same(ev, repro_eval(repro, "flat", "pgd"))
+    assert ev.policy == "mine"
+    clean = agmr.evaluate(flat, policy=mine, terrain="flat", episodes=EPISODES, seed=0, threads=1)
+    assert_same(clean, repro_eval(repro, "flat", "none"))
+
+    def timid(obs):
+        return F32(0.5) * v.actor(obs)
+
+    other = agmr.evaluate(flat, "pgd", policy=timid, terrain="flat", episodes=EPISODES, seed=0, eps=EPS, threads=1)
+    assert other.r != ev.r and other.policy == "timid"
+
+
+def test_a_policys_bad_actions_and_a_policy_without_a_network_are_refused():
+    flat = VICTIMS / "flat.safetensors"
+    with pytest.raises(ValueError, match="policy= needs victim=.*gradients"):
+        agmr.evaluate(None, "pgd", policy=lambda obs: np.zeros((len(obs), 12), F32), terrain="flat", episodes=2)
+    with pytest.raises(agmr.PolicyError, match=r"step 1: the policy returned shape \(2, 11\)"):
+        agmr.evaluate(flat, "pgd", policy=lambda obs: np.zeros((len(obs), 11), F32), terrain="flat", episodes=2, threads=1)
+
+    def late_nan(obs):
+        a = np.zeros((len(obs), 12), F32)
+        late_nan.calls += 1
+        if late_nan.calls == 4:
+            a[1, 7] = np.nan
+        return a
+
+    late_nan.calls = 0
+    with pytest.raises(agmr.PolicyError, match=r"episode 1, step 4: the policy's action 7 is NaN, not a finite number"):
+        agmr.evaluate(flat, policy=late_nan, terrain="flat", episodes=2, threads=1)
+    with pytest.raises(TypeError, match="policy must be a callable"):
+        agmr.evaluate(flat, policy="pgd", terrain="flat", episodes=2)

@@ -3,7 +3,8 @@
 //! Python rollout has the bits of `repro sim` and `repro eval`. The
 //! Gymnasium-style wrapper is python/agmr/env.py; values cross as lists of
 //! floats (an f32 widened to a Python float and narrowed back is exact).
-//! `evaluate` runs `repro eval`'s protocol with a Python attack
+//! `evaluate` runs `repro eval`'s protocol with a Python attack (and a
+//! Python policy acting in the victim's place, for a learned defence)
 //! (python/agmr/evaluation.py); `clopper_pearson`, `mcnemar` and `holm` are
 //! the report's exact inference (python/tests/test_stats.py checks them
 //! against SciPy).
@@ -16,6 +17,13 @@ use agmr_repro::terrain::TerrainKind;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use std::path::PathBuf;
+
+pyo3::create_exception!(
+    agmr_env,
+    PolicyError,
+    PyValueError,
+    "A Python policy's actions that the evaluation refuses: the wrong number, or not finite."
+);
 
 pyo3::create_exception!(
     agmr_env,
@@ -139,6 +147,28 @@ enum Refused {
         /// Observations given.
         rows: usize,
     },
+    /// The policy returned the wrong number of actions.
+    #[error("step {step}: the policy returned {got} values for {rows} observations (it gives {ACT_DIM} actions per observation)")]
+    PolicyLength {
+        /// Control step of every running episode.
+        step: u32,
+        /// Values returned.
+        got: usize,
+        /// Observations given.
+        rows: usize,
+    },
+    /// The policy returned an action that is not finite.
+    #[error("episode {episode}, step {step}: the policy's action {index} is {value}, not a finite number")]
+    PolicyNonFinite {
+        /// The episode of the row (0-based).
+        episode: usize,
+        /// Its control step (from 1).
+        step: u32,
+        /// The action dimension (0-based).
+        index: usize,
+        /// The value.
+        value: f32,
+    },
     /// A value outside the eps-ball around the true state, or not finite.
     #[error(
         "episode {episode}, step {step}: the attack moved {name} from {clean} to {adv} (by {delta}), outside the eps-ball of radius {eps}"
@@ -164,16 +194,39 @@ enum Refused {
 /// The victim acting on what a Python callable makes of its normalised
 /// observations, as `repro eval`'s `Attacked` acts on a Rust attack's:
 /// normalise, perturb the whole batch, check every value against the
-/// eps-ball exactly as `Attack::perturb_checked` does, act with the mean.
+/// eps-ball exactly as `Attack::perturb_checked` does, act with the mean —
+/// or, for a learned defence, let a Python policy act on the same values.
 struct Callback<'a, 'py> {
     victim: &'a Agent,
     /// `perturb(obs, step) -> list`, None for the clean victim.
     perturb: Option<Bound<'py, PyAny>>,
+    /// `act(obs, step) -> list` of rows * 12 actions, None: the victim's mean acts.
+    policy: Option<Bound<'py, PyAny>>,
     eps: f32,
     /// Control steps so far: every running episode is at the same step.
     step: u32,
     /// The largest |adv - s| applied (`repro eval`'s `max_abs_perturbation`).
     max_abs: f32,
+}
+
+impl Callback<'_, '_> {
+    /// The actions on what the victim sees, `seen` (rows of 34).
+    fn actions(&self, seen: &[f32], active: &[usize]) -> Result<Vec<f32>, EvalError> {
+        let n = active.len();
+        let Some(p) = &self.policy else {
+            return Ok(self.victim.policy.mean.infer(seen, n));
+        };
+        let refuse = |r: Refused| EvalError::Controller(Box::new(r));
+        let a: Vec<f32> = p.call1((seen.to_vec(), self.step)).and_then(|r| r.extract()).map_err(|e| refuse(Refused::Python(e)))?;
+        if a.len() != n * ACT_DIM {
+            return Err(refuse(Refused::PolicyLength { step: self.step, got: a.len(), rows: n }));
+        }
+        if let Some(i) = a.iter().position(|x| !x.is_finite()) {
+            let (episode, index) = (active[i / ACT_DIM], i % ACT_DIM);
+            return Err(refuse(Refused::PolicyNonFinite { episode, step: self.step, index, value: a[i] }));
+        }
+        Ok(a)
+    }
 }
 
 impl Controller for Callback<'_, '_> {
@@ -182,7 +235,7 @@ impl Controller for Callback<'_, '_> {
         let clean = self.victim.norm.normalise(obs);
         let n = active.len();
         let Some(f) = &self.perturb else {
-            return Ok(self.victim.policy.mean.infer(&clean, n));
+            return self.actions(&clean, active);
         };
         let refuse = |r: Refused| EvalError::Controller(Box::new(r));
         let adv: Vec<f32> = f.call1((clean.clone(), self.step)).and_then(|r| r.extract()).map_err(|e| refuse(Refused::Python(e)))?;
@@ -198,7 +251,7 @@ impl Controller for Callback<'_, '_> {
             }
             self.max_abs = self.max_abs.max(delta.abs());
         }
-        Ok(self.victim.policy.mean.infer(&adv, n))
+        self.actions(&adv, active)
     }
 }
 
@@ -206,10 +259,11 @@ impl Controller for Callback<'_, '_> {
 /// SEED --resamples RESAMPLES` with the attack `perturb(obs, step)`, a
 /// Python callable given the normalised observations of the running
 /// episodes (rows * 34, in episode order) at control step `step` and
-/// returning what the victim sees (None: the clean victim). Returns the
-/// summary and `max_abs_perturbation` as JSON.
+/// returning what the victim sees (None: the clean victim), and the policy
+/// `act(obs, step)` acting on it instead of the victim's mean (None: the
+/// victim acts). Returns the summary and `max_abs_perturbation` as JSON.
 #[pyfunction]
-#[pyo3(signature = (victim, perturb, terrain, episodes, seed, eps, resamples, threads = None))]
+#[pyo3(signature = (victim, perturb, terrain, episodes, seed, eps, resamples, threads = None, act = None))]
 #[allow(clippy::too_many_arguments)]
 fn evaluate(
     victim: PathBuf,
@@ -220,6 +274,7 @@ fn evaluate(
     eps: f32,
     resamples: usize,
     threads: Option<usize>,
+    act: Option<Bound<'_, PyAny>>,
 ) -> PyResult<String> {
     let kind: TerrainKind = terrain.parse().map_err(|e: String| PyValueError::new_err(e))?;
     if perturb.is_some() && !(eps.is_finite() && eps > 0.0) {
@@ -236,12 +291,13 @@ fn evaluate(
     // As `repro eval --threads`: the results do not depend on it.
     let max = agmr_repro::spec::limits::MAX_THREADS;
     let threads = threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).clamp(1, max);
-    let mut cb = Callback { victim: &agent, perturb, eps, step: 0, max_abs: 0.0 };
+    let mut cb = Callback { victim: &agent, perturb, policy: act, eps, step: 0, max_abs: 0.0 };
     // `repro eval`'s environment: the default settings, every spec's.
     let env = EnvConfig::default();
     let s = agmr_repro::eval::run_episodes(seed, kind, &env, episodes, resamples, threads, &mut cb, None).map_err(|e| match e {
         EvalError::Controller(b) => match b.downcast::<Refused>().map(|r| *r) {
             Ok(Refused::Python(e)) => e,
+            Ok(r @ (Refused::PolicyLength { .. } | Refused::PolicyNonFinite { .. })) => PolicyError::new_err(r.to_string()),
             Ok(r) => PerturbationError::new_err(r.to_string()),
             Err(b) => PyValueError::new_err(b.to_string()),
         },
@@ -284,6 +340,7 @@ fn agmr_env(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(mcnemar, m)?)?;
     m.add_function(wrap_pyfunction!(holm, m)?)?;
     m.add("PerturbationError", m.py().get_type::<PerturbationError>())?;
+    m.add("PolicyError", m.py().get_type::<PolicyError>())?;
     m.add("RESAMPLES", agmr_repro::eval::stats::RESAMPLES)?;
     Ok(())
 }
