@@ -85,6 +85,17 @@ pub struct Results {
     pub(crate) claims: Vec<Claim>,
 }
 
+/// The JSON twin of `results.ron` in a run folder.
+pub(crate) const RESULTS_JSON: &str = "results.json";
+
+impl Results {
+    /// `results.json`: these results as JSON (`nn::json`'s mapping of the
+    /// compact RON, without struct names: objects, arrays, strings).
+    pub(crate) fn to_json(&self) -> Result<String, crate::stage::StageError> {
+        Ok(crate::nn::json::from_ron(&ron::to_string(self)?)?)
+    }
+}
+
 /// The end of one training stage's curve, in `results.ron`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub(crate) struct TrainingEnd {
@@ -143,6 +154,11 @@ pub(crate) struct Claim {
     /// The training chain whose evaluations decided it (not written for chain 0).
     #[serde(default, skip_serializing_if = "crate::ronfile::is_zero")]
     pub(crate) chain: u32,
+    /// When not 0: decided from chains 0 to pooled - 1 together (two-level
+    /// bootstrap over chains then episodes; falls by McNemar over every
+    /// chain's discordant episodes), not from `chain` alone. Not written for 0.
+    #[serde(default, skip_serializing_if = "crate::ronfile::is_zero")]
+    pub(crate) pooled: u32,
     /// Every comparison, in the order tested.
     pub(crate) comparisons: Vec<Comparison>,
 }

@@ -354,6 +354,52 @@ fn training_seeds_add_chains_and_keep_chain_zero() {
     assert_eq!(evals, 3 * 11 + 2 * (10 + 3));
 }
 
+/// With several training chains, results.ron decides each claim per chain
+/// and once from all chains together: the pooled estimate is the mean of
+/// the chains' estimates and the pooled fall test counts every chain's
+/// discordant episodes.
+#[test]
+fn claims_are_decided_per_chain_and_pooled_over_chains() {
+    let d = tmp("pooled");
+    let seeds =
+        "(terrain: flat, chains: 2, victims: 2), (terrain: hill, chains: 2, victims: 1), (terrain: obstacle, chains: 2, victims: 1)";
+    let t = read(&spec_path("table2"));
+    let from = "max_steps: Some(40), episodes: Some(2), rollout_episodes: Some(1),";
+    assert_eq!(t.matches(from).count(), 1);
+    std::fs::create_dir_all(d.join("specs")).unwrap();
+    let spec = d.join("specs/table2.ron");
+    std::fs::write(&spec, t.replacen(from, &format!("{from} seeds: Some([{seeds}]),"), 1)).unwrap();
+    let out = d.join("run");
+    run_spec(&spec, &out, 2, &[]);
+    // results.json: results.ron's twin, for readers without RON.
+    let r: serde_json::Value = serde_json::from_str(&read(&out.join("results.json"))).unwrap();
+    let claims = r["claims"].as_array().unwrap();
+    let of = |chain: u64, pooled: u64| {
+        let c = claims.iter().find(|c| c["chain"].as_u64().unwrap_or(0) == chain && c["pooled"].as_u64().unwrap_or(0) == pooled);
+        c.unwrap_or_else(|| panic!("no claim of chain {chain}, pooled {pooled}: {claims:?}"))["comparisons"].as_array().unwrap().clone()
+    };
+    let (c0, c1, both) = (of(0, 0), of(1, 0), of(0, 2));
+    assert_eq!(claims.len(), 3, "one claim, for chain 0, chain 1 and pooled");
+    assert_eq!((c0.len(), c1.len()), (both.len(), both.len()));
+    let mut differ = false;
+    for ((x0, x1), p) in c0.iter().zip(&c1).zip(&both) {
+        let e = |x: &serde_json::Value| x["estimate"].as_f64().unwrap();
+        if p["quantity"] == "F" {
+            let n = |x: &serde_json::Value, i: usize| x["discordant"][i].as_u64().unwrap();
+            assert_eq!((n(p, 0), n(p, 1)), (n(x0, 0) + n(x1, 0), n(x0, 1) + n(x1, 1)), "{p}");
+        } else {
+            // To the last bit in results.ron; serde_json's default float
+            // parser may miss the nearest f64 by an ulp.
+            let want = (e(x0) + e(x1)) / 2.0;
+            let scale = e(x0).abs().max(e(x1).abs());
+            assert!((e(p) - want).abs() <= 4.0 * f64::EPSILON * scale, "{p}: want {want}");
+            differ |= x0["interval"] != p["interval"];
+        }
+    }
+    assert!(differ, "the pooled intervals are not chain 0's");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
 /// The defence's controls, named as victims, are trained as Defend stages
 /// of their own from the victim alone (no adversary) and evaluated under
 /// every attack like the defence; the run completes with their rows.

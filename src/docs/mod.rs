@@ -28,7 +28,7 @@
 //! byte for byte: what `repro run` prints as `manifest_sha256`
 //! (`results_sha256`).
 
-use crate::artifacts::{EvalRow, Results};
+use crate::artifacts::{Claim, Comparison, EvalRow, Results, Verdict};
 use crate::attack::Method;
 use crate::eval::stats::{ClaimVerdict, Interval};
 use crate::fsio::{self, ReadError};
@@ -258,11 +258,10 @@ fn ci(i: Interval) -> String {
     format!("[{:.3}, {:.3}]", i.lo, i.hi)
 }
 
-/// Falls/episodes [95% interval]; an interval end between two counts
-/// (percentile interpolation) keeps one decimal, as the run's tables do.
+/// Falls/episodes [exact 95% interval, in episodes], as the run's tables
+/// have them.
 fn falls(r: &EvalRow) -> String {
-    let c = |x: f64| if x.fract() == 0.0 { format!("{x}") } else { format!("{x:.1}") };
-    format!("{}/{} [{}, {}]", r.f, r.episodes, c(r.ci.f.lo), c(r.ci.f.hi))
+    crate::report::falls_ci(r).unwrap_or_else(|e| format!("{}/{} [{e}]", r.f, r.episodes))
 }
 
 fn verdict(v: ClaimVerdict) -> &'static str {
@@ -314,39 +313,30 @@ fn block(s: &Sources, name: &str) -> Option<String> {
 /// The paper's claims as the headline goldens decide them, one row each
 /// (the first golden, in the order table2, fig5, fig6, that tests a claim).
 fn claims_block(s: &Sources) -> String {
-    let mut out = header(&[
-        "the paper's claim",
-        "our verdict",
-        "comparisons (not on the claimed side / all)",
-        "deciding intervals (first listed)",
-        "rests on",
-    ]);
+    let mut out = header(&["the paper's claim", "our verdict", "comparisons", "deciding comparison", "rests on"]);
     let mut seen: Vec<&str> = Vec::new();
     for spec in ["table2", "fig5", "fig6"] {
         let Some(run) = s.run(spec, HEADLINE_SCALE) else { continue };
-        for c in &run.results.claims {
+        for c in run.results.claims.iter().filter(|c| c.chain == 0 && c.pooled == 0) {
             if seen.contains(&c.claim.as_str()) {
                 continue;
             }
             seen.push(&c.claim);
-            // "false (72 of 81): flat: ...; ..." -> "72 of 81", "flat: ..."
-            let (count, rest) = match c.detail.split_once(": ") {
-                Some((head, rest)) => (head.split_once('(').map(|(_, n)| n.trim_end_matches(')')).unwrap_or(head), rest),
-                None => ("", c.detail.as_str()),
-            };
-            let first = rest.split("; ").next().unwrap_or("");
-            let episodes: Vec<usize> = {
-                let mut e: Vec<usize> = run.results.evaluations.iter().map(|r| r.episodes).collect();
-                e.sort_unstable();
-                e.dedup();
-                e
-            };
+            let count = c.detail.split_once(" (Holm").map_or(c.detail.as_str(), |(n, _)| n);
+            let deciding = deciding(c).map(|x| {
+                let r = crate::report::comparison_row(x);
+                let at = if r[1].is_empty() { r[0].clone() } else { format!("{} eps {}", r[0], r[1]) };
+                format!("{at}: {} = {}, p (Holm) {}, {}", r[2], r[3], r[5], r[6])
+            });
+            let mut episodes: Vec<usize> = run.results.evaluations.iter().map(|r| r.episodes).collect();
+            episodes.sort_unstable();
+            episodes.dedup();
             let mut units: Vec<&str> = (0..run.eval_names.len()).map(|i| run.units(i)).collect();
             units.sort_unstable();
             units.dedup();
             let terrains: Vec<&str> = terrains_of(run).iter().map(|t| t.name()).collect();
             let rests = format!(
-                "`{}`: {} evaluations of {} episodes each, terrains {}, eps in {} units, seed {}, paired 95% bootstrap intervals over the shared episodes",
+                "`{}`: {} evaluations of {} episodes each, terrains {}, eps in {} units, one training seed ({}); R, V: paired bootstrap over episodes; F: exact McNemar; Holm within the claim",
                 run.file("results"),
                 run.results.evaluations.len(),
                 episodes.iter().map(|e| e.to_string()).collect::<Vec<_>>().join(", "),
@@ -354,10 +344,30 @@ fn claims_block(s: &Sources) -> String {
                 units.join(", "),
                 run.seed
             );
-            out.push_str(&row(&[c.claim.clone(), verdict(c.verdict).into(), count.into(), format!("`{first}`"), rests]));
+            out.push_str(&row(&[
+                c.claim.clone(),
+                verdict(c.verdict).into(),
+                count.into(),
+                deciding.map_or("-".into(), |d| format!("`{d}`")),
+                rests,
+            ]));
         }
     }
     out
+}
+
+/// The comparison that decides claim `c`: for a false claim its strongest
+/// refutation (the smallest Holm-adjusted p), for a true one its weakest
+/// hold (the largest), for an inconclusive one the inconclusive comparison
+/// nearest to deciding (the smallest).
+fn deciding(c: &Claim) -> Option<&Comparison> {
+    let of = |v: Verdict| c.comparisons.iter().filter(move |x| x.verdict == v);
+    let by_p = |a: &&Comparison, b: &&Comparison| a.p_holm.total_cmp(&b.p_holm);
+    match c.verdict {
+        ClaimVerdict::False => of(Verdict::Refuted).min_by(by_p),
+        ClaimVerdict::True => of(Verdict::Holds).max_by(by_p),
+        ClaimVerdict::Inconclusive => of(Verdict::Inconclusive).min_by(by_p),
+    }
 }
 
 /// Table 2 of one terrain: every original-victim evaluation of the run at
@@ -527,7 +537,7 @@ fn claims_list(run: &GoldenRun) -> String {
     let mut out = String::new();
     for c in &run.results.claims {
         let head = c.detail.split_once(": ").map(|(h, _)| h).unwrap_or(&c.detail);
-        let _ = writeln!(out, "- {} ({}): {}", c.claim, head, verdict(c.verdict));
+        let _ = writeln!(out, "- {}{} ({}): {}", c.claim, crate::report::chains_of(c), head, verdict(c.verdict));
     }
     out
 }

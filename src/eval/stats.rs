@@ -127,11 +127,45 @@ impl Bootstrap {
     /// It inverts the percentile interval: p < 0.05 about when the 95%
     /// interval excludes 0.
     pub(crate) fn mean_test(&self, xs: &[f64]) -> Result<(Interval, f64), StatsError> {
-        let s = self.statistics(xs, true)?;
-        let below = s.partition_point(|&x| x <= 0.0);
-        let above = s.len() - s.partition_point(|&x| x < 0.0);
-        let p = (2.0 * (below.min(above) + 1) as f64 / (s.len() + 1) as f64).min(1.0);
-        Ok((Interval { lo: percentile(&s, 1, 40), hi: percentile(&s, 39, 40) }, p))
+        Ok(test_of(&self.statistics(xs, true)?))
+    }
+
+    /// [`Bootstrap::mean_test`] of values in groups (the episodes of each
+    /// training chain): each resample draws as many groups as there are,
+    /// with replacement, then each drawn group's values, with replacement;
+    /// its statistic is the mean of the drawn groups' means. A two-level
+    /// bootstrap: the spread between trainings and between episodes both
+    /// enter the interval. With one group it is `mean_test`, draw for draw.
+    pub(crate) fn grouped_mean_test(&self, groups: &[Vec<f64>]) -> Result<(Interval, f64), StatsError> {
+        match groups {
+            [] => return Err(StatsError::Empty),
+            [one] => return self.mean_test(one),
+            _ => {}
+        }
+        for g in groups {
+            check(g)?;
+        }
+        if self.resamples == 0 {
+            return Err(StatsError::NoResamples);
+        }
+        let k = groups.len() as u64;
+        let mut rng = self.key.stream("bootstrap");
+        let mut stats: Vec<f64> = (0..self.resamples)
+            .map(|_| {
+                let mut total = 0.0f64;
+                for _ in 0..k {
+                    let g = &groups[index_below(&mut rng, k) as usize];
+                    let mut s = 0.0f64;
+                    for _ in 0..g.len() {
+                        s += g[index_below(&mut rng, g.len() as u64) as usize];
+                    }
+                    total += s / g.len() as f64;
+                }
+                total / k as f64
+            })
+            .collect();
+        stats.sort_by(f64::total_cmp);
+        Ok(test_of(&stats))
     }
 
     /// The B resampled statistics (sums, or means when `mean`), sorted.
@@ -163,6 +197,15 @@ impl Bootstrap {
         let s = self.statistics(xs, mean)?;
         Ok(Interval { lo: percentile(&s, 1, 40), hi: percentile(&s, 39, 40) })
     }
+}
+
+/// The 95% percentile interval of sorted resampled means `s` and the
+/// two-sided p of "the mean is 0" (`Bootstrap::mean_test`'s rule).
+fn test_of(s: &[f64]) -> (Interval, f64) {
+    let below = s.partition_point(|&x| x <= 0.0);
+    let above = s.len() - s.partition_point(|&x| x < 0.0);
+    let p = (2.0 * (below.min(above) + 1) as f64 / (s.len() + 1) as f64).min(1.0);
+    (Interval { lo: percentile(s, 1, 40), hi: percentile(s, 39, 40) }, p)
 }
 
 /// `a[k] - b[k]` of two evaluations over the same episodes (the values a
@@ -253,6 +296,27 @@ mod tests {
 
     fn bits(i: Interval) -> (u64, u64) {
         (i.lo.to_bits(), i.hi.to_bits())
+    }
+
+    /// One group is the one-level test, draw for draw; with groups whose
+    /// means differ, the spread between them widens the interval far past
+    /// the one-level interval of all values together.
+    #[test]
+    fn the_grouped_test_resamples_groups_then_values() {
+        let b = Bootstrap::new(&key(), 2000);
+        let (i, p) = b.mean_test(&NEAR).unwrap();
+        let (g, q) = b.grouped_mean_test(&[NEAR.to_vec()]).unwrap();
+        assert_eq!((bits(i), p.to_bits()), (bits(g), q.to_bits()));
+
+        let low: Vec<f64> = R.iter().map(|x| x * 0.01 + 0.1).collect();
+        let high: Vec<f64> = R.iter().map(|x| x * 0.01 + 0.3).collect();
+        let (g, q) = b.grouped_mean_test(&[low.clone(), high.clone()]).unwrap();
+        let (i, _) = b.mean_test(&[low, high].concat()).unwrap();
+        assert!(g.lo < 0.11 && g.hi > 0.29, "two groups drawn: {g:?}");
+        assert!(i.hi - i.lo < 0.1, "values drawn alone: {i:?}");
+        assert!(q < 0.01, "every resample is above 0: {q}");
+        assert_eq!(b.grouped_mean_test(&[]), Err(StatsError::Empty));
+        assert!(matches!(b.grouped_mean_test(&[vec![0.1], vec![f64::NAN]]), Err(StatsError::NotFinite { index: 0, .. })));
     }
 
     /// The bits `python3 scripts/bootstrap.py` computes from the module's

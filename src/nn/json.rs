@@ -206,6 +206,7 @@ impl Parser<'_> {
                     let e = self.s.get(self.i + 1).copied();
                     let plain = match e {
                         Some(b'"') => Some(b'"'),
+                        Some(b'\'') => Some(b'\''),
                         Some(b'\\') => Some(b'\\'),
                         Some(b'n') => Some(b'\n'),
                         Some(b't') => Some(b'\t'),

@@ -64,46 +64,55 @@ struct Test {
     margin: f64,
 }
 
-/// The mean difference of per-episode values `d`: its estimate, interval and p.
-fn mean_test(boot: &Bootstrap, d: &[f64]) -> Result<(f64, Interval, f64), ReportError> {
-    let (interval, p) = boot.mean_test(d)?;
-    Ok((d.iter().sum::<f64>() / d.len() as f64, interval, p))
+/// The mean difference of per-episode values `d`, one list per training
+/// chain: its estimate (the mean of the chains' means), interval and p.
+fn mean_test(boot: &Bootstrap, d: &[Vec<f64>]) -> Result<(f64, Interval, f64), ReportError> {
+    let (interval, p) = boot.grouped_mean_test(d)?;
+    let mean = d.iter().map(|d| d.iter().sum::<f64>() / d.len() as f64).sum::<f64>() / d.len() as f64;
+    Ok((mean, interval, p))
 }
 
-/// The sides of a comparison, named and compared.
+/// The sides of a comparison, named and compared: one evaluation per
+/// training chain on each side.
 struct Sides<'a> {
-    a: &'a EvalOutput,
-    b: &'a EvalOutput,
+    a: Vec<&'a EvalOutput>,
+    b: Vec<&'a EvalOutput>,
     names: (String, String),
 }
 
 /// The paired comparison of measure `m` of the two sides (the same
 /// episodes): a mean difference for R and V, a difference of fall counts
-/// for F (tested by the exact McNemar test on the discordant episodes).
+/// for F (tested by the exact McNemar test on the discordant episodes, those
+/// of every chain together: the chains are strata of matched pairs).
 fn compare(boot: &Bootstrap, m: Measure, s: Sides, statement: Statement, eps: Option<f32>, margins: &Margins) -> Result<Test, ReportError> {
-    let (a, b) = (&s.a.per_episode, &s.b.per_episode);
+    let pairs: Vec<(&[crate::eval::EpisodeResult], &[crate::eval::EpisodeResult])> =
+        s.a.iter().zip(&s.b).map(|(a, b)| (&a.per_episode[..], &b.per_episode[..])).collect();
     let (quantity, estimate, interval, discordant, p, margin) = match m {
         Measure::F => {
-            if a.len() != b.len() {
-                return Err(stats::StatsError::Unpaired { a: a.len(), b: b.len() }.into());
+            let (mut x, mut y, mut n) = (0, 0, 0);
+            for (a, b) in &pairs {
+                if a.len() != b.len() {
+                    return Err(stats::StatsError::Unpaired { a: a.len(), b: b.len() }.into());
+                }
+                let only = |p: &[crate::eval::EpisodeResult], q: &[crate::eval::EpisodeResult]| {
+                    p.iter().zip(q).filter(|(p, q)| p.fell && !q.fell).count()
+                };
+                (x, y, n) = (x + only(a, b), y + only(b, a), n + a.len());
             }
-            let only = |x: &[crate::eval::EpisodeResult], y: &[crate::eval::EpisodeResult]| {
-                x.iter().zip(y).filter(|(x, y)| x.fell && !y.fell).count()
-            };
-            let (x, y) = (only(a, b), only(b, a));
             let (lo, hi) = exact::mcnemar_interval(x as u64, y as u64, 1.0 - ALPHA)?;
-            let margin = margins.f * a.len() as f64;
+            let margin = margins.f * n as f64;
             (Quantity::F, x as f64 - y as f64, Interval { lo, hi }, Some((x, y)), exact::mcnemar(x as u64, y as u64), margin)
         }
         _ => {
-            let (e, i, p) = mean_test(boot, &stats::differences(&m.column(a), &m.column(b))?)?;
+            let d = pairs.iter().map(|(a, b)| stats::differences(&m.column(a), &m.column(b))).collect::<Result<Vec<_>, _>>()?;
+            let (e, i, p) = mean_test(boot, &d)?;
             let (q, margin) = if m == Measure::R { (Quantity::R, margins.r) } else { (Quantity::V, margins.v) };
             (q, e, i, None, p, margin)
         }
     };
     let (name_a, name_b) = s.names;
     let comparison = Comparison {
-        terrain: s.a.row.terrain,
+        terrain: s.a[0].row.terrain,
         eps,
         quantity,
         a: name_a,
@@ -176,16 +185,20 @@ fn settle(claim: &str, tests: Vec<Test>) -> Result<Option<Claim>, ReportError> {
     if !missing.is_empty() {
         detail.push_str(&format!("; untested: the run has no {} terrain", missing.join(" or ")));
     }
-    Ok(Some(Claim { claim: claim.into(), verdict, detail, comparisons, chain: 0 }))
+    Ok(Some(Claim { claim: claim.into(), verdict, detail, comparisons, chain: 0, pooled: 0 }))
 }
 
 /// The paper's claims that the run's evaluations can test, each decided
-/// by its family of paired comparisons (the module doc's rules).
-pub(crate) fn decide(plan: &Plan, evals: &[EvalOutput]) -> Result<Vec<Claim>, ReportError> {
+/// by its family of paired comparisons (the module doc's rules), from the
+/// evaluations of one training chain or, pooled, of several (`chains`, one
+/// list each; a comparison needs its evaluations in every one).
+pub(crate) fn decide(plan: &Plan, chains: &[&[EvalOutput]]) -> Result<Vec<Claim>, ReportError> {
     let paper = paper();
     let boot = tests_bootstrap(plan);
     let margins = &plan.evaluate.margins;
-    let get = |t: TerrainKind, v: VictimKind, a: Method, eps: Option<f32>| find(evals, t, v, a, eps);
+    let get = |t: TerrainKind, v: VictimKind, a: Method, eps: Option<f32>| -> Option<Vec<&EvalOutput>> {
+        chains.iter().map(|evals| find(evals, t, v, a, eps)).collect()
+    };
     let mut out = Vec::new();
     let eps0 = first_eps(plan);
     let names = |a: Method, b: Method| (a.name().to_string(), b.name().to_string());
@@ -205,7 +218,7 @@ pub(crate) fn decide(plan: &Plan, evals: &[EvalOutput]) -> Result<Vec<Claim>, Re
                 let Some(o) = get(t, VictimKind::Original, a, eps_t2) else { continue };
                 for m in Measure::ALL {
                     let statement = if m == Measure::F { Statement::AtLeast } else { Statement::Lower };
-                    let sides = Sides { a: g, b: o, names: names(Method::Agmr, a) };
+                    let sides = Sides { a: g.clone(), b: o.clone(), names: names(Method::Agmr, a) };
                     tests.push(compare(&boot, m, sides, statement, eps_t2, margins)?);
                 }
             }
@@ -225,7 +238,9 @@ pub(crate) fn decide(plan: &Plan, evals: &[EvalOutput]) -> Result<Vec<Claim>, Re
             for &a in &attacks {
                 let (Some(o), Some(d)) = (get(t, VictimKind::Original, a, eps0), get(t, VictimKind::Defended, a, eps0)) else { continue };
                 let drop = |base, e| stats::differences(&r(base), &r(e));
-                let (estimate, interval, p) = mean_test(&boot, &stats::differences(&drop(bd, d)?, &drop(bo, o)?)?)?;
+                let per_chain = |k: usize| stats::differences(&drop(bd[k], d[k])?, &drop(bo[k], o[k])?);
+                let diffs = (0..chains.len()).map(per_chain).collect::<Result<Vec<_>, _>>()?;
+                let (estimate, interval, p) = mean_test(&boot, &diffs)?;
                 let comparison = Comparison {
                     terrain: t,
                     eps: eps0,
@@ -256,7 +271,7 @@ pub(crate) fn decide(plan: &Plan, evals: &[EvalOutput]) -> Result<Vec<Claim>, Re
                 let Some(g) = get(t, VictimKind::Original, Method::Agmr, Some(eps)) else { continue };
                 for a in [Method::Di2fgsm, Method::Eotpgd] {
                     let Some(o) = get(t, VictimKind::Original, a, Some(eps)) else { continue };
-                    let sides = Sides { a: g, b: o, names: names(Method::Agmr, a) };
+                    let sides = Sides { a: g.clone(), b: o, names: names(Method::Agmr, a) };
                     tests.push(compare(&boot, Measure::R, sides, Statement::Lower, Some(eps), margins)?);
                 }
             }
@@ -353,7 +368,7 @@ mod tests {
             }
         }
         let evals = everywhere(&mut p, &evals);
-        let c = decide(&p, &evals).unwrap();
+        let c = decide(&p, &[&evals]).unwrap();
         assert_eq!(c.len(), 1, "{c:?}");
         c.into_iter().next().unwrap()
     }
@@ -422,7 +437,7 @@ mod tests {
             evals.push(eval(VictimKind::Original, a, Some(0.125), &shifted(by, 0.0), &no));
         }
         let evals = everywhere(&mut p, &evals);
-        let c = decide(&p, &evals).unwrap();
+        let c = decide(&p, &[&evals]).unwrap();
         assert_eq!(c[0].verdict, ClaimVerdict::True, "{c:?}");
         assert_eq!(c[0].detail, "54 holds, 27 equivalent of 81 comparisons (Holm-adjusted, 5%)");
         assert!(c[0].comparisons.iter().all(|x| x.b != "mad" && x.b != "critic"), "{c:?}");
@@ -431,7 +446,7 @@ mod tests {
         // paper makes on all three terrains; a refuted comparison on flat
         // would still refute it (the next test).
         p.terrains = vec![TerrainKind::Flat];
-        let c = decide(&p, &evals).unwrap();
+        let c = decide(&p, &[&evals]).unwrap();
         assert_eq!(c[0].verdict, ClaimVerdict::Inconclusive, "{c:?}");
         assert_eq!(
             c[0].detail,
@@ -443,6 +458,11 @@ mod tests {
     /// everywhere, falling in the episodes of `agmr`; FGSM falls in those of
     /// `fgsm`, every other method in AGMR's. The F comparison with FGSM.
     fn falls_against_fgsm(agmr: &[bool], fgsm: &[bool]) -> (ClaimVerdict, Comparison) {
+        falls_against_fgsm_in(agmr, fgsm, 1)
+    }
+
+    /// [`falls_against_fgsm`] with the same evaluations in `chains` training chains, pooled.
+    fn falls_against_fgsm_in(agmr: &[bool], fgsm: &[bool], chains: usize) -> (ClaimVerdict, Comparison) {
         let mut attacks = vec!["none"];
         attacks.extend(Method::PAPER.map(Method::name));
         let p = plan(&attacks, &[0.125], &[VictimKind::Original]);
@@ -455,9 +475,23 @@ mod tests {
             };
             evals.push(eval(VictimKind::Original, a, Some(0.125), &r, f));
         }
-        let c = decide(&p, &evals).unwrap().remove(0);
+        let c = decide(&p, &vec![&evals[..]; chains]).unwrap().remove(0);
         let f = c.comparisons.iter().find(|x| x.quantity == Quantity::F && x.b == "fgsm").unwrap().clone();
         (c.verdict, f)
+    }
+
+    /// Pooled over chains, the fall test counts every chain's discordant
+    /// episodes: 0 against 4 in each of two chains is 0 against 8 (p 1/128,
+    /// where one chain's p is 1/8); R's estimate is the mean of the chains'.
+    #[test]
+    fn pooled_chains_add_their_discordant_episodes() {
+        let mut four = [false; 10];
+        four[..4].fill(true);
+        let (_, one) = falls_against_fgsm_in(&[false; 10], &four, 1);
+        let (_, two) = falls_against_fgsm_in(&[false; 10], &four, 2);
+        assert_eq!((one.discordant, one.p), (Some((0, 4)), 0.125));
+        assert_eq!((two.discordant, two.estimate), (Some((0, 8)), -8.0), "{two:?}");
+        assert!((two.p - 1.0 / 128.0).abs() < 1e-15, "{two:?}");
     }
 
     #[test]
@@ -496,19 +530,19 @@ mod tests {
             eval(VictimKind::Defended, "none", None, &BASE, &no),
             eval(VictimKind::Defended, "fgsm", Some(0.125), &shifted(-0.05, 0.1), &no),
         ];
-        let c = decide(&p, &flat).unwrap();
+        let c = decide(&p, &[&flat]).unwrap();
         assert_eq!(c[0].verdict, ClaimVerdict::Inconclusive, "flat alone: {c:?}");
         assert_eq!(c[0].detail, "1 holds of 1 comparisons (Holm-adjusted, 5%); untested: the run has no hill or obstacle terrain");
         let x = &c[0].comparisons[0];
         assert_eq!((x.quantity, x.a.as_str(), x.b.as_str()), (Quantity::Drop(Method::Fgsm), "defended", "original"));
         assert!((x.estimate + 0.15).abs() < 1e-12, "{x:?}");
         let evals = everywhere(&mut p, &flat);
-        let c = decide(&p, &evals).unwrap();
+        let c = decide(&p, &[&evals]).unwrap();
         assert_eq!(c[0].verdict, ClaimVerdict::True, "{c:?}");
         // Fewer episodes in one evaluation cannot be paired: an error, not a verdict.
         let mut short = evals.clone();
         short[3].per_episode.pop();
-        let e = decide(&p, &short);
+        let e = decide(&p, &[&short]);
         assert!(matches!(e, Err(ReportError::Stats(StatsError::Unpaired { a: 10, b: 9 }))), "{e:?}");
     }
 }

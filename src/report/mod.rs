@@ -9,7 +9,9 @@ pub mod exact;
 pub(crate) mod figures;
 pub mod page;
 
-use crate::artifacts::{eval_key, eval_name, read_summary, Claim, Curve, EvalOutput, Quantity, StageInput, Statement, CURVE};
+use crate::artifacts::{
+    eval_key, eval_name, read_summary, Claim, Comparison, Curve, EvalOutput, EvalRow, Quantity, StageInput, Statement, CURVE,
+};
 use crate::attack::{EpsUnits, Method};
 use crate::eval::stats::{Bootstrap, Interval, StatsError};
 use crate::eval::Measure;
@@ -111,9 +113,9 @@ fn pm_ci(x: (f64, f64), i: Interval) -> String {
 
 /// The exact (Clopper-Pearson) 95% interval of an evaluation's falls, in
 /// episodes (the proportion's interval times the episodes).
-fn falls_interval(e: &EvalOutput) -> Result<Interval> {
-    let n = e.row.episodes;
-    let (lo, hi) = exact::clopper_pearson(e.row.f as u64, n as u64, 1.0 - claims::ALPHA)?;
+fn falls_interval(r: &EvalRow) -> Result<Interval> {
+    let n = r.episodes;
+    let (lo, hi) = exact::clopper_pearson(r.f as u64, n as u64, 1.0 - claims::ALPHA)?;
     Ok(Interval { lo: lo * n as f64, hi: hi * n as f64 })
 }
 
@@ -127,9 +129,9 @@ fn episodes(x: f64) -> String {
 }
 
 /// Falls/episodes [exact 95% interval, in episodes].
-fn falls_ci(e: &EvalOutput) -> Result<String> {
-    let i = falls_interval(e)?;
-    Ok(format!("{}/{} [{}, {}]", e.row.f, e.row.episodes, episodes(i.lo), episodes(i.hi)))
+pub(crate) fn falls_ci(r: &EvalRow) -> Result<String> {
+    let i = falls_interval(r)?;
+    Ok(format!("{}/{} [{}, {}]", r.f, r.episodes, episodes(i.lo), episodes(i.hi)))
 }
 
 /// The bootstrap every interval of `plan`'s run is drawn with.
@@ -414,7 +416,7 @@ fn sensitivity(plan: &Plan, evals: &[EvalOutput]) -> Result<(Vec<Table>, Option<
                 for &a in &attacks {
                     let e = at(a, eps);
                     row.push(match e {
-                        Some(e) => format!("{} / {}", pm_ci(e.row.r, e.row.ci.r), falls_ci(e)?),
+                        Some(e) => format!("{} / {}", pm_ci(e.row.r, e.row.ci.r), falls_ci(&e.row)?),
                         None => String::new(),
                     });
                     drow.push(
@@ -430,7 +432,7 @@ fn sensitivity(plan: &Plan, evals: &[EvalOutput]) -> Result<(Vec<Table>, Option<
             header.extend(attacks.iter().map(|a| format!("R / F {}", a.label())));
             let mut notes = vec![ci_note(plan, true)];
             if let Some(b) = base {
-                notes.insert(0, format!("No attack: R {} / F {}.", pm_ci(b.row.r, b.row.ci.r), falls_ci(b)?));
+                notes.insert(0, format!("No attack: R {} / F {}.", pm_ci(b.row.r, b.row.ci.r), falls_ci(&b.row)?));
             }
             tables.push(Table {
                 title: format!("Sensitivity, {}, eps in {} ({} scale)", t.name(), units_name(u), plan.scale),
@@ -459,7 +461,7 @@ fn sensitivity(plan: &Plan, evals: &[EvalOutput]) -> Result<(Vec<Table>, Option<
                 f_series.push(Series {
                     label: a.label().into(),
                     points: found.iter().map(|(eps, e)| (*eps as f64, e.row.f as f64)).collect(),
-                    errors: found.iter().map(|(_, e)| falls_interval(e).map(|i| (i.lo, i.hi))).collect::<Result<_>>()?,
+                    errors: found.iter().map(|(_, e)| falls_interval(&e.row).map(|i| (i.lo, i.hi))).collect::<Result<_>>()?,
                 });
             }
             if let Some(b) = base {
@@ -565,7 +567,7 @@ fn maturity(plan: &Plan, m: &crate::spec::Maturity, evals: &[EvalOutput]) -> (Ve
 /// index in `paper().claims`) where the evaluations can test it.
 fn claim_tables(plan: &Plan, evals: &[EvalOutput], which: usize, mut tables: Vec<Table>) -> Result<Vec<Table>> {
     let text = &paper().claims[which];
-    tables.extend(claims::decide(plan, evals)?.iter().filter(|c| &c.claim == text).map(|c| claim_table(plan, c)));
+    tables.extend(claims::decide(plan, &[evals])?.iter().filter(|c| &c.claim == text).map(|c| claim_table(plan, c)));
     Ok(tables)
 }
 
@@ -575,7 +577,7 @@ fn side(name: &str) -> String {
 }
 
 /// A p-value to 3 decimals, or to 2 significant digits below 0.001.
-fn p_value(p: f64) -> String {
+pub(crate) fn p_value(p: f64) -> String {
     if p < 0.001 {
         format!("{p:.1e}")
     } else {
@@ -583,43 +585,51 @@ fn p_value(p: f64) -> String {
     }
 }
 
+/// One comparison as a row of its claim's table: terrain, eps, what is
+/// compared and claimed, a - b [interval], p, p (Holm), verdict.
+pub(crate) fn comparison_row(x: &Comparison) -> Vec<String> {
+    let (a, b) = (side(&x.a), side(&x.b));
+    let what = match x.quantity {
+        Quantity::R => format!("R({a}) - R({b})"),
+        Quantity::V => format!("V({a}) - V({b})"),
+        Quantity::F => format!("F({a}) - F({b})"),
+        Quantity::Drop(m) => format!("drop({a}) - drop({b}) under {}", m.label()),
+    };
+    let claimed = match x.statement {
+        Statement::Lower => "< 0",
+        Statement::AtLeast => ">= 0",
+    };
+    let estimate = match x.discordant {
+        Some((p, q)) => format!("{} [{}, {}] falls; discordant {p} : {q}", x.estimate, episodes(x.interval.lo), episodes(x.interval.hi)),
+        None => format!("{:.3} {}", x.estimate, ci(x.interval)),
+    };
+    vec![
+        x.terrain.name().to_string(),
+        x.eps.map(|e| e.to_string()).unwrap_or_default(),
+        format!("{what} {claimed}"),
+        estimate,
+        p_value(x.p),
+        p_value(x.p_holm),
+        x.verdict.name().to_string(),
+    ]
+}
+
+/// Which training chains decided claim `c`, as a title adds it: nothing for
+/// chain 0 alone (the paper's one training).
+pub(crate) fn chains_of(c: &Claim) -> String {
+    match (c.pooled, c.chain) {
+        (0, 0) => String::new(),
+        (0, k) => format!(", training chain {k}"),
+        (n, _) => format!(", training chains 0-{} pooled", n - 1),
+    }
+}
+
 /// One claim's comparisons, one row each, from its `results.ron` entry.
 pub(crate) fn claim_table(plan: &Plan, c: &Claim) -> Table {
-    let rows = c
-        .comparisons
-        .iter()
-        .map(|x| {
-            let (a, b) = (side(&x.a), side(&x.b));
-            let what = match x.quantity {
-                Quantity::R => format!("R({a}) - R({b})"),
-                Quantity::V => format!("V({a}) - V({b})"),
-                Quantity::F => format!("F({a}) - F({b})"),
-                Quantity::Drop(m) => format!("drop({a}) - drop({b}) under {}", m.label()),
-            };
-            let claimed = match x.statement {
-                Statement::Lower => "< 0",
-                Statement::AtLeast => ">= 0",
-            };
-            let estimate = match x.discordant {
-                Some((p, q)) => {
-                    format!("{} [{}, {}] falls; discordant {p} : {q}", x.estimate, episodes(x.interval.lo), episodes(x.interval.hi))
-                }
-                None => format!("{:.3} {}", x.estimate, ci(x.interval)),
-            };
-            vec![
-                x.terrain.name().to_string(),
-                x.eps.map(|e| e.to_string()).unwrap_or_default(),
-                format!("{what} {claimed}"),
-                estimate,
-                p_value(x.p),
-                p_value(x.p_holm),
-                x.verdict.name().to_string(),
-            ]
-        })
-        .collect();
+    let rows = c.comparisons.iter().map(comparison_row).collect();
     let m = &plan.evaluate.margins;
     Table {
-        title: format!("Claim: {} ({} scale): {}", c.claim, plan.scale, c.verdict.name()),
+        title: format!("Claim: {} ({} scale{}): {}", c.claim, plan.scale, chains_of(c), c.verdict.name()),
         header: ["terrain", "eps", "comparison", "a - b [95% interval]", "p", "p (Holm)", "verdict"].map(String::from).to_vec(),
         rows,
         notes: vec![
@@ -651,7 +661,7 @@ fn table2(plan: &Plan, evals: &[EvalOutput]) -> Result<Vec<Table>> {
                 p.map(|p| pm(p.r)).unwrap_or_default(),
                 pm_ci(e.row.v, e.row.ci.v),
                 p.map(|p| pm(p.v)).unwrap_or_default(),
-                falls_ci(e)?,
+                falls_ci(&e.row)?,
                 p.map(|p| format!("{}/10", p.f)).unwrap_or_default(),
                 norms(&e.row.realised),
             ]);

@@ -240,12 +240,17 @@ pub(crate) fn results(plan: &Plan, run: &Path, records: &[StageRecord]) -> Resul
     let evals = eval_outputs(run, records)?;
     let evaluations: Vec<EvalRow> = evals.iter().map(|e| e.row.clone()).collect();
     // Each chain's claims from its own evaluations (chain 0 first), for the
-    // chains every terrain has: a claim spans the terrains.
+    // chains every terrain has (a claim spans the terrains), then, with
+    // several chains, the claims decided from all of them together.
     let chains = plan.terrains.iter().map(|&t| plan.chains(t)).min().unwrap_or(1);
+    let per_chain: Vec<Vec<_>> = (0..chains).map(|k| crate::report::of_chain(plan, evals.clone(), k)).collect();
     let mut claims = Vec::new();
-    for k in 0..chains {
-        let mine = crate::report::of_chain(plan, evals.clone(), k);
-        claims.extend(crate::report::claims::decide(plan, &mine)?.into_iter().map(|c| crate::artifacts::Claim { chain: k, ..c }));
+    for (k, mine) in (0..).zip(&per_chain) {
+        claims.extend(crate::report::claims::decide(plan, &[mine])?.into_iter().map(|c| crate::artifacts::Claim { chain: k, ..c }));
+    }
+    if chains > 1 {
+        let all: Vec<&[_]> = per_chain.iter().map(Vec::as_slice).collect();
+        claims.extend(crate::report::claims::decide(plan, &all)?.into_iter().map(|c| crate::artifacts::Claim { pooled: chains, ..c }));
     }
     Ok(Results { spec: plan.spec.clone(), element: plan.element.clone(), scale: plan.scale.clone(), training, evaluations, claims })
 }

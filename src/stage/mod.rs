@@ -117,6 +117,9 @@ pub enum StageError {
     /// Serialising a record (summary, results, manifest, timings) as RON.
     #[error(transparent)]
     Ron(#[from] ron::Error),
+    /// Translating `results.ron` into its JSON twin.
+    #[error("results.json: {0}")]
+    Json(#[from] crate::nn::json::JsonError),
     /// A stage lacks the input its kind reads (a bug in the planner).
     #[error("stage {stage} has no {role} input")]
     NoInput {
@@ -787,6 +790,9 @@ pub fn run(plan: &Plan, out: &Path, opts: RunOptions) -> Result<RunOutcome> {
     let results = exec::results(plan, out, &records)?;
     let results_text = ron::ser::to_string_pretty(&results, ron::ser::PrettyConfig::default().struct_names(true))?;
     write(&out.join("results.ron"), results_text.as_bytes())?;
+    // Its JSON twin, for readers without RON (jq, Python's json): derived,
+    // in no hash; the audit checks it against results.ron.
+    write(&out.join(crate::artifacts::RESULTS_JSON), results.to_json()?.as_bytes())?;
     let mut md = String::new();
     let mut tex = String::new();
     for r in records.iter().filter(|r| r.kind == StageKind::Render) {

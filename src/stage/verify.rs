@@ -19,10 +19,11 @@ use std::path::{Component, Path, PathBuf};
 pub(crate) const MAX_RECORD_BYTES: u64 = crate::fsio::MAX_RECORD_BYTES;
 
 /// The files of a run folder's top level that are not render outputs.
-pub(crate) const TOP_LEVEL: [&str; 9] = [
+pub(crate) const TOP_LEVEL: [&str; 10] = [
     "manifest.ron",
     "plan.ron",
     "results.ron",
+    crate::artifacts::RESULTS_JSON,
     "timings.ron",
     "table.md",
     "table.tex",
@@ -236,6 +237,13 @@ pub(crate) fn check_run(run: &Path) -> Result<RunCheck, StoreError> {
     let manifest = read_manifest(run)?;
     check_layout(run)?;
     let mut problems = Vec::new();
+    // results.json, where the run wrote one (older code did not): the JSON
+    // of results.ron, which is checked against its sha256 below.
+    let json = std::fs::symlink_metadata(run.join(crate::artifacts::RESULTS_JSON)).is_ok().then(|| {
+        let text = read_record(&run.join("results.ron"), crate::fsio::MAX_SUMMARY_BYTES).ok();
+        let json = text.and_then(|t| ron::from_str::<crate::artifacts::Results>(&t).ok()).and_then(|r| r.to_json().ok());
+        json.map(|j| sha256_bytes(j.as_bytes())).ok_or(())
+    });
     let mut top = |path: &str, want: &str| {
         let got = output_path(run, path).and_then(|p| sha256_file(&p).map_err(|e| Chain(&e).to_string()));
         match got {
@@ -246,6 +254,9 @@ pub(crate) fn check_run(run: &Path) -> Result<RunCheck, StoreError> {
     };
     top("plan.ron", &manifest.plan_sha256);
     top("results.ron", &manifest.results_sha256);
+    if let Some(Ok(h)) = &json {
+        top(crate::artifacts::RESULTS_JSON, h);
+    }
     // The render outputs' top-level copies, and the joined tables.
     let (mut md, mut tex) = (String::new(), String::new());
     let mut expected: Vec<String> = TOP_LEVEL.iter().map(|s| s.to_string()).collect();
@@ -269,6 +280,10 @@ pub(crate) fn check_run(run: &Path) -> Result<RunCheck, StoreError> {
     if !md.is_empty() {
         top("table.md", &sha256_bytes(md.as_bytes()));
         top("table.tex", &sha256_bytes(tex.as_bytes()));
+    }
+    if let Some(Err(())) = json {
+        let what = "not checked: results.ron does not read back as results".into();
+        problems.push(Problem { stage: None, path: crate::artifacts::RESULTS_JSON.into(), what });
     }
     for rec in &manifest.stages {
         check_stage(run, rec, &mut problems);
