@@ -755,6 +755,30 @@ pub struct RunOutcome {
 /// Runs `plan` into `out`: every stage (reused or computed, by
 /// [`RunOptions::executor`]), then `results.ron`, the tables and figures,
 /// `manifest.ron` and `timings.ron`.
+///
+/// The smoke spec's whole pipeline, twice: the second run reuses every stage.
+///
+/// ```
+/// use agmr_repro::stage::{run, Event, Executor, RunOptions};
+/// let spec = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("specs/smoke.ron");
+/// let plan = agmr_repro::spec::load(&spec)?.resolve("smoke")?;
+/// let out = std::env::temp_dir().join(format!("agmr-doc-run-{}", std::process::id()));
+/// let opts = || RunOptions {
+///     threads: 1,
+///     executor: Executor::Local { jobs: 1 },
+///     base: spec.parent().unwrap().to_path_buf(),
+///     reuse: Vec::new(),
+///     fresh: false,
+///     log: Box::new(|_| {}),
+///     progress: false,
+/// };
+/// let first = run(&plan, &out, opts())?;
+/// let again = run(&plan, &out, opts())?;
+/// assert_eq!(first.manifest_text, again.manifest_text);
+/// assert!(again.events.iter().all(|e| matches!(e, Event::Reused(_))));
+/// std::fs::remove_dir_all(&out)?;
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
 pub fn run(plan: &Plan, out: &Path, opts: RunOptions) -> Result<RunOutcome> {
     let t_run = Instant::now();
     clean::check_out_folder(out)?;
