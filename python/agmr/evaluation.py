@@ -83,6 +83,20 @@ class Evaluation:
                 f"V {self.v[0]:.3f} ± {self.v[1]:.3f}  F {self.f}/{self.episodes}")
 
 
+def _rows(fn, d_in: int, d_out: int, error, who: str):
+    """What the Rust evaluation calls with a flat list of observations and
+    the control step: ``fn`` on them as float32 [n, d_in] (a copy), its
+    [n, d_out] result back as a flat list; another shape raises ``error``."""
+    def call(obs, step):
+        z = np.array(obs, dtype=F32).reshape(-1, d_in)
+        out = np.asarray(fn(z.copy()), dtype=F32)
+        if out.shape != (len(z), d_out):
+            raise error(f"step {step}: {who} returned shape {out.shape} for observations of shape {z.shape}; "
+                        f"it gives {d_out} values per observation")
+        return out.ravel().tolist()
+    return call
+
+
 def evaluate(victim, attack=None, *, terrain: str, episodes: int = 50, seed: int = 0, eps: float = 0.125,
              resamples: int = RESAMPLES, threads=None, name=None, policy=None, adversary=None) -> Evaluation:
     """The victim file ``victim`` on ``terrain`` under ``attack``: a callable
@@ -125,26 +139,12 @@ def evaluate(victim, attack=None, *, terrain: str, episodes: int = 50, seed: int
     if attack is not None:
         if not callable(attack):
             raise TypeError(f"attack must be a callable (obs, victim, rng) -> obs_adv or an attack's name, not {type(attack).__name__}")
-
-        def perturb(obs, step):
-            z = np.array(obs, dtype=F32).reshape(-1, v.actor.input_dim)
-            adv = np.asarray(attack(z.copy(), v, rng), dtype=F32)
-            if adv.shape != z.shape:
-                raise PerturbationError(f"step {step}: the attack returned shape {adv.shape} for observations of shape {z.shape}")
-            return adv.ravel().tolist()
-
+        perturb = _rows(lambda z: attack(z, v, rng), v.actor.input_dim, v.actor.input_dim, PerturbationError, "the attack")
     act = None
     if policy is not None:
         if not callable(policy):
             raise TypeError(f"policy must be a callable (obs) -> actions, not {type(policy).__name__}")
-
-        def act(obs, step):
-            z = np.array(obs, dtype=F32).reshape(-1, v.actor.input_dim)
-            a = np.asarray(policy(z.copy()), dtype=F32)
-            if a.shape != (len(z), v.actor.output_dim):
-                raise PolicyError(f"step {step}: the policy returned shape {a.shape} for observations of shape {z.shape}; "
-                                  f"it gives {v.actor.output_dim} actions per observation")
-            return a.ravel().tolist()
+        act = _rows(policy, v.actor.input_dim, v.actor.output_dim, PolicyError, "the policy")
 
     out = json.loads(_native.evaluate(str(path), perturb, terrain, episodes, seed, float(F32(eps)), resamples, threads, act))
     s = out["summary"]
