@@ -425,6 +425,17 @@ fn the_defences_controls_train_from_the_victim_and_are_evaluated() {
     for v in ["Control(Clean)", "Control(Random)"] {
         assert!(results.matches(&format!("victim: {v},")).count() >= 2, "{v}: {results}");
     }
+    // The defence is compared with each control in a family of its own:
+    // its drop against the control's, per attack.
+    let r: serde_json::Value = serde_json::from_str(&read(&out.join("results.json"))).unwrap();
+    let attacks = r["evaluations"].as_array().unwrap().iter().filter(|e| e["victim"] == "Defended" && e["attack"] != "none").count();
+    for (control, how) in [("control-clean", "on clean observations"), ("control-random", "under random noise")] {
+        let c = r["claims"].as_array().unwrap().iter().find(|c| c["claim"].as_str().unwrap().contains(how));
+        let c = c.unwrap_or_else(|| panic!("no family against {control}: {}", r["claims"]));
+        let cmp = c["comparisons"].as_array().unwrap();
+        assert_eq!(cmp.len(), attacks, "{control}: one comparison per attack");
+        assert!(cmp.iter().all(|x| x["a"] == "defended" && x["b"] == control && x["quantity"]["Drop"][0].is_string()), "{c}");
+    }
     let _ = std::fs::remove_dir_all(&d);
 }
 

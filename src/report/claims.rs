@@ -43,6 +43,7 @@ use crate::eval::stats::{self, Bootstrap, ClaimVerdict, Interval};
 use crate::eval::Measure;
 use crate::spec::{Margins, Plan, VictimKind};
 use crate::terrain::TerrainKind;
+use crate::train::defense::Control;
 
 /// The level of every test and the confidence of every interval: 5%, 95%.
 pub(crate) const ALPHA: f64 = 0.05;
@@ -188,6 +189,60 @@ fn settle(claim: &str, tests: Vec<Test>) -> Result<Option<Claim>, ReportError> {
     Ok(Some(Claim { claim: claim.into(), verdict, detail, comparisons, chain: 0, pooled: 0 }))
 }
 
+/// The evaluations of one (terrain, victim, attack, eps) in every chain.
+type Get<'e> = dyn Fn(TerrainKind, VictimKind, Method, Option<f32>) -> Option<Vec<&'e EvalOutput>> + 'e;
+
+/// Per terrain and attack at the first budget, the reward drop of victim
+/// `a` against that of victim `b`, per episode: (Ra(none) - Ra(attack)) -
+/// (Rb(none) - Rb(attack)) < 0, pooled over the chains as every comparison.
+fn drop_tests(
+    plan: &Plan,
+    boot: &Bootstrap,
+    get: &Get,
+    attacks: &[Method],
+    a: VictimKind,
+    b: VictimKind,
+) -> Result<Vec<Test>, ReportError> {
+    let mut tests = Vec::new();
+    let eps0 = first_eps(plan);
+    let r = |e: &EvalOutput| Measure::R.column(&e.per_episode);
+    for &t in &plan.terrains {
+        let (Some(base_b), Some(base_a)) = (get(t, b, Method::None, None), get(t, a, Method::None, None)) else { continue };
+        for &m in attacks {
+            let (Some(on_b), Some(on_a)) = (get(t, b, m, eps0), get(t, a, m, eps0)) else { continue };
+            let drop = |base, e| stats::differences(&r(base), &r(e));
+            let per_chain = |k: usize| stats::differences(&drop(base_a[k], on_a[k])?, &drop(base_b[k], on_b[k])?);
+            let diffs = (0..base_a.len()).map(per_chain).collect::<Result<Vec<_>, _>>()?;
+            let (estimate, interval, p) = mean_test(boot, &diffs)?;
+            let comparison = Comparison {
+                terrain: t,
+                eps: eps0,
+                quantity: Quantity::Drop(m),
+                a: a.name(),
+                b: b.name(),
+                statement: Statement::Lower,
+                estimate,
+                interval,
+                discordant: None,
+                p,
+                p_holm: p,
+                verdict: Verdict::Inconclusive,
+            };
+            tests.push(Test { comparison, margin: plan.evaluate.margins.r });
+        }
+    }
+    Ok(tests)
+}
+
+/// The statement tested against control `c` (ours, not the paper's).
+pub(crate) fn control_claim(c: Control) -> String {
+    let how = match c {
+        Control::Clean => "on clean observations",
+        Control::Random => "under random noise in the eps-ball",
+    };
+    format!("(not the paper's) the AGMR-defended victim's reward drop is smaller than its control's, the same fine-tuning {how}, under every attack")
+}
+
 /// The paper's claims that the run's evaluations can test, each decided
 /// by its family of paired comparisons (the module doc's rules), from the
 /// evaluations of one training chain or, pooled, of several (`chains`, one
@@ -199,8 +254,8 @@ pub(crate) fn decide(plan: &Plan, chains: &[&[EvalOutput]]) -> Result<Vec<Claim>
     let get = |t: TerrainKind, v: VictimKind, a: Method, eps: Option<f32>| -> Option<Vec<&EvalOutput>> {
         chains.iter().map(|evals| find(evals, t, v, a, eps)).collect()
     };
+    let get: &Get = &get;
     let mut out = Vec::new();
-    let eps0 = first_eps(plan);
     let names = |a: Method, b: Method| (a.name().to_string(), b.name().to_string());
     // The claims are the paper's, about its ten attacks; a run that adds
     // others (the RL attacks, AGMR's bounds) reports them without testing them.
@@ -225,40 +280,20 @@ pub(crate) fn decide(plan: &Plan, chains: &[&[EvalOutput]]) -> Result<Vec<Claim>
         }
         out.extend(settle(&paper.claims[0], tests)?);
     }
-    // 2. Defended reward drop smaller than the original's under every attack:
-    // per episode, (Rd(none) - Rd(a)) - (Ro(none) - Ro(a)) < 0.
-    if plan.evaluate.victims.contains(&VictimKind::Defended) && plan.evaluate.victims.contains(&VictimKind::Original) {
-        let mut tests = Vec::new();
-        let r = |e: &EvalOutput| Measure::R.column(&e.per_episode);
-        for &t in &plan.terrains {
-            let (Some(bo), Some(bd)) = (get(t, VictimKind::Original, Method::None, None), get(t, VictimKind::Defended, Method::None, None))
-            else {
-                continue;
-            };
-            for &a in &attacks {
-                let (Some(o), Some(d)) = (get(t, VictimKind::Original, a, eps0), get(t, VictimKind::Defended, a, eps0)) else { continue };
-                let drop = |base, e| stats::differences(&r(base), &r(e));
-                let per_chain = |k: usize| stats::differences(&drop(bd[k], d[k])?, &drop(bo[k], o[k])?);
-                let diffs = (0..chains.len()).map(per_chain).collect::<Result<Vec<_>, _>>()?;
-                let (estimate, interval, p) = mean_test(&boot, &diffs)?;
-                let comparison = Comparison {
-                    terrain: t,
-                    eps: eps0,
-                    quantity: Quantity::Drop(a),
-                    a: VictimKind::Defended.name(),
-                    b: VictimKind::Original.name(),
-                    statement: Statement::Lower,
-                    estimate,
-                    interval,
-                    discordant: None,
-                    p,
-                    p_holm: p,
-                    verdict: Verdict::Inconclusive,
-                };
-                tests.push(Test { comparison, margin: margins.r });
-            }
-        }
+    // 2. Defended reward drop smaller than the original's under every attack.
+    let has = |v: VictimKind| plan.evaluate.victims.contains(&v);
+    if has(VictimKind::Defended) && has(VictimKind::Original) {
+        let tests = drop_tests(plan, &boot, &get, &attacks, VictimKind::Defended, VictimKind::Original)?;
         out.extend(settle(&paper.claims[1], tests)?);
+    }
+    // Not the paper's: the defence against its controls, the same
+    // fine-tuning without AGMR (on clean observations, or under random
+    // noise). Without them a smaller drop may be fine-tuning's, not AGMR's.
+    for c in [Control::Clean, Control::Random] {
+        if has(VictimKind::Defended) && has(VictimKind::Control(c)) {
+            let tests = drop_tests(plan, &boot, &get, &attacks, VictimKind::Defended, VictimKind::Control(c))?;
+            out.extend(settle(&control_claim(c), tests)?);
+        }
     }
     // 3. AGMR beats DI2-FGSM and EOT-PGD at every budget.
     if plan.evaluate.eps.len() > 1
