@@ -2,7 +2,8 @@
 //! lists (through the stage records) is rehashed, every stage's `stage.ron`
 //! is compared with the manifest, and files the run did not write are named.
 //!
-//! What a run folder holds: `manifest.ron`, `plan.ron`, `results.ron`,
+//! What a run folder holds: `manifest.ron`, `plan.ron`, `results.ron` (and
+//! its JSON twin `results.json`, checked against it where present),
 //! `timings.ron`, `platform.ron` and `repro.lock`; the render stages' outputs, copied to the
 //! top level, with `table.md` / `table.tex` (their Markdown and LaTeX outputs
 //! joined); `stages/<name>/` per stage with `stage.ron`, the listed outputs
