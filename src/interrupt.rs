@@ -46,7 +46,19 @@ fn remove_listed() -> std::sync::MutexGuard<'static, Vec<PathBuf>> {
     for p in l.iter() {
         match std::fs::symlink_metadata(p) {
             Ok(m) if m.is_dir() => {
-                let _ = std::fs::remove_dir_all(p);
+                // Renamed first: a thread still writing into the folder then
+                // finds no path to write to, where removing it in place can
+                // lose the race to a file created meanwhile (the folder is
+                // left, not empty).
+                let mut gone = p.as_os_str().to_owned();
+                gone.push(format!(".removing-{}", std::process::id()));
+                let gone = PathBuf::from(gone);
+                let at = if std::fs::rename(p, &gone).is_ok() { &gone } else { p };
+                for _ in 0..3 {
+                    if std::fs::remove_dir_all(at).is_ok() {
+                        break;
+                    }
+                }
             }
             Ok(_) => {
                 let _ = std::fs::remove_file(p);
