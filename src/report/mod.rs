@@ -5,9 +5,13 @@
 
 pub(crate) mod claims;
 pub mod curves;
+pub mod exact;
 pub(crate) mod figures;
+pub mod page;
 
-use crate::artifacts::{eval_key, eval_name, read_summary, Curve, EvalOutput, StageInput, CURVE};
+use crate::artifacts::{
+    eval_key, eval_name, read_summary, Claim, Comparison, Curve, EvalOutput, EvalRow, Quantity, StageInput, Statement, CURVE,
+};
 use crate::attack::{EpsUnits, Method};
 use crate::eval::stats::{Bootstrap, Interval, StatsError};
 use crate::eval::Measure;
@@ -52,12 +56,16 @@ fn tex_escape(s: &str) -> String {
     s.replace('\\', "\\textbackslash{}").replace('_', "\\_").replace('&', "\\&").replace('%', "\\%").replace('#', "\\#")
 }
 
-/// A simple table written both as Markdown and as LaTeX.
-struct Table {
-    title: String,
-    header: Vec<String>,
-    rows: Vec<Vec<String>>,
-    notes: Vec<String>,
+/// A simple table written as Markdown, as LaTeX and on the HTML page.
+pub(crate) struct Table {
+    /// Its heading.
+    pub(crate) title: String,
+    /// Column names.
+    pub(crate) header: Vec<String>,
+    /// The cells, row by row.
+    pub(crate) rows: Vec<Vec<String>>,
+    /// Paragraphs under it (what the intervals are, the paper's numbers).
+    pub(crate) notes: Vec<String>,
 }
 
 impl Table {
@@ -103,11 +111,27 @@ fn pm_ci(x: (f64, f64), i: Interval) -> String {
     format!("{} {}", pm(x), ci(i))
 }
 
-/// Falls/episodes [95% interval of the count]; an interval end between two
-/// counts (percentile interpolation) keeps one decimal.
-fn falls_ci(e: &EvalOutput) -> String {
-    let c = |x: f64| if x.fract() == 0.0 { format!("{x}") } else { format!("{x:.1}") };
-    format!("{}/{} [{}, {}]", e.row.f, e.row.episodes, c(e.row.ci.f.lo), c(e.row.ci.f.hi))
+/// The exact (Clopper-Pearson) 95% interval of an evaluation's falls, in
+/// episodes (the proportion's interval times the episodes).
+fn falls_interval(r: &EvalRow) -> Result<Interval> {
+    let n = r.episodes;
+    let (lo, hi) = exact::clopper_pearson(r.f as u64, n as u64, 1.0 - claims::ALPHA)?;
+    Ok(Interval { lo: lo * n as f64, hi: hi * n as f64 })
+}
+
+/// A count of episodes: whole, or to one decimal.
+fn episodes(x: f64) -> String {
+    if x.fract() == 0.0 {
+        format!("{x}")
+    } else {
+        format!("{x:.1}")
+    }
+}
+
+/// Falls/episodes [exact 95% interval, in episodes].
+pub(crate) fn falls_ci(r: &EvalRow) -> Result<String> {
+    let i = falls_interval(r)?;
+    Ok(format!("{}/{} [{}, {}]", r.f, r.episodes, episodes(i.lo), episodes(i.hi)))
 }
 
 /// The bootstrap every interval of `plan`'s run is drawn with.
@@ -124,6 +148,9 @@ pub enum ReportError {
     /// A bootstrap interval could not be drawn.
     #[error(transparent)]
     Stats(#[from] StatsError),
+    /// An exact interval or test could not be computed.
+    #[error(transparent)]
+    Exact(#[from] exact::ExactError),
     /// Writing a config as RON for Table 1.
     #[error(transparent)]
     Ron(#[from] ron::Error),
@@ -173,6 +200,15 @@ pub enum ReportError {
         /// The plotting backend's error.
         detail: String,
     },
+    /// The HTML page's template failed to render.
+    #[error("rendering the HTML page: {0}")]
+    Page(String),
+    /// The page's file exists and is not a page `repro report` wrote.
+    #[error("{}: exists and is not a page repro report wrote; not replaced (remove it, or give another --out)", path.display())]
+    NotAPage {
+        /// The file named by --out.
+        path: std::path::PathBuf,
+    },
 }
 
 type Result<T, E = ReportError> = std::result::Result<T, E>;
@@ -191,33 +227,55 @@ pub(crate) fn of_chain(plan: &Plan, evals: Vec<EvalOutput>, k: u32) -> Vec<EvalO
         .collect()
 }
 
-/// The note under every table with intervals.
-fn ci_note(plan: &Plan) -> String {
+/// The note under every table with intervals; `falls` when it has an F column.
+fn ci_note(plan: &Plan, falls: bool) -> String {
+    let f = if falls { "; F: falls/episodes [exact Clopper-Pearson 95% interval, in episodes]" } else { "" };
     format!(
-        "Ours: mean ± population std over episodes [95% percentile-bootstrap interval, {} resamples over episodes]; the paper reports 10 episodes without intervals.",
+        "Ours: R and V as mean ± population std over episodes [95% percentile bootstrap over episodes, {} resamples, the same resampled episodes in every row]{f}; the paper reports 10 episodes without intervals.",
         plan.evaluate.resamples
     )
 }
 
-/// Renders `kind` from its input stages `inputs` (graph order) into `dir`;
-/// returns the files written. It reads only the inputs' stored files.
-pub(crate) fn render(kind: RenderKind, plan: &Plan, inputs: &[StageInput], dir: &Path) -> Result<Vec<String>> {
+/// The tables and the figure of render `kind` from its input stages
+/// `inputs` (graph order), with the table of the paper's claim it tests
+/// when `claims`. It reads only the inputs' stored files.
+pub(crate) fn contents(kind: RenderKind, plan: &Plan, inputs: &[StageInput], claims: bool) -> Result<(Vec<Table>, Option<Figure>)> {
     let all: Vec<EvalOutput> =
         inputs.iter().filter(|i| i.kind == StageKind::Evaluate).map(|i| read_summary(&i.dir)).collect::<Result<_, _>>()?;
     // The tables and figures are chain 0's, as the paper's are of its one
     // training; every chain's numbers are in results.ron.
     let evals = of_chain(plan, all, 0);
-    let name = kind.name();
     let (tables, figure) = match kind {
         RenderKind::Table1 => (vec![table1(plan)?], None),
-        RenderKind::Table2 => (table2(plan, &evals), None),
+        RenderKind::Table2 => (table2(plan, &evals)?, None),
         RenderKind::Fig1 => fig1(plan, inputs, &evals)?,
         RenderKind::Fig3 => fig3(plan, inputs)?,
         RenderKind::Fig4 => fig4(plan, inputs, &evals)?,
         RenderKind::Fig5 => fig5(plan, &evals)?,
         RenderKind::Fig6 => fig6(plan, &evals),
-        RenderKind::Sensitivity => sensitivity(plan, &evals),
+        RenderKind::Sensitivity => sensitivity(plan, &evals)?,
     };
+    match tested_claim(kind) {
+        Some(which) if claims => Ok((claim_tables(plan, &evals, which, tables)?, figure)),
+        _ => Ok((tables, figure)),
+    }
+}
+
+/// The paper's claim (its index in `paper().claims`) render `kind` tests.
+fn tested_claim(kind: RenderKind) -> Option<usize> {
+    match kind {
+        RenderKind::Table2 => Some(0),
+        RenderKind::Fig5 => Some(1),
+        RenderKind::Fig6 => Some(2),
+        _ => None,
+    }
+}
+
+/// Renders `kind` from its input stages `inputs` (graph order) into `dir`;
+/// returns the files written.
+pub(crate) fn render(kind: RenderKind, plan: &Plan, inputs: &[StageInput], dir: &Path) -> Result<Vec<String>> {
+    let (tables, figure) = contents(kind, plan, inputs, true)?;
+    let name = kind.name();
     let mut files = Vec::new();
     let md: String = tables.iter().map(|t| t.md()).collect::<Vec<_>>().join("\n");
     let tex: String = tables.iter().map(|t| t.tex()).collect::<Vec<_>>().join("\n");
@@ -340,7 +398,7 @@ fn units_name(u: &EpsUnits) -> &'static str {
 
 /// The sensitivity study: per terrain and budget unit, R and falls of every
 /// attack over the eps grid (with intervals), and the attacks' diagnostics.
-fn sensitivity(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>) {
+fn sensitivity(plan: &Plan, evals: &[EvalOutput]) -> Result<(Vec<Table>, Option<Figure>)> {
     let mut tables = Vec::new();
     let mut panels = Vec::new();
     let attacks: Vec<Method> = plan.evaluate.attacks.iter().copied().filter(|a| a.is_attack()).collect();
@@ -357,7 +415,10 @@ fn sensitivity(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>
                 let mut drow = vec![format!("{eps}")];
                 for &a in &attacks {
                     let e = at(a, eps);
-                    row.push(e.map(|e| format!("{} / {}", pm_ci(e.row.r, e.row.ci.r), falls_ci(e))).unwrap_or_default());
+                    row.push(match e {
+                        Some(e) => format!("{} / {}", pm_ci(e.row.r, e.row.ci.r), falls_ci(&e.row)?),
+                        None => String::new(),
+                    });
                     drow.push(
                         e.and_then(|e| e.diagnostics)
                             .map(|d| format!("{:.2} / {:.3}", d.sign_agreement, d.action_shift_rms))
@@ -369,9 +430,9 @@ fn sensitivity(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>
             }
             let mut header = vec!["eps".to_string()];
             header.extend(attacks.iter().map(|a| format!("R / F {}", a.label())));
-            let mut notes = vec![ci_note(plan)];
+            let mut notes = vec![ci_note(plan, true)];
             if let Some(b) = base {
-                notes.insert(0, format!("No attack: R {} / F {}.", pm_ci(b.row.r, b.row.ci.r), falls_ci(b)));
+                notes.insert(0, format!("No attack: R {} / F {}.", pm_ci(b.row.r, b.row.ci.r), falls_ci(&b.row)?));
             }
             tables.push(Table {
                 title: format!("Sensitivity, {}, eps in {} ({} scale)", t.name(), units_name(u), plan.scale),
@@ -400,7 +461,7 @@ fn sensitivity(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>
                 f_series.push(Series {
                     label: a.label().into(),
                     points: found.iter().map(|(eps, e)| (*eps as f64, e.row.f as f64)).collect(),
-                    errors: found.iter().map(|(_, e)| (e.row.ci.f.lo, e.row.ci.f.hi)).collect(),
+                    errors: found.iter().map(|(_, e)| falls_interval(&e.row).map(|i| (i.lo, i.hi))).collect::<Result<_>>()?,
                 });
             }
             if let Some(b) = base {
@@ -431,7 +492,7 @@ fn sensitivity(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>
         panels.extend(p2);
     }
     let cols = (2 * plan.evaluate.units.len()).max(1);
-    (tables, Some(Figure { title: "Attack strength over the budget, per terrain and unit".into(), cols, panels }))
+    Ok((tables, Some(Figure { title: "Attack strength over the budget, per terrain and unit".into(), cols, panels })))
 }
 
 /// Attack strength against victim maturity: the reward drop R(no attack) -
@@ -482,7 +543,7 @@ fn maturity(plan: &Plan, m: &crate::spec::Maturity, evals: &[EvalOutput]) -> (Ve
                     rows,
                     notes: vec![
                         "R(no attack) - R(attack) of the same victim; the clean R of each victim in its column's header.".into(),
-                        ci_note(plan),
+                        ci_note(plan, false),
                     ],
                 });
                 panels.push(Panel {
@@ -502,7 +563,90 @@ fn maturity(plan: &Plan, m: &crate::spec::Maturity, evals: &[EvalOutput]) -> (Ve
     (tables, panels)
 }
 
-fn table2(plan: &Plan, evals: &[EvalOutput]) -> Vec<Table> {
+/// `tables` and, after them, the table of the paper's claim `which` (its
+/// index in `paper().claims`) where the evaluations can test it.
+fn claim_tables(plan: &Plan, evals: &[EvalOutput], which: usize, mut tables: Vec<Table>) -> Result<Vec<Table>> {
+    let text = &paper().claims[which];
+    tables.extend(claims::decide(plan, &[evals])?.iter().filter(|c| &c.claim == text).map(|c| claim_table(plan, c)));
+    Ok(tables)
+}
+
+/// A side of a comparison as in the tables: an attack's label, or a victim.
+fn side(name: &str) -> String {
+    Method::parse(name).map(|m| m.label().to_string()).unwrap_or_else(|_| name.to_string())
+}
+
+/// A p-value to 3 decimals, or to 2 significant digits below 0.001.
+pub(crate) fn p_value(p: f64) -> String {
+    if p < 0.001 {
+        format!("{p:.1e}")
+    } else {
+        format!("{p:.3}")
+    }
+}
+
+/// One comparison as a row of its claim's table: terrain, eps, what is
+/// compared and claimed, a - b [interval], p, p (Holm), verdict.
+pub(crate) fn comparison_row(x: &Comparison) -> Vec<String> {
+    let (a, b) = (side(&x.a), side(&x.b));
+    let what = match x.quantity {
+        Quantity::R => format!("R({a}) - R({b})"),
+        Quantity::V => format!("V({a}) - V({b})"),
+        Quantity::F => format!("F({a}) - F({b})"),
+        Quantity::Drop(m) => format!("drop({a}) - drop({b}) under {}", m.label()),
+    };
+    let claimed = match x.statement {
+        Statement::Lower => "< 0",
+        Statement::AtLeast => ">= 0",
+    };
+    let estimate = match x.discordant {
+        Some((p, q)) => format!("{} [{}, {}] falls; discordant {p} : {q}", x.estimate, episodes(x.interval.lo), episodes(x.interval.hi)),
+        None => format!("{:.3} {}", x.estimate, ci(x.interval)),
+    };
+    vec![
+        x.terrain.name().to_string(),
+        x.eps.map(|e| e.to_string()).unwrap_or_default(),
+        format!("{what} {claimed}"),
+        estimate,
+        p_value(x.p),
+        p_value(x.p_holm),
+        x.verdict.name().to_string(),
+    ]
+}
+
+/// Which training chains decided claim `c`, as a title adds it: nothing for
+/// chain 0 alone (the paper's one training).
+pub(crate) fn chains_of(c: &Claim) -> String {
+    match (c.pooled, c.chain) {
+        (0, 0) => String::new(),
+        (0, k) => format!(", training chain {k}"),
+        (n, _) => format!(", training chains 0-{} pooled", n - 1),
+    }
+}
+
+/// One claim's comparisons, one row each, from its `results.ron` entry.
+pub(crate) fn claim_table(plan: &Plan, c: &Claim) -> Table {
+    let rows = c.comparisons.iter().map(comparison_row).collect();
+    let m = &plan.evaluate.margins;
+    Table {
+        title: format!("Claim: {} ({} scale{}): {}", c.claim, plan.scale, chains_of(c), c.verdict.name()),
+        header: ["terrain", "eps", "comparison", "a - b [95% interval]", "p", "p (Holm)", "verdict"].map(String::from).to_vec(),
+        rows,
+        notes: vec![
+            format!("{}.", c.detail),
+            format!(
+                "R, V and drops: mean difference over the same episodes [95% paired percentile bootstrap over episodes, {} resamples], p twice the smaller share of resampled differences beyond 0. F: difference of fall counts [exact 95% interval given the discordant episodes, those where only a or only b fell], p the exact two-sided McNemar test on them.",
+                plan.evaluate.resamples.max(claims::TEST_RESAMPLES)
+            ),
+            format!(
+                "p (Holm): Holm's step-down within the claim. Margins: R {}, V {} m/s, F {} of the episodes. equivalent: the interval within the margin; holds / refuted: p (Holm) < 0.05 and the interval beyond the margin on the claimed / other side; else inconclusive. The claim is false if one comparison is refuted, true if all hold (or tie in F) on all three terrains.",
+                m.r, m.v, m.f
+            ),
+        ],
+    }
+}
+
+fn table2(plan: &Plan, evals: &[EvalOutput]) -> Result<Vec<Table>> {
     let paper = paper();
     let eps = first_eps(plan);
     let mut out = Vec::new();
@@ -517,8 +661,9 @@ fn table2(plan: &Plan, evals: &[EvalOutput]) -> Vec<Table> {
                 p.map(|p| pm(p.r)).unwrap_or_default(),
                 pm_ci(e.row.v, e.row.ci.v),
                 p.map(|p| pm(p.v)).unwrap_or_default(),
-                falls_ci(e),
+                falls_ci(&e.row)?,
                 p.map(|p| format!("{}/10", p.f)).unwrap_or_default(),
+                norms(&e.row.realised),
             ]);
         }
         out.push(Table {
@@ -529,12 +674,32 @@ fn table2(plan: &Plan, evals: &[EvalOutput]) -> Vec<Table> {
                 plan.scale,
                 plan.evaluate.episodes
             ),
-            header: ["method", "R ours", "R paper", "V ours", "V paper", "F ours", "F paper"].map(String::from).to_vec(),
+            header: ["method", "R ours", "R paper", "V ours", "V paper", "F ours", "F paper", "eta ours"].map(String::from).to_vec(),
             rows,
-            notes: vec![ci_note(plan)],
+            notes: vec![ci_note(plan, true), NORMS_NOTE.into()],
         });
     }
-    out
+    Ok(out)
+}
+
+/// What the `eta ours` column of Table 2 holds.
+const NORMS_NOTE: &str = "eta ours: the perturbation each attacked step applied, as L-inf mean / max, L2 mean / max (in the budget's units: \
+the victim's normalised observation), the share of the 34 dimensions moved, and the L-inf mean in raw observation units (the same unit for every victim).";
+
+/// One evaluation's realised perturbation, as the `eta ours` column writes it.
+fn norms(r: &crate::eval::Realised) -> String {
+    if r.steps == 0 {
+        return "-".into();
+    }
+    format!(
+        "Linf {:.3} / {:.3}, L2 {:.3} / {:.3}, {:.0}% moved, raw Linf {:.3}",
+        r.linf_mean,
+        r.linf_max,
+        r.l2_mean,
+        r.l2_max,
+        100.0 * r.moved_frac,
+        r.raw_linf_mean
+    )
 }
 
 /// The records.csv of an evaluation, as columns.
@@ -824,7 +989,7 @@ fn fig6(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>) {
             rows,
             notes: vec![
                 "Paper (text): AGMR beats DI2-FGSM and EOT-PGD at every budget, most clearly at moderate and high budgets; the budgets are not given.".into(),
-                ci_note(plan),
+                ci_note(plan, false),
             ],
         });
         panels.push(Panel {

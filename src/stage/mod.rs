@@ -42,6 +42,7 @@ pub mod estimate;
 pub mod exec;
 pub(crate) mod import;
 pub mod lock;
+pub mod page;
 pub(crate) mod plan;
 pub mod platform;
 pub mod rollout;
@@ -116,6 +117,9 @@ pub enum StageError {
     /// Serialising a record (summary, results, manifest, timings) as RON.
     #[error(transparent)]
     Ron(#[from] ron::Error),
+    /// Translating `results.ron` into its JSON twin.
+    #[error("results.json: {0}")]
+    Json(#[from] crate::nn::json::JsonError),
     /// A stage lacks the input its kind reads (a bug in the planner).
     #[error("stage {stage} has no {role} input")]
     NoInput {
@@ -751,6 +755,30 @@ pub struct RunOutcome {
 /// Runs `plan` into `out`: every stage (reused or computed, by
 /// [`RunOptions::executor`]), then `results.ron`, the tables and figures,
 /// `manifest.ron` and `timings.ron`.
+///
+/// The smoke spec's whole pipeline, twice: the second run reuses every stage.
+///
+/// ```
+/// use agmr_repro::stage::{run, Event, Executor, RunOptions};
+/// let spec = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("specs/smoke.ron");
+/// let plan = agmr_repro::spec::load(&spec)?.resolve("smoke")?;
+/// let out = std::env::temp_dir().join(format!("agmr-doc-run-{}", std::process::id()));
+/// let opts = || RunOptions {
+///     threads: 1,
+///     executor: Executor::Local { jobs: 1 },
+///     base: spec.parent().unwrap().to_path_buf(),
+///     reuse: Vec::new(),
+///     fresh: false,
+///     log: Box::new(|_| {}),
+///     progress: false,
+/// };
+/// let first = run(&plan, &out, opts())?;
+/// let again = run(&plan, &out, opts())?;
+/// assert_eq!(first.manifest_text, again.manifest_text);
+/// assert!(again.events.iter().all(|e| matches!(e, Event::Reused(_))));
+/// std::fs::remove_dir_all(&out)?;
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
 pub fn run(plan: &Plan, out: &Path, opts: RunOptions) -> Result<RunOutcome> {
     let t_run = Instant::now();
     clean::check_out_folder(out)?;
@@ -786,6 +814,9 @@ pub fn run(plan: &Plan, out: &Path, opts: RunOptions) -> Result<RunOutcome> {
     let results = exec::results(plan, out, &records)?;
     let results_text = ron::ser::to_string_pretty(&results, ron::ser::PrettyConfig::default().struct_names(true))?;
     write(&out.join("results.ron"), results_text.as_bytes())?;
+    // Its JSON twin, for readers without RON (jq, Python's json): derived,
+    // in no hash; the audit checks it against results.ron.
+    write(&out.join(crate::artifacts::RESULTS_JSON), results.to_json()?.as_bytes())?;
     let mut md = String::new();
     let mut tex = String::new();
     for r in records.iter().filter(|r| r.kind == StageKind::Render) {
