@@ -88,14 +88,6 @@ pub struct Results {
 /// The JSON twin of `results.ron` in a run folder.
 pub(crate) const RESULTS_JSON: &str = "results.json";
 
-impl Results {
-    /// `results.json`: these results as JSON (`nn::json`'s mapping of the
-    /// compact RON, without struct names: objects, arrays, strings).
-    pub(crate) fn to_json(&self) -> Result<String, crate::stage::StageError> {
-        Ok(crate::nn::json::from_ron(&ron::to_string(self)?)?)
-    }
-}
-
 /// The end of one training stage's curve, in `results.ron`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub(crate) struct TrainingEnd {

@@ -752,6 +752,12 @@ pub struct RunOutcome {
     pub timings: Timings,
 }
 
+/// `results.json`: `results` as JSON (`nn::json`'s mapping of the compact
+/// RON, without struct names: objects, arrays, strings).
+pub(crate) fn results_json(results: &crate::artifacts::Results) -> Result<String> {
+    Ok(crate::nn::json::from_ron(&ron::to_string(results)?)?)
+}
+
 /// Runs `plan` into `out`: every stage (reused or computed, by
 /// [`RunOptions::executor`]), then `results.ron`, the tables and figures,
 /// `manifest.ron` and `timings.ron`.
@@ -816,7 +822,7 @@ pub fn run(plan: &Plan, out: &Path, opts: RunOptions) -> Result<RunOutcome> {
     write(&out.join("results.ron"), results_text.as_bytes())?;
     // Its JSON twin, for readers without RON (jq, Python's json): derived,
     // in no hash; the audit checks it against results.ron.
-    write(&out.join(crate::artifacts::RESULTS_JSON), results.to_json()?.as_bytes())?;
+    write(&out.join(crate::artifacts::RESULTS_JSON), results_json(&results)?.as_bytes())?;
     let mut md = String::new();
     let mut tex = String::new();
     for r in records.iter().filter(|r| r.kind == StageKind::Render) {

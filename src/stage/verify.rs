@@ -242,7 +242,7 @@ pub(crate) fn check_run(run: &Path) -> Result<RunCheck, StoreError> {
     // of results.ron, which is checked against its sha256 below.
     let json = std::fs::symlink_metadata(run.join(crate::artifacts::RESULTS_JSON)).is_ok().then(|| {
         let text = read_record(&run.join("results.ron"), crate::fsio::MAX_SUMMARY_BYTES).ok();
-        let json = text.and_then(|t| ron::from_str::<crate::artifacts::Results>(&t).ok()).and_then(|r| r.to_json().ok());
+        let json = text.and_then(|t| ron::from_str::<crate::artifacts::Results>(&t).ok()).and_then(|r| super::results_json(&r).ok());
         json.map(|j| sha256_bytes(j.as_bytes())).ok_or(())
     });
     let mut top = |path: &str, want: &str| {
