@@ -5,19 +5,8 @@
 
 mod common;
 
-use common::runs::{read, remove, repro, run_spec, spec_path, text, tmp};
-use std::path::{Path, PathBuf};
-
-/// A copy of specs/NAME.ron with `from` replaced (once) by `to`, in its own specs/ folder.
-fn modified_spec(dir: &Path, name: &str, from: &str, to: &str) -> PathBuf {
-    let t = read(&spec_path(name));
-    assert!(t.contains(from), "specs/{name}.ron has no {from:?}");
-    let specs = dir.join("specs");
-    std::fs::create_dir_all(&specs).unwrap();
-    let p = specs.join(format!("{name}.ron"));
-    std::fs::write(&p, t.replacen(from, to, 1)).unwrap();
-    p
-}
+use common::runs::{modified_spec, read, remove, repro, run_spec, spec_path, text, tmp};
+use std::path::Path;
 
 fn report(run: &Path, out: &Path) -> std::process::Output {
     repro(&["report", run.to_str().unwrap(), "-o", out.to_str().unwrap()])

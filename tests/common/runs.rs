@@ -45,11 +45,16 @@ pub fn read(p: &Path) -> String {
 
 /// A copy of specs/smoke.ron with `from` replaced (once) by `to`, in its own specs/ folder.
 pub fn modified_smoke(dir: &Path, from: &str, to: &str) -> PathBuf {
-    let text = read(&spec_path("smoke"));
-    assert!(text.contains(from), "specs/smoke.ron has no {from:?}");
+    modified_spec(dir, "smoke", from, to)
+}
+
+/// A copy of specs/NAME.ron with `from` replaced (once) by `to`, in its own specs/ folder.
+pub fn modified_spec(dir: &Path, name: &str, from: &str, to: &str) -> PathBuf {
+    let text = read(&spec_path(name));
+    assert!(text.contains(from), "specs/{name}.ron has no {from:?}");
     let specs = dir.join("specs");
     std::fs::create_dir_all(&specs).unwrap();
-    let p = specs.join("smoke.ron");
+    let p = specs.join(format!("{name}.ron"));
     std::fs::write(&p, text.replacen(from, to, 1)).unwrap();
     p
 }
