@@ -171,6 +171,18 @@ pub fn measure(builder: &EnvBuilder, envs: usize, threads: usize, steps: usize, 
     Ok((envs * steps) as f64 / start.elapsed().as_secs_f64())
 }
 
+/// Mean milliseconds of one `Env::reset` over `resets` episode seeds: the
+/// world rebuilt, and on hill and obstacle the episode's terrain instance
+/// drawn (`terrain_draw: PerEpisode`), as in training.
+pub fn measure_reset(builder: &EnvBuilder, resets: u64) -> f64 {
+    let mut env = builder.build();
+    let start = Instant::now();
+    for seed in 0..resets {
+        std::hint::black_box(env.reset(seed));
+    }
+    1e3 * start.elapsed().as_secs_f64() / resets as f64
+}
+
 /// What `repro bench sim` measures of one physics setting.
 #[derive(Serialize)]
 struct SimRates {
@@ -184,6 +196,17 @@ struct SimRates {
     speedup: f64,
 }
 
+/// What a reset costs beside the episode it starts.
+#[derive(Serialize)]
+struct ResetCost {
+    /// Milliseconds of one reset (mean of `resets`).
+    ms: f64,
+    /// Resets timed.
+    resets: u64,
+    /// One reset over one env's `max_steps` control steps under v3, one thread.
+    share_of_episode: f64,
+}
+
 #[derive(Serialize)]
 struct SimBench {
     terrain: String,
@@ -195,14 +218,16 @@ struct SimBench {
     candidate: SimRates,
     /// One env on one thread, the candidate against v3.
     versus_v3: f64,
+    /// The same for either setting: a reset steps no physics.
+    reset: ResetCost,
 }
 
 pub fn bench(a: BenchSimArgs) -> anyhow::Result<()> {
     let threads = super::threads(a.threads);
     let envs = a.envs.unwrap_or(4 * threads);
     let root = SeedKey::root(a.seed);
-    let v3 = env_builder(a.terrain, &root, None, None)?;
-    let candidate = v3.clone().config(v3.config.with_candidate_solver());
+    let v3_builder = env_builder(a.terrain, &root, None, None)?;
+    let candidate = v3_builder.clone().config(v3_builder.config.with_candidate_solver());
     let rates = |b: &EnvBuilder| -> anyhow::Result<SimRates> {
         let one = measure(b, 1, 1, a.steps, &root)?;
         let many_1t = measure(b, envs, 1, a.steps / 2, &root)?;
@@ -214,9 +239,13 @@ pub fn bench(a: BenchSimArgs) -> anyhow::Result<()> {
             speedup: many / many_1t,
         })
     };
-    let (v3, candidate) = (rates(&v3)?, rates(&candidate)?);
+    let (v3, candidate) = (rates(&v3_builder)?, rates(&candidate)?);
     let versus_v3 = candidate.control_steps_per_s / v3.control_steps_per_s;
-    let report = SimBench { terrain: a.terrain.to_string(), envs, threads, v3, candidate, versus_v3 };
+    let resets = 200;
+    let ms = measure_reset(&v3_builder, resets);
+    let episode_ms = 1e3 * f64::from(v3_builder.config.max_steps) / v3.control_steps_per_s;
+    let reset = ResetCost { ms: (ms * 1e3).round() / 1e3, resets, share_of_episode: (ms / episode_ms * 1e4).round() / 1e4 };
+    let report = SimBench { terrain: a.terrain.to_string(), envs, threads, v3, candidate, versus_v3, reset };
     outln!("{}", ron::ser::to_string_pretty(&report, ron::ser::PrettyConfig::default())?);
     Ok(())
 }
