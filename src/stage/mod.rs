@@ -51,6 +51,7 @@ pub mod slurm;
 pub mod verify;
 
 pub use cache::{stage_dir, standing, write, Standing};
+pub use import::ImportError;
 pub use plan::{graph, learned_stage, stage_key, stage_key_of_version, CodeVersion, CODE_VERSION};
 
 use crate::attack::Method;
@@ -221,125 +222,15 @@ pub enum StageError {
         /// The `log.csv`.
         path: PathBuf,
     },
-    /// A committed file's path (a scale's `field`: `victim_files`, ...)
-    /// that cannot be resolved or read.
-    #[error("{field}: cannot {op} {}", path.display())]
-    ImportIo {
-        /// The scale's field that names the file.
-        field: &'static str,
-        /// What failed: "resolve" or "read".
-        op: &'static str,
-        /// The path.
-        path: PathBuf,
-        /// The operating system's error.
-        #[source]
-        source: std::io::Error,
-    },
     /// The temporary folder (`TMPDIR`, else /tmp) is no folder.
     #[error("the temporary folder {} (TMPDIR) is no folder: set TMPDIR to an existing folder", path.display())]
     NoTempDir {
         /// The folder.
         path: PathBuf,
     },
-    /// A spec whose folder is at the top of the file system (`/tmp`, `/`),
-    /// so that the project above it would be the whole file system.
-    #[error("{field}: the spec's folder {} has no project folder above it, so no committed file can be confined to one: put the spec in a project's specs/ folder", base.display())]
-    ImportNoProject {
-        /// The scale's field that names a committed file.
-        field: &'static str,
-        /// The spec's folder.
-        base: PathBuf,
-    },
-    /// A committed file whose real path (links resolved) leaves the
-    /// spec's project (the folder above the spec's folder).
-    #[error("{field}: {} is {}, outside the spec's project {}", file.display(), real.display(), project.display())]
-    ImportOutside {
-        /// The scale's field that names the file.
-        field: &'static str,
-        /// The path as the spec gives it (joined to the spec's folder).
-        file: PathBuf,
-        /// Its real path.
-        real: PathBuf,
-        /// The project folder.
-        project: PathBuf,
-    },
-    /// A committed file that cannot be read (too large, not a regular file, ...).
-    #[error("{field}: {}: {why}", file.display())]
-    ImportUnreadable {
-        /// The scale's field that names the file.
-        field: &'static str,
-        /// The committed file.
-        file: PathBuf,
-        /// Why it cannot be read.
-        why: String,
-    },
-    /// A committed file whose sha256 is not the one the spec gives.
-    #[error("{field}: {} has sha256 {got}, the spec says {want}; refusing a changed {what}", file.display())]
-    ImportChanged {
-        /// The scale's field that names the file.
-        field: &'static str,
-        /// What the file holds: "victim", "adversary", "defence".
-        what: &'static str,
-        /// The committed file.
-        file: PathBuf,
-        /// Its sha256 (hex).
-        got: String,
-        /// The sha256 the spec gives (hex).
-        want: String,
-    },
-    /// A committed file with the right sha256 that does not load as what it should hold.
-    #[error("{field}: {} is not {what}", file.display())]
-    ImportNotA {
-        /// The scale's field that names the file.
-        field: &'static str,
-        /// What it should hold: "a victim policy", "an AGMR adversary", ...
-        what: &'static str,
-        /// The committed file.
-        file: PathBuf,
-        /// Why it does not load.
-        #[source]
-        source: Box<TrainError>,
-    },
-    /// A committed adversary or defence that was trained from another input
-    /// than the plan's (another victim, another adversary).
-    #[error("{field}: {} was trained against the {input} of hash {found}, not the plan's ({given}); refusing it", file.display())]
-    ImportOtherInput {
-        /// The scale's field that names the file.
-        field: &'static str,
-        /// The committed file.
-        file: PathBuf,
-        /// Which input: "victim" or "adversary".
-        input: &'static str,
-        /// The input's hash the file records.
-        found: String,
-        /// The hash of the plan's input.
-        given: String,
-    },
-    /// A committed defence checkpoint that is not its run's last.
-    #[error("{field}: {} is a checkpoint after {iteration} of its {iterations} iterations, not the final one; refusing it", file.display())]
-    ImportUnfinished {
-        /// The scale's field that names the file.
-        field: &'static str,
-        /// The committed file.
-        file: PathBuf,
-        /// Iterations it completed.
-        iteration: u64,
-        /// Iterations of the run.
-        iterations: u64,
-    },
-    /// A committed adversary or defence that was trained with other settings
-    /// than the plan's stage would use.
-    #[error("{field}: {} was trained with other settings than the plan's {stage} stage ({why}); refusing it", file.display())]
-    ImportOtherSettings {
-        /// The scale's field that names the file.
-        field: &'static str,
-        /// The committed file.
-        file: PathBuf,
-        /// The stage kind it replaces.
-        stage: &'static str,
-        /// The first setting that differs, or what the file lacks.
-        why: String,
-    },
+    /// Importing a committed file (a victim, an adversary, a defence).
+    #[error(transparent)]
+    Import(#[from] ImportError),
     /// The Slurm executor cannot find this program's own path to put in its
     /// job scripts.
     #[error("cannot find this program's path for the jobs to run")]
