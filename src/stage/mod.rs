@@ -67,6 +67,7 @@ use clean::CleanError;
 use lock::LockError;
 use rollout::RolloutError;
 use serde::{Deserialize, Serialize};
+use slurm::SlurmError;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 use verify::StoreError;
@@ -231,65 +232,9 @@ pub enum StageError {
     /// Importing a committed file (a victim, an adversary, a defence).
     #[error(transparent)]
     Import(#[from] ImportError),
-    /// The Slurm executor cannot find this program's own path to put in its
-    /// job scripts.
-    #[error("cannot find this program's path for the jobs to run")]
-    NoProgram(#[source] std::io::Error),
-    /// A path with a line break, which a job script cannot quote.
-    #[error("{path:?}: a path with a line break cannot go into a job script")]
-    LineBreak {
-        /// The path.
-        path: String,
-    },
-    /// A Slurm command that could not be started; `what` names it.
-    #[error("cannot run {what}")]
-    CannotRun {
-        /// The command ("sbatch ...", "squeue").
-        what: &'static str,
-        /// The operating system's error.
-        #[source]
-        source: std::io::Error,
-    },
-    /// `sbatch` refused a stage's job.
-    #[error("sbatch refused stage {stage} ({status}): {stderr}")]
-    Sbatch {
-        /// The stage's name.
-        stage: String,
-        /// sbatch's exit status.
-        status: std::process::ExitStatus,
-        /// What sbatch wrote to stderr.
-        stderr: String,
-    },
-    /// `sbatch` accepted a stage's job but printed no numeric job id.
-    #[error("sbatch printed no job id for stage {stage}: {stdout:?}")]
-    NoJobId {
-        /// The stage's name.
-        stage: String,
-        /// What sbatch printed.
-        stdout: String,
-    },
-    /// `squeue` failed while the jobs were watched.
-    #[error("squeue failed ({status}): {stderr}")]
-    Squeue {
-        /// squeue's exit status.
-        status: std::process::ExitStatus,
-        /// What squeue wrote to stderr.
-        stderr: String,
-    },
-    /// Slurm jobs that did not complete, each named in `lines`.
-    #[error(
-        "{failed} of {jobs} Slurm jobs did not complete; every stage they stored is kept, and a rerun submits only the missing ones:\n{}",
-        lines.join("\n")
-    )]
-    JobsFailed {
-        /// Jobs that did not complete.
-        failed: usize,
-        /// Jobs submitted or waited for.
-        jobs: usize,
-        /// One entry per failed job that ran (its state and the end of its
-        /// log), and one naming the jobs that never started.
-        lines: Vec<String>,
-    },
+    /// The Slurm executor.
+    #[error(transparent)]
+    Slurm(#[from] SlurmError),
 }
 
 type Result<T, E = StageError> = std::result::Result<T, E>;

@@ -16,13 +16,78 @@
 //! script; `<stage>.out`, its log; `<stage>.job`, its job id.
 
 use super::schedule::{run_local, Settled};
-use super::{lock::RunLock, standing, Compute, Event, Execute, Result, RunOptions, StageDef, StageError, Standing};
+use super::{lock::RunLock, standing, Compute, Event, Execute, Result, RunOptions, StageDef, Standing};
 use crate::nn::io::FileError;
 use crate::spec::Plan;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
+
+/// Why the Slurm executor failed: its job scripts, the Slurm commands, or
+/// the jobs themselves.
+#[derive(Debug, thiserror::Error)]
+pub enum SlurmError {
+    /// The Slurm executor cannot find this program's own path to put in its
+    /// job scripts.
+    #[error("cannot find this program's path for the jobs to run")]
+    NoProgram(#[source] std::io::Error),
+    /// A path with a line break, which a job script cannot quote.
+    #[error("{path:?}: a path with a line break cannot go into a job script")]
+    LineBreak {
+        /// The path.
+        path: String,
+    },
+    /// A Slurm command that could not be started; `what` names it.
+    #[error("cannot run {what}")]
+    CannotRun {
+        /// The command ("sbatch ...", "squeue").
+        what: &'static str,
+        /// The operating system's error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// `sbatch` refused a stage's job.
+    #[error("sbatch refused stage {stage} ({status}): {stderr}")]
+    Sbatch {
+        /// The stage's name.
+        stage: String,
+        /// sbatch's exit status.
+        status: std::process::ExitStatus,
+        /// What sbatch wrote to stderr.
+        stderr: String,
+    },
+    /// `sbatch` accepted a stage's job but printed no numeric job id.
+    #[error("sbatch printed no job id for stage {stage}: {stdout:?}")]
+    NoJobId {
+        /// The stage's name.
+        stage: String,
+        /// What sbatch printed.
+        stdout: String,
+    },
+    /// `squeue` failed while the jobs were watched.
+    #[error("squeue failed ({status}): {stderr}")]
+    Squeue {
+        /// squeue's exit status.
+        status: std::process::ExitStatus,
+        /// What squeue wrote to stderr.
+        stderr: String,
+    },
+    /// Slurm jobs that did not complete, each named in `lines`.
+    #[error(
+        "{failed} of {jobs} Slurm jobs did not complete; every stage they stored is kept, and a rerun submits only the missing ones:\n{}",
+        lines.join("\n")
+    )]
+    JobsFailed {
+        /// Jobs that did not complete.
+        failed: usize,
+        /// Jobs submitted or waited for.
+        jobs: usize,
+        /// One entry per failed job that ran (its state and the end of its
+        /// log), and one naming the jobs that never started.
+        lines: Vec<String>,
+    },
+}
 
 /// `repro run --executor slurm` flags.
 #[derive(Clone, Debug)]
@@ -95,7 +160,7 @@ impl Execute for Slurm<'_> {
 pub(crate) fn run(plan: &Plan, defs: &[StageDef], out: &Path, opts: &RunOptions, s: &SlurmOptions) -> Result<BTreeMap<String, f64>> {
     let out = std::path::absolute(out).map_err(FileError::io("resolve", out))?;
     let base = std::path::absolute(&opts.base).map_err(FileError::io("resolve", &opts.base))?;
-    let repro = std::env::current_exe().map_err(StageError::NoProgram)?;
+    let repro = std::env::current_exe().map_err(SlurmError::NoProgram)?;
     let folder = out.join(super::lock::JOBS_DIR);
     std::fs::create_dir_all(&folder).map_err(FileError::io("create", &folder))?;
     let stored: Vec<bool> = standing(plan, &out, &[]).into_iter().map(|(_, at)| at == Standing::Stored).collect();
@@ -132,13 +197,13 @@ pub(crate) fn run(plan: &Plan, defs: &[StageDef], out: &Path, opts: &RunOptions,
             let names: Vec<String> = unstarted.iter().map(|j| format!("{} (job {})", j.stage, j.id)).collect();
             lines.push(format!("  never started (cancelled, or an input's job failed): {}", names.join(", ")));
         }
-        return Err(StageError::JobsFailed { failed: failed.len(), jobs: jobs.len(), lines });
+        return Err(SlurmError::JobsFailed { failed: failed.len(), jobs: jobs.len(), lines }.into());
     }
     Ok(jobs.into_iter().map(|j| (j.stage, j.seconds)).collect())
 }
 
 /// The job id in `<stage>.job` when that job is still queued or running.
-fn adoptable(folder: &Path, stage: &str) -> Result<Option<String>> {
+fn adoptable(folder: &Path, stage: &str) -> Result<Option<String>, SlurmError> {
     let Ok(id) = crate::fsio::read_own_text(&folder.join(format!("{stage}.job")), crate::fsio::MAX_NAME_BYTES, "job id") else {
         return Ok(None);
     };
@@ -176,9 +241,9 @@ fn script(repro: &Path, out: &Path, base: &Path, reuse: &[PathBuf], stage: &str,
 }
 
 /// A word for `/bin/sh` in single quotes.
-fn quote(s: &str) -> Result<String> {
+fn quote(s: &str) -> Result<String, SlurmError> {
     if s.contains('\n') {
-        return Err(StageError::LineBreak { path: s.to_string() });
+        return Err(SlurmError::LineBreak { path: s.to_string() });
     }
     Ok(format!("'{}'", s.replace('\'', r"'\''")))
 }
@@ -212,28 +277,28 @@ fn submit(
     }
     cmd.args(&s.sbatch_args).arg(&sh);
     let what = "sbatch (is this a Slurm cluster's login node, with sbatch on PATH?)";
-    let o = cmd.output().map_err(|source| StageError::CannotRun { what, source })?;
+    let o = cmd.output().map_err(|source| SlurmError::CannotRun { what, source })?;
     if !o.status.success() {
         let stderr = String::from_utf8_lossy(&o.stderr).trim().to_string();
-        return Err(StageError::Sbatch { stage: stage.to_string(), status: o.status, stderr });
+        return Err(SlurmError::Sbatch { stage: stage.to_string(), status: o.status, stderr }.into());
     }
     // --parsable prints "ID" or "ID;CLUSTER".
     let text = String::from_utf8_lossy(&o.stdout);
     let id = text.trim().split(';').next().unwrap_or("").to_string();
     if id.is_empty() || !id.bytes().all(|b| b.is_ascii_digit()) {
-        return Err(StageError::NoJobId { stage: stage.to_string(), stdout: text.into_owned() });
+        return Err(SlurmError::NoJobId { stage: stage.to_string(), stdout: text.into_owned() }.into());
     }
     super::write(&folder.join(format!("{stage}.job")), format!("{id}\n").as_bytes())?;
     Ok(id)
 }
 
 /// The state of each of `ids` that `squeue` still lists.
-fn states(ids: &[String]) -> Result<BTreeMap<String, State>> {
+fn states(ids: &[String]) -> Result<BTreeMap<String, State>, SlurmError> {
     let o = Command::new("squeue")
         .args(["-h", "--states=all", "-o", "%i %T", "-j"])
         .arg(ids.join(","))
         .output()
-        .map_err(|source| StageError::CannotRun { what: "squeue", source })?;
+        .map_err(|source| SlurmError::CannotRun { what: "squeue", source })?;
     let text = String::from_utf8_lossy(&o.stdout);
     if !o.status.success() {
         // Every id forgotten already: squeue calls that an error.
@@ -241,7 +306,7 @@ fn states(ids: &[String]) -> Result<BTreeMap<String, State>> {
         if err.contains("Invalid job id") {
             return Ok(BTreeMap::new());
         }
-        return Err(StageError::Squeue { status: o.status, stderr: err.trim().to_string() });
+        return Err(SlurmError::Squeue { status: o.status, stderr: err.trim().to_string() });
     }
     Ok(text
         .lines()
@@ -254,7 +319,7 @@ fn states(ids: &[String]) -> Result<BTreeMap<String, State>> {
 }
 
 /// Polls until every job has ended, logging each change of state.
-fn wait(jobs: &mut [Job], poll: Duration, log: &(dyn Fn(&str) + Send + Sync)) -> Result<()> {
+fn wait(jobs: &mut [Job], poll: Duration, log: &(dyn Fn(&str) + Send + Sync)) -> Result<(), SlurmError> {
     let t0 = Instant::now();
     loop {
         let active: Vec<String> = jobs.iter().filter(|j| matches!(j.state, State::Active(_))).map(|j| j.id.clone()).collect();
