@@ -163,6 +163,7 @@ pub(crate) fn run(plan: &Plan, defs: &[StageDef], out: &Path, opts: &RunOptions,
     let repro = std::env::current_exe().map_err(SlurmError::NoProgram)?;
     let folder = out.join(super::lock::JOBS_DIR);
     std::fs::create_dir_all(&folder).map_err(FileError::io("create", &folder))?;
+    let sub = Submission { repro: &repro, out: &out, base: &base, reuse: &opts.reuse, folder: &folder, slurm: s };
     let stored: Vec<bool> = standing(plan, &out, &[]).into_iter().map(|(_, at)| at == Standing::Stored).collect();
     let mut jobs: Vec<Job> = Vec::new();
     let mut ids: BTreeMap<&str, String> = BTreeMap::new();
@@ -177,7 +178,7 @@ pub(crate) fn run(plan: &Plan, defs: &[StageDef], out: &Path, opts: &RunOptions,
             }
             None => {
                 let after: Vec<&str> = def.inputs.iter().filter_map(|i| ids.get(i.as_str()).map(String::as_str)).collect();
-                let id = submit(&repro, &out, &base, &opts.reuse, &folder, &def.name, &after, s)?;
+                let id = submit(&sub, &def.name, &after)?;
                 (opts.log)(&format!("[slurm] {}: submitted as job {id}", def.name));
                 id
             }
@@ -217,15 +218,33 @@ fn adoptable(folder: &Path, stage: &str) -> Result<Option<String>, SlurmError> {
     })
 }
 
+/// What every job of a run shares: the program it runs, the run's folders
+/// and the flags of `repro run`.
+struct Submission<'a> {
+    /// This program's path, which each job runs as `repro stage`.
+    repro: &'a Path,
+    /// The run folder (absolute).
+    out: &'a Path,
+    /// The spec's folder (absolute), the jobs' `--base`.
+    base: &'a Path,
+    /// The run's `--reuse` folders.
+    reuse: &'a [PathBuf],
+    /// `<run>/jobs/`: each job's script, log and id.
+    folder: &'a Path,
+    /// The Slurm flags of every job.
+    slurm: &'a SlurmOptions,
+}
+
 /// The job script: `repro stage` with this run's folder, base and threads.
-fn script(repro: &Path, out: &Path, base: &Path, reuse: &[PathBuf], stage: &str, threads: usize) -> Result<String> {
+fn script(sub: &Submission, stage: &str) -> Result<String> {
+    let Submission { repro, out, base, reuse, slurm, .. } = *sub;
     let mut args = vec![
         quote(&repro.to_string_lossy())?,
         "stage".into(),
         quote(&out.to_string_lossy())?,
         quote(stage)?,
         "--threads".into(),
-        threads.to_string(),
+        slurm.cpus_per_stage.to_string(),
         "--base".into(),
         quote(&base.to_string_lossy())?,
     ];
@@ -249,19 +268,10 @@ fn quote(s: &str) -> Result<String, SlurmError> {
 }
 
 /// `sbatch` of one stage's job; its id.
-#[allow(clippy::too_many_arguments)]
-fn submit(
-    repro: &Path,
-    out: &Path,
-    base: &Path,
-    reuse: &[PathBuf],
-    folder: &Path,
-    stage: &str,
-    after: &[&str],
-    s: &SlurmOptions,
-) -> Result<String> {
+fn submit(sub: &Submission, stage: &str, after: &[&str]) -> Result<String> {
+    let (folder, s) = (sub.folder, sub.slurm);
     let sh = folder.join(format!("{stage}.sh"));
-    super::write(&sh, script(repro, out, base, reuse, stage, s.cpus_per_stage)?.as_bytes())?;
+    super::write(&sh, script(sub, stage)?.as_bytes())?;
     let log = folder.join(format!("{stage}.out"));
     let mut cmd = Command::new("sbatch");
     cmd.arg("--parsable")
