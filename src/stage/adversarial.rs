@@ -2,15 +2,12 @@
 //! defence (`defense`).
 
 use super::exec::Ctx;
-use crate::attack::{AgmrPolicy, AttackConfig};
-use crate::env::EnvConfig;
+use crate::attack::AgmrPolicy;
 use crate::rl::ppo::Agent;
 use crate::rl::train::RunOpts;
 use crate::rl::TrainError;
-use crate::spec::VictimSpec;
-use crate::terrain::TerrainKind;
-use crate::train::adversary::AdversaryTrain;
-use crate::train::defense::DefenseTrain;
+use crate::train::adversary::AdversaryConfig;
+use crate::train::defense::DefenseConfig;
 use std::path::Path;
 
 /// The file a TrainAdversary stage leaves the trained adversary in.
@@ -21,41 +18,20 @@ pub(crate) fn opts(ctx: &Ctx) -> RunOpts {
     RunOpts { progress: ctx.progress, label: ctx.label.clone(), ..Default::default() }
 }
 
-/// Trains the AGMR adversary against the victim at `victim` into `dir`
-/// (log.csv, ckpt/, adversary.safetensors); returns the result files.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn train_adversary(
-    seed: u64,
-    terrain: TerrainKind,
-    env: &EnvConfig,
-    attack: &AttackConfig,
-    adversary: &AdversaryTrain,
-    victim: &Path,
-    dir: &Path,
-    ctx: &Ctx,
-) -> Result<Vec<String>, TrainError> {
+/// Trains the AGMR adversary `cfg` against the victim at `victim` into
+/// `dir` (log.csv, ckpt/, adversary.safetensors); returns the result files.
+pub(crate) fn train_adversary(cfg: &AdversaryConfig, victim: &Path, dir: &Path, ctx: &Ctx) -> Result<Vec<String>, TrainError> {
     let agent = Agent::load(victim).map_err(TrainError::loading("victim", victim))?.0;
-    let cfg = adversary.config(seed, terrain, env, attack);
-    crate::train::adversary::train_adversary(&cfg, agent, dir, ctx.resume, ctx.threads, &opts(ctx))?;
+    crate::train::adversary::train_adversary(cfg, agent, dir, ctx.resume, ctx.threads, &opts(ctx))?;
     Ok(vec![ADVERSARY.into()])
 }
 
-/// Fine-tunes the victim under AGMR into `dir` (log.csv, ckpt/, policy.safetensors).
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn defend(
-    seed: u64,
-    terrain: TerrainKind,
-    victim: &VictimSpec,
-    attack: &AttackConfig,
-    defense: &DefenseTrain,
-    victim_path: &Path,
-    adversary_dir: Option<&Path>,
-    dir: &Path,
-    ctx: &Ctx,
-) -> Result<(), TrainError> {
-    let cfg = defense.config(seed, terrain, &victim.env, attack);
+/// Fine-tunes the victim at `victim` under the adversary in `adversary_dir`
+/// (None for a control) with the defence `cfg` into `dir` (log.csv, ckpt/,
+/// policy.safetensors).
+pub(crate) fn defend(cfg: &DefenseConfig, victim: &Path, adversary_dir: Option<&Path>, dir: &Path, ctx: &Ctx) -> Result<(), TrainError> {
     let adversary = adversary_dir.map(|d| d.join(ADVERSARY));
-    crate::train::defense::defend(&cfg, victim_path, adversary.as_deref(), dir, ctx.resume, ctx.threads, &opts(ctx))?;
+    crate::train::defense::defend(cfg, victim, adversary.as_deref(), dir, ctx.resume, ctx.threads, &opts(ctx))?;
     Ok(())
 }
 

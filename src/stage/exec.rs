@@ -80,7 +80,7 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
         }
         StageConfig::TrainAdversary { seed, terrain, env, attack, adversary } => {
             let victim = ctx.input(def.victim()?).join(POLICY);
-            let files = super::adversarial::train_adversary(*seed, *terrain, env, attack, adversary, &victim, dir, ctx)?;
+            let files = super::adversarial::train_adversary(&adversary.config(*seed, *terrain, env, attack), &victim, dir, ctx)?;
             write_curve(dir)?;
             Ok(files.into_iter().chain([CURVE.to_string()]).collect())
         }
@@ -105,7 +105,8 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
                 None => Some(ctx.input(def.attacker()?)),
                 Some(_) => None,
             };
-            super::adversarial::defend(*seed, *terrain, victim, attack, defense, &victim_path, adversary_dir.as_deref(), dir, ctx)?;
+            let cfg = defense.config(*seed, *terrain, &victim.env, attack);
+            super::adversarial::defend(&cfg, &victim_path, adversary_dir.as_deref(), dir, ctx)?;
             write_curve(dir)?;
             Ok(vec![POLICY.into(), CURVE.into()])
         }
