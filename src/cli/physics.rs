@@ -137,8 +137,15 @@ pub fn bench(a: BenchPhysicsArgs) -> anyhow::Result<()> {
                 })
                 .with_context(|| format!("{}: the victim's gait", c.name))?;
                 let mut ctrl = eval::attacked(agent, agmr_repro::attack::Method::None, None, None, 0, false, false)?;
-                let s = eval::run_episodes(0, a.terrain, &c.config, a.episodes as usize, 1000, 1, &mut ctrl, None)
-                    .with_context(|| format!("{}: the victim's evaluation", c.name))?;
+                let e = eval::Evaluation {
+                    seed: 0,
+                    terrain: a.terrain,
+                    env: &c.config,
+                    episodes: a.episodes as usize,
+                    resamples: 1000,
+                    threads: 1,
+                };
+                let s = eval::run_episodes(&e, &mut ctrl, None).with_context(|| format!("{}: the victim's evaluation", c.name))?;
                 Some((gait, (s.reward_mean, s.velocity_mean, s.falls)))
             }
             None => None,

@@ -113,9 +113,15 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
     let mut steps = Vec::new();
     // The episodes of an Evaluate stage with the default environment (every spec's).
     let env = agmr_repro::env::EnvConfig::default();
-    let threads = super::threads(a.threads);
-    let s = eval::run_episodes(a.seed, a.terrain, &env, a.episodes, a.resamples, threads, &mut ctrl, a.record.as_ref().map(|_| &mut steps))
-        .context("evaluation stage")?;
+    let e = eval::Evaluation {
+        seed: a.seed,
+        terrain: a.terrain,
+        env: &env,
+        episodes: a.episodes,
+        resamples: a.resamples,
+        threads: super::threads(a.threads),
+    };
+    let s = eval::run_episodes(&e, &mut ctrl, a.record.as_ref().map(|_| &mut steps)).context("evaluation stage")?;
     if let Some(dir) = &a.record {
         eval::write_records_csv(&dir.join("records.csv"), &steps, ctrl.records.as_deref().unwrap_or(&[]))?;
         if let Some(t) = &ctrl.trace {

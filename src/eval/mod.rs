@@ -246,25 +246,34 @@ pub(crate) fn mean_std(xs: &[f64]) -> (f64, f64) {
     (m, v.sqrt())
 }
 
-/// The episodes of an evaluation with master seed `seed`, as every Evaluate
-/// stage and `repro eval` run them: the terrain instances from
-/// `root(seed)/terrain` built with `env`, episode `k` from
-/// `root(seed)/eval/episode/<k>`, on `threads` threads; then [`evaluate`].
-#[allow(clippy::too_many_arguments)]
-pub fn run_episodes(
-    seed: u64,
-    terrain: crate::terrain::TerrainKind,
-    env: &crate::env::EnvConfig,
-    episodes: usize,
-    resamples: usize,
-    threads: usize,
-    ctrl: &mut dyn Controller,
-    record: Option<&mut Vec<StepRecord>>,
-) -> Result<EvalSummary, EvalError> {
-    let root = SeedKey::root(seed);
-    let builder = EnvBuilder::new(terrain, &root.child("terrain")).config(env.clone());
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;
-    evaluate(&builder, episodes, resamples, &root.child("eval"), &pool, ctrl, record)
+/// An evaluation as [`run_episodes`] runs it: which episodes, with how
+/// many bootstrap resamples, on how many threads.
+#[derive(Clone, Copy, Debug)]
+pub struct Evaluation<'a> {
+    /// Master seed: the terrain instances come from `root(seed)/terrain`,
+    /// episode `k` from `root(seed)/eval/episode/<k>`.
+    pub seed: u64,
+    /// The terrain.
+    pub terrain: crate::terrain::TerrainKind,
+    /// Environment settings of every episode.
+    pub env: &'a crate::env::EnvConfig,
+    /// Episodes to run.
+    pub episodes: usize,
+    /// Bootstrap resamples of each interval.
+    pub resamples: usize,
+    /// Worker threads (the results do not depend on it).
+    pub threads: usize,
+}
+
+/// The episodes of evaluation `e`, as every Evaluate stage and `repro eval`
+/// run them: the terrain instances from `root(e.seed)/terrain` built with
+/// `e.env`, episode `k` from `root(e.seed)/eval/episode/<k>`, on
+/// `e.threads` threads; then [`evaluate`].
+pub fn run_episodes(e: &Evaluation, ctrl: &mut dyn Controller, record: Option<&mut Vec<StepRecord>>) -> Result<EvalSummary, EvalError> {
+    let root = SeedKey::root(e.seed);
+    let builder = EnvBuilder::new(e.terrain, &root.child("terrain")).config(e.env.clone());
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(e.threads.max(1)).build()?;
+    evaluate(&builder, e.episodes, e.resamples, &root.child("eval"), &pool, ctrl, record)
 }
 
 /// Runs `episodes` episodes side by side (one env each, stepped on `pool`)

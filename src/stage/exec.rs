@@ -132,7 +132,9 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
             let inner = eval::attacked(&agent, *attack, config.as_ref(), learned, *seed, *record, *diagnostics)?;
             let mut ctrl = Recording { inner, keep: *rollout_episodes, obs: vec![Vec::new(); *rollout_episodes] };
             let mut steps = Vec::new();
-            let s = eval::run_episodes(*seed, *terrain, env, *episodes, *resamples, ctx.threads, &mut ctrl, record.then_some(&mut steps))?;
+            let e =
+                eval::Evaluation { seed: *seed, terrain: *terrain, env, episodes: *episodes, resamples: *resamples, threads: ctx.threads };
+            let s = eval::run_episodes(&e, &mut ctrl, record.then_some(&mut steps))?;
             let row = EvalRow {
                 terrain: *terrain,
                 victim: *victim,

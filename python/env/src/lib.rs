@@ -10,7 +10,7 @@
 //! against SciPy).
 
 use agmr_repro::env::{EnvBuilder, EnvConfig, ACT_DIM, OBS_DIM, OBS_NAMES};
-use agmr_repro::eval::{Controller, EvalError};
+use agmr_repro::eval::{Controller, EvalError, Evaluation};
 use agmr_repro::rl::ppo::Agent;
 use agmr_repro::seed::SeedKey;
 use agmr_repro::terrain::TerrainKind;
@@ -294,7 +294,8 @@ fn evaluate(
     let mut cb = Callback { victim: &agent, perturb, policy: act, eps, step: 0, max_abs: 0.0 };
     // `repro eval`'s environment: the default settings, every spec's.
     let env = EnvConfig::default();
-    let s = agmr_repro::eval::run_episodes(seed, kind, &env, episodes, resamples, threads, &mut cb, None).map_err(|e| match e {
+    let run = Evaluation { seed, terrain: kind, env: &env, episodes, resamples, threads };
+    let s = agmr_repro::eval::run_episodes(&run, &mut cb, None).map_err(|e| match e {
         EvalError::Controller(b) => match b.downcast::<Refused>().map(|r| *r) {
             Ok(Refused::Python(e)) => e,
             Ok(r @ (Refused::PolicyLength { .. } | Refused::PolicyNonFinite { .. })) => PolicyError::new_err(r.to_string()),
