@@ -107,6 +107,7 @@ fn dispatch(m: usize, kk: usize, n: usize, lhs: Lhs, b: &[f32], init: Init, out:
 
 /// Runs the kernel compiled for `isa` (which must be supported by this CPU;
 /// tests use this to compare the variants bit for bit).
+// The ISA, then the BLAS-style shape (m, kk, n), operands and output of every kernel.
 #[allow(clippy::too_many_arguments)]
 pub fn run_isa(isa: Isa, m: usize, kk: usize, n: usize, lhs: Lhs, b: &[f32], init: Init, out: &mut [f32]) {
     match isa {
@@ -190,6 +191,7 @@ struct Tile<'a> {
 
 /// The last `w` columns from `j0`, through a zero-padded copy of width C.
 #[inline(always)]
+// The kernel's shape, operands and output, and the columns (j0, w) it pads.
 #[allow(clippy::too_many_arguments)]
 fn padded<const C: usize>(m: usize, kk: usize, n: usize, j0: usize, w: usize, lhs: Lhs, b: &[f32], init: Init, out: &mut [f32]) {
     let mut pb = vec![0.0f32; kk * C];
@@ -215,6 +217,7 @@ fn cols<const C: usize>(m: usize, kk: usize, n: usize, lhs: Lhs, t: Tile, init: 
 
 /// One column tile for all rows; `ij` is where the tile starts in `init`.
 #[inline(always)]
+// The kernel's shape, operands and output, the tile, and where the tile starts in `init`.
 #[allow(clippy::too_many_arguments)]
 fn cols_at<const C: usize>(m: usize, kk: usize, n: usize, lhs: Lhs, t: Tile, init: Init, ij: usize, out: &mut [f32]) {
     let a = lhs.data;

@@ -207,6 +207,7 @@ pub(crate) fn run_from<R: Rollout>(
 /// and a checkpoint every `checkpoint_every` and after the last, then the
 /// result file `out/result_name`. Wall-clock time appears only in the log's
 /// last column and the bar.
+// Five trainers call it with fields of five config types; no one struct holds these.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn run_loop<L: Learner, R: Rollout>(
     learner: &mut L,

@@ -479,6 +479,7 @@ impl Learner for Defense {
 
 /// Fine-tunes `victim` under attack on `env` into `out` (log.csv, ckpt/,
 /// policy.safetensors, loadable by [`Agent::load`]).
+// run_adversary's arguments plus the victim's PPO settings and the optional adversary.
 #[allow(clippy::too_many_arguments)]
 pub fn run_defense<R: Rollout>(
     env: &mut R,

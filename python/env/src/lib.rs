@@ -264,6 +264,7 @@ impl Controller for Callback<'_, '_> {
 /// victim acts). Returns the summary and `max_abs_perturbation` as JSON.
 #[pyfunction]
 #[pyo3(signature = (victim, perturb, terrain, episodes, seed, eps, resamples, threads = None, act = None))]
+// One argument per keyword argument of the Python function (the signature above).
 #[allow(clippy::too_many_arguments)]
 fn evaluate(
     victim: PathBuf,
