@@ -73,11 +73,10 @@ pub fn learner_key(seed: u64) -> SeedKey {
 pub(crate) trait Learner {
     /// Per-iteration statistics.
     type Stats;
-    /// CSV columns between `iteration` and `samples_per_s`.
-    fn log_columns(&self) -> &'static str;
-    /// Those columns' values for one iteration.
-    fn log_row(&self, stats: &Self::Stats) -> String;
-    /// Diagnostic columns written after [`Learner::log_columns`] (names that
+    /// One iteration's CSV columns between `iteration` and `samples_per_s`,
+    /// each name beside its value; every row has the same names.
+    fn log_row(&self, stats: &Self::Stats) -> Vec<Column>;
+    /// Diagnostic columns written after [`Learner::log_row`]'s (names that
     /// [`is_diagnostic`] accepts) and their values; none by default.
     fn diagnostics(&self, _stats: &Self::Stats) -> Vec<(String, String)> {
         Vec::new()
@@ -99,24 +98,28 @@ pub(crate) trait Learner {
     fn hash(&self) -> String;
 }
 
+/// One log column: its name in the header, its value as the row writes it.
+pub(crate) type Column = (&'static str, String);
+
+/// The columns of a PPO iteration, as every learner on the PPO core logs them.
+pub(crate) fn ppo_columns(s: &IterStats) -> Vec<Column> {
+    vec![
+        ("reward_per_step", format!("{:.6}", s.reward_per_step)),
+        ("vx", format!("{:.6}", s.vx)),
+        ("falls", format!("{}", s.falls)),
+        ("episode_len", format!("{:.3}", s.episode_len)),
+        ("kl", format!("{:.6e}", s.kl)),
+        ("lr", format!("{:.6e}", s.lr)),
+        ("std", format!("{:.6}", s.std)),
+        ("value_loss", format!("{:.6e}", s.value_loss)),
+        ("surrogate_loss", format!("{:.6e}", s.surrogate_loss)),
+    ]
+}
+
 impl Learner for Ppo {
     type Stats = IterStats;
-    fn log_columns(&self) -> &'static str {
-        "reward_per_step,vx,falls,episode_len,kl,lr,std,value_loss,surrogate_loss"
-    }
-    fn log_row(&self, stats: &IterStats) -> String {
-        format!(
-            "{:.6},{:.6},{},{:.3},{:.6e},{:.6e},{:.6},{:.6e},{:.6e}",
-            stats.reward_per_step,
-            stats.vx,
-            stats.falls,
-            stats.episode_len,
-            stats.kl,
-            stats.lr,
-            stats.std,
-            stats.value_loss,
-            stats.surrogate_loss,
-        )
+    fn log_row(&self, stats: &IterStats) -> Vec<Column> {
+        ppo_columns(stats)
     }
     fn diagnostics(&self, stats: &IterStats) -> Vec<(String, String)> {
         vec![("torque_rms".into(), format!("{:.4}", stats.torque_rms))]
@@ -239,7 +242,8 @@ pub(crate) fn run_loop<L: Learner, R: Rollout>(
         None => {}
     }
     let log_path = out.join("log.csv");
-    let mut header = format!("iteration,{}", learner.log_columns());
+    let mut header = String::from("iteration");
+    let mut names: Vec<&'static str> = Vec::new();
     let mut log = None;
 
     let mut progress = Progress::new(opts.progress, opts.label.clone(), start, iterations);
@@ -250,10 +254,16 @@ pub(crate) fn run_loop<L: Learner, R: Rollout>(
         let stats = learner.iterate(env, stop).map_err(|e| TrainError::Iteration { iteration: it, source: Box::new(e) })?;
         let sps = learner.samples_per_iteration() as f64 / t0.elapsed().as_secs_f64();
         let diagnostics = learner.diagnostics(&stats);
+        let columns = learner.log_row(&stats);
         let log = match &mut log {
             Some(f) => f,
             None => {
-                // The header is known once the first row's diagnostics are.
+                // The header is known once the first row's columns and diagnostics are.
+                for (name, _) in &columns {
+                    header.push(',');
+                    header.push_str(name);
+                    names.push(name);
+                }
                 for (name, _) in &diagnostics {
                     debug_assert!(is_diagnostic(name), "{name} is not a diagnostic column");
                     header.push(',');
@@ -263,8 +273,14 @@ pub(crate) fn run_loop<L: Learner, R: Rollout>(
                 log.insert(open_log(&log_path, &header, start)?)
             }
         };
+        debug_assert!(columns.iter().map(|c| c.0).eq(names.iter().copied()), "iteration {it}: not the header's log columns");
+        let mut row = it.to_string();
+        for (_, value) in &columns {
+            row.push(',');
+            row.push_str(value);
+        }
         let extra: String = diagnostics.iter().map(|(_, v)| format!(",{v}")).collect();
-        writeln!(log, "{it},{}{extra},{sps:.1}", learner.log_row(&stats))
+        writeln!(log, "{row}{extra},{sps:.1}")
             .and_then(|_| log.flush())
             .map_err(FileError::io("write", &log_path))?;
         let done = it + 1;

@@ -62,7 +62,7 @@ use crate::rl::checkpoint::{self, ResumeError, RngState};
 use crate::rl::head::Head;
 use crate::rl::normaliser::Normaliser;
 use crate::rl::ppo::{Agent, Buffer, Hooks, Ppo, PpoConfig};
-use crate::rl::train::{run_loop, Learner, LoopSummary, RunOpts};
+use crate::rl::train::{run_loop, Column, Learner, LoopSummary, RunOpts};
 use crate::rl::TrainError;
 use crate::rl::{Rollout, Transition};
 use crate::seed::SeedKey;
@@ -587,9 +587,6 @@ impl Hooks<MaskAgent> for MaskedVictim<'_> {
 
 impl Learner for Adversary {
     type Stats = AdversaryStats;
-    fn log_columns(&self) -> &'static str {
-        "victim_reward_per_step,vx,falls,episode_len,adv_reward_per_step,beta,mask_frac,eta_abs,entropy,kl,clip_frac,value_loss,surrogate_loss"
-    }
     fn diagnostics(&self, s: &AdversaryStats) -> Vec<(String, String)> {
         crate::env::OBS_NAMES
             .iter()
@@ -597,23 +594,22 @@ impl Learner for Adversary {
             .map(|(name, p)| (format!("{}{name}", crate::rl::train::MASK_P_PREFIX), format!("{p:.4}")))
             .collect()
     }
-    fn log_row(&self, s: &AdversaryStats) -> String {
-        format!(
-            "{:.6},{:.6},{},{:.3},{:.6},{:.6},{:.6},{:.6e},{:.6},{:.6e},{:.6},{:.6e},{:.6e}",
-            s.victim_reward_per_step,
-            s.vx,
-            s.falls,
-            s.episode_len,
-            s.adv_reward_per_step,
-            s.beta,
-            s.mask_frac,
-            s.eta_abs,
-            s.entropy,
-            s.kl,
-            s.clip_frac,
-            s.value_loss,
-            s.surrogate_loss
-        )
+    fn log_row(&self, s: &AdversaryStats) -> Vec<Column> {
+        vec![
+            ("victim_reward_per_step", format!("{:.6}", s.victim_reward_per_step)),
+            ("vx", format!("{:.6}", s.vx)),
+            ("falls", format!("{}", s.falls)),
+            ("episode_len", format!("{:.3}", s.episode_len)),
+            ("adv_reward_per_step", format!("{:.6}", s.adv_reward_per_step)),
+            ("beta", format!("{:.6}", s.beta)),
+            ("mask_frac", format!("{:.6}", s.mask_frac)),
+            ("eta_abs", format!("{:.6e}", s.eta_abs)),
+            ("entropy", format!("{:.6}", s.entropy)),
+            ("kl", format!("{:.6e}", s.kl)),
+            ("clip_frac", format!("{:.6}", s.clip_frac)),
+            ("value_loss", format!("{:.6e}", s.value_loss)),
+            ("surrogate_loss", format!("{:.6e}", s.surrogate_loss)),
+        ]
     }
     fn progress(&self, s: &AdversaryStats) -> String {
         format!("victim r/step {:.3}  vx {:.2}  falls {}  mask {:.2}", s.victim_reward_per_step, s.vx, s.falls, s.mask_frac)

@@ -46,7 +46,7 @@ use crate::env::{EnvConfig, VecEnv};
 use crate::error::{ensure, ConfigError};
 use crate::rl::checkpoint::{self, ResumeError, RngState};
 use crate::rl::ppo::{Agent, Hooks, IterStats, Ppo, PpoConfig};
-use crate::rl::train::{run_loop, Learner, LoopSummary, RunOpts};
+use crate::rl::train::{ppo_columns, run_loop, Column, Learner, LoopSummary, RunOpts};
 use crate::rl::Rollout;
 use crate::rl::TrainError;
 use crate::seed::SeedKey;
@@ -437,11 +437,14 @@ impl Defense {
 
 impl Learner for Defense {
     type Stats = DefenseStats;
-    fn log_columns(&self) -> &'static str {
-        "reward_per_step,vx,falls,episode_len,kl,lr,std,value_loss,surrogate_loss,beta,mask_frac,eta_abs"
-    }
-    fn log_row(&self, s: &DefenseStats) -> String {
-        format!("{},{:.6},{:.6},{:.6e}", self.ppo.log_row(&s.ppo), s.beta, s.mask_frac, s.eta_abs)
+    fn log_row(&self, s: &DefenseStats) -> Vec<Column> {
+        let mut c = ppo_columns(&s.ppo);
+        c.extend([
+            ("beta", format!("{:.6}", s.beta)),
+            ("mask_frac", format!("{:.6}", s.mask_frac)),
+            ("eta_abs", format!("{:.6e}", s.eta_abs)),
+        ]);
+        c
     }
     fn progress(&self, s: &DefenseStats) -> String {
         self.ppo.progress(&s.ppo)

@@ -48,7 +48,7 @@ use crate::nn::io::{self, Named};
 use crate::nn::mlp::{Act, Mlp, MlpBuilder};
 use crate::rl::checkpoint::{self, ResumeError, RngState};
 use crate::rl::ppo::{Agent, Hooks, IterStats, Ppo, PpoConfig};
-use crate::rl::train::{run_loop, Learner, LoopSummary, RunOpts};
+use crate::rl::train::{ppo_columns, run_loop, Column, Learner, LoopSummary, RunOpts};
 use crate::rl::TrainError;
 use crate::rl::{Rollout, Transition};
 use crate::seed::SeedKey;
@@ -331,26 +331,16 @@ impl SarlLearner {
 
 impl Learner for SarlLearner {
     type Stats = SarlStats;
-    fn log_columns(&self) -> &'static str {
-        "victim_reward_per_step,vx,falls,episode_len,kl,lr,std,value_loss,surrogate_loss,adv_reward_per_step,eta_abs,saturated"
-    }
-    fn log_row(&self, s: &SarlStats) -> String {
-        let p = &s.ppo;
-        format!(
-            "{:.6},{:.6},{},{:.3},{:.6e},{:.6e},{:.6},{:.6e},{:.6e},{:.6},{:.6e},{:.6}",
-            p.reward_per_step,
-            p.vx,
-            p.falls,
-            p.episode_len,
-            p.kl,
-            p.lr,
-            p.std,
-            p.value_loss,
-            p.surrogate_loss,
-            s.adv_reward_per_step,
-            s.eta_abs,
-            s.saturated
-        )
+    fn log_row(&self, s: &SarlStats) -> Vec<Column> {
+        let mut c = ppo_columns(&s.ppo);
+        // The PPO core's reward here is the victim's, which the adversary lowers.
+        c[0].0 = "victim_reward_per_step";
+        c.extend([
+            ("adv_reward_per_step", format!("{:.6}", s.adv_reward_per_step)),
+            ("eta_abs", format!("{:.6e}", s.eta_abs)),
+            ("saturated", format!("{:.6}", s.saturated)),
+        ]);
+        c
     }
     fn progress(&self, s: &SarlStats) -> String {
         format!("victim r/step {:.3}  vx {:.2}  falls {}  |eta| {:.3}", s.ppo.reward_per_step, s.ppo.vx, s.ppo.falls, s.eta_abs)

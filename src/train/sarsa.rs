@@ -49,7 +49,7 @@ use crate::nn::{dev, ops, Mat, Vec1};
 use crate::rl::checkpoint::{self, ResumeError, RngState};
 use crate::rl::head::Head;
 use crate::rl::ppo::Agent;
-use crate::rl::train::{run_loop, Learner, LoopSummary, RunOpts};
+use crate::rl::train::{run_loop, Column, Learner, LoopSummary, RunOpts};
 use crate::rl::Rollout;
 use crate::rl::TrainError;
 use crate::seed::SeedKey;
@@ -438,11 +438,15 @@ impl SarsaLearner {
 
 impl Learner for SarsaLearner {
     type Stats = SarsaStats;
-    fn log_columns(&self) -> &'static str {
-        "victim_reward_per_step,vx,falls,td_loss,reg_loss,q_mean"
-    }
-    fn log_row(&self, s: &SarsaStats) -> String {
-        format!("{:.6},{:.6},{},{:.6e},{:.6e},{:.6}", s.reward_per_step, s.vx, s.falls, s.td_loss, s.reg_loss, s.q_mean)
+    fn log_row(&self, s: &SarsaStats) -> Vec<Column> {
+        vec![
+            ("victim_reward_per_step", format!("{:.6}", s.reward_per_step)),
+            ("vx", format!("{:.6}", s.vx)),
+            ("falls", format!("{}", s.falls)),
+            ("td_loss", format!("{:.6e}", s.td_loss)),
+            ("reg_loss", format!("{:.6e}", s.reg_loss)),
+            ("q_mean", format!("{:.6}", s.q_mean)),
+        ]
     }
     fn progress(&self, s: &SarsaStats) -> String {
         format!("victim r/step {:.3}  falls {}  td {:.4}  Q {:.2}", s.reward_per_step, s.falls, s.td_loss, s.q_mean)
