@@ -953,6 +953,19 @@ fn blessing_a_stored_run_keeps_the_timings_of_the_run_that_computed_it() {
     assert_eq!(read(&timings), computed, "a stored run's bless replaced the timings");
     assert!(String::from_utf8_lossy(&o.stderr).contains("keeps the timings"));
     assert!(project.join("golden/smoke.smoke.manifest.snap").exists());
+    // A new title recomputes the renders alone: every other stage keeps
+    // the entry of the bless that computed it.
+    let text = read(&spec).replacen("title: \"", "title: \"retitled: ", 1);
+    std::fs::write(&spec, text).unwrap();
+    run_spec(&spec, &out, 1, &["--bless"]);
+    let merged = read(&timings);
+    let entries = |t: &str| t.lines().filter(|l| l.trim_start().starts_with("(\"")).map(str::to_string).collect::<Vec<_>>();
+    let (before, after) = (entries(&computed), entries(&merged));
+    assert_eq!(before.len(), after.len(), "{merged}");
+    for (b, a) in before.iter().zip(&after) {
+        assert!(a.ends_with("\"computed\"),"), "{a}");
+        assert_eq!(a == b, !a.contains("\"render-"), "only the renders were timed again: {a}");
+    }
 }
 
 /// The paper scale trains what the committed paper-scale trainings trained:

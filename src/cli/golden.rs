@@ -3,7 +3,7 @@
 //! format, so `cargo insta` reads them too) and `<spec>.<scale>.timings.ron`,
 //! in `golden/` beside the folder the spec lives in.
 
-use agmr_repro::stage::{self, RunOutcome};
+use agmr_repro::stage::{self, RunOutcome, Timings};
 use anyhow::Context;
 use std::path::{Path, PathBuf};
 
@@ -29,21 +29,29 @@ impl Golden {
         }
     }
 
-    /// Writes the run in `out` as the golden files. The timings are those of
-    /// the run that computed the stages: blessing a run whose every stage was
-    /// stored keeps the golden timings.
-    pub fn bless(&self, o: &RunOutcome, out: &Path) -> anyhow::Result<()> {
+    /// Writes the run as the golden files. The timings are those of the
+    /// runs that computed the stages: blessing a run whose every stage was
+    /// stored keeps the golden timings, and a stage this run reused keeps
+    /// the golden's entry where that says it was computed.
+    pub fn bless(&self, o: &RunOutcome) -> anyhow::Result<()> {
         stage::write(&self.manifest, snapshot_file(&o.manifest_text, "manifest").as_bytes())?;
         stage::write(&self.results, snapshot_file(&o.results_text, "results").as_bytes())?;
-        if o.timings.stages.iter().any(|(_, _, how)| how == "computed") {
-            // Read as a file of the run's, written as every file is (not through a link).
-            let t = agmr_repro::fsio::read_own(&out.join("timings.ron"), agmr_repro::ronfile::MAX_DATA_BYTES, "timings file")?;
-            stage::write(&self.timings, &t).with_context(|| format!("cannot write {}", self.timings.display()))?;
+        if o.timings.stages.iter().any(|(_, _, how)| how == COMPUTED) {
+            let t = merged(&o.timings, self.golden_timings().as_ref());
+            let text = ron::ser::to_string_pretty(&t, ron::ser::PrettyConfig::default())?;
+            stage::write(&self.timings, text.as_bytes()).with_context(|| format!("cannot write {}", self.timings.display()))?;
         } else {
             eprintln!("every stage was stored: {} keeps the timings of the run that computed them", self.timings.display());
         }
         eprintln!("blessed {} and {}", self.manifest.display(), self.results.display());
         Ok(())
+    }
+
+    /// The golden timings, if there are readable ones: they are kept out of
+    /// every hash, so a missing or unreadable file only loses old times.
+    fn golden_timings(&self) -> Option<Timings> {
+        let text = agmr_repro::fsio::read_text(&self.timings, agmr_repro::ronfile::MAX_DATA_BYTES, "golden timings").ok()?;
+        ron::from_str(&text).ok()
     }
 
     /// Compares the run with the golden files: None when both are equal,
@@ -63,6 +71,26 @@ impl Golden {
         }
         Ok((!report.is_empty()).then_some(report))
     }
+}
+
+/// How a stage computed in its run is marked in `timings.ron`.
+const COMPUTED: &str = "computed";
+
+/// The run's timings with each stage it reused timed as `golden` has it,
+/// where `golden` says it was computed. The total is this run's wall time
+/// plus those stages' seconds: a bless runs its stages one at a time, so
+/// that is about what a run computing them all takes.
+fn merged(run: &Timings, golden: Option<&Timings>) -> Timings {
+    let mut t = run.clone();
+    let Some(golden) = golden else { return t };
+    for (name, secs, how) in &mut t.stages {
+        let earlier = golden.stages.iter().find(|(n, _, h)| n == name && h == COMPUTED);
+        if let (false, Some((_, s, _))) = (how == COMPUTED, earlier) {
+            t.total_s += s;
+            (*secs, *how) = (*s, COMPUTED.to_string());
+        }
+    }
+    t
 }
 
 /// The content of an insta snapshot file (after its metadata header).

@@ -271,7 +271,7 @@ pub fn run_cmd(a: RunArgs) -> anyhow::Result<i32> {
     outln!(")");
     let golden = super::golden::Golden::new(&a.spec, &loaded.name, &scale);
     if a.bless {
-        golden.bless(&o, &out)?;
+        golden.bless(&o)?;
     }
     if a.check {
         if let Some(report) = golden.check(&o)? {
