@@ -35,12 +35,14 @@ fn the_page_holds_claims_tables_figures_and_every_stage_and_markup_stays_text() 
     assert!(page.starts_with("<!DOCTYPE html>\n<!-- written by repro report -->"), "{}", &page[..80]);
     assert!(!page.to_lowercase().contains("<script"), "the spec's markup reached the page as markup");
     assert!(page.contains("&#60;script&#62;alert(1)&#60;/script&#62; reward drop"), "the title is on the page as text");
-    assert!(page.contains("passed: 76 stages: 76 verified"), "the audit's verdict");
+    let stages = read(&run.join("manifest.ron")).matches("StageRecord(").count();
+    assert!(page.contains(&format!("passed: {stages} stages: {stages} verified")), "the audit's verdict");
 
-    // Both claims this run tests, with their families' tables.
+    // The claims this run tests (the paper's two, and the defence against
+    // each of its two controls), with their families' tables.
     let claims = &page[page.find("<table id=\"claims-table\">").expect("a claims table")..];
     let claims = &claims[..claims.find("</table>").unwrap()];
-    assert_eq!(claims.matches("<tr>").count(), 3, "a header and two claims: {claims}");
+    assert_eq!(claims.matches("<tr>").count(), 5, "a header and four claims: {claims}");
     assert!(page.contains("comparisons</summary>") && page.contains("<th>p (Holm)</th>"));
     // The figure is the render stage's recorded SVG, byte for byte.
     let svg = std::fs::read(run.join("stages/render-fig5/fig5.svg")).unwrap();

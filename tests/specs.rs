@@ -285,6 +285,17 @@ fn malformed_specs_are_errors_with_file_line_col() {
         assert_eq!(code, Some(2), "{err}");
         assert!(err.contains(&format!("{case}.ron:{seeds_line}:")) && err.contains("scale paper: seeds: ") && err.contains(says), "{err}");
     }
+    // A scale's victims: none, or a control where nothing defends.
+    let f5 = read(&spec_path("fig5"));
+    let only = "victims: Some([Original, Defended]),";
+    assert!(f5.contains(only));
+    let only_line = f5[..f5.find(only).unwrap()].matches('\n').count() + 1;
+    let (code, err) = bad_spec("novictims", &f5.replacen(only, "victims: Some([]),", 1));
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains(&format!("novictims.ron:{only_line}:")) && err.contains("scale paper-committed: victims: no victims"), "{err}");
+    let (code, err) = bad_spec("nodefence", &f1.replacen(at, &format!("{at} victims: Some([Original, Control(Clean)]),"), 1));
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("nodefence.ron:") && err.contains("victims: the Defended and Control victims need the Defend stage"), "{err}");
     // A scale that does not exist.
     let o = repro(&["run", spec_path("smoke").to_str().unwrap(), "--scale", "huge", "--out", tmp("noscale").to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2));
@@ -427,6 +438,12 @@ fn the_defences_controls_train_from_the_victim_and_are_evaluated() {
     }
     // The defence is compared with each control in a family of its own:
     // its drop against the control's, per attack.
+    // Fig. 5 gives each control a column of drops, and every victim's
+    // realised perturbation in raw units, the one unit they share.
+    let fig5 = read(&out.join("fig5.md"));
+    let header = "| method | original | AGMR-defended | clean fine-tune (control) | random fine-tune (control) |";
+    assert_eq!(fig5.matches(header).count(), 2, "{fig5}");
+    assert!(fig5.contains("### Fig. 5, flat: realised perturbation per attacked step in raw units (smoke scale)"), "{fig5}");
     let r: serde_json::Value = serde_json::from_str(&read(&out.join("results.json"))).unwrap();
     let attacks = r["evaluations"].as_array().unwrap().iter().filter(|e| e["victim"] == "Defended" && e["attack"] != "none").count();
     for (control, how) in [("control-clean", "on clean observations"), ("control-random", "under random noise")] {

@@ -78,10 +78,10 @@ def test_the_claims_table_is_there(loaded):
     from selenium.webdriver.common.by import By
 
     rows = loaded.find_element(By.ID, "claims-table").find_elements(By.TAG_NAME, "tr")
-    assert len(rows) == 3, "a header and Fig. 5's two claims"
+    assert len(rows) == 5, "a header, Fig. 5's two claims and the defence against each of its two controls"
     verdicts = [r.find_elements(By.TAG_NAME, "td")[2].text for r in rows[1:]]
     assert all(v in ("true", "false", "inconclusive") for v in verdicts), verdicts
-    assert loaded.find_element(By.ID, "audit-verdict").text.startswith("passed: 76 stages")
+    assert loaded.find_element(By.ID, "audit-verdict").text.startswith("passed: 148 stages")
 
 
 def test_a_screenshot_is_not_blank(loaded):

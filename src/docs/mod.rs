@@ -38,6 +38,7 @@ use crate::ronfile::DataError;
 use crate::spec::{StageKind, VictimKind};
 use crate::stage::Manifest;
 use crate::terrain::TerrainKind;
+use crate::train::defense::Control;
 use std::fmt::Write;
 use std::path::{Path, PathBuf};
 
@@ -415,8 +416,15 @@ fn rvf_table(run: &GoldenRun, t: TerrainKind, with_paper: bool) -> String {
 fn fig5_table(run: &GoldenRun, t: TerrainKind) -> String {
     let ev = &run.results.evaluations;
     let find = |v: VictimKind, a: Method| ev.iter().find(|r| r.terrain == t && r.victim == v && r.attack == a);
-    let mut out = header(&["method", "R original", "F original", "drop original", "R defended", "F defended", "drop defended"]);
-    let clean = (find(VictimKind::Original, Method::None), find(VictimKind::Defended, Method::None));
+    // The defence's controls, where the run evaluated them: their drops only.
+    let controls: Vec<(VictimKind, &str)> = [(Control::Clean, "drop clean control"), (Control::Random, "drop random control")]
+        .into_iter()
+        .map(|(c, h)| (VictimKind::Control(c), h))
+        .filter(|&(v, _)| find(v, Method::None).is_some())
+        .collect();
+    let mut head = vec!["method", "R original", "F original", "drop original", "R defended", "F defended", "drop defended"];
+    head.extend(controls.iter().map(|&(_, h)| h));
+    let mut out = header(&head);
     let mut attacks: Vec<Method> = Vec::new();
     for r in ev.iter().filter(|r| r.terrain == t) {
         if !attacks.contains(&r.attack) {
@@ -427,15 +435,20 @@ fn fig5_table(run: &GoldenRun, t: TerrainKind) -> String {
         let (o, d) = (find(VictimKind::Original, a), find(VictimKind::Defended, a));
         let cell = |r: Option<&EvalRow>| r.map(|r| format!("{:.3} {}", r.r.0, ci(r.ci.r))).unwrap_or_else(|| "-".into());
         let f = |r: Option<&EvalRow>| r.map(falls).unwrap_or_else(|| "-".into());
-        let drop = |c: Option<&EvalRow>, r: Option<&EvalRow>| match (c, r) {
+        let drop = |v: VictimKind| match (find(v, Method::None), find(v, a)) {
             (Some(c), Some(r)) if a != Method::None => format!("{:.3}", c.r.0 - r.r.0),
             _ => "-".into(),
         };
-        out.push_str(&row(&[a.label().into(), cell(o), f(o), drop(clean.0, o), cell(d), f(d), drop(clean.1, d)]));
+        let mut cells = vec![a.label().into(), cell(o), f(o), drop(VictimKind::Original), cell(d), f(d), drop(VictimKind::Defended)];
+        cells.extend(controls.iter().map(|&(v, _)| drop(v)));
+        out.push_str(&row(&cells));
     }
     out.push_str(
         "\nR: mean [95% bootstrap interval over episodes]; drop: R(no attack) - R(attack) of the same victim over the same episodes (the mean of the paired differences); its paired interval is in the run's `table.md`.\n",
     );
+    if !controls.is_empty() {
+        out.push_str("A control is the victim fine-tuned as the defence is, with no perturbation (clean) or with Random noise of the same eps (random); not the paper's.\n");
+    }
     out
 }
 
@@ -563,7 +576,9 @@ fn run_block(run: &GoldenRun) -> String {
         }
         "fig5" => {
             for &t in &terrains {
-                section(&mut out, format!("Fig. 5, {}: original and AGMR-defended victim", t.name()), fig5_table(run, t));
+                let controls = run.results.evaluations.iter().any(|r| matches!(r.victim, VictimKind::Control(_)));
+                let who = if controls { "original, AGMR-defended and control victims" } else { "original and AGMR-defended victim" };
+                section(&mut out, format!("Fig. 5, {}: {who}", t.name()), fig5_table(run, t));
             }
         }
         "fig6" => {

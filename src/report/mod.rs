@@ -19,6 +19,7 @@ use crate::nn::io::FileError;
 use crate::spec::StageKind;
 use crate::spec::{Plan, RenderKind, VictimKind};
 use crate::terrain::TerrainKind;
+use crate::train::defense::Control;
 use figures::{Figure, Group, Panel, PanelKind, Series};
 use serde::Deserialize;
 use std::collections::BTreeMap;
@@ -900,22 +901,40 @@ fn drops(plan: &Plan, evals: &[EvalOutput], t: TerrainKind, v: VictimKind) -> Re
         .collect()
 }
 
+/// Fig. 5's columns: every evaluated victim but maturity snapshots, in the
+/// spec's order, with its header label.
+fn fig5_victims(plan: &Plan) -> Vec<(VictimKind, &'static str)> {
+    let label = |v: VictimKind| match v {
+        VictimKind::Original => Some("original"),
+        VictimKind::Defended => Some("AGMR-defended"),
+        VictimKind::Control(Control::Clean) => Some("clean fine-tune (control)"),
+        VictimKind::Control(Control::Random) => Some("random fine-tune (control)"),
+        VictimKind::Snapshot(_) => None,
+    };
+    plan.evaluate.victims.iter().filter_map(|&v| label(v).map(|l| (v, l))).collect()
+}
+
 fn fig5(plan: &Plan, evals: &[EvalOutput]) -> Result<(Vec<Table>, Option<Figure>)> {
     let mut tables = Vec::new();
     let mut panels = Vec::new();
+    let victims = fig5_victims(plan);
+    let mut header = vec!["method".to_string()];
+    header.extend(victims.iter().map(|(_, l)| l.to_string()));
+    let eps = first_eps(plan);
+    let controls = victims.iter().any(|(v, _)| matches!(v, VictimKind::Control(_)));
     for &t in &plan.terrains {
-        let o = drops(plan, evals, t, VictimKind::Original)?;
-        let d = drops(plan, evals, t, VictimKind::Defended)?;
+        let all: Vec<Vec<(Method, f64, Interval)>> = victims.iter().map(|&(v, _)| drops(plan, evals, t, v)).collect::<Result<_, _>>()?;
+        // The rows are the first victim's attacks (the spec lists the original first).
+        let Some(o) = all.first() else { continue };
+        let cell =
+            |d: &[(Method, f64, Interval)], a: Method| d.iter().find(|(b, ..)| *b == a).map(|(_, y, j)| format!("{y:.3} {}", ci(*j)));
         let rows = o
             .iter()
-            .map(|(a, x, i)| {
-                let y = d.iter().find(|(b, ..)| b == a).map(|(_, y, j)| format!("{y:.3} {}", ci(*j)));
-                vec![a.label().into(), format!("{x:.3} {}", ci(*i)), y.unwrap_or_default()]
-            })
+            .map(|&(a, ..)| std::iter::once(a.label().to_string()).chain(all.iter().map(|d| cell(d, a).unwrap_or_default())).collect())
             .collect();
         tables.push(Table {
             title: format!("Fig. 5, {}: reward drop R(no attack) - R(attack) ({} scale)", t.name(), plan.scale),
-            header: ["method", "original", "AGMR-defended"].map(String::from).to_vec(),
+            header: header.clone(),
             rows,
             notes: vec![
                 match t {
@@ -929,15 +948,41 @@ fn fig5(plan: &Plan, evals: &[EvalOutput]) -> Result<(Vec<Table>, Option<Figure>
                 }
                 .into(),
                 format!("Ours: drop [95% paired percentile-bootstrap interval over episodes, {} resamples].", plan.evaluate.resamples),
-            ],
+            ]
+            .into_iter()
+            .chain(controls.then(|| CONTROLS_NOTE.to_string()))
+            .collect(),
+        });
+        // Each victim is attacked at eps in its own normaliser's units (the
+        // paper's threat model); raw units make the budgets comparable.
+        let raw = |v: VictimKind, a: Method| {
+            find(evals, t, v, a, eps).filter(|e| e.row.realised.steps > 0).map(|e| {
+                let r = &e.row.realised;
+                format!("{:.3} / {:.3}", r.raw_linf_mean, r.raw_l2_mean)
+            })
+        };
+        let rows = o
+            .iter()
+            .map(|&(a, ..)| {
+                std::iter::once(a.label().to_string()).chain(victims.iter().map(|&(v, _)| raw(v, a).unwrap_or_default())).collect()
+            })
+            .collect();
+        tables.push(Table {
+            title: format!("Fig. 5, {}: realised perturbation per attacked step in raw units ({} scale)", t.name(), plan.scale),
+            header: header.clone(),
+            rows,
+            notes: vec![RAW_BUDGET_NOTE.into()],
         });
         let labels: Vec<String> = o.iter().map(|(a, ..)| a.label().to_string()).collect();
-        let group = |name: &str, xs: &[(Method, f64, Interval)]| Group {
-            name: name.into(),
-            values: xs.iter().map(|x| x.1).collect(),
-            errors: xs.iter().map(|x| (x.2.lo, x.2.hi)).collect(),
-        };
-        let groups = vec![group("original", &o), group("defended", &d)];
+        let groups = victims
+            .iter()
+            .zip(&all)
+            .map(|(&(v, _), xs)| Group {
+                name: fig5_group(v).into(),
+                values: xs.iter().map(|x| x.1).collect(),
+                errors: xs.iter().map(|x| (x.2.lo, x.2.hi)).collect(),
+            })
+            .collect();
         panels.push(Panel {
             title: t.name().into(),
             x_label: "attack".into(),
@@ -946,8 +991,30 @@ fn fig5(plan: &Plan, evals: &[EvalOutput]) -> Result<(Vec<Table>, Option<Figure>
         });
     }
     let cols = panels.len().max(1);
-    Ok((tables, Some(Figure { title: "Reward drop: original vs AGMR-defended victim".into(), cols, panels })))
+    let title =
+        if controls { "Reward drop: original, AGMR-defended and control victims" } else { "Reward drop: original vs AGMR-defended victim" };
+    Ok((tables, Some(Figure { title: title.into(), cols, panels })))
 }
+
+/// A victim's name in Fig. 5's legend.
+fn fig5_group(v: VictimKind) -> &'static str {
+    match v {
+        VictimKind::Original => "original",
+        VictimKind::Defended => "defended",
+        VictimKind::Control(Control::Clean) => "clean control",
+        VictimKind::Control(Control::Random) => "random control",
+        VictimKind::Snapshot(_) => "snapshot",
+    }
+}
+
+/// What Fig. 5's control columns are, where a spec evaluates them.
+const CONTROLS_NOTE: &str = "Not the paper's: a control column is the victim fine-tuned as the defence is (its iterations, settings and \
+normaliser updates) with no perturbation (clean) or with Random noise of the defence's eps (random); claim 2 is also tested against each.";
+
+/// What Fig. 5's second table holds.
+const RAW_BUDGET_NOTE: &str = "Each victim is attacked at eps in its own normaliser's units, as in the paper; the defended and control \
+victims' normalisers moved while fine-tuning, so the same eps is another raw perturbation for them. Shown: raw-unit L-inf mean / L2 mean \
+per attacked step (the same unit for every victim).";
 
 fn fig6(plan: &Plan, evals: &[EvalOutput]) -> (Vec<Table>, Option<Figure>) {
     let mut tables = Vec::new();

@@ -280,9 +280,7 @@ pub(crate) fn run_loop<L: Learner, R: Rollout>(
             row.push_str(value);
         }
         let extra: String = diagnostics.iter().map(|(_, v)| format!(",{v}")).collect();
-        writeln!(log, "{row}{extra},{sps:.1}")
-            .and_then(|_| log.flush())
-            .map_err(FileError::io("write", &log_path))?;
+        writeln!(log, "{row}{extra},{sps:.1}").and_then(|_| log.flush()).map_err(FileError::io("write", &log_path))?;
         let done = it + 1;
         progress.update(done, sps, &learner.progress(&stats));
         let snapshot = opts.snapshots.contains(&done);

@@ -330,6 +330,10 @@ pub struct Scale {
     pub(crate) max_steps: Option<u32>,
     /// Evaluation episodes.
     pub(crate) episodes: Option<usize>,
+    /// Victims evaluated (e.g. without the defence's controls where they
+    /// would have to be trained at a scale that imports the rest).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(crate) victims: Option<Vec<VictimKind>>,
     /// Attacks evaluated.
     pub(crate) attacks: Option<Vec<attack::Method>>,
     /// The eps grid.
@@ -621,15 +625,7 @@ impl LoadedSpec {
                 }
             }
         }
-        if s.evaluate.victims.is_empty() {
-            return Err(p.error_at(&["evaluate", "victims"], "no victims"));
-        }
-        if s.evaluate.victims.iter().any(|v| matches!(v, VictimKind::Defended | VictimKind::Control(_))) && !has(StageKind::Defend) {
-            return Err(p.error_at(&["evaluate", "victims"], "the Defended and Control victims need the Defend stage"));
-        }
-        if s.evaluate.victims.iter().any(|v| matches!(v, VictimKind::Snapshot(_))) {
-            return Err(p.error_at(&["evaluate", "victims"], "snapshots are evaluated through evaluate.maturity"));
-        }
+        check_victims(&s.evaluate.victims, has(StageKind::Defend)).map_err(|e| p.error_at(&["evaluate", "victims"], e))?;
         let agmr = s.evaluate.attacks.contains(&attack::Method::Agmr);
         if agmr && has(StageKind::Evaluate) && !has(StageKind::TrainAdversary) {
             return Err(p.error_at(&["evaluate", "attacks"], "attack \"agmr\" needs the TrainAdversary stage"));
@@ -716,6 +712,11 @@ impl LoadedSpec {
                     return Err(loc("attacks", format!("scale {name}: {e}")));
                 }
             }
+            if let Some(v) = &sc.victims {
+                if let Err(e) = check_victims(v, has(StageKind::Defend)) {
+                    return Err(loc("victims", format!("scale {name}: victims: {e}")));
+                }
+            }
             if let Some(eps) = &sc.eps {
                 if let Err(e) = check_eps(eps) {
                     return Err(loc("eps", format!("scale {name}: {e}")));
@@ -782,6 +783,20 @@ impl LoadedSpec {
         }
         Ok(s.resolve_unchecked(&self.name, scale))
     }
+}
+
+/// The victims an evaluation lists: some, each one the stages make.
+fn check_victims(victims: &[VictimKind], defends: bool) -> Result<(), &'static str> {
+    if victims.is_empty() {
+        return Err("no victims");
+    }
+    if victims.iter().any(|v| matches!(v, VictimKind::Defended | VictimKind::Control(_))) && !defends {
+        return Err("the Defended and Control victims need the Defend stage");
+    }
+    if victims.iter().any(|v| matches!(v, VictimKind::Snapshot(_))) {
+        return Err("snapshots are evaluated through evaluate.maturity");
+    }
+    Ok(())
 }
 
 fn check_attacks(attacks: &[attack::Method]) -> Result<(), String> {
@@ -945,6 +960,9 @@ impl Spec {
         let mut evaluate = self.evaluate.clone();
         if let Some(n) = sc.episodes {
             evaluate.episodes = n;
+        }
+        if let Some(v) = &sc.victims {
+            evaluate.victims = v.clone();
         }
         if let Some(a) = &sc.attacks {
             evaluate.attacks = a.clone();
