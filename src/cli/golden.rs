@@ -83,9 +83,8 @@ const COMPUTED: &str = "computed";
 fn merged(run: &Timings, golden: Option<&Timings>) -> Timings {
     let mut t = run.clone();
     let Some(golden) = golden else { return t };
-    for (name, secs, how) in &mut t.stages {
-        let earlier = golden.stages.iter().find(|(n, _, h)| n == name && h == COMPUTED);
-        if let (false, Some((_, s, _))) = (how == COMPUTED, earlier) {
+    for (name, secs, how) in t.stages.iter_mut().filter(|(_, _, how)| how != COMPUTED) {
+        if let Some((_, s, _)) = golden.stages.iter().find(|(n, _, h)| n == name && h == COMPUTED) {
             t.total_s += s;
             (*secs, *how) = (*s, COMPUTED.to_string());
         }

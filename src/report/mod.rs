@@ -901,17 +901,17 @@ fn drops(plan: &Plan, evals: &[EvalOutput], t: TerrainKind, v: VictimKind) -> Re
         .collect()
 }
 
-/// Fig. 5's columns: every evaluated victim but maturity snapshots, in the
-/// spec's order, with its header label.
-fn fig5_victims(plan: &Plan) -> Vec<(VictimKind, &'static str)> {
-    let label = |v: VictimKind| match v {
-        VictimKind::Original => Some("original"),
-        VictimKind::Defended => Some("AGMR-defended"),
-        VictimKind::Control(Control::Clean) => Some("clean fine-tune (control)"),
-        VictimKind::Control(Control::Random) => Some("random fine-tune (control)"),
+/// Fig. 5's victims: every evaluated victim but maturity snapshots, in the
+/// spec's order, with its table header and its legend name.
+fn fig5_victims(plan: &Plan) -> Vec<(VictimKind, &'static str, &'static str)> {
+    let labels = |v: VictimKind| match v {
+        VictimKind::Original => Some(("original", "original")),
+        VictimKind::Defended => Some(("AGMR-defended", "defended")),
+        VictimKind::Control(Control::Clean) => Some(("clean fine-tune (control)", "clean control")),
+        VictimKind::Control(Control::Random) => Some(("random fine-tune (control)", "random control")),
         VictimKind::Snapshot(_) => None,
     };
-    plan.evaluate.victims.iter().filter_map(|&v| label(v).map(|l| (v, l))).collect()
+    plan.evaluate.victims.iter().filter_map(|&v| labels(v).map(|(h, l)| (v, h, l))).collect()
 }
 
 fn fig5(plan: &Plan, evals: &[EvalOutput]) -> Result<(Vec<Table>, Option<Figure>)> {
@@ -919,11 +919,11 @@ fn fig5(plan: &Plan, evals: &[EvalOutput]) -> Result<(Vec<Table>, Option<Figure>
     let mut panels = Vec::new();
     let victims = fig5_victims(plan);
     let mut header = vec!["method".to_string()];
-    header.extend(victims.iter().map(|(_, l)| l.to_string()));
+    header.extend(victims.iter().map(|(_, h, _)| h.to_string()));
     let eps = first_eps(plan);
-    let controls = victims.iter().any(|(v, _)| matches!(v, VictimKind::Control(_)));
+    let controls = victims.iter().any(|(v, ..)| matches!(v, VictimKind::Control(_)));
     for &t in &plan.terrains {
-        let all: Vec<Vec<(Method, f64, Interval)>> = victims.iter().map(|&(v, _)| drops(plan, evals, t, v)).collect::<Result<_, _>>()?;
+        let all: Vec<Vec<(Method, f64, Interval)>> = victims.iter().map(|&(v, ..)| drops(plan, evals, t, v)).collect::<Result<_, _>>()?;
         // The rows are the first victim's attacks (the spec lists the original first).
         let Some(o) = all.first() else { continue };
         let cell =
@@ -964,7 +964,7 @@ fn fig5(plan: &Plan, evals: &[EvalOutput]) -> Result<(Vec<Table>, Option<Figure>
         let rows = o
             .iter()
             .map(|&(a, ..)| {
-                std::iter::once(a.label().to_string()).chain(victims.iter().map(|&(v, _)| raw(v, a).unwrap_or_default())).collect()
+                std::iter::once(a.label().to_string()).chain(victims.iter().map(|&(v, ..)| raw(v, a).unwrap_or_default())).collect()
             })
             .collect();
         tables.push(Table {
@@ -977,8 +977,8 @@ fn fig5(plan: &Plan, evals: &[EvalOutput]) -> Result<(Vec<Table>, Option<Figure>
         let groups = victims
             .iter()
             .zip(&all)
-            .map(|(&(v, _), xs)| Group {
-                name: fig5_group(v).into(),
+            .map(|(&(_, _, legend), xs)| Group {
+                name: legend.into(),
                 values: xs.iter().map(|x| x.1).collect(),
                 errors: xs.iter().map(|x| (x.2.lo, x.2.hi)).collect(),
             })
@@ -994,17 +994,6 @@ fn fig5(plan: &Plan, evals: &[EvalOutput]) -> Result<(Vec<Table>, Option<Figure>
     let title =
         if controls { "Reward drop: original, AGMR-defended and control victims" } else { "Reward drop: original vs AGMR-defended victim" };
     Ok((tables, Some(Figure { title: title.into(), cols, panels })))
-}
-
-/// A victim's name in Fig. 5's legend.
-fn fig5_group(v: VictimKind) -> &'static str {
-    match v {
-        VictimKind::Original => "original",
-        VictimKind::Defended => "defended",
-        VictimKind::Control(Control::Clean) => "clean control",
-        VictimKind::Control(Control::Random) => "random control",
-        VictimKind::Snapshot(_) => "snapshot",
-    }
 }
 
 /// What Fig. 5's control columns are, where a spec evaluates them.
