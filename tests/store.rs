@@ -485,6 +485,53 @@ fn the_platform_record_is_beside_the_run_outside_every_hash() {
     remove([a, b]);
 }
 
+/// Every `repro run` into a folder adds its row to `journal.csv` as it
+/// ends, finished or stopped by a signal (a run resumed across machines sums
+/// its rows to its whole wall time). The journal is in no hash, and the
+/// audit counts it as the run's own.
+#[test]
+fn each_run_into_a_folder_adds_its_row_to_the_journal() {
+    use std::os::unix::process::ExitStatusExt;
+    let a = tmp("journal");
+    run_spec(&spec_path("smoke"), &a, 2, &[]);
+    let want = read(&a.join("manifest.ron"));
+    let mut stopped = None;
+    for _ in 0..5 {
+        // The victim's training to recompute: a run that lasts long enough to be stopped.
+        std::fs::remove_dir_all(a.join("stages/train-victim-flat")).unwrap();
+        let mut child = spawn_run(&spec_path("smoke"), &a);
+        let locked = wait_for_lock(&a, &mut child);
+        let pid = child.id();
+        let kill = Command::new("kill").arg("-TERM").arg(pid.to_string()).status().unwrap();
+        let o = child.wait_with_output().unwrap();
+        if locked && kill.success() && o.status.signal() == Some(15) {
+            stopped = Some(pid);
+            break;
+        }
+        assert!(o.status.success(), "neither stopped nor finished:\n{}", text(&o));
+    }
+    let stopped = stopped.expect("every run finished before SIGTERM reached it");
+    run_spec(&spec_path("smoke"), &a, 2, &[]);
+    assert_eq!(read(&a.join("manifest.ron")), want, "the journal changed a hash");
+    let journal = read(&a.join("journal.csv"));
+    let mut lines = journal.lines();
+    assert_eq!(lines.next(), Some("started,ended,wall_s,host,pid,how"), "{journal}");
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    let host = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap();
+    for r in &rows {
+        assert_eq!(r.len(), 6, "{journal}");
+        assert!(r[0].ends_with(" UTC") && r[1].ends_with(" UTC") && r[0] <= r[1], "{journal}");
+        assert!(r[2].parse::<f64>().is_ok_and(|w| w >= 0.0) && r[3] == host.trim(), "{journal}");
+    }
+    let how: Vec<&str> = rows.iter().map(|r| r[5]).collect();
+    assert_eq!(how.first(), Some(&"finished"), "{journal}");
+    assert_eq!(how.last(), Some(&"finished"), "{journal}");
+    let stop = rows.iter().find(|r| r[5] == "SIGTERM").unwrap_or_else(|| panic!("no SIGTERM row: {journal}"));
+    assert_eq!(stop[4], stopped.to_string(), "{journal}");
+    assert_eq!(audit(&a, &[]).0, Some(0), "the audit refuses the journal");
+    remove([a]);
+}
+
 /// A folder a run is writing is not audited.
 #[test]
 fn audit_refuses_a_folder_being_written() {

@@ -150,9 +150,13 @@ impl Drop for RunLock {
 fn holder_record() -> String {
     let command: Vec<String> = std::env::args_os().map(|a| a.to_string_lossy().into_owned()).collect();
     let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
-    // The host tells a reader of a folder carried between machines whose pid it is.
-    let host = std::fs::read_to_string("/proc/sys/kernel/hostname").map_or_else(|_| "unknown".into(), |h| h.trim().to_string());
-    format!("pid: {}\nhost: {host}\ncommand: {}\nstarted: {}\n", std::process::id(), command.join(" "), utc(secs))
+    format!("pid: {}\nhost: {}\ncommand: {}\nstarted: {}\n", std::process::id(), host(), command.join(" "), utc(secs))
+}
+
+/// This machine's host name: it tells a reader of a folder carried between
+/// machines whose pid a record gives.
+pub(crate) fn host() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname").map_or_else(|_| "unknown".into(), |h| h.trim().to_string())
 }
 
 /// A Unix time as `YYYY-MM-DD HH:MM:SS UTC` (proleptic Gregorian calendar).

@@ -41,6 +41,7 @@ pub mod diff;
 pub mod estimate;
 pub mod exec;
 pub(crate) mod import;
+pub(crate) mod journal;
 pub mod lock;
 pub mod page;
 pub(crate) mod plan;
@@ -634,6 +635,18 @@ pub fn run(plan: &Plan, out: &Path, opts: RunOptions) -> Result<RunOutcome> {
         );
     }
     verify::check_layout(out)?;
+    // Written while the lock is held, however the run ends.
+    let journal = journal::Journal::start(out);
+    let outcome = run_held(plan, out, &opts, executor.as_ref(), t_run);
+    let ended = journal.end(if outcome.is_ok() { "finished" } else { "failed" });
+    let outcome = outcome?;
+    ended?;
+    drop(locks);
+    Ok(outcome)
+}
+
+/// [`run`] once the folder's lock is held and its layout checked.
+fn run_held(plan: &Plan, out: &Path, opts: &RunOptions, executor: &dyn Execute, t_run: Instant) -> Result<RunOutcome> {
     if opts.fresh {
         clean::fresh(&out.join("stages"))?;
     }
@@ -642,7 +655,7 @@ pub fn run(plan: &Plan, out: &Path, opts: RunOptions) -> Result<RunOutcome> {
     write(&out.join("plan.ron"), plan_text.as_bytes())?;
     let defs = graph(plan);
     let n = defs.len();
-    let settled = executor.settle_all(plan, &defs, out, &opts)?;
+    let settled = executor.settle_all(plan, &defs, out, opts)?;
     let mut records: Vec<StageRecord> = Vec::with_capacity(n);
     let mut events = Vec::new();
     let mut timings = Timings { threads: opts.threads, ..Timings::default() };

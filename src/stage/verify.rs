@@ -4,7 +4,7 @@
 //!
 //! What a run folder holds: `manifest.ron`, `plan.ron`, `results.ron` (and
 //! its JSON twin `results.json`, checked against it where present),
-//! `timings.ron`, `platform.ron` and `repro.lock`; the render stages' outputs, copied to the
+//! `timings.ron`, `journal.csv`, `platform.ron` and `repro.lock`; the render stages' outputs, copied to the
 //! top level, with `table.md` / `table.tex` (their Markdown and LaTeX outputs
 //! joined); `stages/<name>/` per stage with `stage.ron`, the listed outputs
 //! and a training stage's scratch (`is_scratch`: `log.csv`, `ckpt/`,
@@ -20,12 +20,13 @@ use std::path::{Component, Path, PathBuf};
 pub(crate) const MAX_RECORD_BYTES: u64 = crate::fsio::MAX_RECORD_BYTES;
 
 /// The files of a run folder's top level that are not render outputs.
-pub(crate) const TOP_LEVEL: [&str; 10] = [
+pub(crate) const TOP_LEVEL: [&str; 11] = [
     "manifest.ron",
     "plan.ron",
     "results.ron",
     crate::artifacts::RESULTS_JSON,
     "timings.ron",
+    super::journal::JOURNAL_FILE,
     "table.md",
     "table.tex",
     super::lock::LOCK_FILE,
