@@ -333,7 +333,9 @@ fn real_tuning(
 #[test]
 fn controls_perturb_as_named_and_keep_their_bits() {
     let eps = f64::from(agmr_repro::attack::AttackConfig::default().eps);
-    let mut hashes = vec![real_defense(&tmp("ctl-defence"), 1, false, &RunOpts::default()).unwrap().weights_hash];
+    let defence = tmp("ctl-defence");
+    let mut hashes = vec![real_defense(&defence, 1, false, &RunOpts::default()).unwrap().weights_hash];
+    let _ = std::fs::remove_dir_all(&defence);
     for (control, eta, moved) in [(Control::Clean, (0.0, 0.0), (0.0, 0.0)), (Control::Random, (0.45 * eps, 0.55 * eps), (0.99, 1.0))] {
         let name = control.name();
         let straight = tmp(&format!("ctl-{name}"));

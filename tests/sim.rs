@@ -144,6 +144,7 @@ fn bad_input_is_a_clear_error() {
     assert!(e.contains("foot_radius") && e.contains("positive"), "{e}");
     let e = repro_err(&["sim", "--terrain", "flat", "--asset", dir.join("missing.ron").to_str().unwrap()]);
     assert!(e.contains("missing.ron"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]

@@ -168,6 +168,7 @@ fn bad_spec(name: &str, text: &str) -> (Option<i32>, String) {
     std::fs::write(&p, text).unwrap();
     let o = repro(&["run", p.to_str().unwrap(), "--out", d.join("run").to_str().unwrap(), "-q"]);
     let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    let _ = std::fs::remove_dir_all(&d);
     assert!(!err.contains("panicked"), "{err}");
     (o.status.code(), err)
 }
