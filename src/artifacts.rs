@@ -256,11 +256,7 @@ pub(crate) fn eval_name(
     eps: Option<f32>,
     units: &crate::attack::EpsUnits,
 ) -> String {
-    let suffix = match units {
-        crate::attack::EpsUnits::Normalised => "",
-        crate::attack::EpsUnits::Raw => "-raw",
-        crate::attack::EpsUnits::PerDim(_) => "-perdim",
-    };
+    let suffix = units.suffix();
     match eps {
         Some(e) => format!("eval-{}-{}-{attack}-{e}{suffix}", terrain.name(), victim.name()),
         None => format!("eval-{}-{}-{attack}", terrain.name(), victim.name()),

@@ -11,6 +11,7 @@ mod common;
 use common::toy::{FixedObs, PointMass};
 
 use agmr_repro::attack::agmr::{self, bernoulli_log_prob, AgmrPolicy};
+use agmr_repro::attack::units::RawView;
 use agmr_repro::attack::{self, AttackConfig};
 use agmr_repro::env::EnvConfig;
 use agmr_repro::nn::dev;
@@ -20,7 +21,7 @@ use agmr_repro::rl::head::Head;
 use agmr_repro::rl::ppo::{Agent, Hooks, Plain, Ppo, PpoConfig};
 use agmr_repro::rl::train::RunOpts;
 use agmr_repro::seed::SeedKey;
-use agmr_repro::train::adversary::{bernoulli_log_prob_t, MaskAgent};
+use agmr_repro::train::adversary::{bernoulli_log_prob_t, masked_step, MaskAgent};
 use agmr_repro::train::adversary::{
     load_agmr_policy, mlp_to_agmr_policy, run_adversary, train_adversary, Adversary, AdversaryConfig, AdversaryStats, AdversaryTrain,
 };
@@ -120,25 +121,37 @@ fn log_prob_op_matches_the_rollout_formula_and_its_gradient() {
     }
 }
 
+/// The victim, a mask network (its training and attack forms) and six rows
+/// of U(-2, 2) observations: the case of the training-equals-evaluation tests.
+fn attack_case() -> (Agent, Mlp, AgmrPolicy, Vec<f32>) {
+    let (v, _) = victim(34, 12, 3);
+    let mlp = mask_mlp(4, 34);
+    let pol = mlp_to_agmr_policy(&mlp).unwrap();
+    let mut r = SeedKey::root(9).stream("obs");
+    let obs = (0..6 * 34).map(|_| r.gen_range(-2.0f32..2.0)).collect();
+    (v, mlp, pol, obs)
+}
+
+/// The mask adversary training draws on `obs` from `rng` (its PPO action).
+fn training_mask(mlp: &Mlp, v: &Agent, obs: &[f32], rng: &mut rand_chacha::ChaCha8Rng) -> Vec<f32> {
+    let head = MaskAgent { mask: mlp.clone(), value: mask_mlp(5, 1), norm: v.norm.clone() };
+    let n = obs.len() / 34;
+    head.sample(&head.outputs(obs, n), n, rng).0
+}
+
 #[test]
 fn training_attack_equals_the_evaluation_attack() {
     // Adversary training's AGMR step (the mask head's draw, then
     // agmr::step_masked on the same stream) and attack::build("agmr").perturb
     // with the same stream and network give the same bits (mask, beta and s + eta).
-    let (v, _) = victim(34, 12, 3);
-    let mlp = mask_mlp(4, 34);
-    let pol = mlp_to_agmr_policy(&mlp).unwrap();
-    let mut r = SeedKey::root(9).stream("obs");
-    let n = 6;
-    let s: Vec<f32> = (0..n * 34).map(|_| r.gen_range(-2.0f32..2.0)).collect();
+    let (v, mlp, pol, s) = attack_case();
     for sample_action in [false, true] {
         let cfg = AttackConfig { agmr_sample_action: sample_action, ..AttackConfig::default() };
         let rng = SeedKey::root(10).stream("attack");
         let mut a = attack::build(attack::Method::Agmr, &cfg, rng.clone(), Some(attack::Learned::Mask(pol.clone()))).unwrap().unwrap();
         let p = a.perturb(&v.policy, &s);
-        let head = MaskAgent { mask: mlp.clone(), value: mask_mlp(5, 1), norm: v.norm.clone() };
         let mut rng = rng.clone();
-        let (mask, _) = head.sample(&head.outputs(&s, n), n, &mut rng);
+        let mask = training_mask(&mlp, &v, &s, &mut rng);
         let st = agmr::step_masked(&v.policy, mask, &s, &agmr::Params::of(&cfg), &mut rng);
         assert_eq!(p.obs, st.obs);
         let m = p.masked.unwrap();
@@ -146,6 +159,84 @@ fn training_attack_equals_the_evaluation_attack() {
         assert_eq!(m.beta, st.beta);
         assert!(st.obs.iter().zip(&s).any(|(a, b)| a != b));
     }
+}
+
+#[test]
+fn raw_unit_training_attack_equals_the_evaluation_attack() {
+    // With eps in raw units (`eps_units: Raw`), adversary training's step is
+    // the evaluation's: attack::build("agmr") on the victim's RawView, then
+    // the exact projection onto the raw ball, which the victim sees
+    // normalised. The normalised-unit step on the same draws is another.
+    let (v, mlp, pol, raw) = attack_case();
+    let s = v.norm.normalise(&raw);
+    let cfg = AttackConfig { eps_units: attack::EpsUnits::Raw, ..AttackConfig::default() };
+    let w = cfg.eps_units.raw_weights(34).unwrap();
+    let rng = SeedKey::root(10).stream("attack");
+    let mut a = attack::build(attack::Method::Agmr, &cfg, rng.clone(), Some(attack::Learned::Mask(pol))).unwrap().unwrap();
+    let view = RawView::new(&v, w.clone());
+    let p = a.perturb(&view, &view.to_z(&raw));
+    let moved = view.project_raw(&raw, &p.obs, cfg.eps);
+    let mut rng_t = rng.clone();
+    let mask = training_mask(&mlp, &v, &s, &mut rng_t);
+    let (st, eta) = masked_step(&v, Some(&w), &raw, &s, mask.clone(), &agmr::Params::of(&cfg), &mut rng_t);
+    let m = p.masked.unwrap();
+    assert_eq!((&m.mask, &m.beta), (&st.mask, &st.beta));
+    assert_eq!(st.obs, v.norm.normalise(&moved), "the victim sees the raw-ball point, normalised");
+    let want: Vec<f32> = moved.iter().zip(&raw).map(|(x, y)| x - y).collect();
+    assert_eq!(eta, want);
+    assert!(eta.iter().all(|e| e.abs() <= cfg.eps) && eta.iter().any(|&e| e != 0.0));
+    let mut rng_n = rng.clone();
+    let _ = training_mask(&mlp, &v, &s, &mut rng_n);
+    let (normalised, _) = masked_step(&v, None, &raw, &s, mask, &agmr::Params::of(&AttackConfig::default()), &mut rng_n);
+    assert_ne!(normalised.obs, st.obs);
+}
+
+/// A raw-unit adversary trains (`repro train-adversary --eps-units raw`:
+/// its log's mean |eta| is in raw units, within eps), `repro eval` attacks
+/// with it in raw units, and the defence, which perturbs normalised
+/// observations, refuses its mask and a raw-unit budget of its own.
+#[test]
+fn a_raw_unit_adversary_trains_and_the_defence_refuses_it() {
+    let d = tmp("raw-units");
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/victims/flat.safetensors");
+    let (v, _) = Agent::load(&path).unwrap();
+    let cli = |args: &[&str]| {
+        let o = std::process::Command::new(common::repro()).args(args).output().unwrap();
+        assert!(o.status.success(), "repro {args:?}: {}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8(o.stdout).unwrap()
+    };
+    let (raw_dir, normalised_dir) = (d.join("raw"), d.join("normalised"));
+    let victim = path.to_str().unwrap();
+    let sizes = ["--terrain", "flat", "--iterations", "1", "--envs", "2", "--steps", "20", "--threads", "1"];
+    cli(&[&["train-adversary", "--victim", victim, "--eps-units", "raw", "--out", raw_dir.to_str().unwrap()], &sizes[..]].concat());
+    train_adversary(&real_cfg(2, 20, 1), v, &normalised_dir, false, 1, &RunOpts::default()).unwrap();
+    let mut etas = Vec::new();
+    for dir in [&raw_dir, &normalised_dir] {
+        let log = std::fs::read_to_string(dir.join("log.csv")).unwrap();
+        let col = log.lines().next().unwrap().split(',').position(|c| c == "eta_abs").unwrap();
+        let eta: f64 = log.lines().nth(1).unwrap().split(',').nth(col).unwrap().parse().unwrap();
+        assert!(eta > 0.0 && eta <= 0.125, "{}: mean |eta| {eta}", dir.display());
+        etas.push(eta);
+    }
+    assert_ne!(etas[0], etas[1], "the two units perturb differently");
+    let (raw, normalised) = (raw_dir.join("adversary.safetensors"), normalised_dir.join("adversary.safetensors"));
+    for (file, units) in [(&raw, Some("eps_units: Raw,")), (&normalised, None)] {
+        let eval = ["eval", "--victim", victim, "--terrain", "flat", "--attack", "agmr", "--episodes", "1", "--threads", "1"];
+        let out = cli(&[&eval[..], &["--adversary", file.to_str().unwrap()]].concat());
+        assert_eq!(out.contains("eps_units"), units.is_some(), "{out}");
+        assert!(units.is_none_or(|u| out.contains(u)), "{out}");
+        let max = out.lines().find_map(|l| l.trim().strip_prefix("max_abs_perturbation: ")).unwrap();
+        assert!(max.trim_end_matches(',').parse::<f32>().unwrap() <= 0.125, "{out}");
+    }
+    let train = DefenseTrain { iterations: 1, num_envs: Some(2), steps: Some(20), ..DefenseTrain::default() };
+    let dcfg = DefenseConfig { train, ..DefenseConfig::default() };
+    let e = defend(&dcfg, &path, Some(&raw), &d.join("defend"), false, 1, &RunOpts::default()).unwrap_err();
+    assert!(format!("{e:#}").contains("trained with eps in Raw units; the defence attacks in normalised units"), "{e:#}");
+    let pol = load_agmr_policy(&normalised).unwrap();
+    let budget = AttackConfig { eps_units: attack::EpsUnits::Raw, ..AttackConfig::default() };
+    let e = agmr_repro::train::defense::AgmrHook::new(pol, budget, SeedKey::root(1).stream("attack"), true).err().unwrap();
+    assert!(format!("{e:#}").contains("defense.attack.eps_units must be Normalised"), "{e:#}");
+    let _ = std::fs::remove_dir_all(&d);
 }
 
 #[test]
@@ -280,6 +371,7 @@ impl Hooks<Agent> for Identity {
     }
     fn actuate(
         &mut self,
+        _: &[f32],
         _: &[f32],
         _: &[f32],
         action: &[f32],

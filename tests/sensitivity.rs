@@ -212,6 +212,32 @@ fn every_new_setting_changes_the_key_and_its_default_changes_none() {
     }
 }
 
+/// AGMR in raw units attacks with a mask trained in raw units: every unit
+/// "agmr" is evaluated in has its own adversary, trained with attack.eps in
+/// that unit, and each AGMR evaluation reads its own unit's. A spec that
+/// evaluates AGMR in normalised units alone keeps one adversary per terrain.
+#[test]
+fn each_budget_unit_of_agmr_has_its_own_adversary() {
+    use agmr_repro::stage::{graph, StageConfig};
+    let plan = agmr_repro::spec::load(&root().join("specs/sensitivity.ron")).unwrap().resolve("smoke").unwrap();
+    let g = graph(&plan);
+    let find = |n: &str| g.iter().find(|s| s.name == n).unwrap_or_else(|| panic!("no stage {n}"));
+    for t in ["flat", "hill"] {
+        for (units, suffix) in [(EpsUnits::Normalised, ""), (EpsUnits::Raw, "-raw")] {
+            let name = format!("train-adversary-{t}{suffix}");
+            let StageConfig::TrainAdversary { attack, .. } = &find(&name).config else { panic!("{name} is not a TrainAdversary stage") };
+            assert_eq!(attack.eps_units, units, "{name}");
+            for eps in ["0.125", "0.25"] {
+                let eval = format!("eval-{t}-original-agmr-{eps}{suffix}");
+                assert_eq!(find(&eval).attacker().unwrap(), name, "{eval}");
+            }
+        }
+    }
+    let table2 = agmr_repro::spec::load(&root().join("specs/table2.ron")).unwrap().resolve("smoke").unwrap();
+    let adversaries: Vec<String> = graph(&table2).into_iter().filter(|s| s.name.starts_with("train-adversary")).map(|s| s.name).collect();
+    assert_eq!(adversaries, ["train-adversary-flat", "train-adversary-hill", "train-adversary-obstacle"]);
+}
+
 /// `evaluate.diagnostics`: a second draw of the attack from the same stream
 /// agrees on every sign; an independent draw of the random attack on about
 /// half; neither changes the evaluation's results.

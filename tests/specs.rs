@@ -206,6 +206,11 @@ fn malformed_specs_are_errors_with_file_line_col() {
     let (code, err) = bad_spec("perdim", &sens.replacen("units: [Normalised, Raw]", "units: [Normalised, PerDim([1.0, 2.0])]", 1));
     assert_eq!(code, Some(2));
     assert!(err.contains("perdim.ron:") && err.contains("PerDim needs 34 weights"), "{err}");
+    // The budget's units belong to evaluate.units, not to the attack every training shares.
+    let (code, err) = bad_spec("eps-units", &sens.replacen("        eps: 0.125,", "        eps: 0.125,\n        eps_units: Raw,", 1));
+    assert_eq!(code, Some(2));
+    let l = sens[..sens.find("        eps: 0.125,").unwrap()].matches('\n').count() + 2;
+    assert!(err.contains(&format!("eps-units.ron:{l}:")) && err.contains("attack.eps_units must stay Normalised"), "{err}");
     // A converged training listed twice, or on a terrain the scale does not have.
     let t2 = read(&spec_path("table2"));
     let conv =

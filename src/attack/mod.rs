@@ -368,8 +368,18 @@ pub enum EpsUnits {
 
 impl EpsUnits {
     /// Whether this is the default, normalised units.
-    pub(crate) fn is_normalised(&self) -> bool {
+    pub fn is_normalised(&self) -> bool {
         *self == EpsUnits::Normalised
+    }
+
+    /// What the names of the stages evaluated (or trained) in these units
+    /// end with: nothing, `-raw` or `-perdim`.
+    pub(crate) fn suffix(&self) -> &'static str {
+        match self {
+            EpsUnits::Normalised => "",
+            EpsUnits::Raw => "-raw",
+            EpsUnits::PerDim(_) => "-perdim",
+        }
     }
 
     /// The raw-unit budget weights (`None` for normalised units).

@@ -117,8 +117,23 @@ pub struct TrainAdversaryArgs {
     /// sigmoid(r) (which keeps beta in [0.5, 0.731]); default: Eq. 10 as written.
     #[arg(long, value_name = "G", value_parser = super::bounds::finite)]
     agmr_beta_gain: Option<f32>,
+    /// The units of the budget eps = 0.125 the mask is trained against:
+    /// the victim's normalised observation (the paper's), or the
+    /// observation's own units; `repro eval` attacks with the mask in the
+    /// units it was trained in.
+    #[arg(long, value_enum, default_value_t = Units::Normalised)]
+    eps_units: Units,
     #[command(flatten)]
     run: super::TrainingArgs,
+}
+
+/// `--eps-units`: the budget units a mask can be trained in.
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum Units {
+    /// The victim's normalised observation.
+    Normalised,
+    /// The observation's own units (m, rad, m/s, ...).
+    Raw,
 }
 
 pub fn train_adversary_cmd(a: TrainAdversaryArgs) -> anyhow::Result<()> {
@@ -128,6 +143,9 @@ pub fn train_adversary_cmd(a: TrainAdversaryArgs) -> anyhow::Result<()> {
     r.set(&mut t.iterations, &mut t.num_envs, &mut t.steps, &mut t.checkpoint_every)?;
     if let Some(gain) = a.agmr_beta_gain {
         cfg.attack.agmr_beta = agmr_repro::attack::agmr::BetaRule::Centered { gain };
+    }
+    if let Units::Raw = a.eps_units {
+        cfg.attack.eps_units = agmr_repro::attack::EpsUnits::Raw;
     }
     let victim = super::train::load_victim(&a.victim)?;
     let opts = r.opts();

@@ -72,7 +72,8 @@ pub struct EvalArgs {
     /// (`repro train-sarsa`) for sarsa.
     #[arg(long, value_parser = super::bounds::weights_file())]
     adversary: Option<PathBuf>,
-    /// L-inf budget in normalised-observation units.
+    /// L-inf budget in normalised-observation units (with an AGMR mask
+    /// trained in raw units, `train-adversary --eps-units raw`: in raw units).
     #[arg(long, default_value_t = 0.125, value_parser = super::bounds::budget)]
     eps: f32,
     /// Write per-step data as DIR/records.csv (gait, |eta| per dimension, beta, mask) and
@@ -132,6 +133,7 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
         terrain: a.terrain,
         attack: a.attack,
         eps: a.eps,
+        eps_units: config.map(|c| c.eps_units).unwrap_or_default(),
         max_abs_perturbation: ctrl.max_abs_perturbation,
         episodes: s.episodes,
         reward_mean: s.reward_mean,
@@ -151,6 +153,9 @@ struct EvalReport {
     terrain: TerrainKind,
     attack: agmr_repro::attack::Method,
     eps: f32,
+    /// Written when not normalised (the units of a mask trained in others).
+    #[serde(skip_serializing_if = "agmr_repro::attack::EpsUnits::is_normalised")]
+    eps_units: agmr_repro::attack::EpsUnits,
     max_abs_perturbation: f32,
     episodes: usize,
     reward_mean: f64,

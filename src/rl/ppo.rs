@@ -349,9 +349,10 @@ pub trait Hooks<A: Head> {
         agent.act_dim()
     }
     /// The env's actions for the learner's sampled `action` on `obs` (actor
-    /// outputs `out`); `rng` is the learner's action stream, right after the
-    /// draws of the action.
-    fn actuate(&mut self, _obs: &[f32], _out: &[f32], action: &[f32], _rng: &mut ChaCha8Rng) -> Result<Vec<f32>, TrainError> {
+    /// outputs `out`; `raw`, the env's observations `obs` was normalised
+    /// from); `rng` is the learner's action stream, right after the draws of
+    /// the action.
+    fn actuate(&mut self, _raw: &[f32], _obs: &[f32], _out: &[f32], action: &[f32], _rng: &mut ChaCha8Rng) -> Result<Vec<f32>, TrainError> {
         Ok(action.to_vec())
     }
     /// The learner's reward for a step (before its fall reward and bootstrap).
@@ -450,7 +451,7 @@ impl<A: Head> Ppo<A> {
             let out = self.agent.outputs(&obs, n);
             let (act, lp) = self.agent.sample(&out, n, &mut self.act_rng);
             let values = self.agent.critic().infer(&obs, n);
-            let env_act = hooks.actuate(&obs, &out, &act, &mut self.act_rng)?;
+            let env_act = hooks.actuate(&raw, &obs, &out, &act, &mut self.act_rng)?;
             let s = env.step(&env_act)?;
             let mut r = hooks.reward(&s);
             // Time-limit ends are bootstrapped from the critic at the terminal observation.

@@ -585,6 +585,12 @@ impl LoadedSpec {
         if let Err(e) = s.attack.validate() {
             return Err(p.error_at(&["attack"], e.to_string()));
         }
+        if !s.attack.eps_units.is_normalised() {
+            return Err(p.error_at(
+                &["attack", "eps_units"],
+                "eps_units is set per evaluation by evaluate.units; attack.eps_units must stay Normalised",
+            ));
+        }
         adversary::validate(s, p)?;
         self.check_eval(&s.evaluate.attacks, &s.evaluate.eps, s.evaluate.episodes, &["evaluate"])?;
         if s.evaluate.resamples == 0 {

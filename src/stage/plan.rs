@@ -26,15 +26,19 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
     }
     for &terrain in plan.terrains.iter().filter(|_| plan.has(StageKind::TrainAdversary)) {
         for k in chains(terrain) {
-            let (seed, env, attack, adversary) = (seed_of(plan, k), plan.victim.env.clone(), plan.attack.clone(), plan.adversary.clone());
-            let (kind, config) = match plan.adversary_file(terrain).filter(|_| k == 0) {
-                Some(f) => {
-                    (StageKind::ImportAdversary, StageConfig::ImportAdversary { file: f.clone(), seed, terrain, env, attack, adversary })
-                }
-                None => (StageKind::TrainAdversary, StageConfig::TrainAdversary { seed, terrain, env, attack, adversary }),
-            };
-            let inputs = vec![victim_stage(plan, terrain, plan.victim_of(terrain, k))];
-            out.push(StageDef { name: adversary_stage(plan, terrain, k), kind, config, inputs });
+            for units in adversary_units(plan) {
+                let (seed, env, adversary) = (seed_of(plan, k), plan.victim.env.clone(), plan.adversary.clone());
+                let attack = crate::attack::AttackConfig { eps_units: units.clone(), ..plan.attack.clone() };
+                let (kind, config) = match plan.adversary_file(terrain).filter(|_| k == 0 && units.is_normalised()) {
+                    Some(f) => (
+                        StageKind::ImportAdversary,
+                        StageConfig::ImportAdversary { file: f.clone(), seed, terrain, env, attack, adversary },
+                    ),
+                    None => (StageKind::TrainAdversary, StageConfig::TrainAdversary { seed, terrain, env, attack, adversary }),
+                };
+                let inputs = vec![victim_stage(plan, terrain, plan.victim_of(terrain, k))];
+                out.push(StageDef { name: adversary_stage(plan, terrain, k, units), kind, config, inputs });
+            }
         }
     }
     for (method, kind, spec) in [(Method::Sarl, StageKind::TrainSarl, &plan.sarl), (Method::Paad, StageKind::TrainPaad, &plan.paad)] {
@@ -76,7 +80,8 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
                 }
                 None => (StageKind::Defend, StageConfig::Defend { seed, terrain, victim, attack, defense }),
             };
-            let inputs = vec![victim_stage(plan, terrain, plan.victim_of(terrain, k)), adversary_stage(plan, terrain, k)];
+            let normalised = &crate::attack::EpsUnits::Normalised;
+            let inputs = vec![victim_stage(plan, terrain, plan.victim_of(terrain, k)), adversary_stage(plan, terrain, k, normalised)];
             out.push(StageDef { name: defended_stage(plan, terrain, k), kind, config, inputs });
             // The controls of chain k's defence: its fine-tuning without the adversary.
             for control in plan.evaluate.victims.iter().filter_map(|v| match v {
@@ -113,7 +118,7 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
                                 VictimKind::Snapshot(it) => snapshot_stage(terrain, it),
                             }];
                             match attack {
-                                Method::Agmr => inputs.push(adversary_stage(plan, terrain, k)),
+                                Method::Agmr => inputs.push(adversary_stage(plan, terrain, k, units)),
                                 Method::Sarl | Method::Paad | Method::Sarsa => inputs.push(learned_stage_of(attack, terrain, k)),
                                 _ => {}
                             }
@@ -240,11 +245,23 @@ pub(crate) fn victim_stage(plan: &Plan, terrain: crate::terrain::TerrainKind, v:
     }
 }
 
-/// The name of the stage that provides chain `k`'s AGMR adversary on `terrain`.
-pub(crate) fn adversary_stage(plan: &Plan, terrain: crate::terrain::TerrainKind, k: u32) -> String {
-    match plan.adversary_file(terrain).filter(|_| k == 0) {
+/// The budget units the AGMR adversaries train in: normalised (the
+/// defence's, and every figure's), then each other unit "agmr" is evaluated
+/// in, so that every mask attacks in the units it was trained in.
+fn adversary_units(plan: &Plan) -> Vec<&crate::attack::EpsUnits> {
+    let mut units = vec![&crate::attack::EpsUnits::Normalised];
+    if plan.has(StageKind::Evaluate) && plan.evaluate.attacks.contains(&Method::Agmr) {
+        units.extend(plan.evaluate.units.iter().filter(|u| !u.is_normalised()));
+    }
+    units
+}
+
+/// The name of the stage that provides chain `k`'s AGMR adversary on
+/// `terrain`, trained with its budget in `units`.
+pub(crate) fn adversary_stage(plan: &Plan, terrain: crate::terrain::TerrainKind, k: u32, units: &crate::attack::EpsUnits) -> String {
+    match plan.adversary_file(terrain).filter(|_| k == 0 && units.is_normalised()) {
         Some(_) => format!("import-adversary-{}", terrain.name()),
-        None => format!("train-adversary-{}{}", terrain.name(), chain_suffix(k)),
+        None => format!("train-adversary-{}{}{}", terrain.name(), units.suffix(), chain_suffix(k)),
     }
 }
 

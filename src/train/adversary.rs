@@ -21,6 +21,9 @@
 //!    victim's clean mean `mu(s)` (AttackConfig `agmr_sample_action` = false,
 //!    the default) — draws in exactly the order of `attack::agmr::Agmr::perturb`
 //!    from the stream `attack` (mask uniforms, then s' noise, then action noise);
+//!    the budget eps in `attack.eps_units`, as the evaluation measures it
+//!    (normalised by default; in raw units the attack works on the raw
+//!    observation and is projected onto the raw ball, [`masked_step`]);
 //! 4. the victim acts with its deterministic mean on `s + eta`
 //!    ([`VictimAction::Mean`], as the deployed victim and our evaluation do;
 //!    the paper writes `a ~ mu(.|s + eta)`, which [`VictimAction::Sample`] gives,
@@ -51,6 +54,7 @@
 #![allow(clippy::needless_range_loop, clippy::assign_op_pattern)]
 
 use crate::attack::agmr::{self, bernoulli_log_prob, sample_mask, AgmrPolicy, MaskLayer};
+use crate::attack::units::RawView;
 use crate::attack::{AttackConfig, Reference};
 use crate::env::EnvError;
 use crate::env::{EnvConfig, VecEnv};
@@ -245,11 +249,6 @@ impl AdversaryConfig {
             ConfigError,
             "adversary.attack.reference: a trained adversary's reference action is set by agmr_sample_action (reference must stay Mean)"
         );
-        ensure!(
-            self.attack.eps_units == crate::attack::EpsUnits::Normalised,
-            ConfigError,
-            "adversary.attack.eps_units must be Normalised: the adversary trains in normalised units (evaluate a trained mask in raw units instead)"
-        );
         self.attack.validate()
     }
 
@@ -403,7 +402,7 @@ pub struct AdversaryStats {
     pub beta: f64,
     /// Mean fraction of dimensions the mask selects.
     pub mask_frac: f64,
-    /// Mean |eta| per dimension (normalised units).
+    /// Mean |eta| per dimension, in the budget's units (`attack.eps_units`).
     pub(crate) eta_abs: f64,
     /// Mean per-row entropy of the mask distribution at collection (nats).
     pub(crate) entropy: f64,
@@ -525,6 +524,8 @@ struct MaskedVictim<'a> {
     cfg: &'a AdversaryConfig,
     /// AGMR's settings, from `cfg.attack`.
     agmr: agmr::Params,
+    /// The raw-unit budget weights of `cfg.attack.eps_units` (None: normalised units).
+    weights: Option<Vec<f32>>,
     victim_rng: &'a mut ChaCha8Rng,
     adv_sum: f64,
     beta_sum: f64,
@@ -538,8 +539,48 @@ impl<'a> MaskedVictim<'a> {
     fn new(victim: &'a Agent, cfg: &'a AdversaryConfig, victim_rng: &'a mut ChaCha8Rng) -> Self {
         let p_sum = vec![0.0; victim.obs_dim()];
         let agmr = agmr::Params::of(&cfg.attack);
-        MaskedVictim { victim, cfg, agmr, victim_rng, adv_sum: 0.0, beta_sum: 0.0, mask_sum: 0.0, eta_sum: 0.0, ent_sum: 0.0, p_sum }
+        let weights = cfg.attack.eps_units.raw_weights(victim.obs_dim());
+        MaskedVictim {
+            victim,
+            cfg,
+            agmr,
+            weights,
+            victim_rng,
+            adv_sum: 0.0,
+            beta_sum: 0.0,
+            mask_sum: 0.0,
+            eta_sum: 0.0,
+            ent_sum: 0.0,
+            p_sum,
+        }
     }
+}
+
+/// AGMR's step in adversary training for the sampled `mask`, in the
+/// budget's units, as the evaluation attacks: normalised units (`weights`
+/// None) perturb `s`, the victim-normalised `raw`; raw units (budget weights
+/// `weights`, `eps_units: Raw | PerDim`) attack through [`RawView`] and
+/// project onto the raw ball exactly. Returns the step, its `obs` what the
+/// victim sees (normalised), and the perturbation in the budget's units.
+pub fn masked_step(
+    victim: &Agent,
+    weights: Option<&[f32]>,
+    raw: &[f32],
+    s: &[f32],
+    mask: Vec<f32>,
+    p: &agmr::Params,
+    rng: &mut ChaCha8Rng,
+) -> (agmr::AgmrStep, Vec<f32>) {
+    let Some(w) = weights else {
+        let step = agmr::step_masked(&victim.policy, mask, s, p, rng);
+        let eta = step.obs.iter().zip(s).map(|(&x, &y)| x - y).collect();
+        return (step, eta);
+    };
+    let view = RawView::new(victim, w.to_vec());
+    let mut step = agmr::step_masked(&view, mask, &view.to_z(raw), p, rng);
+    let moved = view.project_raw(raw, &step.obs, p.perturb.eps);
+    step.obs = victim.norm.normalise(&moved);
+    (step, moved.iter().zip(raw).map(|(&x, &y)| x - y).collect())
 }
 
 impl Hooks<MaskAgent> for MaskedVictim<'_> {
@@ -551,10 +592,10 @@ impl Hooks<MaskAgent> for MaskedVictim<'_> {
         self.victim.act_dim()
     }
     /// 3-4. `s + eta` for the sampled mask, then the victim's action on it.
-    fn actuate(&mut self, s: &[f32], logits: &[f32], mask: &[f32], rng: &mut ChaCha8Rng) -> Result<Vec<f32>, TrainError> {
+    fn actuate(&mut self, raw: &[f32], s: &[f32], logits: &[f32], mask: &[f32], rng: &mut ChaCha8Rng) -> Result<Vec<f32>, TrainError> {
         let (policy, d) = (&self.victim.policy, self.victim.obs_dim());
         let n = s.len() / d;
-        let step = agmr::step_masked(policy, mask.to_vec(), s, &self.agmr, rng);
+        let (step, eta) = masked_step(self.victim, self.weights.as_deref(), raw, s, mask.to_vec(), &self.agmr, rng);
         let mut act = policy.mean.infer(&step.obs, n);
         if self.cfg.train.victim_action == VictimAction::Sample {
             let (std, ad) = (policy.std.values(), self.victim.act_dim());
@@ -565,7 +606,7 @@ impl Hooks<MaskAgent> for MaskedVictim<'_> {
         }
         for i in 0..n * d {
             self.mask_sum += step.mask[i] as f64;
-            self.eta_sum += (step.obs[i] - s[i]).abs() as f64;
+            self.eta_sum += eta[i].abs() as f64;
         }
         for (i, &z) in logits.iter().enumerate() {
             self.p_sum[i % d] += agmr::sigmoid(z) as f64;

@@ -51,7 +51,7 @@ use crate::rl::Rollout;
 use crate::rl::TrainError;
 use crate::seed::SeedKey;
 use crate::terrain::TerrainKind;
-use crate::train::adversary::load_agmr_policy;
+use crate::train::adversary::load_agmr_policy_config;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -197,6 +197,11 @@ impl AgmrHook {
     /// fails if `attack` is out of range or sets `reference` other than `Mean`.
     pub fn new(policy: AgmrPolicy, attack: AttackConfig, rng: ChaCha8Rng, update_normaliser: bool) -> Result<Self, TrainError> {
         attack.validate()?;
+        ensure!(
+            attack.eps_units.is_normalised(),
+            ConfigError,
+            "defense.attack.eps_units must be Normalised: the defence perturbs the victim's normalised observations"
+        );
         ensure!(
             attack.reference == Reference::Mean || attack.agmr_sample_action,
             ConfigError,
@@ -511,9 +516,22 @@ pub fn defend(
     opts: &RunOpts,
 ) -> Result<LoopSummary<DefenseStats>, TrainError> {
     let (agent, vcfg) = Agent::load(victim).map_err(TrainError::loading("victim", victim))?;
-    let policy = adversary.map(|a| load_agmr_policy(a).map_err(TrainError::loading("adversary", a))).transpose()?;
+    let policy = adversary.map(load_mask).transpose()?;
     let pcfg = cfg.train.ppo_config(&vcfg);
     let mut env = cfg.build_env(pcfg.num_envs, threads)?;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;
     pool.install(|| run_defense(&mut env, cfg, agent, &vcfg, policy, out, resume, opts))
+}
+
+/// The mask network of the adversary file `path`, refused unless it was
+/// trained in normalised units: the defence perturbs the victim's
+/// normalised observations, and a mask trained against raw-unit budgets
+/// would be applied to another ball than its own.
+fn load_mask(path: &Path) -> Result<AgmrPolicy, TrainError> {
+    let (policy, trained) = load_agmr_policy_config(path).map_err(TrainError::loading("adversary", path))?;
+    if let Some(u) = trained.map(|c| c.attack.eps_units).filter(|u| !u.is_normalised()) {
+        let why = format!("{}: the adversary was trained with eps in {u:?} units; the defence attacks in normalised units", path.display());
+        return Err(TrainError::Mismatch(why));
+    }
+    Ok(policy)
 }

@@ -223,7 +223,7 @@ impl Hooks<Agent> for Perturbed<'_> {
         self.victim.act_dim()
     }
     /// 3. `s + eps * hardtanh(a)` or PA-AD's actor for the direction `a`, then the victim's action on it.
-    fn actuate(&mut self, s: &[f32], _mu: &[f32], a: &[f32], _rng: &mut ChaCha8Rng) -> Result<Vec<f32>, TrainError> {
+    fn actuate(&mut self, _raw: &[f32], s: &[f32], _mu: &[f32], a: &[f32], _rng: &mut ChaCha8Rng) -> Result<Vec<f32>, TrainError> {
         let policy = &self.victim.policy;
         let n = s.len() / self.victim.obs_dim();
         let eps = self.cfg.eps;
