@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::runs::{run_spec, spec_path, tmp};
+use common::runs::{remove, run_spec, spec_path, tmp};
 use std::process::{Command, Stdio};
 
 /// Runs `repro ARGS` with its stdout a pipe whose reader is closed at once;
@@ -29,4 +29,5 @@ fn a_closed_pipe_ends_the_command_with_exit_code_0() {
         assert_eq!(code, Some(0), "repro {}: {err}", args.join(" "));
         assert!(!err.contains("panicked") && !err.contains("error"), "repro {}: {err}", args.join(" "));
     }
+    remove([a, b]);
 }

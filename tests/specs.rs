@@ -10,7 +10,7 @@ mod common;
 use agmr_repro::nn::io;
 use agmr_repro::spec;
 
-use common::runs::{modified_smoke, read, repro, root, run_spec, spec_path, tmp};
+use common::runs::{modified_smoke, read, remove, repro, root, run_spec, spec_path, tmp};
 use std::process::Command;
 
 /// A stage whose key is unchanged must have unchanged outputs: otherwise
@@ -84,6 +84,7 @@ fn manifests_do_not_depend_on_threads_and_diff_says_identical() {
     // The committed golden passes --check (the README's reviewer path).
     let c = repro(&["run", spec_path("smoke").to_str().unwrap(), "--out", b.to_str().unwrap(), "--threads", "2", "-q", "--check"]);
     assert!(c.status.success(), "--check failed:\n{}", String::from_utf8_lossy(&c.stderr));
+    remove([a, b]);
 }
 
 #[test]
@@ -303,9 +304,11 @@ fn malformed_specs_are_errors_with_file_line_col() {
     assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("nodefence.ron:") && err.contains("victims: the Defended and Control victims need the Defend stage"), "{err}");
     // A scale that does not exist.
-    let o = repro(&["run", spec_path("smoke").to_str().unwrap(), "--scale", "huge", "--out", tmp("noscale").to_str().unwrap()]);
+    let noscale = tmp("noscale");
+    let o = repro(&["run", spec_path("smoke").to_str().unwrap(), "--scale", "huge", "--out", noscale.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("no scale \"huge\""));
+    remove([noscale]);
 }
 
 /// A converged terrain trains its victim exactly as long as it took to
@@ -884,6 +887,7 @@ fn a_run_without_a_terminal_prints_progress_lines_and_quiet_silences_them() {
     let o = run_spec(&spec_path("smoke"), &quiet, 1, &[]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!err.contains("iteration 1/2") && !err.contains("[1/"), "--quiet printed:\n{err}");
+    remove([out, quiet]);
 }
 
 #[test]
@@ -911,8 +915,10 @@ fn a_run_estimated_past_an_hour_says_so_at_its_start_with_the_scale_that_fits() 
     assert!(text.contains("warning: the paper scale is estimated at") && (text.contains(" h ") || text.contains("days")), "{text}");
     assert!(text.contains("`--scale reduced` takes about") && text.contains("min"), "{text}");
     // A smoke run says nothing of the kind.
-    let o = repro(&["run", spec_path("smoke").to_str().unwrap(), "--scale", "smoke", "--out", tmp("short").to_str().unwrap()]);
+    let short = tmp("short");
+    let o = repro(&["run", spec_path("smoke").to_str().unwrap(), "--scale", "smoke", "--out", short.to_str().unwrap()]);
     assert!(!String::from_utf8_lossy(&o.stderr).contains("warning: the"));
+    remove([out, short]);
 }
 
 #[test]
@@ -955,6 +961,7 @@ fn plan_lists_each_stage_with_its_standing_and_estimate_and_writes_nothing() {
     ]);
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(text.lines().skip(2).take(stages.len()).all(|l| l.contains(&format!("in {}", out.display()))), "{text}");
+    remove([out.parent().unwrap(), other.parent().unwrap()]);
 }
 
 /// `--bless` writes the golden timings of the run that computed the stages;
@@ -989,6 +996,7 @@ fn blessing_a_stored_run_keeps_the_timings_of_the_run_that_computed_it() {
         assert!(a.ends_with("\"computed\"),"), "{a}");
         assert_eq!(a == b, !a.contains("\"render-"), "only the renders were timed again: {a}");
     }
+    remove([project]);
 }
 
 /// The paper scale trains what the committed paper-scale trainings trained:

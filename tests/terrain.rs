@@ -104,6 +104,7 @@ fn a_terrain_smaller_than_the_reach_is_an_error_naming_file_line_and_field() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "{err}");
     assert!(err.contains("small.ron:") && err.contains("half_size") && !err.contains("panicked"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
