@@ -529,7 +529,26 @@ fn each_run_into_a_folder_adds_its_row_to_the_journal() {
     let stop = rows.iter().find(|r| r[5] == "SIGTERM").unwrap_or_else(|| panic!("no SIGTERM row: {journal}"));
     assert_eq!(stop[4], stopped.to_string(), "{journal}");
     assert_eq!(audit(&a, &[]).0, Some(0), "the audit refuses the journal");
-    remove([a]);
+    // A journal that is no file of the run's own is refused before the run
+    // computes anything, and what it points at is left alone.
+    let target = a.with_extension("elsewhere");
+    std::fs::write(&target, "a file of the user's\n").unwrap();
+    std::fs::remove_file(a.join("journal.csv")).unwrap();
+    std::os::unix::fs::symlink(&target, a.join("journal.csv")).unwrap();
+    let fifo = a.with_extension("fifo-run");
+    copy_run(&a, &fifo);
+    std::fs::remove_file(fifo.join("journal.csv")).unwrap();
+    assert!(Command::new("mkfifo").arg(fifo.join("journal.csv")).status().unwrap().success());
+    for (run, what) in [(&a, "a symbolic link"), (&fifo, "a FIFO")] {
+        std::fs::remove_dir_all(run.join("stages/train-victim-flat")).unwrap();
+        let o = repro(&run_args(&spec_path("smoke"), run, "2"));
+        assert_eq!(o.status.code(), Some(2), "{what}: {}", text(&o));
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(&format!("{}: it is {what}", run.join("journal.csv").display())), "{what}: {err}");
+        assert!(!run.join("stages/train-victim-flat").exists(), "{what}: the run computed a stage");
+    }
+    assert_eq!(read(&target), "a file of the user's\n");
+    remove([a, fifo, target]);
 }
 
 /// A folder a run is writing is not audited.

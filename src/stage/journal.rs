@@ -31,13 +31,16 @@ pub(crate) struct Journal {
 
 impl Journal {
     /// Starts this invocation's row of `out`'s journal; a signal that ends
-    /// the process first writes it, ended by that signal.
-    pub(crate) fn start(out: &Path) -> Journal {
+    /// the process first writes it, ended by that signal. A journal that
+    /// cannot be read (a link, a FIFO, too large) is refused here, before
+    /// the run computes anything, not when it ends.
+    pub(crate) fn start(out: &Path) -> Result<Journal, FileError> {
         let (path, started, clock) = (out.join(JOURNAL_FILE), now(), Instant::now());
+        read(&path)?;
         let at = path.clone();
         // At a signal nothing is left to report an error to.
         let at_signal = crate::interrupt::at_signal(move |signal| drop(append(&at, started, clock, signal)));
-        Journal { path, started, clock, at_signal }
+        Ok(Journal { path, started, clock, at_signal })
     }
 
     /// Writes the row, ended `how`.
@@ -51,14 +54,19 @@ fn now() -> u64 {
     SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_secs())
 }
 
+/// The journal at `path` as it stands, or its header alone where there is none yet.
+fn read(path: &Path) -> Result<String, FileError> {
+    match crate::fsio::read_own_text(path, MAX_JOURNAL_BYTES, "run journal") {
+        Ok(t) => Ok(t),
+        Err(crate::fsio::ReadError::Io { source, .. }) if source.kind() == std::io::ErrorKind::NotFound => Ok(format!("{HEADER}\n")),
+        Err(e) => Err(e.into()),
+    }
+}
+
 /// Appends a row to the journal at `path` (written whole, as every record
 /// of a run is; a journal that is not a file of the run's own is refused).
 fn append(path: &Path, started: u64, clock: Instant, how: &str) -> Result<(), FileError> {
-    let mut text = match crate::fsio::read_own_text(path, MAX_JOURNAL_BYTES, "run journal") {
-        Ok(t) => t,
-        Err(crate::fsio::ReadError::Io { source, .. }) if source.kind() == std::io::ErrorKind::NotFound => format!("{HEADER}\n"),
-        Err(e) => return Err(e.into()),
-    };
+    let mut text = read(path)?;
     if !text.ends_with('\n') {
         text.push('\n');
     }

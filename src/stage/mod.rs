@@ -636,7 +636,7 @@ pub fn run(plan: &Plan, out: &Path, opts: RunOptions) -> Result<RunOutcome> {
     }
     verify::check_layout(out)?;
     // Written while the lock is held, however the run ends.
-    let journal = journal::Journal::start(out);
+    let journal = journal::Journal::start(out)?;
     let outcome = run_held(plan, out, &opts, executor.as_ref(), t_run);
     let ended = journal.end(if outcome.is_ok() { "finished" } else { "failed" });
     let outcome = outcome?;
