@@ -138,6 +138,14 @@ fn options(threads: usize, executor: Executor, base: PathBuf, reuse: &[PathBuf],
         if !stage::clean::is_run_folder(r) {
             bail!("--reuse {}: not a run folder (no manifest.ron, plan.ron or repro.lock of a run)", r.display());
         }
+        // Its stages are reused only as far as a record there vouches for
+        // them (stage::cache): say why the rest are computed again.
+        if !quiet && !r.join("manifest.ron").exists() {
+            eprintln!(
+                "note: --reuse {}: its run has not finished (no manifest.ron); a stage there is reused only once a stage stored there was computed from it",
+                r.display()
+            );
+        }
     }
     Ok(RunOptions {
         threads,
