@@ -500,11 +500,19 @@ fn each_run_into_a_folder_adds_its_row_to_the_journal() {
         // The victim's training to recompute: a run that lasts long enough to be stopped.
         std::fs::remove_dir_all(a.join("stages/train-victim-flat")).unwrap();
         let mut child = spawn_run(&spec_path("smoke"), &a);
-        let locked = wait_for_lock(&a, &mut child);
         let pid = child.id();
+        // Stopped once it trains (its journal row is started by then), or
+        // not at all if it ends first.
+        let training = a.join(format!("stages/train-victim-flat.tmp-{pid}"));
+        let in_training = wait_for_lock(&a, &mut child) && {
+            while !training.exists() && child.try_wait().unwrap().is_none() {
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            training.exists()
+        };
         let kill = Command::new("kill").arg("-TERM").arg(pid.to_string()).status().unwrap();
         let o = child.wait_with_output().unwrap();
-        if locked && kill.success() && o.status.signal() == Some(15) {
+        if in_training && kill.success() && o.status.signal() == Some(15) {
             stopped = Some(pid);
             break;
         }
