@@ -1,7 +1,7 @@
 //! `<run>/journal.csv`: one row per `repro run` into the folder, written as
 //! it ends: when it started and ended (UTC), its wall-clock seconds, the
 //! host and pid, and how it ended (`finished`, `failed`, or the signal that
-//! stopped it). A run that spans several invocations, machines or sessions
+//! stopped it). A run that spans several invocations, days or machines
 //! has its whole wall time as the sum of its rows; a process killed
 //! outright (SIGKILL, a power cut) leaves no row. Wall time counts a
 //! process stopped by SIGSTOP too. In no hash: like `timings.ron`, it

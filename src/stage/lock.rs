@@ -153,8 +153,8 @@ fn holder_record() -> String {
     format!("pid: {}\nhost: {}\ncommand: {}\nstarted: {}\n", std::process::id(), host(), command.join(" "), utc(secs))
 }
 
-/// This machine's host name: it tells a reader of a folder carried between
-/// machines whose pid a record gives.
+/// The host name of the machine this process runs on: it tells a reader
+/// of a folder carried between machines whose pid a record gives.
 pub(crate) fn host() -> String {
     std::fs::read_to_string("/proc/sys/kernel/hostname").map_or_else(|_| "unknown".into(), |h| h.trim().to_string())
 }
