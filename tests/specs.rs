@@ -948,34 +948,18 @@ fn plan_lists_each_stage_with_its_standing_and_estimate_and_writes_nothing() {
     assert!(after.contains(&format!("{} stages, {} stored; to run: about 0 s", stages.len(), stages.len())), "{after}");
     // Another folder sees the stored stages through --reuse.
     let other = tmp("plan-other").join("run");
-    let o = repro(&[
-        "run",
-        spec_path("smoke").to_str().unwrap(),
-        "--scale",
-        "smoke",
-        "--out",
-        other.to_str().unwrap(),
-        "--plan",
-        "--reuse",
-        out.to_str().unwrap(),
-    ]);
+    let plan_reusing = || {
+        let args = ["run", smoke.to_str().unwrap(), "--scale", "smoke", "--out", other.to_str().unwrap(), "--plan"];
+        repro(&[&args[..], &["--reuse", out.to_str().unwrap()]].concat())
+    };
+    let o = plan_reusing();
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(text.lines().skip(2).take(stages.len()).all(|l| l.contains(&format!("in {}", out.display()))), "{text}");
     assert!(!String::from_utf8_lossy(&o.stderr).contains("has not finished"), "{}", String::from_utf8_lossy(&o.stderr));
     // An unfinished run's stages are vouched for only by the stages that
     // read them: the last ones are not reused, and --plan says why.
     std::fs::remove_file(out.join("manifest.ron")).unwrap();
-    let o = repro(&[
-        "run",
-        smoke.to_str().unwrap(),
-        "--scale",
-        "smoke",
-        "--out",
-        other.to_str().unwrap(),
-        "--plan",
-        "--reuse",
-        out.to_str().unwrap(),
-    ]);
+    let o = plan_reusing();
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains(&format!("note: --reuse {}: its run has not finished (no manifest.ron)", out.display())), "{err}");
     let text = String::from_utf8_lossy(&o.stdout);

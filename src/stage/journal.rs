@@ -16,7 +16,7 @@ use std::time::{Instant, SystemTime, UNIX_EPOCH};
 pub(crate) const JOURNAL_FILE: &str = "journal.csv";
 
 /// The journal's first line.
-pub const HEADER: &str = "started,ended,wall_s,host,pid,how";
+const HEADER: &str = "started,ended,wall_s,host,pid,how";
 
 /// The largest journal read: a row is under 100 bytes, so some 10,000 runs.
 const MAX_JOURNAL_BYTES: u64 = 1 << 20;
