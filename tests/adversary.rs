@@ -146,7 +146,8 @@ fn training_attack_equals_the_evaluation_attack() {
     // with the same stream and network give the same bits (mask, beta and s + eta).
     let (v, mlp, pol, s) = attack_case();
     for sample_action in [false, true] {
-        let cfg = AttackConfig { agmr_sample_action: sample_action, ..AttackConfig::default() };
+        let cfg =
+            AttackConfig { agmr: agmr_repro::attack::AgmrSettings { sample_action, ..Default::default() }, ..AttackConfig::default() };
         let rng = SeedKey::root(10).stream("attack");
         let mut a = attack::build(attack::Method::Agmr, &cfg, rng.clone(), Some(attack::Learned::Mask(pol.clone()))).unwrap().unwrap();
         let p = a.perturb(&v.policy, &s);
@@ -630,7 +631,7 @@ fn training_refuses_a_reference_that_evaluation_would_take_otherwise() {
     let attack = AttackConfig { reference: agmr_repro::attack::Reference::Sample, ..AttackConfig::default() };
     let e = AdversaryConfig { attack: attack.clone(), ..AdversaryConfig::default() }.validate().unwrap_err();
     assert!(format!("{e:#}").contains("adversary.attack.reference"), "{e:#}");
-    let ok = AttackConfig { agmr_sample_action: true, ..attack.clone() };
+    let ok = AttackConfig { agmr: agmr_repro::attack::AgmrSettings { sample_action: true, ..attack.agmr.clone() }, ..attack.clone() };
     AdversaryConfig { attack: ok, ..AdversaryConfig::default() }.validate().unwrap();
     let pol = mlp_to_agmr_policy(&mask_mlp(4, 34)).unwrap();
     let e = agmr_repro::train::defense::AgmrHook::new(pol, attack, SeedKey::root(1).stream("attack"), true).err().unwrap();

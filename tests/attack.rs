@@ -247,20 +247,35 @@ fn bits(v: &[f32]) -> Vec<u32> {
 /// Configs that exercise every option at least once.
 fn configs() -> Vec<AttackConfig> {
     let d = AttackConfig::default();
+    let with = |f: &dyn Fn(&mut AttackConfig)| {
+        let mut c = d.clone();
+        f(&mut c);
+        c
+    };
     vec![
         d.clone(),
         AttackConfig { eps: 0.05, steps: 3, ..d.clone() },
-        AttackConfig {
-            eps: 0.3,
-            eot_noise: EotNoise::Policy,
-            agmr_beta: BetaRule::Centered { gain: 8.0 },
-            agmr_sample: false,
-            agmr_sample_action: true,
-            agmr_p: 1.0,
-            ..d.clone()
-        },
-        AttackConfig { agmr_p: f32::INFINITY, alpha_frac: 1.0, di_prob: 1.0, ..d.clone() },
-        AttackConfig { agmr_p: 3.0, di_prob: 0.0, eot_std: 0.0, ..d },
+        with(&|c| {
+            c.eps = 0.3;
+            c.eotpgd.noise = EotNoise::Policy;
+            c.agmr = attack::AgmrSettings {
+                beta: BetaRule::Centered { gain: 8.0 },
+                sample: false,
+                sample_action: true,
+                p: 1.0,
+                ..c.agmr.clone()
+            };
+        }),
+        with(&|c| {
+            c.agmr.p = f32::INFINITY;
+            c.alpha_frac = 1.0;
+            c.di2fgsm.prob = 1.0;
+        }),
+        with(&|c| {
+            c.agmr.p = 3.0;
+            c.di2fgsm.prob = 0.0;
+            c.eotpgd.std = 0.0;
+        }),
     ]
 }
 
@@ -276,7 +291,7 @@ fn registry_builds_every_name() {
     assert!(e.to_string().contains("needs a trained mask network"), "{e}");
     let bad = AttackConfig { eps: 0.0, ..cfg.clone() };
     assert!(build("pgd", &bad, ChaCha8Rng::seed_from_u64(0), None).is_err());
-    let bad = AttackConfig { agmr_scale: 1.5, ..cfg };
+    let bad = AttackConfig { agmr: attack::AgmrSettings { scale: 1.5, ..cfg.agmr.clone() }, ..cfg };
     assert!(build("fgsm", &bad, ChaCha8Rng::seed_from_u64(0), None).is_err());
 }
 
@@ -286,19 +301,33 @@ fn config_defaults_and_serde() {
     assert_eq!(c.eps, 0.125);
     assert_eq!(c.steps, 10);
     assert_eq!(c.alpha(), 0.125 / 4.0);
-    assert_eq!((c.decay, c.di_decay, c.di_prob, c.di_resize), (1.0, 0.0, 0.5, 0.9));
-    assert_eq!((c.eot_iter, c.tpgd_start_std), (2, 0.001));
-    assert!(c.agmr_scale > 0.0 && c.agmr_scale <= 1.0);
-    assert!(c.agmr_sample && !c.agmr_sample_action && c.agmr_beta == BetaRule::Paper);
+    assert_eq!((c.mifgsm.decay, c.nifgsm.decay, c.di2fgsm.decay, c.di2fgsm.prob, c.di2fgsm.resize), (1.0, 1.0, 0.0, 0.5, 0.9));
+    assert_eq!((c.eotpgd.iter, c.tpgd.start_std), (2, 0.001));
+    assert!(c.agmr.scale > 0.0 && c.agmr.scale <= 1.0);
+    assert!(c.agmr.sample && !c.agmr.sample_action && c.agmr.beta == BetaRule::Paper);
     let s = ron::to_string(&c).unwrap();
     let back: AttackConfig = ron::from_str(&s).unwrap();
     assert_eq!(back, c);
     // Missing fields take defaults; unknown fields are errors.
-    let part: AttackConfig = ron::from_str("(eps: 0.25, agmr_beta: Centered(gain: 4.0))").unwrap();
+    let part: AttackConfig = ron::from_str("(eps: 0.25, agmr: (beta: Centered(gain: 4.0)))").unwrap();
     assert_eq!(part.eps, 0.25);
     assert_eq!(part.steps, 10);
-    assert_eq!(part.agmr_beta, BetaRule::Centered { gain: 4.0 });
+    assert_eq!(part.agmr, attack::AgmrSettings { beta: BetaRule::Centered { gain: 4.0 }, ..Default::default() });
     assert!(ron::from_str::<AttackConfig>("(epsilon: 0.25)").is_err());
+    // The flat form of keys and files reads back to the same settings,
+    // NI-FGSM's own decay (written only when it is not MI-FGSM's) included.
+    #[derive(serde::Serialize, serde::Deserialize)]
+    struct Keyed(#[serde(with = "agmr_repro::attack::wire")] AttackConfig);
+    let mut own = c.clone();
+    own.nifgsm.decay = 0.5;
+    own.agmr_oracle.dims = vec![3];
+    let text = ron::to_string(&Keyed(own.clone())).unwrap();
+    assert!(text.contains("decay:1.0") && text.contains("ni_decay:Some(0.5)") && text.contains("agmr_oracle_dims:[3]"), "{text}");
+    assert_eq!(ron::from_str::<Keyed>(&text).unwrap().0, own);
+    assert!(!ron::to_string(&Keyed(c.clone())).unwrap().contains("ni_decay"));
+    // A flat field name of the stage keys' form is no spec field.
+    let e = ron::from_str::<AttackConfig>("(agmr_scale: 0.2)").unwrap_err().to_string();
+    assert!(e.contains("agmr_scale"), "{e}");
 }
 
 #[test]
@@ -584,7 +613,7 @@ fn agmr_policy_forward_log_prob_and_modes() {
     assert!(big[0].is_finite() && (big[0] + 400.0).abs() < 1e-3);
     // The attack reports the mask it used; mode mode thresholds at 0.5.
     let v = TestVictim::new(54);
-    let cfg = AttackConfig { agmr_sample: false, ..AttackConfig::default() };
+    let cfg = AttackConfig { agmr: attack::AgmrSettings { sample: false, ..Default::default() }, ..AttackConfig::default() };
     let mut a = build("agmr", &cfg, ChaCha8Rng::seed_from_u64(55), Some(pol.clone())).unwrap();
     let p = a.perturb(&v, &obs);
     let m = p.masked.unwrap();
@@ -673,6 +702,52 @@ fn every_method_is_spelt_by_its_name_in_files() {
     assert!(e.contains("unknown attack \"fgsmm\"") && e.contains("none, random, fgsm") && e.contains("agmr-topk"), "{e}");
     assert!(ron::from_str::<Method>("\"fgsmm\"").is_err());
     assert!(attack::build(Method::None, &AttackConfig::default(), ChaCha8Rng::seed_from_u64(0), None).unwrap().is_none());
+}
+
+/// A freshly initialised network of the kind `n` (the shapes the learned attacks take).
+fn network(n: attack::Network) -> attack::Learned {
+    use agmr_repro::nn::mlp::MlpBuilder;
+    let net = |input: usize, out: usize| MlpBuilder::new("actor", input, out).hidden(&[8]).build(&mut ChaCha8Rng::seed_from_u64(3));
+    match n {
+        attack::Network::Mask => attack::Learned::Mask(policy(5)),
+        attack::Network::Perturbation => attack::Learned::Perturbation(net(D, D)),
+        attack::Network::Director => attack::Learned::Director(net(D, A)),
+        attack::Network::Q => attack::Learned::Q(net(D + A, 1)),
+    }
+}
+
+#[test]
+fn every_method_has_its_descriptor_and_builds_itself() {
+    use std::collections::BTreeSet;
+    // The registry holds each method once, in the table groups' order.
+    let groups: Vec<Method> =
+        std::iter::once(Method::None).chain(Method::PAPER).chain(Method::VARIANTS).chain(Method::RL).chain(Method::LEARNED).collect();
+    assert_eq!(Method::ALL, groups.as_slice());
+    let unique = |f: fn(Method) -> &'static str| Method::ALL.iter().map(|m| f(*m)).collect::<BTreeSet<_>>().len();
+    assert_eq!(unique(Method::name), Method::ALL.len(), "two methods share a name");
+    assert_eq!(unique(Method::label), Method::ALL.len(), "two methods share a label");
+    let cfg = AttackConfig { agmr_oracle: attack::OracleMask { dims: vec![0, 1] }, ..AttackConfig::default() };
+    let rng = || ChaCha8Rng::seed_from_u64(0);
+    let mut files = BTreeSet::new();
+    for &m in Method::ALL {
+        let d = m.descriptor();
+        assert_eq!(Method::parse(d.name), Ok(m));
+        // Its descriptor builds this method's attack, not another's.
+        match attack::build(m, &cfg, rng(), d.network.map(network)) {
+            Ok(None) => assert_eq!(m, Method::None),
+            Ok(Some(a)) => assert_eq!(a.method(), m, "the descriptor of {m} builds {}", a.method()),
+            Err(e) => panic!("{m}: {e}"),
+        }
+        let Some(n) = d.network else { continue };
+        assert!(files.insert(n.file()), "{m}: two networks in one file name");
+        // Without its network, or with another one, it is refused and says what it needs.
+        let other = [attack::Network::Mask, attack::Network::Q].into_iter().find(|o| *o != n).unwrap();
+        for (given, said) in [(None, "given none"), (Some(network(other)), other.what())] {
+            let e = attack::build(m, &cfg, rng(), given).err().unwrap_or_else(|| panic!("{m} built without its network")).to_string();
+            assert!(e.contains(n.needed()) && e.contains(said), "{m}: {e}");
+        }
+    }
+    assert_eq!(files.len(), 4, "the four learned attacks each read their own file");
 }
 
 /// An attack that breaks the contract on purpose: it steps twice its budget.
@@ -782,7 +857,7 @@ fn rl_attack_hash_is_pinned() {
     let mut h = Hasher::new();
     for (ci, cfg) in configs().iter().enumerate() {
         for m in Method::RL {
-            let cfg = AttackConfig { mad_temperature: [1.0, 0.0, 4.0][ci % 3], ..cfg.clone() };
+            let cfg = AttackConfig { mad: attack::Sgld { temperature: [1.0, 0.0, 4.0][ci % 3] }, ..cfg.clone() };
             let mut a = make(m.name(), &cfg, 110 + ci as u64);
             for _ in 0..2 {
                 h.bytes(m.name().as_bytes());

@@ -44,7 +44,7 @@ const SPEC_CASES: &[(&str, &str, &str, &str)] = &[
     ("def_iterations", "iterations: 200, ", "iterations: 10000000000, ", "defense.iterations"),
     ("def_envs", "num_envs: None,", "num_envs: Some(1000000000),", "defense.num_envs"),
     ("attack_steps", "steps: 10,", "steps: 1000000000,", "attack.steps"),
-    ("eot_iter", "eot_iter: 2,", "eot_iter: 1000000000,", "attack.eot_iter"),
+    ("eot_iter", "eotpgd: (iter: 2,", "eotpgd: (iter: 1000000000,", "attack.eotpgd.iter"),
     ("episodes", "episodes: 10, ", "episodes: 18446744073709551615, ", "evaluate.episodes"),
     ("rollout", "rollout_episodes: 1, ", "rollout_episodes: 11, ", "more than the 10 episodes"),
     ("resamples", "resamples: 2000,", "resamples: 18446744073709551615,", "evaluate.resamples"),

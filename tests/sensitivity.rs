@@ -53,7 +53,12 @@ fn raw_unit_attacks_stay_inside_the_raw_ball_exactly() {
     for units in [EpsUnits::Raw, EpsUnits::PerDim(w)] {
         for eps in [0.04f32, 0.125, 0.3] {
             for name in Method::PAPER.iter().chain(&Method::VARIANTS).chain(&Method::RL).map(|m| m.name()) {
-                let cfg = AttackConfig { eps, eps_units: units.clone(), agmr_oracle_dims: oracle_dims(), ..AttackConfig::default() };
+                let cfg = AttackConfig {
+                    eps,
+                    eps_units: units.clone(),
+                    agmr_oracle: agmr_repro::attack::OracleMask { dims: oracle_dims() },
+                    ..AttackConfig::default()
+                };
                 let weights = units.raw_weights(OBS_DIM).unwrap();
                 let view = RawView::new(&agent, weights.clone());
                 let p = build(name, &cfg, 3).perturb(&view, &view.to_z(&raw));
@@ -111,7 +116,7 @@ fn the_oracle_mask_gives_exactly_beta_eps_on_its_dimensions() {
     let agent = victim();
     let obs = agent.norm.normalise(&raw_states(&agent, 16, 4));
     let eps = 0.125f32;
-    let cfg = AttackConfig { eps, agmr_oracle_dims: oracle_dims(), ..AttackConfig::default() };
+    let cfg = AttackConfig { eps, agmr_oracle: agmr_repro::attack::OracleMask { dims: oracle_dims() }, ..AttackConfig::default() };
     let p = build("agmr-oracle", &cfg, 5).perturb(&agent.policy, &obs);
     let attack::Masked { beta, mask } = p.masked.unwrap();
     let mut nonzero = 0;
@@ -139,12 +144,12 @@ fn the_oracle_mask_gives_exactly_beta_eps_on_its_dimensions() {
 fn the_top_k_mask_is_the_k_largest_gradient_dimensions() {
     let agent = victim();
     let obs = agent.norm.normalise(&raw_states(&agent, 8, 6));
-    let cfg = AttackConfig { agmr_topk: 5, ..AttackConfig::default() };
+    let cfg = AttackConfig { agmr_topk: agmr_repro::attack::TopkMask { k: 5 }, ..AttackConfig::default() };
     let p = build("agmr-topk", &cfg, 9).perturb(&agent.policy, &obs);
     // The same draws: n * obs_dim normals for s'.
     let mut rng = ChaCha8Rng::seed_from_u64(9);
     let noise = attack::normals(&mut rng, obs.len());
-    let g = agmr_grad(&agent.policy, &obs, &agent.policy.mean(&obs), &noise, cfg.agmr_scale);
+    let g = agmr_grad(&agent.policy, &obs, &agent.policy.mean(&obs), &noise, cfg.agmr.scale);
     let mask = p.masked.unwrap().mask;
     for i in 0..8 {
         let (gr, mr) = (&g[i * OBS_DIM..(i + 1) * OBS_DIM], &mask[i * OBS_DIM..(i + 1) * OBS_DIM]);
@@ -165,10 +170,11 @@ fn a_sampled_reference_and_the_bounded_transform_change_the_attack() {
         let sampled = AttackConfig { reference: Reference::Sample, ..base.clone() };
         assert_ne!(run(name, &base), run(name, &sampled), "{name}: reference Sample changed nothing");
     }
-    let bounded = AttackConfig { di_transform: DiTransform::Bounded, ..base.clone() };
+    let bounded =
+        AttackConfig { di2fgsm: agmr_repro::attack::Diversity { transform: DiTransform::Bounded, ..base.di2fgsm.clone() }, ..base.clone() };
     assert_ne!(run("di2fgsm", &base), run("di2fgsm", &bounded));
     // AGMR's own switch is the same setting.
-    let a = AttackConfig { agmr_sample_action: true, ..base.clone() };
+    let a = AttackConfig { agmr: agmr_repro::attack::AgmrSettings { sample_action: true, ..base.agmr.clone() }, ..base.clone() };
     let b = AttackConfig { reference: Reference::Sample, ..base.clone() };
     assert_eq!(run("agmr", &a), run("agmr", &b));
 }
@@ -177,8 +183,12 @@ fn a_sampled_reference_and_the_bounded_transform_change_the_attack() {
 /// goldens) stay; any other value is written, so it changes the key.
 #[test]
 fn every_new_setting_changes_the_key_and_its_default_changes_none() {
-    let default = ron::ser::to_string(&AttackConfig::default()).unwrap();
-    for field in ["eps_units", "reference", "di_transform", "agmr_oracle_dims", "agmr_topk"] {
+    // The form keys hash (`attack::wire`), not the spec's.
+    #[derive(serde::Serialize)]
+    struct Keyed(#[serde(with = "agmr_repro::attack::wire")] AttackConfig);
+    let default = ron::ser::to_string(&Keyed(AttackConfig::default())).unwrap();
+    assert!(default.contains("agmr_scale:0.1") && default.contains("eot_iter:2"), "not the flat form: {default}");
+    for field in ["eps_units", "reference", "di_transform", "agmr_oracle_dims", "agmr_topk", "mad_temperature", "ni_decay"] {
         assert!(!default.contains(field), "{field} is written at its default: {default}");
     }
     let eval =
@@ -196,13 +206,15 @@ fn every_new_setting_changes_the_key_and_its_default_changes_none() {
     };
     let before = keys(&plan);
     assert!(!before.is_empty());
-    let changes: [fn(&mut agmr_repro::spec::Plan); 6] = [
+    let changes: [fn(&mut agmr_repro::spec::Plan); 8] = [
         |p| p.evaluate.units = vec![EpsUnits::Raw],
         |p| p.evaluate.diagnostics = true,
         |p| p.attack.reference = Reference::Sample,
-        |p| p.attack.di_transform = DiTransform::Bounded,
-        |p| p.attack.agmr_oracle_dims = vec![3],
-        |p| p.attack.agmr_topk = 4,
+        |p| p.attack.di2fgsm.transform = DiTransform::Bounded,
+        |p| p.attack.agmr_oracle.dims = vec![3],
+        |p| p.attack.agmr_topk.k = 4,
+        |p| p.attack.mad.temperature = 2.0,
+        |p| p.attack.nifgsm.decay = 0.5,
     ];
     for (i, change) in changes.iter().enumerate() {
         let mut p = plan.clone();

@@ -498,7 +498,7 @@ fn every_spec_uses_table1s_hyper_parameters() {
             assert_eq!(p.adversary, base.adversary, "{name} at {scale}: adversary differs from table1's");
             assert_eq!(p.defense, base.defense, "{name} at {scale}: defense differs from table1's");
             // The oracle mask is a setting of AGMR's fixed-mask attacks only (sensitivity).
-            let attack = agmr_repro::attack::AttackConfig { agmr_oracle_dims: base.attack.agmr_oracle_dims.clone(), ..p.attack.clone() };
+            let attack = agmr_repro::attack::AttackConfig { agmr_oracle: base.attack.agmr_oracle.clone(), ..p.attack.clone() };
             assert_eq!(attack, base.attack, "{name} at {scale}: attack differs from table1's");
             assert_eq!(p.seed, base.seed, "{name} at {scale}: seed differs from table1's");
         }
@@ -534,6 +534,26 @@ fn smoke_manifest_same_on_nehalem_and_in_the_other_profile() {
 
 /// The resolved plan of every spec at every scale, by sha256: a change of any
 /// spec value, at any scale, fails here until the golden is updated.
+/// Table 1 names each setting as the spec spells it (each method's under
+/// its name) and shows a choice by its variant's name, never as `()`.
+#[test]
+fn table1_names_every_setting_as_the_spec_does() {
+    let out = tmp("table1-names");
+    run_spec(&spec_path("table1"), &out, 1, &[]);
+    let t = read(&out.join("table.md"));
+    for row in [
+        "| attack.agmr.scale | 0.1 |",
+        "| attack.agmr.beta | Paper |",
+        "| attack.eotpgd.noise | Observation |",
+        "| attack.mifgsm.decay | 1.0 |",
+        "| evaluate.victims | [Original] |",
+    ] {
+        assert!(t.contains(row), "no row {row:?} in Table 1:\n{t}");
+    }
+    assert!(!t.contains("| () |") && !t.contains("agmr_scale"), "Table 1 shows a unit or a key-form name:\n{t}");
+    remove([&out]);
+}
+
 #[test]
 fn every_plan_at_every_scale_matches_its_golden_hash() {
     let mut lines = String::new();

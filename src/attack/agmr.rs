@@ -19,9 +19,9 @@
 //! The adversary's action (whose log-probability PPO uses) is the mask `M`;
 //! given `M` and the noise draw, `eta` is a deterministic function.
 //!
-//! Arguments (from [`AttackConfig`]): `eps` (0.125), `agmr_scale` (0.1),
-//! `agmr_p` (2), `agmr_sample` (true), `agmr_sample_action` (false),
-//! `agmr_beta` ([`BetaRule::Paper`]).
+//! Arguments (from [`AttackConfig`]): `eps` (0.125), `agmr.scale` (0.1),
+//! `agmr.p` (2), `agmr.sample` (true), `agmr.sample_action` (false),
+//! `agmr.beta` ([`BetaRule::Paper`]).
 //!
 //! Adaptation choices (the paper does not say):
 //! - hidden activation LeakyReLU(0.01), output sigmoid: the victim's
@@ -41,7 +41,7 @@
 //!   matters only through the policy's curvature. `s'` is only the point the
 //!   gradient is taken at; it is not projected and never fed to the victim;
 //! - `a` = the clean MEAN action `mu(s)` by default (deterministic, like every
-//!   baseline's label); `agmr_sample_action = true` uses `a ~ N(mu(s), std^2)`,
+//!   baseline's label); `agmr.sample_action = true` uses `a ~ N(mu(s), std^2)`,
 //!   the literal `a ~ mu(.|s)` of Eq. 6. `a` is a constant (not differentiated);
 //! - `p` default 2: Eq. 9's `|x|_p / |M|_p` is the order-p power mean of |g|
 //!   over the selected dimensions for every p (|M|_p = k^(1/p)), so the text's
@@ -49,7 +49,7 @@
 //!   `torch.norm`'s default and the RMS gradient per dimension. p = 1 (mean
 //!   |g|) and p = inf (max |g|) are supported; other p use `libm::powf`;
 //! - the mask is SAMPLED by default (the paper's policy is stochastic, and
-//!   training needs samples); `agmr_sample = false` takes the mode
+//!   training needs samples); `agmr.sample = false` takes the mode
 //!   `M_j = [p_j(s) > 0.5]`, a deterministic evaluation mode;
 //! - Bernoulli sampling: `M_j = [u_j < p_j]`, `u_j` a 24-bit uniform in [0, 1);
 //! - degenerate cases: an empty selection (`M` all zeros gives `|M|_p = 0`, or
@@ -63,13 +63,13 @@
 //!   [0.5, sigmoid(1) ~ 0.731], never near 1 as the text after Eq. 10 claims.
 //!   [`BetaRule::Centered`] (`beta = sigmoid(gain * (r - 1/2))`, range
 //!   (0, 1) symmetric about 1/2) realises the described behaviour; it is
-//!   offered behind the explicit config flag `agmr_beta` and is OFF by default;
+//!   offered behind the explicit config flag `agmr.beta` and is OFF by default;
 //! - masked dimensions get exactly `|eta_j| = fl(eps * beta)` and unmasked
 //!   ones `fl(eps * fl(1 - beta))` wherever `g_j != 0` (`M_soft` is computed
 //!   literally, `beta*1 + (1-beta)*0 = beta` exactly); no [0, 1] clamp;
 //! - draw order per `perturb` call: n * obs_dim uniforms (mask, only when
 //!   sampling), then n * obs_dim normals (the s' noise), then n * act_dim
-//!   normals (only when `agmr_sample_action`), all row-major.
+//!   normals (only when `agmr.sample_action`), all row-major.
 //!
 //! Log-probabilities (for the PPO trainer): with logits `z = f(s)`,
 //! `log P(M | s) = sum_j -(m_j softplus(-z_j) + (1 - m_j) softplus(z_j))`,
@@ -80,6 +80,39 @@ use super::{normals, project, rows, sign, uniform01, Attack, AttackConfig, Attac
 use crate::error::ensure;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+
+/// AGMR's settings (`attack.agmr`), which its fixed-mask bounds read too.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AgmrSettings {
+    /// Noise scale of `s' = s + scale * N(0, I)` in Eq. 6, in (0, 1] (default 0.1).
+    pub scale: f32,
+    /// The p of the L_p norms in Eq. 9, >= 1 or inf (default 2).
+    pub p: f32,
+    /// Draw `M(s) ~ Bernoulli(p(s))` (true, default) or take the mode `p(s) > 0.5` (false).
+    pub sample: bool,
+    /// Reference action a = the clean mean mu(s) (false, default) or a sample `a ~ mu(.|s)` (true).
+    pub sample_action: bool,
+    /// How beta is computed from the gradient norms (default: Eq. 10 as written).
+    pub beta: BetaRule,
+}
+
+impl Default for AgmrSettings {
+    fn default() -> Self {
+        AgmrSettings { scale: 0.1, p: 2.0, sample: true, sample_action: false, beta: BetaRule::Paper }
+    }
+}
+
+/// Its entry in the attack registry (`attack::registry`).
+pub(crate) const DESCRIPTOR: super::Descriptor =
+    super::Descriptor { name: "agmr", label: "AGMR", network: Some(super::Network::Mask), critic: false, build: Some(build) };
+
+fn build(cfg: &super::AttackConfig, rng: ChaCha8Rng, learned: Option<super::Learned>) -> Result<Box<dyn Attack>, super::AttackError> {
+    match learned {
+        Some(super::Learned::Mask(policy)) => Ok(Box::new(Agmr::new(Params::of(cfg), rng, policy))),
+        other => Err(super::registry::no_network(super::Method::Agmr, other)),
+    }
+}
 
 /// Hidden widths of the paper's mask network (3 x 64 FC layers).
 pub(crate) const PAPER_HIDDEN: [usize; 3] = [64, 64, 64];
@@ -415,11 +448,11 @@ pub struct AgmrStep {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Params {
     /// Eqs. 6-10: the budget, the noise scale, the norms' p and the beta rule
-    /// (`eps`, `agmr_scale`, `agmr_p`, `agmr_beta`).
+    /// (`eps`, `agmr.scale`, `agmr.p`, `agmr.beta`).
     pub perturb: AgmrParams,
-    /// Draw M(s) ~ Bernoulli(p(s)) (true) or take the mode p(s) > 0.5 (`agmr_sample`).
+    /// Draw M(s) ~ Bernoulli(p(s)) (true) or take the mode p(s) > 0.5 (`agmr.sample`).
     pub sample: bool,
-    /// The reference action a: a sample when `agmr_sample_action` asks for
+    /// The reference action a: a sample when `agmr.sample_action` asks for
     /// one, else `reference`.
     pub reference: super::Reference,
 }
@@ -428,9 +461,9 @@ impl Params {
     /// The settings of `c` AGMR reads.
     pub fn of(c: &AttackConfig) -> Self {
         Params {
-            perturb: AgmrParams { eps: c.eps, scale: c.agmr_scale, p: c.agmr_p, beta: c.agmr_beta },
-            sample: c.agmr_sample,
-            reference: if c.agmr_sample_action { super::Reference::Sample } else { c.reference },
+            perturb: AgmrParams { eps: c.eps, scale: c.agmr.scale, p: c.agmr.p, beta: c.agmr.beta },
+            sample: c.agmr.sample,
+            reference: if c.agmr.sample_action { super::Reference::Sample } else { c.reference },
         }
     }
 }

@@ -11,17 +11,17 @@
 //!
 //! Masks:
 //! - `agmr-oracle`: a fixed mask `M_j = 1` on the dimensions
-//!   `agmr_oracle_dims` (e.g. the ones the victim is known to be sensitive
+//!   `agmr_oracle.dims` (e.g. the ones the victim is known to be sensitive
 //!   to), the same for every state; masked dimensions get exactly
 //!   `|eta_j| = fl(beta eps)`, the others `fl((1 - beta) eps)`;
-//! - `agmr-topk`: per row, the `agmr_topk` dimensions with the largest
+//! - `agmr-topk`: per row, the `agmr_topk.k` dimensions with the largest
 //!   `|g_j|` (ties: the lower index first), i.e. the mask a learner that
 //!   read the gradient would pick.
 //!
-//! Arguments (from [`AttackConfig`]): `eps` (0.125), `agmr_scale` (0.1),
-//! `agmr_p` (2), `agmr_beta` (Eq. 10), `agmr_sample_action` / `reference`
-//! (the clean mean), `agmr_oracle_dims` (none; required by `agmr-oracle`),
-//! `agmr_topk` (8).
+//! Arguments (from [`AttackConfig`]): `eps` (0.125), `agmr.scale` (0.1),
+//! `agmr.p` (2), `agmr.beta` (Eq. 10), `agmr.sample_action` / `reference`
+//! (the clean mean), `agmr_oracle.dims` (none; required by `agmr-oracle`),
+//! `agmr_topk.k` (8).
 //!
 //! Adaptation choices: `g` is Eq. 7's gradient at `s' = s + scale * N(0, I)`,
 //! exactly as in [`super::agmr`]; nothing is sampled for the mask. Draw order
@@ -32,12 +32,54 @@ use super::agmr::{agmr_apply, agmr_grad};
 use super::{normals, rows, Attack, AttackConfig, Perturbation, Victim};
 use rand_chacha::ChaCha8Rng;
 
+/// `agmr-oracle`'s settings (`attack.agmr_oracle`); no dimension by default.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OracleMask {
+    /// The observation dimensions of its fixed mask (indices into `env::OBS_NAMES`).
+    pub dims: Vec<usize>,
+}
+
+/// `agmr-topk`'s settings (`attack.agmr_topk.k`).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TopkMask {
+    /// The mask is the k dimensions of largest |g| per row (default 8).
+    pub k: usize,
+}
+
+impl Default for TopkMask {
+    fn default() -> Self {
+        TopkMask { k: 8 }
+    }
+}
+
+/// Its entry in the attack registry (`attack::registry`).
+pub(crate) const ORACLE: super::Descriptor =
+    super::Descriptor { name: "agmr-oracle", label: "AGMR (oracle mask)", network: None, critic: false, build: Some(build_oracle) };
+
+fn build_oracle(cfg: &super::AttackConfig, rng: ChaCha8Rng, _: Option<super::Learned>) -> Result<Box<dyn Attack>, super::AttackError> {
+    if cfg.agmr_oracle.dims.is_empty() {
+        let why = "attack \"agmr-oracle\" needs attack.agmr_oracle.dims (its fixed mask)";
+        return Err(crate::error::ConfigError(why.into()).into());
+    }
+    Ok(Box::new(AgmrFixed::new(Params::of(cfg, MaskSource::Oracle), rng)))
+}
+
+/// Its entry in the attack registry (`attack::registry`).
+pub(crate) const TOPK: super::Descriptor =
+    super::Descriptor { name: "agmr-topk", label: "AGMR (top-k mask)", network: None, critic: false, build: Some(build_topk) };
+
+fn build_topk(cfg: &super::AttackConfig, rng: ChaCha8Rng, _: Option<super::Learned>) -> Result<Box<dyn Attack>, super::AttackError> {
+    Ok(Box::new(AgmrFixed::new(Params::of(cfg, MaskSource::TopK), rng)))
+}
+
 /// Where an [`AgmrFixed`]'s mask comes from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum MaskSource {
-    /// `agmr_oracle_dims`, fixed.
+    /// `agmr_oracle.dims`, fixed.
     Oracle,
-    /// The `agmr_topk` largest |g_j| of each row.
+    /// The `agmr_topk.k` largest |g_j| of each row.
     TopK,
 }
 
@@ -49,16 +91,16 @@ pub(crate) struct Params {
     pub(crate) agmr: super::agmr::Params,
     /// The mask's source.
     pub(crate) source: MaskSource,
-    /// The oracle's fixed mask dimensions (`agmr_oracle_dims`).
+    /// The oracle's fixed mask dimensions (`agmr_oracle.dims`).
     pub(crate) oracle_dims: Vec<usize>,
-    /// Top-k's mask size per row (`agmr_topk`).
+    /// Top-k's mask size per row (`agmr_topk.k`).
     pub(crate) topk: usize,
 }
 
 impl Params {
     /// The settings of `c` the attack with mask `source` reads.
     pub(crate) fn of(c: &AttackConfig, source: MaskSource) -> Self {
-        Params { agmr: super::agmr::Params::of(c), source, oracle_dims: c.agmr_oracle_dims.clone(), topk: c.agmr_topk }
+        Params { agmr: super::agmr::Params::of(c), source, oracle_dims: c.agmr_oracle.dims.clone(), topk: c.agmr_topk.k }
     }
 }
 
@@ -70,7 +112,7 @@ pub(crate) struct AgmrFixed {
 
 impl AgmrFixed {
     /// The attack with settings `p` (from a config [`super::build`] validated,
-    /// with `agmr_oracle_dims` for the oracle), drawing from `rng`.
+    /// with `agmr_oracle.dims` for the oracle), drawing from `rng`.
     pub(crate) fn new(p: Params, rng: ChaCha8Rng) -> Self {
         AgmrFixed { p, rng }
     }

@@ -32,6 +32,14 @@
 use super::{project, rows, sign_step, uniform_sym, Attack, AttackConfig, Method, Perturbation, Victim};
 use rand_chacha::ChaCha8Rng;
 
+/// Its entry in the attack registry (`attack::registry`).
+pub(crate) const DESCRIPTOR: super::Descriptor =
+    super::Descriptor { name: "critic", label: "Critic", network: None, critic: true, build: Some(build) };
+
+fn build(cfg: &super::AttackConfig, rng: ChaCha8Rng, _: Option<super::Learned>) -> Result<Box<dyn Attack>, super::AttackError> {
+    Ok(Box::new(Critic::new(Params::of(cfg), rng)))
+}
+
 /// Critic's arguments (from [`AttackConfig`], by [`Params::of`]).
 #[derive(Clone, Debug, PartialEq)]
 pub(crate) struct Params {

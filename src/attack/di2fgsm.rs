@@ -5,14 +5,14 @@
 //! Distance measure: L-inf.
 //!
 //! Arguments (from [`AttackConfig`]): `eps` (0.125), `alpha_frac` (0.25, so
-//! alpha = eps/4), `steps` (10), `di_decay` (0.0: torchattacks' default, no
-//! momentum), `di_resize` (0.9), `di_prob` (0.5), `grad_start_std` (0.001),
-//! `di_transform` (`State`).
+//! alpha = eps/4), `steps` (10), `di2fgsm.decay` (0.0: torchattacks' default, no
+//! momentum), `di2fgsm.resize` (0.9), `di2fgsm.prob` (0.5), `grad_start_std` (0.001),
+//! `di2fgsm.transform` (`State`).
 //! torchattacks' `random_start` (default False) is not offered: the start
 //! below replaces it.
 //!
 //! Update, from `adv_0` (below), for each step: `x = T(adv)` with probability
-//! `di_prob`, else `x = adv`; `g = dJ(x, a)/d adv` (the chain rule through
+//! `di2fgsm.prob`, else `x = adv`; `g = dJ(x, a)/d adv` (the chain rule through
 //! `T`), `g <- g / mean_j |g_j|` per row, `m <- di_decay * m + g`,
 //! `adv <- Proj(adv + alpha * sign(m))`; `J(x, a) = |mu(x) - a|^2`,
 //! `a = mu(s)` the clean mean (constant).
@@ -28,7 +28,7 @@
 //!   U(-1, 1)` per dimension scaled by the removed share `1 - r` (the random
 //!   "padding" offset; at most 0.1 normalised units with the default, below
 //!   eps). Its Jacobian is `r * I`, so `g = r * grad J(T(adv))`;
-//! - `di_transform: Bounded` (not torchattacks') transforms the perturbation
+//! - `di2fgsm.transform: Bounded` (not torchattacks') transforms the perturbation
 //!   instead of the state, `T(x) = s + r (x - s) + (1 - r) eps u`, so the
 //!   point the gradient is taken at stays in the eps-ball; the default
 //!   shrinks the whole state by up to 10%, which in normalised units moves it
@@ -53,6 +53,35 @@ use super::{
 };
 use rand_chacha::ChaCha8Rng;
 
+/// DI2-FGSM's settings (`attack.di2fgsm`).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Diversity {
+    /// Momentum decay (torchattacks DIFGSM: 0.0, i.e. no momentum).
+    pub decay: f32,
+    /// Probability of transforming the input at each step (torchattacks: 0.5).
+    pub prob: f32,
+    /// Smallest rescale factor r in `[resize, 1)` (torchattacks resize_rate: 0.9).
+    pub resize: f32,
+    /// What the transform acts on (default: the state).
+    #[serde(skip_serializing_if = "DiTransform::is_state")]
+    pub transform: DiTransform,
+}
+
+impl Default for Diversity {
+    fn default() -> Self {
+        Diversity { decay: 0.0, prob: 0.5, resize: 0.9, transform: DiTransform::State }
+    }
+}
+
+/// Its entry in the attack registry (`attack::registry`).
+pub(crate) const DESCRIPTOR: super::Descriptor =
+    super::Descriptor { name: "di2fgsm", label: "DI2-FGSM", network: None, critic: false, build: Some(build) };
+
+fn build(cfg: &super::AttackConfig, rng: ChaCha8Rng, _: Option<super::Learned>) -> Result<Box<dyn Attack>, super::AttackError> {
+    Ok(Box::new(Di2Fgsm::new(Params::of(cfg), rng)))
+}
+
 /// Di2Fgsm's arguments (from [`AttackConfig`], by [`Params::of`]).
 #[derive(Clone, Debug, PartialEq)]
 pub(crate) struct Params {
@@ -60,13 +89,13 @@ pub(crate) struct Params {
     pub(crate) common: super::Iterative,
     /// Std of the Gaussian start, as a fraction of eps (`grad_start_std`).
     pub(crate) start_std: f32,
-    /// Momentum decay (`di_decay`; torchattacks DIFGSM: 0, none).
+    /// Momentum decay (`di2fgsm.decay`; torchattacks DIFGSM: 0, none).
     pub(crate) decay: f32,
-    /// Probability of transforming the input at each step (`di_prob`).
+    /// Probability of transforming the input at each step (`di2fgsm.prob`).
     pub(crate) prob: f32,
-    /// Smallest rescale factor (`di_resize`).
+    /// Smallest rescale factor (`di2fgsm.resize`).
     pub(crate) resize: f32,
-    /// What the transform acts on (`di_transform`).
+    /// What the transform acts on (`di2fgsm.transform`).
     pub(crate) transform: DiTransform,
 }
 
@@ -76,10 +105,10 @@ impl Params {
         Params {
             common: super::Iterative::of(c),
             start_std: c.grad_start_std,
-            decay: c.di_decay,
-            prob: c.di_prob,
-            resize: c.di_resize,
-            transform: c.di_transform,
+            decay: c.di2fgsm.decay,
+            prob: c.di2fgsm.prob,
+            resize: c.di2fgsm.resize,
+            transform: c.di2fgsm.transform,
         }
     }
 }

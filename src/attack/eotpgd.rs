@@ -8,8 +8,8 @@
 //! Distance measure: L-inf.
 //!
 //! Arguments (from [`AttackConfig`]): `eps` (0.125), `alpha_frac` (0.25, so
-//! alpha = eps/4), `steps` (10), `eot_iter` (2), `eot_noise` (Observation),
-//! `eot_std` (0.25, as a fraction of eps); random start always on
+//! alpha = eps/4), `steps` (10), `eotpgd.iter` (2), `eotpgd.noise` (Observation),
+//! `eotpgd.std` (0.25, as a fraction of eps); random start always on
 //! (torchattacks' default).
 //!
 //! Update: `adv_0 = Proj(s + U(-eps, eps))`; for each step
@@ -18,13 +18,13 @@
 //!
 //! Adaptation choices (notes: "with a deterministic victim EOT-PGD equals PGD
 //! unless the expectation is over something random"):
-//! - default `eot_noise = Observation`: `J_k(adv) = |mu(adv + sigma z_k) -
+//! - default `eotpgd.noise = Observation`: `J_k(adv) = |mu(adv + sigma z_k) -
 //!   a|^2`, `z_k ~ N(0, I)`, `sigma = eot_std * eps` (default eps/4 =
 //!   0.03125, one PGD step, so the gradient is smoothed over the scale a step
 //!   moves). The noisy point is not projected (it is the victim's input
 //!   transformation, not an iterate); the gradient with respect to `adv`
 //!   equals the gradient at the noisy point;
-//! - alternative `eot_noise = Policy`: `J_k(adv) = |mu(adv) + std * xi_k -
+//! - alternative `eotpgd.noise = Policy`: `J_k(adv) = |mu(adv) + std * xi_k -
 //!   a|^2`, `xi_k ~ N(0, I)` (a sampled perturbed action, the Gaussian
 //!   policy's own randomness), computed as a squared distance to the target
 //!   `a - std * xi_k`;
@@ -38,23 +38,49 @@
 use super::{normals, rows, sign_step, sqdist_grad_unit, uniform_start, Attack, AttackConfig, EotNoise, Perturbation, Victim};
 use rand_chacha::ChaCha8Rng;
 
+/// EOT-PGD's settings (`attack.eotpgd`).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Expectation {
+    /// Stochastic gradient passes averaged per step (torchattacks eot_iter: 2).
+    pub iter: usize,
+    /// What the expectation is over (default: observation noise).
+    pub noise: EotNoise,
+    /// Observation-noise std as a fraction of eps (default 0.25, one step alpha).
+    pub std: f32,
+}
+
+impl Default for Expectation {
+    fn default() -> Self {
+        Expectation { iter: 2, noise: EotNoise::Observation, std: 0.25 }
+    }
+}
+
+/// Its entry in the attack registry (`attack::registry`).
+pub(crate) const DESCRIPTOR: super::Descriptor =
+    super::Descriptor { name: "eotpgd", label: "EOT-PGD", network: None, critic: false, build: Some(build) };
+
+fn build(cfg: &super::AttackConfig, rng: ChaCha8Rng, _: Option<super::Learned>) -> Result<Box<dyn Attack>, super::AttackError> {
+    Ok(Box::new(EotPgd::new(Params::of(cfg), rng)))
+}
+
 /// EotPgd's arguments (from [`AttackConfig`], by [`Params::of`]).
 #[derive(Clone, Debug, PartialEq)]
 pub(crate) struct Params {
     /// The budget, step size, iterations and reference action ([`super::Iterative`]).
     pub(crate) common: super::Iterative,
-    /// Stochastic gradient passes per step (`eot_iter`).
+    /// Stochastic gradient passes per step (`eotpgd.iter`).
     pub(crate) iter: usize,
-    /// What the expectation is over (`eot_noise`).
+    /// What the expectation is over (`eotpgd.noise`).
     pub(crate) noise: EotNoise,
-    /// Observation-noise std as a fraction of eps (`eot_std`).
+    /// Observation-noise std as a fraction of eps (`eotpgd.std`).
     pub(crate) std: f32,
 }
 
 impl Params {
     /// The settings of `c` this attack reads.
     pub(crate) fn of(c: &AttackConfig) -> Self {
-        Params { common: super::Iterative::of(c), iter: c.eot_iter, noise: c.eot_noise, std: c.eot_std }
+        Params { common: super::Iterative::of(c), iter: c.eotpgd.iter, noise: c.eotpgd.noise, std: c.eotpgd.std }
     }
 }
 

@@ -27,6 +27,14 @@
 use super::{gaussian_start, project, rows, sign, sqdist_grad_unit, Attack, AttackConfig, Perturbation, Victim};
 use rand_chacha::ChaCha8Rng;
 
+/// Its entry in the attack registry (`attack::registry`).
+pub(crate) const DESCRIPTOR: super::Descriptor =
+    super::Descriptor { name: "fgsm", label: "FGSM", network: None, critic: false, build: Some(build) };
+
+fn build(cfg: &super::AttackConfig, rng: ChaCha8Rng, _: Option<super::Learned>) -> Result<Box<dyn Attack>, super::AttackError> {
+    Ok(Box::new(Fgsm::new(Params::of(cfg), rng)))
+}
+
 /// Fgsm's arguments (from [`AttackConfig`], by [`Params::of`]).
 #[derive(Clone, Debug, PartialEq)]
 pub(crate) struct Params {

@@ -12,7 +12,7 @@
 //! gradient's direction; the scale sets how loud the noise below is).
 //!
 //! Arguments (from [`AttackConfig`]): `eps` (0.125), `steps` (10, SA-PPO's
-//! evaluation setting), `mad_temperature` (T = 1, SA-PPO's evaluation
+//! evaluation setting), `mad.temperature` (T = 1, SA-PPO's evaluation
 //! setting). The step is `eps / steps` (SA-PPO's "auto" step); `alpha_frac`
 //! is not used.
 //!
@@ -36,19 +36,41 @@
 use super::{normals, rows, sign_step, Attack, AttackConfig, Method, Perturbation, Victim};
 use rand_chacha::ChaCha8Rng;
 
+/// MAD's settings (`attack.mad`).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Sgld {
+    /// The SGLD temperature T of its noise `sqrt(2 step T) / (i + 2)` (SA-PPO's evaluation: 1).
+    pub temperature: f32,
+}
+
+impl Default for Sgld {
+    fn default() -> Self {
+        Sgld { temperature: 1.0 }
+    }
+}
+
+/// Its entry in the attack registry (`attack::registry`).
+pub(crate) const DESCRIPTOR: super::Descriptor =
+    super::Descriptor { name: "mad", label: "MAD", network: None, critic: false, build: Some(build) };
+
+fn build(cfg: &super::AttackConfig, rng: ChaCha8Rng, _: Option<super::Learned>) -> Result<Box<dyn Attack>, super::AttackError> {
+    Ok(Box::new(Mad::new(Params::of(cfg), rng)))
+}
+
 /// Mad's arguments (from [`AttackConfig`], by [`Params::of`]).
 #[derive(Clone, Debug, PartialEq)]
 pub(crate) struct Params {
     /// The budget, step size, iterations and reference action ([`super::Iterative`]).
     pub(crate) common: super::Iterative,
-    /// The SGLD temperature of its noise (`mad_temperature`).
+    /// The SGLD temperature of its noise (`mad.temperature`).
     pub(crate) temperature: f32,
 }
 
 impl Params {
     /// The settings of `c` this attack reads.
     pub(crate) fn of(c: &AttackConfig) -> Self {
-        Params { common: super::Iterative::of(c), temperature: c.mad_temperature }
+        Params { common: super::Iterative::of(c), temperature: c.mad.temperature }
     }
 }
 

@@ -26,6 +26,28 @@
 use super::{gaussian_start, normalise_rows_l1mean, rows, sign_step, sqdist_grad_unit, Attack, AttackConfig, Perturbation, Victim};
 use rand_chacha::ChaCha8Rng;
 
+/// MI-FGSM's settings (`attack.mifgsm`), and NI-FGSM's (`attack.nifgsm`).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Momentum {
+    /// Momentum decay mu of `g = mu g + grad / |grad|_1` (torchattacks: 1.0).
+    pub decay: f32,
+}
+
+impl Default for Momentum {
+    fn default() -> Self {
+        Momentum { decay: 1.0 }
+    }
+}
+
+/// Its entry in the attack registry (`attack::registry`).
+pub(crate) const DESCRIPTOR: super::Descriptor =
+    super::Descriptor { name: "mifgsm", label: "MI-FGSM", network: None, critic: false, build: Some(build) };
+
+fn build(cfg: &super::AttackConfig, rng: ChaCha8Rng, _: Option<super::Learned>) -> Result<Box<dyn Attack>, super::AttackError> {
+    Ok(Box::new(MiFgsm::new(Params::of(cfg), rng)))
+}
+
 /// MiFgsm's arguments (from [`AttackConfig`], by [`Params::of`]).
 #[derive(Clone, Debug, PartialEq)]
 pub(crate) struct Params {
@@ -40,7 +62,7 @@ pub(crate) struct Params {
 impl Params {
     /// The settings of `c` this attack reads.
     pub(crate) fn of(c: &AttackConfig) -> Self {
-        Params { common: super::Iterative::of(c), start_std: c.grad_start_std, decay: c.decay }
+        Params { common: super::Iterative::of(c), start_std: c.grad_start_std, decay: c.mifgsm.decay }
     }
 }
 

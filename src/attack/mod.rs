@@ -56,14 +56,23 @@ pub(crate) mod nifgsm;
 pub mod paad;
 pub(crate) mod pgd;
 pub(crate) mod random;
+pub mod registry;
 pub(crate) mod rfgsm;
 pub(crate) mod sarl;
 pub mod sarsa;
 pub(crate) mod tpgd;
 pub mod units;
 pub(crate) mod victim;
+pub mod wire;
 
-pub use agmr::{AgmrParams, AgmrPolicy, BetaRule, MaskLayer};
+pub use agmr::{AgmrParams, AgmrPolicy, AgmrSettings, BetaRule, MaskLayer};
+pub use agmr_fixed::{OracleMask, TopkMask};
+pub use di2fgsm::Diversity;
+pub use eotpgd::Expectation;
+pub use mad::Sgld;
+pub use mifgsm::Momentum;
+pub use registry::{Descriptor, Method, Network};
+pub use tpgd::Start;
 
 /// White-box access to the victim policy, on NORMALISED observations (the
 /// budget eps is in those units). Batched: obs is n*34 row-major, actions n*12.
@@ -238,13 +247,7 @@ pub enum AttackError {
 
 /// The trained network [`AttackError::NoNetwork`] names, and where it comes from.
 fn needed_network(attack: Method) -> &'static str {
-    match attack {
-        Method::Agmr => "a trained mask network (an adversary file)",
-        Method::Sarl => "a trained perturbation network (an SA-RL file)",
-        Method::Paad => "a trained director network (a PA-AD file)",
-        Method::Sarsa => "a trained Q network (a robust Sarsa file)",
-        _ => "no trained network",
-    }
+    attack.descriptor().network.map_or("no trained network", Network::needed)
 }
 
 /// The result of one [`Attack::perturb`] call.
@@ -286,69 +289,50 @@ pub enum EotNoise {
     Policy,
 }
 
-/// Every attack's hyper-parameters in one struct: the spec's `attack` block,
-/// one for all methods as in the paper's table of settings. Each attack
-/// takes the fields it reads into its own `Params` (`Params::of`), so none
-/// sees another's settings. Defaults follow torchattacks (docs/choices.md, "The
-/// attacks"); adaptations are documented in each attack's file.
+/// Every attack's hyper-parameters: the spec's `attack` block. The budget
+/// and what the iterative attacks share come first; each method's own
+/// settings sit under its name (`mifgsm: (decay: 1.0)`), in that attack's
+/// file, and only its `Params::of` reads them. Defaults follow torchattacks
+/// (docs/choices.md, "The attacks"); adaptations are documented in each
+/// attack's file. Stage keys, `plan.ron` and trained files record these
+/// settings in the flat form they always had ([`wire`]), so stored runs
+/// and committed files keep their keys.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct AttackConfig {
     /// L-inf budget in normalised-observation units (paper: 0.125 for all methods).
     pub eps: f32,
+    /// What `eps` is measured in (default: normalised units).
+    #[serde(skip_serializing_if = "EpsUnits::is_normalised")]
+    pub eps_units: EpsUnits,
     /// Iterations of the iterative attacks (torchattacks: 10).
     pub steps: usize,
     /// Step size alpha as a fraction of eps (torchattacks 2/255 of 8/255 = 0.25).
     pub alpha_frac: f32,
-    /// Momentum decay of MI-FGSM and NI-FGSM (torchattacks: 1.0).
-    pub decay: f32,
-    /// Momentum decay of DI2-FGSM (torchattacks DIFGSM: 0.0, i.e. no momentum).
-    pub di_decay: f32,
-    /// DI2-FGSM: probability of transforming the input at each step (torchattacks: 0.5).
-    pub di_prob: f32,
-    /// DI2-FGSM: smallest rescale factor r in [di_resize, 1) (torchattacks resize_rate: 0.9).
-    pub di_resize: f32,
-    /// EOT-PGD: stochastic gradient passes averaged per step (torchattacks eot_iter: 2).
-    pub eot_iter: usize,
-    /// EOT-PGD: what the expectation is over (default: observation noise).
-    pub eot_noise: EotNoise,
-    /// EOT-PGD: observation-noise std as a fraction of eps (default 0.25, one step alpha).
-    pub eot_std: f32,
-    /// TPGD: std of the Gaussian start s + std * N(0, I) (torchattacks: 0.001).
-    pub tpgd_start_std: f32,
     /// FGSM, MI-, NI-, DI2-FGSM: std of the small Gaussian point their first gradient is taken at (0.001).
     pub grad_start_std: f32,
-    /// AGMR: noise scale of s' = s + scale * N(0, I) in Eq. 6, in (0, 1] (default 0.1).
-    pub agmr_scale: f32,
-    /// AGMR: the p of the L_p norms in Eq. 9, >= 1 or inf (default 2).
-    pub agmr_p: f32,
-    /// AGMR: draw M(s) ~ Bernoulli(p(s)) (true, default) or take the mode p(s) > 0.5 (false).
-    pub agmr_sample: bool,
-    /// AGMR: reference action a = the clean mean mu(s) (false, default) or a sample a ~ mu(.|s) (true).
-    pub agmr_sample_action: bool,
-    /// AGMR: how beta is computed from the gradient norms (default: Eq. 10 as written).
-    pub agmr_beta: BetaRule,
-    /// What `eps` is measured in (default: normalised units). Settings the
-    /// paper leaves open are not written out at their defaults, so a stage
-    /// key that does not use them is the one it had before they existed.
-    #[serde(skip_serializing_if = "EpsUnits::is_normalised")]
-    pub eps_units: EpsUnits,
     /// The reference action `a` of every baseline's loss: the clean mean
-    /// (default) or a sample of the victim's policy (AGMR: `agmr_sample_action`, or this).
+    /// (default) or a sample of the victim's policy (AGMR: `agmr.sample_action`, or this).
     #[serde(skip_serializing_if = "Reference::is_mean")]
     pub reference: Reference,
-    /// DI2-FGSM: what its input transform acts on (default: the state).
-    #[serde(skip_serializing_if = "DiTransform::is_state")]
-    pub di_transform: DiTransform,
-    /// `agmr-oracle`: the observation dimensions of its fixed mask (indices into `env::OBS_NAMES`).
-    #[serde(skip_serializing_if = "Vec::is_empty")]
-    pub agmr_oracle_dims: Vec<usize>,
-    /// `agmr-topk`: the mask is the k dimensions of largest |g| per row (default 8).
-    #[serde(skip_serializing_if = "is_default_topk")]
-    pub agmr_topk: usize,
-    /// MAD: the SGLD temperature T of its noise `sqrt(2 step T) / (i + 2)` (SA-PPO's evaluation: 1).
-    #[serde(skip_serializing_if = "is_default_temperature")]
-    pub mad_temperature: f32,
+    /// MI-FGSM's momentum.
+    pub mifgsm: mifgsm::Momentum,
+    /// NI-FGSM's momentum.
+    pub nifgsm: mifgsm::Momentum,
+    /// DI2-FGSM's input diversity.
+    pub di2fgsm: di2fgsm::Diversity,
+    /// TPGD's start.
+    pub tpgd: tpgd::Start,
+    /// EOT-PGD's expectation.
+    pub eotpgd: eotpgd::Expectation,
+    /// AGMR's noise, norm, mask draw and beta rule (its bounds read them too).
+    pub agmr: agmr::AgmrSettings,
+    /// `agmr-oracle`'s fixed mask.
+    pub agmr_oracle: agmr_fixed::OracleMask,
+    /// `agmr-topk`'s mask size.
+    pub agmr_topk: agmr_fixed::TopkMask,
+    /// MAD's SGLD noise.
+    pub mad: mad::Sgld,
 }
 
 /// What an attack's budget `eps` is measured in.
@@ -403,7 +387,7 @@ pub enum Reference {
 }
 
 impl Reference {
-    fn is_mean(&self) -> bool {
+    pub(crate) fn is_mean(&self) -> bool {
         *self == Reference::Mean
     }
 }
@@ -421,49 +405,29 @@ pub enum DiTransform {
 }
 
 impl DiTransform {
-    fn is_state(&self) -> bool {
+    pub(crate) fn is_state(&self) -> bool {
         *self == DiTransform::State
     }
-}
-
-const DEFAULT_TOPK: usize = 8;
-
-fn is_default_topk(k: &usize) -> bool {
-    *k == DEFAULT_TOPK
-}
-
-const DEFAULT_TEMPERATURE: f32 = 1.0;
-
-fn is_default_temperature(t: &f32) -> bool {
-    *t == DEFAULT_TEMPERATURE
 }
 
 impl Default for AttackConfig {
     fn default() -> Self {
         AttackConfig {
             eps: 0.125,
+            eps_units: EpsUnits::Normalised,
             steps: 10,
             alpha_frac: 0.25,
-            decay: 1.0,
-            di_decay: 0.0,
-            di_prob: 0.5,
-            di_resize: 0.9,
-            eot_iter: 2,
-            eot_noise: EotNoise::Observation,
-            eot_std: 0.25,
-            tpgd_start_std: 0.001,
             grad_start_std: 0.001,
-            agmr_scale: 0.1,
-            agmr_p: 2.0,
-            agmr_sample: true,
-            agmr_sample_action: false,
-            agmr_beta: BetaRule::Paper,
-            eps_units: EpsUnits::Normalised,
             reference: Reference::Mean,
-            di_transform: DiTransform::State,
-            agmr_oracle_dims: Vec::new(),
-            agmr_topk: DEFAULT_TOPK,
-            mad_temperature: DEFAULT_TEMPERATURE,
+            mifgsm: mifgsm::Momentum::default(),
+            nifgsm: mifgsm::Momentum::default(),
+            di2fgsm: di2fgsm::Diversity::default(),
+            tpgd: tpgd::Start::default(),
+            eotpgd: eotpgd::Expectation::default(),
+            agmr: agmr::AgmrSettings::default(),
+            agmr_oracle: agmr_fixed::OracleMask::default(),
+            agmr_topk: agmr_fixed::TopkMask::default(),
+            mad: mad::Sgld::default(),
         }
     }
 }
@@ -485,33 +449,29 @@ impl AttackConfig {
             "attack.alpha_frac must be in (0, 1], got {}",
             self.alpha_frac
         );
-        ensure!(fin(self.decay) && self.decay >= 0.0, ConfigError, "attack.decay must be >= 0, got {}", self.decay);
-        ensure!(fin(self.di_decay) && self.di_decay >= 0.0, ConfigError, "attack.di_decay must be >= 0, got {}", self.di_decay);
-        ensure!((0.0..=1.0).contains(&self.di_prob), ConfigError, "attack.di_prob must be in [0, 1], got {}", self.di_prob);
-        ensure!(self.di_resize > 0.0 && self.di_resize <= 1.0, ConfigError, "attack.di_resize must be in (0, 1], got {}", self.di_resize);
-        ensure!(self.eot_iter >= 1, ConfigError, "attack.eot_iter must be >= 1");
-        ensure!(fin(self.eot_std) && self.eot_std >= 0.0, ConfigError, "attack.eot_std must be >= 0, got {}", self.eot_std);
-        ensure!(
-            fin(self.tpgd_start_std) && self.tpgd_start_std >= 0.0,
-            ConfigError,
-            "attack.tpgd_start_std must be >= 0, got {}",
-            self.tpgd_start_std
-        );
+        for (name, m) in [("mifgsm", &self.mifgsm), ("nifgsm", &self.nifgsm)] {
+            ensure!(fin(m.decay) && m.decay >= 0.0, ConfigError, "attack.{name}.decay must be >= 0, got {}", m.decay);
+        }
+        let di = &self.di2fgsm;
+        ensure!(fin(di.decay) && di.decay >= 0.0, ConfigError, "attack.di2fgsm.decay must be >= 0, got {}", di.decay);
+        ensure!((0.0..=1.0).contains(&di.prob), ConfigError, "attack.di2fgsm.prob must be in [0, 1], got {}", di.prob);
+        ensure!(di.resize > 0.0 && di.resize <= 1.0, ConfigError, "attack.di2fgsm.resize must be in (0, 1], got {}", di.resize);
+        let eot = &self.eotpgd;
+        ensure!(eot.iter >= 1, ConfigError, "attack.eotpgd.iter must be >= 1");
+        ensure!(fin(eot.std) && eot.std >= 0.0, ConfigError, "attack.eotpgd.std must be >= 0, got {}", eot.std);
+        let t = self.tpgd.start_std;
+        ensure!(fin(t) && t >= 0.0, ConfigError, "attack.tpgd.start_std must be >= 0, got {t}");
         ensure!(
             fin(self.grad_start_std) && self.grad_start_std >= 0.0,
             ConfigError,
             "attack.grad_start_std must be >= 0, got {}",
             self.grad_start_std
         );
-        ensure!(
-            self.agmr_scale > 0.0 && self.agmr_scale <= 1.0,
-            ConfigError,
-            "attack.agmr_scale must be in (0, 1] (paper, Eq. 6), got {}",
-            self.agmr_scale
-        );
-        ensure!(self.agmr_p >= 1.0, ConfigError, "attack.agmr_p must be >= 1 (or inf), got {}", self.agmr_p);
-        if let BetaRule::Centered { gain } = self.agmr_beta {
-            ensure!(fin(gain) && gain > 0.0, ConfigError, "attack.agmr_beta Centered gain must be > 0, got {gain}");
+        let g = &self.agmr;
+        ensure!(g.scale > 0.0 && g.scale <= 1.0, ConfigError, "attack.agmr.scale must be in (0, 1] (paper, Eq. 6), got {}", g.scale);
+        ensure!(g.p >= 1.0, ConfigError, "attack.agmr.p must be >= 1 (or inf), got {}", g.p);
+        if let BetaRule::Centered { gain } = g.beta {
+            ensure!(fin(gain) && gain > 0.0, ConfigError, "attack.agmr.beta Centered gain must be > 0, got {gain}");
         }
         if let EpsUnits::PerDim(w) = &self.eps_units {
             let d = crate::env::OBS_DIM;
@@ -519,19 +479,12 @@ impl AttackConfig {
             ensure!(w.iter().all(|&x| fin(x) && x >= 0.0), ConfigError, "attack.eps_units PerDim weights must be finite and >= 0");
         }
         let d = crate::env::OBS_DIM;
-        ensure!(
-            self.agmr_oracle_dims.iter().all(|&j| j < d),
-            ConfigError,
-            "attack.agmr_oracle_dims must be observation indices below {d}, got {:?}",
-            self.agmr_oracle_dims
-        );
-        ensure!((1..=d).contains(&self.agmr_topk), ConfigError, "attack.agmr_topk must be in 1..={d}, got {}", self.agmr_topk);
-        ensure!(
-            fin(self.mad_temperature) && self.mad_temperature >= 0.0,
-            ConfigError,
-            "attack.mad_temperature must be finite and >= 0, got {}",
-            self.mad_temperature
-        );
+        let dims = &self.agmr_oracle.dims;
+        ensure!(dims.iter().all(|&j| j < d), ConfigError, "attack.agmr_oracle.dims must be observation indices below {d}, got {dims:?}");
+        let k = self.agmr_topk.k;
+        ensure!((1..=d).contains(&k), ConfigError, "attack.agmr_topk.k must be in 1..={d}, got {k}");
+        let t = self.mad.temperature;
+        ensure!(fin(t) && t >= 0.0, ConfigError, "attack.mad.temperature must be finite and >= 0, got {t}");
         Ok(())
     }
 }
@@ -572,49 +525,6 @@ impl Iterative {
     }
 }
 
-/// What an evaluation does to the victim's observations: no attack, or one
-/// attack. Specs, stage names, seeds and files spell each by its
-/// [`Method::name`] ("none", "fgsm", ...).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
-pub enum Method {
-    /// The clean victim.
-    None,
-    /// Uniform noise in the L-inf ball (the paper's naive baseline).
-    Random,
-    /// FGSM: one signed-gradient step of size eps (Goodfellow et al. 2015).
-    Fgsm,
-    /// DI2-FGSM: iterative FGSM on randomly transformed inputs (Xie et al. 2019).
-    Di2fgsm,
-    /// MI-FGSM: iterative FGSM with momentum (Dong et al. 2018).
-    Mifgsm,
-    /// NI-FGSM: MI-FGSM with a Nesterov look-ahead gradient (Lin et al. 2020).
-    Nifgsm,
-    /// R+FGSM: a random signed step, then signed-gradient steps (Tramer et al. 2018).
-    Rfgsm,
-    /// PGD: random start, signed-gradient steps, projection (Madry et al. 2018).
-    Pgd,
-    /// TPGD: PGD on the KL between the perturbed and the clean policy (TRADES, Zhang et al. 2019).
-    Tpgd,
-    /// EOT-PGD: PGD with the gradient summed over stochastic passes (Liu et al. 2019).
-    Eotpgd,
-    /// AGMR with its trained mask network.
-    Agmr,
-    /// AGMR with a fixed oracle mask (`attack.agmr_oracle_dims`), no training.
-    AgmrOracle,
-    /// AGMR with the top-k gradient dimensions of each state as its mask, no training.
-    AgmrTopk,
-    /// SA-PPO's maximal action difference (KL) attack.
-    Mad,
-    /// Descent on the victim's own critic (Pattanaik et al.; SA-PPO's form).
-    Critic,
-    /// SA-RL's learned perturbation network (Zhang et al. 2021, ATLA's optimal attack).
-    Sarl,
-    /// PA-AD's learned director in the victim's action space and its gradient actor (Sun et al. 2022).
-    Paad,
-    /// PGD descent on a learned Q function of the victim (SA-PPO's robust Sarsa attack).
-    Sarsa,
-}
-
 impl Method {
     /// The paper's attacks, in its table order.
     pub const PAPER: [Method; 10] = [
@@ -634,59 +544,22 @@ impl Method {
     /// The robust-RL literature's attacks on continuous control, beyond the paper.
     pub const RL: [Method; 2] = [Method::Mad, Method::Critic];
     /// The robust-RL literature's learned attacks (a trained network each).
-    pub(crate) const LEARNED: [Method; 3] = [Method::Sarl, Method::Paad, Method::Sarsa];
+    pub const LEARNED: [Method; 3] = [Method::Sarl, Method::Paad, Method::Sarsa];
 
-    /// Every method: none, the paper's attacks, the variants, the RL attacks.
+    /// Every method, in the registry's order: none, the paper's attacks, the
+    /// variants, the RL attacks, the learned ones.
     pub fn all() -> impl Iterator<Item = Method> {
-        std::iter::once(Method::None).chain(Method::PAPER).chain(Method::VARIANTS).chain(Method::RL).chain(Method::LEARNED)
+        Method::ALL.iter().copied()
     }
 
     /// The registry name (specs, stage names, seed streams, files).
     pub fn name(self) -> &'static str {
-        match self {
-            Method::None => "none",
-            Method::Random => "random",
-            Method::Fgsm => "fgsm",
-            Method::Di2fgsm => "di2fgsm",
-            Method::Mifgsm => "mifgsm",
-            Method::Nifgsm => "nifgsm",
-            Method::Rfgsm => "rfgsm",
-            Method::Pgd => "pgd",
-            Method::Tpgd => "tpgd",
-            Method::Eotpgd => "eotpgd",
-            Method::Agmr => "agmr",
-            Method::AgmrOracle => "agmr-oracle",
-            Method::AgmrTopk => "agmr-topk",
-            Method::Mad => "mad",
-            Method::Critic => "critic",
-            Method::Sarl => "sarl",
-            Method::Paad => "paad",
-            Method::Sarsa => "sarsa",
-        }
+        self.descriptor().name
     }
 
     /// The name in tables and figures.
     pub fn label(self) -> &'static str {
-        match self {
-            Method::None => "No attack",
-            Method::Random => "Random",
-            Method::Fgsm => "FGSM",
-            Method::Di2fgsm => "DI2-FGSM",
-            Method::Mifgsm => "MI-FGSM",
-            Method::Nifgsm => "NI-FGSM",
-            Method::Rfgsm => "R+FGSM",
-            Method::Pgd => "PGD",
-            Method::Tpgd => "TPGD",
-            Method::Eotpgd => "EOT-PGD",
-            Method::Agmr => "AGMR",
-            Method::AgmrOracle => "AGMR (oracle mask)",
-            Method::AgmrTopk => "AGMR (top-k mask)",
-            Method::Mad => "MAD",
-            Method::Critic => "Critic",
-            Method::Sarl => "SA-RL",
-            Method::Paad => "PA-AD",
-            Method::Sarsa => "Robust Sarsa",
-        }
+        self.descriptor().label
     }
 
     /// Whether it perturbs anything (every method but [`Method::None`]).
@@ -696,13 +569,13 @@ impl Method {
 
     /// Whether it needs the victim's critic ([`Victim::value_grad`]).
     pub(crate) fn needs_critic(self) -> bool {
-        self == Method::Critic
+        self.descriptor().critic
     }
 
     /// Whether the attack runs a network trained against the victim (AGMR's
     /// mask, SA-RL's perturbation, PA-AD's director, robust Sarsa's Q).
     pub(crate) fn is_learned(self) -> bool {
-        matches!(self, Method::Agmr | Method::Sarl | Method::Paad | Method::Sarsa)
+        self.descriptor().network.is_some()
     }
 
     /// The method named `name`, or an error listing every name.
@@ -775,46 +648,10 @@ pub fn build(
     learned: Option<Learned>,
 ) -> Result<Option<Box<dyn Attack>>, AttackError> {
     cfg.validate()?;
-    let no_network = |given: Option<&'static str>| AttackError::NoNetwork { attack: method, given: given.unwrap_or("none") };
-    let given = learned.as_ref().map(Learned::what);
-    Ok(Some(match method {
-        Method::None => return Ok(None),
-        Method::Random => Box::new(random::RandomAttack::new(Budget::of(cfg), rng)),
-        Method::Fgsm => Box::new(fgsm::Fgsm::new(fgsm::Params::of(cfg), rng)),
-        Method::Di2fgsm => Box::new(di2fgsm::Di2Fgsm::new(di2fgsm::Params::of(cfg), rng)),
-        Method::Mifgsm => Box::new(mifgsm::MiFgsm::new(mifgsm::Params::of(cfg), rng)),
-        Method::Nifgsm => Box::new(nifgsm::NiFgsm::new(mifgsm::Params::of(cfg), rng)),
-        Method::Rfgsm => Box::new(rfgsm::RFgsm::new(Iterative::of(cfg), rng)),
-        Method::Pgd => Box::new(pgd::Pgd::new(Iterative::of(cfg), rng)),
-        Method::Tpgd => Box::new(tpgd::Tpgd::new(tpgd::Params::of(cfg), rng)),
-        Method::Eotpgd => Box::new(eotpgd::EotPgd::new(eotpgd::Params::of(cfg), rng)),
-        Method::Agmr => match learned {
-            Some(Learned::Mask(p)) => Box::new(agmr::Agmr::new(agmr::Params::of(cfg), rng, p)),
-            _ => return Err(no_network(given)),
-        },
-        Method::AgmrOracle => {
-            if cfg.agmr_oracle_dims.is_empty() {
-                let why = "attack \"agmr-oracle\" needs attack.agmr_oracle_dims (its fixed mask)";
-                return Err(ConfigError(why.into()).into());
-            }
-            Box::new(agmr_fixed::AgmrFixed::new(agmr_fixed::Params::of(cfg, agmr_fixed::MaskSource::Oracle), rng))
-        }
-        Method::AgmrTopk => Box::new(agmr_fixed::AgmrFixed::new(agmr_fixed::Params::of(cfg, agmr_fixed::MaskSource::TopK), rng)),
-        Method::Mad => Box::new(mad::Mad::new(mad::Params::of(cfg), rng)),
-        Method::Critic => Box::new(critic::Critic::new(critic::Params::of(cfg), rng)),
-        Method::Sarl => match learned {
-            Some(Learned::Perturbation(net)) => Box::new(sarl::Sarl::new(Budget::of(cfg), net)?),
-            _ => return Err(no_network(given)),
-        },
-        Method::Paad => match learned {
-            Some(Learned::Director(net)) => Box::new(paad::Paad::new(paad::Params::of(cfg), net)?),
-            _ => return Err(no_network(given)),
-        },
-        Method::Sarsa => match learned {
-            Some(Learned::Q(q)) => Box::new(sarsa::Sarsa::new(critic::Params::of(cfg), rng, q)),
-            _ => return Err(no_network(given)),
-        },
-    }))
+    match method.descriptor().build {
+        None => Ok(None),
+        Some(build) => build(cfg, rng, learned).map(Some),
+    }
 }
 
 /// The trained network a learned attack runs (None for the others).
@@ -831,12 +668,13 @@ pub enum Learned {
 }
 
 impl Learned {
-    fn what(&self) -> &'static str {
+    /// Which network it is.
+    pub fn network(&self) -> Network {
         match self {
-            Learned::Mask(_) => "an AGMR mask network",
-            Learned::Perturbation(_) => "an SA-RL perturbation network",
-            Learned::Director(_) => "a PA-AD director network",
-            Learned::Q(_) => "a robust Sarsa Q network",
+            Learned::Mask(_) => Network::Mask,
+            Learned::Perturbation(_) => Network::Perturbation,
+            Learned::Director(_) => Network::Director,
+            Learned::Q(_) => Network::Q,
         }
     }
 }

@@ -27,6 +27,16 @@
 use super::{gaussian_start, normalise_rows_l1mean, rows, sign_step, sqdist_grad_unit, Attack, Perturbation, Victim};
 use rand_chacha::ChaCha8Rng;
 
+/// Its entry in the attack registry (`attack::registry`).
+pub(crate) const DESCRIPTOR: super::Descriptor =
+    super::Descriptor { name: "nifgsm", label: "NI-FGSM", network: None, critic: false, build: Some(build) };
+
+fn build(cfg: &super::AttackConfig, rng: ChaCha8Rng, _: Option<super::Learned>) -> Result<Box<dyn Attack>, super::AttackError> {
+    // NI-FGSM reads its own decay, and the rest as MI-FGSM does.
+    let p = super::mifgsm::Params { decay: cfg.nifgsm.decay, ..super::mifgsm::Params::of(cfg) };
+    Ok(Box::new(NiFgsm::new(p, rng)))
+}
+
 /// NI-FGSM's arguments are MI-FGSM's: the Nesterov look-ahead is its only change.
 pub(crate) type Params = super::mifgsm::Params;
 

@@ -31,6 +31,21 @@
 use super::{rows, sign_step, Attack, AttackConfig, AttackError, Method, Perturbation, Victim};
 use crate::nn::mlp::Mlp;
 
+/// Its entry in the attack registry (`attack::registry`).
+pub(crate) const DESCRIPTOR: super::Descriptor =
+    super::Descriptor { name: "paad", label: "PA-AD", network: Some(super::Network::Director), critic: false, build: Some(build) };
+
+fn build(
+    cfg: &super::AttackConfig,
+    _rng: rand_chacha::ChaCha8Rng,
+    learned: Option<super::Learned>,
+) -> Result<Box<dyn Attack>, super::AttackError> {
+    match learned {
+        Some(super::Learned::Director(net)) => Ok(Box::new(Paad::new(Params::of(cfg), net)?)),
+        other => Err(super::registry::no_network(super::Method::Paad, other)),
+    }
+}
+
 /// PyTorch's `CosineSimilarity` default: the floor of each norm.
 const NORM_FLOOR: f32 = 1e-8;
 

@@ -21,6 +21,14 @@
 use super::{rows, sign_step, sqdist_grad_unit, uniform_start, Attack, Perturbation, Victim};
 use rand_chacha::ChaCha8Rng;
 
+/// Its entry in the attack registry (`attack::registry`).
+pub(crate) const DESCRIPTOR: super::Descriptor =
+    super::Descriptor { name: "pgd", label: "PGD", network: None, critic: false, build: Some(build) };
+
+fn build(cfg: &super::AttackConfig, rng: ChaCha8Rng, _: Option<super::Learned>) -> Result<Box<dyn Attack>, super::AttackError> {
+    Ok(Box::new(Pgd::new(super::Iterative::of(cfg), rng)))
+}
+
 /// PGD's arguments: the budget, step size, iterations and reference
 /// action ([`super::Iterative`]), nothing of its own.
 pub(crate) type Params = super::Iterative;

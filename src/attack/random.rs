@@ -18,6 +18,14 @@
 use super::{project, rows, uniform_sym, Attack, Perturbation, Victim};
 use rand_chacha::ChaCha8Rng;
 
+/// Its entry in the attack registry (`attack::registry`).
+pub(crate) const DESCRIPTOR: super::Descriptor =
+    super::Descriptor { name: "random", label: "Random", network: None, critic: false, build: Some(build) };
+
+fn build(cfg: &super::AttackConfig, rng: ChaCha8Rng, _: Option<super::Learned>) -> Result<Box<dyn Attack>, super::AttackError> {
+    Ok(Box::new(RandomAttack::new(super::Budget::of(cfg), rng)))
+}
+
 /// Random noise takes only its budget.
 pub(crate) type Params = super::Budget;
 

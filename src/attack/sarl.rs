@@ -28,6 +28,21 @@
 use super::{project, rows, Attack, AttackError, Method, Perturbation, Victim};
 use crate::nn::mlp::Mlp;
 
+/// Its entry in the attack registry (`attack::registry`).
+pub(crate) const DESCRIPTOR: super::Descriptor =
+    super::Descriptor { name: "sarl", label: "SA-RL", network: Some(super::Network::Perturbation), critic: false, build: Some(build) };
+
+fn build(
+    cfg: &super::AttackConfig,
+    _rng: rand_chacha::ChaCha8Rng,
+    learned: Option<super::Learned>,
+) -> Result<Box<dyn Attack>, super::AttackError> {
+    match learned {
+        Some(super::Learned::Perturbation(net)) => Ok(Box::new(Sarl::new(super::Budget::of(cfg), net)?)),
+        other => Err(super::registry::no_network(super::Method::Sarl, other)),
+    }
+}
+
 /// SA-RL takes only its budget: the network's output is scaled to it.
 pub(crate) type Params = super::Budget;
 

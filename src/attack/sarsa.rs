@@ -31,6 +31,17 @@ use super::{project, rows, sign_step, uniform_sym, Attack, AttackError, Method, 
 use crate::nn::mlp::Mlp;
 use rand_chacha::ChaCha8Rng;
 
+/// Its entry in the attack registry (`attack::registry`).
+pub(crate) const DESCRIPTOR: super::Descriptor =
+    super::Descriptor { name: "sarsa", label: "Robust Sarsa", network: Some(super::Network::Q), critic: false, build: Some(build) };
+
+fn build(cfg: &super::AttackConfig, rng: ChaCha8Rng, learned: Option<super::Learned>) -> Result<Box<dyn Attack>, super::AttackError> {
+    match learned {
+        Some(super::Learned::Q(q)) => Ok(Box::new(Sarsa::new(super::critic::Params::of(cfg), rng, q))),
+        other => Err(super::registry::no_network(super::Method::Sarsa, other)),
+    }
+}
+
 /// The robust Sarsa attack's arguments are the critic attack's: the same
 /// descent of eps / steps per step, on Q instead of V.
 pub(crate) type Params = super::critic::Params;

@@ -6,7 +6,7 @@
 //!
 //! Arguments (from [`AttackConfig`]): `eps` (0.125), `alpha_frac` (0.25, so
 //! alpha = eps/4), `steps` (10; torchattacks' own default is 7, the notes fix
-//! 10 for all iterative baselines), `tpgd_start_std` (0.001, torchattacks).
+//! 10 for all iterative baselines), `tpgd.start_std` (0.001, torchattacks).
 //!
 //! Update: `adv_0 = Proj(s + 0.001 * N(0, I))`; for each step
 //! `adv <- Proj(adv + alpha * sign(grad KL(pi(.|s) || pi(.|adv))))`.
@@ -27,19 +27,41 @@
 use super::{gaussian_start, rows, sign_step, Attack, AttackConfig, Perturbation, Victim};
 use rand_chacha::ChaCha8Rng;
 
+/// TPGD's settings (`attack.tpgd`).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Start {
+    /// Std of the Gaussian start `s + std * N(0, I)` (torchattacks: 0.001).
+    pub start_std: f32,
+}
+
+impl Default for Start {
+    fn default() -> Self {
+        Start { start_std: 0.001 }
+    }
+}
+
+/// Its entry in the attack registry (`attack::registry`).
+pub(crate) const DESCRIPTOR: super::Descriptor =
+    super::Descriptor { name: "tpgd", label: "TPGD", network: None, critic: false, build: Some(build) };
+
+fn build(cfg: &super::AttackConfig, rng: ChaCha8Rng, _: Option<super::Learned>) -> Result<Box<dyn Attack>, super::AttackError> {
+    Ok(Box::new(Tpgd::new(Params::of(cfg), rng)))
+}
+
 /// Tpgd's arguments (from [`AttackConfig`], by [`Params::of`]).
 #[derive(Clone, Debug, PartialEq)]
 pub(crate) struct Params {
     /// The budget, step size, iterations and reference action ([`super::Iterative`]).
     pub(crate) common: super::Iterative,
-    /// Std of the Gaussian start s + std * N(0, I) (`tpgd_start_std`).
+    /// Std of the Gaussian start s + std * N(0, I) (`tpgd.start_std`).
     pub(crate) start_std: f32,
 }
 
 impl Params {
     /// The settings of `c` this attack reads.
     pub(crate) fn of(c: &AttackConfig) -> Self {
-        Params { common: super::Iterative::of(c), start_std: c.tpgd_start_std }
+        Params { common: super::Iterative::of(c), start_std: c.tpgd.start_std }
     }
 }
 

@@ -142,7 +142,7 @@ pub fn train_adversary_cmd(a: TrainAdversaryArgs) -> anyhow::Result<()> {
     let t = &mut cfg.train;
     r.set(&mut t.iterations, &mut t.num_envs, &mut t.steps, &mut t.checkpoint_every)?;
     if let Some(gain) = a.agmr_beta_gain {
-        cfg.attack.agmr_beta = agmr_repro::attack::agmr::BetaRule::Centered { gain };
+        cfg.attack.agmr.beta = agmr_repro::attack::agmr::BetaRule::Centered { gain };
     }
     if let Units::Raw = a.eps_units {
         cfg.attack.eps_units = agmr_repro::attack::EpsUnits::Raw;

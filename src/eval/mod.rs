@@ -97,11 +97,8 @@ pub enum EvalError {
 }
 
 /// The network [`EvalError::NoAdversary`] asks for.
-fn needed_adversary(attack: Method) -> String {
-    match attack {
-        Method::Agmr => "a trained AGMR mask network".into(),
-        m => format!("a network of repro train-{m}"),
-    }
+fn needed_adversary(attack: Method) -> &'static str {
+    attack.descriptor().network.map_or("none", crate::attack::Network::needed)
 }
 
 /// Chooses the actions of a batch of envs from their raw observations.
@@ -408,6 +405,34 @@ pub struct AttackRecord {
     pub(crate) mask: Option<Vec<f32>>,
 }
 
+/// The trained network of the learned attack `method` from the file `path`
+/// (the one [`crate::attack::Network::file`] names in a training stage's
+/// folder, or one a user gives), checked to be `method`'s: an SA-RL file is
+/// refused for PA-AD and the other way round, and an AGMR file comes with
+/// the attack settings its mask was trained under (None for a file without
+/// them). The one loader of `repro eval` and of the run's evaluations.
+pub fn load_network(method: Method, path: &std::path::Path) -> Result<(Learned, Option<crate::attack::AttackConfig>), EvalError> {
+    use crate::attack::Network;
+    let Some(network) = method.descriptor().network else {
+        return Err(EvalError::NotLearned { path: path.to_path_buf(), attack: method });
+    };
+    let what = format!("{} adversary", method.label());
+    Ok(match network {
+        Network::Mask => {
+            let (policy, trained) = crate::train::adversary::load_agmr_policy_config(path).map_err(TrainError::loading(what, path))?;
+            (Learned::Mask(policy), trained.map(|t| t.attack))
+        }
+        Network::Perturbation | Network::Director => {
+            let (net, trained) = crate::train::sarl::load_perturbation(path).map_err(TrainError::loading(what, path))?;
+            if trained.method() != method {
+                return Err(EvalError::OtherNetwork { path: path.to_path_buf(), found: trained.method(), attack: method });
+            }
+            (if network == Network::Perturbation { Learned::Perturbation(net) } else { Learned::Director(net) }, None)
+        }
+        Network::Q => (Learned::Q(crate::train::sarsa::load_q(path).map_err(TrainError::loading(what, path))?.0), None),
+    })
+}
+
 /// The settings of `repro eval --attack method --eps eps` (None for
 /// [`Method::None`]) and the trained network of a learned attack: every
 /// attack at its defaults with the budget `eps`, except the learned ones,
@@ -426,28 +451,17 @@ pub fn cli_attack(
         return Ok((None, None));
     }
     let mut cfg = crate::attack::AttackConfig { eps, ..Default::default() };
-    let learned = match (adversary, method) {
-        (Some(p), Method::Agmr) => {
-            let (policy, trained) = crate::train::adversary::load_agmr_policy_config(p).map_err(TrainError::loading("adversary", p))?;
+    let learned = match (method.descriptor().network, adversary) {
+        (None, _) => None,
+        (Some(_), None) => return Err(EvalError::NoAdversary { attack: method }),
+        (Some(_), Some(p)) => {
+            let (learned, trained) = load_network(method, p)?;
+            // AGMR attacks with the settings its mask was trained under.
             if let Some(t) = trained {
-                cfg = crate::attack::AttackConfig { eps, ..t.attack };
+                cfg = crate::attack::AttackConfig { eps, ..t };
             }
-            Some(Learned::Mask(policy))
+            Some(learned)
         }
-        (Some(p), Method::Sarl | Method::Paad) => {
-            let (net, trained) =
-                crate::train::sarl::load_perturbation(p).map_err(TrainError::loading(format!("{} adversary", method.label()), p))?;
-            if trained.method() != method {
-                return Err(EvalError::OtherNetwork { path: p.to_path_buf(), found: trained.method(), attack: method });
-            }
-            Some(if method == Method::Sarl { Learned::Perturbation(net) } else { Learned::Director(net) })
-        }
-        (Some(p), Method::Sarsa) => {
-            let (q, _) = crate::train::sarsa::load_q(p).map_err(TrainError::loading("robust Sarsa Q", p))?;
-            Some(Learned::Q(q))
-        }
-        (None, Method::Agmr | Method::Sarl | Method::Paad | Method::Sarsa) => return Err(EvalError::NoAdversary { attack: method }),
-        _ => None,
     };
     Ok((Some(cfg), learned))
 }

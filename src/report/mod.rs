@@ -318,6 +318,16 @@ fn config_rows<T: serde::Serialize>(prefix: &str, v: &T) -> Result<Vec<(String, 
     let value: ron::Value = ron::from_str(&text)?;
     let mut out = Vec::new();
     flatten(prefix, &value, &mut out);
+    // A unit variant (`beta: Paper`, `victims: [Original]`) reads back from
+    // RON text as `()`; serde_json writes its name at the same path.
+    let json = serde_json::to_value(v).ok();
+    for (path, shown) in out.iter_mut().filter(|(_, s)| s.contains("()")) {
+        let field = path.strip_prefix(prefix).unwrap_or(path).trim_start_matches('.');
+        let at = json.as_ref().and_then(|j| field.split('.').try_fold(j, |j, k| j.get(k)));
+        if let Some(named) = at.and_then(|j| serde_json::to_string(j).ok()) {
+            *shown = named.replace('"', "");
+        }
+    }
     Ok(out)
 }
 

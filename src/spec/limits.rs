@@ -19,7 +19,7 @@
 //! | episode length (`max_steps`) | `MAX_EPISODE_STEPS` |
 //! | evaluation episodes (`episodes`, `--episodes`) | [`MAX_EPISODES`] |
 //! | stored rollout steps (rollout_episodes x max_steps) | `MAX_ROLLOUT_STEPS` |
-//! | attack iterations (`steps`, `eot_iter`)     | [`MAX_ATTACK_STEPS`] |
+//! | attack iterations (`steps`, `eotpgd.iter`)     | [`MAX_ATTACK_STEPS`] |
 //! | eps grid values                             | `MAX_GRID` |
 //! | training chains (seeds) per terrain         | [`MAX_CHAINS`] |
 //! | bootstrap resamples (`evaluate.resamples`)  | `MAX_RESAMPLES` |
@@ -70,7 +70,7 @@ pub(crate) const MAX_EPISODE_STEPS: u32 = 100_000;
 pub const MAX_EPISODES: usize = 100_000;
 /// The most stored observation steps per evaluation (`rollout_episodes` x `max_steps`).
 pub(crate) const MAX_ROLLOUT_STEPS: usize = 1 << 20;
-/// The most iterations of an attack (`attack.steps`, `attack.eot_iter`).
+/// The most iterations of an attack (`attack.steps`, `attack.eotpgd.iter`).
 pub const MAX_ATTACK_STEPS: usize = 10_000;
 /// The most values in the eps grid (`evaluate.eps`).
 pub(crate) const MAX_GRID: usize = 64;
@@ -258,9 +258,9 @@ pub(crate) fn check_plan(p: &Plan) -> Check {
     samples(&["defense", "steps"], envs, steps)?;
     let t = &p.attack;
     count(&["attack", "steps"], t.steps, MAX_ATTACK_STEPS)?;
-    count(&["attack", "eot_iter"], t.eot_iter, MAX_ATTACK_STEPS)?;
-    for (n, x) in [("agmr_scale", t.agmr_scale), ("agmr_p", t.agmr_p)] {
-        real(&["attack", n], x, |x| x > 0.0, "> 0")?;
+    count(&["attack", "eotpgd", "iter"], t.eotpgd.iter, MAX_ATTACK_STEPS)?;
+    for (n, x) in [("scale", t.agmr.scale), ("p", t.agmr.p)] {
+        real(&["attack", "agmr", n], x, |x| x > 0.0, "> 0")?;
     }
     let e = &p.evaluate;
     count(&["evaluate", "episodes"], e.episodes, MAX_EPISODES)?;

@@ -471,7 +471,8 @@ pub struct Plan {
     pub(crate) sarsa: Option<SarsaTrain>,
     /// The defence, with the scale's overrides applied.
     pub defense: DefenseTrain,
-    /// Every attack's hyper-parameters (`Spec::attack`).
+    /// Every attack's hyper-parameters (`Spec::attack`), written in the flat form of stage keys.
+    #[serde(with = "crate::attack::wire")]
     pub attack: AttackConfig,
     /// The evaluation protocol, with the scale's episodes, attacks, eps grid
     /// and rollout episodes applied.

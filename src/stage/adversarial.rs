@@ -2,7 +2,6 @@
 //! defence (`defense`).
 
 use super::exec::Ctx;
-use crate::attack::AgmrPolicy;
 use crate::rl::ppo::Agent;
 use crate::rl::train::RunOpts;
 use crate::rl::TrainError;
@@ -11,7 +10,7 @@ use crate::train::defense::DefenseConfig;
 use std::path::Path;
 
 /// The file a TrainAdversary stage leaves the trained adversary in.
-pub(crate) const ADVERSARY: &str = "adversary.safetensors";
+pub(crate) const ADVERSARY: &str = crate::attack::Network::Mask.file();
 
 /// The training options of a stage: progress reporting and its label from `ctx`.
 pub(crate) fn opts(ctx: &Ctx) -> RunOpts {
@@ -33,9 +32,4 @@ pub(crate) fn defend(cfg: &DefenseConfig, victim: &Path, adversary_dir: Option<&
     let adversary = adversary_dir.map(|d| d.join(ADVERSARY));
     crate::train::defense::defend(cfg, victim, adversary.as_deref(), dir, ctx.resume, ctx.threads, &opts(ctx))?;
     Ok(())
-}
-
-/// The trained mask network of a TrainAdversary stage folder.
-pub(crate) fn load_adversary(dir: &Path) -> Result<AgmrPolicy, TrainError> {
-    crate::train::adversary::load_agmr_policy(&dir.join(ADVERSARY))
 }

@@ -45,14 +45,8 @@ impl Ctx<'_> {
 
 /// The trained network of the learned attack `method` from its training stage's folder.
 fn load_learned(method: attack::Method, dir: &Path) -> Result<attack::Learned> {
-    use crate::train::sarl::{load_perturbation, PAAD, SARL};
-    Ok(match method {
-        attack::Method::Agmr => attack::Learned::Mask(super::adversarial::load_adversary(dir)?),
-        attack::Method::Sarl => attack::Learned::Perturbation(load_perturbation(&dir.join(SARL))?.0),
-        attack::Method::Paad => attack::Learned::Director(load_perturbation(&dir.join(PAAD))?.0),
-        attack::Method::Sarsa => attack::Learned::Q(crate::train::sarsa::load_q(&dir.join(crate::train::sarsa::SARSA))?.0),
-        m => return Err(StageError::NotLearned { attack: m }),
-    })
+    let network = method.descriptor().network.ok_or(StageError::NotLearned { attack: method })?;
+    Ok(crate::eval::load_network(method, &dir.join(network.file()))?.0)
 }
 
 /// Computes `def` into `dir`; returns the output files (relative to `dir`).

@@ -264,6 +264,7 @@ pub enum StageConfig {
         /// Environment settings (the victim's, `victim.env`).
         env: crate::env::EnvConfig,
         /// The attack's settings (the spec's `attack`).
+        #[serde(with = "crate::attack::wire")]
         attack: crate::attack::AttackConfig,
         /// The adversary's training (the plan's `adversary`).
         adversary: crate::train::adversary::AdversaryTrain,
@@ -280,6 +281,7 @@ pub enum StageConfig {
         /// Environment settings (the victim's, `victim.env`).
         env: crate::env::EnvConfig,
         /// The attack's settings (the spec's `attack`).
+        #[serde(with = "crate::attack::wire")]
         attack: crate::attack::AttackConfig,
         /// The adversary's training (the plan's `adversary`).
         adversary: crate::train::adversary::AdversaryTrain,
@@ -308,6 +310,7 @@ pub enum StageConfig {
         /// The victim's training settings (its env is the defence's).
         victim: crate::spec::VictimSpec,
         /// The AGMR attack's settings (the spec's `attack`).
+        #[serde(with = "crate::attack::wire")]
         attack: crate::attack::AttackConfig,
         /// The defence (the plan's `defense`).
         defense: crate::train::defense::DefenseTrain,
@@ -325,6 +328,7 @@ pub enum StageConfig {
         /// The victim's training settings (its env is the defence's).
         victim: crate::spec::VictimSpec,
         /// The AGMR attack's settings (the spec's `attack`).
+        #[serde(with = "crate::attack::wire")]
         attack: crate::attack::AttackConfig,
         /// The defence (the plan's `defense`).
         defense: crate::train::defense::DefenseTrain,
@@ -342,6 +346,7 @@ pub enum StageConfig {
         /// No attack, or one.
         attack: Method,
         /// The attack's settings with its eps (None for "none").
+        #[serde(with = "crate::attack::wire::option")]
         config: Option<crate::attack::AttackConfig>,
         /// Episodes run (`evaluate.episodes`).
         episodes: usize,

@@ -280,7 +280,7 @@ pub(crate) fn defended_stage(plan: &Plan, terrain: crate::terrain::TerrainKind, 
 /// because the sides cost so differently: a change to how evaluations are
 /// computed or summarised must not make a paper-scale training, days of
 /// compute, look stale when its own code did not change.
-pub const CODE_VERSION: CodeVersion = CodeVersion { train: 3, eval: 4, render: 5 };
+pub const CODE_VERSION: CodeVersion = CodeVersion { train: 3, eval: 4, render: 6 };
 
 /// [`CODE_VERSION`]'s parts.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

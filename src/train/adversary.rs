@@ -18,7 +18,7 @@
 //! 2. logits `z = f(s)`, `M ~ Bernoulli(sigmoid(z))`, `log P(M | s)` by
 //!    `attack::agmr::bernoulli_log_prob` (softplus via libm), the value `V(s)`;
 //! 3. `s + eta` by the AGMR attack with the reference action `a` = the
-//!    victim's clean mean `mu(s)` (AttackConfig `agmr_sample_action` = false,
+//!    victim's clean mean `mu(s)` (AttackConfig `agmr.sample_action` = false,
 //!    the default) — draws in exactly the order of `attack::agmr::Agmr::perturb`
 //!    from the stream `attack` (mask uniforms, then s' noise, then action noise);
 //!    the budget eps in `attack.eps_units`, as the evaluation measures it
@@ -166,7 +166,8 @@ pub struct AdversaryConfig {
     pub terrain: TerrainKind,
     /// Environment settings (as the victim's training).
     pub env: EnvConfig,
-    /// The AGMR attack's settings (eps 0.125, agmr_scale, agmr_p, ...); agmr_sample must be true.
+    /// The AGMR attack's settings (eps 0.125, `agmr.scale`, `agmr.p`, ...); `agmr.sample` must be true.
+    #[serde(with = "crate::attack::wire")]
     pub attack: AttackConfig,
     /// The training's own settings.
     pub train: AdversaryTrain,
@@ -243,11 +244,11 @@ impl AdversaryConfig {
     /// Checks the settings; errors name the field.
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.train.validate()?;
-        ensure!(self.attack.agmr_sample, ConfigError, "adversary.attack.agmr_sample must be true: PPO trains on sampled masks");
+        ensure!(self.attack.agmr.sample, ConfigError, "adversary.attack.agmr.sample must be true: PPO trains on sampled masks");
         ensure!(
-            self.attack.reference == Reference::Mean || self.attack.agmr_sample_action,
+            self.attack.reference == Reference::Mean || self.attack.agmr.sample_action,
             ConfigError,
-            "adversary.attack.reference: a trained adversary's reference action is set by agmr_sample_action (reference must stay Mean)"
+            "adversary.attack.reference: a trained adversary's reference action is set by agmr.sample_action (reference must stay Mean)"
         );
         self.attack.validate()
     }

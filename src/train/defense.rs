@@ -16,7 +16,7 @@
 //! - at every rollout step the victim-normalised observation `s` is replaced
 //!   by `s + eta`, `eta` from the AGMR attack with the adversary's mask
 //!   network against the CURRENT victim policy (white-box, as at evaluation),
-//!   mask sampled (AttackConfig `agmr_sample`, default) from the stream
+//!   mask sampled (AttackConfig `agmr.sample`, default) from the stream
 //!   `root(seed)/defense/attack`, draws in the order of
 //!   `attack::agmr::Agmr::perturb`; the perturbed observation is what the
 //!   actor and the critic see and what PPO stores and trains on (the attack
@@ -145,6 +145,7 @@ pub struct DefenseConfig {
     /// Environment settings (as the victim's training).
     pub env: EnvConfig,
     /// The AGMR attack (paper: eps 0.125; the mask network comes from the adversary file).
+    #[serde(with = "crate::attack::wire")]
     pub attack: AttackConfig,
     /// The fine-tuning's own settings.
     pub train: DefenseTrain,
@@ -203,9 +204,9 @@ impl AgmrHook {
             "defense.attack.eps_units must be Normalised: the defence perturbs the victim's normalised observations"
         );
         ensure!(
-            attack.reference == Reference::Mean || attack.agmr_sample_action,
+            attack.reference == Reference::Mean || attack.agmr.sample_action,
             ConfigError,
-            "defense.attack.reference: the defence's reference action is set by agmr_sample_action (reference must stay Mean)"
+            "defense.attack.reference: the defence's reference action is set by agmr.sample_action (reference must stay Mean)"
         );
         let attack = agmr::Params::of(&attack);
         Ok(AgmrHook { policy, attack, rng, update_normaliser, rows: 0, beta_sum: 0.0, mask_sum: 0.0, eta_sum: 0.0 })

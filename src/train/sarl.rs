@@ -438,9 +438,9 @@ pub fn run_sarl<R: Rollout>(
 }
 
 /// The result file of an SA-RL training.
-pub const SARL: &str = "sarl.safetensors";
+pub const SARL: &str = crate::attack::Network::Perturbation.file();
 /// The result file of a PA-AD training.
-pub const PAAD: &str = "paad.safetensors";
+pub const PAAD: &str = crate::attack::Network::Director.file();
 
 /// `repro train-sarl` and `repro train-paad`: the envs of `cfg`, `threads` threads for them and
 /// for the learner's matmuls; the bits do not depend on `threads`.

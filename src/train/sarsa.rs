@@ -534,7 +534,7 @@ pub fn load_q(path: &Path) -> Result<(Mlp, SarsaConfig), TrainError> {
 // ------------------------------------------------------------------ entry points
 
 /// The result file of a robust Sarsa training.
-pub const SARSA: &str = "sarsa.safetensors";
+pub const SARSA: &str = crate::attack::Network::Q.file();
 
 /// Fits Q to `victim` on `env` into `out` (log.csv, ckpt/, sarsa.safetensors);
 /// with `resume`, continues from the newest checkpoint.
