@@ -50,17 +50,16 @@ fn victim(obs_dim: usize, act_dim: usize, seed: u64) -> (Agent, PpoConfig) {
 
 /// Adversary settings for the toy env.
 fn toy_cfg(envs: usize, steps: usize, iterations: u64) -> AdversaryConfig {
-    let train = AdversaryTrain { num_envs: envs, steps, iterations, checkpoint_every: 1, gamma: 0.99, ..AdversaryTrain::default() };
+    let mut train = AdversaryTrain { iterations, checkpoint_every: 1, ..AdversaryTrain::default() };
+    (train.ppo.num_envs, train.ppo.steps, train.ppo.gamma) = (envs, steps, 0.99);
     AdversaryConfig { train, ..AdversaryConfig::default() }
 }
 
 /// Adversary settings for the real env: short episodes so time-limit ends occur.
 fn real_cfg(envs: usize, steps: usize, iterations: u64) -> AdversaryConfig {
-    AdversaryConfig {
-        env: EnvConfig { max_steps: 15, ..EnvConfig::default() },
-        train: AdversaryTrain { num_envs: envs, steps, iterations, checkpoint_every: 1, ..AdversaryTrain::default() },
-        ..AdversaryConfig::default()
-    }
+    let mut train = AdversaryTrain { iterations, checkpoint_every: 1, ..AdversaryTrain::default() };
+    (train.ppo.num_envs, train.ppo.steps) = (envs, steps);
+    AdversaryConfig { env: EnvConfig { max_steps: 15, ..EnvConfig::default() }, train, ..AdversaryConfig::default() }
 }
 
 fn strip_log(dir: &Path) -> Vec<String> {
@@ -337,7 +336,8 @@ fn adversary_resume_after_kill_is_bit_exact() {
     let e = train_adversary(&cfg, other, &killed, true, 1, &RunOpts::default()).unwrap_err();
     assert!(matches!(common::resume_error(&e), Some(ResumeError::OtherInput { input: "victim", .. })), "{e:#}");
     let mut changed = cfg.clone();
-    changed.train.lr *= 2.0;
+    let p = &mut changed.train.ppo;
+    (p.lr, p.lr_min, p.lr_max) = (p.lr * 2.0, p.lr_min * 2.0, p.lr_max * 2.0);
     let e = train_adversary(&changed, v.clone(), &killed, true, 1, &RunOpts::default()).unwrap_err();
     assert!(matches!(common::resume_error(&e), Some(ResumeError::OtherSettings { learner: "adversary", .. })), "{e:#}");
     let b = train_adversary(&cfg, v, &killed, true, 1, &RunOpts::default()).unwrap();
@@ -602,7 +602,8 @@ fn the_adversary_learns_where_its_reward_is_j() {
     let mut env = FixedObs::new(32, 20, 12, deviation);
     let mut cfg = toy_cfg(32, 40, 30);
     cfg.attack.eps = 0.5;
-    cfg.train.lr = 3e-3;
+    // A fixed lr: the schedule's bounds move with it.
+    (cfg.train.ppo.lr, cfg.train.ppo.lr_min, cfg.train.ppo.lr_max) = (3e-3, 3e-3, 3e-3);
     run_adversary(&mut env, &cfg, v, &out, false, &RunOpts::default()).unwrap();
     let log = std::fs::read_to_string(out.join("log.csv")).unwrap();
     let mut lines = log.lines();
@@ -636,4 +637,26 @@ fn training_refuses_a_reference_that_evaluation_would_take_otherwise() {
     let pol = mlp_to_agmr_policy(&mask_mlp(4, 34)).unwrap();
     let e = agmr_repro::train::defense::AgmrHook::new(pol, attack, SeedKey::root(1).stream("attack"), true).err().unwrap();
     assert!(format!("{e:#}").contains("defense.attack.reference"), "{e:#}");
+}
+
+/// The adversary's settings embed the PPO core's, its fall reward its own
+/// (+10); keys and files keep the flat record they were first written in,
+/// the victim's fall reward in it, and write a PPO setting that record had
+/// no field for only when it is not the value the record implied.
+#[test]
+fn the_adversarys_ppo_settings_keep_the_flat_record_of_keys() {
+    #[derive(serde::Serialize, serde::Deserialize)]
+    struct Keyed(#[serde(with = "agmr_repro::train::adversary::wire")] AdversaryTrain);
+    let d = AdversaryTrain::default();
+    assert_eq!(d.ppo.fall_reward, 10.0);
+    let text = ron::to_string(&Keyed(d.clone())).unwrap();
+    assert!(text.contains("num_envs:100") && text.contains("fall_reward:-10.0"), "{text}");
+    assert!(!text.contains("ppo") && !text.contains("target_kl") && !text.contains("value_coef"), "{text}");
+    assert_eq!(ron::from_str::<Keyed>(&text).unwrap().0, d);
+    let mut other = d.clone();
+    (other.ppo.target_kl, other.ppo.entropy_coef, other.ppo.fall_reward) = (Some(0.02), 0.01, 5.0);
+    let text = ron::to_string(&Keyed(other.clone())).unwrap();
+    assert!(text.contains("target_kl:Some(Some(0.02))") && text.contains("entropy_coef:Some(0.01)"), "{text}");
+    assert!(text.contains("fall_reward:-5.0"), "{text}");
+    assert_eq!(ron::from_str::<Keyed>(&text).unwrap().0, other);
 }

@@ -700,10 +700,13 @@ fn committed_adversaries_and_defences_give_the_trained_runs_evaluations() {
         with("other-victim", "adversary", "defended"),
         &["stage import-adversary-flat", "adversary_files:", "adversary.safetensors was trained against the victim of hash"],
     );
-    let lr = "        lr: 3e-4,                       // paper Table 1\n";
-    assert!(smoke.contains(lr), "specs/smoke.ron's adversary lr line moved");
+    // The adversary's fixed lr: the schedule's bounds move with it.
+    let lr = "lr: 3e-4,                   // paper Table 1; fixed\n            target_kl: None,\n            lr_factor: 1.2,\n            lr_min: 3e-4,\n            lr_max: 3e-4,\n";
+    assert!(smoke.contains(lr), "specs/smoke.ron's adversary lr lines moved");
+    let lower =
+        "lr: 1e-4,\n            target_kl: None,\n            lr_factor: 1.2,\n            lr_min: 1e-4,\n            lr_max: 1e-4,\n";
     refused(
-        with("victim", "adversary", "defended").replacen(lr, "        lr: 1e-4,\n", 1),
+        with("victim", "adversary", "defended").replacen(lr, lower, 1),
         &[
             "stage import-adversary-flat",
             "other settings than the plan's TrainAdversary stage",

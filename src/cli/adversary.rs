@@ -105,8 +105,8 @@ pub fn train_sarsa_cmd(a: TrainSarsaArgs) -> anyhow::Result<()> {
 #[derive(Args)]
 #[command(
     mut_arg("iterations", |a| a.help(format!("PPO iterations (default {}: the paper's \"2x10^3 steps\")", AdversaryTrain::default().iterations))),
-    mut_arg("envs", |a| a.help(format!("Parallel environments (default {})", AdversaryTrain::default().num_envs))),
-    mut_arg("steps", |a| a.help(format!("Steps per env per iteration (default {})", AdversaryTrain::default().steps))),
+    mut_arg("envs", |a| a.help(format!("Parallel environments (default {})", AdversaryTrain::default().ppo.num_envs))),
+    mut_arg("steps", |a| a.help(format!("Steps per env per iteration (default {})", AdversaryTrain::default().ppo.steps))),
     mut_arg("out", |a| a.required(false).default_value("runs/adversary")),
 )]
 pub struct TrainAdversaryArgs {
@@ -140,7 +140,7 @@ pub fn train_adversary_cmd(a: TrainAdversaryArgs) -> anyhow::Result<()> {
     let r = &a.run;
     let mut cfg = AdversaryConfig { seed: r.seed, terrain: r.terrain, ..AdversaryConfig::default() };
     let t = &mut cfg.train;
-    r.set(&mut t.iterations, &mut t.num_envs, &mut t.steps, &mut t.checkpoint_every)?;
+    r.set(&mut t.iterations, &mut t.ppo.num_envs, &mut t.ppo.steps, &mut t.checkpoint_every)?;
     if let Some(gain) = a.agmr_beta_gain {
         cfg.attack.agmr.beta = agmr_repro::attack::agmr::BetaRule::Centered { gain };
     }

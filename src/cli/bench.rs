@@ -303,7 +303,8 @@ pub fn adversary(args: BenchAdversaryArgs) -> anyhow::Result<()> {
     use agmr_repro::train::adversary::{adversary_key, Adversary, AdversaryConfig, AdversaryStats};
     let (a, victim) = (args.size, args.victim);
     let threads = super::threads(a.threads);
-    let train = agmr_repro::train::adversary::AdversaryTrain { num_envs: a.envs, steps: a.steps, ..Default::default() };
+    let mut train = agmr_repro::train::adversary::AdversaryTrain::default();
+    (train.ppo.num_envs, train.ppo.steps) = (a.envs, a.steps);
     let base = AdversaryConfig { terrain: a.terrain, train, ..AdversaryConfig::default() };
     let agent = agmr_repro::rl::ppo::Agent::load(&victim)?.0;
     let samples = a.envs * a.steps;

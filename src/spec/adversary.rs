@@ -108,15 +108,11 @@ pub(super) fn apply_scale(adv: &mut AdversaryTrain, def: &mut DefenseTrain, sc: 
         adv.checkpoint_every = n;
         def.checkpoint_every = n;
     }
+    super::apply_ppo(&mut adv.ppo, sc);
     if let Some(n) = sc.num_envs {
-        adv.num_envs = n;
         def.num_envs = Some(n);
     }
     if let Some(n) = sc.steps {
-        adv.steps = n;
         def.steps = Some(n);
-    }
-    if let Some(n) = sc.minibatches {
-        adv.minibatches = n;
     }
 }

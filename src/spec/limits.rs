@@ -182,7 +182,7 @@ pub(crate) fn check_env(at: &[&'static str], e: &EnvConfig) -> Check {
     Ok(())
 }
 
-/// Every PPO setting of the victim (sizes and floats; the learning-rate
+/// Every PPO setting of a learner (sizes and floats; the learning-rate
 /// order is [`PpoConfig::validate`]'s).
 pub(crate) fn check_ppo(at: &[&'static str], p: &PpoConfig) -> Check {
     let f = |name: &'static str| -> Vec<&'static str> { at.iter().copied().chain([name]).collect() };
@@ -227,16 +227,11 @@ pub(crate) fn check_plan(p: &Plan) -> Check {
     check_env(&["victim", "env"], &v.env)?;
     check_ppo(&["victim", "ppo"], &v.ppo)?;
     let a = &p.adversary;
-    learner("adversary", (a.iterations, a.checkpoint_every), (a.num_envs, a.steps, a.epochs, a.minibatches), &a.hidden)?;
-    for (n, x) in [("clip", a.clip), ("max_grad_norm", a.max_grad_norm)] {
-        real(&["adversary", n], x, |x| x > 0.0, "> 0")?;
-    }
-    real(&["adversary", "lr"], a.lr, |x| x > 0.0, "> 0")?;
+    count(&["adversary", "iterations"], a.iterations, MAX_ITERATIONS)?;
+    count(&["adversary", "checkpoint_every"], a.checkpoint_every, MAX_ITERATIONS)?;
+    check_ppo(&["adversary", "ppo"], &a.ppo)?;
     for (n, x) in [("mask_out_gain", a.mask_out_gain), ("value_out_gain", a.value_out_gain)] {
         real(&["adversary", n], x, |x| x > 0.0, "> 0")?;
-    }
-    for (n, x) in [("leaky_slope", a.leaky_slope), ("fall_reward", a.fall_reward)] {
-        real(&["adversary", n], x, |_| true, "a number")?;
     }
     for (f, spec) in [("sarl", &p.sarl), ("paad", &p.paad)] {
         if let Some(a) = spec {
@@ -295,9 +290,9 @@ pub(crate) fn scale_field(field: &[&str]) -> Option<&'static str> {
         ["sarsa", "iterations"] => "sarsa_iterations",
         ["defense", "iterations"] => "defense_iterations",
         [_, "checkpoint_every"] => "checkpoint_every",
-        [_, "ppo", "num_envs"] | ["adversary" | "defense" | "sarsa", "num_envs"] => "num_envs",
-        [_, "ppo", "steps"] | ["adversary" | "defense" | "sarsa", "steps"] => "steps",
-        [_, "ppo", "minibatches"] | ["adversary" | "sarsa", "minibatches"] => "minibatches",
+        [_, "ppo", "num_envs"] | ["defense" | "sarsa", "num_envs"] => "num_envs",
+        [_, "ppo", "steps"] | ["defense" | "sarsa", "steps"] => "steps",
+        [_, "ppo", "minibatches"] | ["sarsa", "minibatches"] => "minibatches",
         ["victim", "env", "max_steps"] => "max_steps",
         ["evaluate", "episodes"] => "episodes",
         ["evaluate", "rollout_episodes"] => "rollout_episodes",

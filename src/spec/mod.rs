@@ -459,6 +459,7 @@ pub struct Plan {
     /// sizes, checkpoint period and episode length applied.
     pub victim: VictimSpec,
     /// AGMR adversary training, with the scale's overrides applied.
+    #[serde(with = "crate::train::adversary::wire")]
     pub adversary: AdversaryTrain,
     /// SA-RL adversary training, with the scale's overrides applied.
     #[serde(default, skip_serializing_if = "Option::is_none")]

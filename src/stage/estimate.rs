@@ -45,7 +45,7 @@ fn speedup(def: &StageDef, threads: usize) -> f64 {
 pub fn seconds(def: &StageDef, threads: usize) -> f64 {
     let one = match &def.config {
         StageConfig::TrainVictim { train } => (train.iterations as f64) * (train.ppo.num_envs * train.ppo.steps) as f64 / VICTIM_SPS,
-        StageConfig::TrainAdversary { adversary: a, .. } => (a.iterations as f64) * (a.num_envs * a.steps) as f64 / ADVERSARY_SPS,
+        StageConfig::TrainAdversary { adversary: a, .. } => (a.iterations as f64) * (a.ppo.num_envs * a.ppo.steps) as f64 / ADVERSARY_SPS,
         // The same rollout as the AGMR adversary's, without the attack's gradient: its rate bounds it.
         StageConfig::TrainSarl { sarl: s } => {
             (s.train.iterations as f64) * (s.train.ppo.num_envs * s.train.ppo.steps) as f64 / ADVERSARY_SPS

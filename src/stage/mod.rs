@@ -267,6 +267,7 @@ pub enum StageConfig {
         #[serde(with = "crate::attack::wire")]
         attack: crate::attack::AttackConfig,
         /// The adversary's training (the plan's `adversary`).
+        #[serde(with = "crate::train::adversary::wire")]
         adversary: crate::train::adversary::AdversaryTrain,
     },
     /// A committed AGMR adversary, copied in after its sha256, its victim
@@ -284,6 +285,7 @@ pub enum StageConfig {
         #[serde(with = "crate::attack::wire")]
         attack: crate::attack::AttackConfig,
         /// The adversary's training (the plan's `adversary`).
+        #[serde(with = "crate::train::adversary::wire")]
         adversary: crate::train::adversary::AdversaryTrain,
     },
     /// SA-RL adversary training against the victim on one terrain.

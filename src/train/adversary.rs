@@ -28,9 +28,10 @@
 //!    ([`VictimAction::Mean`], as the deployed victim and our evaluation do;
 //!    the paper writes `a ~ mu(.|s + eta)`, which [`VictimAction::Sample`] gives,
 //!    drawing from the stream `victim`);
-//! 5. the env steps; the adversary's reward is `-(r + fall_reward on a fall)`:
-//!    the paper's `R_adv = -R_vic` with the victim's learner reward, whose
-//!    -10 fall penalty makes a fall worth +10 to the adversary (a fall also
+//! 5. the env steps; the adversary's reward is `-r`, plus its own
+//!    `ppo.fall_reward` (+10) on a fall: the paper's `R_adv = -R_vic` with
+//!    the victim's learner reward, whose -10 fall penalty makes a fall worth
+//!    +10 to the adversary (a fall also
 //!    ends the episode, which alone would cut the adversary's positive
 //!    returns short). Time-limit ends are bootstrapped from the adversary's
 //!    critic at the terminal state, as the victim's PPO does.
@@ -91,43 +92,27 @@ pub enum VictimAction {
 
 /// The adversary's training: the spec's `adversary` section as it is (the
 /// paper: 2e3 iterations, 3 x 64 mask and value networks, lr 3e-4, GAE
-/// lambda 1). The seed, terrain, env and attack come from the spec once for
-/// all stages ([`AdversaryConfig`]).
+/// lambda 1). Its PPO settings are the core's, as every learner's; its
+/// `ppo.fall_reward` is the adversary's own reward on a fall (+10, the
+/// victim's -10 negated), the sign every learner's settings use. The seed,
+/// terrain, env and attack come from the spec once for all stages
+/// ([`AdversaryConfig`]). Keys, `plan.ron` and adversary files record it in
+/// the flat form it was first written in ([`wire`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct AdversaryTrain {
     /// PPO iterations; the paper's "2x10^3 steps" read as 2000 iterations of num_envs x steps.
     pub iterations: u64,
     /// Checkpoint every this many iterations (and after the last); a killed run resumes from the newest.
     pub checkpoint_every: u64,
-    /// Parallel environments (as the victim's training: 100).
-    pub num_envs: usize,
-    /// Steps per env per iteration (as the victim's training: 400, one episode).
-    pub steps: usize,
-    /// Passes over the rollout per iteration (as the victim's PPO: 4).
-    pub epochs: usize,
-    /// Minibatches per pass (as the victim's PPO: 4; remainder dropped).
-    pub minibatches: usize,
-    /// Clip range of the PPO ratio of mask log-probabilities (our choice, PPO's 0.2).
-    pub clip: f32,
-    /// Discount factor (the victim's, paper: 0.998).
-    pub gamma: f32,
-    /// GAE lambda (paper: 1).
-    pub lambda: f32,
-    /// Adam learning rate, fixed (paper: 3e-4).
-    pub lr: f64,
-    /// Gradient-norm clip, per network (as the victim's PPO: 0.5).
-    pub max_grad_norm: f32,
-    /// Hidden widths of the mask and of the value network (paper: 3 x 64).
-    pub hidden: Vec<usize>,
-    /// Negative slope of the hidden LeakyReLUs (as the victim: 0.01).
-    pub leaky_slope: f32,
+    /// The PPO core's settings (AGMR's: a fixed lr, a plain MSE value loss
+    /// of weight 1, a gradient clip per network, no entropy bonus; the
+    /// Gaussian head's `init_std`, `min_std` and `obs_clip` are unused).
+    pub ppo: PpoConfig,
     /// Orthogonal gain of the mask head (CleanRL's 0.01: initial p(s) ~ 0.5, maximal entropy).
     pub mask_out_gain: f64,
     /// Orthogonal gain of the value head (CleanRL's 1.0).
     pub value_out_gain: f64,
-    /// The victim's learner reward on a fall (-10); the adversary gets minus it.
-    pub fall_reward: f32,
     /// The victim's action on the perturbed observation (default: its mean).
     pub victim_action: VictimAction,
 }
@@ -137,22 +122,209 @@ impl Default for AdversaryTrain {
         AdversaryTrain {
             iterations: 2000,
             checkpoint_every: 10,
-            num_envs: 100,
-            steps: 400,
-            epochs: 4,
-            minibatches: 4,
-            clip: 0.2,
-            gamma: 0.998,
-            lambda: 1.0,
-            lr: 3e-4,
-            max_grad_norm: 0.5,
-            hidden: agmr::PAPER_HIDDEN.to_vec(),
-            leaky_slope: agmr::LEAKY_SLOPE,
+            ppo: PpoConfig {
+                num_envs: 100,
+                steps: 400,
+                epochs: 4,
+                minibatches: 4,
+                clip: 0.2,
+                gamma: 0.998,
+                lambda: 1.0,
+                lr: 3e-4,
+                target_kl: None,
+                lr_min: 3e-4,
+                lr_max: 3e-4,
+                value_coef: 1.0,
+                entropy_coef: 0.0,
+                max_grad_norm: 0.5,
+                clip_grad_per_network: true,
+                clip_value_loss: false,
+                fall_reward: 10.0,
+                hidden: agmr::PAPER_HIDDEN.to_vec(),
+                leaky_slope: agmr::LEAKY_SLOPE,
+                ..PpoConfig::default()
+            },
             mask_out_gain: 0.01,
             value_out_gain: 1.0,
-            fall_reward: -10.0,
             victim_action: VictimAction::Mean,
         }
+    }
+}
+
+/// [`AdversaryTrain`] as stage keys, `plan.ron` and adversary files record
+/// it: the flat record it was first written as, its PPO fields beside the
+/// others and `fall_reward` the victim's (-10, the adversary's negated).
+/// Why a second form: see `crate::attack::wire`; a key or a committed
+/// adversary written before the settings embedded the PPO core's stays
+/// valid. A PPO setting the flat record had no field for (it was fixed:
+/// no target KL, lr bounds at lr, value weight 1, ...) is written only when
+/// it is not that fixed value.
+pub mod wire {
+    use super::{AdversaryTrain, VictimAction};
+    use crate::rl::ppo::PpoConfig;
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    /// The flat record; named as the struct it was, for `plan.ron`'s struct names.
+    #[derive(Serialize, Deserialize)]
+    #[serde(rename = "AdversaryTrain", deny_unknown_fields)]
+    struct FlatTrain {
+        iterations: u64,
+        checkpoint_every: u64,
+        num_envs: usize,
+        steps: usize,
+        epochs: usize,
+        minibatches: usize,
+        clip: f32,
+        gamma: f32,
+        lambda: f32,
+        lr: f64,
+        max_grad_norm: f32,
+        hidden: Vec<usize>,
+        leaky_slope: f32,
+        mask_out_gain: f64,
+        value_out_gain: f64,
+        fall_reward: f32,
+        victim_action: VictimAction,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        target_kl: Option<Option<f32>>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        lr_factor: Option<f64>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        lr_min: Option<f64>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        lr_max: Option<f64>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        value_coef: Option<f32>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        entropy_coef: Option<f32>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        clip_grad_per_network: Option<bool>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        clip_value_loss: Option<bool>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        init_std: Option<f32>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        min_std: Option<f32>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        obs_clip: Option<Option<f32>>,
+    }
+
+    /// The PPO settings the flat record's fields stood for, before any extra.
+    fn fixed(r: &FlatTrain) -> PpoConfig {
+        PpoConfig {
+            num_envs: r.num_envs,
+            steps: r.steps,
+            epochs: r.epochs,
+            minibatches: r.minibatches,
+            clip: r.clip,
+            gamma: r.gamma,
+            lambda: r.lambda,
+            lr: r.lr,
+            target_kl: None,
+            lr_min: r.lr,
+            lr_max: r.lr,
+            value_coef: 1.0,
+            entropy_coef: 0.0,
+            max_grad_norm: r.max_grad_norm,
+            clip_grad_per_network: true,
+            clip_value_loss: false,
+            fall_reward: -r.fall_reward,
+            hidden: r.hidden.clone(),
+            leaky_slope: r.leaky_slope,
+            ..PpoConfig::default()
+        }
+    }
+
+    /// `Some(x)` where `x` is not the fixed value.
+    fn unless<T: PartialEq + Copy>(x: T, fixed: T) -> Option<T> {
+        (x != fixed).then_some(x)
+    }
+
+    impl From<&AdversaryTrain> for FlatTrain {
+        fn from(t: &AdversaryTrain) -> Self {
+            let p = &t.ppo;
+            let mut r = FlatTrain {
+                iterations: t.iterations,
+                checkpoint_every: t.checkpoint_every,
+                num_envs: p.num_envs,
+                steps: p.steps,
+                epochs: p.epochs,
+                minibatches: p.minibatches,
+                clip: p.clip,
+                gamma: p.gamma,
+                lambda: p.lambda,
+                lr: p.lr,
+                max_grad_norm: p.max_grad_norm,
+                hidden: p.hidden.clone(),
+                leaky_slope: p.leaky_slope,
+                mask_out_gain: t.mask_out_gain,
+                value_out_gain: t.value_out_gain,
+                fall_reward: -p.fall_reward,
+                victim_action: t.victim_action,
+                target_kl: None,
+                lr_factor: None,
+                lr_min: None,
+                lr_max: None,
+                value_coef: None,
+                entropy_coef: None,
+                clip_grad_per_network: None,
+                clip_value_loss: None,
+                init_std: None,
+                min_std: None,
+                obs_clip: None,
+            };
+            let f = fixed(&r);
+            r.target_kl = unless(p.target_kl, f.target_kl);
+            r.lr_factor = unless(p.lr_factor, f.lr_factor);
+            r.lr_min = unless(p.lr_min, f.lr_min);
+            r.lr_max = unless(p.lr_max, f.lr_max);
+            r.value_coef = unless(p.value_coef, f.value_coef);
+            r.entropy_coef = unless(p.entropy_coef, f.entropy_coef);
+            r.clip_grad_per_network = unless(p.clip_grad_per_network, f.clip_grad_per_network);
+            r.clip_value_loss = unless(p.clip_value_loss, f.clip_value_loss);
+            r.init_std = unless(p.init_std, f.init_std);
+            r.min_std = unless(p.min_std, f.min_std);
+            r.obs_clip = unless(p.obs_clip, f.obs_clip);
+            r
+        }
+    }
+
+    impl From<FlatTrain> for AdversaryTrain {
+        fn from(r: FlatTrain) -> Self {
+            let f = fixed(&r);
+            let ppo = PpoConfig {
+                target_kl: r.target_kl.unwrap_or(f.target_kl),
+                lr_factor: r.lr_factor.unwrap_or(f.lr_factor),
+                lr_min: r.lr_min.unwrap_or(f.lr_min),
+                lr_max: r.lr_max.unwrap_or(f.lr_max),
+                value_coef: r.value_coef.unwrap_or(f.value_coef),
+                entropy_coef: r.entropy_coef.unwrap_or(f.entropy_coef),
+                clip_grad_per_network: r.clip_grad_per_network.unwrap_or(f.clip_grad_per_network),
+                clip_value_loss: r.clip_value_loss.unwrap_or(f.clip_value_loss),
+                init_std: r.init_std.unwrap_or(f.init_std),
+                min_std: r.min_std.unwrap_or(f.min_std),
+                obs_clip: r.obs_clip.unwrap_or(f.obs_clip),
+                ..f
+            };
+            AdversaryTrain {
+                iterations: r.iterations,
+                checkpoint_every: r.checkpoint_every,
+                ppo,
+                mask_out_gain: r.mask_out_gain,
+                value_out_gain: r.value_out_gain,
+                victim_action: r.victim_action,
+            }
+        }
+    }
+
+    /// Writes `t` in the flat form (`#[serde(with = "crate::train::adversary::wire")]`).
+    pub fn serialize<S: Serializer>(t: &AdversaryTrain, s: S) -> Result<S::Ok, S::Error> {
+        FlatTrain::from(t).serialize(s)
+    }
+
+    /// Reads the flat form.
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<AdversaryTrain, D::Error> {
+        FlatTrain::deserialize(d).map(AdversaryTrain::from)
     }
 }
 
@@ -170,6 +342,7 @@ pub struct AdversaryConfig {
     #[serde(with = "crate::attack::wire")]
     pub attack: AttackConfig,
     /// The training's own settings.
+    #[serde(with = "wire")]
     pub train: AdversaryTrain,
 }
 
@@ -193,50 +366,9 @@ impl AdversaryTrain {
 
     /// Checks the settings; errors name the field.
     pub(crate) fn validate(&self) -> Result<(), ConfigError> {
-        ensure!(
-            self.num_envs > 0 && self.steps > 0 && self.epochs > 0 && self.minibatches > 0,
-            ConfigError,
-            "adversary: num_envs, steps, epochs and minibatches must be positive"
-        );
-        ensure!(self.num_envs * self.steps >= self.minibatches, ConfigError, "adversary: fewer samples than minibatches");
         ensure!(self.checkpoint_every > 0, ConfigError, "adversary.checkpoint_every must be positive");
-        ensure!(self.lr > 0.0 && self.lr.is_finite(), ConfigError, "adversary.lr must be > 0");
-        ensure!(self.clip > 0.0, ConfigError, "adversary.clip must be > 0");
-        ensure!(
-            (0.0..=1.0).contains(&self.gamma) && (0.0..=1.0).contains(&self.lambda),
-            ConfigError,
-            "adversary: gamma and lambda must be in [0, 1]"
-        );
-        Ok(())
-    }
-
-    /// The PPO core's settings for this run: the fixed lr (no adaptive
-    /// schedule), plain MSE value loss of weight 1, per-network gradient
-    /// clips (Algorithm 1), no entropy bonus; the adversary's fall reward is
-    /// minus the victim's.
-    pub(crate) fn ppo(&self) -> PpoConfig {
-        PpoConfig {
-            num_envs: self.num_envs,
-            steps: self.steps,
-            epochs: self.epochs,
-            minibatches: self.minibatches,
-            clip: self.clip,
-            gamma: self.gamma,
-            lambda: self.lambda,
-            lr: self.lr,
-            target_kl: None,
-            lr_min: self.lr,
-            lr_max: self.lr,
-            value_coef: 1.0,
-            entropy_coef: 0.0,
-            max_grad_norm: self.max_grad_norm,
-            clip_grad_per_network: true,
-            clip_value_loss: false,
-            fall_reward: -self.fall_reward,
-            hidden: self.hidden.clone(),
-            leaky_slope: self.leaky_slope,
-            ..PpoConfig::default()
-        }
+        // Its messages begin "ppo: ...".
+        self.ppo.validate().map_err(|e| ConfigError(format!("adversary.{e}")))
     }
 }
 
@@ -262,7 +394,7 @@ impl AdversaryConfig {
 
     /// The vector of envs this run trains on (`threads` for stepping).
     pub fn build_env(&self, threads: usize) -> Result<VecEnv, EnvError> {
-        crate::rl::vecenv::build_env(self.seed, self.terrain, &self.env, self.train.num_envs, threads)
+        crate::rl::vecenv::build_env(self.seed, self.terrain, &self.env, self.train.ppo.num_envs, threads)
     }
 }
 
@@ -443,14 +575,17 @@ impl Adversary {
     pub fn new(cfg: &AdversaryConfig, victim: Agent, key: &SeedKey) -> Result<Self, TrainError> {
         cfg.validate()?;
         let d = victim.obs_dim();
-        let act = Act::LeakyRelu(cfg.train.leaky_slope);
+        let act = Act::LeakyRelu(cfg.train.ppo.leaky_slope);
         let mut init = key.stream("init");
         let mask =
-            MlpBuilder::new("mask", d, d).hidden(&cfg.train.hidden).hidden_act(act).out_gain(cfg.train.mask_out_gain).build(&mut init);
-        let value =
-            MlpBuilder::new("value", d, 1).hidden(&cfg.train.hidden).hidden_act(act).out_gain(cfg.train.value_out_gain).build(&mut init);
+            MlpBuilder::new("mask", d, d).hidden(&cfg.train.ppo.hidden).hidden_act(act).out_gain(cfg.train.mask_out_gain).build(&mut init);
+        let value = MlpBuilder::new("value", d, 1)
+            .hidden(&cfg.train.ppo.hidden)
+            .hidden_act(act)
+            .out_gain(cfg.train.value_out_gain)
+            .build(&mut init);
         let agent = MaskAgent { mask, value, norm: victim.norm.clone() };
-        let ppo = Ppo::with(&cfg.train.ppo(), agent, key.stream("attack"), key.stream("shuffle"))?;
+        let ppo = Ppo::with(&cfg.train.ppo, agent, key.stream("attack"), key.stream("shuffle"))?;
         Ok(Adversary { cfg: cfg.clone(), victim_hash: victim.hash(), victim, ppo, victim_rng: key.stream("victim") })
     }
 
@@ -468,7 +603,7 @@ impl Adversary {
     pub fn collect<R: Rollout>(&mut self, env: &mut R, stats: &mut AdversaryStats, stop_at: Option<usize>) -> Result<Buffer, TrainError> {
         let mut hooks = MaskedVictim::new(&self.victim, &self.cfg, &mut self.victim_rng);
         let (b, r) = self.ppo.rollout(env, &mut hooks, stop_at)?;
-        let rows = (self.cfg.train.num_envs * self.cfg.train.steps) as f64;
+        let rows = (self.cfg.train.ppo.num_envs * self.cfg.train.ppo.steps) as f64;
         let d = self.victim.obs_dim() as f64;
         *stats = AdversaryStats {
             victim_reward_per_step: r.reward_per_step,
@@ -616,11 +751,11 @@ impl Hooks<MaskAgent> for MaskedVictim<'_> {
         self.ent_sum += agmr::bernoulli_entropy(logits, d).iter().map(|&x| x as f64).sum::<f64>();
         Ok(act)
     }
-    /// 5. `-r`; PPO adds the adversary's fall reward (minus the victim's) and the bootstrap.
+    /// 5. `-r`; PPO adds the adversary's fall reward (`ppo.fall_reward`) and the bootstrap.
     fn reward(&mut self, tr: &Transition) -> Vec<f32> {
         let r: Vec<f32> = tr.reward.iter().map(|&x| -x).collect();
         for (e, &x) in r.iter().enumerate() {
-            let adv = if tr.fell[e] { x - self.cfg.train.fall_reward } else { x };
+            let adv = if tr.fell[e] { x + self.cfg.train.ppo.fall_reward } else { x };
             self.adv_sum += adv as f64;
         }
         r
@@ -657,7 +792,7 @@ impl Learner for Adversary {
         format!("victim r/step {:.3}  vx {:.2}  falls {}  mask {:.2}", s.victim_reward_per_step, s.vx, s.falls, s.mask_frac)
     }
     fn samples_per_iteration(&self) -> usize {
-        self.cfg.train.num_envs * self.cfg.train.steps
+        self.cfg.train.ppo.num_envs * self.cfg.train.ppo.steps
     }
     fn iterate<R: Rollout>(&mut self, env: &mut R, stop_at: Option<usize>) -> Result<AdversaryStats, TrainError> {
         let mut stats = AdversaryStats::default();
@@ -798,7 +933,7 @@ pub(crate) fn load_agmr_policy_config(path: &Path) -> Result<(AgmrPolicy, Option
     let cfg = l.meta.as_deref().and_then(|m| {
         ron::from_str::<AdversaryMeta>(m).map(|x| x.config).or_else(|_| ron::from_str::<AdversaryCheckpoint>(m).map(|x| x.config)).ok()
     });
-    let slope = cfg.as_ref().map(|c| c.train.leaky_slope).unwrap_or(agmr::LEAKY_SLOPE);
+    let slope = cfg.as_ref().map(|c| c.train.ppo.leaky_slope).unwrap_or(agmr::LEAKY_SLOPE);
     let mut layers = Vec::new();
     for k in (0..).step_by(2) {
         let wn = format!("mask.{k}.weight");

@@ -85,7 +85,7 @@ impl Default for SarlTrain {
             iterations: 2000,
             checkpoint_every: 10,
             victim_action: VictimAction::Mean,
-            ppo: crate::train::adversary::AdversaryTrain::default().ppo(),
+            ppo: crate::train::adversary::AdversaryTrain::default().ppo,
         }
     }
 }
