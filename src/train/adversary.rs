@@ -210,6 +210,9 @@ pub mod wire {
     }
 
     /// The PPO settings the flat record's fields stood for, before any extra.
+    /// Written out rather than taken from [`AdversaryTrain::default`]: these
+    /// are what stored keys and files mean, and must not follow a later
+    /// change of the spec's defaults.
     fn fixed(r: &FlatTrain) -> PpoConfig {
         PpoConfig {
             num_envs: r.num_envs,
