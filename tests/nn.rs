@@ -8,7 +8,7 @@ mod common;
 
 use agmr_repro::hash::Hasher;
 use agmr_repro::nn::adam::{clip_grad_norm, Adam};
-use agmr_repro::nn::kernel::{self, Init, Isa, Lhs};
+use agmr_repro::nn::kernel::{self, Init, Isa, Lhs, Product};
 use agmr_repro::nn::mlp::{Act, GaussianPolicy, MlpBuilder, Param};
 use agmr_repro::nn::{dev, io, ops, Mat, Vec1};
 use agmr_repro::seed::SeedKey;
@@ -46,7 +46,7 @@ fn kernel_matches_f64_reference_and_all_isas_agree() {
         let mut outs = vec![];
         for &isa in &isas {
             let mut o = vec![0.0f32; m * n];
-            kernel::run_isa(isa, m, k, n, Lhs { data: &a, rs: k, cs: 1 }, &b, Init::Row(&bias), &mut o);
+            kernel::run_isa(isa, Product { m, kk: k, n, lhs: Lhs { data: &a, rs: k, cs: 1 }, b: &b, init: Init::Row(&bias) }, &mut o);
             outs.push(o);
         }
         // The definition, written the slow way: one accumulator per element, k order.

@@ -55,10 +55,10 @@ pub fn matmul(m: usize, kk: usize, n: usize, lhs: Lhs, b: &[f32], init: Init, ou
             let i0 = c * PAR_ROWS;
             let rows = o.len() / n;
             let sub = Lhs { data: &lhs.data[i0 * lhs.rs..], rs: lhs.rs, cs: lhs.cs };
-            dispatch(rows, kk, n, sub, b, init, o);
+            dispatch(Product { m: rows, kk, n, lhs: sub, b, init }, o);
         });
     } else {
-        dispatch(m, kk, n, lhs, b, init, out);
+        dispatch(Product { m, kk, n, lhs, b, init }, out);
     }
 }
 
@@ -70,7 +70,7 @@ pub(crate) fn matmul_serial(m: usize, kk: usize, n: usize, lhs: Lhs, b: &[f32], 
     if m == 0 || n == 0 {
         return;
     }
-    dispatch(m, kk, n, lhs, b, init, out);
+    dispatch(Product { m, kk, n, lhs, b, init }, out);
 }
 
 /// Which instruction set the kernel body is compiled for; chosen once at run
@@ -99,44 +99,60 @@ pub(crate) fn detected_isa() -> Isa {
     Isa::Baseline
 }
 
-fn dispatch(m: usize, kk: usize, n: usize, lhs: Lhs, b: &[f32], init: Init, out: &mut [f32]) {
+fn dispatch(p: Product, out: &mut [f32]) {
     static ISA: std::sync::OnceLock<Isa> = std::sync::OnceLock::new();
     let isa = *ISA.get_or_init(detected_isa);
-    run_isa(isa, m, kk, n, lhs, b, init, out)
+    run_isa(isa, p, out)
+}
+
+/// One product's operands: `init + lhs (m x kk) * b (kk x n, row-major)`,
+/// the BLAS-style shape beside what it multiplies.
+#[derive(Clone, Copy)]
+pub struct Product<'a> {
+    /// Rows of the left matrix and of the output.
+    pub m: usize,
+    /// The inner dimension.
+    pub kk: usize,
+    /// Columns of `b` and of the output.
+    pub n: usize,
+    /// The left matrix.
+    pub lhs: Lhs<'a>,
+    /// The right matrix, row-major with row stride `n`.
+    pub b: &'a [f32],
+    /// How the accumulators start.
+    pub init: Init<'a>,
 }
 
 /// Runs the kernel compiled for `isa` (which must be supported by this CPU;
 /// tests use this to compare the variants bit for bit).
-// The ISA, then the BLAS-style shape (m, kk, n), operands and output of every kernel.
-#[allow(clippy::too_many_arguments)]
-pub fn run_isa(isa: Isa, m: usize, kk: usize, n: usize, lhs: Lhs, b: &[f32], init: Init, out: &mut [f32]) {
+pub fn run_isa(isa: Isa, p: Product, out: &mut [f32]) {
     match isa {
         #[cfg(target_arch = "x86_64")]
         Isa::Avx512 => {
             assert!(std::is_x86_feature_detected!("avx512f"));
             // SAFETY: the feature was detected above.
-            unsafe { body_avx512(m, kk, n, lhs, b, init, out) }
+            unsafe { body_avx512(p, out) }
         }
         #[cfg(target_arch = "x86_64")]
         Isa::Avx2 => {
             assert!(std::is_x86_feature_detected!("avx2"));
             // SAFETY: the feature was detected above.
-            unsafe { body_avx2(m, kk, n, lhs, b, init, out) }
+            unsafe { body_avx2(p, out) }
         }
-        _ => body::<16>(m, kk, n, lhs, b, init, out),
+        _ => body::<16>(p, out),
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn body_avx512(m: usize, kk: usize, n: usize, lhs: Lhs, b: &[f32], init: Init, out: &mut [f32]) {
-    body::<64>(m, kk, n, lhs, b, init, out)
+unsafe fn body_avx512(p: Product, out: &mut [f32]) {
+    body::<64>(p, out)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn body_avx2(m: usize, kk: usize, n: usize, lhs: Lhs, b: &[f32], init: Init, out: &mut [f32]) {
-    body::<32>(m, kk, n, lhs, b, init, out)
+unsafe fn body_avx2(p: Product, out: &mut [f32]) {
+    body::<32>(p, out)
 }
 
 /// Column tiles of width W, W/2, ... down to 8; the last < 8 columns are
@@ -146,26 +162,27 @@ unsafe fn body_avx2(m: usize, kk: usize, n: usize, lhs: Lhs, b: &[f32], init: In
 /// going through `out` between blocks (a stored f32 reloads exactly, so the
 /// order and the bits are those of one unbroken k loop).
 #[inline(always)]
-fn body<const W: usize>(m: usize, kk: usize, n: usize, lhs: Lhs, b: &[f32], init: Init, out: &mut [f32]) {
+fn body<const W: usize>(p: Product, out: &mut [f32]) {
+    let n = p.n;
     let mut j0 = 0;
     while j0 < n {
         let w = n - j0;
-        let full = Tile { b, bs: n, bj: j0, j0, w: 0 };
+        let full = Tile { b: p.b, bs: n, bj: j0, j0, w: 0 };
         if w >= W {
-            cols::<W>(m, kk, n, lhs, Tile { w: W, ..full }, init, out);
+            cols::<W>(p, Tile { w: W, ..full }, out);
             j0 += W;
         } else if W >= 64 && w >= 32 {
-            cols::<32>(m, kk, n, lhs, Tile { w: 32, ..full }, init, out);
+            cols::<32>(p, Tile { w: 32, ..full }, out);
             j0 += 32;
         } else if W >= 32 && w >= 16 {
-            cols::<16>(m, kk, n, lhs, Tile { w: 16, ..full }, init, out);
+            cols::<16>(p, Tile { w: 16, ..full }, out);
             j0 += 16;
         } else if w >= 8 {
-            cols::<8>(m, kk, n, lhs, Tile { w: 8, ..full }, init, out);
+            cols::<8>(p, Tile { w: 8, ..full }, out);
             j0 += 8;
         } else {
             // w < 8: one zero-padded tile finishes the row.
-            padded::<8>(m, kk, n, j0, w, lhs, b, init, out);
+            padded::<8>(p, j0, w, out);
             j0 = n;
         }
     }
@@ -191,15 +208,14 @@ struct Tile<'a> {
 
 /// The last `w` columns from `j0`, through a zero-padded copy of width C.
 #[inline(always)]
-// The kernel's shape, operands and output, and the columns (j0, w) it pads.
-#[allow(clippy::too_many_arguments)]
-fn padded<const C: usize>(m: usize, kk: usize, n: usize, j0: usize, w: usize, lhs: Lhs, b: &[f32], init: Init, out: &mut [f32]) {
+fn padded<const C: usize>(p: Product, j0: usize, w: usize, out: &mut [f32]) {
+    let (kk, n, b) = (p.kk, p.n, p.b);
     let mut pb = vec![0.0f32; kk * C];
     for k in 0..kk {
         pb[k * C..k * C + w].copy_from_slice(&b[k * n + j0..k * n + j0 + w]);
     }
     let mut pinit = [0.0f32; C];
-    let init = match init {
+    let init = match p.init {
         Init::Zero => Init::Zero,
         Init::Row(r) => {
             pinit[..w].copy_from_slice(&r[j0..j0 + w]);
@@ -207,19 +223,19 @@ fn padded<const C: usize>(m: usize, kk: usize, n: usize, j0: usize, w: usize, lh
         }
     };
     // Init::Row is indexed from the tile's first column, so shift it here.
-    cols_at::<C>(m, kk, n, lhs, Tile { b: &pb, bs: C, bj: 0, j0, w }, init, 0, out);
+    cols_at::<C>(Product { init, ..p }, Tile { b: &pb, bs: C, bj: 0, j0, w }, 0, out);
 }
 
 #[inline(always)]
-fn cols<const C: usize>(m: usize, kk: usize, n: usize, lhs: Lhs, t: Tile, init: Init, out: &mut [f32]) {
-    cols_at::<C>(m, kk, n, lhs, t, init, t.j0, out)
+fn cols<const C: usize>(p: Product, t: Tile, out: &mut [f32]) {
+    cols_at::<C>(p, t, t.j0, out)
 }
 
-/// One column tile for all rows; `ij` is where the tile starts in `init`.
+/// One column tile for all rows; `ij` is where the tile starts in `p.init`.
+/// The tile's `b` is read, never `p.b` (a padded tile reads its copy).
 #[inline(always)]
-// The kernel's shape, operands and output, the tile, and where the tile starts in `init`.
-#[allow(clippy::too_many_arguments)]
-fn cols_at<const C: usize>(m: usize, kk: usize, n: usize, lhs: Lhs, t: Tile, init: Init, ij: usize, out: &mut [f32]) {
+fn cols_at<const C: usize>(p: Product, t: Tile, ij: usize, out: &mut [f32]) {
+    let Product { m, kk, n, lhs, init, .. } = p;
     let a = lhs.data;
     let first: [f32; C] = match init {
         Init::Zero => [0.0; C],
