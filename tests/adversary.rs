@@ -275,7 +275,7 @@ fn toy_defense_hash(envs: usize, steps: usize, iterations: u64, name: &str) -> S
     let mut env = PointMass::new(envs, 10, 11);
     let cfg =
         DefenseConfig { train: DefenseTrain { iterations, checkpoint_every: 1, ..DefenseTrain::default() }, ..DefenseConfig::default() };
-    let s = run_defense(&mut env, &cfg, v, &vcfg, Some(pol), &out, false, &RunOpts::default()).unwrap();
+    let s = run_defense(&mut env, &cfg, (v, vcfg), Some(pol), &out, false, &RunOpts::default()).unwrap();
     let _ = std::fs::remove_dir_all(&out);
     s.weights_hash
 }
@@ -356,8 +356,11 @@ fn adversary_resume_after_kill_is_bit_exact() {
         let cells: Vec<&str> = line.split(',').collect();
         assert!(cols.iter().all(|&i| cells[i].parse::<f64>().is_ok_and(|p| p > 0.0 && p < 1.0)), "{line}");
     }
-    agmr_repro::stage::exec::write_curve(&straight).unwrap();
-    assert!(!std::fs::read_to_string(straight.join("curve.csv")).unwrap().contains("mask_p_"));
+    agmr_repro::stage::exec::write_curve(&straight, agmr_repro::spec::StageKind::TrainAdversary).unwrap();
+    let curve = std::fs::read_to_string(straight.join("curve.csv")).unwrap();
+    assert!(!curve.contains("mask_p_"), "{curve}");
+    // The adversary's clip fraction is a column of its pinned curve.
+    assert!(curve.lines().next().unwrap().split(',').any(|c| c == "clip_frac"), "{curve}");
     let _ = std::fs::remove_dir_all(&straight);
     let _ = std::fs::remove_dir_all(&killed);
 }
@@ -417,7 +420,7 @@ fn real_tuning(
     let cfg = DefenseConfig { env: EnvConfig { max_steps: 15, ..EnvConfig::default() }, train, ..DefenseConfig::default() };
     let mut env = cfg.build_env(2, threads)?;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
-    pool.install(|| run_defense(&mut env, &cfg, v, &vcfg, pol, out, resume, opts))
+    pool.install(|| run_defense(&mut env, &cfg, (v, vcfg), pol, out, resume, opts))
 }
 
 /// The defence's controls: the same bits on 1 and 2 threads and after a

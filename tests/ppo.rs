@@ -77,18 +77,20 @@ fn trains_on_the_real_env_keeps_snapshots_and_logs_torque_outside_the_curve() {
     let plain = tmp("vecenv-plain");
     assert_eq!(train(&cfg, &plain, false, 1, &RunOpts::default()).unwrap().policy_sha256, s.policy_sha256);
     assert!(!plain.join("snapshots").exists());
-    // log.csv has the torque RMS of the rollouts; curve.csv leaves it and the
-    // wall-clock column out.
+    // log.csv has the torque RMS of the rollouts and the clip fraction of the
+    // update; curve.csv leaves them and the wall-clock column out.
     let log = std::fs::read_to_string(out.join("log.csv")).unwrap();
     assert_eq!(log.lines().count(), 4, "{log}");
     let header: Vec<&str> = log.lines().next().unwrap().split(',').collect();
-    assert_eq!(header[header.len() - 2..], ["torque_rms", "samples_per_s"]);
-    let tau: f64 = log.lines().nth(1).unwrap().split(',').nth(header.len() - 2).unwrap().parse().unwrap();
+    assert_eq!(header[header.len() - 3..], ["torque_rms", "clip_frac", "samples_per_s"]);
+    let row: Vec<f64> = log.lines().nth(1).unwrap().split(',').map(|c| c.parse().unwrap()).collect();
+    let (tau, clipped) = (row[header.len() - 3], row[header.len() - 2]);
     assert!(tau > 1.0 && tau < 80.0, "torque RMS {tau} N m");
-    agmr_repro::stage::exec::write_curve(&out).unwrap();
+    assert!((0.0..=1.0).contains(&clipped), "clip fraction {clipped}");
+    agmr_repro::stage::exec::write_curve(&out, agmr_repro::spec::StageKind::TrainVictim).unwrap();
     let curve = std::fs::read_to_string(out.join("curve.csv")).unwrap();
     assert!(curve.starts_with("iteration,reward_per_step,vx,falls,episode_len,kl,lr,std,value_loss,surrogate_loss\n"), "{curve}");
-    assert_eq!(curve.lines().nth(1).unwrap().split(',').count(), header.len() - 2);
+    assert_eq!(curve.lines().nth(1).unwrap().split(',').count(), header.len() - 3);
     let _ = std::fs::remove_dir_all(&out);
     let _ = std::fs::remove_dir_all(&plain);
 }
@@ -144,6 +146,36 @@ fn resume_after_kill_mid_iteration_is_bit_exact() {
     assert_eq!(agent.hash(), a.weights_hash);
     let _ = std::fs::remove_dir_all(&straight);
     let _ = std::fs::remove_dir_all(&killed);
+}
+
+/// A log begun by a build that wrote fewer diagnostic columns is carried
+/// over on resume under the new header, column by name, with an empty cell
+/// where an old row has no value (not shifted into the wrong columns).
+#[test]
+fn resume_rewrites_an_older_log_under_the_new_header() {
+    let cfg = small_cfg(2, 8, 8, 2);
+    let out = tmp("old-log");
+    run(&mut PointMass::new(2, 10, 11), &cfg, &out, false, &RunOpts::default()).unwrap();
+    let path = out.join("log.csv");
+    let log = std::fs::read_to_string(&path).unwrap();
+    let header: Vec<&str> = log.lines().next().unwrap().split(',').collect();
+    let c = header.iter().position(|h| *h == "clip_frac").unwrap();
+    assert!(c + 1 < header.len(), "clip_frac is not the last column: {log}");
+    // The log as a build without the clip-fraction column wrote it.
+    let without = |line: &str| line.split(',').enumerate().filter(|(i, _)| *i != c).map(|(_, v)| v).collect::<Vec<_>>().join(",");
+    std::fs::write(&path, log.lines().map(without).collect::<Vec<_>>().join("\n") + "\n").unwrap();
+    run(&mut PointMass::new(2, 10, 11), &TrainConfig { iterations: 3, ..cfg }, &out, true, &RunOpts::default()).unwrap();
+    let resumed = std::fs::read_to_string(&path).unwrap();
+    let rows: Vec<Vec<&str>> = resumed.lines().map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 4, "{resumed}");
+    assert_eq!(rows[0], header);
+    for (i, line) in log.lines().enumerate().skip(1) {
+        let mut want: Vec<&str> = line.split(',').collect();
+        want[c] = "";
+        assert_eq!(rows[i], want, "row {i} of {resumed}");
+    }
+    assert!(rows[3][c].parse::<f64>().is_ok(), "{resumed}");
+    let _ = std::fs::remove_dir_all(&out);
 }
 
 #[test]

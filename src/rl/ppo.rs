@@ -306,6 +306,9 @@ pub struct IterStats {
     pub(crate) value_loss: f64,
     /// Mean surrogate loss over minibatches.
     pub(crate) surrogate_loss: f64,
+    /// Fraction of minibatch samples whose ratio was clipped.
+    #[serde(default)]
+    pub(crate) clip_frac: f64,
     /// RMS joint torque (N m) over the rollout's steps and joints (0 for an
     /// env that reports no step details).
     pub(crate) torque_rms: f64,
@@ -323,6 +326,7 @@ impl IterStats {
             std,
             value_loss: u.value_loss,
             surrogate_loss: u.surrogate_loss,
+            clip_frac: u.clip_frac,
             torque_rms: r.torque_rms,
         }
     }

@@ -51,12 +51,20 @@ pub struct TrainSummary {
 }
 
 /// Columns of `<out>/log.csv` that are diagnostics, not part of the training
-/// curve a stage pins (`curve.csv` leaves them out): the torque RMS of a
-/// victim's rollouts, an adversary's mask probability per dimension
-/// (`MASK_P_PREFIX`) and the wall-clock throughput.
+/// curve a stage pins (`curve.csv` leaves them out): the PPO core's
+/// [`ppo_diagnostics`], an adversary's mask probability per dimension
+/// (`MASK_P_PREFIX`) and the wall-clock throughput. The AGMR adversary's
+/// `clip_frac` is the exception, a column of its row and its curve (see
+/// `stage::exec::write_curve`).
 pub fn is_diagnostic(column: &str) -> bool {
-    ["torque_rms", "samples_per_s"].contains(&column) || column.starts_with(MASK_P_PREFIX)
+    [TORQUE_RMS, CLIP_FRAC, "samples_per_s"].contains(&column) || column.starts_with(MASK_P_PREFIX)
 }
+
+/// The RMS joint torque of an iteration's rollouts, a diagnostic column.
+const TORQUE_RMS: &str = "torque_rms";
+
+/// The fraction of PPO samples whose ratio was clipped, a diagnostic column.
+pub const CLIP_FRAC: &str = "clip_frac";
 
 /// The prefix of an adversary's mask probability columns, `mask_p_<observation name>`.
 pub(crate) const MASK_P_PREFIX: &str = "mask_p_";
@@ -92,7 +100,9 @@ pub(crate) trait Learner {
     /// Restores a checkpoint into this learner (built fresh from the same
     /// config and seed); returns the iterations completed and the envs' state.
     fn load_checkpoint(&mut self, path: &Path) -> Result<(u64, Vec<u64>), TrainError>;
-    /// Writes the trained result (e.g. policy.safetensors); returns its sha256.
+    /// The name of the trained result's file in the output folder.
+    fn result_file(&self) -> &'static str;
+    /// Writes the trained result (at `result_file` in the output folder); returns its sha256.
     fn save_result(&self, path: &Path) -> Result<String, TrainError>;
     /// Hash of the learner's result (weights and statistics).
     fn hash(&self) -> String;
@@ -116,13 +126,20 @@ pub(crate) fn ppo_columns(s: &IterStats) -> Vec<Column> {
     ]
 }
 
+/// The diagnostics of a PPO iteration, as every learner on the PPO core logs
+/// them after its row: outside the pinned curve, since the curves of the
+/// victim, SA-RL, PA-AD and the defence were pinned before they were logged.
+pub(crate) fn ppo_diagnostics(s: &IterStats) -> Vec<(String, String)> {
+    vec![(TORQUE_RMS.into(), format!("{:.4}", s.torque_rms)), (CLIP_FRAC.into(), format!("{:.6}", s.clip_frac))]
+}
+
 impl Learner for Ppo {
     type Stats = IterStats;
     fn log_row(&self, stats: &IterStats) -> Vec<Column> {
         ppo_columns(stats)
     }
     fn diagnostics(&self, stats: &IterStats) -> Vec<(String, String)> {
-        vec![("torque_rms".into(), format!("{:.4}", stats.torque_rms))]
+        ppo_diagnostics(stats)
     }
     fn progress(&self, stats: &IterStats) -> String {
         format!("r/step {:.3}  vx {:.2}  falls {}", stats.reward_per_step, stats.vx, stats.falls)
@@ -138,6 +155,9 @@ impl Learner for Ppo {
     }
     fn load_checkpoint(&mut self, path: &Path) -> Result<(u64, Vec<u64>), TrainError> {
         checkpoint::load_into(path, self)
+    }
+    fn result_file(&self) -> &'static str {
+        "policy.safetensors"
     }
     fn save_result(&self, path: &Path) -> Result<String, TrainError> {
         self.agent.save(path, &self.cfg)
@@ -193,7 +213,7 @@ pub(crate) fn run_from<R: Rollout>(
         }
         ppo.agent = a.clone();
     }
-    let s = run_loop(&mut ppo, env, cfg.iterations, cfg.checkpoint_every, out, "policy.safetensors", resume, opts)?;
+    let s = run_loop(&mut ppo, env, cfg.iterations, cfg.checkpoint_every, out, resume, opts)?;
     Ok(TrainSummary {
         iterations: s.iterations,
         weights_hash: s.weights_hash,
@@ -208,17 +228,14 @@ pub(crate) fn run_from<R: Rollout>(
 /// `out` when `resume`; an error if `out` holds one and not `resume`), then
 /// iterations up to `iterations` with a progress bar, one `log.csv` row each
 /// and a checkpoint every `checkpoint_every` and after the last, then the
-/// result file `out/result_name`. Wall-clock time appears only in the log's
+/// learner's result file in `out`. Wall-clock time appears only in the log's
 /// last column and the bar.
-// Five trainers call it with fields of five config types; no one struct holds these.
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn run_loop<L: Learner, R: Rollout>(
     learner: &mut L,
     env: &mut R,
     iterations: u64,
     checkpoint_every: u64,
     out: &Path,
-    result_name: &str,
     resume: bool,
     opts: &RunOpts,
 ) -> Result<LoopSummary<L::Stats>, TrainError> {
@@ -294,7 +311,7 @@ pub(crate) fn run_loop<L: Learner, R: Rollout>(
         last = Some(stats);
     }
     progress.finish();
-    let result_path = out.join(result_name);
+    let result_path = out.join(learner.result_file());
     let result_sha256 = learner.save_result(&result_path)?;
     Ok(LoopSummary {
         iterations: iterations.max(start),
@@ -304,6 +321,12 @@ pub(crate) fn run_loop<L: Learner, R: Rollout>(
         last,
         resumed_from: start,
     })
+}
+
+/// Runs `f` on a rayon pool of `threads` threads (at least one), where the
+/// envs step and the learner's matmuls split; the bits do not depend on `threads`.
+pub(crate) fn on_threads<T: Send>(threads: usize, f: impl FnOnce() -> Result<T, TrainError> + Send) -> Result<T, TrainError> {
+    rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?.install(f)
 }
 
 /// How often a training loop whose stderr is not a terminal prints a progress line.
@@ -382,17 +405,30 @@ pub fn human_duration(s: f64) -> String {
 
 /// Opens the log for appending, keeping the header and the rows of
 /// iterations before `start` (rows of an interrupted iteration are dropped).
+/// A log begun by an older build may lack diagnostic columns that this one
+/// writes: its rows are rewritten under `header`, column by name, with an
+/// empty cell where they have no value.
 fn open_log(path: &Path, header: &str, start: u64) -> Result<std::fs::File, FileError> {
     let mut keep = String::from(header);
     keep.push('\n');
     if start > 0 {
         if let Ok(old) = crate::fsio::read_own_text(path, crate::fsio::MAX_CSV_BYTES, "training log") {
-            for line in old.lines().skip(1) {
+            let mut lines = old.lines();
+            let was: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+            let names: Vec<&str> = header.split(',').collect();
+            for line in lines {
                 let it: Option<u64> = line.split(',').next().and_then(|s| s.parse().ok());
-                if matches!(it, Some(i) if i < start) {
-                    keep.push_str(line);
-                    keep.push('\n');
+                if !matches!(it, Some(i) if i < start) {
+                    continue;
                 }
+                if was == names {
+                    keep.push_str(line);
+                } else {
+                    let cells: Vec<&str> = line.split(',').collect();
+                    let cell = |n: &&str| was.iter().position(|w| w == n).and_then(|i| cells.get(i)).copied().unwrap_or("");
+                    keep.push_str(&names.iter().map(cell).collect::<Vec<_>>().join(","));
+                }
+                keep.push('\n');
             }
         }
     }

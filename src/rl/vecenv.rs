@@ -106,6 +106,5 @@ pub fn train_from(
     opts: &RunOpts,
 ) -> Result<TrainSummary, TrainError> {
     let mut env = cfg.build_env(threads)?;
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;
-    pool.install(|| run_from(&mut env, cfg, init, out, resume, opts))
+    super::train::on_threads(threads, || run_from(&mut env, cfg, init, out, resume, opts))
 }

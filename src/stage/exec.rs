@@ -54,7 +54,7 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
     match &def.config {
         StageConfig::TrainVictim { train } => {
             crate::rl::vecenv::train(train, dir, ctx.resume, ctx.threads, &super::adversarial::opts(ctx))?;
-            write_curve(dir)?;
+            write_curve(dir, def.kind)?;
             Ok(vec![POLICY.into(), CURVE.into()])
         }
         StageConfig::ImportVictim { victim } => {
@@ -75,21 +75,21 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
         StageConfig::TrainAdversary { seed, terrain, env, attack, adversary } => {
             let victim = ctx.input(def.victim()?).join(POLICY);
             let files = super::adversarial::train_adversary(&adversary.config(*seed, *terrain, env, attack), &victim, dir, ctx)?;
-            write_curve(dir)?;
+            write_curve(dir, def.kind)?;
             Ok(files.into_iter().chain([CURVE.to_string()]).collect())
         }
         StageConfig::TrainSarl { sarl: cfg } | StageConfig::TrainPaad { paad: cfg } => {
             let victim = ctx.input(def.victim()?).join(POLICY);
             let agent = Agent::load(&victim).map_err(TrainError::loading("victim", &victim))?.0;
             crate::train::sarl::train_sarl(cfg, agent, dir, ctx.resume, ctx.threads, &super::adversarial::opts(ctx))?;
-            write_curve(dir)?;
+            write_curve(dir, def.kind)?;
             Ok(vec![cfg.result_file().into(), CURVE.into()])
         }
         StageConfig::TrainSarsa { sarsa } => {
             let victim = ctx.input(def.victim()?).join(POLICY);
             let agent = Agent::load(&victim).map_err(TrainError::loading("victim", &victim))?.0;
             crate::train::sarsa::train_sarsa(sarsa, agent, dir, ctx.resume, ctx.threads, &super::adversarial::opts(ctx))?;
-            write_curve(dir)?;
+            write_curve(dir, def.kind)?;
             Ok(vec![crate::train::sarsa::SARSA.into(), CURVE.into()])
         }
         StageConfig::Defend { seed, terrain, victim, attack, defense } => {
@@ -101,7 +101,7 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
             };
             let cfg = defense.config(*seed, *terrain, &victim.env, attack);
             super::adversarial::defend(&cfg, &victim_path, adversary_dir.as_deref(), dir, ctx)?;
-            write_curve(dir)?;
+            write_curve(dir, def.kind)?;
             Ok(vec![POLICY.into(), CURVE.into()])
         }
         StageConfig::Evaluate {
@@ -184,18 +184,22 @@ impl Controller for Recording<'_> {
     }
 }
 
-/// Writes `curve.csv`: `log.csv` without its diagnostic columns
-/// (`rl::train::is_diagnostic`: torque RMS, mask probabilities and the
-/// wall-clock `samples_per_s`, always last), so the stage pins the learning
-/// curve only.
-pub fn write_curve(dir: &Path) -> Result<()> {
+/// Writes `curve.csv` for a training stage of `kind`: `log.csv` without its
+/// diagnostic columns (`rl::train::is_diagnostic`: torque RMS, the clip
+/// fraction, mask probabilities and the wall-clock `samples_per_s`, always
+/// last), so the stage pins the learning curve only. The AGMR adversary
+/// keeps its `clip_frac`: that column has been in its row, and so in its
+/// pinned curve, since its first stage keys, while the other PPO learners
+/// log theirs as a diagnostic.
+pub fn write_curve(dir: &Path, kind: StageKind) -> Result<()> {
     let path = dir.join("log.csv");
     let log = crate::fsio::read_own_text(&path, crate::fsio::MAX_CSV_BYTES, "training log").map_err(FileError::from)?;
     let header: Vec<&str> = log.lines().next().unwrap_or("").split(',').collect();
     if header.last() != Some(&"samples_per_s") {
         return Err(StageError::BadLog { path });
     }
-    let keep: Vec<bool> = header.iter().map(|c| !crate::rl::train::is_diagnostic(c)).collect();
+    let pinned = |c: &str| kind == StageKind::TrainAdversary && c == crate::rl::train::CLIP_FRAC;
+    let keep: Vec<bool> = header.iter().map(|c| pinned(c) || !crate::rl::train::is_diagnostic(c)).collect();
     let mut out = String::new();
     for line in log.lines() {
         let cells: Vec<&str> = line.split(',').zip(&keep).filter(|(_, k)| **k).map(|(c, _)| c).collect();

@@ -67,7 +67,7 @@ use crate::rl::checkpoint::{self, ResumeError, RngState};
 use crate::rl::head::Head;
 use crate::rl::normaliser::Normaliser;
 use crate::rl::ppo::{Agent, Buffer, Hooks, Ppo, PpoConfig};
-use crate::rl::train::{run_loop, Column, Learner, LoopSummary, RunOpts};
+use crate::rl::train::{on_threads, run_loop, Column, Learner, LoopSummary, RunOpts};
 use crate::rl::TrainError;
 use crate::rl::{Rollout, Transition};
 use crate::seed::SeedKey;
@@ -809,6 +809,9 @@ impl Learner for Adversary {
     fn load_checkpoint(&mut self, path: &Path) -> Result<(u64, Vec<u64>), TrainError> {
         load_checkpoint(path, self)
     }
+    fn result_file(&self) -> &'static str {
+        "adversary.safetensors"
+    }
     fn save_result(&self, path: &Path) -> Result<String, TrainError> {
         self.save(path)
     }
@@ -965,7 +968,7 @@ pub fn run_adversary<R: Rollout>(
     opts: &RunOpts,
 ) -> Result<LoopSummary<AdversaryStats>, TrainError> {
     let mut a = Adversary::new(cfg, victim, &adversary_key(cfg.seed))?;
-    run_loop(&mut a, env, cfg.train.iterations, cfg.train.checkpoint_every, out, "adversary.safetensors", resume, opts)
+    run_loop(&mut a, env, cfg.train.iterations, cfg.train.checkpoint_every, out, resume, opts)
 }
 
 /// `repro train-adversary`: the envs of `cfg`, `threads` threads for them
@@ -979,6 +982,5 @@ pub fn train_adversary(
     opts: &RunOpts,
 ) -> Result<LoopSummary<AdversaryStats>, TrainError> {
     let mut env = cfg.build_env(threads)?;
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;
-    pool.install(|| run_adversary(&mut env, cfg, victim, out, resume, opts))
+    on_threads(threads, || run_adversary(&mut env, cfg, victim, out, resume, opts))
 }

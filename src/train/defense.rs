@@ -46,7 +46,7 @@ use crate::env::{EnvConfig, VecEnv};
 use crate::error::{ensure, ConfigError};
 use crate::rl::checkpoint::{self, ResumeError, RngState};
 use crate::rl::ppo::{Agent, Hooks, IterStats, Ppo, PpoConfig};
-use crate::rl::train::{ppo_columns, run_loop, Column, Learner, LoopSummary, RunOpts};
+use crate::rl::train::{on_threads, ppo_columns, ppo_diagnostics, run_loop, Column, Learner, LoopSummary, RunOpts};
 use crate::rl::Rollout;
 use crate::rl::TrainError;
 use crate::seed::SeedKey;
@@ -452,6 +452,9 @@ impl Learner for Defense {
         ]);
         c
     }
+    fn diagnostics(&self, s: &DefenseStats) -> Vec<(String, String)> {
+        ppo_diagnostics(&s.ppo)
+    }
     fn progress(&self, s: &DefenseStats) -> String {
         self.ppo.progress(&s.ppo)
     }
@@ -478,6 +481,9 @@ impl Learner for Defense {
         e.attack_rng.restore(self.hook.rng_mut(), "attack")?;
         Ok((it, env))
     }
+    fn result_file(&self) -> &'static str {
+        "policy.safetensors"
+    }
     fn save_result(&self, path: &Path) -> Result<String, TrainError> {
         self.ppo.agent.save(path, &self.ppo.cfg)
     }
@@ -487,21 +493,19 @@ impl Learner for Defense {
 }
 
 /// Fine-tunes `victim` under attack on `env` into `out` (log.csv, ckpt/,
-/// policy.safetensors, loadable by [`Agent::load`]).
-// run_adversary's arguments plus the victim's PPO settings and the optional adversary.
-#[allow(clippy::too_many_arguments)]
+/// policy.safetensors, loadable by [`Agent::load`]); `victim` is the agent
+/// and its PPO settings, as [`Agent::load`] gives them.
 pub fn run_defense<R: Rollout>(
     env: &mut R,
     cfg: &DefenseConfig,
-    victim: Agent,
-    victim_cfg: &PpoConfig,
+    victim: (Agent, PpoConfig),
     adversary: Option<AgmrPolicy>,
     out: &Path,
     resume: bool,
     opts: &RunOpts,
 ) -> Result<LoopSummary<DefenseStats>, TrainError> {
-    let mut d = Defense::new(cfg, victim, victim_cfg, adversary)?;
-    run_loop(&mut d, env, cfg.train.iterations, cfg.train.checkpoint_every, out, "policy.safetensors", resume, opts)
+    let mut d = Defense::new(cfg, victim.0, &victim.1, adversary)?;
+    run_loop(&mut d, env, cfg.train.iterations, cfg.train.checkpoint_every, out, resume, opts)
 }
 
 /// `repro defend`: loads the victim (a policy file of `repro train`) and the
@@ -516,12 +520,11 @@ pub fn defend(
     threads: usize,
     opts: &RunOpts,
 ) -> Result<LoopSummary<DefenseStats>, TrainError> {
-    let (agent, vcfg) = Agent::load(victim).map_err(TrainError::loading("victim", victim))?;
+    let victim = Agent::load(victim).map_err(TrainError::loading("victim", victim))?;
     let policy = adversary.map(load_mask).transpose()?;
-    let pcfg = cfg.train.ppo_config(&vcfg);
+    let pcfg = cfg.train.ppo_config(&victim.1);
     let mut env = cfg.build_env(pcfg.num_envs, threads)?;
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;
-    pool.install(|| run_defense(&mut env, cfg, agent, &vcfg, policy, out, resume, opts))
+    on_threads(threads, || run_defense(&mut env, cfg, victim, policy, out, resume, opts))
 }
 
 /// The mask network of the adversary file `path`, refused unless it was

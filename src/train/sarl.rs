@@ -48,7 +48,7 @@ use crate::nn::io::{self, Named};
 use crate::nn::mlp::{Act, Mlp, MlpBuilder};
 use crate::rl::checkpoint::{self, ResumeError, RngState};
 use crate::rl::ppo::{Agent, Hooks, IterStats, Ppo, PpoConfig};
-use crate::rl::train::{ppo_columns, run_loop, Column, Learner, LoopSummary, RunOpts};
+use crate::rl::train::{on_threads, ppo_columns, ppo_diagnostics, run_loop, Column, Learner, LoopSummary, RunOpts};
 use crate::rl::TrainError;
 use crate::rl::{Rollout, Transition};
 use crate::seed::SeedKey;
@@ -342,6 +342,9 @@ impl Learner for SarlLearner {
         ]);
         c
     }
+    fn diagnostics(&self, s: &SarlStats) -> Vec<(String, String)> {
+        ppo_diagnostics(&s.ppo)
+    }
     fn progress(&self, s: &SarlStats) -> String {
         format!("victim r/step {:.3}  vx {:.2}  falls {}  |eta| {:.3}", s.ppo.reward_per_step, s.ppo.vx, s.ppo.falls, s.eta_abs)
     }
@@ -375,6 +378,9 @@ impl Learner for SarlLearner {
         let rng = m.victim_rng.ok_or_else(|| ResumeError::NoStream { path: path.to_path_buf(), stream: "victim", learner: what })?;
         rng.restore(&mut self.victim_rng, "victim")?;
         Ok((it, env))
+    }
+    fn result_file(&self) -> &'static str {
+        self.cfg.result_file()
     }
     fn save_result(&self, path: &Path) -> Result<String, TrainError> {
         self.save(path)
@@ -434,7 +440,7 @@ pub fn run_sarl<R: Rollout>(
     opts: &RunOpts,
 ) -> Result<LoopSummary<SarlStats>, TrainError> {
     let mut s = SarlLearner::new(cfg, victim)?;
-    run_loop(&mut s, env, cfg.train.iterations, cfg.train.checkpoint_every, out, cfg.result_file(), resume, opts)
+    run_loop(&mut s, env, cfg.train.iterations, cfg.train.checkpoint_every, out, resume, opts)
 }
 
 /// The result file of an SA-RL training.
@@ -453,6 +459,5 @@ pub fn train_sarl(
     opts: &RunOpts,
 ) -> Result<LoopSummary<SarlStats>, TrainError> {
     let mut env = cfg.build_env(threads)?;
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;
-    pool.install(|| run_sarl(&mut env, cfg, victim, out, resume, opts))
+    on_threads(threads, || run_sarl(&mut env, cfg, victim, out, resume, opts))
 }

@@ -49,7 +49,7 @@ use crate::nn::{dev, ops, Mat, Vec1};
 use crate::rl::checkpoint::{self, ResumeError, RngState};
 use crate::rl::head::Head;
 use crate::rl::ppo::Agent;
-use crate::rl::train::{run_loop, Column, Learner, LoopSummary, RunOpts};
+use crate::rl::train::{on_threads, run_loop, Column, Learner, LoopSummary, RunOpts};
 use crate::rl::Rollout;
 use crate::rl::TrainError;
 use crate::seed::SeedKey;
@@ -496,6 +496,9 @@ impl Learner for SarsaLearner {
         m.shuffle_rng.restore(&mut self.shuffle_rng, "shuffle")?;
         Ok((m.iteration, m.env_state))
     }
+    fn result_file(&self) -> &'static str {
+        SARSA
+    }
     fn save_result(&self, path: &Path) -> Result<String, TrainError> {
         self.save(path)
     }
@@ -547,7 +550,7 @@ pub fn run_sarsa<R: Rollout>(
     opts: &RunOpts,
 ) -> Result<LoopSummary<SarsaStats>, TrainError> {
     let mut s = SarsaLearner::new(cfg, victim)?;
-    run_loop(&mut s, env, cfg.train.iterations, cfg.train.checkpoint_every, out, SARSA, resume, opts)
+    run_loop(&mut s, env, cfg.train.iterations, cfg.train.checkpoint_every, out, resume, opts)
 }
 
 /// `repro train-sarsa`: the envs of `cfg`, `threads` threads for them and
@@ -561,6 +564,5 @@ pub fn train_sarsa(
     opts: &RunOpts,
 ) -> Result<LoopSummary<SarsaStats>, TrainError> {
     let mut env = cfg.build_env(threads)?;
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;
-    pool.install(|| run_sarsa(&mut env, cfg, victim, out, resume, opts))
+    on_threads(threads, || run_sarsa(&mut env, cfg, victim, out, resume, opts))
 }
