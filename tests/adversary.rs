@@ -345,16 +345,19 @@ fn adversary_resume_after_kill_is_bit_exact() {
     assert_eq!(a.weights_hash, b.weights_hash, "resumed adversary differs from the straight run");
     assert_eq!(a.result_sha256, b.result_sha256);
     assert_eq!(strip_log(&straight), strip_log(&killed));
-    // The log carries the mask probability of every dimension, in (0, 1);
-    // the stage's curve leaves them out.
+    // The log carries the victim's torque RMS, as every PPO learner's does,
+    // and the mask probability of every dimension, in (0, 1); the stage's
+    // curve leaves them out.
     let log = std::fs::read_to_string(straight.join("log.csv")).unwrap();
     let header: Vec<&str> = log.lines().next().unwrap().split(',').collect();
     let cols: Vec<usize> = (0..header.len()).filter(|&i| header[i].starts_with("mask_p_")).collect();
     assert_eq!(cols.len(), 34, "{:?}", header);
     assert_eq!(header[cols[0]], "mask_p_base_z");
+    let tau = header.iter().position(|h| *h == "torque_rms").unwrap_or_else(|| panic!("no torque_rms in {header:?}"));
     for line in log.lines().skip(1) {
         let cells: Vec<&str> = line.split(',').collect();
         assert!(cols.iter().all(|&i| cells[i].parse::<f64>().is_ok_and(|p| p > 0.0 && p < 1.0)), "{line}");
+        assert!(cells[tau].parse::<f64>().is_ok_and(|t| t > 1.0 && t < 80.0), "torque RMS: {line}");
     }
     agmr_repro::stage::exec::write_curve(&straight, agmr_repro::spec::StageKind::TrainAdversary).unwrap();
     let curve = std::fs::read_to_string(straight.join("curve.csv")).unwrap();

@@ -49,6 +49,27 @@ fn every_spec_file_is_checked() {
     assert_eq!(files, listed, "specs/ and SPECS differ");
 }
 
+/// Every learner on the PPO core (victim, AGMR adversary, SA-RL, PA-AD, the
+/// defence) logs the same diagnostics, the rollouts' torque RMS and the
+/// update's clip fraction; the pinned curve leaves the diagnostics out, but
+/// for the AGMR adversary's clip fraction, a column of its curve from the first.
+fn check_diagnostics(run: &std::path::Path) {
+    for dir in std::fs::read_dir(run.join("stages")).unwrap().map(|e| e.unwrap().path()) {
+        let record = read(&dir.join("stage.ron"));
+        let kind = record.lines().find_map(|l| l.trim().strip_prefix("kind: ")).unwrap().trim_end_matches(',').to_string();
+        if !["TrainVictim", "TrainAdversary", "TrainSarl", "TrainPaad", "Defend"].contains(&kind.as_str()) {
+            continue;
+        }
+        let header = |file: &str| read(&dir.join(file)).lines().next().unwrap().split(',').map(String::from).collect::<Vec<_>>();
+        let (log, curve) = (header("log.csv"), header("curve.csv"));
+        for column in ["torque_rms", "clip_frac"] {
+            assert!(log.iter().any(|c| c == column), "{}: no {column} in its log: {log:?}", dir.display());
+        }
+        assert!(!curve.iter().any(|c| c == "torque_rms"), "{}: torque_rms in its curve", dir.display());
+        assert_eq!(curve.iter().any(|c| c == "clip_frac"), kind == "TrainAdversary", "{}: {curve:?}", dir.display());
+    }
+}
+
 #[test]
 fn every_spec_matches_its_smoke_golden() {
     for name in SPECS {
@@ -59,6 +80,7 @@ fn every_spec_matches_its_smoke_golden() {
             insta::assert_snapshot!(format!("{name}.smoke.manifest"), read(&out.join("manifest.ron")));
             insta::assert_snapshot!(format!("{name}.smoke.results"), read(&out.join("results.ron")));
         });
+        check_diagnostics(&out);
         // Figures as SVG and PNG, tables as Markdown and LaTeX.
         assert!(out.join("table.md").exists() && out.join("table.tex").exists(), "{name}: no table");
         if name.starts_with("fig") {

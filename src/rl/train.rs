@@ -61,7 +61,7 @@ pub fn is_diagnostic(column: &str) -> bool {
 }
 
 /// The RMS joint torque of an iteration's rollouts, a diagnostic column.
-const TORQUE_RMS: &str = "torque_rms";
+pub(crate) const TORQUE_RMS: &str = "torque_rms";
 
 /// The fraction of PPO samples whose ratio was clipped, a diagnostic column.
 pub const CLIP_FRAC: &str = "clip_frac";

@@ -552,6 +552,9 @@ pub struct AdversaryStats {
     pub(crate) surrogate_loss: f64,
     /// Mean mask probability p_j(s) per observation dimension at collection.
     pub(crate) mask_p: Vec<f64>,
+    /// RMS joint torque (N m) of the victim's rollouts under attack.
+    #[serde(default)]
+    pub(crate) torque_rms: f64,
 }
 
 /// The adversary learner: the frozen victim, and PPO around the mask and
@@ -619,6 +622,7 @@ impl Adversary {
             eta_abs: hooks.eta_sum / (rows * d),
             entropy: hooks.ent_sum / rows,
             mask_p: hooks.p_sum.iter().map(|x| x / rows).collect(),
+            torque_rms: r.torque_rms,
             ..AdversaryStats::default()
         };
         Ok(b)
@@ -767,12 +771,15 @@ impl Hooks<MaskAgent> for MaskedVictim<'_> {
 
 impl Learner for Adversary {
     type Stats = AdversaryStats;
+    /// The victim's torque RMS, as the PPO core's learners log it (the clip
+    /// fraction is in this learner's row), then the mask probabilities.
     fn diagnostics(&self, s: &AdversaryStats) -> Vec<(String, String)> {
-        crate::env::OBS_NAMES
+        let torque = (crate::rl::train::TORQUE_RMS.to_string(), format!("{:.4}", s.torque_rms));
+        let mask_p = crate::env::OBS_NAMES
             .iter()
             .zip(&s.mask_p)
-            .map(|(name, p)| (format!("{}{name}", crate::rl::train::MASK_P_PREFIX), format!("{p:.4}")))
-            .collect()
+            .map(|(name, p)| (format!("{}{name}", crate::rl::train::MASK_P_PREFIX), format!("{p:.4}")));
+        std::iter::once(torque).chain(mask_p).collect()
     }
     fn log_row(&self, s: &AdversaryStats) -> Vec<Column> {
         vec![
