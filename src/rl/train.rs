@@ -51,8 +51,8 @@ pub struct TrainSummary {
 }
 
 /// Columns of `<out>/log.csv` that are diagnostics, not part of the training
-/// curve a stage pins (`curve.csv` leaves them out): the PPO core's
-/// [`ppo_diagnostics`], an adversary's mask probability per dimension
+/// curve a stage pins (`curve.csv` leaves them out): the PPO core's torque
+/// RMS and clip fraction (`ppo_diagnostics`), an adversary's mask probability per dimension
 /// (`MASK_P_PREFIX`) and the wall-clock throughput. The AGMR adversary's
 /// `clip_frac` is the exception, a column of its row and its curve (see
 /// `stage::exec::write_curve`).
