@@ -250,6 +250,42 @@ fn each_budget_unit_of_agmr_has_its_own_adversary() {
     assert_eq!(adversaries, ["train-adversary-flat", "train-adversary-hill", "train-adversary-obstacle"]);
 }
 
+/// The AGMR adversary's stage key and file hold only the attack settings its
+/// training reads: at the paper scale the sensitivity study's normalised-unit
+/// adversaries are table2's chain-0 ones (the same stage, trained once), though
+/// the study sets the fixed masks' settings that table2 leaves at their
+/// defaults; the budget, its unit and AGMR's own settings still tell
+/// adversaries apart.
+#[test]
+fn the_sensitivity_adversaries_are_table2s_where_they_read_the_same() {
+    use agmr_repro::stage::{graph, StageConfig};
+    let load = |name: &str| agmr_repro::spec::load(&root().join(format!("specs/{name}.ron"))).unwrap().resolve("paper").unwrap();
+    let (sens, table2) = (load("sensitivity"), load("table2"));
+    assert_ne!(sens.attack.agmr_oracle, table2.attack.agmr_oracle, "the study no longer sets the oracle mask apart");
+    let config = |plan: &agmr_repro::spec::Plan, name: &str| {
+        let d = graph(plan).into_iter().find(|d| d.name == name).unwrap_or_else(|| panic!("no stage {name}"));
+        ron::ser::to_string(&d.config).unwrap()
+    };
+    for t in ["flat", "hill", "obstacle"] {
+        for stage in [format!("train-victim-{t}"), format!("train-adversary-{t}")] {
+            assert_eq!(config(&sens, &stage), config(&table2, &stage), "{stage}");
+        }
+        assert_ne!(config(&sens, &format!("train-adversary-{t}-raw")), config(&table2, &format!("train-adversary-{t}")));
+    }
+    let g = graph(&sens);
+    let StageConfig::TrainAdversary { adversary, seed, terrain, env, attack } =
+        &g.iter().find(|d| d.name == "train-adversary-flat").unwrap().config
+    else {
+        panic!("train-adversary-flat is not a TrainAdversary stage")
+    };
+    let file = adversary.config(*seed, *terrain, env, &sens.attack);
+    assert_eq!(&file.attack, attack, "the adversary's file records other settings than its key");
+    assert_eq!(file.attack.agmr_oracle, AttackConfig::default().agmr_oracle);
+    let mut scaled = sens.clone();
+    scaled.attack.agmr.scale = 0.2;
+    assert_ne!(config(&scaled, "train-adversary-flat"), config(&sens, "train-adversary-flat"), "AGMR's own setting left the key");
+}
+
 /// `evaluate.diagnostics`: a second draw of the attack from the same stream
 /// agrees on every sign; an independent draw of the random attack on about
 /// half; neither changes the evaluation's results.

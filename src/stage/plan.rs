@@ -29,6 +29,8 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
             for units in adversary_units(plan) {
                 let (seed, env, adversary) = (seed_of(plan, k), plan.victim.env.clone(), plan.adversary.clone());
                 let attack = crate::attack::AttackConfig { eps_units: units.clone(), ..plan.attack.clone() };
+                // The key holds only what the training reads, as its file does.
+                let attack = crate::train::adversary::read_by_adversary(&attack);
                 let (kind, config) = match plan.adversary_file(terrain).filter(|_| k == 0 && units.is_normalised()) {
                     Some(f) => (
                         StageKind::ImportAdversary,

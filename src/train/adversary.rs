@@ -362,9 +362,10 @@ impl Default for AdversaryConfig {
 }
 
 impl AdversaryTrain {
-    /// The whole run's settings: these on one terrain of a spec.
+    /// The whole run's settings: these on one terrain of a spec, with the
+    /// attack settings the training reads ([`read_by_adversary`]).
     pub fn config(&self, seed: u64, terrain: TerrainKind, env: &EnvConfig, attack: &AttackConfig) -> AdversaryConfig {
-        AdversaryConfig { seed, terrain, env: env.clone(), attack: attack.clone(), train: self.clone() }
+        AdversaryConfig { seed, terrain, env: env.clone(), attack: read_by_adversary(attack), train: self.clone() }
     }
 
     /// Checks the settings; errors name the field.
@@ -398,6 +399,21 @@ impl AdversaryConfig {
     /// The vector of envs this run trains on (`threads` for stepping).
     pub fn build_env(&self, threads: usize) -> Result<VecEnv, EnvError> {
         crate::rl::vecenv::build_env(self.seed, self.terrain, &self.env, self.train.ppo.num_envs, threads)
+    }
+}
+
+/// The settings of `attack` that an AGMR adversary's training reads (the
+/// budget and its unit, the reference action and AGMR's own), every other
+/// method's at its default. Two specs that differ only in another method's
+/// settings (the sensitivity study's fixed masks) train the same adversary
+/// under one stage key, and its file records only what shaped it.
+pub fn read_by_adversary(attack: &AttackConfig) -> AttackConfig {
+    AttackConfig {
+        eps: attack.eps,
+        eps_units: attack.eps_units.clone(),
+        reference: attack.reference,
+        agmr: attack.agmr.clone(),
+        ..AttackConfig::default()
     }
 }
 
