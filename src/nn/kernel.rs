@@ -125,34 +125,43 @@ pub struct Product<'a> {
 
 /// Runs the kernel compiled for `isa` (which must be supported by this CPU;
 /// tests use this to compare the variants bit for bit).
+///
+/// Each body takes the operands as separate slices, not as the [`Product`]:
+/// LLVM marks a reference argument `noalias`, and one inside a struct gets
+/// no such mark, so `b` and `lhs` might alias `out` and the accumulators
+/// would go through memory (the 32-column tile measured 6 times slower).
 pub fn run_isa(isa: Isa, p: Product, out: &mut [f32]) {
     match isa {
         #[cfg(target_arch = "x86_64")]
         Isa::Avx512 => {
             assert!(std::is_x86_feature_detected!("avx512f"));
             // SAFETY: the feature was detected above.
-            unsafe { body_avx512(p, out) }
+            unsafe { body_avx512(p.m, p.kk, p.n, p.lhs, p.b, p.init, out) }
         }
         #[cfg(target_arch = "x86_64")]
         Isa::Avx2 => {
             assert!(std::is_x86_feature_detected!("avx2"));
             // SAFETY: the feature was detected above.
-            unsafe { body_avx2(p, out) }
+            unsafe { body_avx2(p.m, p.kk, p.n, p.lhs, p.b, p.init, out) }
         }
-        _ => body::<16>(p, out),
+        _ => body_baseline(p.m, p.kk, p.n, p.lhs, p.b, p.init, out),
     }
+}
+
+fn body_baseline(m: usize, kk: usize, n: usize, lhs: Lhs, b: &[f32], init: Init, out: &mut [f32]) {
+    body::<16>(Product { m, kk, n, lhs, b, init }, out)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn body_avx512(p: Product, out: &mut [f32]) {
-    body::<64>(p, out)
+unsafe fn body_avx512(m: usize, kk: usize, n: usize, lhs: Lhs, b: &[f32], init: Init, out: &mut [f32]) {
+    body::<64>(Product { m, kk, n, lhs, b, init }, out)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn body_avx2(p: Product, out: &mut [f32]) {
-    body::<32>(p, out)
+unsafe fn body_avx2(m: usize, kk: usize, n: usize, lhs: Lhs, b: &[f32], init: Init, out: &mut [f32]) {
+    body::<32>(Product { m, kk, n, lhs, b, init }, out)
 }
 
 /// Column tiles of width W, W/2, ... down to 8; the last < 8 columns are
