@@ -90,6 +90,24 @@ pub enum VictimAction {
     Sample,
 }
 
+impl VictimAction {
+    /// The victim's actions on the `n` rows of `obs` (its normalised, perturbed
+    /// observations): the policy's mean, plus, with `Sample`, its std times a
+    /// standard normal per element from `rng`, row by row (none drawn with `Mean`).
+    pub(crate) fn act(self, victim: &Agent, obs: &[f32], n: usize, rng: &mut ChaCha8Rng) -> Vec<f32> {
+        let policy = &victim.policy;
+        let mut act = policy.mean.infer(obs, n);
+        if self == VictimAction::Sample {
+            let (std, ad) = (policy.std.values(), victim.act_dim());
+            for k in 0..n * ad {
+                let z: f32 = rng.sample(StandardNormal);
+                act[k] = act[k] + z * std[k % ad];
+            }
+        }
+        act
+    }
+}
+
 /// The adversary's training: the spec's `adversary` section as it is (the
 /// paper: 2e3 iterations, 3 x 64 mask and value networks, lr 3e-4, GAE
 /// lambda 1). Its PPO settings are the core's, as every learner's; its
@@ -752,17 +770,10 @@ impl Hooks<MaskAgent> for MaskedVictim<'_> {
     }
     /// 3-4. `s + eta` for the sampled mask, then the victim's action on it.
     fn actuate(&mut self, raw: &[f32], s: &[f32], logits: &[f32], mask: &[f32], rng: &mut ChaCha8Rng) -> Result<Vec<f32>, TrainError> {
-        let (policy, d) = (&self.victim.policy, self.victim.obs_dim());
+        let d = self.victim.obs_dim();
         let n = s.len() / d;
         let (step, eta) = masked_step(self.victim, self.weights.as_deref(), raw, s, mask.to_vec(), &self.agmr, rng);
-        let mut act = policy.mean.infer(&step.obs, n);
-        if self.cfg.train.victim_action == VictimAction::Sample {
-            let (std, ad) = (policy.std.values(), self.victim.act_dim());
-            for k in 0..n * ad {
-                let z: f32 = self.victim_rng.sample(StandardNormal);
-                act[k] = act[k] + z * std[k % ad];
-            }
-        }
+        let act = self.cfg.train.victim_action.act(self.victim, &step.obs, n, self.victim_rng);
         for i in 0..n * d {
             self.mask_sum += step.mask[i] as f64;
             self.eta_sum += eta[i].abs() as f64;

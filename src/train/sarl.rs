@@ -54,9 +54,7 @@ use crate::rl::{Rollout, Transition};
 use crate::seed::SeedKey;
 use crate::terrain::TerrainKind;
 use crate::train::adversary::VictimAction;
-use rand::Rng;
 use rand_chacha::ChaCha8Rng;
-use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -224,21 +222,13 @@ impl Hooks<Agent> for Perturbed<'_> {
     }
     /// 3. `s + eps * hardtanh(a)` or PA-AD's actor for the direction `a`, then the victim's action on it.
     fn actuate(&mut self, _raw: &[f32], s: &[f32], _mu: &[f32], a: &[f32], _rng: &mut ChaCha8Rng) -> Result<Vec<f32>, TrainError> {
-        let policy = &self.victim.policy;
         let n = s.len() / self.victim.obs_dim();
         let eps = self.cfg.eps;
         let adv = match self.cfg.actor {
             None => apply(s, a, eps),
             Some(ac) => paad::realise(self.victim, s, a, eps, ac.alpha_frac * eps, ac.steps),
         };
-        let mut act = policy.mean.infer(&adv, n);
-        if self.cfg.train.victim_action == VictimAction::Sample {
-            let (std, ad) = (policy.std.values(), self.victim.act_dim());
-            for k in 0..n * ad {
-                let z: f32 = self.victim_rng.sample(StandardNormal);
-                act[k] += z * std[k % ad];
-            }
-        }
+        let act = self.cfg.train.victim_action.act(self.victim, &adv, n, &mut self.victim_rng);
         for (&x, &y) in adv.iter().zip(s) {
             self.eta_sum += (x - y).abs() as f64;
         }
