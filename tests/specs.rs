@@ -138,23 +138,35 @@ fn a_changed_hyper_parameter_changes_the_result_and_diff_names_the_first_diverge
     let err = String::from_utf8_lossy(&c.stderr);
     assert!(err.contains("--check failed") && err.contains("- golden, + this run") && err.contains("\n-") && err.contains("\n+"), "{err}");
 
-    // An FGSM setting: the adversary's file records it (metadata only), and
-    // the FGSM evaluations change; diff names the first step and state
-    // dimension of the first differing rollout.
+    // An FGSM setting, which the AGMR adversary does not read: its stage is
+    // the same in both runs, the FGSM evaluations change, and diff names the
+    // first step and state dimension of the first differing rollout.
     let d2 = tmp("change-attack");
     let s2 = modified_smoke(&d2, "grad_start_std: 0.001,", "grad_start_std: 0.01,");
     let out2 = d2.join("run");
     run_spec(&s2, &out2, 2, &[]);
+    let adversary = |run: &std::path::Path| read(&run.join("stages/train-adversary-flat/stage.ron"));
+    assert_eq!(adversary(&base), adversary(&out2), "an FGSM setting changed the AGMR adversary's stage");
     let d = repro(&["diff", base.to_str().unwrap(), out2.to_str().unwrap()]);
     assert_eq!(d.status.code(), Some(1));
     let text = String::from_utf8_lossy(&d.stdout);
-    assert!(text.contains("first stage whose outputs differ: train-adversary-flat") && text.contains("the metadata differs"), "{text}");
-    assert!(text.contains("first evaluation whose outputs differ: eval-flat-original-fgsm-0.125"), "{text}");
+    assert!(text.contains("first stage whose outputs differ: eval-flat-original-fgsm-0.125"), "{text}");
     assert!(
         text.contains("rollout.bin differs") && text.contains("state dimension") && text.contains("A = ") && text.contains("B = "),
         "{text}"
     );
-    for d in [base, d1, d2] {
+
+    // A setting the adversary's file records though its weights do not
+    // depend on it (its Bernoulli head has no std): diff says so.
+    let d3 = tmp("change-metadata");
+    let s3 = modified_smoke(&d3, "init_std: 1.0,              // unused", "init_std: 0.9,              // unused");
+    let out3 = d3.join("run");
+    run_spec(&s3, &out3, 2, &[]);
+    let d = repro(&["diff", base.to_str().unwrap(), out3.to_str().unwrap()]);
+    assert_eq!(d.status.code(), Some(1));
+    let text = String::from_utf8_lossy(&d.stdout);
+    assert!(text.contains("first stage whose outputs differ: train-adversary-flat") && text.contains("the metadata differs"), "{text}");
+    for d in [base, d1, d2, d3] {
         let _ = std::fs::remove_dir_all(d);
     }
 }
