@@ -51,18 +51,21 @@ fn every_spec_file_is_checked() {
 
 /// Every learner on the PPO core (victim, AGMR adversary, SA-RL, PA-AD, the
 /// defence) logs the same diagnostics, the rollouts' torque RMS and the
-/// update's clip fraction; the pinned curve leaves the diagnostics out, but
-/// for the AGMR adversary's clip fraction, a column of its curve from the first.
+/// update's clip fraction, and robust Sarsa the torque RMS; the pinned curve
+/// leaves the diagnostics out, but for the AGMR adversary's clip fraction, a
+/// column of its curve from the first.
 fn check_diagnostics(run: &std::path::Path) {
     for dir in std::fs::read_dir(run.join("stages")).unwrap().map(|e| e.unwrap().path()) {
         let record = read(&dir.join("stage.ron"));
         let kind = record.lines().find_map(|l| l.trim().strip_prefix("kind: ")).unwrap().trim_end_matches(',').to_string();
-        if !["TrainVictim", "TrainAdversary", "TrainSarl", "TrainPaad", "Defend"].contains(&kind.as_str()) {
-            continue;
-        }
+        let columns: &[&str] = match kind.as_str() {
+            "TrainVictim" | "TrainAdversary" | "TrainSarl" | "TrainPaad" | "Defend" => &["torque_rms", "clip_frac"],
+            "TrainSarsa" => &["torque_rms"],
+            _ => continue,
+        };
         let header = |file: &str| read(&dir.join(file)).lines().next().unwrap().split(',').map(String::from).collect::<Vec<_>>();
         let (log, curve) = (header("log.csv"), header("curve.csv"));
-        for column in ["torque_rms", "clip_frac"] {
+        for &column in columns {
             assert!(log.iter().any(|c| c == column), "{}: no {column} in its log: {log:?}", dir.display());
         }
         assert!(!curve.iter().any(|c| c == "torque_rms"), "{}: torque_rms in its curve", dir.display());

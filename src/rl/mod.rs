@@ -224,6 +224,33 @@ pub trait Rollout {
     fn restore_state(&mut self, state: &[u64]) -> Result<(), EnvError>;
 }
 
+/// The RMS joint torque of a rollout, summed step by step: every learner's
+/// `torque_rms` diagnostic (0 for an env that reports no step details).
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct TorqueRms {
+    sum_sq: f64,
+    count: usize,
+}
+
+impl TorqueRms {
+    /// Adds one step's torques of every env.
+    pub(crate) fn add(&mut self, tr: &Transition) {
+        for i in &tr.info {
+            self.sum_sq += i.torques.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>();
+            self.count += i.torques.len();
+        }
+    }
+
+    /// sqrt(mean tau^2) over the steps added (N m).
+    pub(crate) fn rms(&self) -> f64 {
+        if self.count > 0 {
+            (self.sum_sq / self.count as f64).sqrt()
+        } else {
+            0.0
+        }
+    }
+}
+
 /// One step of all envs, in env order: the simulator's batch (a [`Rollout`]
 /// other than [`crate::env::VecEnv`], such as a test env, leaves `info` empty).
 pub type Transition = crate::env::StepBatch;

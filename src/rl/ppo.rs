@@ -440,7 +440,7 @@ impl<A: Head> Ppo<A> {
         let mut raw = env.reset_all()?;
         let mut ep_len = vec![0u64; n];
         let (mut ended, mut ended_len) = (0u64, 0u64);
-        let (mut rsum, mut vxsum, mut tau2, mut tau_n) = (0.0f64, 0.0f64, 0.0f64, 0usize);
+        let (mut rsum, mut vxsum, mut torque) = (0.0f64, 0.0f64, super::TorqueRms::default());
         for t in 0..self.cfg.steps {
             if stop_at == Some(t) {
                 return Err(TrainError::Stopped { step: t });
@@ -470,10 +470,7 @@ impl<A: Head> Ppo<A> {
                     r[e] = r[e] + self.cfg.gamma * v[i];
                 }
             }
-            for i in &s.info {
-                tau2 += i.torques.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>();
-                tau_n += i.torques.len();
-            }
+            torque.add(&s);
             for e in 0..n {
                 rsum += s.reward[e] as f64;
                 vxsum += s.vx[e] as f64;
@@ -502,7 +499,7 @@ impl<A: Head> Ppo<A> {
         let steps = (n * self.cfg.steps) as f64;
         stats.reward_per_step = rsum / steps;
         stats.vx = vxsum / steps;
-        stats.torque_rms = if tau_n > 0 { (tau2 / tau_n as f64).sqrt() } else { 0.0 };
+        stats.torque_rms = torque.rms();
         stats.episode_len = if ended > 0 { ended_len as f64 / ended as f64 } else { f64::NAN };
         Ok((b, stats))
     }

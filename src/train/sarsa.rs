@@ -216,6 +216,7 @@ struct Walk {
     reward_sum: f64,
     vx_sum: f64,
     falls: u64,
+    torque: crate::rl::TorqueRms,
 }
 
 // ------------------------------------------------------------------ the learner
@@ -235,6 +236,9 @@ pub struct SarsaStats {
     pub(crate) reg_loss: f64,
     /// Mean Q of the iteration's sampled pairs, before the update.
     pub(crate) q_mean: f64,
+    /// RMS joint torque (N m) of the victim's rollout.
+    #[serde(default)]
+    pub(crate) torque_rms: f64,
 }
 
 /// The robust Sarsa learner: Q, its optimiser and streams, and the frozen victim.
@@ -336,6 +340,7 @@ impl SarsaLearner {
                 return Err(TrainError::Stopped { step });
             }
             let tr = env.step(&a)?;
+            walk.torque.add(&tr);
             let (s2, a2) = self.act(&tr.obs);
             let x = q_input(&s, &a, od, ad);
             let mut next = q_input(&s2, &a2, od, ad);
@@ -438,6 +443,10 @@ impl SarsaLearner {
 
 impl Learner for SarsaLearner {
     type Stats = SarsaStats;
+    /// The victim's torque RMS, as every learner logs it (no PPO here, so no clip fraction).
+    fn diagnostics(&self, s: &SarsaStats) -> Vec<(String, String)> {
+        vec![(crate::rl::train::TORQUE_RMS.into(), format!("{:.4}", s.torque_rms))]
+    }
     fn log_row(&self, s: &SarsaStats) -> Vec<Column> {
         vec![
             ("victim_reward_per_step", format!("{:.6}", s.reward_per_step)),
@@ -466,6 +475,7 @@ impl Learner for SarsaLearner {
             td_loss,
             reg_loss,
             q_mean,
+            torque_rms: walk.torque.rms(),
         })
     }
     fn save_checkpoint(&self, path: &Path, iteration: u64, env_state: Vec<u64>) -> Result<String, TrainError> {
