@@ -228,7 +228,7 @@ impl Hooks<Agent> for Perturbed<'_> {
             None => apply(s, a, eps),
             Some(ac) => paad::realise(self.victim, s, a, eps, ac.alpha_frac * eps, ac.steps),
         };
-        let act = self.cfg.train.victim_action.act(self.victim, &adv, n, &mut self.victim_rng);
+        let act = self.cfg.train.victim_action.act(self.victim, &adv, n, self.victim_rng);
         for (&x, &y) in adv.iter().zip(s) {
             self.eta_sum += (x - y).abs() as f64;
         }
