@@ -270,8 +270,8 @@ fn the_sensitivity_adversaries_are_table2s_where_they_read_the_same() {
         for stage in [format!("train-victim-{t}"), format!("train-adversary-{t}")] {
             assert_eq!(config(&sens, &stage), config(&table2, &stage), "{stage}");
         }
-        assert_ne!(config(&sens, &format!("train-adversary-{t}-raw")), config(&table2, &format!("train-adversary-{t}")));
     }
+    assert_ne!(config(&sens, "train-adversary-flat-raw"), config(&table2, "train-adversary-flat"));
     let g = graph(&sens);
     let StageConfig::TrainAdversary { adversary, seed, terrain, env, attack } =
         &g.iter().find(|d| d.name == "train-adversary-flat").unwrap().config
@@ -284,6 +284,37 @@ fn the_sensitivity_adversaries_are_table2s_where_they_read_the_same() {
     let mut scaled = sens.clone();
     scaled.attack.agmr.scale = 0.2;
     assert_ne!(config(&scaled, "train-adversary-flat"), config(&sens, "train-adversary-flat"), "AGMR's own setting left the key");
+}
+
+/// The paper scale's `learned_terrains: [flat]`: of what table2 does not
+/// train, one raw-unit AGMR adversary on flat, at the adversary's full 2000
+/// iterations; AGMR in raw units is evaluated there alone, every other attack
+/// in both units everywhere, and no evaluation reads a network the graph
+/// does not train.
+#[test]
+fn the_paper_scale_trains_one_raw_unit_adversary_on_flat() {
+    use agmr_repro::stage::{graph, StageConfig};
+    let plan = agmr_repro::spec::load(&root().join("specs/sensitivity.ron")).unwrap().resolve("paper").unwrap();
+    let g = graph(&plan);
+    let trained: Vec<&str> =
+        g.iter().map(|d| d.name.as_str()).filter(|n| n.starts_with("train-") && !n.starts_with("train-victim-")).collect();
+    assert_eq!(trained, ["train-adversary-flat", "train-adversary-flat-raw", "train-adversary-hill", "train-adversary-obstacle"]);
+    let StageConfig::TrainAdversary { attack, adversary, .. } = &g.iter().find(|d| d.name == "train-adversary-flat-raw").unwrap().config
+    else {
+        panic!("train-adversary-flat-raw is not a TrainAdversary stage")
+    };
+    assert_eq!((&attack.eps_units, adversary.iterations), (&EpsUnits::Raw, 2000));
+    let has = |n: &str| g.iter().any(|d| d.name == n);
+    assert!(has("eval-flat-original-agmr-0.125-raw") && has("eval-flat-original-agmr-0.125"));
+    for t in ["hill", "obstacle"] {
+        assert!(!has(&format!("eval-{t}-original-agmr-0.125-raw")), "{t}");
+        assert!(has(&format!("eval-{t}-original-agmr-0.125")) && has(&format!("eval-{t}-original-pgd-0.125-raw")), "{t}");
+    }
+    for (i, d) in g.iter().enumerate() {
+        for input in d.victim().ok().into_iter().chain(d.attacker().ok()) {
+            assert!(g[..i].iter().any(|e| e.name == input), "{} reads {input}, which is not trained before it", d.name);
+        }
+    }
 }
 
 /// `evaluate.diagnostics`: a second draw of the attack from the same stream
@@ -428,4 +459,48 @@ fn the_realised_perturbation_is_measured_in_both_units() {
     let (r, _) = run(Some("pgd"), &raw);
     assert_eq!((r.raw_linf_mean, r.raw_linf_max), (r.linf_mean, r.linf_max));
     assert!(r.raw_linf_max <= 0.05 * (1.0 + 1e-6) && r.raw_linf_mean > 0.0, "{r:?}");
+}
+
+/// A scale's `learned_terrains` keeps SA-RL, PA-AD, robust Sarsa and the
+/// raw-unit AGMR adversary to its terrains: the smoke scale with flat alone
+/// trains none of them on hill, evaluates none of them there, and its
+/// tables leave their columns out with a note that names them.
+#[test]
+fn learned_terrains_train_and_evaluate_the_learned_attacks_there_alone() {
+    use common::runs::{list, modified_spec, read, remove, run_spec, tmp};
+    let dir = tmp("learned-terrains");
+    let at = "terrains: Some([flat, hill]),";
+    let spec = modified_spec(&dir, "sensitivity", at, &format!("{at} learned_terrains: Some([flat]),"));
+    // The maturity snapshots the smoke scale evaluates, where the spec's paths find them.
+    for t in ["flat", "hill"] {
+        let (from, to) = (root().join(format!("assets/victims/maturity/{t}")), dir.join(format!("assets/victims/maturity/{t}")));
+        std::fs::create_dir_all(&to).unwrap();
+        for f in ["iter-000100.safetensors", "iter-000100.safetensors.sha256"] {
+            std::fs::copy(from.join(f), to.join(f)).unwrap();
+        }
+    }
+    let out = dir.join("run");
+    run_spec(&spec, &out, 2, &[]);
+    let stages = list(&out.join("stages"));
+    for learned in ["sarl", "paad", "sarsa"] {
+        assert!(stages.contains(&format!("train-{learned}-flat")), "{stages:?}");
+        assert!(stages.contains(&format!("eval-flat-original-{learned}-0.125-raw")), "{stages:?}");
+        assert!(!stages.iter().any(|s| s.starts_with("train-") && s.contains(learned) && s.contains("hill")), "{stages:?}");
+        assert!(!stages.iter().any(|s| s.starts_with(&format!("eval-hill-original-{learned}-"))), "{stages:?}");
+    }
+    assert!(stages.contains(&"train-adversary-flat-raw".to_string()) && !stages.contains(&"train-adversary-hill-raw".to_string()));
+    assert!(stages.contains(&"eval-hill-original-agmr-0.125".to_string()));
+    assert!(!stages.contains(&"eval-hill-original-agmr-0.125-raw".to_string()));
+    let md = read(&out.join("sensitivity.md"));
+    let section = |title: &str| {
+        let from = md.find(title).unwrap_or_else(|| panic!("no {title:?} in sensitivity.md"));
+        let text = &md[from..];
+        text[..text[3..].find("### ").map_or(text.len(), |e| e + 3)].to_string()
+    };
+    let hill = section("### Sensitivity, hill, eps in raw units");
+    assert!(!hill.contains("| R / F AGMR |") && !hill.contains("R / F SA-RL") && hill.contains("R / F PGD"), "{hill}");
+    assert!(hill.contains("it trains them on flat alone): AGMR, SA-RL, PA-AD, Robust Sarsa."), "{hill}");
+    let flat = section("### Sensitivity, flat, eps in raw units");
+    assert!(flat.contains("R / F AGMR |") && flat.contains("R / F SA-RL") && !flat.contains("Not evaluated"), "{flat}");
+    remove([dir]);
 }

@@ -329,6 +329,26 @@ fn malformed_specs_are_errors_with_file_line_col() {
         assert_eq!(code, Some(2), "{err}");
         assert!(err.contains(&format!("{case}.ron:{seeds_line}:")) && err.contains("scale paper: seeds: ") && err.contains(says), "{err}");
     }
+    // A scale's learned terrains: none, one twice, one the scale lacks.
+    let sens = read(&spec_path("sensitivity"));
+    let learned = "learned_terrains: Some([flat]),";
+    let smoke_at = "terrains: Some([flat, hill]),";
+    assert!(sens.contains(learned) && sens.contains(smoke_at));
+    for (case, text, scale, says) in [
+        ("learnednone", sens.replacen(learned, "learned_terrains: Some([]),", 1), "paper", "no terrains"),
+        ("learnedtwice", sens.replacen(learned, "learned_terrains: Some([flat, flat]),", 1), "paper", "flat is listed twice"),
+        (
+            "learnedout",
+            sens.replacen(smoke_at, &format!("{smoke_at} learned_terrains: Some([obstacle]),"), 1),
+            "smoke",
+            "obstacle is not a terrain of the scale",
+        ),
+    ] {
+        let line = text[..text.rfind("learned_terrains: Some([").unwrap()].matches('\n').count() + 1;
+        let (code, err) = bad_spec(case, &text);
+        assert_eq!(code, Some(2), "{err}");
+        assert!(err.contains(&format!("{case}.ron:{line}:")) && err.contains(&format!("scale {scale}: learned_terrains: {says}")), "{err}");
+    }
     // A scale's victims: none, or a control where nothing defends.
     let f5 = read(&spec_path("fig5"));
     let only = "victims: Some([Original, Defended]),";

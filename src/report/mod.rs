@@ -419,6 +419,7 @@ fn sensitivity(plan: &Plan, evals: &[EvalOutput]) -> Result<(Vec<Table>, Option<
         let base = find(evals, t, VictimKind::Original, Method::None, None);
         for u in &plan.evaluate.units {
             let at = |a: Method, eps: f32| find_in(evals, t, VictimKind::Original, a, Some(eps), u);
+            let (attacks, left): (Vec<Method>, Vec<Method>) = attacks.iter().partition(|&&a| plan.evaluates(t, a, u));
             let mut rows = Vec::new();
             let mut diag = Vec::new();
             for &eps in grid {
@@ -442,6 +443,16 @@ fn sensitivity(plan: &Plan, evals: &[EvalOutput]) -> Result<(Vec<Table>, Option<
             let mut header = vec!["eps".to_string()];
             header.extend(attacks.iter().map(|a| format!("R / F {}", a.label())));
             let mut notes = vec![ci_note(plan, true)];
+            if !left.is_empty() {
+                let labels: Vec<&str> = left.iter().map(|a| a.label()).collect();
+                let on: Vec<&str> = plan.learned_terrains.iter().flatten().map(|t| t.name()).collect();
+                notes.push(format!(
+                    "Not evaluated on {}, where this scale trains none of the networks they need (it trains them on {} alone): {}.",
+                    t.name(),
+                    on.join(", "),
+                    labels.join(", ")
+                ));
+            }
             if let Some(b) = base {
                 notes.insert(0, format!("No attack: R {} / F {}.", pm_ci(b.row.r, b.row.ci.r), falls_ci(&b.row)?));
             }

@@ -343,6 +343,12 @@ pub struct Scale {
     /// Training seeds: the chains of trainings per terrain (default: one).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub(crate) seeds: Option<Vec<Chains>>,
+    /// The terrains on which the learned attacks other than the
+    /// normalised-unit AGMR adversary (which the defence needs) are trained
+    /// and evaluated: AGMR adversaries of the other budget units, SA-RL,
+    /// PA-AD, robust Sarsa (default: every terrain of the scale).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(crate) learned_terrains: Option<Vec<TerrainKind>>,
     /// Committed victims to use instead of training them (one per terrain
     /// of the scale): the TrainVictim stages become ImportVictim stages.
     pub(crate) victim_files: Option<Vec<CommittedFile>>,
@@ -483,6 +489,9 @@ pub struct Plan {
     /// The training chains per terrain (empty: one chain on every terrain).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub seeds: Vec<Chains>,
+    /// The scale's `learned_terrains` (absent: every terrain).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(crate) learned_terrains: Option<Vec<TerrainKind>>,
     /// Committed victims replacing victim training (absent: train them).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub victim_files: Option<Vec<CommittedFile>>,
@@ -696,6 +705,12 @@ impl LoadedSpec {
                     return Err(loc("seeds", format!("scale {name}: seeds: {e}")));
                 }
             }
+            if let Some(l) = &sc.learned_terrains {
+                let terrains = sc.terrains.as_ref().unwrap_or(&s.terrains);
+                if let Err(e) = check_learned(l, terrains) {
+                    return Err(loc("learned_terrains", format!("scale {name}: learned_terrains: {e}")));
+                }
+            }
             for (field, files, stage) in [
                 ("victim_files", &sc.victim_files, StageKind::TrainVictim),
                 ("adversary_files", &sc.adversary_files, StageKind::TrainAdversary),
@@ -896,6 +911,22 @@ fn check_chains(c: &[Chains], terrains: &[TerrainKind], trains_victims: bool) ->
     Ok(())
 }
 
+/// A scale's `learned_terrains`: some of the scale's terrains, each once.
+fn check_learned(l: &[TerrainKind], terrains: &[TerrainKind]) -> Result<(), String> {
+    if l.is_empty() {
+        return Err("no terrains (leave the setting out for every terrain)".into());
+    }
+    for (i, t) in l.iter().enumerate() {
+        if !terrains.contains(t) {
+            return Err(format!("{} is not a terrain of the scale", t.name()));
+        }
+        if l[..i].contains(t) {
+            return Err(format!("{} is listed twice", t.name()));
+        }
+    }
+    Ok(())
+}
+
 fn check_eps(eps: &[f32]) -> Result<(), String> {
     if eps.is_empty() {
         return Err("the eps grid is empty".into());
@@ -1000,6 +1031,7 @@ impl Spec {
             evaluate,
             render: self.render.clone(),
             seeds: sc.seeds.clone().unwrap_or_default(),
+            learned_terrains: sc.learned_terrains.clone(),
             victim_files: sc.victim_files.clone(),
             adversary_files: sc.adversary_files.clone(),
             defended_files: sc.defended_files.clone(),
@@ -1027,6 +1059,22 @@ impl Plan {
     /// Whether the plan runs stages of kind `k`.
     pub fn has(&self, k: StageKind) -> bool {
         self.stages.contains(&k)
+    }
+
+    /// Whether the learned attacks beyond the normalised-unit AGMR adversary
+    /// train on `terrain` (the scale's `learned_terrains`).
+    pub(crate) fn learns_on(&self, terrain: TerrainKind) -> bool {
+        self.learned_terrains.as_ref().is_none_or(|l| l.contains(&terrain))
+    }
+
+    /// Whether `attack` with its budget in `units` is evaluated on
+    /// `terrain`: not where the network it needs is not trained.
+    pub(crate) fn evaluates(&self, terrain: TerrainKind, attack: attack::Method, units: &attack::EpsUnits) -> bool {
+        match attack {
+            attack::Method::Agmr => units.is_normalised() || self.learns_on(terrain),
+            attack::Method::Sarl | attack::Method::Paad | attack::Method::Sarsa => self.learns_on(terrain),
+            _ => true,
+        }
     }
 
     /// The training chains on `terrain`: 1 where `seeds` names none.

@@ -26,7 +26,7 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
     }
     for &terrain in plan.terrains.iter().filter(|_| plan.has(StageKind::TrainAdversary)) {
         for k in chains(terrain) {
-            for units in adversary_units(plan) {
+            for units in adversary_units(plan, terrain) {
                 let (seed, env, adversary) = (seed_of(plan, k), plan.victim.env.clone(), plan.adversary.clone());
                 let attack = crate::attack::AttackConfig { eps_units: units.clone(), ..plan.attack.clone() };
                 // The key holds only what the training reads, as its file does.
@@ -43,9 +43,13 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
             }
         }
     }
+    // A learned attack is trained where its evaluations need it: on the
+    // learned terrains, and not at a scale that evaluates it nowhere.
+    let trains = |m: Method, kind: StageKind| plan.has(kind) && (!plan.has(StageKind::Evaluate) || plan.evaluate.attacks.contains(&m));
+    let learned = || plan.terrains.iter().copied().filter(|&t| plan.learns_on(t));
     for (method, kind, spec) in [(Method::Sarl, StageKind::TrainSarl, &plan.sarl), (Method::Paad, StageKind::TrainPaad, &plan.paad)] {
-        let Some(spec) = spec.as_ref().filter(|_| plan.has(kind)) else { continue };
-        for &terrain in &plan.terrains {
+        let Some(spec) = spec.as_ref().filter(|_| trains(method, kind)) else { continue };
+        for terrain in learned() {
             for k in chains(terrain) {
                 let cfg = spec.config(seed_of(plan, k), terrain, &plan.victim.env, &plan.attack, method == Method::Paad);
                 let config =
@@ -55,8 +59,8 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
             }
         }
     }
-    if let Some(train) = plan.sarsa.as_ref().filter(|_| plan.has(StageKind::TrainSarsa)) {
-        for &terrain in &plan.terrains {
+    if let Some(train) = plan.sarsa.as_ref().filter(|_| trains(Method::Sarsa, StageKind::TrainSarsa)) {
+        for terrain in learned() {
             for k in chains(terrain) {
                 let sarsa = crate::train::sarsa::SarsaConfig {
                     seed: seed_of(plan, k),
@@ -113,6 +117,9 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
                         // chain trained is its victim's chain's: one stage.
                         let chain = if victim == VictimKind::Original && !attack.is_learned() { v } else { k };
                         for (eps, units) in budgets(attack, &plan.evaluate.eps, &plan.evaluate.units) {
+                            if !plan.evaluates(terrain, attack, units) {
+                                continue;
+                            }
                             let mut inputs = vec![match victim {
                                 VictimKind::Original => victim_stage(plan, terrain, v),
                                 VictimKind::Defended => defended_stage(plan, terrain, k),
@@ -247,12 +254,13 @@ pub(crate) fn victim_stage(plan: &Plan, terrain: crate::terrain::TerrainKind, v:
     }
 }
 
-/// The budget units the AGMR adversaries train in: normalised (the
-/// defence's, and every figure's), then each other unit "agmr" is evaluated
-/// in, so that every mask attacks in the units it was trained in.
-fn adversary_units(plan: &Plan) -> Vec<&crate::attack::EpsUnits> {
+/// The budget units the AGMR adversaries on `terrain` train in: normalised
+/// (the defence's, and every figure's), then, on a learned terrain, each
+/// other unit "agmr" is evaluated in, so that every mask attacks in the
+/// units it was trained in.
+fn adversary_units(plan: &Plan, terrain: crate::terrain::TerrainKind) -> Vec<&crate::attack::EpsUnits> {
     let mut units = vec![&crate::attack::EpsUnits::Normalised];
-    if plan.has(StageKind::Evaluate) && plan.evaluate.attacks.contains(&Method::Agmr) {
+    if plan.has(StageKind::Evaluate) && plan.evaluate.attacks.contains(&Method::Agmr) && plan.learns_on(terrain) {
         units.extend(plan.evaluate.units.iter().filter(|u| !u.is_normalised()));
     }
     units
