@@ -781,6 +781,109 @@ fn committed_adversaries_and_defences_give_the_trained_runs_evaluations() {
     let _ = std::fs::remove_dir_all(&d);
 }
 
+/// Committed files of every training chain and of the defence's controls
+/// (a file entry's `chain` and `control`): a scale that gives flat two chains
+/// imports both chains' victims, adversaries, defences and control
+/// fine-tunings, trains nothing, and gives every evaluation and every
+/// per-chain and pooled claim of the run that trained them, bit for bit. A
+/// chain the scale lacks, a chain that shares chain 0's victim, or a
+/// control it does not evaluate is refused at the entry's line.
+#[test]
+fn committed_files_of_every_chain_and_control_give_the_trained_runs_results() {
+    let d = tmp("import-chains");
+    let at = "max_steps: Some(40), episodes: Some(2), rollout_episodes: Some(1),";
+    let seeded = format!("{at} terrains: Some([flat]), seeds: Some([(terrain: flat, chains: 2, victims: 2)]),");
+    let spec = common::runs::modified_spec(&d, "fig5", at, &seeded);
+    let trained = d.join("trained");
+    run_spec(&spec, &trained, 2, &[]);
+    let assets = d.join("assets");
+    std::fs::create_dir_all(&assets).unwrap();
+    let mut lists = [String::new(), String::new(), String::new()];
+    for k in 0..2u32 {
+        let sfx = if k == 0 { String::new() } else { format!("-s{k}") };
+        for (list, stage, file, control) in [
+            (0, format!("train-victim-flat{sfx}"), "policy.safetensors", ""),
+            (1, format!("train-adversary-flat{sfx}"), "adversary.safetensors", ""),
+            (2, format!("defend-flat{sfx}"), "ckpt/iter-000002.safetensors", ""),
+            (2, format!("control-clean-flat{sfx}"), "ckpt/iter-000002.safetensors", "Clean"),
+            (2, format!("control-random-flat{sfx}"), "ckpt/iter-000002.safetensors", "Random"),
+        ] {
+            let to = assets.join(format!("{stage}.safetensors"));
+            std::fs::copy(trained.join("stages").join(&stage).join(file), &to).unwrap();
+            let sha = agmr_repro::hash::sha256_file(&to).unwrap();
+            let control = if control.is_empty() { String::new() } else { format!(", control: Some({control})") };
+            lists[list] += &format!("(terrain: flat, chain: {k}{control}, file: \"../assets/{stage}.safetensors\", sha256: \"{sha}\"), ");
+        }
+    }
+    let [v, a, def] = &lists;
+    let files = format!("{seeded}\n            victim_files: Some([{v}]),\n            adversary_files: Some([{a}]),\n            defended_files: Some([{def}]),");
+    let text = read(&spec_path("fig5")).replacen(at, &files, 1);
+    std::fs::write(&spec, &text).unwrap();
+    let imported = d.join("imported");
+    run_spec(&spec, &imported, 2, &[]);
+    let manifest = |run: &std::path::Path| -> agmr_repro::stage::Manifest { ron::from_str(&read(&run.join("manifest.ron"))).unwrap() };
+    let (t, i) = (manifest(&trained), manifest(&imported));
+    let names: Vec<&str> = i.stages.iter().map(|s| s.name.as_str()).collect();
+    for n in [
+        "import-victim-flat-s1",
+        "import-adversary-flat-s1",
+        "import-defended-flat-s1",
+        "import-control-clean-flat-s1",
+        "import-control-random-flat",
+    ] {
+        assert!(names.contains(&n), "no stage {n} in {names:?}");
+    }
+    assert!(!names.iter().any(|n| ["train-", "defend-", "control-"].iter().any(|p| n.starts_with(p))), "trained anyway: {names:?}");
+    let outputs = |m: &agmr_repro::stage::Manifest, n: &str| m.stages.iter().find(|s| s.name == n).unwrap().outputs.clone();
+    let evals: Vec<&str> = t.stages.iter().filter(|s| s.name.starts_with("eval-")).map(|s| s.name.as_str()).collect();
+    assert!(evals.iter().any(|n| n.contains("-control-random-") && n.ends_with("-s1")), "{evals:?}");
+    for n in &evals {
+        assert_eq!(outputs(&i, n), outputs(&t, n), "{n} differs between the trained and the imported run");
+    }
+    // results.ron: the imported run has no training curves; from its
+    // evaluations on, it is the trained run's.
+    let results = |run: &std::path::Path| {
+        let r = read(&run.join("results.ron"));
+        r[r.find("\n    evaluations: [").expect("results.ron has evaluations")..].to_string()
+    };
+    let (rt, ri) = (results(&trained), results(&imported));
+    assert!(rt.contains("chain: 1,") && rt.contains("pooled: 2,"), "no per-chain or pooled claims:\n{rt}");
+    assert!(ri == rt, "the evaluations or claims differ between the trained and the imported run");
+    // Entries the scale cannot use, each refused at its list's line.
+    let line = |text: &str, needle: &str| text[..text.rfind(needle).unwrap()].matches('\n').count() + 1;
+    let first = "(terrain: flat, chain: 1, file: \"../assets/train-victim-flat-s1.safetensors\"";
+    for (case, from, to, list, says) in [
+        (
+            "chaintwo",
+            first,
+            first.replacen("chain: 1", "chain: 2", 1),
+            "victim_files",
+            "flat chain 2: the scale has 2 chain(s) on flat (seeds)",
+        ),
+        (
+            "sharedvictim",
+            "victims: 2)",
+            "victims: 1)".into(),
+            "victim_files",
+            "flat chain 1: the chain attacks chain 0's victim (seeds: victims = 1)",
+        ),
+        (
+            "nocontrol",
+            "victims: 2)]),",
+            "victims: 2)]), victims: Some([Original, Defended]),".into(),
+            "defended_files",
+            "flat: control clean: the scale evaluates no Control(Clean) victim",
+        ),
+    ] {
+        let bad = text.replacen(from, &to, 1);
+        let (code, err) = bad_spec(case, &bad);
+        assert_eq!(code, Some(2), "{err}");
+        let l = line(&bad, &format!("{list}: Some(["));
+        assert!(err.contains(&format!("{case}.ron:{l}:")) && err.contains(&format!("{list}: {says}")), "{err}");
+    }
+    remove([d]);
+}
+
 /// The specs whose `paper-committed` scale runs the paper scale's
 /// evaluations from its committed artifacts; each has goldens blessed from
 /// the run docs/results.md reports.

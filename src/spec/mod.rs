@@ -132,7 +132,7 @@ pub(crate) struct Snapshot {
 impl Snapshot {
     /// The file as an import.
     pub(crate) fn file(&self) -> CommittedFile {
-        CommittedFile { terrain: self.terrain, file: self.file.clone(), sha256: self.sha256.clone() }
+        CommittedFile { terrain: self.terrain, chain: 0, control: None, file: self.file.clone(), sha256: self.sha256.clone() }
     }
 }
 
@@ -374,6 +374,13 @@ pub struct Scale {
 pub struct CommittedFile {
     /// The terrain whose training this file replaces.
     pub(crate) terrain: TerrainKind,
+    /// The training chain whose stage it replaces (`seeds`; default 0).
+    #[serde(default, skip_serializing_if = "crate::ronfile::is_zero")]
+    pub(crate) chain: u32,
+    /// In `defended_files`: the control fine-tuning it replaces (absent:
+    /// the defence).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(crate) control: Option<crate::train::defense::Control>,
     /// Path relative to the spec file's folder, e.g. "../assets/victims/flat.safetensors".
     pub(crate) file: String,
     /// Its sha256 (hex), as in the `.sha256` file beside it.
@@ -711,19 +718,18 @@ impl LoadedSpec {
                     return Err(loc("learned_terrains", format!("scale {name}: learned_terrains: {e}")));
                 }
             }
+            // The resolved plan must be valid too.
+            let plan = s.resolve_unchecked(&self.name, name);
             for (field, files, stage) in [
                 ("victim_files", &sc.victim_files, StageKind::TrainVictim),
                 ("adversary_files", &sc.adversary_files, StageKind::TrainAdversary),
                 ("defended_files", &sc.defended_files, StageKind::Defend),
             ] {
                 let Some(files) = files else { continue };
-                let terrains = sc.terrains.as_ref().unwrap_or(&s.terrains);
-                if let Err(e) = check_files(files, terrains, stage, has(stage)) {
+                if let Err(e) = check_files(files, &plan, stage) {
                     return Err(loc(field, format!("scale {name}: {field}: {e}")));
                 }
             }
-            // The resolved plan must be valid too.
-            let plan = s.resolve_unchecked(&self.name, name);
             if let Err(e) = plan.victim.ppo.validate() {
                 return Err(loc("steps", format!("scale {name}: victim ppo: {e}")));
             }
@@ -835,15 +841,38 @@ fn check_attacks(attacks: &[attack::Method]) -> Result<(), String> {
     Ok(())
 }
 
-/// One well-formed entry per terrain of the scale, for a spec that runs
-/// the `stage` the files replace.
-fn check_files(files: &[CommittedFile], terrains: &[TerrainKind], stage: StageKind, runs_stage: bool) -> Result<(), String> {
-    if !runs_stage {
+/// Well-formed entries for a spec that runs the `stage` the files
+/// replace: one for chain 0 of every terrain of the plan, and at most one
+/// for each other chain (a chain without one trains), each for a chain the
+/// plan has (of a victim file, one with its own victim), `control` only
+/// among the defences and only for a control the plan evaluates.
+fn check_files(files: &[CommittedFile], plan: &Plan, stage: StageKind) -> Result<(), String> {
+    if !plan.has(stage) {
         return Err(format!("the spec has no {stage:?} stage to replace"));
     }
-    for f in files {
+    let terrains = &plan.terrains;
+    for (i, f) in files.iter().enumerate() {
+        let t = f.terrain.name();
         if !terrains.contains(&f.terrain) {
-            return Err(format!("terrain {} is not one of the scale's terrains", f.terrain.name()));
+            return Err(format!("terrain {t} is not one of the scale's terrains"));
+        }
+        let chains = plan.chains(f.terrain);
+        if f.chain >= chains {
+            return Err(format!("{t} chain {}: the scale has {chains} chain(s) on {t} (seeds)", f.chain));
+        }
+        if stage == StageKind::TrainVictim && plan.victim_of(f.terrain, f.chain) != f.chain {
+            return Err(format!("{t} chain {}: the chain attacks chain 0's victim (seeds: victims = 1)", f.chain));
+        }
+        if let Some(c) = f.control {
+            if stage != StageKind::Defend {
+                return Err(format!("{t}: control {} names a control fine-tuning, which only defended_files replace", c.name()));
+            }
+            if !plan.evaluate.victims.contains(&VictimKind::Control(c)) {
+                return Err(format!("{t}: control {}: the scale evaluates no Control({c:?}) victim", c.name()));
+            }
+        }
+        if files[..i].iter().any(|g| (g.terrain, g.chain, g.control) == (f.terrain, f.chain, f.control)) {
+            return Err(format!("terrain {t}{} is listed twice", chain_words(f.chain, f.control)));
         }
         if f.sha256.len() != 64 || !f.sha256.bytes().all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b)) {
             return Err(format!("{}: sha256 must be 64 lowercase hex digits", f.file));
@@ -858,14 +887,22 @@ fn check_files(files: &[CommittedFile], terrains: &[TerrainKind], stage: StageKi
             ));
         }
     }
-    for t in terrains {
-        match files.iter().filter(|f| f.terrain == *t).count() {
-            1 => {}
-            0 => return Err(format!("no file for terrain {}", t.name())),
-            _ => return Err(format!("terrain {} is listed twice", t.name())),
-        }
+    if let Some(t) = terrains.iter().find(|&&t| !files.iter().any(|f| (f.terrain, f.chain, f.control) == (t, 0, None))) {
+        return Err(format!("no file for terrain {}", t.name()));
     }
     Ok(())
+}
+
+/// " chain k" and " control c" where they are not the defaults, for errors.
+fn chain_words(chain: u32, control: Option<crate::train::defense::Control>) -> String {
+    let mut s = String::new();
+    if chain > 0 {
+        s += &format!(" chain {chain}");
+    }
+    if let Some(c) = control {
+        s += &format!(" control {}", c.name());
+    }
+    s
 }
 
 /// Whether `file`, relative to the spec's folder, stays inside the folder
@@ -1051,8 +1088,13 @@ pub(crate) fn apply_rollout(sc: &Scale, num_envs: &mut usize, steps: &mut usize,
     *minibatches = sc.minibatches.unwrap_or(*minibatches);
 }
 
-fn find_file(files: &Option<Vec<CommittedFile>>, terrain: TerrainKind) -> Option<&CommittedFile> {
-    files.as_ref()?.iter().find(|f| f.terrain == terrain)
+fn find_file(
+    files: &Option<Vec<CommittedFile>>,
+    terrain: TerrainKind,
+    chain: u32,
+    control: Option<crate::train::defense::Control>,
+) -> Option<&CommittedFile> {
+    files.as_ref()?.iter().find(|f| (f.terrain, f.chain, f.control) == (terrain, chain, control))
 }
 
 impl Plan {
@@ -1091,19 +1133,25 @@ impl Plan {
         }
     }
 
-    /// The committed victim that replaces training on `terrain`, if any.
-    pub(crate) fn victim_file(&self, terrain: TerrainKind) -> Option<&CommittedFile> {
-        find_file(&self.victim_files, terrain)
+    /// The committed victim that replaces chain `chain`'s training on `terrain`, if any.
+    pub(crate) fn victim_file(&self, terrain: TerrainKind, chain: u32) -> Option<&CommittedFile> {
+        find_file(&self.victim_files, terrain, chain, None)
     }
 
-    /// The committed adversary that replaces training on `terrain`, if any.
-    pub(crate) fn adversary_file(&self, terrain: TerrainKind) -> Option<&CommittedFile> {
-        find_file(&self.adversary_files, terrain)
+    /// The committed adversary that replaces chain `chain`'s training on `terrain`, if any.
+    pub(crate) fn adversary_file(&self, terrain: TerrainKind, chain: u32) -> Option<&CommittedFile> {
+        find_file(&self.adversary_files, terrain, chain, None)
     }
 
-    /// The committed defence that replaces the Defend stage on `terrain`, if any.
-    pub(crate) fn defended_file(&self, terrain: TerrainKind) -> Option<&CommittedFile> {
-        find_file(&self.defended_files, terrain)
+    /// The committed defence (or, with `control`, control fine-tuning) that
+    /// replaces chain `chain`'s Defend stage on `terrain`, if any.
+    pub(crate) fn defended_file(
+        &self,
+        terrain: TerrainKind,
+        chain: u32,
+        control: Option<crate::train::defense::Control>,
+    ) -> Option<&CommittedFile> {
+        find_file(&self.defended_files, terrain, chain, control)
     }
 
     /// The canonical text of the plan (what is hashed).

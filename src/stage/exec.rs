@@ -69,7 +69,9 @@ pub fn compute(def: &StageDef, ctx: &Ctx, dir: &Path) -> Result<Vec<String>> {
         StageConfig::ImportDefended { file, seed, terrain, victim, attack, defense } => {
             let victim_path = ctx.input(def.victim()?).join(POLICY);
             let want = defense.config(*seed, *terrain, &victim.env, attack);
-            super::import::defended(file, &want, &victim_path, &ctx.input(def.attacker()?), ctx.base, dir)?;
+            // A control's fine-tuning has no adversary.
+            let adversary = if defense.control.is_none() { Some(ctx.input(def.attacker()?)) } else { None };
+            super::import::defended(file, &want, &victim_path, adversary.as_deref(), ctx.base, dir)?;
             Ok(vec![POLICY.into()])
         }
         StageConfig::TrainAdversary { seed, terrain, env, attack, adversary } => {

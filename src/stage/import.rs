@@ -198,17 +198,17 @@ pub(crate) fn adversary(f: &CommittedFile, want: &AdversaryConfig, victim: &Path
     Ok(())
 }
 
-/// Writes the policy of a committed defence (its final checkpoint) into
-/// `dir`, after checking its sha256, that it completed `want.iterations`
-/// with exactly the settings `want`, and that it started from the victim at
-/// `victim` under the adversary in `adversary_dir`. The policy is the one
-/// `repro export` writes from that checkpoint: byte for byte the Defend
-/// stage's.
+/// Writes the policy of a committed defence or control fine-tuning (its
+/// final checkpoint) into `dir`, after checking its sha256, that it
+/// completed `want.iterations` with exactly the settings `want`, and that it
+/// started from the victim at `victim` under the adversary in
+/// `adversary_dir` (a control: none). The policy is the one `repro export`
+/// writes from that checkpoint: byte for byte the Defend stage's.
 pub(crate) fn defended(
     f: &CommittedFile,
     want: &DefenseConfig,
     victim: &Path,
-    adversary_dir: &Path,
+    adversary_dir: Option<&Path>,
     base: &Path,
     dir: &Path,
 ) -> Result<()> {
@@ -218,9 +218,16 @@ pub(crate) fn defended(
     let (iteration, run, agent, ppo) = crate::train::defense::read_checkpoint(&src, &bytes).map_err(not_a)?;
     let victim_hash = Agent::load(victim).map_err(TrainError::loading("victim", victim))?.0.hash();
     same_input(field, &src, "victim", &run.victim_hash, &victim_hash)?;
-    let adversary = adversary_dir.join(ADVERSARY);
-    let mask = crate::train::adversary::load_agmr_policy(&adversary).map_err(TrainError::loading("adversary", &adversary))?;
-    same_input(field, &src, "adversary", &run.adversary_hash, &crate::train::defense::policy_hash(&mask))?;
+    let adversary_hash = match (adversary_dir, want.train.control) {
+        (Some(d), _) => {
+            let adversary = d.join(ADVERSARY);
+            let mask = crate::train::adversary::load_agmr_policy(&adversary).map_err(TrainError::loading("adversary", &adversary))?;
+            crate::train::defense::policy_hash(&mask)
+        }
+        (None, Some(c)) => crate::train::defense::no_adversary(c),
+        (None, None) => return Err(TrainError::Config(crate::error::ConfigError("a defence's import needs its adversary".into())).into()),
+    };
+    same_input(field, &src, "adversary", &run.adversary_hash, &adversary_hash)?;
     same_settings(field, &src, "Defend", &run.config, want)?;
     if iteration != want.train.iterations {
         return Err(ImportError::Unfinished { field, file: src, iteration, iterations: want.train.iterations }.into());

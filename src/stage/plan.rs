@@ -17,7 +17,7 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
     let victims = |t: crate::terrain::TerrainKind| chains(t).filter(move |&k| plan.victim_of(t, k) == k);
     for &terrain in plan.terrains.iter().filter(|_| plan.has(StageKind::TrainVictim)) {
         for v in victims(terrain) {
-            let (kind, config) = match plan.victim_file(terrain).filter(|_| v == 0) {
+            let (kind, config) = match plan.victim_file(terrain, v) {
                 Some(f) => (StageKind::ImportVictim, StageConfig::ImportVictim { victim: f.clone() }),
                 None => (StageKind::TrainVictim, StageConfig::TrainVictim { train: plan.victim.train_config(seed_of(plan, v), terrain) }),
             };
@@ -31,7 +31,7 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
                 let attack = crate::attack::AttackConfig { eps_units: units.clone(), ..plan.attack.clone() };
                 // The key holds only what the training reads, as its file does.
                 let attack = crate::train::adversary::read_by_adversary(&attack);
-                let (kind, config) = match plan.adversary_file(terrain).filter(|_| k == 0 && units.is_normalised()) {
+                let (kind, config) = match plan.adversary_file(terrain, k).filter(|_| units.is_normalised()) {
                     Some(f) => (
                         StageKind::ImportAdversary,
                         StageConfig::ImportAdversary { file: f.clone(), seed, terrain, env, attack, adversary },
@@ -79,13 +79,7 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
     }
     for &terrain in plan.terrains.iter().filter(|_| plan.has(StageKind::Defend)) {
         for k in chains(terrain) {
-            let (seed, victim, attack, defense) = (seed_of(plan, k), plan.victim.clone(), plan.attack.clone(), plan.defense.clone());
-            let (kind, config) = match plan.defended_file(terrain).filter(|_| k == 0) {
-                Some(f) => {
-                    (StageKind::ImportDefended, StageConfig::ImportDefended { file: f.clone(), seed, terrain, victim, attack, defense })
-                }
-                None => (StageKind::Defend, StageConfig::Defend { seed, terrain, victim, attack, defense }),
-            };
+            let (kind, config) = defend_config(plan, terrain, k, plan.defense.clone());
             let normalised = &crate::attack::EpsUnits::Normalised;
             let inputs = vec![victim_stage(plan, terrain, plan.victim_of(terrain, k)), adversary_stage(plan, terrain, k, normalised)];
             out.push(StageDef { name: defended_stage(plan, terrain, k), kind, config, inputs });
@@ -95,15 +89,9 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
                 _ => None,
             }) {
                 let defense = crate::train::defense::DefenseTrain { control: Some(control), ..plan.defense.clone() };
-                let config = StageConfig::Defend {
-                    seed: seed_of(plan, k),
-                    terrain,
-                    victim: plan.victim.clone(),
-                    attack: plan.attack.clone(),
-                    defense,
-                };
+                let (kind, config) = defend_config(plan, terrain, k, defense);
                 let inputs = vec![victim_stage(plan, terrain, plan.victim_of(terrain, k))];
-                out.push(StageDef { name: control_stage(terrain, control, k), kind: StageKind::Defend, config, inputs });
+                out.push(StageDef { name: control_stage(plan, terrain, control, k), kind, config, inputs });
             }
         }
     }
@@ -123,7 +111,7 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
                             let mut inputs = vec![match victim {
                                 VictimKind::Original => victim_stage(plan, terrain, v),
                                 VictimKind::Defended => defended_stage(plan, terrain, k),
-                                VictimKind::Control(c) => control_stage(terrain, c, k),
+                                VictimKind::Control(c) => control_stage(plan, terrain, c, k),
                                 VictimKind::Snapshot(it) => snapshot_stage(terrain, it),
                             }];
                             match attack {
@@ -172,9 +160,29 @@ pub fn graph(plan: &Plan) -> Vec<StageDef> {
     out
 }
 
-/// The name of chain `k`'s `control` fine-tuning on `terrain`.
-fn control_stage(terrain: crate::terrain::TerrainKind, control: crate::train::defense::Control, k: u32) -> String {
-    format!("control-{}-{}{}", control.name(), terrain.name(), chain_suffix(k))
+/// Chain `k`'s fine-tuning on `terrain` with `defense` (the defence, or
+/// with its `control` set a control): a Defend stage, or the import of the
+/// scale's committed file for it.
+fn defend_config(
+    plan: &Plan,
+    terrain: crate::terrain::TerrainKind,
+    k: u32,
+    defense: crate::train::defense::DefenseTrain,
+) -> (StageKind, StageConfig) {
+    let (seed, victim, attack) = (seed_of(plan, k), plan.victim.clone(), plan.attack.clone());
+    match plan.defended_file(terrain, k, defense.control) {
+        Some(f) => (StageKind::ImportDefended, StageConfig::ImportDefended { file: f.clone(), seed, terrain, victim, attack, defense }),
+        None => (StageKind::Defend, StageConfig::Defend { seed, terrain, victim, attack, defense }),
+    }
+}
+
+/// The name of the stage that provides chain `k`'s `control` fine-tuning on `terrain`.
+fn control_stage(plan: &Plan, terrain: crate::terrain::TerrainKind, control: crate::train::defense::Control, k: u32) -> String {
+    let name = format!("control-{}-{}{}", control.name(), terrain.name(), chain_suffix(k));
+    match plan.defended_file(terrain, k, Some(control)) {
+        Some(_) => format!("import-{name}"),
+        None => name,
+    }
 }
 
 /// The master seed of chain `k`'s trainings.
@@ -248,8 +256,8 @@ fn eval_stage(
 
 /// The name of the stage that provides victim `v` (its chain) on `terrain`.
 pub(crate) fn victim_stage(plan: &Plan, terrain: crate::terrain::TerrainKind, v: u32) -> String {
-    match plan.victim_file(terrain).filter(|_| v == 0) {
-        Some(_) => format!("import-victim-{}", terrain.name()),
+    match plan.victim_file(terrain, v) {
+        Some(_) => format!("import-victim-{}{}", terrain.name(), chain_suffix(v)),
         None => format!("train-victim-{}{}", terrain.name(), chain_suffix(v)),
     }
 }
@@ -269,16 +277,16 @@ fn adversary_units(plan: &Plan, terrain: crate::terrain::TerrainKind) -> Vec<&cr
 /// The name of the stage that provides chain `k`'s AGMR adversary on
 /// `terrain`, trained with its budget in `units`.
 pub(crate) fn adversary_stage(plan: &Plan, terrain: crate::terrain::TerrainKind, k: u32, units: &crate::attack::EpsUnits) -> String {
-    match plan.adversary_file(terrain).filter(|_| k == 0 && units.is_normalised()) {
-        Some(_) => format!("import-adversary-{}", terrain.name()),
+    match plan.adversary_file(terrain, k).filter(|_| units.is_normalised()) {
+        Some(_) => format!("import-adversary-{}{}", terrain.name(), chain_suffix(k)),
         None => format!("train-adversary-{}{}{}", terrain.name(), units.suffix(), chain_suffix(k)),
     }
 }
 
 /// The name of the stage that provides chain `k`'s defended victim on `terrain`.
 pub(crate) fn defended_stage(plan: &Plan, terrain: crate::terrain::TerrainKind, k: u32) -> String {
-    match plan.defended_file(terrain).filter(|_| k == 0) {
-        Some(_) => format!("import-defended-{}", terrain.name()),
+    match plan.defended_file(terrain, k, None) {
+        Some(_) => format!("import-defended-{}{}", terrain.name(), chain_suffix(k)),
         None => format!("defend-{}{}", terrain.name(), chain_suffix(k)),
     }
 }

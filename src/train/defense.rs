@@ -83,6 +83,11 @@ pub struct DefenseTrain {
     pub control: Option<Control>,
 }
 
+/// What a control's record holds where a defence's holds its adversary's hash.
+pub(crate) fn no_adversary(control: Control) -> String {
+    format!("none ({} control)", control.name())
+}
+
 /// What a control fine-tuning perturbs the victim's observations with.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
 pub enum Control {
@@ -423,7 +428,7 @@ impl Defense {
             (Some(control), None) => {
                 cfg.attack.validate()?;
                 let h = ControlHook { control, eps: cfg.attack.eps, rng, update_normaliser, rows: 0, moved_sum: 0.0, eta_sum: 0.0 };
-                (Hook::Control(h), format!("none ({} control)", control.name()))
+                (Hook::Control(h), no_adversary(control))
             }
             (None, None) => return Err(ConfigError("the defence needs the AGMR adversary's mask network".into()).into()),
             (Some(c), Some(_)) => return Err(ConfigError(format!("the {} control takes no adversary", c.name())).into()),
