@@ -350,23 +350,25 @@ pub struct Scale {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub(crate) learned_terrains: Option<Vec<TerrainKind>>,
     /// Committed victims to use instead of training them (one per terrain
-    /// of the scale): the TrainVictim stages become ImportVictim stages.
+    /// of the scale, and one per other chain it replaces): the TrainVictim
+    /// stages become ImportVictim stages.
     pub(crate) victim_files: Option<Vec<CommittedFile>>,
     /// Committed AGMR adversaries (the `adversary.safetensors` of
-    /// `repro train-adversary`, one per terrain of the scale): the
+    /// `repro train-adversary`, per terrain and chain as `victim_files`): the
     /// TrainAdversary stages become ImportAdversary stages, which also check
     /// that each was trained against the plan's victim with the plan's settings.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub(crate) adversary_files: Option<Vec<CommittedFile>>,
-    /// Committed defences (the final checkpoint of `repro defend`, one per
-    /// terrain of the scale): the Defend stages become ImportDefended stages,
+    /// Committed defences and controls (the final checkpoint of `repro
+    /// defend`, per terrain and chain as `victim_files`, and per control it
+    /// replaces): the Defend stages become ImportDefended stages,
     /// which check the checkpoint's victim, adversary and settings against
     /// the plan's and write its policy, byte for byte the Defend stage's.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub(crate) defended_files: Option<Vec<CommittedFile>>,
 }
 
-/// A committed file (a victim, an adversary or a defence), addressed by its
+/// A committed file (a victim, an adversary, a defence or a control), addressed by its
 /// content: the run refuses a file whose sha256 is not the one written here.
 // Serialised under its first name, so the plans that import victims keep their text.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
