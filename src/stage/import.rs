@@ -218,13 +218,14 @@ pub(crate) fn defended(
     let (iteration, run, agent, ppo) = crate::train::defense::read_checkpoint(&src, &bytes).map_err(not_a)?;
     let victim_hash = Agent::load(victim).map_err(TrainError::loading("victim", victim))?.0.hash();
     same_input(field, &src, "victim", &run.victim_hash, &victim_hash)?;
-    let adversary_hash = match (adversary_dir, want.train.control) {
-        (Some(d), _) => {
+    // The settings say which it is: a control records no adversary.
+    let adversary_hash = match (want.train.control, adversary_dir) {
+        (Some(c), _) => crate::train::defense::no_adversary(c),
+        (None, Some(d)) => {
             let adversary = d.join(ADVERSARY);
             let mask = crate::train::adversary::load_agmr_policy(&adversary).map_err(TrainError::loading("adversary", &adversary))?;
             crate::train::defense::policy_hash(&mask)
         }
-        (None, Some(c)) => crate::train::defense::no_adversary(c),
         (None, None) => return Err(TrainError::Config(crate::error::ConfigError("a defence's import needs its adversary".into())).into()),
     };
     same_input(field, &src, "adversary", &run.adversary_hash, &adversary_hash)?;
