@@ -312,13 +312,18 @@ fn block(s: &Sources, name: &str) -> Option<String> {
 }
 
 /// The paper's claims as the headline goldens decide them, one row each
-/// (the first golden, in the order table2, fig5, fig6, that tests a claim).
+/// (the first golden, in the order table2, fig5, fig6, that tests a claim):
+/// pooled over the golden's training chains where it has several, with each
+/// chain's own verdict beside it, else chain 0's.
 fn claims_block(s: &Sources) -> String {
-    let mut out = header(&["the paper's claim", "our verdict", "comparisons", "deciding comparison", "rests on"]);
+    let mut out = header(&["the paper's claim", "our verdict", "per training seed", "comparisons", "deciding comparison", "rests on"]);
     let mut seen: Vec<&str> = Vec::new();
     for spec in ["table2", "fig5", "fig6"] {
         let Some(run) = s.run(spec, HEADLINE_SCALE) else { continue };
-        for c in run.results.claims.iter().filter(|c| c.chain == 0 && c.pooled == 0) {
+        // The pooled claims say over how many chains; none means one chain.
+        let chains = run.results.claims.iter().map(|c| c.pooled).max().unwrap_or(0);
+        let headline = |c: &&Claim| if chains > 1 { c.pooled == chains } else { c.chain == 0 && c.pooled == 0 };
+        for c in run.results.claims.iter().filter(headline) {
             if seen.contains(&c.claim.as_str()) {
                 continue;
             }
@@ -329,32 +334,54 @@ fn claims_block(s: &Sources) -> String {
                 let at = if r[1].is_empty() { r[0].clone() } else { format!("{} eps {}", r[0], r[1]) };
                 format!("{at}: {} = {}, p (Holm) {}, {}", r[2], r[3], r[5], r[6])
             });
-            let mut episodes: Vec<usize> = run.results.evaluations.iter().map(|r| r.episodes).collect();
-            episodes.sort_unstable();
-            episodes.dedup();
-            let mut units: Vec<&str> = (0..run.eval_names.len()).map(|i| run.units(i)).collect();
-            units.sort_unstable();
-            units.dedup();
-            let terrains: Vec<&str> = terrains_of(run).iter().map(|t| t.name()).collect();
-            let rests = format!(
-                "`{}`: {} evaluations of {} episodes each, terrains {}, eps in {} units, one training seed ({}); R, V: paired bootstrap over episodes; F: exact McNemar; Holm within the claim",
-                run.file("results"),
-                run.results.evaluations.len(),
-                episodes.iter().map(|e| e.to_string()).collect::<Vec<_>>().join(", "),
-                terrains.join(", "),
-                units.join(", "),
-                run.seed
-            );
+            let per_seed: Vec<String> = run
+                .results
+                .claims
+                .iter()
+                .filter(|x| chains > 1 && x.pooled == 0 && x.claim == c.claim)
+                .map(|x| format!("seed {}: {}", run.seed + u64::from(x.chain), x.verdict.name()))
+                .collect();
             out.push_str(&row(&[
                 c.claim.clone(),
                 verdict(c.verdict).into(),
+                if per_seed.is_empty() { "-".into() } else { per_seed.join(", ") },
                 count.into(),
                 deciding.map_or("-".into(), |d| format!("`{d}`")),
-                rests,
+                rests_on(run, chains),
             ]));
         }
     }
     out
+}
+
+/// What a claim of `run` was decided from: its evaluations, the training
+/// seeds (`chains` pooled, or one) and the tests.
+fn rests_on(run: &GoldenRun, chains: u32) -> String {
+    let mut episodes: Vec<usize> = run.results.evaluations.iter().map(|r| r.episodes).collect();
+    episodes.sort_unstable();
+    episodes.dedup();
+    let mut units: Vec<&str> = (0..run.eval_names.len()).map(|i| run.units(i)).collect();
+    units.sort_unstable();
+    units.dedup();
+    let terrains: Vec<&str> = terrains_of(run).iter().map(|t| t.name()).collect();
+    // Chain k trains with master seed + k (`spec::Chains`).
+    let tests = if chains > 1 {
+        format!(
+            "{chains} training seeds ({} to {}) pooled; R, V: two-level bootstrap, seeds then episodes within each; F: exact McNemar on every seed's discordant episodes",
+            run.seed,
+            run.seed + u64::from(chains) - 1
+        )
+    } else {
+        format!("one training seed ({}); R, V: paired bootstrap over episodes; F: exact McNemar", run.seed)
+    };
+    format!(
+        "`{}`: {} evaluations of {} episodes each, terrains {}, eps in {} units, {tests}; Holm within the claim",
+        run.file("results"),
+        run.results.evaluations.len(),
+        episodes.iter().map(|e| e.to_string()).collect::<Vec<_>>().join(", "),
+        terrains.join(", "),
+        units.join(", "),
+    )
 }
 
 /// The comparison that decides claim `c`: for a false claim its strongest
@@ -777,6 +804,26 @@ mod tests {
         assert_eq!((d.line, d.want.as_str(), d.found.as_str()), (2, "b", "B"));
         assert_eq!(first_difference(Path::new("x.md"), "a\n", "a\n"), None);
         assert_eq!(first_difference(Path::new("x.md"), "a\nb\n", "a\n").unwrap().line, 2);
+    }
+
+    #[test]
+    fn the_claims_block_shows_the_pooled_verdict_with_each_seeds_beside_it() {
+        let mut s = load(Path::new(env!("CARGO_MANIFEST_DIR"))).unwrap();
+        let one = claims_block(&s);
+        assert!(one.contains("one training seed (0)") && !one.contains("pooled"), "{one}");
+        // Table2's headline golden given three chains: chain 0's claim again
+        // as chains 1 and 2 and pooled, each with a verdict of its own.
+        let run = s.runs.iter_mut().find(|r| r.spec == "table2" && r.scale == HEADLINE_SCALE).unwrap();
+        let first = run.results.claims[0].clone();
+        assert_eq!((first.chain, first.pooled, first.verdict), (0, 0, ClaimVerdict::False));
+        for (chain, pooled, verdict) in [(1, 0, ClaimVerdict::Inconclusive), (2, 0, ClaimVerdict::True), (0, 3, ClaimVerdict::Inconclusive)]
+        {
+            run.results.claims.push(Claim { chain, pooled, verdict, ..first.clone() });
+        }
+        let three = claims_block(&s);
+        let line = three.lines().find(|l| l.starts_with(&format!("| {} |", first.claim))).unwrap();
+        assert!(line.contains("| **inconclusive** | seed 0: false, seed 1: inconclusive, seed 2: true |"), "{line}");
+        assert!(line.contains("3 training seeds (0 to 2) pooled; R, V: two-level bootstrap"), "{line}");
     }
 
     #[test]
