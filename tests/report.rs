@@ -114,3 +114,46 @@ fn a_file_of_the_users_at_the_pages_path_is_kept() {
     assert!(text(&o).contains("fifo.html"), "{}", text(&o));
     remove([dir]);
 }
+
+/// A run of two training chains: the page names each claim's chain, the
+/// pooled ones as pooled (not as chain 0), and gives the run's whole wall
+/// time from its journal, every invocation's row summed, beside the plan's
+/// estimate; a journal row it cannot read is named on the page by its line.
+#[test]
+fn the_page_names_each_claims_chains_and_sums_the_journal() {
+    let dir = tmp("report-chains");
+    let at = "max_steps: Some(40), episodes: Some(2), rollout_episodes: Some(1),";
+    let seeded = format!("{at} terrains: Some([flat]), seeds: Some([(terrain: flat, chains: 2, victims: 2)]),");
+    let spec = modified_spec(&dir, "fig5", at, &seeded);
+    let run = dir.join("fig5");
+    run_spec(&spec, &run, 2, &[]);
+    // An earlier invocation on another machine, stopped by a signal.
+    let journal = run.join("journal.csv");
+    let mut rows = read(&journal);
+    rows.push_str("2026-12-20 08:00:00 UTC,2026-12-20 09:00:00 UTC,3600,elsewhere,77,SIGTERM\n");
+    std::fs::write(&journal, &rows).unwrap();
+    let seconds: u64 = rows.lines().skip(1).map(|l| l.split(',').nth(2).unwrap().parse::<u64>().unwrap()).sum();
+
+    let out = dir.join("page.html");
+    let o = report(&run, &out);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    let page = read(&out);
+    let claims = &page[page.find("<table id=\"claims-table\">").expect("a claims table")..];
+    let claims = &claims[..claims.find("</table>").unwrap()];
+    let results = read(&run.join("results.ron"));
+    let pooled = results.matches("pooled: 2,").count();
+    assert!(pooled > 0, "the run has pooled claims");
+    assert_eq!(claims.matches("<td>0-1 pooled</td>").count(), pooled, "{claims}");
+    assert_eq!(claims.matches("<td>1</td>").count(), pooled, "chain 1's claims: {claims}");
+    assert_eq!(claims.matches("<td>0</td>").count(), pooled, "chain 0's claims: {claims}");
+    assert!(page.contains(&format!("({seconds} s) over 2 invocations of repro run on ")), "the journal's sum");
+    assert!(page.contains(", elsewhere, from "), "the other machine");
+    assert!(page.contains("repro run --plan&#39;s estimate") || page.contains("repro run --plan's estimate"), "the estimate");
+
+    std::fs::write(&journal, format!("{rows}half a row\n")).unwrap();
+    let out = dir.join("again.html");
+    let o = report(&run, &out);
+    assert_eq!(o.status.code(), Some(0), "the journal is in no hash: {}", text(&o));
+    assert!(read(&out).contains("journal.csv: line 4: 1 fields, where a row has 6"), "the bad row named by its line");
+    remove([dir]);
+}

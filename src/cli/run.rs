@@ -81,8 +81,10 @@ fn warn_if_long(loaded: &spec::LoadedSpec, scale: &str, plan: &spec::Plan, threa
         }
     }
     eprintln!(
-        "warning: the {scale} scale is estimated at {} on a 2-core machine with {threads} threads (stages already stored are not recomputed).",
-        estimate::human(est)
+        "warning: the {scale} scale is estimated at {} on a 2-core machine, {jobs} job{} of {threads} thread{} (stages already stored are not recomputed).",
+        estimate::human(est),
+        if jobs == 1 { "" } else { "s" },
+        if threads == 1 { "" } else { "s" }
     );
     if let Some((s, name)) = fits {
         eprintln!("         `--scale {name}` takes about {}. Interrupted runs resume where they stopped.", estimate::human(s));
@@ -277,6 +279,14 @@ pub fn run_cmd(a: RunArgs) -> anyhow::Result<i32> {
     outln!("    results_sha256: {:?},", o.manifest.results_sha256);
     outln!("    wall_s: {:.2},", o.timings.total_s);
     outln!(")");
+    // A run resumed over several invocations took the sum of their rows.
+    match stage::journal::wall(&out) {
+        Ok(Some(w)) if w.invocations > 1 && !a.quiet => {
+            eprintln!("the whole run: {w} ({})", out.join(stage::journal::JOURNAL_FILE).display())
+        }
+        Ok(_) => {}
+        Err(e) => eprintln!("warning: {e}"),
+    }
     let golden = super::golden::Golden::new(&a.spec, &loaded.name, &scale);
     if a.bless {
         golden.bless(&o)?;

@@ -641,8 +641,16 @@ pub(crate) fn comparison_row(x: &Comparison) -> Vec<String> {
 pub(crate) fn chains_of(c: &Claim) -> String {
     match (c.pooled, c.chain) {
         (0, 0) => String::new(),
-        (0, k) => format!(", training chain {k}"),
-        (n, _) => format!(", training chains 0-{} pooled", n - 1),
+        (0, _) => format!(", training chain {}", chain_label(c)),
+        _ => format!(", training chains {}", chain_label(c)),
+    }
+}
+
+/// The training chains that decided claim `c`: "1", or "0-2 pooled".
+pub(crate) fn chain_label(c: &Claim) -> String {
+    match c.pooled {
+        0 => c.chain.to_string(),
+        n => format!("0-{} pooled", n - 1),
     }
 }
 

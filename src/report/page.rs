@@ -30,6 +30,10 @@ pub struct RunPage {
     pub(crate) plan_sha256: String,
     /// The code versions of this binary, per stage kind.
     pub(crate) code_version: String,
+    /// The run's whole wall time, from its journal (`journal.csv`).
+    pub(crate) wall: String,
+    /// `repro run --plan`'s estimate of the whole plan's wall time.
+    pub(crate) estimate: String,
     /// The audit run for the page.
     pub(crate) audit: AuditView,
     /// One row per claim and chain: the claim, the chain, the verdict, the counts.

@@ -41,7 +41,7 @@ pub mod diff;
 pub mod estimate;
 pub mod exec;
 pub(crate) mod import;
-pub(crate) mod journal;
+pub mod journal;
 pub mod lock;
 pub mod page;
 pub(crate) mod plan;

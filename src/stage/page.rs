@@ -6,7 +6,7 @@
 use super::audit::{AuditReport, Scope, StageVerdict};
 use super::platform::Platform;
 use super::verify::{self, MAX_RECORD_BYTES};
-use super::{graph, stage_dir, Manifest, Result, StageConfig, StageError, Timings, CODE_VERSION};
+use super::{estimate, graph, stage_dir, Manifest, Result, StageConfig, StageError, Timings, CODE_VERSION};
 use crate::artifacts::{Results, StageInput};
 use crate::hash::sha256_bytes;
 use crate::nn::io::FileError;
@@ -38,12 +38,27 @@ pub fn of_run(run: &Path, audit: &AuditReport, scope: &Scope) -> Result<RunPage>
     // Timings are kept out of every hash: a folder without them still has a page.
     let timings: Option<Timings> = record(run, "timings.ron").ok().and_then(|t| ron::from_str(&t).ok());
 
-    let claims =
-        results.claims.iter().map(|c| [c.claim.clone(), c.chain.to_string(), c.verdict.name().to_string(), c.detail.clone()]).collect();
+    let claims = results
+        .claims
+        .iter()
+        .map(|c| [c.claim.clone(), crate::report::chain_label(c), c.verdict.name().to_string(), c.detail.clone()])
+        .collect();
+    // The journal, like the timings, is in no hash: a page shows what it can of it.
+    let wall = match super::journal::wall(run) {
+        Ok(Some(w)) => w.to_string(),
+        Ok(None) => "no invocation has left a row in journal.csv".into(),
+        Err(e) => format!("unknown: {e}"),
+    };
+    let defs = graph(&plan);
+    let estimate = format!(
+        "{} at 2 jobs of 1 thread, {} at 1 job of 2 threads: repro run --plan's estimate of the whole plan on a 2-core machine",
+        estimate::human(estimate::wall(&defs, 1, 2)),
+        estimate::human(estimate::wall(&defs, 2, 1))
+    );
     let claim_tables = results.claims.iter().map(|c| crate::report::claim_table(&plan, c)).collect();
 
     let (mut tables, mut figures) = (Vec::new(), Vec::new());
-    for def in graph(&plan) {
+    for def in &defs {
         let StageConfig::Render { kind, .. } = &def.config else { continue };
         let Some(rec) = manifest.stages.iter().find(|r| r.name == def.name) else { continue };
         let inputs = def
@@ -129,6 +144,8 @@ pub fn of_run(run: &Path, audit: &AuditReport, scope: &Scope) -> Result<RunPage>
             results: audit.results.to_string(),
             problems: audit.top.iter().map(|p| p.to_string()).collect(),
         },
+        wall,
+        estimate,
         claims,
         claim_tables,
         tables,
