@@ -10,7 +10,7 @@ mod common;
 use agmr_repro::nn::io;
 use agmr_repro::spec;
 
-use common::runs::{modified_smoke, read, remove, repro, root, run_spec, spec_path, tmp};
+use common::runs::{modified_smoke, read, remove, repro, root, run_spec, spec_path, text, tmp};
 use std::process::Command;
 
 /// A stage whose key is unchanged must have unchanged outputs: otherwise
@@ -734,7 +734,7 @@ fn committed_adversaries_and_defences_give_the_trained_runs_evaluations() {
         assert_eq!(outputs(&i, n), outputs(&t, n), "{n} differs between the trained and the imported run");
     }
     let o = repro(&["audit", imported.to_str().unwrap(), "--threads", "1"]);
-    assert!(o.status.success(), "{}", common::runs::text(&o));
+    assert!(o.status.success(), "{}", text(&o));
 
     let refused = |text: String, want: &[&str]| {
         std::fs::write(&spec, text).unwrap();
@@ -796,29 +796,21 @@ fn committed_files_of_every_chain_and_control_give_the_trained_runs_results() {
     let spec = common::runs::modified_spec(&d, "fig5", at, &seeded);
     let trained = d.join("trained");
     run_spec(&spec, &trained, 2, &[]);
-    let assets = d.join("assets");
-    std::fs::create_dir_all(&assets).unwrap();
-    let mut lists = [String::new(), String::new(), String::new()];
-    for k in 0..2u32 {
-        let sfx = if k == 0 { String::new() } else { format!("-s{k}") };
-        for (list, stage, file, control) in [
-            (0, format!("train-victim-flat{sfx}"), "policy.safetensors", ""),
-            (1, format!("train-adversary-flat{sfx}"), "adversary.safetensors", ""),
-            (2, format!("defend-flat{sfx}"), "ckpt/iter-000002.safetensors", ""),
-            (2, format!("control-clean-flat{sfx}"), "ckpt/iter-000002.safetensors", "Clean"),
-            (2, format!("control-random-flat{sfx}"), "ckpt/iter-000002.safetensors", "Random"),
-        ] {
-            let to = assets.join(format!("{stage}.safetensors"));
-            std::fs::copy(trained.join("stages").join(&stage).join(file), &to).unwrap();
-            let sha = agmr_repro::hash::sha256_file(&to).unwrap();
-            let control = if control.is_empty() { String::new() } else { format!(", control: Some({control})") };
-            lists[list] += &format!("(terrain: flat, chain: {k}{control}, file: \"../assets/{stage}.safetensors\", sha256: \"{sha}\"), ");
-        }
-    }
-    let [v, a, def] = &lists;
-    let files = format!("{seeded}\n            victim_files: Some([{v}]),\n            adversary_files: Some([{a}]),\n            defended_files: Some([{def}]),");
-    let text = read(&spec_path("fig5")).replacen(at, &files, 1);
-    std::fs::write(&spec, &text).unwrap();
+    // `repro publish` writes every chain's files and the lists that import them.
+    let (assets, specs) = (d.join("assets"), d.join("specs"));
+    let publish = |extra: &[&str]| {
+        let mut args = vec!["publish", trained.to_str().unwrap(), "--assets", assets.to_str().unwrap()];
+        args.extend(["--set", "s", "--base", specs.to_str().unwrap()]);
+        args.extend(extra);
+        repro(&args)
+    };
+    let o = publish(&[]);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    let lists = String::from_utf8(o.stdout).unwrap();
+    assert_eq!(lists.matches("sha256: ").count(), 10, "2 victims, 2 adversaries, 2 defences, 4 controls:\n{lists}");
+    let files = format!("{seeded}\n{lists}");
+    let spec_text = read(&spec_path("fig5")).replacen(at, &files, 1);
+    std::fs::write(&spec, &spec_text).unwrap();
     let imported = d.join("imported");
     run_spec(&spec, &imported, 2, &[]);
     let manifest = |run: &std::path::Path| -> agmr_repro::stage::Manifest { ron::from_str(&read(&run.join("manifest.ron"))).unwrap() };
@@ -851,7 +843,7 @@ fn committed_files_of_every_chain_and_control_give_the_trained_runs_results() {
     assert!(ri == rt, "the evaluations or claims differ between the trained and the imported run");
     // Entries the scale cannot use, each refused at its list's line.
     let line = |text: &str, needle: &str| text[..text.rfind(needle).unwrap()].matches('\n').count() + 1;
-    let first = "(terrain: flat, chain: 1, file: \"../assets/train-victim-flat-s1.safetensors\"";
+    let first = "(terrain: flat, chain: 1, file: \"../assets/victims/s/flat-s1.safetensors\"";
     for (case, from, to, list, says) in [
         (
             "chaintwo",
@@ -875,12 +867,35 @@ fn committed_files_of_every_chain_and_control_give_the_trained_runs_results() {
             "flat: control clean: the scale evaluates no Control(Clean) victim",
         ),
     ] {
-        let bad = text.replacen(from, &to, 1);
+        let bad = spec_text.replacen(from, &to, 1);
         let (code, err) = bad_spec(case, &bad);
         assert_eq!(code, Some(2), "{err}");
         let l = line(&bad, &format!("{list}: Some(["));
         assert!(err.contains(&format!("{case}.ron:{l}:")) && err.contains(&format!("{list}: {says}")), "{err}");
     }
+    // Publishing again keeps the files; other bytes at a destination are
+    // kept unless --force; a stage output that is not the recorded one, or
+    // a folder that is no finished run, is refused.
+    let o = publish(&[]);
+    assert!(o.status.success() && text(&o).matches("kept, the same bytes").count() == 10, "{}", text(&o));
+    let mine = d.join("assets/victims/s/flat.safetensors");
+    let want = std::fs::read(&mine).unwrap();
+    std::fs::write(&mine, b"the user's").unwrap();
+    let o = publish(&[]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("flat.safetensors exists with other contents"), "{}", text(&o));
+    assert_eq!(std::fs::read(&mine).unwrap(), b"the user's");
+    assert!(publish(&["--force"]).status.success());
+    assert_eq!(std::fs::read(&mine).unwrap(), want);
+    let mask = trained.join("stages/train-adversary-flat-s1/adversary.safetensors");
+    let mut bytes = std::fs::read(&mask).unwrap();
+    bytes.push(0);
+    std::fs::write(&mask, bytes).unwrap();
+    let o = publish(&[]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("stage train-adversary-flat-s1: ") && text(&o).contains("is not what the run recorded"), "{}", text(&o));
+    let o = repro(&["publish", d.to_str().unwrap(), "--set", "s"]);
+    assert!(o.status.code() == Some(2) && text(&o).contains("not a run folder"), "{}", text(&o));
     remove([d]);
 }
 

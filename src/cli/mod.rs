@@ -68,6 +68,8 @@ enum Cmd {
     Report(report::ReportArgs),
     /// Write the policy of a training checkpoint as a victim file.
     Export(train::ExportArgs),
+    /// Copy a finished run's trained victims, adversaries, defences and controls out as committed files; print the scale entries that import them.
+    Publish(run::PublishArgs),
     /// Write the documentation's tables and hashes from the goldens (REPRODUCE.md, docs/results.md); --check compares.
     Docs(docs::DocsArgs),
     /// Draw training curves (columns of log.csv files, means over windows of iterations) as SVG or PNG.
@@ -200,6 +202,7 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
         Cmd::Train(a) => done(train::train_cmd(a)),
         Cmd::Eval(a) => done(train::eval_cmd(a)),
         Cmd::Export(a) => done(train::export_cmd(a)),
+        Cmd::Publish(a) => done(run::publish_cmd(a)),
         Cmd::Curves(a) => done(train::curves_cmd(a)),
         Cmd::Docs(a) => docs::docs_cmd(a),
         Cmd::TrainAdversary(a) => done(adversary::train_adversary_cmd(a)),

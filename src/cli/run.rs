@@ -302,6 +302,57 @@ pub fn run_cmd(a: RunArgs) -> anyhow::Result<i32> {
 }
 
 #[derive(Args)]
+pub struct PublishArgs {
+    /// A finished run folder (with its manifest.ron).
+    run: PathBuf,
+    /// The assets folder: the files go to ASSETS/{victims,adversaries,defences}/SET/.
+    #[arg(long, default_value = "assets")]
+    assets: PathBuf,
+    /// The set's folder name under each kind, e.g. paper.
+    #[arg(long)]
+    set: String,
+    /// The spec's folder, which the printed paths are relative to.
+    #[arg(long, default_value = "specs")]
+    base: PathBuf,
+    /// Replace a file at a destination that holds other bytes.
+    #[arg(long)]
+    force: bool,
+}
+
+/// `repro publish RUN --set NAME`: writes the committed files, reports each
+/// on stderr, and prints the scale's three lists on stdout.
+pub fn publish_cmd(a: PublishArgs) -> anyhow::Result<()> {
+    let safe = |c: char| c.is_ascii_alphanumeric() || c == '-' || c == '_';
+    if a.set.is_empty() || a.set.len() > 64 || !a.set.chars().all(safe) {
+        bail!("--set {:?}: a folder name of 1 to 64 letters, digits, '-' or '_'", a.set);
+    }
+    if !a.base.is_dir() {
+        bail!("--base {}: no such folder (the spec's folder, which committed paths are relative to)", a.base.display());
+    }
+    let p = stage::publish::publish(&a.run, &a.assets, &a.set, a.force)?;
+    for e in &p.entries {
+        eprintln!("{} {} ({})", if e.written { "wrote" } else { "kept, the same bytes:" }, e.file.display(), e.stage);
+    }
+    for l in &p.left {
+        eprintln!("note: {l}");
+    }
+    for field in ["victim_files", "adversary_files", "defended_files"] {
+        let mine: Vec<_> = p.entries.iter().filter(|e| e.field == field).collect();
+        if mine.is_empty() {
+            continue;
+        }
+        outln!("{field}: Some([");
+        for e in mine {
+            let path = stage::publish::relative(&a.base, &e.file)
+                .ok_or_else(|| anyhow::anyhow!("{}: cannot be named relative to --base {}", e.file.display(), a.base.display()))?;
+            outln!("    {}", e.ron(&path));
+        }
+        outln!("]),");
+    }
+    Ok(())
+}
+
+#[derive(Args)]
 pub struct DiffArgs {
     a: PathBuf,
     b: PathBuf,

@@ -46,6 +46,7 @@ pub mod lock;
 pub mod page;
 pub(crate) mod plan;
 pub mod platform;
+pub mod publish;
 pub mod rollout;
 pub(crate) mod schedule;
 pub mod slurm;

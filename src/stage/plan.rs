@@ -177,7 +177,7 @@ fn defend_config(
 }
 
 /// The name of the stage that provides chain `k`'s `control` fine-tuning on `terrain`.
-fn control_stage(plan: &Plan, terrain: crate::terrain::TerrainKind, control: crate::train::defense::Control, k: u32) -> String {
+pub(crate) fn control_stage(plan: &Plan, terrain: crate::terrain::TerrainKind, control: crate::train::defense::Control, k: u32) -> String {
     let name = format!("control-{}-{}{}", control.name(), terrain.name(), chain_suffix(k));
     match plan.defended_file(terrain, k, Some(control)) {
         Some(_) => format!("import-{name}"),
