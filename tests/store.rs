@@ -610,6 +610,12 @@ fn a_run_folder_moved_mid_training_resumes_to_the_same_manifest() {
     let b = tmp("moved-b").join("elsewhere/run");
     std::fs::create_dir_all(b.parent().unwrap()).unwrap();
     std::fs::rename(&a, &b).unwrap();
+    // --plan counts only what is left of the stopped training.
+    let plan = repro(&["run", spec_path("smoke").to_str().unwrap(), "--scale", "smoke", "--out", b.to_str().unwrap(), "--plan"]);
+    let plan = String::from_utf8_lossy(&plan.stdout).into_owned();
+    let victim = plan.lines().find(|l| l.starts_with("train-victim-flat ")).unwrap_or_default();
+    assert!(victim.contains("resumes at 1/2"), "{plan}");
+    assert!(plan.contains("1 resume from their checkpoints"), "{plan}");
     let o = repro(&["run", spec_path("smoke").to_str().unwrap(), "--scale", "smoke", "--out", b.to_str().unwrap(), "--threads", "2"]);
     assert!(o.status.success(), "{}", text(&o));
     let err = String::from_utf8_lossy(&o.stderr);

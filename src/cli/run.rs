@@ -105,25 +105,32 @@ fn print_plan(
     let rows = stage::standing(plan, out, reuse);
     let width = rows.iter().map(|(d, _)| d.name.len()).max().unwrap_or(5);
     let at_once = if jobs > 1 { format!(", up to {jobs} stages at once") } else { String::new() };
-    outln!("plan of repro run {} --scale {scale} --out {} ({threads} threads{at_once})", spec.display(), out.display());
-    outln!("{:<width$}  {:<10}  estimate", "stage", "status");
+    let plural = if threads == 1 { "" } else { "s" };
+    outln!("plan of repro run {} --scale {scale} --out {} ({threads} thread{plural}{at_once})", spec.display(), out.display());
+    outln!("{:<width$}  {:<20}  estimate", "stage", "status");
     let (mut todo, mut all) = (Vec::new(), Vec::new());
     for (def, at) in &rows {
         let est = estimate::seconds(def, threads);
         all.push(est);
-        let status = match at {
-            stage::Standing::Stored => "stored".to_string(),
-            stage::Standing::In(dir) => format!("in {}", dir.display()),
-            stage::Standing::ToRun => "to run".to_string(),
+        let (status, left) = match at {
+            stage::Standing::Stored => ("stored".to_string(), 0.0),
+            stage::Standing::In(dir) => (format!("in {}", dir.display()), 0.0),
+            stage::Standing::Resumes { done, of } => {
+                (format!("resumes at {done}/{of}"), est * (1.0 - *done as f64 / (*of).max(1) as f64).max(0.0))
+            }
+            stage::Standing::ToRun => ("to run".to_string(), est),
         };
-        todo.push(if *at == stage::Standing::ToRun { est } else { 0.0 });
-        outln!("{:<width$}  {status:<10}  {}", def.name, estimate::human(est));
+        todo.push(left);
+        outln!("{:<width$}  {status:<20}  {}", def.name, estimate::human(left));
     }
     let defs: Vec<stage::StageDef> = rows.iter().map(|(d, _)| d.clone()).collect();
     let (todo, all) = (estimate::makespan(&defs, &todo, jobs), estimate::makespan(&defs, &all, jobs));
-    let stored = rows.iter().filter(|(_, at)| *at != stage::Standing::ToRun).count();
+    let count = |f: fn(&stage::Standing) -> bool| rows.iter().filter(|(_, at)| f(at)).count();
+    let stored = count(|at| matches!(at, stage::Standing::Stored | stage::Standing::In(_)));
+    let resumed = count(|at| matches!(at, stage::Standing::Resumes { .. }));
+    let resumes = if resumed > 0 { format!(", {resumed} resume from their checkpoints") } else { String::new() };
     outln!(
-        "{} stages, {stored} stored; to run: about {} (all from scratch: {}), estimated from rates measured on a 2-core machine",
+        "{} stages, {stored} stored{resumes}; to run: about {} (all from scratch: {}), estimated from rates measured on a 2-core machine",
         rows.len(),
         estimate::human(todo),
         estimate::human(all)

@@ -63,6 +63,14 @@ pub enum Standing {
     Stored,
     /// Stored with its key in this other run folder (`--reuse`).
     In(PathBuf),
+    /// A training begun under its key in the run folder and stopped: it
+    /// resumes after `done` of its `of` iterations (its newest checkpoint).
+    Resumes {
+        /// Iterations done.
+        done: u64,
+        /// Iterations in all.
+        of: u64,
+    },
     /// To be computed (or its inputs are, so its key is not known yet).
     ToRun,
 }
@@ -152,10 +160,38 @@ pub fn standing(plan: &Plan, out: &Path, reuse: &[PathBuf]) -> Vec<(StageDef, St
                     break;
                 }
             }
+            // A stopped training under this key is adopted and resumed.
+            if let (Standing::ToRun, Some(of)) = (&at, super::estimate::iterations(&def)) {
+                if let Some(done) = resumes_after(&out.join("stages"), &def.name, &key) {
+                    at = Standing::Resumes { done, of };
+                }
+            }
         }
         rows.push((def, at));
     }
     rows
+}
+
+/// The iteration of the newest checkpoint in a temporary folder of stage
+/// `name` under `stages` that records `key`: where [`adopt_leftovers`]
+/// would resume it.
+fn resumes_after(stages: &Path, name: &str, key: &str) -> Option<u64> {
+    for e in std::fs::read_dir(stages).ok()?.flatten() {
+        let file_name = e.file_name();
+        let Some(rest) = file_name.to_str().and_then(|n| n.strip_prefix(name)) else { continue };
+        let temporary = rest.starts_with(".tmp") && clean::is_temporary(rest);
+        if !temporary || !e.file_type().is_ok_and(|t| t.is_dir()) {
+            continue;
+        }
+        let pending = crate::fsio::read_own_text(&e.path().join(PENDING), verify::MAX_RECORD_BYTES, "record").ok();
+        if pending.as_deref().map(str::trim) != Some(key) {
+            continue;
+        }
+        let latest = crate::rl::checkpoint::latest(&e.path()).ok().flatten()?;
+        let file = latest.file_name()?.to_str()?;
+        return file.strip_prefix("iter-")?.strip_suffix(".safetensors")?.parse().ok();
+    }
+    None
 }
 
 /// The first of `runs` holding a verified and vouched-for stage `name` with

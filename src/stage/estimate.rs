@@ -76,6 +76,19 @@ pub fn seconds(def: &StageDef, threads: usize) -> f64 {
     one / speedup(def, threads)
 }
 
+/// The iterations of a training stage, None for any other.
+pub fn iterations(def: &StageDef) -> Option<u64> {
+    match &def.config {
+        StageConfig::TrainVictim { train } => Some(train.iterations),
+        StageConfig::TrainAdversary { adversary, .. } => Some(adversary.iterations),
+        StageConfig::TrainSarl { sarl: s } => Some(s.train.iterations),
+        StageConfig::TrainPaad { paad: s } => Some(s.train.iterations),
+        StageConfig::TrainSarsa { sarsa: s } => Some(s.train.iterations),
+        StageConfig::Defend { defense, .. } => Some(defense.iterations),
+        _ => None,
+    }
+}
+
 /// The estimated wall time of computing all of `defs` one after the other (s).
 pub fn total(defs: &[StageDef], threads: usize) -> f64 {
     defs.iter().map(|d| seconds(d, threads)).sum()
