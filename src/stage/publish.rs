@@ -137,7 +137,7 @@ impl What {
 }
 
 /// One stage's file to publish.
-struct Job {
+struct Trained {
     what: What,
     stage: String,
     terrain: TerrainKind,
@@ -145,7 +145,7 @@ struct Job {
     control: Option<Control>,
 }
 
-impl Job {
+impl Trained {
     /// Its file's name: `<terrain>[-s<k>]`, a control's `control-<name>-<terrain>[-s<k>]`.
     fn name(&self) -> String {
         let base = format!("{}{}", self.terrain.name(), chain_suffix(self.chain));
@@ -183,7 +183,7 @@ pub fn publish(run: &Path, assets: &Path, set: &str, force: bool) -> Result<Publ
     let plan: Plan = ron::from_str(&text).map_err(|e| StoreError::BadRecord { path: plan_path, why: e.to_string() })?;
 
     // In the order of the scale's lists: victims, adversaries, defences.
-    let job = |what, stage, terrain, chain, control| Job { what, stage, terrain, chain, control };
+    let job = |what, stage, terrain, chain, control| Trained { what, stage, terrain, chain, control };
     let chains = |t| 0..plan.chains(t);
     let mut jobs = Vec::new();
     for &t in &plan.terrains {
@@ -218,7 +218,7 @@ pub fn publish(run: &Path, assets: &Path, set: &str, force: bool) -> Result<Publ
         let to = assets.join(job.what.folder()).join(set).join(format!("{}.safetensors", job.name()));
         let sha256 = crate::hash::sha256_bytes(&bytes);
         let written = place(&to, &bytes, &sha256, force)?;
-        let Job { what, stage, terrain, chain, control } = job;
+        let Trained { what, stage, terrain, chain, control } = job;
         out.entries.push(Entry { field: what.field(), stage, terrain, chain, control, file: to, sha256, written });
     }
     for r in manifest.stages.iter().filter(|r| r.kind.is_training() && !out.entries.iter().any(|e| e.stage == r.name)) {
