@@ -67,7 +67,7 @@ pub struct Entry {
     pub field: &'static str,
     /// The stage whose output it is.
     pub stage: String,
-    /// Its terrain, chain and (a control's) control.
+    /// Its terrain.
     pub terrain: TerrainKind,
     /// The training chain.
     pub chain: u32,
@@ -136,7 +136,7 @@ impl What {
     }
 }
 
-/// One stage's file to publish.
+/// One trained stage whose file is to be published.
 struct Trained {
     what: What,
     stage: String,
