@@ -177,10 +177,7 @@ pub fn standing(plan: &Plan, out: &Path, reuse: &[PathBuf]) -> Vec<(StageDef, St
 /// would resume it.
 fn resumes_after(stages: &Path, name: &str, key: &str) -> Option<u64> {
     for e in std::fs::read_dir(stages).ok()?.flatten() {
-        let file_name = e.file_name();
-        let Some(rest) = file_name.to_str().and_then(|n| n.strip_prefix(name)) else { continue };
-        let temporary = rest.starts_with(".tmp") && clean::is_temporary(rest);
-        if !temporary || !e.file_type().is_ok_and(|t| t.is_dir()) {
+        if !leftover_of(&e, name, &[".tmp"]) {
             continue;
         }
         let pending = crate::fsio::read_own_text(&e.path().join(PENDING), verify::MAX_RECORD_BYTES, "record").ok();
@@ -324,6 +321,14 @@ fn copy_hashed(from: &Path, to: &Path) -> Result<Result<String, String>, FileErr
     Ok(read.map(|()| crate::hash::hex(&h.finalize())))
 }
 
+/// Whether `e` is a temporary folder of stage `name`: `<name>` then one
+/// of `kinds` (`.tmp`, `.copy-`) and a process id.
+fn leftover_of(e: &std::fs::DirEntry, name: &str, kinds: &[&str]) -> bool {
+    let file_name = e.file_name();
+    let Some(rest) = file_name.to_str().and_then(|n| n.strip_prefix(name)) else { return false };
+    kinds.iter().any(|k| rest.starts_with(k)) && clean::is_temporary(rest) && e.file_type().is_ok_and(|t| t.is_dir())
+}
+
 /// The temporary folders of stage `name` that killed runs left in `stages`
 /// (`<name>.tmp-<pid>`, `<name>.copy-<pid>`, and `<name>.tmp` of older
 /// versions). The caller
@@ -335,15 +340,10 @@ pub(super) fn adopt_leftovers(stages: &Path, name: &str, key: &str, tmp: &Path) 
     let mut resume = false;
     let Ok(entries) = std::fs::read_dir(stages) else { return Ok(false) };
     for e in entries.flatten() {
-        let file_name = e.file_name();
-        let Some(n) = file_name.to_str() else { continue };
-        if !n.strip_prefix(name).is_some_and(|rest| [".tmp", ".copy-"].iter().any(|p| rest.starts_with(p)) && clean::is_temporary(rest)) {
+        if !leftover_of(&e, name, &[".tmp", ".copy-"]) {
             continue;
         }
         let old = e.path();
-        if !e.file_type().is_ok_and(|t| t.is_dir()) {
-            continue;
-        }
         let pending = crate::fsio::read_own_text(&old.join(PENDING), verify::MAX_RECORD_BYTES, "record").ok();
         if !resume && pending.as_deref().map(str::trim) == Some(key) {
             if old != tmp {
