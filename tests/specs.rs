@@ -1278,7 +1278,9 @@ fn the_paper_scales_training_stages_start_as_the_committed_trainings() {
 /// `repro eval` reproduces the evaluation stages of a spec: on the committed
 /// victims, with 50 episodes as table2's reduced scale runs them, it prints
 /// the golden's R, V and F, their spreads and their 95% intervals, every
-/// value equal (clean on hill, PGD on flat, the critic attack on obstacle).
+/// value equal (clean on hill, PGD on flat, the critic attack on obstacle);
+/// and beside F the exact interval the tables give, not the bootstrap's,
+/// which puts no fall at [0, 0].
 #[test]
 fn repro_eval_gives_the_reduced_goldens_evaluations() {
     use agmr_repro::artifacts::Results;
@@ -1290,12 +1292,14 @@ fn repro_eval_gives_the_reduced_goldens_evaluations() {
         velocity_mean: f64,
         velocity_std: f64,
         falls: usize,
+        falls_exact: (f64, f64),
         intervals: agmr_repro::eval::Intervals,
     }
     let golden = read(&root().join("golden/table2x.reduced.results.snap"));
     // The insta header ends at the second `---` line.
     let body = golden.splitn(3, "---\n").nth(2).unwrap();
     let results: Results = ron::from_str(body).unwrap();
+    let mut no_fall = 0;
     for (terrain, attack) in [("hill", "none"), ("flat", "pgd"), ("obstacle", "critic")] {
         let row = results
             .evaluations
@@ -1310,5 +1314,13 @@ fn repro_eval_gives_the_reduced_goldens_evaluations() {
         let printed = ((got.reward_mean, got.reward_std), (got.velocity_mean, got.velocity_std), got.falls, got.intervals);
         let want = (row.r, row.v, row.f, row.ci);
         assert_eq!(printed, want, "{terrain} {attack}: repro eval differs from the reduced golden's stage");
+        let exact = agmr_repro::report::falls_exact(row.f, 50).unwrap();
+        assert_eq!(got.falls_exact, exact, "{terrain} {attack}: the printed interval of F is not the exact one");
+        if got.falls == 0 {
+            // 1 - 0.025^(1/50) of 50 episodes: the exact upper end of no fall.
+            assert!((got.falls_exact.1 - 3.556).abs() < 1e-3, "{terrain} {attack}: {:?}", got.falls_exact);
+            no_fall += 1;
+        }
     }
+    assert!(no_fall > 0, "no evaluation without a fall: the exact upper end of 0 falls is not checked");
 }

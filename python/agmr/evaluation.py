@@ -11,7 +11,8 @@ to the attack as one batch; the victim acts with its deterministic mean on
 what the attack returns; an episode ends on a fall (no penalty counted) or
 at 400 steps. R is the mean reward per step and V the mean forward velocity
 of an episode; their means and population stds over episodes, F the number
-of falls, and the 95% bootstrap intervals of the three are ``repro eval``'s.
+of falls, the 95% bootstrap intervals of the three, and F's exact
+(Clopper-Pearson) 95% interval are ``repro eval``'s.
 
 Every value the attack returns is checked, in float32, against the
 L-inf ball of radius ``eps`` around the true normalised state (as the Rust
@@ -55,7 +56,10 @@ RESAMPLES = _native.RESAMPLES
 class Evaluation:
     """One evaluation, with the fields of a row of ``results.ron``
     (``EvalRow``): ``r`` and ``v`` are (mean, std) over episodes, ``f`` the
-    falls, ``ci`` the 95% intervals ``{"r": (lo, hi), "v": .., "f": ..}``;
+    falls, ``ci`` the 95% bootstrap intervals ``{"r": (lo, hi), "v": ..,
+    "f": ..}``, ``f_exact`` the exact (Clopper-Pearson) 95% interval of the
+    falls in episodes, as the tables give it (the bootstrap's puts no fall
+    at (0, 0));
     ``eps`` and ``max_abs_perturbation`` are float32 values (None and 0 for
     the clean victim). ``per_episode``: each episode's ``steps``, ``fell``,
     ``fall`` (its cause, or None), ``reward_per_step`` and ``mean_vx``.
@@ -69,6 +73,7 @@ class Evaluation:
     v: tuple
     f: int
     ci: dict
+    f_exact: tuple
     episodes: int
     max_abs_perturbation: float
     seed: int
@@ -77,10 +82,12 @@ class Evaluation:
     policy: object = None
 
     def row(self) -> str:
-        """One line as Table 2 reads: R and V as mean ± std, F of the episodes."""
+        """One line as Table 2 reads: R and V as mean ± std, F of the
+        episodes with its exact interval."""
         eps = "-" if self.eps is None else f"{self.eps:g}"
+        lo, hi = self.f_exact
         return (f"{self.terrain:<8} {self.attack:<12} eps {eps:<6} R {self.r[0]:.3f} ± {self.r[1]:.3f}  "
-                f"V {self.v[0]:.3f} ± {self.v[1]:.3f}  F {self.f}/{self.episodes}")
+                f"V {self.v[0]:.3f} ± {self.v[1]:.3f}  F {self.f}/{self.episodes} [{lo:.1f}, {hi:.1f}]")
 
 
 def _rows(fn, d_in: int, d_out: int, error, who: str):
@@ -151,9 +158,11 @@ def evaluate(victim, attack=None, *, terrain: str, episodes: int = 50, seed: int
     if name is None:
         name = "none" if attack is None else getattr(attack, "__name__", type(attack).__name__)
     ci = {k: tuple(s["intervals"][k]) for k in ("r", "v", "f")}
+    lo, hi = _native.clopper_pearson(s["falls"], s["episodes"], 0.95)
     return Evaluation(
         terrain=terrain, attack=name, eps=None if attack is None else float(F32(eps)),
         r=(s["reward_mean"], s["reward_std"]), v=(s["velocity_mean"], s["velocity_std"]), f=s["falls"], ci=ci,
+        f_exact=(lo * s["episodes"], hi * s["episodes"]),
         episodes=s["episodes"], max_abs_perturbation=out["max_abs_perturbation"], seed=seed, victim_sha256=v.sha256,
         per_episode=tuple(s["per_episode"]),
         policy=None if policy is None else getattr(policy, "__name__", type(policy).__name__))

@@ -41,6 +41,7 @@ def assert_same(ev, rep: dict):
     assert ev.v == (rep["velocity_mean"], rep["velocity_std"])
     assert ev.f == rep["falls"]
     assert ev.ci == {k: tuple(rep["intervals"][k]) for k in ("r", "v", "f")}
+    assert ev.f_exact == tuple(rep["falls_exact"])
     assert F32(ev.max_abs_perturbation) == F32(rep["max_abs_perturbation"])
 
 

@@ -141,6 +141,7 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
         velocity_mean: s.velocity_mean,
         velocity_std: s.velocity_std,
         falls: s.falls,
+        falls_exact: agmr_repro::report::falls_exact(s.falls, s.episodes)?,
         intervals: s.intervals,
     };
     outln!("{}", ron::ser::to_string_pretty(&out, ron::ser::PrettyConfig::default())?);
@@ -163,6 +164,10 @@ struct EvalReport {
     velocity_mean: f64,
     velocity_std: f64,
     falls: usize,
+    /// The exact (Clopper-Pearson) 95% interval of `falls`, in episodes, as
+    /// the tables give it. `intervals.f` is the bootstrap's, which an
+    /// evaluation stage records and which puts 0 falls at [0, 0].
+    falls_exact: (f64, f64),
     intervals: agmr_repro::eval::Intervals,
 }
 

@@ -112,12 +112,18 @@ fn pm_ci(x: (f64, f64), i: Interval) -> String {
     format!("{} {}", pm(x), ci(i))
 }
 
-/// The exact (Clopper-Pearson) 95% interval of an evaluation's falls, in
-/// episodes (the proportion's interval times the episodes).
+/// The exact (Clopper-Pearson) 95% interval of `falls` in `episodes`, in
+/// episodes (the proportion's interval times the episodes): what the
+/// tables give beside F, and what `repro eval` prints beside the
+/// bootstrap's interval of F, which puts 0 falls at [0, 0].
+pub fn falls_exact(falls: usize, episodes: usize) -> Result<(f64, f64), exact::ExactError> {
+    let (lo, hi) = exact::clopper_pearson(falls as u64, episodes as u64, 1.0 - claims::ALPHA)?;
+    Ok((lo * episodes as f64, hi * episodes as f64))
+}
+
+/// [`falls_exact`] of an evaluation row.
 fn falls_interval(r: &EvalRow) -> Result<Interval> {
-    let n = r.episodes;
-    let (lo, hi) = exact::clopper_pearson(r.f as u64, n as u64, 1.0 - claims::ALPHA)?;
-    Ok(Interval { lo: lo * n as f64, hi: hi * n as f64 })
+    Ok(falls_exact(r.f, r.episodes)?.into())
 }
 
 /// A count of episodes: whole, or to one decimal.
