@@ -158,11 +158,10 @@ def evaluate(victim, attack=None, *, terrain: str, episodes: int = 50, seed: int
     if name is None:
         name = "none" if attack is None else getattr(attack, "__name__", type(attack).__name__)
     ci = {k: tuple(s["intervals"][k]) for k in ("r", "v", "f")}
-    lo, hi = _native.clopper_pearson(s["falls"], s["episodes"], 0.95)
     return Evaluation(
         terrain=terrain, attack=name, eps=None if attack is None else float(F32(eps)),
         r=(s["reward_mean"], s["reward_std"]), v=(s["velocity_mean"], s["velocity_std"]), f=s["falls"], ci=ci,
-        f_exact=(lo * s["episodes"], hi * s["episodes"]),
+        f_exact=tuple(out["falls_exact"]),
         episodes=s["episodes"], max_abs_perturbation=out["max_abs_perturbation"], seed=seed, victim_sha256=v.sha256,
         per_episode=tuple(s["per_episode"]),
         policy=None if policy is None else getattr(policy, "__name__", type(policy).__name__))

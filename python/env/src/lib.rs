@@ -306,7 +306,9 @@ fn evaluate(
         e => value_error(e),
     })?;
     // f32 -> f64 is exact, so the JSON number is the f32's value.
-    let out = serde_json::json!({ "summary": s, "max_abs_perturbation": f64::from(cb.max_abs) });
+    // F's exact interval from the function the tables and `repro eval` use.
+    let falls_exact = agmr_repro::report::falls_exact(s.falls, s.episodes).map_err(value_error)?;
+    let out = serde_json::json!({ "summary": s, "max_abs_perturbation": f64::from(cb.max_abs), "falls_exact": falls_exact });
     Ok(out.to_string())
 }
 
