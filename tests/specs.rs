@@ -943,6 +943,42 @@ fn the_committed_paper_scale_reruns_to_its_goldens() {
     }
 }
 
+/// A committed run folder that has not finished (no manifest.ron) is a
+/// training spread over days and machines, resumed from its committed
+/// checkpoints: a change that moved the keys of its stages would restart
+/// it from nothing without a word. So every stage found there, stored or
+/// begun, must still stand under the current code and spec: stored with its
+/// key, or resumable from its newest checkpoint. (A finished run is a
+/// record, audited by `repro audit`; a later CODE_VERSION may leave it.)
+#[test]
+fn the_committed_unfinished_runs_resume_under_this_code() {
+    for e in std::fs::read_dir(root().join("runs")).unwrap().flatten() {
+        let run = e.path();
+        if !run.join("plan.ron").is_file() || run.join("manifest.ron").exists() {
+            continue;
+        }
+        let committed: spec::Plan = ron::from_str(&read(&run.join("plan.ron"))).unwrap();
+        let plan = spec::load(&spec_path(committed.spec())).unwrap().resolve(committed.scale()).unwrap();
+        let rows = agmr_repro::stage::standing(&plan, &run, &[]);
+        let mut begun = 0;
+        for d in std::fs::read_dir(run.join("stages")).unwrap().flatten() {
+            let file = d.file_name().to_string_lossy().into_owned();
+            let name = file.split(".tmp-").next().unwrap();
+            let Some((_, at)) = rows.iter().find(|(def, _)| def.name == name) else {
+                panic!("{}: stages/{file} is no stage of {} at scale {}", run.display(), committed.spec(), committed.scale());
+            };
+            assert!(
+                !matches!(at, agmr_repro::stage::Standing::ToRun),
+                "{}: stages/{file} no longer stands under this code: its key moved (CODE_VERSION, the spec or a stage's config), \
+                 so `repro run` would compute it again from nothing",
+                run.display()
+            );
+            begun += 1;
+        }
+        assert!(begun > 0, "{}: an unfinished run with no stage begun", run.display());
+    }
+}
+
 /// The committed victims were trained with the specs' victim settings (the
 /// paper scale: 100 envs x 400 steps), so a spec that imports them runs its
 /// defence and evaluations with the settings the victims learnt under.

@@ -1100,6 +1100,16 @@ fn find_file(
 }
 
 impl Plan {
+    /// The spec's name, e.g. "table2" (`specs/table2.ron`).
+    pub fn spec(&self) -> &str {
+        &self.spec
+    }
+
+    /// The scale's name, e.g. "paper".
+    pub fn scale(&self) -> &str {
+        &self.scale
+    }
+
     /// Whether the plan runs stages of kind `k`.
     pub fn has(&self, k: StageKind) -> bool {
         self.stages.contains(&k)
