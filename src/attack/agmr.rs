@@ -279,11 +279,16 @@ pub fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + libm::expf(-x))
 }
 
-/// `softplus(x) = log(1 + e^x) = max(x, 0) + log1pf(expf(-|x|))` (libm, stable).
+/// `(softplus(-z), softplus(z))`, with `softplus(x) = log(1 + e^x) =
+/// max(x, 0) + log1pf(expf(-|x|))` (libm, stable). The two share the term
+/// `log1pf(expf(-|z|))`, computed once: the mask's log-probabilities,
+/// entropy and KL need both at every element, and libm's calls are a
+/// visible part of an adversary iteration.
 #[inline]
-pub(crate) fn softplus(x: f32) -> f32 {
-    let m = if x > 0.0 { x } else { 0.0 };
-    m + libm::log1pf(libm::expf(-x.abs()))
+pub(crate) fn softplus_pair(z: f32) -> (f32, f32) {
+    let tail = libm::log1pf(libm::expf(-z.abs()));
+    let (neg, pos) = (if -z > 0.0 { -z } else { 0.0 }, if z > 0.0 { z } else { 0.0 });
+    (neg + tail, pos + tail)
 }
 
 /// Per-row Bernoulli log-probabilities of `mask` under `logits`
@@ -294,7 +299,8 @@ pub fn bernoulli_log_prob(logits: &[f32], mask: &[f32], dim: usize) -> Vec<f32> 
         let (z, m) = (&logits[i * dim..(i + 1) * dim], &mask[i * dim..(i + 1) * dim]);
         let mut acc = 0.0f32;
         for j in 0..dim {
-            acc = acc - (m[j] * softplus(-z[j]) + (1.0 - m[j]) * softplus(z[j]));
+            let (neg, pos) = softplus_pair(z[j]);
+            acc = acc - (m[j] * neg + (1.0 - m[j]) * pos);
         }
         acc
     })
@@ -307,8 +313,8 @@ pub fn bernoulli_entropy(logits: &[f32], dim: usize) -> Vec<f32> {
         .map(|z| {
             let mut acc = 0.0f32;
             for &zj in z {
-                let p = sigmoid(zj);
-                acc = acc + (p * softplus(-zj) + (1.0 - p) * softplus(zj));
+                let (p, (neg, pos)) = (sigmoid(zj), softplus_pair(zj));
+                acc = acc + (p * neg + (1.0 - p) * pos);
             }
             acc
         })
@@ -519,5 +525,31 @@ impl Attack for Agmr {
         let probs = self.policy.probs(&victim.features(obs));
         let st = step(victim, &probs, obs, &self.p, &mut self.rng);
         Perturbation { obs: st.obs, masked: Some(super::Masked { mask: st.mask, beta: st.beta }) }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    /// softplus as each of the pair's two halves was computed on its own.
+    fn softplus(x: f32) -> f32 {
+        let m = if x > 0.0 { x } else { 0.0 };
+        m + libm::log1pf(libm::expf(-x.abs()))
+    }
+
+    /// Sharing the libm term keeps every bit, at zeros, the extremes and
+    /// NaN too: the stored adversaries were trained with softplus computed
+    /// twice.
+    #[test]
+    fn the_softplus_pair_is_softplus_at_minus_z_and_z() {
+        let mut zs = vec![0.0f32, -0.0, 1e-30, -1e-30, 88.0, -88.0, 104.0, -104.0, f32::MAX, f32::MIN, f32::INFINITY, f32::NEG_INFINITY];
+        zs.extend((0..20_000).map(|i| (i as f32 - 10_000.0) * 1.7e-3));
+        zs.extend((0..2_000).map(|i| f32::from_bits(0x3000_0000 + i * 0x0007_1c71)));
+        zs.extend(zs.clone().iter().map(|z| -z));
+        for z in zs {
+            let (neg, pos) = super::softplus_pair(z);
+            assert_eq!((neg.to_bits(), pos.to_bits()), (softplus(-z).to_bits(), softplus(z).to_bits()), "z = {z:e}");
+        }
+        let (neg, pos) = super::softplus_pair(f32::NAN);
+        assert!(neg.is_nan() && pos.is_nan());
     }
 }

@@ -545,8 +545,8 @@ fn bernoulli_kl_mean(old: &[f32], new: &[f32], d: usize) -> f64 {
         let mut k = 0.0f32;
         for j in i * d..(i + 1) * d {
             let (zo, zn) = (old[j], new[j]);
-            let po = agmr::sigmoid(zo);
-            k = k + (po * (agmr::softplus(-zn) - agmr::softplus(-zo)) + (1.0 - po) * (agmr::softplus(zn) - agmr::softplus(zo)));
+            let (po, (neg_n, pos_n), (neg_o, pos_o)) = (agmr::sigmoid(zo), agmr::softplus_pair(zn), agmr::softplus_pair(zo));
+            k = k + (po * (neg_n - neg_o) + (1.0 - po) * (pos_n - pos_o));
         }
         k
     });
