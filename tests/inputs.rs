@@ -155,6 +155,7 @@ fn bad_inputs_are_errors_naming_the_file_line_or_flag() {
         ("sim_steps", &["sim", "--terrain", "flat", "--steps", "18446744073709551615"], "--steps"),
         ("bench_batch", &["bench", "nn", "--batch", "0"], "--batch"),
         ("bench_secs", &["bench", "nn", "--secs", "inf"], "--secs"),
+        ("bench_instances", &["bench", "terrain", "--instances", "0"], "--instances"),
         ("eval_adversary_unused", &["eval", "--victim", v, "--terrain", "flat", "--attack", "pgd", "--adversary", v], "--adversary"),
         ("sarl_eps_nan", &["train-sarl", "--victim", v, "--terrain", "flat", "--eps", "NaN", "--out", o], "--eps"),
         (

@@ -1,4 +1,4 @@
-//! `repro bench nn`, `repro bench attacks` and `repro bench ppo` (timing
+//! `repro bench nn`, `attacks`, `ppo`, `adversary` and `terrain` (timing
 //! only; nothing result-bearing depends on the clock).
 
 use agmr_repro::attack::{self, AttackConfig};
@@ -321,4 +321,47 @@ pub fn adversary(args: BenchAdversaryArgs) -> anyhow::Result<()> {
         )
     })?;
     report(a.terrain, Some(victim), samples, threads, its)
+}
+
+#[derive(Args)]
+pub struct BenchTerrainArgs {
+    #[arg(long, value_enum, default_value_t = TerrainKind::Hill)]
+    terrain: TerrainKind,
+    /// Instances built per repetition, each from its own seed (an episode's reset builds one).
+    #[arg(long, default_value_t = 20, value_parser = super::bounds::envs())]
+    instances: usize,
+    /// Repetitions (the figure is their median).
+    #[arg(long, default_value_t = 5, value_parser = super::bounds::iterations())]
+    repetitions: u64,
+}
+
+/// Milliseconds to build one terrain instance with the embedded parameters.
+#[derive(Serialize)]
+struct TerrainBench {
+    terrain: TerrainKind,
+    instances: usize,
+    /// Mean milliseconds per instance in each repetition.
+    repetitions_ms: Vec<f64>,
+    median_ms: f64,
+}
+
+/// `repro bench terrain`: what a reset's new terrain instance costs, one
+/// thread (the envs build theirs on their own threads).
+pub fn terrain(a: BenchTerrainArgs) -> anyhow::Result<()> {
+    use agmr_repro::terrain::{Terrain, TerrainParams};
+    let params = TerrainParams::default_params();
+    let mut seed = 0u64;
+    let repetitions_ms: Vec<f64> = (0..a.repetitions)
+        .map(|_| {
+            let t = Instant::now();
+            for _ in 0..a.instances {
+                std::hint::black_box(Terrain::build(a.terrain, &params, &SeedKey::root(seed), 0.8));
+                seed += 1;
+            }
+            1e3 * t.elapsed().as_secs_f64() / a.instances as f64
+        })
+        .collect();
+    let r = TerrainBench { terrain: a.terrain, instances: a.instances, median_ms: median(repetitions_ms.clone()), repetitions_ms };
+    outln!("{}", ron::ser::to_string_pretty(&r, ron::ser::PrettyConfig::default())?);
+    Ok(())
 }

@@ -93,6 +93,8 @@ enum BenchCmd {
     Adversary(bench::BenchAdversaryArgs),
     /// Candidate solver settings beside rapier's defaults: speed, joint drift, penetration, gait.
     Physics(physics::BenchPhysicsArgs),
+    /// Milliseconds to build one terrain instance, as each episode's reset does on hill and obstacle.
+    Terrain(bench::BenchTerrainArgs),
 }
 
 /// Threads to use: the flag, or every core (at most `limits::MAX_THREADS`).
@@ -221,5 +223,6 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
         Cmd::Bench(BenchCmd::Ppo(a)) => done(bench::ppo(a)),
         Cmd::Bench(BenchCmd::Adversary(a)) => done(bench::adversary(a)),
         Cmd::Bench(BenchCmd::Physics(a)) => done(physics::bench(a)),
+        Cmd::Bench(BenchCmd::Terrain(a)) => done(bench::terrain(a)),
     }
 }
