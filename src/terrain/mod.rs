@@ -393,23 +393,29 @@ impl Fbm {
     }
 
     /// The height at every (xs[j], ys[i]), passed to `put(i, j, height)`.
-    /// A reset draws a new field, so this is on the training's hot path: the
-    /// lattice cell and weight along each axis are computed once per octave
-    /// and coordinate, not once per point (the same f32 operations, so the
-    /// same bits as evaluating each point on its own).
+    /// A reset draws a new field, so this is on the training's hot path.
+    /// Every point takes the f32 operations of evaluating it on its own,
+    /// in the same order, so the same bits (`tests::the_grid_is_the_noise_at_each_point`);
+    /// what is shared is computed once: each axis' lattice cell and weight
+    /// per octave and coordinate, and each grid column's interpolation along
+    /// x of every lattice row, which the 12 to 50 points of a lattice cell
+    /// along y all read.
     fn grid(&self, xs: &[f32], ys: &[f32], mut put: impl FnMut(usize, usize, f32)) {
-        let axes: Vec<(Vec<Axis>, Vec<Axis>)> = self
-            .octaves
-            .iter()
-            .map(|(f, _, lat)| (xs.iter().map(|x| axis(x * f, lat.x0)).collect(), ys.iter().map(|y| axis(y * f, lat.y0)).collect()))
-            .collect();
+        let ays: Vec<Vec<Axis>> = self.octaves.iter().map(|(f, _, lat)| ys.iter().map(|y| axis(y * f, lat.y0)).collect()).collect();
+        let mut cols: Vec<Vec<f32>> = self.octaves.iter().map(|(_, _, lat)| vec![0.0; lat.values.len() / lat.nx]).collect();
         // Beyond 3 flat radii the blend is exactly 1.
         let far = 9.0 * self.flat_radius * self.flat_radius;
         for (j, &x) in xs.iter().enumerate() {
+            for ((f, _, lat), col) in self.octaves.iter().zip(&mut cols) {
+                let ax = axis(x * f, lat.x0);
+                for (r, c) in col.iter_mut().enumerate() {
+                    *c = lat.along_x(ax, r);
+                }
+            }
             for (i, &y) in ys.iter().enumerate() {
                 let mut s = 0.0;
-                for ((_, w, lat), (ax, ay)) in self.octaves.iter().zip(&axes) {
-                    s += w * lat.at(ax[j], ay[i]);
+                for ((_, w, _), (col, ay)) in self.octaves.iter().zip(cols.iter().zip(&ays)) {
+                    s += w * along_y(col[ay[i].0], col[ay[i].0 + 1], ay[i].1);
                 }
                 let r2 = x * x + y * y;
                 // Blend to zero near the start so every episode starts on level ground.
@@ -431,16 +437,69 @@ fn axis(u: f32, u0: f32) -> Axis {
 }
 
 impl Lattice {
-    /// Bilinear interpolation of the smoothed weights `(i, tu)`, `(j, tv)` (see `axis`).
-    fn at(&self, (i, tu): Axis, (j, tv): Axis) -> f32 {
-        let at = |i: usize, j: usize| self.values[j * self.nx + i];
-        let a = at(i, j) + (at(i + 1, j) - at(i, j)) * tu;
-        let b = at(i, j + 1) + (at(i + 1, j + 1) - at(i, j + 1)) * tu;
-        a + (b - a) * tv
+    /// Lattice row `j` interpolated along x at `(i, tu)` (see `axis`): the
+    /// first half of the bilinear interpolation.
+    fn along_x(&self, (i, tu): Axis, j: usize) -> f32 {
+        let at = |i: usize| self.values[j * self.nx + i];
+        at(i) + (at(i + 1) - at(i)) * tu
     }
+}
+
+/// The second half: between rows `a` and `b` (interpolated along x) at weight `tv`.
+fn along_y(a: f32, b: f32, tv: f32) -> f32 {
+    a + (b - a) * tv
 }
 
 fn smoothstep(t: f32) -> f32 {
     let t = t.clamp(0.0, 1.0);
     t * t * (3.0 - 2.0 * t)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The fractal noise of one point on its own, as the field was first
+    /// computed: every octave's cell, weights and bilinear interpolation
+    /// from scratch.
+    fn at_point(noise: &Fbm, x: f32, y: f32) -> f32 {
+        let mut s = 0.0;
+        for (f, w, lat) in &noise.octaves {
+            let ((i, tu), (j, tv)) = (axis(x * f, lat.x0), axis(y * f, lat.y0));
+            let v = |i: usize, j: usize| lat.values[j * lat.nx + i];
+            let a = v(i, j) + (v(i + 1, j) - v(i, j)) * tu;
+            let b = v(i, j + 1) + (v(i + 1, j + 1) - v(i, j + 1)) * tu;
+            s += w * (a + (b - a) * tv);
+        }
+        let r2 = x * x + y * y;
+        let blend = if r2 > 9.0 * noise.flat_radius * noise.flat_radius {
+            1.0
+        } else {
+            smoothstep((r2.sqrt() - noise.flat_radius) / noise.flat_radius.max(1e-6))
+        };
+        noise.amplitude * s * blend
+    }
+
+    /// What the grid shares between points keeps every point's bits: the
+    /// stored trainings and evaluations on hill were computed point by point.
+    #[test]
+    fn the_grid_is_the_noise_at_each_point() {
+        let params = TerrainParams::default_params();
+        for seed in [0u64, 7, 1 << 40] {
+            let key = SeedKey::root(seed);
+            let noise = Fbm::new(&params.hill, &mut key.stream("terrain/hill"));
+            // A coarse grid over the whole field, origin included, and the far edges.
+            let h = params.hill.half_size;
+            let xs: Vec<f32> = (0..=260).map(|k| -h + 0.2 * k as f32).chain([h - 1e-3, 0.05, -0.05]).collect();
+            let ys: Vec<f32> = (0..=130).map(|k| h - 0.4 * k as f32).chain([0.0, 0.7, -0.9]).collect();
+            let mut got = vec![f32::NAN; xs.len() * ys.len()];
+            noise.grid(&xs, &ys, |i, j, z| got[i * xs.len() + j] = z);
+            for (i, &y) in ys.iter().enumerate() {
+                for (j, &x) in xs.iter().enumerate() {
+                    let want = at_point(&noise, x, y);
+                    assert_eq!(got[i * xs.len() + j].to_bits(), want.to_bits(), "seed {seed}, ({x}, {y})");
+                }
+            }
+        }
+    }
 }
