@@ -943,13 +943,15 @@ fn the_committed_paper_scale_reruns_to_its_goldens() {
     }
 }
 
-/// A committed run folder that has not finished (no manifest.ron) is a
-/// training spread over days and machines, resumed from its committed
-/// checkpoints: a change that moved the keys of its stages would restart
-/// it from nothing without a word. So every stage found there, stored or
-/// begun, must still stand under the current code and spec: stored with its
-/// key, or resumable from its newest checkpoint. (A finished run is a
-/// record, audited by `repro audit`; a later CODE_VERSION may leave it.)
+/// A committed paper-scale run folder that has not finished (no
+/// manifest.ron) is a training spread over days and machines, resumed from
+/// its committed checkpoints: a change that moved the keys of its stages
+/// would restart it from nothing without a word. So every stage found
+/// there, stored or begun, must still stand under the current code and
+/// spec: stored with its key, or resumable from its newest checkpoint. (A
+/// finished run is a record, audited by `repro audit`; a later
+/// CODE_VERSION may leave it. A smaller scale's folder left by a local run
+/// is not checked.)
 #[test]
 fn the_committed_unfinished_runs_resume_under_this_code() {
     for e in std::fs::read_dir(root().join("runs")).unwrap().flatten() {
@@ -958,6 +960,9 @@ fn the_committed_unfinished_runs_resume_under_this_code() {
             continue;
         }
         let committed: spec::Plan = ron::from_str(&read(&run.join("plan.ron"))).unwrap();
+        if committed.scale() != "paper" {
+            continue; // minutes or hours: nothing to resume across machines
+        }
         let plan = spec::load(&spec_path(committed.spec())).unwrap().resolve(committed.scale()).unwrap();
         let rows = agmr_repro::stage::standing(&plan, &run, &[]);
         let mut begun = 0;
