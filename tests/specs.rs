@@ -984,6 +984,53 @@ fn the_committed_unfinished_runs_resume_under_this_code() {
     }
 }
 
+/// The paper-scale run's seed-0 trainings are the trainings of the
+/// committed paper artifacts (`assets/{victims,adversaries}/training/paper/`),
+/// which it replaces: every row that both logs hold is the same in every
+/// column both have but the wall clock. A change that moved a resumed
+/// training's bits without a CODE_VERSION bump fails here once its rows
+/// are committed, not days later at the artifact's sha256. When those
+/// committed logs are retired, so is this test.
+#[test]
+fn the_paper_runs_seed_zero_trainings_log_the_committed_trainings() {
+    let rows = |log: &std::path::Path| -> Vec<std::collections::BTreeMap<String, String>> {
+        let text = read(log);
+        let mut lines = text.lines();
+        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+        lines.map(|l| header.iter().map(|h| h.to_string()).zip(l.split(',').map(String::from)).collect()).collect()
+    };
+    let mut compared = 0;
+    for e in std::fs::read_dir(root().join("runs")).unwrap().flatten() {
+        let run = e.path();
+        let Ok(text) = std::fs::read_to_string(run.join("plan.ron")) else { continue };
+        let plan: spec::Plan = ron::from_str(&text).unwrap();
+        // The specs whose paper-scale trainings are table2's (the physics study's train on other physics).
+        if plan.scale() != "paper" || !["table2", "fig5", "fig6", "sensitivity"].contains(&plan.spec()) {
+            continue;
+        }
+        for d in std::fs::read_dir(run.join("stages")).unwrap().flatten() {
+            let file = d.file_name().to_string_lossy().into_owned();
+            let stage = file.split(".tmp-").next().unwrap();
+            let Some((kind, terrain)) = stage.strip_prefix("train-").and_then(|s| s.split_once('-')) else { continue };
+            let committed = root().join(format!("assets/{kind}s/training/paper/{terrain}/log.csv"));
+            if !["victim", "adversary"].contains(&kind) || !committed.exists() || !d.path().join("log.csv").exists() {
+                continue; // a later seed (`-s1`), or no committed training
+            }
+            let (mine, theirs) = (rows(&d.path().join("log.csv")), rows(&committed));
+            assert!(!mine.is_empty() && mine.len() <= theirs.len(), "{}: {} rows", d.path().display(), mine.len());
+            for (i, (m, t)) in mine.iter().zip(&theirs).enumerate() {
+                for (col, v) in m.iter().filter(|(c, _)| c.as_str() != "samples_per_s") {
+                    if let Some(w) = t.get(col) {
+                        assert_eq!(v, w, "{}: row {} column {col}: not the committed training's", d.path().display(), i + 1);
+                    }
+                }
+            }
+            compared += 1;
+        }
+    }
+    assert!(compared > 0, "no seed-0 paper training under runs/ has a committed training log to compare");
+}
+
 /// The committed victims were trained with the specs' victim settings (the
 /// paper scale: 100 envs x 400 steps), so a spec that imports them runs its
 /// defence and evaluations with the settings the victims learnt under.
