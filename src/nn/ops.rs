@@ -67,13 +67,21 @@ fn add_into(g: &mut [f32], d: &[f32]) {
     });
 }
 
-/// Transpose of a row-major `rows x cols` matrix.
+/// Transpose of a row-major `rows x cols` matrix. Every linear layer's
+/// forward transposes its weight, which for the small batches of an
+/// attack's gradient steps cost as much as the product: so it goes in
+/// tiles, whose strided writes stay in cache (a copy: no bit can change).
 pub fn transpose(a: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    const TILE: usize = 16;
     assert_eq!(a.len(), rows * cols);
     let mut t = vec![0.0; a.len()];
-    for r in 0..rows {
-        for c in 0..cols {
-            t[c * rows + r] = a[r * cols + c];
+    for r0 in (0..rows).step_by(TILE) {
+        for c0 in (0..cols).step_by(TILE) {
+            for r in r0..(r0 + TILE).min(rows) {
+                for c in c0..(c0 + TILE).min(cols) {
+                    t[c * rows + r] = a[r * cols + c];
+                }
+            }
         }
     }
     t
@@ -247,5 +255,21 @@ mod tests {
         let one = on_threads(1, run);
         assert_eq!(one, on_threads(2, run));
         assert_eq!(one, on_threads(3, run));
+    }
+
+    /// The tiled transpose puts every element where the plain one does,
+    /// at the network's shapes and at shapes that end inside a tile.
+    #[test]
+    fn the_tiled_transpose_is_the_transpose() {
+        for (rows, cols) in [(128, 34), (34, 128), (128, 128), (12, 128), (1, 7), (7, 1), (17, 33), (16, 16), (0, 5)] {
+            let a: Vec<f32> = (0..rows * cols).map(|i| i as f32).collect();
+            let t = transpose(&a, rows, cols);
+            for r in 0..rows {
+                for c in 0..cols {
+                    assert_eq!(t[c * rows + r], a[r * cols + c], "{rows} x {cols}: ({r}, {c})");
+                }
+            }
+            assert_eq!(transpose(&t, cols, rows), a, "{rows} x {cols}: twice");
+        }
     }
 }
