@@ -135,18 +135,23 @@ fn gradcheck_linear() {
         let wt: Vec1 = dev().tensor_from_vec(w.to_vec(), (o * i,));
         let bt: Vec1 = dev().tensor_from_vec(bias.to_vec(), (o,));
         let ct: Mat = dev().tensor_from_vec(c.clone(), (b, o));
-        (ops::tanh(ops::linear(xt, &wt, &bt, o, true)) * ct).sum::<(), _>().as_vec()[0]
+        (ops::tanh(ops::linear(xt, &wt, &bt, o, true, true)) * ct).sum::<(), _>().as_vec()[0]
     };
     let xt: Mat = dev().tensor_from_vec(x.clone(), (b, i));
     let wt: Vec1 = dev().tensor_from_vec(w.clone(), (o * i,));
     let bt: Vec1 = dev().tensor_from_vec(bias.clone(), (o,));
     let ct: Mat = dev().tensor_from_vec(c.clone(), (b, o));
-    let y = ops::tanh(ops::linear(xt.leaky_trace(), &wt, &bt, o, true));
-    let mut g = (y * ct).sum::<(), _>().backward();
+    let y = ops::tanh(ops::linear(xt.leaky_trace(), &wt, &bt, o, true, true));
+    let mut g = (y * ct.clone()).sum::<(), _>().backward();
     let (gx, gw, gb) = (ops::grad_of(&mut g, &xt), ops::grad_of(&mut g, &wt), ops::grad_of(&mut g, &bt));
     check_grad("dx", &x, &gx, &|v| loss(v, &w, &bias), 1e-2, 1e-2);
     check_grad("dW", &w, &gw, &|v| loss(&x, v, &bias), 1e-2, 1e-2);
     check_grad("db", &bias, &gb, &|v| loss(&x, &w, v), 1e-2, 1e-2);
+    // Without the parameters' gradients (an attack's backward) dx keeps its bits.
+    let y = ops::tanh(ops::linear(xt.leaky_trace(), &wt, &bt, o, true, false));
+    let mut g = (y * ct).sum::<(), _>().backward();
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&ops::grad_of(&mut g, &xt)), bits(&gx), "dx without the parameters' gradients");
 }
 
 #[test]
@@ -244,6 +249,11 @@ fn gradcheck_policy_log_prob_and_mlp_input_grad() {
     let ig = pol.mean.input_grad(&obs, b, &og);
     let f = |v: &[f32]| -> f32 { pol.mean.infer(v, b).iter().zip(&og).map(|(a, c)| a * c).sum() };
     check_grad("input_grad", &obs, &ig, &f, 1e-2, 2e-2);
+    // It skips the parameters' gradients and keeps the bits of the training forward's.
+    let (x, o): (Mat, Mat) = (dev().tensor_from_vec(obs.clone(), (b, 6)), dev().tensor_from_vec(og.clone(), (b, 3)));
+    let mut g = (pol.mean.forward(x.leaky_trace(), true) * o).sum::<(), _>().backward();
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&ig), bits(&ops::grad_of(&mut g, &x)), "Mlp::input_grad");
 }
 
 #[test]

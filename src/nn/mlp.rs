@@ -240,10 +240,16 @@ impl Mlp {
     /// passes gradients back to `x` (for attacks); otherwise that product is
     /// skipped.
     pub fn forward<T: Tape<f32, Dev>>(&self, x: Mat<T>, input_grad: bool) -> Mat<T> {
+        self.forward_grads(x, input_grad, true)
+    }
+
+    /// [`Mlp::forward`], its backward computing the parameters' gradients
+    /// only when `param_grads`.
+    fn forward_grads<T: Tape<f32, Dev>>(&self, x: Mat<T>, input_grad: bool, param_grads: bool) -> Mat<T> {
         let n = self.layers.len();
         let mut h = x;
         for (l, lin) in self.layers.iter().enumerate() {
-            h = ops::linear(h, &lin.w.t, &lin.b.t, lin.out_dim, l > 0 || input_grad);
+            h = ops::linear(h, &lin.w.t, &lin.b.t, lin.out_dim, l > 0 || input_grad, param_grads);
             h = if l + 1 < n { self.hidden_act.apply(h) } else { self.out_act.apply(h) };
         }
         h
@@ -262,7 +268,8 @@ impl Mlp {
         assert_eq!(out_grad.len(), batch * self.output_dim());
         let xt: Mat = dev().tensor_from_vec(x.to_vec(), (batch, self.input_dim()));
         let g: Mat = dev().tensor_from_vec(out_grad.to_vec(), (batch, self.output_dim()));
-        let y = self.forward(xt.leaky_trace(), true);
+        // The input's gradient alone: the weights' would be thrown away.
+        let y = self.forward_grads(xt.leaky_trace(), true, false);
         let loss = (y * g).sum::<(), _>();
         let mut grads = loss.backward();
         ops::grad_of(&mut grads, &xt)

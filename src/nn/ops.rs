@@ -88,11 +88,14 @@ pub fn transpose(a: &[f32], rows: usize, cols: usize) -> Vec<f32> {
 }
 
 /// `y = x W^T + b` with `x: [B, in]`, `w` the flat PyTorch-layout weight
-/// `[out, in]`, `b: [out]`. Gradients flow to `w`, `b` and (when
-/// `input_grad`) to `x`. Every output element is summed in k order (see
-/// [`kernel`]); backward: `dW = gy^T x` summed over the batch in row order,
-/// `db` = column sums in row order, `dx = gy W` summed in output order.
-pub fn linear<T: Tape<f32, Dev>>(x: Mat<T>, w: &Vec1, b: &Vec1, out_dim: usize, input_grad: bool) -> Mat<T> {
+/// `[out, in]`, `b: [out]`. Gradients flow to `w` and `b` when
+/// `param_grads` (training; an attack wants the input's alone, and `dW`
+/// costs as much as the forward) and to `x` when `input_grad`. Every
+/// output element is summed in k order (see [`kernel`]); backward:
+/// `dW = gy^T x` summed over the batch in row order, `db` = column sums in
+/// row order, `dx = gy W` summed in output order, each independent of the
+/// others.
+pub fn linear<T: Tape<f32, Dev>>(x: Mat<T>, w: &Vec1, b: &Vec1, out_dim: usize, input_grad: bool, param_grads: bool) -> Mat<T> {
     let (bsz, in_dim) = *x.shape();
     assert_eq!(w.shape().0, out_dim * in_dim, "linear: weight is not [{out_dim}, {in_dim}]");
     assert_eq!(b.shape().0, out_dim, "linear: bias is not [{out_dim}]");
@@ -109,9 +112,11 @@ pub fn linear<T: Tape<f32, Dev>>(x: Mat<T>, w: &Vec1, b: &Vec1, out_dim: usize, 
         let (xg, wg, bg, og) = (x.ghost(), w.ghost(), b.ghost(), out.ghost());
         tape.add_backward_op(move |grads| {
             let gy: Vec<f32> = grads.get_or_alloc_mut(&og)?.to_vec();
-            let dw = weight_grad(bsz, in_dim, out_dim, &xv, &gy);
-            add_into(grads.get_or_alloc_mut(&wg)?, &dw);
-            kernel::col_sums_into(bsz, out_dim, &gy, grads.get_or_alloc_mut(&bg)?);
+            if param_grads {
+                let dw = weight_grad(bsz, in_dim, out_dim, &xv, &gy);
+                add_into(grads.get_or_alloc_mut(&wg)?, &dw);
+                kernel::col_sums_into(bsz, out_dim, &gy, grads.get_or_alloc_mut(&bg)?);
+            }
             if input_grad {
                 let mut dx = vec![0.0f32; bsz * in_dim];
                 kernel::matmul(bsz, out_dim, in_dim, Lhs { data: &gy, rs: out_dim, cs: 1 }, &wv, Init::Zero, &mut dx);
@@ -242,7 +247,7 @@ mod tests {
             // element-wise ops and by the linear layer's input gradient (add_into).
             let w: Vec1 = dev().tensor_from_vec(xv[..cols * cols].to_vec(), (cols * cols,));
             let b: Vec1 = dev().tensor_from_vec(xv[..cols].to_vec(), (cols,));
-            let y = leaky_relu(x.leaky_trace(), 0.01) + linear(x.leaky_trace(), &w, &b, cols, true);
+            let y = leaky_relu(x.leaky_trace(), 0.01) + linear(x.leaky_trace(), &w, &b, cols, true, true);
             let z = exp(tanh(x.leaky_trace()));
             let (yv, zv) = (data(&y), data(&z));
             // A weight per element, so that no two rows' gradients are alike.
