@@ -917,12 +917,15 @@ fn the_committed_paper_scale_reruns_to_its_goldens() {
     // Each run may take the stages the runs before it computed (table2's
     // evaluations are also fig5's and fig6's, under the same keys), so
     // every stage is computed once here and every spec is still checked
-    // whole against its goldens.
+    // whole against its goldens. Two evaluations at once, one thread each:
+    // table2's took 61 s so against 92 s one at a time on two threads
+    // (2026-12-25, a 2-vCPU machine), and this test reruns every
+    // evaluation of the paper scale.
     let mut earlier: Vec<std::path::PathBuf> = Vec::new();
     for name in COMMITTED {
         let (spec, out) = (spec_path(name), tmp(&format!("committed-{name}")));
         let (s, d) = (spec.to_str().unwrap(), out.to_str().unwrap());
-        let mut args = vec!["run", s, "--scale", "paper-committed", "--out", d, "--threads", "2", "-q", "--check"];
+        let mut args = vec!["run", s, "--scale", "paper-committed", "--out", d, "--jobs", "2", "-q", "--check"];
         for e in &earlier {
             args.extend(["--reuse", e.to_str().unwrap()]);
         }
