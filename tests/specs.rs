@@ -953,38 +953,53 @@ fn the_committed_paper_scale_reruns_to_its_goldens() {
 /// there, stored or begun, must still stand under the current code and
 /// spec: stored with its key, or resumable from its newest checkpoint. (A
 /// finished run is a record, audited by `repro audit`; a later
-/// CODE_VERSION may leave it. A smaller scale's folder left by a local run
-/// is not checked.)
+/// CODE_VERSION may leave it.)
 #[test]
 fn the_committed_unfinished_runs_resume_under_this_code() {
-    for e in std::fs::read_dir(root().join("runs")).unwrap().flatten() {
-        let run = e.path();
-        if !run.join("plan.ron").is_file() || run.join("manifest.ron").exists() {
+    for (run, committed) in paper_runs() {
+        if run.join("manifest.ron").exists() {
             continue;
-        }
-        let committed: spec::Plan = ron::from_str(&read(&run.join("plan.ron"))).unwrap();
-        if committed.scale() != "paper" {
-            continue; // minutes or hours: nothing to resume across machines
         }
         let plan = spec::load(&spec_path(committed.spec())).unwrap().resolve(committed.scale()).unwrap();
         let rows = agmr_repro::stage::standing(&plan, &run, &[]);
-        let mut begun = 0;
-        for d in std::fs::read_dir(run.join("stages")).unwrap().flatten() {
-            let file = d.file_name().to_string_lossy().into_owned();
-            let name = file.split(".tmp-").next().unwrap();
+        let folders = stage_folders(&run);
+        assert!(!folders.is_empty(), "{}: an unfinished run with no stage begun", run.display());
+        for (name, dir) in folders {
             let Some((_, at)) = rows.iter().find(|(def, _)| def.name == name) else {
-                panic!("{}: stages/{file} is no stage of {} at scale {}", run.display(), committed.spec(), committed.scale());
+                panic!("{}: {name} is no stage of {} at scale {}", dir.display(), committed.spec(), committed.scale());
             };
             assert!(
                 !matches!(at, agmr_repro::stage::Standing::ToRun),
-                "{}: stages/{file} no longer stands under this code: its key moved (CODE_VERSION, the spec or a stage's config), \
+                "{}: no longer stands under this code: its key moved (CODE_VERSION, the spec or a stage's config), \
                  so `repro run` would compute it again from nothing",
-                run.display()
+                dir.display()
             );
-            begun += 1;
         }
-        assert!(begun > 0, "{}: an unfinished run with no stage begun", run.display());
     }
+}
+
+/// The committed run folders of the paper scale under runs/, each with the
+/// plan it recorded. (A smaller scale's folder is minutes or hours of work
+/// left by a local run, nothing resumed across machines.)
+fn paper_runs() -> Vec<(std::path::PathBuf, spec::Plan)> {
+    let mut runs = Vec::new();
+    for e in std::fs::read_dir(root().join("runs")).unwrap().flatten() {
+        let run = e.path();
+        if run.join("plan.ron").is_file() {
+            let plan: spec::Plan = ron::from_str(&read(&run.join("plan.ron"))).unwrap();
+            if plan.scale() == "paper" {
+                runs.push((run, plan));
+            }
+        }
+    }
+    runs
+}
+
+/// The stage folders of `run`, each with the name of its stage: a stored
+/// stage's `<stage>`, and a stopped training's `<stage>.tmp-<pid>`.
+fn stage_folders(run: &std::path::Path) -> Vec<(String, std::path::PathBuf)> {
+    let dirs = std::fs::read_dir(run.join("stages")).unwrap().flatten();
+    dirs.map(|d| (d.file_name().to_string_lossy().split(".tmp-").next().unwrap().to_string(), d.path())).collect()
 }
 
 /// The paper-scale run's seed-0 trainings are the trainings of the
@@ -1003,28 +1018,20 @@ fn the_paper_runs_seed_zero_trainings_log_the_committed_trainings() {
         lines.map(|l| header.iter().map(|h| h.to_string()).zip(l.split(',').map(String::from)).collect()).collect()
     };
     let mut compared = 0;
-    for e in std::fs::read_dir(root().join("runs")).unwrap().flatten() {
-        let run = e.path();
-        let Ok(text) = std::fs::read_to_string(run.join("plan.ron")) else { continue };
-        let plan: spec::Plan = ron::from_str(&text).unwrap();
-        // The specs whose paper-scale trainings are table2's (the physics study's train on other physics).
-        if plan.scale() != "paper" || !["table2", "fig5", "fig6", "sensitivity"].contains(&plan.spec()) {
-            continue;
-        }
-        for d in std::fs::read_dir(run.join("stages")).unwrap().flatten() {
-            let file = d.file_name().to_string_lossy().into_owned();
-            let stage = file.split(".tmp-").next().unwrap();
+    // The specs whose paper-scale trainings are table2's (the physics study's train on other physics).
+    for (run, _) in paper_runs().into_iter().filter(|(_, p)| ["table2", "fig5", "fig6", "sensitivity"].contains(&p.spec())) {
+        for (stage, dir) in stage_folders(&run) {
             let Some((kind, terrain)) = stage.strip_prefix("train-").and_then(|s| s.split_once('-')) else { continue };
             let committed = root().join(format!("assets/{kind}s/training/paper/{terrain}/log.csv"));
-            if !["victim", "adversary"].contains(&kind) || !committed.exists() || !d.path().join("log.csv").exists() {
+            if !["victim", "adversary"].contains(&kind) || !committed.exists() || !dir.join("log.csv").exists() {
                 continue; // a later seed (`-s1`), or no committed training
             }
-            let (mine, theirs) = (rows(&d.path().join("log.csv")), rows(&committed));
-            assert!(!mine.is_empty() && mine.len() <= theirs.len(), "{}: {} rows", d.path().display(), mine.len());
+            let (mine, theirs) = (rows(&dir.join("log.csv")), rows(&committed));
+            assert!(!mine.is_empty() && mine.len() <= theirs.len(), "{}: {} rows", dir.display(), mine.len());
             for (i, (m, t)) in mine.iter().zip(&theirs).enumerate() {
                 for (col, v) in m.iter().filter(|(c, _)| c.as_str() != "samples_per_s") {
                     if let Some(w) = t.get(col) {
-                        assert_eq!(v, w, "{}: row {} column {col}: not the committed training's", d.path().display(), i + 1);
+                        assert_eq!(v, w, "{}: row {} column {col}: not the committed training's", dir.display(), i + 1);
                     }
                 }
             }
